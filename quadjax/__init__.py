@@ -1,0 +1,15 @@
+"""quadjax: adaptive nonlinear MPC (NMPC + L1) of a quadrotor landing on a moving UGV, in JAX."""
+
+from .dynamics import INPUT_DIM, STATE_DIM, dynamics, hover_state, split_state
+from .environment import Environment, apply_plant_effects, ground_effect, surface_height, ugv, ugv_position
+from .integrate import rk4_step, rollout
+from .params import QuadParams, crazyflie, hover_thrust, rotor_positions, torque_map
+from .reference import estimate_velocity, extrapolate_reference, landing_target
+from . import rotations
+
+__all__ = [
+    "INPUT_DIM", "STATE_DIM", "Environment", "QuadParams", "apply_plant_effects", "crazyflie",
+    "dynamics", "estimate_velocity", "extrapolate_reference", "ground_effect", "hover_state",
+    "hover_thrust", "landing_target", "rk4_step", "rollout", "rotations", "rotor_positions",
+    "split_state", "surface_height", "torque_map", "ugv", "ugv_position",
+]

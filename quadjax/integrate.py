@@ -1,0 +1,54 @@
+"""Fixed-step RK4 (4.1.5) with zero-order-hold input and quaternion renormalisation; scan rollouts."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .dynamics import check_input, check_state, dynamics
+from .params import QuadParams
+from .rotations import quat_normalize
+
+__all__ = ["rk4_step", "rollout", "renormalize"]
+
+
+def renormalize(x):
+    """Project the quaternion block ``x[3:7]`` of a state onto the unit sphere."""
+    return jnp.concatenate([x[:3], quat_normalize(x[3:7]), x[7:]])
+
+
+def rk4_step(x, u, params: QuadParams, ts, vector_field=dynamics):
+    """One classical Runge-Kutta step (4.1.5) of length ``ts`` (s) with ``u`` held constant.
+
+    Args:
+      x: (13,) state; u: (4,) rotor thrusts (N); params: ``QuadParams``; ts: step (s), may be traced.
+      vector_field: ``(x, u, params) -> xdot``; the quadrotor model by default.
+
+    Returns the (13,) next state with its quaternion renormalised (the discrete model ``f_k`` of (4.1.6)).
+    Local error O(ts^5), global O(ts^4). Differentiable in every argument but ``vector_field``.
+    """
+    check_state(x)
+    check_input(u)
+    f = lambda y: vector_field(y, u, params)
+    k1 = f(x)
+    k2 = f(x + 0.5 * ts * k1)
+    k3 = f(x + 0.5 * ts * k2)
+    k4 = f(x + ts * k3)
+    return renormalize(x + (ts / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
+
+
+def rollout(x0, us, params: QuadParams, ts, vector_field=dynamics):
+    """Open-loop RK4 rollout of a control sequence with ``lax.scan``.
+
+    Args: x0 (13,); us (N, 4) thrusts held for ``ts`` each. Returns (N + 1, 13) states, ``x0`` first.
+    """
+    check_state(x0, "x0")
+    if us.ndim != 2 or us.shape[1] != 4:
+        raise ValueError(f"us must have shape (N, 4), got {us.shape}")
+
+    def body(x, u):
+        xn = rk4_step(x, u, params, ts, vector_field)
+        return xn, xn
+
+    _, xs = jax.lax.scan(body, x0, us)
+    return jnp.concatenate([x0[None], xs])
