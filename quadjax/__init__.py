@@ -13,3 +13,9 @@ __all__ = [
     "hover_thrust", "landing_target", "rk4_step", "rollout", "rotations", "rotor_positions",
     "split_state", "surface_height", "torque_map", "ugv", "ugv_position",
 ]
+
+from .mpc import RESULTS
+from .ocp import CostWeights, OCPSolution, SolverConfig, hover_guess, ocp_cost, shift_guess, solve_ocp, state_error
+
+__all__ += ["RESULTS", "CostWeights", "OCPSolution", "SolverConfig", "hover_guess", "ocp_cost",
+            "shift_guess", "solve_ocp", "state_error"]

@@ -139,7 +139,7 @@ def rpy_to_quat(rpy):
     cr, sr = jnp.cos(rpy[0] / 2), jnp.sin(rpy[0] / 2)
     cp, sp = jnp.cos(rpy[1] / 2), jnp.sin(rpy[1] / 2)
     cy, sy = jnp.cos(rpy[2] / 2), jnp.sin(rpy[2] / 2)
-    return jnp.stack(
+    q = jnp.stack(
         [
             cr * cp * cy + sr * sp * sy,
             sr * cp * cy - cr * sp * sy,
@@ -147,6 +147,8 @@ def rpy_to_quat(rpy):
             cr * cp * sy - sr * sp * cy,
         ]
     )
+    # the half-angle product can land in w < 0 (e.g. roll and yaw near pi): pick the w >= 0 cover
+    return jnp.where(q[0] < 0, -q, q)
 
 
 def rodrigues(rotvec):

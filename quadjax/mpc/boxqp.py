@@ -1,0 +1,80 @@
+"""Small dense box-constrained QPs by projected Newton (Bertsekas 1982; as used in box-DDP).
+
+    min_x  1/2 x' H x + g' x    s.t.  lo <= x <= hi,      H symmetric positive definite (m x m)
+
+Fixed iteration count, no Python control flow on values: jit-, vmap- and grad-friendly.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["box_qp", "masked_hessian"]
+
+_ARMIJO = 0.1
+_STEPS = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.0)
+
+
+def masked_hessian(H, free):
+    """``H`` restricted to the free set, identity on the clamped rows/columns (stays SPD)."""
+    both = free[:, None] & free[None, :]
+    eye = jnp.eye(H.shape[0], dtype=H.dtype)
+    return jnp.where(both, H, eye)
+
+
+def _value(H, g, x):
+    return 0.5 * x @ (H @ x) + g @ x
+
+
+def box_qp(H, g, lo, hi, x0, iters: int = 8):
+    """Solve the box QP from ``x0`` with ``iters`` projected-Newton iterations.
+
+    Returns ``(x, free)``: the minimiser (m,) and the boolean free set (m,) at it (a coordinate is
+    clamped when it sits on a bound and the gradient pushes it outward). For SPD ``H`` and ``m <= 4``
+    the active set settles in a handful of iterations; afterwards the iteration is a fixed point.
+    """
+    x = jnp.clip(x0, lo, hi)
+    steps = jnp.asarray(_STEPS, dtype=H.dtype)
+
+    def clamped_set(x):
+        grad = g + H @ x
+        return ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0)), grad
+
+    def body(x, _):
+        clamped, grad = clamped_set(x)
+        free = ~clamped
+        Hf = masked_hessian(H, free)
+        dx = -spd_solve(Hf, jnp.where(free, grad, 0.0))
+        cand = jnp.clip(x[None, :] + steps[:, None] * dx[None, :], lo, hi)
+        f0 = _value(H, g, x)
+        vals = jax.vmap(lambda c: _value(H, g, c))(cand)
+        ok = vals - f0 <= _ARMIJO * (cand - x[None, :]) @ grad
+        idx = jnp.argmax(ok)  # the last candidate (step 0) always passes
+        return cand[idx], None
+
+    x, _ = jax.lax.scan(body, x, None, length=iters)
+    clamped, _ = clamped_set(x)
+    return x, ~clamped
+
+
+def spd_solve(H, b):
+    """Solve ``H X = b`` for a small SPD ``H`` (m x m, m static) by an unrolled Cholesky factorisation.
+
+    Pure elementwise ``jax.numpy`` (no LAPACK call), which XLA:CPU fuses well for m <= 6; ``b`` may be
+    a vector (m,) or a matrix (m, k).
+    """
+    m = H.shape[0]
+    L = [[None] * m for _ in range(m)]
+    for j in range(m):
+        s = H[j, j] - sum(L[j][k] * L[j][k] for k in range(j))
+        L[j][j] = jnp.sqrt(s)
+        for i in range(j + 1, m):
+            L[i][j] = (H[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    y = [None] * m
+    for i in range(m):
+        y[i] = (b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
+    x = [None] * m
+    for i in reversed(range(m)):
+        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, m))) / L[i][i]
+    return jnp.stack(x)
