@@ -19,3 +19,14 @@ from .ocp import CostWeights, OCPSolution, SolverConfig, hover_guess, ocp_cost, 
 
 __all__ += ["RESULTS", "CostWeights", "OCPSolution", "SolverConfig", "hover_guess", "ocp_cost",
             "shift_guess", "solve_ocp", "state_error"]
+
+from .closed_loop import STATUS, Scenario, SimConfig, Trajectory, simulate, simulate_batch
+from .l1 import L1Params, L1State, l1_control, l1_init, l1_input, l1_params, l1_predict
+from .metrics import check_claims, run_metrics
+from .nmpc import NMPCParams, NMPCState, blend_weights, nmpc_init, nmpc_params, nmpc_step
+from .scenarios import SCENARIOS, scenario, scenarios
+
+__all__ += ["STATUS", "Scenario", "SimConfig", "Trajectory", "simulate", "simulate_batch", "L1Params",
+            "L1State", "l1_control", "l1_init", "l1_input", "l1_params", "l1_predict", "check_claims",
+            "run_metrics", "NMPCParams", "NMPCState", "blend_weights", "nmpc_init", "nmpc_params",
+            "nmpc_step", "SCENARIOS", "scenario", "scenarios"]

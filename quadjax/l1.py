@@ -64,14 +64,15 @@ class L1Params(eqx.Module):
 
     Fields:
       a: predictor rate (1/s), scalar; ``As = -a I_6`` of (4.3.6), Hurwitz iff ``a > 0``.
-      cutoff: cut-off ``omega_co`` (rad/s) of the first-order low-pass ``C(s)`` of (4.3.15)-(4.3.16).
+      cutoff: cut-off ``omega_co`` (rad/s) of the first-order low-pass ``C(s)`` of (4.3.15),
+        (4.3.16).
       gain: blend of the adaptive input, ``u = u_NMPC + gain * u_L1``: 1.0 on, 0.0 off, so runs with
         and without the L1 vmap together. With ``gain = 0`` the estimator still runs.
 
-    Construction with concrete values raises ``ValueError`` naming the field, its value and the rule
-    (non-finite; ``a <= 0``: As not Hurwitz; ``cutoff <= 0``; ``gain`` outside [0, 1]). Tracers (inside
-    ``jit``/``vmap``/``grad``) are not checked. Any array shape passes the check (a batch to vmap
-    over), but every kernel expects scalars.
+    Construction with concrete values raises ``ValueError`` naming the field, its value and the
+    rule (non-finite; ``a <= 0``: As not Hurwitz; ``cutoff <= 0``; ``gain`` outside [0, 1]). Tracers
+    (inside ``jit``/``vmap``/``grad``) are not checked. Any array shape passes the check (a batch to
+    vmap over), but every kernel expects scalars.
     """
 
     a: jax.Array
@@ -102,27 +103,28 @@ def l1_params(a=_DEFAULT_A, cutoff=_DEFAULT_CUTOFF, gain=1.0) -> L1Params:
     ``omega_co`` is "the highest cutoff that allowed a relatively smooth controller output"):
 
     * ``a = 1.0`` 1/s. With the piecewise-constant law (4.3.14) the prediction error is cancelled
-      every sample whatever ``a`` is (``z~(k+1) ~ -(a ts / 2) z~(k) - ts G sigma``), so ``a`` does not
-      set the estimation speed (``ts`` does). What it sets is the steady-state bias of the law: a
-      constant uncertainty is estimated as ``exp(-a ts) sigma``, 1 % low at ``a ts = 0.01``, the same
-      ``|As| ts`` as L1Quad's velocity channel (``As = -5 I`` at 500 Hz, Wu et al. 2023). Stability
-      needs ``a ts < MAX_A_TS = 1.59`` (``a < 159`` at 100 Hz), far away.
-    * ``cutoff = 15.0`` rad/s (2.4 Hz, time constant 67 ms, compensation settled in ~0.33 s). It sits
-      21x below the Nyquist rate ``pi / ts = 314`` rad/s, so the filter, not the ``1 / ts`` gain of
-      (4.3.14), shapes the output, and several times faster than the NMPC's closed-loop position
-      dynamics (time scale ~1 s, its horizon), so the L1 removes a disturbance before the NMPC fights it. "Smooth" made quantitative: the ground effect
-      (3.1.9) is a multiplicative thrust error ``K = T_out / T_in - 1`` (up to 5.2 at the z/r = 0.8
-      clamp with rho = 8.6) seen one sample late, giving the loop pole
-      ``exp(-w ts) - (1 - exp(-w ts)) K``; it stays positive (no sample-to-sample ringing) for
-      ``K < 6.2`` at ``w = 15`` and stable for ``K < 13``. At ``w = 20`` the pole turns negative for
-      ``K > 4.5``, inside the ground-effect range.
+      every sample whatever ``a`` is (``z~(k+1) ~ -(a ts / 2) z~(k) - ts G sigma``), so ``a`` does
+      not set the estimation speed (``ts`` does). What it sets is the steady-state bias of the law:
+      a constant uncertainty is estimated as ``exp(-a ts) sigma``, 1 % low at ``a ts = 0.01``, the
+      same ``|As| ts`` as L1Quad's velocity channel (``As = -5 I`` at 500 Hz, Wu et al. 2023).
+      Stability needs ``a ts < MAX_A_TS = 1.59`` (``a < 159`` at 100 Hz), far away.
+    * ``cutoff = 15.0`` rad/s (2.4 Hz, time constant 67 ms, compensation settled in ~0.33 s). It
+      sits 21x below the Nyquist rate ``pi / ts = 314`` rad/s, so the filter, not the ``1 / ts``
+      gain of (4.3.14), shapes the output, and several times faster than the NMPC's closed-loop
+      position dynamics (time scale ~1 s, its horizon), so the L1 removes a disturbance before the
+      NMPC fights it. "Smooth" made quantitative: the ground effect (3.1.9) is a multiplicative
+      thrust error ``K = T_out / T_in - 1`` (up to 5.2 at the z/r = 0.8 clamp with rho = 8.6) seen
+      one sample late, giving the loop pole ``exp(-w ts) - (1 - exp(-w ts)) K``; it stays positive
+      (no sample-to-sample ringing) for ``K < 6.2`` at ``w = 15`` and stable for ``K < 13``. At
+      ``w = 20`` the pole turns negative for ``K > 4.5``, inside the ground-effect range.
 
     For a sub-stepped L1 (smaller ``ts``) both stay valid; ``a`` may then be raised in proportion.
     Raises ``ValueError`` as ``L1Params`` does.
     """
     dtype = jnp.zeros(()).dtype
-    return L1Params(a=jnp.asarray(a, dtype), cutoff=jnp.asarray(cutoff, dtype),
-                    gain=jnp.asarray(gain, dtype))
+    return L1Params(
+        a=jnp.asarray(a, dtype), cutoff=jnp.asarray(cutoff, dtype), gain=jnp.asarray(gain, dtype)
+    )
 
 
 class L1State(eqx.Module):
@@ -174,7 +176,8 @@ def l1_init(x, dtype=None) -> L1State:
     """
     check_state(x)
     x = jnp.asarray(x)
-    dtype = dtype or (x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.zeros(()).dtype)
+    if dtype is None:
+        dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.zeros(()).dtype
     return L1State(
         z_hat=x[7:13].astype(dtype),
         sigma_m=jnp.zeros(4, dtype),
@@ -186,10 +189,11 @@ def l1_init(x, dtype=None) -> L1State:
 def input_matrices(x, params: QuadParams):
     """Input matrices ``(g, g_perp)`` of (4.3.5) at the attitude of ``x``, rotor-thrust level.
 
-    ``g`` (6, 4): column ``i`` is ``[R e_z / m; J^-1 P_i]`` (thrust of rotor ``i`` along the body z axis,
-    expressed in the world frame, and its body torque). ``g_perp`` (6, 2): ``[R e_x / m, R e_y / m; 0]``,
-    forces along body x and y. ``[g, g_perp]`` is invertible for any attitude (``R`` orthogonal, the
-    mixer ``[1^T; P]`` full rank). Differentiable in ``x`` and ``params``.
+    ``g`` (6, 4): column ``i`` is ``[R e_z / m; J^-1 P_i]`` (thrust of rotor ``i`` along the body z
+    axis, expressed in the world frame, and its body torque). ``g_perp`` (6, 2):
+    ``[R e_x / m, R e_y / m; 0]``, forces along body x and y. ``[g, g_perp]`` is invertible for any
+    attitude (``R`` orthogonal, the mixer ``[1^T; P]`` full rank).
+    Differentiable in ``x`` and ``params``.
     """
     check_state(x)
     R = quat_to_rotmat(x[3:7])
@@ -210,10 +214,11 @@ def _drift(x, params: QuadParams):
 
 
 def nominal_field(x, u, params: QuadParams):
-    """Nominal reduced dynamics ``f(x, u) = drift(x) + g(R) u`` of (4.3.4), (6,) ``[dv_w, domega_b]``.
+    """Nominal reduced dynamics ``f(x, u) = drift(x) + g(R) u`` (4.3.4), (6,) ``[dv_w, domega_b]``.
 
-    ``u`` (4,): rotor thrusts (N). Equal to ``dynamics(x, u, params)[7:13]``; written through ``g`` so
-    the affine structure the L1 relies on, ``f(u_NMPC) + g u_L1 = f(u_NMPC + u_L1)``, is explicit.
+    ``u`` (4,): rotor thrusts (N). Equal to ``dynamics(x, u, params)[7:13]``; written through ``g``
+    so the affine structure the L1 relies on, ``f(u_NMPC) + g u_L1 = f(u_NMPC + u_L1)``, is
+    explicit.
     """
     check_state(x)
     check_input(u)
@@ -238,8 +243,8 @@ def l1_control(state: L1State, x, params: QuadParams, l1p: L1Params, ts) -> L1St
     (last 2), and ``u_l1 = u_l1_prev e^{-w ts} - sigma_m (1 - e^{-w ts})``, ``w = cutoff``.
     The input to add to the NMPC command is ``l1_input(state, l1p) = gain * u_l1``.
 
-    A constant uncertainty ``sigma`` is estimated as ``exp(-a ts) sigma`` in steady state (the law is
-    exact for the sampled error dynamics; the bias is the one-sample look-ahead ``mu``).
+    A constant uncertainty ``sigma`` is estimated as ``exp(-a ts) sigma`` in steady state (the law
+    is exact for the sampled error dynamics; the bias is the one-sample look-ahead ``mu``).
     Differentiable in every array argument (``a``, ``cutoff``, ``ts``, model parameters, ``x``).
     Raises ``ValueError`` at trace time for wrong shapes, and for concrete ``ts <= 0`` or
     ``a ts >= MAX_A_TS``.
@@ -275,10 +280,11 @@ def l1_predict(state: L1State, x, u_applied, params: QuadParams, l1p: L1Params, 
       params, l1p, ts: as for ``l1_control``.
 
     Returns the state with ``z_hat <- z_hat + ts [f(x, u_applied) + g sigma_m + g_perp sigma_um
-    + As z~]``, ``z~ = z_hat - z``. This is (4.3.6) with the total applied input: the thesis writes
-    ``f(u_NMPC) + g u_L1``, equal to ``f(u_NMPC + u_L1)`` because ``f`` is affine in ``u``; using the
-    saturated input keeps the predictor consistent with what the rotors were told when the box is
-    active. Differentiable in every array argument. Raises ``ValueError`` as ``l1_control`` does.
+    + As z~]``, ``z~ = z_hat - z``. This is (4.3.6) with the total applied input: the thesis
+    writes ``f(u_NMPC) + g u_L1``, equal to ``f(u_NMPC + u_L1)`` because ``f`` is affine in ``u``;
+    using the saturated input keeps the predictor consistent with what the rotors were told when
+    the box is active. Differentiable in every array argument. Raises ``ValueError`` as
+    ``l1_control`` does.
     """
     check_state(x)
     check_input(u_applied, "u_applied")
@@ -287,7 +293,9 @@ def l1_predict(state: L1State, x, u_applied, params: QuadParams, l1p: L1Params, 
     z_tilde = state.z_hat - x[7:13]
     g, g_perp = input_matrices(x, params)
     z_hat_dot = (
-        _drift(x, params) + g @ (u_applied + state.sigma_m) + g_perp @ state.sigma_um
+        _drift(x, params)
+        + g @ (u_applied + state.sigma_m)
+        + g_perp @ state.sigma_um
         - l1p.a * z_tilde
     )
     return eqx.tree_at(lambda s: s.z_hat, state, state.z_hat + ts * z_hat_dot)

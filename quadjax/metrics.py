@@ -1,0 +1,171 @@
+"""Per-run metrics of a closed-loop ``Trajectory`` and the thesis' chapter-5 claims checked on them.
+
+``run_metrics`` is pure ``jax.numpy`` (vmap it over a batch, differentiate the smooth ones for tuning);
+``to_records`` turns a batch into plain Python dicts (``None`` for "never"), and ``check_claims``
+states which of the thesis' claims hold, with the numbers behind each verdict.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .closed_loop import STATUS, Trajectory
+from .mpc import RESULTS
+
+__all__ = ["SETTLE_RADIUS_M", "STEADY_WINDOW_S", "run_metrics", "to_records", "check_claims", "CLAIMS"]
+
+SETTLE_RADIUS_M = 0.05
+STEADY_WINDOW_S = 2.0
+
+
+def run_metrics(tr: Trajectory, ts):
+    """Metrics of one run (a dict of scalars; NaN settling time means "never").
+
+    steady_altitude_error_m: mean |z - z_ref| over the last 2 s. max_overshoot_m: largest excursion
+    past the reference altitude on the far side from the start (below it when starting above, as in
+    landing; above it for hover). settling_time_s: first time after which |p - p_ref| stays < 5 cm.
+    final_position_error_m, max_tilt_deg, solver_failures (RTI steps that were not successful),
+    plus outcome (``STATUS`` code at the end), touchdown_speed_mps and event_time_s.
+    """
+    z, z_ref = tr.x[:, 2], tr.p_ref[:, 2]
+    err = jnp.sqrt(jnp.sum((tr.x[:, :3] - tr.p_ref) ** 2, axis=1))
+    n_window = max(1, int(round(STEADY_WINDOW_S / float(ts)))) if not isinstance(ts, jax.core.Tracer) else 200
+    steady = jnp.mean(jnp.abs(z[-n_window:] - z_ref[-n_window:]))
+    start_above = tr.x[0, 2] > z_ref[0]
+    past = jnp.where(start_above, z_ref - z, z - z_ref)
+    overshoot = jnp.maximum(jnp.max(past), 0.0)
+    outside = err >= SETTLE_RADIUS_M
+    idx = jnp.arange(err.shape[0])
+    last_out = jnp.max(jnp.where(outside, idx, -1))
+    never = outside[-1]
+    settle = jnp.where(never, jnp.nan, tr.t[jnp.minimum(last_out + 1, err.shape[0] - 1)])
+    cos_tilt = 1.0 - 2.0 * (tr.x[:, 4] ** 2 + tr.x[:, 5] ** 2)
+    tilt = jnp.degrees(jnp.arccos(jnp.clip(cos_tilt, -1.0, 1.0)))
+    ok = tr.solver_result == RESULTS.successful._value
+    return dict(
+        steady_altitude_error_m=steady,
+        max_overshoot_m=overshoot,
+        settling_time_s=settle,
+        final_position_error_m=err[-1],
+        max_tilt_deg=jnp.max(tilt),
+        solver_failures=jnp.sum(~ok),
+        outcome=tr.status[-1],
+        touchdown_speed_mps=tr.touchdown_speed,
+        event_time_s=tr.event_time,
+    )
+
+
+def _py(v):
+    v = np.asarray(v).item()
+    if isinstance(v, float) and not math.isfinite(v):
+        return None
+    return v
+
+
+def to_records(names, trajs: Trajectory, ts) -> dict:
+    """Batch metrics as ``{scenario: {metric: value}}`` with ``None`` for never / no event."""
+    m = jax.vmap(lambda tr: run_metrics(tr, ts))(trajs)
+    out = {}
+    for i, name in enumerate(names):
+        rec = {k: _py(v[i]) for k, v in m.items()}
+        rec["outcome"] = STATUS.names[int(rec["outcome"])]
+        rec["solver_failures"] = int(rec["solver_failures"])
+        out[name] = rec
+    return out
+
+
+def _fmt(x, unit="", digits=4):
+    return "never" if x is None else f"{x:.{digits}g}{unit}"
+
+
+#: claim id -> the thesis' words
+CLAIMS = {
+    "hover_no_overshoot": "5.1: hover converges to [0, 0, 5] without overshoot",
+    "landing_no_overshoot": "5.2: landing without ground effect converges without overshoot",
+    "ground_effect_raises_error": "5.2: ground effect raises the steady altitude error well above "
+                                  "the undisturbed case (~9x in the thesis)",
+    "l1_removes_ground_effect_error": "5.2: the L1 brings the steady altitude error back near the "
+                                      "undisturbed value",
+    "fast_l1_removes_error": "5.3: at 1.5 m/s the L1 removes the altitude error",
+    "heavy_l1_smaller_overshoot": "5.4: with double mass the NMPC overshoots the reference and the "
+                                  "L1's overshoot is much smaller",
+    "rotor_l1_settles_sooner": "5.5: with rotor 4 at 50 % the L1 reaches the platform much sooner",
+}
+
+#: an overshoot below this counts as none (1 cm, a fifth of the settling radius)
+OVERSHOOT_TOL_M = 0.01
+
+
+def check_claims(metrics: dict) -> dict:
+    """Verdicts ``{claim: {"holds": bool, "evidence": str}}`` for the claims whose scenarios ran."""
+    out = {}
+
+    def have(*names):
+        return all(n in metrics for n in names)
+
+    def event(name):
+        m = metrics[name]
+        return "" if m["outcome"] == "flying" else f" [{m['outcome']} at {_fmt(m['event_time_s'], ' s')}]"
+
+    if have("hover"):
+        m = metrics["hover"]
+        holds = m["max_overshoot_m"] < OVERSHOOT_TOL_M and m["settling_time_s"] is not None
+        out["hover_no_overshoot"] = dict(holds=bool(holds), evidence=(
+            f"overshoot {_fmt(m['max_overshoot_m'], ' m')} (tolerance {OVERSHOOT_TOL_M} m), settles "
+            f"in {_fmt(m['settling_time_s'], ' s')}{event('hover')}"))
+    if have("landing_nmpc"):
+        m = metrics["landing_nmpc"]
+        holds = (m["max_overshoot_m"] < OVERSHOOT_TOL_M and m["settling_time_s"] is not None
+                 and m["outcome"] == "flying")
+        out["landing_no_overshoot"] = dict(holds=bool(holds), evidence=(
+            f"overshoot below the reference {_fmt(m['max_overshoot_m'], ' m')}, settles in "
+            f"{_fmt(m['settling_time_s'], ' s')}{event('landing_nmpc')}"))
+    if have("landing_nmpc", "landing_nmpc_ge"):
+        a = metrics["landing_nmpc"]["steady_altitude_error_m"]
+        b = metrics["landing_nmpc_ge"]["steady_altitude_error_m"]
+        ratio = b / a if a > 0 else math.inf
+        holds = b > 3.0 * a and b > 1e-4
+        out["ground_effect_raises_error"] = dict(holds=bool(holds), evidence=(
+            f"steady altitude error {_fmt(a, ' m')} without ground effect, {_fmt(b, ' m')} with it "
+            f"(ratio {_fmt(ratio, 'x', 3)}; the thesis saw ~9x; holds if > 3x and > 0.1 mm)"))
+    if have("landing_nmpc", "landing_nmpc_ge", "landing_l1_ge"):
+        a = metrics["landing_nmpc"]["steady_altitude_error_m"]
+        b = metrics["landing_nmpc_ge"]["steady_altitude_error_m"]
+        c = metrics["landing_l1_ge"]["steady_altitude_error_m"]
+        holds = abs(c - a) <= 0.25 * abs(b - a) and metrics["landing_l1_ge"]["outcome"] == "flying"
+        out["l1_removes_ground_effect_error"] = dict(holds=bool(holds), evidence=(
+            f"steady altitude error: NMPC {_fmt(a, ' m')} (no ground effect), NMPC {_fmt(b, ' m')}, "
+            f"NMPC + L1 {_fmt(c, ' m')} (with ground effect); holds if the L1 removes >= 75 % of the "
+            f"ground-effect increase{event('landing_l1_ge')}"))
+    if have("fast_nmpc_ge", "fast_l1_ge"):
+        b = metrics["fast_nmpc_ge"]["steady_altitude_error_m"]
+        c = metrics["fast_l1_ge"]["steady_altitude_error_m"]
+        holds = c <= 0.25 * b and metrics["fast_l1_ge"]["outcome"] == "flying"
+        out["fast_l1_removes_error"] = dict(holds=bool(holds), evidence=(
+            f"steady altitude error at 1.5 m/s: NMPC {_fmt(b, ' m')}, NMPC + L1 {_fmt(c, ' m')}; "
+            f"holds if the L1 removes >= 75 %{event('fast_l1_ge')}"))
+    if have("heavy_nmpc_ge", "heavy_l1_ge"):
+        a = metrics["heavy_nmpc_ge"]
+        c = metrics["heavy_l1_ge"]
+        holds = (a["max_overshoot_m"] >= OVERSHOOT_TOL_M and c["max_overshoot_m"] <= 0.5 * a["max_overshoot_m"]
+                 and c["outcome"] in ("flying", "landed"))
+        out["heavy_l1_smaller_overshoot"] = dict(holds=bool(holds), evidence=(
+            f"overshoot below the reference: NMPC {_fmt(a['max_overshoot_m'], ' m')}"
+            f"{event('heavy_nmpc_ge')}, NMPC + L1 {_fmt(c['max_overshoot_m'], ' m')}{event('heavy_l1_ge')}"
+            f"; holds if the NMPC overshoots (>= 1 cm) and the L1 at most half as much without crashing"
+            f" (an overshoot equal to the landing height means the deck was reached)"))
+    if have("rotor_nmpc_ge", "rotor_l1_ge"):
+        a = metrics["rotor_nmpc_ge"]["settling_time_s"]
+        c = metrics["rotor_l1_ge"]["settling_time_s"]
+        inf = math.inf
+        ta, tc = (inf if a is None else a), (inf if c is None else c)
+        holds = tc < inf and tc <= 0.75 * ta and metrics["rotor_l1_ge"]["outcome"] == "flying"
+        out["rotor_l1_settles_sooner"] = dict(holds=bool(holds), evidence=(
+            f"settling time (within {SETTLE_RADIUS_M} m of the target): NMPC {_fmt(a, ' s')}"
+            f"{event('rotor_nmpc_ge')}, NMPC + L1 {_fmt(c, ' s')}{event('rotor_l1_ge')}; holds if the "
+            f"L1 settles at least 25 % sooner"))
+    return out

@@ -1,0 +1,113 @@
+"""The NMPC controller of section 4.2: Q blend (3.1.7), reference estimation (4.2.13-14), warm-started RTI."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .ocp import CostWeights, SolverConfig, _solve, shift_guess
+from .params import QuadParams, _concrete, hover_thrust
+from .reference import estimate_velocity, extrapolate_reference
+
+__all__ = ["NMPCParams", "NMPCState", "nmpc_params", "blend_weights", "nmpc_init", "nmpc_step",
+           "TABLE_5_2_Q_FAR", "TABLE_5_2_Q_CLOSE"]
+
+#: Table 5.2, ordered [c_p(3), c_q(4), c_v(3), c_omega(3)].
+TABLE_5_2_Q_FAR = (7.0, 7.0, 1.0, 20.0, 20.0, 20.0, 20.0, 2.0, 2.0, 3.0, 7.0, 7.0, 7.0)
+TABLE_5_2_Q_CLOSE = (1000.0, 1000.0, 100.0, 20.0, 20.0, 20.0, 20.0, 1.0, 1.0, 1.0, 3.0, 3.0, 3.0)
+
+
+class NMPCParams(eqx.Module):
+    """Tuning of the NMPC (arrays: vmap and differentiate them).
+
+    q_far, q_close (13,): the two weight sets blended by (3.1.7). r (4,): input weight (N^-2).
+    u_ref (4,): thrust the input cost is measured from (hover of the model by default; zeros is the
+    thesis' literal ``u' R u``). terminal_scale: terminal weight = ``terminal_scale * Q(e_p)``
+    (the thesis sums stage costs only; 1.0 adds one more stage-like node at the horizon end).
+    """
+
+    q_far: jax.Array
+    q_close: jax.Array
+    r: jax.Array
+    u_ref: jax.Array
+    terminal_scale: jax.Array
+
+    def __check_init__(self):
+        for name in ("q_far", "q_close", "r", "terminal_scale"):
+            a = _concrete(getattr(self, name))
+            if a is not None and not (np.all(np.isfinite(a)) and np.all(a >= 0)):
+                raise ValueError(f"NMPCParams.{name} = {a.tolist()} violates the rule: finite and >= 0")
+
+
+def nmpc_params(model: QuadParams, *, q_far=TABLE_5_2_Q_FAR, q_close=TABLE_5_2_Q_CLOSE, r=1.0,
+                u_ref="hover", terminal_scale=1.0) -> NMPCParams:
+    """Table 5.2 weights with the choices the thesis leaves open (see the README's model notes).
+
+    ``r``: scalar or (4,) input weight; ``u_ref``: ``"hover"`` (model's ``m g / 4``), ``"zero"`` (the
+    thesis' literal ``u' R u``) or an array.
+    """
+    dtype = jnp.zeros(()).dtype
+    if isinstance(u_ref, str):
+        if u_ref == "hover":
+            u_ref = jnp.full(4, hover_thrust(model), dtype)
+        elif u_ref == "zero":
+            u_ref = jnp.zeros(4, dtype)
+        else:
+            raise ValueError(f"nmpc_params(): u_ref = {u_ref!r} must be 'hover', 'zero' or an array")
+    return NMPCParams(
+        q_far=jnp.asarray(q_far, dtype),
+        q_close=jnp.asarray(q_close, dtype),
+        r=jnp.broadcast_to(jnp.asarray(r, dtype), (4,)),
+        u_ref=jnp.asarray(u_ref, dtype),
+        terminal_scale=jnp.asarray(terminal_scale, dtype),
+    )
+
+
+def blend_weights(position_error, params: NMPCParams):
+    """``Q(e_p) = (1 - exp(-|e_p|^2)) Q_far + exp(-|e_p|^2) Q_close`` (3.1.7); ``e_p`` in metres."""
+    s = jnp.exp(-jnp.sum(position_error**2))
+    return (1.0 - s) * params.q_far + s * params.q_close
+
+
+class NMPCState(eqx.Module):
+    """Controller memory: the warm-start input sequence (N, 4) and the previous reference position."""
+
+    u_guess: jax.Array
+    p_ref_prev: jax.Array
+
+
+def nmpc_init(x0, p_ref0, params: NMPCParams, model: QuadParams, ts, config: SolverConfig,
+              iters: int = 40) -> NMPCState:
+    """Initial controller state: a converged solve from the hover guess at the first reference.
+
+    ``p_ref_prev = p_ref0`` (the causal estimator (4.2.13) sees no motion at k = 0).
+    """
+    N = config.horizon
+    dtype = x0.dtype
+    u0 = jnp.full((N, 4), 1.0, dtype) * hover_thrust(model)
+    state = NMPCState(u_guess=u0, p_ref_prev=p_ref0)
+    cold = SolverConfig(horizon=N, max_iters=iters, mode="converge", rtol=config.rtol,
+                        boxqp_iters=config.boxqp_iters, mu_init=config.mu_init)
+    _, _, sol = nmpc_step(state, x0, p_ref0, params, model, ts, cold)
+    return NMPCState(u_guess=sol.u, p_ref_prev=p_ref0)
+
+
+def nmpc_step(state: NMPCState, x, p_ref, params: NMPCParams, model: QuadParams, ts,
+              config: SolverConfig):
+    """One NMPC control step.
+
+    Estimates the reference velocity (4.2.13), extrapolates the horizon (4.2.14), blends Q from the
+    current position error (3.1.7), solves the OCP warm-started from ``state.u_guess`` (in ``config``'s
+    mode: ``"rti"`` for the closed loop) and returns ``(u0 (4,), next_state, solution)``; the next
+    state holds the shifted solution.
+    """
+    N = config.horizon
+    v_hat = estimate_velocity(p_ref, state.p_ref_prev, ts)
+    xref = extrapolate_reference(p_ref, v_hat, ts, N)
+    q = blend_weights(x[:3] - p_ref, params)
+    weights = CostWeights(q, params.r, params.terminal_scale * q, params.u_ref)
+    sol = _solve(x, xref.astype(x.dtype), weights, model, ts, config, state.u_guess)
+    nxt = NMPCState(u_guess=shift_guess(sol.u), p_ref_prev=p_ref)
+    return sol.u[0], nxt, sol

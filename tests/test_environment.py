@@ -1,0 +1,282 @@
+"""``quadjax.environment`` (ground effect (3.1.8)-(3.1.9), UGV, faults (5.5.1)) and ``reference``.
+
+Oracles: the printed formulas evaluated in numpy, Cheeseman-Bennett at ``rho = 1``, the
+thesis' clamp at ``z / r = 0.8`` (ratio ~6 for ``rho = 8.6``), and numpy finite differences and
+extrapolation for (4.2.13)-(4.2.14).
+"""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from quadjax import (
+    apply_plant_effects,
+    crazyflie,
+    estimate_velocity,
+    extrapolate_reference,
+    ground_effect,
+    hover_state,
+    landing_target,
+    surface_height,
+    ugv,
+    ugv_position,
+)
+
+PARAMS = crazyflie()
+R_ROTOR = 0.023
+RHO = 8.6
+
+ground_effect_jit = jax.jit(ground_effect)
+apply_plant_effects_jit = jax.jit(apply_plant_effects)
+surface_height_jit = jax.jit(surface_height)
+
+
+def _thesis_ratio(z, rho=RHO, r=R_ROTOR):
+    """``T_out / T_in`` from (3.1.9) as printed: ``T_in / T_out = 1 - rho (r / (4 z))^2``."""
+    return 1.0 / (1.0 - rho * (r / (4.0 * np.asarray(z))) ** 2)
+
+
+# -------------------------------------------------------------------------------------------------
+# ground effect
+HEIGHTS = np.array([0.8, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0]) * R_ROTOR
+
+
+def test_ground_effect_matches_3_1_9():
+    np.testing.assert_allclose(
+        ground_effect_jit(HEIGHTS, PARAMS), _thesis_ratio(HEIGHTS), rtol=1e-14
+    )
+
+
+@given(st.floats(0.8 * R_ROTOR, 2.0))
+def test_ground_effect_matches_3_1_9_hypothesis(z):
+    np.testing.assert_allclose(ground_effect_jit(z, PARAMS), _thesis_ratio(z), rtol=1e-14)
+    assert float(ground_effect_jit(z, PARAMS)) >= 1.0
+
+
+def test_ground_effect_clamped_below_0_8_r():
+    at_clamp = _thesis_ratio(0.8 * R_ROTOR)
+    np.testing.assert_allclose(
+        at_clamp, 1.0 / (1.0 - RHO / 10.24), rtol=1e-14
+    )  # (4 * 0.8)^2 = 10.24
+    assert 6.0 < at_clamp < 6.5  # "roughly a ratio of 6" (section 3.1); 6.24 for rho = 8.6
+    below = np.array([0.79, 0.5, 0.1, 0.0, -1.0]) * R_ROTOR
+    np.testing.assert_allclose(ground_effect_jit(below, PARAMS), at_clamp, rtol=1e-14)
+
+
+def test_ground_effect_gradient_zero_inside_clamp_and_positive_above():
+    dg = jax.jit(jax.grad(ground_effect))
+    assert float(dg(jnp.asarray(0.5 * R_ROTOR), PARAMS)) == 0.0
+    # d/dz of 1 / (1 - rho r^2 / (16 z^2)) = -2 rho r^2 / (16 z^3) / (1 - ...)^2
+    z = 2.0 * R_ROTOR
+    a = RHO * R_ROTOR**2 / 16.0
+    expected = -2.0 * a / z**3 / (1.0 - a / z**2) ** 2
+    np.testing.assert_allclose(dg(jnp.asarray(z), PARAMS), expected, rtol=1e-12)
+
+
+def test_ground_effect_rho_one_is_cheeseman_bennett():
+    p1 = crazyflie(rho=1.0)
+    cheeseman_bennett = 1.0 / (1.0 - (R_ROTOR / (4.0 * HEIGHTS)) ** 2)  # (3.1.8)
+    np.testing.assert_allclose(ground_effect_jit(HEIGHTS, p1), cheeseman_bennett, rtol=1e-14)
+
+
+def test_ground_effect_vanishes_far_away():
+    far = np.array([1.0, 10.0, 100.0])
+    g = np.asarray(ground_effect_jit(far, PARAMS))
+    np.testing.assert_allclose(g, 1.0, atol=1e-3)
+    assert np.all(np.diff(g) < 0) and np.all(g > 1.0)  # monotone decrease towards 1
+    np.testing.assert_allclose(ground_effect_jit(1e4, PARAMS), 1.0, atol=1e-12)
+
+
+def test_ground_effect_rho_zero_is_off():
+    np.testing.assert_array_equal(ground_effect_jit(HEIGHTS, crazyflie(rho=0.0)), 1.0)
+
+
+# -------------------------------------------------------------------------------------------------
+# plant effects (section 5.2, (5.5.1))
+def _at(z, xy=(0.0, 0.0)):
+    return hover_state((xy[0], xy[1], z))
+
+
+def test_plant_effects_amplify_positive_thrust_only():
+    env = ugv(PARAMS, speed=0.0)
+    z = 1.5 * R_ROTOR
+    u = jnp.array([0.1, -0.1, 0.0, 0.05])
+    out = np.asarray(apply_plant_effects_jit(u, _at(z), 0.0, PARAMS, env))
+    k = _thesis_ratio(z)
+    np.testing.assert_allclose(out, [0.1 * k, -0.1, 0.0, 0.05 * k], rtol=1e-14)
+
+
+@given(
+    st.lists(st.floats(-0.2, 0.2, allow_subnormal=False), min_size=4, max_size=4),
+    st.floats(0.0, 0.5),
+)
+def test_plant_effects_never_amplify_negative_thrust(u, z):
+    env = ugv(PARAMS, speed=0.0)
+    u = np.asarray(u)
+    out = np.asarray(apply_plant_effects_jit(u, _at(z), 0.0, PARAMS, env))
+    neg = u <= 0
+    np.testing.assert_array_equal(out[neg], u[neg])
+    assert np.all(out[~neg] >= u[~neg])
+
+
+def test_plant_effects_rotor_gain():
+    """A damaged propeller (5.5.1): thrust scaled by ``diag(rotor_gain)``, then ground effect."""
+    gain = (1.0, 0.5, 1.0, 0.8)
+    u = jnp.array([0.1, 0.1, -0.05, 0.07])
+    env_off = ugv(PARAMS, speed=0.0, rotor_gain=gain, ground_effect=False)
+    out = apply_plant_effects_jit(u, _at(1.0), 0.0, PARAMS, env_off)
+    np.testing.assert_allclose(out, np.asarray(gain) * np.asarray(u), rtol=1e-15)
+    env = ugv(PARAMS, speed=0.0, rotor_gain=gain)
+    # near the ground: gain first, then the cushion on positive thrust
+    z = 2.0 * R_ROTOR
+    out = apply_plant_effects_jit(u, _at(z), 0.0, PARAMS, env)
+    expected = np.asarray(gain) * np.asarray(u)
+    expected = np.where(expected > 0, _thesis_ratio(z) * expected, expected)
+    np.testing.assert_allclose(out, expected, rtol=1e-14)
+
+
+def test_plant_effects_identity_without_ground_effect():
+    env = ugv(PARAMS, speed=0.0, ground_effect=False)
+    u = jnp.array([0.1, -0.1, 0.0, 0.05])
+    for z in (0.0, 0.5 * R_ROTOR, 2.0 * R_ROTOR, 1.0):
+        np.testing.assert_array_equal(apply_plant_effects_jit(u, _at(z), 0.0, PARAMS, env), u)
+
+
+def test_plant_effects_use_deck_height_only_inside_footprint():
+    """Deck at 0.3 m, half size 0.5 m, UGV at 1 m/s along x; height is taken above what is below."""
+    deck = 0.3
+    env = ugv(
+        PARAMS, speed=1.0, heading=(1.0, 0.0), deck_height=deck, platform_half_size=(0.5, 0.5)
+    )
+    u = jnp.full(4, 0.07)
+    dz = 1.5 * R_ROTOR
+    t = 2.0  # platform centre at x = 2
+    over_deck = _at(deck + dz, xy=(2.3, -0.4))
+    off_deck = _at(deck + dz, xy=(2.3, 0.6))  # outside in y
+    behind = _at(deck + dz, xy=(1.0, 0.0))  # where the UGV was, no longer is
+    np.testing.assert_allclose(surface_height_jit(over_deck[:3], t, env), deck, rtol=0)
+    np.testing.assert_allclose(surface_height_jit(off_deck[:3], t, env), 0.0, atol=0)
+    np.testing.assert_allclose(surface_height_jit(behind[:3], t, env), 0.0, atol=0)
+    np.testing.assert_allclose(surface_height_jit(behind[:3], 1.0, env), deck, rtol=0)
+    np.testing.assert_allclose(
+        apply_plant_effects_jit(u, over_deck, t, PARAMS, env), 0.07 * _thesis_ratio(dz), rtol=1e-13
+    )
+    np.testing.assert_allclose(
+        apply_plant_effects_jit(u, off_deck, t, PARAMS, env),
+        0.07 * _thesis_ratio(deck + dz),
+        rtol=1e-13,
+    )
+
+
+def test_surface_height_footprint_edges_are_inclusive():
+    env = ugv(PARAMS, speed=0.0, deck_height=0.2, platform_half_size=(0.5, 0.25))
+    np.testing.assert_array_equal(surface_height_jit(jnp.array([0.5, 0.25, 1.0]), 0.0, env), 0.2)
+    np.testing.assert_array_equal(
+        surface_height_jit(jnp.array([0.5 + 1e-9, 0.0, 1.0]), 0.0, env), 0.0
+    )
+    np.testing.assert_array_equal(
+        surface_height_jit(jnp.array([0.0, -0.25 - 1e-9, 1.0]), 0.0, env), 0.0
+    )
+
+
+# -------------------------------------------------------------------------------------------------
+# the UGV
+def test_ugv_motion():
+    env = ugv(PARAMS, speed=0.5, heading=(3.0, 4.0), deck_height=0.1, position0=(1.0, -1.0))
+    np.testing.assert_allclose(env.ugv_velocity, [0.3, 0.4, 0.0], rtol=1e-15)
+    np.testing.assert_allclose(ugv_position(2.0, env), [1.6, -0.2, 0.1], rtol=1e-15)
+    np.testing.assert_allclose(env.mass, PARAMS.mass)
+    assert all(isinstance(leaf, jax.Array) for leaf in jax.tree.leaves(env))
+
+
+def test_ugv_validation():
+    with pytest.raises(ValueError, match="speed"):
+        ugv(PARAMS, speed=-0.1)
+    with pytest.raises(ValueError, match="deck_height"):
+        ugv(PARAMS, deck_height=-0.1)
+    with pytest.raises(ValueError, match="heading"):
+        ugv(PARAMS, heading=(0.0, 0.0))
+    with pytest.raises(ValueError, match="mass"):
+        ugv(PARAMS, mass=0.0)
+    with pytest.raises(ValueError, match="rotor_gain"):
+        ugv(PARAMS, rotor_gain=(1.0, -0.5, 1.0, 1.0))
+    with pytest.raises(ValueError, match="platform_half_size"):
+        ugv(PARAMS, platform_half_size=(0.5, -0.5))
+
+
+def test_environment_vmaps_over_scenarios():
+    """Scenarios (ground effect on/off) batched with vmap equal the loop."""
+    envs = [ugv(PARAMS, speed=0.0, ground_effect=g) for g in (True, False)]
+    batched = jax.tree.map(lambda *a: jnp.stack(a), *envs)
+    u, x = jnp.full(4, 0.07), _at(1.5 * R_ROTOR)
+    out = jax.jit(jax.vmap(apply_plant_effects, in_axes=(None, None, None, None, 0)))(
+        u, x, 0.0, PARAMS, batched
+    )
+    for i, env in enumerate(envs):
+        np.testing.assert_allclose(
+            out[i], apply_plant_effects_jit(u, x, 0.0, PARAMS, env), rtol=1e-15
+        )
+
+
+def test_plant_effects_gradient_wrt_rho_matches_analytic():
+    """``d(k T)/d rho`` with ``k = 1 / (1 - rho a)``, ``a = (r / 4z)^2``: ``T a k^2``."""
+    env = ugv(PARAMS, speed=0.0)
+    z = 2.0 * R_ROTOR
+    f = lambda rho: jnp.sum(
+        apply_plant_effects(
+            jnp.full(4, 0.07), _at(z), 0.0, eqx.tree_at(lambda p: p.rho, PARAMS, rho), env
+        )
+    )
+    a = (R_ROTOR / (4 * z)) ** 2
+    k = _thesis_ratio(z)
+    np.testing.assert_allclose(
+        jax.jit(jax.grad(f))(jnp.asarray(RHO)), 4 * 0.07 * a * k**2, rtol=1e-12
+    )
+
+
+# -------------------------------------------------------------------------------------------------
+# reference (4.2.13)-(4.2.14)
+def test_estimate_velocity_is_finite_difference():
+    rng = np.random.default_rng(0)
+    p_prev, p = rng.standard_normal(3), rng.standard_normal(3)
+    np.testing.assert_allclose(estimate_velocity(p, p_prev, 0.02), (p - p_prev) / 0.02, rtol=1e-15)
+
+
+def test_estimate_velocity_of_the_ugv_is_its_velocity():
+    env = ugv(PARAMS, speed=0.7, heading=(1.0, 1.0), deck_height=0.1)
+    ts, k = 0.05, 7
+    v = estimate_velocity(
+        landing_target(k * ts, env, 0.2), landing_target((k - 1) * ts, env, 0.2), ts
+    )
+    np.testing.assert_allclose(v, env.ugv_velocity, atol=1e-13)
+
+
+def test_landing_target():
+    env = ugv(PARAMS, speed=1.0, deck_height=0.1, position0=(0.5, 0.0))
+    np.testing.assert_allclose(landing_target(2.0, env, 0.25), [2.5, 0.0, 0.35], rtol=1e-15)
+
+
+@pytest.mark.parametrize("horizon", [1, 20])
+def test_extrapolate_reference(horizon):
+    p = np.array([0.5, -1.0, 0.3])
+    v = np.array([0.4, 0.1, -0.05])
+    ts = 0.05
+    ref = np.asarray(extrapolate_reference(jnp.asarray(p), jnp.asarray(v), ts, horizon))
+    assert ref.shape == (horizon + 1, 13)
+    j = np.arange(horizon + 1)[:, None]
+    np.testing.assert_allclose(ref[:, :3], p + j * ts * v, rtol=1e-15, atol=1e-15)
+    np.testing.assert_array_equal(ref[:, 3:7], np.tile([1.0, 0.0, 0.0, 0.0], (horizon + 1, 1)))
+    np.testing.assert_array_equal(ref[:, 7:10], np.tile(v, (horizon + 1, 1)))
+    np.testing.assert_array_equal(ref[:, 10:], 0.0)
+
+
+def test_extrapolate_reference_custom_attitude_and_jit():
+    q = np.array([np.cos(0.2), 0.0, 0.0, np.sin(0.2)])
+    f = jax.jit(extrapolate_reference, static_argnums=3)
+    ref = np.asarray(f(jnp.zeros(3), jnp.ones(3), 0.1, 5, q))
+    np.testing.assert_allclose(ref[:, 3:7], np.tile(q, (6, 1)), rtol=1e-15)
+    np.testing.assert_allclose(ref[-1, :3], [0.5, 0.5, 0.5], rtol=1e-15)
