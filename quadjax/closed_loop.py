@@ -170,8 +170,12 @@ def _simulate(sc: Scenario, config: SimConfig) -> Trajectory:
             deck = jnp.concatenate([x[:2] + dt * sc.env.ugv_velocity[:2],
                                     surface_height(x[:3], tn, sc.env)[None], jnp.array([1.0, 0, 0, 0], dtype),
                                     sc.env.ugv_velocity, jnp.zeros(3, dtype)])
+            # crashed: frozen where it hit the surface, at rest
+            wreck = jnp.concatenate([x[:2], surface_height(x[:3], tn, sc.env)[None], x[3:7],
+                                     jnp.zeros(6, dtype)])
             x_next = jnp.where(flying & ~contact & ~diverged, xn,
-                               jnp.where((status == STATUS.landed) | landed, deck, x))
+                               jnp.where((status == STATUS.landed) | landed, deck,
+                                         jnp.where(crashed, wreck, x)))
             vtd = jnp.where(contact, speed, vtd)
             tev = jnp.where(new_status != status, tn, tev)
             return (x_next, new_status, tn, vtd, tev, thrust), None

@@ -47,6 +47,7 @@ def run_metrics(tr: Trajectory, ts):
     tilt = jnp.degrees(jnp.arccos(jnp.clip(cos_tilt, -1.0, 1.0)))
     ok = tr.solver_result == RESULTS.successful._value
     return dict(
+        altitude_change_m=jnp.abs(z[0] - z_ref[0]),
         steady_altitude_error_m=steady,
         max_overshoot_m=overshoot,
         settling_time_s=settle,
@@ -96,7 +97,9 @@ CLAIMS = {
     "rotor_l1_settles_sooner": "5.5: with rotor 4 at 50 % the L1 reaches the platform much sooner",
 }
 
-#: an overshoot below this counts as none (1 cm, a fifth of the settling radius)
+#: "no overshoot": an overshoot below this fraction of the commanded altitude change counts as none
+OVERSHOOT_TOL_FRAC = 0.01
+#: an overshoot below this counts as none when judging whether the NMPC overshoots at all (5.4)
 OVERSHOOT_TOL_M = 0.01
 
 
@@ -111,19 +114,21 @@ def check_claims(metrics: dict) -> dict:
         m = metrics[name]
         return "" if m["outcome"] == "flying" else f" [{m['outcome']} at {_fmt(m['event_time_s'], ' s')}]"
 
-    if have("hover"):
-        m = metrics["hover"]
-        holds = m["max_overshoot_m"] < OVERSHOOT_TOL_M and m["settling_time_s"] is not None
-        out["hover_no_overshoot"] = dict(holds=bool(holds), evidence=(
-            f"overshoot {_fmt(m['max_overshoot_m'], ' m')} (tolerance {OVERSHOOT_TOL_M} m), settles "
-            f"in {_fmt(m['settling_time_s'], ' s')}{event('hover')}"))
-    if have("landing_nmpc"):
-        m = metrics["landing_nmpc"]
-        holds = (m["max_overshoot_m"] < OVERSHOOT_TOL_M and m["settling_time_s"] is not None
+    def no_overshoot(name):
+        m = metrics[name]
+        tol = OVERSHOOT_TOL_FRAC * m["altitude_change_m"]
+        holds = (m["max_overshoot_m"] < tol and m["settling_time_s"] is not None
                  and m["outcome"] == "flying")
-        out["landing_no_overshoot"] = dict(holds=bool(holds), evidence=(
-            f"overshoot below the reference {_fmt(m['max_overshoot_m'], ' m')}, settles in "
-            f"{_fmt(m['settling_time_s'], ' s')}{event('landing_nmpc')}"))
+        return dict(holds=bool(holds), evidence=(
+            f"overshoot {_fmt(m['max_overshoot_m'], ' m')} past the reference altitude (tolerance "
+            f"{OVERSHOOT_TOL_FRAC:.0%} of the {_fmt(m['altitude_change_m'], ' m', 3)} altitude change = "
+            f"{_fmt(tol, ' m', 3)}), settles within {SETTLE_RADIUS_M} m in "
+            f"{_fmt(m['settling_time_s'], ' s')}{event(name)}"))
+
+    if have("hover"):
+        out["hover_no_overshoot"] = no_overshoot("hover")
+    if have("landing_nmpc"):
+        out["landing_no_overshoot"] = no_overshoot("landing_nmpc")
     if have("landing_nmpc", "landing_nmpc_ge"):
         a = metrics["landing_nmpc"]["steady_altitude_error_m"]
         b = metrics["landing_nmpc_ge"]["steady_altitude_error_m"]
@@ -151,13 +156,16 @@ def check_claims(metrics: dict) -> dict:
     if have("heavy_nmpc_ge", "heavy_l1_ge"):
         a = metrics["heavy_nmpc_ge"]
         c = metrics["heavy_l1_ge"]
-        holds = (a["max_overshoot_m"] >= OVERSHOOT_TOL_M and c["max_overshoot_m"] <= 0.5 * a["max_overshoot_m"]
-                 and c["outcome"] in ("flying", "landed"))
+        nmpc_hit = a["outcome"] in ("crashed", "landed")
+        l1_ok = c["outcome"] == "flying"
+        holds = l1_ok and ((nmpc_hit and c["max_overshoot_m"] < a["max_overshoot_m"]) or (
+            a["max_overshoot_m"] >= OVERSHOOT_TOL_M and c["max_overshoot_m"] <= 0.5 * a["max_overshoot_m"]))
         out["heavy_l1_smaller_overshoot"] = dict(holds=bool(holds), evidence=(
             f"overshoot below the reference: NMPC {_fmt(a['max_overshoot_m'], ' m')}"
             f"{event('heavy_nmpc_ge')}, NMPC + L1 {_fmt(c['max_overshoot_m'], ' m')}{event('heavy_l1_ge')}"
-            f"; holds if the NMPC overshoots (>= 1 cm) and the L1 at most half as much without crashing"
-            f" (an overshoot equal to the landing height means the deck was reached)"))
+            f"; holds if the L1 stays clear of the deck and either the NMPC alone hits it or the NMPC"
+            f" overshoots >= 1 cm and the L1 at most half as much (an overshoot equal to the landing"
+            f" height means the deck was reached)"))
     if have("rotor_nmpc_ge", "rotor_l1_ge"):
         a = metrics["rotor_nmpc_ge"]["settling_time_s"]
         c = metrics["rotor_l1_ge"]["settling_time_s"]

@@ -1,0 +1,504 @@
+"""Independent CasADi + IPOPT reference ("oracle") for the quadrotor NMPC problem.
+
+This module deliberately does NOT import ``quadjax``: the model, discretisation
+and cost are re-implemented from the written problem description with CasADi
+symbolics so that the JAX solver can be checked against an independent code path.
+
+Problem
+-------
+State  x = [p(3), q(4) (w, x, y, z), v(3), omega(3)]   (13)
+Input  u = 4 rotor thrusts [N]                          (4)
+
+    pdot     = v
+    qdot     = 0.5 * q (x) (0, omega)                    (Hamilton, scalar first)
+    vdot     = R(q) [0, 0, sum(u)] / m - C_d v / m - [0, 0, g]
+    omegadot = (P u - omega x (J omega)) / J             (J diagonal)
+    P = [[-d, -d, d, d], [d, -d, -d, d], [-c_tau, c_tau, -c_tau, c_tau]],  d = l / sqrt(2)
+
+Discretisation: one classical RK4 step of length ts (zero-order-hold u), then the
+quaternion block of the result is renormalised to unit norm.
+
+Cost:
+    sum_{k<N} e_k' diag(q) e_k + (u_k - u_ref)' diag(r) (u_k - u_ref)  +  e_N' diag(q_terminal) e_N
+    e(x, xref) = [p - p_ref, 1_q - conj(q) (x) q_ref, v - v_ref, omega - omega_ref]
+
+Constraints: t_min <= u_k <= t_max,  x_0 = x0,  x_{k+1} = F(x_k, u_k)  (multiple shooting).
+
+Public API
+----------
+    solve_ipopt(x0, xref, q, r, q_terminal, ts, *, u_ref=None, params=None,
+                t_min=None, t_max=None, u_init=None, x_init=None, tol=1e-10,
+                max_iter=3000) -> dict(u, x, cost, status, success, iterations, solve_time_s)
+    build_solver(N, *, tol=1e-10, max_iter=3000, mu_strategy="adaptive", extra_options=None)
+        -> dict(solver=<casadi nlpsol>, N, nw, ng, x_idx, u_idx, layout)   (cached per key)
+    simulate(x0, us, ts, params=None) -> (N+1, 13) ndarray    (CasADi discrete map)
+    simulate_numpy(x0, us, ts, params=None) -> (N+1, 13)       (pure-numpy cross-check)
+    step(x, u, ts, params=None), continuous_dynamics(x, u, params=None)
+    cost_numpy(xs, us, xref, q, r, q_terminal, u_ref=None) -> float
+    default_params(), resolve_params(params), landing_instance(N=100, ts=0.01)
+
+All problem data (x0, xref, weights, u_ref, ts, model parameters) are nlpsol parameters
+``p``; thrust bounds enter through the nlpsol's runtime ``lbx``/``ubx``.  Either way a
+change of data never rebuilds the solver: the cache key is (N, tol, max_iter, options).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Dict, Optional
+
+import casadi as ca
+import numpy as np
+
+NX = 13
+NU = 4
+
+# Default (Crazyflie) physical parameters.
+DEFAULT_PARAMS: Dict[str, float] = {
+    "m": 0.027,
+    "l": 0.042,
+    "Jx": 2.4e-5,
+    "Jy": 2.4e-5,
+    "Jz": 3.2e-5,
+    "c_tau": 3.7e-3,
+    "C_d": 4e-4,
+    "g": 9.81,
+}
+PARAM_ORDER = ("m", "l", "Jx", "Jy", "Jz", "c_tau", "C_d", "g")
+NPARAM = len(PARAM_ORDER)
+
+# Default thrust bounds (Crazyflie hardware limit, as specified: fixed numbers,
+# independent of any mass override).
+DEFAULT_T_MAX = 2.6 * 0.027 * 9.81 / 4.0
+DEFAULT_T_MIN = -DEFAULT_T_MAX
+
+
+# ----------------------------------------------------------------------------
+# Parameters
+# ----------------------------------------------------------------------------
+def default_params() -> Dict[str, float]:
+    return dict(DEFAULT_PARAMS)
+
+
+def resolve_params(params: Optional[Dict[str, Any]] = None) -> Dict[str, float]:
+    """Merge user overrides into the defaults. Accepts ``J`` as a 3-sequence."""
+    out = default_params()
+    if params:
+        for k, val in params.items():
+            if k == "J":
+                jx, jy, jz = np.asarray(val, dtype=np.float64).reshape(3)
+                out["Jx"], out["Jy"], out["Jz"] = float(jx), float(jy), float(jz)
+            elif k in out:
+                out[k] = float(val)
+            else:
+                raise KeyError(f"unknown model parameter {k!r}; allowed: {PARAM_ORDER + ('J',)}")
+    return out
+
+
+def _param_vector(params: Optional[Dict[str, Any]]) -> np.ndarray:
+    pr = resolve_params(params)
+    return np.array([pr[k] for k in PARAM_ORDER], dtype=np.float64)
+
+
+# ----------------------------------------------------------------------------
+# CasADi model (symbolic, parameter vector `theta` ordered as PARAM_ORDER)
+# ----------------------------------------------------------------------------
+def _quat_mul(a, b):
+    """Hamilton product, scalar first."""
+    aw, ax, ay, az = a[0], a[1], a[2], a[3]
+    bw, bx, by, bz = b[0], b[1], b[2], b[3]
+    return ca.vertcat(
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def _rotmat(qq):
+    w, x, y, z = qq[0], qq[1], qq[2], qq[3]
+    return ca.vertcat(
+        ca.horzcat(w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        ca.horzcat(2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)),
+        ca.horzcat(2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z),
+    )
+
+
+def _rhs(x, u, theta):
+    m, l, jx, jy, jz, c_tau, c_d, g = (theta[i] for i in range(NPARAM))
+    p = x[0:3]
+    qq = x[3:7]
+    v = x[7:10]
+    om = x[10:13]
+    del p
+    d = l / np.sqrt(2.0)
+    J = ca.vertcat(jx, jy, jz)
+
+    pdot = v
+    qdot = 0.5 * _quat_mul(qq, ca.vertcat(0, om))
+    thrust = ca.vertcat(0, 0, u[0] + u[1] + u[2] + u[3])
+    vdot = ca.mtimes(_rotmat(qq), thrust) / m - c_d * v / m - ca.vertcat(0, 0, g)
+    P = ca.vertcat(
+        ca.horzcat(-d, -d, d, d),
+        ca.horzcat(d, -d, -d, d),
+        ca.horzcat(-c_tau, c_tau, -c_tau, c_tau),
+    )
+    omdot = (ca.mtimes(P, u) - ca.cross(om, J * om)) / J
+    return ca.vertcat(pdot, qdot, vdot, omdot)
+
+
+def _build_model_functions():
+    x = ca.SX.sym("x", NX)
+    u = ca.SX.sym("u", NU)
+    ts = ca.SX.sym("ts")
+    th = ca.SX.sym("theta", NPARAM)
+    f = ca.Function("f", [x, u, th], [_rhs(x, u, th)], ["x", "u", "theta"], ["xdot"])
+    k1 = f(x, u, th)
+    k2 = f(x + 0.5 * ts * k1, u, th)
+    k3 = f(x + 0.5 * ts * k2, u, th)
+    k4 = f(x + ts * k3, u, th)
+    xn = x + ts / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    qn = xn[3:7] / ca.norm_2(xn[3:7])
+    xn = ca.vertcat(xn[0:3], qn, xn[7:13])
+    F = ca.Function("F", [x, u, ts, th], [xn], ["x", "u", "ts", "theta"], ["x_next"])
+
+    # stage error
+    xr = ca.SX.sym("xref", NX)
+    qc = ca.vertcat(x[3], -x[4], -x[5], -x[6])
+    eq = ca.vertcat(1, 0, 0, 0) - _quat_mul(qc, xr[3:7])
+    e = ca.vertcat(x[0:3] - xr[0:3], eq, x[7:10] - xr[7:10], x[10:13] - xr[10:13])
+    E = ca.Function("E", [x, xr], [e], ["x", "xref"], ["e"])
+    return f, F, E
+
+
+_F_CONT, _F_DISC, _ERR = _build_model_functions()
+
+
+def continuous_dynamics(x, u, params=None) -> np.ndarray:
+    """xdot = f(x, u) evaluated numerically (CasADi)."""
+    return np.asarray(_F_CONT(np.asarray(x, float), np.asarray(u, float), _param_vector(params))).reshape(NX)
+
+
+def step(x, u, ts, params=None) -> np.ndarray:
+    """One discrete step F(x, u) (RK4 + quaternion renormalisation)."""
+    return np.asarray(
+        _F_DISC(np.asarray(x, float), np.asarray(u, float), float(ts), _param_vector(params))
+    ).reshape(NX)
+
+
+def simulate(x0, us, ts, params=None) -> np.ndarray:
+    """Roll out the discrete model from x0 under inputs us (N, 4). Returns (N+1, 13)."""
+    x0 = np.asarray(x0, dtype=np.float64).reshape(NX)
+    us = np.asarray(us, dtype=np.float64).reshape(-1, NU)
+    th = _param_vector(params)
+    xs = np.empty((us.shape[0] + 1, NX))
+    xs[0] = x0
+    for k in range(us.shape[0]):
+        xs[k + 1] = np.asarray(_F_DISC(xs[k], us[k], float(ts), th)).reshape(NX)
+    return xs
+
+
+# ----------------------------------------------------------------------------
+# Pure-numpy cost (independent of CasADi; used for verification)
+# ----------------------------------------------------------------------------
+def _np_quat_mul(a, b):
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ])
+
+
+def _np_err(x, xr):
+    qc = np.array([x[3], -x[4], -x[5], -x[6]])
+    eq = np.array([1.0, 0.0, 0.0, 0.0]) - _np_quat_mul(qc, xr[3:7])
+    return np.concatenate([x[0:3] - xr[0:3], eq, x[7:10] - xr[7:10], x[10:13] - xr[10:13]])
+
+
+def _np_rhs(x, u, pr):
+    d = pr["l"] / np.sqrt(2.0)
+    J = np.array([pr["Jx"], pr["Jy"], pr["Jz"]])
+    w, qx, qy, qz = x[3:7]
+    R = np.array([
+        [w * w + qx * qx - qy * qy - qz * qz, 2 * (qx * qy - w * qz), 2 * (qx * qz + w * qy)],
+        [2 * (qx * qy + w * qz), w * w - qx * qx + qy * qy - qz * qz, 2 * (qy * qz - w * qx)],
+        [2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), w * w - qx * qx - qy * qy + qz * qz],
+    ])
+    P = np.array([[-d, -d, d, d], [d, -d, -d, d],
+                  [-pr["c_tau"], pr["c_tau"], -pr["c_tau"], pr["c_tau"]]])
+    v, om = x[7:10], x[10:13]
+    qdot = 0.5 * _np_quat_mul(x[3:7], np.array([0.0, *om]))
+    vdot = R @ np.array([0.0, 0.0, np.sum(u)]) / pr["m"] - pr["C_d"] * v / pr["m"] - np.array([0, 0, pr["g"]])
+    omdot = (P @ u - np.cross(om, J * om)) / J
+    return np.concatenate([v, qdot, vdot, omdot])
+
+
+def simulate_numpy(x0, us, ts, params=None) -> np.ndarray:
+    """Pure-numpy rollout (RK4 + quaternion renormalisation); cross-check of simulate()."""
+    pr = resolve_params(params)
+    us = np.asarray(us, float).reshape(-1, NU)
+    xs = np.empty((us.shape[0] + 1, NX))
+    xs[0] = np.asarray(x0, float).reshape(NX)
+    for k, u in enumerate(us):
+        x = xs[k]
+        k1 = _np_rhs(x, u, pr)
+        k2 = _np_rhs(x + 0.5 * ts * k1, u, pr)
+        k3 = _np_rhs(x + 0.5 * ts * k2, u, pr)
+        k4 = _np_rhs(x + ts * k3, u, pr)
+        xn = x + ts / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        xn[3:7] /= np.linalg.norm(xn[3:7])
+        xs[k + 1] = xn
+    return xs
+
+
+def cost_numpy(xs, us, xref, q, r, q_terminal, u_ref=None) -> float:
+    xs = np.asarray(xs, float)
+    us = np.asarray(us, float)
+    xref = np.asarray(xref, float)
+    q = np.broadcast_to(np.asarray(q, float), (NX,))
+    qT = np.broadcast_to(np.asarray(q_terminal, float), (NX,))
+    r = np.broadcast_to(np.asarray(r, float), (NU,))
+    ur = np.zeros(NU) if u_ref is None else np.broadcast_to(np.asarray(u_ref, float), (NU,))
+    N = us.shape[0]
+    J = 0.0
+    for k in range(N):
+        e = _np_err(xs[k], xref[k])
+        du = us[k] - ur
+        J += float(e @ (q * e) + du @ (r * du))
+    e = _np_err(xs[N], xref[N])
+    J += float(e @ (qT * e))
+    return J
+
+
+# ----------------------------------------------------------------------------
+# NLP construction (multiple shooting), cached per (N, options)
+# ----------------------------------------------------------------------------
+_SOLVER_CACHE: Dict[tuple, Dict[str, Any]] = {}
+
+
+def _param_layout(N: int) -> Dict[str, slice]:
+    sizes = [
+        ("x0", NX),
+        ("xref", (N + 1) * NX),
+        ("q", NX),
+        ("r", NU),
+        ("q_terminal", NX),
+        ("u_ref", NU),
+        ("ts", 1),
+        ("theta", NPARAM),
+    ]
+    out, i = {}, 0
+    for name, n in sizes:
+        out[name] = slice(i, i + n)
+        i += n
+    out["_total"] = i
+    return out
+
+
+def build_solver(N: int, *, tol: float = 1e-10, max_iter: int = 3000,
+                 mu_strategy: str = "adaptive",
+                 extra_options: Optional[dict] = None):
+    """Build (or fetch from cache) the multiple-shooting IPOPT solver for horizon N.
+
+    Decision vector w = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N]  (size 17N + 13).
+    Parameter vector p = [x0, xref (row-major, (N+1)*13), q, r, q_terminal, u_ref, ts, theta]
+    where theta = model parameters in PARAM_ORDER.  Constraints g = [x_0 - x0,
+    x_{k+1} - F(x_k, u_k) for k < N] == 0.  Thrust bounds t_min/t_max are passed at
+    solve time through lbx/ubx (runtime inputs of the nlpsol, no rebuild needed).
+
+    ``extra_options`` is merged verbatim into the nlpsol options dict (prefix IPOPT
+    options with "ipopt.").  Note: CasADi's ``jit`` is not practical here (the expanded
+    Hessian generates ~40 MB of C).
+
+    Returns a dict with the nlpsol ("solver"), index arrays and the parameter layout.
+    """
+    key = (int(N), float(tol), int(max_iter), str(mu_strategy),
+           repr(sorted((extra_options or {}).items())))
+    if key in _SOLVER_CACHE:
+        return _SOLVER_CACHE[key]
+
+    N = int(N)
+    lay = _param_layout(N)
+    P = ca.MX.sym("p", lay["_total"])
+    x0 = P[lay["x0"]]
+    xref = ca.reshape(P[lay["xref"]], NX, N + 1)  # column k = xref row k (row-major input)
+    qw = P[lay["q"]]
+    rw = P[lay["r"]]
+    qT = P[lay["q_terminal"]]
+    ur = P[lay["u_ref"]]
+    ts = P[lay["ts"]]
+    th = P[lay["theta"]]
+
+    nw = N * (NX + NU) + NX
+    W = ca.MX.sym("w", nw)
+    x_idx = np.array([np.arange(k * (NX + NU), k * (NX + NU) + NX) for k in range(N + 1)])
+    u_idx = np.array([np.arange(k * (NX + NU) + NX, k * (NX + NU) + NX + NU) for k in range(N)])
+    X = [W[x_idx[k].tolist()] for k in range(N + 1)]
+    U = [W[u_idx[k].tolist()] for k in range(N)]
+
+    Fmap = _F_DISC.map(N)
+    Emap = _ERR.map(N + 1)
+    Xs = ca.horzcat(*X)  # 13 x (N+1)
+    Us = ca.horzcat(*U)  # 4 x N
+    Xn = Fmap(Xs[:, 0:N], Us, ts, th)
+    Es = Emap(Xs, xref)  # 13 x (N+1)
+    dU = Us - ca.repmat(ur, 1, N)
+
+    stage = ca.sum2(ca.mtimes(qw.T, Es[:, 0:N] ** 2)) + ca.sum2(ca.mtimes(rw.T, dU ** 2))
+    term = ca.mtimes(qT.T, Es[:, N] ** 2)
+    J = stage + term
+
+    g = ca.vertcat(X[0] - x0, ca.reshape(Xs[:, 1:N + 1] - Xn, -1, 1))
+
+    opts = {
+        "ipopt.tol": float(tol),
+        "ipopt.max_iter": int(max_iter),
+        "ipopt.print_level": 0,
+        "ipopt.sb": "yes",
+        "ipopt.mu_strategy": mu_strategy,
+        # acceptable-termination off: require acceptable_iter consecutive acceptable
+        # iterates = 0 disables the heuristic; also set acceptable_tol = tol.
+        "ipopt.acceptable_iter": 0,
+        "ipopt.acceptable_tol": float(tol),
+        "print_time": False,
+        # expand the MX graph to SX: much faster function/derivative evaluation
+        "expand": True,
+    }
+    # extra_options are passed verbatim to nlpsol (use the "ipopt." prefix for IPOPT options)
+    opts.update(extra_options or {})
+
+    solver = ca.nlpsol(f"quad_ms_N{N}", "ipopt", {"x": W, "p": P, "f": J, "g": g}, opts)
+    entry = {
+        "solver": solver,
+        "N": N,
+        "nw": nw,
+        "ng": NX * (N + 1),
+        "x_idx": x_idx,
+        "u_idx": u_idx,
+        "layout": lay,
+    }
+    _SOLVER_CACHE[key] = entry
+    return entry
+
+
+def _bounds_vec(val, default):
+    if val is None:
+        val = default
+    return np.broadcast_to(np.asarray(val, dtype=np.float64), (NU,)).copy()
+
+
+def solve_ipopt(x0, xref, q, r, q_terminal, ts, *, u_ref=None, params=None,
+                t_min=None, t_max=None, u_init=None, x_init=None, tol=1e-10,
+                max_iter: int = 3000) -> Dict[str, Any]:
+    """Solve the NMPC OCP with IPOPT (multiple shooting).
+
+    Inputs (numpy, float64): x0 (13,), xref (N+1, 13), q (13,), r (4,), q_terminal (13,),
+    ts scalar; u_ref (4,) default zeros; params dict overriding model parameters;
+    t_min/t_max scalars or (4,) (default -/+ 2.6*0.027*9.81/4); u_init (N, 4) and
+    x_init (N+1, 13) initial guesses.  Default guess: hover thrust m*g/4 everywhere and
+    x = forward simulation of that input from x0.  If only u_init is given, x_init is
+    its forward simulation.
+
+    Returns dict: u (N,4), x (N+1,13), cost, status, success, iterations, solve_time_s.
+    """
+    x0 = np.asarray(x0, dtype=np.float64).reshape(NX)
+    xref = np.asarray(xref, dtype=np.float64)
+    if xref.ndim != 2 or xref.shape[1] != NX:
+        raise ValueError(f"xref must be (N+1, 13), got {xref.shape}")
+    N = xref.shape[0] - 1
+    if N < 1:
+        raise ValueError("need N >= 1 (xref with at least 2 rows)")
+    qv = np.broadcast_to(np.asarray(q, float), (NX,))
+    rv = np.broadcast_to(np.asarray(r, float), (NU,))
+    qTv = np.broadcast_to(np.asarray(q_terminal, float), (NX,))
+    urv = np.zeros(NU) if u_ref is None else np.broadcast_to(np.asarray(u_ref, float), (NU,))
+    theta = _param_vector(params)
+    pr = resolve_params(params)
+    lo = _bounds_vec(t_min, DEFAULT_T_MIN)
+    hi = _bounds_vec(t_max, DEFAULT_T_MAX)
+
+    ent = build_solver(N, tol=tol, max_iter=max_iter)
+    lay = ent["layout"]
+    pvec = np.zeros(lay["_total"])
+    pvec[lay["x0"]] = x0
+    pvec[lay["xref"]] = xref.reshape(-1)  # row-major -> column k of reshape(13, N+1)
+    pvec[lay["q"]] = qv
+    pvec[lay["r"]] = rv
+    pvec[lay["q_terminal"]] = qTv
+    pvec[lay["u_ref"]] = urv
+    pvec[lay["ts"]] = float(ts)
+    pvec[lay["theta"]] = theta
+
+    # initial guess
+    if u_init is None:
+        u_guess = np.full((N, NU), pr["m"] * pr["g"] / 4.0)
+    else:
+        u_guess = np.asarray(u_init, dtype=np.float64).reshape(N, NU)
+    if x_init is None:
+        x_guess = simulate(x0, u_guess, ts, params)
+    else:
+        x_guess = np.asarray(x_init, dtype=np.float64).reshape(N + 1, NX)
+
+    x_idx, u_idx = ent["x_idx"], ent["u_idx"]
+    w0 = np.zeros(ent["nw"])
+    w0[x_idx] = x_guess
+    w0[u_idx] = u_guess
+    lbw = np.full(ent["nw"], -np.inf)
+    ubw = np.full(ent["nw"], np.inf)
+    lbw[u_idx] = lo
+    ubw[u_idx] = hi
+    zg = np.zeros(ent["ng"])
+
+    solver = ent["solver"]
+    t0 = time.perf_counter()
+    sol = solver(x0=w0, p=pvec, lbx=lbw, ubx=ubw, lbg=zg, ubg=zg)
+    t1 = time.perf_counter()
+    st = solver.stats()
+    w = np.asarray(sol["x"]).reshape(-1)
+    return {
+        "u": w[u_idx].copy(),
+        "x": w[x_idx].copy(),
+        "cost": float(sol["f"]),
+        "status": str(st.get("return_status", "")),
+        "success": bool(st.get("success", False)),
+        "iterations": int(st.get("iter_count", -1)),
+        "solve_time_s": t1 - t0,
+    }
+
+
+# ----------------------------------------------------------------------------
+# Demo / self-check
+# ----------------------------------------------------------------------------
+def landing_instance(N: int = 100, ts: float = 0.01):
+    x0 = np.array([2, 0, 5, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0], dtype=np.float64)
+    xref = np.tile(np.array([0, 0, 0.05, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0], dtype=np.float64), (N + 1, 1))
+    q = np.array([7, 7, 1, 20, 20, 20, 20, 2, 2, 3, 7, 7, 7], dtype=np.float64)
+    r = np.ones(4) * 1.0
+    qT = q * 10.0
+    hover = DEFAULT_PARAMS["m"] * DEFAULT_PARAMS["g"] / 4.0
+    u_ref = np.full(4, hover)
+    return dict(x0=x0, xref=xref, q=q, r=r, q_terminal=qT, ts=ts, u_ref=u_ref)
+
+
+def _main():
+    inst = landing_instance()
+    res = solve_ipopt(**inst)
+    times = [res["solve_time_s"]]
+    for _ in range(4):
+        times.append(solve_ipopt(**inst)["solve_time_s"])
+    print(f"landing N=100 ts=0.01: cost={res['cost']:.12g} status={res['status']} "
+          f"success={res['success']} iterations={res['iterations']} "
+          f"median solve time over 5 = {np.median(times) * 1e3:.1f} ms")
+    xs = simulate(inst["x0"], res["u"], inst["ts"])
+    print(f"  max|simulate(u) - x| = {np.max(np.abs(xs - res['x'])):.3e}")
+    c_np = cost_numpy(res["x"], res["u"], inst["xref"], inst["q"], inst["r"],
+                      inst["q_terminal"], inst["u_ref"])
+    print(f"  numpy cost = {c_np:.12g}  rel diff = {abs(c_np - res['cost']) / abs(res['cost']):.3e}")
+    print(f"  u range = [{res['u'].min():.5f}, {res['u'].max():.5f}]  bounds = +/-{DEFAULT_T_MAX:.5f}")
+
+
+if __name__ == "__main__":
+    _main()
