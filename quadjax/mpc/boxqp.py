@@ -46,7 +46,7 @@ def box_qp(H, g, lo, hi, x0, iters: int = 8):
         free = ~clamped
         Hf = masked_hessian(H, free)
         dx = -spd_solve(Hf, jnp.where(free, grad, 0.0))
-        cand = jnp.clip(x[None, :] + steps[:, None] * dx[None, :], lo, hi)
+        cand = jnp.clip(x[None, :] + steps[:, None] * dx[None, :], lo[None, :], hi[None, :])
         f0 = _value(H, g, x)
         vals = jax.vmap(lambda c: _value(H, g, c))(cand)
         ok = vals - f0 <= _ARMIJO * (cand - x[None, :]) @ grad

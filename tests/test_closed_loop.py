@@ -1,0 +1,180 @@
+"""Closed loop, scenarios, metrics and CLI: short runs with a small horizon (one shared compile)."""
+
+import json
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import quadjax as qj
+from quadjax.closed_loop import STATUS, SimConfig, simulate_batch
+from quadjax.metrics import check_claims, run_metrics, to_records
+
+CFG = SimConfig(steps=60, horizon=20, init_iters=20)
+
+
+@pytest.fixture(scope="module")
+def batch_run():
+    names = ["landing_nmpc", "landing_nmpc_ge", "landing_l1_ge"]
+    batch = qj.scenarios(names)
+    return names, batch, simulate_batch(batch, CFG)
+
+
+def test_unknown_scenario_and_bad_overrides():
+    with pytest.raises(ValueError, match="unknown scenario"):
+        qj.scenario("landing_on_mars")
+    with pytest.raises(ValueError, match="unknown override"):
+        qj.scenario("hover", wind=3.0)
+    with pytest.raises(ValueError, match="speed"):
+        qj.scenario("landing_nmpc", speed=-1.0)
+    with pytest.raises(ValueError, match="cutoff"):
+        qj.scenario("landing_l1_ge", l1_cutoff=0.0)
+    with pytest.raises(ValueError, match="a > 0"):
+        qj.scenario("landing_l1_ge", l1_a=-1.0)
+    with pytest.raises(ValueError, match="l1_substeps"):
+        SimConfig(l1_substeps=0)
+    with pytest.raises(ValueError, match="steps"):
+        SimConfig(steps=0)
+
+
+def test_config_is_static():
+    assert jax.tree.leaves(CFG) == []
+    assert jax.tree.leaves(CFG.solver()) == []
+
+
+def test_trajectory_shapes_and_reference(batch_run):
+    names, batch, tr = batch_run
+    B, K = len(names), CFG.steps
+    assert tr.x.shape == (B, K + 1, 13)
+    assert tr.u_nmpc.shape == (B, K, 4)
+    assert tr.status.shape == (B, K + 1)
+    # the reference is the deck centre raised by the landing height, moving at 0.5 m/s along x
+    t = np.asarray(tr.t[0])
+    np.testing.assert_allclose(np.asarray(tr.p_ref[0, :, 0]), 0.5 * t, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(tr.p_ref[0, :, 2]), 0.25 + 0.05, atol=1e-12)
+    # applied thrust respects the box; quaternions stay unit
+    tmax = float(qj.crazyflie().t_max)
+    assert np.all(np.abs(np.asarray(tr.u_applied)) <= tmax + 1e-12)
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(tr.x[..., 3:7]), axis=-1), 1.0, atol=1e-12)
+
+
+def test_ground_effect_absent_far_from_ground(batch_run):
+    # at 5 m the ground effect factor is 1 + 1.1e-5: with and without it the runs agree to ~1e-5,
+    # and the L1 estimates ~nothing in the first steps
+    names, _, tr = batch_run
+    np.testing.assert_allclose(np.asarray(tr.x[0]), np.asarray(tr.x[1]), atol=1e-4)
+    assert np.max(np.abs(np.asarray(tr.u_l1[2]))) < 2e-3
+
+
+def test_vmap_equals_single_runs(batch_run):
+    names, batch, tr = batch_run
+    for i, name in enumerate(names):
+        single = qj.simulate(qj.scenario(name), CFG)
+        np.testing.assert_allclose(np.asarray(single.x), np.asarray(tr.x[i]), rtol=1e-9, atol=1e-10)
+
+
+def test_faulty_lane_does_not_poison_batch(batch_run):
+    names, batch, tr = batch_run
+    # lane 0: a NaN initial velocity -> diverged at once; lanes 1, 2 must equal the clean run
+    bad = eqx.tree_at(lambda s: s.x0, batch, batch.x0.at[0, 7].set(jnp.nan))
+    tr_bad = simulate_batch(bad, CFG)
+    assert int(tr_bad.status[0, -1]) == STATUS.diverged
+    np.testing.assert_allclose(np.asarray(tr_bad.x[1:]), np.asarray(tr.x[1:]), rtol=1e-12, atol=1e-12)
+    assert np.all(np.isfinite(np.asarray(tr_bad.x[1:])))
+
+
+def test_contact_is_detected_not_integrated_through():
+    # start 2 cm above the deck, falling at 1 m/s, under the UGV: touches within a few steps at
+    # about 1 m/s (> crash speed 0.5) -> crashed, frozen on the deck, never below it
+    sc = qj.scenario("landing_nmpc", speed=0.0)
+    x0 = qj.hover_state((0.0, 0.0, 0.27)).at[9].set(-1.0)
+    sc = eqx.tree_at(lambda s: s.x0, sc, x0)
+    tr = qj.simulate(sc, CFG)
+    assert int(tr.status[-1]) == STATUS.crashed
+    assert 0.9 < float(tr.touchdown_speed) < 1.2
+    assert float(jnp.min(tr.x[:, 2])) >= 0.25 - 1e-12
+    assert float(tr.event_time) < 0.05
+
+
+def test_soft_touchdown_is_a_landing_and_rides_the_deck():
+    sc = qj.scenario("landing_nmpc", speed=0.5, crash_speed=2.0)
+    x0 = qj.hover_state((0.0, 0.0, 0.26)).at[9].set(-1.0).at[7].set(0.5)
+    sc = eqx.tree_at(lambda s: s.x0, sc, x0)
+    tr = qj.simulate(sc, CFG)
+    assert int(tr.status[-1]) == STATUS.landed
+    x = np.asarray(tr.x)
+    landed = np.asarray(tr.status) == STATUS.landed
+    # rides the deck: z on the deck, x advancing with the UGV at 0.5 m/s
+    np.testing.assert_allclose(x[landed, 2], 0.25, atol=1e-12)
+    np.testing.assert_allclose(np.diff(x[landed, 0]), 0.5 * 0.01, rtol=1e-9)
+
+
+def test_metrics_against_hand_computation(batch_run):
+    names, _, tr = batch_run
+    tr0 = jax.tree.map(lambda a: a[0], tr)
+    m = run_metrics(tr0, 0.01)
+    x, pr = np.asarray(tr0.x), np.asarray(tr0.p_ref)
+    z, zr = x[:, 2], pr[:, 2]
+    np.testing.assert_allclose(float(m["steady_altitude_error_m"]), np.mean(np.abs(z - zr)[-200:]))
+    np.testing.assert_allclose(float(m["max_overshoot_m"]), max(0.0, np.max(zr - z)))
+    err = np.linalg.norm(x[:, :3] - pr, axis=1)
+    np.testing.assert_allclose(float(m["final_position_error_m"]), err[-1])
+    # 60 steps from 5 m: never within 5 cm -> NaN ("never")
+    assert math.isnan(float(m["settling_time_s"]))
+    rec = to_records(names, tr, 0.01)
+    assert rec["landing_nmpc"]["settling_time_s"] is None
+    json.dumps(rec)  # JSON-serialisable
+
+
+def test_settling_time_on_synthetic_trajectory():
+    K = 100
+    t = jnp.arange(K + 1) * 0.01
+    err = jnp.where(t < 0.5, 1.0, 0.01)
+    x = jnp.zeros((K + 1, 13)).at[:, 3].set(1.0).at[:, 2].set(err)
+    tr = qj.Trajectory(t=t, x=x, p_ref=jnp.zeros((K + 1, 3)), u_nmpc=jnp.zeros((K, 4)),
+                       u_l1=jnp.zeros((K, 4)), u_applied=jnp.zeros((K, 4)), thrust=jnp.zeros((K, 4)),
+                       solver_result=jnp.zeros(K, jnp.int32), status=jnp.zeros(K + 1, jnp.int32),
+                       touchdown_speed=jnp.nan, event_time=jnp.nan)
+    m = run_metrics(tr, 0.01)
+    np.testing.assert_allclose(float(m["settling_time_s"]), 0.5, atol=1e-12)
+    np.testing.assert_allclose(float(m["max_overshoot_m"]), 0.0)  # starts above, never below
+
+
+def test_claims_logic():
+    base = dict(steady_altitude_error_m=1e-6, max_overshoot_m=0.0, settling_time_s=3.0,
+                final_position_error_m=0.0, max_tilt_deg=1.0, solver_failures=0, outcome="flying",
+                touchdown_speed_mps=None, event_time_s=None, altitude_change_m=4.7)
+    metrics = {n: dict(base) for n in qj.SCENARIOS}
+    metrics["landing_nmpc_ge"]["steady_altitude_error_m"] = 1e-2
+    metrics["fast_nmpc_ge"]["steady_altitude_error_m"] = 1e-2
+    metrics["heavy_nmpc_ge"].update(max_overshoot_m=0.05, outcome="crashed", event_time_s=2.0)
+    metrics["rotor_nmpc_ge"]["settling_time_s"] = None
+    claims = check_claims(metrics)
+    assert set(claims) == set(qj.metrics.CLAIMS)
+    assert all(c["holds"] for c in claims.values()), claims
+    metrics["landing_l1_ge"]["steady_altitude_error_m"] = 9e-3  # L1 removes only 10 %
+    metrics["rotor_l1_ge"]["settling_time_s"] = None
+    claims = check_claims(metrics)
+    assert not claims["l1_removes_ground_effect_error"]["holds"]
+    assert not claims["rotor_l1_settles_sooner"]["holds"]
+
+
+def test_cli_reproduce_smoke(tmp_path):
+    from quadjax.cli import main
+
+    out = tmp_path / "out"
+    rc = main(["reproduce", "--out", str(out), "--scenarios", "landing_nmpc,landing_l1_ge",
+               "--duration", "0.3", "--horizon", "20", "--quiet"])
+    assert rc == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics) == {"landing_nmpc", "landing_l1_ge"}
+    assert "steady_altitude_error_m" in metrics["landing_nmpc"]
+    claims = json.loads((out / "claims.json").read_text())
+    assert set(claims) == {"landing_no_overshoot"}  # the only claim these two scenarios can judge
+    assert claims["landing_no_overshoot"]["holds"] is False  # 0.3 s: still 5 m away
+    assert (out / "summary.md").read_text().startswith("# quadjax reproduce")
+    assert list(out.glob("*.png"))
+    assert main(["reproduce", "--out", str(out), "--scenarios", "nope"]) == 2
