@@ -30,8 +30,15 @@ import quadjax as qj  # noqa: E402
 from quadjax.metrics import to_records  # noqa: E402
 from quadjax.scenarios import stack  # noqa: E402
 
-NAMES = ["landing_nmpc", "landing_nmpc_ge", "landing_l1_ge", "heavy_nmpc_ge", "heavy_l1_ge",
-         "rotor_nmpc_ge", "rotor_l1_ge"]
+NAMES = [
+    "landing_nmpc",
+    "landing_nmpc_ge",
+    "landing_l1_ge",
+    "heavy_nmpc_ge",
+    "heavy_l1_ge",
+    "rotor_nmpc_ge",
+    "rotor_l1_ge",
+]
 
 
 def main(argv=None):
@@ -51,15 +58,18 @@ def main(argv=None):
             labels.append((r, u, n))
     batch = stack(items)
     config = qj.SimConfig(steps=int(round(args.duration / 0.01)))
-    print(f"{len(items)} closed-loop runs ({len(combos)} weightings x {len(NAMES)} scenarios), "
-          f"{config.steps} steps each, one vmapped call ...", flush=True)
+    print(
+        f"{len(items)} closed-loop runs ({len(combos)} weightings x {len(NAMES)} scenarios), "
+        f"{config.steps} steps each, one vmapped call ...",
+        flush=True,
+    )
     t0 = time.perf_counter()
     trajs = qj.simulate_batch(batch, config)
     jax.block_until_ready(trajs)
     wall = time.perf_counter() - t0
     recs = to_records([f"{r}|{u}|{n}" for r, u, n in labels], trajs, 0.01)
     results = {}
-    for (r, u, n), key in zip(labels, recs):
+    for (r, u, n), key in zip(labels, recs, strict=True):
         results.setdefault(f"r={r:g}, u_ref={u}", {})[n] = recs[key]
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "results.json"), "w") as f:
@@ -70,13 +80,20 @@ def main(argv=None):
             return f"{m['outcome']} @ {m['event_time_s']:.2f} s"
         return f"e_ss {m['steady_altitude_error_m'] * 1e3:.2f} mm, os {m['max_overshoot_m'] * 1e3:.1f} mm"
 
-    lines = [f"# Input-weight sweep ({len(items)} runs in {wall:.0f} s, compile included)", "",
-             "| weighting | " + " | ".join(NAMES) + " |", "|---" * (len(NAMES) + 1) + "|"]
+    lines = [
+        f"# Input-weight sweep ({len(items)} runs in {wall:.0f} s, compile included)",
+        "",
+        "| weighting | " + " | ".join(NAMES) + " |",
+        "|---" * (len(NAMES) + 1) + "|",
+    ]
     for k, row in results.items():
         lines.append(f"| {k} | " + " | ".join(cell(row[n]) for n in NAMES) + " |")
-    lines += ["", "e_ss: steady altitude error (mean over the last 2 s); os: overshoot past the reference "
-              "altitude; an event means the run ended in a crash (touchdown faster than 0.5 m/s), a "
-              "landing, or a divergence (tilt past 90 degrees)."]
+    lines += [
+        "",
+        "e_ss: steady altitude error (mean over the last 2 s); os: overshoot past the reference "
+        "altitude; an event means the run ended in a crash (touchdown faster than 0.5 m/s), a "
+        "landing, or a divergence (tilt past 90 degrees).",
+    ]
     text = "\n".join(lines) + "\n"
     with open(os.path.join(args.out, "summary.md"), "w") as f:
         f.write(text)
@@ -88,8 +105,12 @@ def main(argv=None):
             if uu != u or n not in ("landing_nmpc", "landing_nmpc_ge"):
                 continue
             z = np.asarray(trajs.x[i, :, 2] - trajs.p_ref[i, :, 2])
-            ax[0, j].plot(np.asarray(trajs.t[i]), z, label=f"{n}, r={r:g}",
-                          ls="-" if n == "landing_nmpc" else "--")
+            ax[0, j].plot(
+                np.asarray(trajs.t[i]),
+                z,
+                label=f"{n}, r={r:g}",
+                ls="-" if n == "landing_nmpc" else "--",
+            )
         ax[0, j].set_ylim(-0.05, 0.1)
         ax[0, j].set_title(f"altitude error, u_ref = {u}")
         ax[0, j].set_xlabel("time (s)")

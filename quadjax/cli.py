@@ -25,7 +25,9 @@ def _reproduce(args) -> int:
     names = list(SCENARIOS) if not args.scenarios else args.scenarios.split(",")
     unknown = [n for n in names if n not in SCENARIOS]
     if unknown:
-        print(f"error: unknown scenario(s) {unknown}; known: {', '.join(SCENARIOS)}", file=sys.stderr)
+        print(
+            f"error: unknown scenario(s) {unknown}; known: {', '.join(SCENARIOS)}", file=sys.stderr
+        )
         return 2
     if args.duration <= 0:
         print(f"error: --duration must be > 0, got {args.duration}", file=sys.stderr)
@@ -33,13 +35,16 @@ def _reproduce(args) -> int:
     ts = 0.01
     steps = int(round(args.duration / ts))
     every = max(1, steps // 50)
-    config = SimConfig(steps=steps, horizon=args.horizon, l1_substeps=args.l1_substeps,
-                       progress_every=every)
+    config = SimConfig(
+        steps=steps, horizon=args.horizon, l1_substeps=args.l1_substeps, progress_every=every
+    )
     batch = scenarios(names)
     os.makedirs(args.out, exist_ok=True)
 
-    print(f"quadjax reproduce: {len(names)} scenarios x {steps} NMPC steps (N = {args.horizon}, "
-          f"Ts = {ts} s, {'float32' if args.float32 else 'float64'}), one vmapped compiled call")
+    print(
+        f"quadjax reproduce: {len(names)} scenarios x {steps} NMPC steps (N = {args.horizon}, "
+        f"Ts = {ts} s, {'float32' if args.float32 else 'float64'}), one vmapped compiled call"
+    )
     t0 = time.perf_counter()
     bar = tqdm(total=steps, desc="compiling + simulating", unit="step", disable=args.quiet)
     seen = {"k": 0, "compiled": False}
@@ -72,8 +77,10 @@ def _reproduce(args) -> int:
     with open(os.path.join(args.out, "summary.md"), "w") as f:
         f.write(summary)
     print(summary)
-    print(f"wrote {args.out}/metrics.json, claims.json, summary.md and {len(figs)} figures "
-          f"in {time.perf_counter() - t0:.1f} s")
+    print(
+        f"wrote {args.out}/metrics.json, claims.json, summary.md and {len(figs)} figures "
+        f"in {time.perf_counter() - t0:.1f} s"
+    )
     return 0
 
 
@@ -86,18 +93,34 @@ def _cell(v, digits=4):
 
 
 def _summary(names, metrics, claims, claim_text, scenarios, t_sim, config, args) -> str:
-    cols = ["steady_altitude_error_m", "max_overshoot_m", "settling_time_s", "final_position_error_m",
-            "max_tilt_deg", "solver_failures", "outcome", "touchdown_speed_mps"]
-    lines = ["# quadjax reproduce: thesis chapter 5", "",
-             f"{len(names)} scenarios x {config.steps} steps, N = {config.horizon}, "
-             f"{'float32' if args.float32 else 'float64'}; simulated (compile included) in {t_sim:.1f} s.",
-             "", "## Metrics", "", "| scenario | " + " | ".join(cols) + " |",
-             "|---" * (len(cols) + 1) + "|"]
+    cols = [
+        "steady_altitude_error_m",
+        "max_overshoot_m",
+        "settling_time_s",
+        "final_position_error_m",
+        "max_tilt_deg",
+        "solver_failures",
+        "outcome",
+        "touchdown_speed_mps",
+    ]
+    lines = [
+        "# quadjax reproduce: thesis chapter 5",
+        "",
+        f"{len(names)} scenarios x {config.steps} steps, N = {config.horizon}, "
+        f"{'float32' if args.float32 else 'float64'}; simulated (compile included) in {t_sim:.1f} s.",
+        "",
+        "## Metrics",
+        "",
+        "| scenario | " + " | ".join(cols) + " |",
+        "|---" * (len(cols) + 1) + "|",
+    ]
     for n in names:
         lines.append(f"| {n} | " + " | ".join(_cell(metrics[n][c]) for c in cols) + " |")
     lines += ["", "## The thesis' claims", "", "| claim | holds | evidence |", "|---|---|---|"]
     for cid, c in claims.items():
-        lines.append(f"| `{cid}`: {claim_text[cid]} | {'yes' if c['holds'] else '**no**'} | {c['evidence']} |")
+        lines.append(
+            f"| `{cid}`: {claim_text[cid]} | {'yes' if c['holds'] else '**no**'} | {c['evidence']} |"
+        )
     lines += ["", "Scenarios: " + "; ".join(f"`{n}` {scenarios[n][0]}" for n in names), ""]
     return "\n".join(lines)
 
@@ -105,12 +128,16 @@ def _summary(names, metrics, claims, claim_text, scenarios, t_sim, config, args)
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="quadjax", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    rep = sub.add_parser("reproduce", help="run the thesis' chapter-5 scenarios and check its claims")
+    rep = sub.add_parser(
+        "reproduce", help="run the thesis' chapter-5 scenarios and check its claims"
+    )
     rep.add_argument("--out", default="out", help="output directory (default: out)")
     rep.add_argument("--scenarios", default="", help="comma-separated subset (default: all)")
     rep.add_argument("--duration", type=float, default=10.0, help="seconds per run (default 10)")
     rep.add_argument("--horizon", type=int, default=100, help="NMPC horizon N (default 100)")
-    rep.add_argument("--l1-substeps", type=int, default=1, help="L1 samples per NMPC step (default 1)")
+    rep.add_argument(
+        "--l1-substeps", type=int, default=1, help="L1 samples per NMPC step (default 1)"
+    )
     rep.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)

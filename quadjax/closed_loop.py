@@ -19,10 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .environment import Environment, apply_plant_effects, surface_height, ugv_position
+from .environment import Environment, apply_plant_effects, surface_height
 from .integrate import rk4_step
 from .l1 import L1Params, l1_control, l1_init, l1_predict
-from .mpc import RESULTS
 from .nmpc import NMPCParams, nmpc_init, nmpc_step
 from .ocp import SolverConfig
 from .params import QuadParams, _concrete
@@ -59,8 +58,17 @@ class SimConfig(eqx.Module):
 
     def __check_init__(self):
         if not isinstance(self.progress_every, int) or self.progress_every < 0:
-            raise ValueError(f"SimConfig.progress_every = {self.progress_every!r} must be an int >= 0")
-        for name in ("steps", "horizon", "l1_substeps", "plant_substeps", "rti_iters", "init_iters"):
+            raise ValueError(
+                f"SimConfig.progress_every = {self.progress_every!r} must be an int >= 0"
+            )
+        for name in (
+            "steps",
+            "horizon",
+            "l1_substeps",
+            "plant_substeps",
+            "rti_iters",
+            "init_iters",
+        ):
             v = getattr(self, name)
             if not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"SimConfig.{name} = {v!r} violates the rule: integer >= 1")
@@ -163,19 +171,30 @@ def _simulate(sc: Scenario, config: SimConfig) -> Trajectory:
             diverged = flying & (~finite | tilted)
             crashed = contact & ~diverged & (speed > sc.crash_speed)
             landed = contact & ~diverged & ~crashed
-            new_status = jnp.where(diverged, STATUS.diverged,
-                                   jnp.where(crashed, STATUS.crashed,
-                                             jnp.where(landed, STATUS.landed, status)))
+            new_status = jnp.where(
+                diverged,
+                STATUS.diverged,
+                jnp.where(crashed, STATUS.crashed, jnp.where(landed, STATUS.landed, status)),
+            )
             # landed: ride on the deck (position follows the UGV, velocity equals its velocity)
-            deck = jnp.concatenate([x[:2] + dt * sc.env.ugv_velocity[:2],
-                                    surface_height(x[:3], tn, sc.env)[None], jnp.array([1.0, 0, 0, 0], dtype),
-                                    sc.env.ugv_velocity, jnp.zeros(3, dtype)])
+            deck = jnp.concatenate(
+                [
+                    x[:2] + dt * sc.env.ugv_velocity[:2],
+                    surface_height(x[:3], tn, sc.env)[None],
+                    jnp.array([1.0, 0, 0, 0], dtype),
+                    sc.env.ugv_velocity,
+                    jnp.zeros(3, dtype),
+                ]
+            )
             # crashed: frozen where it hit the surface, at rest
-            wreck = jnp.concatenate([x[:2], surface_height(x[:3], tn, sc.env)[None], x[3:7],
-                                     jnp.zeros(6, dtype)])
-            x_next = jnp.where(flying & ~contact & ~diverged, xn,
-                               jnp.where((status == STATUS.landed) | landed, deck,
-                                         jnp.where(crashed, wreck, x)))
+            wreck = jnp.concatenate(
+                [x[:2], surface_height(x[:3], tn, sc.env)[None], x[3:7], jnp.zeros(6, dtype)]
+            )
+            x_next = jnp.where(
+                flying & ~contact & ~diverged,
+                xn,
+                jnp.where((status == STATUS.landed) | landed, deck, jnp.where(crashed, wreck, x)),
+            )
             vtd = jnp.where(contact, speed, vtd)
             tev = jnp.where(new_status != status, tn, tev)
             return (x_next, new_status, tn, vtd, tev, thrust), None
@@ -186,15 +205,19 @@ def _simulate(sc: Scenario, config: SimConfig) -> Trajectory:
         )
         l1s = l1_predict(l1s, x, u_sat, sc.model, sc.l1, dt_l1)
         # a frozen lane keeps finite numbers in its controller memory
-        l1s = jax.tree.map(lambda a: jnp.where(status == STATUS.diverged, jnp.zeros_like(a), a), l1s)
+        l1s = jax.tree.map(
+            lambda a: jnp.where(status == STATUS.diverged, jnp.zeros_like(a), a), l1s
+        )
         return (xn, l1s, status, t, vtd, tev, u_mpc), (u_l1, u_sat, thrust)
 
     def control_step(carry, k):
         x, nm, l1s, status, vtd, tev = carry
         if config.progress_every:
-            jax.lax.cond(k % config.progress_every == 0,
-                         lambda: jax.debug.callback(_report_progress, k, ordered=False),
-                         lambda: None)
+            jax.lax.cond(
+                k % config.progress_every == 0,
+                lambda: jax.debug.callback(_report_progress, k, ordered=False),
+                lambda: None,
+            )
         t = k * ts
         p_ref = landing_target(t, sc.env, sc.landing_height)
         x_meas = jnp.where(jnp.all(jnp.isfinite(x)), x, sc.x0)

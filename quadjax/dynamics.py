@@ -7,8 +7,15 @@ import jax.numpy as jnp
 from .params import QuadParams, torque_map
 from .rotations import quat_multiply, quat_to_rotmat
 
-__all__ = ["STATE_DIM", "INPUT_DIM", "dynamics", "split_state", "check_state", "check_input",
-           "hover_state"]
+__all__ = [
+    "STATE_DIM",
+    "INPUT_DIM",
+    "dynamics",
+    "split_state",
+    "check_state",
+    "check_input",
+    "hover_state",
+]
 
 STATE_DIM = 13
 INPUT_DIM = 4

@@ -13,7 +13,14 @@ import numpy as np
 
 from .params import QuadParams, _concrete
 
-__all__ = ["ground_effect", "Environment", "ugv", "surface_height", "ugv_position", "apply_plant_effects"]
+__all__ = [
+    "ground_effect",
+    "Environment",
+    "ugv",
+    "surface_height",
+    "ugv_position",
+    "apply_plant_effects",
+]
 
 #: The thesis stops (3.1.9) at z / r = 0.8 (ratio ~6 for rho = 8.6), below which it diverges.
 GROUND_EFFECT_MIN_RATIO = 0.8
@@ -56,8 +63,14 @@ class Environment(eqx.Module):
     mass: jax.Array
 
     def __check_init__(self):
-        for name in ("ugv_position0", "ugv_velocity", "platform_half_size", "ground_effect_gain",
-                     "rotor_gain", "mass"):
+        for name in (
+            "ugv_position0",
+            "ugv_velocity",
+            "platform_half_size",
+            "ground_effect_gain",
+            "rotor_gain",
+            "mass",
+        ):
             a = _concrete(getattr(self, name))
             if a is not None and not np.all(np.isfinite(a)):
                 raise ValueError(f"Environment.{name} = {a.tolist()} must be finite")
@@ -72,16 +85,27 @@ class Environment(eqx.Module):
             raise ValueError(f"Environment.platform_half_size = {hs.tolist()} violates: >= 0")
 
 
-def ugv(params: QuadParams, *, speed=0.5, heading=(1.0, 0.0), deck_height=0.0, position0=(0.0, 0.0),
-        platform_half_size=(0.5, 0.5), ground_effect=True, rotor_gain=(1.0, 1.0, 1.0, 1.0),
-        mass=None) -> Environment:
+def ugv(
+    params: QuadParams,
+    *,
+    speed=0.5,
+    heading=(1.0, 0.0),
+    deck_height=0.0,
+    position0=(0.0, 0.0),
+    platform_half_size=(0.5, 0.5),
+    ground_effect=True,
+    rotor_gain=(1.0, 1.0, 1.0, 1.0),
+    mass=None,
+) -> Environment:
     """Build an ``Environment``: a UGV moving at ``speed`` (m/s) along ``heading`` in the plane.
 
     ``mass`` is the plant's true mass (defaults to ``params.mass``). Raises ``ValueError`` for a negative
     speed or deck height, or a zero heading.
     """
     if _concrete(speed) is not None and np.any(np.asarray(speed) < 0):
-        raise ValueError(f"ugv(): speed = {speed} violates the rule: speed >= 0 (use heading for direction)")
+        raise ValueError(
+            f"ugv(): speed = {speed} violates the rule: speed >= 0 (use heading for direction)"
+        )
     if _concrete(deck_height) is not None and np.any(np.asarray(deck_height) < 0):
         raise ValueError(f"ugv(): deck_height = {deck_height} violates the rule: deck_height >= 0")
     h = np.asarray(heading, dtype=float)

@@ -16,7 +16,14 @@ import numpy as np
 from .closed_loop import STATUS, Trajectory
 from .mpc import RESULTS
 
-__all__ = ["SETTLE_RADIUS_M", "STEADY_WINDOW_S", "run_metrics", "to_records", "check_claims", "CLAIMS"]
+__all__ = [
+    "SETTLE_RADIUS_M",
+    "STEADY_WINDOW_S",
+    "run_metrics",
+    "to_records",
+    "check_claims",
+    "CLAIMS",
+]
 
 SETTLE_RADIUS_M = 0.05
 STEADY_WINDOW_S = 2.0
@@ -33,7 +40,11 @@ def run_metrics(tr: Trajectory, ts):
     """
     z, z_ref = tr.x[:, 2], tr.p_ref[:, 2]
     err = jnp.sqrt(jnp.sum((tr.x[:, :3] - tr.p_ref) ** 2, axis=1))
-    n_window = max(1, int(round(STEADY_WINDOW_S / float(ts)))) if not isinstance(ts, jax.core.Tracer) else 200
+    n_window = (
+        max(1, int(round(STEADY_WINDOW_S / float(ts))))
+        if not isinstance(ts, jax.core.Tracer)
+        else 200
+    )
     steady = jnp.mean(jnp.abs(z[-n_window:] - z_ref[-n_window:]))
     start_above = tr.x[0, 2] > z_ref[0]
     past = jnp.where(start_above, z_ref - z, z - z_ref)
@@ -88,12 +99,12 @@ CLAIMS = {
     "hover_no_overshoot": "5.1: hover converges to [0, 0, 5] without overshoot",
     "landing_no_overshoot": "5.2: landing without ground effect converges without overshoot",
     "ground_effect_raises_error": "5.2: ground effect raises the steady altitude error well above "
-                                  "the undisturbed case (~9x in the thesis)",
+    "the undisturbed case (~9x in the thesis)",
     "l1_removes_ground_effect_error": "5.2: the L1 brings the steady altitude error back near the "
-                                      "undisturbed value",
+    "undisturbed value",
     "fast_l1_removes_error": "5.3: at 1.5 m/s the L1 removes the altitude error",
     "heavy_l1_smaller_overshoot": "5.4: with double mass the NMPC overshoots the reference and the "
-                                  "L1's overshoot is much smaller",
+    "L1's overshoot is much smaller",
     "rotor_l1_settles_sooner": "5.5: with rotor 4 at 50 % the L1 reaches the platform much sooner",
 }
 
@@ -112,18 +123,29 @@ def check_claims(metrics: dict) -> dict:
 
     def event(name):
         m = metrics[name]
-        return "" if m["outcome"] == "flying" else f" [{m['outcome']} at {_fmt(m['event_time_s'], ' s')}]"
+        return (
+            ""
+            if m["outcome"] == "flying"
+            else f" [{m['outcome']} at {_fmt(m['event_time_s'], ' s')}]"
+        )
 
     def no_overshoot(name):
         m = metrics[name]
         tol = OVERSHOOT_TOL_FRAC * m["altitude_change_m"]
-        holds = (m["max_overshoot_m"] < tol and m["settling_time_s"] is not None
-                 and m["outcome"] == "flying")
-        return dict(holds=bool(holds), evidence=(
-            f"overshoot {_fmt(m['max_overshoot_m'], ' m')} past the reference altitude (tolerance "
-            f"{OVERSHOOT_TOL_FRAC:.0%} of the {_fmt(m['altitude_change_m'], ' m', 3)} altitude change = "
-            f"{_fmt(tol, ' m', 3)}), settles within {SETTLE_RADIUS_M} m in "
-            f"{_fmt(m['settling_time_s'], ' s')}{event(name)}"))
+        holds = (
+            m["max_overshoot_m"] < tol
+            and m["settling_time_s"] is not None
+            and m["outcome"] == "flying"
+        )
+        return dict(
+            holds=bool(holds),
+            evidence=(
+                f"overshoot {_fmt(m['max_overshoot_m'], ' m')} past the reference altitude (tolerance "
+                f"{OVERSHOOT_TOL_FRAC:.0%} of the {_fmt(m['altitude_change_m'], ' m', 3)} altitude change = "
+                f"{_fmt(tol, ' m', 3)}), settles within {SETTLE_RADIUS_M} m in "
+                f"{_fmt(m['settling_time_s'], ' s')}{event(name)}"
+            ),
+        )
 
     if have("hover"):
         out["hover_no_overshoot"] = no_overshoot("hover")
@@ -134,46 +156,71 @@ def check_claims(metrics: dict) -> dict:
         b = metrics["landing_nmpc_ge"]["steady_altitude_error_m"]
         ratio = b / a if a > 0 else math.inf
         holds = b > 3.0 * a and b > 1e-4
-        out["ground_effect_raises_error"] = dict(holds=bool(holds), evidence=(
-            f"steady altitude error {_fmt(a, ' m')} without ground effect, {_fmt(b, ' m')} with it "
-            f"(ratio {_fmt(ratio, 'x', 3)}; the thesis saw ~9x; holds if > 3x and > 0.1 mm)"))
+        out["ground_effect_raises_error"] = dict(
+            holds=bool(holds),
+            evidence=(
+                f"steady altitude error {_fmt(a, ' m')} without ground effect, {_fmt(b, ' m')} with it "
+                f"(ratio {_fmt(ratio, 'x', 3)}; the thesis saw ~9x; holds if > 3x and > 0.1 mm)"
+            ),
+        )
     if have("landing_nmpc", "landing_nmpc_ge", "landing_l1_ge"):
         a = metrics["landing_nmpc"]["steady_altitude_error_m"]
         b = metrics["landing_nmpc_ge"]["steady_altitude_error_m"]
         c = metrics["landing_l1_ge"]["steady_altitude_error_m"]
         holds = abs(c - a) <= 0.25 * abs(b - a) and metrics["landing_l1_ge"]["outcome"] == "flying"
-        out["l1_removes_ground_effect_error"] = dict(holds=bool(holds), evidence=(
-            f"steady altitude error: NMPC {_fmt(a, ' m')} (no ground effect), NMPC {_fmt(b, ' m')}, "
-            f"NMPC + L1 {_fmt(c, ' m')} (with ground effect); holds if the L1 removes >= 75 % of the "
-            f"ground-effect increase{event('landing_l1_ge')}"))
+        out["l1_removes_ground_effect_error"] = dict(
+            holds=bool(holds),
+            evidence=(
+                f"steady altitude error: NMPC {_fmt(a, ' m')} (no ground effect), NMPC {_fmt(b, ' m')}, "
+                f"NMPC + L1 {_fmt(c, ' m')} (with ground effect); holds if the L1 removes >= 75 % of the "
+                f"ground-effect increase{event('landing_l1_ge')}"
+            ),
+        )
     if have("fast_nmpc_ge", "fast_l1_ge"):
         b = metrics["fast_nmpc_ge"]["steady_altitude_error_m"]
         c = metrics["fast_l1_ge"]["steady_altitude_error_m"]
         holds = c <= 0.25 * b and metrics["fast_l1_ge"]["outcome"] == "flying"
-        out["fast_l1_removes_error"] = dict(holds=bool(holds), evidence=(
-            f"steady altitude error at 1.5 m/s: NMPC {_fmt(b, ' m')}, NMPC + L1 {_fmt(c, ' m')}; "
-            f"holds if the L1 removes >= 75 %{event('fast_l1_ge')}"))
+        out["fast_l1_removes_error"] = dict(
+            holds=bool(holds),
+            evidence=(
+                f"steady altitude error at 1.5 m/s: NMPC {_fmt(b, ' m')}, NMPC + L1 {_fmt(c, ' m')}; "
+                f"holds if the L1 removes >= 75 %{event('fast_l1_ge')}"
+            ),
+        )
     if have("heavy_nmpc_ge", "heavy_l1_ge"):
         a = metrics["heavy_nmpc_ge"]
         c = metrics["heavy_l1_ge"]
         nmpc_hit = a["outcome"] in ("crashed", "landed")
         l1_ok = c["outcome"] == "flying"
-        holds = l1_ok and ((nmpc_hit and c["max_overshoot_m"] < a["max_overshoot_m"]) or (
-            a["max_overshoot_m"] >= OVERSHOOT_TOL_M and c["max_overshoot_m"] <= 0.5 * a["max_overshoot_m"]))
-        out["heavy_l1_smaller_overshoot"] = dict(holds=bool(holds), evidence=(
-            f"overshoot below the reference: NMPC {_fmt(a['max_overshoot_m'], ' m')}"
-            f"{event('heavy_nmpc_ge')}, NMPC + L1 {_fmt(c['max_overshoot_m'], ' m')}{event('heavy_l1_ge')}"
-            f"; holds if the L1 stays clear of the deck and either the NMPC alone hits it or the NMPC"
-            f" overshoots >= 1 cm and the L1 at most half as much (an overshoot equal to the landing"
-            f" height means the deck was reached)"))
+        holds = l1_ok and (
+            (nmpc_hit and c["max_overshoot_m"] < a["max_overshoot_m"])
+            or (
+                a["max_overshoot_m"] >= OVERSHOOT_TOL_M
+                and c["max_overshoot_m"] <= 0.5 * a["max_overshoot_m"]
+            )
+        )
+        out["heavy_l1_smaller_overshoot"] = dict(
+            holds=bool(holds),
+            evidence=(
+                f"overshoot below the reference: NMPC {_fmt(a['max_overshoot_m'], ' m')}"
+                f"{event('heavy_nmpc_ge')}, NMPC + L1 {_fmt(c['max_overshoot_m'], ' m')}{event('heavy_l1_ge')}"
+                f"; holds if the L1 stays clear of the deck and either the NMPC alone hits it or the NMPC"
+                f" overshoots >= 1 cm and the L1 at most half as much (an overshoot equal to the landing"
+                f" height means the deck was reached)"
+            ),
+        )
     if have("rotor_nmpc_ge", "rotor_l1_ge"):
         a = metrics["rotor_nmpc_ge"]["settling_time_s"]
         c = metrics["rotor_l1_ge"]["settling_time_s"]
         inf = math.inf
         ta, tc = (inf if a is None else a), (inf if c is None else c)
         holds = tc < inf and tc <= 0.75 * ta and metrics["rotor_l1_ge"]["outcome"] == "flying"
-        out["rotor_l1_settles_sooner"] = dict(holds=bool(holds), evidence=(
-            f"settling time (within {SETTLE_RADIUS_M} m of the target): NMPC {_fmt(a, ' s')}"
-            f"{event('rotor_nmpc_ge')}, NMPC + L1 {_fmt(c, ' s')}{event('rotor_l1_ge')}; holds if the "
-            f"L1 settles at least 25 % sooner"))
+        out["rotor_l1_settles_sooner"] = dict(
+            holds=bool(holds),
+            evidence=(
+                f"settling time (within {SETTLE_RADIUS_M} m of the target): NMPC {_fmt(a, ' s')}"
+                f"{event('rotor_nmpc_ge')}, NMPC + L1 {_fmt(c, ' s')}{event('rotor_l1_ge')}; holds if the "
+                f"L1 settles at least 25 % sooner"
+            ),
+        )
     return out

@@ -11,8 +11,16 @@ from .ocp import CostWeights, SolverConfig, _solve, shift_guess
 from .params import QuadParams, _concrete, hover_thrust
 from .reference import estimate_velocity, extrapolate_reference
 
-__all__ = ["NMPCParams", "NMPCState", "nmpc_params", "blend_weights", "nmpc_init", "nmpc_step",
-           "TABLE_5_2_Q_FAR", "TABLE_5_2_Q_CLOSE"]
+__all__ = [
+    "NMPCParams",
+    "NMPCState",
+    "nmpc_params",
+    "blend_weights",
+    "nmpc_init",
+    "nmpc_step",
+    "TABLE_5_2_Q_FAR",
+    "TABLE_5_2_Q_CLOSE",
+]
 
 #: Table 5.2, ordered [c_p(3), c_q(4), c_v(3), c_omega(3)].
 TABLE_5_2_Q_FAR = (7.0, 7.0, 1.0, 20.0, 20.0, 20.0, 20.0, 2.0, 2.0, 3.0, 7.0, 7.0, 7.0)
@@ -38,11 +46,20 @@ class NMPCParams(eqx.Module):
         for name in ("q_far", "q_close", "r", "terminal_scale"):
             a = _concrete(getattr(self, name))
             if a is not None and not (np.all(np.isfinite(a)) and np.all(a >= 0)):
-                raise ValueError(f"NMPCParams.{name} = {a.tolist()} violates the rule: finite and >= 0")
+                raise ValueError(
+                    f"NMPCParams.{name} = {a.tolist()} violates the rule: finite and >= 0"
+                )
 
 
-def nmpc_params(model: QuadParams, *, q_far=TABLE_5_2_Q_FAR, q_close=TABLE_5_2_Q_CLOSE, r=1.0,
-                u_ref="hover", terminal_scale=1.0) -> NMPCParams:
+def nmpc_params(
+    model: QuadParams,
+    *,
+    q_far=TABLE_5_2_Q_FAR,
+    q_close=TABLE_5_2_Q_CLOSE,
+    r=1.0,
+    u_ref="hover",
+    terminal_scale=1.0,
+) -> NMPCParams:
     """Table 5.2 weights with the choices the thesis leaves open (see the README's model notes).
 
     ``r``: scalar or (4,) input weight; ``u_ref``: ``"hover"`` (model's ``m g / 4``), ``"zero"`` (the
@@ -55,7 +72,9 @@ def nmpc_params(model: QuadParams, *, q_far=TABLE_5_2_Q_FAR, q_close=TABLE_5_2_Q
         elif u_ref == "zero":
             u_ref = jnp.zeros(4, dtype)
         else:
-            raise ValueError(f"nmpc_params(): u_ref = {u_ref!r} must be 'hover', 'zero' or an array")
+            raise ValueError(
+                f"nmpc_params(): u_ref = {u_ref!r} must be 'hover', 'zero' or an array"
+            )
     return NMPCParams(
         q_far=jnp.asarray(q_far, dtype),
         q_close=jnp.asarray(q_close, dtype),
@@ -78,8 +97,9 @@ class NMPCState(eqx.Module):
     p_ref_prev: jax.Array
 
 
-def nmpc_init(x0, p_ref0, params: NMPCParams, model: QuadParams, ts, config: SolverConfig,
-              iters: int = 40) -> NMPCState:
+def nmpc_init(
+    x0, p_ref0, params: NMPCParams, model: QuadParams, ts, config: SolverConfig, iters: int = 40
+) -> NMPCState:
     """Initial controller state: a converged solve from the hover guess at the first reference.
 
     ``p_ref_prev = p_ref0`` (the causal estimator (4.2.13) sees no motion at k = 0).
@@ -88,14 +108,21 @@ def nmpc_init(x0, p_ref0, params: NMPCParams, model: QuadParams, ts, config: Sol
     dtype = x0.dtype
     u0 = jnp.full((N, 4), 1.0, dtype) * hover_thrust(model)
     state = NMPCState(u_guess=u0, p_ref_prev=p_ref0)
-    cold = SolverConfig(horizon=N, max_iters=iters, mode="converge", rtol=config.rtol,
-                        boxqp_iters=config.boxqp_iters, mu_init=config.mu_init)
+    cold = SolverConfig(
+        horizon=N,
+        max_iters=iters,
+        mode="converge",
+        rtol=config.rtol,
+        boxqp_iters=config.boxqp_iters,
+        mu_init=config.mu_init,
+    )
     _, _, sol = nmpc_step(state, x0, p_ref0, params, model, ts, cold)
     return NMPCState(u_guess=sol.u, p_ref_prev=p_ref0)
 
 
-def nmpc_step(state: NMPCState, x, p_ref, params: NMPCParams, model: QuadParams, ts,
-              config: SolverConfig):
+def nmpc_step(
+    state: NMPCState, x, p_ref, params: NMPCParams, model: QuadParams, ts, config: SolverConfig
+):
     """One NMPC control step.
 
     Estimates the reference velocity (4.2.13), extrapolates the horizon (4.2.14), blends Q from the

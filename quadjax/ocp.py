@@ -22,8 +22,17 @@ from .mpc import RESULTS, DDPConfig, solve_ddp
 from .params import QuadParams, _concrete, hover_thrust
 from .rotations import identity_deviation
 
-__all__ = ["CostWeights", "SolverConfig", "OCPSolution", "solve_ocp", "state_error", "ocp_cost",
-           "shift_guess", "hover_guess", "RESULTS"]
+__all__ = [
+    "CostWeights",
+    "SolverConfig",
+    "OCPSolution",
+    "solve_ocp",
+    "state_error",
+    "ocp_cost",
+    "shift_guess",
+    "hover_guess",
+    "RESULTS",
+]
 
 
 class CostWeights(eqx.Module):
@@ -65,7 +74,9 @@ class SolverConfig(eqx.Module):
 
     def __check_init__(self):
         if not isinstance(self.horizon, int) or self.horizon < 1:
-            raise ValueError(f"SolverConfig.horizon = {self.horizon!r} violates the rule: integer >= 1")
+            raise ValueError(
+                f"SolverConfig.horizon = {self.horizon!r} violates the rule: integer >= 1"
+            )
         if self.mode not in ("converge", "rti"):
             raise ValueError(f"SolverConfig.mode = {self.mode!r} must be 'converge' or 'rti'")
         iters = self.max_iters if self.mode == "converge" else self.rti_iters
@@ -102,8 +113,12 @@ class OCPSolution(eqx.Module):
 def state_error(x, xref):
     """The 13-vector ``e`` of (4.2.2)-(4.2.8) between a state and a reference state."""
     return jnp.concatenate(
-        [x[0:3] - xref[0:3], identity_deviation(x[3:7], xref[3:7]), x[7:10] - xref[7:10],
-         x[10:13] - xref[10:13]]
+        [
+            x[0:3] - xref[0:3],
+            identity_deviation(x[3:7], xref[3:7]),
+            x[7:10] - xref[7:10],
+            x[10:13] - xref[10:13],
+        ]
     )
 
 
@@ -126,8 +141,11 @@ def ocp_cost(xs, us, xref, weights: CostWeights):
     """Cost of a trajectory ``xs`` (N+1, 13), ``us`` (N, 4) under (4.2.1) (an independent evaluator)."""
     e = jax.vmap(state_error)(xs, xref)
     du = us - weights.u_ref
-    return (jnp.sum(weights.q * e[:-1] ** 2) + jnp.sum(weights.r * du**2)
-            + jnp.sum(weights.q_terminal * e[-1] ** 2))
+    return (
+        jnp.sum(weights.q * e[:-1] ** 2)
+        + jnp.sum(weights.r * du**2)
+        + jnp.sum(weights.q_terminal * e[-1] ** 2)
+    )
 
 
 def hover_guess(params: QuadParams, horizon: int, dtype=None):
@@ -145,8 +163,9 @@ def _validate(x0, xref, weights, ts, config, u_init):
     N = config.horizon
     check_state(x0, "x0")
     if jnp.shape(xref) != (N + 1, STATE_DIM):
-        raise ValueError(f"xref must have shape (horizon + 1, 13) = {(N + 1, STATE_DIM)}, got "
-                         f"{jnp.shape(xref)}")
+        raise ValueError(
+            f"xref must have shape (horizon + 1, 13) = {(N + 1, STATE_DIM)}, got {jnp.shape(xref)}"
+        )
     for name, shape in (("q", (13,)), ("r", (4,)), ("q_terminal", (13,)), ("u_ref", (4,))):
         a = getattr(weights, name)
         if jnp.shape(a) != shape:
@@ -178,14 +197,30 @@ def _solve(x0, xref, weights, params, ts, config, u_init):
         jnp.broadcast_to(weights.u_ref, (N, 4)),
     )
     sol = solve_ddp(
-        _dynamics, _stage_residual, _terminal_residual, x0, u_init, params.t_min, params.t_max,
-        (params, ts), stage_args, (xref[-1], weights.q_terminal), config.ddp(),
+        _dynamics,
+        _stage_residual,
+        _terminal_residual,
+        x0,
+        u_init,
+        params.t_min,
+        params.t_max,
+        (params, ts),
+        stage_args,
+        (xref[-1], weights.q_terminal),
+        config.ddp(),
     )
     return OCPSolution(u=sol.u, x=sol.x, cost=sol.cost, result=sol.result, stats=sol.stats, K=sol.K)
 
 
-def solve_ocp(x0, xref, weights: CostWeights, params: QuadParams, ts, config: SolverConfig = SolverConfig(),
-              u_init=None) -> OCPSolution:
+def solve_ocp(
+    x0,
+    xref,
+    weights: CostWeights,
+    params: QuadParams,
+    ts,
+    config: SolverConfig = SolverConfig(),
+    u_init=None,
+) -> OCPSolution:
     """Solve the NMPC OCP from ``x0`` tracking ``xref`` with box thrust limits.
 
     Args:

@@ -71,8 +71,18 @@ class QuadParams(eqx.Module):
             "drag": (lambda a: a >= 0, "drag >= 0"),
             "rho": (lambda a: a >= 0, "rho >= 0"),
         }
-        for name in ("mass", "arm_length", "rotor_radius", "inertia", "c_tau", "drag", "gravity",
-                     "t_min", "t_max", "rho"):
+        for name in (
+            "mass",
+            "arm_length",
+            "rotor_radius",
+            "inertia",
+            "c_tau",
+            "drag",
+            "gravity",
+            "t_min",
+            "t_max",
+            "rho",
+        ):
             a = _concrete(getattr(self, name))
             if a is not None and not np.all(np.isfinite(a)):
                 _fail(name, a.tolist(), "must be finite")
@@ -81,7 +91,9 @@ class QuadParams(eqx.Module):
             if a is not None and not np.all(ok(a)):
                 _fail(name, a.tolist(), rule)
         if _concrete(self.inertia) is not None and np.shape(self.inertia)[-1:] != (3,):
-            _fail("inertia", np.asarray(self.inertia).tolist(), "shape (..., 3) diagonal [Jx, Jy, Jz]")
+            _fail(
+                "inertia", np.asarray(self.inertia).tolist(), "shape (..., 3) diagonal [Jx, Jy, Jz]"
+            )
         lo, hi = _concrete(self.t_min), _concrete(self.t_max)
         if lo is not None and hi is not None and not np.all(lo < hi):
             _fail("t_min", lo.tolist(), f"t_min < t_max (t_max = {hi.tolist()})")
@@ -89,8 +101,11 @@ class QuadParams(eqx.Module):
         if hi is not None and m is not None and g is not None:
             total = np.sum(hi, axis=-1) if np.shape(hi)[-1:] == (4,) else 4.0 * hi
             if not np.all(total > m * g):
-                _fail("t_max", hi.tolist(),
-                      f"4 rotors must lift the weight: sum(t_max) > mass * gravity = {(m * g).tolist()}")
+                _fail(
+                    "t_max",
+                    hi.tolist(),
+                    f"4 rotors must lift the weight: sum(t_max) > mass * gravity = {(m * g).tolist()}",
+                )
 
 
 def crazyflie(**overrides) -> QuadParams:
@@ -115,10 +130,16 @@ def crazyflie(**overrides) -> QuadParams:
     )
     unknown = set(overrides) - set(values)
     if unknown:
-        raise ValueError(f"crazyflie(): unknown field(s) {sorted(unknown)}; known: {sorted(values)}")
+        raise ValueError(
+            f"crazyflie(): unknown field(s) {sorted(unknown)}; known: {sorted(values)}"
+        )
     values.update(overrides)
     if values["t_min"] is None:
-        values["t_min"] = -np.asarray(values["t_max"]) if _concrete(values["t_max"]) is not None else -values["t_max"]
+        values["t_min"] = (
+            -np.asarray(values["t_max"])
+            if _concrete(values["t_max"]) is not None
+            else -values["t_max"]
+        )
     dtype = jnp.zeros(()).dtype
     return QuadParams(**{k: jnp.asarray(v, dtype=dtype) for k, v in values.items()})
 

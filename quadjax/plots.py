@@ -17,8 +17,10 @@ __all__ = ["plot_run", "plot_compare", "write_figures"]
 
 def _arrays(tr, i=None):
     get = (lambda a: np.asarray(a)) if i is None else (lambda a: np.asarray(a[i]))
-    return {k: get(getattr(tr, k)) for k in ("t", "x", "p_ref", "u_nmpc", "u_l1", "u_applied",
-                                            "thrust", "status")}
+    return {
+        k: get(getattr(tr, k))
+        for k in ("t", "x", "p_ref", "u_nmpc", "u_l1", "u_applied", "thrust", "status")
+    }
 
 
 def _attitude_error(x):
@@ -32,7 +34,9 @@ def _mark_event(ax, d):
     idx = np.nonzero(st != STATUS.flying)[0]
     if idx.size:
         ax.axvline(d["t"][idx[0]], color="k", ls=":", lw=1)
-        ax.text(d["t"][idx[0]], ax.get_ylim()[1], " " + STATUS.names[st[idx[0]]], va="top", fontsize=8)
+        ax.text(
+            d["t"][idx[0]], ax.get_ylim()[1], " " + STATUS.names[st[idx[0]]], va="top", fontsize=8
+        )
 
 
 def plot_run(d, title):
@@ -78,7 +82,11 @@ def plot_compare(runs, title, *, quantity="altitude", zoom=None, l1_thrust=None)
             y = np.linalg.norm(d["x"][:, :3] - d["p_ref"], axis=1)
         axes[0].plot(d["t"], y, label=label)
         axes[1].plot(d["t"], y, label=label)
-    ylab = "altitude error z - z_ref (m)" if quantity == "altitude" else "position error |p - p_ref| (m)"
+    ylab = (
+        "altitude error z - z_ref (m)"
+        if quantity == "altitude"
+        else "position error |p - p_ref| (m)"
+    )
     axes[0].set_ylabel(ylab)
     axes[0].legend()
     axes[0].grid(alpha=0.3)
@@ -113,28 +121,67 @@ def write_figures(names, trajs, out_dir):
         paths.append(p)
 
     if "hover" in data:
-        save(plot_run(data["hover"], "Hover to [0, 0, 5] (NMPC), cf. Figures 5.1-5.2"), "fig_5_1_hover.png")
+        save(
+            plot_run(data["hover"], "Hover to [0, 0, 5] (NMPC), cf. Figures 5.1-5.2"),
+            "fig_5_1_hover.png",
+        )
     if "landing_nmpc" in data:
-        save(plot_run(data["landing_nmpc"], "Landing at 0.5 m/s, no ground effect (NMPC), cf. Figure 5.3"),
-             "fig_5_3_landing_nmpc.png")
-    trio = [(lab, data[n]) for n, lab in (("landing_nmpc", "NMPC, no ground effect"),
-                                          ("landing_nmpc_ge", "NMPC, ground effect"),
-                                          ("landing_l1_ge", "NMPC + L1, ground effect")) if n in data]
+        save(
+            plot_run(
+                data["landing_nmpc"], "Landing at 0.5 m/s, no ground effect (NMPC), cf. Figure 5.3"
+            ),
+            "fig_5_3_landing_nmpc.png",
+        )
+    trio = [
+        (lab, data[n])
+        for n, lab in (
+            ("landing_nmpc", "NMPC, no ground effect"),
+            ("landing_nmpc_ge", "NMPC, ground effect"),
+            ("landing_l1_ge", "NMPC + L1, ground effect"),
+        )
+        if n in data
+    ]
     if trio:
-        save(plot_compare(trio, "Altitude error with ground effect, cf. Figures 5.4-5.5", zoom=(-0.005, 0.01)),
-             "fig_5_5_ground_effect.png")
+        save(
+            plot_compare(
+                trio, "Altitude error with ground effect, cf. Figures 5.4-5.5", zoom=(-0.005, 0.01)
+            ),
+            "fig_5_5_ground_effect.png",
+        )
     pairs = [
-        ("fast", "Landing at 1.5 m/s with ground effect, cf. Figure 5.6", "altitude", (-0.02, 0.02), False,
-         "fig_5_6_fast.png"),
-        ("heavy", "Plant mass 2 m with ground effect, cf. Figures 5.7-5.8", "altitude", (-0.1, 0.1), True,
-         "fig_5_7_heavy.png"),
-        ("rotor", "Rotor 4 at 50 % with ground effect, cf. Figures 5.9-5.10", "position", (0.0, 0.3), True,
-         "fig_5_9_rotor.png"),
+        (
+            "fast",
+            "Landing at 1.5 m/s with ground effect, cf. Figure 5.6",
+            "altitude",
+            (-0.02, 0.02),
+            False,
+            "fig_5_6_fast.png",
+        ),
+        (
+            "heavy",
+            "Plant mass 2 m with ground effect, cf. Figures 5.7-5.8",
+            "altitude",
+            (-0.1, 0.1),
+            True,
+            "fig_5_7_heavy.png",
+        ),
+        (
+            "rotor",
+            "Rotor 4 at 50 % with ground effect, cf. Figures 5.9-5.10",
+            "position",
+            (0.0, 0.3),
+            True,
+            "fig_5_9_rotor.png",
+        ),
     ]
     for prefix, title, qty, zoom, with_l1, fname in pairs:
         a, b = f"{prefix}_nmpc_ge", f"{prefix}_l1_ge"
         runs = [(lab, data[n]) for n, lab in ((a, "NMPC"), (b, "NMPC + L1")) if n in data]
         if runs:
-            save(plot_compare(runs, title, quantity=qty, zoom=zoom,
-                              l1_thrust=data.get(b) if with_l1 else None), fname)
+            save(
+                plot_compare(
+                    runs, title, quantity=qty, zoom=zoom, l1_thrust=data.get(b) if with_l1 else None
+                ),
+                fname,
+            )
     return paths

@@ -11,7 +11,10 @@ __all__ = ["landing_target", "estimate_velocity", "extrapolate_reference"]
 
 def landing_target(t, env: Environment, landing_height):
     """Reference position (3,): the platform centre at time ``t`` raised by ``landing_height`` (m)."""
-    return ugv_position(t, env) + jnp.array([0.0, 0.0, 1.0], dtype=env.ugv_position0.dtype) * landing_height
+    return (
+        ugv_position(t, env)
+        + jnp.array([0.0, 0.0, 1.0], dtype=env.ugv_position0.dtype) * landing_height
+    )
 
 
 def estimate_velocity(p_ref, p_ref_prev, ts):

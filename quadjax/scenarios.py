@@ -39,13 +39,34 @@ SCENARIOS = {
     "hover": ("5.1 hover from the ground to [0, 0, 5], NMPC", dict(kind="hover")),
     "landing_nmpc": ("5.2 landing at 0.5 m/s, no ground effect, NMPC", dict(ge=False, l1=False)),
     "landing_nmpc_ge": ("5.2 landing at 0.5 m/s with ground effect, NMPC", dict(ge=True, l1=False)),
-    "landing_l1_ge": ("5.2 landing at 0.5 m/s with ground effect, NMPC + L1", dict(ge=True, l1=True)),
-    "fast_nmpc_ge": ("5.3 landing at 1.5 m/s with ground effect, NMPC", dict(ge=True, l1=False, speed=1.5)),
-    "fast_l1_ge": ("5.3 landing at 1.5 m/s with ground effect, NMPC + L1", dict(ge=True, l1=True, speed=1.5)),
-    "heavy_nmpc_ge": ("5.4 plant mass 2 m, ground effect, NMPC", dict(ge=True, l1=False, mass_factor=2.0)),
-    "heavy_l1_ge": ("5.4 plant mass 2 m, ground effect, NMPC + L1", dict(ge=True, l1=True, mass_factor=2.0)),
-    "rotor_nmpc_ge": ("5.5 rotor 4 at 50 %, ground effect, NMPC", dict(ge=True, l1=False, rotor4=0.5)),
-    "rotor_l1_ge": ("5.5 rotor 4 at 50 %, ground effect, NMPC + L1", dict(ge=True, l1=True, rotor4=0.5)),
+    "landing_l1_ge": (
+        "5.2 landing at 0.5 m/s with ground effect, NMPC + L1",
+        dict(ge=True, l1=True),
+    ),
+    "fast_nmpc_ge": (
+        "5.3 landing at 1.5 m/s with ground effect, NMPC",
+        dict(ge=True, l1=False, speed=1.5),
+    ),
+    "fast_l1_ge": (
+        "5.3 landing at 1.5 m/s with ground effect, NMPC + L1",
+        dict(ge=True, l1=True, speed=1.5),
+    ),
+    "heavy_nmpc_ge": (
+        "5.4 plant mass 2 m, ground effect, NMPC",
+        dict(ge=True, l1=False, mass_factor=2.0),
+    ),
+    "heavy_l1_ge": (
+        "5.4 plant mass 2 m, ground effect, NMPC + L1",
+        dict(ge=True, l1=True, mass_factor=2.0),
+    ),
+    "rotor_nmpc_ge": (
+        "5.5 rotor 4 at 50 %, ground effect, NMPC",
+        dict(ge=True, l1=False, rotor4=0.5),
+    ),
+    "rotor_l1_ge": (
+        "5.5 rotor 4 at 50 %, ground effect, NMPC + L1",
+        dict(ge=True, l1=True, rotor4=0.5),
+    ),
 }
 
 
@@ -56,13 +77,17 @@ def scenario(name: str, **overrides) -> Scenario:
     name or override, or an invalid value."""
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
-    own = dict(kind="landing", ge=False, l1=False, speed=DEFAULTS["speed"], mass_factor=1.0, rotor4=1.0)
+    own = dict(
+        kind="landing", ge=False, l1=False, speed=DEFAULTS["speed"], mass_factor=1.0, rotor4=1.0
+    )
     own.update(SCENARIOS[name][1])
     cfg = dict(DEFAULTS)
     unknown = set(overrides) - set(cfg) - set(own)
     if unknown:
-        raise ValueError(f"scenario(): unknown override(s) {sorted(unknown)}; known: "
-                         f"{sorted(set(cfg) | set(own) - {'kind'})}")
+        raise ValueError(
+            f"scenario(): unknown override(s) {sorted(unknown)}; known: "
+            f"{sorted(set(cfg) | set(own) - {'kind'})}"
+        )
     for k, v in overrides.items():
         (own if k in own else cfg)[k] = v
     if own["mass_factor"] <= 0:
@@ -94,7 +119,9 @@ def scenario(name: str, **overrides) -> Scenario:
         x0=x0,
         model=model,
         env=env,
-        nmpc=nmpc_params(model, r=cfg["r"], u_ref=cfg["u_ref"], terminal_scale=cfg["terminal_scale"]),
+        nmpc=nmpc_params(
+            model, r=cfg["r"], u_ref=cfg["u_ref"], terminal_scale=cfg["terminal_scale"]
+        ),
         l1=l1_params(a=cfg["l1_a"], cutoff=cfg["l1_cutoff"], gain=1.0 if own["l1"] else 0.0),
         ts=jnp.asarray(cfg["ts"], dtype),
         landing_height=jnp.asarray(landing_height, dtype),

@@ -2,7 +2,9 @@
 
 ``box_qp`` is checked against an exhaustive enumeration of the 3^m faces of the box (for a strictly
 convex QP the minimiser is the unconstrained minimiser of the face whose relative interior holds it,
-so the best feasible face minimiser is the global one) and against scipy's L-BFGS-B; the
+so the best feasible face minimiser is the global one) and against scipy's bounded-variable least
+squares (``lsq_linear(method="bvls")`` on ``|L'x + L^-1 g|^2`` with ``H = L L'``, an exact active-set
+method; L-BFGS-B was tried and stops early on ill-conditioned cases, e.g. seed 19); the
 unconstrained case against ``np.linalg.solve``; ``spd_solve`` against ``np.linalg.solve``.
 """
 
@@ -14,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from scipy.optimize import minimize
+from scipy.optimize import lsq_linear
 
 from quadjax.mpc.boxqp import box_qp, spd_solve
 
@@ -52,12 +54,10 @@ def brute_force_box_qp(H, g, lo, hi):
 
 
 def scipy_box_qp(H, g, lo, hi):
-    res = minimize(
-        lambda x: _value(H, g, x), np.clip(np.zeros_like(g), lo, hi), jac=lambda x: H @ x + g,
-        method="L-BFGS-B", bounds=list(zip(lo, hi)),
-        options=dict(ftol=1e-15, gtol=1e-13, maxiter=100_000, maxcor=20),
-    )
-    return res.x, res.fun
+    """The same QP as bounded least squares: 1/2 x'Hx + g'x = 1/2 |L'x + L^-1 g|^2 + const."""
+    L = np.linalg.cholesky(H)
+    res = lsq_linear(L.T, -np.linalg.solve(L, g), bounds=(lo, hi), method="bvls", tol=1e-15)
+    return res.x, _value(H, g, res.x)
 
 
 def random_problem(seed):

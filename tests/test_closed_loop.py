@@ -82,7 +82,9 @@ def test_faulty_lane_does_not_poison_batch(batch_run):
     bad = eqx.tree_at(lambda s: s.x0, batch, batch.x0.at[0, 7].set(jnp.nan))
     tr_bad = simulate_batch(bad, CFG)
     assert int(tr_bad.status[0, -1]) == STATUS.diverged
-    np.testing.assert_allclose(np.asarray(tr_bad.x[1:]), np.asarray(tr.x[1:]), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(tr_bad.x[1:]), np.asarray(tr.x[1:]), rtol=1e-12, atol=1e-12
+    )
     assert np.all(np.isfinite(np.asarray(tr_bad.x[1:])))
 
 
@@ -134,19 +136,37 @@ def test_settling_time_on_synthetic_trajectory():
     t = jnp.arange(K + 1) * 0.01
     err = jnp.where(t < 0.5, 1.0, 0.01)
     x = jnp.zeros((K + 1, 13)).at[:, 3].set(1.0).at[:, 2].set(err)
-    tr = qj.Trajectory(t=t, x=x, p_ref=jnp.zeros((K + 1, 3)), u_nmpc=jnp.zeros((K, 4)),
-                       u_l1=jnp.zeros((K, 4)), u_applied=jnp.zeros((K, 4)), thrust=jnp.zeros((K, 4)),
-                       solver_result=jnp.zeros(K, jnp.int32), status=jnp.zeros(K + 1, jnp.int32),
-                       touchdown_speed=jnp.nan, event_time=jnp.nan)
+    tr = qj.Trajectory(
+        t=t,
+        x=x,
+        p_ref=jnp.zeros((K + 1, 3)),
+        u_nmpc=jnp.zeros((K, 4)),
+        u_l1=jnp.zeros((K, 4)),
+        u_applied=jnp.zeros((K, 4)),
+        thrust=jnp.zeros((K, 4)),
+        solver_result=jnp.zeros(K, jnp.int32),
+        status=jnp.zeros(K + 1, jnp.int32),
+        touchdown_speed=jnp.nan,
+        event_time=jnp.nan,
+    )
     m = run_metrics(tr, 0.01)
     np.testing.assert_allclose(float(m["settling_time_s"]), 0.5, atol=1e-12)
     np.testing.assert_allclose(float(m["max_overshoot_m"]), 0.0)  # starts above, never below
 
 
 def test_claims_logic():
-    base = dict(steady_altitude_error_m=1e-6, max_overshoot_m=0.0, settling_time_s=3.0,
-                final_position_error_m=0.0, max_tilt_deg=1.0, solver_failures=0, outcome="flying",
-                touchdown_speed_mps=None, event_time_s=None, altitude_change_m=4.7)
+    base = dict(
+        steady_altitude_error_m=1e-6,
+        max_overshoot_m=0.0,
+        settling_time_s=3.0,
+        final_position_error_m=0.0,
+        max_tilt_deg=1.0,
+        solver_failures=0,
+        outcome="flying",
+        touchdown_speed_mps=None,
+        event_time_s=None,
+        altitude_change_m=4.7,
+    )
     metrics = {n: dict(base) for n in qj.SCENARIOS}
     metrics["landing_nmpc_ge"]["steady_altitude_error_m"] = 1e-2
     metrics["fast_nmpc_ge"]["steady_altitude_error_m"] = 1e-2
@@ -166,8 +186,20 @@ def test_cli_reproduce_smoke(tmp_path):
     from quadjax.cli import main
 
     out = tmp_path / "out"
-    rc = main(["reproduce", "--out", str(out), "--scenarios", "landing_nmpc,landing_l1_ge",
-               "--duration", "0.3", "--horizon", "20", "--quiet"])
+    rc = main(
+        [
+            "reproduce",
+            "--out",
+            str(out),
+            "--scenarios",
+            "landing_nmpc,landing_l1_ge",
+            "--duration",
+            "0.3",
+            "--horizon",
+            "20",
+            "--quiet",
+        ]
+    )
     assert rc == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics) == {"landing_nmpc", "landing_l1_ge"}

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 __all__ = ["box_qp", "masked_hessian"]
 
 _ARMIJO = 0.1
-_STEPS = (1.0, 0.5, 0.25, 0.125, 0.0625, 0.03125, 0.0)
+_STEPS = tuple(0.5**i for i in range(31)) + (0.0,)  # 1 ... 2^-30, then 0 (always passes)
 
 
 def masked_hessian(H, free):

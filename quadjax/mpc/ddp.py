@@ -20,7 +20,8 @@ iterations.
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -150,7 +151,9 @@ def solve_ddp(
     dtype = u_init.dtype
     steps = jnp.asarray(config.steps, dtype)
 
-    cost_fn = lambda xs, us: _total_cost(residual, terminal_residual, xs, us, stage_args, terminal_args)
+    cost_fn = lambda xs, us: _total_cost(
+        residual, terminal_residual, xs, us, stage_args, terminal_args
+    )
 
     def linearize(xs, us):
         fx, fu = jax.vmap(jax.jacfwd(dynamics, argnums=(0, 1)), in_axes=(0, 0, None))(
@@ -236,8 +239,15 @@ def solve_ddp(
         ls_dead = ~any_ok & ~converged & (c.mu >= config.mu_max)
         code = jnp.where(~finite, 2, jnp.where(converged, 1, jnp.where(ls_dead, 3, 0)))
         new = _Carry(
-            u=new_u, x=new_x, cost=new_cost, mu=mu, done=code > 0, code=code,
-            iters=c.iters + jnp.where(converged, 0, 1), pred=pred, step=step,
+            u=new_u,
+            x=new_x,
+            cost=new_cost,
+            mu=mu,
+            done=code > 0,
+            code=code,
+            iters=c.iters + jnp.where(converged, 0, 1),
+            pred=pred,
+            step=step,
             K=jnp.where(finite, Ks, c.K),
         )
         return new, (new_cost, step)
@@ -255,9 +265,15 @@ def solve_ddp(
     n = x0.shape[0]
     finite0 = jnp.isfinite(cost0)
     carry = _Carry(
-        u=u0, x=x_init, cost=cost0, mu=jnp.asarray(config.mu_init, dtype), done=~finite0,
-        code=jnp.where(finite0, 0, 2), iters=jnp.zeros((), jnp.int32),
-        pred=jnp.full((), jnp.inf, dtype), step=jnp.zeros((), dtype),
+        u=u0,
+        x=x_init,
+        cost=cost0,
+        mu=jnp.asarray(config.mu_init, dtype),
+        done=~finite0,
+        code=jnp.where(finite0, 0, 2),
+        iters=jnp.zeros((), jnp.int32),
+        pred=jnp.full((), jnp.inf, dtype),
+        step=jnp.zeros((), dtype),
         K=jnp.zeros((N, m, n), dtype),
     )
     carry, (cost_hist, step_hist) = jax.lax.scan(step_fn, carry, None, length=config.max_iters)
@@ -275,7 +291,11 @@ def solve_ddp(
         ),
     )
     stats = DDPStats(
-        iterations=carry.iters, predicted_decrease=carry.pred, step_norm=carry.step,
-        regularization=carry.mu, cost_history=cost_hist, step_history=step_hist,
+        iterations=carry.iters,
+        predicted_decrease=carry.pred,
+        step_norm=carry.step,
+        regularization=carry.mu,
+        cost_history=cost_hist,
+        step_history=step_hist,
     )
     return DDPSolution(u=carry.u, x=carry.x, cost=carry.cost, result=result, stats=stats, K=carry.K)
