@@ -210,17 +210,27 @@ def check_claims(metrics: dict) -> dict:
             ),
         )
     if have("rotor_nmpc_ge", "rotor_l1_ge"):
-        a = metrics["rotor_nmpc_ge"]["settling_time_s"]
-        c = metrics["rotor_l1_ge"]["settling_time_s"]
-        inf = math.inf
-        ta, tc = (inf if a is None else a), (inf if c is None else c)
-        holds = tc < inf and tc <= 0.75 * ta and metrics["rotor_l1_ge"]["outcome"] == "flying"
+
+        def reach(m):
+            # when the platform is reached: settled near the target while flying, or a soft touchdown
+            # on the deck; a crash or a divergence never reaches it
+            if m["outcome"] == "flying":
+                return math.inf if m["settling_time_s"] is None else m["settling_time_s"]
+            return m["event_time_s"] if m["outcome"] == "landed" else math.inf
+
+        a, c = metrics["rotor_nmpc_ge"], metrics["rotor_l1_ge"]
+        ta, tc = reach(a), reach(c)
+        holds = tc < math.inf and tc <= 0.75 * ta
+
+        def show(t):
+            return "never" if t == math.inf else f"{t:.3g} s"
+
         out["rotor_l1_settles_sooner"] = dict(
             holds=bool(holds),
             evidence=(
-                f"settling time (within {SETTLE_RADIUS_M} m of the target): NMPC {_fmt(a, ' s')}"
-                f"{event('rotor_nmpc_ge')}, NMPC + L1 {_fmt(c, ' s')}{event('rotor_l1_ge')}; holds if the "
-                f"L1 settles at least 25 % sooner"
+                f"time to reach the platform (settled within {SETTLE_RADIUS_M} m of the target, or a "
+                f"soft touchdown on the deck): NMPC {show(ta)}{event('rotor_nmpc_ge')}, NMPC + L1 "
+                f"{show(tc)}{event('rotor_l1_ge')}; holds if the L1 gets there at least 25 % sooner"
             ),
         )
     return out

@@ -180,6 +180,11 @@ def test_claims_logic():
     claims = check_claims(metrics)
     assert not claims["l1_removes_ground_effect_error"]["holds"]
     assert not claims["rotor_l1_settles_sooner"]["holds"]
+    metrics["rotor_nmpc_ge"].update(outcome="landed", event_time_s=4.0)  # soft touchdown counts
+    metrics["rotor_l1_ge"]["settling_time_s"] = 3.5
+    assert not check_claims(metrics)["rotor_l1_settles_sooner"]["holds"]
+    metrics["rotor_l1_ge"]["settling_time_s"] = 2.9
+    assert check_claims(metrics)["rotor_l1_settles_sooner"]["holds"]
 
 
 def test_cli_reproduce_smoke(tmp_path):
