@@ -215,3 +215,15 @@ def test_cli_reproduce_smoke(tmp_path):
     assert (out / "summary.md").read_text().startswith("# quadjax reproduce")
     assert list(out.glob("*.png"))
     assert main(["reproduce", "--out", str(out), "--scenarios", "nope"]) == 2
+
+
+def test_l1_and_plant_substeps_agree_with_single_rate():
+    # no disturbance (ground effect off, far from the deck): the L1 estimates ~nothing, so running it
+    # and the plant at twice the rate changes the trajectory only by integration error
+    sc = qj.scenario("landing_l1_ge", ge=False)
+    fine = SimConfig(steps=30, horizon=20, init_iters=20, l1_substeps=2, plant_substeps=2)
+    coarse = SimConfig(steps=30, horizon=20, init_iters=20)
+    a, b = qj.simulate(sc, fine), qj.simulate(sc, coarse)
+    assert np.max(np.abs(np.asarray(a.u_l1))) < 1e-3
+    np.testing.assert_allclose(np.asarray(a.x), np.asarray(b.x), atol=1e-4)
+    assert not np.allclose(np.asarray(a.x), np.asarray(b.x), atol=1e-13)  # it did run differently
