@@ -41,7 +41,10 @@ REPO = Path(__file__).resolve().parents[1]
 # The benchmark instance (the landing problem)
 # ---------------------------------------------------------------------------------------------------
 Q = [7.0, 7.0, 1.0, 20.0, 20.0, 20.0, 20.0, 2.0, 2.0, 3.0, 7.0, 7.0, 7.0]
-R_VALUES = (1000.0, 1.0)  # converged solve: both; the RTI / batch / horizon sections use R_VALUES[0]
+R_VALUES = (
+    1000.0,
+    1.0,
+)  # converged solve: both; the RTI / batch / horizon sections use R_VALUES[0]
 TS = 0.01
 X0_POS = (2.0, 0.0, 5.0)
 XREF_POS = (0.0, 0.0, 0.3)
@@ -50,12 +53,30 @@ FLOP_PER_INSTANCE_ITER = 3.3e6  # estimate (per RTI iteration, N = 100), given, 
 MATMUL_N = 2048
 BATCH_NOISE = 0.05  # m, std of the position perturbation of the batched x0s
 
-FULL = dict(converge_reps=7, ipopt_reps=5, rti_calls=100, batch_reps=5, batch_sizes=(1, 64, 1024),
-            horizon_calls=50, horizons=(25, 50, 100, 200), matmul_reps=5, compile_steady=5,
-            fresh_compile=True)
-QUICK = dict(converge_reps=3, ipopt_reps=2, rti_calls=20, batch_reps=2, batch_sizes=(1, 64),
-             horizon_calls=10, horizons=(25, 100), matmul_reps=2, compile_steady=0,
-             fresh_compile=False)
+FULL = dict(
+    converge_reps=7,
+    ipopt_reps=5,
+    rti_calls=100,
+    batch_reps=5,
+    batch_sizes=(1, 64, 1024),
+    horizon_calls=50,
+    horizons=(25, 50, 100, 200),
+    matmul_reps=5,
+    compile_steady=5,
+    fresh_compile=True,
+)
+QUICK = dict(
+    converge_reps=3,
+    ipopt_reps=2,
+    rti_calls=20,
+    batch_reps=2,
+    batch_sizes=(1, 64),
+    horizon_calls=10,
+    horizons=(25, 100),
+    matmul_reps=2,
+    compile_steady=0,
+    fresh_compile=False,
+)
 
 
 def _log(msg):
@@ -157,10 +178,19 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
             first_call["converge"] = t_first
         ts, sol = repeat(f, plan["converge_reps"])
         solutions[r] = sol
-        row = {"r": r, "first_call_s": t_first, **_stats(ts), "iterations": int(sol.stats.iterations),
-               "result": result_name(sol), "cost": float(sol.cost), "dtype": str(sol.u.dtype)}
-        _log(f"{precision} converge r={r}: {row['median_s'] * 1e3:.2f} ms, {row['iterations']} it, "
-             f"cost {row['cost']:.10g}")
+        row = {
+            "r": r,
+            "first_call_s": t_first,
+            **_stats(ts),
+            "iterations": int(sol.stats.iterations),
+            "result": result_name(sol),
+            "cost": float(sol.cost),
+            "dtype": str(sol.u.dtype),
+        }
+        _log(
+            f"{precision} converge r={r}: {row['median_s'] * 1e3:.2f} ms, {row['iterations']} it, "
+            f"cost {row['cost']:.10g}"
+        )
         converge.append(row)
     out["converge"] = converge
 
@@ -179,20 +209,37 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
         ipopt["build_s"] = time.perf_counter() - t0
         m, g = float(params.mass), float(params.gravity)
         rows = []
-        for r, qrow in zip(R_VALUES, converge):
-            kw = dict(u_ref=np.full(4, m * g / 4.0), t_min=float(np.min(np.asarray(params.t_min))),
-                      t_max=float(np.max(np.asarray(params.t_max))))
-            data = (np.asarray(x0, np.float64), np.asarray(xref, np.float64), np.asarray(Q),
-                    r * np.ones(4), np.asarray(Q), TS)
+        for r, qrow in zip(R_VALUES, converge, strict=True):
+            kw = dict(
+                u_ref=np.full(4, m * g / 4.0),
+                t_min=float(np.min(np.asarray(params.t_min))),
+                t_max=float(np.max(np.asarray(params.t_max))),
+            )
+            data = (
+                np.asarray(x0, np.float64),
+                np.asarray(xref, np.float64),
+                np.asarray(Q),
+                r * np.ones(4),
+                np.asarray(Q),
+                TS,
+            )
             res = [solve_ipopt(*data, **kw) for _ in range(plan["ipopt_reps"])]
             ts = [x["solve_time_s"] for x in res]
             c = res[-1]["cost"]
-            row = {"r": r, **_stats(ts), "iterations": res[-1]["iterations"], "status": res[-1]["status"],
-                   "success": res[-1]["success"], "cost": c,
-                   "rel_cost_diff": (qrow["cost"] - c) / abs(c),
-                   "time_ratio_ipopt_over_quadjax": statistics.median(ts) / qrow["median_s"]}
-            _log(f"{precision} ipopt r={r}: {row['median_s'] * 1e3:.1f} ms, {row['iterations']} it, "
-                 f"cost {c:.10g}, rel diff {row['rel_cost_diff']:.2e}")
+            row = {
+                "r": r,
+                **_stats(ts),
+                "iterations": res[-1]["iterations"],
+                "status": res[-1]["status"],
+                "success": res[-1]["success"],
+                "cost": c,
+                "rel_cost_diff": (qrow["cost"] - c) / abs(c),
+                "time_ratio_ipopt_over_quadjax": statistics.median(ts) / qrow["median_s"],
+            }
+            _log(
+                f"{precision} ipopt r={r}: {row['median_s'] * 1e3:.1f} ms, {row['iterations']} it, "
+                f"cost {c:.10g}, rel diff {row['rel_cost_diff']:.2e}"
+            )
             rows.append(row)
         ipopt["rows"] = rows
     out["ipopt"] = ipopt
@@ -210,9 +257,17 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
         if iters == 1:
             first_call["rti"] = t_first
         ts, sol = repeat(f, plan["rti_calls"])
-        row = {"rti_iters": iters, "first_call_s": t_first, **_stats(ts),
-               "iterations": int(sol.stats.iterations), "result": result_name(sol), "cost": float(sol.cost)}
-        _log(f"{precision} rti iters={iters}: {row['median_s'] * 1e3:.3f} ms (min {row['min_s'] * 1e3:.3f})")
+        row = {
+            "rti_iters": iters,
+            "first_call_s": t_first,
+            **_stats(ts),
+            "iterations": int(sol.stats.iterations),
+            "result": result_name(sol),
+            "cost": float(sol.cost),
+        }
+        _log(
+            f"{precision} rti iters={iters}: {row['median_s'] * 1e3:.3f} ms (min {row['min_s'] * 1e3:.3f})"
+        )
         rti.append(row)
     out["rti"] = rti
     cfg_rti1 = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1)
@@ -233,9 +288,15 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
         ts, sol = repeat(f, plan["batch_reps"])
         med = statistics.median(ts)
         n_ok = int(np.sum(np.asarray(sol.result == qj.RESULTS.successful)))
-        row = {"B": B, "first_call_s": t_first, **_stats(ts), "solves_per_s": B / med,
-               "per_instance_s": med / B, "n_successful": n_ok,
-               "n_finite_cost": int(np.sum(np.isfinite(np.asarray(sol.cost))))}
+        row = {
+            "B": B,
+            "first_call_s": t_first,
+            **_stats(ts),
+            "solves_per_s": B / med,
+            "per_instance_s": med / B,
+            "n_successful": n_ok,
+            "n_finite_cost": int(np.sum(np.isfinite(np.asarray(sol.cost)))),
+        }
         _log(f"{precision} batch B={B}: {med * 1e3:.2f} ms/call, {B / med:.1f} solves/s")
         batch.append(row)
     b1 = batch[0]["median_s"] if batch[0]["B"] == 1 else None
@@ -243,7 +304,7 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
         row["speedup_vs_B1_sequential"] = (b1 * row["B"] / row["median_s"]) if b1 else None
         row["speedup_vs_single_solve_ocp"] = rti[0]["median_s"] * row["B"] / row["median_s"]
     out["batch"] = batch
-    first_call["batch_B%d" % batch[-1]["B"]] = batch[-1]["first_call_s"]
+    first_call[f"batch_B{batch[-1]['B']}"] = batch[-1]["first_call_s"]
 
     # machine peak: square matmul in this precision's dtype
     n = MATMUL_N
@@ -255,10 +316,19 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
     peak = 2.0 * n**3 / statistics.median(ts)
     big = batch[-1]
     achieved = FLOP_PER_INSTANCE_ITER * big["B"] * 1 / big["median_s"]
-    out["flops"] = {"B": big["B"], "flop_per_instance_iter_estimate": FLOP_PER_INSTANCE_ITER,
-                    "achieved_flops_estimate": achieved, "matmul_n": n, "matmul_dtype": str(a.dtype),
-                    "matmul": _stats(ts), "peak_flops_measured": peak, "fraction_of_peak": achieved / peak}
-    _log(f"{precision} flops: achieved ~{achieved / 1e9:.2f} GFLOP/s, matmul peak {peak / 1e9:.1f} GFLOP/s")
+    out["flops"] = {
+        "B": big["B"],
+        "flop_per_instance_iter_estimate": FLOP_PER_INSTANCE_ITER,
+        "achieved_flops_estimate": achieved,
+        "matmul_n": n,
+        "matmul_dtype": str(a.dtype),
+        "matmul": _stats(ts),
+        "peak_flops_measured": peak,
+        "fraction_of_peak": achieved / peak,
+    }
+    _log(
+        f"{precision} flops: achieved ~{achieved / 1e9:.2f} GFLOP/s, matmul peak {peak / 1e9:.1f} GFLOP/s"
+    )
 
     # ---- 4. RTI time vs horizon -------------------------------------------------------------------
     horizon = []
@@ -284,29 +354,56 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
     if plan["fresh_compile"]:
         # a fresh static config (rtol nudged) is a cache miss for filter_jit and for any persistent cache
         fresh = {
-            "converge": (qj.SolverConfig(horizon=N, rtol=1e-10 * (1 + 1e-6)), weights(R_VALUES[0]), x0, None),
-            "rti": (qj.SolverConfig(horizon=N, mode="rti", rti_iters=1, rtol=1e-10 * (1 + 1e-6)), w_rti,
-                    x0_rti, u_warm),
+            "converge": (
+                qj.SolverConfig(horizon=N, rtol=1e-10 * (1 + 1e-6)),
+                weights(R_VALUES[0]),
+                x0,
+                None,
+            ),
+            "rti": (
+                qj.SolverConfig(horizon=N, mode="rti", rti_iters=1, rtol=1e-10 * (1 + 1e-6)),
+                w_rti,
+                x0_rti,
+                u_warm,
+            ),
         }
         for name, (cfg, w, xx, uu) in fresh.items():
             f = lambda cfg=cfg, w=w, xx=xx, uu=uu: qj.solve_ocp(xx, xref, w, params, TS, cfg, uu)
             t_first, _ = timed(f)
             ts, _ = repeat(f, plan["compile_steady"])
             steady = statistics.median(ts)
-            compile_rows.append({"solve": name, "first_call_s": t_first, "steady_s": steady,
-                                 "compile_s": t_first - steady, "source": "fresh config (rtol nudged)"})
+            compile_rows.append(
+                {
+                    "solve": name,
+                    "first_call_s": t_first,
+                    "steady_s": steady,
+                    "compile_s": t_first - steady,
+                    "source": "fresh config (rtol nudged)",
+                }
+            )
             _log(f"{precision} compile {name}: first call {t_first:.2f} s")
     else:
         steady = {"converge": converge[0]["median_s"], "rti": rti[0]["median_s"]}
         for name in ("converge", "rti"):
-            compile_rows.append({"solve": name, "first_call_s": first_call[name], "steady_s": steady[name],
-                                 "compile_s": first_call[name] - steady[name],
-                                 "source": "warm-up call (first in process)"})
-    big_name = "batch_B%d" % batch[-1]["B"]
-    compile_rows.append({"solve": f"jit(vmap) RTI, B={batch[-1]['B']}", "first_call_s": first_call[big_name],
-                         "steady_s": batch[-1]["median_s"],
-                         "compile_s": first_call[big_name] - batch[-1]["median_s"],
-                         "source": "warm-up call"})
+            compile_rows.append(
+                {
+                    "solve": name,
+                    "first_call_s": first_call[name],
+                    "steady_s": steady[name],
+                    "compile_s": first_call[name] - steady[name],
+                    "source": "warm-up call (first in process)",
+                }
+            )
+    big_name = f"batch_B{batch[-1]['B']}"
+    compile_rows.append(
+        {
+            "solve": f"jit(vmap) RTI, B={batch[-1]['B']}",
+            "first_call_s": first_call[big_name],
+            "steady_s": batch[-1]["median_s"],
+            "compile_s": first_call[big_name] - batch[-1]["median_s"],
+            "source": "warm-up call",
+        }
+    )
     out["compile"] = compile_rows
     out["machine"]["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     return out
@@ -340,9 +437,12 @@ def render(results: list) -> str:
         f"- machine: os.cpu_count()={m['cpu_count']}, platform.processor()={m['processor']!r}, "
         f"cpu model={m['cpu_model']!r}, {m['platform']}",
         f"- python {m['python']}, jax {m['jax']}, jaxlib {m['jaxlib']}, jax.devices()={m['devices']}",
-        f"- load average at start: "
-        + ", ".join(f"{r['precision']}: {_g(r['machine']['loadavg_start'][0], '.2f')}" for r in results
-                    if r["machine"].get("loadavg_start")),
+        "- load average at start: "
+        + ", ".join(
+            f"{r['precision']}: {_g(r['machine']['loadavg_start'][0], '.2f')}"
+            for r in results
+            if r["machine"].get("loadavg_start")
+        ),
         f"- instance: x0 = hover_state({X0_POS}), xref = {HORIZON + 1} x hover_state({XREF_POS}), "
         f"q = q_terminal = {Q}, u_ref = hover thrust, ts = {TS}, N = {HORIZON}; RTI/batch/horizon "
         f"sections use r = {R_VALUES[0]:g}, warm start = shift_guess(converged u), x0 = converged x[1]",
@@ -355,57 +455,188 @@ def render(results: list) -> str:
         ip = {row["r"]: row for row in res["ipopt"].get("rows", [])}
         for row in res["converge"]:
             i = ip.get(row["r"])
-            rows.append([
-                res["precision"], f"{row['r']:g}", f"{_ms(row['median_s'])} (n={row['n']})", row["iterations"],
-                row["result"], f"{row['cost']:.10g}",
-                f"{_ms(i['median_s'])} (n={i['n']})" if i else "n/a", i["iterations"] if i else "n/a",
-                f"{i['cost']:.10g}" if i else "n/a", _g(i["rel_cost_diff"], ".2e") if i else "n/a",
-                _g(i["time_ratio_ipopt_over_quadjax"], ".1f") if i else "n/a",
-            ])
-    parts += ["## 1. Converged solve (mode='converge', hover guess) vs CasADi + IPOPT", "",
-              _table(["precision", "r", "quadjax ms", "iters", "result", "quadjax cost", "IPOPT ms (build excl.)",
-                      "IPOPT iters", "IPOPT cost", "rel. cost diff (qj-ip)/ip", "IPOPT / quadjax time"], rows)]
-    builds = [f"{r['precision']}: {r['ipopt']['build_s']:.2f} s" for r in results if r["ipopt"].get("build_s")]
+            rows.append(
+                [
+                    res["precision"],
+                    f"{row['r']:g}",
+                    f"{_ms(row['median_s'])} (n={row['n']})",
+                    row["iterations"],
+                    row["result"],
+                    f"{row['cost']:.10g}",
+                    f"{_ms(i['median_s'])} (n={i['n']})" if i else "n/a",
+                    i["iterations"] if i else "n/a",
+                    f"{i['cost']:.10g}" if i else "n/a",
+                    _g(i["rel_cost_diff"], ".2e") if i else "n/a",
+                    _g(i["time_ratio_ipopt_over_quadjax"], ".1f") if i else "n/a",
+                ]
+            )
+    parts += [
+        "## 1. Converged solve (mode='converge', hover guess) vs CasADi + IPOPT",
+        "",
+        _table(
+            [
+                "precision",
+                "r",
+                "quadjax ms",
+                "iters",
+                "result",
+                "quadjax cost",
+                "IPOPT ms (build excl.)",
+                "IPOPT iters",
+                "IPOPT cost",
+                "rel. cost diff (qj-ip)/ip",
+                "IPOPT / quadjax time",
+            ],
+            rows,
+        ),
+    ]
+    builds = [
+        f"{r['precision']}: {r['ipopt']['build_s']:.2f} s"
+        for r in results
+        if r["ipopt"].get("build_s")
+    ]
     if builds:
         parts += ["", "IPOPT nlpsol build (excluded above): " + ", ".join(builds)]
     parts.append("")
 
-    rows = [[res["precision"], row["rti_iters"], _ms(row["median_s"]), _ms(row["min_s"]), row["n"],
-             row["iterations"], row["result"], f"{row['cost']:.8g}"]
-            for res in results for row in res["rti"]]
-    parts += ["## 2. Real-time iteration, single instance (solve_ocp, N=100, warm start)", "",
-              _table(["precision", "rti_iters", "median ms", "min ms", "calls", "iterations done", "result",
-                      "cost"], rows), ""]
+    rows = [
+        [
+            res["precision"],
+            row["rti_iters"],
+            _ms(row["median_s"]),
+            _ms(row["min_s"]),
+            row["n"],
+            row["iterations"],
+            row["result"],
+            f"{row['cost']:.8g}",
+        ]
+        for res in results
+        for row in res["rti"]
+    ]
+    parts += [
+        "## 2. Real-time iteration, single instance (solve_ocp, N=100, warm start)",
+        "",
+        _table(
+            [
+                "precision",
+                "rti_iters",
+                "median ms",
+                "min ms",
+                "calls",
+                "iterations done",
+                "result",
+                "cost",
+            ],
+            rows,
+        ),
+        "",
+    ]
 
     rows = []
     for res in results:
         for row in res["batch"]:
-            rows.append([res["precision"], row["B"], _ms(row["median_s"]), f"{row['solves_per_s']:.1f}",
-                         f"{row['per_instance_s'] * 1e6:.0f}", _g(row["speedup_vs_B1_sequential"], ".2f"),
-                         _g(row["speedup_vs_single_solve_ocp"], ".2f"),
-                         f"{row['n_successful']}/{row['B']}"])
-    parts += ["## 3. Batch throughput: jax.jit(jax.vmap(solve_ocp)), RTI rti_iters=1, perturbed x0", "",
-              _table(["precision", "B", "ms / call", "RTI solves / s", "us / instance",
-                      "speedup vs B x (B=1 call)", "speedup vs B x (single solve_ocp)", "successful"], rows), ""]
-    rows = [[res["precision"], res["flops"]["B"], f"{res['flops']['achieved_flops_estimate'] / 1e9:.3g}",
-             f"{res['flops']['peak_flops_measured'] / 1e9:.3g} ({res['flops']['matmul_dtype']})",
-             f"{res['flops']['fraction_of_peak'] * 100:.2g} %"] for res in results]
-    parts += [_table(["precision", "B", "achieved GFLOP/s (ESTIMATE: 3.3 MFLOP / instance-iteration)",
-                      f"measured peak GFLOP/s ({MATMUL_N}^2 jnp.dot, 2n^3/t)", "fraction of peak"], rows),
-              "", "The achieved rate is an estimate from the assumed 3.3 MFLOP per instance-iteration, "
-              "not a counted number; the peak is measured in the row's dtype (float64 for float64).", ""]
+            rows.append(
+                [
+                    res["precision"],
+                    row["B"],
+                    _ms(row["median_s"]),
+                    f"{row['solves_per_s']:.1f}",
+                    f"{row['per_instance_s'] * 1e6:.0f}",
+                    _g(row["speedup_vs_B1_sequential"], ".2f"),
+                    _g(row["speedup_vs_single_solve_ocp"], ".2f"),
+                    f"{row['n_successful']}/{row['B']}",
+                ]
+            )
+    parts += [
+        "## 3. Batch throughput: jax.jit(jax.vmap(solve_ocp)), RTI rti_iters=1, perturbed x0",
+        "",
+        _table(
+            [
+                "precision",
+                "B",
+                "ms / call",
+                "RTI solves / s",
+                "us / instance",
+                "speedup vs B x (B=1 call)",
+                "speedup vs B x (single solve_ocp)",
+                "successful",
+            ],
+            rows,
+        ),
+        "",
+    ]
+    rows = [
+        [
+            res["precision"],
+            res["flops"]["B"],
+            f"{res['flops']['achieved_flops_estimate'] / 1e9:.3g}",
+            f"{res['flops']['peak_flops_measured'] / 1e9:.3g} ({res['flops']['matmul_dtype']})",
+            f"{res['flops']['fraction_of_peak'] * 100:.2g} %",
+        ]
+        for res in results
+    ]
+    parts += [
+        _table(
+            [
+                "precision",
+                "B",
+                "achieved GFLOP/s (ESTIMATE: 3.3 MFLOP / instance-iteration)",
+                f"measured peak GFLOP/s ({MATMUL_N}^2 jnp.dot, 2n^3/t)",
+                "fraction of peak",
+            ],
+            rows,
+        ),
+        "",
+        "The achieved rate is an estimate from the assumed 3.3 MFLOP per instance-iteration, "
+        "not a counted number; the peak is measured in the row's dtype (float64 for float64).",
+        "",
+    ]
 
-    rows = [[res["precision"], row["N"], _ms(row["median_s"]), _ms(row["min_s"]), _g(row["ratio_to_first"], ".2f"),
-             _g(row["ratio_over_N_ratio"], ".2f")] for res in results for row in res["horizon"]]
-    parts += ["## 4. RTI time vs horizon (solve_ocp, rti_iters=1)", "",
-              _table(["precision", "N", "median ms", "min ms", "ratio to first N", "ratio / (N / N_first)"],
-                     rows), "", "ratio / (N / N_first) = 1 means linear; < 1 means fixed per-call overhead.", ""]
+    rows = [
+        [
+            res["precision"],
+            row["N"],
+            _ms(row["median_s"]),
+            _ms(row["min_s"]),
+            _g(row["ratio_to_first"], ".2f"),
+            _g(row["ratio_over_N_ratio"], ".2f"),
+        ]
+        for res in results
+        for row in res["horizon"]
+    ]
+    parts += [
+        "## 4. RTI time vs horizon (solve_ocp, rti_iters=1)",
+        "",
+        _table(
+            ["precision", "N", "median ms", "min ms", "ratio to first N", "ratio / (N / N_first)"],
+            rows,
+        ),
+        "",
+        "ratio / (N / N_first) = 1 means linear; < 1 means fixed per-call overhead.",
+        "",
+    ]
 
-    rows = [[res["precision"], row["solve"], f"{row['first_call_s']:.2f}", _ms(row["steady_s"]),
-             f"{row['compile_s']:.2f}", row["source"]] for res in results for row in res["compile"]]
-    parts += ["## 5. Compile time (first call: trace + compile + one run)", "",
-              _table(["precision", "solve", "first call s", "steady ms", "first - steady s", "measured on"], rows),
-              ""]
+    rows = [
+        [
+            res["precision"],
+            row["solve"],
+            f"{row['first_call_s']:.2f}",
+            _ms(row["steady_s"]),
+            f"{row['compile_s']:.2f}",
+            row["source"],
+        ]
+        for res in results
+        for row in res["compile"]
+    ]
+    parts += [
+        "## 5. Compile time (first call: trace + compile + one run)",
+        "",
+        _table(
+            ["precision", "solve", "first call s", "steady ms", "first - steady s", "measured on"],
+            rows,
+        ),
+        "",
+    ]
     return "\n".join(parts)
 
 
@@ -413,20 +644,38 @@ def render(results: list) -> str:
 # CLI
 # ---------------------------------------------------------------------------------------------------
 def _parser():
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--quick", action="store_true", help="few repeats, B <= 64 (smoke test)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--float64", dest="precisions", action="store_const", const=["float64"],
-                   help="float64 only (default)")
-    g.add_argument("--float32", dest="precisions", action="store_const", const=["float32"], help="float32 only")
-    g.add_argument("--both", dest="precisions", action="store_const", const=["float64", "float32"],
-                   help="float64 and float32, one child process each")
-    g.add_argument("--precision", choices=["float64", "float32"],
-                   help="measure this precision in THIS process (what the parent runs in its children)")
+    g.add_argument(
+        "--float64",
+        dest="precisions",
+        action="store_const",
+        const=["float64"],
+        help="float64 only (default)",
+    )
+    g.add_argument(
+        "--float32", dest="precisions", action="store_const", const=["float32"], help="float32 only"
+    )
+    g.add_argument(
+        "--both",
+        dest="precisions",
+        action="store_const",
+        const=["float64", "float32"],
+        help="float64 and float32, one child process each",
+    )
+    g.add_argument(
+        "--precision",
+        choices=["float64", "float32"],
+        help="measure this precision in THIS process (what the parent runs in its children)",
+    )
     p.add_argument("--out", help="write the markdown report here")
     p.add_argument("--json", help="write the raw results (JSON) here")
-    p.add_argument("--skip-ipopt", action="store_true", help="do not run the CasADi/IPOPT reference")
+    p.add_argument(
+        "--skip-ipopt", action="store_true", help="do not run the CasADi/IPOPT reference"
+    )
     return p
 
 
@@ -439,13 +688,22 @@ def main(argv=None) -> int:
         for prec in args.precisions or ["float64"]:
             with tempfile.TemporaryDirectory() as d:
                 jpath = os.path.join(d, "res.json")
-                cmd = [sys.executable, str(Path(__file__).resolve()), "--precision", prec, "--json", jpath]
+                cmd = [
+                    sys.executable,
+                    str(Path(__file__).resolve()),
+                    "--precision",
+                    prec,
+                    "--json",
+                    jpath,
+                ]
                 cmd += ["--quick"] if args.quick else []
                 cmd += ["--skip-ipopt"] if args.skip_ipopt else []
                 _log(f"running {prec} child: {' '.join(cmd)}")
                 t0 = time.perf_counter()
                 proc = subprocess.run(cmd, cwd=str(REPO), stdout=subprocess.DEVNULL)
-                _log(f"{prec} child finished in {time.perf_counter() - t0:.0f} s (rc={proc.returncode})")
+                _log(
+                    f"{prec} child finished in {time.perf_counter() - t0:.0f} s (rc={proc.returncode})"
+                )
                 if proc.returncode != 0 or not os.path.exists(jpath):
                     rc = 1
                     continue

@@ -220,7 +220,9 @@ def solve_ddp(
         lin = linearize(c.x, c.u)
         ks, Ks, dv1, dv2 = backward(lin, c.u, c.mu)
         pred = -(dv1 + dv2)  # predicted decrease of the quadratic model at alpha = 1 (>= 0)
-        converged = pred <= config.rtol * jnp.abs(c.cost) + config.atol
+        # the tolerance cannot go below what the precision resolves (float32: ~1e-5 relative)
+        rtol = jnp.maximum(config.rtol, 100.0 * jnp.finfo(dtype).eps)
+        converged = pred <= rtol * jnp.abs(c.cost) + config.atol
         xs_a, us_a, costs = jax.vmap(lambda a: forward(c.x, c.u, ks, Ks, a))(steps)
         expected = -(steps * dv1 + steps**2 * dv2)
         ok = jnp.isfinite(costs) & (c.cost - costs >= config.armijo * expected)
@@ -236,6 +238,10 @@ def solve_ddp(
             jnp.minimum(c.mu * config.mu_factor, config.mu_max),
         )
         finite = jnp.isfinite(pred) & jnp.all(jnp.isfinite(ks)) & jnp.all(jnp.isfinite(Ks))
+        # no step decreases the cost although the model predicts a decrease at round-off level:
+        # the iterate is optimal to the precision of the cost itself
+        stalled = ~any_ok & (pred <= jnp.sqrt(jnp.finfo(dtype).eps) * jnp.abs(c.cost))
+        converged = converged | stalled
         ls_dead = ~any_ok & ~converged & (c.mu >= config.mu_max)
         code = jnp.where(~finite, 2, jnp.where(converged, 1, jnp.where(ls_dead, 3, 0)))
         new = _Carry(
