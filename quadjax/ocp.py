@@ -235,4 +235,6 @@ def solve_ocp(
     element only.
     """
     _validate(x0, xref, weights, ts, config, u_init)
+    # a Python float would be a static argument of the jitted core: one compile per value
+    ts = jnp.asarray(ts, jnp.result_type(x0, xref))
     return _solve(x0, xref, weights, params, ts, config, u_init)

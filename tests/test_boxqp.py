@@ -102,8 +102,9 @@ def test_box_qp_equals_brute_force_and_scipy(seed):
     x_sp, v_sp = scipy_box_qp(H, g, lo, hi)
     # The two oracles agree with each other first (otherwise the test itself is wrong).
     assert abs(v_sp - v_bf) <= 1e-9 * max(1.0, abs(v_bf))
-    x, free = _box_qp(jnp.asarray(H), jnp.asarray(g), jnp.asarray(lo), jnp.asarray(hi),
-                      jnp.zeros(len(g)), iters=8)
+    x, free = _box_qp(
+        jnp.asarray(H), jnp.asarray(g), jnp.asarray(lo), jnp.asarray(hi), jnp.zeros(len(g)), iters=8
+    )
     _check_against(H, g, lo, hi, np.asarray(x), np.asarray(free), x_bf, v_bf)
 
 
@@ -113,8 +114,9 @@ def test_box_qp_warm_start_outside_box(seed):
     H, g, lo, hi = random_problem(100 + seed)
     x_bf, v_bf = brute_force_box_qp(H, g, lo, hi)
     x0 = np.random.default_rng(seed).uniform(-5, 5, len(g))
-    x, free = _box_qp(jnp.asarray(H), jnp.asarray(g), jnp.asarray(lo), jnp.asarray(hi),
-                      jnp.asarray(x0), iters=8)
+    x, free = _box_qp(
+        jnp.asarray(H), jnp.asarray(g), jnp.asarray(lo), jnp.asarray(hi), jnp.asarray(x0), iters=8
+    )
     _check_against(H, g, lo, hi, np.asarray(x), np.asarray(free), x_bf, v_bf)
 
 
@@ -126,8 +128,9 @@ def test_box_qp_unconstrained_equals_linear_solve(m):
     g = rng.standard_normal(m)
     x_star = np.linalg.solve(H, -g)
     lo, hi = -1e3 * np.ones(m), 1e3 * np.ones(m)
-    x, free = _box_qp(jnp.asarray(H), jnp.asarray(g), jnp.asarray(lo), jnp.asarray(hi),
-                      jnp.zeros(m), iters=8)
+    x, free = _box_qp(
+        jnp.asarray(H), jnp.asarray(g), jnp.asarray(lo), jnp.asarray(hi), jnp.zeros(m), iters=8
+    )
     np.testing.assert_allclose(np.asarray(x), x_star, rtol=1e-12, atol=1e-12)
     assert np.all(np.asarray(free))
 
@@ -139,10 +142,18 @@ def test_spd_solve_equals_numpy(m):
     H = A @ A.T + 0.1 * np.eye(m)
     b = rng.standard_normal(m)
     B = rng.standard_normal((m, 3))
-    np.testing.assert_allclose(np.asarray(_spd_solve(jnp.asarray(H), jnp.asarray(b))),
-                               np.linalg.solve(H, b), rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(np.asarray(_spd_solve(jnp.asarray(H), jnp.asarray(B))),
-                               np.linalg.solve(H, B), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(_spd_solve(jnp.asarray(H), jnp.asarray(b))),
+        np.linalg.solve(H, b),
+        rtol=1e-10,
+        atol=1e-12,
+    )
+    np.testing.assert_allclose(
+        np.asarray(_spd_solve(jnp.asarray(H), jnp.asarray(B))),
+        np.linalg.solve(H, B),
+        rtol=1e-10,
+        atol=1e-12,
+    )
 
 
 # Stage QPs met by solve_ocp on the thesis' landing instance (far start, see tests/test_ocp.py): the
@@ -154,20 +165,44 @@ def test_spd_solve_equals_numpy(m):
 _DDP_STAGE_QPS = {
     # N = 30, t_min = -t_max, stage 0 at the DDP's (false) fixed point
     "landing_N30_stage0": dict(
-        H=[[2171.3245479678544, -9.04014336807186, -2149.8243299321625, -9.06113973921189],
-           [-9.04014336807186, 2171.1875871663424, -9.01977735346771, -2149.8243299321625],
-           [-2149.8243299321625, -9.01977735346771, 2171.1875871663424, -9.040143368071831],
-           [-9.06113973921189, -2149.8243299321625, -9.040143368071831, 2171.3245479678544]],
+        H=[
+            [2171.3245479678544, -9.04014336807186, -2149.8243299321625, -9.06113973921189],
+            [-9.04014336807186, 2171.1875871663424, -9.01977735346771, -2149.8243299321625],
+            [-2149.8243299321625, -9.01977735346771, 2171.1875871663424, -9.040143368071831],
+            [-9.06113973921189, -2149.8243299321625, -9.040143368071831, 2171.3245479678544],
+        ],
         g=[-1.0658799295383914, 1.5696751195940692, 1.5696751195941951, -1.0658799295382657],
         lo=[0.0, -0.00604908437662768, -0.00604908437662774, 0.0],
         hi=[0.344331, 0.3382819156233723, 0.3382819156233723, 0.344331],
     ),
     # N = 100, t_min = 0, stage 0 at the DDP's (false) fixed point
     "landing_N100_tmin0_stage0": dict(
-        H=[[2.6383243400754047e04, -6.1371083653874635e01, -2.5669934526306075e04, -4.9601100626937648e02],
-           [-6.1371083653874635e01, 2.5651658185982247e04, -1.4386232411042911e01, -2.5669934526306075e04],
-           [-2.5669934526306075e04, -1.4386232411042911e01, 2.5651658185982251e04, -6.1371083653874621e01],
-           [-4.9601100626937648e02, -2.5669934526306075e04, -6.1371083653874621e01, 2.6383243400754043e04]],
+        H=[
+            [
+                2.6383243400754047e04,
+                -6.1371083653874635e01,
+                -2.5669934526306075e04,
+                -4.9601100626937648e02,
+            ],
+            [
+                -6.1371083653874635e01,
+                2.5651658185982247e04,
+                -1.4386232411042911e01,
+                -2.5669934526306075e04,
+            ],
+            [
+                -2.5669934526306075e04,
+                -1.4386232411042911e01,
+                2.5651658185982251e04,
+                -6.1371083653874621e01,
+            ],
+            [
+                -4.9601100626937648e02,
+                -2.5669934526306075e04,
+                -6.1371083653874621e01,
+                2.6383243400754043e04,
+            ],
+        ],
         g=[47.82298940588219, 7.682650483756197, 7.682650483756186, 47.822989405882204],
         lo=[-0.0093118359375, -0.04233459552476904, -0.04233459552476904, -0.0093118359375],
         hi=[0.1628536640625, 0.12983090447523096, 0.12983090447523096, 0.1628536640625],
@@ -183,6 +218,7 @@ def test_box_qp_ill_conditioned_stage_qp_from_ddp(name):
     x_sp, v_sp = scipy_box_qp(H, g, lo, hi)
     assert abs(v_sp - v_bf) <= 1e-9 * max(1.0, abs(v_bf))
     assert v_bf < -1e-3  # the true minimiser is far from the start x0 = 0 (value 0)
-    x, free = _box_qp(jnp.asarray(H), jnp.asarray(g), jnp.asarray(lo), jnp.asarray(hi),
-                      jnp.zeros(4), iters=6)  # 6 = the DDP's boxqp_iters default
+    x, free = _box_qp(
+        jnp.asarray(H), jnp.asarray(g), jnp.asarray(lo), jnp.asarray(hi), jnp.zeros(4), iters=6
+    )  # 6 = the DDP's boxqp_iters default
     _check_against(H, g, lo, hi, np.asarray(x), np.asarray(free), x_bf, v_bf)

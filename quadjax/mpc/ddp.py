@@ -240,7 +240,7 @@ def solve_ddp(
         finite = jnp.isfinite(pred) & jnp.all(jnp.isfinite(ks)) & jnp.all(jnp.isfinite(Ks))
         # no step decreases the cost although the model predicts a decrease at round-off level:
         # the iterate is optimal to the precision of the cost itself
-        stalled = ~any_ok & (pred <= jnp.sqrt(jnp.finfo(dtype).eps) * jnp.abs(c.cost))
+        stalled = ~any_ok & (pred <= 1e3 * jnp.finfo(dtype).eps * jnp.abs(c.cost))
         converged = converged | stalled
         ls_dead = ~any_ok & ~converged & (c.mu >= config.mu_max)
         code = jnp.where(~finite, 2, jnp.where(converged, 1, jnp.where(ls_dead, 3, 0)))
