@@ -227,3 +227,21 @@ def test_l1_and_plant_substeps_agree_with_single_rate():
     assert np.max(np.abs(np.asarray(a.u_l1))) < 1e-3
     np.testing.assert_allclose(np.asarray(a.x), np.asarray(b.x), atol=1e-4)
     assert not np.allclose(np.asarray(a.x), np.asarray(b.x), atol=1e-13)  # it did run differently
+
+
+@pytest.mark.slow
+def test_closed_loop_derivative_matches_finite_differences():
+    # d(final altitude error)/d(r) through the whole closed loop (NMPC RTIs, L1, plant), forward mode
+    cfg = SimConfig(steps=20, horizon=10, init_iters=10)
+    base = qj.scenario("landing_l1_ge")
+
+    def f(r):
+        sc = eqx.tree_at(lambda s: s.nmpc.r, base, r * jnp.ones(4))
+        tr = qj.simulate(sc, cfg)
+        return tr.x[-1, 2] - tr.p_ref[-1, 2]
+
+    r0 = jnp.asarray(1000.0)
+    _, d = jax.jvp(f, (r0,), (jnp.ones(()),))
+    h = 1e-2
+    fd = (f(r0 + h) - f(r0 - h)) / (2 * h)
+    np.testing.assert_allclose(float(d), float(fd), rtol=1e-4)
