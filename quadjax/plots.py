@@ -144,7 +144,7 @@ def write_figures(names, trajs, out_dir):
     if trio:
         save(
             plot_compare(
-                trio, "Altitude error with ground effect, cf. Figures 5.4-5.5", zoom=(-0.005, 0.01)
+                trio, "Altitude error with ground effect, cf. Figures 5.4-5.5", zoom=(-0.01, 0.03)
             ),
             "fig_5_5_ground_effect.png",
         )
