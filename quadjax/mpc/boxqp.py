@@ -32,7 +32,10 @@ def box_qp(H, g, lo, hi, x0, iters: int = 8):
 
     Returns ``(x, free)``: the minimiser (m,) and the boolean free set (m,) at it (a coordinate is
     clamped when it sits on a bound and the gradient pushes it outward). For SPD ``H`` and ``m <= 4``
-    the active set settles in a handful of iterations; afterwards the iteration is a fixed point.
+    the active set settles in a handful of iterations. The iterations are straight-line code; each
+    one after the first sits under a ``lax.cond`` that skips it once the previous iteration took the
+    full, unclipped Newton step without changing the clamped set (every later iteration would be a
+    fixed point). Under ``vmap`` the conditions become selects and all iterations run.
     """
     x = jnp.clip(x0, lo, hi)
     steps = jnp.asarray(_STEPS, dtype=H.dtype)
@@ -41,19 +44,29 @@ def box_qp(H, g, lo, hi, x0, iters: int = 8):
         grad = g + H @ x
         return ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0)), grad
 
-    def body(x, _):
+    def body(x):
         clamped, grad = clamped_set(x)
         free = ~clamped
         Hf = masked_hessian(H, free)
         dx = -spd_solve(Hf, jnp.where(free, grad, 0.0))
+        full = x + dx
         cand = jnp.clip(x[None, :] + steps[:, None] * dx[None, :], lo[None, :], hi[None, :])
         f0 = _value(H, g, x)
         vals = jax.vmap(lambda c: _value(H, g, c))(cand)
         ok = vals - f0 <= _ARMIJO * (cand - x[None, :]) @ grad
         idx = jnp.argmax(ok)  # the last candidate (step 0) always passes
-        return cand[idx], None
+        xn = cand[idx]
+        clamped_next, _ = clamped_set(xn)
+        # full unclipped Newton step on an unchanged clamped set: a fixed point from here on
+        settled = (idx == 0) & jnp.all(full == xn) & jnp.all(clamped_next == clamped)
+        return xn, settled
 
-    x, _ = jax.lax.scan(body, x, None, length=iters)
+    settled = jnp.zeros((), bool)
+    for i in range(iters):
+        if i == 0:
+            x, settled = body(x)
+        else:
+            x, settled = jax.lax.cond(settled, lambda x: (x, jnp.ones((), bool)), body, x)
     clamped, _ = clamped_set(x)
     return x, ~clamped
 

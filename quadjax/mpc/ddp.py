@@ -9,9 +9,16 @@ Each iteration linearises ``f`` and the residuals along the current trajectory (
 ``J' W J``), solves the resulting box-constrained LQ subproblem by a backward Riccati sweep whose stage
 QPs are solved by projected Newton (box-DDP, Tassa, Mansard & Todorov, ICRA 2014), and globalises with
 a line search on the true cost along closed-loop forward rollouts (the merit function: every iterate is
-dynamically feasible, so the cost is the merit). All step sizes are tried at once (vmap), and a
-Levenberg-Marquardt term on ``Q_uu`` grows when no step decreases the cost. Work per iteration is
-O(N): Jacobians, one backward sweep, a few forward rollouts.
+dynamically feasible, so the cost is the merit). A Levenberg-Marquardt term on ``Q_uu`` grows when no
+step decreases the cost. Work per iteration is O(N): Jacobians, one backward sweep, a few rollouts.
+
+Laid out for XLA:CPU, which is slow on many tiny operations: the dynamics Jacobians are taken with
+the stage axis last (all ``n + m`` tangents of all stages propagate through the integrator as wide
+arrays), the residual Jacobians are one ``jacfwd`` over ``z = [x, u]``, the backward sweep works with
+``F = [A B]`` (``Q_zz = q_zz + F' V_xx F``), a stage whose unconstrained Newton step is strictly
+inside the box takes it with one Cholesky factorisation (``k`` and ``K`` together) and only the
+others run projected Newton, and the line search tries the full step first and the shorter ones only
+when it fails (``lax.cond``; under ``vmap`` both branches run).
 
 Loops are fixed-length ``lax.scan``s; a converged or failed instance is frozen (``lax.cond``, which
 becomes a select under ``vmap``), so solves vmap and are reverse-differentiable through the unrolled
@@ -118,6 +125,53 @@ def _total_cost(residual, terminal_residual, xs, us, stage_args, terminal_args):
     return jnp.sum(w * r * r) + jnp.sum(wN * rN * rN)
 
 
+#: ``lax.scan`` unroll factors of the backward sweep and of the forward rollouts (tuned on XLA:CPU).
+_UNROLL_BACKWARD = 1
+_UNROLL_FORWARD = 1
+#: Which small products are written as multiply-and-sum (one fused elementwise loop) rather than
+#: ``dot_general`` (slow on XLA:CPU when tiny). Measured: the value-function update products
+#: (m x m, m x n) win single-instance (~15 %) at no batched cost; the ``F``-products (n x n_z) and the
+#: rollout feedback ``K dx`` do not help single-instance and cost ~15 % under ``vmap``.
+_SUM_VALUE_UPDATE = True
+_SUM_F_PRODUCTS = False
+_SUM_FEEDBACK = False
+
+
+def _mm(a, b, as_sum):
+    """``a @ b`` for 1-D/2-D operands, as multiply-and-sum when ``as_sum`` (static)."""
+    if not as_sum:
+        return a @ b
+    if a.ndim == 2 and b.ndim == 2:
+        return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
+    if a.ndim == 2:
+        return jnp.sum(a * b[None, :], axis=1)
+    if b.ndim == 2:
+        return jnp.sum(a[:, None] * b, axis=0)
+    return jnp.sum(a * b)
+
+
+def _stage_qp(H, Qu, Qux, du_lo, du_hi, boxqp_iters):
+    """``(k, K)`` of one stage: the box QP ``min 1/2 k'Hk + Qu'k, du_lo <= k <= du_hi`` from ``k = 0``
+    and the feedback ``K = -Hf^{-1} Qux`` on its free set (as in ``ddp``)."""
+    # Projected Newton from 0 (ddp/boxqp): nothing clamped at 0 and the Newton step strictly inside
+    # the box -> the first iteration takes that step and every later one is a fixed point.
+    zero = jnp.zeros_like(Qu)
+    x0 = jnp.clip(zero, du_lo, du_hi)
+    clamped0 = ((x0 <= du_lo) & (Qu > 0)) | ((x0 >= du_hi) & (Qu < 0))
+    sol = spd_solve(H, jnp.concatenate([Qu[:, None], Qux], axis=1))
+    k_free = -sol[:, 0]
+    K_free = -sol[:, 1:]
+    easy = ~jnp.any(clamped0) & jnp.all(x0 == 0) & jnp.all(k_free > du_lo) & jnp.all(k_free < du_hi)
+
+    def hard(_):
+        k, free = box_qp(H, Qu, du_lo, du_hi, zero, boxqp_iters)
+        Hf = masked_hessian(H, free)
+        K = -spd_solve(Hf, jnp.where(free[:, None], Qux, 0.0))
+        return k, K
+
+    return jax.lax.cond(easy, lambda _: (k_free, K_free), hard, None)
+
+
 def solve_ddp(
     dynamics: Callable,
     residual: Callable,
@@ -131,21 +185,9 @@ def solve_ddp(
     terminal_args,
     config: DDPConfig = DDPConfig(),
 ) -> DDPSolution:
-    """Solve the box-constrained weighted least-squares OCP by Gauss-Newton box-DDP.
-
-    Args:
-      dynamics: ``(x (n,), u (m,), dyn_args) -> x_next (n,)``, differentiable.
-      residual: ``(x, u, stage_arg) -> (r (p,), w (p,))``; stage cost ``sum(w r^2)``; ``w >= 0``.
-      terminal_residual: ``(x, terminal_args) -> (r (p_N,), w (p_N,))``.
-      x0: (n,) initial state. u_init: (N, m) initial guess (clipped into the box).
-      lower, upper: bounds broadcastable to (N, m).
-      dyn_args: pytree passed to every dynamics call. stage_args: pytree with leading axis N.
-      config: ``DDPConfig`` (static).
-
-    Returns a ``DDPSolution``. Pure and jittable; vmap over any array argument; differentiable in
-    every array argument by unrolling the iterations (the active set is held piecewise constant).
-    """
+    """Drop-in replacement for :func:`quadjax.mpc.ddp.solve_ddp` (same arguments, same results)."""
     N, m = u_init.shape
+    n = x0.shape[0]
     lower = jnp.broadcast_to(lower, (N, m)).astype(u_init.dtype)
     upper = jnp.broadcast_to(upper, (N, m)).astype(u_init.dtype)
     dtype = u_init.dtype
@@ -156,65 +198,95 @@ def solve_ddp(
     )
 
     def linearize(xs, us):
-        fx, fu = jax.vmap(jax.jacfwd(dynamics, argnums=(0, 1)), in_axes=(0, 0, None))(
-            xs[:-1], us, dyn_args
+        # Stage axis last: every intermediate of the integrator is a wide (.., N) array.
+        fx, fu = jax.vmap(jax.jacfwd(dynamics, argnums=(0, 1)), in_axes=(1, 1, None), out_axes=-1)(
+            xs[:-1].T, us.T, dyn_args
         )
+        F = jnp.moveaxis(jnp.concatenate([fx, fu], axis=1), -1, 0)  # (N, n, n + m)
 
         def stage_terms(x, u, arg):
+            z = jnp.concatenate([x, u])
+            f = lambda z_: residual(z_[:n], z_[n:], arg)[0]
+            R = jax.jacfwd(f)(z)
             r, w = residual(x, u, arg)
-            Rx, Ru = jax.jacfwd(lambda x_, u_: residual(x_, u_, arg)[0], argnums=(0, 1))(x, u)
-            wRx, wRu = w[:, None] * Rx, w[:, None] * Ru
-            return (Rx.T @ (w * r), Ru.T @ (w * r), Rx.T @ wRx, Ru.T @ wRu, Ru.T @ wRx)
+            return R, w * r, w
 
-        lx, lu, lxx, luu, lux = jax.vmap(stage_terms)(xs[:-1], us, stage_args)
+        R, wr, w = jax.vmap(stage_terms)(xs[:-1], us, stage_args)
+        lz = jnp.einsum("kpz,kp->kz", R, wr)
+        lzz = jnp.einsum("kpz,kpy->kzy", R, w[:, :, None] * R)
         rN, wN = terminal_residual(xs[-1], terminal_args)
         RN = jax.jacfwd(lambda x_: terminal_residual(x_, terminal_args)[0])(xs[-1])
         VxN = RN.T @ (wN * rN)
         VxxN = RN.T @ (wN[:, None] * RN)
-        return fx, fu, lx, lu, lxx, luu, lux, VxN, VxxN
+        return F, lz, lzz, VxN, VxxN
 
     def backward(lin, us, mu):
-        fx, fu, lx, lu, lxx, luu, lux, VxN, VxxN = lin
+        F, lz, lzz, VxN, VxxN = lin
         eye_m = jnp.eye(m, dtype=dtype)
 
         def body(carry, inp):
             Vx, Vxx, dv1, dv2 = carry
-            A, B, qx, qu, qxx, quu, qux, u, lo, hi = inp
-            Qx = qx + A.T @ Vx
-            Qu = qu + B.T @ Vx
-            VB = Vxx @ B
-            Qxx = qxx + A.T @ Vxx @ A
-            Quu = quu + B.T @ VB
-            Qux = qux + VB.T @ A
+            Fk, qz, qzz, u, lo, hi = inp
+            Qz = qz + _mm(Vx, Fk, _SUM_F_PRODUCTS)
+            VF = _mm(Vxx, Fk, _SUM_F_PRODUCTS)
+            Qzz = qzz + _mm(Fk.T, VF, _SUM_F_PRODUCTS)
+            Qx, Qu = Qz[:n], Qz[n:]
+            Qxx, Quu, Qux = Qzz[:n, :n], Qzz[n:, n:], Qzz[n:, :n]
             Quu = 0.5 * (Quu + Quu.T)
             H = Quu + mu * eye_m
-            k, free = box_qp(H, Qu, lo - u, hi - u, jnp.zeros_like(u), config.boxqp_iters)
-            Hf = masked_hessian(H, free)
-            K = -spd_solve(Hf, jnp.where(free[:, None], Qux, 0.0))
-            Vx = Qx + K.T @ (Quu @ k) + K.T @ Qu + Qux.T @ k
-            Vxx = Qxx + K.T @ Quu @ K + K.T @ Qux + Qux.T @ K
+            k, K = _stage_qp(H, Qu, Qux, lo - u, hi - u, config.boxqp_iters)
+            s = _SUM_VALUE_UPDATE
+            Quu_k = _mm(Quu, k, s)
+            Vx = Qx + _mm(Quu_k, K, s) + _mm(Qu, K, s) + _mm(k, Qux, s)
+            Vxx = Qxx + _mm(K.T, _mm(Quu, K, s), s) + _mm(K.T, Qux, s) + _mm(Qux.T, K, s)
             Vxx = 0.5 * (Vxx + Vxx.T)
-            return (Vx, Vxx, dv1 + k @ Qu, dv2 + 0.5 * k @ (Quu @ k)), (k, K)
+            return (Vx, Vxx, dv1 + _mm(k, Qu, s), dv2 + 0.5 * _mm(k, Quu_k, s)), (k, K)
 
         zero = jnp.zeros((), dtype)
         (_, _, dv1, dv2), (ks, Ks) = jax.lax.scan(
             body,
             (VxN, VxxN, zero, zero),
-            (fx, fu, lx, lu, lxx, luu, lux, us, lower, upper),
+            (F, lz, lzz, us, lower, upper),
             reverse=True,
+            unroll=_UNROLL_BACKWARD,
         )
         return ks, Ks, dv1, dv2
 
     def forward(xs, us, ks, Ks, alpha):
         def body(x, inp):
             xb, ub, k, K, lo, hi = inp
-            u = jnp.clip(ub + alpha * k + K @ (x - xb), lo, hi)
+            u = jnp.clip(ub + alpha * k + _mm(K, x - xb, _SUM_FEEDBACK), lo, hi)
             xn = dynamics(x, u, dyn_args)
             return xn, (xn, u)
 
-        _, (xn, un) = jax.lax.scan(body, xs[0], (xs[:-1], us, ks, Ks, lower, upper))
+        _, (xn, un) = jax.lax.scan(
+            body, xs[0], (xs[:-1], us, ks, Ks, lower, upper), unroll=_UNROLL_FORWARD
+        )
         xn = jnp.concatenate([xs[:1], xn])
         return xn, un, cost_fn(xn, un)
+
+    def line_search(c, ks, Ks, dv1, dv2):
+        """First accepted step of ``config.steps`` (ddp's rule), the full step tried alone first."""
+
+        def accept(cost, alpha):
+            expected = -(alpha * dv1 + alpha**2 * dv2)
+            return jnp.isfinite(cost) & (c.cost - cost >= config.armijo * expected)
+
+        x1, u1, cost1 = forward(c.x, c.u, ks, Ks, steps[0])
+        ok1 = accept(cost1, steps[0])
+        if len(config.steps) == 1:
+            return ok1, jnp.zeros((), jnp.int32), x1, u1, cost1
+
+        def rest(_):
+            xs_a, us_a, costs = jax.vmap(lambda a: forward(c.x, c.u, ks, Ks, a))(steps[1:])
+            ok = accept(costs, steps[1:])
+            i = jnp.argmax(ok)
+            return jnp.any(ok), (i + 1).astype(jnp.int32), xs_a[i], us_a[i], costs[i]
+
+        def first(_):
+            return ok1, jnp.zeros((), jnp.int32), x1, u1, cost1
+
+        return jax.lax.cond(ok1, first, rest, None)
 
     def iterate(c: _Carry) -> tuple[_Carry, tuple]:
         lin = linearize(c.x, c.u)
@@ -223,23 +295,19 @@ def solve_ddp(
         # the tolerance cannot go below what the precision resolves (float32: ~1e-5 relative)
         rtol = jnp.maximum(config.rtol, 100.0 * jnp.finfo(dtype).eps)
         converged = pred <= rtol * jnp.abs(c.cost) + config.atol
-        xs_a, us_a, costs = jax.vmap(lambda a: forward(c.x, c.u, ks, Ks, a))(steps)
-        expected = -(steps * dv1 + steps**2 * dv2)
-        ok = jnp.isfinite(costs) & (c.cost - costs >= config.armijo * expected)
-        any_ok = jnp.any(ok)
-        idx = jnp.argmax(ok)
-        new_u = jnp.where(any_ok & ~converged, us_a[idx], c.u)
-        new_x = jnp.where(any_ok & ~converged, xs_a[idx], c.x)
-        new_cost = jnp.where(any_ok & ~converged, costs[idx], c.cost)
-        step = jnp.where(any_ok & ~converged, steps[idx] * jnp.max(jnp.abs(ks)), 0.0)
+        any_ok, idx, x_a, u_a, cost_a = line_search(c, ks, Ks, dv1, dv2)
+        take = any_ok & ~converged
+        new_u = jnp.where(take, u_a, c.u)
+        new_x = jnp.where(take, x_a, c.x)
+        new_cost = jnp.where(take, cost_a, c.cost)
+        step = jnp.where(take, steps[idx] * jnp.max(jnp.abs(ks)), 0.0)
         mu = jnp.where(
             any_ok,
             jnp.maximum(c.mu / config.mu_factor, config.mu_min),
             jnp.minimum(c.mu * config.mu_factor, config.mu_max),
         )
         finite = jnp.isfinite(pred) & jnp.all(jnp.isfinite(ks)) & jnp.all(jnp.isfinite(Ks))
-        # no step decreases the cost although the model predicts a decrease at round-off level:
-        # the iterate is optimal to the precision of the cost itself
+        # no step decreases the cost although the model predicts a decrease at round-off level
         stalled = ~any_ok & (pred <= 1e3 * jnp.finfo(dtype).eps * jnp.abs(c.cost))
         converged = converged | stalled
         ls_dead = ~any_ok & ~converged & (c.mu >= config.mu_max)
@@ -268,7 +336,6 @@ def solve_ddp(
     u0 = jnp.clip(u_init, lower, upper)
     x_init = rollout(dynamics, x0, u0, dyn_args)
     cost0 = cost_fn(x_init, u0)
-    n = x0.shape[0]
     finite0 = jnp.isfinite(cost0)
     carry = _Carry(
         u=u0,
