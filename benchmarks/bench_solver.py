@@ -273,23 +273,33 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
     cfg_rti1 = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1)
 
     # ---- 3. batch throughput ----------------------------------------------------------------------
-    def one(x, xr, w, p, u):
-        return qj.solve_ocp(x, xr, w, p, TS, cfg_rti1, u)
+    def batched_for(linearize):
+        cfg = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1, linearize=linearize)
 
-    batched = jax.jit(jax.vmap(one, in_axes=(0, None, None, None, None)))
+        def one(x, xr, w, p, u):
+            return qj.solve_ocp(x, xr, w, p, TS, cfg, u)
+
+        return jax.jit(jax.vmap(one, in_axes=(0, None, None, None, None)))
+
+    batched_by = {lin: batched_for(lin) for lin in ("stages", "sweep")}
     rng = np.random.default_rng(0)
     batch = []
-    for B in plan["batch_sizes"]:
+    # every B with the all-stages Jacobians; B >= 16 also with Jacobians inside the sweep
+    plan_rows = [(B, lin) for B in plan["batch_sizes"] for lin in ("stages", "sweep")]
+    plan_rows = [(B, lin) for B, lin in plan_rows if lin == "stages" or B >= 16]
+    for B, lin in plan_rows:
+        rng = np.random.default_rng(B)
         X = np.tile(np.asarray(x0_rti, np.float64), (B, 1))
         X[:, :3] += BATCH_NOISE * rng.standard_normal((B, 3))
         X = jnp.asarray(X, dtype)
-        f = lambda X=X: batched(X, xref, w_rti, params, u_warm)
+        f = lambda X=X, lin=lin: batched_by[lin](X, xref, w_rti, params, u_warm)
         t_first, _ = timed(f)
         ts, sol = repeat(f, plan["batch_reps"])
         med = statistics.median(ts)
         n_ok = int(np.sum(np.asarray(sol.result == qj.RESULTS.successful)))
         row = {
             "B": B,
+            "linearize": lin,
             "first_call_s": t_first,
             **_stats(ts),
             "solves_per_s": B / med,
@@ -297,8 +307,13 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
             "n_successful": n_ok,
             "n_finite_cost": int(np.sum(np.isfinite(np.asarray(sol.cost)))),
         }
-        _log(f"{precision} batch B={B}: {med * 1e3:.2f} ms/call, {B / med:.1f} solves/s")
+        _log(f"{precision} batch B={B} {lin}: {med * 1e3:.2f} ms/call, {B / med:.1f} solves/s")
         batch.append(row)
+    # the largest B, in its fastest layout, is the throughput (and FLOP-rate) figure
+    biggest = max(r["B"] for r in batch)
+    best_big = min((r for r in batch if r["B"] == biggest), key=lambda r: r["median_s"])
+    batch.remove(best_big)
+    batch.append(best_big)
     b1 = batch[0]["median_s"] if batch[0]["B"] == 1 else None
     for row in batch:
         row["speedup_vs_B1_sequential"] = (b1 * row["B"] / row["median_s"]) if b1 else None
@@ -539,6 +554,7 @@ def render(results: list) -> str:
                 [
                     res["precision"],
                     row["B"],
+                    row.get("linearize", "stages"),
                     _ms(row["median_s"]),
                     f"{row['solves_per_s']:.1f}",
                     f"{row['per_instance_s'] * 1e6:.0f}",
@@ -554,6 +570,7 @@ def render(results: list) -> str:
             [
                 "precision",
                 "B",
+                "linearize",
                 "ms / call",
                 "RTI solves / s",
                 "us / instance",

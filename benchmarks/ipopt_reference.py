@@ -45,7 +45,7 @@ change of data never rebuilds the solver: the cache key is (N, tol, max_iter, op
 from __future__ import annotations
 
 import time
-from typing import Any, Dict, Optional
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -54,7 +54,7 @@ NX = 13
 NU = 4
 
 # Default (Crazyflie) physical parameters.
-DEFAULT_PARAMS: Dict[str, float] = {
+DEFAULT_PARAMS: dict[str, float] = {
     "m": 0.027,
     "l": 0.042,
     "Jx": 2.4e-5,
@@ -76,11 +76,11 @@ DEFAULT_T_MIN = -DEFAULT_T_MAX
 # ----------------------------------------------------------------------------
 # Parameters
 # ----------------------------------------------------------------------------
-def default_params() -> Dict[str, float]:
+def default_params() -> dict[str, float]:
     return dict(DEFAULT_PARAMS)
 
 
-def resolve_params(params: Optional[Dict[str, Any]] = None) -> Dict[str, float]:
+def resolve_params(params: dict[str, Any] | None = None) -> dict[str, float]:
     """Merge user overrides into the defaults. Accepts ``J`` as a 3-sequence."""
     out = default_params()
     if params:
@@ -95,7 +95,7 @@ def resolve_params(params: Optional[Dict[str, Any]] = None) -> Dict[str, float]:
     return out
 
 
-def _param_vector(params: Optional[Dict[str, Any]]) -> np.ndarray:
+def _param_vector(params: dict[str, Any] | None) -> np.ndarray:
     pr = resolve_params(params)
     return np.array([pr[k] for k in PARAM_ORDER], dtype=np.float64)
 
@@ -176,7 +176,9 @@ _F_CONT, _F_DISC, _ERR = _build_model_functions()
 
 def continuous_dynamics(x, u, params=None) -> np.ndarray:
     """xdot = f(x, u) evaluated numerically (CasADi)."""
-    return np.asarray(_F_CONT(np.asarray(x, float), np.asarray(u, float), _param_vector(params))).reshape(NX)
+    return np.asarray(
+        _F_CONT(np.asarray(x, float), np.asarray(u, float), _param_vector(params))
+    ).reshape(NX)
 
 
 def step(x, u, ts, params=None) -> np.ndarray:
@@ -204,12 +206,14 @@ def simulate(x0, us, ts, params=None) -> np.ndarray:
 def _np_quat_mul(a, b):
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return np.array([
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    ])
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
 
 
 def _np_err(x, xr):
@@ -222,16 +226,23 @@ def _np_rhs(x, u, pr):
     d = pr["l"] / np.sqrt(2.0)
     J = np.array([pr["Jx"], pr["Jy"], pr["Jz"]])
     w, qx, qy, qz = x[3:7]
-    R = np.array([
-        [w * w + qx * qx - qy * qy - qz * qz, 2 * (qx * qy - w * qz), 2 * (qx * qz + w * qy)],
-        [2 * (qx * qy + w * qz), w * w - qx * qx + qy * qy - qz * qz, 2 * (qy * qz - w * qx)],
-        [2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), w * w - qx * qx - qy * qy + qz * qz],
-    ])
-    P = np.array([[-d, -d, d, d], [d, -d, -d, d],
-                  [-pr["c_tau"], pr["c_tau"], -pr["c_tau"], pr["c_tau"]]])
+    R = np.array(
+        [
+            [w * w + qx * qx - qy * qy - qz * qz, 2 * (qx * qy - w * qz), 2 * (qx * qz + w * qy)],
+            [2 * (qx * qy + w * qz), w * w - qx * qx + qy * qy - qz * qz, 2 * (qy * qz - w * qx)],
+            [2 * (qx * qz - w * qy), 2 * (qy * qz + w * qx), w * w - qx * qx - qy * qy + qz * qz],
+        ]
+    )
+    P = np.array(
+        [[-d, -d, d, d], [d, -d, -d, d], [-pr["c_tau"], pr["c_tau"], -pr["c_tau"], pr["c_tau"]]]
+    )
     v, om = x[7:10], x[10:13]
     qdot = 0.5 * _np_quat_mul(x[3:7], np.array([0.0, *om]))
-    vdot = R @ np.array([0.0, 0.0, np.sum(u)]) / pr["m"] - pr["C_d"] * v / pr["m"] - np.array([0, 0, pr["g"]])
+    vdot = (
+        R @ np.array([0.0, 0.0, np.sum(u)]) / pr["m"]
+        - pr["C_d"] * v / pr["m"]
+        - np.array([0, 0, pr["g"]])
+    )
     omdot = (P @ u - np.cross(om, J * om)) / J
     return np.concatenate([v, qdot, vdot, omdot])
 
@@ -276,10 +287,10 @@ def cost_numpy(xs, us, xref, q, r, q_terminal, u_ref=None) -> float:
 # ----------------------------------------------------------------------------
 # NLP construction (multiple shooting), cached per (N, options)
 # ----------------------------------------------------------------------------
-_SOLVER_CACHE: Dict[tuple, Dict[str, Any]] = {}
+_SOLVER_CACHE: dict[tuple, dict[str, Any]] = {}
 
 
-def _param_layout(N: int) -> Dict[str, slice]:
+def _param_layout(N: int) -> dict[str, slice]:
     sizes = [
         ("x0", NX),
         ("xref", (N + 1) * NX),
@@ -298,9 +309,14 @@ def _param_layout(N: int) -> Dict[str, slice]:
     return out
 
 
-def build_solver(N: int, *, tol: float = 1e-10, max_iter: int = 3000,
-                 mu_strategy: str = "adaptive",
-                 extra_options: Optional[dict] = None):
+def build_solver(
+    N: int,
+    *,
+    tol: float = 1e-10,
+    max_iter: int = 3000,
+    mu_strategy: str = "adaptive",
+    extra_options: dict | None = None,
+):
     """Build (or fetch from cache) the multiple-shooting IPOPT solver for horizon N.
 
     Decision vector w = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N]  (size 17N + 13).
@@ -315,8 +331,13 @@ def build_solver(N: int, *, tol: float = 1e-10, max_iter: int = 3000,
 
     Returns a dict with the nlpsol ("solver"), index arrays and the parameter layout.
     """
-    key = (int(N), float(tol), int(max_iter), str(mu_strategy),
-           repr(sorted((extra_options or {}).items())))
+    key = (
+        int(N),
+        float(tol),
+        int(max_iter),
+        str(mu_strategy),
+        repr(sorted((extra_options or {}).items())),
+    )
     if key in _SOLVER_CACHE:
         return _SOLVER_CACHE[key]
 
@@ -347,11 +368,11 @@ def build_solver(N: int, *, tol: float = 1e-10, max_iter: int = 3000,
     Es = Emap(Xs, xref)  # 13 x (N+1)
     dU = Us - ca.repmat(ur, 1, N)
 
-    stage = ca.sum2(ca.mtimes(qw.T, Es[:, 0:N] ** 2)) + ca.sum2(ca.mtimes(rw.T, dU ** 2))
+    stage = ca.sum2(ca.mtimes(qw.T, Es[:, 0:N] ** 2)) + ca.sum2(ca.mtimes(rw.T, dU**2))
     term = ca.mtimes(qT.T, Es[:, N] ** 2)
     J = stage + term
 
-    g = ca.vertcat(X[0] - x0, ca.reshape(Xs[:, 1:N + 1] - Xn, -1, 1))
+    g = ca.vertcat(X[0] - x0, ca.reshape(Xs[:, 1 : N + 1] - Xn, -1, 1))
 
     opts = {
         "ipopt.tol": float(tol),
@@ -390,9 +411,23 @@ def _bounds_vec(val, default):
     return np.broadcast_to(np.asarray(val, dtype=np.float64), (NU,)).copy()
 
 
-def solve_ipopt(x0, xref, q, r, q_terminal, ts, *, u_ref=None, params=None,
-                t_min=None, t_max=None, u_init=None, x_init=None, tol=1e-10,
-                max_iter: int = 3000) -> Dict[str, Any]:
+def solve_ipopt(
+    x0,
+    xref,
+    q,
+    r,
+    q_terminal,
+    ts,
+    *,
+    u_ref=None,
+    params=None,
+    t_min=None,
+    t_max=None,
+    u_init=None,
+    x_init=None,
+    tol=1e-10,
+    max_iter: int = 3000,
+) -> dict[str, Any]:
     """Solve the NMPC OCP with IPOPT (multiple shooting).
 
     Inputs (numpy, float64): x0 (13,), xref (N+1, 13), q (13,), r (4,), q_terminal (13,),
@@ -474,7 +509,9 @@ def solve_ipopt(x0, xref, q, r, q_terminal, ts, *, u_ref=None, params=None,
 # ----------------------------------------------------------------------------
 def landing_instance(N: int = 100, ts: float = 0.01):
     x0 = np.array([2, 0, 5, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0], dtype=np.float64)
-    xref = np.tile(np.array([0, 0, 0.05, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0], dtype=np.float64), (N + 1, 1))
+    xref = np.tile(
+        np.array([0, 0, 0.05, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0], dtype=np.float64), (N + 1, 1)
+    )
     q = np.array([7, 7, 1, 20, 20, 20, 20, 2, 2, 3, 7, 7, 7], dtype=np.float64)
     r = np.ones(4) * 1.0
     qT = q * 10.0
@@ -489,15 +526,22 @@ def _main():
     times = [res["solve_time_s"]]
     for _ in range(4):
         times.append(solve_ipopt(**inst)["solve_time_s"])
-    print(f"landing N=100 ts=0.01: cost={res['cost']:.12g} status={res['status']} "
-          f"success={res['success']} iterations={res['iterations']} "
-          f"median solve time over 5 = {np.median(times) * 1e3:.1f} ms")
+    print(
+        f"landing N=100 ts=0.01: cost={res['cost']:.12g} status={res['status']} "
+        f"success={res['success']} iterations={res['iterations']} "
+        f"median solve time over 5 = {np.median(times) * 1e3:.1f} ms"
+    )
     xs = simulate(inst["x0"], res["u"], inst["ts"])
     print(f"  max|simulate(u) - x| = {np.max(np.abs(xs - res['x'])):.3e}")
-    c_np = cost_numpy(res["x"], res["u"], inst["xref"], inst["q"], inst["r"],
-                      inst["q_terminal"], inst["u_ref"])
-    print(f"  numpy cost = {c_np:.12g}  rel diff = {abs(c_np - res['cost']) / abs(res['cost']):.3e}")
-    print(f"  u range = [{res['u'].min():.5f}, {res['u'].max():.5f}]  bounds = +/-{DEFAULT_T_MAX:.5f}")
+    c_np = cost_numpy(
+        res["x"], res["u"], inst["xref"], inst["q"], inst["r"], inst["q_terminal"], inst["u_ref"]
+    )
+    print(
+        f"  numpy cost = {c_np:.12g}  rel diff = {abs(c_np - res['cost']) / abs(res['cost']):.3e}"
+    )
+    print(
+        f"  u range = [{res['u'].min():.5f}, {res['u'].max():.5f}]  bounds = +/-{DEFAULT_T_MAX:.5f}"
+    )
 
 
 if __name__ == "__main__":

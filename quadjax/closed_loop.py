@@ -14,6 +14,8 @@ poisons a vmapped batch.
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -45,7 +47,9 @@ class SimConfig(eqx.Module):
 
     steps: number of NMPC steps (duration = steps * ts). horizon: NMPC N. l1_substeps: L1 samples per
     NMPC step. plant_substeps: RK4 plant steps per L1 sample. rti_iters: SQP iterations per control step.
-    init_iters: iterations of the converged solve before the first step.
+    init_iters: iterations of the converged solve before the first step. linearize: the solver's
+    Jacobian layout (``SolverConfig.linearize``); ``"auto"`` takes ``"stages"`` for ``simulate`` and
+    for batches under 16 scenarios, ``"sweep"`` for larger batches.
     """
 
     steps: int = eqx.field(static=True, default=1000)
@@ -55,8 +59,13 @@ class SimConfig(eqx.Module):
     rti_iters: int = eqx.field(static=True, default=1)
     init_iters: int = eqx.field(static=True, default=40)
     progress_every: int = eqx.field(static=True, default=0)
+    linearize: str = eqx.field(static=True, default="auto")
 
     def __check_init__(self):
+        if self.linearize not in ("auto", "stages", "sweep"):
+            raise ValueError(
+                f"SimConfig.linearize = {self.linearize!r} must be 'auto', 'stages' or 'sweep'"
+            )
         if not isinstance(self.progress_every, int) or self.progress_every < 0:
             raise ValueError(
                 f"SimConfig.progress_every = {self.progress_every!r} must be an int >= 0"
@@ -74,7 +83,10 @@ class SimConfig(eqx.Module):
                 raise ValueError(f"SimConfig.{name} = {v!r} violates the rule: integer >= 1")
 
     def solver(self) -> SolverConfig:
-        return SolverConfig(horizon=self.horizon, mode="rti", rti_iters=self.rti_iters)
+        linearize = "stages" if self.linearize == "auto" else self.linearize
+        return SolverConfig(
+            horizon=self.horizon, mode="rti", rti_iters=self.rti_iters, linearize=linearize
+        )
 
 
 class Scenario(eqx.Module):
@@ -268,4 +280,14 @@ def simulate(scenario: Scenario, config: SimConfig = SimConfig()) -> Trajectory:
 
 def simulate_batch(scenarios: Scenario, config: SimConfig = SimConfig()) -> Trajectory:
     """Run a stacked batch of scenarios (leading axis on every array) in one compiled, vmapped call."""
+    if config.linearize == "auto":
+        batch = jax.tree.leaves(scenarios)[0].shape[0]
+        config = dataclasses.replace(
+            config, linearize="sweep" if batch >= _SWEEP_BATCH else "stages"
+        )
     return _simulate_batch_jit(scenarios, config)
+
+
+#: batch size from which ``SimConfig(linearize="auto")`` linearises inside the sweep (measured on
+#: 2 CPU cores: per-instance RTI time is equal near B = 16, "sweep" is 1.26x faster at B = 256)
+_SWEEP_BATCH = 16

@@ -115,6 +115,7 @@ def nmpc_init(
         rtol=config.rtol,
         boxqp_iters=config.boxqp_iters,
         mu_init=config.mu_init,
+        linearize=config.linearize,
     )
     _, _, sol = nmpc_step(state, x0, p_ref0, params, model, ts, cold)
     return NMPCState(u_guess=sol.u, p_ref_prev=p_ref0)

@@ -61,7 +61,10 @@ class SolverConfig(eqx.Module):
     horizon: N (shooting intervals). max_iters: SQP (Gauss-Newton) iterations in ``"converge"`` mode.
     mode: ``"converge"`` (iterate to ``rtol``) or ``"rti"`` (exactly ``rti_iters`` iterations, the
     real-time-iteration scheme for warm-started closed loops). rtol: relative predicted-decrease
-    tolerance. boxqp_iters: projected-Newton iterations per stage QP.
+    tolerance. boxqp_iters: projected-Newton iterations per stage QP. linearize: where the dynamics
+    and cost Jacobians are taken: ``"stages"`` (all stages at once; fastest for a single solve) or
+    ``"sweep"`` (stage by stage inside the backward Riccati sweep; faster under ``vmap`` over ~16
+    instances or more, where the all-at-once arrays fall out of cache). Same results either way.
     """
 
     horizon: int = eqx.field(static=True, default=100)
@@ -71,8 +74,13 @@ class SolverConfig(eqx.Module):
     rtol: float = eqx.field(static=True, default=1e-10)
     boxqp_iters: int = eqx.field(static=True, default=6)
     mu_init: float = eqx.field(static=True, default=1e-6)
+    linearize: str = eqx.field(static=True, default="stages")
 
     def __check_init__(self):
+        if self.linearize not in ("stages", "sweep"):
+            raise ValueError(
+                f"SolverConfig.linearize = {self.linearize!r} must be 'stages' or 'sweep'"
+            )
         if not isinstance(self.horizon, int) or self.horizon < 1:
             raise ValueError(
                 f"SolverConfig.horizon = {self.horizon!r} violates the rule: integer >= 1"
@@ -93,6 +101,7 @@ class SolverConfig(eqx.Module):
             boxqp_iters=self.boxqp_iters,
             mu_init=self.mu_init,
             rti=rti,
+            linearize_in_sweep=self.linearize == "sweep",
         )
 
 

@@ -38,6 +38,10 @@ def test_unknown_scenario_and_bad_overrides():
         SimConfig(l1_substeps=0)
     with pytest.raises(ValueError, match="steps"):
         SimConfig(steps=0)
+    with pytest.raises(ValueError, match="linearize"):
+        SimConfig(linearize="columns")
+    with pytest.raises(ValueError, match="linearize"):
+        qj.SolverConfig(linearize="auto")
 
 
 def test_config_is_static():

@@ -180,7 +180,8 @@ def condensed_box_qp(A, B, stage_w, term_w, x0, lo, hi):
     return res.x, float(np.sum((M @ res.x - b) ** 2))
 
 
-def test_box_active_lq_equals_condensed_qp():
+@pytest.mark.parametrize("in_sweep", [False, True])
+def test_box_active_lq_equals_condensed_qp(in_sweep):
     N = 8
     x0 = np.array([2.0, 0.0])
     stage_w = np.tile([1.0, 0.1, 0.01], (N, 1))
@@ -196,7 +197,7 @@ def test_box_active_lq_equals_condensed_qp():
         bound,
         jnp.asarray(stage_w),
         jnp.asarray(term_w),
-        DDPConfig(),
+        DDPConfig(linearize_in_sweep=in_sweep),
     )
     assert sol.result == RESULTS.successful
     np.testing.assert_allclose(float(sol.cost), cost_qp, rtol=1e-9)

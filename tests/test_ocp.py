@@ -158,6 +158,12 @@ def test_far_start_equals_ipopt_quick(far_solution):
     _compare_with_ipopt("far", N, far_solution)
 
 
+@pytest.mark.parametrize("name", ["far", "tilted_spinning"])
+def test_linearize_in_sweep_equals_ipopt(name):
+    """The other Jacobian layout (stage by stage inside the backward sweep) reaches IPOPT's optimum."""
+    _compare_with_ipopt(name, N, config=SolverConfig(horizon=N, linearize="sweep"))
+
+
 IPOPT_INSTANCES = ["far", "near", "tilted_spinning", "r_1e-2", "t_min_0", "u_ref_0"]
 CONFIG_100 = SolverConfig(horizon=100)
 

@@ -56,7 +56,11 @@ class DDPConfig(eqx.Module):
     iterations per stage QP. mu_init/mu_min/mu_max/mu_factor: Levenberg-Marquardt regularisation of
     ``Q_uu``. steps: line-search step sizes (tried in parallel). armijo: sufficient-decrease fraction.
     rti: real-time-iteration semantics: after ``max_iters`` iterations the result is ``successful``
-    unless something failed (the budget is the point, not a failure).
+    unless something failed (the budget is the point, not a failure). linearize_in_sweep: compute
+    each stage's Jacobians inside the backward sweep instead of for all stages at once (stage axis
+    last); the two give the same numbers. All-at-once is faster for one instance; in the sweep the
+    working set of a stage stays in cache, which is faster under ``vmap`` over tens of instances or
+    more (``benchmarks/bench_solver.py`` measures both).
     """
 
     max_iters: int = eqx.field(static=True, default=50)
@@ -70,6 +74,7 @@ class DDPConfig(eqx.Module):
     steps: tuple = eqx.field(static=True, default=(1.0, 0.5, 0.25, 0.1, 0.03, 0.01))
     armijo: float = eqx.field(static=True, default=1e-4)
     rti: bool = eqx.field(static=True, default=False)
+    linearize_in_sweep: bool = eqx.field(static=True, default=False)
 
 
 class DDPStats(eqx.Module):
@@ -220,13 +225,35 @@ def solve_ddp(
         VxxN = RN.T @ (wN[:, None] * RN)
         return F, lz, lzz, VxN, VxxN
 
+    def stage_linearization(x, u, arg):
+        fx, fu = jax.jacfwd(dynamics, argnums=(0, 1))(x, u, dyn_args)
+        z = jnp.concatenate([x, u])
+        R = jax.jacfwd(lambda z_: residual(z_[:n], z_[n:], arg)[0])(z)
+        r, w = residual(x, u, arg)
+        return jnp.concatenate([fx, fu], axis=1), R.T @ (w * r), R.T @ (w[:, None] * R)
+
+    def terminal_linearization(xN):
+        rN, wN = terminal_residual(xN, terminal_args)
+        RN = jax.jacfwd(lambda x_: terminal_residual(x_, terminal_args)[0])(xN)
+        return RN.T @ (wN * rN), RN.T @ (wN[:, None] * RN)
+
     def backward(lin, us, mu):
-        F, lz, lzz, VxN, VxxN = lin
+        if config.linearize_in_sweep:
+            xs = lin
+            VxN, VxxN = terminal_linearization(xs[-1])
+            seq = (xs[:-1], stage_args, us, lower, upper)
+        else:
+            F, lz, lzz, VxN, VxxN = lin
+            seq = (F, lz, lzz, us, lower, upper)
         eye_m = jnp.eye(m, dtype=dtype)
 
         def body(carry, inp):
             Vx, Vxx, dv1, dv2 = carry
-            Fk, qz, qzz, u, lo, hi = inp
+            if config.linearize_in_sweep:
+                xk, argk, u, lo, hi = inp
+                Fk, qz, qzz = stage_linearization(xk, u, argk)
+            else:
+                Fk, qz, qzz, u, lo, hi = inp
             Qz = qz + _mm(Vx, Fk, _SUM_F_PRODUCTS)
             VF = _mm(Vxx, Fk, _SUM_F_PRODUCTS)
             Qzz = qzz + _mm(Fk.T, VF, _SUM_F_PRODUCTS)
@@ -246,7 +273,7 @@ def solve_ddp(
         (_, _, dv1, dv2), (ks, Ks) = jax.lax.scan(
             body,
             (VxN, VxxN, zero, zero),
-            (F, lz, lzz, us, lower, upper),
+            seq,
             reverse=True,
             unroll=_UNROLL_BACKWARD,
         )
@@ -289,7 +316,7 @@ def solve_ddp(
         return jax.lax.cond(ok1, first, rest, None)
 
     def iterate(c: _Carry) -> tuple[_Carry, tuple]:
-        lin = linearize(c.x, c.u)
+        lin = c.x if config.linearize_in_sweep else linearize(c.x, c.u)
         ks, Ks, dv1, dv2 = backward(lin, c.u, c.mu)
         pred = -(dv1 + dv2)  # predicted decrease of the quadratic model at alpha = 1 (>= 0)
         # the tolerance cannot go below what the precision resolves (float32: ~1e-5 relative)

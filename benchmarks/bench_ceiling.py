@@ -1,0 +1,127 @@
+#!/usr/bin/env python
+"""What XLA:CPU allows for the batched RTI: the building blocks of one Gauss-Newton iteration, timed alone.
+
+    python benchmarks/bench_ceiling.py [--batch 256] [--float32]
+
+One box-DDP iteration of the N = 100 landing OCP spends its arithmetic in two places: the RK4
+Jacobians ``[A_k B_k]`` (13 x 17 per stage) and the Riccati products of the backward sweep
+(``V F``, ``F' V F``, the value update). This script times each in isolation, over B instances and
+N = 100 stages, in the same process:
+
+1. one RK4 step at every (instance, stage) point, and its Jacobian by ``jax.jacfwd`` (the solver's
+   way), with their ratio;
+2. a backward sweep that does nothing but the Riccati matrix products (``V F`` 13x13x17,
+   ``F' (V F)`` 17x13x17, a 13x4x13 update), as ``jax.vmap`` of ``@`` (what ``jax.vmap(solve_ocp)``
+   compiles to) and as batch-last ``einsum`` (batch as the minor axis), with the FLOP rate each
+   reaches;
+3. the full ``jax.jit(jax.vmap(solve_ocp))`` RTI iteration, for scale, and the RTI solves/s that the
+   two building blocks alone would allow (an upper bound: the stage QPs, cost Jacobians and line
+   search come on top).
+
+A FLOP here is counted, not estimated: 2 per multiply-add of the products in (2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--batch", type=int, default=256, help="instances B (default 256)")
+    ap.add_argument("--float32", action="store_true", help="float32 instead of float64")
+    ap.add_argument("--reps", type=int, default=10)
+    args = ap.parse_args(argv)
+
+    import jax
+
+    jax.config.update("jax_enable_x64", not args.float32)
+    import jax.numpy as jnp
+
+    import quadjax as qj
+    from quadjax.ocp import shift_guess
+
+    B, N = args.batch, 100
+    dtype = jnp.float32 if args.float32 else jnp.float64
+
+    def timed(fn, *a):
+        jax.block_until_ready(fn(*a))
+        t = []
+        for _ in range(args.reps):
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn(*a))
+            t.append(time.perf_counter() - t0)
+        return statistics.median(t)
+
+    p = qj.crazyflie()
+    ts = jnp.asarray(0.01, dtype)
+    key = jax.random.PRNGKey(0)
+    xs = jnp.broadcast_to(qj.hover_state((1.0, 0.0, 2.0), dtype), (B * N, 13))
+    xs = xs + 0.01 * jax.random.normal(key, xs.shape, dtype)
+    us = jnp.full((B * N, 4), qj.hover_thrust(p), dtype)
+    step = lambda x, u: qj.rk4_step(x, u, p, ts)
+    t_eval = timed(jax.jit(jax.vmap(step)), xs, us)
+    t_jac = timed(jax.jit(jax.vmap(jax.jacfwd(step, argnums=(0, 1)))), xs, us)
+
+    F = 0.1 * jax.random.normal(key, (B, N, 13, 17), dtype)
+    macs = N * (13 * 13 * 17 + 17 * 13 * 17 + 13 * 4 * 13)
+
+    def sweep_vmap(F):
+        def body(V, Fk):
+            Q = Fk.T @ (V @ Fk)
+            Vn = Q[:13, :13] - 0.01 * (Q[:13, 13:] @ Q[13:, :13])
+            return 0.5 * (Vn + Vn.T), None
+
+        return jax.lax.scan(body, jnp.eye(13, dtype=dtype), F, reverse=True)[0]
+
+    def sweep_last(F):  # F (N, 13, 17, B)
+        def body(V, Fk):
+            VF = jnp.einsum("ijb,jkb->ikb", V, Fk)
+            Q = jnp.einsum("jib,jkb->ikb", Fk, VF)
+            Vn = Q[:13, :13] - 0.01 * jnp.einsum("ijb,jkb->ikb", Q[:13, 13:], Q[13:, :13])
+            return 0.5 * (Vn + jnp.swapaxes(Vn, 0, 1)), None
+
+        V0 = jnp.broadcast_to(jnp.eye(13, dtype=dtype)[:, :, None], (13, 13, F.shape[-1]))
+        return jax.lax.scan(body, V0, F, reverse=True)[0]
+
+    t_sv = timed(jax.jit(jax.vmap(sweep_vmap)), F)
+    t_sl = timed(jax.jit(sweep_last), jnp.moveaxis(F, 0, -1))
+
+    x0 = qj.hover_state((2.0, 0.0, 5.0), dtype)
+    xref = jnp.broadcast_to(qj.hover_state((0.0, 0.0, 0.3), dtype), (N + 1, 13))
+    q = jnp.array([7.0, 7.0, 1.0, 20.0, 20.0, 20.0, 20.0, 2.0, 2.0, 3.0, 7.0, 7.0, 7.0], dtype)
+    h = qj.hover_thrust(p)
+    w = qj.CostWeights(q, jnp.full(4, 1000.0, dtype), q, jnp.full(4, h, dtype))
+    sol = qj.solve_ocp(x0, xref, w, p, ts, qj.SolverConfig(horizon=N))
+    u0 = shift_guess(sol.u)
+    X0 = (
+        sol.x[1]
+        + 0.05
+        * jax.random.normal(key, (B, 13), dtype)
+        * jnp.r_[jnp.ones(3, dtype), jnp.zeros(10, dtype)]
+    )
+    rti = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1)
+    t_rti = timed(jax.jit(jax.vmap(lambda x: qj.solve_ocp(x, xref, w, p, ts, rti, u0).u)), X0)
+
+    us_ = lambda t: f"{1e6 * t / B:8.1f} us/instance"
+    print(
+        f"# XLA:CPU building blocks, B = {B}, N = {N}, {jnp.dtype(dtype).name}, {jax.devices()[0]}"
+    )
+    print(f"RK4 step at B*N points         {us_(t_eval)}")
+    print(f"RK4 Jacobian (jacfwd)          {us_(t_jac)}   ({t_jac / t_eval:.1f}x the step)")
+    for name, t in (("vmap(@)", t_sv), ("batch-last einsum", t_sl)):
+        rate = 2 * macs * B / t / 1e9
+        print(f"Riccati products, {name:18s} {us_(t)}   {rate:.2f} GFLOP/s counted")
+    best = min(t_sv, t_sl)
+    print(f"full RTI iteration (vmap)      {us_(t_rti)}   {B / t_rti:.0f} solves/s")
+    print(
+        f"Jacobians + products alone     {us_(t_jac + best)}   <= {B / (t_jac + best):.0f} solves/s "
+        "(upper bound for any vmapped JAX box-DDP of this layout)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
