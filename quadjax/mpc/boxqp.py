@@ -23,8 +23,24 @@ def masked_hessian(H, free):
     return jnp.where(both, H, eye)
 
 
+def _matvec(H, x):
+    """``H @ x`` for a small static-size ``H`` (m, m) and ``x`` (..., m), as unrolled multiply-adds.
+
+    XLA:CPU runs tiny ``dot_general``s as library calls; under ``vmap`` (and over line-search
+    candidates) these elementwise sums fuse into one loop instead.
+    """
+    m = H.shape[0]
+    return jnp.stack([sum(H[i, j] * x[..., j] for j in range(m)) for i in range(m)], axis=-1)
+
+
+def _dot(a, b):
+    """``sum(a * b, -1)`` over a small static last axis, unrolled."""
+    return sum(a[..., j] * b[..., j] for j in range(a.shape[-1]))
+
+
 def _value(H, g, x):
-    return 0.5 * x @ (H @ x) + g @ x
+    """``1/2 x' H x + g' x`` for ``x`` (..., m)."""
+    return _dot(x, 0.5 * _matvec(H, x) + jnp.broadcast_to(g, x.shape))
 
 
 def box_qp(H, g, lo, hi, x0, iters: int = 8):
@@ -41,7 +57,7 @@ def box_qp(H, g, lo, hi, x0, iters: int = 8):
     steps = jnp.asarray(_STEPS, dtype=H.dtype)
 
     def clamped_set(x):
-        grad = g + H @ x
+        grad = g + _matvec(H, x)
         return ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0)), grad
 
     def body(x):
@@ -52,8 +68,8 @@ def box_qp(H, g, lo, hi, x0, iters: int = 8):
         full = x + dx
         cand = jnp.clip(x[None, :] + steps[:, None] * dx[None, :], lo[None, :], hi[None, :])
         f0 = _value(H, g, x)
-        vals = jax.vmap(lambda c: _value(H, g, c))(cand)
-        ok = vals - f0 <= _ARMIJO * (cand - x[None, :]) @ grad
+        vals = _value(H, g, cand)
+        ok = vals - f0 <= _ARMIJO * _dot(cand - x[None, :], grad)
         idx = jnp.argmax(ok)  # the last candidate (step 0) always passes
         xn = cand[idx]
         clamped_next, _ = clamped_set(xn)
