@@ -9,14 +9,15 @@ Jacobians ``[A_k B_k]`` (13 x 17 per stage) and the Riccati products of the back
 N = 100 stages, in the same process:
 
 1. one RK4 step at every (instance, stage) point, and its Jacobian by ``jax.jacfwd`` (the solver's
-   way), with their ratio;
+   way), taken for all points at once and stage by stage (B points per scan step), with their
+   ratio to the step;
 2. a backward sweep that does nothing but the Riccati matrix products (``V F`` 13x13x17,
    ``F' (V F)`` 17x13x17, a 13x4x13 update), as ``jax.vmap`` of ``@`` (what ``jax.vmap(solve_ocp)``
    compiles to) and as batch-last ``einsum`` (batch as the minor axis), with the FLOP rate each
    reaches;
-3. the full ``jax.jit(jax.vmap(solve_ocp))`` RTI iteration, for scale, and the RTI solves/s that the
-   two building blocks alone would allow (an upper bound: the stage QPs, cost Jacobians and line
-   search come on top).
+3. the full ``jax.jit(jax.vmap(solve_ocp))`` RTI iteration in both Jacobian layouts, for scale, and
+   the RTI solves/s that the two building blocks alone would allow (an upper bound: the stage QPs,
+   cost Jacobians and line search come on top).
 
 A FLOP here is counted, not estimated: 2 per multiply-add of the products in (2).
 """
@@ -62,8 +63,19 @@ def main(argv=None) -> int:
     xs = xs + 0.01 * jax.random.normal(key, xs.shape, dtype)
     us = jnp.full((B * N, 4), qj.hover_thrust(p), dtype)
     step = lambda x, u: qj.rk4_step(x, u, p, ts)
+    jac = jax.jacfwd(step, argnums=(0, 1))
     t_eval = timed(jax.jit(jax.vmap(step)), xs, us)
-    t_jac = timed(jax.jit(jax.vmap(jax.jacfwd(step, argnums=(0, 1)))), xs, us)
+    t_jac_all = timed(jax.jit(jax.vmap(jac)), xs, us)
+
+    def jac_by_stage(
+        xs, us
+    ):  # stage by stage in a scan, all instances at once (the "sweep" layout)
+        body = lambda c, xu: (c, jax.vmap(jac)(*xu))
+        xu = (xs.reshape(B, N, 13).swapaxes(0, 1), us.reshape(B, N, 4).swapaxes(0, 1))
+        return jax.lax.scan(body, 0, xu)[1]
+
+    t_jac_stage = timed(jax.jit(jac_by_stage), xs, us)
+    t_jac = min(t_jac_all, t_jac_stage)
 
     F = 0.1 * jax.random.normal(key, (B, N, 13, 17), dtype)
     macs = N * (13 * 13 * 17 + 17 * 13 * 17 + 13 * 4 * 13)
@@ -102,23 +114,30 @@ def main(argv=None) -> int:
         * jax.random.normal(key, (B, 13), dtype)
         * jnp.r_[jnp.ones(3, dtype), jnp.zeros(10, dtype)]
     )
-    rti = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1)
-    t_rti = timed(jax.jit(jax.vmap(lambda x: qj.solve_ocp(x, xref, w, p, ts, rti, u0).u)), X0)
+    t_rti = {}
+    for lin in ("stages", "sweep"):
+        rti = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1, linearize=lin)
+        f = jax.jit(jax.vmap(lambda x, rti=rti: qj.solve_ocp(x, xref, w, p, ts, rti, u0).u))
+        t_rti[lin] = timed(f, X0)
 
     us_ = lambda t: f"{1e6 * t / B:8.1f} us/instance"
     print(
         f"# XLA:CPU building blocks, B = {B}, N = {N}, {jnp.dtype(dtype).name}, {jax.devices()[0]}"
     )
     print(f"RK4 step at B*N points         {us_(t_eval)}")
-    print(f"RK4 Jacobian (jacfwd)          {us_(t_jac)}   ({t_jac / t_eval:.1f}x the step)")
+    print(f"RK4 Jacobian, all points       {us_(t_jac_all)}   ({t_jac_all / t_eval:.1f}x the step)")
+    print(
+        f"RK4 Jacobian, stage by stage   {us_(t_jac_stage)}   ({t_jac_stage / t_eval:.1f}x the step)"
+    )
     for name, t in (("vmap(@)", t_sv), ("batch-last einsum", t_sl)):
         rate = 2 * macs * B / t / 1e9
         print(f"Riccati products, {name:18s} {us_(t)}   {rate:.2f} GFLOP/s counted")
     best = min(t_sv, t_sl)
-    print(f"full RTI iteration (vmap)      {us_(t_rti)}   {B / t_rti:.0f} solves/s")
+    for lin, t in t_rti.items():
+        print(f"full RTI, linearize={lin:7s}   {us_(t)}   {B / t:.0f} solves/s")
     print(
-        f"Jacobians + products alone     {us_(t_jac + best)}   <= {B / (t_jac + best):.0f} solves/s "
-        "(upper bound for any vmapped JAX box-DDP of this layout)"
+        f"faster Jacobian + products     {us_(t_jac + best)}   <= {B / (t_jac + best):.0f} solves/s "
+        "(what these two blocks alone allow)"
     )
     return 0
 
