@@ -10,6 +10,11 @@ import time
 
 
 def _reproduce(args) -> int:
+    if args.devices != 1:
+        # before any JAX backend starts: one host device per core, the batch sharded over them
+        from .parallel import host_device_flag
+
+        host_device_flag(args.devices or None)
     import jax
 
     if not args.float32:
@@ -19,6 +24,7 @@ def _reproduce(args) -> int:
     from . import closed_loop
     from .closed_loop import SimConfig, simulate_batch
     from .metrics import CLAIMS, check_claims, to_records
+    from .parallel import batch_devices
     from .plots import write_figures
     from .scenarios import SCENARIOS, scenarios
 
@@ -43,7 +49,8 @@ def _reproduce(args) -> int:
 
     print(
         f"quadjax reproduce: {len(names)} scenarios x {steps} NMPC steps (N = {args.horizon}, "
-        f"Ts = {ts} s, {'float32' if args.float32 else 'float64'}), one vmapped compiled call"
+        f"Ts = {ts} s, {'float32' if args.float32 else 'float64'}), one vmapped compiled call "
+        f"on {len(batch_devices(len(names)))} device(s)"
     )
     t0 = time.perf_counter()
     bar = tqdm(total=steps, desc="compiling + simulating", unit="step", disable=args.quiet)
@@ -140,6 +147,14 @@ def main(argv=None) -> int:
     )
     rep.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")
+    rep.add_argument(
+        "--devices",
+        type=int,
+        default=1,
+        help="CPU devices to shard the scenarios over (default 1: one device, results independent "
+        "of the machine's core count; 0: one per core, ~15%% faster on 2 cores; ignored if "
+        "XLA_FLAGS already sets a host device count)",
+    )
     args = parser.parse_args(argv)
     if args.command == "reproduce":
         return _reproduce(args)

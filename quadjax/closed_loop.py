@@ -26,6 +26,7 @@ from .integrate import rk4_step
 from .l1 import L1Params, l1_control, l1_init, l1_predict
 from .nmpc import NMPCParams, nmpc_init, nmpc_step
 from .ocp import SolverConfig
+from .parallel import shard_batch
 from .params import QuadParams, _concrete
 from .reference import landing_target
 
@@ -278,8 +279,17 @@ def simulate(scenario: Scenario, config: SimConfig = SimConfig()) -> Trajectory:
     return _simulate_jit(scenario, config)
 
 
-def simulate_batch(scenarios: Scenario, config: SimConfig = SimConfig()) -> Trajectory:
-    """Run a stacked batch of scenarios (leading axis on every array) in one compiled, vmapped call."""
+def simulate_batch(
+    scenarios: Scenario, config: SimConfig = SimConfig(), shard: bool = True
+) -> Trajectory:
+    """Run a stacked batch of scenarios (leading axis on every array) in one compiled, vmapped call.
+
+    With several local devices (GPUs, or host devices from ``XLA_FLAGS=
+    --xla_force_host_platform_device_count=<cores>``) the batch is sharded over as many of them as
+    divide it (``quadjax.parallel.shard_batch``); ``shard=False`` keeps it on one device.
+    """
+    if shard:
+        scenarios = shard_batch(scenarios)
     if config.linearize == "auto":
         batch = jax.tree.leaves(scenarios)[0].shape[0]
         config = dataclasses.replace(

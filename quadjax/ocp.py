@@ -11,6 +11,8 @@ every reference used here sits above the surface and the closed loop detects con
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -193,7 +195,7 @@ def _validate(x0, xref, weights, ts, config, u_init):
             raise ValueError(f"{name} contains non-finite values")
 
 
-@eqx.filter_jit
+@functools.partial(jax.jit, static_argnames="config")  # lighter dispatch than eqx.filter_jit
 def _solve(x0, xref, weights, params, ts, config, u_init):
     N = config.horizon
     dtype = jnp.result_type(x0, xref)

@@ -1,0 +1,64 @@
+"""Spreading a batch over several devices: the leading axis of a pytree, sharded.
+
+XLA:CPU runs one small vmapped program on about one core. Exposing the cores as separate host
+devices (``XLA_FLAGS=--xla_force_host_platform_device_count=<cores>``, set before JAX starts; see
+:func:`host_device_flag`) and sharding the batch axis over them lets the compiled program run on all
+of them: a jitted ``vmap`` whose inputs are sharded along the batch axis is partitioned by XLA, each
+device computing its own lanes. The same code shards over several GPUs.
+"""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+__all__ = ["shard_batch", "batch_devices", "host_device_flag"]
+
+_FLAG = "--xla_force_host_platform_device_count"
+
+
+def host_device_flag(n: int | None = None, environ=os.environ) -> bool:
+    """Ask XLA for ``n`` host (CPU) devices (default: the machine's cores) by editing ``XLA_FLAGS``.
+
+    Only takes effect if no JAX backend has started yet (no array made, no ``jax.devices()`` call)
+    and the flag is not already set; returns whether the flag was added. Used by the CLI.
+    """
+    flags = environ.get("XLA_FLAGS", "")
+    if _FLAG in flags:
+        return False
+    n = n or os.cpu_count() or 1
+    if n < 2:
+        return False
+    environ["XLA_FLAGS"] = f"{flags} {_FLAG}={int(n)}".strip()
+    return True
+
+
+def batch_devices(batch: int, devices=None) -> list:
+    """The devices a batch of ``batch`` lanes is split over: the largest count of the given (default:
+    local) devices that divides ``batch`` evenly."""
+    devices = list(jax.local_devices() if devices is None else devices)
+    n = len(devices)
+    while n > 1 and batch % n:
+        n -= 1
+    return devices[:n]
+
+
+def shard_batch(tree, devices=None):
+    """Place every array leaf of ``tree`` with its leading (batch) axis split over ``devices``.
+
+    With one usable device (or a batch that no device count > 1 divides) the tree is returned
+    unchanged. Results of a jitted ``vmap`` over a sharded tree equal the unsharded ones lane by lane.
+    """
+    leaves = jax.tree.leaves(tree)
+    if not leaves:
+        return tree
+    batch = int(np.shape(leaves[0])[0])
+    devs = batch_devices(batch, devices)
+    if len(devs) < 2:
+        return tree
+    mesh = Mesh(np.array(devs), ("batch",))
+    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    return jax.device_put(tree, sharding)
