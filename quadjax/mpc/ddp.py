@@ -202,45 +202,42 @@ def solve_ddp(
         residual, terminal_residual, xs, us, stage_args, terminal_args
     )
 
-    def linearize(xs, us):
+    def residual_jacobian(x, u, arg):
+        """``(R, W r, w)`` of one stage: the residual Jacobian over ``z = [x, u]`` and the weights."""
+        z = jnp.concatenate([x, u])
+        R = jax.jacfwd(lambda z_: residual(z_[:n], z_[n:], arg)[0])(z)
+        r, w = residual(x, u, arg)
+        return R, w * r, w
+
+    def cost_terms(x, u, arg):
+        """Gauss-Newton gradient and Hessian ``(R' W r, R' W R)`` of one stage."""
+        R, wr, w = residual_jacobian(x, u, arg)
+        return R.T @ wr, R.T @ (w[:, None] * R)
+
+    def terminal_terms(xN):
+        rN, wN = terminal_residual(xN, terminal_args)
+        RN = jax.jacfwd(lambda x_: terminal_residual(x_, terminal_args)[0])(xN)
+        return RN.T @ (wN * rN), RN.T @ (wN[:, None] * RN)
+
+    def stage_linearization(x, u, arg):  # one stage, inside the sweep
+        fx, fu = jax.jacfwd(dynamics, argnums=(0, 1))(x, u, dyn_args)
+        return (jnp.concatenate([fx, fu], axis=1), *cost_terms(x, u, arg))
+
+    def linearize(xs, us):  # all stages at once
         # Stage axis last: every intermediate of the integrator is a wide (.., N) array.
         fx, fu = jax.vmap(jax.jacfwd(dynamics, argnums=(0, 1)), in_axes=(1, 1, None), out_axes=-1)(
             xs[:-1].T, us.T, dyn_args
         )
         F = jnp.moveaxis(jnp.concatenate([fx, fu], axis=1), -1, 0)  # (N, n, n + m)
-
-        def stage_terms(x, u, arg):
-            z = jnp.concatenate([x, u])
-            f = lambda z_: residual(z_[:n], z_[n:], arg)[0]
-            R = jax.jacfwd(f)(z)
-            r, w = residual(x, u, arg)
-            return R, w * r, w
-
-        R, wr, w = jax.vmap(stage_terms)(xs[:-1], us, stage_args)
+        R, wr, w = jax.vmap(residual_jacobian)(xs[:-1], us, stage_args)
         lz = jnp.einsum("kpz,kp->kz", R, wr)
         lzz = jnp.einsum("kpz,kpy->kzy", R, w[:, :, None] * R)
-        rN, wN = terminal_residual(xs[-1], terminal_args)
-        RN = jax.jacfwd(lambda x_: terminal_residual(x_, terminal_args)[0])(xs[-1])
-        VxN = RN.T @ (wN * rN)
-        VxxN = RN.T @ (wN[:, None] * RN)
-        return F, lz, lzz, VxN, VxxN
-
-    def stage_linearization(x, u, arg):
-        fx, fu = jax.jacfwd(dynamics, argnums=(0, 1))(x, u, dyn_args)
-        z = jnp.concatenate([x, u])
-        R = jax.jacfwd(lambda z_: residual(z_[:n], z_[n:], arg)[0])(z)
-        r, w = residual(x, u, arg)
-        return jnp.concatenate([fx, fu], axis=1), R.T @ (w * r), R.T @ (w[:, None] * R)
-
-    def terminal_linearization(xN):
-        rN, wN = terminal_residual(xN, terminal_args)
-        RN = jax.jacfwd(lambda x_: terminal_residual(x_, terminal_args)[0])(xN)
-        return RN.T @ (wN * rN), RN.T @ (wN[:, None] * RN)
+        return (F, lz, lzz, *terminal_terms(xs[-1]))
 
     def backward(lin, us, mu):
         if config.linearize_in_sweep:
             xs = lin
-            VxN, VxxN = terminal_linearization(xs[-1])
+            VxN, VxxN = terminal_terms(xs[-1])
             seq = (xs[:-1], stage_args, us, lower, upper)
         else:
             F, lz, lzz, VxN, VxxN = lin
