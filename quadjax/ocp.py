@@ -246,6 +246,11 @@ def solve_ocp(
     element only.
     """
     _validate(x0, xref, weights, ts, config, u_init)
-    # a Python float would be a static argument of the jitted core: one compile per value
-    ts = jnp.asarray(ts, jnp.result_type(x0, xref))
+    dtype = jnp.result_type(x0, xref)
+    # a Python float would be weakly typed; numpy converts on the host (jnp.asarray would dispatch
+    # a device op on every call, ~0.05 ms)
+    if isinstance(ts, jax.Array):
+        ts = ts if ts.dtype == dtype else ts.astype(dtype)
+    else:
+        ts = np.asarray(ts, dtype)
     return _solve(x0, xref, weights, params, ts, config, u_init)
