@@ -282,7 +282,6 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
         return jax.jit(jax.vmap(one, in_axes=(0, None, None, None, None)))
 
     batched_by = {lin: batched_for(lin) for lin in ("stages", "sweep")}
-    rng = np.random.default_rng(0)
     batch = []
     # every B with the all-stages Jacobians; B >= 16 also with Jacobians inside the sweep
     plan_rows = [(B, lin) for B in plan["batch_sizes"] for lin in ("stages", "sweep")]
