@@ -25,7 +25,9 @@ A FLOP here is counted, not estimated: 2 per multiply-add of the products in (2)
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import sys
 import time
 
 
@@ -101,11 +103,10 @@ def main(argv=None) -> int:
     t_sv = timed(jax.jit(jax.vmap(sweep_vmap)), F)
     t_sl = timed(jax.jit(sweep_last), jnp.moveaxis(F, 0, -1))
 
-    x0 = qj.hover_state((2.0, 0.0, 5.0), dtype)
-    xref = jnp.broadcast_to(qj.hover_state((0.0, 0.0, 0.3), dtype), (N + 1, 13))
-    q = jnp.array([7.0, 7.0, 1.0, 20.0, 20.0, 20.0, 20.0, 2.0, 2.0, 3.0, 7.0, 7.0, 7.0], dtype)
-    h = qj.hover_thrust(p)
-    w = qj.CostWeights(q, jnp.full(4, 1000.0, dtype), q, jnp.full(4, h, dtype))
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # sibling bench_solver
+    from bench_solver import landing_instance  # the same instance as the solver benchmark
+
+    _, _, x0, xref, w = landing_instance(dtype)
     sol = qj.solve_ocp(x0, xref, w, p, ts, qj.SolverConfig(horizon=N))
     u0 = shift_guess(sol.u)
     X0 = (

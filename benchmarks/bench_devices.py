@@ -29,15 +29,13 @@ def child(n_dev: int, batch: int, float32: bool, reps: int) -> dict:
     import quadjax as qj
     from quadjax.parallel import shard_batch
 
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # sibling bench_solver
+    from bench_solver import HORIZON as N
+    from bench_solver import landing_instance
+
     assert len(jax.devices()) == n_dev, jax.devices()
     dtype = jnp.float32 if float32 else jnp.float64
-    N = 100
-    p = qj.crazyflie()
-    ts = jnp.asarray(0.01, dtype)
-    x0 = qj.hover_state((2.0, 0.0, 5.0), dtype)
-    xref = jnp.broadcast_to(qj.hover_state((0.0, 0.0, 0.3), dtype), (N + 1, 13))
-    q = jnp.array([7.0, 7.0, 1.0, 20.0, 20.0, 20.0, 20.0, 2.0, 2.0, 3.0, 7.0, 7.0, 7.0], dtype)
-    w = qj.CostWeights(q, jnp.full(4, 1000.0, dtype), q, jnp.full(4, qj.hover_thrust(p), dtype))
+    p, ts, x0, xref, w = landing_instance(dtype)
     sol = qj.solve_ocp(x0, xref, w, p, ts, qj.SolverConfig(horizon=N))
     u0 = qj.shift_guess(sol.u)
     noise = jax.random.normal(jax.random.PRNGKey(0), (batch, 3), dtype)

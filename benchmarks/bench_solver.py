@@ -79,6 +79,22 @@ QUICK = dict(
 )
 
 
+def landing_instance(dtype, r: float = R_VALUES[0]):
+    """The benchmark instance in ``dtype``: ``(params, ts, x0, xref, weights)`` (also used by
+    ``bench_ceiling.py`` and ``bench_devices.py``)."""
+    import jax.numpy as jnp
+
+    import quadjax as qj
+
+    params = qj.crazyflie()
+    x0 = qj.hover_state(X0_POS, dtype)
+    xref = jnp.tile(qj.hover_state(XREF_POS, dtype), (HORIZON + 1, 1))
+    q = jnp.asarray(Q, dtype)
+    u_hover = jnp.full((4,), qj.hover_thrust(params), dtype)
+    weights = qj.CostWeights(q, jnp.full((4,), r, dtype), q, u_hover)
+    return params, jnp.asarray(TS, dtype), x0, xref, weights
+
+
 def _log(msg):
     print(f"[bench {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
 

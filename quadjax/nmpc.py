@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -108,15 +110,7 @@ def nmpc_init(
     dtype = x0.dtype
     u0 = jnp.full((N, 4), 1.0, dtype) * hover_thrust(model)
     state = NMPCState(u_guess=u0, p_ref_prev=p_ref0)
-    cold = SolverConfig(
-        horizon=N,
-        max_iters=iters,
-        mode="converge",
-        rtol=config.rtol,
-        boxqp_iters=config.boxqp_iters,
-        mu_init=config.mu_init,
-        linearize=config.linearize,
-    )
+    cold = dataclasses.replace(config, max_iters=iters, mode="converge")
     _, _, sol = nmpc_step(state, x0, p_ref0, params, model, ts, cold)
     return NMPCState(u_guess=sol.u, p_ref_prev=p_ref0)
 
