@@ -27,7 +27,7 @@ def child(n_dev: int, batch: int, float32: bool, reps: int) -> dict:
     import jax.numpy as jnp
 
     import quadjax as qj
-    from quadjax.parallel import shard_batch
+    from quadjax.parallel import batch_devices, shard_batch, vmap_sharded
 
     sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # sibling bench_solver
     from bench_solver import HORIZON as N
@@ -40,9 +40,10 @@ def child(n_dev: int, batch: int, float32: bool, reps: int) -> dict:
     u0 = qj.shift_guess(sol.u)
     noise = jax.random.normal(jax.random.PRNGKey(0), (batch, 3), dtype)
     X = jnp.tile(sol.x[1], (batch, 1)).at[:, :3].add(0.05 * noise)
-    X = shard_batch(X)
+    devices = batch_devices(batch)
+    X = shard_batch(X, devices)
     cfg = qj.SolverConfig(horizon=N, mode="rti", linearize="sweep")
-    f = jax.jit(jax.vmap(lambda x: qj.solve_ocp(x, xref, w, p, ts, cfg, u0).u))
+    f = jax.jit(vmap_sharded(lambda x: qj.solve_ocp(x, xref, w, p, ts, cfg, u0).u, devices))
     jax.block_until_ready(f(X))
     t = []
     for _ in range(reps):

@@ -26,7 +26,7 @@ from .integrate import rk4_step
 from .l1 import L1Params, l1_control, l1_init, l1_predict
 from .nmpc import NMPCParams, nmpc_init, nmpc_step
 from .ocp import SolverConfig
-from .parallel import shard_batch
+from .parallel import batch_devices, shard_batch, vmap_sharded
 from .params import QuadParams, _concrete
 from .reference import landing_target
 
@@ -270,6 +270,11 @@ _simulate_jit = eqx.filter_jit(_simulate)
 _simulate_batch_jit = eqx.filter_jit(jax.vmap(_simulate, in_axes=(0, None)))
 
 
+@eqx.filter_jit
+def _simulate_sharded(scenarios, config, devices):  # devices: a static tuple
+    return vmap_sharded(lambda s: _simulate(s, config), devices)(scenarios)
+
+
 def simulate(scenario: Scenario, config: SimConfig = SimConfig()) -> Trajectory:
     """Run one closed-loop scenario (jitted). See the module docstring for the loop's structure.
 
@@ -285,16 +290,19 @@ def simulate_batch(
     """Run a stacked batch of scenarios (leading axis on every array) in one compiled, vmapped call.
 
     With several local devices (GPUs, or host devices from ``XLA_FLAGS=
-    --xla_force_host_platform_device_count=<cores>``) the batch is sharded over as many of them as
-    divide it (``quadjax.parallel.shard_batch``); ``shard=False`` keeps it on one device.
+    --xla_force_host_platform_device_count=<cores>``) the batch is split over as many of them as
+    divide it, each device running its block of lanes (``quadjax.parallel.vmap_sharded``);
+    ``shard=False`` keeps it on one device.
     """
-    if shard:
-        scenarios = shard_batch(scenarios)
+    batch = jax.tree.leaves(scenarios)[0].shape[0]
     if config.linearize == "auto":
-        batch = jax.tree.leaves(scenarios)[0].shape[0]
         config = dataclasses.replace(
             config, linearize="sweep" if batch >= _SWEEP_BATCH else "stages"
         )
+    devices = batch_devices(batch) if shard else []
+    if len(devices) > 1:
+        scenarios = shard_batch(scenarios, devices)
+        return _simulate_sharded(scenarios, config, tuple(devices))
     return _simulate_batch_jit(scenarios, config)
 
 

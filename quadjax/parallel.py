@@ -15,7 +15,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-__all__ = ["shard_batch", "batch_devices", "host_device_flag"]
+__all__ = ["shard_batch", "vmap_sharded", "batch_devices", "host_device_flag"]
 
 _FLAG = "--xla_force_host_platform_device_count"
 
@@ -46,6 +46,37 @@ def batch_devices(batch: int, devices=None) -> list:
     return devices[:n]
 
 
+def _mesh(devices):
+    return Mesh(np.array(list(devices)), ("batch",))
+
+
+def vmap_sharded(fn, devices):
+    """``jax.vmap(fn)`` over the leading axis of every argument, each device running its own lanes.
+
+    A ``jax.shard_map`` over a one-axis mesh of ``devices`` (at least one; the batch must divide
+    evenly, see :func:`batch_devices`): every device runs ``jax.vmap(fn)`` on its block of the batch
+    as an independent program, so nothing inside a lane's computation crosses devices. (A jitted
+    ``vmap`` of sharded inputs instead lets XLA partition one program, which turns every reduction
+    over the batch, such as the solver's "do all lanes take the cheap branch" tests, into a
+    cross-device all-reduce.) Jit the result.
+    """
+    devices = list(devices)
+    if len(devices) < 2:
+        return jax.vmap(fn)
+    spec = PartitionSpec("batch")
+
+    def run(*args):
+        return jax.shard_map(
+            jax.vmap(fn),
+            mesh=_mesh(devices),
+            in_specs=(spec,) * len(args),
+            out_specs=spec,
+            check_vma=False,  # lanes never communicate; no replication to check
+        )(*args)
+
+    return run
+
+
 def shard_batch(tree, devices=None):
     """Place every array leaf of ``tree`` with its leading (batch) axis split over ``devices``.
 
@@ -59,6 +90,5 @@ def shard_batch(tree, devices=None):
     devs = batch_devices(batch, devices)
     if len(devs) < 2:
         return tree
-    mesh = Mesh(np.array(devs), ("batch",))
-    sharding = NamedSharding(mesh, PartitionSpec("batch"))
+    sharding = NamedSharding(_mesh(devs), PartitionSpec("batch"))
     return jax.device_put(tree, sharding)

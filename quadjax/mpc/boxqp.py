@@ -10,6 +10,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from .lanes import lane_cond
+
 __all__ = ["box_qp", "masked_hessian"]
 
 _ARMIJO = 0.1
@@ -82,7 +84,7 @@ def box_qp(H, g, lo, hi, x0, iters: int = 8):
         if i == 0:
             x, settled = body(x)
         else:
-            x, settled = jax.lax.cond(settled, lambda x: (x, jnp.ones((), bool)), body, x)
+            x, settled = lane_cond(settled, lambda x: (x, jnp.ones((), bool)), body, x)
     clamped, _ = clamped_set(x)
     return x, ~clamped
 

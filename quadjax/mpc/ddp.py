@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 
 from .boxqp import box_qp, masked_hessian, spd_solve
+from .lanes import lane_cond
 
 __all__ = ["RESULTS", "DDPConfig", "DDPSolution", "DDPStats", "solve_ddp", "rollout"]
 
@@ -174,7 +175,7 @@ def _stage_qp(H, Qu, Qux, du_lo, du_hi, boxqp_iters):
         K = -spd_solve(Hf, jnp.where(free[:, None], Qux, 0.0))
         return k, K
 
-    return jax.lax.cond(easy, lambda _: (k_free, K_free), hard, None)
+    return lane_cond(easy, lambda _: (k_free, K_free), hard, None)
 
 
 def solve_ddp(
@@ -310,7 +311,7 @@ def solve_ddp(
         def first(_):
             return ok1, jnp.zeros((), jnp.int32), x1, u1, cost1
 
-        return jax.lax.cond(ok1, first, rest, None)
+        return lane_cond(ok1, first, rest, None)
 
     def iterate(c: _Carry) -> tuple[_Carry, tuple]:
         lin = c.x if config.linearize_in_sweep else linearize(c.x, c.u)
@@ -355,7 +356,7 @@ def solve_ddp(
             nan = jnp.full((), jnp.nan, dtype)
             return c, (nan, nan)
 
-        return jax.lax.cond(c.done, frozen, iterate, c)
+        return lane_cond(c.done, frozen, iterate, c)
 
     u0 = jnp.clip(u_init, lower, upper)
     x_init = rollout(dynamics, x0, u0, dyn_args)
