@@ -7,7 +7,6 @@ Fixed iteration count, no Python control flow on values: jit-, vmap- and grad-fr
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from .lanes import lane_cond
