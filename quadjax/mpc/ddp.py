@@ -262,9 +262,10 @@ def solve_ddp(
             k, K = _stage_qp(H, Qu, Qux, lo - u, hi - u, config.boxqp_iters)
             s = _SUM_VALUE_UPDATE
             Quu_k = _mm(Quu, k, s)
-            Vx = Qx + _mm(Quu_k, K, s) + _mm(Qu, K, s) + _mm(k, Qux, s)
-            Vxx = Qxx + _mm(K.T, _mm(Quu, K, s), s) + _mm(K.T, Qux, s) + _mm(Qux.T, K, s)
-            Vxx = 0.5 * (Vxx + Vxx.T)
+            Vx = Qx + _mm(Quu_k + Qu, K, s) + _mm(k, Qux, s)
+            # K' Quu K + K' Qux + Qux' K has the symmetric part of K' (Quu K + 2 Qux): one product
+            S = _mm(K.T, _mm(Quu, K, s) + 2.0 * Qux, s)
+            Vxx = Qxx + 0.5 * (S + S.T)
             return (Vx, Vxx, dv1 + _mm(k, Qu, s), dv2 + 0.5 * _mm(k, Quu_k, s)), (k, K)
 
         zero = jnp.zeros((), dtype)
