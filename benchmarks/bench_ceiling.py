@@ -15,7 +15,8 @@ N = 100 stages, in the same process:
    ``F' (V F)`` 17x13x17, a 13x4x13 update), as ``jax.vmap`` of ``@`` (what ``jax.vmap(solve_ocp)``
    compiles to) and as batch-last ``einsum`` (batch as the minor axis), with the FLOP rate each
    reaches;
-3. the full ``jax.jit(jax.vmap(solve_ocp))`` RTI iteration in both Jacobian layouts, for scale, and
+3. the full ``jax.jit(jax.vmap(solve_ocp))`` RTI iteration in both Jacobian layouts, with and
+   without ``batch_branches`` (the solver's branches kept as branches under ``vmap``), for scale, and
    the RTI solves/s that the two building blocks alone would allow (an upper bound: the stage QPs,
    cost Jacobians and line search come on top).
 
@@ -79,7 +80,9 @@ def main(argv=None) -> int:
     t_jac_stage = timed(jax.jit(jac_by_stage), xs, us)
     t_jac = min(t_jac_all, t_jac_stage)
 
-    F = 0.1 * jax.random.normal(key, (B, N, 13, 17), dtype)
+    # near-identity state block, as an RK4 step's Jacobian is (small random F would shrink V over the
+    # 100 stages into denormal numbers, which are slow on x86 and would distort the timing)
+    F = 0.02 * jax.random.normal(key, (B, N, 13, 17), dtype) + jnp.eye(13, 17, dtype=dtype)
     macs = N * (13 * 13 * 17 + 17 * 13 * 17 + 13 * 4 * 13)
 
     def sweep_vmap(F):
@@ -117,9 +120,12 @@ def main(argv=None) -> int:
     )
     t_rti = {}
     for lin in ("stages", "sweep"):
-        rti = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1, linearize=lin)
-        f = jax.jit(jax.vmap(lambda x, rti=rti: qj.solve_ocp(x, xref, w, p, ts, rti, u0).u))
-        t_rti[lin] = timed(f, X0)
+        for bb in (False, True):
+            rti = qj.SolverConfig(
+                horizon=N, mode="rti", rti_iters=1, linearize=lin, batch_branches=bb
+            )
+            f = jax.jit(jax.vmap(lambda x, rti=rti: qj.solve_ocp(x, xref, w, p, ts, rti, u0).u))
+            t_rti[lin, bb] = timed(f, X0)
 
     us_ = lambda t: f"{1e6 * t / B:8.1f} us/instance"
     print(
@@ -134,8 +140,12 @@ def main(argv=None) -> int:
         rate = 2 * macs * B / t / 1e9
         print(f"Riccati products, {name:18s} {us_(t)}   {rate:.2f} GFLOP/s counted")
     best = min(t_sv, t_sl)
-    for lin, t in t_rti.items():
-        print(f"full RTI, linearize={lin:7s}   {us_(t)}   {B / t:.0f} solves/s")
+    for (lin, bb), t in t_rti.items():
+        ratio = t_rti[lin, False] / t
+        print(
+            f"full RTI, linearize={lin:6s} batch_branches={bb!s:5s} {us_(t)}   {B / t:5.0f} solves/s"
+            f"   ({ratio:.2f}x batch_branches=False)"
+        )
     print(
         f"faster Jacobian + products     {us_(t_jac + best)}   <= {B / (t_jac + best):.0f} solves/s "
         "(what these two blocks alone allow)"

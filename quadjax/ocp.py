@@ -66,7 +66,12 @@ class SolverConfig(eqx.Module):
     tolerance. boxqp_iters: projected-Newton iterations per stage QP. linearize: where the dynamics
     and cost Jacobians are taken: ``"stages"`` (all stages at once; fastest for a single solve) or
     ``"sweep"`` (stage by stage inside the backward Riccati sweep; faster under ``vmap`` over ~16
-    instances or more, where the all-at-once arrays fall out of cache). Same results either way.
+    instances or more, where the all-at-once arrays fall out of cache). batch_branches: under
+    ``vmap``, run a branch's expensive path only when some lane needs it (a rejected full step, a
+    stage QP with an active bound, an unfinished solve); ``False`` runs every path for every lane,
+    as ``vmap`` of ``lax.cond`` does (1.9-2.1x slower at B = 1024). position_free_jacobian: take
+    the RK4 step's Jacobian without the three position tangents (the vector field does not depend
+    on the position; ~7 % faster in batch); ``False`` uses plain ``jax.jacfwd``. Same results.
     """
 
     horizon: int = eqx.field(static=True, default=100)
@@ -77,6 +82,8 @@ class SolverConfig(eqx.Module):
     boxqp_iters: int = eqx.field(static=True, default=6)
     mu_init: float = eqx.field(static=True, default=1e-6)
     linearize: str = eqx.field(static=True, default="stages")
+    batch_branches: bool = eqx.field(static=True, default=True)
+    position_free_jacobian: bool = eqx.field(static=True, default=True)
 
     def __check_init__(self):
         if self.linearize not in ("stages", "sweep"):
@@ -104,6 +111,7 @@ class SolverConfig(eqx.Module):
             mu_init=self.mu_init,
             rti=rti,
             linearize_in_sweep=self.linearize == "sweep",
+            batch_branches=self.batch_branches,
         )
 
 
@@ -136,6 +144,15 @@ def state_error(x, xref):
 def _dynamics(x, u, args):
     params, ts = args
     return rk4_step(x, u, params, ts)
+
+
+def _dynamics_jacobian(x, u, args):
+    """``jax.jacfwd(_dynamics, argnums=(0, 1))`` without the three position tangents: the vector
+    field does not depend on the position, so the step's position columns are ``[I_3; 0]``."""
+    params, ts = args
+    step = lambda rest, u: rk4_step(jnp.concatenate([x[:3], rest]), u, params, ts)
+    f_rest, f_u = jax.jacfwd(step, argnums=(0, 1))(x[3:], u)
+    return jnp.concatenate([jnp.eye(STATE_DIM, 3, dtype=f_rest.dtype), f_rest], axis=1), f_u
 
 
 def _stage_residual(x, u, arg):
@@ -219,6 +236,7 @@ def _solve(x0, xref, weights, params, ts, config, u_init):
         stage_args,
         (xref[-1], weights.q_terminal),
         config.ddp(),
+        _dynamics_jacobian if config.position_free_jacobian else None,
     )
     return OCPSolution(u=sol.u, x=sol.x, cost=sol.cost, result=sol.result, stats=sol.stats, K=sol.K)
 

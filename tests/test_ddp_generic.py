@@ -354,3 +354,24 @@ def test_configs_carry_no_arrays():
 def test_solver_config_rejects_bad_values(bad):
     with pytest.raises(ValueError, match="SolverConfig"):
         quadjax.SolverConfig(**bad)
+
+
+def test_batch_branches_give_the_loop_answer_on_mixed_lanes():
+    """Lanes that saturate (swing-up from hanging, |u| <= 4), backtrack, or start near upright: the
+    branch-keeping batch (``batch_branches=True``, the default) and plain ``lax.cond`` under vmap
+    both equal the one-by-one solves."""
+    x0s = jnp.array([[0.0, 0.0], [3.0, 0.1], [1.5, -2.0], [-0.5, 3.0]])
+    singles = [solve_pend(x0, DDPConfig()) for x0 in x0s]
+    iters = {int(s.stats.iterations) for s in singles}
+    assert len(iters) > 1  # lanes finish at different iterations: the freeze branch is mixed
+    saturated = [bool(np.any(np.abs(np.asarray(s.u)) >= 4.0 - 1e-9)) for s in singles]
+    assert any(saturated) and not all(saturated)  # some lanes hit the box, some do not
+    for bb in (True, False):
+        config = DDPConfig(batch_branches=bb)
+        batched = eqx.filter_jit(jax.vmap(lambda x0, c=config: solve_pend(x0, c)))(x0s)
+        for i, single in enumerate(singles):
+            got = jax.tree.map(lambda a, i=i: a[i], batched)
+            assert got.result == single.result == RESULTS.successful
+            assert int(got.stats.iterations) == int(single.stats.iterations)
+            np.testing.assert_allclose(np.asarray(got.u), np.asarray(single.u), atol=1e-10)
+            np.testing.assert_allclose(float(got.cost), float(single.cost), rtol=1e-12)

@@ -491,3 +491,20 @@ def test_new_array_values_do_not_retrace(monkeypatch):
     )
     assert len(traces) == after_first, "solve_ocp retraced for new array values of the same shapes"
     assert float(first.cost) != float(second.cost) != float(third.cost)
+
+
+def test_position_free_jacobian_equals_jacfwd():
+    """The OCP's structured step Jacobian (position columns known, 14 tangents) against plain
+    ``jax.jacfwd`` of the RK4 step at random tilted, spinning, moving states."""
+    key = jax.random.PRNGKey(3)
+    params = eqx.tree_at(lambda p: p.mass, quadjax.crazyflie(), 0.031)
+    args = (params, jnp.asarray(0.013))
+    for k in jax.random.split(key, 4):
+        k1, k2 = jax.random.split(k)
+        x = quadjax.hover_state((0.5, -1.0, 2.0)) + jax.random.normal(k1, (13,))
+        x = x.at[3:7].set(x[3:7] / jnp.linalg.norm(x[3:7]))
+        u = quadjax.hover_thrust(params) * (1 + 0.3 * jax.random.normal(k2, (4,)))
+        fx, fu = quadjax.ocp._dynamics_jacobian(x, u, args)
+        fx_ref, fu_ref = jax.jacfwd(quadjax.ocp._dynamics, argnums=(0, 1))(x, u, args)
+        np.testing.assert_allclose(np.asarray(fx), np.asarray(fx_ref), rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(np.asarray(fu), np.asarray(fu_ref), rtol=1e-12, atol=1e-13)

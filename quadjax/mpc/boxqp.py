@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from .lanes import lane_cond
+from .lanes import branch
 
 __all__ = ["box_qp", "masked_hessian"]
 
@@ -44,7 +44,7 @@ def _value(H, g, x):
     return _dot(x, 0.5 * _matvec(H, x) + jnp.broadcast_to(g, x.shape))
 
 
-def box_qp(H, g, lo, hi, x0, iters: int = 8):
+def box_qp(H, g, lo, hi, x0, iters: int = 8, batch_branches: bool = True):
     """Solve the box QP from ``x0`` with ``iters`` projected-Newton iterations.
 
     Returns ``(x, free)``: the minimiser (m,) and the boolean free set (m,) at it (a coordinate is
@@ -52,10 +52,12 @@ def box_qp(H, g, lo, hi, x0, iters: int = 8):
     the active set settles in a handful of iterations. The iterations are straight-line code; each
     one after the first sits under a ``lax.cond`` that skips it once the previous iteration took the
     full, unclipped Newton step without changing the clamped set (every later iteration would be a
-    fixed point). Under ``vmap`` the conditions become selects and all iterations run.
+    fixed point). Under ``vmap`` an iteration is skipped when every lane has settled
+    (``batch_branches=True``, ``lanes.lane_cond``); with ``False`` all iterations always run.
     """
     x = jnp.clip(x0, lo, hi)
     steps = jnp.asarray(_STEPS, dtype=H.dtype)
+    cond = branch(batch_branches)
 
     def clamped_set(x):
         grad = g + _matvec(H, x)
@@ -83,7 +85,7 @@ def box_qp(H, g, lo, hi, x0, iters: int = 8):
         if i == 0:
             x, settled = body(x)
         else:
-            x, settled = lane_cond(settled, lambda x: (x, jnp.ones((), bool)), body, x)
+            x, settled = cond(settled, lambda x: (x, jnp.ones((), bool)), body, x)
     clamped, _ = clamped_set(x)
     return x, ~clamped
 

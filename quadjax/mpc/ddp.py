@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 
 from .boxqp import box_qp, masked_hessian, spd_solve
-from .lanes import lane_cond
+from .lanes import branch
 
 __all__ = ["RESULTS", "DDPConfig", "DDPSolution", "DDPStats", "solve_ddp", "rollout"]
 
@@ -61,7 +61,10 @@ class DDPConfig(eqx.Module):
     each stage's Jacobians inside the backward sweep instead of for all stages at once (stage axis
     last); the two give the same numbers. All-at-once is faster for one instance; in the sweep the
     working set of a stage stays in cache, which is faster under ``vmap`` over tens of instances or
-    more (``benchmarks/bench_solver.py`` measures both).
+    more (``benchmarks/bench_solver.py`` measures both). batch_branches: under ``vmap``, skip a
+    branch's general path when every lane takes the cheap one (``lanes.lane_cond``: the full step
+    accepted, a stage QP unconstrained, a solve already finished); ``False`` gives plain
+    ``lax.cond``, which ``vmap`` turns into running both paths. Same results either way.
     """
 
     max_iters: int = eqx.field(static=True, default=50)
@@ -76,6 +79,7 @@ class DDPConfig(eqx.Module):
     armijo: float = eqx.field(static=True, default=1e-4)
     rti: bool = eqx.field(static=True, default=False)
     linearize_in_sweep: bool = eqx.field(static=True, default=False)
+    batch_branches: bool = eqx.field(static=True, default=True)
 
 
 class DDPStats(eqx.Module):
@@ -156,7 +160,7 @@ def _mm(a, b, as_sum):
     return jnp.sum(a * b)
 
 
-def _stage_qp(H, Qu, Qux, du_lo, du_hi, boxqp_iters):
+def _stage_qp(H, Qu, Qux, du_lo, du_hi, boxqp_iters, batch_branches):
     """``(k, K)`` of one stage: the box QP ``min 1/2 k'Hk + Qu'k, du_lo <= k <= du_hi`` from ``k = 0``
     and the feedback ``K = -Hf^{-1} Qux`` on its free set (as in ``ddp``)."""
     # Projected Newton from 0 (ddp/boxqp): nothing clamped at 0 and the Newton step strictly inside
@@ -170,12 +174,12 @@ def _stage_qp(H, Qu, Qux, du_lo, du_hi, boxqp_iters):
     easy = ~jnp.any(clamped0) & jnp.all(x0 == 0) & jnp.all(k_free > du_lo) & jnp.all(k_free < du_hi)
 
     def hard(_):
-        k, free = box_qp(H, Qu, du_lo, du_hi, zero, boxqp_iters)
+        k, free = box_qp(H, Qu, du_lo, du_hi, zero, boxqp_iters, batch_branches)
         Hf = masked_hessian(H, free)
         K = -spd_solve(Hf, jnp.where(free[:, None], Qux, 0.0))
         return k, K
 
-    return lane_cond(easy, lambda _: (k_free, K_free), hard, None)
+    return branch(batch_branches)(easy, lambda _: (k_free, K_free), hard, None)
 
 
 def solve_ddp(
@@ -190,14 +194,25 @@ def solve_ddp(
     stage_args,
     terminal_args,
     config: DDPConfig = DDPConfig(),
+    dynamics_jacobian: Callable | None = None,
 ) -> DDPSolution:
-    """Drop-in replacement for :func:`quadjax.mpc.ddp.solve_ddp` (same arguments, same results)."""
+    """Solve the box-constrained least-squares OCP of the module docstring from ``u_init``.
+
+    ``dynamics(x, u, dyn_args) -> x_next``; ``residual(x, u, stage_arg) -> (r, w)`` and
+    ``terminal_residual(x, terminal_args) -> (r, w)`` give residuals and their (non-negative)
+    weights; ``stage_args`` has a leading stage axis. ``dynamics_jacobian(x, u, dyn_args) -> (f_x,
+    f_u)`` optionally replaces ``jax.jacfwd(dynamics, argnums=(0, 1))`` (a model that knows some of
+    its derivatives, e.g. columns that are constant, can skip those tangents); it must return the
+    same matrices.
+    """
     N, m = u_init.shape
     n = x0.shape[0]
     lower = jnp.broadcast_to(lower, (N, m)).astype(u_init.dtype)
     upper = jnp.broadcast_to(upper, (N, m)).astype(u_init.dtype)
     dtype = u_init.dtype
     steps = jnp.asarray(config.steps, dtype)
+    cond = branch(config.batch_branches)
+    dyn_jac = dynamics_jacobian or jax.jacfwd(dynamics, argnums=(0, 1))
 
     cost_fn = lambda xs, us: _total_cost(
         residual, terminal_residual, xs, us, stage_args, terminal_args
@@ -221,14 +236,12 @@ def solve_ddp(
         return RN.T @ (wN * rN), RN.T @ (wN[:, None] * RN)
 
     def stage_linearization(x, u, arg):  # one stage, inside the sweep
-        fx, fu = jax.jacfwd(dynamics, argnums=(0, 1))(x, u, dyn_args)
+        fx, fu = dyn_jac(x, u, dyn_args)
         return (jnp.concatenate([fx, fu], axis=1), *cost_terms(x, u, arg))
 
     def linearize(xs, us):  # all stages at once
         # Stage axis last: every intermediate of the integrator is a wide (.., N) array.
-        fx, fu = jax.vmap(jax.jacfwd(dynamics, argnums=(0, 1)), in_axes=(1, 1, None), out_axes=-1)(
-            xs[:-1].T, us.T, dyn_args
-        )
+        fx, fu = jax.vmap(dyn_jac, in_axes=(1, 1, None), out_axes=-1)(xs[:-1].T, us.T, dyn_args)
         F = jnp.moveaxis(jnp.concatenate([fx, fu], axis=1), -1, 0)  # (N, n, n + m)
         R, wr, w = jax.vmap(residual_jacobian)(xs[:-1], us, stage_args)
         lz = jnp.einsum("kpz,kp->kz", R, wr)
@@ -259,7 +272,7 @@ def solve_ddp(
             Qxx, Quu, Qux = Qzz[:n, :n], Qzz[n:, n:], Qzz[n:, :n]
             Quu = 0.5 * (Quu + Quu.T)
             H = Quu + mu * eye_m
-            k, K = _stage_qp(H, Qu, Qux, lo - u, hi - u, config.boxqp_iters)
+            k, K = _stage_qp(H, Qu, Qux, lo - u, hi - u, config.boxqp_iters, config.batch_branches)
             s = _SUM_VALUE_UPDATE
             Quu_k = _mm(Quu, k, s)
             Vx = Qx + _mm(Quu_k + Qu, K, s) + _mm(k, Qux, s)
@@ -312,7 +325,7 @@ def solve_ddp(
         def first(_):
             return ok1, jnp.zeros((), jnp.int32), x1, u1, cost1
 
-        return lane_cond(ok1, first, rest, None)
+        return cond(ok1, first, rest, None)
 
     def iterate(c: _Carry) -> tuple[_Carry, tuple]:
         lin = c.x if config.linearize_in_sweep else linearize(c.x, c.u)
@@ -357,7 +370,7 @@ def solve_ddp(
             nan = jnp.full((), jnp.nan, dtype)
             return c, (nan, nan)
 
-        return lane_cond(c.done, frozen, iterate, c)
+        return cond(c.done, frozen, iterate, c)
 
     u0 = jnp.clip(u_init, lower, upper)
     x_init = rollout(dynamics, x0, u0, dyn_args)

@@ -15,7 +15,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-__all__ = ["all_lanes", "lane_cond"]
+__all__ = ["all_lanes", "lane_cond", "branch"]
 
 
 @jax.custom_batching.custom_vmap
@@ -40,3 +40,8 @@ def lane_cond(pred, fast, slow, *operands):
         return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)
 
     return jax.lax.cond(all_lanes(pred), fast, mixed, *operands)
+
+
+def branch(batch_branches: bool):
+    """``lane_cond`` when ``batch_branches`` (static), else ``lax.cond``."""
+    return lane_cond if batch_branches else jax.lax.cond
