@@ -16,9 +16,8 @@ N = 100 stages, in the same process:
    compiles to) and as batch-last ``einsum`` (batch as the minor axis), with the FLOP rate each
    reaches;
 3. the full ``jax.jit(jax.vmap(solve_ocp))`` RTI iteration in both Jacobian layouts, with and
-   without ``batch_branches`` (the solver's branches kept as branches under ``vmap``), for scale, and
-   the RTI solves/s that the two building blocks alone would allow (an upper bound: the stage QPs,
-   cost Jacobians and line search come on top).
+   without ``batch_branches`` (the solver's branches kept as branches under ``vmap``; the ratio is
+   the in-process A/B of that option), and the two building blocks' time against it.
 
 A FLOP here is counted, not estimated: 2 per multiply-add of the products in (2).
 """
@@ -146,9 +145,11 @@ def main(argv=None) -> int:
             f"full RTI, linearize={lin:6s} batch_branches={bb!s:5s} {us_(t)}   {B / t:5.0f} solves/s"
             f"   ({ratio:.2f}x batch_branches=False)"
         )
+    full = t_rti["sweep", True]
     print(
-        f"faster Jacobian + products     {us_(t_jac + best)}   <= {B / (t_jac + best):.0f} solves/s "
-        "(what these two blocks alone allow)"
+        f"Jacobian + products, alone     {us_(t_jac + best)}   "
+        f"({(t_jac + best) / full:.2f}x the full RTI; timed alone, not a bound: the solver's "
+        "Jacobian skips the position tangents)"
     )
     return 0
 

@@ -4,8 +4,9 @@
     python benchmarks/bench_devices.py [--batch 1024] [--devices 2] [--float32]
 
 XLA fixes its device count when it starts, so each setting runs in its own child process of this
-script (``--child N``): ``jax.jit(jax.vmap(solve_ocp))`` in RTI mode (``linearize="sweep"``) over B
-perturbed starts of the landing instance, its inputs placed by ``quadjax.parallel.shard_batch``.
+script (``--child N``): ``jax.jit(quadjax.parallel.vmap_sharded(solve_ocp, devices))`` in RTI mode
+(``linearize="sweep"``) over B perturbed starts of the landing instance (each device runs its block
+of lanes), the inputs placed by ``quadjax.parallel.shard_batch``.
 Prints the median solves/s of each and their ratio.
 """
 
