@@ -8,7 +8,7 @@ UGV speeds,
     J(theta) = mean_k |p_k - p_ref_k|^2 / d0^2  +  lam * mean_k |u_k - u_hover|^2 / u_hover^2,
 
 (tracking error of the moving target against thrust effort, both dimensionless) with the exact
-reverse-mode gradient of the simulated runs: NMPC real-time iterations, plant, ground effect and
+gradient of the simulated runs: NMPC real-time iterations, plant, ground effect and
 touchdown logic are all differentiated. ``theta`` is the only thing that changes between steps, so
 one compiled ``value_and_grad`` serves the whole optimisation.
 
@@ -50,7 +50,9 @@ BLOCK_NAMES = ("p", "q", "v", "omega")
 
 def scale_weights(q, theta):
     """``q`` (13,) with block ``i`` multiplied by ``exp(theta[i])``."""
-    s = jnp.concatenate([jnp.full(b.stop - b.start, jnp.exp(t)) for b, t in zip(BLOCKS, theta)])
+    s = jnp.concatenate(
+        [jnp.full(b.stop - b.start, jnp.exp(t)) for b, t in zip(BLOCKS, theta, strict=True)]
+    )
     return q * s
 
 
@@ -97,7 +99,10 @@ def main(argv=None) -> int:
         steps=int(round(a.duration / 0.01)), horizon=a.horizon, init_iters=20, linearize="stages"
     )
     objective = make_objective(batch, config, a.lam)
-    value_and_grad = eqx.filter_jit(jax.value_and_grad(lambda th: objective(th)[0]))
+    # Forward mode (8 tangents pushed through the loop together): the gradient equals reverse
+    # mode's, and it compiles several times faster through the nested scans of the closed loop.
+    grad_and_value = jax.jacfwd(lambda th: (objective(th)[0],) * 2, has_aux=True)
+    value_and_grad = eqx.filter_jit(lambda th: grad_and_value(th)[::-1])
     run = eqx.filter_jit(lambda th: objective(th)[1])
 
     theta = jnp.zeros(8)
@@ -110,7 +115,12 @@ def main(argv=None) -> int:
         if not (np.isfinite(float(J)) and np.all(np.isfinite(np.asarray(g)))):
             raise SystemExit(f"step {i}: non-finite objective or gradient (J = {float(J)})")
         history.append(
-            {"step": i, "J": float(J), "grad_norm": float(jnp.linalg.norm(g)), "theta": theta.tolist()}
+            {
+                "step": i,
+                "J": float(J),
+                "grad_norm": float(jnp.linalg.norm(g)),
+                "theta": theta.tolist(),
+            }
         )
         if i == a.steps:
             break
