@@ -13,8 +13,9 @@ import textwrap
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from quadjax.parallel import batch_devices, host_device_flag, shard_batch
+from quadjax.parallel import batch_devices, host_device_flag, shard_batch, vmap_sharded
 
 
 def test_batch_devices_takes_the_largest_count_that_divides():
@@ -69,3 +70,12 @@ def test_sharded_batch_equals_unsharded_on_two_host_devices():
         [sys.executable, "-c", _CHILD], env=env, capture_output=True, text=True, timeout=600
     )
     assert out.returncode == 0 and "OK" in out.stdout, out.stderr[-3000:]
+
+
+def test_vmap_sharded_on_one_device_is_vmap():
+    fn = lambda x, y: (jnp.sin(x) * y, jnp.sum(x))
+    xs, ys = jnp.arange(6.0).reshape(3, 2), jnp.arange(3.0)[:, None]
+    got = jax.jit(vmap_sharded(fn, jax.local_devices()[:1]))(xs, ys)
+    want = jax.vmap(fn)(xs, ys)
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(np.asarray(g), np.asarray(w))
