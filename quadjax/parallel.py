@@ -2,9 +2,9 @@
 
 XLA:CPU runs one small vmapped program on about one core. Exposing the cores as separate host
 devices (``XLA_FLAGS=--xla_force_host_platform_device_count=<cores>``, set before JAX starts; see
-:func:`host_device_flag`) and sharding the batch axis over them lets the compiled program run on all
-of them: a jitted ``vmap`` whose inputs are sharded along the batch axis is partitioned by XLA, each
-device computing its own lanes. The same code shards over several GPUs.
+:func:`host_device_flag`) and splitting the batch axis over them lets the work run on all of them:
+:func:`vmap_sharded` runs ``jax.vmap(fn)`` on each device's block of lanes (a ``jax.shard_map``),
+:func:`shard_batch` places the inputs accordingly. The same code splits a batch over several GPUs.
 """
 
 from __future__ import annotations
