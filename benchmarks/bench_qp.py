@@ -21,7 +21,8 @@ independent solver):
 Prints ``H``'s condition number, the number of active bounds at the optimum, and for each method
 the iterations and the time to reach a relative objective gap of 1e-4, 1e-6 and 1e-9 (the gradient
 methods run ``--iters`` iterations in one compiled ``lax.scan``; times are medians of 5 runs of the
-whole scan, scaled by the fraction of iterations needed).
+whole scan, scaled by the fraction of iterations needed). Gaps are meaningful in float64; in float32
+those below ~1e-5 are round-off.
 """
 
 from __future__ import annotations
