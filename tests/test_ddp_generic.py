@@ -375,3 +375,15 @@ def test_batch_branches_give_the_loop_answer_on_mixed_lanes():
             assert int(got.stats.iterations) == int(single.stats.iterations)
             np.testing.assert_allclose(np.asarray(got.u), np.asarray(single.u), atol=1e-10)
             np.testing.assert_allclose(float(got.cost), float(single.cost), rtol=1e-12)
+
+
+def test_reverse_gradient_through_vmapped_solves_equals_per_lane_gradients():
+    """``lane_cond`` keeps real branches under vmap; the reverse pass through them must still give
+    each lane its own gradient (here d cost / d x0, lanes that saturate and lanes that do not)."""
+    x0s = jnp.array([[0.0, 0.0], [2.5, 0.5], [-0.5, 3.0]])
+    config = DDPConfig(max_iters=8)
+    cost = lambda x0: solve_pend(x0, config).cost
+    g_batch = jax.grad(lambda xs: jnp.sum(jax.vmap(cost)(xs)))(x0s)
+    g_single = np.stack([np.asarray(jax.grad(cost)(x0)) for x0 in x0s])
+    np.testing.assert_allclose(np.asarray(g_batch), g_single, rtol=1e-9, atol=1e-10)
+    assert np.all(np.isfinite(g_single)) and np.abs(g_single).max() > 1e-3
