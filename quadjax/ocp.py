@@ -69,7 +69,7 @@ class SolverConfig(eqx.Module):
     instances or more, where the all-at-once arrays fall out of cache). batch_branches: under
     ``vmap``, run a branch's expensive path only when some lane needs it (a rejected full step, a
     stage QP with an active bound, an unfinished solve); ``False`` runs every path for every lane,
-    as ``vmap`` of ``lax.cond`` does (1.9-2.1x slower at B = 1024). position_free_jacobian: take
+    as ``vmap`` of ``lax.cond`` does (2.0-2.6x slower at B = 1024 with ``linearize="sweep"``). position_free_jacobian: take
     the RK4 step's Jacobian without the three position tangents (the vector field does not depend
     on the position; ~7 % faster in batch); ``False`` uses plain ``jax.jacfwd``. Same results.
     """

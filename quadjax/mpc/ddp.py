@@ -18,11 +18,12 @@ arrays), the residual Jacobians are one ``jacfwd`` over ``z = [x, u]``, the back
 ``F = [A B]`` (``Q_zz = q_zz + F' V_xx F``), a stage whose unconstrained Newton step is strictly
 inside the box takes it with one Cholesky factorisation (``k`` and ``K`` together) and only the
 others run projected Newton, and the line search tries the full step first and the shorter ones only
-when it fails (``lax.cond``; under ``vmap`` both branches run).
+when it fails. These branches are ``lanes.lane_cond``: under ``vmap`` the expensive path runs only
+when some lane of the batch needs it (plain ``lax.cond`` would become a select running both).
 
-Loops are fixed-length ``lax.scan``s; a converged or failed instance is frozen (``lax.cond``, which
-becomes a select under ``vmap``), so solves vmap and are reverse-differentiable through the unrolled
-iterations.
+Loops are fixed-length ``lax.scan``s; a converged or failed instance is frozen (the same kind of
+branch, skipped once every lane is done), so solves vmap and are reverse-differentiable through
+the unrolled iterations.
 """
 
 from __future__ import annotations
