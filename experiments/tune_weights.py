@@ -10,7 +10,8 @@ UGV speeds,
 (tracking error of the moving target against thrust effort, both dimensionless) with the exact
 gradient of the simulated runs: NMPC real-time iterations, plant, ground effect and
 touchdown logic are all differentiated. ``theta`` is the only thing that changes between steps, so
-one compiled ``value_and_grad`` serves the whole optimisation.
+one compiled gradient (forward mode, with the runs as auxiliary output) serves the whole
+optimisation.
 
     python experiments/tune_weights.py --out out/tune          # ~2-3 min on 2 cores
     python experiments/tune_weights.py --steps 5 --duration 1  # quick look
@@ -99,11 +100,16 @@ def main(argv=None) -> int:
         steps=int(round(a.duration / 0.01)), horizon=a.horizon, init_iters=20, linearize="stages"
     )
     objective = make_objective(batch, config, a.lam)
+
     # Forward mode (8 tangents pushed through the loop together): the gradient equals reverse
     # mode's, and it compiles several times faster through the nested scans of the closed loop.
-    grad_and_value = jax.jacfwd(lambda th: (objective(th)[0],) * 2, has_aux=True)
-    value_and_grad = eqx.filter_jit(lambda th: grad_and_value(th)[::-1])
-    run = eqx.filter_jit(lambda th: objective(th)[1])
+    # The runs come back as auxiliary output, so the first and last step give the before / after
+    # trajectories without a second compiled program.
+    def with_aux(th):
+        J, tr = objective(th)
+        return J, (J, tr)
+
+    grad_and_aux = eqx.filter_jit(jax.jacfwd(with_aux, has_aux=True))
 
     theta = jnp.zeros(8)
     opt = optax.adam(a.lr)
@@ -111,7 +117,9 @@ def main(argv=None) -> int:
     history = []
     t0 = time.perf_counter()
     for i in tqdm(range(a.steps + 1), desc="tuning", unit="step"):
-        J, g = value_and_grad(theta)
+        g, (J, tr) = grad_and_aux(theta)
+        if i == 0:
+            before = tr
         if not (np.isfinite(float(J)) and np.all(np.isfinite(np.asarray(g)))):
             raise SystemExit(f"step {i}: non-finite objective or gradient (J = {float(J)})")
         history.append(
@@ -131,7 +139,7 @@ def main(argv=None) -> int:
     os.makedirs(a.out, exist_ok=True)
     with open(os.path.join(a.out, "history.json"), "w") as f:
         json.dump({"args": vars(a), "history": history, "wall_s": wall}, f, indent=1)
-    before, after = run(jnp.zeros(8)), run(theta)
+    after = tr  # the runs at the final theta (the last loop pass evaluates it, then stops)
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
     ax1.plot([h["J"] for h in history], "o-")
     ax1.set(xlabel="adam step", ylabel="J", title="closed-loop objective")
