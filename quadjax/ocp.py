@@ -20,7 +20,7 @@ import numpy as np
 
 from .dynamics import STATE_DIM, check_state
 from .integrate import rk4_step
-from .mpc import RESULTS, DDPConfig, solve_ddp
+from .mpc import RESULTS, DDPConfig, native, solve_ddp
 from .params import QuadParams, _concrete, hover_thrust
 from .rotations import identity_deviation
 
@@ -72,6 +72,13 @@ class SolverConfig(eqx.Module):
     as ``vmap`` of ``lax.cond`` does (2.0-2.6x slower at B = 1024 with ``linearize="sweep"``). position_free_jacobian: take
     the RK4 step's Jacobian without the three position tangents (the vector field does not depend
     on the position; ~7 % faster in batch); ``False`` uses plain ``jax.jacfwd``. Same results.
+    riccati: how the backward Riccati sweep runs: ``"native"`` (the compiled C++ kernel of
+    ``quadjax.mpc.native``; needs ``linearize="stages"`` and the CPU), ``"jax"`` (``jax.numpy``,
+    any backend) or ``"auto"`` (native when ``linearize="stages"``, the default backend is the CPU
+    and the kernel builds; else jax). The same numbers to round-off; derivatives always go through
+    the ``jax.numpy`` sweep. structured_cost: form the stage cost's Gauss-Newton gradient and
+    Hessian from the residual's structure (identity but for the 4 x 4 attitude block) instead of
+    the generic ``R' W R`` over the 17 x 17 residual Jacobian. Same matrices.
     """
 
     horizon: int = eqx.field(static=True, default=100)
@@ -84,11 +91,22 @@ class SolverConfig(eqx.Module):
     linearize: str = eqx.field(static=True, default="stages")
     batch_branches: bool = eqx.field(static=True, default=True)
     position_free_jacobian: bool = eqx.field(static=True, default=True)
+    riccati: str = eqx.field(static=True, default="auto")
+    structured_cost: bool = eqx.field(static=True, default=True)
 
     def __check_init__(self):
-        if self.linearize not in ("stages", "sweep"):
+        if self.riccati not in ("auto", "native", "jax"):
             raise ValueError(
-                f"SolverConfig.linearize = {self.linearize!r} must be 'stages' or 'sweep'"
+                f"SolverConfig.riccati = {self.riccati!r} must be 'auto', 'native' or 'jax'"
+            )
+        if self.riccati == "native" and self.linearize == "sweep":
+            raise ValueError(
+                "SolverConfig.riccati = 'native' needs linearize = 'stages' or 'scan' (with "
+                "'sweep' the Jacobians are taken inside the jax.numpy sweep)"
+            )
+        if self.linearize not in ("stages", "sweep", "scan"):
+            raise ValueError(
+                f"SolverConfig.linearize = {self.linearize!r} must be 'stages', 'sweep' or 'scan'"
             )
         if not isinstance(self.horizon, int) or self.horizon < 1:
             raise ValueError(
@@ -102,6 +120,17 @@ class SolverConfig(eqx.Module):
         if not self.rtol > 0:
             raise ValueError(f"SolverConfig.rtol = {self.rtol!r} violates the rule: rtol > 0")
 
+    def native_sweep(self) -> bool:
+        """Whether the backward sweep runs as the native kernel (resolves ``riccati="auto"``)."""
+        if self.riccati == "jax" or self.linearize == "sweep":
+            return False
+        if self.riccati == "native":
+            reason = native.unavailable_reason()
+            if reason is not None:
+                raise RuntimeError(f"SolverConfig(riccati='native'): {reason}")
+            return True
+        return jax.default_backend() == "cpu" and native.available()
+
     def ddp(self) -> DDPConfig:
         rti = self.mode == "rti"
         return DDPConfig(
@@ -111,7 +140,9 @@ class SolverConfig(eqx.Module):
             mu_init=self.mu_init,
             rti=rti,
             linearize_in_sweep=self.linearize == "sweep",
+            linearize_scan=self.linearize == "scan",
             batch_branches=self.batch_branches,
+            native_sweep=self.native_sweep(),
         )
 
 
@@ -158,6 +189,18 @@ def _dynamics_jacobian(x, u, args):
 def _stage_residual(x, u, arg):
     xref, q, r, u_ref = arg
     return jnp.concatenate([state_error(x, xref), u - u_ref]), jnp.concatenate([q, r])
+
+
+def _stage_cost_derivatives(x, u, arg):
+    """Gauss-Newton ``(R' W r, R' W R)`` of a stage without the 17 x 17 Jacobian: the residual is
+    the identity in every coordinate but the attitude error, which is linear in ``q`` (4 x 4)."""
+    xref, q, r, u_ref = arg
+    res, w = _stage_residual(x, u, arg)
+    Jq = jax.jacfwd(identity_deviation)(x[3:7], xref[3:7])
+    wr = w * res
+    lz = wr.at[3:7].set(Jq.T @ wr[3:7])
+    lzz = jnp.diag(w).at[3:7, 3:7].set(Jq.T @ (q[3:7, None] * Jq))
+    return lz, lzz
 
 
 def _terminal_residual(x, arg):
@@ -237,6 +280,7 @@ def _solve(x0, xref, weights, params, ts, config, u_init):
         (xref[-1], weights.q_terminal),
         config.ddp(),
         _dynamics_jacobian if config.position_free_jacobian else None,
+        _stage_cost_derivatives if config.structured_cost else None,
     )
     return OCPSolution(u=sol.u, x=sol.x, cost=sol.cost, result=sol.result, stats=sol.stats, K=sol.K)
 

@@ -35,10 +35,19 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from . import native
 from .boxqp import box_qp, masked_hessian, spd_solve
 from .lanes import branch
 
-__all__ = ["RESULTS", "DDPConfig", "DDPSolution", "DDPStats", "solve_ddp", "rollout"]
+__all__ = [
+    "RESULTS",
+    "DDPConfig",
+    "DDPSolution",
+    "DDPStats",
+    "solve_ddp",
+    "rollout",
+    "riccati_sweep",
+]
 
 
 class RESULTS(eqx.Enumeration):
@@ -66,6 +75,11 @@ class DDPConfig(eqx.Module):
     branch's general path when every lane takes the cheap one (``lanes.lane_cond``: the full step
     accepted, a stage QP unconstrained, a solve already finished); ``False`` gives plain
     ``lax.cond``, which ``vmap`` turns into running both paths. Same results either way.
+    linearize_scan: take the Jacobians of all stages before the sweep, as with the default, but
+    one stage per step of a ``lax.scan`` (under ``vmap`` each step covers one stage of every lane,
+    as inside the sweep, so the working set stays in cache), for the native sweep in batches.
+    native_sweep: run the backward sweep (all-at-once linearisation only) as the C++ kernel of
+    ``native`` (same numbers to round-off; derivatives through the ``jax.numpy`` sweep).
     """
 
     max_iters: int = eqx.field(static=True, default=50)
@@ -80,7 +94,9 @@ class DDPConfig(eqx.Module):
     armijo: float = eqx.field(static=True, default=1e-4)
     rti: bool = eqx.field(static=True, default=False)
     linearize_in_sweep: bool = eqx.field(static=True, default=False)
+    linearize_scan: bool = eqx.field(static=True, default=False)
     batch_branches: bool = eqx.field(static=True, default=True)
+    native_sweep: bool = eqx.field(static=True, default=False)
 
 
 class DDPStats(eqx.Module):
@@ -183,6 +199,53 @@ def _stage_qp(H, Qu, Qux, du_lo, du_hi, boxqp_iters, batch_branches):
     return branch(batch_branches)(easy, lambda _: (k_free, K_free), hard, None)
 
 
+def _sweep(stage, seq, VxN, VxxN, mu, boxqp_iters, batch_branches):
+    """The backward Riccati sweep over ``seq`` (reversed); ``stage(inp) -> (F, l_z, l_zz, u, lo, hi)``."""
+    n = VxN.shape[0]
+    dtype = VxN.dtype
+
+    def body(carry, inp):
+        Vx, Vxx, dv1, dv2 = carry
+        Fk, qz, qzz, u, lo, hi = stage(inp)
+        m = u.shape[0]
+        Qz = qz + _mm(Vx, Fk, _SUM_F_PRODUCTS)
+        VF = _mm(Vxx, Fk, _SUM_F_PRODUCTS)
+        Qzz = qzz + _mm(Fk.T, VF, _SUM_F_PRODUCTS)
+        Qx, Qu = Qz[:n], Qz[n:]
+        Qxx, Quu, Qux = Qzz[:n, :n], Qzz[n:, n:], Qzz[n:, :n]
+        Quu = 0.5 * (Quu + Quu.T)
+        H = Quu + mu * jnp.eye(m, dtype=dtype)
+        k, K = _stage_qp(H, Qu, Qux, lo - u, hi - u, boxqp_iters, batch_branches)
+        s = _SUM_VALUE_UPDATE
+        Quu_k = _mm(Quu, k, s)
+        Vx = Qx + _mm(Quu_k + Qu, K, s) + _mm(k, Qux, s)
+        # K' Quu K + K' Qux + Qux' K has the symmetric part of K' (Quu K + 2 Qux): one product
+        S = _mm(K.T, _mm(Quu, K, s) + 2.0 * Qux, s)
+        Vxx = Qxx + 0.5 * (S + S.T)
+        return (Vx, Vxx, dv1 + _mm(k, Qu, s), dv2 + 0.5 * _mm(k, Quu_k, s)), (k, K)
+
+    zero = jnp.zeros((), dtype)
+    (_, _, dv1, dv2), (ks, Ks) = jax.lax.scan(
+        body, (VxN, VxxN, zero, zero), seq, reverse=True, unroll=_UNROLL_BACKWARD
+    )
+    return ks, Ks, dv1, dv2
+
+
+def riccati_sweep(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters=6, batch_branches=True):
+    """The backward sweep of one Gauss-Newton iteration (the reference, in ``jax.numpy``).
+
+    ``F`` (N, n, n + m) stage Jacobians ``[A B]``, ``lz`` (N, n + m) and ``lzz`` (N, n + m, n + m)
+    the stage cost's gradient and Gauss-Newton Hessian, ``us``/``lower``/``upper`` (N, m) the
+    current inputs and their box, ``VxN``/``VxxN`` the terminal value's gradient and Hessian, ``mu``
+    the regularisation of ``Q_uu``. Returns ``(ks (N, m), Ks (N, m, n), dv1, dv2)``: the step and
+    feedback of every stage and the model's decrease terms (``-(dv1 + dv2)`` at the full step).
+    ``native.riccati_sweep`` computes the same in C++.
+    """
+    return _sweep(
+        lambda inp: inp, (F, lz, lzz, us, lower, upper), VxN, VxxN, mu, boxqp_iters, batch_branches
+    )
+
+
 def solve_ddp(
     dynamics: Callable,
     residual: Callable,
@@ -196,6 +259,7 @@ def solve_ddp(
     terminal_args,
     config: DDPConfig = DDPConfig(),
     dynamics_jacobian: Callable | None = None,
+    cost_derivatives: Callable | None = None,
 ) -> DDPSolution:
     """Solve the box-constrained least-squares OCP of the module docstring from ``u_init``.
 
@@ -204,7 +268,10 @@ def solve_ddp(
     weights; ``stage_args`` has a leading stage axis. ``dynamics_jacobian(x, u, dyn_args) -> (f_x,
     f_u)`` optionally replaces ``jax.jacfwd(dynamics, argnums=(0, 1))`` (a model that knows some of
     its derivatives, e.g. columns that are constant, can skip those tangents); it must return the
-    same matrices.
+    same matrices. ``cost_derivatives(x, u, stage_arg) -> (l_z, l_zz)`` optionally replaces the
+    Gauss-Newton gradient and Hessian ``(2 R' W r, 2 R' W R) / 2`` of a stage, ``R`` the residual's
+    Jacobian over ``z = [x, u]`` (``jax.jacfwd``; an ``(n+m)^3`` product per stage); a residual whose
+    Jacobian is mostly identity can return them directly. It must return the same matrices.
     """
     N, m = u_init.shape
     n = x0.shape[0]
@@ -228,6 +295,8 @@ def solve_ddp(
 
     def cost_terms(x, u, arg):
         """Gauss-Newton gradient and Hessian ``(R' W r, R' W R)`` of one stage."""
+        if cost_derivatives is not None:
+            return cost_derivatives(x, u, arg)
         R, wr, w = residual_jacobian(x, u, arg)
         return R.T @ wr, R.T @ (w[:, None] * R)
 
@@ -241,56 +310,55 @@ def solve_ddp(
         return (jnp.concatenate([fx, fu], axis=1), *cost_terms(x, u, arg))
 
     def linearize(xs, us):  # all stages at once
+        if config.linearize_scan:  # one stage per step; under vmap a step covers all lanes
+            step = lambda _, inp: (None, stage_linearization(*inp))
+            _, (F, lz, lzz) = jax.lax.scan(step, None, (xs[:-1], us, stage_args))
+            return (F, lz, lzz, *terminal_terms(xs[-1]))
         # Stage axis last: every intermediate of the integrator is a wide (.., N) array.
         fx, fu = jax.vmap(dyn_jac, in_axes=(1, 1, None), out_axes=-1)(xs[:-1].T, us.T, dyn_args)
         F = jnp.moveaxis(jnp.concatenate([fx, fu], axis=1), -1, 0)  # (N, n, n + m)
-        R, wr, w = jax.vmap(residual_jacobian)(xs[:-1], us, stage_args)
-        lz = jnp.einsum("kpz,kp->kz", R, wr)
-        lzz = jnp.einsum("kpz,kpy->kzy", R, w[:, :, None] * R)
+        if cost_derivatives is not None:
+            lz, lzz = jax.vmap(cost_derivatives)(xs[:-1], us, stage_args)
+        else:
+            R, wr, w = jax.vmap(residual_jacobian)(xs[:-1], us, stage_args)
+            lz = jnp.einsum("kpz,kp->kz", R, wr)
+            lzz = jnp.einsum("kpz,kpy->kzy", R, w[:, :, None] * R)
         return (F, lz, lzz, *terminal_terms(xs[-1]))
 
     def backward(lin, us, mu):
-        if config.linearize_in_sweep:
-            xs = lin
-            VxN, VxxN = terminal_terms(xs[-1])
-            seq = (xs[:-1], stage_args, us, lower, upper)
-        else:
+        if not config.linearize_in_sweep:
             F, lz, lzz, VxN, VxxN = lin
-            seq = (F, lz, lzz, us, lower, upper)
-        eye_m = jnp.eye(m, dtype=dtype)
+            sweep = native.riccati_sweep if config.native_sweep else riccati_sweep
+            return sweep(
+                F,
+                lz,
+                lzz,
+                us,
+                lower,
+                upper,
+                VxN,
+                VxxN,
+                mu,
+                config.boxqp_iters,
+                config.batch_branches,
+            )
+        xs = lin
+        VxN, VxxN = terminal_terms(xs[-1])
 
-        def body(carry, inp):
-            Vx, Vxx, dv1, dv2 = carry
-            if config.linearize_in_sweep:
-                xk, argk, u, lo, hi = inp
-                Fk, qz, qzz = stage_linearization(xk, u, argk)
-            else:
-                Fk, qz, qzz, u, lo, hi = inp
-            Qz = qz + _mm(Vx, Fk, _SUM_F_PRODUCTS)
-            VF = _mm(Vxx, Fk, _SUM_F_PRODUCTS)
-            Qzz = qzz + _mm(Fk.T, VF, _SUM_F_PRODUCTS)
-            Qx, Qu = Qz[:n], Qz[n:]
-            Qxx, Quu, Qux = Qzz[:n, :n], Qzz[n:, n:], Qzz[n:, :n]
-            Quu = 0.5 * (Quu + Quu.T)
-            H = Quu + mu * eye_m
-            k, K = _stage_qp(H, Qu, Qux, lo - u, hi - u, config.boxqp_iters, config.batch_branches)
-            s = _SUM_VALUE_UPDATE
-            Quu_k = _mm(Quu, k, s)
-            Vx = Qx + _mm(Quu_k + Qu, K, s) + _mm(k, Qux, s)
-            # K' Quu K + K' Qux + Qux' K has the symmetric part of K' (Quu K + 2 Qux): one product
-            S = _mm(K.T, _mm(Quu, K, s) + 2.0 * Qux, s)
-            Vxx = Qxx + 0.5 * (S + S.T)
-            return (Vx, Vxx, dv1 + _mm(k, Qu, s), dv2 + 0.5 * _mm(k, Quu_k, s)), (k, K)
+        def stage(inp):
+            xk, argk, u, lo, hi = inp
+            Fk, qz, qzz = stage_linearization(xk, u, argk)
+            return Fk, qz, qzz, u, lo, hi
 
-        zero = jnp.zeros((), dtype)
-        (_, _, dv1, dv2), (ks, Ks) = jax.lax.scan(
-            body,
-            (VxN, VxxN, zero, zero),
-            seq,
-            reverse=True,
-            unroll=_UNROLL_BACKWARD,
+        return _sweep(
+            stage,
+            (xs[:-1], stage_args, us, lower, upper),
+            VxN,
+            VxxN,
+            mu,
+            config.boxqp_iters,
+            config.batch_branches,
         )
-        return ks, Ks, dv1, dv2
 
     def forward(xs, us, ks, Ks, alpha):
         def body(x, inp):

@@ -1,0 +1,174 @@
+"""The backward Riccati sweep as a compiled CPU kernel (``riccati.cc``, an XLA FFI handler).
+
+XLA:CPU runs the sweep's ~40 small operations per stage one after the other (about 6-9 us a stage
+for 14 kFLOP); the same arithmetic as one C++ loop takes a fraction of that. :func:`riccati_sweep`
+computes what ``ddp.riccati_sweep`` computes (to round-off) and is used by the solver when
+``SolverConfig(riccati="native")`` (the default ``"auto"`` picks it on the CPU when it builds).
+
+* Build: on first use, ``$CXX`` (default ``c++``) compiles ``riccati.cc`` against the XLA FFI
+  headers that ship with jaxlib, ``-O3 -march=native``, into a cache folder
+  (``$QUADJAX_NATIVE_CACHE``, else ``$XDG_CACHE_HOME/quadjax`` or ``~/.cache/quadjax``), keyed by
+  the source, the compiler flags, jax's version and the CPU's feature flags; about 10 s once per
+  machine. ``QUADJAX_NATIVE=0`` disables it. When no compiler is found the solver falls back to the
+  ``jax.numpy`` sweep (``"auto"``) or raises (``"native"``); :func:`unavailable_reason` says why.
+* ``vmap``: every leading axis is a batch axis of the kernel (``vmap_method="broadcast_all"``); each
+  lane takes its own branches (no batch-wide select).
+* Derivatives: ``jax.custom_jvp`` whose rule differentiates the ``jax.numpy`` sweep, so forward and
+  reverse mode, ``vmap`` of them and nested transformations behave exactly as without the kernel.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["available", "unavailable_reason", "riccati_sweep", "library_path", "cache_dir"]
+
+_SOURCE = Path(__file__).with_name("riccati.cc")
+_TARGET = "quadjax_riccati_sweep"
+_FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC")
+_lock = threading.Lock()
+_state: dict = {}
+
+
+def cache_dir() -> Path:
+    """Where the compiled kernel is kept."""
+    if os.environ.get("QUADJAX_NATIVE_CACHE"):
+        return Path(os.environ["QUADJAX_NATIVE_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "quadjax"
+
+
+def _cpu_flags() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith(("flags", "Features")):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def _compiler() -> str:
+    return os.environ.get("CXX", "c++")
+
+
+def library_path() -> Path:
+    """The cache file of the kernel for this source, compiler, jax and CPU."""
+    h = hashlib.sha256()
+    for part in (
+        _SOURCE.read_bytes(),
+        " ".join(_FLAGS).encode(),
+        _compiler().encode(),
+        jax.__version__.encode(),
+        platform.machine().encode(),
+        _cpu_flags().encode(),
+    ):
+        h.update(part)
+        h.update(b"\0")
+    return cache_dir() / f"riccati-{h.hexdigest()[:16]}.so"
+
+
+def _build(path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    cmd = [_compiler(), *_FLAGS, f"-I{jax.ffi.include_dir()}", str(_SOURCE), "-o", str(tmp)]
+    print(
+        "quadjax: compiling the native Riccati sweep (once per machine, ~10 s)",
+        file=sys.stderr,
+        flush=True,
+    )
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    except (OSError, subprocess.TimeoutExpired) as e:
+        raise RuntimeError(f"{' '.join(cmd)} could not run: {e}") from e
+    if proc.returncode != 0:
+        tmp.unlink(missing_ok=True)
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-2000:]}")
+    os.replace(tmp, path)  # atomic: concurrent processes see either nothing or the whole file
+
+
+def unavailable_reason() -> str | None:
+    """``None`` when the kernel is built and registered (building it if needed), else why not."""
+    with _lock:
+        if "ok" in _state:
+            return None
+        if "error" in _state:
+            return _state["error"]
+        try:
+            if os.environ.get("QUADJAX_NATIVE", "1") == "0":
+                raise RuntimeError("disabled by QUADJAX_NATIVE=0")
+            path = library_path()
+            if not path.exists():
+                _build(path)
+            lib = ctypes.cdll.LoadLibrary(str(path))
+            jax.ffi.register_ffi_target(
+                _TARGET, jax.ffi.pycapsule(lib.QuadjaxRiccatiSweep), platform="cpu"
+            )
+            _state["lib"] = lib
+            _state["ok"] = True
+            return None
+        except Exception as e:  # no compiler, no headers, a read-only cache: fall back
+            _state["error"] = f"{type(e).__name__}: {e}"
+            return _state["error"]
+
+
+def available() -> bool:
+    """Whether the kernel can be used here (builds it on the first call)."""
+    return unavailable_reason() is None
+
+
+def _call(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters):
+    reason = unavailable_reason()
+    if reason is not None:
+        raise RuntimeError(f"the native Riccati sweep is unavailable: {reason}")
+    dtype = F.dtype
+    N, n, nz = F.shape
+    m = nz - n
+    args = [jnp.asarray(a, dtype) for a in (F, lz, lzz, us, lower, upper, VxN, VxxN, mu)]
+    expected = [(N, n, nz), (N, nz), (N, nz, nz), (N, m), (N, m), (N, m), (n,), (n, n), ()]
+    for a, shape in zip(args, expected, strict=True):
+        if a.shape != shape:
+            raise ValueError(f"riccati_sweep: operand of shape {a.shape}, expected {shape}")
+    out = (
+        jax.ShapeDtypeStruct((N, m), dtype),
+        jax.ShapeDtypeStruct((N, m, n), dtype),
+        jax.ShapeDtypeStruct((2,), dtype),
+    )
+    ks, Ks, dv = jax.ffi.ffi_call(_TARGET, out, vmap_method="broadcast_all")(
+        *args, boxqp_iters=np.int64(boxqp_iters)
+    )
+    return ks, Ks, dv[0], dv[1]
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(9, 10))
+def _sweep(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters, batch_branches):
+    return _call(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters)
+
+
+@_sweep.defjvp
+def _sweep_jvp(boxqp_iters, batch_branches, primals, tangents):
+    from .ddp import riccati_sweep as reference
+
+    return jax.jvp(lambda *a: reference(*a, boxqp_iters, batch_branches), primals, tangents)
+
+
+def riccati_sweep(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters=6, batch_branches=True):
+    """``ddp.riccati_sweep`` (same arguments and results) computed by the C++ kernel.
+
+    ``batch_branches`` only affects the derivative (the ``jax.numpy`` sweep that is differentiated).
+    Raises ``RuntimeError`` when the kernel is unavailable (see :func:`unavailable_reason`).
+    """
+    return _sweep(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters, batch_branches)

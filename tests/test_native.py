@@ -1,0 +1,166 @@
+"""The native (C++) backward sweep against the jax.numpy reference, and the structured cost terms."""
+
+import os
+import shutil
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import quadjax as qj
+from quadjax import ocp
+from quadjax.mpc import ddp, native
+
+needs_native = pytest.mark.skipif(
+    not native.available(), reason=f"native sweep unavailable: {native.unavailable_reason()}"
+)
+
+
+def test_builds_where_a_compiler_exists():
+    if (
+        shutil.which(os.environ.get("CXX", "c++")) is None
+        or os.environ.get("QUADJAX_NATIVE") == "0"
+    ):
+        pytest.skip("no C++ compiler here")
+    assert native.unavailable_reason() is None
+
+
+def _instance(key, N, n, m, scale, dtype=jnp.float64):
+    k = jax.random.split(key, 8)
+    A = jnp.eye(n)[None] + 0.05 * jax.random.normal(k[0], (N, n, n))
+    F = jnp.concatenate([A, 0.1 * jax.random.normal(k[1], (N, n, m))], axis=2)
+    R = jax.random.normal(k[2], (N, n + m, n + m))
+    lzz = jnp.einsum("kij,kil->kjl", R, R) + 0.1 * jnp.eye(n + m)[None]
+    lz = scale * jax.random.normal(k[3], (N, n + m))
+    us = jax.random.uniform(k[4], (N, m))
+    lo, hi = jnp.zeros((N, m)), jnp.ones((N, m))
+    VxN = jax.random.normal(k[5], (n,))
+    B = jax.random.normal(k[6], (n, n))
+    args = (F, lz, lzz, us, lo, hi, VxN, B @ B.T, jnp.asarray(1e-3))
+    return tuple(jnp.asarray(a, dtype) for a in args)
+
+
+def _active(args, ks):
+    us, lo, hi = args[3], args[4], args[5]
+    return int(jnp.sum((us + ks <= lo + 1e-9) | (us + ks >= hi - 1e-9)))
+
+
+@needs_native
+@pytest.mark.parametrize("n, m", [(13, 4), (3, 2), (5, 1)])
+@pytest.mark.parametrize("scale", [0.01, 1.0, 30.0])
+def test_equals_reference(n, m, scale):
+    """The compiled specialisation (13, 4) and the generic sizes, with none / some / most bounds
+    active, agree with the jax.numpy sweep to round-off."""
+    args = _instance(jax.random.PRNGKey(n + m), 25, n, m, scale)
+    ref = ddp.riccati_sweep(*args)
+    out = native.riccati_sweep(*args)
+    if scale >= 1.0:
+        assert _active(args, ref[0]) > 0  # the projected-Newton path is exercised
+    for a, b in zip(out, ref, strict=True):
+        chex.assert_trees_all_close(a, b, rtol=1e-11, atol=1e-11 * float(jnp.max(jnp.abs(b))))
+
+
+@needs_native
+def test_vmap_is_lanewise_and_float32():
+    keys = jax.random.split(jax.random.PRNGKey(3), 4)
+    batch = jax.vmap(lambda k: _instance(k, 10, 13, 4, 3.0))(keys)
+    out = jax.jit(jax.vmap(native.riccati_sweep))(*batch)
+    one = jax.jit(ddp.riccati_sweep)
+    for i in range(4):
+        ref = one(*[a[i] for a in batch])
+        for a, b in zip(out, ref, strict=True):
+            chex.assert_trees_all_close(a[i], b, rtol=1e-11, atol=1e-9)
+    # unbatched operands (the box) broadcast; nested vmap flattens to one batch axis
+    F2 = jnp.stack([batch[0], batch[0]])
+    nested = jax.vmap(
+        jax.vmap(lambda F: native.riccati_sweep(F, *jax.tree.map(lambda a: a[0], batch[1:])))
+    )(F2)
+    chex.assert_shape(nested[1], (2, 4, 10, 4, 13))
+    # float32: the kernel's float instantiation against the float64 reference
+    args32 = _instance(jax.random.PRNGKey(5), 10, 13, 4, 0.01, jnp.float32)
+    out32 = native.riccati_sweep(*args32)
+    assert out32[0].dtype == jnp.float32
+    ref64 = ddp.riccati_sweep(*(a.astype(jnp.float64) for a in args32))
+    chex.assert_trees_all_close(out32[1], ref64[1], rtol=2e-3, atol=2e-3)
+
+
+@needs_native
+def test_derivatives_are_the_reference_derivatives():
+    """Forward mode equals the reference's; the reverse-mode gradient of a scalar of the result
+    matches that directional derivative (``<grad, t> == jvp``)."""
+    args = _instance(jax.random.PRNGKey(7), 6, 13, 4, 3.0)
+    tangents = tuple(jax.random.normal(jax.random.PRNGKey(i), a.shape) for i, a in enumerate(args))
+    # two projected-Newton iterations keep the compile short; the kernel runs the same number
+    nat = lambda *a: native.riccati_sweep(*a, 2)
+    ref = lambda *a: ddp.riccati_sweep(*a, 2)
+    loss = lambda sweep: lambda *a: jnp.sum(sweep(*a)[1] ** 2) + sweep(*a)[3]
+
+    @jax.jit
+    def both(args, tangents):
+        _, t_nat = jax.jvp(nat, args, tangents)
+        _, t_ref = jax.jvp(ref, args, tangents)
+        _, d_ref = jax.jvp(loss(ref), args, tangents)
+        g = jax.grad(loss(nat), argnums=tuple(range(9)))(*args)
+        return (
+            t_nat,
+            t_ref,
+            d_ref,
+            sum(jnp.sum(gi * ti) for gi, ti in zip(g, tangents, strict=True)),
+        )
+
+    t_nat, t_ref, d_ref, d_nat = both(args, tangents)
+    chex.assert_trees_all_close(t_nat, t_ref, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(d_nat, d_ref, rtol=1e-9)
+
+
+@needs_native
+def test_bad_operands():
+    args = list(_instance(jax.random.PRNGKey(0), 5, 13, 4, 1.0))
+    args[3] = args[3][:, :3]
+    with pytest.raises(ValueError, match="riccati_sweep"):
+        native.riccati_sweep(*args)
+    with pytest.raises(ValueError, match="riccati"):
+        qj.SolverConfig(riccati="native", linearize="sweep")
+    with pytest.raises(ValueError, match="riccati"):
+        qj.SolverConfig(riccati="fortran")
+
+
+def test_structured_cost_terms_equal_the_generic_gauss_newton():
+    """The OCP's ``cost_derivatives`` hook against ``R' W r, R' W R`` of ``jax.jacfwd``."""
+    k = jax.random.split(jax.random.PRNGKey(11), 6)
+    unit = lambda v: v / jnp.linalg.norm(v)
+    x = jax.random.normal(k[0], (13,)).at[3:7].apply(unit)
+    xr = jax.random.normal(k[1], (13,)).at[3:7].apply(unit)
+    u = jax.random.normal(k[2], (4,))
+    arg = (
+        xr,
+        jnp.abs(jax.random.normal(k[3], (13,))),
+        jnp.abs(jax.random.normal(k[4], (4,))),
+        jax.random.normal(k[5], (4,)),
+    )
+    lz, lzz = ocp._stage_cost_derivatives(x, u, arg)
+    z = jnp.concatenate([x, u])
+    R = jax.jacfwd(lambda z: ocp._stage_residual(z[:13], z[13:], arg)[0])(z)
+    r, w = ocp._stage_residual(x, u, arg)
+    chex.assert_trees_all_close(lz, R.T @ (w * r), atol=1e-14)
+    chex.assert_trees_all_close(lzz, R.T @ (w[:, None] * R), atol=1e-14)
+
+
+@needs_native
+def test_solver_native_equals_jax():
+    """Whole converged solves from the far start with ``t_min = 0`` (bounds active at the optimum)."""
+    params = qj.crazyflie(t_min=0.0)
+    x0 = qj.hover_state((2.0, 0.0, 5.0))
+    xref = jnp.tile(qj.hover_state((0.0, 0.0, 0.3)), (31, 1))
+    q = jnp.asarray([7.0, 7, 1, 20, 20, 20, 20, 2, 2, 3, 7, 7, 7])
+    w = qj.CostWeights(q, jnp.ones(4), q, jnp.full(4, float(qj.hover_thrust(params))))
+    sols = {
+        ric: qj.solve_ocp(x0, xref, w, params, 0.01, qj.SolverConfig(horizon=30, riccati=ric))
+        for ric in ("native", "jax")
+    }
+    assert sols["native"].result == qj.RESULTS.successful
+    assert np.sum(np.asarray(sols["jax"].u) <= 1e-12) >= 4
+    np.testing.assert_allclose(sols["native"].cost, sols["jax"].cost, rtol=1e-10)
+    np.testing.assert_allclose(sols["native"].u, sols["jax"].u, atol=1e-7)
