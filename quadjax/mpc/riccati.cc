@@ -52,16 +52,16 @@ inline void chol_solve(const T* L, T* B, int m, int c) {
       const T l = L[i * m + k];
       for (int j = 0; j < c; ++j) B[i * c + j] -= l * B[k * c + j];
     }
-    const T d = L[i * m + i];
-    for (int j = 0; j < c; ++j) B[i * c + j] /= d;
+    const T d = T(1) / L[i * m + i];
+    for (int j = 0; j < c; ++j) B[i * c + j] *= d;
   }
   for (int i = m - 1; i >= 0; --i) {
     for (int k = i + 1; k < m; ++k) {
       const T l = L[k * m + i];
       for (int j = 0; j < c; ++j) B[i * c + j] -= l * B[k * c + j];
     }
-    const T d = L[i * m + i];
-    for (int j = 0; j < c; ++j) B[i * c + j] /= d;
+    const T d = T(1) / L[i * m + i];
+    for (int j = 0; j < c; ++j) B[i * c + j] *= d;
   }
 }
 
@@ -102,12 +102,12 @@ inline float clip(float v, float lo, float hi) { return v < lo ? lo : (v > hi ? 
 // Scratch of one lane, sized once per call.
 template <typename T>
 struct Work {
-  std::vector<T> Vx, Vxx, Qz, VF, Qzz, Quu, H, L, sol, Hf, x, dx, cand, grad, gradn, Quuk, M, rhs;
+  std::vector<T> S, Vx, Vxx, Qz, VF, Qzz, Quu, H, L, sol, Hf, x, dx, cand, grad, gradn, Quuk, M, rhs;
   std::vector<T> dlo, dhi, kk, Qu;
   std::vector<char> free_, clamped, clamped_next, clamped0;
   Work(int n, int m) {
     const int nz = n + m;
-    Vx.resize(n), Vxx.resize(n * n), Qz.resize(nz), VF.resize(n * nz), Qzz.resize(nz * nz);
+    S.resize(n * n), Vx.resize(n), Vxx.resize(n * n), Qz.resize(nz), VF.resize(n * nz), Qzz.resize(nz * nz);
     Quu.resize(m * m), H.resize(m * m), L.resize(m * m), sol.resize(m * (1 + n)), Hf.resize(m * m);
     x.resize(m), dx.resize(m), cand.resize(m), grad.resize(m), gradn.resize(m), Quuk.resize(m);
     M.resize(m * n), rhs.resize(m * n);
@@ -201,31 +201,46 @@ void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, const T* lzz, co
     const T* __restrict Fk = F + static_cast<int64_t>(k) * n * nz;
     const T* __restrict qz = lz + static_cast<int64_t>(k) * nz;
     const T* __restrict qzz = lzz + static_cast<int64_t>(k) * nz * nz;
-    // Q_z = l_z + F' V_x ;  VF = V_xx F ;  Q_zz = l_zz + F' VF (upper triangle, mirrored)
+    // Q_z = l_z + F' V_x ;  VF = V_xx F ;  Q_zz = l_zz + F' VF
     for (int j = 0; j < nz; ++j) Qz[j] = qz[j];
     for (int i = 0; i < n; ++i)
       for (int j = 0; j < nz; ++j) Qz[j] += Vx[i] * Fk[i * nz + j];
-    for (int i = 0; i < n; ++i) {
-      for (int j = 0; j < nz; ++j) VF[i * nz + j] = T(0);
-      for (int l = 0; l < n; ++l) {
-        const T v = Vxx[i * n + l];
-        for (int j = 0; j < nz; ++j) VF[i * nz + j] += v * Fk[l * nz + j];
+    if constexpr (NS > 0 && MS > 0) {
+      // sizes known: each output row accumulates in registers
+      constexpr int NZ = NS + MS;
+      for (int i = 0; i < NS; ++i) {  // VF = V_xx F
+        T acc[NZ] = {};
+        for (int l = 0; l < NS; ++l) {
+          const T v = Vxx[i * NS + l];
+          for (int j = 0; j < NZ; ++j) acc[j] += v * Fk[l * NZ + j];
+        }
+        for (int j = 0; j < NZ; ++j) VF[i * NZ + j] = acc[j];
       }
+      for (int a = 0; a < NZ; ++a) {  // Q_zz = l_zz + F' VF
+        T acc[NZ];
+        for (int c = 0; c < NZ; ++c) acc[c] = qzz[a * NZ + c];
+        for (int i = 0; i < NS; ++i) {
+          const T f = Fk[i * NZ + a];
+          for (int c = 0; c < NZ; ++c) acc[c] += f * VF[i * NZ + c];
+        }
+        for (int c = 0; c < NZ; ++c) Qzz[a * NZ + c] = acc[c];
+      }
+    } else {
+      for (int i = 0; i < n; ++i) {
+        for (int j = 0; j < nz; ++j) VF[i * nz + j] = T(0);
+        for (int l = 0; l < n; ++l) {
+          const T v = Vxx[i * n + l];
+          for (int j = 0; j < nz; ++j) VF[i * nz + j] += v * Fk[l * nz + j];
+        }
+      }
+      for (int a = 0; a < nz; ++a)
+        for (int c = 0; c < nz; ++c) Qzz[a * nz + c] = qzz[a * nz + c];
+      for (int i = 0; i < n; ++i)
+        for (int a = 0; a < nz; ++a) {
+          const T f = Fk[i * nz + a];
+          for (int c = 0; c < nz; ++c) Qzz[a * nz + c] += f * VF[i * nz + c];
+        }
     }
-    // upper triangle of F' VF (symmetric: V_xx is kept symmetric), then mirrored
-    for (int a = 0; a < nz; ++a)
-      for (int c = a; c < nz; ++c) Qzz[a * nz + c] = T(0);
-    for (int i = 0; i < n; ++i)
-      for (int a = 0; a < nz; ++a) {
-        const T f = Fk[i * nz + a];
-        for (int c = a; c < nz; ++c) Qzz[a * nz + c] += f * VF[i * nz + c];
-      }
-    for (int a = 0; a < nz; ++a)
-      for (int c = a; c < nz; ++c) {
-        const T q = Qzz[a * nz + c] + T(0.5) * (qzz[a * nz + c] + qzz[c * nz + a]);
-        Qzz[a * nz + c] = q;
-        Qzz[c * nz + a] = q;
-      }
     // Q_uu symmetrised as in the reference; H = Q_uu + mu I
     for (int i = 0; i < m; ++i)
       for (int j = 0; j < m; ++j) {
@@ -295,13 +310,17 @@ void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, const T* lzz, co
         for (int l = 0; l < m; ++l) s += Quu[i * m + l] * Kout[l * n + j];
         M[i * n + j] = s;
       }
-    for (int a = 0; a < n; ++a)
-      for (int c = 0; c < n; ++c) {
-        T s = T(0);
-        for (int i = 0; i < m; ++i)
-          s += Kout[i * n + a] * M[i * n + c] + Kout[i * n + c] * M[i * n + a];
-        Vxx[a * n + c] = Qzz[a * nz + c] + T(0.5) * s;
+    T* __restrict S = w.S.data();
+    for (int a = 0; a < n; ++a) {
+      for (int c = 0; c < n; ++c) S[a * n + c] = T(0);
+      for (int i = 0; i < m; ++i) {
+        const T ka = Kout[i * n + a];
+        for (int c = 0; c < n; ++c) S[a * n + c] += ka * M[i * n + c];
       }
+    }
+    for (int a = 0; a < n; ++a)
+      for (int c = 0; c < n; ++c)
+        Vxx[a * n + c] = Qzz[a * nz + c] + T(0.5) * (S[a * n + c] + S[c * n + a]);
     for (int i = 0; i < m; ++i) {
       dv1 += kout[i] * Qu[i];
       dv2 += T(0.5) * kout[i] * Quuk[i];
