@@ -288,6 +288,46 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
     out["rti"] = rti
     cfg_rti1 = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1)
 
+    # ---- 2b. the backward sweep: native kernel vs jax.numpy, interleaved in this process --------
+    sweep_ab = {"available": qj.mpc.native.available()}
+    if sweep_ab["available"]:
+        w_c = weights(R_VALUES[0])
+        cases = {
+            "converge": lambda ric: (
+                lambda: qj.solve_ocp(
+                    x0, xref, w_c, params, TS, qj.SolverConfig(horizon=N, riccati=ric)
+                )
+            ),
+            "rti": lambda ric: (
+                lambda: qj.solve_ocp(
+                    x0_rti,
+                    xref,
+                    w_rti,
+                    params,
+                    TS,
+                    qj.SolverConfig(horizon=N, mode="rti", rti_iters=1, riccati=ric),
+                    u_warm,
+                )
+            ),
+        }
+        n_ab = {"converge": plan["converge_reps"] * 3, "rti": plan["rti_calls"]}
+        for name, make in cases.items():
+            fns = {ric: make(ric) for ric in ("native", "jax")}
+            for f in fns.values():
+                timed(f)
+            ts = {ric: [] for ric in fns}
+            for _ in range(n_ab[name]):  # alternate, so drift hits both alike
+                for ric, f in fns.items():
+                    ts[ric].append(timed(f)[0])
+            row = {ric: _stats(t) for ric, t in ts.items()}
+            row["ratio_jax_over_native"] = row["jax"]["median_s"] / row["native"]["median_s"]
+            sweep_ab[name] = row
+            _log(
+                f"{precision} sweep A/B {name}: native {row['native']['median_s'] * 1e3:.3f} ms, "
+                f"jax {row['jax']['median_s'] * 1e3:.3f} ms ({row['ratio_jax_over_native']:.2f}x)"
+            )
+    out["sweep_ab"] = sweep_ab
+
     # ---- 3. batch throughput ----------------------------------------------------------------------
     def batched_for(linearize):
         cfg = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1, linearize=linearize)
@@ -297,10 +337,12 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
 
         return jax.jit(jax.vmap(one, in_axes=(0, None, None, None, None)))
 
-    batched_by = {lin: batched_for(lin) for lin in ("stages", "sweep")}
+    layouts = ("stages", "sweep", "scan")
+    batched_by = {lin: batched_for(lin) for lin in layouts}
     batch = []
-    # every B with the all-stages Jacobians; B >= 16 also with Jacobians inside the sweep
-    plan_rows = [(B, lin) for B in plan["batch_sizes"] for lin in ("stages", "sweep")]
+    # every B with the all-stages Jacobians; B >= 16 also with Jacobians inside the sweep and
+    # stage by stage before the (native) sweep
+    plan_rows = [(B, lin) for B in plan["batch_sizes"] for lin in layouts]
     plan_rows = [(B, lin) for B, lin in plan_rows if lin == "stages" or B >= 16]
     for B, lin in plan_rows:
         rng = np.random.default_rng(B)
@@ -561,6 +603,41 @@ def render(results: list) -> str:
         ),
         "",
     ]
+
+    ab_rows = []
+    for res in results:
+        ab = res.get("sweep_ab", {})
+        for name in ("converge", "rti"):
+            if name in ab:
+                r_ = ab[name]
+                ab_rows.append(
+                    [
+                        res["precision"],
+                        name,
+                        f"{_ms(r_['native']['median_s'])} / {_ms(r_['native']['min_s'])}",
+                        f"{_ms(r_['jax']['median_s'])} / {_ms(r_['jax']['min_s'])}",
+                        r_["native"]["n"],
+                        _g(r_["ratio_jax_over_native"], ".2f"),
+                    ]
+                )
+    if ab_rows:
+        parts += [
+            "## 2b. Backward sweep: native C++ kernel vs jax.numpy (SolverConfig.riccati), "
+            "calls alternated in one process",
+            "",
+            _table(
+                [
+                    "precision",
+                    "solve",
+                    "native ms (median / min)",
+                    "jax ms",
+                    "calls",
+                    "jax / native",
+                ],
+                ab_rows,
+            ),
+            "",
+        ]
 
     rows = []
     for res in results:

@@ -403,7 +403,13 @@ def solve_ddp(
         # the tolerance cannot go below what the precision resolves (float32: ~1e-5 relative)
         rtol = jnp.maximum(config.rtol, 100.0 * jnp.finfo(dtype).eps)
         converged = pred <= rtol * jnp.abs(c.cost) + config.atol
-        any_ok, idx, x_a, u_a, cost_a = line_search(c, ks, Ks, dv1, dv2)
+        # a converged iterate takes no step: skip the rollouts (every lane converged under vmap)
+        any_ok, idx, x_a, u_a, cost_a = cond(
+            converged,
+            lambda _: (jnp.ones((), bool), jnp.zeros((), jnp.int32), c.x, c.u, c.cost),
+            lambda _: line_search(c, ks, Ks, dv1, dv2),
+            None,
+        )
         take = any_ok & ~converged
         new_u = jnp.where(take, u_a, c.u)
         new_x = jnp.where(take, x_a, c.x)
