@@ -78,7 +78,7 @@ class DDPConfig(eqx.Module):
     linearize_scan: take the Jacobians of all stages before the sweep, as with the default, but
     one stage per step of a ``lax.scan`` (under ``vmap`` each step covers one stage of every lane,
     as inside the sweep, so the working set stays in cache), for the native sweep in batches.
-    native_sweep: run the backward sweep (all-at-once linearisation only) as the C++ kernel of
+    native_sweep: run the backward sweep (not with linearize_in_sweep) as the C++ kernel of
     ``native`` (same numbers to round-off; derivatives through the ``jax.numpy`` sweep).
     """
 
