@@ -288,43 +288,61 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
     out["rti"] = rti
     cfg_rti1 = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1)
 
-    # ---- 2b. the backward sweep: native kernel vs jax.numpy, interleaved in this process --------
-    sweep_ab = {"available": qj.mpc.native.available()}
+    # ---- 2b. native kernels vs jax.numpy, calls alternated in this process ------------------------
+    #: (riccati, integrator) of each variant; ratios are against all-native
+    variants = {
+        "native": ("native", "native"),
+        "jax sweep": ("jax", "native"),
+        "jax integrator": ("native", "jax"),
+        "all jax": ("jax", "jax"),
+    }
+    sweep_ab = {"available": qj.mpc.native.available(), "variants": variants}
     if sweep_ab["available"]:
         w_c = weights(R_VALUES[0])
         cases = {
-            "converge": lambda ric: (
+            "converge": lambda ric, integ: (
                 lambda: qj.solve_ocp(
-                    x0, xref, w_c, params, TS, qj.SolverConfig(horizon=N, riccati=ric)
+                    x0,
+                    xref,
+                    w_c,
+                    params,
+                    TS,
+                    qj.SolverConfig(horizon=N, riccati=ric, integrator=integ),
                 )
             ),
-            "rti": lambda ric: (
+            "rti": lambda ric, integ: (
                 lambda: qj.solve_ocp(
                     x0_rti,
                     xref,
                     w_rti,
                     params,
                     TS,
-                    qj.SolverConfig(horizon=N, mode="rti", rti_iters=1, riccati=ric),
+                    qj.SolverConfig(
+                        horizon=N, mode="rti", rti_iters=1, riccati=ric, integrator=integ
+                    ),
                     u_warm,
                 )
             ),
         }
         n_ab = {"converge": plan["converge_reps"] * 3, "rti": plan["rti_calls"]}
         for name, make in cases.items():
-            fns = {ric: make(ric) for ric in ("native", "jax")}
+            fns = {v: make(*ri) for v, ri in variants.items()}
             for f in fns.values():
                 timed(f)
-            ts = {ric: [] for ric in fns}
-            for _ in range(n_ab[name]):  # alternate, so drift hits both alike
-                for ric, f in fns.items():
-                    ts[ric].append(timed(f)[0])
-            row = {ric: _stats(t) for ric, t in ts.items()}
-            row["ratio_jax_over_native"] = row["jax"]["median_s"] / row["native"]["median_s"]
+            ts = {v: [] for v in fns}
+            for _ in range(n_ab[name]):  # alternate, so drift hits every variant alike
+                for v, f in fns.items():
+                    ts[v].append(timed(f)[0])
+            row = {v: _stats(t) for v, t in ts.items()}
+            base = row["native"]["median_s"]
+            row["ratio_over_native"] = {v: row[v]["median_s"] / base for v in variants}
             sweep_ab[name] = row
             _log(
-                f"{precision} sweep A/B {name}: native {row['native']['median_s'] * 1e3:.3f} ms, "
-                f"jax {row['jax']['median_s'] * 1e3:.3f} ms ({row['ratio_jax_over_native']:.2f}x)"
+                f"{precision} kernels A/B {name}: "
+                + ", ".join(
+                    f"{v} {row[v]['median_s'] * 1e3:.3f} ms ({row['ratio_over_native'][v]:.2f}x)"
+                    for v in variants
+                )
             )
     out["sweep_ab"] = sweep_ab
 
@@ -608,32 +626,29 @@ def render(results: list) -> str:
     for res in results:
         ab = res.get("sweep_ab", {})
         for name in ("converge", "rti"):
-            if name in ab:
+            if name in ab and "ratio_over_native" in ab[name]:
                 r_ = ab[name]
                 ab_rows.append(
-                    [
-                        res["precision"],
-                        name,
-                        f"{_ms(r_['native']['median_s'])} / {_ms(r_['native']['min_s'])}",
-                        f"{_ms(r_['jax']['median_s'])} / {_ms(r_['jax']['min_s'])}",
-                        r_["native"]["n"],
-                        _g(r_["ratio_jax_over_native"], ".2f"),
+                    [res["precision"], name]
+                    + [
+                        f"{_ms(r_[v]['median_s'])} / {_ms(r_[v]['min_s'])} "
+                        f"({_g(r_['ratio_over_native'][v], '.2f')}x)"
+                        for v in ab["variants"]
                     ]
+                    + [r_["native"]["n"]]
                 )
     if ab_rows:
+        variants_ = next(r["sweep_ab"]["variants"] for r in results if "variants" in r["sweep_ab"])
         parts += [
-            "## 2b. Backward sweep: native C++ kernel vs jax.numpy (SolverConfig.riccati), "
+            "## 2b. Native kernels vs jax.numpy (SolverConfig.riccati, SolverConfig.integrator), "
             "calls alternated in one process",
             "",
+            "ms median / min (time over all-native). Variants (riccati, integrator): "
+            + "; ".join(f"{v} = {ri}" for v, ri in variants_.items())
+            + ".",
+            "",
             _table(
-                [
-                    "precision",
-                    "solve",
-                    "native ms (median / min)",
-                    "jax ms",
-                    "calls",
-                    "jax / native",
-                ],
+                ["precision", "solve", *(f"{v} ms" for v in variants_), "calls"],
                 ab_rows,
             ),
             "",

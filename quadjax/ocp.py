@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import native_model
 from .dynamics import STATE_DIM, check_state
 from .integrate import rk4_step
 from .mpc import RESULTS, DDPConfig, native, solve_ddp
@@ -78,7 +79,11 @@ class SolverConfig(eqx.Module):
     and the kernel builds; else jax). The same numbers to round-off; derivatives always go through
     the ``jax.numpy`` sweep. structured_cost: form the stage cost's Gauss-Newton gradient and
     Hessian from the residual's structure (identity but for the 4 x 4 attitude block) instead of
-    the generic ``R' W R`` over the 17 x 17 residual Jacobian. Same matrices.
+    the generic ``R' W R`` over the 17 x 17 residual Jacobian. Same matrices. integrator: how the
+    model's RK4 rollouts and step Jacobians run: ``"native"`` (the compiled kernels of
+    ``quadjax.native_model``, CPU; with ``linearize="sweep"`` only the rollouts), ``"jax"`` or
+    ``"auto"`` (native when the default backend is the CPU and the kernels build). Same numbers to
+    round-off; derivatives always go through the JAX model.
     """
 
     horizon: int = eqx.field(static=True, default=100)
@@ -93,8 +98,13 @@ class SolverConfig(eqx.Module):
     position_free_jacobian: bool = eqx.field(static=True, default=True)
     riccati: str = eqx.field(static=True, default="auto")
     structured_cost: bool = eqx.field(static=True, default=True)
+    integrator: str = eqx.field(static=True, default="auto")
 
     def __check_init__(self):
+        if self.integrator not in ("auto", "native", "jax"):
+            raise ValueError(
+                f"SolverConfig.integrator = {self.integrator!r} must be 'auto', 'native' or 'jax'"
+            )
         if self.riccati not in ("auto", "native", "jax"):
             raise ValueError(
                 f"SolverConfig.riccati = {self.riccati!r} must be 'auto', 'native' or 'jax'"
@@ -128,6 +138,17 @@ class SolverConfig(eqx.Module):
             reason = native.unavailable_reason()
             if reason is not None:
                 raise RuntimeError(f"SolverConfig(riccati='native'): {reason}")
+            return True
+        return jax.default_backend() == "cpu" and native.available()
+
+    def native_integrator(self) -> bool:
+        """Whether the model's rollouts and Jacobians run as native kernels (resolves ``"auto"``)."""
+        if self.integrator == "jax":
+            return False
+        if self.integrator == "native":
+            reason = native.unavailable_reason()
+            if reason is not None:
+                raise RuntimeError(f"SolverConfig(integrator='native'): {reason}")
             return True
         return jax.default_backend() == "cpu" and native.available()
 
@@ -177,13 +198,7 @@ def _dynamics(x, u, args):
     return rk4_step(x, u, params, ts)
 
 
-def _dynamics_jacobian(x, u, args):
-    """``jax.jacfwd(_dynamics, argnums=(0, 1))`` without the three position tangents: the vector
-    field does not depend on the position, so the step's position columns are ``[I_3; 0]``."""
-    params, ts = args
-    step = lambda rest, u: rk4_step(jnp.concatenate([x[:3], rest]), u, params, ts)
-    f_rest, f_u = jax.jacfwd(step, argnums=(0, 1))(x[3:], u)
-    return jnp.concatenate([jnp.eye(STATE_DIM, 3, dtype=f_rest.dtype), f_rest], axis=1), f_u
+_dynamics_jacobian = native_model.step_jacobian
 
 
 def _stage_residual(x, u, arg):
@@ -281,6 +296,11 @@ def _solve(x0, xref, weights, params, ts, config, u_init):
         config.ddp(),
         _dynamics_jacobian if config.position_free_jacobian else None,
         _stage_cost_derivatives if config.structured_cost else None,
+        *(
+            (native_model.stage_jacobians, native_model.policy_rollout)
+            if config.native_integrator()
+            else (None, None)
+        ),
     )
     return OCPSolution(u=sol.u, x=sol.x, cost=sol.cost, result=sol.result, stats=sol.stats, K=sol.K)
 

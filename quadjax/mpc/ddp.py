@@ -46,6 +46,8 @@ __all__ = [
     "DDPStats",
     "solve_ddp",
     "rollout",
+    "policy_rollout",
+    "stage_jacobians",
     "riccati_sweep",
 ]
 
@@ -144,6 +146,31 @@ def rollout(dynamics, x0, us, dyn_args):
 
     _, xs = jax.lax.scan(body, x0, us)
     return jnp.concatenate([x0[None], xs])
+
+
+def policy_rollout(dynamics, xs, us, ks, Ks, lower, upper, alpha, dyn_args):
+    """The forward pass: ``x_0 = xs_0``, ``u_k = clip(us_k + alpha ks_k + Ks_k (x_k - xs_k), lower_k,
+    upper_k)``, ``x_{k+1} = dynamics(x_k, u_k, dyn_args)``. Returns the new ``(xs (N + 1, n), us (N, m))``
+    (the reference for a model's own ``policy_rollout`` in :func:`solve_ddp`)."""
+
+    def body(x, inp):
+        xb, ub, k, K, lo, hi = inp
+        u = jnp.clip(ub + alpha * k + _mm(K, x - xb, _SUM_FEEDBACK), lo, hi)
+        xn = dynamics(x, u, dyn_args)
+        return xn, (xn, u)
+
+    _, (xn, un) = jax.lax.scan(
+        body, xs[0], (xs[:-1], us, ks, Ks, lower, upper), unroll=_UNROLL_FORWARD
+    )
+    return jnp.concatenate([xs[:1], xn]), un
+
+
+def stage_jacobians(dynamics_jacobian, xs, us, dyn_args):
+    """``F`` (N, n, n + m): ``[f_x f_u]`` of every stage of ``xs`` (N, n), ``us`` (N, m), where
+    ``dynamics_jacobian(x, u, dyn_args) -> (f_x, f_u)``; the stages are the last axis of every
+    intermediate (wide arrays for XLA:CPU). The reference for a model's own ``stage_jacobians``."""
+    fx, fu = jax.vmap(dynamics_jacobian, in_axes=(1, 1, None), out_axes=-1)(xs.T, us.T, dyn_args)
+    return jnp.moveaxis(jnp.concatenate([fx, fu], axis=1), -1, 0)
 
 
 def _total_cost(residual, terminal_residual, xs, us, stage_args, terminal_args):
@@ -260,6 +287,8 @@ def solve_ddp(
     config: DDPConfig = DDPConfig(),
     dynamics_jacobian: Callable | None = None,
     cost_derivatives: Callable | None = None,
+    all_stage_jacobians: Callable | None = None,
+    rollout_policy: Callable | None = None,
 ) -> DDPSolution:
     """Solve the box-constrained least-squares OCP of the module docstring from ``u_init``.
 
@@ -272,6 +301,11 @@ def solve_ddp(
     Gauss-Newton gradient and Hessian ``(2 R' W r, 2 R' W R) / 2`` of a stage, ``R`` the residual's
     Jacobian over ``z = [x, u]`` (``jax.jacfwd``; an ``(n+m)^3`` product per stage); a residual whose
     Jacobian is mostly identity can return them directly. It must return the same matrices.
+    Two more optional replacements, for a model with its own (e.g. compiled) kernels, each bound to
+    return what the reference returns: ``all_stage_jacobians(xs (N, n), us, dyn_args) -> F (N, n,
+    n + m)`` (reference :func:`stage_jacobians`; used unless ``config.linearize_in_sweep``) and
+    ``rollout_policy(xs, us, ks, Ks, lower, upper, alpha, dyn_args) -> (xs, us)`` (reference
+    :func:`policy_rollout`; every rollout of the solve, the first one with ``ks = Ks = 0``).
     """
     N, m = u_init.shape
     n = x0.shape[0]
@@ -310,13 +344,15 @@ def solve_ddp(
         return (jnp.concatenate([fx, fu], axis=1), *cost_terms(x, u, arg))
 
     def linearize(xs, us):  # all stages at once
-        if config.linearize_scan:  # one stage per step; under vmap a step covers all lanes
+        if config.linearize_scan and all_stage_jacobians is None:
+            # one stage per step; under vmap a step covers all lanes
             step = lambda _, inp: (None, stage_linearization(*inp))
             _, (F, lz, lzz) = jax.lax.scan(step, None, (xs[:-1], us, stage_args))
             return (F, lz, lzz, *terminal_terms(xs[-1]))
-        # Stage axis last: every intermediate of the integrator is a wide (.., N) array.
-        fx, fu = jax.vmap(dyn_jac, in_axes=(1, 1, None), out_axes=-1)(xs[:-1].T, us.T, dyn_args)
-        F = jnp.moveaxis(jnp.concatenate([fx, fu], axis=1), -1, 0)  # (N, n, n + m)
+        if all_stage_jacobians is not None:
+            F = all_stage_jacobians(xs[:-1], us, dyn_args)
+        else:  # stage axis last: every intermediate of the integrator is a wide (.., N) array
+            F = stage_jacobians(dyn_jac, xs[:-1], us, dyn_args)  # (N, n, n + m)
         if cost_derivatives is not None:
             lz, lzz = jax.vmap(cost_derivatives)(xs[:-1], us, stage_args)
         else:
@@ -360,17 +396,13 @@ def solve_ddp(
             config.batch_branches,
         )
 
-    def forward(xs, us, ks, Ks, alpha):
-        def body(x, inp):
-            xb, ub, k, K, lo, hi = inp
-            u = jnp.clip(ub + alpha * k + _mm(K, x - xb, _SUM_FEEDBACK), lo, hi)
-            xn = dynamics(x, u, dyn_args)
-            return xn, (xn, u)
+    def run_policy(xs, us, ks, Ks, alpha):
+        if rollout_policy is not None:
+            return rollout_policy(xs, us, ks, Ks, lower, upper, alpha, dyn_args)
+        return policy_rollout(dynamics, xs, us, ks, Ks, lower, upper, alpha, dyn_args)
 
-        _, (xn, un) = jax.lax.scan(
-            body, xs[0], (xs[:-1], us, ks, Ks, lower, upper), unroll=_UNROLL_FORWARD
-        )
-        xn = jnp.concatenate([xs[:1], xn])
+    def forward(xs, us, ks, Ks, alpha):
+        xn, un = run_policy(xs, us, ks, Ks, alpha)
         return xn, un, cost_fn(xn, un)
 
     def line_search(c, ks, Ks, dv1, dv2):
@@ -448,7 +480,20 @@ def solve_ddp(
         return cond(c.done, frozen, iterate, c)
 
     u0 = jnp.clip(u_init, lower, upper)
-    x_init = rollout(dynamics, x0, u0, dyn_args)
+    if rollout_policy is None:
+        x_init = rollout(dynamics, x0, u0, dyn_args)
+    else:
+        zero = jnp.zeros((), dtype)
+        x_init, _ = rollout_policy(
+            jnp.broadcast_to(x0, (N + 1, n)),
+            u0,
+            jnp.zeros_like(u0),
+            jnp.zeros((N, m, n), dtype),
+            lower,
+            upper,
+            zero,
+            dyn_args,
+        )
     cost0 = cost_fn(x_init, u0)
     finite0 = jnp.isfinite(cost0)
     carry = _Carry(

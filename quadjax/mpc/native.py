@@ -36,7 +36,16 @@ import numpy as np
 __all__ = ["available", "unavailable_reason", "riccati_sweep", "library_path", "cache_dir"]
 
 _SOURCE = Path(__file__).with_name("riccati.cc")
+#: Every kernel source built into the one library: the generic sweep and the quadrotor model's RK4
+#: kernels (``quadjax/quadrotor.cc``, wrapped by ``quadjax.native_model``).
+_SOURCES = (_SOURCE, Path(__file__).parent.parent / "quadrotor.cc")
 _TARGET = "quadjax_riccati_sweep"
+#: FFI target name -> exported handler symbol.
+TARGETS = {
+    _TARGET: "QuadjaxRiccatiSweep",
+    "quadjax_rk4_jacobians": "QuadjaxRk4Jacobians",
+    "quadjax_policy_rollout": "QuadjaxPolicyRollout",
+}
 _FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC")
 _lock = threading.Lock()
 _state: dict = {}
@@ -69,7 +78,7 @@ def library_path() -> Path:
     """The cache file of the kernel for this source, compiler, jax and CPU."""
     h = hashlib.sha256()
     for part in (
-        _SOURCE.read_bytes(),
+        *(src.read_bytes() for src in _SOURCES),
         " ".join(_FLAGS).encode(),
         _compiler().encode(),
         jax.__version__.encode(),
@@ -78,15 +87,15 @@ def library_path() -> Path:
     ):
         h.update(part)
         h.update(b"\0")
-    return cache_dir() / f"riccati-{h.hexdigest()[:16]}.so"
+    return cache_dir() / f"kernels-{h.hexdigest()[:16]}.so"
 
 
 def _build(path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    cmd = [_compiler(), *_FLAGS, f"-I{jax.ffi.include_dir()}", str(_SOURCE), "-o", str(tmp)]
+    cmd = [_compiler(), *_FLAGS, f"-I{jax.ffi.include_dir()}", *map(str, _SOURCES), "-o", str(tmp)]
     print(
-        "quadjax: compiling the native Riccati sweep (once per machine, ~10 s)",
+        "quadjax: compiling the native kernels (once per machine, ~15 s)",
         file=sys.stderr,
         flush=True,
     )
@@ -114,9 +123,10 @@ def unavailable_reason() -> str | None:
             if not path.exists():
                 _build(path)
             lib = ctypes.cdll.LoadLibrary(str(path))
-            jax.ffi.register_ffi_target(
-                _TARGET, jax.ffi.pycapsule(lib.QuadjaxRiccatiSweep), platform="cpu"
-            )
+            for target, symbol in TARGETS.items():
+                jax.ffi.register_ffi_target(
+                    target, jax.ffi.pycapsule(getattr(lib, symbol)), platform="cpu"
+                )
             _state["lib"] = lib
             _state["ok"] = True
             return None
@@ -162,7 +172,11 @@ def _sweep(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters, batch_branc
 def _sweep_jvp(boxqp_iters, batch_branches, primals, tangents):
     from .ddp import riccati_sweep as reference
 
-    return jax.jvp(lambda *a: reference(*a, boxqp_iters, batch_branches), primals, tangents)
+    # The primal outputs come from the kernel, not from the reference: under vmap the reference's
+    # scan-stacked outputs carry their batch axis second, and jax (0.10) mislabels them when a
+    # batched custom_jvp is differentiated inside a cond or scan body (jvp/grad of vmap of a solve).
+    _, t_out = jax.jvp(lambda *a: reference(*a, boxqp_iters, batch_branches), primals, tangents)
+    return _sweep(*primals, boxqp_iters, batch_branches), t_out
 
 
 def riccati_sweep(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters=6, batch_branches=True):

@@ -1,0 +1,144 @@
+"""The quadrotor's RK4 step Jacobians and closed-loop rollouts as compiled CPU kernels.
+
+``quadrotor.cc`` holds the model of :func:`quadjax.dynamics.dynamics` integrated by
+:func:`quadjax.integrate.rk4_step` in C++, for the two places where the NMPC solver spends its time
+outside the Riccati sweep: the step Jacobians of every stage (forward mode, 14 tangents at once) and
+the rollouts of the DDP forward pass. The JAX functions stay the model and the reference: these
+kernels compute the same numbers to round-off (``tests/test_native.py`` holds them to it), and every
+derivative of their results is the derivative of the JAX reference (``jax.custom_jvp``), so ``grad``,
+``jacfwd`` and ``vmap`` of a solve behave as without them. They are built with the Riccati sweep into
+one library (:mod:`quadjax.mpc.native`: same cache, same ``QUADJAX_NATIVE=0`` switch) and used by
+``SolverConfig(integrator="auto")`` on the CPU.
+
+Only the prediction model of the OCP is here (no ground effect, no rotor fault, no disturbance: the
+NMPC does not know them); the closed-loop plant stays in JAX.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .dynamics import STATE_DIM
+from .integrate import rk4_step
+from .mpc import ddp, native
+from .params import QuadParams, torque_map
+
+__all__ = [
+    "pack_params",
+    "step_jacobian",
+    "stage_jacobians",
+    "policy_rollout",
+    "stage_jacobians_reference",
+    "policy_rollout_reference",
+]
+
+N_PACKED = 19
+
+
+def pack_params(params: QuadParams, ts, dtype):
+    """``[m, g, C_d, Jx, Jy, Jz, P (3 x 4 row-major), ts]`` (19,) as the kernels read them."""
+    scalars = jnp.stack([params.mass, params.gravity, params.drag]).astype(dtype)
+    P = torque_map(params).astype(dtype)
+    return jnp.concatenate(
+        [scalars, params.inertia.astype(dtype), P.reshape(12), jnp.asarray(ts, dtype)[None]]
+    )
+
+
+def _step(x, u, args):
+    params, ts = args
+    return rk4_step(x, u, params, ts)
+
+
+def step_jacobian(x, u, args):
+    """``jax.jacfwd(rk4_step, argnums=(0, 1))`` without the three position tangents (the vector
+    field does not depend on the position, so the step's position columns are ``[I_3; 0]``).
+    ``args = (params, ts)``. Returns ``(f_x (13, 13), f_u (13, 4))``."""
+    params, ts = args
+    step = lambda rest, u: rk4_step(jnp.concatenate([x[:3], rest]), u, params, ts)
+    f_rest, f_u = jax.jacfwd(step, argnums=(0, 1))(x[3:], u)
+    return jnp.concatenate([jnp.eye(STATE_DIM, 3, dtype=f_rest.dtype), f_rest], axis=1), f_u
+
+
+def stage_jacobians_reference(xs, us, args):
+    """``F`` (N, 13, 17) ``[f_x f_u]`` of every stage, in JAX (the reference)."""
+    return ddp.stage_jacobians(step_jacobian, xs, us, args)
+
+
+def policy_rollout_reference(xs, us, ks, Ks, lower, upper, alpha, args):
+    """The DDP forward pass of the quadrotor (``ddp.policy_rollout``), in JAX (the reference)."""
+    return ddp.policy_rollout(_step, xs, us, ks, Ks, lower, upper, alpha, args)
+
+
+def _require():
+    reason = native.unavailable_reason()
+    if reason is not None:
+        raise RuntimeError(f"the native quadrotor kernels are unavailable: {reason}")
+
+
+def _check(name, a, shape):
+    if a.shape != shape:
+        raise ValueError(f"{name}: operand of shape {a.shape}, expected {shape}")
+
+
+@jax.custom_jvp
+def _jacobians(xs, us, args):
+    _require()
+    params, ts = args
+    dtype = xs.dtype
+    N = xs.shape[0]
+    _check("xs", xs, (N, 13))
+    _check("us", us, (N, 4))
+    out = jax.ShapeDtypeStruct((N, 13, 17), dtype)
+    return jax.ffi.ffi_call("quadjax_rk4_jacobians", out, vmap_method="broadcast_all")(
+        xs, us.astype(dtype), pack_params(params, ts, dtype)
+    )
+
+
+@_jacobians.defjvp
+def _jacobians_jvp(primals, tangents):
+    # primal outputs from the kernel: see native._sweep_jvp (a jax batching pitfall)
+    _, t_out = jax.jvp(stage_jacobians_reference, primals, tangents)
+    return _jacobians(*primals), t_out
+
+
+@jax.custom_jvp
+def _rollout(xs, us, ks, Ks, lower, upper, alpha, args):
+    _require()
+    params, ts = args
+    dtype = xs.dtype
+    N = us.shape[0]
+    for name, a, shape in (
+        ("xs", xs, (N + 1, 13)),
+        ("us", us, (N, 4)),
+        ("ks", ks, (N, 4)),
+        ("Ks", Ks, (N, 4, 13)),
+        ("lower", lower, (N, 4)),
+        ("upper", upper, (N, 4)),
+        ("alpha", jnp.asarray(alpha), ()),
+    ):
+        _check(name, a, shape)
+    out = (jax.ShapeDtypeStruct((N + 1, 13), dtype), jax.ShapeDtypeStruct((N, 4), dtype))
+    ops = [jnp.asarray(a).astype(dtype) for a in (xs, us, ks, Ks, lower, upper, alpha)]
+    return jax.ffi.ffi_call("quadjax_policy_rollout", out, vmap_method="broadcast_all")(
+        *ops, pack_params(params, ts, dtype)
+    )
+
+
+@_rollout.defjvp
+def _rollout_jvp(primals, tangents):
+    _, t_out = jax.jvp(policy_rollout_reference, primals, tangents)
+    return _rollout(*primals), t_out
+
+
+def stage_jacobians(xs, us, args):
+    """:func:`stage_jacobians_reference` computed by the C++ kernel (``args = (params, ts)``).
+
+    Differentiable (through the reference) and vmappable; ``RuntimeError`` when the kernels are
+    unavailable (:func:`quadjax.mpc.native.unavailable_reason`)."""
+    return _jacobians(xs, us, args)
+
+
+def policy_rollout(xs, us, ks, Ks, lower, upper, alpha, args):
+    """:func:`policy_rollout_reference` computed by the C++ kernel (``args = (params, ts)``)."""
+    return _rollout(xs, us, ks, Ks, lower, upper, alpha, args)
