@@ -20,6 +20,7 @@
 #include <cstdint>
 #include <string>
 
+#include "mpc/ffi_parallel.h"
 #include "xla/ffi/api/ffi.h"
 
 namespace ffi = xla::ffi;
@@ -217,21 +218,21 @@ inline void step_jacobian(const T* x, const T* u, const Params<T>& prm, T* F) {
 }
 
 template <typename T>
-void jacobians(int64_t B, int64_t N, const T* xs, const T* us, const T* prm, T* F) {
-  for (int64_t b = 0; b < B; ++b) {
-    const Params<T> p(prm + b * kParams);
-    for (int64_t k = 0; k < N; ++k) {
-      const int64_t s = b * N + k;
+void jacobians(ffi::ThreadPool& pool, int64_t B, int64_t N, const T* xs, const T* us,
+               const T* prm, T* F) {
+  // every stage of every lane is independent (~0.5 us each): tasks of 64 stages or more
+  quadjax::parallel_for(pool, B * N, 64, [=](int64_t start, int64_t stop) {
+    for (int64_t s = start; s < stop; ++s) {
+      const Params<T> p(prm + (s / N) * kParams);
       step_jacobian(xs + 13 * s, us + 4 * s, p, F + 13 * 17 * s);
     }
-  }
+  });
 }
 
 // x_{k+1} = step(x_k, clip(ub_k + alpha k_k + K_k (x_k - xb_k), lo_k, hi_k)), x_0 = xb_0.
 template <typename T>
-void policy_rollout(int64_t B, int64_t N, const T* xb, const T* ub, const T* ks, const T* Ks,
-                    const T* lo, const T* hi, const T* alpha, const T* prm, T* xs, T* us) {
-  for (int64_t b = 0; b < B; ++b) {
+void rollout_lane(int64_t b, int64_t N, const T* xb, const T* ub, const T* ks, const T* Ks,
+                  const T* lo, const T* hi, const T* alpha, const T* prm, T* xs, T* us) {
     const Params<T> p(prm + b * kParams);
     const T a = alpha[b];
     const T* xb_b = xb + b * (N + 1) * 13;
@@ -253,7 +254,16 @@ void policy_rollout(int64_t B, int64_t N, const T* xb, const T* ub, const T* ks,
       }
       step_values(x, u, p, xs_b + 13 * (k + 1));
     }
-  }
+}
+
+template <typename T>
+void policy_rollout(ffi::ThreadPool& pool, int64_t B, int64_t N, const T* xb, const T* ub,
+                    const T* ks, const T* Ks, const T* lo, const T* hi, const T* alpha,
+                    const T* prm, T* xs, T* us) {
+  quadjax::parallel_for(pool, B, 4, [=](int64_t start, int64_t stop) {
+    for (int64_t b = start; b < stop; ++b)
+      rollout_lane(b, N, xb, ub, ks, Ks, lo, hi, alpha, prm, xs, us);
+  });
 }
 
 ffi::Error check(const ffi::AnyBuffer& b, int64_t count, ffi::DataType t, const char* what) {
@@ -265,7 +275,7 @@ ffi::Error check(const ffi::AnyBuffer& b, int64_t count, ffi::DataType t, const 
 }
 
 ffi::Error JacobiansImpl(ffi::AnyBuffer xs, ffi::AnyBuffer us, ffi::AnyBuffer prm,
-                         ffi::Result<ffi::AnyBuffer> F) {
+                         ffi::Result<ffi::AnyBuffer> F, ffi::ThreadPool pool) {
   const auto d = xs.dimensions();
   const int r = static_cast<int>(d.size());
   if (r < 2 || d[r - 1] != 13)
@@ -278,13 +288,13 @@ ffi::Error JacobiansImpl(ffi::AnyBuffer xs, ffi::AnyBuffer us, ffi::AnyBuffer pr
     if (!e.success()) return e;
   switch (t) {
     case ffi::DataType::F64:
-      jacobians<double>(B, N, static_cast<const double*>(xs.untyped_data()),
+      jacobians<double>(pool, B, N, static_cast<const double*>(xs.untyped_data()),
                         static_cast<const double*>(us.untyped_data()),
                         static_cast<const double*>(prm.untyped_data()),
                         static_cast<double*>(F->untyped_data()));
       return ffi::Error::Success();
     case ffi::DataType::F32:
-      jacobians<float>(B, N, static_cast<const float*>(xs.untyped_data()),
+      jacobians<float>(pool, B, N, static_cast<const float*>(xs.untyped_data()),
                        static_cast<const float*>(us.untyped_data()),
                        static_cast<const float*>(prm.untyped_data()),
                        static_cast<float*>(F->untyped_data()));
@@ -302,7 +312,7 @@ const T* in(const ffi::AnyBuffer& b) {
 ffi::Error RolloutImpl(ffi::AnyBuffer xb, ffi::AnyBuffer ub, ffi::AnyBuffer ks, ffi::AnyBuffer Ks,
                        ffi::AnyBuffer lo, ffi::AnyBuffer hi, ffi::AnyBuffer alpha,
                        ffi::AnyBuffer prm, ffi::Result<ffi::AnyBuffer> xs,
-                       ffi::Result<ffi::AnyBuffer> us) {
+                       ffi::Result<ffi::AnyBuffer> us, ffi::ThreadPool pool) {
   const auto d = ub.dimensions();
   const int r = static_cast<int>(d.size());
   if (r < 2 || d[r - 1] != 4)
@@ -318,13 +328,13 @@ ffi::Error RolloutImpl(ffi::AnyBuffer xb, ffi::AnyBuffer ub, ffi::AnyBuffer ks, 
     if (!e.success()) return e;
   switch (t) {
     case ffi::DataType::F64:
-      policy_rollout<double>(B, N, in<double>(xb), in<double>(ub), in<double>(ks), in<double>(Ks),
+      policy_rollout<double>(pool, B, N, in<double>(xb), in<double>(ub), in<double>(ks), in<double>(Ks),
                              in<double>(lo), in<double>(hi), in<double>(alpha), in<double>(prm),
                              static_cast<double*>(xs->untyped_data()),
                              static_cast<double*>(us->untyped_data()));
       return ffi::Error::Success();
     case ffi::DataType::F32:
-      policy_rollout<float>(B, N, in<float>(xb), in<float>(ub), in<float>(ks), in<float>(Ks),
+      policy_rollout<float>(pool, B, N, in<float>(xb), in<float>(ub), in<float>(ks), in<float>(Ks),
                             in<float>(lo), in<float>(hi), in<float>(alpha), in<float>(prm),
                             static_cast<float*>(xs->untyped_data()),
                             static_cast<float*>(us->untyped_data()));
@@ -341,7 +351,8 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxRk4Jacobians, JacobiansImpl,
                                   .Arg<ffi::AnyBuffer>()  // xs (N, 13)
                                   .Arg<ffi::AnyBuffer>()  // us (N, 4)
                                   .Arg<ffi::AnyBuffer>()  // packed params (19,)
-                                  .Ret<ffi::AnyBuffer>());  // F (N, 13, 17)
+                                  .Ret<ffi::AnyBuffer>()  // F (N, 13, 17)
+                                  .Ctx<ffi::ThreadPool>());
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxPolicyRollout, RolloutImpl,
                               ffi::Ffi::Bind()
@@ -354,4 +365,5 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxPolicyRollout, RolloutImpl,
                                   .Arg<ffi::AnyBuffer>()  // alpha ()
                                   .Arg<ffi::AnyBuffer>()  // packed params (19,)
                                   .Ret<ffi::AnyBuffer>()  // xs (N + 1, 13)
-                                  .Ret<ffi::AnyBuffer>());  // us (N, 4)
+                                  .Ret<ffi::AnyBuffer>()  // us (N, 4)
+                                  .Ctx<ffi::ThreadPool>());

@@ -209,3 +209,21 @@ def test_derivative_of_a_vmapped_solve_native_equals_jax(mode):
         else:
             out[kind] = jax.jit(jax.grad(f, argnums=(0, 1)))(*primals)
     chex.assert_trees_all_close(out["native"], out["jax"], rtol=1e-9, atol=1e-9)
+
+
+def test_threaded_batches_equal_the_reference():
+    """Batches big enough for the kernels to split them over threads (blocks of lanes and of
+    stages) give every lane its own answer."""
+    B, N = 8, 40
+    keys = jax.random.split(jax.random.PRNGKey(9), B)
+    xs, us = jax.vmap(lambda k: _states(k, N))(keys)
+    F = jax.jit(jax.vmap(lambda x, u: nm.stage_jacobians(x, u, ARGS)))(xs, us)
+    ref = jax.jit(jax.vmap(lambda x, u: nm.stage_jacobians_reference(x, u, ARGS)))(xs, us)
+    chex.assert_trees_all_close(F, ref, rtol=1e-12, atol=1e-11)
+    xb = jax.vmap(lambda x, u: rollout(x[0], u, *ARGS))(xs, us)
+    pol = _policy(jax.random.PRNGKey(10), N)
+    alphas = jnp.linspace(0.1, 1.0, B)
+    run = lambda f: jax.jit(jax.vmap(lambda x, u, a: f(x, u, *pol, a, ARGS)))(xb, us, alphas)
+    chex.assert_trees_all_close(
+        run(nm.policy_rollout), run(nm.policy_rollout_reference), rtol=1e-11, atol=1e-12
+    )

@@ -39,6 +39,8 @@ _SOURCE = Path(__file__).with_name("riccati.cc")
 #: Every kernel source built into the one library: the generic sweep and the quadrotor model's RK4
 #: kernels (``quadjax/quadrotor.cc``, wrapped by ``quadjax.native_model``).
 _SOURCES = (_SOURCE, Path(__file__).parent.parent / "quadrotor.cc")
+#: Headers the sources include (part of the cache key).
+_HEADERS = (Path(__file__).with_name("ffi_parallel.h"),)
 _TARGET = "quadjax_riccati_sweep"
 #: FFI target name -> exported handler symbol.
 TARGETS = {
@@ -78,7 +80,7 @@ def library_path() -> Path:
     """The cache file of the kernel for this source, compiler, jax and CPU."""
     h = hashlib.sha256()
     for part in (
-        *(src.read_bytes() for src in _SOURCES),
+        *(src.read_bytes() for src in (*_SOURCES, *_HEADERS)),
         " ".join(_FLAGS).encode(),
         _compiler().encode(),
         jax.__version__.encode(),

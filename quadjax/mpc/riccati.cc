@@ -19,6 +19,7 @@
 #include <string>
 #include <vector>
 
+#include "ffi_parallel.h"
 #include "xla/ffi/api/ffi.h"
 
 namespace ffi = xla::ffi;
@@ -331,12 +332,11 @@ void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, const T* lzz, co
 }
 
 template <typename T>
-ffi::Error run(int64_t B, int N, int n, int m, ffi::AnyBuffer F, ffi::AnyBuffer lz,
-               ffi::AnyBuffer lzz, ffi::AnyBuffer u, ffi::AnyBuffer lo, ffi::AnyBuffer hi,
-               ffi::AnyBuffer VxN, ffi::AnyBuffer VxxN, ffi::AnyBuffer mu, ffi::AnyBuffer ks,
-               ffi::AnyBuffer Ks, ffi::AnyBuffer dv, int iters) {
+ffi::Error run(ffi::ThreadPool& pool, int64_t B, int N, int n, int m, ffi::AnyBuffer F,
+               ffi::AnyBuffer lz, ffi::AnyBuffer lzz, ffi::AnyBuffer u, ffi::AnyBuffer lo,
+               ffi::AnyBuffer hi, ffi::AnyBuffer VxN, ffi::AnyBuffer VxxN, ffi::AnyBuffer mu,
+               ffi::AnyBuffer ks, ffi::AnyBuffer Ks, ffi::AnyBuffer dv, int iters) {
   const int nz = n + m;
-  Work<T> w(n, m);
   const T* pF = static_cast<const T*>(F.untyped_data());
   const T* plz = static_cast<const T*>(lz.untyped_data());
   const T* plzz = static_cast<const T*>(lzz.untyped_data());
@@ -349,18 +349,22 @@ ffi::Error run(int64_t B, int N, int n, int m, ffi::AnyBuffer F, ffi::AnyBuffer 
   T* pks = static_cast<T*>(ks.untyped_data());
   T* pKs = static_cast<T*>(Ks.untyped_data());
   T* pdv = static_cast<T*>(dv.untyped_data());
-  for (int64_t b = 0; b < B; ++b) {
-    const T* a[] = {pF + b * N * n * nz, plz + b * N * nz, plzz + b * N * nz * nz,
-                    pu + b * N * m,      plo + b * N * m,  phi + b * N * m,
-                    pV + b * n,          pVV + b * n * n};
-    T* o[] = {pks + b * N * m, pKs + b * N * m * n, pdv + b * 2};
-    if (n == 13 && m == 4)
-      sweep_lane<T, 13, 4>(N, n, m, a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], pmu[b], iters,
-                           o[0], o[1], o[2], w);
-    else
-      sweep_lane<T, 0, 0>(N, n, m, a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], pmu[b], iters,
-                          o[0], o[1], o[2], w);
-  }
+  // lanes in parallel (one lane's sweep is ~100 us: worth a task from two lanes on)
+  quadjax::parallel_for(pool, B, 1, [=](int64_t start, int64_t stop) {
+    Work<T> w(n, m);
+    for (int64_t b = start; b < stop; ++b) {
+      const T* a[] = {pF + b * N * n * nz, plz + b * N * nz, plzz + b * N * nz * nz,
+                      pu + b * N * m,      plo + b * N * m,  phi + b * N * m,
+                      pV + b * n,          pVV + b * n * n};
+      T* o[] = {pks + b * N * m, pKs + b * N * m * n, pdv + b * 2};
+      if (n == 13 && m == 4)
+        sweep_lane<T, 13, 4>(N, n, m, a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], pmu[b],
+                             iters, o[0], o[1], o[2], w);
+      else
+        sweep_lane<T, 0, 0>(N, n, m, a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], pmu[b],
+                            iters, o[0], o[1], o[2], w);
+    }
+  });
   return ffi::Error::Success();
 }
 
@@ -368,7 +372,8 @@ ffi::Error RiccatiSweepImpl(ffi::AnyBuffer F, ffi::AnyBuffer lz, ffi::AnyBuffer 
                             ffi::AnyBuffer u, ffi::AnyBuffer lo, ffi::AnyBuffer hi,
                             ffi::AnyBuffer VxN, ffi::AnyBuffer VxxN, ffi::AnyBuffer mu,
                             ffi::Result<ffi::AnyBuffer> ks, ffi::Result<ffi::AnyBuffer> Ks,
-                            ffi::Result<ffi::AnyBuffer> dv, int64_t boxqp_iters) {
+                            ffi::Result<ffi::AnyBuffer> dv, int64_t boxqp_iters,
+                            ffi::ThreadPool pool) {
   const auto d = F.dimensions();
   const int r = static_cast<int>(d.size());
   if (r < 3) return ffi::Error::InvalidArgument("riccati_sweep: F must be (..., N, n, n + m)");
@@ -394,9 +399,9 @@ ffi::Error RiccatiSweepImpl(ffi::AnyBuffer F, ffi::AnyBuffer lz, ffi::AnyBuffer 
   const int iters = static_cast<int>(boxqp_iters);
   switch (F.element_type()) {
     case ffi::DataType::F64:
-      return run<double>(B, N, n, m, F, lz, lzz, u, lo, hi, VxN, VxxN, mu, *ks, *Ks, *dv, iters);
+      return run<double>(pool, B, N, n, m, F, lz, lzz, u, lo, hi, VxN, VxxN, mu, *ks, *Ks, *dv, iters);
     case ffi::DataType::F32:
-      return run<float>(B, N, n, m, F, lz, lzz, u, lo, hi, VxN, VxxN, mu, *ks, *Ks, *dv, iters);
+      return run<float>(pool, B, N, n, m, F, lz, lzz, u, lo, hi, VxN, VxxN, mu, *ks, *Ks, *dv, iters);
     default:
       return ffi::Error::InvalidArgument("riccati_sweep: float32 or float64 only");
   }
@@ -418,4 +423,5 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxRiccatiSweep, RiccatiSweepImpl,
                                   .Ret<ffi::AnyBuffer>()  // k
                                   .Ret<ffi::AnyBuffer>()  // K
                                   .Ret<ffi::AnyBuffer>()  // (dv1, dv2)
-                                  .Attr<int64_t>("boxqp_iters"));
+                                  .Attr<int64_t>("boxqp_iters")
+                                  .Ctx<ffi::ThreadPool>());
