@@ -52,6 +52,7 @@ HORIZON = 100
 FLOP_PER_INSTANCE_ITER = 3.3e6  # estimate (per RTI iteration, N = 100), given, not measured
 MATMUL_N = 2048
 BATCH_NOISE = 0.05  # m, std of the position perturbation of the batched x0s
+CHUNKS = (16, 64)  # lanes per block of quadjax.parallel.vmap_chunked in the batch section
 
 FULL = dict(
     converge_reps=7,
@@ -347,27 +348,30 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
     out["sweep_ab"] = sweep_ab
 
     # ---- 3. batch throughput ----------------------------------------------------------------------
-    def batched_for(linearize):
+    from quadjax.parallel import vmap_chunked
+
+    def batched_for(linearize, chunk):
         cfg = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1, linearize=linearize)
+        solve = vmap_chunked(lambda x, u: qj.solve_ocp(x, xref, w_rti, params, TS, cfg, u), chunk)
+        return jax.jit(lambda X, u: solve(X, jnp.broadcast_to(u, (X.shape[0], *u.shape))))
 
-        def one(x, xr, w, p, u):
-            return qj.solve_ocp(x, xr, w, p, TS, cfg, u)
-
-        return jax.jit(jax.vmap(one, in_axes=(0, None, None, None, None)))
-
-    layouts = ("stages", "sweep", "scan")
-    batched_by = {lin: batched_for(lin) for lin in layouts}
+    # (linearize, chunk): all-stage Jacobians as one vmap, or CHUNKS lanes at a time
+    # (quadjax.parallel.vmap_chunked); Jacobians inside the jax sweep; stage by stage in a scan
+    layouts = [("stages", 0), *(("stages", c) for c in CHUNKS), ("sweep", 0), ("scan", 0)]
+    batched_by = {lay: batched_for(*lay) for lay in layouts}
     batch = []
-    # every B with the all-stages Jacobians; B >= 16 also with Jacobians inside the sweep and
-    # stage by stage before the (native) sweep
-    plan_rows = [(B, lin) for B in plan["batch_sizes"] for lin in layouts]
-    plan_rows = [(B, lin) for B, lin in plan_rows if lin == "stages" or B >= 16]
-    for B, lin in plan_rows:
+    # every B with the all-stages Jacobians; B >= 16 also the other layouts; chunks below B only
+    plan_rows = [(B, lay) for B in plan["batch_sizes"] for lay in layouts]
+    plan_rows = [
+        (B, lay) for B, lay in plan_rows if lay == ("stages", 0) or (B >= 16 and lay[1] < B)
+    ]
+    for B, lay in plan_rows:
+        lin, chunk = lay
         rng = np.random.default_rng(B)
         X = np.tile(np.asarray(x0_rti, np.float64), (B, 1))
         X[:, :3] += BATCH_NOISE * rng.standard_normal((B, 3))
         X = jnp.asarray(X, dtype)
-        f = lambda X=X, lin=lin: batched_by[lin](X, xref, w_rti, params, u_warm)
+        f = lambda X=X, lay=lay: batched_by[lay](X, u_warm)
         t_first, _ = timed(f)
         ts, sol = repeat(f, plan["batch_reps"])
         med = statistics.median(ts)
@@ -375,6 +379,7 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
         row = {
             "B": B,
             "linearize": lin,
+            "chunk": chunk,
             "first_call_s": t_first,
             **_stats(ts),
             "solves_per_s": B / med,
@@ -382,7 +387,10 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
             "n_successful": n_ok,
             "n_finite_cost": int(np.sum(np.isfinite(np.asarray(sol.cost)))),
         }
-        _log(f"{precision} batch B={B} {lin}: {med * 1e3:.2f} ms/call, {B / med:.1f} solves/s")
+        _log(
+            f"{precision} batch B={B} {lin} chunk={chunk}: {med * 1e3:.2f} ms/call, "
+            f"{B / med:.1f} solves/s"
+        )
         batch.append(row)
     # the largest B, in its fastest layout, is the throughput (and FLOP-rate) figure
     biggest = max(r["B"] for r in batch)
@@ -661,7 +669,8 @@ def render(results: list) -> str:
                 [
                     res["precision"],
                     row["B"],
-                    row.get("linearize", "stages"),
+                    row.get("linearize", "stages")
+                    + (f", {row['chunk']}-lane blocks" if row.get("chunk") else ""),
                     _ms(row["median_s"]),
                     f"{row['solves_per_s']:.1f}",
                     f"{row['per_instance_s'] * 1e6:.0f}",
@@ -671,7 +680,8 @@ def render(results: list) -> str:
                 ]
             )
     parts += [
-        "## 3. Batch throughput: jax.jit(jax.vmap(solve_ocp)), RTI rti_iters=1, perturbed x0",
+        "## 3. Batch throughput: jax.jit(jax.vmap(solve_ocp)) or, with blocks, "
+        "jax.jit(quadjax.parallel.vmap_chunked(solve_ocp, chunk)); RTI rti_iters=1, perturbed x0",
         "",
         _table(
             [

@@ -26,7 +26,7 @@ from .integrate import rk4_step
 from .l1 import L1Params, l1_control, l1_init, l1_predict
 from .nmpc import NMPCParams, nmpc_init, nmpc_step
 from .ocp import SolverConfig
-from .parallel import batch_devices, shard_batch, vmap_sharded
+from .parallel import batch_devices, shard_batch, vmap_chunked, vmap_sharded
 from .params import QuadParams, _concrete
 from .reference import landing_target
 
@@ -49,8 +49,9 @@ class SimConfig(eqx.Module):
     steps: number of NMPC steps (duration = steps * ts). horizon: NMPC N. l1_substeps: L1 samples per
     NMPC step. plant_substeps: RK4 plant steps per L1 sample. rti_iters: SQP iterations per control step.
     init_iters: iterations of the converged solve before the first step. linearize: the solver's
-    Jacobian layout (``SolverConfig.linearize``); ``"auto"`` takes ``"stages"`` for ``simulate`` and
-    for batches under 16 scenarios, ``"sweep"`` for larger batches.
+    Jacobian layout (``SolverConfig.linearize``); ``"auto"`` takes ``"stages"``, except for batches
+    of 16 scenarios or more when the native kernels are unavailable (``"sweep"`` is faster there
+    with the all-JAX solver; with the kernels ``"stages"`` is 3.4x faster at B = 64).
     """
 
     steps: int = eqx.field(static=True, default=1000)
@@ -267,12 +268,16 @@ def _simulate(sc: Scenario, config: SimConfig) -> Trajectory:
 
 
 _simulate_jit = eqx.filter_jit(_simulate)
-_simulate_batch_jit = eqx.filter_jit(jax.vmap(_simulate, in_axes=(0, None)))
 
 
 @eqx.filter_jit
-def _simulate_sharded(scenarios, config, devices):  # devices: a static tuple
-    return vmap_sharded(lambda s: _simulate(s, config), devices)(scenarios)
+def _simulate_chunked(scenarios, config, chunk):  # chunk: a static int
+    return vmap_chunked(lambda s: _simulate(s, config), chunk)(scenarios)
+
+
+@eqx.filter_jit
+def _simulate_sharded(scenarios, config, devices, chunk):  # devices: a static tuple
+    return vmap_sharded(lambda s: _simulate(s, config), devices, chunk)(scenarios)
 
 
 def simulate(scenario: Scenario, config: SimConfig = SimConfig()) -> Trajectory:
@@ -285,27 +290,39 @@ def simulate(scenario: Scenario, config: SimConfig = SimConfig()) -> Trajectory:
 
 
 def simulate_batch(
-    scenarios: Scenario, config: SimConfig = SimConfig(), shard: bool = True
+    scenarios: Scenario,
+    config: SimConfig = SimConfig(),
+    shard: bool = True,
+    chunk: int | None = None,
 ) -> Trajectory:
     """Run a stacked batch of scenarios (leading axis on every array) in one compiled, vmapped call.
 
     With several local devices (GPUs, or host devices from ``XLA_FLAGS=
     --xla_force_host_platform_device_count=<cores>``) the batch is split over as many of them as
     divide it, each device running its block of lanes (``quadjax.parallel.vmap_sharded``);
-    ``shard=False`` keeps it on one device.
+    ``shard=False`` keeps it on one device. ``chunk``: lanes per block of
+    ``quadjax.parallel.vmap_chunked`` on each device (smaller working set, same results); ``None``
+    picks 32 above 64 lanes a device (measured: 1.16x at B = 512), ``0`` one vmap.
     """
     batch = jax.tree.leaves(scenarios)[0].shape[0]
     if config.linearize == "auto":
-        config = dataclasses.replace(
-            config, linearize="sweep" if batch >= _SWEEP_BATCH else "stages"
-        )
+        lin = "sweep" if batch >= _SWEEP_BATCH and not _native_kernels() else "stages"
+        config = dataclasses.replace(config, linearize=lin)
     devices = batch_devices(batch) if shard else []
+    if chunk is None:
+        chunk = _CHUNK if batch // max(len(devices), 1) > _CHUNK_FROM else 0
     if len(devices) > 1:
         scenarios = shard_batch(scenarios, devices)
-        return _simulate_sharded(scenarios, config, tuple(devices))
-    return _simulate_batch_jit(scenarios, config)
+        return _simulate_sharded(scenarios, config, tuple(devices), chunk)
+    return _simulate_chunked(scenarios, config, chunk)
 
 
+def _native_kernels() -> bool:
+    return SolverConfig().native_integrator()
+
+
+#: lanes per block of simulate_batch(chunk=None), from this many lanes a device on
+_CHUNK, _CHUNK_FROM = 32, 64
 #: batch size from which ``SimConfig(linearize="auto")`` linearises inside the sweep (measured on
 #: 2 CPU cores: per-instance RTI time is equal near B = 16, "sweep" is 1.26x faster at B = 256)
 _SWEEP_BATCH = 16

@@ -15,7 +15,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-__all__ = ["shard_batch", "vmap_sharded", "batch_devices", "host_device_flag"]
+__all__ = ["shard_batch", "vmap_sharded", "vmap_chunked", "batch_devices", "host_device_flag"]
 
 _FLAG = "--xla_force_host_platform_device_count"
 
@@ -50,7 +50,28 @@ def _mesh(devices):
     return Mesh(np.array(list(devices)), ("batch",))
 
 
-def vmap_sharded(fn, devices):
+def vmap_chunked(fn, chunk: int | None = None):
+    """``jax.vmap(fn)`` over the leading axis of every argument, ``chunk`` lanes at a time.
+
+    ``jax.lax.map(..., batch_size=chunk)``: a loop over blocks of ``chunk`` lanes, each block one
+    vmapped call, the remainder one more. Same results lane by lane as ``jax.vmap(fn)``, and
+    differentiable; what changes is the working set: the solver's all-stage arrays of one block
+    (~0.4 MB a lane in float64 at N = 100) stay in cache instead of streaming ~0.4 GB through memory
+    at B = 1024, and the solver's batch-wide branch tests ("does any lane need the expensive path")
+    are taken per block. ``chunk=None`` or ``0`` is plain ``jax.vmap``. Jit the result.
+    """
+    if chunk is not None and (not isinstance(chunk, int) or chunk < 0):
+        raise ValueError(f"chunk = {chunk!r} violates the rule: None or an integer >= 0")
+    if not chunk:
+        return jax.vmap(fn)
+
+    def run(*args):
+        return jax.lax.map(lambda a: fn(*a), args, batch_size=chunk)
+
+    return run
+
+
+def vmap_sharded(fn, devices, chunk: int | None = None):
     """``jax.vmap(fn)`` over the leading axis of every argument, each device running its own lanes.
 
     A ``jax.shard_map`` over a one-axis mesh of ``devices`` (at least one; the batch must divide
@@ -58,16 +79,17 @@ def vmap_sharded(fn, devices):
     as an independent program, so nothing inside a lane's computation crosses devices. (A jitted
     ``vmap`` of sharded inputs instead lets XLA partition one program, which turns every reduction
     over the batch, such as the solver's "do all lanes take the cheap branch" tests, into a
-    cross-device all-reduce.) Jit the result.
+    cross-device all-reduce.) ``chunk``: each device runs its lanes ``chunk`` at a time
+    (:func:`vmap_chunked`). Jit the result.
     """
     devices = list(devices)
     if len(devices) < 2:
-        return jax.vmap(fn)
+        return vmap_chunked(fn, chunk)
     spec = PartitionSpec("batch")
 
     def run(*args):
         return jax.shard_map(
-            jax.vmap(fn),
+            vmap_chunked(fn, chunk),
             mesh=_mesh(devices),
             in_specs=(spec,) * len(args),
             out_specs=spec,

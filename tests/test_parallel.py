@@ -14,8 +14,15 @@ import textwrap
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
-from quadjax.parallel import batch_devices, host_device_flag, shard_batch, vmap_sharded
+from quadjax.parallel import (
+    batch_devices,
+    host_device_flag,
+    shard_batch,
+    vmap_chunked,
+    vmap_sharded,
+)
 
 
 def test_batch_devices_takes_the_largest_count_that_divides():
@@ -58,6 +65,8 @@ _CHILD = textwrap.dedent(
     assert len(b.x.sharding.device_set) == 1
     np.testing.assert_allclose(np.asarray(a.x), np.asarray(b.x), rtol=0, atol=1e-9)
     np.testing.assert_array_equal(np.asarray(a.status), np.asarray(b.status))
+    c = qj.simulate_batch(batch, cfg, chunk=1)  # one lane a block on each device
+    np.testing.assert_allclose(np.asarray(c.x), np.asarray(b.x), rtol=0, atol=1e-9)
     print("OK")
     """
 )
@@ -79,3 +88,19 @@ def test_vmap_sharded_on_one_device_is_vmap():
     want = jax.vmap(fn)(xs, ys)
     for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(np.asarray(g), np.asarray(w))
+
+
+def test_vmap_chunked_is_vmap_lane_by_lane():
+    """Blocks that divide the batch, one that does not (a remainder), one larger than the batch;
+    derivatives too."""
+    fn = lambda x, y: (jnp.sin(x) * y, jnp.sum(x**2))
+    xs, ys = jnp.arange(14.0).reshape(7, 2), jnp.arange(7.0)[:, None]
+    want = jax.vmap(fn)(xs, ys)
+    for chunk in (0, 1, 3, 7, 16):
+        got = jax.jit(vmap_chunked(fn, chunk))(xs, ys)
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_allclose(g, w, rtol=1e-15)
+    g = jax.grad(lambda x: jnp.sum(vmap_chunked(fn, 3)(x, ys)[1]))(xs)
+    np.testing.assert_allclose(g, 2 * xs, rtol=1e-15)
+    with pytest.raises(ValueError, match="chunk"):
+        vmap_chunked(fn, -1)
