@@ -2,7 +2,7 @@
 """Batch RTI throughput on one device vs the batch sharded over several host (CPU) devices.
 
     python benchmarks/bench_devices.py [--batch 1024] [--devices 2] [--float32]
-        [--linearize stages] [--chunk 64]
+        [--linearize stages] [--chunk 16]
 
 XLA fixes its device count when it starts, so each setting runs in its own child process of this
 script (``--child N``): ``jax.jit(quadjax.parallel.vmap_sharded(solve_ocp, devices))`` in RTI mode
@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     ap.add_argument("--float32", action="store_true")
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--linearize", default="stages", choices=["stages", "sweep", "scan"])
-    ap.add_argument("--chunk", type=int, default=64, help="lanes per block (0: one vmap)")
+    ap.add_argument("--chunk", type=int, default=16, help="lanes per block (0: one vmap)")
     ap.add_argument("--child", type=int, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.child:
