@@ -132,25 +132,13 @@ class SolverConfig(eqx.Module):
 
     def native_sweep(self) -> bool:
         """Whether the backward sweep runs as the native kernel (resolves ``riccati="auto"``)."""
-        if self.riccati == "jax" or self.linearize == "sweep":
+        if self.linearize == "sweep":
             return False
-        if self.riccati == "native":
-            reason = native.unavailable_reason()
-            if reason is not None:
-                raise RuntimeError(f"SolverConfig(riccati='native'): {reason}")
-            return True
-        return jax.default_backend() == "cpu" and native.available()
+        return _use_native(self.riccati, "riccati")
 
     def native_integrator(self) -> bool:
         """Whether the model's rollouts and Jacobians run as native kernels (resolves ``"auto"``)."""
-        if self.integrator == "jax":
-            return False
-        if self.integrator == "native":
-            reason = native.unavailable_reason()
-            if reason is not None:
-                raise RuntimeError(f"SolverConfig(integrator='native'): {reason}")
-            return True
-        return jax.default_backend() == "cpu" and native.available()
+        return _use_native(self.integrator, "integrator")
 
     def ddp(self) -> DDPConfig:
         rti = self.mode == "rti"
@@ -165,6 +153,18 @@ class SolverConfig(eqx.Module):
             batch_branches=self.batch_branches,
             native_sweep=self.native_sweep(),
         )
+
+
+def _use_native(choice: str, field: str) -> bool:
+    """Resolve a ``"auto" | "native" | "jax"`` kernel choice of ``SolverConfig``."""
+    if choice == "jax":
+        return False
+    if choice == "native":
+        reason = native.unavailable_reason()
+        if reason is not None:
+            raise RuntimeError(f"SolverConfig({field}='native'): {reason}")
+        return True
+    return jax.default_backend() == "cpu" and native.available()
 
 
 class OCPSolution(eqx.Module):

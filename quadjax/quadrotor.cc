@@ -274,29 +274,37 @@ ffi::Error check(const ffi::AnyBuffer& b, int64_t count, ffi::DataType t, const 
   return ffi::Error::Success();
 }
 
+template <typename T>
+const T* in(const ffi::AnyBuffer& b) {
+  return static_cast<const T*>(b.untyped_data());
+}
+
+// The batch size (product of the leading axes) and N of an operand (..., N, last).
+bool batch_and_steps(const ffi::AnyBuffer& b, int64_t last, int64_t* B, int64_t* N) {
+  const auto d = b.dimensions();
+  const int r = static_cast<int>(d.size());
+  if (r < 2 || d[r - 1] != last) return false;
+  *B = 1;
+  for (int i = 0; i < r - 2; ++i) *B *= d[i];
+  *N = d[r - 2];
+  return true;
+}
+
 ffi::Error JacobiansImpl(ffi::AnyBuffer xs, ffi::AnyBuffer us, ffi::AnyBuffer prm,
                          ffi::Result<ffi::AnyBuffer> F, ffi::ThreadPool pool) {
-  const auto d = xs.dimensions();
-  const int r = static_cast<int>(d.size());
-  if (r < 2 || d[r - 1] != 13)
+  int64_t B, N;
+  if (!batch_and_steps(xs, 13, &B, &N))
     return ffi::Error::InvalidArgument("rk4_jacobians: xs must be (..., N, 13)");
-  int64_t B = 1;
-  for (int i = 0; i < r - 2; ++i) B *= d[i];
-  const int64_t N = d[r - 2];
   const auto t = xs.element_type();
   for (auto e : {check(us, B * N * 4, t, "us"), check(prm, B * kParams, t, "params")})
     if (!e.success()) return e;
   switch (t) {
     case ffi::DataType::F64:
-      jacobians<double>(pool, B, N, static_cast<const double*>(xs.untyped_data()),
-                        static_cast<const double*>(us.untyped_data()),
-                        static_cast<const double*>(prm.untyped_data()),
+      jacobians<double>(pool, B, N, in<double>(xs), in<double>(us), in<double>(prm),
                         static_cast<double*>(F->untyped_data()));
       return ffi::Error::Success();
     case ffi::DataType::F32:
-      jacobians<float>(pool, B, N, static_cast<const float*>(xs.untyped_data()),
-                       static_cast<const float*>(us.untyped_data()),
-                       static_cast<const float*>(prm.untyped_data()),
+      jacobians<float>(pool, B, N, in<float>(xs), in<float>(us), in<float>(prm),
                        static_cast<float*>(F->untyped_data()));
       return ffi::Error::Success();
     default:
@@ -304,22 +312,13 @@ ffi::Error JacobiansImpl(ffi::AnyBuffer xs, ffi::AnyBuffer us, ffi::AnyBuffer pr
   }
 }
 
-template <typename T>
-const T* in(const ffi::AnyBuffer& b) {
-  return static_cast<const T*>(b.untyped_data());
-}
-
 ffi::Error RolloutImpl(ffi::AnyBuffer xb, ffi::AnyBuffer ub, ffi::AnyBuffer ks, ffi::AnyBuffer Ks,
                        ffi::AnyBuffer lo, ffi::AnyBuffer hi, ffi::AnyBuffer alpha,
                        ffi::AnyBuffer prm, ffi::Result<ffi::AnyBuffer> xs,
                        ffi::Result<ffi::AnyBuffer> us, ffi::ThreadPool pool) {
-  const auto d = ub.dimensions();
-  const int r = static_cast<int>(d.size());
-  if (r < 2 || d[r - 1] != 4)
+  int64_t B, N;
+  if (!batch_and_steps(ub, 4, &B, &N))
     return ffi::Error::InvalidArgument("policy_rollout: us must be (..., N, 4)");
-  int64_t B = 1;
-  for (int i = 0; i < r - 2; ++i) B *= d[i];
-  const int64_t N = d[r - 2];
   const auto t = ub.element_type();
   for (auto e : {check(xb, B * (N + 1) * 13, t, "xs"), check(ks, B * N * 4, t, "ks"),
                  check(Ks, B * N * 4 * 13, t, "Ks"), check(lo, B * N * 4, t, "lower"),
