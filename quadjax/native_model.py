@@ -2,7 +2,8 @@
 
 ``quadrotor.cc`` holds the model of :func:`quadjax.dynamics.dynamics` integrated by
 :func:`quadjax.integrate.rk4_step` in C++, for the two places where the NMPC solver spends its time
-outside the Riccati sweep: the step Jacobians of every stage (forward mode, 14 tangents at once) and
+outside the Riccati sweep: the step Jacobians of every stage (forward mode, 14 tangent rows pushed
+through the RK4 stages by the field's written-out Jacobian) and
 the rollouts of the DDP forward pass. The JAX functions stay the model and the reference: these
 kernels compute the same numbers to round-off (``tests/test_native.py`` holds them to it), and every
 derivative of their results is the derivative of the JAX reference (``jax.custom_jvp``), so ``grad``,

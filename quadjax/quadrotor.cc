@@ -10,9 +10,12 @@
 // integrated by integrate.rk4_step (classical RK4, zero-order hold, the quaternion renormalised after
 // the step). Parameters arrive packed as [m, g, C_d, Jx, Jy, Jz, P (3 x 4 row-major), ts] (19 values,
 // native_model.pack_params). The JAX functions are the reference; these kernels compute the same
-// numbers to round-off. Jacobians are forward-mode: the ten non-position states and the four thrusts
-// carry a 16-wide tangent (two padding lanes, so the tangent loops vectorise); the vector field does
-// not depend on the position, whose columns of the step Jacobian are [I_3; 0]. Every leading axis of
+// numbers to round-off. Jacobians are forward mode by the chain rule through the RK4 stages: the
+// field's Jacobian at each stage point (sparse, written out in field_tangents) is applied to the
+// 16-wide tangent rows of that point with respect to the ten non-position states and the four
+// thrusts (two padding lanes, so the row loops vectorise; 1.5x a dual-number version of the same
+// arithmetic in a C++ harness). The vector field does not depend on the position, whose columns of
+// the step Jacobian are [I_3; 0]. Every leading axis of
 // the operands is a batch axis (vmap_method="broadcast_all"). Derivatives of these results are not
 // computed here: the Python wrappers differentiate the JAX reference instead.
 
@@ -30,111 +33,6 @@ namespace {
 constexpr int kTangents = 16;  // 10 states (q, v, w) + 4 thrusts + 2 padding
 constexpr int kParams = 19;
 
-// A value and its derivatives with respect to the 14 seeded inputs.
-template <typename T>
-struct Dual {
-  T v;
-  alignas(64) T d[kTangents];
-};
-
-template <typename T>
-inline Dual<T> constant(T v) {
-  Dual<T> r;
-  r.v = v;
-  for (int i = 0; i < kTangents; ++i) r.d[i] = T(0);
-  return r;
-}
-
-template <typename T>
-inline Dual<T> seeded(T v, int i) {
-  Dual<T> r = constant(v);
-  r.d[i] = T(1);
-  return r;
-}
-
-template <typename T>
-inline Dual<T> operator+(const Dual<T>& a, const Dual<T>& b) {
-  Dual<T> r;
-  r.v = a.v + b.v;
-  for (int i = 0; i < kTangents; ++i) r.d[i] = a.d[i] + b.d[i];
-  return r;
-}
-
-template <typename T>
-inline Dual<T> operator-(const Dual<T>& a, const Dual<T>& b) {
-  Dual<T> r;
-  r.v = a.v - b.v;
-  for (int i = 0; i < kTangents; ++i) r.d[i] = a.d[i] - b.d[i];
-  return r;
-}
-
-template <typename T>
-inline Dual<T> operator-(const Dual<T>& a, T s) {
-  Dual<T> r = a;
-  r.v -= s;
-  return r;
-}
-
-template <typename T>
-inline Dual<T> operator-(const Dual<T>& a) {
-  Dual<T> r;
-  r.v = -a.v;
-  for (int i = 0; i < kTangents; ++i) r.d[i] = -a.d[i];
-  return r;
-}
-
-template <typename T>
-inline Dual<T> operator*(const Dual<T>& a, const Dual<T>& b) {
-  Dual<T> r;
-  r.v = a.v * b.v;
-  for (int i = 0; i < kTangents; ++i) r.d[i] = a.v * b.d[i] + b.v * a.d[i];
-  return r;
-}
-
-template <typename T>
-inline Dual<T> operator*(T s, const Dual<T>& a) {
-  Dual<T> r;
-  r.v = s * a.v;
-  for (int i = 0; i < kTangents; ++i) r.d[i] = s * a.d[i];
-  return r;
-}
-
-template <typename T>
-inline Dual<T> operator*(const Dual<T>& a, T s) {
-  return s * a;
-}
-
-template <typename T>
-inline Dual<T> operator/(const Dual<T>& a, T s) {
-  Dual<T> r;
-  r.v = a.v / s;
-  for (int i = 0; i < kTangents; ++i) r.d[i] = a.d[i] / s;
-  return r;
-}
-
-template <typename T>
-inline Dual<T> operator/(const Dual<T>& a, const Dual<T>& b) {
-  Dual<T> r;
-  r.v = a.v / b.v;
-  const T inv = T(1) / b.v;
-  for (int i = 0; i < kTangents; ++i) r.d[i] = (a.d[i] - r.v * b.d[i]) * inv;
-  return r;
-}
-
-template <typename T>
-inline T sqrt_(T a) {
-  return std::sqrt(a);
-}
-
-template <typename T>
-inline Dual<T> sqrt_(const Dual<T>& a) {
-  Dual<T> r;
-  r.v = std::sqrt(a.v);
-  const T h = T(0.5) / r.v;
-  for (int i = 0; i < kTangents; ++i) r.d[i] = h * a.d[i];
-  return r;
-}
-
 template <typename T>
 struct Params {
   T m, g, cd, J[3], P[12], ts;
@@ -144,18 +42,17 @@ struct Params {
   }
 };
 
-// The vector field on r = [q(4), v(3), w(3)] (the position does not enter): r' and the velocity.
-// S is T (values) or Dual<T> (values and tangents).
-template <typename T, typename S>
-inline void field(const S* r, const S* u, const Params<T>& p, S* dr) {
-  const S &qw = r[0], &qx = r[1], &qy = r[2], &qz = r[3];
-  const S &wx = r[7], &wy = r[8], &wz = r[9];
+// The vector field on r = [q(4), v(3), w(3)] (the position does not enter).
+template <typename T>
+inline void field(const T* r, const T* u, const Params<T>& p, T* dr) {
+  const T &qw = r[0], &qx = r[1], &qy = r[2], &qz = r[3];
+  const T &wx = r[7], &wy = r[8], &wz = r[9];
   // third column of R(q) (quaternion.quat_to_rotmat)
-  const S c0 = T(2) * (qx * qz + qw * qy);
-  const S c1 = T(2) * (qy * qz - qw * qx);
-  const S c2 = qw * qw - qx * qx - qy * qy + qz * qz;
-  const S thrust = (u[0] + u[1]) + (u[2] + u[3]);
-  const S tm = thrust / p.m;
+  const T c0 = T(2) * (qx * qz + qw * qy);
+  const T c1 = T(2) * (qy * qz - qw * qx);
+  const T c2 = qw * qw - qx * qx - qy * qy + qz * qz;
+  const T thrust = (u[0] + u[1]) + (u[2] + u[3]);
+  const T tm = thrust / p.m;
   const T dm = p.cd / p.m;
   // q' = 1/2 q o (0, w)
   dr[0] = T(-0.5) * ((qx * wx + qy * wy) + qz * wz);
@@ -166,33 +63,33 @@ inline void field(const S* r, const S* u, const Params<T>& p, S* dr) {
   dr[5] = c1 * tm - dm * r[5];
   dr[6] = (c2 * tm - dm * r[6]) - p.g;
   // w' = (P T - w x J w) / J
-  const S jx = p.J[0] * wx, jy = p.J[1] * wy, jz = p.J[2] * wz;
-  const S cr[3] = {wy * jz - wz * jy, wz * jx - wx * jz, wx * jy - wy * jx};
+  const T jx = p.J[0] * wx, jy = p.J[1] * wy, jz = p.J[2] * wz;
+  const T cr[3] = {wy * jz - wz * jy, wz * jx - wx * jz, wx * jy - wy * jx};
   for (int i = 0; i < 3; ++i) {
-    const S tau = ((p.P[4 * i] * u[0] + p.P[4 * i + 1] * u[1]) + p.P[4 * i + 2] * u[2]) +
+    const T tau = ((p.P[4 * i] * u[0] + p.P[4 * i + 1] * u[1]) + p.P[4 * i + 2] * u[2]) +
                   p.P[4 * i + 3] * u[3];
     dr[7 + i] = (tau - cr[i]) / p.J[i];
   }
 }
 
 // One RK4 step: (p, r) -> (pn, rn); quaternion renormalised.
-template <typename T, typename S>
-inline void rk4(const S* p, const S* r, const S* u, const Params<T>& prm, S* pn, S* rn) {
+template <typename T>
+inline void rk4(const T* p, const T* r, const T* u, const Params<T>& prm, T* pn, T* rn) {
   const T h = prm.ts, h2 = T(0.5) * prm.ts, h6 = prm.ts / T(6);
-  S k1[10], k2[10], k3[10], k4[10], y[10];
+  T k1[10], k2[10], k3[10], k4[10], y[10];
   field(r, u, prm, k1);
   for (int i = 0; i < 10; ++i) y[i] = r[i] + h2 * k1[i];
   field(y, u, prm, k2);
-  const S v2[3] = {y[4], y[5], y[6]};
+  const T v2[3] = {y[4], y[5], y[6]};
   for (int i = 0; i < 10; ++i) y[i] = r[i] + h2 * k2[i];
   field(y, u, prm, k3);
-  const S v3[3] = {y[4], y[5], y[6]};
+  const T v3[3] = {y[4], y[5], y[6]};
   for (int i = 0; i < 10; ++i) y[i] = r[i] + h * k3[i];
   field(y, u, prm, k4);
   for (int i = 0; i < 3; ++i)
     pn[i] = p[i] + h6 * (((r[4 + i] + T(2) * v2[i]) + T(2) * v3[i]) + y[4 + i]);
   for (int i = 0; i < 10; ++i) rn[i] = r[i] + h6 * (((k1[i] + T(2) * k2[i]) + T(2) * k3[i]) + k4[i]);
-  const S nrm = sqrt_((rn[0] * rn[0] + rn[1] * rn[1]) + (rn[2] * rn[2] + rn[3] * rn[3]));
+  const T nrm = std::sqrt((rn[0] * rn[0] + rn[1] * rn[1]) + (rn[2] * rn[2] + rn[3] * rn[3]));
   for (int i = 0; i < 4; ++i) rn[i] = rn[i] / nrm;
 }
 
@@ -201,19 +98,96 @@ inline void step_values(const T* x, const T* u, const Params<T>& prm, T* xn) {
   rk4(x, x + 3, u, prm, xn, xn + 3);
 }
 
-// F = [df/dx df/du] (13 x 17, row-major) of one step.
+// Tangent rows: K = A(y) Y + B(y) E, the continuous Jacobian of the field at y (sparse, written
+// out) applied to the 16-wide tangent rows Y (d y / d[q, v, w, u] of the RK4 stage point); E is
+// the thrust tangent (columns 10..13). Sized 16 so the row loops vectorise.
+template <typename T>
+inline void field_tangents(const T* y, const T* u, const Params<T>& p,
+                           const T (*__restrict Y)[kTangents], T (*__restrict K)[kTangents]) {
+  const T qw = y[0], qx = y[1], qy = y[2], qz = y[3];
+  const T wx = y[7], wy = y[8], wz = y[9];
+  const T tm = ((u[0] + u[1]) + (u[2] + u[3])) / p.m, dm = p.cd / p.m;
+  const T c[3] = {T(2) * (qx * qz + qw * qy), T(2) * (qy * qz - qw * qx),
+                  qw * qw - qx * qx - qy * qy + qz * qz};
+  const T a0 = p.J[2] - p.J[1], a1 = p.J[0] - p.J[2], a2 = p.J[1] - p.J[0];
+  const T h = T(0.5), t2 = T(2) * tm;
+  const T iJ0 = -a0 / p.J[0], iJ1 = -a1 / p.J[1], iJ2 = -a2 / p.J[2];
+#pragma GCC ivdep
+  for (int t = 0; t < kTangents; ++t) {
+    const T q0 = Y[0][t], q1 = Y[1][t], q2 = Y[2][t], q3 = Y[3][t];
+    const T w0 = Y[7][t], w1 = Y[8][t], w2 = Y[9][t];
+    K[0][t] = -h * (wx * q1 + wy * q2 + wz * q3 + qx * w0 + qy * w1 + qz * w2);
+    K[1][t] = h * (wx * q0 + wz * q2 - wy * q3 + qw * w0 - qz * w1 + qy * w2);
+    K[2][t] = h * (wy * q0 - wz * q1 + wx * q3 + qz * w0 + qw * w1 - qx * w2);
+    K[3][t] = h * (wz * q0 + wy * q1 - wx * q2 - qy * w0 + qx * w1 + qw * w2);
+    K[4][t] = t2 * (qy * q0 + qz * q1 + qw * q2 + qx * q3) - dm * Y[4][t];
+    K[5][t] = t2 * (-qx * q0 - qw * q1 + qz * q2 + qy * q3) - dm * Y[5][t];
+    K[6][t] = t2 * (qw * q0 - qx * q1 - qy * q2 + qz * q3) - dm * Y[6][t];
+    K[7][t] = iJ0 * (wz * w1 + wy * w2);
+    K[8][t] = iJ1 * (wz * w0 + wx * w2);
+    K[9][t] = iJ2 * (wy * w0 + wx * w1);
+  }
+  for (int j = 0; j < 4; ++j) {  // thrust columns: d(sum T)/dT_j = 1, d tau / dT_j = P[:, j]
+    for (int i = 0; i < 3; ++i) K[4 + i][10 + j] += c[i] / p.m;
+    for (int i = 0; i < 3; ++i) K[7 + i][10 + j] += p.P[4 * i + j] / p.J[i];
+  }
+}
+
+// F = [df/dx df/du] (13 x 17, row-major) of one step, by the chain rule through the RK4 stages.
 template <typename T>
 inline void step_jacobian(const T* x, const T* u, const Params<T>& prm, T* F) {
-  Dual<T> p[3], r[10], ud[4], pn[3], rn[10];
-  for (int i = 0; i < 3; ++i) p[i] = constant(x[i]);
-  for (int i = 0; i < 10; ++i) r[i] = seeded(x[3 + i], i);
-  for (int j = 0; j < 4; ++j) ud[j] = seeded(u[j], 10 + j);
-  rk4(p, r, ud, prm, pn, rn);
-  for (int i = 0; i < 13; ++i) {
-    const Dual<T>& o = i < 3 ? pn[i] : rn[i - 3];
+  const T h = prm.ts, h2 = T(0.5) * prm.ts, h6 = prm.ts / T(6);
+  const T* r = x + 3;
+  alignas(64) T D[10][kTangents] = {}, Y[10][kTangents], K1[10][kTangents], K2[10][kTangents],
+                K3[10][kTangents], K4[10][kTangents], V2[3][kTangents], V3[3][kTangents];
+  for (int i = 0; i < 10; ++i) D[i][i] = T(1);
+  T k1[10], k2[10], k3[10], k4[10], y[10], rn[10];
+  field(r, u, prm, k1);
+  field_tangents(r, u, prm, D, K1);
+  for (int i = 0; i < 10; ++i) y[i] = r[i] + h2 * k1[i];
+  for (int i = 0; i < 10; ++i)
+    for (int t = 0; t < kTangents; ++t) Y[i][t] = D[i][t] + h2 * K1[i][t];
+  field(y, u, prm, k2);
+  field_tangents(y, u, prm, Y, K2);
+  for (int i = 0; i < 3; ++i)
+    for (int t = 0; t < kTangents; ++t) V2[i][t] = Y[4 + i][t];
+  for (int i = 0; i < 10; ++i) y[i] = r[i] + h2 * k2[i];
+  for (int i = 0; i < 10; ++i)
+    for (int t = 0; t < kTangents; ++t) Y[i][t] = D[i][t] + h2 * K2[i][t];
+  field(y, u, prm, k3);
+  field_tangents(y, u, prm, Y, K3);
+  for (int i = 0; i < 3; ++i)
+    for (int t = 0; t < kTangents; ++t) V3[i][t] = Y[4 + i][t];
+  for (int i = 0; i < 10; ++i) y[i] = r[i] + h * k3[i];
+  for (int i = 0; i < 10; ++i)
+    for (int t = 0; t < kTangents; ++t) Y[i][t] = D[i][t] + h * K3[i][t];
+  field(y, u, prm, k4);
+  field_tangents(y, u, prm, Y, K4);
+  // position rows: h/6 (v1 + 2 v2 + 2 v3 + v4), v_i the stage velocities
+  for (int i = 0; i < 3; ++i) {
     T* row = F + 17 * i;
     for (int j = 0; j < 3; ++j) row[j] = (i == j) ? T(1) : T(0);
-    for (int t = 0; t < 14; ++t) row[3 + t] = o.d[t];
+    for (int t = 0; t < 14; ++t)
+      row[3 + t] = h6 * (((D[4 + i][t] + T(2) * V2[i][t]) + T(2) * V3[i][t]) + Y[4 + i][t]);
+  }
+  // the other rows before renormalisation, into K1
+  for (int i = 0; i < 10; ++i) {
+    rn[i] = r[i] + h6 * (((k1[i] + T(2) * k2[i]) + T(2) * k3[i]) + k4[i]);
+    for (int t = 0; t < kTangents; ++t)
+      K1[i][t] = D[i][t] + h6 * (((K1[i][t] + T(2) * K2[i][t]) + T(2) * K3[i][t]) + K4[i][t]);
+  }
+  // q / |q|: d = (dq - qn (qn . dq)) / |q|
+  const T nrm = std::sqrt((rn[0] * rn[0] + rn[1] * rn[1]) + (rn[2] * rn[2] + rn[3] * rn[3]));
+  T qn[4];
+  for (int i = 0; i < 4; ++i) qn[i] = rn[i] / nrm;
+  for (int t = 0; t < kTangents; ++t) {
+    const T dot = (qn[0] * K1[0][t] + qn[1] * K1[1][t]) + (qn[2] * K1[2][t] + qn[3] * K1[3][t]);
+    for (int i = 0; i < 4; ++i) K1[i][t] = (K1[i][t] - qn[i] * dot) / nrm;
+  }
+  for (int i = 0; i < 10; ++i) {
+    T* row = F + 17 * (3 + i);
+    for (int j = 0; j < 3; ++j) row[j] = T(0);
+    for (int t = 0; t < 14; ++t) row[3 + t] = K1[i][t];
   }
 }
 
