@@ -133,6 +133,16 @@ inline void field_tangents(const T* y, const T* u, const Params<T>& p,
   }
 }
 
+// The next RK4 stage point y = r + c k and its tangent rows Y = D + c K.
+template <typename T>
+inline void stage_point(const T* r, const T* k, const T (*D)[kTangents], const T (*K)[kTangents],
+                        T c, T* y, T (*Y)[kTangents]) {
+  for (int i = 0; i < 10; ++i) {
+    y[i] = r[i] + c * k[i];
+    for (int t = 0; t < kTangents; ++t) Y[i][t] = D[i][t] + c * K[i][t];
+  }
+}
+
 // F = [df/dx df/du] (13 x 17, row-major) of one step, by the chain rule through the RK4 stages.
 template <typename T>
 inline void step_jacobian(const T* x, const T* u, const Params<T>& prm, T* F) {
@@ -144,23 +154,17 @@ inline void step_jacobian(const T* x, const T* u, const Params<T>& prm, T* F) {
   T k1[10], k2[10], k3[10], k4[10], y[10], rn[10];
   field(r, u, prm, k1);
   field_tangents(r, u, prm, D, K1);
-  for (int i = 0; i < 10; ++i) y[i] = r[i] + h2 * k1[i];
-  for (int i = 0; i < 10; ++i)
-    for (int t = 0; t < kTangents; ++t) Y[i][t] = D[i][t] + h2 * K1[i][t];
+  stage_point(r, k1, D, K1, h2, y, Y);
   field(y, u, prm, k2);
   field_tangents(y, u, prm, Y, K2);
   for (int i = 0; i < 3; ++i)
     for (int t = 0; t < kTangents; ++t) V2[i][t] = Y[4 + i][t];
-  for (int i = 0; i < 10; ++i) y[i] = r[i] + h2 * k2[i];
-  for (int i = 0; i < 10; ++i)
-    for (int t = 0; t < kTangents; ++t) Y[i][t] = D[i][t] + h2 * K2[i][t];
+  stage_point(r, k2, D, K2, h2, y, Y);
   field(y, u, prm, k3);
   field_tangents(y, u, prm, Y, K3);
   for (int i = 0; i < 3; ++i)
     for (int t = 0; t < kTangents; ++t) V3[i][t] = Y[4 + i][t];
-  for (int i = 0; i < 10; ++i) y[i] = r[i] + h * k3[i];
-  for (int i = 0; i < 10; ++i)
-    for (int t = 0; t < kTangents; ++t) Y[i][t] = D[i][t] + h * K3[i][t];
+  stage_point(r, k3, D, K3, h, y, Y);
   field(y, u, prm, k4);
   field_tangents(y, u, prm, Y, K4);
   // position rows: h/6 (v1 + 2 v2 + 2 v3 + v4), v_i the stage velocities
