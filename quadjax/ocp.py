@@ -198,9 +198,6 @@ def _dynamics(x, u, args):
     return rk4_step(x, u, params, ts)
 
 
-_dynamics_jacobian = native_model.step_jacobian
-
-
 def _stage_residual(x, u, arg):
     xref, q, r, u_ref = arg
     return jnp.concatenate([state_error(x, xref), u - u_ref]), jnp.concatenate([q, r])
@@ -294,7 +291,7 @@ def _solve(x0, xref, weights, params, ts, config, u_init):
         stage_args,
         (xref[-1], weights.q_terminal),
         config.ddp(),
-        _dynamics_jacobian if config.position_free_jacobian else None,
+        native_model.step_jacobian if config.position_free_jacobian else None,
         _stage_cost_derivatives if config.structured_cost else None,
         *(
             (native_model.stage_jacobians, native_model.policy_rollout)

@@ -290,6 +290,18 @@ ffi::Error JacobiansImpl(ffi::AnyBuffer xs, ffi::AnyBuffer us, ffi::AnyBuffer pr
   }
 }
 
+template <typename T>
+ffi::Error run_rollout(ffi::ThreadPool& pool, int64_t B, int64_t N, const ffi::AnyBuffer& xb,
+                       const ffi::AnyBuffer& ub, const ffi::AnyBuffer& ks,
+                       const ffi::AnyBuffer& Ks, const ffi::AnyBuffer& lo,
+                       const ffi::AnyBuffer& hi, const ffi::AnyBuffer& alpha,
+                       const ffi::AnyBuffer& prm, ffi::AnyBuffer& xs, ffi::AnyBuffer& us) {
+  policy_rollout<T>(pool, B, N, in<T>(xb), in<T>(ub), in<T>(ks), in<T>(Ks), in<T>(lo), in<T>(hi),
+                    in<T>(alpha), in<T>(prm), static_cast<T*>(xs.untyped_data()),
+                    static_cast<T*>(us.untyped_data()));
+  return ffi::Error::Success();
+}
+
 ffi::Error RolloutImpl(ffi::AnyBuffer xb, ffi::AnyBuffer ub, ffi::AnyBuffer ks, ffi::AnyBuffer Ks,
                        ffi::AnyBuffer lo, ffi::AnyBuffer hi, ffi::AnyBuffer alpha,
                        ffi::AnyBuffer prm, ffi::Result<ffi::AnyBuffer> xs,
@@ -305,17 +317,9 @@ ffi::Error RolloutImpl(ffi::AnyBuffer xb, ffi::AnyBuffer ub, ffi::AnyBuffer ks, 
     if (!e.success()) return e;
   switch (t) {
     case ffi::DataType::F64:
-      policy_rollout<double>(pool, B, N, in<double>(xb), in<double>(ub), in<double>(ks), in<double>(Ks),
-                             in<double>(lo), in<double>(hi), in<double>(alpha), in<double>(prm),
-                             static_cast<double*>(xs->untyped_data()),
-                             static_cast<double*>(us->untyped_data()));
-      return ffi::Error::Success();
+      return run_rollout<double>(pool, B, N, xb, ub, ks, Ks, lo, hi, alpha, prm, *xs, *us);
     case ffi::DataType::F32:
-      policy_rollout<float>(pool, B, N, in<float>(xb), in<float>(ub), in<float>(ks), in<float>(Ks),
-                            in<float>(lo), in<float>(hi), in<float>(alpha), in<float>(prm),
-                            static_cast<float*>(xs->untyped_data()),
-                            static_cast<float*>(us->untyped_data()));
-      return ffi::Error::Success();
+      return run_rollout<float>(pool, B, N, xb, ub, ks, Ks, lo, hi, alpha, prm, *xs, *us);
     default:
       return ffi::Error::InvalidArgument("policy_rollout: float32 or float64 only");
   }

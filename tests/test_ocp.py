@@ -504,7 +504,7 @@ def test_position_free_jacobian_equals_jacfwd():
         x = quadjax.hover_state((0.5, -1.0, 2.0)) + jax.random.normal(k1, (13,))
         x = x.at[3:7].set(x[3:7] / jnp.linalg.norm(x[3:7]))
         u = quadjax.hover_thrust(params) * (1 + 0.3 * jax.random.normal(k2, (4,)))
-        fx, fu = quadjax.ocp._dynamics_jacobian(x, u, args)
+        fx, fu = quadjax.native_model.step_jacobian(x, u, args)
         fx_ref, fu_ref = jax.jacfwd(quadjax.ocp._dynamics, argnums=(0, 1))(x, u, args)
         np.testing.assert_allclose(np.asarray(fx), np.asarray(fx_ref), rtol=1e-12, atol=1e-13)
         np.testing.assert_allclose(np.asarray(fu), np.asarray(fu_ref), rtol=1e-12, atol=1e-13)
