@@ -1,5 +1,7 @@
 """quadjax: adaptive nonlinear MPC (NMPC + L1) of a quadrotor landing on a moving UGV, in JAX."""
 
+__version__ = "0.1.0"
+
 from . import rotations
 from .closed_loop import STATUS, Scenario, SimConfig, Trajectory, simulate, simulate_batch
 from .dynamics import INPUT_DIM, STATE_DIM, dynamics, hover_state, split_state
@@ -29,6 +31,7 @@ from .ocp import (
 from .params import QuadParams, crazyflie, hover_thrust, rotor_positions, torque_map
 from .reference import estimate_velocity, extrapolate_reference, landing_target
 from .scenarios import SCENARIOS, scenario, scenarios
+from .sweeps import SweepConfig, load_sweep, sweep
 
 __all__ = [
     "INPUT_DIM",
@@ -36,6 +39,7 @@ __all__ = [
     "SCENARIOS",
     "STATE_DIM",
     "STATUS",
+    "SweepConfig",
     "CostWeights",
     "Environment",
     "L1Params",
@@ -64,6 +68,7 @@ __all__ = [
     "l1_input",
     "l1_params",
     "l1_predict",
+    "load_sweep",
     "landing_target",
     "nmpc_init",
     "nmpc_params",
@@ -83,6 +88,7 @@ __all__ = [
     "split_state",
     "state_error",
     "surface_height",
+    "sweep",
     "torque_map",
     "ugv",
     "ugv_position",

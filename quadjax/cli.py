@@ -1,4 +1,9 @@
-"""Command line: ``quadjax reproduce --out DIR`` runs chapter 5 and writes metrics, claims and figures."""
+"""Command line.
+
+``quadjax reproduce --out DIR`` runs chapter 5 and writes metrics, claims and figures;
+``quadjax sweep CONFIG.toml --out DIR`` runs a resumable sweep / Monte-Carlo into a netCDF dataset;
+``quadjax plot DIR`` draws a finished sweep.
+"""
 
 from __future__ import annotations
 
@@ -37,6 +42,12 @@ def _reproduce(args) -> int:
         return 2
     if args.duration <= 0:
         print(f"error: --duration must be > 0, got {args.duration}", file=sys.stderr)
+        return 2
+    if args.samples < 0 or args.seed < 0:
+        print(
+            f"error: --samples and --seed must be >= 0, got {args.samples}, {args.seed}",
+            file=sys.stderr,
+        )
         return 2
     ts = 0.01
     steps = int(round(args.duration / ts))
@@ -81,6 +92,8 @@ def _reproduce(args) -> int:
         json.dump(claims, f, indent=2)
     figs = write_figures(names, trajs, args.out)
     summary = _summary(names, metrics, claims, CLAIMS, SCENARIOS, t_sim, config, args)
+    if args.samples:
+        summary += _monte_carlo_claims(names, claims, args)
     with open(os.path.join(args.out, "summary.md"), "w") as f:
         f.write(summary)
     print(summary)
@@ -89,6 +102,139 @@ def _reproduce(args) -> int:
         f"in {time.perf_counter() - t0:.1f} s"
     )
     return 0
+
+
+def _sweep(args) -> int:
+    import tomllib
+
+    try:
+        with open(args.config, "rb") as f:
+            raw = tomllib.load(f)
+    except FileNotFoundError:
+        print(f"error: no such config file {args.config!r}", file=sys.stderr)
+        return 2
+    except tomllib.TOMLDecodeError as e:
+        print(f"error: {args.config!r} is not valid TOML: {e}", file=sys.stderr)
+        return 2
+    if args.devices != 1:
+        from .parallel import host_device_flag
+
+        host_device_flag(args.devices or None)
+    import jax
+
+    dtype = raw.get("dtype", "float64")
+    jax.config.update("jax_enable_x64", dtype != "float32")
+    from .sweeps import parse_config, sweep
+
+    try:
+        config = parse_config(dict(raw, dtype=dtype))
+    except (ValueError, TypeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(
+        f"quadjax sweep: {config.n_runs} runs of {config.duration} s "
+        f"({' x '.join(f'{n} {len(v)}' for n, v in config.dims)}), {config.dtype}, "
+        f"{config.chunk} runs per compiled chunk, on {len(jax.local_devices())} device(s)"
+    )
+    t0 = time.perf_counter()
+    try:
+        ds = sweep(config, out=args.out, force=args.force, progress=not args.quiet)
+    except (ValueError, TypeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    from .closed_loop import STATUS
+
+    counts = {n: int((ds.outcome == i).sum()) for i, n in enumerate(STATUS.names)}
+    print(
+        f"wrote {args.out}/results.nc ({config.n_runs} runs in {time.perf_counter() - t0:.1f} s; "
+        + ", ".join(f"{n} {c}" for n, c in counts.items() if c)
+        + f"); reload with quadjax.load_sweep({args.out!r}), plot with `quadjax plot {args.out}`"
+    )
+    return 0
+
+
+def _plot(args) -> int:
+    from .plots import write_sweep_figures
+    from .sweeps import load_sweep
+
+    try:
+        ds = load_sweep(args.dir)
+        select = {}
+        for item in args.select:
+            key, _, value = item.partition("=")
+            if key not in ds.coords:
+                raise ValueError(
+                    f"--select {item!r}: {key!r} is not a dimension; known: {list(ds.outcome.dims)}"
+                )
+            select[key] = type(ds[key].values[0].item())(value)
+        out = args.out or os.path.join(args.dir, "plots")
+        paths = write_sweep_figures(ds, out, metric=args.metric, x=args.x, y=args.y, select=select)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print("wrote " + ", ".join(paths))
+    return 0
+
+
+#: the perturbations of ``reproduce --samples``: each run's start moved horizontally by N(0, 5 cm) per
+#: coordinate and its UGV speed scaled by N(1, 5 %); sample s is the same for every scenario
+REPRODUCE_PERTURBATIONS = dict(
+    start_offset={"normal": [0.0, 0.05], "axes": "xy"},
+    speed={"normal": [1.0, 0.05], "relative": True},
+)
+
+
+def _monte_carlo_claims(names, claims, args) -> str:
+    from .metrics import CLAIMS, claim_probabilities
+    from .sweeps import sweep
+
+    config = dict(
+        scenario=list(names),
+        duration=args.duration,
+        horizon=args.horizon,
+        samples=args.samples,
+        seed=args.seed,
+        chunk=min(len(names) * args.samples, 40),
+        l1_substeps=args.l1_substeps,
+        monte_carlo=REPRODUCE_PERTURBATIONS,
+    )
+    out = os.path.join(args.out, "monte_carlo")
+    print(
+        f"quadjax reproduce: {args.samples} perturbed copies of chapter 5 (seed {args.seed}; "
+        f"resumable in {out})"
+    )
+    ds = sweep(config, out=out, force=True, progress=not args.quiet)
+    probs = claim_probabilities(ds)
+    for cid, p in probs.items():
+        p["nominal"] = bool(claims[cid]["holds"]) if cid in claims else None
+    with open(os.path.join(args.out, "claims_mc.json"), "w") as f:
+        json.dump(
+            dict(
+                samples=args.samples,
+                seed=args.seed,
+                perturbations=REPRODUCE_PERTURBATIONS,
+                claims=probs,
+            ),
+            f,
+            indent=2,
+        )
+    lines = [
+        "",
+        f"## The claims over {args.samples} perturbed runs (seed {args.seed})",
+        "",
+        "Each sample moves every scenario's start by N(0, 5 cm) in x and y and scales its UGV speed "
+        "by N(1, 5 %), the same draw for every scenario of the sample (paired).",
+        "",
+        "| claim | nominal | holds in | 95 % interval |",
+        "|---|---|---|---|",
+    ]
+    for cid, p in probs.items():
+        lo, hi = p["ci95"]
+        lines.append(
+            f"| `{cid}`: {CLAIMS[cid]} | {'yes' if p['nominal'] else '**no**'} | "
+            f"{p['holds']} / {p['samples']} ({p['fraction']:.0%}) | {lo:.0%} - {hi:.0%} |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def _cell(v, digits=4):
@@ -148,6 +294,14 @@ def main(argv=None) -> int:
     rep.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")
     rep.add_argument(
+        "--samples",
+        type=int,
+        default=0,
+        help="also run K perturbed copies of every scenario and report how often each claim holds "
+        "(default 0: the nominal run only)",
+    )
+    rep.add_argument("--seed", type=int, default=0, help="seed of the perturbations (default 0)")
+    rep.add_argument(
         "--devices",
         type=int,
         default=1,
@@ -155,9 +309,44 @@ def main(argv=None) -> int:
         "of the machine's core count; 0: one per core, ~15%% faster on 2 cores; ignored if "
         "XLA_FLAGS already sets a host device count)",
     )
+    sw = sub.add_parser(
+        "sweep",
+        help="run a parameter sweep / Monte-Carlo from a TOML config (resumable; see the README)",
+    )
+    sw.add_argument("config", help="the sweep's TOML file")
+    sw.add_argument("--out", required=True, help="directory for chunks and results.nc")
+    sw.add_argument(
+        "--force", action="store_true", help="replace a directory holding a different sweep"
+    )
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.add_argument(
+        "--devices",
+        type=int,
+        default=1,
+        help="CPU devices to shard each chunk over (default 1; 0: one per core)",
+    )
+    pl = sub.add_parser(
+        "plot", help="figures of a finished sweep (metric lines, heatmap, success map)"
+    )
+    pl.add_argument("dir", help="the sweep's --out directory")
+    pl.add_argument("--metric", default="steady_altitude_error_m", help="data variable to plot")
+    pl.add_argument("--x", default=None, help="dimension on the x axis (default: every swept one)")
+    pl.add_argument("--y", default=None, help="second dimension of the heatmap and success map")
+    pl.add_argument(
+        "--select",
+        action="append",
+        default=[],
+        metavar="DIM=VALUE",
+        help="value of a dimension that is not plotted (default: its first value); repeatable",
+    )
+    pl.add_argument("--out", default=None, help="directory for the PNGs (default: DIR/plots)")
     args = parser.parse_args(argv)
+    if args.command == "plot":
+        return _plot(args)
     if args.command == "reproduce":
         return _reproduce(args)
+    if args.command == "sweep":
+        return _sweep(args)
     return 2  # pragma: no cover
 
 

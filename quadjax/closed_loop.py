@@ -2,9 +2,9 @@
 
 Per control step ``Ts``: the NMPC computes ``u_NMPC`` from the measured state (one warm-started real-
 time iteration); then, ``l1_substeps`` times, the L1 computes ``u_L1`` (4.3.14-4.3.16), the command
-``u_NMPC + u_L1`` is saturated to the thrust box (4.2.11), rotor faults (5.5.1) and ground effect
-(3.1.9) act on it (section 5.2), the plant (its own mass) is integrated by RK4 over
-``plant_substeps`` steps, and the L1 predictor is propagated with the saturated command (4.3.17).
+``u_NMPC + u_L1`` is saturated to the thrust box (4.2.11) and to the plant's own rotor box, rotor
+faults (5.5.1) and ground effect (3.1.9) act on it (section 5.2), the plant (``Scenario.plant``: its
+own mass, inertia, drag, rho, ...) is integrated by RK4 over ``plant_substeps`` steps, and the L1 predictor is propagated with the saturated command (4.3.17).
 
 Contact is detected, never integrated through: when the quadrotor reaches the surface below it, a
 touchdown at most ``crash_speed`` is a landing (it then rides on the deck), a faster one is a crash
@@ -94,14 +94,16 @@ class SimConfig(eqx.Module):
 class Scenario(eqx.Module):
     """Everything that defines one run, as arrays (so a list of scenarios stacks and vmaps).
 
-    x0 (13,): initial state. model: the NMPC's / L1's internal ``QuadParams``. env: the plant world
-    (UGV, ground effect, faults, true mass). nmpc: ``NMPCParams``. l1: ``L1Params`` (``gain = 0``
+    x0 (13,): initial state. model: the NMPC's / L1's internal ``QuadParams``. plant: the true
+    vehicle's ``QuadParams`` (equal to ``model`` but for the mass in the thesis' scenarios; any field
+    may differ). env: the plant world (UGV, ground effect, faults). nmpc: ``NMPCParams``. l1: ``L1Params`` (``gain = 0``
     switches it off). ts: control sample time (s). landing_height: reference height above the deck
     (m). crash_speed: touchdown speed (m/s) above which a contact is a crash.
     """
 
     x0: jax.Array
     model: QuadParams
+    plant: QuadParams
     env: Environment
     nmpc: NMPCParams
     l1: L1Params
@@ -149,16 +151,12 @@ def _report_progress(k):
         hook(int(k))
 
 
-def _plant_params(sc: Scenario) -> QuadParams:
-    return eqx.tree_at(lambda p: p.mass, sc.model, sc.env.mass)
-
-
 def _simulate(sc: Scenario, config: SimConfig) -> Trajectory:
     dtype = sc.x0.dtype
     ts = sc.ts
     dt_l1 = ts / config.l1_substeps
     dt = dt_l1 / config.plant_substeps
-    plant = _plant_params(sc)
+    plant = sc.plant
     solver_cfg = config.solver()
     p_ref0 = landing_target(jnp.zeros((), dtype), sc.env, sc.landing_height)
     nm0 = nmpc_init(sc.x0, p_ref0, sc.nmpc, sc.model, ts, solver_cfg, config.init_iters)
@@ -170,10 +168,11 @@ def _simulate(sc: Scenario, config: SimConfig) -> Trajectory:
         l1s = l1_control(l1s, x, sc.model, sc.l1, dt_l1)
         u_l1 = sc.l1.gain * l1s.u_l1
         u_sat = jnp.clip(u_mpc + u_l1, sc.model.t_min, sc.model.t_max)
+        u_rotor = jnp.clip(u_sat, plant.t_min, plant.t_max)  # what the real rotors can give
 
         def integrate(c, _):
             x, status, t, vtd, tev, thrust = c
-            thrust = apply_plant_effects(u_sat, x, t, plant, sc.env)
+            thrust = apply_plant_effects(u_rotor, x, t, plant, sc.env)
             xn = rk4_step(x, thrust, plant, dt)
             tn = t + dt
             height = xn[2] - surface_height(xn[:3], tn, sc.env)
@@ -270,14 +269,20 @@ def _simulate(sc: Scenario, config: SimConfig) -> Trajectory:
 _simulate_jit = eqx.filter_jit(_simulate)
 
 
-@eqx.filter_jit
-def _simulate_chunked(scenarios, config, chunk):  # chunk: a static int
-    return vmap_chunked(lambda s: _simulate(s, config), chunk)(scenarios)
+def _lane(config, outputs):
+    if outputs is None:
+        return lambda s: _simulate(s, config)
+    return lambda s: outputs(_simulate(s, config), s)
 
 
 @eqx.filter_jit
-def _simulate_sharded(scenarios, config, devices, chunk):  # devices: a static tuple
-    return vmap_sharded(lambda s: _simulate(s, config), devices, chunk)(scenarios)
+def _simulate_chunked(scenarios, config, chunk, outputs):  # chunk: a static int
+    return vmap_chunked(_lane(config, outputs), chunk)(scenarios)
+
+
+@eqx.filter_jit
+def _simulate_sharded(scenarios, config, devices, chunk, outputs):  # devices: a static tuple
+    return vmap_sharded(_lane(config, outputs), devices, chunk)(scenarios)
 
 
 def simulate(scenario: Scenario, config: SimConfig = SimConfig()) -> Trajectory:
@@ -294,7 +299,8 @@ def simulate_batch(
     config: SimConfig = SimConfig(),
     shard: bool = True,
     chunk: int | None = None,
-) -> Trajectory:
+    outputs=None,
+):
     """Run a stacked batch of scenarios (leading axis on every array) in one compiled, vmapped call.
 
     With several local devices (GPUs, or host devices from ``XLA_FLAGS=
@@ -302,7 +308,10 @@ def simulate_batch(
     divide it, each device running its block of lanes (``quadjax.parallel.vmap_sharded``);
     ``shard=False`` keeps it on one device. ``chunk``: lanes per block of
     ``quadjax.parallel.vmap_chunked`` on each device (smaller working set, same results); ``None``
-    picks 32 above 64 lanes a device (measured: 1.16x at B = 512), ``0`` one vmap.
+    picks 32 above 64 lanes a device, ``0`` one vmap. ``outputs``: ``None`` returns the stacked
+    ``Trajectory``; a function ``(Trajectory, Scenario) -> pytree`` of one lane (e.g. its metrics)
+    is applied inside the compiled call, so only its result leaves the device (pass the same
+    function object each time: it is part of the compile cache key).
     """
     batch = jax.tree.leaves(scenarios)[0].shape[0]
     if config.linearize == "auto":
@@ -313,8 +322,8 @@ def simulate_batch(
         chunk = _CHUNK if batch // max(len(devices), 1) > _CHUNK_FROM else 0
     if len(devices) > 1:
         scenarios = shard_batch(scenarios, devices)
-        return _simulate_sharded(scenarios, config, tuple(devices), chunk)
-    return _simulate_chunked(scenarios, config, chunk)
+        return _simulate_sharded(scenarios, config, tuple(devices), chunk, outputs)
+    return _simulate_chunked(scenarios, config, chunk, outputs)
 
 
 def _native_kernels() -> bool:

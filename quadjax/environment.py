@@ -52,7 +52,8 @@ class Environment(eqx.Module):
         below the quadrotor is the ground at z = 0.
       ground_effect_gain: 1.0 applies (3.1.9), 0.0 switches it off (scalars let scenarios vmap).
       rotor_gain (4,): per-rotor thrust efficiency, ``diag(rotor_gain)`` of (5.5.1).
-      mass: the plant's true mass (kg); differs from the model's in the extra-mass test (5.4).
+
+    The plant's own vehicle parameters (its true mass, inertia, rho, ...) are ``Scenario.plant``.
     """
 
     ugv_position0: jax.Array
@@ -60,7 +61,6 @@ class Environment(eqx.Module):
     platform_half_size: jax.Array
     ground_effect_gain: jax.Array
     rotor_gain: jax.Array
-    mass: jax.Array
 
     def __check_init__(self):
         for name in (
@@ -69,14 +69,10 @@ class Environment(eqx.Module):
             "platform_half_size",
             "ground_effect_gain",
             "rotor_gain",
-            "mass",
         ):
             a = _concrete(getattr(self, name))
             if a is not None and not np.all(np.isfinite(a)):
                 raise ValueError(f"Environment.{name} = {a.tolist()} must be finite")
-        m = _concrete(self.mass)
-        if m is not None and not np.all(m > 0):
-            raise ValueError(f"Environment.mass = {m.tolist()} violates the rule: mass > 0")
         gain = _concrete(self.rotor_gain)
         if gain is not None and not np.all(gain >= 0):
             raise ValueError(f"Environment.rotor_gain = {gain.tolist()} violates: every gain >= 0")
@@ -95,12 +91,11 @@ def ugv(
     platform_half_size=(0.5, 0.5),
     ground_effect=True,
     rotor_gain=(1.0, 1.0, 1.0, 1.0),
-    mass=None,
 ) -> Environment:
     """Build an ``Environment``: a UGV moving at ``speed`` (m/s) along ``heading`` in the plane.
 
-    ``mass`` is the plant's true mass (defaults to ``params.mass``). Raises ``ValueError`` for a negative
-    speed or deck height, or a zero heading.
+    ``params`` fixes the dtype only. Raises ``ValueError`` for a negative speed or deck height, or a
+    zero heading.
     """
     if _concrete(speed) is not None and np.any(np.asarray(speed) < 0):
         raise ValueError(
@@ -121,7 +116,6 @@ def ugv(
         platform_half_size=jnp.asarray(platform_half_size, dtype),
         ground_effect_gain=jnp.asarray(1.0 if ground_effect else 0.0, dtype),
         rotor_gain=jnp.asarray(rotor_gain, dtype),
-        mass=jnp.asarray(params.mass if mass is None else mass, dtype),
     )
 
 

@@ -22,6 +22,8 @@ __all__ = [
     "run_metrics",
     "to_records",
     "check_claims",
+    "claim_probabilities",
+    "wilson_interval",
     "CLAIMS",
 ]
 
@@ -32,7 +34,8 @@ STEADY_WINDOW_S = 2.0
 def run_metrics(tr: Trajectory, ts):
     """Metrics of one run (a dict of scalars; NaN settling time means "never").
 
-    steady_altitude_error_m: mean |z - z_ref| over the last 2 s. max_overshoot_m: largest excursion
+    ``ts`` (s) may be a tracer (vmapped per lane). steady_altitude_error_m: mean |z - z_ref| over the
+    last 2 s (``round(2 / ts)`` samples, at most the whole run). max_overshoot_m: largest excursion
     past the reference altitude on the far side from the start (below it when starting above, as in
     landing; above it for hover). settling_time_s: first time after which |p - p_ref| stays < 5 cm.
     final_position_error_m, max_tilt_deg, solver_failures (RTI steps that were not successful),
@@ -40,12 +43,12 @@ def run_metrics(tr: Trajectory, ts):
     """
     z, z_ref = tr.x[:, 2], tr.p_ref[:, 2]
     err = jnp.sqrt(jnp.sum((tr.x[:, :3] - tr.p_ref) ** 2, axis=1))
-    n_window = (
-        max(1, int(round(STEADY_WINDOW_S / float(ts))))
-        if not isinstance(ts, jax.core.Tracer)
-        else 200
-    )
-    steady = jnp.mean(jnp.abs(z[-n_window:] - z_ref[-n_window:]))
+    # the last STEADY_WINDOW_S seconds as a per-lane count of samples, so that ``ts`` may be traced
+    # (a batch of lanes with different sample times)
+    n_samples = z.shape[0]
+    n_window = jnp.clip(jnp.round(STEADY_WINDOW_S / jnp.asarray(ts, z.dtype)), 1, n_samples)
+    in_window = jnp.arange(n_samples) >= n_samples - n_window
+    steady = jnp.sum(jnp.where(in_window, jnp.abs(z - z_ref), 0.0)) / n_window
     start_above = tr.x[0, 2] > z_ref[0]
     past = jnp.where(start_above, z_ref - z, z - z_ref)
     overshoot = jnp.maximum(jnp.max(past), 0.0)
@@ -234,3 +237,61 @@ def check_claims(metrics: dict) -> dict:
             ),
         )
     return out
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple:
+    """The Wilson score interval (95 % for the default ``z``) of a proportion of ``k`` in ``n``."""
+    if n <= 0:
+        return (0.0, 1.0)
+    p = k / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def _records_of(ds, sample) -> dict:
+    """``{scenario: {metric: value}}`` of one Monte-Carlo sample of a sweep over scenarios."""
+    out = {}
+    for name in ds.scenario.values:
+        run = ds.sel(scenario=name, sample=sample).isel(horizon=0)
+        rec = {}
+        for k in _METRIC_NAMES:
+            rec[k] = _py(run[k].values)
+        rec["outcome"] = STATUS.names[int(rec["outcome"])]
+        rec["solver_failures"] = int(rec["solver_failures"])
+        out[str(name)] = rec
+    return out
+
+
+_METRIC_NAMES = (
+    "altitude_change_m",
+    "steady_altitude_error_m",
+    "max_overshoot_m",
+    "settling_time_s",
+    "final_position_error_m",
+    "max_tilt_deg",
+    "solver_failures",
+    "outcome",
+    "touchdown_speed_mps",
+    "event_time_s",
+)
+
+
+def claim_probabilities(ds) -> dict:
+    """How often each chapter-5 claim holds over the paired Monte-Carlo samples of a sweep whose
+    dimension ``scenario`` holds the chapter-5 scenarios (``quadjax reproduce --samples``).
+
+    Sample ``s`` of every scenario shares its draws (``paired``), so each sample is one complete
+    perturbed chapter 5 and ``check_claims`` judges it as a whole. Returns ``{claim: {"holds": k,
+    "samples": n, "fraction": k / n, "ci95": (lo, hi)}}`` (Wilson interval).
+    """
+    counts = {}
+    n = int(ds.sizes["sample"])
+    for s in range(n):
+        for cid, verdict in check_claims(_records_of(ds, s)).items():
+            counts[cid] = counts.get(cid, 0) + bool(verdict["holds"])
+    return {
+        cid: dict(holds=k, samples=n, fraction=k / n, ci95=wilson_interval(k, n))
+        for cid, k in counts.items()
+    }

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import warnings
 
 import matplotlib
 
@@ -12,7 +13,16 @@ import numpy as np  # noqa: E402
 
 from .closed_loop import STATUS  # noqa: E402
 
-__all__ = ["plot_run", "plot_compare", "write_figures"]
+__all__ = [
+    "plot_run",
+    "plot_compare",
+    "write_figures",
+    "plot_sweep_line",
+    "plot_sweep_heatmap",
+    "plot_success_map",
+    "success_share",
+    "write_sweep_figures",
+]
 
 
 def _arrays(tr, i=None):
@@ -184,4 +194,192 @@ def write_figures(names, trajs, out_dir):
                 ),
                 fname,
             )
+    return paths
+
+
+# ---------------------------------------------------------------------------------------------------
+# sweeps (an ``xarray.Dataset`` of ``quadjax.sweep``)
+
+
+def _reduce_to(ds, keep, select):
+    """Select every dimension but ``keep`` and ``sample`` at ``select`` (default: its first value)."""
+    select = dict(select or {})
+    fixed = {}
+    for d in ds.outcome.dims:
+        if d in keep or d == "sample":
+            continue
+        fixed[d] = select.get(d, ds[d].values[0])
+    return ds.sel(fixed), fixed
+
+
+def _fixed_text(fixed):
+    return ", ".join(f"{k} = {v}" for k, v in fixed.items() if k != "axis")
+
+
+def _check_dims(ds, *dims):
+    for d in dims:
+        if d is not None and d not in ds.outcome.dims:
+            raise ValueError(
+                f"plot: {d!r} is not a dimension of the sweep; known: {list(ds.outcome.dims)}"
+            )
+
+
+def plot_sweep_line(ds, metric, x, hue=None, select=None, ax=None):
+    """``metric`` against the sweep dimension ``x``: the median over the Monte-Carlo samples and a
+    10-90 % band, one line per value of ``hue``; other dimensions at ``select`` (default: their first
+    value). NaN values (e.g. a settling time of "never") are left out of the median and the band."""
+    _check_dims(ds, x, hue)
+    if metric not in ds:
+        raise ValueError(
+            f"plot: {metric!r} is not a variable of the sweep; known: {list(ds.data_vars)}"
+        )
+    sub, fixed = _reduce_to(ds, {x, hue}, select)
+    ax = ax or plt.subplots(figsize=(6, 4))[1]
+    hues = [None] if hue is None else list(sub[hue].values)
+    xs = sub[x].values
+    for h in hues:
+        da = sub[metric] if h is None else sub[metric].sel({hue: h})
+        vals = np.asarray(da.transpose(x, "sample").values, dtype=float)
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(vals, axis=1)
+            lo, hi = np.nanpercentile(vals, [10, 90], axis=1)
+        label = None if h is None else f"{hue} = {h}"
+        (line,) = ax.plot(xs, med, "o-", label=label)
+        if vals.shape[1] > 1:
+            ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2)
+    finite = np.asarray(sub[metric].values, dtype=float)
+    finite = finite[np.isfinite(finite)]
+    if finite.size and finite.min() > 0 and finite.max() / finite.min() > 100:
+        ax.set_yscale("log")
+    units = ds[metric].attrs.get("units")
+    ax.set_xlabel(x)
+    ax.set_ylabel(metric if units is None else f"{metric} [{units}]")
+    n = ds.sizes["sample"]
+    ax.set_title(
+        f"median over {n} sample(s)"
+        + (", 10-90 % band" if n > 1 else "")
+        + (f"; {_fixed_text(fixed)}" if fixed else ""),
+        fontsize=8,
+    )
+    if hue is not None:
+        ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return ax
+
+
+def _grid_image(ax, values, xs, ys, x, y, cmap, label, fmt, vmin=None, vmax=None):
+    im = ax.imshow(values, origin="lower", aspect="auto", cmap=cmap, vmin=vmin, vmax=vmax)
+    ax.set_xticks(range(len(xs)), [f"{v:g}" if isinstance(v, float) else str(v) for v in xs])
+    ax.set_yticks(range(len(ys)), [f"{v:g}" if isinstance(v, float) else str(v) for v in ys])
+    ax.set_xlabel(x)
+    ax.set_ylabel(y)
+    for i in range(len(ys)):
+        for j in range(len(xs)):
+            v = values[i, j]
+            ax.text(
+                j, i, "n/a" if not np.isfinite(v) else fmt(v), ha="center", va="center", fontsize=7
+            )
+    plt.colorbar(im, ax=ax, label=label)
+
+
+def plot_sweep_heatmap(ds, metric, x, y, select=None, ax=None):
+    """The median over the samples of ``metric`` on the ``x`` x ``y`` grid (other dimensions at
+    ``select``, default their first value)."""
+    _check_dims(ds, x, y)
+    sub, fixed = _reduce_to(ds, {x, y}, select)
+    vals = np.asarray(sub[metric].transpose(y, x, "sample").values, dtype=float)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(vals, axis=2)
+    ax = ax or plt.subplots(figsize=(6, 4.5))[1]
+    units = ds[metric].attrs.get("units")
+    _grid_image(
+        ax,
+        med,
+        sub[x].values,
+        sub[y].values,
+        x,
+        y,
+        "viridis",
+        metric if units is None else f"{metric} [{units}]",
+        lambda v: f"{v:.3g}",
+    )
+    ax.set_title(f"median {metric}" + (f"; {_fixed_text(fixed)}" if fixed else ""), fontsize=8)
+    return ax
+
+
+def success_share(ds):
+    """Per grid point, the share of the samples whose position error settles within 5 cm
+    (``settling_time_s`` finite)."""
+    return np.isfinite(ds.settling_time_s).mean("sample")
+
+
+def plot_success_map(ds, x, y, select=None, ax=None):
+    """Landing success on the ``x`` x ``y`` grid: the share of runs that settle within 5 cm of the
+    target (``success_share``); other dimensions at ``select`` (default their first value)."""
+    _check_dims(ds, x, y)
+    sub, fixed = _reduce_to(ds, {x, y}, select)
+    share = np.asarray(success_share(sub).transpose(y, x).values, dtype=float)
+    ax = ax or plt.subplots(figsize=(6, 4.5))[1]
+    _grid_image(
+        ax,
+        share,
+        sub[x].values,
+        sub[y].values,
+        x,
+        y,
+        "RdYlGn",
+        "share settled within 5 cm",
+        lambda v: f"{v:.0%}",
+        0.0,
+        1.0,
+    )
+    n = ds.sizes["sample"]
+    ax.set_title(
+        f"landing success over {n} sample(s)" + (f"; {_fixed_text(fixed)}" if fixed else ""),
+        fontsize=8,
+    )
+    return ax
+
+
+def write_sweep_figures(ds, out_dir, metric="steady_altitude_error_m", x=None, y=None, select=None):
+    """Write the standard figures of a sweep into ``out_dir``; returns their paths.
+
+    ``metric`` against every swept dimension (or ``x``), one line per horizon when there are
+    several; with two swept dimensions or more, a heatmap of ``metric`` and a landing-success map
+    over the first two (or ``x`` and ``y``)."""
+    os.makedirs(out_dir, exist_ok=True)
+    swept = [d for d in ds.outcome.dims if d not in ("sample", "horizon") and ds.sizes[d] > 1]
+    if ds.sizes["horizon"] > 1:
+        swept.append("horizon")
+    _check_dims(ds, x, y)
+    paths = []
+    hue = "horizon" if ds.sizes["horizon"] > 1 else None
+    for d in [x] if x is not None else swept:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        plot_sweep_line(ds, metric, d, hue=None if d == hue else hue, select=select, ax=ax)
+        fig.tight_layout()
+        p = os.path.join(out_dir, f"{metric}_vs_{d}.png")
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+    pair = [x, y] if x is not None and y is not None else swept[:2]
+    if len(pair) == 2:
+        for name, fn in (
+            ("heatmap", lambda ax: plot_sweep_heatmap(ds, metric, *pair, select=select, ax=ax)),
+            ("success", lambda ax: plot_success_map(ds, *pair, select=select, ax=ax)),
+        ):
+            fig, ax = plt.subplots(figsize=(6.5, 4.5))
+            fn(ax)
+            fig.tight_layout()
+            p = os.path.join(
+                out_dir,
+                f"{name}_{pair[0]}_{pair[1]}"
+                + (f"_{metric}" if name == "heatmap" else "")
+                + ".png",
+            )
+            fig.savefig(p, dpi=110)
+            plt.close(fig)
+            paths.append(p)
     return paths

@@ -6,8 +6,10 @@ Every scenario is a ``Scenario`` of arrays, so all of them stack into one vmappe
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .closed_loop import Scenario
 from .dynamics import hover_state
@@ -16,7 +18,15 @@ from .l1 import l1_params
 from .nmpc import nmpc_params
 from .params import crazyflie
 
-__all__ = ["SCENARIOS", "DEFAULTS", "scenario", "scenarios", "stack"]
+__all__ = [
+    "SCENARIOS",
+    "DEFAULTS",
+    "VEHICLE_FIELDS",
+    "override_names",
+    "scenario",
+    "scenarios",
+    "stack",
+]
 
 #: Choices where the thesis is silent; each is an override of ``scenario()``.
 DEFAULTS = dict(
@@ -26,13 +36,38 @@ DEFAULTS = dict(
     platform_half_size=(0.5, 0.5),  # deck footprint (m); not given
     landing_height=0.05,  # reference above the deck (m): "slightly above the UGV platform"
     crash_speed=0.5,  # touchdown speed (m/s) beyond which contact is a crash
-    r=1000.0,  # input weight (N^-2) on the deviation from hover thrust (README: model notes)
+    r=1000.0,  # input weight (N^-2) on the deviation from hover thrust (docs/model_notes.md)
     u_ref="hover",
     terminal_scale=1.0,
     l1_a=1.0,
     l1_cutoff=15.0,
-    t_min=None,  # None: the thesis' -t_max
+    start_offset=(0.0, 0.0, 0.0),  # m, added to the scenario's start position
 )
+
+#: ``QuadParams`` fields: ``name`` sets the vehicle (the NMPC's / L1's model and the plant alike),
+#: ``model_<name>`` only the controller's model, ``plant_<name>`` only the true vehicle.
+VEHICLE_FIELDS = (
+    "mass",
+    "arm_length",
+    "rotor_radius",
+    "inertia",
+    "c_tau",
+    "drag",
+    "gravity",
+    "t_min",
+    "t_max",
+    "rho",
+)
+
+#: the scenario's own settings (each table entry below sets some of them); also overrides
+OWN_DEFAULTS = dict(ge=False, l1=False, speed=DEFAULTS["speed"], mass_factor=1.0, rotor4=1.0)
+
+
+def override_names() -> list[str]:
+    """Every keyword ``scenario()`` accepts (also every grid and Monte-Carlo name of a sweep)."""
+    vehicle = [f"{pre}{f}" for f in VEHICLE_FIELDS for pre in ("", "model_", "plant_")]
+    return sorted(set(DEFAULTS) | set(OWN_DEFAULTS) | set(vehicle))
+
 
 #: name -> (description, settings)
 SCENARIOS = {
@@ -71,37 +106,56 @@ SCENARIOS = {
 
 
 def scenario(name: str, **overrides) -> Scenario:
-    """Build a named scenario. ``overrides`` replace entries of ``DEFAULTS`` (e.g. ``r=0.5``,
-    ``landing_height=0.1``, ``speed=1.0``, ``l1_cutoff=10.0``) or the scenario's own settings
-    (``ge``, ``l1``, ``speed``, ``mass_factor``, ``rotor4``). Raises ``ValueError`` for an unknown
-    name or override, or an invalid value."""
+    """Build a named scenario of ``SCENARIOS`` with ``overrides``.
+
+    Overrides (``override_names()`` lists them all): entries of ``DEFAULTS`` (e.g. ``r=0.5``,
+    ``landing_height=0.1``, ``l1_cutoff=10.0``, ``start_offset=(0.1, 0, 0)``), the scenario's own
+    settings (``ge``, ``l1``, ``speed``, ``mass_factor`` (plant mass = factor x the plant's
+    ``mass``), ``rotor4``), and every ``QuadParams`` field: ``rho=4.0`` sets the vehicle (model and
+    plant), ``model_drag=0.0`` only the NMPC's / L1's model, ``plant_inertia=...`` only the true
+    vehicle. Raises ``ValueError`` for an unknown name or override (listing the known ones), or an
+    invalid value (naming it).
+    """
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
-    own = dict(
-        kind="landing", ge=False, l1=False, speed=DEFAULTS["speed"], mass_factor=1.0, rotor4=1.0
-    )
+    own = dict(OWN_DEFAULTS, kind="landing")
     own.update(SCENARIOS[name][1])
     cfg = dict(DEFAULTS)
-    unknown = set(overrides) - set(cfg) - set(own)
+    unknown = set(overrides) - set(override_names())
     if unknown:
         raise ValueError(
-            f"scenario(): unknown override(s) {sorted(unknown)}; known: "
-            f"{sorted(set(cfg) | set(own) - {'kind'})}"
+            f"scenario(): unknown override(s) {sorted(unknown)}; known: {', '.join(override_names())}"
         )
+    both, model_kw, plant_kw = {}, {}, {}
     for k, v in overrides.items():
-        (own if k in own else cfg)[k] = v
-    if own["mass_factor"] <= 0:
+        if k in VEHICLE_FIELDS:
+            both[k] = v
+        elif k.startswith("model_") and k[6:] in VEHICLE_FIELDS:
+            model_kw[k[6:]] = v
+        elif k.startswith("plant_") and k[6:] in VEHICLE_FIELDS:
+            plant_kw[k[6:]] = v
+        else:
+            (own if k in own else cfg)[k] = v
+    if not own["mass_factor"] > 0:
         raise ValueError(f"scenario(): mass_factor = {own['mass_factor']} violates the rule: > 0")
-    if cfg["landing_height"] < 0:
+    if not cfg["landing_height"] >= 0:
         raise ValueError(f"scenario(): landing_height = {cfg['landing_height']} violates: >= 0")
+    offset = np.asarray(cfg["start_offset"], dtype=float)
+    if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+        raise ValueError(
+            f"scenario(): start_offset = {cfg['start_offset']!r} must be 3 finite numbers (m)"
+        )
 
-    model = crazyflie() if cfg["t_min"] is None else crazyflie(t_min=cfg["t_min"])
+    model = crazyflie(**both, **model_kw)
+    # the plant is the model's vehicle unless told otherwise; its mass carries the payload factor
+    plant = crazyflie(**{**both, **plant_kw}) if plant_kw or model_kw else model
+    plant = eqx.tree_at(lambda p: p.mass, plant, own["mass_factor"] * plant.mass)
     dtype = model.mass.dtype
     if own["kind"] == "hover":
         # Table 5.2: from the origin at rest to [0, 0, 5]; a fixed target, no UGV motion, no ground
         # effect (the thesis introduces it in 5.2)
         env = ugv(model, speed=0.0, deck_height=0.0, ground_effect=False)
-        x0 = hover_state((0.0, 0.0, 0.0), dtype)
+        start = np.array([0.0, 0.0, 0.0])
         landing_height = 5.0
     else:
         env = ugv(
@@ -109,15 +163,16 @@ def scenario(name: str, **overrides) -> Scenario:
             speed=own["speed"],
             deck_height=cfg["deck_height"],
             platform_half_size=cfg["platform_half_size"],
-            ground_effect=own["ge"],
+            ground_effect=bool(own["ge"]),
             rotor_gain=(1.0, 1.0, 1.0, own["rotor4"]),
-            mass=own["mass_factor"] * model.mass,
         )
-        x0 = hover_state((2.0, 0.0, 5.0), dtype)  # Table 5.3
+        start = np.array([2.0, 0.0, 5.0])  # Table 5.3
         landing_height = cfg["landing_height"]
+    x0 = hover_state(tuple(start + offset) if np.any(offset) else tuple(start), dtype)
     return Scenario(
         x0=x0,
         model=model,
+        plant=plant,
         env=env,
         nmpc=nmpc_params(
             model, r=cfg["r"], u_ref=cfg["u_ref"], terminal_scale=cfg["terminal_scale"]

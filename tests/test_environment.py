@@ -189,7 +189,6 @@ def test_ugv_motion():
     env = ugv(PARAMS, speed=0.5, heading=(3.0, 4.0), deck_height=0.1, position0=(1.0, -1.0))
     np.testing.assert_allclose(env.ugv_velocity, [0.3, 0.4, 0.0], rtol=1e-15)
     np.testing.assert_allclose(ugv_position(2.0, env), [1.6, -0.2, 0.1], rtol=1e-15)
-    np.testing.assert_allclose(env.mass, PARAMS.mass)
     assert all(isinstance(leaf, jax.Array) for leaf in jax.tree.leaves(env))
 
 
@@ -200,8 +199,6 @@ def test_ugv_validation():
         ugv(PARAMS, deck_height=-0.1)
     with pytest.raises(ValueError, match="heading"):
         ugv(PARAMS, heading=(0.0, 0.0))
-    with pytest.raises(ValueError, match="mass"):
-        ugv(PARAMS, mass=0.0)
     with pytest.raises(ValueError, match="rotor_gain"):
         ugv(PARAMS, rotor_gain=(1.0, -0.5, 1.0, 1.0))
     with pytest.raises(ValueError, match="platform_half_size"):

@@ -1,4 +1,4 @@
-"""The landing notebook executes top to bottom (shortened runs via QUADJAX_NB_FAST=1)."""
+"""The notebooks execute top to bottom (shortened runs via QUADJAX_NB_FAST=1)."""
 
 import os
 import pathlib
@@ -8,10 +8,12 @@ import pytest
 nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 
-NOTEBOOK = pathlib.Path(__file__).resolve().parents[1] / "notebooks" / "landing.ipynb"
+NOTEBOOKS = pathlib.Path(__file__).resolve().parents[1] / "notebooks"
 
 
-def test_landing_notebook_runs(monkeypatch):
+@pytest.mark.parametrize("name", ["landing.ipynb", "sweeps.ipynb"])
+def test_notebook_runs(monkeypatch, name):
+    NOTEBOOK = NOTEBOOKS / name
     monkeypatch.setenv("QUADJAX_NB_FAST", "1")
     monkeypatch.setenv("MPLBACKEND", "Agg")
     nb = nbformat.read(NOTEBOOK, as_version=4)

@@ -1,0 +1,357 @@
+"""Sweeps and Monte-Carlo: labelled results equal to single runs, draws, resume after SIGKILL, bad input.
+
+Oracles: every grid point against ``quadjax.simulate`` of the same scenario run alone; draws against
+their distributions' moments and against a recomputation that knows nothing of chunks; a sweep
+killed part-way and resumed against an uninterrupted one (the same bits); analytic steady errors for
+``run_metrics`` with per-lane (traced) sample times.
+"""
+
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import xarray as xr
+
+import quadjax as qj
+from quadjax import sweeps
+from quadjax.closed_loop import STATUS, Trajectory
+
+# a small sweep with everything in it: a Ts axis (two static step counts), two horizons, a rotor
+# that fails (a diverging lane), Monte-Carlo draws of the start and of the UGV speed
+CONFIG = dict(
+    scenario="landing_l1_ge",
+    duration=0.6,
+    horizon=[6, 8],
+    samples=2,
+    seed=3,
+    chunk=4,
+    init_iters=5,
+    grid=dict(ts=[0.01, 0.02], rotor4=[1.0, 0.0], rho=[4.0, 8.6]),
+    monte_carlo=dict(start_offset={"normal": [0.0, 0.1]}, speed={"uniform": [0.3, 1.0]}),
+)
+
+
+@pytest.fixture(scope="module")
+def swept(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep")
+    ds = qj.sweep(CONFIG, out=out, progress=False)
+    return ds, out
+
+
+def test_dataset_layout_and_reload(swept):
+    ds, out = swept
+    assert list(ds.outcome.dims) == ["ts", "rotor4", "rho", "horizon", "sample"]
+    np.testing.assert_array_equal(ds.ts, [0.01, 0.02])
+    np.testing.assert_array_equal(ds.horizon, [6, 8])
+    for name in (
+        "steady_altitude_error_m",
+        "max_overshoot_m",
+        "settling_time_s",
+        "final_position_error_m",
+        "max_tilt_deg",
+        "solver_failures",
+        "outcome",
+        "mc_speed",
+        "mc_start_offset",
+    ):
+        assert name in ds
+    assert ds.mc_start_offset.dims[-1] == "axis"
+    # every lane simulates the same duration, whatever its ts
+    np.testing.assert_array_equal(ds.steps.sel(ts=0.01), 60)
+    np.testing.assert_array_equal(ds.steps.sel(ts=0.02), 30)
+    for key in ("config", "seed", "quadjax_version", "jax_version", "dtype", "device"):
+        assert key in ds.attrs
+    assert ds.attrs["dtype"] == "float64"
+    xr.testing.assert_identical(qj.load_sweep(out), ds)
+
+
+def test_grid_points_equal_single_runs(swept):
+    """Each run's metrics equal those of ``simulate`` of the same scenario alone."""
+    ds, _ = swept
+    checked = 0
+    for ts in (0.01, 0.02):
+        for rotor4 in (1.0, 0.0):
+            for horizon in (6, 8):
+                rho, sample = (8.6, 1) if horizon == 6 else (4.0, 0)
+                run = ds.sel(ts=ts, rotor4=rotor4, rho=rho, horizon=horizon, sample=sample)
+                sc = qj.scenario(
+                    "landing_l1_ge",
+                    ts=ts,
+                    rotor4=rotor4,
+                    rho=rho,
+                    start_offset=tuple(run.mc_start_offset.values.tolist()),
+                    speed=float(run.mc_speed),
+                )
+                steps = round(CONFIG["duration"] / ts)
+                cfg = qj.SimConfig(steps=steps, horizon=horizon, init_iters=5)
+                ref = qj.run_metrics(qj.simulate(sc, cfg), ts)
+                for k, v in ref.items():
+                    np.testing.assert_allclose(
+                        run[k].values, np.asarray(v), rtol=1e-9, atol=1e-12, err_msg=k
+                    )
+                checked += 1
+    assert checked == 8
+    # the broken rotor is a value, not a failed sweep
+    assert np.all(ds.outcome.sel(rotor4=0.0) == STATUS.diverged)
+    assert np.all(ds.outcome.sel(rotor4=1.0) == STATUS.flying)
+
+
+def test_draws_paired_and_reproducible(swept):
+    ds, _ = swept
+    config = sweeps.parse_config(CONFIG)
+    # paired (default): every grid point sees the same draws of a sample
+    speed = ds.mc_speed.values.reshape(-1, config.samples)
+    np.testing.assert_array_equal(speed, np.broadcast_to(speed[:1], speed.shape))
+    assert speed[0, 0] != speed[0, 1]
+    assert np.all((speed >= 0.3) & (speed <= 1.0))
+    # the draws depend on (seed, sample) only: a recomputation with another chunk size agrees
+    again = sweeps._draws(sweeps.parse_config(dict(CONFIG, chunk=3)), np.float64)
+    np.testing.assert_array_equal(again["speed"], ds.mc_speed.values.reshape(-1))
+    # and they are jax.random's draws of the documented key
+    key = jax.random.fold_in(
+        jax.random.fold_in(jax.random.PRNGKey(3), 1), sweeps.zlib.crc32(b"speed")
+    )
+    np.testing.assert_allclose(
+        speed[0, 1], jax.random.uniform(key, (), jnp.float64, 0.3, 1.0), rtol=0
+    )
+
+
+def test_draw_moments_and_unpaired():
+    config = sweeps.parse_config(
+        dict(
+            scenario="landing_nmpc",
+            samples=4000,
+            paired=False,
+            grid=dict(l1_cutoff=[5.0, 10.0]),
+            monte_carlo=dict(
+                start_offset={"normal": [0.1, 0.3], "axes": "xy"},
+                mass_factor={"lognormal": [0.0, 0.1]},
+                speed={"normal": [1.0, 0.05], "relative": True},
+            ),
+        )
+    )
+    d = sweeps._draws(config, np.float64)
+    off = d["start_offset"]
+    assert off.shape == (8000, 3)
+    np.testing.assert_array_equal(off[:, 2], 0.0)  # axes = "xy"
+    np.testing.assert_allclose(off[:, :2].mean(0), 0.1, atol=4 * 0.3 / np.sqrt(8000))
+    np.testing.assert_allclose(off[:, :2].std(0), 0.3, rtol=0.05)
+    np.testing.assert_allclose(np.log(d["mass_factor"]).std(), 0.1, rtol=0.05)
+    # unpaired: the two grid points do not share draws
+    assert not np.allclose(off[:4000], off[4000:])
+    # relative: multiplies the scenario's own value (0.5 m/s)
+    kw = sweeps._resolve(config, sweeps.run_table(config), d)
+    np.testing.assert_allclose(kw[7]["speed"], 0.5 * d["speed"][7], rtol=1e-15)
+
+
+def test_steady_window_with_traced_ts():
+    """``run_metrics`` takes the last 2 s of each lane by its own ``ts`` (analytic mean)."""
+    k = 400
+
+    def traj(ts):
+        t = jnp.arange(k + 1) * ts
+        x = jnp.zeros((k + 1, 13)).at[:, 2].set(t).at[:, 3].set(1.0)
+        zeros = jnp.zeros((k, 4))
+        return Trajectory(
+            t=t,
+            x=x,
+            p_ref=jnp.zeros((k + 1, 3)),
+            u_nmpc=zeros,
+            u_l1=zeros,
+            u_applied=zeros,
+            thrust=zeros,
+            solver_result=jnp.zeros(k, jnp.int32),
+            status=jnp.zeros(k + 1, jnp.int32),
+            touchdown_speed=jnp.nan,
+            event_time=jnp.nan,
+        )
+
+    tss = jnp.array([0.01, 0.02, 0.004])
+    got = jax.vmap(lambda ts: qj.run_metrics(traj(ts), ts)["steady_altitude_error_m"])(tss)
+    for ts, g in zip([0.01, 0.02, 0.004], got, strict=True):
+        n = min(round(2.0 / ts), k + 1)
+        t_window = np.arange(k + 1 - n, k + 1) * ts
+        np.testing.assert_allclose(g, t_window.mean(), rtol=1e-12)
+        np.testing.assert_allclose(qj.run_metrics(traj(ts), ts)["steady_altitude_error_m"], g)
+
+
+def _mutate(**changes):
+    cfg = {k: (dict(v) if isinstance(v, dict) else v) for k, v in CONFIG.items()}
+    for path, value in changes.items():
+        keys = path.split("__")
+        target = cfg
+        for k in keys[:-1]:
+            target = target[k]
+        if value is None:
+            target.pop(keys[-1])
+        else:
+            target[keys[-1]] = value
+    return cfg
+
+
+@pytest.mark.parametrize(
+    "changes, error, match",
+    [
+        (dict(scenario="landing_on_mars"), ValueError, "landing_on_mars.*known: hover"),
+        (dict(colour="red"), ValueError, "unknown key.*colour"),
+        (dict(grid__massfactor=[1.0]), ValueError, "grid.massfactor.*known:.*mass_factor"),
+        (dict(grid__ts=[]), ValueError, "grid.ts.*empty"),
+        (dict(grid__ts=[0.01, 0.0]), ValueError, "grid.ts = 0.0.*> 0"),
+        (dict(grid__ts=["fast"]), ValueError, "grid.ts"),
+        (dict(grid__rho=[-1.0]), ValueError, "grid.rho = -1.0.*rho >= 0"),
+        (dict(grid__l1_cutoff=[float("nan")]), ValueError, "grid.l1_cutoff.*finite"),
+        (dict(grid__inertia=[1e-5]), ValueError, "grid.inertia.*vector"),
+        (dict(horizon=[]), ValueError, "horizon.*empty"),
+        (dict(horizon=2.5), TypeError, "horizon = 2.5.*integer"),
+        (dict(samples=0), ValueError, "samples = 0.*>= 1"),
+        (dict(samples="4"), TypeError, "samples"),
+        (dict(duration=-1.0), ValueError, "duration = -1.0"),
+        (dict(chunk=0), ValueError, "chunk = 0"),
+        (dict(monte_carlo__speed={"normal": [0.5, -0.1]}), ValueError, "speed.normal.*std >= 0"),
+        (dict(monte_carlo__speed={"uniform": [1.0, 0.3]}), ValueError, "low <= high"),
+        (dict(monte_carlo__speed={"gamma": [1.0, 0.3]}), ValueError, "exactly one of"),
+        (dict(monte_carlo__speed={"uniform": [1.0]}), ValueError, "two finite numbers"),
+        (
+            dict(monte_carlo__plant_rho={"uniform": [-3.0, -1.0]}),
+            ValueError,
+            "monte_carlo.plant_rho.*rho >= 0",
+        ),
+        (dict(monte_carlo__ts={"uniform": [0.01, 0.02]}), ValueError, "grid key"),
+        (dict(monte_carlo__start_offset={"normal": [0, 1], "axes": "xw"}), ValueError, "axes"),
+        (dict(chunk=10**7), ValueError, "estimated .* GB.*use chunk = "),
+    ],
+)
+def test_bad_config_fails_before_compiling(changes, error, match, monkeypatch):
+    def never(*a, **k):
+        raise AssertionError("a chunk ran")
+
+    monkeypatch.setattr(sweeps, "_dispatch_chunk", never)
+    with pytest.raises(error, match=match):
+        qj.sweep(_mutate(**changes), progress=False)
+
+
+def test_directory_of_another_sweep_is_refused(swept, tmp_path):
+    _, out = swept
+    other = dict(CONFIG, seed=4)
+    with pytest.raises(ValueError, match="different config.*seed.*force"):
+        qj.sweep(other, out=out, progress=False)
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="holds no sweep"):
+        qj.sweep(other, out=tmp_path, progress=False)
+    with pytest.raises(ValueError, match="not finished"):
+        (tmp_path / "x").mkdir()
+        (tmp_path / "x" / "sweep.json").write_text('{"n_runs": 3}')
+        qj.load_sweep(tmp_path / "x")
+
+
+_KILL_TOML = """\
+scenario = "landing_nmpc_ge"
+duration = 1.5
+horizon = 6
+samples = 3
+seed = 1
+chunk = 2
+init_iters = 5
+
+[grid]
+l1_cutoff = [5.0, 10.0, 20.0, 30.0]
+
+[monte_carlo]
+start_offset = { normal = [0.0, 0.2] }
+"""
+
+
+def test_sigkill_then_resume_gives_the_uninterrupted_dataset(tmp_path):
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(_KILL_TOML)
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "quadjax", "sweep", str(cfg), "--out", str(out), "--quiet"]
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    chunks = out / "chunks"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        if chunks.is_dir() and len(list(chunks.glob("N*.npz"))) >= 2:
+            break
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    written = len(list(chunks.glob("N*.npz")))
+    assert 1 <= written < 6, f"the kill did not land part-way ({written} of 6 chunks)"
+    assert not (out / "results.nc").exists()
+    with pytest.raises(ValueError, match="not finished"):
+        qj.load_sweep(out)
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout + done.stderr
+    resumed = qj.load_sweep(out)
+    # the uninterrupted run, in this process
+    import tomllib
+
+    fresh = qj.sweep(tomllib.loads(_KILL_TOML), out=tmp_path / "fresh", progress=False)
+    xr.testing.assert_identical(resumed, fresh)  # same draws, same bits
+    # a rerun of a finished sweep computes nothing and returns the same dataset
+    again = qj.sweep(tomllib.loads(_KILL_TOML), out=tmp_path / "fresh", progress=False)
+    xr.testing.assert_identical(again, fresh)
+
+
+def test_cli_sweep_reports_bad_config(tmp_path, capsys):
+    from quadjax.cli import main
+
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text('scenario = "landing_nmpc"\nsamples = -2\n')
+    assert main(["sweep", str(cfg), "--out", str(tmp_path / "o")]) == 2
+    assert "samples = -2" in capsys.readouterr().err
+    assert main(["sweep", str(tmp_path / "missing.toml"), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_example_config_parses():
+    """The README's config parses as written."""
+    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "sweep_example.toml"
+    config = sweeps.parse_config(path)
+    assert config.n_runs == 2 * 2 * 3 * 2 * 2 * 2 * 4
+    assert [d for d, _ in config.dims] == [
+        "ts",
+        "l1_cutoff",
+        "l1_a",
+        "mass_factor",
+        "rho",
+        "horizon",
+        "sample",
+    ]
+
+
+def test_scenario_vehicle_overrides():
+    sc = qj.scenario("landing_nmpc", rho=4.0, model_drag=0.0, plant_mass=0.03, mass_factor=2.0)
+    np.testing.assert_array_equal(sc.model.rho, 4.0)
+    np.testing.assert_array_equal(sc.plant.rho, 4.0)
+    np.testing.assert_array_equal(sc.model.drag, 0.0)
+    np.testing.assert_array_equal(sc.plant.drag, 4e-4)
+    np.testing.assert_allclose(sc.plant.mass, 0.06, rtol=1e-15)
+    np.testing.assert_array_equal(sc.model.mass, 0.027)
+    with pytest.raises(ValueError, match="plant_rho = .*rho >= 0|rho.*violates"):
+        qj.scenario("landing_nmpc", plant_rho=-1.0)
+    with pytest.raises(ValueError, match="unknown override.*plant_colour.*known:"):
+        qj.scenario("landing_nmpc", plant_colour=1.0)
+    with pytest.raises(ValueError, match="start_offset"):
+        qj.scenario("landing_nmpc", start_offset=(1.0, 2.0))
+    np.testing.assert_allclose(
+        qj.scenario("landing_nmpc", start_offset=(0.1, 0.0, -0.2)).x0[:3], [2.1, 0.0, 4.8]
+    )
+
+
+def test_a_plant_unlike_the_model_changes_the_flight():
+    """The plant's own parameters reach the simulation (not only its mass)."""
+    cfg = qj.SimConfig(steps=30, horizon=6, init_iters=5)
+    nominal = qj.simulate(qj.scenario("landing_nmpc"), cfg)
+    heavy_inertia = qj.simulate(qj.scenario("landing_nmpc", plant_inertia=(5e-5, 5e-5, 6e-5)), cfg)
+    same = qj.simulate(qj.scenario("landing_nmpc", model_rho=1.0), cfg)  # the NMPC ignores rho
+    np.testing.assert_array_equal(qj.scenario("landing_nmpc", model_rho=1.0).plant.rho, 8.6)
+    assert not np.allclose(nominal.x[:, 10:], heavy_inertia.x[:, 10:])
+    np.testing.assert_array_equal(nominal.x, same.x)
