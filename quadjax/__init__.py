@@ -32,6 +32,7 @@ from .params import QuadParams, crazyflie, hover_thrust, rotor_positions, torque
 from .reference import estimate_velocity, extrapolate_reference, landing_target
 from .scenarios import SCENARIOS, scenario, scenarios
 from .sweeps import SweepConfig, load_sweep, sweep
+from .tuning import TuneResult, load_weights, sensitivity, tune
 
 __all__ = [
     "INPUT_DIM",
@@ -52,6 +53,7 @@ __all__ = [
     "SimConfig",
     "SolverConfig",
     "Trajectory",
+    "TuneResult",
     "apply_plant_effects",
     "blend_weights",
     "check_claims",
@@ -69,6 +71,7 @@ __all__ = [
     "l1_params",
     "l1_predict",
     "load_sweep",
+    "load_weights",
     "landing_target",
     "nmpc_init",
     "nmpc_params",
@@ -81,6 +84,7 @@ __all__ = [
     "run_metrics",
     "scenario",
     "scenarios",
+    "sensitivity",
     "shift_guess",
     "simulate",
     "simulate_batch",
@@ -90,6 +94,7 @@ __all__ = [
     "surface_height",
     "sweep",
     "torque_map",
+    "tune",
     "ugv",
     "ugv_position",
 ]

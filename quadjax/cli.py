@@ -2,7 +2,8 @@
 
 ``quadjax reproduce --out DIR`` runs chapter 5 and writes metrics, claims and figures;
 ``quadjax sweep CONFIG.toml --out DIR`` runs a resumable sweep / Monte-Carlo into a netCDF dataset;
-``quadjax plot DIR`` draws a finished sweep.
+``quadjax plot DIR`` draws a finished sweep; ``quadjax tune CONFIG.toml --out DIR`` tunes weights by
+gradient; ``quadjax sensitivity NAME`` prints d metric / d parameter.
 """
 
 from __future__ import annotations
@@ -55,7 +56,17 @@ def _reproduce(args) -> int:
     config = SimConfig(
         steps=steps, horizon=args.horizon, l1_substeps=args.l1_substeps, progress_every=every
     )
-    batch = scenarios(names)
+    weights = {}
+    if args.weights:
+        from .tuning import load_weights
+
+        try:
+            weights = load_weights(args.weights)
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print(f"quadjax reproduce: weights from {args.weights}: {', '.join(weights)}")
+    batch = scenarios(names, **weights)
     os.makedirs(args.out, exist_ok=True)
 
     print(
@@ -198,6 +209,8 @@ def _monte_carlo_claims(names, claims, args) -> str:
         l1_substeps=args.l1_substeps,
         monte_carlo=REPRODUCE_PERTURBATIONS,
     )
+    if args.weights:
+        config["weights"] = args.weights
     out = os.path.join(args.out, "monte_carlo")
     print(
         f"quadjax reproduce: {args.samples} perturbed copies of chapter 5 (seed {args.seed}; "
@@ -235,6 +248,70 @@ def _monte_carlo_claims(names, claims, args) -> str:
             f"{p['holds']} / {p['samples']} ({p['fraction']:.0%}) | {lo:.0%} - {hi:.0%} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _tune(args) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from .tuning import parse_tune_config, tune
+
+    try:
+        config = parse_tune_config(args.config)
+    except (ValueError, TypeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(
+        f"quadjax tune: {', '.join(config.parameters)} by {config.optimizer} over "
+        f"{len(config.train)} training run(s) ({len(config.heldout)} held out), "
+        f"{config.iterations} iterations, N = {config.horizon}, {config.duration} s"
+    )
+    try:
+        result = tune(config, out=args.out, progress=not args.quiet)
+    except FloatingPointError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    with open(os.path.join(args.out, "summary.md")) as f:
+        print(f.read())
+    print(
+        f"wrote {args.out}/tuned.json, history.json, loss.png, summary.md; use them with "
+        f"`quadjax reproduce --weights {args.out}/tuned.json` (train J {result.train_before:.4g}"
+        f" -> {result.train_after:.4g})"
+    )
+    return 0
+
+
+def _sensitivity(args) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from .closed_loop import SimConfig
+    from .tuning import sensitivity
+
+    try:
+        if args.duration <= 0 or args.horizon < 1:
+            raise ValueError("--duration must be > 0 and --horizon >= 1")
+        cfg = SimConfig(steps=int(round(args.duration / 0.01)), horizon=args.horizon, init_iters=20)
+        da = sensitivity(
+            args.scenario,
+            args.wrt.split(","),
+            args.metrics.split(",") if args.metrics else None,
+            config=cfg,
+        )
+    except (ValueError, TypeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    params = list(da.parameter.values)
+    print(
+        f"d metric / d parameter, {args.scenario}, {args.duration} s, N = {args.horizon} "
+        f"(forward mode), at {da.attrs['at']}"
+    )
+    print("| metric | value | " + " | ".join(f"d/d {p}" for p in params) + " |")
+    print("|---" * (len(params) + 2) + "|")
+    for i, m in enumerate(da.metric.values):
+        row = " | ".join(f"{v:.4g}" for v in da.values[i])
+        print(f"| {m} | {float(da.value.values[i]):.4g} | {row} |")
+    return 0
 
 
 def _cell(v, digits=4):
@@ -302,6 +379,11 @@ def main(argv=None) -> int:
     )
     rep.add_argument("--seed", type=int, default=0, help="seed of the perturbations (default 0)")
     rep.add_argument(
+        "--weights",
+        default=None,
+        help="a tuned.json of `quadjax tune` (or its directory): its weights replace Table 5.2's",
+    )
+    rep.add_argument(
         "--devices",
         type=int,
         default=1,
@@ -340,7 +422,29 @@ def main(argv=None) -> int:
         help="value of a dimension that is not plotted (default: its first value); repeatable",
     )
     pl.add_argument("--out", default=None, help="directory for the PNGs (default: DIR/plots)")
+    tu = sub.add_parser(
+        "tune", help="tune weights by gradient through the closed loop (TOML config)"
+    )
+    tu.add_argument("config", help="the tuning's TOML file")
+    tu.add_argument("--out", required=True, help="directory for tuned.json, history.json, ...")
+    tu.add_argument("--quiet", action="store_true", help="no progress bar")
+    se = sub.add_parser("sensitivity", help="d metric / d parameter of one scenario (forward mode)")
+    se.add_argument("scenario", help="a name of quadjax.SCENARIOS")
+    se.add_argument(
+        "--wrt",
+        default="mass_factor,rho,speed,l1_cutoff,l1_a",
+        help="comma-separated scalar scenario() overrides (default mass_factor,rho,speed,l1_cutoff,l1_a)",
+    )
+    se.add_argument(
+        "--metrics", default="", help="comma-separated run_metrics names (default: all)"
+    )
+    se.add_argument("--duration", type=float, default=6.0, help="seconds (default 6)")
+    se.add_argument("--horizon", type=int, default=50, help="NMPC horizon N (default 50)")
     args = parser.parse_args(argv)
+    if args.command == "tune":
+        return _tune(args)
+    if args.command == "sensitivity":
+        return _sensitivity(args)
     if args.command == "plot":
         return _plot(args)
     if args.command == "reproduce":

@@ -57,8 +57,12 @@ def run_metrics(tr: Trajectory, ts):
     last_out = jnp.max(jnp.where(outside, idx, -1))
     never = outside[-1]
     settle = jnp.where(never, jnp.nan, tr.t[jnp.minimum(last_out + 1, err.shape[0] - 1)])
-    cos_tilt = 1.0 - 2.0 * (tr.x[:, 4] ** 2 + tr.x[:, 5] ** 2)
-    tilt = jnp.degrees(jnp.arccos(jnp.clip(cos_tilt, -1.0, 1.0)))
+    # tilt = 2 asin(sqrt(qx^2 + qy^2)) (cos tilt = 1 - 2 (qx^2 + qy^2)), with a double-where
+    # square root so that its derivative is finite (zero) at the level attitude
+    s2 = tr.x[:, 4] ** 2 + tr.x[:, 5] ** 2
+    level = s2 <= 0.0
+    s = jnp.where(level, 0.0, jnp.sqrt(jnp.where(level, 1.0, s2)))
+    tilt = jnp.degrees(2.0 * jnp.arcsin(jnp.clip(s, 0.0, 1.0)))
     ok = tr.solver_result == RESULTS.successful._value
     return dict(
         altitude_change_m=jnp.abs(z[0] - z_ref[0]),

@@ -16,7 +16,7 @@ from .dynamics import hover_state
 from .environment import ugv
 from .l1 import l1_params
 from .nmpc import nmpc_params
-from .params import crazyflie
+from .params import _concrete, crazyflie
 
 __all__ = [
     "SCENARIOS",
@@ -42,6 +42,8 @@ DEFAULTS = dict(
     l1_a=1.0,
     l1_cutoff=15.0,
     start_offset=(0.0, 0.0, 0.0),  # m, added to the scenario's start position
+    q_far=None,  # None: Table 5.2's Q_far (13,); e.g. a tuned.json's weights
+    q_close=None,  # None: Table 5.2's Q_close (13,)
 )
 
 #: ``QuadParams`` fields: ``name`` sets the vehicle (the NMPC's / L1's model and the plant alike),
@@ -109,12 +111,14 @@ def scenario(name: str, **overrides) -> Scenario:
     """Build a named scenario of ``SCENARIOS`` with ``overrides``.
 
     Overrides (``override_names()`` lists them all): entries of ``DEFAULTS`` (e.g. ``r=0.5``,
-    ``landing_height=0.1``, ``l1_cutoff=10.0``, ``start_offset=(0.1, 0, 0)``), the scenario's own
+    ``landing_height=0.1``, ``l1_cutoff=10.0``, ``start_offset=(0.1, 0, 0)``, ``q_far=...`` and
+    ``q_close=...`` (13 weights each, e.g. ``**quadjax.load_weights("out/tune")``)), the scenario's own
     settings (``ge``, ``l1``, ``speed``, ``mass_factor`` (plant mass = factor x the plant's
     ``mass``), ``rotor4``), and every ``QuadParams`` field: ``rho=4.0`` sets the vehicle (model and
     plant), ``model_drag=0.0`` only the NMPC's / L1's model, ``plant_inertia=...`` only the true
     vehicle. Raises ``ValueError`` for an unknown name or override (listing the known ones), or an
-    invalid value (naming it).
+    invalid value (naming it). Traceable: overrides may be tracers (``quadjax.sensitivity``
+    differentiates through this function), whose values are then not checked.
     """
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
@@ -136,15 +140,27 @@ def scenario(name: str, **overrides) -> Scenario:
             plant_kw[k[6:]] = v
         else:
             (own if k in own else cfg)[k] = v
-    if not own["mass_factor"] > 0:
+    # checks of concrete values only: under jit / jacfwd (quadjax.sensitivity) overrides are tracers
+    mf, lh = _concrete(own["mass_factor"]), _concrete(cfg["landing_height"])
+    if mf is not None and not np.all(mf > 0):
         raise ValueError(f"scenario(): mass_factor = {own['mass_factor']} violates the rule: > 0")
-    if not cfg["landing_height"] >= 0:
+    if lh is not None and not np.all(lh >= 0):
         raise ValueError(f"scenario(): landing_height = {cfg['landing_height']} violates: >= 0")
-    offset = np.asarray(cfg["start_offset"], dtype=float)
-    if offset.shape != (3,) or not np.all(np.isfinite(offset)):
+    try:
+        offset = np.asarray(cfg["start_offset"], dtype=float)
+    except (TypeError, jax.errors.TracerArrayConversionError):
+        offset = jnp.asarray(cfg["start_offset"])  # traced
+    if offset.shape != (3,) or (isinstance(offset, np.ndarray) and not np.all(np.isfinite(offset))):
         raise ValueError(
             f"scenario(): start_offset = {cfg['start_offset']!r} must be 3 finite numbers (m)"
         )
+    weights = {k: cfg[k] for k in ("q_far", "q_close") if cfg[k] is not None}
+    for k, v in weights.items():
+        if np.shape(v) != (13,):
+            raise ValueError(
+                f"scenario(): {k} has shape {np.shape(v)}: a diagonal of 13 weights "
+                f"[p(3), q(4), v(3), omega(3)]"
+            )
 
     model = crazyflie(**both, **model_kw)
     # the plant is the model's vehicle unless told otherwise; its mass carries the payload factor
@@ -168,14 +184,17 @@ def scenario(name: str, **overrides) -> Scenario:
         )
         start = np.array([2.0, 0.0, 5.0])  # Table 5.3
         landing_height = cfg["landing_height"]
-    x0 = hover_state(tuple(start + offset) if np.any(offset) else tuple(start), dtype)
+    if isinstance(offset, np.ndarray):
+        x0 = hover_state(tuple(start + offset) if np.any(offset) else tuple(start), dtype)
+    else:
+        x0 = hover_state(tuple(start), dtype).at[:3].add(offset)
     return Scenario(
         x0=x0,
         model=model,
         plant=plant,
         env=env,
         nmpc=nmpc_params(
-            model, r=cfg["r"], u_ref=cfg["u_ref"], terminal_scale=cfg["terminal_scale"]
+            model, r=cfg["r"], u_ref=cfg["u_ref"], terminal_scale=cfg["terminal_scale"], **weights
         ),
         l1=l1_params(a=cfg["l1_a"], cutoff=cfg["l1_cutoff"], gain=1.0 if own["l1"] else 0.0),
         ts=jnp.asarray(cfg["ts"], dtype),

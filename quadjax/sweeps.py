@@ -61,7 +61,7 @@ DISTRIBUTIONS = {
     "lognormal": ("mu", "sigma"),  # exp(mu + sigma * N(0, 1)): positive factors
 }
 #: overrides whose value is a vector: not a grid axis (``start_offset`` is a Monte-Carlo variable)
-_VECTOR_NAMES = {"platform_half_size", "start_offset"} | {
+_VECTOR_NAMES = {"platform_half_size", "start_offset", "q_far", "q_close"} | {
     f"{p}inertia" for p in ("", "model_", "plant_")
 }
 _TOP_KEYS = {
@@ -77,6 +77,7 @@ _TOP_KEYS = {
     "plant_substeps": "RK4 plant steps per L1 sample (default 1)",
     "rti_iters": "SQP iterations per control step (default 1)",
     "init_iters": "iterations of the converged solve at t = 0 (default 40)",
+    "weights": "path of a tuned.json (quadjax tune): its weights override every run",
     "grid": "table: override name -> value or list of values (Cartesian product)",
     "monte_carlo": "table: override name -> {normal|uniform|lognormal = [a, b], relative, axes}",
 }
@@ -135,6 +136,7 @@ class SweepConfig:
     plant_substeps: int = 1
     rti_iters: int = 1
     init_iters: int = 40
+    weights: tuple = ()  # ((name, value), ...) from a tuned.json, applied to every run
     grid: tuple = ()  # ((name, (values...)), ...) in the config's order
     monte_carlo: tuple = ()  # ((name, Draw), ...)
     scenario_is_dim: bool = False
@@ -154,6 +156,7 @@ class SweepConfig:
             plant_substeps=self.plant_substeps,
             rti_iters=self.rti_iters,
             init_iters=self.init_iters,
+            weights={k: v for k, v in self.weights},
             grid={k: list(v) for k, v in self.grid},
             monte_carlo={k: d.to_dict() for k, d in self.monte_carlo},
         )
@@ -347,6 +350,20 @@ def parse_config(config) -> SweepConfig:
             _err(where, spec, "ts fixes the number of steps: sweep it on the grid instead")
         mc_items.append((key, Draw(dist, a, b, relative, axes)))
 
+    weights = ()
+    if "weights" in cfg:
+        from .tuning import load_weights
+
+        if not isinstance(cfg["weights"], (str, os.PathLike)):
+            _err("weights", cfg["weights"], "must be the path of a tuned.json", TypeError)
+        try:
+            loaded = load_weights(cfg["weights"])
+        except ValueError as e:
+            raise ValueError(f"sweep config: weights: {e}") from None
+        for k in loaded:
+            if k in grid or k in mc:
+                _err("weights", cfg["weights"], f"sets {k!r}, which is also swept or drawn")
+        weights = tuple((k, tuple(v) if isinstance(v, list) else v) for k, v in loaded.items())
     samples = _int_key(cfg, "samples", 1, 1)
     if samples == 1 and mc_items:
         warnings.warn(
@@ -367,6 +384,7 @@ def parse_config(config) -> SweepConfig:
         plant_substeps=_int_key(cfg, "plant_substeps", 1, 1),
         rti_iters=_int_key(cfg, "rti_iters", 1, 1),
         init_iters=_int_key(cfg, "init_iters", 40, 1),
+        weights=weights,
         grid=tuple(grid_items),
         monte_carlo=tuple(mc_items),
         scenario_is_dim=isinstance(cfg["scenario"], (list, tuple)),
@@ -449,8 +467,9 @@ def _resolve(config, runs, draws):
     multiply the value the run would have without them)."""
     relative = {name for name, d in config.monte_carlo if d.relative}
     out = []
+    fixed = {k: list(v) if isinstance(v, tuple) else v for k, v in config.weights}
     for i, (scen, point, _, _) in enumerate(runs):
-        kw = dict(point)
+        kw = dict(fixed, **point)
         for name, values in draws.items():
             v = values[i]
             if name == "start_offset":

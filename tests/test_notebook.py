@@ -11,7 +11,15 @@ nbclient = pytest.importorskip("nbclient")
 NOTEBOOKS = pathlib.Path(__file__).resolve().parents[1] / "notebooks"
 
 
-@pytest.mark.parametrize("name", ["landing.ipynb", "sweeps.ipynb"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "landing.ipynb",
+        "sweeps.ipynb",
+        # compiles forward-mode closed loops (~2 min): in the slow tier
+        pytest.param("tuning.ipynb", marks=pytest.mark.slow),
+    ],
+)
 def test_notebook_runs(monkeypatch, name):
     NOTEBOOK = NOTEBOOKS / name
     monkeypatch.setenv("QUADJAX_NB_FAST", "1")

@@ -1,0 +1,623 @@
+"""Gradient tuning of the controller's weights through the closed loop, and sensitivities.
+
+``tune(config, out=None) -> TuneResult`` minimises a closed-loop objective over a training batch of
+scenarios with an optax optimiser, by the exact gradient of the simulated runs (forward mode through
+every real-time iteration, the L1, the plant, ground effect and the contact logic), evaluates a
+held-out batch before, during and after, and writes ``tuned.json`` (usable by ``scenario(**...)``,
+``quadjax reproduce --weights`` and a sweep's ``weights`` key), ``history.json``, ``loss.png`` and
+``summary.md``.
+
+Parameters are log-scaled: a tuned array is ``initial * exp(theta)`` with ``theta = 0`` at the start,
+so weights stay positive and the optimiser's steps are relative.
+
+``sensitivity(name, wrt, metrics)`` is the forward-mode Jacobian of ``run_metrics`` with respect to
+scalar ``scenario()`` overrides, as a labelled ``xarray.DataArray``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import math
+import os
+import pathlib
+import time
+from collections.abc import Mapping
+
+import numpy as np
+
+from .scenarios import SCENARIOS, override_names
+
+__all__ = [
+    "TUNABLE",
+    "TuneConfig",
+    "TuneResult",
+    "parse_tune_config",
+    "tracking_term",
+    "effort_term",
+    "tracking_objective",
+    "tune",
+    "load_weights",
+    "sensitivity",
+]
+
+#: name -> (path in the Scenario, what it is); every one is also a scenario() override
+TUNABLE = {
+    "q_far": (("nmpc", "q_far"), "Table 5.2 Q_far diagonal (13,)"),
+    "q_close": (("nmpc", "q_close"), "Table 5.2 Q_close diagonal (13,)"),
+    "r": (("nmpc", "r"), "input weight diagonal (4,)"),
+    "l1_cutoff": (("l1", "cutoff"), "L1 low-pass cutoff (rad/s)"),
+    "l1_a": (("l1", "a"), "L1 As = -a I (1/s)"),
+}
+OBJECTIVES = ("tracking",)
+_TOP = {
+    "parameters": "list of names of TUNABLE (default ['q_far', 'q_close'])",
+    "objective": "'tracking' (the only one so far)",
+    "effort_weight": "weight of the thrust-effort term (default 0.1)",
+    "optimizer": "an optax optimiser by name (default 'adam')",
+    "learning_rate": "> 0 (default 0.1), on the log-parameters",
+    "iterations": "optimiser steps >= 1 (default 20)",
+    "horizon": "NMPC horizon N (default 50)",
+    "duration": "seconds simulated per run (default 6.0)",
+    "ts": "control sample time (default 0.01 s)",
+    "init_iters": "iterations of the converged solve at t = 0 (default 20)",
+    "gradient": "'forward' (default) or 'reverse'",
+    "train": "table: scenario = name, then overrides; a list value makes one run per value",
+    "heldout": "same form as train; never seen by the optimiser",
+}
+
+
+def _err(key, value, rule, kind=ValueError):
+    raise kind(f"tune config: {key} = {value!r} {rule}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    parameters: tuple = ("q_far", "q_close")
+    objective: str = "tracking"
+    effort_weight: float = 0.1
+    optimizer: str = "adam"
+    learning_rate: float = 0.1
+    iterations: int = 20
+    horizon: int = 50
+    duration: float = 6.0
+    ts: float = 0.01
+    init_iters: int = 20
+    gradient: str = "forward"
+    train: tuple = ()  # ((scenario, {overrides}), ...)
+    heldout: tuple = ()
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.ts))
+
+    def to_dict(self):
+        d = dataclasses.asdict(self)
+        d["train"] = [dict(scenario=s, **kw) for s, kw in self.train]
+        d["heldout"] = [dict(scenario=s, **kw) for s, kw in self.heldout]
+        d["parameters"] = list(self.parameters)
+        return d
+
+
+def _runs(key, table):
+    if not isinstance(table, Mapping):
+        _err(key, table, "must be a table: scenario = name, then overrides", TypeError)
+    table = dict(table)
+    name = table.pop("scenario", None)
+    if name not in SCENARIOS:
+        _err(f"{key}.scenario", name, f"is not a scenario; known: {', '.join(SCENARIOS)}")
+    known = override_names()
+    for k in table:
+        if k not in known:
+            raise ValueError(
+                f"tune config: {key}.{k} is not a scenario() override; known: {', '.join(known)}"
+            )
+    lists = {k: v for k, v in table.items() if isinstance(v, list)}
+    for k, v in lists.items():
+        if not v:
+            _err(f"{key}.{k}", v, "is an empty list: the set would have no run")
+    fixed = {k: v for k, v in table.items() if k not in lists}
+    runs = []
+    for combo in itertools.product(*lists.values()) if lists else [()]:
+        runs.append((name, dict(fixed, **dict(zip(lists, combo, strict=True)))))
+    return tuple(runs)
+
+
+def parse_tune_config(config) -> TuneConfig:
+    """Validate a tune config (a ``TuneConfig``, a dict, or a TOML path); ``ValueError`` /
+    ``TypeError`` naming the key before anything is compiled."""
+    if isinstance(config, TuneConfig):
+        return config
+    if isinstance(config, (str, os.PathLike)):
+        import tomllib
+
+        path = pathlib.Path(config)
+        if not path.is_file():
+            raise ValueError(f"tune config: no such file {str(path)!r}")
+        with open(path, "rb") as f:
+            config = tomllib.load(f)
+    if not isinstance(config, Mapping):
+        raise TypeError(f"tune config must be a dict or a TOML path, got {type(config).__name__}")
+    cfg = dict(config)
+    unknown = set(cfg) - set(_TOP)
+    if unknown:
+        raise ValueError(
+            f"tune config: unknown key(s) {sorted(unknown)}; known: "
+            + "; ".join(f"{k} ({v})" for k, v in _TOP.items())
+        )
+    params = cfg.get("parameters", ["q_far", "q_close"])
+    if not isinstance(params, list) or not params:
+        _err("parameters", params, "must be a non-empty list of names", TypeError)
+    for p in params:
+        if p not in TUNABLE:
+            _err("parameters", p, f"is not tunable; known: {', '.join(TUNABLE)}")
+    if len(set(params)) != len(params):
+        _err("parameters", params, "names a parameter twice")
+    objective = cfg.get("objective", "tracking")
+    if objective not in OBJECTIVES:
+        _err("objective", objective, f"is not one of {list(OBJECTIVES)}")
+    numbers = {}
+    for key, default, rule, ok in (
+        ("effort_weight", 0.1, ">= 0", lambda v: v >= 0),
+        ("learning_rate", 0.1, "> 0", lambda v: v > 0),
+        ("duration", 6.0, "> 0", lambda v: v > 0),
+        ("ts", 0.01, "> 0", lambda v: v > 0),
+    ):
+        v = cfg.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            _err(key, v, "must be a number", TypeError)
+        if not (math.isfinite(v) and ok(v)):
+            _err(key, v, f"violates the rule: finite and {rule}")
+        numbers[key] = float(v)
+    ints = {}
+    for key, default in (("iterations", 20), ("horizon", 50), ("init_iters", 20)):
+        v = cfg.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, int):
+            _err(key, v, "must be an integer", TypeError)
+        if v < 1:
+            _err(key, v, "violates the rule: >= 1")
+        ints[key] = v
+    if round(numbers["duration"] / numbers["ts"]) < 1:
+        _err("duration", numbers["duration"], f"is shorter than one sample ts = {numbers['ts']}")
+    import optax
+
+    opt = cfg.get("optimizer", "adam")
+    if not isinstance(opt, str) or not callable(getattr(optax, opt, None)):
+        _err("optimizer", opt, "is not an optax optimiser (e.g. 'adam', 'sgd', 'adamw', 'lion')")
+    gradient = cfg.get("gradient", "forward")
+    if gradient not in ("forward", "reverse"):
+        _err("gradient", gradient, "must be 'forward' or 'reverse'")
+    if "train" not in cfg:
+        raise ValueError("tune config: a [train] table is required (scenario = name, overrides)")
+    train = _runs("train", cfg["train"])
+    heldout = _runs("heldout", cfg["heldout"]) if "heldout" in cfg else ()
+    for key, runs in (("train", train), ("heldout", heldout)):
+        for s, kw in runs:
+            for p in params:
+                if p in kw:
+                    _err(f"{key}.{p}", kw[p], "is a tuned parameter: it cannot also be fixed")
+            try:
+                from .scenarios import scenario
+
+                scenario(s, ts=numbers["ts"], **kw)
+            except (ValueError, TypeError) as e:
+                raise type(e)(f"tune config: {key} run {dict(scenario=s, **kw)}: {e}") from None
+    if heldout and sorted(map(repr, heldout)) == sorted(map(repr, train)):
+        import warnings
+
+        warnings.warn(
+            "tune config: the held-out set equals the training set; its objective says nothing "
+            "about generalisation",
+            stacklevel=2,
+        )
+    return TuneConfig(
+        parameters=tuple(params),
+        objective=objective,
+        optimizer=opt,
+        gradient=gradient,
+        train=train,
+        heldout=heldout,
+        **numbers,
+        **ints,
+    )
+
+
+# ---------------------------------------------------------------------------------------------------
+# the objective
+
+
+def tracking_term(tr):
+    """Mean over the run of ``|p - p_ref|^2 / |p(0) - p_ref(0)|^2`` (one ``Trajectory``)."""
+    import jax.numpy as jnp
+
+    d0 = jnp.sum((tr.x[0, :3] - tr.p_ref[0]) ** 2)
+    return jnp.mean(jnp.sum((tr.x[:, :3] - tr.p_ref) ** 2, axis=-1)) / d0
+
+
+def effort_term(tr, model):
+    """Mean over the run of ``|u - u_hover|^2 / u_hover^2`` of the applied command."""
+    import jax.numpy as jnp
+
+    from .params import hover_thrust
+
+    hover = hover_thrust(model)
+    return jnp.mean(jnp.sum((tr.u_applied - hover) ** 2, axis=-1)) / hover**2
+
+
+def tracking_objective(tr, sc, effort_weight):
+    """The ``"tracking"`` objective of one run: ``tracking_term + effort_weight * effort_term``."""
+    return tracking_term(tr) + effort_weight * effort_term(tr, sc.model)
+
+
+def _get(sc, path):
+    obj = sc
+    for p in path:
+        obj = getattr(obj, p)
+    return obj
+
+
+def _apply(batch, theta, base):
+    """The batch with every tuned field set to ``base * exp(theta)``."""
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    names = list(theta)
+    return eqx.tree_at(
+        lambda s: [_get(s, TUNABLE[n][0]) for n in names],
+        batch,
+        [base[n] * jnp.exp(theta[n])[None] for n in names],  # (B, ...) x (1, ...)
+    )
+
+
+def _batch(config, runs):
+    from .scenarios import scenario, stack
+
+    return stack([scenario(s, ts=config.ts, **kw) for s, kw in runs])
+
+
+def _objective_fn(config, batch):
+    """``theta -> (J, per-run J)``; ``batch``'s tuned fields are the base values."""
+    import jax
+    import jax.numpy as jnp
+
+    from .closed_loop import SimConfig, _simulate
+
+    sim = SimConfig(
+        steps=config.steps, horizon=config.horizon, init_iters=config.init_iters, linearize="stages"
+    )
+    base = {n: _get(batch, TUNABLE[n][0]) for n in config.parameters}
+
+    def objective(theta):
+        sc = _apply(batch, theta, base)
+
+        def one(s):
+            return tracking_objective(_simulate(s, sim), s, config.effort_weight)
+
+        per_run = jax.vmap(one)(sc)
+        return jnp.mean(per_run), per_run
+
+    return objective
+
+
+_GRADIENTS = {}
+
+
+def make_gradient(config):
+    """``(theta0, unravel, grad_fn)`` of the training objective of ``config``: ``theta0`` the flat
+    log-parameters at the start (zeros), ``grad_fn(theta) -> (dJ/dtheta, (J, per-run J))``, jitted,
+    forward or reverse mode as ``config.gradient`` says. Cached per config, so a second call (a
+    finite-difference check, a second tuning run) reuses the compiled function."""
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+    from jax.flatten_util import ravel_pytree
+
+    config = parse_tune_config(config)
+    key = (json.dumps(config.to_dict(), sort_keys=True, default=str), tracking_objective)
+    if key in _GRADIENTS:
+        return _GRADIENTS[key]
+    train = _batch(config, config.train)
+    objective = _objective_fn(config, train)
+    theta0 = {n: jnp.zeros_like(_get(train, TUNABLE[n][0])[0]) for n in config.parameters}
+    flat0, unravel = ravel_pytree(theta0)
+
+    def f(flat):
+        J, per_run = objective(unravel(flat))
+        return J, (J, per_run)
+
+    diff = jax.jacfwd if config.gradient == "forward" else jax.grad
+    _GRADIENTS[key] = (flat0, unravel, eqx.filter_jit(diff(f, has_aux=True)))
+    return _GRADIENTS[key]
+
+
+@dataclasses.dataclass
+class TuneResult:
+    """What ``tune`` found: ``params`` (name -> tuned array, numpy), ``initial`` (the same at
+    the start), ``history`` (per iteration: train J, held-out J, gradient norm), ``best_iteration``,
+    ``train_before`` / ``train_after`` and ``heldout_before`` / ``heldout_after`` objectives."""
+
+    params: dict
+    initial: dict
+    history: list
+    best_iteration: int
+    train_before: float
+    train_after: float
+    heldout_before: float | None
+    heldout_after: float | None
+    stopped: str | None = None
+
+    def weights(self) -> dict:
+        """The tuned values as ``scenario()`` overrides (lists of floats / floats)."""
+        return {k: np.asarray(v).tolist() for k, v in self.params.items()}
+
+
+def load_weights(path) -> dict:
+    """Read a ``tuned.json`` (or a directory holding one) as ``scenario()`` overrides, checked:
+    known names, finite numbers, the right lengths (13 for q_far / q_close, 1 or 4 for r)."""
+    path = pathlib.Path(path)
+    if path.is_dir():
+        path = path / "tuned.json"
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"weights: no such file {str(path)!r}") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(f"weights: {str(path)!r} is not JSON: {e}") from None
+    weights = data.get("weights", data) if isinstance(data, dict) else None
+    if not isinstance(weights, dict) or not weights:
+        raise ValueError(f"weights: {str(path)!r} holds no weights table")
+    sizes = dict(q_far=(13,), q_close=(13,), r=((), (4,)), l1_cutoff=((),), l1_a=((),))
+    out = {}
+    for k, v in weights.items():
+        if k not in TUNABLE:
+            raise ValueError(
+                f"weights: {str(path)!r}: {k!r} is not a tunable; known: {list(TUNABLE)}"
+            )
+        a = np.asarray(v, dtype=float)
+        allowed = sizes[k] if isinstance(sizes[k][0], tuple) else (sizes[k],)
+        if a.shape not in allowed:
+            raise ValueError(
+                f"weights: {str(path)!r}: {k} has shape {a.shape}, expected one of {allowed}"
+            )
+        if not np.all(np.isfinite(a)) or np.any(a < 0):
+            raise ValueError(f"weights: {str(path)!r}: {k} = {a.tolist()} must be finite and >= 0")
+        out[k] = a.tolist() if a.ndim else float(a)
+    return out
+
+
+def _write_json(path, data):
+    tmp = path.with_name(".tmp-" + path.name)
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)
+
+
+def tune(config, out=None, *, progress: bool = True) -> TuneResult:
+    """Tune ``config.parameters`` by gradient (see the module docstring). ``out``: a directory
+    for ``tuned.json`` (rewritten with the best weights so far after every iteration),
+    ``history.json``, ``loss.png`` and ``summary.md``.
+
+    A non-finite objective or gradient stops the run with a ``FloatingPointError`` naming the
+    iteration and the parameter, after the best weights so far are on disk."""
+    import equinox as eqx
+    import jax.numpy as jnp
+    import optax
+    from tqdm.auto import tqdm
+
+    config = parse_tune_config(config)
+    train = _batch(config, config.train)
+    held = _batch(config, config.heldout) if config.heldout else None
+    flat0, unravel, grad_fn = make_gradient(config)
+    held_fn = None
+    if held is not None:
+        held_obj = _objective_fn(config, held)
+        held_fn = eqx.filter_jit(lambda flat: held_obj(unravel(flat))[0])
+
+    opt = getattr(optax, config.optimizer)(config.learning_rate)
+    state = opt.init(flat0)
+    flat = flat0
+    base = {n: np.asarray(_get(train, TUNABLE[n][0])[0]) for n in config.parameters}
+    out = None if out is None else pathlib.Path(out)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    history, best = [], (math.inf, 0, flat0)
+    stopped = None
+    t0 = time.perf_counter()
+
+    def values(fl):
+        th = unravel(fl)
+        return {n: base[n] * np.exp(np.asarray(th[n])) for n in config.parameters}
+
+    def save_best():
+        if out is not None:
+            _write_json(
+                out / "tuned.json",
+                dict(
+                    weights={k: np.asarray(v).tolist() for k, v in values(best[2]).items()},
+                    iteration=best[1],
+                    train_objective=best[0] if math.isfinite(best[0]) else None,
+                    config=config.to_dict(),
+                ),
+            )
+
+    bar = tqdm(range(config.iterations + 1), desc="tune", unit="it", disable=not progress)
+    for i in bar:
+        g, (J, _) = grad_fn(flat)
+        J = float(J)
+        g = np.asarray(g)
+        H = float(held_fn(flat)) if held_fn is not None else None
+        g_named = unravel(jnp.asarray(g))
+        bad = [n for n in config.parameters if not np.all(np.isfinite(np.asarray(g_named[n])))]
+        if math.isfinite(J) and J < best[0]:
+            best = (J, i, flat)
+            save_best()
+        if not math.isfinite(J) or bad:
+            stopped = (
+                f"iteration {i}: non-finite "
+                + ("objective" if not math.isfinite(J) else f"gradient of {', '.join(bad)}")
+                + f"; the best weights so far (iteration {best[1]}) are kept"
+            )
+            save_best()
+            if out is not None:
+                _write_json(out / "history.json", dict(history=history, stopped=stopped))
+            raise FloatingPointError("tune: " + stopped)
+        history.append(
+            dict(
+                iteration=i,
+                train=J,
+                heldout=H,
+                grad_norm=float(np.linalg.norm(g)),
+                time_s=time.perf_counter() - t0,
+            )
+        )
+        bar.set_postfix(train=f"{J:.4g}", heldout="-" if H is None else f"{H:.4g}")
+        if i == config.iterations:
+            break
+        updates, state = opt.update(jnp.asarray(g), state, flat)
+        flat = optax.apply_updates(flat, updates)
+    result = TuneResult(
+        params=values(best[2]),
+        initial={n: base[n] for n in config.parameters},
+        history=history,
+        best_iteration=best[1],
+        train_before=history[0]["train"],
+        train_after=best[0],
+        heldout_before=history[0]["heldout"],
+        heldout_after=history[best[1]]["heldout"],
+        stopped=stopped,
+    )
+    if out is not None:
+        _write_json(out / "history.json", dict(history=history, config=config.to_dict()))
+        _loss_plot(history, out / "loss.png")
+        (out / "summary.md").write_text(_summary(config, result))
+    return result
+
+
+def _loss_plot(history, path):
+    from .plots import plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    it = [h["iteration"] for h in history]
+    ax.plot(it, [h["train"] for h in history], "o-", label="train")
+    if history[0]["heldout"] is not None:
+        ax.plot(it, [h["heldout"] for h in history], "s--", label="held out")
+    ax.set(xlabel="iteration", ylabel="objective", title="closed-loop objective")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _summary(config, r):
+    def pct(a, b):
+        return "" if a is None or b is None or a == 0 else f" ({(b - a) / a:+.1%})"
+
+    lines = [
+        f"# quadjax tune: {', '.join(config.parameters)}",
+        "",
+        f"{config.objective} objective, effort weight {config.effort_weight}; {config.optimizer} "
+        f"lr {config.learning_rate}, {config.iterations} iterations, N = {config.horizon}, "
+        f"{config.duration} s per run, {len(config.train)} training and {len(config.heldout)} "
+        f"held-out runs; best at iteration {r.best_iteration}.",
+        "",
+        "| objective | before | after |",
+        "|---|---|---|",
+        f"| train | {r.train_before:.5g} | {r.train_after:.5g}{pct(r.train_before, r.train_after)} |",
+    ]
+    if r.heldout_before is not None:
+        lines.append(
+            f"| held out | {r.heldout_before:.5g} | {r.heldout_after:.5g}"
+            f"{pct(r.heldout_before, r.heldout_after)} |"
+        )
+    lines += ["", "| parameter | before | after |", "|---|---|---|"]
+    for n in config.parameters:
+        b = np.atleast_1d(r.initial[n])
+        a = np.atleast_1d(r.params[n])
+        lines.append(
+            f"| {n} | {', '.join(f'{v:.4g}' for v in b)} | {', '.join(f'{v:.4g}' for v in a)} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------------
+# sensitivities
+
+
+def sensitivity(name, wrt, metrics=None, *, config=None, **overrides):
+    """``d metric / d parameter`` of one closed-loop run, forward mode, as an ``xarray.DataArray``
+    with dimensions ``(metric, parameter)`` (attribute ``values``: the metrics themselves).
+
+    ``name``: a scenario of ``SCENARIOS``; ``wrt``: scalar ``scenario()`` overrides (``rho``,
+    ``speed``, ``mass_factor``, ``l1_cutoff``, ``plant_drag``, ...), taken at their values in
+    ``overrides`` or the scenario's own; ``metrics``: names of ``run_metrics`` (default: all
+    continuous ones). ``config``: a ``SimConfig`` (default 6 s, N = 50). Metrics that are piecewise
+    constant (``outcome``, ``solver_failures``) have derivative 0; a settling time of "never" NaN.
+    """
+    import equinox as eqx
+    import jax
+    import jax.numpy as jnp
+    import xarray as xr
+
+    from .closed_loop import SimConfig, simulate
+    from .metrics import run_metrics
+    from .scenarios import scenario
+    from .sweeps import _base_value
+
+    if name not in SCENARIOS:
+        raise ValueError(f"sensitivity: unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
+    wrt = [wrt] if isinstance(wrt, str) else list(wrt)
+    if not wrt:
+        raise ValueError("sensitivity: wrt is empty; name at least one scenario() override")
+    known = override_names()
+    for w in wrt:
+        if w not in known:
+            raise ValueError(
+                f"sensitivity: {w!r} is not a scenario() override; known: {', '.join(known)}"
+            )
+    point = {}
+    for w in wrt:
+        v = overrides.get(w, _base_value(w, name))
+        if isinstance(v, (bool, str)) or v is None or np.ndim(v) != 0:
+            raise ValueError(
+                f"sensitivity: {w!r} = {v!r} is not a scalar number (a switch, a choice or a "
+                f"vector); differentiate with respect to scalar overrides"
+            )
+        point[w] = float(v)
+    config = config or SimConfig(steps=600, horizon=50, init_iters=20)
+    rest = {k: v for k, v in overrides.items() if k not in wrt}
+    scenario(name, **rest, **point)  # validates the point before tracing
+    continuous = [
+        "steady_altitude_error_m",
+        "max_overshoot_m",
+        "settling_time_s",
+        "final_position_error_m",
+        "max_tilt_deg",
+        "touchdown_speed_mps",
+        "event_time_s",
+    ]
+    metrics = (
+        continuous
+        if metrics is None
+        else ([metrics] if isinstance(metrics, str) else list(metrics))
+    )
+
+    def f(v):
+        sc = scenario(name, **rest, **dict(zip(wrt, v, strict=True)))
+        m = run_metrics(simulate(sc, config), sc.ts)
+        for k in metrics:
+            if k not in m:
+                raise ValueError(f"sensitivity: unknown metric {k!r}; known: {list(m)}")
+        return jnp.stack([jnp.asarray(m[k], jnp.result_type(float)) for k in metrics])
+
+    v0 = jnp.asarray([point[w] for w in wrt])
+    value, jac = eqx.filter_jit(lambda v: (f(v), jax.jacfwd(f)(v)))(v0)
+    da = xr.DataArray(
+        np.asarray(jac),
+        dims=("metric", "parameter"),
+        coords=dict(metric=metrics, parameter=wrt),
+        name="sensitivity",
+        attrs=dict(scenario=name, at=json.dumps(point)),
+    )
+    da.coords["value"] = ("metric", np.asarray(value))
+    return da

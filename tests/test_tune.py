@@ -1,0 +1,149 @@
+"""Gradient tuning and sensitivities: gradients against central finite differences, files, bad input.
+
+Sizes are tiny (0.3 s runs at N = 6) so the forward-mode closed loop compiles once for the module.
+"""
+
+import json
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import quadjax as qj
+from quadjax import tuning as tune_mod
+
+CONFIG = dict(
+    parameters=["q_far", "l1_cutoff"],
+    objective="tracking",
+    effort_weight=0.1,
+    optimizer="adam",
+    learning_rate=0.1,
+    iterations=2,
+    horizon=6,
+    duration=0.3,
+    init_iters=5,
+    train=dict(scenario="landing_l1_ge", speed=[0.5, 1.0]),
+    heldout=dict(scenario="landing_l1_ge", speed=[0.8]),
+)
+
+
+@pytest.fixture(scope="module")
+def tuned(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tune")
+    return qj.tune(CONFIG, out=out, progress=False), out
+
+
+def test_tuning_gradient_matches_central_differences(tuned):
+    """The forward-mode gradient of the closed-loop objective equals central differences (float64;
+    relative tolerance 1e-5 on entries of both parameters). The objective values come from the same
+    compiled function as the gradient (its auxiliary output), the one ``tune`` used."""
+    flat0, unravel, grad_fn = tune_mod.make_gradient(CONFIG)
+    rng = np.random.default_rng(0)
+    theta = flat0 + jnp.asarray(rng.normal(0.0, 0.1, flat0.shape))
+    grad, _ = grad_fn(theta)
+    eps = 1e-5
+    names = unravel(theta)  # a dict: flattened in sorted key order, l1_cutoff first
+    assert set(names) == {"q_far", "l1_cutoff"} and np.shape(names["l1_cutoff"]) == ()
+    for i in (0, 1, 3, 11):  # l1_cutoff, then q_far entries 0, 2, 10
+        e = jnp.zeros_like(theta).at[i].set(eps)
+        fd = (float(grad_fn(theta + e)[1][0]) - float(grad_fn(theta - e)[1][0])) / (2 * eps)
+        np.testing.assert_allclose(float(grad[i]), fd, rtol=1e-5, atol=1e-9, err_msg=f"entry {i}")
+
+
+def test_tune_writes_its_files_and_improves(tuned):
+    result, out = tuned
+    assert result.train_after <= result.train_before
+    assert len(result.history) == CONFIG["iterations"] + 1
+    assert all(h["heldout"] is not None for h in result.history)
+    for f in ("tuned.json", "history.json", "loss.png", "summary.md"):
+        assert (out / f).exists(), f
+    saved = json.loads((out / "tuned.json").read_text())["weights"]
+    assert len(saved["q_far"]) == 13 and isinstance(saved["l1_cutoff"], float)
+    w = qj.load_weights(out)
+    np.testing.assert_allclose(w["q_far"], result.params["q_far"], rtol=1e-15)
+    # the tuned weights are scenario() overrides
+    sc = qj.scenario("landing_l1_ge", **w)
+    np.testing.assert_allclose(sc.nmpc.q_far, result.params["q_far"], rtol=1e-15)
+    np.testing.assert_allclose(sc.l1.cutoff, result.params["l1_cutoff"], rtol=1e-15)
+    assert "held out" in (out / "summary.md").read_text()
+
+
+def test_nonfinite_gradient_stops_naming_iteration_and_parameter(tuned, tmp_path, monkeypatch):
+    """A NaN in the gradient of q_far at the second iteration stops the run, keeping iteration 0's
+    weights on disk (the compiled gradient is wrapped, so nothing recompiles)."""
+    flat0, unravel, grad_fn = tune_mod.make_gradient(CONFIG)
+    calls = []
+
+    def poisoned(theta):
+        g, aux = grad_fn(theta)
+        calls.append(1)
+        if len(calls) == 2:
+            g = g.at[3].set(jnp.nan)  # an entry of q_far
+        return g, aux
+
+    monkeypatch.setattr(tune_mod, "make_gradient", lambda config: (flat0, unravel, poisoned))
+    with pytest.raises(FloatingPointError, match="iteration 1: non-finite gradient of q_far"):
+        qj.tune(CONFIG, out=tmp_path, progress=False)
+    kept = json.loads((tmp_path / "tuned.json").read_text())
+    assert kept["iteration"] in (0, 1)
+    assert json.loads((tmp_path / "history.json").read_text())["stopped"].startswith("iteration 1")
+
+
+@pytest.mark.parametrize(
+    "changes, error, match",
+    [
+        (dict(parameters=["q_middle"]), ValueError, "q_middle.*known: q_far"),
+        (dict(parameters=[]), TypeError, "non-empty"),
+        (dict(learning_rate=0.0), ValueError, "learning_rate = 0.0.*> 0"),
+        (dict(iterations=0), ValueError, "iterations = 0"),
+        (dict(optimizer="newton"), ValueError, "optimizer = 'newton'"),
+        (dict(objective="comfort"), ValueError, "objective = 'comfort'"),
+        (dict(train=dict(scenario="landing_l1_ge", speed=[])), ValueError, "train.speed.*empty"),
+        (dict(train=dict(scenario="nowhere")), ValueError, "train.scenario = 'nowhere'"),
+        (dict(train=dict(scenario="landing_l1_ge", sped=1.0)), ValueError, "train.sped"),
+        (dict(train=dict(scenario="landing_l1_ge", speed=-1.0)), ValueError, "speed"),
+        (dict(colour=1), ValueError, "unknown key"),
+    ],
+)
+def test_bad_tune_config(changes, error, match):
+    with pytest.raises(error, match=match):
+        tune_mod.parse_tune_config(dict(CONFIG, **changes))
+
+
+def test_heldout_equal_to_train_warns():
+    with pytest.warns(UserWarning, match="equals the training set"):
+        tune_mod.parse_tune_config(dict(CONFIG, heldout=CONFIG["train"]))
+
+
+def test_load_weights_rejects_bad_files(tmp_path):
+    p = tmp_path / "tuned.json"
+    p.write_text(json.dumps({"weights": {"q_far": [1.0] * 12}}))
+    with pytest.raises(ValueError, match="q_far has shape"):
+        qj.load_weights(p)
+    p.write_text(json.dumps({"weights": {"q_near": [1.0] * 13}}))
+    with pytest.raises(ValueError, match="q_near"):
+        qj.load_weights(p)
+    with pytest.raises(ValueError, match="no such file"):
+        qj.load_weights(tmp_path / "missing.json")
+
+
+def test_sensitivity_matches_central_differences():
+    cfg = qj.SimConfig(steps=30, horizon=6, init_iters=5)
+    wrt = ["mass_factor", "l1_cutoff", "speed"]
+    metrics = ["final_position_error_m", "max_tilt_deg"]
+    da = qj.sensitivity("landing_l1_ge", wrt, metrics, config=cfg)
+    assert da.dims == ("metric", "parameter")
+    point = dict(mass_factor=1.0, l1_cutoff=15.0, speed=0.5)
+
+    def metric(**kw):
+        sc = qj.scenario("landing_l1_ge", **{**point, **kw})
+        m = qj.run_metrics(qj.simulate(sc, cfg), sc.ts)
+        return np.array([float(m[k]) for k in metrics])
+
+    for w in wrt:
+        h = 1e-6 * max(1.0, abs(point[w]))
+        fd = (metric(**{w: point[w] + h}) - metric(**{w: point[w] - h})) / (2 * h)
+        np.testing.assert_allclose(da.sel(parameter=w).values, fd, rtol=1e-5, atol=1e-8, err_msg=w)
+    np.testing.assert_allclose(da.value.values, metric(), rtol=1e-12)
+    with pytest.raises(ValueError, match="not a scenario\\(\\) override"):
+        qj.sensitivity("landing_l1_ge", ["wind"], config=cfg)
