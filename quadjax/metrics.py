@@ -17,6 +17,7 @@ from .closed_loop import STATUS, Trajectory
 from .mpc import RESULTS
 
 __all__ = [
+    "METRIC_NAMES",
     "SETTLE_RADIUS_M",
     "STEADY_WINDOW_S",
     "run_metrics",
@@ -28,6 +29,20 @@ __all__ = [
 ]
 
 SETTLE_RADIUS_M = 0.05
+#: the keys of ``run_metrics``
+METRIC_NAMES = (
+    "altitude_change_m",
+    "steady_altitude_error_m",
+    "max_overshoot_m",
+    "settling_time_s",
+    "final_position_error_m",
+    "max_tilt_deg",
+    "solver_failures",
+    "outcome",
+    "touchdown_speed_mps",
+    "event_time_s",
+)
+
 STEADY_WINDOW_S = 2.0
 
 
@@ -260,26 +275,12 @@ def _records_of(ds, sample) -> dict:
     for name in ds.scenario.values:
         run = ds.sel(scenario=name, sample=sample).isel(horizon=0)
         rec = {}
-        for k in _METRIC_NAMES:
+        for k in METRIC_NAMES:
             rec[k] = _py(run[k].values)
         rec["outcome"] = STATUS.names[int(rec["outcome"])]
         rec["solver_failures"] = int(rec["solver_failures"])
         out[str(name)] = rec
     return out
-
-
-_METRIC_NAMES = (
-    "altitude_change_m",
-    "steady_altitude_error_m",
-    "max_overshoot_m",
-    "settling_time_s",
-    "final_position_error_m",
-    "max_tilt_deg",
-    "solver_failures",
-    "outcome",
-    "touchdown_speed_mps",
-    "event_time_s",
-)
 
 
 def claim_probabilities(ds) -> dict:

@@ -6,6 +6,8 @@ Every scenario is a ``Scenario`` of arrays, so all of them stack into one vmappe
 
 from __future__ import annotations
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -16,7 +18,7 @@ from .dynamics import hover_state
 from .environment import ugv
 from .l1 import l1_params
 from .nmpc import nmpc_params
-from .params import _concrete, crazyflie
+from .params import QuadParams, _concrete, crazyflie
 
 __all__ = [
     "SCENARIOS",
@@ -48,18 +50,7 @@ DEFAULTS = dict(
 
 #: ``QuadParams`` fields: ``name`` sets the vehicle (the NMPC's / L1's model and the plant alike),
 #: ``model_<name>`` only the controller's model, ``plant_<name>`` only the true vehicle.
-VEHICLE_FIELDS = (
-    "mass",
-    "arm_length",
-    "rotor_radius",
-    "inertia",
-    "c_tau",
-    "drag",
-    "gravity",
-    "t_min",
-    "t_max",
-    "rho",
-)
+VEHICLE_FIELDS = tuple(f.name for f in dataclasses.fields(QuadParams))
 
 #: the scenario's own settings (each table entry below sets some of them); also overrides
 OWN_DEFAULTS = dict(ge=False, l1=False, speed=DEFAULTS["speed"], mass_factor=1.0, rotor4=1.0)

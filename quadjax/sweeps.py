@@ -205,6 +205,32 @@ def _as_list(key, v):
     return values
 
 
+def load_table(config, what: str, known: dict) -> dict:
+    """A config as a dict: a mapping as it is, or the path of a TOML file read with ``tomllib``;
+    ``ValueError`` / ``TypeError`` prefixed with ``what`` otherwise, or for a key not in ``known``
+    (name -> meaning, listed in the message)."""
+    if isinstance(config, (str, os.PathLike)):
+        import tomllib
+
+        path = pathlib.Path(config)
+        if not path.is_file():
+            raise ValueError(f"{what}: no such file {str(path)!r}")
+        with open(path, "rb") as f:
+            try:
+                config = tomllib.load(f)
+            except tomllib.TOMLDecodeError as e:
+                raise ValueError(f"{what} {str(path)!r}: not valid TOML: {e}") from None
+    if not isinstance(config, Mapping):
+        raise TypeError(f"{what} must be a dict or a TOML path, got {type(config).__name__}")
+    unknown = set(config) - set(known)
+    if unknown:
+        raise ValueError(
+            f"{what}: unknown key(s) {sorted(unknown)}; known: "
+            + "; ".join(f"{k} ({v})" for k, v in known.items())
+        )
+    return dict(config)
+
+
 def parse_config(config) -> SweepConfig:
     """Validate a sweep config (a ``SweepConfig``, a dict, or the path of a TOML file).
 
@@ -214,26 +240,7 @@ def parse_config(config) -> SweepConfig:
     """
     if isinstance(config, SweepConfig):
         return config
-    if isinstance(config, (str, os.PathLike)):
-        import tomllib
-
-        path = pathlib.Path(config)
-        if not path.is_file():
-            raise ValueError(f"sweep config: no such file {str(path)!r}")
-        with open(path, "rb") as f:
-            try:
-                config = tomllib.load(f)
-            except tomllib.TOMLDecodeError as e:
-                raise ValueError(f"sweep config {str(path)!r}: not valid TOML: {e}") from None
-    if not isinstance(config, Mapping):
-        raise TypeError(f"sweep config must be a dict or a TOML path, got {type(config).__name__}")
-    cfg = dict(config)
-    unknown = set(cfg) - set(_TOP_KEYS)
-    if unknown:
-        raise ValueError(
-            f"sweep config: unknown key(s) {sorted(unknown)}; known: "
-            + "; ".join(f"{k} ({v})" for k, v in _TOP_KEYS.items())
-        )
+    cfg = load_table(config, "sweep config", _TOP_KEYS)
     if "scenario" not in cfg:
         raise ValueError(f"sweep config: 'scenario' is required ({_TOP_KEYS['scenario']})")
     names = _as_list("scenario", cfg["scenario"])

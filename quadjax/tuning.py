@@ -129,23 +129,9 @@ def parse_tune_config(config) -> TuneConfig:
     ``TypeError`` naming the key before anything is compiled."""
     if isinstance(config, TuneConfig):
         return config
-    if isinstance(config, (str, os.PathLike)):
-        import tomllib
+    from .sweeps import load_table
 
-        path = pathlib.Path(config)
-        if not path.is_file():
-            raise ValueError(f"tune config: no such file {str(path)!r}")
-        with open(path, "rb") as f:
-            config = tomllib.load(f)
-    if not isinstance(config, Mapping):
-        raise TypeError(f"tune config must be a dict or a TOML path, got {type(config).__name__}")
-    cfg = dict(config)
-    unknown = set(cfg) - set(_TOP)
-    if unknown:
-        raise ValueError(
-            f"tune config: unknown key(s) {sorted(unknown)}; known: "
-            + "; ".join(f"{k} ({v})" for k, v in _TOP.items())
-        )
+    cfg = load_table(config, "tune config", _TOP)
     params = cfg.get("parameters", ["q_far", "q_close"])
     if not isinstance(params, list) or not params:
         _err("parameters", params, "must be a non-empty list of names", TypeError)

@@ -355,3 +355,20 @@ def test_a_plant_unlike_the_model_changes_the_flight():
     np.testing.assert_array_equal(qj.scenario("landing_nmpc", model_rho=1.0).plant.rho, 8.6)
     assert not np.allclose(nominal.x[:, 10:], heavy_inertia.x[:, 10:])
     np.testing.assert_array_equal(nominal.x, same.x)
+
+
+def test_weights_file_overrides_every_run(tmp_path):
+    import json
+
+    q = [float(i + 1) for i in range(13)]
+    (tmp_path / "tuned.json").write_text(json.dumps({"weights": {"q_far": q, "l1_a": 2.0}}))
+    config = sweeps.parse_config(dict(CONFIG, weights=str(tmp_path / "tuned.json")))
+    kwargs = sweeps._resolve(config, sweeps.run_table(config), sweeps._draws(config, np.float64))
+    assert all(kw["q_far"] == q and kw["l1_a"] == 2.0 for kw in kwargs)
+    np.testing.assert_array_equal(qj.scenario("landing_l1_ge", **kwargs[0]).nmpc.q_far, q)
+    assert config.fingerprint() != sweeps.parse_config(CONFIG).fingerprint()
+    with pytest.raises(ValueError, match="weights.*l1_cutoff.*swept"):
+        (tmp_path / "bad.json").write_text(json.dumps({"weights": {"l1_cutoff": 3.0}}))
+        sweeps.parse_config(
+            dict(CONFIG, weights=str(tmp_path / "bad.json"), grid=dict(l1_cutoff=[1.0]))
+        )

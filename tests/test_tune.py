@@ -147,3 +147,14 @@ def test_sensitivity_matches_central_differences():
     np.testing.assert_allclose(da.value.values, metric(), rtol=1e-12)
     with pytest.raises(ValueError, match="not a scenario\\(\\) override"):
         qj.sensitivity("landing_l1_ge", ["wind"], config=cfg)
+
+
+def test_example_config_parses():
+    """The README's tuning config parses as written (3 training and 2 held-out runs)."""
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "tune_example.toml"
+    config = tune_mod.parse_tune_config(path)
+    assert config.parameters == ("q_far", "q_close") and config.steps == 600
+    assert [kw["speed"] for _, kw in config.train] == [0.25, 0.5, 1.0]
+    assert [kw["speed"] for _, kw in config.heldout] == [0.4, 0.8]
