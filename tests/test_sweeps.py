@@ -174,12 +174,17 @@ def test_steady_window_with_traced_ts():
         )
 
     tss = jnp.array([0.01, 0.02, 0.004])
-    got = jax.vmap(lambda ts: qj.run_metrics(traj(ts), ts)["steady_altitude_error_m"])(tss)
+    steady = jax.jit(lambda ts: qj.run_metrics(traj(ts), ts)["steady_altitude_error_m"])
+    got = jax.jit(jax.vmap(steady))(tss)
     for ts, g in zip([0.01, 0.02, 0.004], got, strict=True):
         n = min(round(2.0 / ts), k + 1)
         t_window = np.arange(k + 1 - n, k + 1) * ts
         np.testing.assert_allclose(g, t_window.mean(), rtol=1e-12)
-        np.testing.assert_allclose(qj.run_metrics(traj(ts), ts)["steady_altitude_error_m"], g)
+        np.testing.assert_allclose(steady(ts), g, rtol=1e-13)  # one lane alone
+
+    # with a concrete (Python float) ts, outside any jit
+    concrete = qj.run_metrics(traj(0.02), 0.02)["steady_altitude_error_m"]
+    np.testing.assert_allclose(concrete, got[1], rtol=1e-13)
 
 
 def _mutate(**changes):

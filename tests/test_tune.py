@@ -158,3 +158,19 @@ def test_example_config_parses():
     assert config.parameters == ("q_far", "q_close") and config.steps == 600
     assert [kw["speed"] for _, kw in config.train] == [0.25, 0.5, 1.0]
     assert [kw["speed"] for _, kw in config.heldout] == [0.4, 0.8]
+
+
+def test_cli_reports_bad_input(tmp_path, capsys):
+    from quadjax.cli import main
+
+    assert main(["sensitivity", "landing_l1_ge", "--wrt", "wind"]) == 2
+    assert "wind" in capsys.readouterr().err
+    assert main(["sensitivity", "landing_l1_ge", "--wrt", "ge"]) == 2
+    assert "not a scalar number" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text('iterations = 0\n[train]\nscenario = "landing_nmpc_ge"\n')
+    assert main(["tune", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "iterations = 0" in capsys.readouterr().err
+    assert (
+        main(["reproduce", "--weights", str(tmp_path / "none.json"), "--out", str(tmp_path)]) == 2
+    )
