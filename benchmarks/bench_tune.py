@@ -26,6 +26,19 @@ import equinox as eqx  # noqa: E402
 from quadjax import tuning  # noqa: E402
 
 
+def _timed(fn, x, repeats=3):
+    """(seconds of the first call, median seconds of ``repeats`` more)."""
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(x))
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(x))
+        times.append(time.perf_counter() - t0)
+    return first, statistics.median(times)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=10.0)
@@ -44,24 +57,8 @@ def main():
     objective = tuning._objective_fn(cfg, tuning._batch(cfg, cfg.train))
     theta0, unravel, grad_fn = tuning.make_gradient(cfg)
     primal = eqx.filter_jit(lambda t: objective(unravel(t))[0])
-    t0 = time.perf_counter()
-    jax.block_until_ready(primal(theta0))
-    primal_first = time.perf_counter() - t0
-    times = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        jax.block_until_ready(primal(theta0))
-        times.append(time.perf_counter() - t0)
-    primal_s = statistics.median(times)
-    t0 = time.perf_counter()
-    jax.block_until_ready(grad_fn(theta0))
-    first = time.perf_counter() - t0
-    times = []
-    for _ in range(3):
-        t0 = time.perf_counter()
-        jax.block_until_ready(grad_fn(theta0))
-        times.append(time.perf_counter() - t0)
-    grad_s = statistics.median(times)
+    primal_first, primal_s = _timed(primal, theta0)
+    first, grad_s = _timed(grad_fn, theta0)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     print(
         f"# bench_tune: {a.gradient} gradient of the tracking objective, one {a.duration}-s landing, "

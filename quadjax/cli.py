@@ -323,16 +323,9 @@ def _cell(v, digits=4):
 
 
 def _summary(names, metrics, claims, claim_text, scenarios, t_sim, config, args) -> str:
-    cols = [
-        "steady_altitude_error_m",
-        "max_overshoot_m",
-        "settling_time_s",
-        "final_position_error_m",
-        "max_tilt_deg",
-        "solver_failures",
-        "outcome",
-        "touchdown_speed_mps",
-    ]
+    from .metrics import METRIC_NAMES
+
+    cols = [m for m in METRIC_NAMES if m not in ("altitude_change_m", "event_time_s")]
     lines = [
         "# quadjax reproduce: thesis chapter 5",
         "",
