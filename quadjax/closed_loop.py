@@ -4,7 +4,8 @@ Per control step ``Ts``: the NMPC computes ``u_NMPC`` from the measured state (o
 time iteration); then, ``l1_substeps`` times, the L1 computes ``u_L1`` (4.3.14-4.3.16), the command
 ``u_NMPC + u_L1`` is saturated to the thrust box (4.2.11) and to the plant's own rotor box, rotor
 faults (5.5.1) and ground effect (3.1.9) act on it (section 5.2), the plant (``Scenario.plant``: its
-own mass, inertia, drag, rho, ...) is integrated by RK4 over ``plant_substeps`` steps, and the L1 predictor is propagated with the saturated command (4.3.17).
+own mass, inertia, drag, rho, ...) is integrated by RK4 over ``plant_substeps`` steps, and the L1
+predictor is propagated with the saturated command (4.3.17).
 
 Contact is detected, never integrated through: when the quadrotor reaches the surface below it, a
 touchdown at most ``crash_speed`` is a landing (it then rides on the deck), a faster one is a crash
@@ -96,8 +97,8 @@ class Scenario(eqx.Module):
 
     x0 (13,): initial state. model: the NMPC's / L1's internal ``QuadParams``. plant: the true
     vehicle's ``QuadParams`` (equal to ``model`` but for the mass in the thesis' scenarios; any field
-    may differ). env: the plant world (UGV, ground effect, faults). nmpc: ``NMPCParams``. l1: ``L1Params`` (``gain = 0``
-    switches it off). ts: control sample time (s). landing_height: reference height above the deck
+    may differ). env: the plant world (UGV, ground effect, faults). nmpc: ``NMPCParams``. l1:
+    ``L1Params`` (``gain = 0`` switches it off). ts: control sample time (s). landing_height: reference height above the deck
     (m). crash_speed: touchdown speed (m/s) above which a contact is a crash.
     """
 

@@ -103,13 +103,15 @@ def _py(v):
 def to_records(names, trajs: Trajectory, ts) -> dict:
     """Batch metrics as ``{scenario: {metric: value}}`` with ``None`` for never / no event."""
     m = jax.vmap(lambda tr: run_metrics(tr, ts))(trajs)
-    out = {}
-    for i, name in enumerate(names):
-        rec = {k: _py(v[i]) for k, v in m.items()}
-        rec["outcome"] = STATUS.names[int(rec["outcome"])]
-        rec["solver_failures"] = int(rec["solver_failures"])
-        out[name] = rec
-    return out
+    return {name: _record({k: v[i] for k, v in m.items()}) for i, name in enumerate(names)}
+
+
+def _record(values) -> dict:
+    """One run's metrics as plain Python: ``None`` for never / no event, outcome by name."""
+    rec = {k: _py(v) for k, v in values.items()}
+    rec["outcome"] = STATUS.names[int(rec["outcome"])]
+    rec["solver_failures"] = int(rec["solver_failures"])
+    return rec
 
 
 def _fmt(x, unit="", digits=4):
@@ -274,12 +276,7 @@ def _records_of(ds, sample) -> dict:
     out = {}
     for name in ds.scenario.values:
         run = ds.sel(scenario=name, sample=sample).isel(horizon=0)
-        rec = {}
-        for k in METRIC_NAMES:
-            rec[k] = _py(run[k].values)
-        rec["outcome"] = STATUS.names[int(rec["outcome"])]
-        rec["solver_failures"] = int(rec["solver_failures"])
-        out[str(name)] = rec
+        out[str(name)] = _record({k: run[k].values for k in METRIC_NAMES})
     return out
 
 

@@ -572,16 +572,16 @@ def _lane_metrics(tr, sc):
 
 
 def _groups(runs, chunk):
-    """``[(group_key, [run indices of one chunk])]``: runs of one static shape, in order, chunked."""
+    """``[(group_key, c, [run indices])]``: the runs of one static shape, in order, cut into chunks
+    (``c`` numbers the chunks of a group)."""
     by_key = {}
     for i, (_, _, horizon, steps) in enumerate(runs):
         by_key.setdefault((horizon, steps), []).append(i)
-    out = []
-    for key in sorted(by_key):
-        idx = by_key[key]
-        for c in range(0, len(idx), chunk):
-            out.append((key, idx[c : c + chunk]))
-    return out
+    return [
+        (key, c // chunk, idx[c : c + chunk])
+        for key, idx in sorted(by_key.items())
+        for c in range(0, len(idx), chunk)
+    ]
 
 
 def _chunk_name(key, c):
@@ -733,10 +733,7 @@ def sweep(config, out=None, *, force: bool = False, progress: bool = True):
     plan = _groups(runs, config.chunk)
     results = [None] * len(plan)
     todo = []
-    counters = {}
-    for j, (key, idx) in enumerate(plan):
-        c = counters.setdefault(key, 0)
-        counters[key] += 1
+    for j, (key, c, idx) in enumerate(plan):
         path = None if chunks_dir is None else chunks_dir / _chunk_name(key, c)
         if path is not None and path.exists():
             with np.load(path) as f:
@@ -744,7 +741,7 @@ def sweep(config, out=None, *, force: bool = False, progress: bool = True):
                     results[j] = {k: f[k] for k in f.files if k != "runs"}
                     continue
         todo.append((j, key, idx, path))
-    done = sum(len(plan[j][1]) for j in range(len(plan)) if results[j] is not None)
+    done = sum(len(idx) for (_, _, idx), r in zip(plan, results, strict=True) if r is not None)
     bar = tqdm(
         total=config.n_runs,
         initial=done,
@@ -805,7 +802,7 @@ def _dataset(config, runs, plan, results, draws):
         dtype = results[0][k].dtype
         fill = -1 if np.issubdtype(dtype, np.integer) else np.nan
         arr = np.full(n, fill, dtype=np.int64 if np.issubdtype(dtype, np.integer) else np.float64)
-        for (_, idx), res in zip(plan, results, strict=True):
+        for (_, _, idx), res in zip(plan, results, strict=True):
             arr[np.asarray(idx)] = res[k]
         flat[k] = arr
     dims = [d for d, _ in config.dims]

@@ -92,6 +92,7 @@ def test_grid_points_equal_single_runs(swept):
                 steps = round(CONFIG["duration"] / ts)
                 cfg = qj.SimConfig(steps=steps, horizon=horizon, init_iters=5)
                 ref = qj.run_metrics(qj.simulate(sc, cfg), ts)
+                assert set(ref) == set(qj.metrics.METRIC_NAMES)
                 for k, v in ref.items():
                     np.testing.assert_allclose(
                         run[k].values, np.asarray(v), rtol=1e-9, atol=1e-12, err_msg=k
