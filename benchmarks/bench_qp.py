@@ -15,7 +15,7 @@ independent solver):
 1. projected gradient, step ``1 / lambda_max(H)``;
 2. FISTA (accelerated projected gradient) on the Jacobi-preconditioned QP (``D H D``,
    ``D = diag(H)^-1/2``), the design card's method made as good as it cheaply gets;
-3. quadjax's box-DDP (``quadjax.mpc.solve_ddp``) on the same LQ problem, stage by stage
+3. quadjax's box-DDP (``quadjax.mpc.solve``) on the same LQ problem, stage by stage
    (time-varying ``A_k, B_k`` through a stage counter in the state).
 
 Prints ``H``'s condition number, the number of active bounds at the optimum, and for each method
@@ -50,7 +50,7 @@ def main(argv=None) -> int:
     from scipy.optimize import minimize
 
     import quadjax as qj
-    from quadjax.mpc import DDPConfig, solve_ddp
+    from quadjax.mpc import BoxDDP, BoxOCP, solve
     from quadjax.ocp import state_error
 
     dtype = jnp.float32 if a.float32 else jnp.float64
@@ -167,15 +167,24 @@ def main(argv=None) -> int:
             return ebj[N] + Ej[N] @ z[:n], jnp.asarray(q, dtype)
 
         stage = (Ej[:N], ebj[:N], jnp.asarray(du_ref.reshape(N, m), dtype))
-        cfg = DDPConfig(max_iters=30, rtol=1e-14, mu_init=0.0)
+        cfg = BoxDDP(max_iters=30, rtol=1e-14, mu_init=0.0)
         z0 = jnp.zeros(n + 1, dtype)
         lo_m, hi_m = loj.reshape(N, m), hij.reshape(N, m)
 
         @jax.jit
         def ddp(z0):
-            s = solve_ddp(
-                dyn, res, res_N, z0, jnp.zeros((N, m), dtype), lo_m, hi_m, None, stage, None, cfg
+            problem = BoxOCP(
+                dynamics=dyn,
+                residual=res,
+                terminal_residual=res_N,
+                x0=z0,
+                lower=lo_m,
+                upper=hi_m,
+                dyn_args=None,
+                stage_args=stage,
+                terminal_args=None,
             )
+            s = solve(problem, cfg, jnp.zeros((N, m), dtype))
             return s.stats.cost_history, s.stats.iterations, s.u
 
         const = 0.5 * float(np.sum(Qd * e_bar.reshape(-1) ** 2) + np.sum(Rd * du_ref**2))

@@ -25,6 +25,8 @@ section, which times ``jax.jit(jax.vmap(solve_ocp))`` (so its B = 1 row is a pla
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
 import json
 import os
 import platform
@@ -34,13 +36,13 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 
 # ---------------------------------------------------------------------------------------------------
 # The benchmark instance (the landing problem)
 # ---------------------------------------------------------------------------------------------------
-Q = [7.0, 7.0, 1.0, 20.0, 20.0, 20.0, 20.0, 2.0, 2.0, 3.0, 7.0, 7.0, 7.0]
 R_VALUES = (
     1000.0,
     1.0,
@@ -80,17 +82,30 @@ QUICK = dict(
 )
 
 
-def landing_instance(dtype, r: float = R_VALUES[0]):
+def _q_far() -> list:
+    """Table 5.2's far-phase state weights (used as q and q_terminal), from ``quadjax.nmpc``.
+
+    Imported on use: ``jax_enable_x64`` must be set before quadjax is imported for a measurement."""
+    from quadjax.nmpc import TABLE_5_2_Q_FAR
+
+    return list(TABLE_5_2_Q_FAR)
+
+
+def landing_instance(dtype, r: float = R_VALUES[0], horizon: int = HORIZON):
     """The benchmark instance in ``dtype``: ``(params, ts, x0, xref, weights)`` (also used by
-    ``bench_ceiling.py`` and ``bench_devices.py``)."""
+    ``bench_ceiling.py`` and ``bench_devices.py``).
+
+    Hover at ``X0_POS`` to hover at ``XREF_POS`` over ``horizon`` steps of ``TS``; ``q =
+    q_terminal`` = Table 5.2's far weights, ``r`` on every rotor, ``u_ref`` = hover thrust; the
+    Crazyflie preset."""
     import jax.numpy as jnp
 
     import quadjax as qj
 
     params = qj.crazyflie()
     x0 = qj.hover_state(X0_POS, dtype)
-    xref = jnp.tile(qj.hover_state(XREF_POS, dtype), (HORIZON + 1, 1))
-    q = jnp.asarray(Q, dtype)
+    xref = jnp.tile(qj.hover_state(XREF_POS, dtype), (horizon + 1, 1))
+    q = jnp.asarray(_q_far(), dtype)
     u_hover = jnp.full((4,), qj.hover_thrust(params), dtype)
     weights = qj.CostWeights(q, jnp.full((4,), r, dtype), q, u_hover)
     return params, jnp.asarray(TS, dtype), x0, xref, weights
@@ -115,92 +130,97 @@ def _cpu_model():
     return ""
 
 
-# ---------------------------------------------------------------------------------------------------
-# One precision, in this process
-# ---------------------------------------------------------------------------------------------------
-def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict:
+def _timed(fn):
+    """``(seconds, result)`` of one call, ``jax.block_until_ready`` included."""
     import jax
 
-    jax.config.update("jax_enable_x64", precision == "float64")
-    import jax.numpy as jnp
+    t0 = time.perf_counter()
+    out = jax.block_until_ready(fn())
+    return time.perf_counter() - t0, out
+
+
+def _repeat(fn, n):
+    """``(list of n call times, last result)``."""
+    ts, out = [], None
+    for _ in range(n):
+        t, out = _timed(fn)
+        ts.append(t)
+    return ts, out
+
+
+def _result_name(sol):
     import numpy as np
 
     import quadjax as qj
 
-    plan = QUICK if quick else FULL
-    dtype = jnp.float64 if precision == "float64" else jnp.float32
-    jax.block_until_ready(jnp.ones(3) + 1)  # backend initialisation outside every timed call
+    for name in ("successful", "max_steps_reached", "nonfinite", "line_search_failed"):
+        if bool(np.all(np.asarray(sol.result == getattr(qj.RESULTS, name)))):
+            return name
+    return "mixed"
 
-    def timed(fn):
-        t0 = time.perf_counter()
-        out = jax.block_until_ready(fn())
-        return time.perf_counter() - t0, out
 
-    def repeat(fn, n):
-        ts, out = [], None
-        for _ in range(n):
-            t, out = timed(fn)
-            ts.append(t)
-        return ts, out
-
-    def result_name(sol):
-        for name in ("successful", "max_steps_reached", "nonfinite", "line_search_failed"):
-            if bool(np.all(np.asarray(sol.result == getattr(qj.RESULTS, name)))):
-                return name
-        return "mixed"
-
+def _machine() -> dict:
+    import jax
     import jaxlib
 
-    out = {
-        "precision": precision,
-        "quick": quick,
-        "machine": {
-            "cpu_count": os.cpu_count(),
-            "processor": platform.processor(),
-            "cpu_model": _cpu_model(),
-            "platform": platform.platform(),
-            "python": platform.python_version(),
-            "jax": jax.__version__,
-            "jaxlib": jaxlib.__version__,
-            "devices": [str(d) for d in jax.devices()],
-            "loadavg_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
-            "XLA_FLAGS": os.environ.get("XLA_FLAGS", ""),
-            "x64": bool(jax.config.jax_enable_x64),
-        },
-        "plan": {k: list(v) if isinstance(v, tuple) else v for k, v in plan.items()},
+    return {
+        "cpu_count": os.cpu_count(),
+        "processor": platform.processor(),
+        "cpu_model": _cpu_model(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "jaxlib": jaxlib.__version__,
+        "devices": [str(d) for d in jax.devices()],
+        "loadavg_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "XLA_FLAGS": os.environ.get("XLA_FLAGS", ""),
+        "x64": bool(jax.config.jax_enable_x64),
     }
 
-    params = qj.crazyflie()
-    N = HORIZON
-    x0 = qj.hover_state(X0_POS)
-    xref_row = qj.hover_state(XREF_POS)
-    xref = jnp.tile(xref_row, (N + 1, 1))
-    q = jnp.asarray(Q, dtype)
-    u_hover = jnp.full((4,), qj.hover_thrust(params), dtype)
 
-    def weights(r):
-        return qj.CostWeights(q, r * jnp.ones(4, dtype), q, u_hover)
+# ---------------------------------------------------------------------------------------------------
+# The sections, one precision, in this process
+# ---------------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class _Warm:
+    """The RTI sections' common start: the r = R_VALUES[0] instance one step into a closed loop,
+    warm-started from the shifted converged solution (``warm_start``)."""
 
-    first_call = {}
+    params: Any
+    ts: Any
+    x0: Any
+    xref: Any
+    weights: Any
+    u_guess: Any
 
-    # ---- 1. converged solve vs IPOPT --------------------------------------------------------------
-    cfg_conv = qj.SolverConfig(horizon=N)
-    converge = []
-    solutions = {}
+
+def warm_start(dtype, converged) -> _Warm:
+    import quadjax as qj
+
+    params, ts, _, xref, weights = landing_instance(dtype)
+    # x0 = the state one step later, as in a closed loop; u = shift_guess(converged u)
+    return _Warm(params, ts, converged.x[1], xref, weights, qj.shift_guess(converged.u))
+
+
+def bench_converge(precision, dtype, plan, first_call):
+    """1. Converged solve from the hover guess, every r of R_VALUES: ``(rows, {r: solution})``."""
+    import quadjax as qj
+
+    cfg = qj.SolverConfig(horizon=HORIZON)
+    rows, solutions = [], {}
     for r in R_VALUES:
-        w = weights(r)
-        f = lambda w=w: qj.solve_ocp(x0, xref, w, params, TS, cfg_conv)
-        t_first, sol = timed(f)
-        if "converge" not in first_call:
-            first_call["converge"] = t_first
-        ts, sol = repeat(f, plan["converge_reps"])
+        params, ts_, x0, xref, w = landing_instance(dtype, r)
+        f = functools.partial(qj.solve_ocp, x0, xref, w, params, ts_, cfg)
+        t_first, sol = _timed(f)
+        first_call.setdefault("converge", t_first)
+        ts, sol = _repeat(f, plan["converge_reps"])
         solutions[r] = sol
         row = {
             "r": r,
             "first_call_s": t_first,
             **_stats(ts),
             "iterations": int(sol.stats.iterations),
-            "result": result_name(sol),
+            "result": _result_name(sol),
             "cost": float(sol.cost),
             "dtype": str(sol.u.dtype),
         }
@@ -208,151 +228,166 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
             f"{precision} converge r={r}: {row['median_s'] * 1e3:.2f} ms, {row['iterations']} it, "
             f"cost {row['cost']:.10g}"
         )
-        converge.append(row)
-    out["converge"] = converge
+        rows.append(row)
+    return rows, solutions
+
+
+def bench_ipopt(precision, dtype, plan, converge):
+    """1. The same instances solved by the CasADi/IPOPT oracle (``quadjax.testing.ipopt``)."""
+    import numpy as np
 
     ipopt = {"available": False}
-    if not skip_ipopt:
-        try:
-            sys.path.insert(0, str(REPO))
-            from benchmarks.ipopt_reference import build_solver, solve_ipopt
+    try:
+        import casadi  # noqa: F401
 
-            ipopt["available"] = True
-        except Exception as e:  # casadi missing
-            ipopt["error"] = repr(e)
-    if ipopt["available"]:
-        t0 = time.perf_counter()
-        build_solver(N)
-        ipopt["build_s"] = time.perf_counter() - t0
+        from quadjax.testing.ipopt import build_solver, solve_ipopt
+
+        ipopt["available"] = True
+    except ImportError as e:  # casadi missing
+        ipopt["error"] = repr(e)
+        return ipopt
+    t0 = time.perf_counter()
+    build_solver(HORIZON)
+    ipopt["build_s"] = time.perf_counter() - t0
+    rows = []
+    for r, qrow in zip(R_VALUES, converge, strict=True):
+        params, _, x0, xref, w = landing_instance(dtype, r)
         m, g = float(params.mass), float(params.gravity)
-        rows = []
-        for r, qrow in zip(R_VALUES, converge, strict=True):
-            kw = dict(
-                u_ref=np.full(4, m * g / 4.0),
-                t_min=float(np.min(np.asarray(params.t_min))),
-                t_max=float(np.max(np.asarray(params.t_max))),
-            )
-            data = (
-                np.asarray(x0, np.float64),
-                np.asarray(xref, np.float64),
-                np.asarray(Q),
-                r * np.ones(4),
-                np.asarray(Q),
-                TS,
-            )
-            res = [solve_ipopt(*data, **kw) for _ in range(plan["ipopt_reps"])]
-            ts = [x["solve_time_s"] for x in res]
-            c = res[-1]["cost"]
-            row = {
-                "r": r,
-                **_stats(ts),
-                "iterations": res[-1]["iterations"],
-                "status": res[-1]["status"],
-                "success": res[-1]["success"],
-                "cost": c,
-                "rel_cost_diff": (qrow["cost"] - c) / abs(c),
-                "time_ratio_ipopt_over_quadjax": statistics.median(ts) / qrow["median_s"],
-            }
-            _log(
-                f"{precision} ipopt r={r}: {row['median_s'] * 1e3:.1f} ms, {row['iterations']} it, "
-                f"cost {c:.10g}, rel diff {row['rel_cost_diff']:.2e}"
-            )
-            rows.append(row)
-        ipopt["rows"] = rows
-    out["ipopt"] = ipopt
+        kw = dict(
+            u_ref=np.full(4, m * g / 4.0),
+            t_min=float(np.min(np.asarray(params.t_min))),
+            t_max=float(np.max(np.asarray(params.t_max))),
+        )
+        q = np.asarray(_q_far())
+        data = (np.asarray(x0, np.float64), np.asarray(xref, np.float64), q, r * np.ones(4), q, TS)
+        res = [solve_ipopt(*data, **kw) for _ in range(plan["ipopt_reps"])]
+        ts = [x["solve_time_s"] for x in res]
+        c = res[-1]["cost"]
+        row = {
+            "r": r,
+            **_stats(ts),
+            "iterations": res[-1]["iterations"],
+            "status": res[-1]["status"],
+            "success": res[-1]["success"],
+            "cost": c,
+            "rel_cost_diff": (qrow["cost"] - c) / abs(c),
+            "time_ratio_ipopt_over_quadjax": statistics.median(ts) / qrow["median_s"],
+        }
+        _log(
+            f"{precision} ipopt r={r}: {row['median_s'] * 1e3:.1f} ms, {row['iterations']} it, "
+            f"cost {c:.10g}, rel diff {row['rel_cost_diff']:.2e}"
+        )
+        rows.append(row)
+    ipopt["rows"] = rows
+    return ipopt
 
-    # ---- 2. RTI, single instance, warm-started from the shifted converged solution -----------------
-    w_rti = weights(R_VALUES[0])
-    sol0 = solutions[R_VALUES[0]]
-    u_warm = qj.shift_guess(sol0.u)
-    x0_rti = sol0.x[1]  # the state one step later, as in a closed loop
-    rti = []
+
+def _rti_call(warm: _Warm, cfg, xref=None, u_guess=None):
+    """A zero-argument RTI call of ``solve_ocp`` from the warm start (for timing)."""
+    import quadjax as qj
+
+    xref = warm.xref if xref is None else xref
+    u_guess = warm.u_guess if u_guess is None else u_guess
+    return functools.partial(
+        qj.solve_ocp, warm.x0, xref, warm.weights, warm.params, warm.ts, cfg, u_guess
+    )
+
+
+def bench_rti(precision, plan, warm: _Warm, first_call):
+    """2. Single-instance RTI latency, rti_iters = 1 and 2, from the warm start."""
+    import quadjax as qj
+
+    rows = []
     for iters in (1, 2):
-        cfg = qj.SolverConfig(horizon=N, mode="rti", rti_iters=iters)
-        f = lambda cfg=cfg: qj.solve_ocp(x0_rti, xref, w_rti, params, TS, cfg, u_warm)
-        t_first, _ = timed(f)
+        f = _rti_call(warm, qj.SolverConfig(horizon=HORIZON, mode="rti", rti_iters=iters))
+        t_first, _ = _timed(f)
         if iters == 1:
             first_call["rti"] = t_first
-        ts, sol = repeat(f, plan["rti_calls"])
+        ts, sol = _repeat(f, plan["rti_calls"])
         row = {
             "rti_iters": iters,
             "first_call_s": t_first,
             **_stats(ts),
             "iterations": int(sol.stats.iterations),
-            "result": result_name(sol),
+            "result": _result_name(sol),
             "cost": float(sol.cost),
         }
         _log(
             f"{precision} rti iters={iters}: {row['median_s'] * 1e3:.3f} ms (min {row['min_s'] * 1e3:.3f})"
         )
-        rti.append(row)
-    out["rti"] = rti
-    cfg_rti1 = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1)
+        rows.append(row)
+    return rows
 
-    # ---- 2b. native kernels vs jax.numpy, calls alternated in this process ------------------------
-    #: (riccati, integrator) of each variant; ratios are against all-native
-    variants = {
-        "native": ("native", "native"),
-        "jax sweep": ("jax", "native"),
-        "jax integrator": ("native", "jax"),
-        "all jax": ("jax", "jax"),
-    }
-    sweep_ab = {"available": qj.mpc.native.available(), "variants": variants}
-    if sweep_ab["available"]:
-        w_c = weights(R_VALUES[0])
-        cases = {
-            "converge": lambda ric, integ: (
-                lambda: qj.solve_ocp(
-                    x0,
-                    xref,
-                    w_c,
-                    params,
-                    TS,
-                    qj.SolverConfig(horizon=N, riccati=ric, integrator=integ),
-                )
-            ),
-            "rti": lambda ric, integ: (
-                lambda: qj.solve_ocp(
-                    x0_rti,
-                    xref,
-                    w_rti,
-                    params,
-                    TS,
-                    qj.SolverConfig(
-                        horizon=N, mode="rti", rti_iters=1, riccati=ric, integrator=integ
-                    ),
-                    u_warm,
-                )
-            ),
-        }
-        n_ab = {"converge": plan["converge_reps"] * 3, "rti": plan["rti_calls"]}
-        for name, make in cases.items():
-            fns = {v: make(*ri) for v, ri in variants.items()}
-            for f in fns.values():
-                timed(f)
-            ts = {v: [] for v in fns}
-            for _ in range(n_ab[name]):  # alternate, so drift hits every variant alike
-                for v, f in fns.items():
-                    ts[v].append(timed(f)[0])
-            row = {v: _stats(t) for v, t in ts.items()}
-            base = row["native"]["median_s"]
-            row["ratio_over_native"] = {v: row[v]["median_s"] / base for v in variants}
-            sweep_ab[name] = row
-            _log(
-                f"{precision} kernels A/B {name}: "
-                + ", ".join(
-                    f"{v} {row[v]['median_s'] * 1e3:.3f} ms ({row['ratio_over_native'][v]:.2f}x)"
-                    for v in variants
-                )
+
+#: (riccati, integrator) of each variant of section 2b; ratios are against all-native
+KERNEL_VARIANTS = {
+    "native": ("native", "native"),
+    "jax sweep": ("jax", "native"),
+    "jax integrator": ("native", "jax"),
+    "all jax": ("jax", "jax"),
+}
+
+
+def bench_kernels(precision, dtype, plan, warm: _Warm):
+    """2b. Native kernels vs jax.numpy (riccati x integrator), calls alternated in this process."""
+    import quadjax as qj
+
+    sweep_ab = {"available": qj.mpc.native.available(), "variants": KERNEL_VARIANTS}
+    if not sweep_ab["available"]:
+        return sweep_ab
+    params, ts_, x0, xref, w = landing_instance(dtype)
+
+    def converge(ric, integ):
+        cfg = qj.SolverConfig(horizon=HORIZON, riccati=ric, integrator=integ)
+        return functools.partial(qj.solve_ocp, x0, xref, w, params, ts_, cfg)
+
+    def rti(ric, integ):
+        cfg = qj.SolverConfig(
+            horizon=HORIZON, mode="rti", rti_iters=1, riccati=ric, integrator=integ
+        )
+        return _rti_call(warm, cfg)
+
+    cases = {"converge": converge, "rti": rti}
+    n_ab = {"converge": plan["converge_reps"] * 3, "rti": plan["rti_calls"]}
+    for name, make in cases.items():
+        fns = {v: make(*ri) for v, ri in KERNEL_VARIANTS.items()}
+        for f in fns.values():
+            _timed(f)
+        ts = {v: [] for v in fns}
+        for _ in range(n_ab[name]):  # alternate, so drift hits every variant alike
+            for v, f in fns.items():
+                ts[v].append(_timed(f)[0])
+        row = {v: _stats(t) for v, t in ts.items()}
+        base = row["native"]["median_s"]
+        row["ratio_over_native"] = {v: row[v]["median_s"] / base for v in KERNEL_VARIANTS}
+        sweep_ab[name] = row
+        _log(
+            f"{precision} kernels A/B {name}: "
+            + ", ".join(
+                f"{v} {row[v]['median_s'] * 1e3:.3f} ms ({row['ratio_over_native'][v]:.2f}x)"
+                for v in KERNEL_VARIANTS
             )
-    out["sweep_ab"] = sweep_ab
+        )
+    return sweep_ab
 
-    # ---- 3. batch throughput ----------------------------------------------------------------------
+
+def bench_batch(precision, dtype, plan, warm: _Warm, rti_rows):
+    """3. Batch RTI throughput, ``jax.jit(jax.vmap(solve_ocp))`` per Jacobian layout and block size.
+
+    The fastest layout at the largest B is the last row (the throughput and FLOP-rate figure)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import quadjax as qj
     from quadjax.parallel import vmap_chunked
 
     def batched_for(linearize, chunk):
-        cfg = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1, linearize=linearize)
-        solve = vmap_chunked(lambda x, u: qj.solve_ocp(x, xref, w_rti, params, TS, cfg, u), chunk)
+        cfg = qj.SolverConfig(horizon=HORIZON, mode="rti", rti_iters=1, linearize=linearize)
+        solve = vmap_chunked(
+            lambda x, u: qj.solve_ocp(x, warm.xref, warm.weights, warm.params, warm.ts, cfg, u),
+            chunk,
+        )
         return jax.jit(lambda X, u: solve(X, jnp.broadcast_to(u, (X.shape[0], *u.shape))))
 
     # (linearize, chunk): all-stage Jacobians as one vmap, or CHUNKS lanes at a time
@@ -368,12 +403,12 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
     for B, lay in plan_rows:
         lin, chunk = lay
         rng = np.random.default_rng(B)
-        X = np.tile(np.asarray(x0_rti, np.float64), (B, 1))
+        X = np.tile(np.asarray(warm.x0, np.float64), (B, 1))
         X[:, :3] += BATCH_NOISE * rng.standard_normal((B, 3))
         X = jnp.asarray(X, dtype)
-        f = lambda X=X, lay=lay: batched_by[lay](X, u_warm)
-        t_first, _ = timed(f)
-        ts, sol = repeat(f, plan["batch_reps"])
+        f = lambda X=X, lay=lay: batched_by[lay](X, warm.u_guess)
+        t_first, _ = _timed(f)
+        ts, sol = _repeat(f, plan["batch_reps"])
         med = statistics.median(ts)
         n_ok = int(np.sum(np.asarray(sol.result == qj.RESULTS.successful)))
         row = {
@@ -400,9 +435,14 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
     b1 = batch[0]["median_s"] if batch[0]["B"] == 1 else None
     for row in batch:
         row["speedup_vs_B1_sequential"] = (b1 * row["B"] / row["median_s"]) if b1 else None
-        row["speedup_vs_single_solve_ocp"] = rti[0]["median_s"] * row["B"] / row["median_s"]
-    out["batch"] = batch
-    first_call[f"batch_B{batch[-1]['B']}"] = batch[-1]["first_call_s"]
+        row["speedup_vs_single_solve_ocp"] = rti_rows[0]["median_s"] * row["B"] / row["median_s"]
+    return batch
+
+
+def bench_flops(precision, dtype, plan, big):
+    """3. The estimated FLOP rate of the batch row ``big`` against a measured matmul peak."""
+    import jax
+    import jax.numpy as jnp
 
     # machine peak: square matmul in this precision's dtype
     n = MATMUL_N
@@ -410,11 +450,13 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
     b = jax.random.normal(jax.random.PRNGKey(1), (n, n), dtype)
     mm = jax.jit(jnp.dot)
     jax.block_until_ready(mm(a, b))
-    ts, _ = repeat(lambda: mm(a, b), plan["matmul_reps"])
+    ts, _ = _repeat(lambda: mm(a, b), plan["matmul_reps"])
     peak = 2.0 * n**3 / statistics.median(ts)
-    big = batch[-1]
     achieved = FLOP_PER_INSTANCE_ITER * big["B"] * 1 / big["median_s"]
-    out["flops"] = {
+    _log(
+        f"{precision} flops: achieved ~{achieved / 1e9:.2f} GFLOP/s, matmul peak {peak / 1e9:.1f} GFLOP/s"
+    )
+    return {
         "B": big["B"],
         "flop_per_instance_iter_estimate": FLOP_PER_INSTANCE_ITER,
         "achieved_flops_estimate": achieved,
@@ -424,53 +466,59 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
         "peak_flops_measured": peak,
         "fraction_of_peak": achieved / peak,
     }
-    _log(
-        f"{precision} flops: achieved ~{achieved / 1e9:.2f} GFLOP/s, matmul peak {peak / 1e9:.1f} GFLOP/s"
-    )
 
-    # ---- 4. RTI time vs horizon -------------------------------------------------------------------
-    horizon = []
-    u_np = np.asarray(u_warm)
+
+def bench_horizon(precision, dtype, plan, warm: _Warm):
+    """4. RTI time vs horizon N (the warm start cut or padded with its last input)."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    import quadjax as qj
+
+    rows = []
+    u_np = np.asarray(warm.u_guess)
     for Nh in plan["horizons"]:
-        cfg = cfg_rti1 if Nh == N else qj.SolverConfig(horizon=Nh, mode="rti", rti_iters=1)
-        uh = u_np[:Nh] if Nh <= N else np.concatenate([u_np, np.repeat(u_np[-1:], Nh - N, 0)])
+        cfg = qj.SolverConfig(horizon=Nh, mode="rti", rti_iters=1)
+        uh = (
+            u_np[:Nh]
+            if Nh <= HORIZON
+            else np.concatenate([u_np, np.repeat(u_np[-1:], Nh - HORIZON, 0)])
+        )
         uh = jnp.asarray(uh, dtype)
-        xr = jnp.tile(xref_row, (Nh + 1, 1))
-        f = lambda cfg=cfg, uh=uh, xr=xr: qj.solve_ocp(x0_rti, xr, w_rti, params, TS, cfg, uh)
-        t_first, _ = timed(f)
-        ts, _ = repeat(f, plan["horizon_calls"])
-        horizon.append({"N": Nh, "first_call_s": t_first, **_stats(ts)})
+        xr = landing_instance(dtype, horizon=Nh)[3]
+        f = _rti_call(warm, cfg, xr, uh)
+        t_first, _ = _timed(f)
+        ts, _ = _repeat(f, plan["horizon_calls"])
+        rows.append({"N": Nh, "first_call_s": t_first, **_stats(ts)})
         _log(f"{precision} horizon N={Nh}: {statistics.median(ts) * 1e3:.3f} ms")
-    base = horizon[0]
-    for row in horizon:
+    base = rows[0]
+    for row in rows:
         row["ratio_to_first"] = row["median_s"] / base["median_s"]
         row["ratio_over_N_ratio"] = row["ratio_to_first"] / (row["N"] / base["N"])
-    out["horizon"] = horizon
+    return rows
 
-    # ---- 5. compile time --------------------------------------------------------------------------
-    compile_rows = []
+
+def bench_compile(precision, dtype, plan, warm: _Warm, first_call, converge, rti, batch):
+    """5. First-call (trace + compile + one run) times: fresh configs, or the warm-up calls."""
+    import quadjax as qj
+
+    rows = []
     if plan["fresh_compile"]:
         # a fresh static config (rtol nudged) is a cache miss for filter_jit and for any persistent cache
+        rtol = 1e-10 * (1 + 1e-6)
+        params, ts_, x0, xref, w = landing_instance(dtype)
+        cfg = qj.SolverConfig(horizon=HORIZON, rtol=rtol)
         fresh = {
-            "converge": (
-                qj.SolverConfig(horizon=N, rtol=1e-10 * (1 + 1e-6)),
-                weights(R_VALUES[0]),
-                x0,
-                None,
-            ),
-            "rti": (
-                qj.SolverConfig(horizon=N, mode="rti", rti_iters=1, rtol=1e-10 * (1 + 1e-6)),
-                w_rti,
-                x0_rti,
-                u_warm,
+            "converge": functools.partial(qj.solve_ocp, x0, xref, w, params, ts_, cfg, None),
+            "rti": _rti_call(
+                warm, qj.SolverConfig(horizon=HORIZON, mode="rti", rti_iters=1, rtol=rtol)
             ),
         }
-        for name, (cfg, w, xx, uu) in fresh.items():
-            f = lambda cfg=cfg, w=w, xx=xx, uu=uu: qj.solve_ocp(xx, xref, w, params, TS, cfg, uu)
-            t_first, _ = timed(f)
-            ts, _ = repeat(f, plan["compile_steady"])
+        for name, f in fresh.items():
+            t_first, _ = _timed(f)
+            ts, _ = _repeat(f, plan["compile_steady"])
             steady = statistics.median(ts)
-            compile_rows.append(
+            rows.append(
                 {
                     "solve": name,
                     "first_call_s": t_first,
@@ -483,7 +531,7 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
     else:
         steady = {"converge": converge[0]["median_s"], "rti": rti[0]["median_s"]}
         for name in ("converge", "rti"):
-            compile_rows.append(
+            rows.append(
                 {
                     "solve": name,
                     "first_call_s": first_call[name],
@@ -492,17 +540,49 @@ def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict
                     "source": "warm-up call (first in process)",
                 }
             )
-    big_name = f"batch_B{batch[-1]['B']}"
-    compile_rows.append(
+    big = batch[-1]
+    rows.append(
         {
-            "solve": f"jit(vmap) RTI, B={batch[-1]['B']}",
-            "first_call_s": first_call[big_name],
-            "steady_s": batch[-1]["median_s"],
-            "compile_s": first_call[big_name] - batch[-1]["median_s"],
+            "solve": f"jit(vmap) RTI, B={big['B']}",
+            "first_call_s": big["first_call_s"],
+            "steady_s": big["median_s"],
+            "compile_s": big["first_call_s"] - big["median_s"],
             "source": "warm-up call",
         }
     )
-    out["compile"] = compile_rows
+    return rows
+
+
+def run_precision(precision: str, quick: bool, skip_ipopt: bool = False) -> dict:
+    """Every section in ``precision`` in this process (sets ``jax_enable_x64`` first)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", precision == "float64")
+    import jax.numpy as jnp
+
+    plan = QUICK if quick else FULL
+    dtype = jnp.float64 if precision == "float64" else jnp.float32
+    jax.block_until_ready(jnp.ones(3) + 1)  # backend initialisation outside every timed call
+    out = {
+        "precision": precision,
+        "quick": quick,
+        "machine": _machine(),
+        "plan": {k: list(v) if isinstance(v, tuple) else v for k, v in plan.items()},
+    }
+    first_call = {}  # the first (compiling) call of each solve, for section 5 without fresh_compile
+    out["converge"], solutions = bench_converge(precision, dtype, plan, first_call)
+    out["ipopt"] = (
+        {"available": False} if skip_ipopt else bench_ipopt(precision, dtype, plan, out["converge"])
+    )
+    warm = warm_start(dtype, solutions[R_VALUES[0]])
+    out["rti"] = bench_rti(precision, plan, warm, first_call)
+    out["sweep_ab"] = bench_kernels(precision, dtype, plan, warm)
+    out["batch"] = bench_batch(precision, dtype, plan, warm, out["rti"])
+    out["flops"] = bench_flops(precision, dtype, plan, out["batch"][-1])
+    out["horizon"] = bench_horizon(precision, dtype, plan, warm)
+    out["compile"] = bench_compile(
+        precision, dtype, plan, warm, first_call, out["converge"], out["rti"], out["batch"]
+    )
     out["machine"]["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     return out
 
@@ -542,7 +622,7 @@ def render(results: list) -> str:
             if r["machine"].get("loadavg_start")
         ),
         f"- instance: x0 = hover_state({X0_POS}), xref = {HORIZON + 1} x hover_state({XREF_POS}), "
-        f"q = q_terminal = {Q}, u_ref = hover thrust, ts = {TS}, N = {HORIZON}; RTI/batch/horizon "
+        f"q = q_terminal = {_q_far()}, u_ref = hover thrust, ts = {TS}, N = {HORIZON}; RTI/batch/horizon "
         f"sections use r = {R_VALUES[0]:g}, warm start = shift_guess(converged u), x0 = converged x[1]",
         "- all times are medians of wall time (time.perf_counter + jax.block_until_ready)",
         "",

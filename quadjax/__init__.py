@@ -16,8 +16,17 @@ from .environment import (
 from .integrate import rk4_step, rollout
 from .l1 import L1Params, L1State, l1_control, l1_init, l1_input, l1_params, l1_predict
 from .metrics import check_claims, run_metrics
+from .model import ModelKernels, QuadrotorModel, check_model
 from .mpc import RESULTS
-from .nmpc import NMPCParams, NMPCState, blend_weights, nmpc_init, nmpc_params, nmpc_step
+from .nmpc import (
+    NMPCParams,
+    NMPCState,
+    blend_weights,
+    nmpc_control,
+    nmpc_init,
+    nmpc_params,
+    nmpc_step,
+)
 from .ocp import (
     CostWeights,
     OCPSolution,
@@ -45,10 +54,12 @@ __all__ = [
     "Environment",
     "L1Params",
     "L1State",
+    "ModelKernels",
     "NMPCParams",
     "NMPCState",
     "OCPSolution",
     "QuadParams",
+    "QuadrotorModel",
     "Scenario",
     "SimConfig",
     "SolverConfig",
@@ -57,6 +68,7 @@ __all__ = [
     "apply_plant_effects",
     "blend_weights",
     "check_claims",
+    "check_model",
     "crazyflie",
     "dynamics",
     "estimate_velocity",
@@ -73,6 +85,7 @@ __all__ = [
     "load_sweep",
     "load_weights",
     "landing_target",
+    "nmpc_control",
     "nmpc_init",
     "nmpc_params",
     "nmpc_step",

@@ -27,7 +27,6 @@ def _reproduce(args) -> int:
         jax.config.update("jax_enable_x64", True)
     from tqdm import tqdm
 
-    from . import closed_loop
     from .closed_loop import SimConfig, simulate_batch
     from .metrics import CLAIMS, check_claims, to_records
     from .parallel import batch_devices
@@ -85,12 +84,8 @@ def _reproduce(args) -> int:
         bar.update(max(0, k - seen["k"]))
         seen["k"] = k
 
-    closed_loop._PROGRESS_HOOKS.append(hook)
-    try:
-        trajs = simulate_batch(batch, config)
-        jax.block_until_ready(trajs)
-    finally:
-        closed_loop._PROGRESS_HOOKS.remove(hook)
+    trajs = simulate_batch(batch, config, progress=None if args.quiet else hook)
+    jax.block_until_ready(trajs)
     bar.update(steps - seen["k"])
     bar.close()
     t_sim = time.perf_counter() - t0

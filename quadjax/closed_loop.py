@@ -1,16 +1,20 @@
 """Closed-loop simulation: NMPC (+ L1) controlling the true plant over a landing run, one ``lax.scan``.
 
-Per control step ``Ts``: the NMPC computes ``u_NMPC`` from the measured state (one warm-started real-
-time iteration); then, ``l1_substeps`` times, the L1 computes ``u_L1`` (4.3.14-4.3.16), the command
-``u_NMPC + u_L1`` is saturated to the thrust box (4.2.11) and to the plant's own rotor box, rotor
-faults (5.5.1) and ground effect (3.1.9) act on it (section 5.2), the plant (``Scenario.plant``: its
-own mass, inertia, drag, rho, ...) is integrated by RK4 over ``plant_substeps`` steps, and the L1
-predictor is propagated with the saturated command (4.3.17).
+The loop is a pipeline of named steps, each a function of the module that owns it. Per control
+step ``Ts``:
 
-Contact is detected, never integrated through: when the quadrotor reaches the surface below it, a
-touchdown at most ``crash_speed`` is a landing (it then rides on the deck), a faster one is a crash
-(frozen). A non-finite state or a tilt past 90 degrees is a divergence (frozen). A frozen lane never
-poisons a vmapped batch.
+1. control: :func:`quadjax.nmpc.nmpc_control` computes ``u_NMPC`` from the measured state (one
+   warm-started real-time iteration of the NMPC with its ``prediction_model``);
+2. ``l1_substeps`` times: L1 (:func:`quadjax.l1.l1_control`, 4.3.14-4.3.16) adds ``u_L1``; the
+   command is saturated to the thrust box (4.2.11) and to the plant's own rotor box
+   (:func:`saturate`);
+3. plant, ``plant_substeps`` times: :func:`quadjax.plant.plant_step` (rotor faults (5.5.1) and
+   ground effect (3.1.9) on the command, section 5.2, then the plant's model ``Scenario.plant_model``
+   with its own ``QuadParams``), then contact: :func:`quadjax.plant.contact` (landing, crash,
+   divergence; see :mod:`quadjax.plant`);
+4. the L1 predictor is propagated with the saturated command (:func:`quadjax.l1.l1_predict`, 4.3.17).
+
+Progress of a long run is reported through a ``progress`` callback argument of :func:`simulate`.
 """
 
 from __future__ import annotations
@@ -22,26 +26,26 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .environment import Environment, apply_plant_effects, surface_height
-from .integrate import rk4_step
+from .environment import Environment
 from .l1 import L1Params, l1_control, l1_init, l1_predict
-from .nmpc import NMPCParams, nmpc_init, nmpc_step
+from .model import QuadrotorModel
+from .nmpc import NMPCParams, nmpc_control, nmpc_init
 from .ocp import SolverConfig
 from .parallel import batch_devices, shard_batch, vmap_chunked, vmap_sharded
-from .params import QuadParams, _concrete
+from .params import QuadParams
+from .plant import STATUS, Flight, contact, plant_step, status_codes
 from .reference import landing_target
+from .validation import check_finite, check_float_dtype, check_range, check_shape, fail
 
-__all__ = ["Scenario", "SimConfig", "Trajectory", "STATUS", "simulate", "simulate_batch"]
-
-
-class STATUS:
-    """Per-sample flight status codes stored in ``Trajectory.status``."""
-
-    flying = 0
-    landed = 1
-    crashed = 2
-    diverged = 3
-    names = ("flying", "landed", "crashed", "diverged")
+__all__ = [
+    "Scenario",
+    "SimConfig",
+    "Trajectory",
+    "STATUS",
+    "saturate",
+    "simulate",
+    "simulate_batch",
+]
 
 
 class SimConfig(eqx.Module):
@@ -52,7 +56,9 @@ class SimConfig(eqx.Module):
     init_iters: iterations of the converged solve before the first step. linearize: the solver's
     Jacobian layout (``SolverConfig.linearize``); ``"auto"`` takes ``"stages"``, except for batches
     of 16 scenarios or more when the native kernels are unavailable (``"sweep"`` is faster there
-    with the all-JAX solver; with the kernels ``"stages"`` is 3.4x faster at B = 64).
+    with the all-JAX solver, ``"stages"`` with the kernels). progress_every: call the ``progress``
+    callback of :func:`simulate` every this many control steps (0: never). integrator, riccati:
+    the solver's kernel choices (``SolverConfig``), resolved by :meth:`resolve` before tracing.
     """
 
     steps: int = eqx.field(static=True, default=1000)
@@ -63,16 +69,18 @@ class SimConfig(eqx.Module):
     init_iters: int = eqx.field(static=True, default=40)
     progress_every: int = eqx.field(static=True, default=0)
     linearize: str = eqx.field(static=True, default="auto")
+    integrator: str = eqx.field(static=True, default="auto")
+    riccati: str = eqx.field(static=True, default="auto")
 
     def __check_init__(self):
-        if self.linearize not in ("auto", "stages", "sweep"):
-            raise ValueError(
-                f"SimConfig.linearize = {self.linearize!r} must be 'auto', 'stages' or 'sweep'"
-            )
-        if not isinstance(self.progress_every, int) or self.progress_every < 0:
-            raise ValueError(
-                f"SimConfig.progress_every = {self.progress_every!r} must be an int >= 0"
-            )
+        choices = {
+            "linearize": ("auto", "stages", "sweep"),
+            "integrator": ("auto", "native", "jax"),
+            "riccati": ("auto", "native", "jax"),
+        }
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                fail("SimConfig", name, getattr(self, name), f"one of {allowed}")
         for name in (
             "steps",
             "horizon",
@@ -80,16 +88,31 @@ class SimConfig(eqx.Module):
             "plant_substeps",
             "rti_iters",
             "init_iters",
+            "progress_every",
         ):
             v = getattr(self, name)
-            if not isinstance(v, (int, np.integer)) or v < 1:
-                raise ValueError(f"SimConfig.{name} = {v!r} violates the rule: integer >= 1")
+            low = 0 if name == "progress_every" else 1
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < low:
+                fail("SimConfig", name, v, f"an integer >= {low}")
 
     def solver(self) -> SolverConfig:
         linearize = "stages" if self.linearize == "auto" else self.linearize
         return SolverConfig(
-            horizon=self.horizon, mode="rti", rti_iters=self.rti_iters, linearize=linearize
+            horizon=self.horizon,
+            mode="rti",
+            rti_iters=self.rti_iters,
+            linearize=linearize,
+            integrator=self.integrator,
+            riccati=self.riccati,
         )
+
+    def resolve(self, model: QuadrotorModel | None = None, dtype=None) -> SimConfig:
+        """This config with the solver's kernel choices decided for the NMPC's ``model``
+        (:meth:`quadjax.SolverConfig.resolve`); call outside ``jit``."""
+        solver = self.solver().resolve(model, dtype)
+        if (solver.integrator, solver.riccati) == (self.integrator, self.riccati):
+            return self
+        return dataclasses.replace(self, integrator=solver.integrator, riccati=solver.riccati)
 
 
 class Scenario(eqx.Module):
@@ -98,8 +121,10 @@ class Scenario(eqx.Module):
     x0 (13,): initial state. model: the NMPC's / L1's internal ``QuadParams``. plant: the true
     vehicle's ``QuadParams`` (equal to ``model`` but for the mass in the thesis' scenarios; any field
     may differ). env: the plant world (UGV, ground effect, faults). nmpc: ``NMPCParams``. l1:
-    ``L1Params`` (``gain = 0`` switches it off). ts: control sample time (s). landing_height: reference height above the deck
-    (m). crash_speed: touchdown speed (m/s) above which a contact is a crash.
+    ``L1Params`` (``gain = 0`` switches it off). ts: control sample time (s). landing_height:
+    reference height above the deck (m). crash_speed: touchdown speed (m/s) above which a contact
+    is a crash. plant_model: the true vehicle's equations (:class:`quadjax.QuadrotorModel` by
+    default; the NMPC's are ``nmpc.prediction_model``), integrated with ``plant``'s numbers.
     """
 
     x0: jax.Array
@@ -111,14 +136,30 @@ class Scenario(eqx.Module):
     ts: jax.Array
     landing_height: jax.Array
     crash_speed: jax.Array
+    plant_model: QuadrotorModel = QuadrotorModel()
 
     def __check_init__(self):
-        ts = _concrete(self.ts)
-        if ts is not None and not np.all(ts > 0):
-            raise ValueError(f"Scenario.ts = {ts.tolist()} violates the rule: ts > 0")
-        cs = _concrete(self.crash_speed)
-        if cs is not None and not np.all(cs > 0):
-            raise ValueError(f"Scenario.crash_speed = {cs.tolist()} violates the rule: > 0")
+        if not isinstance(self.plant_model, QuadrotorModel):
+            fail(
+                "Scenario",
+                "plant_model",
+                self.plant_model,
+                "a quadjax.QuadrotorModel (or a subclass)",
+                TypeError,
+            )
+        n = self.plant_model.state_dim
+        check_shape("Scenario", "x0", self.x0, (..., n), "(the plant model's state)")
+        for name, rule, ok in (
+            ("x0", None, None),
+            ("ts", "ts > 0 (s)", lambda a: a > 0),
+            ("crash_speed", "crash_speed > 0 (m/s)", lambda a: a > 0),
+            ("landing_height", "landing_height >= 0 (m above the deck)", lambda a: a >= 0),
+        ):
+            a = getattr(self, name)
+            check_float_dtype("Scenario", name, a)
+            check_finite("Scenario", name, a)
+            if ok is not None:
+                check_range("Scenario", name, a, rule, ok)
 
 
 class Trajectory(eqx.Module):
@@ -144,111 +185,71 @@ class Trajectory(eqx.Module):
     event_time: jax.Array
 
 
-_PROGRESS_HOOKS = []
+def saturate(u, model: QuadParams, plant: QuadParams):
+    """The command box of the controller (4.2.11), then what the real rotors can give."""
+    u_sat = jnp.clip(u, model.t_min, model.t_max)
+    return u_sat, jnp.clip(u_sat, plant.t_min, plant.t_max)
 
 
-def _report_progress(k):
-    for hook in _PROGRESS_HOOKS:
-        hook(int(k))
-
-
-def _simulate(sc: Scenario, config: SimConfig) -> Trajectory:
+def _simulate(sc: Scenario, config: SimConfig, progress=None) -> Trajectory:
     dtype = sc.x0.dtype
     ts = sc.ts
     dt_l1 = ts / config.l1_substeps
     dt = dt_l1 / config.plant_substeps
-    plant = sc.plant
     solver_cfg = config.solver()
     p_ref0 = landing_target(jnp.zeros((), dtype), sc.env, sc.landing_height)
     nm0 = nmpc_init(sc.x0, p_ref0, sc.nmpc, sc.model, ts, solver_cfg, config.init_iters)
     l10 = l1_init(sc.x0)
     nan = jnp.full((), jnp.nan, dtype)
 
+    def fly(carry, _):  # plant + contact, one plant step
+        x, flight, u_rotor, _ = carry
+        xn, thrust = plant_step(x, u_rotor, flight.t, sc.plant_model, sc.plant, sc.env, dt)
+        x_next, flight = contact(x, xn, flight, sc.env, sc.crash_speed, dt)
+        return (x_next, flight, u_rotor, thrust), None
+
     def l1_substep(carry, _):
-        x, l1s, status, t, vtd, tev, u_mpc = carry
+        x, l1s, flight, u_mpc = carry
         l1s = l1_control(l1s, x, sc.model, sc.l1, dt_l1)
         u_l1 = sc.l1.gain * l1s.u_l1
-        u_sat = jnp.clip(u_mpc + u_l1, sc.model.t_min, sc.model.t_max)
-        u_rotor = jnp.clip(u_sat, plant.t_min, plant.t_max)  # what the real rotors can give
-
-        def integrate(c, _):
-            x, status, t, vtd, tev, thrust = c
-            thrust = apply_plant_effects(u_rotor, x, t, plant, sc.env)
-            xn = rk4_step(x, thrust, plant, dt)
-            tn = t + dt
-            height = xn[2] - surface_height(xn[:3], tn, sc.env)
-            flying = status == STATUS.flying
-            contact = flying & (height <= 0.0)
-            speed = jnp.sqrt(jnp.sum((xn[7:10] - sc.env.ugv_velocity) ** 2))
-            finite = jnp.all(jnp.isfinite(xn))
-            tilted = finite & (1.0 - 2.0 * (xn[4] ** 2 + xn[5] ** 2) < 0.0)  # R33 < 0: past 90 deg
-            diverged = flying & (~finite | tilted)
-            crashed = contact & ~diverged & (speed > sc.crash_speed)
-            landed = contact & ~diverged & ~crashed
-            new_status = jnp.where(
-                diverged,
-                STATUS.diverged,
-                jnp.where(crashed, STATUS.crashed, jnp.where(landed, STATUS.landed, status)),
-            )
-            # landed: ride on the deck (position follows the UGV, velocity equals its velocity)
-            deck = jnp.concatenate(
-                [
-                    x[:2] + dt * sc.env.ugv_velocity[:2],
-                    surface_height(x[:3], tn, sc.env)[None],
-                    jnp.array([1.0, 0, 0, 0], dtype),
-                    sc.env.ugv_velocity,
-                    jnp.zeros(3, dtype),
-                ]
-            )
-            # crashed: frozen where it hit the surface, at rest
-            wreck = jnp.concatenate(
-                [x[:2], surface_height(x[:3], tn, sc.env)[None], x[3:7], jnp.zeros(6, dtype)]
-            )
-            x_next = jnp.where(
-                flying & ~contact & ~diverged,
-                xn,
-                jnp.where((status == STATUS.landed) | landed, deck, jnp.where(crashed, wreck, x)),
-            )
-            vtd = jnp.where(contact, speed, vtd)
-            tev = jnp.where(new_status != status, tn, tev)
-            return (x_next, new_status, tn, vtd, tev, thrust), None
-
-        zero4 = jnp.zeros(4, dtype)
-        (xn, status, t, vtd, tev, thrust), _ = jax.lax.scan(
-            integrate, (x, status, t, vtd, tev, zero4), None, length=config.plant_substeps
+        u_sat, u_rotor = saturate(u_mpc + u_l1, sc.model, sc.plant)
+        (xn, flight, _, thrust), _ = jax.lax.scan(
+            fly, (x, flight, u_rotor, jnp.zeros(4, dtype)), None, length=config.plant_substeps
         )
         l1s = l1_predict(l1s, x, u_sat, sc.model, sc.l1, dt_l1)
         # a frozen lane keeps finite numbers in its controller memory
         l1s = jax.tree.map(
-            lambda a: jnp.where(status == STATUS.diverged, jnp.zeros_like(a), a), l1s
+            lambda a: jnp.where(flight.status == STATUS.diverged, jnp.zeros_like(a), a), l1s
         )
-        return (xn, l1s, status, t, vtd, tev, u_mpc), (u_l1, u_sat, thrust)
+        return (xn, l1s, flight, u_mpc), (u_l1, u_sat, thrust)
 
     def control_step(carry, k):
-        x, nm, l1s, status, vtd, tev = carry
-        if config.progress_every:
+        x, nm, l1s, flight = carry
+        if progress is not None and config.progress_every:
             jax.lax.cond(
                 k % config.progress_every == 0,
-                lambda: jax.debug.callback(_report_progress, k, ordered=False),
+                lambda: jax.debug.callback(lambda k: progress(int(k)), k, ordered=False),
                 lambda: None,
             )
         t = k * ts
         p_ref = landing_target(t, sc.env, sc.landing_height)
-        x_meas = jnp.where(jnp.all(jnp.isfinite(x)), x, sc.x0)
-        u_mpc, nm_next, sol = nmpc_step(nm, x_meas, p_ref, sc.nmpc, sc.model, ts, solver_cfg)
-        ok = jnp.all(jnp.isfinite(u_mpc))
-        u_mpc = jnp.where(ok, u_mpc, jnp.zeros_like(u_mpc))
-        nm_next = jax.tree.map(lambda new, old: jnp.where(ok, new, old), nm_next, nm)
-        (xn, l1s, status, _, vtd, tev, _), (u_l1s, u_sats, thrusts) = jax.lax.scan(
-            l1_substep, (x, l1s, status, t, vtd, tev, u_mpc), None, length=config.l1_substeps
+        u_mpc, nm_next, result = nmpc_control(
+            nm, x, p_ref, sc.nmpc, sc.model, ts, solver_cfg, x_fallback=sc.x0
         )
-        result = jnp.asarray(sol.result._value, jnp.int32)
-        out = (xn, p_ref, u_mpc, u_l1s[-1], u_sats[-1], thrusts[-1], result, status)
-        return (xn, nm_next, l1s, status, vtd, tev), out
+        flight = eqx.tree_at(lambda f: f.t, flight, t)
+        (xn, l1s, flight, _), (u_l1s, u_sats, thrusts) = jax.lax.scan(
+            l1_substep, (x, l1s, flight, u_mpc), None, length=config.l1_substeps
+        )
+        codes = status_codes(flight.status)
+        out = (xn, p_ref, u_mpc, u_l1s[-1], u_sats[-1], thrusts[-1], result, codes)
+        return (xn, nm_next, l1s, flight), out
 
-    init = (sc.x0, nm0, l10, jnp.asarray(STATUS.flying, jnp.int32), nan, nan)
+    flight0 = Flight(
+        status=STATUS.flying, t=jnp.zeros((), dtype), touchdown_speed=nan, event_time=nan
+    )
+    init = (sc.x0, nm0, l10, flight0)
     ks = jnp.arange(config.steps)
-    (xf, _, _, status_f, vtd, tev), outs = jax.lax.scan(control_step, init, ks)
+    (_, _, _, flight), outs = jax.lax.scan(control_step, init, ks)
     xs, p_refs, u_mpc, u_l1, u_app, thrust, res, status = outs
     t_grid = jnp.arange(config.steps + 1, dtype=dtype) * ts
     p_ref_last = landing_target(config.steps * ts, sc.env, sc.landing_height)
@@ -262,37 +263,41 @@ def _simulate(sc: Scenario, config: SimConfig) -> Trajectory:
         thrust=thrust,
         solver_result=res,
         status=jnp.concatenate([jnp.zeros((1,), jnp.int32), status]),
-        touchdown_speed=vtd,
-        event_time=tev,
+        touchdown_speed=flight.touchdown_speed,
+        event_time=flight.event_time,
     )
 
 
 _simulate_jit = eqx.filter_jit(_simulate)
 
 
-def _lane(config, outputs):
+def _lane(config, outputs, progress):
     if outputs is None:
-        return lambda s: _simulate(s, config)
-    return lambda s: outputs(_simulate(s, config), s)
+        return lambda s: _simulate(s, config, progress)
+    return lambda s: outputs(_simulate(s, config, progress), s)
 
 
 @eqx.filter_jit
-def _simulate_chunked(scenarios, config, chunk, outputs):  # chunk: a static int
-    return vmap_chunked(_lane(config, outputs), chunk)(scenarios)
+def _simulate_chunked(scenarios, config, chunk, outputs, progress):  # chunk: a static int
+    return vmap_chunked(_lane(config, outputs, progress), chunk)(scenarios)
 
 
 @eqx.filter_jit
-def _simulate_sharded(scenarios, config, devices, chunk, outputs):  # devices: a static tuple
-    return vmap_sharded(_lane(config, outputs), devices, chunk)(scenarios)
+def _simulate_sharded(scenarios, config, devices, chunk, outputs, progress):  # devices: static
+    return vmap_sharded(_lane(config, outputs, progress), devices, chunk)(scenarios)
 
 
-def simulate(scenario: Scenario, config: SimConfig = SimConfig()) -> Trajectory:
+def simulate(scenario: Scenario, config: SimConfig = SimConfig(), progress=None) -> Trajectory:
     """Run one closed-loop scenario (jitted). See the module docstring for the loop's structure.
 
     Differentiable with respect to every array in ``scenario`` (through the RTI iterations and the
     plant), vmappable over scenarios (``simulate_batch`` does it for a stacked batch).
+    ``progress``: ``None`` or a function ``k -> None`` called (from the running computation) at
+    every ``config.progress_every``-th control step ``k``; it is part of the compile cache key, so
+    reuse one function object across calls.
     """
-    return _simulate_jit(scenario, config)
+    config = config.resolve(scenario.nmpc.prediction_model, scenario.x0.dtype)
+    return _simulate_jit(scenario, config, progress)
 
 
 def simulate_batch(
@@ -301,6 +306,7 @@ def simulate_batch(
     shard: bool = True,
     chunk: int | None = None,
     outputs=None,
+    progress=None,
 ):
     """Run a stacked batch of scenarios (leading axis on every array) in one compiled, vmapped call.
 
@@ -312,23 +318,21 @@ def simulate_batch(
     picks 32 above 64 lanes a device, ``0`` one vmap. ``outputs``: ``None`` returns the stacked
     ``Trajectory``; a function ``(Trajectory, Scenario) -> pytree`` of one lane (e.g. its metrics)
     is applied inside the compiled call, so only its result leaves the device (pass the same
-    function object each time: it is part of the compile cache key).
+    function object each time: it is part of the compile cache key). ``progress``: as for
+    :func:`simulate` (called per lane).
     """
     batch = jax.tree.leaves(scenarios)[0].shape[0]
+    config = config.resolve(scenarios.nmpc.prediction_model, scenarios.x0.dtype)
     if config.linearize == "auto":
-        lin = "sweep" if batch >= _SWEEP_BATCH and not _native_kernels() else "stages"
+        lin = "sweep" if batch >= _SWEEP_BATCH and config.integrator != "native" else "stages"
         config = dataclasses.replace(config, linearize=lin)
     devices = batch_devices(batch) if shard else []
     if chunk is None:
         chunk = _CHUNK if batch // max(len(devices), 1) > _CHUNK_FROM else 0
     if len(devices) > 1:
         scenarios = shard_batch(scenarios, devices)
-        return _simulate_sharded(scenarios, config, tuple(devices), chunk, outputs)
-    return _simulate_chunked(scenarios, config, chunk, outputs)
-
-
-def _native_kernels() -> bool:
-    return SolverConfig().native_integrator()
+        return _simulate_sharded(scenarios, config, tuple(devices), chunk, outputs, progress)
+    return _simulate_chunked(scenarios, config, chunk, outputs, progress)
 
 
 #: lanes per block of simulate_batch(chunk=None), from this many lanes a device on

@@ -11,7 +11,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .params import QuadParams, _concrete
+from .params import QuadParams
+from .validation import (
+    check_bool,
+    check_finite,
+    check_float_dtype,
+    check_range,
+    check_real_dtype,
+    check_shape,
+    concrete,
+    fail,
+    to_float,
+)
 
 __all__ = [
     "ground_effect",
@@ -42,6 +53,23 @@ def ground_effect(height, params: QuadParams):
     return 1.0 / (1.0 - params.rho * (r / (4.0 * z)) ** 2)
 
 
+_ENV_FIELDS = (
+    "ugv_position0",
+    "ugv_velocity",
+    "platform_half_size",
+    "ground_effect_gain",
+    "rotor_gain",
+)
+#: batch dimensions may lead (a stacked batch); ``ugv`` builds one instance
+_ENV_SHAPES = {
+    "ugv_position0": (..., 3),
+    "ugv_velocity": (..., 3),
+    "platform_half_size": (..., 2),
+    "ground_effect_gain": (...,),
+    "rotor_gain": (..., 4),
+}
+
+
 class Environment(eqx.Module):
     """Plant-side world: the UGV, ground effect switch and faults. Arrays only (vmappable).
 
@@ -53,6 +81,13 @@ class Environment(eqx.Module):
       ground_effect_gain: 1.0 applies (3.1.9), 0.0 switches it off (scalars let scenarios vmap).
       rotor_gain (4,): per-rotor thrust efficiency, ``diag(rotor_gain)`` of (5.5.1).
 
+    Rules, checked on construction with concrete values (``ValueError`` naming the field, its value
+    and the rule): every field finite and of the shape above (leading batch dimensions pass); deck
+    height ``ugv_position0[2] >= 0``; ``ugv_velocity[2] == 0`` (the UGV drives on flat ground: the
+    landed quadrotor rides the deck in the plane); ``platform_half_size >= 0``; ``0 <=
+    ground_effect_gain <= 1``; every ``rotor_gain >= 0``. Every field is a floating array
+    (``TypeError`` otherwise; ``ugv`` converts Python numbers). Tracers are not checked.
+
     The plant's own vehicle parameters (its true mass, inertia, rho, ...) are ``Scenario.plant``.
     """
 
@@ -63,22 +98,40 @@ class Environment(eqx.Module):
     rotor_gain: jax.Array
 
     def __check_init__(self):
-        for name in (
+        owner = "Environment"
+        for name in _ENV_FIELDS:
+            check_float_dtype(owner, name, getattr(self, name))
+            check_shape(owner, name, getattr(self, name), _ENV_SHAPES[name])
+            check_finite(owner, name, getattr(self, name))
+        check_range(
+            owner,
             "ugv_position0",
+            self.ugv_position0,
+            "deck height ugv_position0[2] >= 0 (m)",
+            lambda a: a[..., 2] >= 0,
+        )
+        check_range(
+            owner,
             "ugv_velocity",
+            self.ugv_velocity,
+            "ugv_velocity[2] == 0 (the UGV drives in the plane)",
+            lambda a: a[..., 2] == 0,
+        )
+        check_range(
+            owner,
             "platform_half_size",
+            self.platform_half_size,
+            "every platform_half_size >= 0",
+            lambda a: a >= 0,
+        )
+        check_range(
+            owner,
             "ground_effect_gain",
-            "rotor_gain",
-        ):
-            a = _concrete(getattr(self, name))
-            if a is not None and not np.all(np.isfinite(a)):
-                raise ValueError(f"Environment.{name} = {a.tolist()} must be finite")
-        gain = _concrete(self.rotor_gain)
-        if gain is not None and not np.all(gain >= 0):
-            raise ValueError(f"Environment.rotor_gain = {gain.tolist()} violates: every gain >= 0")
-        hs = _concrete(self.platform_half_size)
-        if hs is not None and not np.all(hs >= 0):
-            raise ValueError(f"Environment.platform_half_size = {hs.tolist()} violates: >= 0")
+            self.ground_effect_gain,
+            "0 <= ground_effect_gain <= 1 (1.0 = (3.1.9) on, 0.0 = off)",
+            lambda a: (a >= 0) & (a <= 1),
+        )
+        check_range(owner, "rotor_gain", self.rotor_gain, "every rotor_gain >= 0", lambda a: a >= 0)
 
 
 def ugv(
@@ -94,28 +147,50 @@ def ugv(
 ) -> Environment:
     """Build an ``Environment``: a UGV moving at ``speed`` (m/s) along ``heading`` in the plane.
 
-    ``params`` fixes the dtype only. Raises ``ValueError`` for a negative speed or deck height, or a
-    zero heading.
+    ``params`` (a ``QuadParams``) is the vehicle the world is built for; values become arrays of
+    the default float dtype. Arguments (real numbers, Python ints too): ``speed`` scalar >= 0;
+    ``heading`` (2,) non-zero (normalised here; concrete); ``deck_height`` scalar >= 0 (m);
+    ``position0`` (2,) platform centre at t = 0 (m); ``platform_half_size`` (2,) >= 0 (m);
+    ``ground_effect`` a bool; ``rotor_gain`` (4,) >= 0. ``speed``, ``deck_height``, ``position0``
+    and ``rotor_gain`` may be tracers (their values are then not checked). Raises ``ValueError``
+    naming the argument, its value and the rule (non-finite, wrong shape, out of range);
+    ``TypeError`` for a bool, complex or non-numeric number, a non-bool ``ground_effect`` or
+    ``params`` that is not a ``QuadParams``.
     """
-    if _concrete(speed) is not None and np.any(np.asarray(speed) < 0):
-        raise ValueError(
-            f"ugv(): speed = {speed} violates the rule: speed >= 0 (use heading for direction)"
-        )
-    if _concrete(deck_height) is not None and np.any(np.asarray(deck_height) < 0):
-        raise ValueError(f"ugv(): deck_height = {deck_height} violates the rule: deck_height >= 0")
-    h = np.asarray(heading, dtype=float)
-    if h.shape != (2,) or not np.linalg.norm(h) > 0:
-        raise ValueError(f"ugv(): heading = {heading} must be a non-zero 2-vector")
-    h = h / np.linalg.norm(h)
+    owner = "ugv()"
+    if not isinstance(params, QuadParams):
+        fail(owner, "params", type(params).__name__, "a QuadParams", TypeError)
+    check_bool(owner, "ground_effect", ground_effect)
     dtype = jnp.zeros(()).dtype
-    vel = jnp.asarray(speed, dtype) * jnp.asarray([h[0], h[1], 0.0], dtype)
-    pos0 = jnp.asarray([position0[0], position0[1], deck_height], dtype)
+    speed = to_float(owner, "speed", speed, (), dtype)
+    check_range(
+        owner, "speed", speed, "speed >= 0 (m/s; use heading for direction)", lambda a: a >= 0
+    )
+    deck_height = to_float(owner, "deck_height", deck_height, (), dtype)
+    check_range(owner, "deck_height", deck_height, "deck_height >= 0 (m)", lambda a: a >= 0)
+    position0 = to_float(owner, "position0", position0, (2,), dtype, "(x, y in m)")
+    half = to_float(owner, "platform_half_size", platform_half_size, (2,), dtype)
+    check_range(owner, "platform_half_size", half, "every half size >= 0 (m)", lambda a: a >= 0)
+    gain = to_float(owner, "rotor_gain", rotor_gain, (4,), dtype)
+    check_range(owner, "rotor_gain", gain, "every rotor_gain >= 0", lambda a: a >= 0)
+    check_real_dtype(owner, "heading", heading)
+    h = concrete(heading)
+    if h is None:
+        fail(owner, "heading", heading, "a concrete 2-vector (it is normalised on the host)")
+    h = h.astype(float)
+    check_shape(owner, "heading", h, (2,))
+    check_finite(owner, "heading", h)
+    if not np.linalg.norm(h) > 0:
+        fail(owner, "heading", h, "a non-zero 2-vector (the direction of travel)")
+    h = h / np.linalg.norm(h)
+    vel = speed * jnp.asarray([h[0], h[1], 0.0], dtype)
+    pos0 = jnp.stack([position0[0], position0[1], deck_height])
     return Environment(
         ugv_position0=pos0,
         ugv_velocity=vel,
-        platform_half_size=jnp.asarray(platform_half_size, dtype),
+        platform_half_size=half,
         ground_effect_gain=jnp.asarray(1.0 if ground_effect else 0.0, dtype),
-        rotor_gain=jnp.asarray(rotor_gain, dtype),
+        rotor_gain=gain,
     )
 
 

@@ -30,8 +30,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from .dynamics import check_input, check_state
-from .params import QuadParams, _concrete, torque_map
+from .params import QuadParams, torque_map
 from .rotations import quat_to_rotmat
+from .validation import (
+    check_finite,
+    check_float_dtype,
+    check_range,
+    check_real_dtype,
+    check_shape,
+    concrete,
+    to_float,
+)
 
 __all__ = [
     "L1Params",
@@ -55,8 +64,7 @@ _DEFAULT_A = 1.0
 _DEFAULT_CUTOFF = 15.0
 
 
-def _fail(field, value, rule):
-    raise ValueError(f"L1Params.{field} = {value!r} violates the rule: {rule}")
+_L1_FIELDS = ("a", "cutoff", "gain")
 
 
 class L1Params(eqx.Module):
@@ -69,10 +77,13 @@ class L1Params(eqx.Module):
       gain: blend of the adaptive input, ``u = u_NMPC + gain * u_L1``: 1.0 on, 0.0 off, so runs with
         and without the L1 vmap together. With ``gain = 0`` the estimator still runs.
 
-    Construction with concrete values raises ``ValueError`` naming the field, its value and the
-    rule (non-finite; ``a <= 0``: As not Hurwitz; ``cutoff <= 0``; ``gain`` outside [0, 1]). Tracers
-    (inside ``jit``/``vmap``/``grad``) are not checked. Any array shape passes the check (a batch to
-    vmap over), but every kernel expects scalars.
+    Rules, checked on construction with concrete values (``ValueError`` naming the field, its value
+    and the rule): every field finite; ``a > 0`` (As Hurwitz); ``cutoff > 0``; ``0 <= gain <= 1``.
+    Every field is a floating array (``TypeError`` otherwise; ``l1_params`` converts Python
+    numbers). Tracers (inside ``jit``/``vmap``/``grad``) are not checked. Any array shape passes
+    (a batch to vmap over), but every kernel expects scalars; ``l1_params`` builds scalars only.
+    The stability rule ``a * ts < MAX_A_TS`` involves the sample time and is checked by
+    ``l1_control`` / ``l1_predict`` (and by ``scenario()``, which knows both).
     """
 
     a: jax.Array
@@ -80,28 +91,34 @@ class L1Params(eqx.Module):
     gain: jax.Array
 
     def __check_init__(self):
-        for name in ("a", "cutoff", "gain"):
-            v = _concrete(getattr(self, name))
-            if v is not None and not np.all(np.isfinite(v)):
-                _fail(name, v.tolist(), "must be finite")
-        a = _concrete(self.a)
-        if a is not None and not np.all(a > 0):
-            _fail("a", a.tolist(), "a > 0 (As = -a I must be Hurwitz)")
-        c = _concrete(self.cutoff)
-        if c is not None and not np.all(c > 0):
-            _fail("cutoff", c.tolist(), "cutoff > 0 (rad/s, first-order low-pass)")
-        k = _concrete(self.gain)
-        if k is not None and not np.all((k >= 0) & (k <= 1)):
-            _fail("gain", k.tolist(), "0 <= gain <= 1 (1.0 = L1 on, 0.0 = off)")
+        owner = "L1Params"
+        for name in _L1_FIELDS:
+            check_float_dtype(owner, name, getattr(self, name))
+            check_finite(owner, name, getattr(self, name))
+        check_range(owner, "a", self.a, "a > 0 (As = -a I must be Hurwitz)", lambda v: v > 0)
+        check_range(
+            owner,
+            "cutoff",
+            self.cutoff,
+            "cutoff > 0 (rad/s, first-order low-pass)",
+            lambda v: v > 0,
+        )
+        check_range(
+            owner,
+            "gain",
+            self.gain,
+            "0 <= gain <= 1 (1.0 = L1 on, 0.0 = off)",
+            lambda v: (v >= 0) & (v <= 1),
+        )
 
 
 def l1_params(a=_DEFAULT_A, cutoff=_DEFAULT_CUTOFF, gain=1.0) -> L1Params:
     """``L1Params`` with defaults tuned for ``ts = 0.01`` s (the thesis' Ts, Table 5.2).
 
-    Values become arrays of the default float dtype. The thesis' Table 5.3 values did not survive,
+    Values are real scalars (Python ints too; batch with ``jax.vmap``) and become arrays of the
+    default float dtype. The thesis' Table 5.3 values did not survive,
     so the defaults are derived (section 5.2 only says ``As`` is ``-a I`` tuned by hand and
     ``omega_co`` is "the highest cutoff that allowed a relatively smooth controller output"):
-
     * ``a = 1.0`` 1/s. With the piecewise-constant law (4.3.14) the prediction error is cancelled
       every sample whatever ``a`` is (``z~(k+1) ~ -(a ts / 2) z~(k) - ts G sigma``), so ``a`` does
       not set the estimation speed (``ts`` does). What it sets is the steady-state bias of the law:
@@ -119,12 +136,12 @@ def l1_params(a=_DEFAULT_A, cutoff=_DEFAULT_CUTOFF, gain=1.0) -> L1Params:
       ``w = 20`` the pole turns negative for ``K > 4.5``, inside the ground-effect range.
 
     For a sub-stepped L1 (smaller ``ts``) both stay valid; ``a`` may then be raised in proportion.
-    Raises ``ValueError`` as ``L1Params`` does.
+    Raises ``ValueError`` as ``L1Params`` does, and for a non-scalar value; ``TypeError`` for a
+    bool, complex or non-numeric value.
     """
     dtype = jnp.zeros(()).dtype
-    return L1Params(
-        a=jnp.asarray(a, dtype), cutoff=jnp.asarray(cutoff, dtype), gain=jnp.asarray(gain, dtype)
-    )
+    values = dict(a=a, cutoff=cutoff, gain=gain)
+    return L1Params(**{k: to_float("L1Params", k, v, (), dtype) for k, v in values.items()})
 
 
 class L1State(eqx.Module):
@@ -146,23 +163,16 @@ class L1State(eqx.Module):
 def _check_l1_state(state: L1State):
     shapes = {"z_hat": (6,), "sigma_m": (4,), "sigma_um": (2,), "u_l1": (4,)}
     for name, shape in shapes.items():
-        got = jnp.shape(getattr(state, name))
-        if got != shape:
-            raise ValueError(
-                f"L1State.{name} must have shape {shape}, got {got}; batch with jax.vmap"
-            )
+        check_shape("L1State", name, getattr(state, name), shape, "(batch with jax.vmap)")
 
 
-def _check_ts(ts, l1p: L1Params):
-    t = _concrete(ts)
-    if t is None:
-        return
-    if jnp.shape(ts) != ():
-        raise ValueError(f"ts = {t.tolist()} must be a scalar sample time (s); batch with jax.vmap")
-    if not (np.isfinite(t) and t > 0):
-        raise ValueError(f"ts = {t.tolist()!r} violates the rule: finite and ts > 0 (s)")
-    a = _concrete(l1p.a)
-    if a is not None and np.shape(a) == () and not a * t < MAX_A_TS:
+def _check_ts(ts, l1p: L1Params, owner: str):
+    check_real_dtype(owner, "ts", ts)
+    check_shape(owner, "ts", ts, (), "(a scalar sample time in s; batch with jax.vmap)")
+    check_finite(owner, "ts", ts)
+    check_range(owner, "ts", ts, "ts > 0 (s)", lambda v: v > 0)
+    t, a = concrete(ts), concrete(l1p.a)
+    if t is not None and a is not None and np.shape(a) == () and not a * t < MAX_A_TS:
         raise ValueError(
             f"L1Params.a * ts = {float(a)} * {float(t)} = {float(a * t)!r} violates the rule: "
             f"a * ts < {MAX_A_TS:.4f} (stability of the sampled prediction error)"
@@ -251,7 +261,7 @@ def l1_control(state: L1State, x, params: QuadParams, l1p: L1Params, ts) -> L1St
     """
     check_state(x)
     _check_l1_state(state)
-    _check_ts(ts, l1p)
+    _check_ts(ts, l1p, "l1_control()")
     z_tilde = state.z_hat - x[7:13]
     g, g_perp = input_matrices(x, params)
     G = jnp.concatenate([g, g_perp], axis=1)
@@ -289,7 +299,7 @@ def l1_predict(state: L1State, x, u_applied, params: QuadParams, l1p: L1Params, 
     check_state(x)
     check_input(u_applied, "u_applied")
     _check_l1_state(state)
-    _check_ts(ts, l1p)
+    _check_ts(ts, l1p, "l1_predict()")
     z_tilde = state.z_hat - x[7:13]
     g, g_perp = input_matrices(x, params)
     z_hat_dot = (

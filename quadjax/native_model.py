@@ -1,15 +1,17 @@
-"""The quadrotor's RK4 step Jacobians and closed-loop rollouts as compiled CPU kernels.
+"""The stock quadrotor model's RK4 step Jacobians and closed-loop rollouts as compiled CPU kernels.
 
-``quadrotor.cc`` holds the model of :func:`quadjax.dynamics.dynamics` integrated by
+These are the kernels of :class:`quadjax.QuadrotorModel` (its ``kernels()``; a subclass does not
+inherit them). ``quadrotor.cc`` holds the model of :func:`quadjax.dynamics.dynamics` integrated by
 :func:`quadjax.integrate.rk4_step` in C++, for the two places where the NMPC solver spends its time
 outside the Riccati sweep: the step Jacobians of every stage (forward mode, 14 tangent rows pushed
 through the RK4 stages by the field's written-out Jacobian) and
 the rollouts of the DDP forward pass. The JAX functions stay the model and the reference: these
 kernels compute the same numbers to round-off (``tests/test_native.py`` holds them to it), and every
 derivative of their results is the derivative of the JAX reference (``jax.custom_jvp``), so ``grad``,
-``jacfwd`` and ``vmap`` of a solve behave as without them. They are built with the Riccati sweep into
-one library (:mod:`quadjax.mpc.native`: same cache, same ``QUADJAX_NATIVE=0`` switch) and used by
-``SolverConfig(integrator="auto")`` on the CPU.
+``jacfwd`` and ``vmap`` of a solve behave as without them. This module declares their library
+(:class:`quadjax.mpc.native.NativeLibrary`: same cache as the Riccati sweep, same
+``QUADJAX_NATIVE=0`` switch); they are used by ``SolverConfig(integrator="auto")`` on the CPU
+once :func:`quadjax.model.native_kernels` has checked them.
 
 Only the prediction model of the OCP is here (no ground effect, no rotor fault, no disturbance: the
 NMPC does not know them); the closed-loop plant stays in JAX.
@@ -17,11 +19,11 @@ NMPC does not know them); the closed-loop plant stays in JAX.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 
-from .dynamics import STATE_DIM
-from .integrate import rk4_step
 from .mpc import ddp, native
 from .params import QuadParams, torque_map
 
@@ -36,6 +38,23 @@ __all__ = [
 
 N_PACKED = 19
 
+#: The compiled library of this module's kernels (``quadrotor.cc``).
+LIBRARY = native.NativeLibrary(
+    "quadrotor",
+    [Path(__file__).with_name("quadrotor.cc")],
+    {
+        "quadjax_rk4_jacobians": "QuadjaxRk4Jacobians",
+        "quadjax_policy_rollout": "QuadjaxPolicyRollout",
+    },
+    headers=[native.PARALLEL_HEADER],
+)
+
+
+def _stock():
+    from .model import QuadrotorModel
+
+    return QuadrotorModel()
+
 
 def pack_params(params: QuadParams, ts, dtype):
     """``[m, g, C_d, Jx, Jy, Jz, P (3 x 4 row-major), ts]`` (19,) as the kernels read them."""
@@ -48,17 +67,14 @@ def pack_params(params: QuadParams, ts, dtype):
 
 def _step(x, u, args):
     params, ts = args
-    return rk4_step(x, u, params, ts)
+    return _stock().step(x, u, params, ts)
 
 
 def step_jacobian(x, u, args):
-    """``jax.jacfwd(rk4_step, argnums=(0, 1))`` without the three position tangents (the vector
-    field does not depend on the position, so the step's position columns are ``[I_3; 0]``).
-    ``args = (params, ts)``. Returns ``(f_x (13, 13), f_u (13, 4))``."""
+    """The stock model's step Jacobian ``(f_x (13, 13), f_u (13, 4))``, ``args = (params, ts)``
+    (:meth:`quadjax.QuadrotorModel.step_jacobian`: no tangents through the position)."""
     params, ts = args
-    step = lambda rest, u: rk4_step(jnp.concatenate([x[:3], rest]), u, params, ts)
-    f_rest, f_u = jax.jacfwd(step, argnums=(0, 1))(x[3:], u)
-    return jnp.concatenate([jnp.eye(STATE_DIM, 3, dtype=f_rest.dtype), f_rest], axis=1), f_u
+    return _stock().step_jacobian(x, u, params, ts)
 
 
 def stage_jacobians_reference(xs, us, args):
@@ -72,9 +88,7 @@ def policy_rollout_reference(xs, us, ks, Ks, lower, upper, alpha, args):
 
 
 def _require():
-    reason = native.unavailable_reason()
-    if reason is not None:
-        raise RuntimeError(f"the native quadrotor kernels are unavailable: {reason}")
+    LIBRARY.require("the native quadrotor kernels")
 
 
 def _check(name, a, shape):
@@ -136,10 +150,24 @@ def stage_jacobians(xs, us, args):
     """:func:`stage_jacobians_reference` computed by the C++ kernel (``args = (params, ts)``).
 
     Differentiable (through the reference) and vmappable; ``RuntimeError`` when the kernels are
-    unavailable (:func:`quadjax.mpc.native.unavailable_reason`)."""
+    unavailable (``LIBRARY.unavailable_reason()``)."""
     return _jacobians(xs, us, args)
 
 
 def policy_rollout(xs, us, ks, Ks, lower, upper, alpha, args):
     """:func:`policy_rollout_reference` computed by the C++ kernel (``args = (params, ts)``)."""
     return _rollout(xs, us, ks, Ks, lower, upper, alpha, args)
+
+
+def _kernels():
+    from .model import ModelKernels
+
+    return ModelKernels(
+        stage_jacobians=stage_jacobians,
+        policy_rollout=policy_rollout,
+        unavailable_reason=LIBRARY.unavailable_reason,
+    )
+
+
+#: What :meth:`quadjax.QuadrotorModel.kernels` returns.
+KERNELS = _kernels()

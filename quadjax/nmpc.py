@@ -7,11 +7,19 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
+from .model import QuadrotorModel
 from .ocp import CostWeights, SolverConfig, _solve, shift_guess
-from .params import QuadParams, _concrete, hover_thrust
+from .params import QuadParams, hover_thrust
 from .reference import estimate_velocity, extrapolate_reference
+from .validation import (
+    check_finite,
+    check_float_dtype,
+    check_range,
+    check_shape,
+    fail,
+    to_float,
+)
 
 __all__ = [
     "NMPCParams",
@@ -20,6 +28,7 @@ __all__ = [
     "blend_weights",
     "nmpc_init",
     "nmpc_step",
+    "nmpc_control",
     "TABLE_5_2_Q_FAR",
     "TABLE_5_2_Q_CLOSE",
 ]
@@ -36,6 +45,8 @@ class NMPCParams(eqx.Module):
     u_ref (4,): thrust the input cost is measured from (hover of the model by default; zeros is the
     thesis' literal ``u' R u``). terminal_scale: terminal weight = ``terminal_scale * Q(e_p)``
     (the thesis sums stage costs only; 1.0 adds one more stage-like node at the horizon end).
+    prediction_model: the equations the NMPC predicts with (:class:`quadjax.QuadrotorModel`, the
+    thesis' model, or a subclass); its numbers are the ``QuadParams`` passed next to it.
     """
 
     q_far: jax.Array
@@ -43,14 +54,26 @@ class NMPCParams(eqx.Module):
     r: jax.Array
     u_ref: jax.Array
     terminal_scale: jax.Array
+    prediction_model: QuadrotorModel = QuadrotorModel()
 
     def __check_init__(self):
-        for name in ("q_far", "q_close", "r", "terminal_scale"):
-            a = _concrete(getattr(self, name))
-            if a is not None and not (np.all(np.isfinite(a)) and np.all(a >= 0)):
-                raise ValueError(
-                    f"NMPCParams.{name} = {a.tolist()} violates the rule: finite and >= 0"
-                )
+        if not isinstance(self.prediction_model, QuadrotorModel):
+            fail(
+                "NMPCParams",
+                "prediction_model",
+                self.prediction_model,
+                "a quadjax.QuadrotorModel (or a subclass)",
+                TypeError,
+            )
+        n, m = self.prediction_model.state_dim, self.prediction_model.input_dim
+        shapes = {"q_far": (n,), "q_close": (n,), "r": (m,), "u_ref": (m,), "terminal_scale": ()}
+        for name, shape in shapes.items():
+            a = getattr(self, name)
+            check_float_dtype("NMPCParams", name, a)
+            check_shape("NMPCParams", name, a, (..., *shape))
+            check_finite("NMPCParams", name, a)
+            if name != "u_ref":
+                check_range("NMPCParams", name, a, f"{name} >= 0", lambda c: c >= 0)
 
 
 def nmpc_params(
@@ -61,28 +84,31 @@ def nmpc_params(
     r=1.0,
     u_ref="hover",
     terminal_scale=1.0,
+    prediction_model: QuadrotorModel | None = None,
 ) -> NMPCParams:
-    """Table 5.2 weights with the choices the thesis leaves open (see the README's model notes).
+    """Table 5.2 weights with the choices the thesis leaves open (see docs/model_notes.md).
 
     ``r``: scalar or (4,) input weight; ``u_ref``: ``"hover"`` (model's ``m g / 4``), ``"zero"`` (the
-    thesis' literal ``u' R u``) or an array.
+    thesis' literal ``u' R u``) or an array; ``prediction_model``: the NMPC's model (default: the
+    stock :class:`quadjax.QuadrotorModel`).
     """
-    dtype = jnp.zeros(()).dtype
+    own = "nmpc_params()"
+    prediction_model = QuadrotorModel() if prediction_model is None else prediction_model
+    n, m = prediction_model.state_dim, prediction_model.input_dim
     if isinstance(u_ref, str):
         if u_ref == "hover":
-            u_ref = jnp.full(4, hover_thrust(model), dtype)
+            u_ref = jnp.full(m, hover_thrust(model), jnp.zeros(()).dtype)
         elif u_ref == "zero":
-            u_ref = jnp.zeros(4, dtype)
+            u_ref = jnp.zeros(m)
         else:
-            raise ValueError(
-                f"nmpc_params(): u_ref = {u_ref!r} must be 'hover', 'zero' or an array"
-            )
+            fail(own, "u_ref", u_ref, "'hover', 'zero' or an array of 4 thrusts (N)")
     return NMPCParams(
-        q_far=jnp.asarray(q_far, dtype),
-        q_close=jnp.asarray(q_close, dtype),
-        r=jnp.broadcast_to(jnp.asarray(r, dtype), (4,)),
-        u_ref=jnp.asarray(u_ref, dtype),
-        terminal_scale=jnp.asarray(terminal_scale, dtype),
+        q_far=to_float(own, "q_far", q_far, (n,), note="[p(3), q(4), v(3), omega(3)]"),
+        q_close=to_float(own, "q_close", q_close, (n,), note="[p(3), q(4), v(3), omega(3)]"),
+        r=jnp.broadcast_to(to_float(own, "r", r, [(), (m,)]), (m,)),
+        u_ref=to_float(own, "u_ref", u_ref, (m,)),
+        terminal_scale=to_float(own, "terminal_scale", terminal_scale, ()),
+        prediction_model=prediction_model,
     )
 
 
@@ -130,6 +156,31 @@ def nmpc_step(
     xref = extrapolate_reference(p_ref, v_hat, ts, N)
     q = blend_weights(x[:3] - p_ref, params)
     weights = CostWeights(q, params.r, params.terminal_scale * q, params.u_ref)
-    sol = _solve(x, xref.astype(x.dtype), weights, model, ts, config, state.u_guess)
+    sol = _solve(
+        x, xref.astype(x.dtype), weights, model, ts, config, state.u_guess, params.prediction_model
+    )
     nxt = NMPCState(u_guess=shift_guess(sol.u), p_ref_prev=p_ref)
     return sol.u[0], nxt, sol
+
+
+def nmpc_control(
+    state: NMPCState,
+    x,
+    p_ref,
+    params: NMPCParams,
+    model: QuadParams,
+    ts,
+    config: SolverConfig,
+    x_fallback,
+):
+    """The closed loop's control step: :func:`nmpc_step` guarded for a batch lane.
+
+    A non-finite measured state is replaced by ``x_fallback`` before solving; a non-finite command
+    is replaced by zero thrust and the controller keeps its previous memory. Returns ``(u (4,),
+    next_state, result)`` with ``result`` the solve's ``RESULTS`` code (int32)."""
+    x_meas = jnp.where(jnp.all(jnp.isfinite(x)), x, x_fallback)
+    u, nxt, sol = nmpc_step(state, x_meas, p_ref, params, model, ts, config)
+    ok = jnp.all(jnp.isfinite(u))
+    u = jnp.where(ok, u, jnp.zeros_like(u))
+    nxt = jax.tree.map(lambda new, old: jnp.where(ok, new, old), nxt, state)
+    return u, nxt, jnp.asarray(sol.result._value, jnp.int32)

@@ -5,12 +5,13 @@
 
 with ``e = [p - p_ref, 1_q - q' o q_ref, v - v_ref, omega - omega_ref]`` (4.2.2-4.2.8). The thesis'
 ``u' R u`` is ``u_ref = 0`` (the default here); the closed-loop controller penalises the deviation from
-hover instead (see the README's model notes). The altitude bound ``p_z > 0`` (4.2.9) is not imposed:
+hover instead (see docs/model_notes.md). The altitude bound ``p_z > 0`` (4.2.9) is not imposed:
 every reference used here sits above the surface and the closed loop detects contact itself.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import equinox as eqx
@@ -18,12 +19,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import native_model
-from .dynamics import STATE_DIM, check_state
-from .integrate import rk4_step
-from .mpc import RESULTS, DDPConfig, native, solve_ddp
-from .params import QuadParams, _concrete, hover_thrust
+from .model import QuadrotorModel, native_kernels
+from .mpc import RESULTS, BoxDDP, BoxOCP, native, solve
+from .params import QuadParams, hover_thrust
 from .rotations import identity_deviation
+from .validation import check_finite, check_float_dtype, check_range, check_shape
 
 __all__ = [
     "CostWeights",
@@ -61,7 +61,9 @@ class CostWeights(eqx.Module):
 class SolverConfig(eqx.Module):
     """Static NMPC solver settings.
 
-    horizon: N (shooting intervals). max_iters: SQP (Gauss-Newton) iterations in ``"converge"`` mode.
+    horizon: N (shooting intervals). max_iters: SQP (Gauss-Newton) iteration budget in ``"converge"``
+    mode (the default covers random tilted, spinning starts; see docs/performance.md); an
+    exhausted budget is reported as ``RESULTS.max_steps_reached``.
     mode: ``"converge"`` (iterate to ``rtol``) or ``"rti"`` (exactly ``rti_iters`` iterations, the
     real-time-iteration scheme for warm-started closed loops). rtol: relative predicted-decrease
     tolerance. boxqp_iters: projected-Newton iterations per stage QP. linearize: where the dynamics
@@ -70,10 +72,7 @@ class SolverConfig(eqx.Module):
     instances or more, where the all-at-once arrays fall out of cache). batch_branches: under
     ``vmap``, run a branch's expensive path only when some lane needs it (a rejected full step, a
     stage QP with an active bound, an unfinished solve); ``False`` runs every path for every lane,
-    as ``vmap`` of ``lax.cond`` does (2.0-2.6x slower at B = 1024 with ``linearize="sweep"``). position_free_jacobian: take
-    the RK4 step's Jacobian without the three position tangents (the vector field does not depend
-    on the position; ~7 % faster in batch); ``False`` uses plain ``jax.jacfwd``. Same results.
-    riccati: how the backward Riccati sweep runs: ``"native"`` (the compiled C++ kernel of
+    as ``vmap`` of ``lax.cond`` does (slower in batches; see docs/performance.md). riccati: how the backward Riccati sweep runs: ``"native"`` (the compiled C++ kernel of
     ``quadjax.mpc.native``; needs ``linearize="stages"`` and the CPU), ``"jax"`` (``jax.numpy``,
     any backend) or ``"auto"`` (native when ``linearize="stages"``, the default backend is the CPU
     and the kernel builds; else jax). The same numbers to round-off; derivatives always go through
@@ -82,12 +81,18 @@ class SolverConfig(eqx.Module):
     the generic ``R' W R`` over the 17 x 17 residual Jacobian. Same matrices. integrator: how the
     model's RK4 rollouts and step Jacobians run: ``"native"`` (the compiled kernels of
     ``quadjax.native_model``, CPU; with ``linearize="sweep"`` only the rollouts), ``"jax"`` or
-    ``"auto"`` (native when the default backend is the CPU and the kernels build). Same numbers to
-    round-off; derivatives always go through the JAX model.
+    ``"auto"`` (native when the default backend is the CPU, the model has kernels (only the stock
+    :class:`quadjax.QuadrotorModel` does) and they build and pass their check). Same numbers to
+    round-off; derivatives always go through the JAX model. Which Jacobian columns are skipped is
+    the model's declaration (``QuadrotorModel.ignored_states``), not a solver option.
+
+    ``"auto"`` choices are decided by :meth:`resolve`, which ``solve_ocp``, ``simulate`` and
+    ``simulate_batch`` call before tracing; a config still ``"auto"`` inside a user's own ``jit``
+    is resolved at trace time.
     """
 
     horizon: int = eqx.field(static=True, default=100)
-    max_iters: int = eqx.field(static=True, default=60)
+    max_iters: int = eqx.field(static=True, default=250)
     mode: str = eqx.field(static=True, default="converge")
     rti_iters: int = eqx.field(static=True, default=1)
     rtol: float = eqx.field(static=True, default=1e-10)
@@ -95,7 +100,6 @@ class SolverConfig(eqx.Module):
     mu_init: float = eqx.field(static=True, default=1e-6)
     linearize: str = eqx.field(static=True, default="stages")
     batch_branches: bool = eqx.field(static=True, default=True)
-    position_free_jacobian: bool = eqx.field(static=True, default=True)
     riccati: str = eqx.field(static=True, default="auto")
     structured_cost: bool = eqx.field(static=True, default=True)
     integrator: str = eqx.field(static=True, default="auto")
@@ -130,41 +134,56 @@ class SolverConfig(eqx.Module):
         if not self.rtol > 0:
             raise ValueError(f"SolverConfig.rtol = {self.rtol!r} violates the rule: rtol > 0")
 
+    def resolve(self, model: QuadrotorModel | None = None, dtype=None) -> SolverConfig:
+        """This config with ``riccati`` and ``integrator`` decided (``"native"`` or ``"jax"``) for
+        ``model`` (default: the stock model) and ``dtype``. Call outside ``jit``: it may build the
+        kernels and check them (:func:`quadjax.model.native_kernels`)."""
+        model = QuadrotorModel() if model is None else model
+        cpu = jax.default_backend() == "cpu"
+        riccati = self.riccati
+        if self.linearize == "sweep":
+            riccati = "jax"  # the Jacobians are taken inside the jax.numpy sweep
+        elif riccati == "auto":
+            riccati = "native" if cpu and native.available() else "jax"
+        elif riccati == "native":
+            reason = native.unavailable_reason()
+            if reason is not None:
+                raise RuntimeError(f"SolverConfig(riccati='native'): {reason}")
+        integrator = self.integrator
+        if integrator != "jax":
+            kernels = native_kernels(model, dtype) if (cpu or integrator == "native") else None
+            if integrator == "native" and kernels is None:
+                raise RuntimeError(
+                    f"SolverConfig(integrator='native'): {type(model).__name__} has no usable "
+                    "native kernels (only the stock QuadrotorModel has them; they need the CPU "
+                    "and a C++ compiler)"
+                )
+            integrator = "native" if kernels is not None else "jax"
+        if (riccati, integrator) == (self.riccati, self.integrator):
+            return self
+        return dataclasses.replace(self, riccati=riccati, integrator=integrator)
+
     def native_sweep(self) -> bool:
         """Whether the backward sweep runs as the native kernel (resolves ``riccati="auto"``)."""
-        if self.linearize == "sweep":
-            return False
-        return _use_native(self.riccati, "riccati")
+        return self.resolve().riccati == "native"
 
-    def native_integrator(self) -> bool:
-        """Whether the model's rollouts and Jacobians run as native kernels (resolves ``"auto"``)."""
-        return _use_native(self.integrator, "integrator")
+    def native_integrator(self, model: QuadrotorModel | None = None) -> bool:
+        """Whether ``model``'s rollouts and Jacobians run as native kernels (resolves ``"auto"``)."""
+        return self.resolve(model).integrator == "native"
 
-    def ddp(self) -> DDPConfig:
+    def solver(self) -> BoxDDP:
+        """The generic solver with these options (kernel choices resolved)."""
         rti = self.mode == "rti"
-        return DDPConfig(
+        return BoxDDP(
             max_iters=self.rti_iters if rti else self.max_iters,
             rtol=self.rtol,
             boxqp_iters=self.boxqp_iters,
             mu_init=self.mu_init,
             rti=rti,
-            linearize_in_sweep=self.linearize == "sweep",
-            linearize_scan=self.linearize == "scan",
+            linearize=self.linearize,
             batch_branches=self.batch_branches,
-            native_sweep=self.native_sweep(),
+            riccati=self.resolve().riccati if self.riccati == "auto" else self.riccati,
         )
-
-
-def _use_native(choice: str, field: str) -> bool:
-    """Resolve a ``"auto" | "native" | "jax"`` kernel choice of ``SolverConfig``."""
-    if choice == "jax":
-        return False
-    if choice == "native":
-        reason = native.unavailable_reason()
-        if reason is not None:
-            raise RuntimeError(f"SolverConfig({field}='native'): {reason}")
-        return True
-    return jax.default_backend() == "cpu" and native.available()
 
 
 class OCPSolution(eqx.Module):
@@ -193,9 +212,14 @@ def state_error(x, xref):
     )
 
 
-def _dynamics(x, u, args):
-    params, ts = args
-    return rk4_step(x, u, params, ts)
+def _model_step(x, u, args):
+    model, params, ts = args
+    return model.step(x, u, params, ts)
+
+
+def _model_step_jacobian(x, u, args):
+    model, params, ts = args
+    return model.step_jacobian(x, u, params, ts)
 
 
 def _stage_residual(x, u, arg):
@@ -242,63 +266,74 @@ def shift_guess(u):
     return jnp.concatenate([u[1:], u[-1:]], axis=0)
 
 
-def _validate(x0, xref, weights, ts, config, u_init):
+def _validate(x0, xref, weights, ts, config, u_init, model):
     N = config.horizon
-    check_state(x0, "x0")
-    if jnp.shape(xref) != (N + 1, STATE_DIM):
-        raise ValueError(
-            f"xref must have shape (horizon + 1, 13) = {(N + 1, STATE_DIM)}, got {jnp.shape(xref)}"
-        )
-    for name, shape in (("q", (13,)), ("r", (4,)), ("q_terminal", (13,)), ("u_ref", (4,))):
-        a = getattr(weights, name)
-        if jnp.shape(a) != shape:
-            raise ValueError(f"weights.{name} must have shape {shape}, got {jnp.shape(a)}")
-        c = _concrete(a)
-        if c is not None and not (np.all(np.isfinite(c)) and (name == "u_ref" or np.all(c >= 0))):
-            raise ValueError(f"weights.{name} = {c.tolist()} violates the rule: finite and >= 0")
-    if u_init is not None and jnp.shape(u_init) != (N, 4):
-        raise ValueError(f"u_init must have shape (horizon, 4) = {(N, 4)}, got {jnp.shape(u_init)}")
-    t = _concrete(ts)
-    if t is not None and not (np.all(np.isfinite(t)) and np.all(t > 0)):
-        raise ValueError(f"ts = {t.tolist()} violates the rule: ts > 0 and finite")
-    for name, a in (("x0", x0), ("xref", xref)):
-        c = _concrete(a)
-        if c is not None and not np.all(np.isfinite(c)):
-            raise ValueError(f"{name} contains non-finite values")
+    n, m = model.state_dim, model.input_dim
+    own = "solve_ocp()"
+    check_float_dtype(own, "x0", x0)
+    check_shape(own, "x0", x0, (n,), f"({type(model).__name__}'s state; batch with jax.vmap)")
+    check_finite(own, "x0", x0)
+    check_float_dtype(own, "xref", xref)
+    check_shape(own, "xref", xref, (N + 1, n), "(horizon + 1 reference states)")
+    check_finite(own, "xref", xref)
+    for name, shape in (("q", (n,)), ("r", (m,)), ("q_terminal", (n,)), ("u_ref", (m,))):
+        a, field = getattr(weights, name), f"weights.{name}"
+        check_shape(own, field, a, shape)
+        check_finite(own, field, a)
+        if name != "u_ref":
+            check_range(own, field, a, f"{name} >= 0", lambda c: c >= 0)
+    if u_init is not None:
+        check_shape(own, "u_init", u_init, (N, m), "(horizon inputs)")
+    check_shape(own, "ts", ts, (), "(a scalar sample time, s)")
+    check_finite(own, "ts", ts)
+    check_range(own, "ts", ts, "ts > 0 (s)", lambda t: t > 0)
 
 
-@functools.partial(jax.jit, static_argnames="config")  # lighter dispatch than eqx.filter_jit
-def _solve(x0, xref, weights, params, ts, config, u_init):
-    N = config.horizon
-    dtype = jnp.result_type(x0, xref)
-    ts = jnp.asarray(ts, dtype)
-    u_init = hover_guess(params, N, dtype) if u_init is None else u_init.astype(dtype)
+def _problem(x0, xref, weights, params, ts, config, model, N, dtype):
+    """The OCP as an instance of the generic solver's problem."""
     stage_args = (
         xref[:-1],
         jnp.broadcast_to(weights.q, (N, 13)),
         jnp.broadcast_to(weights.r, (N, 4)),
         jnp.broadcast_to(weights.u_ref, (N, 4)),
     )
-    sol = solve_ddp(
-        _dynamics,
-        _stage_residual,
-        _terminal_residual,
-        x0,
-        u_init,
-        params.t_min,
-        params.t_max,
-        (params, ts),
-        stage_args,
-        (xref[-1], weights.q_terminal),
-        config.ddp(),
-        native_model.step_jacobian if config.position_free_jacobian else None,
-        _stage_cost_derivatives if config.structured_cost else None,
-        *(
-            (native_model.stage_jacobians, native_model.policy_rollout)
-            if config.native_integrator()
-            else (None, None)
-        ),
+    kernels = None
+    if config.integrator != "jax":
+        kernels = native_kernels(model, dtype)
+        if kernels is None and config.integrator == "native":
+            raise RuntimeError(f"{type(model).__name__} has no usable native kernels")
+    hooks = {}
+    if kernels is not None:  # the kernels read (params, ts); the model is the stock one
+        hooks = dict(
+            stage_jacobians=lambda xs, us, a: kernels.stage_jacobians(xs, us, a[1:]),
+            policy_rollout=lambda xs, us, ks, Ks, lo, hi, alpha, a: kernels.policy_rollout(
+                xs, us, ks, Ks, lo, hi, alpha, a[1:]
+            ),
+        )
+    return BoxOCP(
+        dynamics=_model_step,
+        residual=_stage_residual,
+        terminal_residual=_terminal_residual,
+        x0=x0,
+        lower=params.t_min,
+        upper=params.t_max,
+        dyn_args=(model, params, ts),
+        stage_args=stage_args,
+        terminal_args=(xref[-1], weights.q_terminal),
+        dynamics_jacobian=_model_step_jacobian,
+        cost_derivatives=_stage_cost_derivatives if config.structured_cost else None,
+        **hooks,
     )
+
+
+@functools.partial(jax.jit, static_argnames="config")  # lighter dispatch than eqx.filter_jit
+def _solve(x0, xref, weights, params, ts, config, u_init, model=QuadrotorModel()):
+    N = config.horizon
+    dtype = jnp.result_type(x0, xref)
+    ts = jnp.asarray(ts, dtype)
+    u_init = hover_guess(params, N, dtype) if u_init is None else u_init.astype(dtype)
+    problem = _problem(x0, xref, weights, params, ts, config, model, N, dtype)
+    sol = solve(problem, config.solver(), u_init)
     return OCPSolution(u=sol.u, x=sol.x, cost=sol.cost, result=sol.result, stats=sol.stats, K=sol.K)
 
 
@@ -310,6 +345,7 @@ def solve_ocp(
     ts,
     config: SolverConfig = SolverConfig(),
     u_init=None,
+    model: QuadrotorModel | None = None,
 ) -> OCPSolution:
     """Solve the NMPC OCP from ``x0`` tracking ``xref`` with box thrust limits.
 
@@ -317,6 +353,7 @@ def solve_ocp(
       x0: (13,) initial state. xref: (N + 1, 13) reference states (N = ``config.horizon``).
       weights: ``CostWeights``. params: ``QuadParams`` (model and thrust box). ts: sample time (s).
       config: ``SolverConfig`` (static). u_init: optional (N, 4) warm start; hover thrust by default.
+      model: the prediction model (:class:`quadjax.QuadrotorModel`, the default, or a subclass).
 
     Returns an ``OCPSolution``. Jitted; vmap over ``x0, xref, weights, params, ts, u_init``; reverse-
     and forward-differentiable with respect to them through the unrolled iterations. Structural misuse
@@ -324,12 +361,18 @@ def solve_ocp(
     tracing; non-finite values arising inside a batch give ``result == RESULTS.nonfinite`` for that
     element only.
     """
-    _validate(x0, xref, weights, ts, config, u_init)
+    model = QuadrotorModel() if model is None else model
+    if not isinstance(model, QuadrotorModel):
+        raise TypeError(
+            f"solve_ocp(model={model!r}): a model must be a quadjax.QuadrotorModel (or a subclass)"
+        )
+    _validate(x0, xref, weights, ts, config, u_init, model)
     dtype = jnp.result_type(x0, xref)
+    config = config.resolve(model, dtype)
     # a Python float would be weakly typed; numpy converts on the host (jnp.asarray would dispatch
     # a device op on every call, ~0.05 ms)
     if isinstance(ts, jax.Array):
         ts = ts if ts.dtype == dtype else ts.astype(dtype)
     else:
         ts = np.asarray(ts, dtype)
-    return _solve(x0, xref, weights, params, ts, config, u_init)
+    return _solve(x0, xref, weights, params, ts, config, u_init, model)

@@ -14,7 +14,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["QuadParams", "crazyflie", "torque_map", "rotor_positions", "hover_thrust"]
+from .validation import (
+    check_finite,
+    check_float_dtype,
+    check_range,
+    check_shape,
+    concrete,
+    fail,
+    to_float,
+)
+
+__all__ = [
+    "QuadParams",
+    "crazyflie",
+    "torque_map",
+    "rotor_positions",
+    "hover_thrust",
+    "RHO_MAX",
+]
 
 _NOMINAL_MASS = 0.027
 _GRAVITY = 9.81
@@ -23,18 +40,45 @@ _GRAVITY = 9.81
 _T_MAX = 2.6 * _NOMINAL_MASS * _GRAVITY / 4.0
 
 
-def _concrete(x):
-    """Return a numpy view of ``x`` when it is concrete, or ``None`` under tracing."""
-    if isinstance(x, jax.core.Tracer):
-        return None
-    try:
-        return np.asarray(x)
-    except Exception:  # pragma: no cover - abstract values of other kinds
-        return None
+#: (3.1.9) at the clamp ``z / r = 0.8`` (``environment.GROUND_EFFECT_MIN_RATIO``) is
+#: ``1 / (1 - rho / (4 * 0.8)^2)``: finite and positive iff ``rho < 10.24``.
+RHO_MAX = 10.24
 
+#: kept for the modules that import it from here; the helper lives in ``quadjax.validation``
+_concrete = concrete
 
-def _fail(field, value, rule):
-    raise ValueError(f"QuadParams.{field} = {value!r} violates the rule: {rule}")
+_FIELDS = (
+    "mass",
+    "arm_length",
+    "rotor_radius",
+    "inertia",
+    "c_tau",
+    "drag",
+    "gravity",
+    "t_min",
+    "t_max",
+    "rho",
+)
+#: field -> (rule text, predicate) of the single-field ranges
+_RANGES = {
+    "mass": ("mass > 0", lambda a: a > 0),
+    "arm_length": ("arm_length > 0", lambda a: a > 0),
+    "rotor_radius": ("rotor_radius > 0", lambda a: a > 0),
+    "inertia": ("every inertia entry > 0", lambda a: a > 0),
+    "c_tau": (
+        "c_tau > 0 (spin directions are fixed by the layout; c_tau = 0 leaves no yaw authority)",
+        lambda a: a > 0,
+    ),
+    "drag": ("drag >= 0", lambda a: a >= 0),
+    "gravity": ("gravity > 0", lambda a: a > 0),
+    "rho": ("rho >= 0", lambda a: a >= 0),
+}
+#: shapes a single instance has in ``crazyflie``; the container also allows batch dimensions
+_SHAPES = {name: () for name in _FIELDS} | {
+    "inertia": (3,),
+    "t_min": [(), (4,)],
+    "t_max": [(), (4,)],
+}
 
 
 class QuadParams(eqx.Module):
@@ -46,8 +90,14 @@ class QuadParams(eqx.Module):
       linear drag force ``-C_d v``), gravity (m/s^2), t_min / t_max (N, per-rotor box, scalars or (4,)),
       rho (ground-effect coefficient of (3.1.9), dimensionless).
 
-    Construction with concrete values validates every field and raises ``ValueError`` naming the field,
-    its value and the rule. Values that are tracers (inside ``jit``/``vmap``) are not checked.
+    Rules, checked on construction with concrete values (``ValueError`` naming the field, its value
+    and the rule): every field finite; ``mass``, ``arm_length``, ``rotor_radius``, every ``inertia``
+    entry, ``c_tau`` and ``gravity`` > 0; ``drag`` >= 0; ``0 <= rho < RHO_MAX = 10.24`` (above, (3.1.9)
+    is infinite or negative at the ``z / r = 0.8`` clamp); ``t_min < t_max`` per rotor; the rotors
+    lift the weight, ``sum(t_max) > mass * gravity`` (``4 t_max`` for a scalar box). ``inertia`` has
+    shape (..., 3); every field is a floating array (``TypeError`` otherwise: build from Python
+    numbers with ``crazyflie``). Leading batch dimensions pass (a stacked batch); values that are
+    tracers (inside ``jit``/``vmap``) are not checked.
     """
 
     mass: jax.Array
@@ -62,48 +112,32 @@ class QuadParams(eqx.Module):
     rho: jax.Array
 
     def __check_init__(self):
-        checks = {
-            "mass": (lambda a: a > 0, "mass > 0"),
-            "arm_length": (lambda a: a > 0, "arm_length > 0"),
-            "rotor_radius": (lambda a: a > 0, "rotor_radius > 0"),
-            "inertia": (lambda a: a > 0, "every inertia entry > 0"),
-            "gravity": (lambda a: a > 0, "gravity > 0"),
-            "drag": (lambda a: a >= 0, "drag >= 0"),
-            "rho": (lambda a: a >= 0, "rho >= 0"),
-        }
-        for name in (
-            "mass",
-            "arm_length",
-            "rotor_radius",
-            "inertia",
-            "c_tau",
-            "drag",
-            "gravity",
-            "t_min",
-            "t_max",
+        owner = "QuadParams"
+        for name in _FIELDS:
+            check_float_dtype(owner, name, getattr(self, name))
+        check_shape(owner, "inertia", self.inertia, (..., 3), "diagonal [Jx, Jy, Jz]")
+        for name in _FIELDS:
+            check_finite(owner, name, getattr(self, name))
+        for name, (rule, ok) in _RANGES.items():
+            check_range(owner, name, getattr(self, name), rule, ok)
+        check_range(
+            owner,
             "rho",
-        ):
-            a = _concrete(getattr(self, name))
-            if a is not None and not np.all(np.isfinite(a)):
-                _fail(name, a.tolist(), "must be finite")
-        for name, (ok, rule) in checks.items():
-            a = _concrete(getattr(self, name))
-            if a is not None and not np.all(ok(a)):
-                _fail(name, a.tolist(), rule)
-        if _concrete(self.inertia) is not None and np.shape(self.inertia)[-1:] != (3,):
-            _fail(
-                "inertia", np.asarray(self.inertia).tolist(), "shape (..., 3) diagonal [Jx, Jy, Jz]"
-            )
-        lo, hi = _concrete(self.t_min), _concrete(self.t_max)
+            self.rho,
+            f"rho < {RHO_MAX:.2f} ((3.1.9) must stay finite at the z / r = 0.8 clamp)",
+            lambda a: a < RHO_MAX,
+        )
+        lo, hi = concrete(self.t_min), concrete(self.t_max)
         if lo is not None and hi is not None and not np.all(lo < hi):
-            _fail("t_min", lo.tolist(), f"t_min < t_max (t_max = {hi.tolist()})")
-        m, g = _concrete(self.mass), _concrete(self.gravity)
+            fail(owner, "t_min", lo, f"t_min < t_max (t_max = {hi.tolist()})")
+        m, g = concrete(self.mass), concrete(self.gravity)
         if hi is not None and m is not None and g is not None:
             total = np.sum(hi, axis=-1) if np.shape(hi)[-1:] == (4,) else 4.0 * hi
             if not np.all(total > m * g):
-                _fail(
+                fail(
+                    owner,
                     "t_max",
-                    hi.tolist(),
+                    hi,
                     f"4 rotors must lift the weight: sum(t_max) > mass * gravity = {(m * g).tolist()}",
                 )
 
@@ -113,8 +147,11 @@ def crazyflie(**overrides) -> QuadParams:
 
     ``t_min`` defaults to ``-t_max`` as in Table 5.2 (the thesis allows reversed thrust); a physical
     rotor is one argument away: ``crazyflie(t_min=0.0)``. Any field can be overridden by keyword, e.g.
-    ``crazyflie(mass=0.054)``. Values become arrays of the default float dtype (float64 when
-    ``jax_enable_x64`` is on). Raises ``ValueError`` for an unknown field or an invalid value.
+    ``crazyflie(mass=0.054)``. Values are real numbers (Python ints too), shaped as one vehicle:
+    scalars, ``inertia`` (3,), ``t_min`` / ``t_max`` scalar or (4,) (batch with ``jax.vmap``); they
+    become arrays of the default float dtype (float64 when ``jax_enable_x64`` is on). Raises
+    ``ValueError`` for an unknown field, a wrong shape or a value breaking a rule of ``QuadParams``,
+    ``TypeError`` for a bool, complex or non-numeric value.
     """
     values = dict(
         mass=_NOMINAL_MASS,
@@ -134,14 +171,15 @@ def crazyflie(**overrides) -> QuadParams:
             f"crazyflie(): unknown field(s) {sorted(unknown)}; known: {sorted(values)}"
         )
     values.update(overrides)
-    if values["t_min"] is None:
-        values["t_min"] = (
-            -np.asarray(values["t_max"])
-            if _concrete(values["t_max"]) is not None
-            else -values["t_max"]
-        )
     dtype = jnp.zeros(()).dtype
-    return QuadParams(**{k: jnp.asarray(v, dtype=dtype) for k, v in values.items()})
+    arrays = {
+        k: to_float("QuadParams", k, v, _SHAPES[k], dtype)
+        for k, v in values.items()
+        if not (k == "t_min" and v is None)
+    }
+    if values["t_min"] is None:
+        arrays["t_min"] = -arrays["t_max"]
+    return QuadParams(**{k: arrays[k] for k in _FIELDS})
 
 
 def rotor_positions(params: QuadParams):

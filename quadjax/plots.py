@@ -41,7 +41,7 @@ def _attitude_error(x):
 
 def _mark_event(ax, d):
     st = d["status"]
-    idx = np.nonzero(st != STATUS.flying)[0]
+    idx = np.nonzero(st != STATUS.names.index("flying"))[0]
     if idx.size:
         ax.axvline(d["t"][idx[0]], color="k", ls=":", lw=1)
         ax.text(

@@ -1,6 +1,6 @@
 """The scenarios of chapter 5, with the thesis' tables as defaults (Tables 5.1-5.3, sections 5.1-5.5).
 
-Values the thesis does not give are the defaults of ``DEFAULTS`` (see the README's model notes).
+Values the thesis does not give are the defaults of ``DEFAULTS`` (see docs/model_notes.md).
 Every scenario is a ``Scenario`` of arrays, so all of them stack into one vmapped run.
 """
 
@@ -16,9 +16,19 @@ import numpy as np
 from .closed_loop import Scenario
 from .dynamics import hover_state
 from .environment import ugv
-from .l1 import l1_params
+from .l1 import MAX_A_TS, l1_params
+from .model import QuadrotorModel
 from .nmpc import nmpc_params
-from .params import QuadParams, _concrete, crazyflie
+from .params import QuadParams, crazyflie
+from .validation import (
+    check_bool,
+    check_finite,
+    check_range,
+    check_real_dtype,
+    check_shape,
+    concrete,
+    fail,
+)
 
 __all__ = [
     "SCENARIOS",
@@ -98,8 +108,83 @@ SCENARIOS = {
 }
 
 
-def scenario(name: str, **overrides) -> Scenario:
+#: override -> (shape, rule text, predicate) of the numeric settings ``scenario()`` checks itself
+#: (each also finite and real); vehicle fields are checked by ``crazyflie`` / ``QuadParams``
+_RULES = {
+    "ts": ((), "ts > 0 (s)", lambda a: a > 0),
+    "speed": ((), "speed >= 0 (m/s)", lambda a: a >= 0),
+    "deck_height": ((), "deck_height >= 0 (m)", lambda a: a >= 0),
+    "platform_half_size": ((2,), "every half size >= 0 (m)", lambda a: a >= 0),
+    "landing_height": ((), "landing_height >= 0 (m above the deck)", lambda a: a >= 0),
+    "crash_speed": ((), "crash_speed > 0 (m/s)", lambda a: a > 0),
+    "r": ([(), (4,)], "every r >= 0 (N^-2)", lambda a: a >= 0),
+    "terminal_scale": ((), "terminal_scale >= 0", lambda a: a >= 0),
+    "l1_a": ((), "l1_a > 0 (As = -a I must be Hurwitz)", lambda a: a > 0),
+    "l1_cutoff": ((), "l1_cutoff > 0 (rad/s)", lambda a: a > 0),
+    "start_offset": ((3,), None, None),  # any finite offset (m)
+    "mass_factor": ((), "mass_factor > 0 (plant mass = factor x mass)", lambda a: a > 0),
+    "rotor4": ((), "rotor4 >= 0 (thrust efficiency of rotor 4)", lambda a: a >= 0),
+    "q_far": ((13,), "every weight >= 0 ([p(3), q(4), v(3), omega(3)])", lambda a: a >= 0),
+    "q_close": ((13,), "every weight >= 0 ([p(3), q(4), v(3), omega(3)])", lambda a: a >= 0),
+}
+
+
+def _check_settings(own: dict, cfg: dict) -> None:
+    """Check every non-vehicle setting of ``scenario()`` (whatever the scenario uses), by name."""
+    owner = "scenario()"
+    values = {**cfg, **own}
+    for name, (shape, rule, ok) in _RULES.items():
+        v = values[name]
+        if v is None and name in ("q_far", "q_close"):
+            continue
+        check_real_dtype(owner, name, v)
+        check_shape(owner, name, v, shape)
+        check_finite(owner, name, v)
+        if rule is not None:
+            check_range(owner, name, v, rule, ok)
+    u_ref = cfg["u_ref"]
+    if isinstance(u_ref, str):
+        if u_ref not in ("hover", "zero"):
+            fail(owner, "u_ref", u_ref, "'hover', 'zero' or (4,) thrusts (N)")
+    else:
+        check_real_dtype(owner, "u_ref", u_ref)
+        check_shape(owner, "u_ref", u_ref, (4,), "(thrusts in N)")
+        check_finite(owner, "u_ref", u_ref)
+    for name in ("ge", "l1"):
+        check_bool(owner, name, own[name], allow_01=True)
+    a, ts = concrete(cfg["l1_a"]), concrete(cfg["ts"])
+    if a is not None and ts is not None and not a * ts < MAX_A_TS:
+        fail(
+            owner,
+            "l1_a",
+            a,
+            f"l1_a * ts < {MAX_A_TS:.4f} (ts = {ts.tolist()}; stability of the L1's sampled "
+            "prediction error)",
+        )
+
+
+def _vehicle(which: str, fields: dict) -> QuadParams:
+    """``crazyflie(**fields)``, an error naming the overrides it came from (``plant_*``, ...)."""
+    try:
+        return crazyflie(**fields)
+    except (ValueError, TypeError) as e:
+        raise type(e)(
+            f"scenario(): the {which} vehicle ({which}_<field> or <field> overrides): {e}"
+        ) from None
+
+
+def scenario(
+    name: str,
+    *,
+    prediction_model: QuadrotorModel | None = None,
+    plant_model: QuadrotorModel | None = None,
+    **overrides,
+) -> Scenario:
     """Build a named scenario of ``SCENARIOS`` with ``overrides``.
+
+    ``prediction_model`` / ``plant_model``: the equations of the NMPC's prediction
+    (``Scenario.nmpc.prediction_model``) and of the true vehicle (``Scenario.plant_model``); the
+    stock :class:`quadjax.QuadrotorModel` by default. They are values, not numbers: not sweep names.
 
     Overrides (``override_names()`` lists them all): entries of ``DEFAULTS`` (e.g. ``r=0.5``,
     ``landing_height=0.1``, ``l1_cutoff=10.0``, ``start_offset=(0.1, 0, 0)``, ``q_far=...`` and
@@ -108,8 +193,18 @@ def scenario(name: str, **overrides) -> Scenario:
     ``mass``), ``rotor4``), and every ``QuadParams`` field: ``rho=4.0`` sets the vehicle (model and
     plant), ``model_drag=0.0`` only the NMPC's / L1's model, ``plant_inertia=...`` only the true
     vehicle. Raises ``ValueError`` for an unknown name or override (listing the known ones), or an
-    invalid value (naming it). Traceable: overrides may be tracers (``quadjax.sensitivity``
-    differentiates through this function), whose values are then not checked.
+    invalid value (naming the override, its value and the rule). Every override is checked, also
+    those the scenario does not use (``speed`` of ``"hover"``): real numbers (``TypeError`` for
+    bools, complex, strings), finite, of the shape listed in ``_RULES`` (scalars; ``r`` scalar or
+    (4,); ``platform_half_size`` (2,); ``start_offset`` (3,); ``q_far`` / ``q_close`` (13,);
+    ``u_ref`` ``"hover"``, ``"zero"`` or (4,)), in range (``ts``, ``crash_speed``, ``l1_a``,
+    ``l1_cutoff``, ``mass_factor`` > 0; ``speed``, ``deck_height``, ``landing_height``, ``r``,
+    ``terminal_scale``, ``rotor4``, the weights >= 0), ``ge`` / ``l1`` bools (or 0 / 1), and the
+    pair ``l1_a * ts < MAX_A_TS`` (the L1's sampled error is stable); vehicle fields by the rules of
+    ``QuadParams``. A plant made heavier by ``mass_factor`` is not required to lift itself (it is
+    an experiment, not a vehicle one would build). Traceable: overrides may be tracers
+    (``quadjax.sensitivity`` differentiates through this function), whose values are then not
+    checked (their shapes and dtypes are).
     """
     if name not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
@@ -131,31 +226,13 @@ def scenario(name: str, **overrides) -> Scenario:
             plant_kw[k[6:]] = v
         else:
             (own if k in own else cfg)[k] = v
-    # checks of concrete values only: under jit / jacfwd (quadjax.sensitivity) overrides are tracers
-    mf, lh = _concrete(own["mass_factor"]), _concrete(cfg["landing_height"])
-    if mf is not None and not np.all(mf > 0):
-        raise ValueError(f"scenario(): mass_factor = {own['mass_factor']} violates the rule: > 0")
-    if lh is not None and not np.all(lh >= 0):
-        raise ValueError(f"scenario(): landing_height = {cfg['landing_height']} violates: >= 0")
-    try:
-        offset = np.asarray(cfg["start_offset"], dtype=float)
-    except (TypeError, jax.errors.TracerArrayConversionError):
-        offset = jnp.asarray(cfg["start_offset"])  # traced
-    if offset.shape != (3,) or (isinstance(offset, np.ndarray) and not np.all(np.isfinite(offset))):
-        raise ValueError(
-            f"scenario(): start_offset = {cfg['start_offset']!r} must be 3 finite numbers (m)"
-        )
+    _check_settings(own, cfg)
     weights = {k: cfg[k] for k in ("q_far", "q_close") if cfg[k] is not None}
-    for k, v in weights.items():
-        if np.shape(v) != (13,):
-            raise ValueError(
-                f"scenario(): {k} has shape {np.shape(v)}: a diagonal of 13 weights "
-                f"[p(3), q(4), v(3), omega(3)]"
-            )
+    offset = cfg["start_offset"]
 
-    model = crazyflie(**both, **model_kw)
+    model = _vehicle("model", {**both, **model_kw})
     # the plant is the model's vehicle unless told otherwise; its mass carries the payload factor
-    plant = crazyflie(**{**both, **plant_kw}) if plant_kw or model_kw else model
+    plant = _vehicle("plant", {**both, **plant_kw}) if plant_kw or model_kw else model
     plant = eqx.tree_at(lambda p: p.mass, plant, own["mass_factor"] * plant.mass)
     dtype = model.mass.dtype
     if own["kind"] == "hover":
@@ -175,22 +252,30 @@ def scenario(name: str, **overrides) -> Scenario:
         )
         start = np.array([2.0, 0.0, 5.0])  # Table 5.3
         landing_height = cfg["landing_height"]
-    if isinstance(offset, np.ndarray):
-        x0 = hover_state(tuple(start + offset) if np.any(offset) else tuple(start), dtype)
+    c = concrete(offset)
+    if c is not None:
+        c = c.astype(float)
+        x0 = hover_state(tuple(start + c) if np.any(c) else tuple(start), dtype)
     else:
-        x0 = hover_state(tuple(start), dtype).at[:3].add(offset)
+        x0 = hover_state(tuple(start), dtype).at[:3].add(jnp.asarray(offset, dtype))
     return Scenario(
         x0=x0,
         model=model,
         plant=plant,
         env=env,
         nmpc=nmpc_params(
-            model, r=cfg["r"], u_ref=cfg["u_ref"], terminal_scale=cfg["terminal_scale"], **weights
+            model,
+            r=cfg["r"],
+            u_ref=cfg["u_ref"],
+            terminal_scale=cfg["terminal_scale"],
+            prediction_model=prediction_model,
+            **weights,
         ),
         l1=l1_params(a=cfg["l1_a"], cutoff=cfg["l1_cutoff"], gain=1.0 if own["l1"] else 0.0),
         ts=jnp.asarray(cfg["ts"], dtype),
         landing_height=jnp.asarray(landing_height, dtype),
         crash_speed=jnp.asarray(cfg["crash_speed"], dtype),
+        plant_model=QuadrotorModel() if plant_model is None else plant_model,
     )
 
 

@@ -85,7 +85,7 @@ def test_faulty_lane_does_not_poison_batch(batch_run):
     # lane 0: a NaN initial velocity -> diverged at once; lanes 1, 2 must equal the clean run
     bad = eqx.tree_at(lambda s: s.x0, batch, batch.x0.at[0, 7].set(jnp.nan))
     tr_bad = simulate_batch(bad, CFG)
-    assert int(tr_bad.status[0, -1]) == STATUS.diverged
+    assert int(tr_bad.status[0, -1]) == STATUS.names.index("diverged")
     np.testing.assert_allclose(
         np.asarray(tr_bad.x[1:]), np.asarray(tr.x[1:]), rtol=1e-12, atol=1e-12
     )
@@ -99,7 +99,7 @@ def test_contact_is_detected_not_integrated_through():
     x0 = qj.hover_state((0.0, 0.0, 0.27)).at[9].set(-1.0)
     sc = eqx.tree_at(lambda s: s.x0, sc, x0)
     tr = qj.simulate(sc, CFG)
-    assert int(tr.status[-1]) == STATUS.crashed
+    assert int(tr.status[-1]) == STATUS.names.index("crashed")
     assert 0.9 < float(tr.touchdown_speed) < 1.2
     assert float(jnp.min(tr.x[:, 2])) >= 0.25 - 1e-12
     assert float(tr.event_time) < 0.05
@@ -110,9 +110,9 @@ def test_soft_touchdown_is_a_landing_and_rides_the_deck():
     x0 = qj.hover_state((0.0, 0.0, 0.26)).at[9].set(-1.0).at[7].set(0.5)
     sc = eqx.tree_at(lambda s: s.x0, sc, x0)
     tr = qj.simulate(sc, CFG)
-    assert int(tr.status[-1]) == STATUS.landed
+    assert int(tr.status[-1]) == STATUS.names.index("landed")
     x = np.asarray(tr.x)
-    landed = np.asarray(tr.status) == STATUS.landed
+    landed = np.asarray(tr.status) == STATUS.names.index("landed")
     # rides the deck: z on the deck, x advancing with the UGV at 0.5 m/s
     np.testing.assert_allclose(x[landed, 2], 0.25, atol=1e-12)
     np.testing.assert_allclose(np.diff(x[landed, 0]), 0.5 * 0.01, rtol=1e-9)

@@ -20,7 +20,7 @@ import pytest
 from scipy.optimize import lsq_linear
 
 import quadjax
-from quadjax.mpc import RESULTS, DDPConfig, solve_ddp
+from quadjax.mpc import RESULTS, BoxDDP, BoxOCP, solve
 
 # ------------------------------------------------------------------------------------------------
 # Double integrator x = [p, v], u = [a], exact zero-order-hold discretisation.
@@ -46,19 +46,18 @@ def lq_terminal(x, w):
 
 @eqx.filter_jit
 def solve_lq(x0, u_init, lower, upper, stage_w, terminal_w, config):
-    return solve_ddp(
-        di_dynamics,
-        lq_residual,
-        lq_terminal,
-        x0,
-        u_init,
-        lower,
-        upper,
-        (jnp.asarray(A_DI), jnp.asarray(B_DI)),
-        stage_w,
-        terminal_w,
-        config,
+    problem = BoxOCP(
+        dynamics=di_dynamics,
+        residual=lq_residual,
+        terminal_residual=lq_terminal,
+        x0=x0,
+        lower=lower,
+        upper=upper,
+        dyn_args=(jnp.asarray(A_DI), jnp.asarray(B_DI)),
+        stage_args=stage_w,
+        terminal_args=terminal_w,
     )
+    return solve(problem, config, u_init)
 
 
 def lqr_numpy(A, B, Qs, Rs, QN, x0):
@@ -91,7 +90,7 @@ def _lq_weights(N):
 
 
 # mu_init = 0: the first step is the exact Newton (= Gauss-Newton, = LQR) step of the LQ problem.
-EXACT = DDPConfig(max_iters=5, mu_init=0.0)
+EXACT = BoxDDP(max_iters=5, mu_init=0.0)
 
 
 def test_unconstrained_lq_equals_riccati():
@@ -153,7 +152,7 @@ def test_unconstrained_lq_default_config_accuracy():
         1e3,
         jnp.asarray(stage_w),
         jnp.asarray(term_w),
-        DDPConfig(),
+        BoxDDP(),
     )
     assert sol.result == RESULTS.successful
     np.testing.assert_allclose(float(sol.cost), cost_lqr, rtol=1e-10)
@@ -197,7 +196,7 @@ def test_box_active_lq_equals_condensed_qp(in_sweep):
         bound,
         jnp.asarray(stage_w),
         jnp.asarray(term_w),
-        DDPConfig(linearize_in_sweep=in_sweep),
+        BoxDDP(linearize="sweep" if in_sweep else "stages"),
     )
     assert sol.result == RESULTS.successful
     np.testing.assert_allclose(float(sol.cost), cost_qp, rtol=1e-9)
@@ -238,7 +237,7 @@ def test_box_active_lq_asymmetric_time_varying_bounds():
         jnp.asarray(hi)[:, None],
         jnp.asarray(stage_w),
         jnp.asarray(term_w),
-        DDPConfig(),
+        BoxDDP(),
     )
     assert sol.result == RESULTS.successful
     np.testing.assert_allclose(float(sol.cost), cost_qp, rtol=1e-9)
@@ -271,19 +270,18 @@ def pend_terminal(x, w):
 
 @eqx.filter_jit
 def solve_pend(x0, config):
-    return solve_ddp(
-        pend_dynamics,
-        pend_residual,
-        pend_terminal,
-        x0,
-        jnp.zeros((PEND_N, 1)),
-        -4.0,
-        4.0,
-        PEND_ARGS,
-        PEND_STAGE_W,
-        PEND_TERM_W,
-        config,
+    problem = BoxOCP(
+        dynamics=pend_dynamics,
+        residual=pend_residual,
+        terminal_residual=pend_terminal,
+        x0=x0,
+        lower=-4.0,
+        upper=4.0,
+        dyn_args=PEND_ARGS,
+        stage_args=PEND_STAGE_W,
+        terminal_args=PEND_TERM_W,
     )
+    return solve(problem, config, jnp.zeros((PEND_N, 1)))
 
 
 def pend_cost_numpy(x0, us):
@@ -300,7 +298,7 @@ def pend_cost_numpy(x0, us):
 
 def test_one_iteration_reports_max_steps_reached():
     x0 = jnp.array([0.3, 0.0])
-    sol = solve_pend(x0, DDPConfig(max_iters=1))
+    sol = solve_pend(x0, BoxDDP(max_iters=1))
     assert sol.result == RESULTS.max_steps_reached
     assert int(sol.stats.iterations) == 1
     # The one iteration made progress, measured independently of the solver's own cost.
@@ -308,14 +306,14 @@ def test_one_iteration_reports_max_steps_reached():
     np.testing.assert_allclose(float(sol.cost), pend_cost_numpy(x0, sol.u), rtol=1e-12)
     assert float(sol.cost) < cost0
     # The converged solution is not reached in one iteration (so max_steps_reached is genuine).
-    full = solve_pend(x0, DDPConfig())
+    full = solve_pend(x0, BoxDDP())
     assert full.result == RESULTS.successful
     assert float(full.cost) < float(sol.cost) * (1 - 1e-6)
 
 
 def test_one_iteration_rti_reports_successful():
     x0 = jnp.array([0.3, 0.0])
-    sol = solve_pend(x0, DDPConfig(max_iters=1, rti=True))
+    sol = solve_pend(x0, BoxDDP(max_iters=1, rti=True))
     assert sol.result == RESULTS.successful
     assert int(sol.stats.iterations) == 1
     assert float(sol.cost) < pend_cost_numpy(x0, np.zeros((PEND_N, 1)))
@@ -323,7 +321,7 @@ def test_one_iteration_rti_reports_successful():
 
 def test_nan_lane_in_vmapped_batch_is_isolated():
     x0s = jnp.array([[0.3, 0.0], [jnp.nan, 0.0], [-0.2, 1.0]])
-    config = DDPConfig()
+    config = BoxDDP()
     batched = eqx.filter_jit(jax.vmap(lambda x0: solve_pend(x0, config)))(x0s)
     lane = lambda i: jax.tree.map(lambda a: a[i], batched)
     assert lane(1).result == RESULTS.nonfinite
@@ -341,11 +339,11 @@ def test_nan_lane_in_vmapped_batch_is_isolated():
 
 
 def test_configs_carry_no_arrays():
-    assert jax.tree.leaves(DDPConfig()) == []
-    assert jax.tree.leaves(DDPConfig(max_iters=3, rti=True)) == []
+    assert jax.tree.leaves(BoxDDP()) == []
+    assert jax.tree.leaves(BoxDDP(max_iters=3, rti=True)) == []
     assert jax.tree.leaves(quadjax.SolverConfig()) == []
     assert jax.tree.leaves(quadjax.SolverConfig(horizon=7, mode="rti", rti_iters=2)) == []
-    assert jax.tree.leaves(quadjax.SolverConfig().ddp()) == []
+    assert jax.tree.leaves(quadjax.SolverConfig().solver()) == []
 
 
 @pytest.mark.parametrize(
@@ -361,13 +359,13 @@ def test_batch_branches_give_the_loop_answer_on_mixed_lanes():
     branch-keeping batch (``batch_branches=True``, the default) and plain ``lax.cond`` under vmap
     both equal the one-by-one solves."""
     x0s = jnp.array([[0.0, 0.0], [3.0, 0.1], [1.5, -2.0], [-0.5, 3.0]])
-    singles = [solve_pend(x0, DDPConfig()) for x0 in x0s]
+    singles = [solve_pend(x0, BoxDDP()) for x0 in x0s]
     iters = {int(s.stats.iterations) for s in singles}
     assert len(iters) > 1  # lanes finish at different iterations: the freeze branch is mixed
     saturated = [bool(np.any(np.abs(np.asarray(s.u)) >= 4.0 - 1e-9)) for s in singles]
     assert any(saturated) and not all(saturated)  # some lanes hit the box, some do not
     for bb in (True, False):
-        config = DDPConfig(batch_branches=bb)
+        config = BoxDDP(batch_branches=bb)
         batched = eqx.filter_jit(jax.vmap(lambda x0, c=config: solve_pend(x0, c)))(x0s)
         for i, single in enumerate(singles):
             got = jax.tree.map(lambda a, i=i: a[i], batched)
@@ -381,7 +379,7 @@ def test_reverse_gradient_through_vmapped_solves_equals_per_lane_gradients():
     """``lane_cond`` keeps real branches under vmap; the reverse pass through them must still give
     each lane its own gradient (here d cost / d x0, lanes that saturate and lanes that do not)."""
     x0s = jnp.array([[0.0, 0.0], [2.5, 0.5], [-0.5, 3.0]])
-    config = DDPConfig(max_iters=8)
+    config = BoxDDP(max_iters=8)
     cost = lambda x0: solve_pend(x0, config).cost
     g_batch = jax.grad(lambda xs: jnp.sum(jax.vmap(cost)(xs)))(x0s)
     g_single = np.stack([np.asarray(jax.grad(cost)(x0)) for x0 in x0s])

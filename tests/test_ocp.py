@@ -1,10 +1,10 @@
 """The thesis' NMPC OCP (``solve_ocp``) against answers it did not compute itself (STYLE.md 15).
 
 * Hover is a fixed point: zero cost at ``u = m g / 4`` (a number computed here, not by the package).
-* An independent CasADi/IPOPT multiple-shooting solve of the same OCP (``benchmarks/ipopt_reference``,
-  which re-implements model, RK4 and cost without importing quadjax): equal optimal costs, the DDP
-  point is not worse than IPOPT's (so not a false convergence), and the DDP trajectory and cost equal
-  the CasADi model's rollout and the reference's numpy cost of the DDP inputs.
+* An independent CasADi/IPOPT multiple-shooting solve of the same OCP (``quadjax.testing.ipopt``,
+  which re-implements model, RK4 and cost without using the rest of quadjax): equal optimal costs,
+  the DDP point is not worse than IPOPT's (so not a false convergence), and the DDP trajectory and
+  cost equal the CasADi model's rollout and the reference's numpy cost of the DDP inputs.
 * vmap over x0, weights, params and ts equals a Python loop.
 * Derivatives of the optimal cost (forward and reverse mode through the unrolled iterations) equal
   central finite differences in float64.
@@ -18,9 +18,6 @@ jitted core and recompile per value), so the jitted core compiles once for the m
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -31,8 +28,6 @@ import quadjax
 import quadjax.ocp
 from quadjax import RESULTS, CostWeights, SolverConfig, solve_ocp
 from quadjax.rotations import rpy_to_quat
-
-ROOT = Path(__file__).resolve().parents[1]
 
 N = 30
 CONFIG = SolverConfig(horizon=N)
@@ -94,11 +89,9 @@ def _solve(x0, xref, weights, params, config=CONFIG, ts=None):
 
 def _ipopt_module():
     pytest.importorskip("casadi")
-    if str(ROOT) not in sys.path:
-        sys.path.insert(0, str(ROOT))
-    from benchmarks import ipopt_reference
+    from quadjax.testing import ipopt
 
-    return ipopt_reference
+    return ipopt
 
 
 @pytest.fixture(scope="module")
@@ -466,16 +459,16 @@ def test_float32_far_start_smoke(far_solution, float32):
 # (g) no recompilation when only array values change
 # ------------------------------------------------------------------------------------------------
 def test_new_array_values_do_not_retrace(monkeypatch):
-    """Count traces of the jitted core: ``quadjax.ocp._solve`` calls ``solve_ddp`` (looked up as a
+    """Count traces of the jitted core: ``quadjax.ocp._solve`` calls ``solve`` (looked up as a
     module global) exactly once per trace, so a counting wrapper counts traces, not calls."""
     traces = []
-    real = quadjax.ocp.solve_ddp
+    real = quadjax.ocp.solve
 
     def counting(*args, **kwargs):
         traces.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(quadjax.ocp, "solve_ddp", counting)
+    monkeypatch.setattr(quadjax.ocp, "solve", counting)
     x0, xref, weights, params = _near_args()
     first = solve_ocp(x0, xref, weights, params, _ts(), CONFIG)
     after_first = len(traces)
@@ -505,6 +498,46 @@ def test_position_free_jacobian_equals_jacfwd():
         x = x.at[3:7].set(x[3:7] / jnp.linalg.norm(x[3:7]))
         u = quadjax.hover_thrust(params) * (1 + 0.3 * jax.random.normal(k2, (4,)))
         fx, fu = quadjax.native_model.step_jacobian(x, u, args)
-        fx_ref, fu_ref = jax.jacfwd(quadjax.ocp._dynamics, argnums=(0, 1))(x, u, args)
+        step = lambda x, u: quadjax.rk4_step(x, u, *args)
+        fx_ref, fu_ref = jax.jacfwd(step, argnums=(0, 1))(x, u)
         np.testing.assert_allclose(np.asarray(fx), np.asarray(fx_ref), rtol=1e-12, atol=1e-13)
         np.testing.assert_allclose(np.asarray(fu), np.asarray(fu_ref), rtol=1e-12, atol=1e-13)
+
+
+# ------------------------------------------------------------------------------------------------
+# (h) converged means converged: tilted, spinning starts with the default budget
+# ------------------------------------------------------------------------------------------------
+#: Random attitudes with 2 rad/s body rates, 2 m / 5 m from the reference (the slowest of 8 and of
+#: 128 random draws: 88 and 175 Gauss-Newton iterations; IPOPT's exact Hessian needs 22-23).
+SPINNING_STARTS = {
+    "88_iterations": [0.836236, 0.485454, 0.164315, -0.19505, 0.960643, 1.291551, 1.187039],
+    "175_iterations": [0.463586, -0.876419, -0.114162, 0.062806, 1.493806, 1.317153, 0.183449],
+}
+
+
+def _spinning(name):
+    q_w = np.asarray(SPINNING_STARTS[name])
+    return np.concatenate(
+        [[2.0, 0.0, 5.0], q_w[:4] / np.linalg.norm(q_w[:4]), np.zeros(3), q_w[4:]]
+    )
+
+
+@pytest.mark.parametrize("name", list(SPINNING_STARTS))
+def test_default_budget_reaches_ipopt_on_spinning_starts(name):
+    ref = _ipopt_module()
+    x0 = _spinning(name)
+    _, xref, weights, params, kw = instance("far", 100)
+    sol = _solve(x0, xref, weights, params, CONFIG_100)
+    assert sol.result == RESULTS.successful, sol.result
+    ip = ref.solve_ipopt(x0, xref, ts=TS_VALUE, **kw)
+    assert ip["success"], ip["status"]
+    rel = abs(float(sol.cost) - ip["cost"]) / ip["cost"]
+    assert rel <= COST_RTOL and float(sol.cost) <= ip["cost"] * (1 + NOT_WORSE_RTOL), rel
+
+
+def test_a_short_budget_is_reported_as_such():
+    x0 = _spinning("175_iterations")
+    _, xref, weights, params, _ = instance("far", 100)
+    sol = _solve(x0, xref, weights, params, SolverConfig(horizon=100, max_iters=60))
+    assert sol.result == RESULTS.max_steps_reached
+    assert int(sol.stats.iterations) == 60

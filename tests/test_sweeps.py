@@ -100,8 +100,8 @@ def test_grid_points_equal_single_runs(swept):
                 checked += 1
     assert checked == 8
     # the broken rotor is a value, not a failed sweep
-    assert np.all(ds.outcome.sel(rotor4=0.0) == STATUS.diverged)
-    assert np.all(ds.outcome.sel(rotor4=1.0) == STATUS.flying)
+    assert np.all(ds.outcome.sel(rotor4=0.0) == STATUS.names.index("diverged"))
+    assert np.all(ds.outcome.sel(rotor4=1.0) == STATUS.names.index("flying"))
 
 
 def test_draws_paired_and_reproducible(swept):

@@ -2,16 +2,30 @@
 
 from . import native
 from .boxqp import box_qp
-from .ddp import RESULTS, DDPConfig, DDPSolution, DDPStats, riccati_sweep, rollout, solve_ddp
+from .ddp import (
+    LINEARIZE,
+    RESULTS,
+    BoxDDP,
+    BoxOCP,
+    DDPSolution,
+    DDPState,
+    DDPStats,
+    riccati_sweep,
+    rollout,
+    solve,
+)
 
 __all__ = [
+    "LINEARIZE",
     "RESULTS",
-    "DDPConfig",
+    "BoxDDP",
+    "BoxOCP",
     "DDPSolution",
+    "DDPState",
     "DDPStats",
     "box_qp",
     "native",
     "riccati_sweep",
     "rollout",
-    "solve_ddp",
+    "solve",
 ]

@@ -21,7 +21,9 @@ others run projected Newton, and the line search tries the full step first and t
 when it fails. These branches are ``lanes.lane_cond``: under ``vmap`` the expensive path runs only
 when some lane of the batch needs it (plain ``lax.cond`` would become a select running both).
 
-Loops are fixed-length ``lax.scan``s; a converged or failed instance is frozen (the same kind of
+The solver follows one contract (as optimistix's solvers do): :class:`BoxDDP` holds the options and
+has ``init / step / terminate / postprocess``; :class:`BoxOCP` holds the problem; :func:`solve`
+drives them. Loops are fixed-length ``lax.scan``s; a converged or failed instance is frozen (the same kind of
 branch, skipped once every lane is done), so solves vmap and are reverse-differentiable through
 the unrolled iterations.
 """
@@ -29,7 +31,7 @@ the unrolled iterations.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -41,10 +43,13 @@ from .lanes import branch
 
 __all__ = [
     "RESULTS",
-    "DDPConfig",
+    "LINEARIZE",
+    "BoxDDP",
+    "BoxOCP",
+    "DDPState",
     "DDPSolution",
     "DDPStats",
-    "solve_ddp",
+    "solve",
     "rollout",
     "policy_rollout",
     "stage_jacobians",
@@ -61,27 +66,32 @@ class RESULTS(eqx.Enumeration):
     line_search_failed = "no step decreased the cost even at the largest regularisation"
 
 
-class DDPConfig(eqx.Module):
-    """Static solver settings (no arrays: ``jax.tree.leaves(config) == []``).
+#: Where the dynamics and cost Jacobians of an iteration are taken (``BoxDDP.linearize``):
+#: ``"stages"`` all stages at once before the sweep, the stage axis last (fastest for one instance);
+#: ``"sweep"`` stage by stage inside the backward sweep (the working set of a stage stays in cache:
+#: faster under ``vmap`` over tens of instances or more); ``"scan"`` all stages before the sweep but
+#: one stage per step of a ``lax.scan`` (for the native sweep in batches). The same numbers.
+LINEARIZE = ("stages", "sweep", "scan")
+
+
+class BoxDDP(eqx.Module):
+    """Box-constrained Gauss-Newton DDP: options (static, no arrays) and the iteration.
 
     max_iters: iteration budget (the scan length). rtol/atol: stop when the predicted decrease of the
     quadratic model at the full step is below ``rtol * cost + atol``. boxqp_iters: projected-Newton
     iterations per stage QP. mu_init/mu_min/mu_max/mu_factor: Levenberg-Marquardt regularisation of
-    ``Q_uu``. steps: line-search step sizes (tried in parallel). armijo: sufficient-decrease fraction.
-    rti: real-time-iteration semantics: after ``max_iters`` iterations the result is ``successful``
-    unless something failed (the budget is the point, not a failure). linearize_in_sweep: compute
-    each stage's Jacobians inside the backward sweep instead of for all stages at once (stage axis
-    last); the two give the same numbers. All-at-once is faster for one instance; in the sweep the
-    working set of a stage stays in cache, which is faster under ``vmap`` over tens of instances or
-    more (``benchmarks/bench_solver.py`` measures both). batch_branches: under ``vmap``, skip a
-    branch's general path when every lane takes the cheap one (``lanes.lane_cond``: the full step
-    accepted, a stage QP unconstrained, a solve already finished); ``False`` gives plain
-    ``lax.cond``, which ``vmap`` turns into running both paths. Same results either way.
-    linearize_scan: take the Jacobians of all stages before the sweep, as with the default, but
-    one stage per step of a ``lax.scan`` (under ``vmap`` each step covers one stage of every lane,
-    as inside the sweep, so the working set stays in cache), for the native sweep in batches.
-    native_sweep: run the backward sweep (not with linearize_in_sweep) as the C++ kernel of
-    ``native`` (same numbers to round-off; derivatives through the ``jax.numpy`` sweep).
+    ``Q_uu``. steps: line-search step sizes (the full step first, the others in parallel). armijo:
+    sufficient-decrease fraction. rti: real-time-iteration semantics: after ``max_iters`` iterations
+    the result is ``successful`` unless something failed (the budget is the point, not a failure).
+    linearize: one of :data:`LINEARIZE`. batch_branches: under ``vmap``, skip a branch's general
+    path when every lane takes the cheap one (``lanes.lane_cond``: the full step accepted, a stage QP
+    unconstrained, a solve already finished); ``False`` gives plain ``lax.cond``, which ``vmap``
+    turns into running both paths. riccati: ``"jax"`` or ``"native"`` (the C++ kernel of
+    ``native``; not with ``linearize="sweep"``; derivatives through the ``jax.numpy`` sweep).
+
+    The contract: ``init(problem, u_init) -> DDPState``; ``step(problem, state) -> (DDPState,
+    (cost, step_norm))`` one iteration; ``terminate(problem, state) -> (done, RESULTS)``;
+    ``postprocess(problem, state, history) -> DDPSolution``. :func:`solve` runs them.
     """
 
     max_iters: int = eqx.field(static=True, default=50)
@@ -95,10 +105,222 @@ class DDPConfig(eqx.Module):
     steps: tuple = eqx.field(static=True, default=(1.0, 0.5, 0.25, 0.1, 0.03, 0.01))
     armijo: float = eqx.field(static=True, default=1e-4)
     rti: bool = eqx.field(static=True, default=False)
-    linearize_in_sweep: bool = eqx.field(static=True, default=False)
-    linearize_scan: bool = eqx.field(static=True, default=False)
+    linearize: str = eqx.field(static=True, default="stages")
     batch_branches: bool = eqx.field(static=True, default=True)
-    native_sweep: bool = eqx.field(static=True, default=False)
+    riccati: str = eqx.field(static=True, default="jax")
+
+    def __check_init__(self):
+        def bad(field, rule):
+            raise ValueError(f"BoxDDP.{field} = {getattr(self, field)!r} violates the rule: {rule}")
+
+        if self.linearize not in LINEARIZE:
+            bad("linearize", f"one of {LINEARIZE}")
+        if self.riccati not in ("jax", "native"):
+            bad("riccati", "'jax' or 'native'")
+        if self.riccati == "native" and self.linearize == "sweep":
+            bad("riccati", "'native' needs linearize = 'stages' or 'scan'")
+        if not isinstance(self.max_iters, int) or self.max_iters < 1:
+            bad("max_iters", "integer >= 1")
+        if not isinstance(self.boxqp_iters, int) or self.boxqp_iters < 1:
+            bad("boxqp_iters", "integer >= 1")
+        if not (self.rtol > 0 and self.atol >= 0):
+            bad("rtol", "rtol > 0 and atol >= 0")
+        if not (0 <= self.mu_min <= self.mu_max and self.mu_factor > 1 and self.mu_init >= 0):
+            bad("mu_init", "0 <= mu_min <= mu_max, mu_init >= 0, mu_factor > 1")
+        if not (len(self.steps) >= 1 and all(0 < a <= 1 for a in self.steps)):
+            bad("steps", "a non-empty tuple of step sizes in (0, 1]")
+        if not 0 < self.armijo < 1:
+            bad("armijo", "0 < armijo < 1")
+
+    # -- the contract ----------------------------------------------------------------------------
+
+    def init(self, problem: BoxOCP, u_init) -> DDPState:
+        """The state before the first iteration: ``u_init`` clipped to the box and rolled out."""
+        N, m = u_init.shape
+        n = problem.x0.shape[0]
+        dtype = u_init.dtype
+        lower, upper = problem.box(N, m, dtype)
+        u0 = jnp.clip(u_init, lower, upper)
+        if problem.policy_rollout is None:
+            x_init = rollout(problem.dynamics, problem.x0, u0, problem.dyn_args)
+        else:
+            zero = jnp.zeros((), dtype)
+            x_init, _ = problem.policy_rollout(
+                jnp.broadcast_to(problem.x0, (N + 1, n)),
+                u0,
+                jnp.zeros_like(u0),
+                jnp.zeros((N, m, n), dtype),
+                lower,
+                upper,
+                zero,
+                problem.dyn_args,
+            )
+        cost0 = problem.cost(x_init, u0)
+        finite0 = jnp.isfinite(cost0)
+        return DDPState(
+            u=u0,
+            x=x_init,
+            cost=cost0,
+            mu=jnp.asarray(self.mu_init, dtype),
+            done=~finite0,
+            result=RESULTS.where(finite0, RESULTS.successful, RESULTS.nonfinite),
+            iters=jnp.zeros((), jnp.int32),
+            pred=jnp.full((), jnp.inf, dtype),
+            step_norm=jnp.zeros((), dtype),
+            K=jnp.zeros((N, m, n), dtype),
+        )
+
+    def step(self, problem: BoxOCP, state: DDPState) -> tuple[DDPState, tuple]:
+        """One Gauss-Newton iteration: linearise, sweep backward, line-search forward."""
+        c = state
+        dtype = c.u.dtype
+        N, m = c.u.shape
+        lower, upper = problem.box(N, m, dtype)
+        cond = branch(self.batch_branches)
+        steps = jnp.asarray(self.steps, dtype)
+        lin = c.x if self.linearize == "sweep" else _linearize(problem, self, c.x, c.u)
+        ks, Ks, dv1, dv2 = _backward(problem, self, lin, c.u, c.mu, lower, upper)
+        pred = -(dv1 + dv2)  # predicted decrease of the quadratic model at alpha = 1 (>= 0)
+        # the tolerance cannot go below what the precision resolves (float32: ~1e-5 relative)
+        rtol = jnp.maximum(self.rtol, 100.0 * jnp.finfo(dtype).eps)
+        converged = pred <= rtol * jnp.abs(c.cost) + self.atol
+
+        def forward(alpha):
+            xn, un = problem.run_policy(c.x, c.u, ks, Ks, lower, upper, alpha)
+            return xn, un, problem.cost(xn, un)
+
+        def line_search(_):
+            """First accepted step of ``steps`` (ddp's rule), the full step tried alone first."""
+
+            def accept(cost, alpha):
+                expected = -(alpha * dv1 + alpha**2 * dv2)
+                return jnp.isfinite(cost) & (c.cost - cost >= self.armijo * expected)
+
+            x1, u1, cost1 = forward(steps[0])
+            ok1 = accept(cost1, steps[0])
+            if len(self.steps) == 1:
+                return ok1, jnp.zeros((), jnp.int32), x1, u1, cost1
+
+            def rest(_):
+                xs_a, us_a, costs = jax.vmap(forward)(steps[1:])
+                ok = accept(costs, steps[1:])
+                i = jnp.argmax(ok)
+                return jnp.any(ok), (i + 1).astype(jnp.int32), xs_a[i], us_a[i], costs[i]
+
+            def first(_):
+                return ok1, jnp.zeros((), jnp.int32), x1, u1, cost1
+
+            return cond(ok1, first, rest, None)
+
+        # a converged iterate takes no step: skip the rollouts (every lane converged under vmap)
+        any_ok, idx, x_a, u_a, cost_a = cond(
+            converged,
+            lambda _: (jnp.ones((), bool), jnp.zeros((), jnp.int32), c.x, c.u, c.cost),
+            line_search,
+            None,
+        )
+        take = any_ok & ~converged
+        new_cost = jnp.where(take, cost_a, c.cost)
+        step_norm = jnp.where(take, steps[idx] * jnp.max(jnp.abs(ks)), 0.0)
+        mu = jnp.where(
+            any_ok,
+            jnp.maximum(c.mu / self.mu_factor, self.mu_min),
+            jnp.minimum(c.mu * self.mu_factor, self.mu_max),
+        )
+        finite = jnp.isfinite(pred) & jnp.all(jnp.isfinite(ks)) & jnp.all(jnp.isfinite(Ks))
+        # no step decreases the cost although the model predicts a decrease at round-off level
+        stalled = ~any_ok & (pred <= 1e3 * jnp.finfo(dtype).eps * jnp.abs(c.cost))
+        converged = converged | stalled
+        ls_dead = ~any_ok & ~converged & (c.mu >= self.mu_max)
+        result = RESULTS.where(
+            ~finite,
+            RESULTS.nonfinite,
+            RESULTS.where(ls_dead, RESULTS.line_search_failed, RESULTS.successful),
+        )
+        new = DDPState(
+            u=jnp.where(take, u_a, c.u),
+            x=jnp.where(take, x_a, c.x),
+            cost=new_cost,
+            mu=mu,
+            done=~finite | converged | ls_dead,
+            result=result,
+            iters=c.iters + jnp.where(converged, 0, 1),
+            pred=pred,
+            step_norm=step_norm,
+            K=jnp.where(finite, Ks, c.K),
+        )
+        return new, (new_cost, step_norm)
+
+    def terminate(self, problem: BoxOCP, state: DDPState):
+        """``(done, result)``: converged, failed (``state.result``) or still iterating."""
+        return state.done, state.result
+
+    def postprocess(self, problem: BoxOCP, state: DDPState, history) -> DDPSolution:
+        """The solution; an unfinished solve reports ``max_steps_reached`` (except under ``rti``)."""
+        result = state.result
+        if not self.rti:
+            result = RESULTS.where(state.done, result, RESULTS.max_steps_reached)
+        cost_hist, step_hist = history
+        stats = DDPStats(
+            iterations=state.iters,
+            predicted_decrease=state.pred,
+            step_norm=state.step_norm,
+            regularization=state.mu,
+            cost_history=cost_hist,
+            step_history=step_hist,
+        )
+        return DDPSolution(
+            u=state.u, x=state.x, cost=state.cost, result=result, stats=stats, K=state.K
+        )
+
+
+class BoxOCP(eqx.Module):
+    """A box-constrained least-squares OCP (the problem of the module docstring).
+
+    ``dynamics(x, u, dyn_args) -> x_next``; ``residual(x, u, stage_arg) -> (r, w)`` and
+    ``terminal_residual(x, terminal_args) -> (r, w)`` give residuals and their (non-negative)
+    weights; ``stage_args`` has a leading stage axis; ``lower``/``upper`` broadcast to (N, m).
+
+    Optional replacements, each bound to return what its reference returns:
+    ``dynamics_jacobian(x, u, dyn_args) -> (f_x, f_u)`` (reference ``jax.jacfwd(dynamics, argnums=(0,
+    1))``: a model that knows some of its derivatives, e.g. constant columns, skips those tangents);
+    ``cost_derivatives(x, u, stage_arg) -> (l_z, l_zz)`` (reference: the Gauss-Newton gradient and
+    Hessian ``(R' W r, R' W R)`` of a stage, ``R`` the residual's Jacobian over ``z = [x, u]``);
+    for a model with its own (e.g. compiled) kernels ``stage_jacobians(xs (N, n), us, dyn_args) ->
+    F (N, n, n + m)`` (reference :func:`stage_jacobians`; unless ``linearize="sweep"``) and
+    ``policy_rollout(xs, us, ks, Ks, lower, upper, alpha, dyn_args) -> (xs, us)`` (reference
+    :func:`policy_rollout`; every rollout of the solve, the first one with ``ks = Ks = 0``).
+    """
+
+    dynamics: Callable = eqx.field(static=True)
+    residual: Callable = eqx.field(static=True)
+    terminal_residual: Callable = eqx.field(static=True)
+    x0: jax.Array
+    lower: jax.Array
+    upper: jax.Array
+    dyn_args: Any
+    stage_args: Any
+    terminal_args: Any
+    dynamics_jacobian: Callable | None = eqx.field(static=True, default=None)
+    cost_derivatives: Callable | None = eqx.field(static=True, default=None)
+    stage_jacobians: Callable | None = eqx.field(static=True, default=None)
+    policy_rollout: Callable | None = eqx.field(static=True, default=None)
+
+    def box(self, N, m, dtype):
+        return (
+            jnp.broadcast_to(self.lower, (N, m)).astype(dtype),
+            jnp.broadcast_to(self.upper, (N, m)).astype(dtype),
+        )
+
+    def cost(self, xs, us):
+        return _total_cost(
+            self.residual, self.terminal_residual, xs, us, self.stage_args, self.terminal_args
+        )
+
+    def run_policy(self, xs, us, ks, Ks, lower, upper, alpha):
+        if self.policy_rollout is not None:
+            return self.policy_rollout(xs, us, ks, Ks, lower, upper, alpha, self.dyn_args)
+        return policy_rollout(self.dynamics, xs, us, ks, Ks, lower, upper, alpha, self.dyn_args)
 
 
 class DDPStats(eqx.Module):
@@ -112,6 +334,23 @@ class DDPStats(eqx.Module):
     step_history: jax.Array
 
 
+class DDPState(eqx.Module):
+    """The iteration's state: the iterate ``(u, x, cost)``, the regularisation ``mu``, ``done``,
+    ``result`` (``RESULTS``: ``successful`` while no failure happened), the iteration count, the
+    last predicted decrease and step size, and the last feedback gains ``K``."""
+
+    u: jax.Array
+    x: jax.Array
+    cost: jax.Array
+    mu: jax.Array
+    done: jax.Array
+    result: RESULTS
+    iters: jax.Array
+    pred: jax.Array
+    step_norm: jax.Array
+    K: jax.Array
+
+
 class DDPSolution(eqx.Module):
     """``u`` (N, m), ``x`` (N + 1, n), ``cost`` (scalar), ``result`` (RESULTS), ``stats``, plus the
     final feedback gains ``K`` (N, m, n) of the local LQ controller (useful for warm starts)."""
@@ -121,19 +360,6 @@ class DDPSolution(eqx.Module):
     cost: jax.Array
     result: RESULTS
     stats: DDPStats
-    K: jax.Array
-
-
-class _Carry(NamedTuple):
-    u: jax.Array
-    x: jax.Array
-    cost: jax.Array
-    mu: jax.Array
-    done: jax.Array
-    code: jax.Array  # 0 running/converged later, 1 successful, 2 nonfinite, 3 line search failed
-    iters: jax.Array
-    pred: jax.Array
-    step: jax.Array
     K: jax.Array
 
 
@@ -151,7 +377,7 @@ def rollout(dynamics, x0, us, dyn_args):
 def policy_rollout(dynamics, xs, us, ks, Ks, lower, upper, alpha, dyn_args):
     """The forward pass: ``x_0 = xs_0``, ``u_k = clip(us_k + alpha ks_k + Ks_k (x_k - xs_k), lower_k,
     upper_k)``, ``x_{k+1} = dynamics(x_k, u_k, dyn_args)``. Returns the new ``(xs (N + 1, n), us (N, m))``
-    (the reference for a model's own ``policy_rollout`` in :func:`solve_ddp`)."""
+    (the reference for a model's own ``policy_rollout`` of :class:`BoxOCP`)."""
 
     def body(x, inp):
         xb, ub, k, K, lo, hi = inp
@@ -273,261 +499,102 @@ def riccati_sweep(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters=6, ba
     )
 
 
-def solve_ddp(
-    dynamics: Callable,
-    residual: Callable,
-    terminal_residual: Callable,
-    x0,
-    u_init,
-    lower,
-    upper,
-    dyn_args,
-    stage_args,
-    terminal_args,
-    config: DDPConfig = DDPConfig(),
-    dynamics_jacobian: Callable | None = None,
-    cost_derivatives: Callable | None = None,
-    all_stage_jacobians: Callable | None = None,
-    rollout_policy: Callable | None = None,
-) -> DDPSolution:
-    """Solve the box-constrained least-squares OCP of the module docstring from ``u_init``.
+def _residual_jacobian(residual, x, u, arg):
+    """``(R, W r, w)`` of one stage: the residual Jacobian over ``z = [x, u]`` and the weights."""
+    n = x.shape[0]
+    z = jnp.concatenate([x, u])
+    R = jax.jacfwd(lambda z_: residual(z_[:n], z_[n:], arg)[0])(z)
+    r, w = residual(x, u, arg)
+    return R, w * r, w
 
-    ``dynamics(x, u, dyn_args) -> x_next``; ``residual(x, u, stage_arg) -> (r, w)`` and
-    ``terminal_residual(x, terminal_args) -> (r, w)`` give residuals and their (non-negative)
-    weights; ``stage_args`` has a leading stage axis. ``dynamics_jacobian(x, u, dyn_args) -> (f_x,
-    f_u)`` optionally replaces ``jax.jacfwd(dynamics, argnums=(0, 1))`` (a model that knows some of
-    its derivatives, e.g. columns that are constant, can skip those tangents); it must return the
-    same matrices. ``cost_derivatives(x, u, stage_arg) -> (l_z, l_zz)`` optionally replaces the
-    Gauss-Newton gradient and Hessian ``(2 R' W r, 2 R' W R) / 2`` of a stage, ``R`` the residual's
-    Jacobian over ``z = [x, u]`` (``jax.jacfwd``; an ``(n+m)^3`` product per stage); a residual whose
-    Jacobian is mostly identity can return them directly. It must return the same matrices.
-    Two more optional replacements, for a model with its own (e.g. compiled) kernels, each bound to
-    return what the reference returns: ``all_stage_jacobians(xs (N, n), us, dyn_args) -> F (N, n,
-    n + m)`` (reference :func:`stage_jacobians`; used unless ``config.linearize_in_sweep``) and
-    ``rollout_policy(xs, us, ks, Ks, lower, upper, alpha, dyn_args) -> (xs, us)`` (reference
-    :func:`policy_rollout`; every rollout of the solve, the first one with ``ks = Ks = 0``).
-    """
-    N, m = u_init.shape
-    n = x0.shape[0]
-    lower = jnp.broadcast_to(lower, (N, m)).astype(u_init.dtype)
-    upper = jnp.broadcast_to(upper, (N, m)).astype(u_init.dtype)
-    dtype = u_init.dtype
-    steps = jnp.asarray(config.steps, dtype)
-    cond = branch(config.batch_branches)
-    dyn_jac = dynamics_jacobian or jax.jacfwd(dynamics, argnums=(0, 1))
 
-    cost_fn = lambda xs, us: _total_cost(
-        residual, terminal_residual, xs, us, stage_args, terminal_args
-    )
+def _cost_terms(problem: BoxOCP, x, u, arg):
+    """Gauss-Newton gradient and Hessian ``(R' W r, R' W R)`` of one stage."""
+    if problem.cost_derivatives is not None:
+        return problem.cost_derivatives(x, u, arg)
+    R, wr, w = _residual_jacobian(problem.residual, x, u, arg)
+    return R.T @ wr, R.T @ (w[:, None] * R)
 
-    def residual_jacobian(x, u, arg):
-        """``(R, W r, w)`` of one stage: the residual Jacobian over ``z = [x, u]`` and the weights."""
-        z = jnp.concatenate([x, u])
-        R = jax.jacfwd(lambda z_: residual(z_[:n], z_[n:], arg)[0])(z)
-        r, w = residual(x, u, arg)
-        return R, w * r, w
 
-    def cost_terms(x, u, arg):
-        """Gauss-Newton gradient and Hessian ``(R' W r, R' W R)`` of one stage."""
-        if cost_derivatives is not None:
-            return cost_derivatives(x, u, arg)
-        R, wr, w = residual_jacobian(x, u, arg)
-        return R.T @ wr, R.T @ (w[:, None] * R)
+def _terminal_terms(problem: BoxOCP, xN):
+    rN, wN = problem.terminal_residual(xN, problem.terminal_args)
+    RN = jax.jacfwd(lambda x_: problem.terminal_residual(x_, problem.terminal_args)[0])(xN)
+    return RN.T @ (wN * rN), RN.T @ (wN[:, None] * RN)
 
-    def terminal_terms(xN):
-        rN, wN = terminal_residual(xN, terminal_args)
-        RN = jax.jacfwd(lambda x_: terminal_residual(x_, terminal_args)[0])(xN)
-        return RN.T @ (wN * rN), RN.T @ (wN[:, None] * RN)
 
-    def stage_linearization(x, u, arg):  # one stage, inside the sweep
-        fx, fu = dyn_jac(x, u, dyn_args)
-        return (jnp.concatenate([fx, fu], axis=1), *cost_terms(x, u, arg))
+def _dyn_jac(problem: BoxOCP):
+    return problem.dynamics_jacobian or jax.jacfwd(problem.dynamics, argnums=(0, 1))
 
-    def linearize(xs, us):  # all stages at once
-        if config.linearize_scan and all_stage_jacobians is None:
-            # one stage per step; under vmap a step covers all lanes
-            step = lambda _, inp: (None, stage_linearization(*inp))
-            _, (F, lz, lzz) = jax.lax.scan(step, None, (xs[:-1], us, stage_args))
-            return (F, lz, lzz, *terminal_terms(xs[-1]))
-        if all_stage_jacobians is not None:
-            F = all_stage_jacobians(xs[:-1], us, dyn_args)
-        else:  # stage axis last: every intermediate of the integrator is a wide (.., N) array
-            F = stage_jacobians(dyn_jac, xs[:-1], us, dyn_args)  # (N, n, n + m)
-        if cost_derivatives is not None:
-            lz, lzz = jax.vmap(cost_derivatives)(xs[:-1], us, stage_args)
-        else:
-            R, wr, w = jax.vmap(residual_jacobian)(xs[:-1], us, stage_args)
-            lz = jnp.einsum("kpz,kp->kz", R, wr)
-            lzz = jnp.einsum("kpz,kpy->kzy", R, w[:, :, None] * R)
-        return (F, lz, lzz, *terminal_terms(xs[-1]))
 
-    def backward(lin, us, mu):
-        if not config.linearize_in_sweep:
-            F, lz, lzz, VxN, VxxN = lin
-            sweep = native.riccati_sweep if config.native_sweep else riccati_sweep
-            return sweep(
-                F,
-                lz,
-                lzz,
-                us,
-                lower,
-                upper,
-                VxN,
-                VxxN,
-                mu,
-                config.boxqp_iters,
-                config.batch_branches,
-            )
-        xs = lin
-        VxN, VxxN = terminal_terms(xs[-1])
+def _stage_linearization(problem: BoxOCP, x, u, arg):  # one stage, inside the sweep
+    fx, fu = _dyn_jac(problem)(x, u, problem.dyn_args)
+    return (jnp.concatenate([fx, fu], axis=1), *_cost_terms(problem, x, u, arg))
 
-        def stage(inp):
-            xk, argk, u, lo, hi = inp
-            Fk, qz, qzz = stage_linearization(xk, u, argk)
-            return Fk, qz, qzz, u, lo, hi
 
-        return _sweep(
-            stage,
-            (xs[:-1], stage_args, us, lower, upper),
-            VxN,
-            VxxN,
-            mu,
-            config.boxqp_iters,
-            config.batch_branches,
-        )
-
-    def run_policy(xs, us, ks, Ks, alpha):
-        if rollout_policy is not None:
-            return rollout_policy(xs, us, ks, Ks, lower, upper, alpha, dyn_args)
-        return policy_rollout(dynamics, xs, us, ks, Ks, lower, upper, alpha, dyn_args)
-
-    def forward(xs, us, ks, Ks, alpha):
-        xn, un = run_policy(xs, us, ks, Ks, alpha)
-        return xn, un, cost_fn(xn, un)
-
-    def line_search(c, ks, Ks, dv1, dv2):
-        """First accepted step of ``config.steps`` (ddp's rule), the full step tried alone first."""
-
-        def accept(cost, alpha):
-            expected = -(alpha * dv1 + alpha**2 * dv2)
-            return jnp.isfinite(cost) & (c.cost - cost >= config.armijo * expected)
-
-        x1, u1, cost1 = forward(c.x, c.u, ks, Ks, steps[0])
-        ok1 = accept(cost1, steps[0])
-        if len(config.steps) == 1:
-            return ok1, jnp.zeros((), jnp.int32), x1, u1, cost1
-
-        def rest(_):
-            xs_a, us_a, costs = jax.vmap(lambda a: forward(c.x, c.u, ks, Ks, a))(steps[1:])
-            ok = accept(costs, steps[1:])
-            i = jnp.argmax(ok)
-            return jnp.any(ok), (i + 1).astype(jnp.int32), xs_a[i], us_a[i], costs[i]
-
-        def first(_):
-            return ok1, jnp.zeros((), jnp.int32), x1, u1, cost1
-
-        return cond(ok1, first, rest, None)
-
-    def iterate(c: _Carry) -> tuple[_Carry, tuple]:
-        lin = c.x if config.linearize_in_sweep else linearize(c.x, c.u)
-        ks, Ks, dv1, dv2 = backward(lin, c.u, c.mu)
-        pred = -(dv1 + dv2)  # predicted decrease of the quadratic model at alpha = 1 (>= 0)
-        # the tolerance cannot go below what the precision resolves (float32: ~1e-5 relative)
-        rtol = jnp.maximum(config.rtol, 100.0 * jnp.finfo(dtype).eps)
-        converged = pred <= rtol * jnp.abs(c.cost) + config.atol
-        # a converged iterate takes no step: skip the rollouts (every lane converged under vmap)
-        any_ok, idx, x_a, u_a, cost_a = cond(
-            converged,
-            lambda _: (jnp.ones((), bool), jnp.zeros((), jnp.int32), c.x, c.u, c.cost),
-            lambda _: line_search(c, ks, Ks, dv1, dv2),
-            None,
-        )
-        take = any_ok & ~converged
-        new_u = jnp.where(take, u_a, c.u)
-        new_x = jnp.where(take, x_a, c.x)
-        new_cost = jnp.where(take, cost_a, c.cost)
-        step = jnp.where(take, steps[idx] * jnp.max(jnp.abs(ks)), 0.0)
-        mu = jnp.where(
-            any_ok,
-            jnp.maximum(c.mu / config.mu_factor, config.mu_min),
-            jnp.minimum(c.mu * config.mu_factor, config.mu_max),
-        )
-        finite = jnp.isfinite(pred) & jnp.all(jnp.isfinite(ks)) & jnp.all(jnp.isfinite(Ks))
-        # no step decreases the cost although the model predicts a decrease at round-off level
-        stalled = ~any_ok & (pred <= 1e3 * jnp.finfo(dtype).eps * jnp.abs(c.cost))
-        converged = converged | stalled
-        ls_dead = ~any_ok & ~converged & (c.mu >= config.mu_max)
-        code = jnp.where(~finite, 2, jnp.where(converged, 1, jnp.where(ls_dead, 3, 0)))
-        new = _Carry(
-            u=new_u,
-            x=new_x,
-            cost=new_cost,
-            mu=mu,
-            done=code > 0,
-            code=code,
-            iters=c.iters + jnp.where(converged, 0, 1),
-            pred=pred,
-            step=step,
-            K=jnp.where(finite, Ks, c.K),
-        )
-        return new, (new_cost, step)
-
-    def step_fn(c: _Carry, _):
-        def frozen(c):
-            nan = jnp.full((), jnp.nan, dtype)
-            return c, (nan, nan)
-
-        return cond(c.done, frozen, iterate, c)
-
-    u0 = jnp.clip(u_init, lower, upper)
-    if rollout_policy is None:
-        x_init = rollout(dynamics, x0, u0, dyn_args)
+def _linearize(problem: BoxOCP, solver: BoxDDP, xs, us):
+    """``(F, l_z, l_zz, V_x(N), V_xx(N))`` of every stage, before the sweep."""
+    if solver.linearize == "scan" and problem.stage_jacobians is None:
+        # one stage per step; under vmap a step covers all lanes
+        step = lambda _, inp: (None, _stage_linearization(problem, *inp))
+        _, (F, lz, lzz) = jax.lax.scan(step, None, (xs[:-1], us, problem.stage_args))
+        return (F, lz, lzz, *_terminal_terms(problem, xs[-1]))
+    if problem.stage_jacobians is not None:
+        F = problem.stage_jacobians(xs[:-1], us, problem.dyn_args)
+    else:  # stage axis last: every intermediate of the integrator is a wide (.., N) array
+        F = stage_jacobians(_dyn_jac(problem), xs[:-1], us, problem.dyn_args)  # (N, n, n + m)
+    if problem.cost_derivatives is not None:
+        lz, lzz = jax.vmap(problem.cost_derivatives)(xs[:-1], us, problem.stage_args)
     else:
-        zero = jnp.zeros((), dtype)
-        x_init, _ = rollout_policy(
-            jnp.broadcast_to(x0, (N + 1, n)),
-            u0,
-            jnp.zeros_like(u0),
-            jnp.zeros((N, m, n), dtype),
-            lower,
-            upper,
-            zero,
-            dyn_args,
+        R, wr, w = jax.vmap(lambda x, u, a: _residual_jacobian(problem.residual, x, u, a))(
+            xs[:-1], us, problem.stage_args
         )
-    cost0 = cost_fn(x_init, u0)
-    finite0 = jnp.isfinite(cost0)
-    carry = _Carry(
-        u=u0,
-        x=x_init,
-        cost=cost0,
-        mu=jnp.asarray(config.mu_init, dtype),
-        done=~finite0,
-        code=jnp.where(finite0, 0, 2),
-        iters=jnp.zeros((), jnp.int32),
-        pred=jnp.full((), jnp.inf, dtype),
-        step=jnp.zeros((), dtype),
-        K=jnp.zeros((N, m, n), dtype),
-    )
-    carry, (cost_hist, step_hist) = jax.lax.scan(step_fn, carry, None, length=config.max_iters)
+        lz = jnp.einsum("kpz,kp->kz", R, wr)
+        lzz = jnp.einsum("kpz,kpy->kzy", R, w[:, :, None] * R)
+    return (F, lz, lzz, *_terminal_terms(problem, xs[-1]))
 
-    code = carry.code
-    if config.rti:
-        code = jnp.where(code == 0, 1, code)
-    result = RESULTS.where(
-        code == 1,
-        RESULTS.successful,
-        RESULTS.where(
-            code == 2,
-            RESULTS.nonfinite,
-            RESULTS.where(code == 3, RESULTS.line_search_failed, RESULTS.max_steps_reached),
-        ),
+
+def _backward(problem: BoxOCP, solver: BoxDDP, lin, us, mu, lower, upper):
+    """The backward Riccati sweep of an iteration: ``(ks, Ks, dv1, dv2)``."""
+    if solver.linearize != "sweep":
+        F, lz, lzz, VxN, VxxN = lin
+        sweep = native.riccati_sweep if solver.riccati == "native" else riccati_sweep
+        return sweep(
+            F, lz, lzz, us, lower, upper, VxN, VxxN, mu, solver.boxqp_iters, solver.batch_branches
+        )
+    xs = lin
+    VxN, VxxN = _terminal_terms(problem, xs[-1])
+
+    def stage(inp):
+        xk, argk, u, lo, hi = inp
+        Fk, qz, qzz = _stage_linearization(problem, xk, u, argk)
+        return Fk, qz, qzz, u, lo, hi
+
+    return _sweep(
+        stage,
+        (xs[:-1], problem.stage_args, us, lower, upper),
+        VxN,
+        VxxN,
+        mu,
+        solver.boxqp_iters,
+        solver.batch_branches,
     )
-    stats = DDPStats(
-        iterations=carry.iters,
-        predicted_decrease=carry.pred,
-        step_norm=carry.step,
-        regularization=carry.mu,
-        cost_history=cost_hist,
-        step_history=step_hist,
-    )
-    return DDPSolution(u=carry.u, x=carry.x, cost=carry.cost, result=result, stats=stats, K=carry.K)
+
+
+def solve(problem: BoxOCP, solver: BoxDDP = BoxDDP(), u_init=None) -> DDPSolution:
+    """Solve ``problem`` from ``u_init`` (N, m) with ``solver``: ``init``, then ``step`` until
+    ``terminate`` (a fixed-length ``lax.scan`` of ``solver.max_iters``, a finished instance frozen),
+    then ``postprocess``. Failure is a ``RESULTS`` value, never an exception inside ``jit``."""
+    cond = branch(solver.batch_branches)
+    state = solver.init(problem, u_init)
+    dtype = state.u.dtype
+
+    def body(state, _):
+        def frozen(state):
+            nan = jnp.full((), jnp.nan, dtype)
+            return state, (nan, nan)
+
+        done, _ = solver.terminate(problem, state)
+        return cond(done, frozen, lambda s: solver.step(problem, s), state)
+
+    state, history = jax.lax.scan(body, state, None, length=solver.max_iters)
+    return solver.postprocess(problem, state, history)

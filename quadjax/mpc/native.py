@@ -11,6 +11,8 @@ computes what ``ddp.riccati_sweep`` computes (to round-off) and is used by the s
   the source, the compiler flags, jax's version and the CPU's feature flags; about 10 s once per
   machine. ``QUADJAX_NATIVE=0`` disables it. When no compiler is found the solver falls back to the
   ``jax.numpy`` sweep (``"auto"``) or raises (``"native"``); :func:`unavailable_reason` says why.
+* Other kernels: a module that owns compiled kernels (a model's RK4 step, for instance) declares
+  its own :class:`NativeLibrary`; this module names no file outside ``quadjax/mpc``.
 * ``vmap``: every leading axis is a batch axis of the kernel (``vmap_method="broadcast_all"``); each
   lane takes its own branches (no batch-wide select).
 * Derivatives: ``jax.custom_jvp`` whose rule differentiates the ``jax.numpy`` sweep, so forward and
@@ -33,28 +35,23 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["available", "unavailable_reason", "riccati_sweep", "library_path", "cache_dir"]
+__all__ = [
+    "NativeLibrary",
+    "available",
+    "unavailable_reason",
+    "riccati_sweep",
+    "library_path",
+    "cache_dir",
+]
 
-_SOURCE = Path(__file__).with_name("riccati.cc")
-#: Every kernel source built into the one library: the generic sweep and the quadrotor model's RK4
-#: kernels (``quadjax/quadrotor.cc``, wrapped by ``quadjax.native_model``).
-_SOURCES = (_SOURCE, Path(__file__).parent.parent / "quadrotor.cc")
-#: Headers the sources include (part of the cache key).
-_HEADERS = (Path(__file__).with_name("ffi_parallel.h"),)
-_TARGET = "quadjax_riccati_sweep"
-#: FFI target name -> exported handler symbol.
-TARGETS = {
-    _TARGET: "QuadjaxRiccatiSweep",
-    "quadjax_rk4_jacobians": "QuadjaxRk4Jacobians",
-    "quadjax_policy_rollout": "QuadjaxPolicyRollout",
-}
 _FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC")
-_lock = threading.Lock()
-_state: dict = {}
+#: The header every kernel source may include (``#include "ffi_parallel.h"`` next to it, or
+#: ``"mpc/ffi_parallel.h"`` from the package root).
+PARALLEL_HEADER = Path(__file__).with_name("ffi_parallel.h")
 
 
 def cache_dir() -> Path:
-    """Where the compiled kernel is kept."""
+    """Where the compiled kernels are kept."""
     if os.environ.get("QUADJAX_NATIVE_CACHE"):
         return Path(os.environ["QUADJAX_NATIVE_CACHE"])
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
@@ -76,76 +73,131 @@ def _compiler() -> str:
     return os.environ.get("CXX", "c++")
 
 
-def library_path() -> Path:
-    """The cache file of the kernel for this source, compiler, jax and CPU."""
-    h = hashlib.sha256()
-    for part in (
-        *(src.read_bytes() for src in (*_SOURCES, *_HEADERS)),
-        " ".join(_FLAGS).encode(),
-        _compiler().encode(),
-        jax.__version__.encode(),
-        platform.machine().encode(),
-        _cpu_flags().encode(),
-    ):
-        h.update(part)
-        h.update(b"\0")
-    return cache_dir() / f"kernels-{h.hexdigest()[:16]}.so"
+class NativeLibrary:
+    """A set of C++ XLA FFI handlers built into one shared library on first use, then registered.
+
+    Each module that owns kernels declares its own library (the generic Riccati sweep here, a
+    model's RK4 kernels next to that model): ``sources`` (C++ files), ``targets`` (FFI target name
+    -> exported handler symbol), ``headers`` (files the sources include: part of the cache key).
+    Nothing is compiled on construction; :meth:`unavailable_reason` builds (once per machine: the
+    cache file is keyed by the sources, the flags, the compiler, jax's version and the CPU) and
+    registers. Call it outside ``jit`` so that no trace waits for a compiler.
+    """
+
+    def __init__(self, name: str, sources, targets: dict, headers=()):
+        self.name = name
+        self.sources = tuple(Path(s) for s in sources)
+        self.targets = dict(targets)
+        self.headers = tuple(Path(h) for h in headers)
+        self._lock = threading.Lock()
+        self._state: dict = {}
+
+    def __repr__(self):
+        return f"NativeLibrary({self.name!r}, targets={sorted(self.targets)})"
+
+    def library_path(self) -> Path:
+        """The cache file of this library for these sources, compiler, jax and CPU."""
+        h = hashlib.sha256()
+        for part in (
+            *(src.read_bytes() for src in (*self.sources, *self.headers)),
+            " ".join(_FLAGS).encode(),
+            _compiler().encode(),
+            jax.__version__.encode(),
+            platform.machine().encode(),
+            _cpu_flags().encode(),
+        ):
+            h.update(part)
+            h.update(b"\0")
+        return cache_dir() / f"{self.name}-{h.hexdigest()[:16]}.so"
+
+    def _build(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        cmd = [
+            _compiler(),
+            *_FLAGS,
+            f"-I{jax.ffi.include_dir()}",
+            *map(str, self.sources),
+            "-o",
+            str(tmp),
+        ]
+        print(
+            f"quadjax: compiling the native {self.name} kernels (once per machine, ~10 s)",
+            file=sys.stderr,
+            flush=True,
+        )
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        except (OSError, subprocess.TimeoutExpired) as e:
+            raise RuntimeError(f"{' '.join(cmd)} could not run: {e}") from e
+        if proc.returncode != 0:
+            tmp.unlink(missing_ok=True)
+            raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-2000:]}")
+        os.replace(tmp, path)  # atomic: concurrent processes see either nothing or the whole file
+
+    def unavailable_reason(self) -> str | None:
+        """``None`` when the library is built and registered (building it if needed), else why not."""
+        with self._lock:
+            if "ok" in self._state:
+                return None
+            if "error" in self._state:
+                return self._state["error"]
+            try:
+                if os.environ.get("QUADJAX_NATIVE", "1") == "0":
+                    raise RuntimeError("disabled by QUADJAX_NATIVE=0")
+                path = self.library_path()
+                if not path.exists():
+                    self._build(path)
+                lib = ctypes.cdll.LoadLibrary(str(path))
+                for target, symbol in self.targets.items():
+                    jax.ffi.register_ffi_target(
+                        target, jax.ffi.pycapsule(getattr(lib, symbol)), platform="cpu"
+                    )
+                self._state["lib"] = lib
+                self._state["ok"] = True
+                return None
+            except Exception as e:  # no compiler, no headers, a read-only cache: fall back
+                self._state["error"] = f"{type(e).__name__}: {e}"
+                return self._state["error"]
+
+    def available(self) -> bool:
+        """Whether the library can be used here (builds it on the first call)."""
+        return self.unavailable_reason() is None
+
+    def require(self, what: str) -> None:
+        """Raise ``RuntimeError`` naming ``what`` when the library is unavailable."""
+        reason = self.unavailable_reason()
+        if reason is not None:
+            raise RuntimeError(f"{what} is unavailable: {reason}")
 
 
-def _build(path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-    cmd = [_compiler(), *_FLAGS, f"-I{jax.ffi.include_dir()}", *map(str, _SOURCES), "-o", str(tmp)]
-    print(
-        "quadjax: compiling the native kernels (once per machine, ~15 s)",
-        file=sys.stderr,
-        flush=True,
-    )
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    except (OSError, subprocess.TimeoutExpired) as e:
-        raise RuntimeError(f"{' '.join(cmd)} could not run: {e}") from e
-    if proc.returncode != 0:
-        tmp.unlink(missing_ok=True)
-        raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-2000:]}")
-    os.replace(tmp, path)  # atomic: concurrent processes see either nothing or the whole file
+_TARGET = "quadjax_riccati_sweep"
+#: The generic backward Riccati sweep (no model knowledge: sizes are read from the operands).
+RICCATI = NativeLibrary(
+    "riccati",
+    [Path(__file__).with_name("riccati.cc")],
+    {_TARGET: "QuadjaxRiccatiSweep"},
+    headers=[PARALLEL_HEADER],
+)
 
 
 def unavailable_reason() -> str | None:
-    """``None`` when the kernel is built and registered (building it if needed), else why not."""
-    with _lock:
-        if "ok" in _state:
-            return None
-        if "error" in _state:
-            return _state["error"]
-        try:
-            if os.environ.get("QUADJAX_NATIVE", "1") == "0":
-                raise RuntimeError("disabled by QUADJAX_NATIVE=0")
-            path = library_path()
-            if not path.exists():
-                _build(path)
-            lib = ctypes.cdll.LoadLibrary(str(path))
-            for target, symbol in TARGETS.items():
-                jax.ffi.register_ffi_target(
-                    target, jax.ffi.pycapsule(getattr(lib, symbol)), platform="cpu"
-                )
-            _state["lib"] = lib
-            _state["ok"] = True
-            return None
-        except Exception as e:  # no compiler, no headers, a read-only cache: fall back
-            _state["error"] = f"{type(e).__name__}: {e}"
-            return _state["error"]
+    """``None`` when the Riccati sweep kernel is built and registered, else why not."""
+    return RICCATI.unavailable_reason()
 
 
 def available() -> bool:
-    """Whether the kernel can be used here (builds it on the first call)."""
-    return unavailable_reason() is None
+    """Whether the Riccati sweep kernel can be used here (builds it on the first call)."""
+    return RICCATI.available()
+
+
+def library_path() -> Path:
+    """The cache file of the Riccati sweep kernel."""
+    return RICCATI.library_path()
 
 
 def _call(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters):
-    reason = unavailable_reason()
-    if reason is not None:
-        raise RuntimeError(f"the native Riccati sweep is unavailable: {reason}")
+    RICCATI.require("the native Riccati sweep")
     dtype = F.dtype
     N, n, nz = F.shape
     m = nz - n

@@ -10,8 +10,8 @@
 //
 // accumulating dv1 = sum k'Q_u and dv2 = sum 1/2 k'Q_uu k. Every leading axis of the operands is a
 // batch axis (jax.vmap with vmap_method="broadcast_all"); lanes are independent and each one takes its
-// own branches (no batch-wide select). Sizes are read from the shapes; (n, m) = (13, 4), the
-// quadrotor's, has a compile-time specialisation. Derivatives are not computed here: the Python
+// own branches (no batch-wide select). Sizes are read from the shapes; two common sizes, (n, m) =
+// (13, 4) and (17, 4), have compile-time specialisations (a speed-up, not a restriction). Derivatives are not computed here: the Python
 // wrapper differentiates the jax.numpy reference instead.
 
 #include <cmath>
@@ -357,8 +357,13 @@ ffi::Error run(ffi::ThreadPool& pool, int64_t B, int N, int n, int m, ffi::AnyBu
                       pu + b * N * m,      plo + b * N * m,  phi + b * N * m,
                       pV + b * n,          pVV + b * n * n};
       T* o[] = {pks + b * N * m, pKs + b * N * m * n, pdv + b * 2};
+      // sizes known at compile time unroll the small products; any other size runs the same
+      // code with run-time sizes (rigid-body states with and without rotor states, 4 inputs)
       if (n == 13 && m == 4)
         sweep_lane<T, 13, 4>(N, n, m, a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], pmu[b],
+                             iters, o[0], o[1], o[2], w);
+      else if (n == 17 && m == 4)
+        sweep_lane<T, 17, 4>(N, n, m, a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], pmu[b],
                              iters, o[0], o[1], o[2], w);
       else
         sweep_lane<T, 0, 0>(N, n, m, a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], pmu[b],

@@ -1,8 +1,10 @@
 """Independent CasADi + IPOPT reference ("oracle") for the quadrotor NMPC problem.
 
-This module deliberately does NOT import ``quadjax``: the model, discretisation
+This module deliberately uses nothing from the rest of ``quadjax``: the model, discretisation
 and cost are re-implemented from the written problem description with CasADi
 symbolics so that the JAX solver can be checked against an independent code path.
+CasADi is imported lazily (``pip install -e ".[verify]"``), so importing this module
+never needs it; every function that builds or evaluates a CasADi expression does.
 
 Problem
 -------
@@ -11,9 +13,19 @@ Input  u = 4 rotor thrusts [N]                          (4)
 
     pdot     = v
     qdot     = 0.5 * q (x) (0, omega)                    (Hamilton, scalar first)
-    vdot     = R(q) [0, 0, sum(u)] / m - C_d v / m - [0, 0, g]
-    omegadot = (P u - omega x (J omega)) / J             (J diagonal)
+    vdot     = R(q) [0, 0, sum(T)] / m - C_d v / m - [0, 0, g]
+    omegadot = (P T - omega x (J omega)) / J             (J diagonal)
     P = [[-d, -d, d, d], [d, -d, -d, d], [-c_tau, c_tau, -c_tau, c_tau]],  d = l / sqrt(2)
+
+with rotor thrusts T = u, or, with the optional ground effect in the prediction
+(thesis (3.1.9), rotor plane at the centre of mass, flat ground at z = ground_height):
+
+    h = max(p_z - ground_height, 0.8 r)                   (casadi fmax: a kink, no smoothing)
+    G = 1 / (1 - rho (r / (4 h))^2)
+    T = G u                                               (positive_only=False, the default)
+    T = G max(u, 0) + min(u, 0)                           (positive_only=True: lift only)
+
+G is evaluated inside the vector field, i.e. at every RK4 stage.
 
 Discretisation: one classical RK4 step of length ts (zero-order-hold u), then the
 quaternion block of the result is renormalised to unit norm.
@@ -28,26 +40,35 @@ Public API
 ----------
     solve_ipopt(x0, xref, q, r, q_terminal, ts, *, u_ref=None, params=None,
                 t_min=None, t_max=None, u_init=None, x_init=None, tol=1e-10,
-                max_iter=3000) -> dict(u, x, cost, status, success, iterations, solve_time_s)
-    build_solver(N, *, tol=1e-10, max_iter=3000, mu_strategy="adaptive", extra_options=None)
+                max_iter=3000, ground_effect=None)
+        -> dict(u, x, cost, status, success, iterations, solve_time_s)
+    build_solver(N, *, tol=1e-10, max_iter=3000, mu_strategy="adaptive", extra_options=None,
+                 ground_effect=None)
         -> dict(solver=<casadi nlpsol>, N, nw, ng, x_idx, u_idx, layout)   (cached per key)
-    simulate(x0, us, ts, params=None) -> (N+1, 13) ndarray    (CasADi discrete map)
-    simulate_numpy(x0, us, ts, params=None) -> (N+1, 13)       (pure-numpy cross-check)
-    step(x, u, ts, params=None), continuous_dynamics(x, u, params=None)
+    simulate(x0, us, ts, params=None, ground_effect=None) -> (N+1, 13) ndarray  (CasADi map)
+    simulate_numpy(x0, us, ts, params=None, ground_effect=None) -> (N+1, 13)   (pure numpy)
+    step(x, u, ts, params=None, ground_effect=None),
+    continuous_dynamics(x, u, params=None, ground_effect=None)
     cost_numpy(xs, us, xref, q, r, q_terminal, u_ref=None) -> float
-    default_params(), resolve_params(params), landing_instance(N=100, ts=0.01)
+    default_params(), resolve_params(params), resolve_ground_effect(ground_effect),
+    landing_instance(N=100, ts=0.01)
 
-All problem data (x0, xref, weights, u_ref, ts, model parameters) are nlpsol parameters
-``p``; thrust bounds enter through the nlpsol's runtime ``lbx``/``ubx``.  Either way a
-change of data never rebuilds the solver: the cache key is (N, tol, max_iter, options).
+``ground_effect`` is None (off: exactly the model above with T = u) or a dict with any of
+``rho`` (8.6), ``rotor_radius`` (0.023 m), ``ground_height`` (0.0 m), ``positive_only``
+(False); ``True`` means all defaults.
+
+All problem data (x0, xref, weights, u_ref, ts, model and ground-effect parameters) are
+nlpsol parameters ``p``; thrust bounds enter through the nlpsol's runtime ``lbx``/``ubx``.
+Either way a change of data never rebuilds the solver: the cache key is (N, tol, max_iter,
+options, whether ground effect is on and positive_only).
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from typing import Any
 
-import casadi as ca
 import numpy as np
 
 NX = 13
@@ -100,11 +121,74 @@ def _param_vector(params: dict[str, Any] | None) -> np.ndarray:
     return np.array([pr[k] for k in PARAM_ORDER], dtype=np.float64)
 
 
+# Ground effect in the prediction, thesis (3.1.9): rho of section 3.1, the Crazyflie's rotor
+# radius, flat ground at z = 0; the formula is clamped at z / r = 0.8, below which it diverges.
+DEFAULT_GROUND_EFFECT: dict[str, Any] = {
+    "rho": 8.6,
+    "rotor_radius": 0.023,
+    "ground_height": 0.0,
+    "positive_only": False,
+}
+GE_ORDER = ("rho", "rotor_radius", "ground_height")
+NGE = len(GE_ORDER)
+GE_MIN_RATIO = 0.8
+
+
+def resolve_ground_effect(ground_effect: dict[str, Any] | bool | None = None):
+    """The full ground-effect spec: None (off) or a dict with every key of DEFAULT_GROUND_EFFECT.
+
+    ``None`` and ``False`` switch it off, ``True`` takes the defaults, a dict overrides them.
+    Raises ``KeyError`` for an unknown key and ``ValueError`` for ``rho < 0`` or
+    ``rotor_radius <= 0``.
+    """
+    if ground_effect is None or ground_effect is False:
+        return None
+    out = dict(DEFAULT_GROUND_EFFECT)
+    if ground_effect is not True:
+        for k, val in dict(ground_effect).items():
+            if k not in out:
+                raise KeyError(
+                    f"unknown ground-effect key {k!r}; allowed: {tuple(DEFAULT_GROUND_EFFECT)}"
+                )
+            out[k] = bool(val) if k == "positive_only" else float(val)
+    if not out["rho"] >= 0.0:
+        raise ValueError(f"ground_effect rho = {out['rho']} violates: rho >= 0")
+    if not out["rotor_radius"] > 0.0:
+        raise ValueError(
+            f"ground_effect rotor_radius = {out['rotor_radius']} violates: rotor_radius > 0"
+        )
+    return out
+
+
+def _ge_mode(ge: dict[str, Any] | None) -> str | None:
+    """The structural part of a resolved spec (what the CasADi graph depends on)."""
+    if ge is None:
+        return None
+    return "positive" if ge["positive_only"] else "all"
+
+
+def _ge_vector(ge: dict[str, Any]) -> np.ndarray:
+    return np.array([ge[k] for k in GE_ORDER], dtype=np.float64)
+
+
 # ----------------------------------------------------------------------------
-# CasADi model (symbolic, parameter vector `theta` ordered as PARAM_ORDER)
+# CasADi model (symbolic, parameter vector `theta` ordered as PARAM_ORDER and,
+# with ground effect, `ge` ordered as GE_ORDER)
 # ----------------------------------------------------------------------------
+def _casadi():
+    try:
+        import casadi
+    except ImportError as e:
+        raise ImportError(
+            "quadjax.testing.ipopt needs CasADi for this function; install it with "
+            'pip install -e ".[verify]"'
+        ) from e
+    return casadi
+
+
 def _quat_mul(a, b):
     """Hamilton product, scalar first."""
+    ca = _casadi()
     aw, ax, ay, az = a[0], a[1], a[2], a[3]
     bw, bx, by, bz = b[0], b[1], b[2], b[3]
     return ca.vertcat(
@@ -116,6 +200,7 @@ def _quat_mul(a, b):
 
 
 def _rotmat(qq):
+    ca = _casadi()
     w, x, y, z = qq[0], qq[1], qq[2], qq[3]
     return ca.vertcat(
         ca.horzcat(w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)),
@@ -124,12 +209,26 @@ def _rotmat(qq):
     )
 
 
-def _rhs(x, u, theta):
+def _ground_effect_thrust(z, u, ge, mode):
+    """Rotor thrusts T (4,) from the commands u under (3.1.9) at body height z (CasADi)."""
+    ca = _casadi()
+    rho, r, z_ground = ge[0], ge[1], ge[2]
+    h = ca.fmax(z - z_ground, GE_MIN_RATIO * r)
+    gain = 1 / (1 - rho * (r / (4 * h)) ** 2)
+    if mode == "positive":
+        return gain * ca.fmax(u, 0) + ca.fmin(u, 0)
+    return gain * u
+
+
+def _rhs(x, u, theta, ge=None, mode=None):
+    ca = _casadi()
     m, l, jx, jy, jz, c_tau, c_d, g = (theta[i] for i in range(NPARAM))
     p = x[0:3]
     qq = x[3:7]
     v = x[7:10]
     om = x[10:13]
+    if mode is not None:
+        u = _ground_effect_thrust(p[2], u, ge, mode)
     del p
     d = l / np.sqrt(2.0)
     J = ca.vertcat(jx, jy, jz)
@@ -147,20 +246,33 @@ def _rhs(x, u, theta):
     return ca.vertcat(pdot, qdot, vdot, omdot)
 
 
-def _build_model_functions():
+@functools.cache
+def _model(mode: str | None = None):
+    """CasADi functions ``(f, F, E)`` of ground-effect mode None (off), "all" or "positive".
+
+    Off: ``f(x, u, theta)``, ``F(x, u, ts, theta)``; on, each takes ``ge`` (NGE,) last.
+    """
+    ca = _casadi()
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
     ts = ca.SX.sym("ts")
     th = ca.SX.sym("theta", NPARAM)
-    f = ca.Function("f", [x, u, th], [_rhs(x, u, th)], ["x", "u", "theta"], ["xdot"])
-    k1 = f(x, u, th)
-    k2 = f(x + 0.5 * ts * k1, u, th)
-    k3 = f(x + 0.5 * ts * k2, u, th)
-    k4 = f(x + ts * k3, u, th)
+    if mode is None:
+        extra, names, suffix = [], [], ""
+    else:
+        extra, names, suffix = [ca.SX.sym("ge", NGE)], ["ge"], f"_ge_{mode}"
+    xdot = _rhs(x, u, th, ge=extra[0] if extra else None, mode=mode)
+    f = ca.Function("f" + suffix, [x, u, th, *extra], [xdot], ["x", "u", "theta", *names], ["xdot"])
+    k1 = f(x, u, th, *extra)
+    k2 = f(x + 0.5 * ts * k1, u, th, *extra)
+    k3 = f(x + 0.5 * ts * k2, u, th, *extra)
+    k4 = f(x + ts * k3, u, th, *extra)
     xn = x + ts / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
     qn = xn[3:7] / ca.norm_2(xn[3:7])
     xn = ca.vertcat(xn[0:3], qn, xn[7:13])
-    F = ca.Function("F", [x, u, ts, th], [xn], ["x", "u", "ts", "theta"], ["x_next"])
+    F = ca.Function(
+        "F" + suffix, [x, u, ts, th, *extra], [xn], ["x", "u", "ts", "theta", *names], ["x_next"]
+    )
 
     # stage error
     xr = ca.SX.sym("xref", NX)
@@ -171,37 +283,42 @@ def _build_model_functions():
     return f, F, E
 
 
-_F_CONT, _F_DISC, _ERR = _build_model_functions()
+def _model_args(params, ground_effect):
+    """``(mode, extra numeric args)`` of a params dict and a ground-effect spec."""
+    ge = resolve_ground_effect(ground_effect)
+    mode = _ge_mode(ge)
+    return mode, [_param_vector(params)] + ([] if ge is None else [_ge_vector(ge)])
 
 
-def continuous_dynamics(x, u, params=None) -> np.ndarray:
+def continuous_dynamics(x, u, params=None, ground_effect=None) -> np.ndarray:
     """xdot = f(x, u) evaluated numerically (CasADi)."""
-    return np.asarray(
-        _F_CONT(np.asarray(x, float), np.asarray(u, float), _param_vector(params))
-    ).reshape(NX)
+    mode, args = _model_args(params, ground_effect)
+    f = _model(mode)[0]
+    return np.asarray(f(np.asarray(x, float), np.asarray(u, float), *args)).reshape(NX)
 
 
-def step(x, u, ts, params=None) -> np.ndarray:
+def step(x, u, ts, params=None, ground_effect=None) -> np.ndarray:
     """One discrete step F(x, u) (RK4 + quaternion renormalisation)."""
-    return np.asarray(
-        _F_DISC(np.asarray(x, float), np.asarray(u, float), float(ts), _param_vector(params))
-    ).reshape(NX)
+    mode, args = _model_args(params, ground_effect)
+    F = _model(mode)[1]
+    return np.asarray(F(np.asarray(x, float), np.asarray(u, float), float(ts), *args)).reshape(NX)
 
 
-def simulate(x0, us, ts, params=None) -> np.ndarray:
+def simulate(x0, us, ts, params=None, ground_effect=None) -> np.ndarray:
     """Roll out the discrete model from x0 under inputs us (N, 4). Returns (N+1, 13)."""
     x0 = np.asarray(x0, dtype=np.float64).reshape(NX)
     us = np.asarray(us, dtype=np.float64).reshape(-1, NU)
-    th = _param_vector(params)
+    mode, args = _model_args(params, ground_effect)
+    F = _model(mode)[1]
     xs = np.empty((us.shape[0] + 1, NX))
     xs[0] = x0
     for k in range(us.shape[0]):
-        xs[k + 1] = np.asarray(_F_DISC(xs[k], us[k], float(ts), th)).reshape(NX)
+        xs[k + 1] = np.asarray(F(xs[k], us[k], float(ts), *args)).reshape(NX)
     return xs
 
 
 # ----------------------------------------------------------------------------
-# Pure-numpy cost (independent of CasADi; used for verification)
+# Pure-numpy model and cost (independent of CasADi; used for verification)
 # ----------------------------------------------------------------------------
 def _np_quat_mul(a, b):
     aw, ax, ay, az = a
@@ -222,7 +339,12 @@ def _np_err(x, xr):
     return np.concatenate([x[0:3] - xr[0:3], eq, x[7:10] - xr[7:10], x[10:13] - xr[10:13]])
 
 
-def _np_rhs(x, u, pr):
+def _np_rhs(x, u, pr, ge=None):
+    if ge is not None:
+        r = ge["rotor_radius"]
+        h = max(x[2] - ge["ground_height"], GE_MIN_RATIO * r)
+        gain = 1.0 / (1.0 - ge["rho"] * (r / (4.0 * h)) ** 2)
+        u = gain * np.maximum(u, 0.0) + np.minimum(u, 0.0) if ge["positive_only"] else gain * u
     d = pr["l"] / np.sqrt(2.0)
     J = np.array([pr["Jx"], pr["Jy"], pr["Jz"]])
     w, qx, qy, qz = x[3:7]
@@ -247,18 +369,19 @@ def _np_rhs(x, u, pr):
     return np.concatenate([v, qdot, vdot, omdot])
 
 
-def simulate_numpy(x0, us, ts, params=None) -> np.ndarray:
+def simulate_numpy(x0, us, ts, params=None, ground_effect=None) -> np.ndarray:
     """Pure-numpy rollout (RK4 + quaternion renormalisation); cross-check of simulate()."""
     pr = resolve_params(params)
+    ge = resolve_ground_effect(ground_effect)
     us = np.asarray(us, float).reshape(-1, NU)
     xs = np.empty((us.shape[0] + 1, NX))
     xs[0] = np.asarray(x0, float).reshape(NX)
     for k, u in enumerate(us):
         x = xs[k]
-        k1 = _np_rhs(x, u, pr)
-        k2 = _np_rhs(x + 0.5 * ts * k1, u, pr)
-        k3 = _np_rhs(x + 0.5 * ts * k2, u, pr)
-        k4 = _np_rhs(x + ts * k3, u, pr)
+        k1 = _np_rhs(x, u, pr, ge)
+        k2 = _np_rhs(x + 0.5 * ts * k1, u, pr, ge)
+        k3 = _np_rhs(x + 0.5 * ts * k2, u, pr, ge)
+        k4 = _np_rhs(x + ts * k3, u, pr, ge)
         xn = x + ts / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         xn[3:7] /= np.linalg.norm(xn[3:7])
         xs[k + 1] = xn
@@ -285,12 +408,12 @@ def cost_numpy(xs, us, xref, q, r, q_terminal, u_ref=None) -> float:
 
 
 # ----------------------------------------------------------------------------
-# NLP construction (multiple shooting), cached per (N, options)
+# NLP construction (multiple shooting), cached per (N, options, ground-effect mode)
 # ----------------------------------------------------------------------------
 _SOLVER_CACHE: dict[tuple, dict[str, Any]] = {}
 
 
-def _param_layout(N: int) -> dict[str, slice]:
+def _param_layout(N: int, ground_effect: bool = False) -> dict[str, slice]:
     sizes = [
         ("x0", NX),
         ("xref", (N + 1) * NX),
@@ -301,6 +424,8 @@ def _param_layout(N: int) -> dict[str, slice]:
         ("ts", 1),
         ("theta", NPARAM),
     ]
+    if ground_effect:
+        sizes.append(("ge", NGE))
     out, i = {}, 0
     for name, n in sizes:
         out[name] = slice(i, i + n)
@@ -316,12 +441,16 @@ def build_solver(
     max_iter: int = 3000,
     mu_strategy: str = "adaptive",
     extra_options: dict | None = None,
+    ground_effect: dict[str, Any] | bool | None = None,
 ):
     """Build (or fetch from cache) the multiple-shooting IPOPT solver for horizon N.
 
     Decision vector w = [x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N]  (size 17N + 13).
     Parameter vector p = [x0, xref (row-major, (N+1)*13), q, r, q_terminal, u_ref, ts, theta]
-    where theta = model parameters in PARAM_ORDER.  Constraints g = [x_0 - x0,
+    where theta = model parameters in PARAM_ORDER, followed, with ground effect, by
+    ge = [rho, rotor_radius, ground_height] (GE_ORDER).  Only whether ground effect is on
+    and its ``positive_only`` flag shape the solver; its numbers are data in p.
+    Constraints g = [x_0 - x0,
     x_{k+1} - F(x_k, u_k) for k < N] == 0.  Thrust bounds t_min/t_max are passed at
     solve time through lbx/ubx (runtime inputs of the nlpsol, no rebuild needed).
 
@@ -338,11 +467,15 @@ def build_solver(
         str(mu_strategy),
         repr(sorted((extra_options or {}).items())),
     )
+    mode = _ge_mode(resolve_ground_effect(ground_effect))
+    if mode is not None:  # the key of the model without ground effect stays as it was
+        key += (mode,)
     if key in _SOLVER_CACHE:
         return _SOLVER_CACHE[key]
 
+    ca = _casadi()
     N = int(N)
-    lay = _param_layout(N)
+    lay = _param_layout(N, mode is not None)
     P = ca.MX.sym("p", lay["_total"])
     x0 = P[lay["x0"]]
     xref = ca.reshape(P[lay["xref"]], NX, N + 1)  # column k = xref row k (row-major input)
@@ -352,6 +485,7 @@ def build_solver(
     ur = P[lay["u_ref"]]
     ts = P[lay["ts"]]
     th = P[lay["theta"]]
+    extra = [] if mode is None else [P[lay["ge"]]]
 
     nw = N * (NX + NU) + NX
     W = ca.MX.sym("w", nw)
@@ -360,11 +494,12 @@ def build_solver(
     X = [W[x_idx[k].tolist()] for k in range(N + 1)]
     U = [W[u_idx[k].tolist()] for k in range(N)]
 
-    Fmap = _F_DISC.map(N)
-    Emap = _ERR.map(N + 1)
+    _, F_disc, err = _model(mode)
+    Fmap = F_disc.map(N)
+    Emap = err.map(N + 1)
     Xs = ca.horzcat(*X)  # 13 x (N+1)
     Us = ca.horzcat(*U)  # 4 x N
-    Xn = Fmap(Xs[:, 0:N], Us, ts, th)
+    Xn = Fmap(Xs[:, 0:N], Us, ts, th, *extra)
     Es = Emap(Xs, xref)  # 13 x (N+1)
     dU = Us - ca.repmat(ur, 1, N)
 
@@ -391,7 +526,8 @@ def build_solver(
     # extra_options are passed verbatim to nlpsol (use the "ipopt." prefix for IPOPT options)
     opts.update(extra_options or {})
 
-    solver = ca.nlpsol(f"quad_ms_N{N}", "ipopt", {"x": W, "p": P, "f": J, "g": g}, opts)
+    name = f"quad_ms_N{N}" + ("" if mode is None else f"_ge_{mode}")
+    solver = ca.nlpsol(name, "ipopt", {"x": W, "p": P, "f": J, "g": g}, opts)
     entry = {
         "solver": solver,
         "N": N,
@@ -427,6 +563,7 @@ def solve_ipopt(
     x_init=None,
     tol=1e-10,
     max_iter: int = 3000,
+    ground_effect: dict[str, Any] | bool | None = None,
 ) -> dict[str, Any]:
     """Solve the NMPC OCP with IPOPT (multiple shooting).
 
@@ -435,7 +572,11 @@ def solve_ipopt(
     t_min/t_max scalars or (4,) (default -/+ 2.6*0.027*9.81/4); u_init (N, 4) and
     x_init (N+1, 13) initial guesses.  Default guess: hover thrust m*g/4 everywhere and
     x = forward simulation of that input from x0.  If only u_init is given, x_init is
-    its forward simulation.
+    its forward simulation.  ground_effect: None (the default: no ground effect, the
+    solver and results of the model without it) or a spec of ``resolve_ground_effect``
+    (dict of rho, rotor_radius, ground_height, positive_only, or True for the defaults):
+    the prediction model then multiplies the rotor thrusts by (3.1.9) at the body height
+    (see the module docstring); the default guess is simulated with it.
 
     Returns dict: u (N,4), x (N+1,13), cost, status, success, iterations, solve_time_s.
     """
@@ -454,8 +595,9 @@ def solve_ipopt(
     pr = resolve_params(params)
     lo = _bounds_vec(t_min, DEFAULT_T_MIN)
     hi = _bounds_vec(t_max, DEFAULT_T_MAX)
+    ge = resolve_ground_effect(ground_effect)
 
-    ent = build_solver(N, tol=tol, max_iter=max_iter)
+    ent = build_solver(N, tol=tol, max_iter=max_iter, ground_effect=ge)
     lay = ent["layout"]
     pvec = np.zeros(lay["_total"])
     pvec[lay["x0"]] = x0
@@ -466,6 +608,8 @@ def solve_ipopt(
     pvec[lay["u_ref"]] = urv
     pvec[lay["ts"]] = float(ts)
     pvec[lay["theta"]] = theta
+    if ge is not None:
+        pvec[lay["ge"]] = _ge_vector(ge)
 
     # initial guess
     if u_init is None:
@@ -473,7 +617,7 @@ def solve_ipopt(
     else:
         u_guess = np.asarray(u_init, dtype=np.float64).reshape(N, NU)
     if x_init is None:
-        x_guess = simulate(x0, u_guess, ts, params)
+        x_guess = simulate(x0, u_guess, ts, params, ge)
     else:
         x_guess = np.asarray(x_init, dtype=np.float64).reshape(N + 1, NX)
 
@@ -508,6 +652,9 @@ def solve_ipopt(
 # Demo / self-check
 # ----------------------------------------------------------------------------
 def landing_instance(N: int = 100, ts: float = 0.01):
+    """Keyword arguments of ``solve_ipopt`` for the landing demo: hover at [2, 0, 5] to hover
+    0.05 m above the ground, Table 5.2's far weights (re-typed here: the oracle reads
+    nothing of quadjax), q_terminal = 10 q, r = 1, u_ref = hover thrust."""
     x0 = np.array([2, 0, 5, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0], dtype=np.float64)
     xref = np.tile(
         np.array([0, 0, 0.05, 1, 0, 0, 0, 0, 0, 0, 0, 0, 0], dtype=np.float64), (N + 1, 1)
@@ -521,6 +668,7 @@ def landing_instance(N: int = 100, ts: float = 0.01):
 
 
 def _main():
+    """``python -m quadjax.testing.ipopt``: solve the landing demo and check it three ways."""
     inst = landing_instance()
     res = solve_ipopt(**inst)
     times = [res["solve_time_s"]]

@@ -1,0 +1,269 @@
+"""Models as values: the vehicle's equations as an ``equinox.Module`` that the solver and the loop take.
+
+:class:`QuadrotorModel` is the thesis' model (2.3.10), (3.1.2)-(3.1.4), (4.3.1) with its RK4 step
+(4.1.5). Everything the NMPC solver needs (the discrete step, its Jacobians, rollouts) comes from
+the model, with JAX defaults derived from :meth:`QuadrotorModel.vector_field`. To change the
+prediction model, subclass it and override ``vector_field``::
+
+    class GroundEffectModel(qj.QuadrotorModel):
+        ignored_states = (0, 1)          # the field reads the height p_z, not p_x, p_y
+
+        def vector_field(self, x, u, params):
+            return qj.dynamics(x, u * qj.ground_effect(x[2], params), params)
+
+    qj.solve_ocp(x0, xref, weights, params, ts, model=GroundEffectModel())
+
+What a model declares, the solver uses and never assumes:
+
+* ``ignored_states``: the state indices the vector field does not read (the position, for the
+  stock model). Their columns of the step Jacobian are unit columns, so the solver pushes no
+  tangents through them. A subclass that overrides ``vector_field`` without declaring
+  ``ignored_states`` gets ``()`` (plain ``jax.jacfwd``): a wrong declaration is the only way to get
+  a wrong Jacobian, and :func:`check_model` tests a declaration numerically.
+* ``kernels()``: compiled step-Jacobian and rollout kernels (C++, CPU). Only the exact stock class
+  has them; a subclass gets the JAX path unless it overrides ``kernels`` with its own. At first use
+  (outside ``jit``) :func:`native_kernels` checks a model's kernels against its JAX step on random
+  stages and refuses them, with a warning naming the model, if they disagree.
+
+A model holds no tuning numbers (those are in ``QuadParams``); a subclass may have array fields
+(a wind field's coefficients, say), which are leaves of the pytree and so can be vmapped and
+differentiated like any parameter.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable
+from typing import ClassVar
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .dynamics import INPUT_DIM, STATE_DIM, dynamics
+from .integrate import renormalize
+from .params import QuadParams
+
+__all__ = ["QuadrotorModel", "ModelKernels", "native_kernels", "check_model"]
+
+
+class ModelKernels(eqx.Module):
+    """Compiled replacements of a model's JAX functions, each bound to return what the reference
+    returns (to round-off) and to differentiate as the reference does (``jax.custom_jvp``).
+
+    ``stage_jacobians(xs (N, n), us (N, m), (params, ts)) -> F (N, n, n + m)`` (reference
+    :func:`quadjax.mpc.ddp.stage_jacobians` of ``model.step_jacobian``);
+    ``policy_rollout(xs, us, ks, Ks, lower, upper, alpha, (params, ts)) -> (xs, us)`` (reference
+    :func:`quadjax.mpc.ddp.policy_rollout` of ``model.step``); ``available() -> str | None``: why
+    they cannot run here (``None``: they can; may build them, so call it outside ``jit``).
+    """
+
+    stage_jacobians: Callable = eqx.field(static=True)
+    policy_rollout: Callable = eqx.field(static=True)
+    unavailable_reason: Callable = eqx.field(static=True)
+
+
+class QuadrotorModel(eqx.Module):
+    """The 13-state quadrotor with four rotor thrusts as inputs (the thesis' model).
+
+    State ``[p_w (3), quat_wb (4, unit, scalar first), v_w (3), omega_b (3)]``, input the four
+    rotor thrusts (N). Subclass and override :meth:`vector_field` to change the dynamics; the step
+    is RK4 with zero-order hold followed by :meth:`project` (the quaternion renormalised).
+    """
+
+    #: dimensions of the state and of the input
+    state_dim: ClassVar[int] = STATE_DIM
+    input_dim: ClassVar[int] = INPUT_DIM
+    #: state indices the vector field does not read (see the module docstring)
+    ignored_states: ClassVar[tuple[int, ...]] = (0, 1, 2)
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        # a new field reads what it likes unless the subclass says otherwise
+        if "vector_field" in cls.__dict__ and "ignored_states" not in cls.__dict__:
+            cls.ignored_states = ()
+        ignored = tuple(int(i) for i in cls.ignored_states)
+        if len(set(ignored)) != len(ignored) or any(not 0 <= i < cls.state_dim for i in ignored):
+            raise ValueError(
+                f"{cls.__name__}.ignored_states = {cls.ignored_states!r} violates the rule: "
+                f"distinct indices in [0, {cls.state_dim})"
+            )
+        cls.ignored_states = ignored
+
+    def vector_field(self, x, u, params: QuadParams):
+        """Continuous-time ``dx/dt = f(x, u)``: :func:`quadjax.dynamics.dynamics`."""
+        return dynamics(x, u, params)
+
+    def project(self, x):
+        """Map a state after a step back onto the state manifold (unit quaternion)."""
+        return renormalize(x)
+
+    def step(self, x, u, params: QuadParams, ts):
+        """One RK4 step (4.1.5) of length ``ts`` with ``u`` held, then :meth:`project`."""
+        f = lambda y: self.vector_field(y, u, params)
+        k1 = f(x)
+        k2 = f(x + 0.5 * ts * k1)
+        k3 = f(x + 0.5 * ts * k2)
+        k4 = f(x + ts * k3)
+        return self.project(x + (ts / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
+
+    def step_jacobian(self, x, u, params: QuadParams, ts):
+        """``(f_x (n, n), f_u (n, m))`` of :meth:`step`: forward mode over the states the field
+        reads and the inputs; the columns of ``ignored_states`` are unit columns."""
+        n = self.state_dim
+        ignored = self.ignored_states
+        if not ignored:
+            return jax.jacfwd(self.step, argnums=(0, 1))(x, u, params, ts)
+        k = len(ignored)
+        if ignored == tuple(range(k)):  # a leading block (the position): no scatter
+            step = lambda rest, u: self.step(jnp.concatenate([x[:k], rest]), u, params, ts)
+            f_rest, f_u = jax.jacfwd(step, argnums=(0, 1))(x[k:], u)
+            return jnp.concatenate([jnp.eye(n, k, dtype=f_rest.dtype), f_rest], axis=1), f_u
+        read = np.setdiff1d(np.arange(n), np.asarray(ignored))
+        step = lambda rest, u: self.step(x.at[read].set(rest), u, params, ts)
+        f_rest, f_u = jax.jacfwd(step, argnums=(0, 1))(x[read], u)
+        eye = jnp.eye(n, dtype=f_rest.dtype)
+        fx = jnp.zeros((n, n), f_rest.dtype).at[:, read].set(f_rest)
+        fx = fx.at[:, np.asarray(ignored)].set(eye[:, np.asarray(ignored)])
+        return fx, f_u
+
+    def rollout(self, x0, us, params: QuadParams, ts):
+        """Open-loop states (N + 1, n) of the step under ``us`` (N, m), ``x0`` first."""
+
+        def body(x, u):
+            xn = self.step(x, u, params, ts)
+            return xn, xn
+
+        _, xs = jax.lax.scan(body, x0, us)
+        return jnp.concatenate([x0[None], xs])
+
+    def kernels(self) -> ModelKernels | None:
+        """Compiled kernels of this exact model, or ``None`` (the JAX path). Only the stock class
+        has them: they implement its vector field, not a subclass's."""
+        if type(self) is not QuadrotorModel:
+            return None
+        from . import native_model
+
+        return native_model.KERNELS
+
+    def check_dims(self, x=None, u=None):
+        """Raise ``ValueError`` at trace time unless ``x`` is (state_dim,) and ``u`` (input_dim,)."""
+        name = type(self).__name__
+        if x is not None and jnp.shape(x) != (self.state_dim,):
+            raise ValueError(
+                f"{name}: the state must have shape ({self.state_dim},), got {jnp.shape(x)}"
+            )
+        if u is not None and jnp.shape(u) != (self.input_dim,):
+            raise ValueError(
+                f"{name}: the input must have shape ({self.input_dim},), got {jnp.shape(u)}"
+            )
+
+
+def _kernel_check_stages(model: QuadrotorModel, params: QuadParams, dtype, N=4, seed=0):
+    key = jax.random.PRNGKey(seed)
+    n, m = model.state_dim, model.input_dim
+    k1, k2, k3 = jax.random.split(key, 3)
+    xs = 0.3 * jax.random.normal(k1, (N + 1, n), dtype)
+    if n >= 7:  # a unit quaternion block where the stock layout has it
+        q = jax.random.normal(k2, (N + 1, 4), dtype)
+        xs = xs.at[:, 3:7].set(q / jnp.linalg.norm(q, axis=1, keepdims=True))
+    us = jnp.asarray(params.t_max, dtype) * jax.random.uniform(k3, (N, m), dtype, 0.2, 0.8)
+    return xs, us
+
+
+_KERNEL_CHECKS: dict = {}
+
+
+def native_kernels(model: QuadrotorModel, dtype=None) -> ModelKernels | None:
+    """The model's kernels if it has them, they run here and they agree with its JAX step.
+
+    Call outside ``jit`` (it may build the kernels and it runs a check): once per model class, its
+    compiled step Jacobians and rollout are compared with the JAX references on random stages
+    (relative tolerance 1e-9 in float64, 1e-4 in float32); kernels that disagree are refused with
+    a ``RuntimeWarning`` naming the model, and the JAX path is used.
+    """
+    kernels = model.kernels()
+    if kernels is None or kernels.unavailable_reason() is not None:
+        return None
+    dtype = jnp.dtype(dtype or jnp.zeros(()).dtype)
+    key = (type(model), dtype.name)
+    if key not in _KERNEL_CHECKS:
+        with jax.ensure_compile_time_eval():  # concrete even when first reached inside a trace
+            _KERNEL_CHECKS[key] = _kernels_agree(model, kernels, dtype)
+        if not _KERNEL_CHECKS[key]:
+            warnings.warn(
+                f"{type(model).__name__}: its native kernels disagree with its JAX step on random "
+                "stages; using the JAX path",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+    return kernels if _KERNEL_CHECKS[key] else None
+
+
+def _kernels_agree(model, kernels, dtype) -> bool:
+    from .mpc import ddp
+    from .params import crazyflie
+
+    params = jax.tree.map(lambda a: jnp.asarray(a, dtype), crazyflie())
+    ts = jnp.asarray(0.01, dtype)
+    xs, us = _kernel_check_stages(model, params, dtype)
+    N, m = us.shape
+    n = xs.shape[1]
+    args = (params, ts)
+    step = lambda x, u, a: model.step(x, u, *a)
+    jac = lambda x, u, a: model.step_jacobian(x, u, *a)
+    F_ref = ddp.stage_jacobians(jac, xs[:-1], us, args)
+    ks = 0.01 * jnp.ones((N, m), dtype)
+    Ks = 0.01 * jnp.ones((N, m, n), dtype)
+    lo = jnp.broadcast_to(jnp.asarray(params.t_min, dtype), (N, m))
+    hi = jnp.broadcast_to(jnp.asarray(params.t_max, dtype), (N, m))
+    alpha = jnp.asarray(0.5, dtype)
+    roll_ref = ddp.policy_rollout(step, xs, us, ks, Ks, lo, hi, alpha, args)
+    try:
+        F = kernels.stage_jacobians(xs[:-1], us, args)
+        roll = kernels.policy_rollout(xs, us, ks, Ks, lo, hi, alpha, args)
+    except Exception:  # a kernel that cannot run on these operands is a kernel we do not use
+        return False
+    rtol = 1e-9 if dtype == jnp.float64 else 1e-4
+    pairs = [(F, F_ref), *zip(roll, roll_ref, strict=True)]
+    return all(
+        a.shape == b.shape and bool(jnp.all(jnp.abs(a - b) <= rtol * (1.0 + jnp.abs(b))))
+        for a, b in pairs
+    )
+
+
+def check_model(model: QuadrotorModel, params: QuadParams | None = None, samples=3, seed=0):
+    """Check a model's declarations numerically; raise ``ValueError`` naming what is wrong.
+
+    On ``samples`` random states and inputs: the step has the declared shapes and is finite, and
+    :meth:`QuadrotorModel.step_jacobian` (which trusts ``ignored_states``) equals plain
+    ``jax.jacfwd`` of the step. Run it once after writing a model.
+    """
+    from .params import crazyflie
+
+    name = type(model).__name__
+    params = crazyflie() if params is None else params
+    dtype = jnp.zeros(()).dtype
+    xs, us = _kernel_check_stages(model, params, dtype, N=samples, seed=seed)
+    ts = jnp.asarray(0.01, dtype)
+    for x, u in zip(xs[:-1], us, strict=True):
+        xn = model.step(x, u, params, ts)
+        if jnp.shape(xn) != (model.state_dim,):
+            raise ValueError(
+                f"{name}.step returns shape {jnp.shape(xn)}, expected ({model.state_dim},)"
+            )
+        if not bool(jnp.all(jnp.isfinite(xn))):
+            raise ValueError(f"{name}.step returns non-finite values at a random state")
+        fx, fu = model.step_jacobian(x, u, params, ts)
+        fx_ref, fu_ref = jax.jacfwd(model.step, argnums=(0, 1))(x, u, params, ts)
+        tol = 1e-8 if dtype == jnp.float64 else 1e-3
+        bad = np.nonzero(np.any(np.abs(np.asarray(fx - fx_ref)) > tol * (1 + np.abs(fx_ref)), 0))
+        if bad[0].size:
+            raise ValueError(
+                f"{name}.ignored_states = {model.ignored_states} violates the rule: the step "
+                f"depends on state(s) {bad[0].tolist()} (its Jacobian columns differ from "
+                "jax.jacfwd); declare only states the vector field never reads"
+            )
+        if not bool(jnp.allclose(fu, fu_ref, rtol=tol, atol=tol)):
+            raise ValueError(f"{name}.step_jacobian's input columns differ from jax.jacfwd")

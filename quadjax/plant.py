@@ -1,0 +1,114 @@
+"""The true vehicle in the closed loop: one plant step (rotor effects, then its model) and contact.
+
+Two named steps of the closed-loop pipeline (``quadjax.closed_loop``):
+
+* :func:`plant_step`: the saturated command becomes rotor thrust (faults (5.5.1) and ground effect
+  (3.1.9), :func:`quadjax.environment.apply_plant_effects`) and the plant's own model
+  (``Scenario.plant_model``, with its own ``QuadParams``) is integrated over one step.
+* :func:`contact`: contact is detected, never integrated through. When the quadrotor reaches the
+  surface below it, a touchdown at most ``crash_speed`` (relative to the UGV) is a landing (it then
+  rides on the deck), a faster one is a crash (frozen where it hit). A non-finite state or a tilt
+  past 90 degrees is a divergence (frozen). A frozen lane never poisons a vmapped batch.
+
+The flight's outcome is :class:`STATUS`, an ``equinox.Enumeration`` carried through the loop;
+``Trajectory.status`` stores its codes (indices into ``STATUS.names``).
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from .environment import Environment, apply_plant_effects, surface_height
+from .model import QuadrotorModel
+from .params import QuadParams
+
+__all__ = ["STATUS", "Flight", "plant_step", "contact", "status_codes"]
+
+
+class STATUS(eqx.Enumeration):
+    """Outcome of a closed-loop flight so far."""
+
+    flying = "in the air"
+    landed = "touched down at most crash_speed and rides on the deck"
+    crashed = "touched down faster than crash_speed"
+    diverged = "a non-finite state or a tilt past 90 degrees"
+
+
+#: the names in code order: ``Trajectory.status == STATUS.names.index("landed")``
+STATUS.names = tuple(STATUS._name_to_item)
+
+
+def status_codes(status: STATUS) -> jax.Array:
+    """The integer codes (indices into ``STATUS.names``) of a ``STATUS`` value of any shape."""
+    return jnp.asarray(status._value, jnp.int32)
+
+
+class Flight(eqx.Module):
+    """What the contact step tracks: ``status`` (STATUS), ``t`` (s), ``touchdown_speed`` (m/s,
+    NaN before contact) and ``event_time`` (s of the last status change, NaN before)."""
+
+    status: STATUS
+    t: jax.Array
+    touchdown_speed: jax.Array
+    event_time: jax.Array
+
+
+def plant_step(x, u, t, model: QuadrotorModel, plant: QuadParams, env: Environment, dt):
+    """One plant step of length ``dt`` from ``x`` under the saturated command ``u`` (4,).
+
+    Returns ``(x_next, thrust)``: the integrated state (contact not yet applied) and the thrust
+    the rotors produced."""
+    thrust = apply_plant_effects(u, x, t, plant, env)
+    return model.step(x, thrust, plant, dt), thrust
+
+
+def contact(x, xn, flight: Flight, env: Environment, crash_speed, dt):
+    """Apply contact and divergence to a plant step ``x -> xn`` ending at ``flight.t + dt``.
+
+    Returns ``(x_next, flight)``: the state after contact (``xn`` while flying; on the deck, at
+    rest on the surface, or frozen) and the updated flight record."""
+    dtype = x.dtype
+    status = flight.status
+    tn = flight.t + dt
+    height = xn[2] - surface_height(xn[:3], tn, env)
+    flying = status == STATUS.flying
+    touch = flying & (height <= 0.0)
+    speed = jnp.sqrt(jnp.sum((xn[7:10] - env.ugv_velocity) ** 2))
+    finite = jnp.all(jnp.isfinite(xn))
+    tilted = finite & (1.0 - 2.0 * (xn[4] ** 2 + xn[5] ** 2) < 0.0)  # R33 < 0: past 90 deg
+    diverged = flying & (~finite | tilted)
+    crashed = touch & ~diverged & (speed > crash_speed)
+    landed = touch & ~diverged & ~crashed
+    new_status = STATUS.where(
+        diverged,
+        STATUS.diverged,
+        STATUS.where(crashed, STATUS.crashed, STATUS.where(landed, STATUS.landed, status)),
+    )
+    # landed: ride on the deck (position follows the UGV, velocity equals its velocity)
+    deck = jnp.concatenate(
+        [
+            x[:2] + dt * env.ugv_velocity[:2],
+            surface_height(x[:3], tn, env)[None],
+            jnp.array([1.0, 0, 0, 0], dtype),
+            env.ugv_velocity,
+            jnp.zeros(3, dtype),
+        ]
+    )
+    # crashed: frozen where it hit the surface, at rest
+    wreck = jnp.concatenate(
+        [x[:2], surface_height(x[:3], tn, env)[None], x[3:7], jnp.zeros(6, dtype)]
+    )
+    x_next = jnp.where(
+        flying & ~touch & ~diverged,
+        xn,
+        jnp.where((status == STATUS.landed) | landed, deck, jnp.where(crashed, wreck, x)),
+    )
+    changed = status_codes(new_status) != status_codes(status)
+    return x_next, Flight(
+        status=new_status,
+        t=tn,
+        touchdown_speed=jnp.where(touch, speed, flight.touchdown_speed),
+        event_time=jnp.where(changed, tn, flight.event_time),
+    )

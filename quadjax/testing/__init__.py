@@ -1,0 +1,8 @@
+"""Independent reference implementations for tests and benchmarks.
+
+Nothing here is part of the solver: each module re-implements a piece of the problem by another
+code path (``ipopt``: the NMPC OCP in CasADi + IPOPT) so that ``quadjax`` can be checked against
+something it did not compute itself (STYLE.md 15). Optional dependencies are imported lazily, so
+``import quadjax.testing.ipopt`` works without them; install them with
+``pip install -e ".[verify]"``.
+"""
