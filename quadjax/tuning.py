@@ -271,7 +271,7 @@ def _objective_fn(config, batch):
 
     sim = SimConfig(
         steps=config.steps, horizon=config.horizon, init_iters=config.init_iters, linearize="stages"
-    )
+    ).resolve(batch.nmpc.prediction_model, batch.x0.dtype)  # kernel choices before tracing
     base = {n: _get(batch, TUNABLE[n][0]) for n in config.parameters}
 
     def objective(theta):

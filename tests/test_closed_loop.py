@@ -80,16 +80,47 @@ def test_vmap_equals_single_runs(batch_run):
         np.testing.assert_allclose(np.asarray(single.x), np.asarray(tr.x[i]), rtol=1e-9, atol=1e-10)
 
 
-def test_faulty_lane_does_not_poison_batch(batch_run):
+def test_poisoned_lanes_leave_every_other_lane_exactly_as_it_was(batch_run):
+    """Poison set inside the stacked arrays (a NaN initial velocity in lane 0, a plant a million
+    times too heavy and an NMPC model with a 1e-9 kg mass in lane 1): lane 2 returns exactly, bit
+    for bit, what it returns in the clean batch, and equals its single run."""
     names, batch, tr = batch_run
-    # lane 0: a NaN initial velocity -> diverged at once; lanes 1, 2 must equal the clean run
     bad = eqx.tree_at(lambda s: s.x0, batch, batch.x0.at[0, 7].set(jnp.nan))
+    bad = eqx.tree_at(lambda s: s.plant.mass, bad, bad.plant.mass.at[1].set(2.7e4))
+    bad = eqx.tree_at(lambda s: s.model.mass, bad, bad.model.mass.at[1].set(1e-9))
     tr_bad = simulate_batch(bad, CFG)
     assert int(tr_bad.status[0, -1]) == STATUS.names.index("diverged")
-    np.testing.assert_allclose(
-        np.asarray(tr_bad.x[1:]), np.asarray(tr.x[1:]), rtol=1e-12, atol=1e-12
-    )
+    assert float(tr_bad.x[1, 0, 2] - tr_bad.x[1, -1, 2]) > 1.0  # the heavy plant falls
+    for a_bad, a in zip(jax.tree.leaves(tr_bad), jax.tree.leaves(tr), strict=True):
+        np.testing.assert_array_equal(np.asarray(a_bad[2]), np.asarray(a[2]))
+    single = qj.simulate(qj.scenario(names[2]), CFG)
+    np.testing.assert_allclose(np.asarray(tr_bad.x[2]), np.asarray(single.x), rtol=1e-9, atol=1e-10)
     assert np.all(np.isfinite(np.asarray(tr_bad.x[1:])))
+
+
+def test_poisoned_lane_of_a_vmapped_solve():
+    """The same property one level down: a vmapped ``solve_ocp`` with a NaN lane and a lane of
+    absurd mass returns, for the clean lane, exactly its result in the clean batch."""
+    N = 20
+    params = qj.crazyflie()
+    xref = jnp.tile(qj.hover_state((0.0, 0.0, 0.3)), (N + 1, 1))
+    q = jnp.asarray(qj.nmpc.TABLE_5_2_Q_FAR)
+    weights = qj.CostWeights(q, jnp.full(4, 1.0), q, jnp.full(4, qj.hover_thrust(params)))
+    x0s = jnp.stack([qj.hover_state((2.0, 0.0, 5.0))] * 3).at[1, 0].set(1.0)
+    masses = jnp.full(3, params.mass)
+    cfg = qj.SolverConfig(horizon=N)
+
+    def solve(x0, mass):
+        p = eqx.tree_at(lambda p: p.mass, params, mass)
+        return qj.solve_ocp(x0, xref, weights, p, 0.01, cfg)
+
+    run = jax.jit(jax.vmap(solve))
+    clean = run(x0s, masses)
+    bad = run(x0s.at[0, 8].set(jnp.nan), masses.at[1].set(1e6))
+    lane = lambda tree, i: jax.tree.map(lambda a: a[i], tree)
+    assert lane(bad, 0).result == qj.RESULTS.nonfinite
+    for a_bad, a in zip(jax.tree.leaves(bad), jax.tree.leaves(clean), strict=True):
+        np.testing.assert_array_equal(np.asarray(a_bad[2]), np.asarray(a[2]))
 
 
 def test_contact_is_detected_not_integrated_through():

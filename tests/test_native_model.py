@@ -193,7 +193,10 @@ def _vmapped_cost(config):
     return total
 
 
-@pytest.mark.parametrize("mode", ["jvp", pytest.param("grad", marks=pytest.mark.slow)])
+# ~50 s each; the default tier differentiates vmapped native solves in tests/test_tune.py (forward
+# mode through the batched closed loop) and the kernels' own rules in the test above
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["jvp", "grad"])
 def test_derivative_of_a_vmapped_solve_native_equals_jax(mode):
     """Derivatives of a batch of solves (the kernels batched inside the solver's branches and
     scans, then differentiated) equal those of the all-JAX solver."""

@@ -127,6 +127,9 @@ def test_load_weights_rejects_bad_files(tmp_path):
         qj.load_weights(tmp_path / "missing.json")
 
 
+# ~50 s of forward-mode compiles; the tuning gradient's own finite-difference test (default tier)
+# covers the same derivative path through the closed loop
+@pytest.mark.slow
 def test_sensitivity_matches_central_differences():
     cfg = qj.SimConfig(steps=30, horizon=6, init_iters=5)
     wrt = ["mass_factor", "l1_cutoff", "speed"]
