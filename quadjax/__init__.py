@@ -16,7 +16,7 @@ from .environment import (
 from .integrate import rk4_step, rollout
 from .l1 import L1Params, L1State, l1_control, l1_init, l1_input, l1_params, l1_predict
 from .metrics import check_claims, run_metrics
-from .model import ModelKernels, QuadrotorModel, check_model
+from .model import GroundEffectModel, ModelKernels, QuadrotorModel, check_model
 from .mpc import RESULTS
 from .nmpc import (
     NMPCParams,
@@ -52,6 +52,7 @@ __all__ = [
     "SweepConfig",
     "CostWeights",
     "Environment",
+    "GroundEffectModel",
     "L1Params",
     "L1State",
     "ModelKernels",

@@ -42,10 +42,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from .dynamics import INPUT_DIM, STATE_DIM, dynamics
+from .environment import ground_effect
 from .integrate import renormalize
 from .params import QuadParams
 
-__all__ = ["QuadrotorModel", "ModelKernels", "native_kernels", "check_model"]
+__all__ = [
+    "QuadrotorModel",
+    "GroundEffectModel",
+    "ModelKernels",
+    "native_kernels",
+    "check_model",
+]
 
 
 class ModelKernels(eqx.Module):
@@ -158,6 +165,25 @@ class QuadrotorModel(eqx.Module):
             raise ValueError(
                 f"{name}: the input must have shape ({self.input_dim},), got {jnp.shape(u)}"
             )
+
+
+class GroundEffectModel(QuadrotorModel):
+    """The stock model with ground effect (3.1.9) in the prediction: an NMPC that knows it.
+
+    Positive rotor thrust is amplified by :func:`quadjax.environment.ground_effect` at the height
+    above a flat surface at ``surface_height`` (m; an array field, so it vmaps and differentiates),
+    as the plant does (``apply_plant_effects``: lift amplification, reversed thrust unchanged).
+    The plant sees the deck only inside its footprint and the ground elsewhere; the prediction
+    assumes the surface it lands on everywhere (near it, where ground effect matters, they agree).
+    ``scenario(name, predict_ground_effect=True)`` puts it into the NMPC with the deck's height.
+    """
+
+    surface_height: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
+    ignored_states = (0, 1)  # reads the height, not p_x, p_y
+
+    def vector_field(self, x, u, params: QuadParams):
+        factor = ground_effect(x[2] - self.surface_height, params)
+        return dynamics(x, jnp.where(u > 0, factor * u, u), params)
 
 
 def _kernel_check_stages(model: QuadrotorModel, params: QuadParams, dtype, N=4, seed=0):

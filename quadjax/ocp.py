@@ -138,7 +138,9 @@ class SolverConfig(eqx.Module):
         """This config with ``riccati`` and ``integrator`` decided (``"native"`` or ``"jax"``) for
         ``model`` (default: the stock model) and ``dtype``. Call outside ``jit``: it may build the
         kernels and check them (:func:`quadjax.model.native_kernels`)."""
-        model = QuadrotorModel() if model is None else model
+        return _resolve(self, model, dtype)
+
+    def _decide(self, model: QuadrotorModel, dtype) -> SolverConfig:
         cpu = jax.default_backend() == "cpu"
         riccati = self.riccati
         if self.linearize == "sweep":
@@ -184,6 +186,21 @@ class SolverConfig(eqx.Module):
             batch_branches=self.batch_branches,
             riccati=self.resolve().riccati if self.riccati == "auto" else self.riccati,
         )
+
+
+_STOCK = QuadrotorModel()
+_RESOLVED: dict = {}
+
+
+def _resolve(config: SolverConfig, model: QuadrotorModel | None, dtype) -> SolverConfig:
+    """``config.resolve(model, dtype)``, cached per (config, model class, dtype): the kernel choice
+    depends on the class only (a plain function: a method lookup on a Module costs a wrapper)."""
+    model = _STOCK if model is None else model
+    key = (config, type(model), None if dtype is None else jnp.dtype(dtype).name)
+    resolved = _RESOLVED.get(key)
+    if resolved is None:
+        resolved = _RESOLVED[key] = config._decide(model, dtype)
+    return resolved
 
 
 class OCPSolution(eqx.Module):
@@ -361,14 +378,14 @@ def solve_ocp(
     tracing; non-finite values arising inside a batch give ``result == RESULTS.nonfinite`` for that
     element only.
     """
-    model = QuadrotorModel() if model is None else model
+    model = _STOCK if model is None else model
     if not isinstance(model, QuadrotorModel):
         raise TypeError(
             f"solve_ocp(model={model!r}): a model must be a quadjax.QuadrotorModel (or a subclass)"
         )
     _validate(x0, xref, weights, ts, config, u_init, model)
     dtype = jnp.result_type(x0, xref)
-    config = config.resolve(model, dtype)
+    config = _resolve(config, model, dtype)
     # a Python float would be weakly typed; numpy converts on the host (jnp.asarray would dispatch
     # a device op on every call, ~0.05 ms)
     if isinstance(ts, jax.Array):

@@ -17,7 +17,7 @@ from .closed_loop import Scenario
 from .dynamics import hover_state
 from .environment import ugv
 from .l1 import MAX_A_TS, l1_params
-from .model import QuadrotorModel
+from .model import GroundEffectModel, QuadrotorModel
 from .nmpc import nmpc_params
 from .params import QuadParams, crazyflie
 from .validation import (
@@ -178,6 +178,7 @@ def scenario(
     *,
     prediction_model: QuadrotorModel | None = None,
     plant_model: QuadrotorModel | None = None,
+    predict_ground_effect: bool = False,
     **overrides,
 ) -> Scenario:
     """Build a named scenario of ``SCENARIOS`` with ``overrides``.
@@ -185,6 +186,8 @@ def scenario(
     ``prediction_model`` / ``plant_model``: the equations of the NMPC's prediction
     (``Scenario.nmpc.prediction_model``) and of the true vehicle (``Scenario.plant_model``); the
     stock :class:`quadjax.QuadrotorModel` by default. They are values, not numbers: not sweep names.
+    ``predict_ground_effect=True``: the NMPC predicts with :class:`quadjax.GroundEffectModel` above
+    the deck (an NMPC that knows ground effect; not with ``prediction_model``).
 
     Overrides (``override_names()`` lists them all): entries of ``DEFAULTS`` (e.g. ``r=0.5``,
     ``landing_height=0.1``, ``l1_cutoff=10.0``, ``start_offset=(0.1, 0, 0)``, ``q_far=...`` and
@@ -252,6 +255,14 @@ def scenario(
         )
         start = np.array([2.0, 0.0, 5.0])  # Table 5.3
         landing_height = cfg["landing_height"]
+    if predict_ground_effect:
+        if prediction_model is not None:
+            raise ValueError(
+                "scenario(): predict_ground_effect=True and prediction_model are exclusive "
+                "(predict_ground_effect chooses quadjax.GroundEffectModel above the deck)"
+            )
+        deck = jnp.asarray(0.0 if own["kind"] == "hover" else cfg["deck_height"], dtype)
+        prediction_model = GroundEffectModel(surface_height=deck)
     c = concrete(offset)
     if c is not None:
         c = c.astype(float)

@@ -173,3 +173,31 @@ def test_model_is_a_value_of_the_closed_loop():
     assert np.max(np.abs(np.asarray(ge_plant.x) - np.asarray(base.x))) > 1e-6
     with pytest.raises(TypeError, match="plant_model"):
         dataclasses.replace(sc, plant_model=object())
+
+
+def test_library_ground_effect_model_is_the_plants_ground_effect_over_the_deck():
+    """``GroundEffectModel`` (the NMPC that knows ground effect) against the plant's own effect
+    (``apply_plant_effects``) for states above the deck, positive and reversed thrusts."""
+    sc = qj.scenario("landing_nmpc_ge", predict_ground_effect=True)
+    model = sc.nmpc.prediction_model
+    assert isinstance(model, qj.GroundEffectModel)
+    assert float(model.surface_height) == 0.25  # the deck height of DEFAULTS
+    params = sc.model
+    t = 0.0
+    deck = np.asarray(qj.ugv_position(t, sc.env))
+    for z, u in ((0.30, [0.06, 0.07, 0.05, 0.065]), (0.27, [0.06, -0.02, 0.05, 0.0])):
+        x = (
+            qj.hover_state((deck[0] + 0.1, deck[1] - 0.05, z))
+            .at[10:]
+            .set(jnp.array([0.3, -0.2, 0.1]))
+        )
+        u = jnp.asarray(u)
+        want = qj.dynamics(x, qj.apply_plant_effects(u, x, t, params, sc.env), params)
+        np.testing.assert_allclose(
+            np.asarray(model.vector_field(x, u, params)), np.asarray(want), rtol=1e-14, atol=1e-15
+        )
+    qj.check_model(model, params)
+    with pytest.raises(ValueError, match="exclusive"):
+        qj.scenario(
+            "landing_nmpc_ge", predict_ground_effect=True, prediction_model=qj.QuadrotorModel()
+        )

@@ -580,21 +580,47 @@ def _backward(problem: BoxOCP, solver: BoxDDP, lin, us, mu, lower, upper):
     )
 
 
+#: iterations per block of :func:`solve`'s loop: a finished instance skips whole blocks
+_BLOCK = 16
+
+
 def solve(problem: BoxOCP, solver: BoxDDP = BoxDDP(), u_init=None) -> DDPSolution:
     """Solve ``problem`` from ``u_init`` (N, m) with ``solver``: ``init``, then ``step`` until
-    ``terminate`` (a fixed-length ``lax.scan`` of ``solver.max_iters``, a finished instance frozen),
-    then ``postprocess``. Failure is a ``RESULTS`` value, never an exception inside ``jit``."""
+    ``terminate``, then ``postprocess``. Failure is a ``RESULTS`` value, never an exception inside
+    ``jit``.
+
+    The loop has the fixed length ``solver.max_iters`` (so it vmaps and differentiates in both
+    modes through the unrolled iterations): a finished instance is frozen. The iterations run in
+    blocks of ``_BLOCK`` inside an outer ``lax.scan`` whose blocks are skipped whole once the
+    instance (every lane, under ``vmap``) is done, so a generous budget costs a few skipped blocks,
+    not one frozen iteration per unused step. The same iterations as one flat scan, to the bit.
+    """
     cond = branch(solver.batch_branches)
     state = solver.init(problem, u_init)
     dtype = state.u.dtype
 
-    def body(state, _):
-        def frozen(state):
-            nan = jnp.full((), jnp.nan, dtype)
-            return state, (nan, nan)
+    def nans(shape=()):
+        nan = jnp.full(shape, jnp.nan, dtype)
+        return nan, nan
 
+    def one(state, _):
         done, _ = solver.terminate(problem, state)
-        return cond(done, frozen, lambda s: solver.step(problem, s), state)
+        return cond(done, lambda s: (s, nans()), lambda s: solver.step(problem, s), state)
 
-    state, history = jax.lax.scan(body, state, None, length=solver.max_iters)
+    def block(state, _):
+        done, _ = solver.terminate(problem, state)
+        run = lambda s: jax.lax.scan(one, s, None, length=_BLOCK)
+        return cond(done, lambda s: (s, nans((_BLOCK,))), run, state)
+
+    full, rest = divmod(solver.max_iters, _BLOCK)
+    histories = []
+    if full > 1:
+        state, h = jax.lax.scan(block, state, None, length=full)
+        histories.append(jax.tree.map(lambda a: a.reshape(full * _BLOCK), h))
+    else:
+        rest += full * _BLOCK
+    if rest:
+        state, h = jax.lax.scan(one, state, None, length=rest)
+        histories.append(h)
+    history = jax.tree.map(lambda *a: jnp.concatenate(a), *histories)
     return solver.postprocess(problem, state, history)

@@ -1,7 +1,7 @@
 """The backward Riccati sweep as a compiled CPU kernel (``riccati.cc``, an XLA FFI handler).
 
-XLA:CPU runs the sweep's ~40 small operations per stage one after the other (about 6-9 us a stage
-for 14 kFLOP); the same arithmetic as one C++ loop takes a fraction of that. :func:`riccati_sweep`
+XLA:CPU runs the sweep's ~40 small operations per stage one after the other; the same arithmetic
+as one C++ loop takes a fraction of that time (docs/performance.md). :func:`riccati_sweep`
 computes what ``ddp.riccati_sweep`` computes (to round-off) and is used by the solver when
 ``SolverConfig(riccati="native")`` (the default ``"auto"`` picks it on the CPU when it builds).
 
