@@ -23,7 +23,7 @@ from .model import QuadrotorModel, native_kernels
 from .mpc import RESULTS, BoxDDP, BoxOCP, native, solve
 from .params import QuadParams, hover_thrust
 from .rotations import identity_deviation
-from .validation import check_finite, check_float_dtype, check_range, check_shape
+from .validation import check_float_dtype, check_shape, concrete, fail
 
 __all__ = [
     "CostWeights",
@@ -190,16 +190,23 @@ class SolverConfig(eqx.Module):
 
 _STOCK = QuadrotorModel()
 _RESOLVED: dict = {}
+_RESOLVED_BY_VALUE: dict = {}
 
 
 def _resolve(config: SolverConfig, model: QuadrotorModel | None, dtype) -> SolverConfig:
     """``config.resolve(model, dtype)``, cached per (config, model class, dtype): the kernel choice
     depends on the class only (a plain function: a method lookup on a Module costs a wrapper)."""
     model = _STOCK if model is None else model
-    key = (config, type(model), None if dtype is None else jnp.dtype(dtype).name)
-    resolved = _RESOLVED.get(key)
+    # keyed by identity first (hashing a config walks its fields), by value on a miss
+    key = (id(config), type(model), None if dtype is None else jnp.dtype(dtype).name)
+    hit = _RESOLVED.get(key)
+    if hit is not None and hit[0] is config:
+        return hit[1]
+    resolved = _RESOLVED_BY_VALUE.get(key[1:] + (config,))
     if resolved is None:
-        resolved = _RESOLVED[key] = config._decide(model, dtype)
+        resolved = config._decide(model, dtype)
+        _RESOLVED_BY_VALUE[key[1:] + (config,)] = resolved
+    _RESOLVED[key] = (config, resolved)  # the config is kept alive, so its id is not reused
     return resolved
 
 
@@ -288,22 +295,31 @@ def _validate(x0, xref, weights, ts, config, u_init, model):
     n, m = model.state_dim, model.input_dim
     own = "solve_ocp()"
     check_float_dtype(own, "x0", x0)
-    check_shape(own, "x0", x0, (n,), f"({type(model).__name__}'s state; batch with jax.vmap)")
-    check_finite(own, "x0", x0)
     check_float_dtype(own, "xref", xref)
-    check_shape(own, "xref", xref, (N + 1, n), "(horizon + 1 reference states)")
-    check_finite(own, "xref", xref)
-    for name, shape in (("q", (n,)), ("r", (m,)), ("q_terminal", (n,)), ("u_ref", (m,))):
-        a, field = getattr(weights, name), f"weights.{name}"
-        check_shape(own, field, a, shape)
-        check_finite(own, field, a)
-        if name != "u_ref":
-            check_range(own, field, a, f"{name} >= 0", lambda c: c >= 0)
+    note = f"({type(model).__name__}'s state; batch with jax.vmap)"
+    checks = (  # field, value, shape, shape note, non-negative
+        ("x0", x0, (n,), note, False),
+        ("xref", xref, (N + 1, n), "(horizon + 1 reference states)", False),
+        ("weights.q", weights.q, (n,), "", True),
+        ("weights.r", weights.r, (m,), "", True),
+        ("weights.q_terminal", weights.q_terminal, (n,), "", True),
+        ("weights.u_ref", weights.u_ref, (m,), "", False),
+        ("ts", ts, (), "(a scalar sample time, s)", True),
+    )
+    for field, a, shape, shape_note, nonneg in checks:
+        if getattr(a, "shape", None) != shape:  # fast path for arrays; the helper for the rest
+            check_shape(own, field, a, shape, shape_note)
+        c = concrete(a)  # one host copy per value (None under tracing)
+        if c is None:
+            continue
+        if not np.all(np.isfinite(c)):
+            fail(own, field, a, "finite (no NaN or inf)")
+        if field == "ts" and not np.all(c > 0):
+            fail(own, field, a, "ts > 0 (s)")
+        if nonneg and not np.all(c >= 0):
+            fail(own, field, a, f"{field.split('.')[-1]} >= 0")
     if u_init is not None:
         check_shape(own, "u_init", u_init, (N, m), "(horizon inputs)")
-    check_shape(own, "ts", ts, (), "(a scalar sample time, s)")
-    check_finite(own, "ts", ts)
-    check_range(own, "ts", ts, "ts > 0 (s)", lambda t: t > 0)
 
 
 def _problem(x0, xref, weights, params, ts, config, model, N, dtype):
@@ -344,7 +360,8 @@ def _problem(x0, xref, weights, params, ts, config, model, N, dtype):
 
 
 @functools.partial(jax.jit, static_argnames="config")  # lighter dispatch than eqx.filter_jit
-def _solve(x0, xref, weights, params, ts, config, u_init, model=QuadrotorModel()):
+def _solve(x0, xref, weights, params, ts, config, u_init, model=None):
+    model = _STOCK if model is None else model  # None: the stock model, nothing to flatten
     N = config.horizon
     dtype = jnp.result_type(x0, xref)
     ts = jnp.asarray(ts, dtype)
@@ -392,4 +409,13 @@ def solve_ocp(
         ts = ts if ts.dtype == dtype else ts.astype(dtype)
     else:
         ts = np.asarray(ts, dtype)
-    return _solve(x0, xref, weights, params, ts, config, u_init, model)
+    return _solve(
+        x0,
+        xref,
+        weights,
+        params,
+        ts,
+        config,
+        u_init,
+        None if type(model) is QuadrotorModel else model,
+    )
