@@ -15,11 +15,11 @@ import numpy as np
 
 from .closed_loop import Scenario
 from .dynamics import hover_state
-from .environment import ugv
+from .environment import ground_effect, ugv
 from .l1 import MAX_A_TS, l1_params
 from .model import GroundEffectModel, QuadrotorModel
 from .nmpc import nmpc_params
-from .params import QuadParams, crazyflie
+from .params import QuadParams, crazyflie, hover_thrust
 from .validation import (
     check_bool,
     check_finite,
@@ -187,7 +187,8 @@ def scenario(
     (``Scenario.nmpc.prediction_model``) and of the true vehicle (``Scenario.plant_model``); the
     stock :class:`quadjax.QuadrotorModel` by default. They are values, not numbers: not sweep names.
     ``predict_ground_effect=True``: the NMPC predicts with :class:`quadjax.GroundEffectModel` above
-    the deck (an NMPC that knows ground effect; not with ``prediction_model``).
+    the deck (an NMPC that knows ground effect; not with ``prediction_model``), and ``u_ref =
+    "hover"`` becomes the thrust that hovers at the landing reference in that model.
 
     Overrides (``override_names()`` lists them all): entries of ``DEFAULTS`` (e.g. ``r=0.5``,
     ``landing_height=0.1``, ``l1_cutoff=10.0``, ``start_offset=(0.1, 0, 0)``, ``q_far=...`` and
@@ -263,6 +264,11 @@ def scenario(
             )
         deck = jnp.asarray(0.0 if own["kind"] == "hover" else cfg["deck_height"], dtype)
         prediction_model = GroundEffectModel(surface_height=deck)
+        if isinstance(cfg["u_ref"], str) and cfg["u_ref"] == "hover":
+            # the input the prediction needs to hover at the reference: thrust the cushion carries
+            # is not a deviation to penalise (else R pulls the vehicle below the reference)
+            cushion = ground_effect(jnp.asarray(landing_height, dtype), model)
+            cfg["u_ref"] = jnp.full(4, hover_thrust(model) / cushion, dtype)
     c = concrete(offset)
     if c is not None:
         c = c.astype(float)
