@@ -273,16 +273,20 @@ def check_model(model: QuadrotorModel, params: QuadParams | None = None, samples
     dtype = jnp.zeros(()).dtype
     xs, us = _kernel_check_stages(model, params, dtype, N=samples, seed=seed)
     ts = jnp.asarray(0.01, dtype)
+    # the model is an argument (its array fields are leaves), not part of a jitted function
+    step = jax.jit(lambda m, *a: m.step(*a))
+    declared = jax.jit(lambda m, *a: m.step_jacobian(*a))
+    plain = jax.jit(lambda m, *a: jax.jacfwd(m.step, argnums=(0, 1))(*a))
     for x, u in zip(xs[:-1], us, strict=True):
-        xn = model.step(x, u, params, ts)
+        xn = step(model, x, u, params, ts)
         if jnp.shape(xn) != (model.state_dim,):
             raise ValueError(
                 f"{name}.step returns shape {jnp.shape(xn)}, expected ({model.state_dim},)"
             )
         if not bool(jnp.all(jnp.isfinite(xn))):
             raise ValueError(f"{name}.step returns non-finite values at a random state")
-        fx, fu = model.step_jacobian(x, u, params, ts)
-        fx_ref, fu_ref = jax.jacfwd(model.step, argnums=(0, 1))(x, u, params, ts)
+        fx, fu = declared(model, x, u, params, ts)
+        fx_ref, fu_ref = plain(model, x, u, params, ts)
         tol = 1e-8 if dtype == jnp.float64 else 1e-3
         bad = np.nonzero(np.any(np.abs(np.asarray(fx - fx_ref)) > tol * (1 + np.abs(fx_ref)), 0))
         if bad[0].size:

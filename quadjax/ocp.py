@@ -165,14 +165,6 @@ class SolverConfig(eqx.Module):
             return self
         return dataclasses.replace(self, riccati=riccati, integrator=integrator)
 
-    def native_sweep(self) -> bool:
-        """Whether the backward sweep runs as the native kernel (resolves ``riccati="auto"``)."""
-        return self.resolve().riccati == "native"
-
-    def native_integrator(self, model: QuadrotorModel | None = None) -> bool:
-        """Whether ``model``'s rollouts and Jacobians run as native kernels (resolves ``"auto"``)."""
-        return self.resolve(model).integrator == "native"
-
     def solver(self) -> BoxDDP:
         """The generic solver with these options (kernel choices resolved)."""
         rti = self.mode == "rti"

@@ -85,13 +85,13 @@ def test_step_jacobian_uses_only_what_is_declared():
     u = jnp.full(4, HOVER) * jnp.array([1.1, 0.9, 1.0, 1.05])
     ts = jnp.asarray(TS)
     for model in (GroundEffectModel(), UndeclaredModel(), qj.QuadrotorModel()):
-        fx, fu = model.step_jacobian(x, u, params, ts)
-        fx_ref, fu_ref = jax.jacfwd(model.step, argnums=(0, 1))(x, u, params, ts)
+        fx, fu = jax.jit(model.step_jacobian)(x, u, params, ts)
+        fx_ref, fu_ref = jax.jit(jax.jacfwd(model.step, argnums=(0, 1)))(x, u, params, ts)
         np.testing.assert_allclose(np.asarray(fx), np.asarray(fx_ref), rtol=1e-12, atol=1e-14)
         np.testing.assert_allclose(np.asarray(fu), np.asarray(fu_ref), rtol=1e-12, atol=1e-14)
     # near the ground the height column is not a unit column: a model that claims otherwise is
     # caught by check_model (and the stock declaration on this field would be wrong)
-    fx, _ = GroundEffectModel().step_jacobian(x, u, params, ts)
+    fx, _ = jax.jit(GroundEffectModel().step_jacobian)(x, u, params, ts)
     assert abs(float(fx[9, 2])) > 1e-4  # d v_z / d p_z through ground effect
     qj.check_model(GroundEffectModel())
     qj.check_model(qj.QuadrotorModel())

@@ -129,9 +129,10 @@ def test_derivatives_are_the_reference_derivatives():
             (jnp.concatenate([tangents[0], tangents[0][-1:]]), *tangents[1:]),
         ),
     ):
-        _, d_nat = jax.jvp(loss, pr, tg)
-        _, d_ref = jax.jvp(ref_loss, pr, tg)
-        g = jax.grad(loss, argnums=(0, 1, 2))(*pr)
+        # jitted: eager op-by-op differentiation of RK4 stages costs more than compiling them
+        _, d_nat = jax.jit(lambda p, t, f=loss: jax.jvp(f, p, t))(pr, tg)
+        _, d_ref = jax.jit(lambda p, t, f=ref_loss: jax.jvp(f, p, t))(pr, tg)
+        g = jax.jit(jax.grad(loss, argnums=(0, 1, 2)))(*pr)
         d_rev = sum(jnp.sum(gi * ti) for gi, ti in zip(g, tg, strict=True))
         np.testing.assert_allclose(d_nat, d_ref, rtol=1e-10)
         np.testing.assert_allclose(d_rev, d_ref, rtol=1e-9)
