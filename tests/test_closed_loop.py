@@ -280,3 +280,21 @@ def test_closed_loop_derivative_matches_finite_differences():
     h = 1e-2
     fd = (f(r0 + h) - f(r0 - h)) / (2 * h)
     np.testing.assert_allclose(float(d), float(fd), rtol=1e-4)
+
+
+def test_near_the_deck_ground_effect_offsets_the_nmpc_and_the_l1_removes_it():
+    """The chapter-5 behaviour in the default tier: 4 s from 0.2 m above the landing reference
+    (the deck moving at 0.5 m/s, N = 50). Without ground effect the NMPC has no steady offset; the
+    ground-effect cushion pushes it up by centimetres; the L1 removes >= 95 % of that."""
+    names = ["landing_nmpc", "landing_nmpc_ge", "landing_l1_ge"]
+    batch = qj.scenarios(names, start_offset=(-2.0, 0.0, -4.5))
+    tr = simulate_batch(batch, SimConfig(steps=400, horizon=50, init_iters=20))
+    m = to_records(names, tr, 0.01)
+    assert all(m[n]["outcome"] == "flying" for n in names)
+    assert np.all(np.asarray(tr.x[:, -1, 2]) > 0.25)  # above the deck, not on it
+    plain, ge, l1 = (m[n]["steady_altitude_error_m"] for n in names)
+    assert plain < 1e-4
+    assert 0.01 < ge < 0.05  # the cushion lifts the NMPC-only vehicle by centimetres
+    assert l1 < 0.05 * ge
+    # the offset is upward (the cushion adds lift the NMPC does not predict)
+    assert float(tr.x[1, -1, 2] - tr.p_ref[1, -1, 2]) > 0.01
