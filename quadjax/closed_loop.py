@@ -8,7 +8,8 @@ step ``Ts``:
 2. ``l1_substeps`` times: L1 (:func:`quadjax.l1.l1_control`, 4.3.14-4.3.16) adds ``u_L1``; the
    command is saturated to the thrust box (4.2.11) and to the plant's own rotor box
    (:func:`saturate`);
-3. plant, ``plant_substeps`` times: :func:`quadjax.plant.plant_step` (rotor faults (5.5.1) and
+3. plant, ``plant_substeps`` times: the rotors' lag (:func:`quadjax.plant.motor_step`,
+   ``QuadParams.motor_time_constant``, 0 by default: instant thrust), :func:`quadjax.plant.plant_step` (rotor faults (5.5.1) and
    ground effect (3.1.9) on the command, section 5.2, then the plant's model ``Scenario.plant_model``
    with its own ``QuadParams``), then contact: :func:`quadjax.plant.contact` (landing, crash,
    divergence; see :mod:`quadjax.plant`);
@@ -32,8 +33,8 @@ from .model import QuadrotorModel
 from .nmpc import NMPCParams, nmpc_control, nmpc_init
 from .ocp import SolverConfig
 from .parallel import batch_devices, shard_batch, vmap_chunked, vmap_sharded
-from .params import QuadParams
-from .plant import STATUS, Flight, contact, plant_step, status_codes
+from .params import QuadParams, hover_thrust
+from .plant import STATUS, Flight, contact, motor_step, plant_step, status_codes
 from .reference import landing_target
 from .validation import check_finite, check_float_dtype, check_range, check_shape, fail
 
@@ -202,29 +203,33 @@ def _simulate(sc: Scenario, config: SimConfig, progress=None) -> Trajectory:
     l10 = l1_init(sc.x0)
     nan = jnp.full((), jnp.nan, dtype)
 
-    def fly(carry, _):  # plant + contact, one plant step
-        x, flight, u_rotor, _ = carry
-        xn, thrust = plant_step(x, u_rotor, flight.t, sc.plant_model, sc.plant, sc.env, dt)
+    def fly(carry, _):  # motors + plant + contact, one plant step
+        x, flight, rotors, u_rotor, _ = carry
+        rotors, thrust_mean = motor_step(rotors, u_rotor, sc.plant, dt)
+        xn, thrust = plant_step(x, thrust_mean, flight.t, sc.plant_model, sc.plant, sc.env, dt)
         x_next, flight = contact(x, xn, flight, sc.env, sc.crash_speed, dt)
-        return (x_next, flight, u_rotor, thrust), None
+        return (x_next, flight, rotors, u_rotor, thrust), None
 
     def l1_substep(carry, _):
-        x, l1s, flight, u_mpc = carry
+        x, l1s, flight, rotors, u_mpc = carry
         l1s = l1_control(l1s, x, sc.model, sc.l1, dt_l1)
         u_l1 = sc.l1.gain * l1s.u_l1
         u_sat, u_rotor = saturate(u_mpc + u_l1, sc.model, sc.plant)
-        (xn, flight, _, thrust), _ = jax.lax.scan(
-            fly, (x, flight, u_rotor, jnp.zeros(4, dtype)), None, length=config.plant_substeps
+        (xn, flight, rotors, _, thrust), _ = jax.lax.scan(
+            fly,
+            (x, flight, rotors, u_rotor, jnp.zeros(4, dtype)),
+            None,
+            length=config.plant_substeps,
         )
         l1s = l1_predict(l1s, x, u_sat, sc.model, sc.l1, dt_l1)
         # a frozen lane keeps finite numbers in its controller memory
         l1s = jax.tree.map(
             lambda a: jnp.where(flight.status == STATUS.diverged, jnp.zeros_like(a), a), l1s
         )
-        return (xn, l1s, flight, u_mpc), (u_l1, u_sat, thrust)
+        return (xn, l1s, flight, rotors, u_mpc), (u_l1, u_sat, thrust)
 
     def control_step(carry, k):
-        x, nm, l1s, flight = carry
+        x, nm, l1s, flight, rotors = carry
         if progress is not None and config.progress_every:
             jax.lax.cond(
                 k % config.progress_every == 0,
@@ -237,19 +242,21 @@ def _simulate(sc: Scenario, config: SimConfig, progress=None) -> Trajectory:
             nm, x, p_ref, sc.nmpc, sc.model, ts, solver_cfg, x_fallback=sc.x0
         )
         flight = eqx.tree_at(lambda f: f.t, flight, t)
-        (xn, l1s, flight, _), (u_l1s, u_sats, thrusts) = jax.lax.scan(
-            l1_substep, (x, l1s, flight, u_mpc), None, length=config.l1_substeps
+        (xn, l1s, flight, rotors, _), (u_l1s, u_sats, thrusts) = jax.lax.scan(
+            l1_substep, (x, l1s, flight, rotors, u_mpc), None, length=config.l1_substeps
         )
         codes = status_codes(flight.status)
         out = (xn, p_ref, u_mpc, u_l1s[-1], u_sats[-1], thrusts[-1], result, codes)
-        return (xn, nm_next, l1s, flight), out
+        return (xn, nm_next, l1s, flight, rotors), out
 
     flight0 = Flight(
         status=STATUS.flying, t=jnp.zeros((), dtype), touchdown_speed=nan, event_time=nan
     )
-    init = (sc.x0, nm0, l10, flight0)
+    # the rotors start at the plant's hover thrust (the starts are at rest)
+    rotors0 = jnp.full(4, hover_thrust(sc.plant), dtype)
+    init = (sc.x0, nm0, l10, flight0, rotors0)
     ks = jnp.arange(config.steps)
-    (_, _, _, flight), outs = jax.lax.scan(control_step, init, ks)
+    (_, _, _, flight, _), outs = jax.lax.scan(control_step, init, ks)
     xs, p_refs, u_mpc, u_l1, u_app, thrust, res, status = outs
     t_grid = jnp.arange(config.steps + 1, dtype=dtype) * ts
     p_ref_last = landing_target(config.steps * ts, sc.env, sc.landing_height)

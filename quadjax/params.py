@@ -58,6 +58,7 @@ _FIELDS = (
     "t_min",
     "t_max",
     "rho",
+    "motor_time_constant",
 )
 #: field -> (rule text, predicate) of the single-field ranges
 _RANGES = {
@@ -72,6 +73,10 @@ _RANGES = {
     "drag": ("drag >= 0", lambda a: a >= 0),
     "gravity": ("gravity > 0", lambda a: a > 0),
     "rho": ("rho >= 0", lambda a: a >= 0),
+    "motor_time_constant": (
+        "motor_time_constant >= 0 (s; 0: thrust follows at once)",
+        lambda a: a >= 0,
+    ),
 }
 #: shapes a single instance has in ``crazyflie``; the container also allows batch dimensions
 _SHAPES = {name: () for name in _FIELDS} | {
@@ -88,7 +93,9 @@ class QuadParams(eqx.Module):
       mass (kg), arm_length ``l`` (m, centre to rotor), rotor_radius ``r`` (m), inertia (3,) diagonal
       ``[Jx, Jy, Jz]`` (kg m^2), c_tau (m, yaw torque per newton of thrust, (3.1.4)), drag ``C_d`` (kg/s,
       linear drag force ``-C_d v``), gravity (m/s^2), t_min / t_max (N, per-rotor box, scalars or (4,)),
-      rho (ground-effect coefficient of (3.1.9), dimensionless).
+      rho (ground-effect coefficient of (3.1.9), dimensionless), motor_time_constant (s, the
+      first-order lag of each rotor's thrust behind its command in the plant; 0, the default, is
+      the thesis' instant thrust; the stock prediction model ignores it).
 
     Rules, checked on construction with concrete values (``ValueError`` naming the field, its value
     and the rule): every field finite; ``mass``, ``arm_length``, ``rotor_radius``, every ``inertia``
@@ -110,6 +117,7 @@ class QuadParams(eqx.Module):
     t_min: jax.Array
     t_max: jax.Array
     rho: jax.Array
+    motor_time_constant: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
 
     def __check_init__(self):
         owner = "QuadParams"
@@ -164,6 +172,7 @@ def crazyflie(**overrides) -> QuadParams:
         t_min=None,
         t_max=_T_MAX,
         rho=8.6,
+        motor_time_constant=0.0,
     )
     unknown = set(overrides) - set(values)
     if unknown:

@@ -24,7 +24,7 @@ from .environment import Environment, apply_plant_effects, surface_height
 from .model import QuadrotorModel
 from .params import QuadParams
 
-__all__ = ["STATUS", "Flight", "plant_step", "contact", "status_codes"]
+__all__ = ["STATUS", "Flight", "motor_step", "plant_step", "contact", "status_codes"]
 
 
 class STATUS(eqx.Enumeration):
@@ -53,6 +53,24 @@ class Flight(eqx.Module):
     t: jax.Array
     touchdown_speed: jax.Array
     event_time: jax.Array
+
+
+def motor_step(thrust, u, plant: QuadParams, dt):
+    """The rotors' first-order lag over one plant step: ``(thrust_next, thrust_mean)``.
+
+    Each rotor's thrust ``T`` follows its command ``u`` (held over the step) as
+    ``dT/dt = (u - T) / tau``, ``tau = plant.motor_time_constant``, solved exactly:
+    ``T(dt) = u + (T - u) exp(-dt / tau)``; ``thrust_mean`` is its mean over the step,
+    ``u + (T - u) (tau / dt) (1 - exp(-dt / tau))``, the thrust the rigid body integrates with.
+    ``tau = 0`` gives ``u`` for both, to the bit (instant thrust, the thesis' plant), with finite
+    derivatives (the exponential is taken of a safe ``tau`` and selected away).
+    """
+    tau = plant.motor_time_constant
+    lagged = tau > 0
+    safe = jnp.where(lagged, tau, 1.0)
+    decay = jnp.where(lagged, jnp.exp(-dt / safe), 0.0)
+    mean = jnp.where(lagged, safe / dt * (1.0 - decay), 0.0)
+    return u + (thrust - u) * decay, u + (thrust - u) * mean
 
 
 def plant_step(x, u, t, model: QuadrotorModel, plant: QuadParams, env: Environment, dt):

@@ -73,7 +73,7 @@ def test_dtypes_follow_x64():
 
 def test_leaves_are_all_arrays():
     leaves = jax.tree.leaves(crazyflie())
-    assert len(leaves) == 10
+    assert len(leaves) == 11  # ten physical fields of Table 5.1 / 5.2 and the motor lag
     assert all(isinstance(leaf, jax.Array) for leaf in leaves)
     assert all(eqx.is_array(leaf) for leaf in leaves)
 
