@@ -9,7 +9,7 @@ from .dynamics import check_input, check_state, dynamics
 from .params import QuadParams
 from .rotations import quat_normalize
 
-__all__ = ["rk4_step", "rollout", "renormalize"]
+__all__ = ["rk4_step", "rk4_increment", "rollout", "renormalize"]
 
 
 def renormalize(x):
@@ -29,12 +29,17 @@ def rk4_step(x, u, params: QuadParams, ts, vector_field=dynamics):
     """
     check_state(x)
     check_input(u)
-    f = lambda y: vector_field(y, u, params)
+    return renormalize(rk4_increment(lambda y: vector_field(y, u, params), x, ts))
+
+
+def rk4_increment(f, x, ts):
+    """``x + ts/6 (k1 + 2 k2 + 2 k3 + k4)`` of ``dx/dt = f(x)`` (no projection): the classical
+    Runge-Kutta step shared by :func:`rk4_step` and :meth:`quadjax.QuadrotorModel.step`."""
     k1 = f(x)
     k2 = f(x + 0.5 * ts * k1)
     k3 = f(x + 0.5 * ts * k2)
     k4 = f(x + ts * k3)
-    return renormalize(x + (ts / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
+    return x + (ts / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def rollout(x0, us, params: QuadParams, ts, vector_field=dynamics):

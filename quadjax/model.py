@@ -43,7 +43,7 @@ import numpy as np
 
 from .dynamics import INPUT_DIM, STATE_DIM, dynamics
 from .environment import ground_effect
-from .integrate import renormalize
+from .integrate import renormalize, rk4_increment
 from .params import QuadParams
 
 __all__ = [
@@ -108,12 +108,7 @@ class QuadrotorModel(eqx.Module):
 
     def step(self, x, u, params: QuadParams, ts):
         """One RK4 step (4.1.5) of length ``ts`` with ``u`` held, then :meth:`project`."""
-        f = lambda y: self.vector_field(y, u, params)
-        k1 = f(x)
-        k2 = f(x + 0.5 * ts * k1)
-        k3 = f(x + 0.5 * ts * k2)
-        k4 = f(x + ts * k3)
-        return self.project(x + (ts / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4))
+        return self.project(rk4_increment(lambda y: self.vector_field(y, u, params), x, ts))
 
     def step_jacobian(self, x, u, params: QuadParams, ts):
         """``(f_x (n, n), f_u (n, m))`` of :meth:`step`: forward mode over the states the field
