@@ -16,12 +16,13 @@ from .environment import (
 from .integrate import rk4_step, rollout
 from .l1 import L1Params, L1State, l1_control, l1_init, l1_input, l1_params, l1_predict
 from .metrics import check_claims, run_metrics
-from .model import GroundEffectModel, ModelKernels, QuadrotorModel, check_model
+from .model import GroundEffectModel, ModelKernels, MotorLagModel, QuadrotorModel, check_model
 from .mpc import RESULTS
 from .nmpc import (
     NMPCParams,
     NMPCState,
     blend_weights,
+    nmpc_commanded,
     nmpc_control,
     nmpc_init,
     nmpc_params,
@@ -56,6 +57,7 @@ __all__ = [
     "L1Params",
     "L1State",
     "ModelKernels",
+    "MotorLagModel",
     "NMPCParams",
     "NMPCState",
     "OCPSolution",
@@ -86,6 +88,7 @@ __all__ = [
     "load_sweep",
     "load_weights",
     "landing_target",
+    "nmpc_commanded",
     "nmpc_control",
     "nmpc_init",
     "nmpc_params",

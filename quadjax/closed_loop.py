@@ -200,7 +200,8 @@ def _simulate(sc: Scenario, config: SimConfig, progress=None) -> Trajectory:
     solver_cfg = config.solver()
     p_ref0 = landing_target(jnp.zeros((), dtype), sc.env, sc.landing_height)
     nm0 = nmpc_init(sc.x0, p_ref0, sc.nmpc, sc.model, ts, solver_cfg, config.init_iters)
-    l10 = l1_init(sc.x0)
+    # the L1 tracks the rotors' thrust through its model's lag (exactly the command at tau = 0)
+    l10 = l1_init(sc.x0, thrust=hover_thrust(sc.model))
     nan = jnp.full((), jnp.nan, dtype)
 
     def fly(carry, _):  # motors + plant + contact, one plant step

@@ -31,6 +31,7 @@ import numpy as np
 
 from .dynamics import check_input, check_state
 from .params import QuadParams, torque_map
+from .plant import motor_step
 from .rotations import quat_to_rotmat
 from .validation import (
     check_finite,
@@ -152,17 +153,24 @@ class L1State(eqx.Module):
       sigma_m (4,): matched uncertainty estimate in rotor-thrust units (N per rotor) (4.3.14).
       sigma_um (2,): unmatched estimate (N), body-x and body-y force ``[zeta_x, zeta_y]`` (4.3.1).
       u_l1 (4,): filtered adaptive input (N per rotor) (4.3.16), before ``L1Params.gain``.
+      thrust (4,) or None: the L1's estimate of the rotor thrusts (N), propagated from the
+        commands by the model's rotor lag (``QuadParams.motor_time_constant``,
+        :func:`quadjax.plant.motor_step`); the predictor is driven by it (see
+        :func:`l1_predict`). ``None``: the predictor is driven by the command (the thesis' L1).
     """
 
     z_hat: jax.Array
     sigma_m: jax.Array
     sigma_um: jax.Array
     u_l1: jax.Array
+    thrust: jax.Array | None = None
 
 
 def _check_l1_state(state: L1State):
-    shapes = {"z_hat": (6,), "sigma_m": (4,), "sigma_um": (2,), "u_l1": (4,)}
+    shapes = {"z_hat": (6,), "sigma_m": (4,), "sigma_um": (2,), "u_l1": (4,), "thrust": (4,)}
     for name, shape in shapes.items():
+        if getattr(state, name) is None:
+            continue
         check_shape("L1State", name, getattr(state, name), shape, "(batch with jax.vmap)")
 
 
@@ -179,10 +187,12 @@ def _check_ts(ts, l1p: L1Params, owner: str):
         )
 
 
-def l1_init(x, dtype=None) -> L1State:
+def l1_init(x, dtype=None, thrust=None) -> L1State:
     """Initial L1 state: ``z_hat = [v_w, omega_b]`` of the (13,) state ``x``, zeros elsewhere.
 
-    ``dtype`` defaults to ``x``'s (floating) dtype. Raises ``ValueError`` unless ``x`` is (13,).
+    ``dtype`` defaults to ``x``'s (floating) dtype. ``thrust``: ``None`` (the thesis' L1, its
+    predictor driven by the command) or the rotors' initial thrust (scalar or (4,), N): the L1
+    then tracks the lagged thrust (:func:`l1_predict`). Raises ``ValueError`` unless ``x`` is (13,).
     """
     check_state(x)
     x = jnp.asarray(x)
@@ -193,6 +203,7 @@ def l1_init(x, dtype=None) -> L1State:
         sigma_m=jnp.zeros(4, dtype),
         sigma_um=jnp.zeros(2, dtype),
         u_l1=jnp.zeros(4, dtype),
+        thrust=None if thrust is None else jnp.broadcast_to(jnp.asarray(thrust, dtype), (4,)),
     )
 
 
@@ -271,7 +282,9 @@ def l1_control(state: L1State, x, params: QuadParams, l1p: L1Params, ts) -> L1St
     sigma_m, sigma_um = sigma_hat[:4], sigma_hat[4:]
     decay = -l1p.cutoff * ts
     u_l1 = state.u_l1 * jnp.exp(decay) + sigma_m * jnp.expm1(decay)
-    return L1State(z_hat=state.z_hat, sigma_m=sigma_m, sigma_um=sigma_um, u_l1=u_l1)
+    return L1State(
+        z_hat=state.z_hat, sigma_m=sigma_m, sigma_um=sigma_um, u_l1=u_l1, thrust=state.thrust
+    )
 
 
 def l1_input(state: L1State, l1p: L1Params):
@@ -293,8 +306,15 @@ def l1_predict(state: L1State, x, u_applied, params: QuadParams, l1p: L1Params, 
     + As z~]``, ``z~ = z_hat - z``. This is (4.3.6) with the total applied input: the thesis
     writes ``f(u_NMPC) + g u_L1``, equal to ``f(u_NMPC + u_L1)`` because ``f`` is affine in ``u``;
     using the saturated input keeps the predictor consistent with what the rotors were told when
-    the box is active. Differentiable in every array argument. Raises ``ValueError`` as
-    ``l1_control`` does.
+    the box is active.
+
+    With lagging rotors (``state.thrust`` not ``None``) the predictor is driven by the thrust
+    the rotors produce, not by the command: ``state.thrust`` follows ``u_applied`` by the
+    model's lag (:func:`quadjax.plant.motor_step` with ``params.motor_time_constant``) and the
+    predictor integrates its mean over the step. The estimate ``sigma`` then holds the
+    uncertainty only, not the lag (see docs/model_notes.md, "L1 with lagging rotors"); with
+    ``motor_time_constant = 0`` the mean is ``u_applied`` to the bit. Differentiable in every
+    array argument. Raises ``ValueError`` as ``l1_control`` does.
     """
     check_state(x)
     check_input(u_applied, "u_applied")
@@ -302,10 +322,16 @@ def l1_predict(state: L1State, x, u_applied, params: QuadParams, l1p: L1Params, 
     _check_ts(ts, l1p, "l1_predict()")
     z_tilde = state.z_hat - x[7:13]
     g, g_perp = input_matrices(x, params)
+    thrust = state.thrust
+    if thrust is not None:
+        thrust, u_applied = motor_step(thrust, u_applied, params, ts)
     z_hat_dot = (
         _drift(x, params)
         + g @ (u_applied + state.sigma_m)
         + g_perp @ state.sigma_um
         - l1p.a * z_tilde
     )
-    return eqx.tree_at(lambda s: s.z_hat, state, state.z_hat + ts * z_hat_dot)
+    state = eqx.tree_at(lambda s: s.z_hat, state, state.z_hat + ts * z_hat_dot)
+    if thrust is None:
+        return state
+    return eqx.tree_at(lambda s: s.thrust, state, thrust)

@@ -49,6 +49,7 @@ from .params import QuadParams
 __all__ = [
     "QuadrotorModel",
     "GroundEffectModel",
+    "MotorLagModel",
     "ModelKernels",
     "native_kernels",
     "check_model",
@@ -179,6 +180,44 @@ class GroundEffectModel(QuadrotorModel):
     def vector_field(self, x, u, params: QuadParams):
         factor = ground_effect(x[2] - self.surface_height, params)
         return dynamics(x, jnp.where(u > 0, factor * u, u), params)
+
+
+class MotorLagModel(QuadrotorModel):
+    """The stock model with lagging rotors: the four rotor thrusts are states (17 states, 4 inputs).
+
+    State ``[p_w (3), quat_wb (4), v_w (3), omega_b (3), thrust (4, N)]``, input the four thrust
+    *commands* (N). Each rotor's thrust follows its command as ``dT/dt = (u - T) / tau``,
+    ``tau = params.motor_time_constant`` (s), the plant's motor model
+    (:func:`quadjax.plant.motor_step`, with its spin-down constant where the plant has one).
+
+    :meth:`step` discretises it as the plant does: the lag is solved exactly over the step (the
+    command is held), the rigid body takes one RK4 step (4.1.5) with the lagged thrust's mean over
+    the step held, then the quaternion is renormalised. So with the plant's own parameters and one
+    plant step per control step, the prediction is the plant to round-off (ground effect aside).
+    ``tau = 0`` gives ``T = u`` after every step (the stock model, with the command copied into
+    the thrust states). This is the prediction of a lag-aware NMPC
+    (``scenario(name, lag_aware=True)``); the controller estimates the thrust states from the
+    commands it sent (:func:`quadjax.nmpc.nmpc_commanded`), so it still measures 13 states.
+    """
+
+    state_dim = 17
+    ignored_states = (0, 1, 2)  # the position, as for the stock model
+
+    def vector_field(self, x, u, params: QuadParams):
+        """``[dynamics(x[:13], T), (u - T) / tau]`` with ``T = x[13:]`` (``tau > 0``; with
+        ``tau = 0`` the thrust states are not a differential equation: the rate reads 0)."""
+        tau = params.motor_time_constant
+        lagged = tau > 0
+        rate = jnp.where(lagged, (u - x[13:]) / jnp.where(lagged, tau, 1.0), 0.0)
+        return jnp.concatenate([dynamics(x[:13], x[13:], params), rate])
+
+    def step(self, x, u, params: QuadParams, ts):
+        """The exact lag over ``ts`` and one RK4 step of the rigid body under the mean thrust."""
+        from .plant import motor_step  # the plant's motor model (plant imports this module)
+
+        thrust, mean = motor_step(x[13:], u, params, ts)
+        body = rk4_increment(lambda y: dynamics(y, mean, params), x[:13], ts)
+        return jnp.concatenate([renormalize(body), thrust])
 
 
 def _kernel_check_stages(model: QuadrotorModel, params: QuadParams, dtype, N=4, seed=0):

@@ -7,6 +7,7 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .model import QuadrotorModel
 from .ocp import CostWeights, SolverConfig, _solve, shift_guess
@@ -17,6 +18,7 @@ from .validation import (
     check_float_dtype,
     check_range,
     check_shape,
+    concrete,
     fail,
     to_float,
 )
@@ -29,6 +31,7 @@ __all__ = [
     "nmpc_init",
     "nmpc_step",
     "nmpc_control",
+    "nmpc_commanded",
     "TABLE_5_2_Q_FAR",
     "TABLE_5_2_Q_CLOSE",
 ]
@@ -90,11 +93,16 @@ def nmpc_params(
 
     ``r``: scalar or (4,) input weight; ``u_ref``: ``"hover"`` (model's ``m g / 4``), ``"zero"`` (the
     thesis' literal ``u' R u``) or an array; ``prediction_model``: the NMPC's model (default: the
-    stock :class:`quadjax.QuadrotorModel`).
+    stock :class:`quadjax.QuadrotorModel`). For a model with more than 13 states
+    (:class:`quadjax.MotorLagModel`), 13 weights (Table 5.2's) are padded with zeros for the extra
+    states (the rotor thrusts are then free to move, only their commands pay ``r``); pass
+    ``state_dim`` weights to weigh them.
     """
     own = "nmpc_params()"
     prediction_model = QuadrotorModel() if prediction_model is None else prediction_model
     n, m = prediction_model.state_dim, prediction_model.input_dim
+    if n > 13:
+        q_far, q_close = (_pad_weights(w, n) for w in (q_far, q_close))
     if isinstance(u_ref, str):
         if u_ref == "hover":
             u_ref = jnp.full(m, hover_thrust(model), jnp.zeros(()).dtype)
@@ -112,6 +120,15 @@ def nmpc_params(
     )
 
 
+def _pad_weights(w, n):
+    a = np.asarray(w) if concrete(w) is not None or isinstance(w, (list, tuple)) else None
+    if a is not None and a.shape == (13,):
+        return np.concatenate([a.astype(float), np.zeros(n - 13)])
+    if a is None and jnp.shape(w) == (13,):  # a tracer
+        return jnp.concatenate([w, jnp.zeros(n - 13, w.dtype)])
+    return w
+
+
 def blend_weights(position_error, params: NMPCParams):
     """``Q(e_p) = (1 - exp(-|e_p|^2)) Q_far + exp(-|e_p|^2) Q_close`` (3.1.7); ``e_p`` in metres."""
     s = jnp.exp(-jnp.sum(position_error**2))
@@ -119,10 +136,43 @@ def blend_weights(position_error, params: NMPCParams):
 
 
 class NMPCState(eqx.Module):
-    """Controller memory: the warm-start input sequence (N, 4) and the previous reference position."""
+    """Controller memory: the warm-start input sequence (N, 4), the previous reference position,
+    and ``model_states`` (n - 13,): the prediction model's states beyond the 13 measured ones
+    (the rotor thrusts of :class:`quadjax.MotorLagModel`; empty for the stock model), estimated
+    from the commands sent (:func:`nmpc_commanded`)."""
 
     u_guess: jax.Array
     p_ref_prev: jax.Array
+    model_states: jax.Array
+
+
+def _augment(x, state: NMPCState):
+    """The prediction model's state: the measured 13 states, then the controller's estimates."""
+    if state.model_states.shape[-1] == 0:
+        return x
+    return jnp.concatenate([x, state.model_states.astype(x.dtype)])
+
+
+def nmpc_commanded(
+    state: NMPCState, x, u_sent, params: NMPCParams, model: QuadParams, dt
+) -> NMPCState:
+    """Update the estimate of the unmeasured model states from a command actually sent.
+
+    ``state.model_states`` is propagated by the prediction model over ``dt`` (s) from the
+    measured ``x`` (13,) and the estimates, with ``u_sent`` (4,) held: for
+    :class:`quadjax.MotorLagModel` the exact rotor lag, so the estimate is what the rotors do if
+    the model's ``motor_time_constant`` is right. A no-op for the stock model.
+    :func:`nmpc_step` calls it with its own ``u_0`` over ``ts``, also when an L1 adds to the
+    command: the L1 makes the plant behave as the nominal model driven by the NMPC's command, so
+    the nominal rotor state is the lag of ``u_0`` (driving it with the NMPC + L1 command instead
+    makes the NMPC plan against the L1's correction: measured in docs/model_notes.md). Call it
+    yourself when the rotors receive something else than ``u_0``.
+    """
+    if state.model_states.shape[-1] == 0:
+        return state
+    new = params.prediction_model.step(_augment(x, state), u_sent, model, dt)[13:]
+    new = jnp.where(jnp.all(jnp.isfinite(new)), new, state.model_states)  # a frozen lane
+    return eqx.tree_at(lambda s: s.model_states, state, new)
 
 
 def nmpc_init(
@@ -134,11 +184,14 @@ def nmpc_init(
     """
     N = config.horizon
     dtype = x0.dtype
+    extra = params.prediction_model.state_dim - 13
     u0 = jnp.full((N, 4), 1.0, dtype) * hover_thrust(model)
-    state = NMPCState(u_guess=u0, p_ref_prev=p_ref0)
+    # the extra states (rotor thrusts) start at the model's hover thrust (the starts are at rest)
+    ms0 = jnp.full((extra,), 1.0, dtype) * hover_thrust(model)
+    state = NMPCState(u_guess=u0, p_ref_prev=p_ref0, model_states=ms0)
     cold = dataclasses.replace(config, max_iters=iters, mode="converge")
     _, _, sol = nmpc_step(state, x0, p_ref0, params, model, ts, cold)
-    return NMPCState(u_guess=sol.u, p_ref_prev=p_ref0)
+    return NMPCState(u_guess=sol.u, p_ref_prev=p_ref0, model_states=ms0)
 
 
 def nmpc_step(
@@ -156,10 +209,16 @@ def nmpc_step(
     xref = extrapolate_reference(p_ref, v_hat, ts, N)
     q = blend_weights(x[:3] - p_ref, params)
     weights = CostWeights(q, params.r, params.terminal_scale * q, params.u_ref)
+    xref = xref.astype(x.dtype)
+    extra = state.model_states.shape[-1]
+    if extra:  # their reference: the input reference for rotor-thrust states, else zero
+        ref = params.u_ref if extra == params.u_ref.shape[-1] else jnp.zeros(extra, x.dtype)
+        xref = jnp.concatenate([xref, jnp.broadcast_to(ref, (N + 1, extra)).astype(x.dtype)], 1)
     sol = _solve(
-        x, xref.astype(x.dtype), weights, model, ts, config, state.u_guess, params.prediction_model
+        _augment(x, state), xref, weights, model, ts, config, state.u_guess, params.prediction_model
     )
-    nxt = NMPCState(u_guess=shift_guess(sol.u), p_ref_prev=p_ref)
+    nxt = NMPCState(u_guess=shift_guess(sol.u), p_ref_prev=p_ref, model_states=state.model_states)
+    nxt = nmpc_commanded(nxt, x, sol.u[0], params, model, ts)
     return sol.u[0], nxt, sol
 
 

@@ -217,13 +217,18 @@ class OCPSolution(eqx.Module):
 
 
 def state_error(x, xref):
-    """The 13-vector ``e`` of (4.2.2)-(4.2.8) between a state and a reference state."""
+    """The error ``e`` of (4.2.2)-(4.2.8) between a state and a reference state.
+
+    The first 13 entries are the thesis' ``[p - p_ref, 1_q - q' o q_ref, v - v_ref, omega -
+    omega_ref]``; a model with more states (e.g. :class:`quadjax.MotorLagModel`'s rotor thrusts)
+    appends them as plain differences ``x[13:] - xref[13:]``, so ``e`` has the state's length."""
     return jnp.concatenate(
         [
             x[0:3] - xref[0:3],
             identity_deviation(x[3:7], xref[3:7]),
             x[7:10] - xref[7:10],
             x[10:13] - xref[10:13],
+            x[13:] - xref[13:],
         ]
     )
 
@@ -316,11 +321,12 @@ def _validate(x0, xref, weights, ts, config, u_init, model):
 
 def _problem(x0, xref, weights, params, ts, config, model, N, dtype):
     """The OCP as an instance of the generic solver's problem."""
+    n, m = model.state_dim, model.input_dim
     stage_args = (
         xref[:-1],
-        jnp.broadcast_to(weights.q, (N, 13)),
-        jnp.broadcast_to(weights.r, (N, 4)),
-        jnp.broadcast_to(weights.u_ref, (N, 4)),
+        jnp.broadcast_to(weights.q, (N, n)),
+        jnp.broadcast_to(weights.r, (N, m)),
+        jnp.broadcast_to(weights.u_ref, (N, m)),
     )
     kernels = None
     if config.integrator != "jax":

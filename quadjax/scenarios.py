@@ -17,7 +17,7 @@ from .closed_loop import Scenario
 from .dynamics import hover_state
 from .environment import ground_effect, ugv
 from .l1 import MAX_A_TS, l1_params
-from .model import GroundEffectModel, QuadrotorModel
+from .model import GroundEffectModel, MotorLagModel, QuadrotorModel
 from .nmpc import nmpc_params
 from .params import QuadParams, crazyflie, hover_thrust
 from .validation import (
@@ -179,6 +179,7 @@ def scenario(
     prediction_model: QuadrotorModel | None = None,
     plant_model: QuadrotorModel | None = None,
     predict_ground_effect: bool = False,
+    lag_aware: bool = False,
     **overrides,
 ) -> Scenario:
     """Build a named scenario of ``SCENARIOS`` with ``overrides``.
@@ -189,6 +190,10 @@ def scenario(
     ``predict_ground_effect=True``: the NMPC predicts with :class:`quadjax.GroundEffectModel` above
     the deck (an NMPC that knows ground effect; not with ``prediction_model``), and ``u_ref =
     "hover"`` becomes the thrust that hovers at the landing reference in that model.
+    ``lag_aware=True``: the NMPC predicts with :class:`quadjax.MotorLagModel` (the rotor thrusts
+    as states, lagging by the model's ``motor_time_constant``: set it with
+    ``motor_time_constant=`` (model and plant) or ``model_motor_time_constant=``); the weights of
+    the four thrust states are 0 (13 weights are padded).
 
     Overrides (``override_names()`` lists them all): entries of ``DEFAULTS`` (e.g. ``r=0.5``,
     ``landing_height=0.1``, ``l1_cutoff=10.0``, ``start_offset=(0.1, 0, 0)``, ``q_far=...`` and
@@ -256,6 +261,15 @@ def scenario(
         )
         start = np.array([2.0, 0.0, 5.0])  # Table 5.3
         landing_height = cfg["landing_height"]
+    check_bool("scenario()", "lag_aware", lag_aware)
+    check_bool("scenario()", "predict_ground_effect", predict_ground_effect)
+    if lag_aware:
+        if prediction_model is not None or predict_ground_effect:
+            raise ValueError(
+                "scenario(): lag_aware=True, predict_ground_effect=True and prediction_model are "
+                "exclusive (lag_aware chooses quadjax.MotorLagModel)"
+            )
+        prediction_model = MotorLagModel()
     if predict_ground_effect:
         if prediction_model is not None:
             raise ValueError(

@@ -52,6 +52,9 @@ Public API
     cost_numpy(xs, us, xref, q, r, q_terminal, u_ref=None) -> float
     default_params(), resolve_params(params), resolve_ground_effect(ground_effect),
     landing_instance(N=100, ts=0.01)
+    solve_ipopt_lag(x0 (17,), xref (N+1, 17), q (17,), r, q_terminal (17,), ts, tau, ...)
+        the lag-aware OCP: rotor thrusts as states lagging their commands by tau
+    step_lag(x (17,), u, ts, tau, params=None)
 
 ``ground_effect`` is None (off: exactly the model above with T = u) or a dict with any of
 ``rho`` (8.6), ``rotor_radius`` (0.023 m), ``ground_height`` (0.0 m), ``positive_only``
@@ -640,6 +643,157 @@ def solve_ipopt(
     return {
         "u": w[u_idx].copy(),
         "x": w[x_idx].copy(),
+        "cost": float(sol["f"]),
+        "status": str(st.get("return_status", "")),
+        "success": bool(st.get("success", False)),
+        "iterations": int(st.get("iter_count", -1)),
+        "solve_time_s": t1 - t0,
+    }
+
+
+# ----------------------------------------------------------------------------
+# The lag-aware OCP: rotor thrusts as states (17 states, the commands as inputs)
+# ----------------------------------------------------------------------------
+NX_LAG = NX + NU
+
+
+@functools.cache
+def _lag_model():
+    """CasADi ``F_lag(x (17,), u, ts, theta, tau)`` and ``E_lag(x, xref)`` of the lag OCP.
+
+    Each rotor's thrust T follows its command u as dT/dt = (u - T) / tau, solved exactly over
+    the step with u held: T+ = u + (T - u) e, e = exp(-ts / tau); the rigid body takes one RK4
+    step (above) with the step's mean thrust u + (T - u) (tau / ts) (1 - e) held, then the
+    quaternion is renormalised. The error appends T - T_ref to the 13-vector e.
+    """
+    ca = _casadi()
+    _, F, E = _model(None)
+    x = ca.SX.sym("x", NX_LAG)
+    u = ca.SX.sym("u", NU)
+    ts = ca.SX.sym("ts")
+    th = ca.SX.sym("theta", NPARAM)
+    tau = ca.SX.sym("tau")
+    T = x[NX:]
+    e = ca.exp(-ts / tau)
+    mean = u + (T - u) * (tau / ts) * (1 - e)
+    xn = ca.vertcat(F(x[:NX], mean, ts, th), u + (T - u) * e)
+    F_lag = ca.Function("F_lag", [x, u, ts, th, tau], [xn])
+    xr = ca.SX.sym("xref", NX_LAG)
+    E_lag = ca.Function("E_lag", [x, xr], [ca.vertcat(E(x[:NX], xr[:NX]), T - xr[NX:])])
+    return F_lag, E_lag
+
+
+def step_lag(x, u, ts, tau, params=None) -> np.ndarray:
+    """One discrete step of the lag OCP's model (17,) (see :func:`_lag_model`)."""
+    F = _lag_model()[0]
+    out = F(np.asarray(x, float), np.asarray(u, float), float(ts), _param_vector(params), tau)
+    return np.asarray(out).reshape(NX_LAG)
+
+
+def solve_ipopt_lag(
+    x0,
+    xref,
+    q,
+    r,
+    q_terminal,
+    ts,
+    tau,
+    *,
+    u_ref=None,
+    params=None,
+    t_min=None,
+    t_max=None,
+    tol=1e-10,
+    max_iter: int = 3000,
+) -> dict[str, Any]:
+    """Solve the lag-aware OCP with IPOPT (multiple shooting), rotor time constant ``tau > 0``.
+
+    As :func:`solve_ipopt` with 17 states ``[p, q, v, omega, T]``: x0 (17,), xref (N+1, 17),
+    q and q_terminal (17,) (the last four weigh ``T - T_ref``), the inputs the thrust commands
+    in the box. The guess is hover commands and their forward simulation. Returns the same dict.
+    """
+    ca = _casadi()
+    x0 = np.asarray(x0, dtype=np.float64).reshape(NX_LAG)
+    xref = np.asarray(xref, dtype=np.float64)
+    if xref.ndim != 2 or xref.shape[1] != NX_LAG or xref.shape[0] < 2:
+        raise ValueError(f"xref must be (N+1, {NX_LAG}) with N >= 1, got {xref.shape}")
+    if not tau > 0:
+        raise ValueError(f"tau = {tau} violates the rule: tau > 0 (s)")
+    N = xref.shape[0] - 1
+    theta = _param_vector(params)
+    pr = resolve_params(params)
+    qv = np.broadcast_to(np.asarray(q, float), (NX_LAG,))
+    qTv = np.broadcast_to(np.asarray(q_terminal, float), (NX_LAG,))
+    rv = np.broadcast_to(np.asarray(r, float), (NU,))
+    urv = np.zeros(NU) if u_ref is None else np.broadcast_to(np.asarray(u_ref, float), (NU,))
+    F, E = _lag_model()
+    key = ("lag", N, float(tol), int(max_iter))
+    if key not in _SOLVER_CACHE:
+        nw = N * (NX_LAG + NU) + NX_LAG
+        W = ca.MX.sym("w", nw)
+        np_ = NX_LAG + NX_LAG * (N + 1) + 2 * NX_LAG + 2 * NU + 2 + NPARAM
+        P = ca.MX.sym("p", np_)
+        i = 0
+
+        def take(n):
+            nonlocal i
+            out = P[i : i + n]
+            i += n
+            return out
+
+        p_x0, p_xref = take(NX_LAG), ca.reshape(take(NX_LAG * (N + 1)), NX_LAG, N + 1)
+        p_q, p_r, p_qT, p_ur = take(NX_LAG), take(NU), take(NX_LAG), take(NU)
+        p_ts, p_tau, p_th = take(1), take(1), take(NPARAM)
+        stride = NX_LAG + NU
+        x_idx = np.array([np.arange(k * stride, k * stride + NX_LAG) for k in range(N + 1)])
+        u_idx = np.array([np.arange(k * stride + NX_LAG, (k + 1) * stride) for k in range(N)])
+        Xs = ca.horzcat(*[W[x_idx[k].tolist()] for k in range(N + 1)])
+        Us = ca.horzcat(*[W[u_idx[k].tolist()] for k in range(N)])
+        Xn = F.map(N)(Xs[:, :N], Us, p_ts, p_th, p_tau)
+        Es = E.map(N + 1)(Xs, p_xref)
+        dU = Us - ca.repmat(p_ur, 1, N)
+        J = (
+            ca.sum2(ca.mtimes(p_q.T, Es[:, :N] ** 2))
+            + ca.sum2(ca.mtimes(p_r.T, dU**2))
+            + ca.mtimes(p_qT.T, Es[:, N] ** 2)
+        )
+        g = ca.vertcat(Xs[:, 0] - p_x0, ca.reshape(Xs[:, 1:] - Xn, -1, 1))
+        opts = {
+            "ipopt.tol": float(tol),
+            "ipopt.max_iter": int(max_iter),
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.acceptable_iter": 0,
+            "ipopt.acceptable_tol": float(tol),
+            "print_time": False,
+            "expand": True,
+        }
+        solver = ca.nlpsol(f"quad_lag_N{N}", "ipopt", {"x": W, "p": P, "f": J, "g": g}, opts)
+        _SOLVER_CACHE[key] = dict(solver=solver, nw=nw, ng=NX_LAG * (N + 1), x=x_idx, u=u_idx)
+    ent = _SOLVER_CACHE[key]
+    pvec = np.concatenate(
+        [x0, xref.reshape(-1), qv, rv, qTv, urv, [float(ts)], [float(tau)], theta]
+    )
+    u_guess = np.full((N, NU), pr["m"] * pr["g"] / 4.0)
+    x_guess = [x0]
+    for k in range(N):
+        x_guess.append(step_lag(x_guess[-1], u_guess[k], ts, tau, params))
+    w0 = np.zeros(ent["nw"])
+    w0[ent["x"]] = np.asarray(x_guess)
+    w0[ent["u"]] = u_guess
+    lbw = np.full(ent["nw"], -np.inf)
+    ubw = np.full(ent["nw"], np.inf)
+    lbw[ent["u"]] = _bounds_vec(t_min, DEFAULT_T_MIN)
+    ubw[ent["u"]] = _bounds_vec(t_max, DEFAULT_T_MAX)
+    zg = np.zeros(ent["ng"])
+    t0 = time.perf_counter()
+    sol = ent["solver"](x0=w0, p=pvec, lbx=lbw, ubx=ubw, lbg=zg, ubg=zg)
+    t1 = time.perf_counter()
+    st = ent["solver"].stats()
+    w = np.asarray(sol["x"]).reshape(-1)
+    return {
+        "u": w[ent["u"]].copy(),
+        "x": w[ent["x"]].copy(),
         "cost": float(sol["f"]),
         "status": str(st.get("return_status", "")),
         "success": bool(st.get("success", False)),
