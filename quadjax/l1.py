@@ -54,6 +54,8 @@ __all__ = [
     "input_matrices",
     "nominal_field",
     "MAX_A_TS",
+    "LAG_CUTOFF_PRODUCT",
+    "default_cutoff",
 ]
 
 #: Largest ``a * ts`` for which the sampled prediction error is stable. With the Euler predictor
@@ -63,6 +65,9 @@ MAX_A_TS = 1.5936242600400401
 
 _DEFAULT_A = 1.0
 _DEFAULT_CUTOFF = 15.0
+#: the default cutoff with lagging rotors: ``min(15, LAG_CUTOFF_PRODUCT / tau)`` rad/s; the L1
+#: then stays stable with the plant's lag 1.5x the model's (docs/model_notes.md)
+LAG_CUTOFF_PRODUCT = 0.3
 
 
 _L1_FIELDS = ("a", "cutoff", "gain")
@@ -113,7 +118,26 @@ class L1Params(eqx.Module):
         )
 
 
-def l1_params(a=_DEFAULT_A, cutoff=_DEFAULT_CUTOFF, gain=1.0) -> L1Params:
+def default_cutoff(model: QuadParams | None = None):
+    """The default L1 cutoff (rad/s) for the controller's ``model``: 15 rad/s, lowered to
+    ``LAG_CUTOFF_PRODUCT / tau`` for rotors that lag by ``tau = model.motor_time_constant``.
+
+    With the predictor driven by the lagged thrust (:func:`l1_predict`) a known lag leaves the
+    L1's loop open and any cutoff stable; a lag error closes it again through
+    ``C(s) (M_true(s) - M_model(s))``, which peaks near ``omega ~ 1 / tau``. The rule keeps the
+    filter ``C`` below that band: with the plant's lag 1.5x the model's, the linearised loop
+    (:mod:`quadjax.stability`) stays stable wherever the NMPC alone is (docs/model_notes.md,
+    "L1 with lagging rotors"). Traceable in ``model``."""
+    if model is None:
+        return _DEFAULT_CUTOFF
+    tau = jnp.asarray(model.motor_time_constant)
+    safe = jnp.where(tau > 0, tau, 1.0)
+    return jnp.where(
+        tau > 0, jnp.minimum(_DEFAULT_CUTOFF, LAG_CUTOFF_PRODUCT / safe), _DEFAULT_CUTOFF
+    )
+
+
+def l1_params(a=_DEFAULT_A, cutoff=None, gain=1.0, model: QuadParams | None = None) -> L1Params:
     """``L1Params`` with defaults tuned for ``ts = 0.01`` s (the thesis' Ts, Table 5.2).
 
     Values are real scalars (Python ints too; batch with ``jax.vmap``) and become arrays of the
@@ -137,10 +161,16 @@ def l1_params(a=_DEFAULT_A, cutoff=_DEFAULT_CUTOFF, gain=1.0) -> L1Params:
       ``w = 20`` the pole turns negative for ``K > 4.5``, inside the ground-effect range.
 
     For a sub-stepped L1 (smaller ``ts``) both stay valid; ``a`` may then be raised in proportion.
-    Raises ``ValueError`` as ``L1Params`` does, and for a non-scalar value; ``TypeError`` for a
+
+    ``model``: the controller's ``QuadParams``; ``cutoff=None`` (the default) then takes
+    :func:`default_cutoff` ``(model)``: 15 rad/s for instant thrust, ``min(15, 0.3 / tau)`` for
+    rotors lagging by ``tau = model.motor_time_constant`` (e.g. 6 rad/s at 50 ms). Raises ``ValueError`` as ``L1Params`` does, and for a non-scalar value; ``TypeError`` for a
     bool, complex or non-numeric value.
     """
     dtype = jnp.zeros(()).dtype
+    if model is not None and not isinstance(model, QuadParams):
+        raise TypeError(f"l1_params(model={model!r}): model must be a QuadParams")
+    cutoff = default_cutoff(model) if cutoff is None else cutoff
     values = dict(a=a, cutoff=cutoff, gain=gain)
     return L1Params(**{k: to_float("L1Params", k, v, (), dtype) for k, v in values.items()})
 

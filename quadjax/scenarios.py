@@ -52,7 +52,7 @@ DEFAULTS = dict(
     u_ref="hover",
     terminal_scale=1.0,
     l1_a=1.0,
-    l1_cutoff=15.0,
+    l1_cutoff=15.0,  # rad/s; not overridden and a model rotor lag tau > 0: min(15, 0.3 / tau)
     start_offset=(0.0, 0.0, 0.0),  # m, added to the scenario's start position
     q_far=None,  # None: Table 5.2's Q_far (13,); e.g. a tuned.json's weights
     q_close=None,  # None: Table 5.2's Q_close (13,)
@@ -302,7 +302,13 @@ def scenario(
             prediction_model=prediction_model,
             **weights,
         ),
-        l1=l1_params(a=cfg["l1_a"], cutoff=cfg["l1_cutoff"], gain=1.0 if own["l1"] else 0.0),
+        l1=l1_params(
+            a=cfg["l1_a"],
+            # not overridden: the default for the model's rotor lag (15 rad/s without one)
+            cutoff=cfg["l1_cutoff"] if "l1_cutoff" in overrides else None,
+            gain=1.0 if own["l1"] else 0.0,
+            model=model,
+        ),
         ts=jnp.asarray(cfg["ts"], dtype),
         landing_height=jnp.asarray(landing_height, dtype),
         crash_speed=jnp.asarray(cfg["crash_speed"], dtype),

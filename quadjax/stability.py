@@ -1,0 +1,109 @@
+"""Linearised stability of the closed loop at hover: which controller survives which rotor lag.
+
+Around hover at a fixed target, with the nominal vehicle, the closed loop of
+:mod:`quadjax.closed_loop` is, to first order, a linear map of its carry over one control step
+
+    c(k+1) = A c(k),   c = [x (13), rotor thrust (4), L1: z_hat (6), u_l1 (4), thrust estimate (4),
+                            NMPC: estimate of its model's extra states (0 or 4)],
+
+and the loop is locally stable iff the spectral radius ``rho(A) < 1``. ``A`` is the Jacobian of
+one step written with the loop's own functions (:func:`quadjax.plant.motor_step`, the plant
+model's step, :func:`quadjax.l1.l1_control` / :func:`quadjax.l1.l1_predict`), with the NMPC
+replaced by its linearisation ``du_0 = K_0 dx``: at the hover optimum the residuals vanish, so the
+Gauss-Newton feedback gain ``K_0`` of the converged OCP (``OCPSolution.K[0]``) is the exact
+derivative of the optimal first input with respect to the state (the thrust box is inactive at
+hover). One real-time iteration per step gives the same first-order law (a full Gauss-Newton step
+solves the local LQ problem exactly from any warm start), so ``A`` is also the RTI loop's.
+
+:func:`loop_matrix` builds ``A`` for a scenario; :func:`spectral_radius` reduces it; both
+``jax.vmap`` over scenarios (a grid over ``motor_time_constant`` x ``l1_cutoff``).
+docs/model_notes.md ("L1 with lagging rotors") derives what the numbers show.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.flatten_util
+import jax.numpy as jnp
+
+from .closed_loop import Scenario
+from .dynamics import hover_state
+from .l1 import l1_control, l1_init, l1_predict
+from .ocp import CostWeights, SolverConfig, _solve
+from .params import hover_thrust
+from .plant import motor_step
+
+__all__ = ["hover_gain", "loop_matrix", "spectral_radius"]
+
+#: the hover point of the analysis (m): high above any surface (no ground effect)
+HOVER_POSITION = (0.0, 0.0, 1.0)
+
+
+def _hover(sc: Scenario):
+    dtype = sc.x0.dtype
+    n = sc.nmpc.prediction_model.state_dim
+    x13 = hover_state(HOVER_POSITION, dtype)
+    h = jnp.full(n - 13, 1.0, dtype) * hover_thrust(sc.model)
+    return jnp.concatenate([x13, h])
+
+
+def hover_gain(sc: Scenario, horizon: int = 100, iters: int = 60):
+    """``K_0`` (4, n): the NMPC's linear law at hover, ``du_0 = K_0 dx`` (n: its model's states).
+
+    The OCP at the hover target from the hover state with Q_close (the blend (3.1.7) at zero
+    position error, where its derivative vanishes), R and u_ref of ``sc.nmpc``, converged; the
+    extra states' reference is ``u_ref`` (as :func:`quadjax.nmpc.nmpc_step` sets it)."""
+    x_eq = _hover(sc)
+    n = x_eq.shape[0]
+    nm = sc.nmpc
+    xref = jnp.broadcast_to(x_eq, (horizon + 1, n))
+    if n > 13:
+        xref = xref.at[:, 13:].set(nm.u_ref[: n - 13])
+    weights = CostWeights(nm.q_close, nm.r, nm.terminal_scale * nm.q_close, nm.u_ref)
+    config = SolverConfig(horizon=horizon, max_iters=iters).resolve(nm.prediction_model)
+    sol = _solve(x_eq, xref, weights, sc.model, sc.ts, config, None, nm.prediction_model)
+    return sol.K[0]
+
+
+def loop_matrix(sc: Scenario, horizon: int = 100):
+    """``A`` of the linearised closed loop at hover over one control step (module docstring).
+
+    Uses ``sc.model`` (the controller's numbers, also its rotor lag for the L1 and a lag-aware
+    NMPC), ``sc.plant`` (the plant's, its ``motor_time_constant`` the true lag; its mass should
+    equal the model's: hover must be an equilibrium), ``sc.l1`` (``gain = 0``: NMPC alone; the
+    estimator's states then stay in ``A`` but do not act) and ``sc.nmpc``. One L1 sample and one
+    plant step per control step (``SimConfig``'s defaults); ground effect and faults are off
+    (the hover point is 1 m above a flat ground). Differentiable and vmappable in ``sc``."""
+    dtype = sc.x0.dtype
+    ts = sc.ts
+    x_eq = _hover(sc)
+    n = x_eq.shape[0]
+    K = hover_gain(sc, horizon)
+    u_eq = jnp.full(4, 1.0, dtype) * hover_thrust(sc.model)
+    l1_eq = l1_init(x_eq[:13], thrust=hover_thrust(sc.model))
+    rotors_eq = jnp.full(4, 1.0, dtype) * hover_thrust(sc.plant)
+    model = sc.nmpc.prediction_model
+
+    def step(c):
+        x, rotors, z_hat, u_l1, l1_thrust, extra = c
+        x_aug = jnp.concatenate([x, extra])
+        u_mpc = u_eq + K @ (x_aug - x_eq)
+        if n > 13:  # the NMPC's estimate, propagated with its own command
+            extra = model.step(x_aug, u_mpc, sc.model, ts)[13:]
+        st = l1_eq.__class__(z_hat, l1_eq.sigma_m, l1_eq.sigma_um, u_l1, l1_thrust)
+        st = l1_control(st, x, sc.model, sc.l1, ts)
+        u = u_mpc + sc.l1.gain * st.u_l1
+        st = l1_predict(st, x, u, sc.model, sc.l1, ts)
+        rotors, mean = motor_step(rotors, u, sc.plant, ts)
+        x = sc.plant_model.step(x, mean, sc.plant, ts)
+        return (x, rotors, st.z_hat, st.u_l1, st.thrust, extra)
+
+    c_eq = (x_eq[:13], rotors_eq, l1_eq.z_hat, l1_eq.u_l1, l1_eq.thrust, x_eq[13:])
+    flat, unravel = jax.flatten_util.ravel_pytree(c_eq)
+    return jax.jacfwd(lambda f: jax.flatten_util.ravel_pytree(step(unravel(f)))[0])(flat)
+
+
+def spectral_radius(A):
+    """``max |eig(A)|`` (the loop is locally stable iff it is < 1); ``jnp.linalg.eigvals``
+    runs on the CPU."""
+    return jnp.max(jnp.abs(jnp.linalg.eigvals(A)))
