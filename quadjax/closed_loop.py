@@ -34,7 +34,7 @@ from .nmpc import NMPCParams, nmpc_control, nmpc_init
 from .ocp import SolverConfig
 from .parallel import batch_devices, shard_batch, vmap_chunked, vmap_sharded
 from .params import QuadParams, hover_thrust
-from .plant import STATUS, Flight, contact, motor_step, plant_step, status_codes
+from .plant import STATUS, Flight, contact, motor_step, plant_step, rotor_command, status_codes
 from .reference import landing_target
 from .validation import check_finite, check_float_dtype, check_range, check_shape, fail
 
@@ -205,7 +205,7 @@ def _simulate(sc: Scenario, config: SimConfig, progress=None) -> Trajectory:
 
     def fly(carry, _):  # motors + plant + contact, one plant step
         x, flight, rotors, u_rotor, _ = carry
-        rotors, thrust_mean = motor_step(rotors, u_rotor, sc.plant, dt)
+        rotors, thrust_mean = motor_step(rotors, rotor_command(u_rotor, sc.plant), sc.plant, dt)
         xn, thrust = plant_step(x, thrust_mean, flight.t, sc.plant_model, sc.plant, sc.env, dt)
         x_next, flight = contact(x, xn, flight, sc.env, sc.crash_speed, dt)
         return (x_next, flight, rotors, u_rotor, thrust), None

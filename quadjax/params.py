@@ -17,6 +17,7 @@ import numpy as np
 from .validation import (
     check_finite,
     check_float_dtype,
+    check_not_nan,
     check_range,
     check_shape,
     concrete,
@@ -38,6 +39,11 @@ _GRAVITY = 9.81
 #: Table 5.2 / (4.2.10): each rotor delivers at most 2.6 m g / 4 (thrust-to-weight 2.6 of the nominal
 #: Crazyflie, split equally). A property of the rotor, so it does not follow a mass override.
 _T_MAX = 2.6 * _NOMINAL_MASS * _GRAVITY / 4.0
+#: rad/s: the Crazyflie's maximum rotor speed (~24,000 rpm; the 2,500 rad/s of the UPenn / RotorPy
+#: Crazyflie model); the thrust coefficient puts ``_T_MAX`` exactly there (docs/model_notes.md).
+_ROTOR_SPEED_AT_T_MAX = 2500.0
+#: N / (rad/s)^2: ``T = k_f w |w|`` reaches the rotor box ``_T_MAX`` at ``_ROTOR_SPEED_AT_T_MAX``
+_THRUST_COEFFICIENT = _T_MAX / _ROTOR_SPEED_AT_T_MAX**2
 
 
 #: (3.1.9) at the clamp ``z / r = 0.8`` (``environment.GROUND_EFFECT_MIN_RATIO``) is
@@ -59,7 +65,14 @@ _FIELDS = (
     "t_max",
     "rho",
     "motor_time_constant",
+    "motor_spin_down_ratio",
+    "thrust_coefficient",
+    "rotor_speed_min",
+    "rotor_speed_max",
+    "rotor_speed_step",
 )
+#: fields whose infinities mean "no limit" (NaN is refused there too)
+_INFINITE_OK = ("rotor_speed_min", "rotor_speed_max")
 #: field -> (rule text, predicate) of the single-field ranges
 _RANGES = {
     "mass": ("mass > 0", lambda a: a > 0),
@@ -75,6 +88,15 @@ _RANGES = {
     "rho": ("rho >= 0", lambda a: a >= 0),
     "motor_time_constant": (
         "motor_time_constant >= 0 (s; 0: thrust follows at once)",
+        lambda a: a >= 0,
+    ),
+    "motor_spin_down_ratio": (
+        "motor_spin_down_ratio > 0 (falling thrust lags with ratio * motor_time_constant)",
+        lambda a: a > 0,
+    ),
+    "thrust_coefficient": ("thrust_coefficient > 0 (N / (rad/s)^2)", lambda a: a > 0),
+    "rotor_speed_step": (
+        "rotor_speed_step >= 0 (rad/s; 0: continuous speed commands)",
         lambda a: a >= 0,
     ),
 }
@@ -95,13 +117,25 @@ class QuadParams(eqx.Module):
       linear drag force ``-C_d v``), gravity (m/s^2), t_min / t_max (N, per-rotor box, scalars or (4,)),
       rho (ground-effect coefficient of (3.1.9), dimensionless), motor_time_constant (s, the
       first-order lag of each rotor's thrust behind its command in the plant; 0, the default, is
-      the thesis' instant thrust; the stock prediction model ignores it).
+      the thesis' instant thrust; the stock prediction model ignores it), motor_spin_down_ratio
+      (dimensionless: a rotor whose thrust falls towards its command lags with
+      ``ratio * motor_time_constant``, a rising one with ``motor_time_constant``; 1, the default, is
+      the symmetric lag), thrust_coefficient ``k_f`` (N / (rad/s)^2 of the signed thrust curve
+      ``T = k_f w |w|``; the Crazyflie's puts ``t_max`` at 2,500 rad/s), rotor_speed_min /
+      rotor_speed_max (rad/s, signed speed limits of the plant's rotors; -inf / +inf, the defaults,
+      are no limit), rotor_speed_step (rad/s, the resolution of a rotor speed command; 0, the
+      default, is continuous). The last four act in the plant only
+      (:func:`quadjax.plant.rotor_command`); the defaults leave the command untouched to the bit.
 
     Rules, checked on construction with concrete values (``ValueError`` naming the field, its value
-    and the rule): every field finite; ``mass``, ``arm_length``, ``rotor_radius``, every ``inertia``
+    and the rule): every field finite but ``rotor_speed_min`` / ``rotor_speed_max`` (+-inf allowed,
+    NaN never); ``mass``, ``arm_length``, ``rotor_radius``, every ``inertia``
     entry, ``c_tau`` and ``gravity`` > 0; ``drag`` >= 0; ``0 <= rho < RHO_MAX = 10.24`` (above, (3.1.9)
     is infinite or negative at the ``z / r = 0.8`` clamp); ``t_min < t_max`` per rotor; the rotors
-    lift the weight, ``sum(t_max) > mass * gravity`` (``4 t_max`` for a scalar box). ``inertia`` has
+    lift the weight, ``sum(t_max) > mass * gravity`` (``4 t_max`` for a scalar box);
+    ``motor_time_constant`` and ``rotor_speed_step`` >= 0; ``motor_spin_down_ratio`` and
+    ``thrust_coefficient`` > 0; ``rotor_speed_min < rotor_speed_max``; and the speed limit lifts the
+    weight, ``4 k_f w_max |w_max| > mass * gravity`` (``w_max = rotor_speed_max``). ``inertia`` has
     shape (..., 3); every field is a floating array (``TypeError`` otherwise: build from Python
     numbers with ``crazyflie``). Leading batch dimensions pass (a stacked batch); values that are
     tracers (inside ``jit``/``vmap``) are not checked.
@@ -118,6 +152,11 @@ class QuadParams(eqx.Module):
     t_max: jax.Array
     rho: jax.Array
     motor_time_constant: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
+    motor_spin_down_ratio: jax.Array = eqx.field(converter=jnp.asarray, default=1.0)
+    thrust_coefficient: jax.Array = eqx.field(converter=jnp.asarray, default=_THRUST_COEFFICIENT)
+    rotor_speed_min: jax.Array = eqx.field(converter=jnp.asarray, default=-math.inf)
+    rotor_speed_max: jax.Array = eqx.field(converter=jnp.asarray, default=math.inf)
+    rotor_speed_step: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
 
     def __check_init__(self):
         owner = "QuadParams"
@@ -125,7 +164,8 @@ class QuadParams(eqx.Module):
             check_float_dtype(owner, name, getattr(self, name))
         check_shape(owner, "inertia", self.inertia, (..., 3), "diagonal [Jx, Jy, Jz]")
         for name in _FIELDS:
-            check_finite(owner, name, getattr(self, name))
+            check = check_not_nan if name in _INFINITE_OK else check_finite
+            check(owner, name, getattr(self, name))
         for name, (rule, ok) in _RANGES.items():
             check_range(owner, name, getattr(self, name), rule, ok)
         check_range(
@@ -148,6 +188,25 @@ class QuadParams(eqx.Module):
                     hi,
                     f"4 rotors must lift the weight: sum(t_max) > mass * gravity = {(m * g).tolist()}",
                 )
+        w_lo, w_hi = concrete(self.rotor_speed_min), concrete(self.rotor_speed_max)
+        if w_lo is not None and w_hi is not None and not np.all(w_lo < w_hi):
+            fail(
+                owner,
+                "rotor_speed_min",
+                w_lo,
+                f"rotor_speed_min < rotor_speed_max (rotor_speed_max = {w_hi.tolist()})",
+            )
+        k_f = concrete(self.thrust_coefficient)
+        if w_hi is not None and k_f is not None and m is not None and g is not None:
+            if not np.all(4.0 * k_f * w_hi * np.abs(w_hi) > m * g):
+                fail(
+                    owner,
+                    "rotor_speed_max",
+                    w_hi,
+                    "4 rotors at rotor_speed_max must lift the weight: "
+                    "4 * thrust_coefficient * rotor_speed_max^2 > mass * gravity = "
+                    f"{(m * g).tolist()} (thrust_coefficient = {k_f.tolist()})",
+                )
 
 
 def crazyflie(**overrides) -> QuadParams:
@@ -155,7 +214,8 @@ def crazyflie(**overrides) -> QuadParams:
 
     ``t_min`` defaults to ``-t_max`` as in Table 5.2 (the thesis allows reversed thrust); a physical
     rotor is one argument away: ``crazyflie(t_min=0.0)``. Any field can be overridden by keyword, e.g.
-    ``crazyflie(mass=0.054)``. Values are real numbers (Python ints too), shaped as one vehicle:
+    ``crazyflie(mass=0.054)``; rotors that are motors: ``crazyflie(motor_time_constant=0.05,
+    motor_spin_down_ratio=2.0, rotor_speed_max=2500.0, rotor_speed_step=10.0)``. Values are real numbers (Python ints too), shaped as one vehicle:
     scalars, ``inertia`` (3,), ``t_min`` / ``t_max`` scalar or (4,) (batch with ``jax.vmap``); they
     become arrays of the default float dtype (float64 when ``jax_enable_x64`` is on). Raises
     ``ValueError`` for an unknown field, a wrong shape or a value breaking a rule of ``QuadParams``,
@@ -173,6 +233,11 @@ def crazyflie(**overrides) -> QuadParams:
         t_max=_T_MAX,
         rho=8.6,
         motor_time_constant=0.0,
+        motor_spin_down_ratio=1.0,
+        thrust_coefficient=_THRUST_COEFFICIENT,
+        rotor_speed_min=-math.inf,
+        rotor_speed_max=math.inf,
+        rotor_speed_step=0.0,
     )
     unknown = set(overrides) - set(values)
     if unknown:
@@ -182,7 +247,7 @@ def crazyflie(**overrides) -> QuadParams:
     values.update(overrides)
     dtype = jnp.zeros(()).dtype
     arrays = {
-        k: to_float("QuadParams", k, v, _SHAPES[k], dtype)
+        k: to_float("QuadParams", k, v, _SHAPES[k], dtype, finite=k not in _INFINITE_OK)
         for k, v in values.items()
         if not (k == "t_min" and v is None)
     }

@@ -1,8 +1,11 @@
 """The true vehicle in the closed loop: one plant step (rotor effects, then its model) and contact.
 
-Two named steps of the closed-loop pipeline (``quadjax.closed_loop``):
+Three named steps of the closed-loop pipeline (``quadjax.closed_loop``):
 
-* :func:`plant_step`: the saturated command becomes rotor thrust (faults (5.5.1) and ground effect
+* :func:`rotor_command` and :func:`motor_step`: the saturated command becomes the thrust the rotors
+  are driven to (thrust curve ``T = k_f w |w|``, speed limits, speed command resolution) and the
+  rotors follow it with a first-order lag (separate spin-up and spin-down constants).
+* :func:`plant_step`: the rotors' thrust becomes the thrust on the body (faults (5.5.1) and ground effect
   (3.1.9), :func:`quadjax.environment.apply_plant_effects`) and the plant's own model
   (``Scenario.plant_model``, with its own ``QuadParams``) is integrated over one step.
 * :func:`contact`: contact is detected, never integrated through. When the quadrotor reaches the
@@ -24,7 +27,17 @@ from .environment import Environment, apply_plant_effects, surface_height
 from .model import QuadrotorModel
 from .params import QuadParams
 
-__all__ = ["STATUS", "Flight", "motor_step", "plant_step", "contact", "status_codes"]
+__all__ = [
+    "STATUS",
+    "Flight",
+    "speed_to_thrust",
+    "thrust_to_speed",
+    "rotor_command",
+    "motor_step",
+    "plant_step",
+    "contact",
+    "status_codes",
+]
 
 
 class STATUS(eqx.Enumeration):
@@ -55,22 +68,83 @@ class Flight(eqx.Module):
     event_time: jax.Array
 
 
+def speed_to_thrust(w, params: QuadParams):
+    """Rotor thrust (N) at the signed rotor speed ``w`` (rad/s): ``T = k_f w |w|``.
+
+    ``k_f = params.thrust_coefficient``; a reversed rotor (``w < 0``) gives reversed thrust, as
+    the thesis' box ``t_min = -t_max`` allows. Elementwise (any shape), differentiable in ``w`` and
+    ``k_f`` everywhere.
+    """
+    return params.thrust_coefficient * (w * jnp.abs(w))
+
+
+def thrust_to_speed(thrust, params: QuadParams):
+    """The signed rotor speed (rad/s) that gives ``thrust`` (N): ``w = sign(T) sqrt(|T| / k_f)``.
+
+    The inverse of :func:`speed_to_thrust` on the whole real line. Elementwise; differentiable,
+    with a finite (zero) derivative at ``T = 0`` where the square root's is infinite: the root is
+    taken of a safe argument and selected away (a double ``where``).
+    """
+    zero = thrust == 0
+    safe = jnp.where(zero, 1.0, jnp.abs(thrust))
+    return jnp.where(zero, 0.0, jnp.sign(thrust) * jnp.sqrt(safe / params.thrust_coefficient))
+
+
+def rotor_command(u, params: QuadParams):
+    """The thrust (N) a rotor is driven to under the saturated thrust command ``u`` (4,).
+
+    The command's speed ``w = thrust_to_speed(u)`` is rounded to the speed command resolution
+    (``w = rotor_speed_step * round(w / rotor_speed_step)``, an ESC's command grid; skipped for a
+    step of 0), then clipped to ``[rotor_speed_min, rotor_speed_max]`` (the motor cannot spin
+    faster, whatever it is told), and turned back into thrust (:func:`speed_to_thrust`). With the
+    defaults (step 0, limits +-inf) it returns ``u`` to the bit: the round trip through the speed
+    is selected only where a limit acts or the grid is on. Differentiable in ``u`` and in the
+    parameters (the rounding has zero derivative, a clipped rotor none in ``u``); elementwise,
+    vmaps over parameters.
+    """
+    w = thrust_to_speed(u, params)
+    step = params.rotor_speed_step
+    quantised = step > 0
+    safe = jnp.where(quantised, step, 1.0)
+    w_q = jnp.where(quantised, jnp.round(w / safe) * safe, w)
+    lo, hi = params.rotor_speed_min, params.rotor_speed_max
+    limited = (w_q < lo) | (w_q > hi)
+    w_c = jnp.clip(w_q, lo, hi)
+    return jnp.where(quantised | limited, speed_to_thrust(w_c, params), u)
+
+
 def motor_step(thrust, u, plant: QuadParams, dt):
     """The rotors' first-order lag over one plant step: ``(thrust_next, thrust_mean)``.
 
     Each rotor's thrust ``T`` follows its command ``u`` (held over the step) as
-    ``dT/dt = (u - T) / tau``, ``tau = plant.motor_time_constant``, solved exactly:
-    ``T(dt) = u + (T - u) exp(-dt / tau)``; ``thrust_mean`` is its mean over the step,
-    ``u + (T - u) (tau / dt) (1 - exp(-dt / tau))``, the thrust the rigid body integrates with.
+    ``dT/dt = (u - T) / tau``, solved exactly: ``T(dt) = u + (T - u) exp(-dt / tau)``;
+    ``thrust_mean`` is its mean over the step, ``u + (T - u) (tau / dt) (1 - exp(-dt / tau))``,
+    the thrust the rigid body integrates with. The constant is per rotor and per step: spinning up
+    (``u >= T``) ``tau = plant.motor_time_constant``, spinning down (``u < T``)
+    ``tau = plant.motor_spin_down_ratio * plant.motor_time_constant``; the command is held, so the
+    sign of ``u - T`` does not change within the step and this is the exact solution.
     ``tau = 0`` gives ``u`` for both, to the bit (instant thrust, the thesis' plant), with finite
-    derivatives (the exponential is taken of a safe ``tau`` and selected away).
+    derivatives (the exponential is taken of a safe ``tau`` and selected away); ratio 1 is the
+    symmetric lag to the bit. Differentiable in ``motor_time_constant`` and
+    ``motor_spin_down_ratio``.
     """
     tau = plant.motor_time_constant
+    # one scalar decay per constant, then selected per rotor: ratio 1 changes no bit
+    up = _first_order(tau, dt)
+    down = _first_order(plant.motor_spin_down_ratio * tau, dt)
+    falling = u < thrust
+    decay = jnp.where(falling, down[0], up[0])
+    mean = jnp.where(falling, down[1], up[1])
+    return u + (thrust - u) * decay, u + (thrust - u) * mean
+
+
+def _first_order(tau, dt):
+    """``(exp(-dt / tau), (tau / dt) (1 - exp(-dt / tau)))``, both 0 for ``tau = 0`` (safe
+    derivatives: the exponential is taken of a safe ``tau`` and selected away)."""
     lagged = tau > 0
     safe = jnp.where(lagged, tau, 1.0)
     decay = jnp.where(lagged, jnp.exp(-dt / safe), 0.0)
-    mean = jnp.where(lagged, safe / dt * (1.0 - decay), 0.0)
-    return u + (thrust - u) * decay, u + (thrust - u) * mean
+    return decay, jnp.where(lagged, safe / dt * (1.0 - decay), 0.0)
 
 
 def plant_step(x, u, t, model: QuadrotorModel, plant: QuadParams, env: Environment, dt):

@@ -38,6 +38,7 @@ __all__ = [
     "check_real_dtype",
     "check_shape",
     "check_finite",
+    "check_not_nan",
     "check_range",
     "check_bool",
     "to_float",
@@ -174,6 +175,13 @@ def check_finite(owner: str, field: str, value) -> None:
         fail(owner, field, value, "finite (no NaN or inf)")
 
 
+def check_not_nan(owner: str, field: str, value) -> None:
+    """``ValueError`` if a concrete ``value`` holds NaN; +-inf pass (a limit that is no limit)."""
+    a = concrete(value)
+    if a is not None and np.any(np.isnan(a)):
+        fail(owner, field, value, "not NaN (+-inf: no limit)")
+
+
 def check_range(owner: str, field: str, value, rule: str, predicate: Callable) -> None:
     """``ValueError`` unless ``predicate(a)`` holds for every entry of the concrete ``value``.
 
@@ -197,13 +205,14 @@ def check_bool(owner: str, field: str, value, allow_01: bool = False) -> None:
     fail(owner, field, value, f"a bool (True or False{'; 0 or 1' if allow_01 else ''})", TypeError)
 
 
-def to_float(owner: str, field: str, value, shape, dtype=None, note: str = ""):
+def to_float(owner: str, field: str, value, shape, dtype=None, note: str = "", finite: bool = True):
     """Check a builder argument (real dtype, ``shape``, finite) and return it as a float array.
 
     ``dtype`` defaults to the default float dtype (float64 with ``jax_enable_x64``). Tracers are
-    converted (and their shape checked) but their values are not.
+    converted (and their shape checked) but their values are not. ``finite=False`` lets +-inf
+    through (a limit that is no limit), never NaN.
     """
     check_real_dtype(owner, field, value)
     check_shape(owner, field, value, shape, note)
-    check_finite(owner, field, value)
+    (check_finite if finite else check_not_nan)(owner, field, value)
     return jnp.asarray(value, dtype if dtype is not None else jnp.zeros(()).dtype)
