@@ -73,7 +73,9 @@ def test_dtypes_follow_x64():
 
 def test_leaves_are_all_arrays():
     leaves = jax.tree.leaves(crazyflie())
-    assert len(leaves) == 11  # ten physical fields of Table 5.1 / 5.2 and the motor lag
+    # ten physical fields of Table 5.1 / 5.2, the motor lag and its spin-down ratio, the thrust
+    # curve, the speed limits and the speed command step
+    assert len(leaves) == 16
     assert all(isinstance(leaf, jax.Array) for leaf in leaves)
     assert all(eqx.is_array(leaf) for leaf in leaves)
 
@@ -105,11 +107,48 @@ def test_leaves_are_all_arrays():
         (dict(c_tau=float("inf")), "c_tau"),
         (dict(inertia=(2.4e-5, float("nan"), 3.2e-5)), "inertia"),
         (dict(inertia=(2.4e-5, 3.2e-5)), "inertia"),  # not (3,)
+        (dict(motor_time_constant=-1e-3), "motor_time_constant"),
+        (dict(motor_spin_down_ratio=0.0), "motor_spin_down_ratio"),
+        (dict(motor_spin_down_ratio=float("inf")), "motor_spin_down_ratio"),
+        (dict(thrust_coefficient=0.0), "thrust_coefficient"),
+        (dict(rotor_speed_step=-10.0), "rotor_speed_step"),
+        (dict(rotor_speed_min=100.0, rotor_speed_max=100.0), "rotor_speed_min"),
+        (dict(rotor_speed_max=float("nan")), "rotor_speed_max"),
+        (dict(rotor_speed_max=1000.0), "rotor_speed_max"),  # 4 k_f 1000^2 = 0.11 N < m g
+        # the box lifts 0.065 kg (2.6 * 0.027 = 0.0702), 2,300 rad/s not (0.0702 * 0.8464 = 0.0594)
+        (dict(mass=0.065, rotor_speed_max=2300.0), "rotor_speed_max"),
     ],
 )
 def test_invalid_values_raise(overrides, field):
     with pytest.raises(ValueError, match=rf"QuadParams\.{field} = "):
         crazyflie(**overrides)
+
+
+def test_rotor_defaults_change_nothing_and_limits_may_be_infinite():
+    """The motor fields' defaults: no asymmetry, no limit, a continuous speed command; the
+    container's own defaults equal the preset's."""
+    p = crazyflie()
+    np.testing.assert_array_equal(p.motor_spin_down_ratio, 1.0)
+    np.testing.assert_array_equal(p.rotor_speed_min, -np.inf)
+    np.testing.assert_array_equal(p.rotor_speed_max, np.inf)
+    np.testing.assert_array_equal(p.rotor_speed_step, 0.0)
+    # k_f puts t_max = 2.6 m g / 4 at 2,500 rad/s
+    np.testing.assert_allclose(p.thrust_coefficient, 2.6 * 0.027 * 9.81 / 4 / 2500**2, rtol=1e-15)
+    fields = {k: getattr(p, k) for k in TABLE_5_1} | dict(t_min=p.t_min, t_max=p.t_max)
+    direct = QuadParams(**fields)
+    for leaf, want in zip(jax.tree.leaves(direct), jax.tree.leaves(p), strict=True):
+        np.testing.assert_array_equal(leaf, want)
+    q = crazyflie(motor_time_constant=0.05, rotor_speed_min=0.0, rotor_speed_max=np.inf)
+    np.testing.assert_array_equal(q.motor_time_constant, 0.05)
+    np.testing.assert_array_equal(q.rotor_speed_min, 0.0)
+    np.testing.assert_array_equal(q.rotor_speed_max, np.inf)
+
+
+def test_a_sweep_over_the_time_constant_keeps_the_ratio():
+    taus = jnp.array([0.0, 0.02, 0.05])
+    batch = jax.vmap(lambda t: crazyflie(motor_time_constant=t, motor_spin_down_ratio=2.0))(taus)
+    np.testing.assert_array_equal(batch.motor_spin_down_ratio, np.full(3, 2.0))
+    np.testing.assert_array_equal(batch.motor_spin_down_ratio * batch.motor_time_constant, 2 * taus)
 
 
 def test_unknown_field_raises():
