@@ -145,9 +145,21 @@ def test_rho_max_is_where_3_1_9_diverges_at_the_clamp():
 
 # -------------------------------------------------------------------------------------------------
 # QuadParams / crazyflie
-SCALARS = ("mass", "arm_length", "rotor_radius", "c_tau", "drag", "gravity", "rho")
-POSITIVE = ("mass", "arm_length", "rotor_radius", "c_tau", "gravity", "inertia")
-NONNEGATIVE = ("drag", "rho")
+#: the rotors as motors (finite scalars) and their speed limits (+-inf allowed, NaN never)
+MOTOR = ("motor_time_constant", "motor_spin_down_ratio", "thrust_coefficient", "rotor_speed_step")
+LIMITS = ("rotor_speed_min", "rotor_speed_max")
+SCALARS = ("mass", "arm_length", "rotor_radius", "c_tau", "drag", "gravity", "rho") + MOTOR
+POSITIVE = (
+    "mass",
+    "arm_length",
+    "rotor_radius",
+    "c_tau",
+    "gravity",
+    "inertia",
+    "motor_spin_down_ratio",
+    "thrust_coefficient",
+)
+NONNEGATIVE = ("drag", "rho", "motor_time_constant", "rotor_speed_step")
 ALL_FIELDS = SCALARS + ("inertia", "t_min", "t_max")
 
 
@@ -162,6 +174,11 @@ def vehicles(draw):
     t_max = tuple(t_max) if vector_box else min(t_max)
     frac = draw(_finite(-1.0, 0.99))
     t_min = frac * np.asarray(t_max)
+    k_f = draw(_finite(1e-9, 1e-5))
+    # the speed limit lifts the weight: 4 k_f w_max^2 > m g, or no limit
+    w_lift = math.sqrt(mass * gravity / (4.0 * k_f))
+    w_max = draw(st.one_of(st.just(INF), _finite(1.05, 5.0).map(lambda f: f * w_lift)))
+    w_min = draw(st.one_of(st.just(-INF), _finite(-2.0, 0.99).map(lambda f: f * w_lift)))
     return dict(
         mass=mass,
         arm_length=draw(_finite(0.01, 1.0)),
@@ -173,6 +190,12 @@ def vehicles(draw):
         t_min=tuple(t_min) if vector_box else float(t_min),
         t_max=t_max,
         rho=draw(_finite(0.0, RHO_MAX * (1 - 1e-9))),
+        motor_time_constant=draw(st.one_of(st.just(0), _finite(0.0, 0.5))),
+        motor_spin_down_ratio=draw(_finite(1e-2, 1e2)),
+        thrust_coefficient=k_f,
+        rotor_speed_min=w_min,
+        rotor_speed_max=w_max,
+        rotor_speed_step=draw(st.one_of(st.just(0), _finite(0.0, 100.0))),
     )
 
 
@@ -242,7 +265,41 @@ SHAPES = {"inertia": [(3,)], "t_min": [(), (4,)], "t_max": [(), (4,)]}
 
 
 @FEW
-@given(st.sampled_from(ALL_FIELDS), st.lists(st.integers(1, 5), max_size=3).map(tuple))
+@given(st.sampled_from(LIMITS), st.sampled_from([-INF, INF, NAN]), st.sampled_from(["", "plant_"]))
+def test_speed_limits_take_infinities_but_never_nan(field, x, prefix):
+    """+-inf is "no limit"; NaN is refused, and so is a limit that leaves no room (min = +inf,
+    max = -inf: ``rotor_speed_min < rotor_speed_max`` fails)."""
+    build = functools.partial(qj.scenario, "hover") if prefix else qj.crazyflie
+    kw = {prefix + field: x}
+    if math.isnan(x):
+        _raises(field, build, error=ValueError, **kw)
+    elif (field == "rotor_speed_min") == (x > 0):
+        _raises("rotor_speed_min", build, error=ValueError, **kw)
+    else:
+        build(**kw)
+
+
+@FEW
+@given(vehicles(), _finite(0.0, 1.0))
+def test_speed_limits_out_of_order_raise(fields, gap):
+    w_max = fields["rotor_speed_max"]
+    w_max = 1e4 if math.isinf(w_max) else w_max
+    fields.update(rotor_speed_max=w_max, rotor_speed_min=w_max + gap * abs(w_max))
+    _raises("rotor_speed_min", qj.crazyflie, error=ValueError, **fields)
+
+
+@FEW
+@given(vehicles(), _finite(0.05, 1.0))
+def test_speed_limit_that_cannot_lift_the_weight_raises(fields, fraction):
+    """``4 k_f w_max^2 <= m g``: the limit at ``sqrt(fraction)`` of the speed that just lifts."""
+    w_lift = math.sqrt(fields["mass"] * fields["gravity"] / (4.0 * fields["thrust_coefficient"]))
+    fields.update(rotor_speed_min=-INF, rotor_speed_max=math.sqrt(fraction) * w_lift)
+    err = _raises("rotor_speed_max", qj.crazyflie, error=ValueError, **fields)
+    assert "lift the weight" in str(err.value)
+
+
+@FEW
+@given(st.sampled_from(ALL_FIELDS + LIMITS), st.lists(st.integers(1, 5), max_size=3).map(tuple))
 def test_wrong_shapes_raise(field, shape):
     if shape in SHAPES.get(field, [()]):
         shape = shape + (2,)
@@ -251,7 +308,7 @@ def test_wrong_shapes_raise(field, shape):
 
 
 @FEW
-@given(st.sampled_from(ALL_FIELDS), st.sampled_from(["bool", "complex", "str", "none"]))
+@given(st.sampled_from(ALL_FIELDS + LIMITS), st.sampled_from(["bool", "complex", "str", "none"]))
 def test_bad_dtypes_raise(field, kind):
     good = np.asarray(getattr(PARAMS, field))
     value = {
@@ -600,7 +657,17 @@ def test_scenario_switches_choices_and_pairs():
 @FEW
 @given(
     st.sampled_from(["", "model_", "plant_"]),
-    st.sampled_from([("mass", -0.01), ("rho", 12.0), ("inertia", (1e-5, 1e-5)), ("drag", NAN)]),
+    st.sampled_from(
+        [
+            ("mass", -0.01),
+            ("rho", 12.0),
+            ("inertia", (1e-5, 1e-5)),
+            ("drag", NAN),
+            ("motor_spin_down_ratio", 0.0),
+            ("rotor_speed_max", 100.0),
+            ("rotor_speed_step", -1.0),
+        ]
+    ),
 )
 def test_scenario_vehicle_overrides_raise(prefix, case):
     field, value = case
