@@ -39,8 +39,9 @@ _GRAVITY = 9.81
 #: Table 5.2 / (4.2.10): each rotor delivers at most 2.6 m g / 4 (thrust-to-weight 2.6 of the nominal
 #: Crazyflie, split equally). A property of the rotor, so it does not follow a mass override.
 _T_MAX = 2.6 * _NOMINAL_MASS * _GRAVITY / 4.0
-#: rad/s: the Crazyflie's maximum rotor speed (~24,000 rpm; the 2,500 rad/s of the UPenn / RotorPy
-#: Crazyflie model); the thrust coefficient puts ``_T_MAX`` exactly there (docs/model_notes.md).
+#: rad/s: the Crazyflie's maximum rotor speed (~24,000 rpm; ``rotor_speed_max`` of the
+#: ``flightsim`` Crazyflie parameters); the thrust coefficient puts ``_T_MAX`` exactly there
+#: (docs/model_notes.md).
 _ROTOR_SPEED_AT_T_MAX = 2500.0
 #: N / (rad/s)^2: ``T = k_f w |w|`` reaches the rotor box ``_T_MAX`` at ``_ROTOR_SPEED_AT_T_MAX``
 _THRUST_COEFFICIENT = _T_MAX / _ROTOR_SPEED_AT_T_MAX**2
