@@ -263,3 +263,15 @@ def test_lagging_rotors_reach_the_closed_loop():
         assert np.all(np.isfinite(np.asarray(getattr(motors, name)))), name
     assert set(np.asarray(motors.status).tolist()) <= {qj.STATUS.names.index("flying")}
     assert np.max(np.abs(np.asarray(motors.x - lagged.x))) > 1e-9
+
+
+def test_float32_smoke(float32):
+    """With x64 off the rotor functions keep float32, and the defaults still change no bit."""
+    u = jnp.asarray([0.05, -0.08, 0.0, 0.17], jnp.float32)
+    p = qj.crazyflie(motor_time_constant=0.05, motor_spin_down_ratio=2.0)
+    np.testing.assert_array_equal(np.asarray(rotor_command(u, p)), np.asarray(u))
+    q = qj.crazyflie(rotor_speed_step=10.0, rotor_speed_max=2000.0)
+    for out in (rotor_command(u, q), *motor_step(jnp.full(4, 0.06, jnp.float32), u, p, 0.01)):
+        assert out.dtype == jnp.float32 and np.all(np.isfinite(np.asarray(out)))
+    w = np.asarray(thrust_to_speed(rotor_command(u, q), q))
+    np.testing.assert_allclose(w / 10.0, np.round(w / 10.0), atol=1e-3)
