@@ -330,10 +330,15 @@ def simulate_batch(
     :func:`simulate` (called per lane).
     """
     batch = jax.tree.leaves(scenarios)[0].shape[0]
+    native_riccati = config.riccati == "native"  # asked for: keeps the "stages" layout
     config = config.resolve(scenarios.nmpc.prediction_model, scenarios.x0.dtype)
     if config.linearize == "auto":
-        lin = "sweep" if batch >= _SWEEP_BATCH and config.integrator != "native" else "stages"
-        config = dataclasses.replace(config, linearize=lin)
+        sweep = batch >= _SWEEP_BATCH and config.integrator != "native" and not native_riccati
+        # "sweep" takes the Jacobians inside the jax.numpy Riccati sweep
+        riccati = "jax" if sweep else config.riccati
+        config = dataclasses.replace(
+            config, linearize="sweep" if sweep else "stages", riccati=riccati
+        )
     devices = batch_devices(batch) if shard else []
     if chunk is None:
         chunk = _CHUNK if batch // max(len(devices), 1) > _CHUNK_FROM else 0

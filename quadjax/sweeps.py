@@ -8,8 +8,10 @@ or several horizons, with ``samples`` Monte-Carlo draws per grid point, and retu
 
 How it runs:
 
-* Runs are grouped by their static shape, ``(horizon, steps)`` with ``steps = round(duration / ts)``:
-  one compiled batch per group, so every lane simulates ``duration`` seconds whatever its ``ts``.
+* Runs are grouped by their static shape, ``(horizon, steps, prediction)`` with ``steps =
+  round(duration / ts)`` and ``prediction`` the NMPC's model structure (``"stock"``,
+  ``"lag_aware"``, ``"ground_effect"``): one compiled batch per group, so every lane simulates
+  ``duration`` seconds whatever its ``ts``, and controllers with different models share a sweep.
 * A group runs ``chunk`` runs at a time, in one vmapped call (sharded over the local devices as
   ``simulate_batch`` does); the last chunk of a group is padded with copies of its last run, so each
   group compiles once and every chunk computes the same bits however the sweep was interrupted.
@@ -68,6 +70,8 @@ _TOP_KEYS = {
     "scenario": "a name of quadjax.SCENARIOS, or a list of them (then a dimension 'scenario')",
     "duration": "seconds simulated by every lane, whatever its ts (default 10.0)",
     "horizon": "NMPC horizon N: an int or a list of ints (dimension 'horizon'; default 100)",
+    "prediction": "the NMPC's model: 'stock' (default), 'lag_aware' (quadjax.MotorLagModel) or "
+    "'ground_effect' (quadjax.GroundEffectModel above the deck), or a list (dimension 'prediction')",
     "samples": "Monte-Carlo draws per grid point (dimension 'sample'; default 1 = none)",
     "seed": "seed of the Monte-Carlo draws (default 0)",
     "chunk": "runs per compiled call and per written chunk (default 16)",
@@ -140,10 +144,12 @@ class SweepConfig:
     grid: tuple = ()  # ((name, (values...)), ...) in the config's order
     monte_carlo: tuple = ()  # ((name, Draw), ...)
     scenario_is_dim: bool = False
+    prediction: tuple = ("stock",)
+    prediction_is_dim: bool = False
 
     def to_dict(self) -> dict:
         """The config as plain data (what the manifest stores and the fingerprint hashes)."""
-        return dict(
+        out = dict(
             scenario=list(self.scenario) if self.scenario_is_dim else self.scenario[0],
             duration=self.duration,
             horizon=list(self.horizon),
@@ -160,6 +166,11 @@ class SweepConfig:
             grid={k: list(v) for k, v in self.grid},
             monte_carlo={k: d.to_dict() for k, d in self.monte_carlo},
         )
+        if self.prediction_is_dim or self.prediction != ("stock",):  # older sweeps keep their hash
+            out["prediction"] = (
+                list(self.prediction) if self.prediction_is_dim else self.prediction[0]
+            )
+        return out
 
     def fingerprint(self) -> str:
         text = json.dumps(self.to_dict(), sort_keys=True)
@@ -170,6 +181,8 @@ class SweepConfig:
         """``[(name, values)]`` of the dataset's dimensions, in order."""
         dims = [("scenario", self.scenario)] if self.scenario_is_dim else []
         dims += list(self.grid)
+        if self.prediction_is_dim:
+            dims.append(("prediction", self.prediction))
         return dims + [("horizon", self.horizon), ("sample", tuple(range(self.samples)))]
 
     @property
@@ -262,6 +275,12 @@ def parse_config(config) -> SweepConfig:
             _err("horizon", n, "violates the rule: >= 1")
     if len(set(horizons)) != len(horizons):
         _err("horizon", horizons, "repeats a value")
+    predictions = _as_list("prediction", cfg.get("prediction", "stock"))
+    for v in predictions:
+        if v not in PREDICTIONS:
+            _err("prediction", v, f"is not one of {list(PREDICTIONS)}")
+    if len(set(predictions)) != len(predictions):
+        _err("prediction", predictions, "repeats a value")
     dtype = cfg.get("dtype")
     if dtype is None:
         import jax
@@ -395,6 +414,8 @@ def parse_config(config) -> SweepConfig:
         grid=tuple(grid_items),
         monte_carlo=tuple(mc_items),
         scenario_is_dim=isinstance(cfg["scenario"], (list, tuple)),
+        prediction=tuple(predictions),
+        prediction_is_dim=isinstance(cfg.get("prediction"), (list, tuple)),
     )
 
 
@@ -451,17 +472,41 @@ def _draws(config: SweepConfig, dtype) -> dict:
     return out
 
 
+#: the ``prediction`` values and the ``scenario()`` keywords each stands for
+PREDICTIONS = {
+    "stock": {},
+    "lag_aware": {"lag_aware": True},
+    "ground_effect": {"predict_ground_effect": True},
+}
+
+
+def _scenario(name, kw):
+    """``scenario(name, **kw)`` with a run's ``prediction`` turned into its keywords."""
+    from .scenarios import scenario
+
+    kw = dict(kw)
+    return scenario(name, **PREDICTIONS[kw.pop("prediction", "stock")], **kw)
+
+
 def run_table(config: SweepConfig) -> list:
-    """Every run as ``(scenario, overrides, horizon, steps)`` in the dataset's C order (no draws)."""
+    """Every run as ``(scenario, overrides, horizon, steps)`` in the dataset's C order (no draws).
+
+    ``overrides`` holds the run's ``prediction`` unless it is ``"stock"``."""
     config = parse_config(config)
     runs = []
     for idx in np.ndindex(*config.shape):
         point, scen, horizon = {}, config.scenario[0], None
+        if config.prediction[0] != "stock":
+            point["prediction"] = config.prediction[0]
         for (name, values), i in zip(config.dims, idx, strict=True):
             if name == "scenario":
                 scen = values[i]
             elif name == "horizon":
                 horizon = values[i]
+            elif name == "prediction":
+                point.pop("prediction", None)
+                if values[i] != "stock":
+                    point[name] = values[i]
             elif name != "sample":
                 point[name] = values[i]
         ts = point.get("ts", DEFAULTS["ts"])
@@ -493,8 +538,6 @@ def _resolve(config, runs, draws):
 def _check_scenarios(config, runs, kwargs):
     """Build a scenario for every grid value alone, for the extreme draws alone, and for the first
     run (cheap, no compile), so that a bad value fails with its key before anything compiles."""
-    from .scenarios import scenario
-
     name0 = config.scenario[0]
     tries = [(f"grid.{key}", v, name0, {key: v}) for key, values in config.grid for v in values]
     for key, _ in config.monte_carlo:
@@ -505,7 +548,7 @@ def _check_scenarios(config, runs, kwargs):
         tries.append(("the run", dict(scenario=runs[i][0], **kwargs[i]), runs[i][0], kwargs[i]))
     for key, value, name, kw in tries:
         try:
-            scenario(name, **kw)
+            _scenario(name, kw)
         except (ValueError, TypeError) as e:
             raise type(e)(
                 f"sweep config: {key} = {value!r} gives an invalid scenario: {e}"
@@ -575,8 +618,8 @@ def _groups(runs, chunk):
     """``[(group_key, c, [run indices])]``: the runs of one static shape, in order, cut into chunks
     (``c`` numbers the chunks of a group)."""
     by_key = {}
-    for i, (_, _, horizon, steps) in enumerate(runs):
-        by_key.setdefault((horizon, steps), []).append(i)
+    for i, (_, point, horizon, steps) in enumerate(runs):
+        by_key.setdefault((horizon, steps, point.get("prediction", "stock")), []).append(i)
     return [
         (key, c // chunk, idx[c : c + chunk])
         for key, idx in sorted(by_key.items())
@@ -585,7 +628,8 @@ def _groups(runs, chunk):
 
 
 def _chunk_name(key, c):
-    return f"N{key[0]}_K{key[1]}_{c:05d}.npz"
+    pred = "" if key[2] == "stock" else f"_{key[2]}"
+    return f"N{key[0]}_K{key[1]}{pred}_{c:05d}.npz"
 
 
 def _atomic_save(path: pathlib.Path, arrays: dict):
@@ -608,11 +652,11 @@ def _dispatch_chunk(config, runs, kwargs, indices, key):
     Returns the not-yet-finished device arrays (JAX dispatches asynchronously), so the caller can
     build the next chunk while this one runs."""
     from .closed_loop import SimConfig, simulate_batch
-    from .scenarios import scenario, stack
+    from .scenarios import stack
 
-    horizon, steps = key
+    horizon, steps, _ = key
     padded = list(indices) + [indices[-1]] * (config.chunk - len(indices))
-    batch = stack([scenario(runs[i][0], **kwargs[i]) for i in padded])
+    batch = stack([_scenario(runs[i][0], kwargs[i]) for i in padded])
     sim = SimConfig(
         steps=steps,
         horizon=horizon,
@@ -760,7 +804,7 @@ def sweep(config, out=None, *, force: bool = False, progress: bool = True):
         results[j] = res
         if key not in compiled:
             compiled.add(key)
-            bar.set_description(f"sweep N={key[0]} steps={key[1]}")
+            bar.set_description(f"sweep N={key[0]} steps={key[1]} {key[2]}")
         bar.update(len(idx))
 
     try:
@@ -771,7 +815,7 @@ def sweep(config, out=None, *, force: bool = False, progress: bool = True):
                 if previous is not None:  # finish the last chunk of a group before compiling
                     finish(*previous)
                     previous = None
-                bar.set_description(f"sweep N={key[0]} steps={key[1]} (compiling)")
+                bar.set_description(f"sweep N={key[0]} steps={key[1]} {key[2]} (compiling)")
             pending = _dispatch_chunk(config, runs, kwargs, item[2], key)
             if previous is not None:
                 finish(*previous)

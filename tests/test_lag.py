@@ -16,6 +16,7 @@ import pytest
 import quadjax as qj
 from quadjax import RESULTS, CostWeights, SolverConfig
 from quadjax import l1 as l1m
+from quadjax.scenarios import stack
 
 N = 25
 TS = 0.01
@@ -95,12 +96,13 @@ def test_lag_aware_nmpc_estimates_the_rotors_from_its_commands():
     assert sc.nmpc.q_far.shape == (17,) and np.all(np.asarray(sc.nmpc.q_far[13:]) == 0)
     cfg = SolverConfig(horizon=N, mode="rti")
     p_ref = qj.landing_target(0.0, sc.env, sc.landing_height)
-    nm = qj.nmpc_init(sc.x0, p_ref, sc.nmpc, sc.model, sc.ts, cfg, iters=5)
-    np.testing.assert_allclose(nm.model_states, np.full(4, HOVER), rtol=1e-15)
+    ms = jnp.asarray([0.05, 0.06, 0.07, 0.08])  # an estimate away from hover
+    nm = qj.NMPCState(u_guess=jnp.full((N, 4), HOVER), p_ref_prev=p_ref, model_states=ms)
     u, nxt, sol = qj.nmpc_step(nm, sc.x0, p_ref, sc.nmpc, sc.model, sc.ts, cfg)
-    expect = np.asarray(u) + (HOVER - np.asarray(u)) * np.exp(-TS / TAU)
+    expect = np.asarray(u) + (np.asarray(ms) - np.asarray(u)) * np.exp(-TS / TAU)
     np.testing.assert_allclose(nxt.model_states, expect, rtol=1e-13)
-    np.testing.assert_allclose(sol.x[0, 13:], np.full(4, HOVER), rtol=1e-15)
+    np.testing.assert_allclose(sol.x[0, 13:], ms, rtol=1e-15)  # the prediction starts from it
+    np.testing.assert_allclose(sol.x[1, 13:], expect, rtol=1e-13)
 
 
 def test_scenario_lag_aware_rejects_a_second_model():
@@ -145,3 +147,35 @@ def test_l1_thrust_tracking_at_tau_zero_is_the_thesis_l1_to_the_bit():
     b = l1m.l1_predict(l1m.l1_control(st, x, params, l1p, TS), x, u, params, l1p, TS)
     np.testing.assert_array_equal(a.z_hat, b.z_hat)
     np.testing.assert_array_equal(b.thrust, u)
+
+
+def test_a_large_batch_of_a_model_without_kernels_gets_a_consistent_layout(monkeypatch):
+    """From 16 lanes, simulate_batch linearises inside the Riccati sweep for a model without
+    native kernels; the resolved native Riccati must then give way to the jax.numpy sweep (the
+    two were once combined, which SolverConfig refuses)."""
+    from quadjax import closed_loop
+
+    seen = {}
+
+    def capture(scenarios, config, chunk, outputs, progress):
+        seen["config"] = config
+        return None
+
+    monkeypatch.setattr(closed_loop, "_simulate_chunked", capture)
+    lanes = [qj.scenario("landing_l1_ge", motor_time_constant=0.05, lag_aware=True)] * 16
+    qj.simulate_batch(stack(lanes), qj.SimConfig(steps=5, horizon=6), shard=False)
+    cfg = seen["config"]
+    assert (cfg.linearize, cfg.riccati) == ("sweep", "jax")
+    cfg.solver()  # a valid SolverConfig
+
+
+@pytest.mark.slow
+def test_a_batch_of_lag_aware_lanes_runs_and_equals_its_lanes_alone():
+    """The same layout run: 16 lanes equal single runs."""
+    taus = np.linspace(0.0, 0.15, 16)
+    lanes = [qj.scenario("landing_l1_ge", motor_time_constant=t, lag_aware=True) for t in taus]
+    cfg = qj.SimConfig(steps=5, horizon=6, init_iters=3)
+    batch = qj.simulate_batch(stack(lanes), cfg)
+    for i in (0, 15):
+        alone = qj.simulate(lanes[i], cfg)
+        np.testing.assert_allclose(batch.x[i], alone.x, rtol=1e-10, atol=1e-13)

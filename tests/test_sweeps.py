@@ -232,6 +232,8 @@ def _mutate(**changes):
         (dict(monte_carlo__ts={"uniform": [0.01, 0.02]}), ValueError, "grid key"),
         (dict(monte_carlo__start_offset={"normal": [0, 1], "axes": "xw"}), ValueError, "axes"),
         (dict(chunk=10**7), ValueError, "estimated .* GB.*use chunk = "),
+        (dict(prediction="psychic"), ValueError, "prediction = 'psychic'.*lag_aware"),
+        (dict(prediction=["stock", "stock"]), ValueError, "prediction.*repeats"),
     ],
 )
 def test_bad_config_fails_before_compiling(changes, error, match, monkeypatch):
@@ -378,3 +380,38 @@ def test_weights_file_overrides_every_run(tmp_path):
         sweeps.parse_config(
             dict(CONFIG, weights=str(tmp_path / "bad.json"), grid=dict(l1_cutoff=[1.0]))
         )
+
+
+def test_prediction_models_share_one_sweep(tmp_path):
+    """A ``prediction`` dimension puts controllers with different model structures (13 and 17
+    states) into one dataset, each point equal to its run alone, and it reloads."""
+    config = dict(
+        scenario="landing_l1_ge",
+        duration=0.3,
+        horizon=6,
+        chunk=2,
+        init_iters=5,
+        prediction=["stock", "lag_aware"],
+        grid=dict(motor_time_constant=[0.0, 0.05]),
+    )
+    ds = qj.sweep(config, out=tmp_path / "p", progress=False)
+    assert list(ds.outcome.dims) == ["motor_time_constant", "prediction", "horizon", "sample"]
+    assert list(ds.prediction.values) == ["stock", "lag_aware"]
+    cfg = qj.SimConfig(steps=30, horizon=6, init_iters=5)
+    for tau in (0.0, 0.05):
+        for pred in ("stock", "lag_aware"):
+            sc = qj.scenario(
+                "landing_l1_ge", motor_time_constant=tau, lag_aware=pred == "lag_aware"
+            )
+            ref = qj.run_metrics(qj.simulate(sc, cfg), 0.01)
+            got = ds.sel(motor_time_constant=tau, prediction=pred, horizon=6, sample=0)
+            np.testing.assert_allclose(
+                got.final_position_error_m, ref["final_position_error_m"], rtol=1e-9
+            )
+    lag = ds.sel(motor_time_constant=0.05, horizon=6, sample=0).final_position_error_m
+    assert float(lag.sel(prediction="stock")) != float(lag.sel(prediction="lag_aware"))
+    back = qj.load_sweep(tmp_path / "p")
+    assert list(back.prediction.values) == ["stock", "lag_aware"]
+    # a sweep without the key keeps the fingerprint it had before the key existed
+    plain = sweeps.parse_config(dict(scenario="landing_l1_ge"))
+    assert "prediction" not in plain.to_dict()
