@@ -8,10 +8,13 @@ from .dynamics import INPUT_DIM, STATE_DIM, dynamics, hover_state, split_state
 from .environment import (
     Environment,
     apply_plant_effects,
+    external_force,
     ground_effect,
+    measured_state,
     surface_height,
     ugv,
     ugv_position,
+    ugv_velocity_at,
 )
 from .integrate import rk4_step, rollout
 from .l1 import L1Params, L1State, l1_control, l1_init, l1_input, l1_params, l1_predict
@@ -39,7 +42,7 @@ from .ocp import (
 )
 from .params import QuadParams, crazyflie, hover_thrust, rotor_positions, torque_map
 from .reference import estimate_velocity, extrapolate_reference, landing_target
-from .scenarios import SCENARIOS, scenario, scenarios
+from .scenarios import FAULT_SCENARIOS, SCENARIOS, scenario, scenarios
 from .sweeps import SweepConfig, load_sweep, sweep
 from .tuning import TuneResult, load_weights, sensitivity, tune
 
@@ -47,6 +50,7 @@ __all__ = [
     "INPUT_DIM",
     "RESULTS",
     "SCENARIOS",
+    "FAULT_SCENARIOS",
     "STATE_DIM",
     "STATUS",
     "SweepConfig",
@@ -111,4 +115,7 @@ __all__ = [
     "tune",
     "ugv",
     "ugv_position",
+    "ugv_velocity_at",
+    "external_force",
+    "measured_state",
 ]

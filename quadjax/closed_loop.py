@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .environment import Environment
+from .environment import Environment, measured_state
 from .l1 import L1Params, l1_control, l1_init, l1_predict
 from .model import QuadrotorModel
 from .nmpc import NMPCParams, nmpc_control, nmpc_init
@@ -36,7 +36,7 @@ from .parallel import batch_devices, shard_batch, vmap_chunked, vmap_sharded
 from .params import QuadParams, hover_thrust
 from .plant import STATUS, Flight, contact, motor_step, plant_step, status_codes
 from .reference import landing_target
-from .validation import check_finite, check_float_dtype, check_range, check_shape, fail
+from .validation import check_finite, check_float_dtype, check_range, check_shape, concrete, fail
 
 __all__ = [
     "Scenario",
@@ -60,6 +60,10 @@ class SimConfig(eqx.Module):
     with the all-JAX solver, ``"stages"`` with the kernels). progress_every: call the ``progress``
     callback of :func:`simulate` every this many control steps (0: never). integrator, riccati:
     the solver's kernel choices (``SolverConfig``), resolved by :meth:`resolve` before tracing.
+    max_delay: the longest ``Environment.measurement_delay`` (control steps) the loop can hold: the
+    length of the measurement ring buffer (0: none, the delay-free loop); :func:`simulate` and
+    :func:`simulate_batch` raise it to the scenarios' largest delay, and a traced delay is clamped
+    to ``[0, max_delay]``.
     """
 
     steps: int = eqx.field(static=True, default=1000)
@@ -72,6 +76,7 @@ class SimConfig(eqx.Module):
     linearize: str = eqx.field(static=True, default="auto")
     integrator: str = eqx.field(static=True, default="auto")
     riccati: str = eqx.field(static=True, default="auto")
+    max_delay: int = eqx.field(static=True, default=0)
 
     def __check_init__(self):
         choices = {
@@ -90,9 +95,10 @@ class SimConfig(eqx.Module):
             "rti_iters",
             "init_iters",
             "progress_every",
+            "max_delay",
         ):
             v = getattr(self, name)
-            low = 0 if name == "progress_every" else 1
+            low = 0 if name in ("progress_every", "max_delay") else 1
             if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < low:
                 fail("SimConfig", name, v, f"an integer >= {low}")
 
@@ -170,7 +176,9 @@ class Trajectory(eqx.Module):
     u_nmpc (K, 4), u_l1 (K, 4) (last L1 sample of the step), u_applied (K, 4) saturated command,
     thrust (K, 4) thrust produced at the rotors (faults and ground effect), solver_result (K,) int
     (``RESULTS`` index of each RTI), status (K + 1,) ``STATUS`` codes, touchdown_speed (scalar m/s,
-    NaN if no contact), event_time (scalar s of landing/crash/divergence, NaN if none).
+    NaN if no contact), event_time (scalar s of landing/crash/divergence, NaN if none),
+    x_measured (K, 13) the state the NMPC received at each step (the noisy, delayed measurement;
+    ``x[:-1]`` to the bit without sensor faults; ``None`` in hand-built trajectories).
     """
 
     t: jax.Array
@@ -184,6 +192,7 @@ class Trajectory(eqx.Module):
     status: jax.Array
     touchdown_speed: jax.Array
     event_time: jax.Array
+    x_measured: jax.Array | None = None
 
 
 def saturate(u, model: QuadParams, plant: QuadParams):
@@ -202,6 +211,18 @@ def _simulate(sc: Scenario, config: SimConfig, progress=None) -> Trajectory:
     nm0 = nmpc_init(sc.x0, p_ref0, sc.nmpc, sc.model, ts, solver_cfg, config.init_iters)
     l10 = l1_init(sc.x0)
     nan = jnp.full((), jnp.nan, dtype)
+    # the measurement path: noise at every L1 sample i = k l1_substeps + j, then a ring buffer of
+    # max_delay control steps (of L1 samples); a slot not yet written holds x0
+    ring = config.max_delay * config.l1_substeps
+    lag = jnp.clip(sc.env.measurement_delay, 0, config.max_delay).astype(jnp.int32)
+    lag = lag * config.l1_substeps
+
+    def observe(x, buf, i):  # -> (the state the controller sees at sample i, buffer)
+        y = measured_state(x, i, sc.env)
+        if ring == 0:
+            return y, buf
+        seen = jnp.where(lag == 0, y, buf[(i - lag) % ring])
+        return seen, buf.at[i % ring].set(y)
 
     def fly(carry, _):  # motors + plant + contact, one plant step
         x, flight, rotors, u_rotor, _ = carry
@@ -210,9 +231,9 @@ def _simulate(sc: Scenario, config: SimConfig, progress=None) -> Trajectory:
         x_next, flight = contact(x, xn, flight, sc.env, sc.crash_speed, dt)
         return (x_next, flight, rotors, u_rotor, thrust), None
 
-    def l1_substep(carry, _):
-        x, l1s, flight, rotors, u_mpc = carry
-        l1s = l1_control(l1s, x, sc.model, sc.l1, dt_l1)
+    def l1_substep(carry, i):
+        x, l1s, flight, rotors, u_mpc, y, buf = carry
+        l1s = l1_control(l1s, y, sc.model, sc.l1, dt_l1)
         u_l1 = sc.l1.gain * l1s.u_l1
         u_sat, u_rotor = saturate(u_mpc + u_l1, sc.model, sc.plant)
         (xn, flight, rotors, _, thrust), _ = jax.lax.scan(
@@ -221,15 +242,16 @@ def _simulate(sc: Scenario, config: SimConfig, progress=None) -> Trajectory:
             None,
             length=config.plant_substeps,
         )
-        l1s = l1_predict(l1s, x, u_sat, sc.model, sc.l1, dt_l1)
+        l1s = l1_predict(l1s, y, u_sat, sc.model, sc.l1, dt_l1)
         # a frozen lane keeps finite numbers in its controller memory
         l1s = jax.tree.map(
             lambda a: jnp.where(flight.status == STATUS.diverged, jnp.zeros_like(a), a), l1s
         )
-        return (xn, l1s, flight, rotors, u_mpc), (u_l1, u_sat, thrust)
+        y, buf = observe(xn, buf, i + 1)  # for the next L1 sample
+        return (xn, l1s, flight, rotors, u_mpc, y, buf), (u_l1, u_sat, thrust)
 
     def control_step(carry, k):
-        x, nm, l1s, flight, rotors = carry
+        x, nm, l1s, flight, rotors, y, buf = carry
         if progress is not None and config.progress_every:
             jax.lax.cond(
                 k % config.progress_every == 0,
@@ -239,25 +261,28 @@ def _simulate(sc: Scenario, config: SimConfig, progress=None) -> Trajectory:
         t = k * ts
         p_ref = landing_target(t, sc.env, sc.landing_height)
         u_mpc, nm_next, result = nmpc_control(
-            nm, x, p_ref, sc.nmpc, sc.model, ts, solver_cfg, x_fallback=sc.x0
+            nm, y, p_ref, sc.nmpc, sc.model, ts, solver_cfg, x_fallback=sc.x0
         )
         flight = eqx.tree_at(lambda f: f.t, flight, t)
-        (xn, l1s, flight, rotors, _), (u_l1s, u_sats, thrusts) = jax.lax.scan(
-            l1_substep, (x, l1s, flight, rotors, u_mpc), None, length=config.l1_substeps
+        samples = k * config.l1_substeps + jnp.arange(config.l1_substeps)
+        (xn, l1s, flight, rotors, _, y_next, buf), (u_l1s, u_sats, thrusts) = jax.lax.scan(
+            l1_substep, (x, l1s, flight, rotors, u_mpc, y, buf), samples
         )
         codes = status_codes(flight.status)
-        out = (xn, p_ref, u_mpc, u_l1s[-1], u_sats[-1], thrusts[-1], result, codes)
-        return (xn, nm_next, l1s, flight, rotors), out
+        out = (xn, p_ref, u_mpc, u_l1s[-1], u_sats[-1], thrusts[-1], result, codes, y)
+        return (xn, nm_next, l1s, flight, rotors, y_next, buf), out
 
     flight0 = Flight(
         status=STATUS.flying, t=jnp.zeros((), dtype), touchdown_speed=nan, event_time=nan
     )
     # the rotors start at the plant's hover thrust (the starts are at rest)
     rotors0 = jnp.full(4, hover_thrust(sc.plant), dtype)
-    init = (sc.x0, nm0, l10, flight0, rotors0)
+    buf0 = jnp.broadcast_to(sc.x0, (max(ring, 1), sc.x0.shape[0]))
+    y0, buf0 = observe(sc.x0, buf0, 0)
+    init = (sc.x0, nm0, l10, flight0, rotors0, y0, buf0)
     ks = jnp.arange(config.steps)
-    (_, _, _, flight, _), outs = jax.lax.scan(control_step, init, ks)
-    xs, p_refs, u_mpc, u_l1, u_app, thrust, res, status = outs
+    (_, _, _, flight, _, _, _), outs = jax.lax.scan(control_step, init, ks)
+    xs, p_refs, u_mpc, u_l1, u_app, thrust, res, status, x_meas = outs
     t_grid = jnp.arange(config.steps + 1, dtype=dtype) * ts
     p_ref_last = landing_target(config.steps * ts, sc.env, sc.landing_height)
     return Trajectory(
@@ -272,6 +297,7 @@ def _simulate(sc: Scenario, config: SimConfig, progress=None) -> Trajectory:
         status=jnp.concatenate([jnp.zeros((1,), jnp.int32), status]),
         touchdown_speed=flight.touchdown_speed,
         event_time=flight.event_time,
+        x_measured=x_meas,
     )
 
 
@@ -302,8 +328,13 @@ def simulate(scenario: Scenario, config: SimConfig = SimConfig(), progress=None)
     ``progress``: ``None`` or a function ``k -> None`` called (from the running computation) at
     every ``config.progress_every``-th control step ``k``; it is part of the compile cache key, so
     reuse one function object across calls.
+
+    ``config.max_delay`` is raised to ``scenario.env.measurement_delay`` when that is concrete;
+    ``ValueError`` naming ``measurement_delay`` unless it is an integer >= 0 shorter than the run
+    (``< config.steps``). A traced delay is clamped to ``[0, config.max_delay]``.
     """
     config = config.resolve(scenario.nmpc.prediction_model, scenario.x0.dtype)
+    config = _fit_delay(config, scenario.env.measurement_delay)
     return _simulate_jit(scenario, config, progress)
 
 
@@ -326,10 +357,12 @@ def simulate_batch(
     ``Trajectory``; a function ``(Trajectory, Scenario) -> pytree`` of one lane (e.g. its metrics)
     is applied inside the compiled call, so only its result leaves the device (pass the same
     function object each time: it is part of the compile cache key). ``progress``: as for
-    :func:`simulate` (called per lane).
+    :func:`simulate` (called per lane). ``config.max_delay`` is raised to the batch's largest
+    ``measurement_delay`` (checked as in :func:`simulate`).
     """
     batch = jax.tree.leaves(scenarios)[0].shape[0]
     config = config.resolve(scenarios.nmpc.prediction_model, scenarios.x0.dtype)
+    config = _fit_delay(config, scenarios.env.measurement_delay)
     if config.linearize == "auto":
         lin = "sweep" if batch >= _SWEEP_BATCH and config.integrator != "native" else "stages"
         config = dataclasses.replace(config, linearize=lin)
@@ -340,6 +373,33 @@ def simulate_batch(
         scenarios = shard_batch(scenarios, devices)
         return _simulate_sharded(scenarios, config, tuple(devices), chunk, outputs, progress)
     return _simulate_chunked(scenarios, config, chunk, outputs, progress)
+
+
+def _fit_delay(config: SimConfig, delay) -> SimConfig:
+    """``config`` with ``max_delay`` raised to the largest concrete ``delay``; checks the delay
+    against the run (a traced one passes and is clamped in the loop)."""
+    d = concrete(delay)
+    if d is None or d.size == 0:
+        return config
+    bad = ~np.isfinite(d) | (d < 0) | (d != np.round(d))
+    if np.any(bad):
+        fail(
+            "simulate()",
+            "measurement_delay",
+            d[bad].ravel()[0].item(),
+            "an integer >= 0 (control steps)",
+        )
+    longest = int(np.max(d))
+    if longest >= config.steps:
+        fail(
+            "simulate()",
+            "measurement_delay",
+            longest,
+            f"measurement_delay < config.steps = {config.steps} (shorter than the run)",
+        )
+    if longest <= config.max_delay:
+        return config
+    return dataclasses.replace(config, max_delay=longest)
 
 
 #: lanes per block of simulate_batch(chunk=None), from this many lanes a device on

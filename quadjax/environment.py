@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .params import QuadParams
+from .rotations import quat_multiply, quat_normalize
 from .validation import (
     check_bool,
     check_finite,
@@ -30,7 +31,10 @@ __all__ = [
     "ugv",
     "surface_height",
     "ugv_position",
+    "ugv_velocity_at",
     "apply_plant_effects",
+    "external_force",
+    "measured_state",
 ]
 
 #: The thesis stops (3.1.9) at z / r = 0.8 (ratio ~6 for rho = 8.6), below which it diverges.
@@ -59,6 +63,16 @@ _ENV_FIELDS = (
     "platform_half_size",
     "ground_effect_gain",
     "rotor_gain",
+    "wind_force",
+    "gust_force",
+    "gust_start",
+    "gust_duration",
+    "noise_std",
+    "noise_seed",
+    "measurement_delay",
+    "maneuver_time",
+    "brake_decel",
+    "turn_rate",
 )
 #: batch dimensions may lead (a stacked batch); ``ugv`` builds one instance
 _ENV_SHAPES = {
@@ -67,7 +81,19 @@ _ENV_SHAPES = {
     "platform_half_size": (..., 2),
     "ground_effect_gain": (...,),
     "rotor_gain": (..., 4),
+    "wind_force": (..., 3),
+    "gust_force": (..., 3),
+    "gust_start": (...,),
+    "gust_duration": (...,),
+    "noise_std": (..., 4),
+    "noise_seed": (...,),
+    "measurement_delay": (...,),
+    "maneuver_time": (...,),
+    "brake_decel": (...,),
+    "turn_rate": (...,),
 }
+#: ``noise_seed`` becomes a ``uint32`` key seed
+_MAX_SEED = 2**32 - 1
 
 
 class Environment(eqx.Module):
@@ -81,11 +107,29 @@ class Environment(eqx.Module):
       ground_effect_gain: 1.0 applies (3.1.9), 0.0 switches it off (scalars let scenarios vmap).
       rotor_gain (4,): per-rotor thrust efficiency, ``diag(rotor_gain)`` of (5.5.1).
 
+    Faults beyond the thesis (docs/model_notes.md, "Faults"; every default leaves the thesis' runs
+    bit-identical):
+
+      wind_force (3,): steady force on the plant (N, world frame), 0 by default.
+      gust_force (3,), gust_start (s), gust_duration (s): a force (N, world frame) acting on the
+        plant for ``gust_start <= t < gust_start + gust_duration`` (t: the start of a plant step);
+        duration 0 by default (no gust). See :func:`external_force`.
+      noise_std (4,): standard deviations of the measurement noise on [position (m), attitude (rad,
+        a random rotation), velocity (m/s), body rate (rad/s)]; 0 by default. noise_seed: an integer
+        (held as a float) seeding it (:func:`measured_state`).
+      measurement_delay: an integer (held as a float) number of control steps by which the
+        controller's measurement lags the plant (0 by default; ``SimConfig.max_delay``).
+      maneuver_time (s), brake_decel (m/s^2), turn_rate (rad/s): from ``maneuver_time`` on, the
+        UGV's speed falls at ``brake_decel`` until it stops and its heading turns at ``turn_rate``
+        (both 0 by default: constant velocity; :func:`ugv_position`).
+
     Rules, checked on construction with concrete values (``ValueError`` naming the field, its value
     and the rule): every field finite and of the shape above (leading batch dimensions pass); deck
     height ``ugv_position0[2] >= 0``; ``ugv_velocity[2] == 0`` (the UGV drives on flat ground: the
     landed quadrotor rides the deck in the plane); ``platform_half_size >= 0``; ``0 <=
-    ground_effect_gain <= 1``; every ``rotor_gain >= 0``. Every field is a floating array
+    ground_effect_gain <= 1``; every ``rotor_gain >= 0``; ``gust_duration >= 0``; every
+    ``noise_std >= 0``; ``noise_seed`` an integer in ``[0, 2^32)``; ``measurement_delay`` an
+    integer >= 0; ``maneuver_time >= 0``; ``brake_decel >= 0``. Every field is a floating array
     (``TypeError`` otherwise; ``ugv`` converts Python numbers). Tracers are not checked.
 
     The plant's own vehicle parameters (its true mass, inertia, rho, ...) are ``Scenario.plant``.
@@ -96,6 +140,16 @@ class Environment(eqx.Module):
     platform_half_size: jax.Array
     ground_effect_gain: jax.Array
     rotor_gain: jax.Array
+    wind_force: jax.Array
+    gust_force: jax.Array
+    gust_start: jax.Array
+    gust_duration: jax.Array
+    noise_std: jax.Array
+    noise_seed: jax.Array
+    measurement_delay: jax.Array
+    maneuver_time: jax.Array
+    brake_decel: jax.Array
+    turn_rate: jax.Array
 
     def __check_init__(self):
         owner = "Environment"
@@ -132,6 +186,27 @@ class Environment(eqx.Module):
             lambda a: (a >= 0) & (a <= 1),
         )
         check_range(owner, "rotor_gain", self.rotor_gain, "every rotor_gain >= 0", lambda a: a >= 0)
+        for name, rule, ok in (
+            ("gust_duration", "gust_duration >= 0 (s)", lambda a: a >= 0),
+            ("noise_std", "every noise_std >= 0 ([m, rad, m/s, rad/s])", lambda a: a >= 0),
+            (
+                "noise_seed",
+                "noise_seed an integer in [0, 2^32) (held as a float)",
+                lambda a: (a >= 0) & (a <= _MAX_SEED) & (a == np.round(a)),
+            ),
+            (
+                "measurement_delay",
+                "measurement_delay an integer >= 0 (control steps, held as a float)",
+                lambda a: (a >= 0) & (a == np.round(a)),
+            ),
+            ("maneuver_time", "maneuver_time >= 0 (s)", lambda a: a >= 0),
+            (
+                "brake_decel",
+                "brake_decel >= 0 (m/s^2; the UGV slows down and stops)",
+                lambda a: a >= 0,
+            ),
+        ):
+            check_range(owner, name, getattr(self, name), rule, ok)
 
 
 def ugv(
@@ -144,6 +219,16 @@ def ugv(
     platform_half_size=(0.5, 0.5),
     ground_effect=True,
     rotor_gain=(1.0, 1.0, 1.0, 1.0),
+    wind_force=(0.0, 0.0, 0.0),
+    gust_force=(0.0, 0.0, 0.0),
+    gust_start=0.0,
+    gust_duration=0.0,
+    noise_std=(0.0, 0.0, 0.0, 0.0),
+    noise_seed=0,
+    measurement_delay=0,
+    maneuver_time=0.0,
+    brake_decel=0.0,
+    turn_rate=0.0,
 ) -> Environment:
     """Build an ``Environment``: a UGV moving at ``speed`` (m/s) along ``heading`` in the plane.
 
@@ -156,6 +241,12 @@ def ugv(
     naming the argument, its value and the rule (non-finite, wrong shape, out of range);
     ``TypeError`` for a bool, complex or non-numeric number, a non-bool ``ground_effect`` or
     ``params`` that is not a ``QuadParams``.
+
+    The faults (see :class:`Environment`): ``wind_force`` (3,) N; ``gust_force`` (3,) N,
+    ``gust_start`` (s), ``gust_duration`` (s, >= 0); ``noise_std`` (4,) >= 0, ``noise_seed`` an
+    integer >= 0; ``measurement_delay`` an integer >= 0 (control steps); ``maneuver_time`` (s, >= 0),
+    ``brake_decel`` (m/s^2, >= 0), ``turn_rate`` (rad/s). All may be tracers but ``noise_seed`` and
+    ``measurement_delay`` must then hold integers (unchecked).
     """
     owner = "ugv()"
     if not isinstance(params, QuadParams):
@@ -173,6 +264,20 @@ def ugv(
     check_range(owner, "platform_half_size", half, "every half size >= 0 (m)", lambda a: a >= 0)
     gain = to_float(owner, "rotor_gain", rotor_gain, (4,), dtype)
     check_range(owner, "rotor_gain", gain, "every rotor_gain >= 0", lambda a: a >= 0)
+    faults = {}
+    for name, value, shape in (
+        ("wind_force", wind_force, (3,)),
+        ("gust_force", gust_force, (3,)),
+        ("gust_start", gust_start, ()),
+        ("gust_duration", gust_duration, ()),
+        ("noise_std", noise_std, (4,)),
+        ("noise_seed", noise_seed, ()),
+        ("measurement_delay", measurement_delay, ()),
+        ("maneuver_time", maneuver_time, ()),
+        ("brake_decel", brake_decel, ()),
+        ("turn_rate", turn_rate, ()),
+    ):
+        faults[name] = to_float(owner, name, value, shape, dtype)
     check_real_dtype(owner, "heading", heading)
     h = concrete(heading)
     if h is None:
@@ -191,12 +296,85 @@ def ugv(
         platform_half_size=half,
         ground_effect_gain=jnp.asarray(1.0 if ground_effect else 0.0, dtype),
         rotor_gain=gain,
+        **faults,
     )
 
 
+def _arc_integrals(phi):
+    """``f1 = int_0^1 exp(i phi u) du`` and ``f2 = int_0^1 u exp(i phi u) du`` as (re, im) pairs.
+
+    Closed form away from 0, the Taylor series (to phi^7) for small ``|phi|`` where the closed form
+    cancels; double-``where`` so both values and derivatives are finite at ``phi = 0`` (exactly
+    ``f1 = 1``, ``f2 = 1/2`` there)."""
+    small_at = 0.1 if jnp.asarray(phi).dtype == jnp.float64 else 0.5
+    small = jnp.abs(phi) < small_at
+    ps = jnp.where(small, 1.0, phi)
+    c, s = jnp.cos(ps), jnp.sin(ps)
+    f1r = jnp.where(small, 1.0 - phi**2 / 6 + phi**4 / 120 - phi**6 / 5040, s / ps)
+    f1i = jnp.where(small, phi / 2 - phi**3 / 24 + phi**5 / 720 - phi**7 / 40320, (1.0 - c) / ps)
+    f2r = jnp.where(
+        small, 0.5 - phi**2 / 8 + phi**4 / 144 - phi**6 / 5760, s / ps + (c - 1.0) / ps**2
+    )
+    f2i = jnp.where(
+        small, phi / 3 - phi**3 / 30 + phi**5 / 840 - phi**7 / 45360, -c / ps + s / ps**2
+    )
+    return (f1r, f1i), (f2r, f2i)
+
+
+def _speed_heading(v):
+    """Planar speed ``s0 = |v_xy|`` and unit heading ``(hx, hy)`` ((1, 0) at rest), safe at 0."""
+    sq = v[0] ** 2 + v[1] ** 2
+    moving = sq > 0
+    s0 = jnp.where(moving, jnp.sqrt(jnp.where(moving, sq, 1.0)), 0.0)
+    safe = jnp.where(moving, s0, 1.0)
+    return s0, jnp.where(moving, v[0] / safe, 1.0), jnp.where(moving, v[1] / safe, 0.0)
+
+
+def _maneuver_offsets(t, env: Environment):
+    """What the manoeuvre adds to the constant-velocity motion: ``(dp (3,), dv (3,))`` at ``t``.
+
+    With ``tau = max(t - maneuver_time, 0)``, speed ``s(tau) = max(s0 - a tau, 0)`` and heading
+    ``theta0 + r tau``, the displacement after ``maneuver_time`` is, in the complex plane of the
+    initial heading, ``D = s0 T f1(r T) - a T^2 f2(r T)`` with ``T = min(tau, s0 / a)`` (it stops
+    at ``s0 / a``) and :func:`_arc_integrals`; ``dp = D - s0 tau`` (rotated to the world). At
+    ``a = r = 0`` both offsets are exactly 0, so the default motion is ``p0 + t v`` to the bit,
+    and the derivatives in ``a`` and ``r`` there are the true ones."""
+    v = env.ugv_velocity
+    a, r = env.brake_decel, env.turn_rate
+    s0, hx, hy = _speed_heading(v)
+    tau = jnp.maximum(t - env.maneuver_time, 0.0)
+    braking = a > 0
+    stops = braking & (a * tau >= s0)
+    big_t = jnp.where(stops, s0 / jnp.where(braking, a, 1.0), tau)
+    (f1r, f1i), (f2r, f2i) = _arc_integrals(r * big_t)
+    dr = s0 * (big_t * f1r - tau) - a * big_t**2 * f2r
+    di = s0 * big_t * f1i - a * big_t**2 * f2i
+    speed = jnp.maximum(s0 - a * tau, 0.0)
+    c, s = jnp.cos(r * tau), jnp.sin(r * tau)
+    zero = jnp.zeros_like(dr)
+    dp = jnp.stack([dr * hx - di * hy, dr * hy + di * hx, zero])
+    dv = jnp.stack([speed * (c * hx - s * hy) - s0 * hx, speed * (s * hx + c * hy) - s0 * hy, zero])
+    return dp, dv
+
+
 def ugv_position(t, env: Environment):
-    """Platform-centre position (3,) at time ``t`` (s): ``p0 + t v``."""
-    return env.ugv_position0 + t * env.ugv_velocity
+    """Platform-centre position (3,) at time ``t`` (s).
+
+    ``p0 + t v`` until ``env.maneuver_time``; after it the UGV brakes at ``brake_decel`` (speed
+    ``max(s0 - a tau, 0)``, ``tau = t - maneuver_time``) and turns at ``turn_rate`` (heading
+    ``theta0 + r tau``), and the position is the closed-form integral of that velocity (finite
+    as ``r -> 0`` and after the stop, with finite derivatives in ``t`` and every field). With
+    ``brake_decel = turn_rate = 0`` it is ``p0 + t v`` to the bit. Elementwise in ``t``: vmap it.
+    """
+    return env.ugv_position0 + t * env.ugv_velocity + _maneuver_offsets(t, env)[0]
+
+
+def ugv_velocity_at(t, env: Environment):
+    """Platform velocity (3,) at time ``t`` (s): the derivative of :func:`ugv_position`.
+
+    ``env.ugv_velocity`` before ``maneuver_time`` (and always, to the bit, without a manoeuvre);
+    after it ``max(s0 - a tau, 0) (cos(theta0 + r tau), sin(theta0 + r tau), 0)``."""
+    return env.ugv_velocity + _maneuver_offsets(t, env)[1]
 
 
 def surface_height(position, t, env: Environment):
@@ -217,3 +395,45 @@ def apply_plant_effects(thrust_sat, x, t, params: QuadParams, env: Environment):
     height = x[2] - surface_height(x[:3], t, env)
     factor = 1.0 + env.ground_effect_gain * (ground_effect(height, params) - 1.0)
     return jnp.where(t_rotor > 0, factor * t_rotor, t_rotor)
+
+
+def external_force(t, env: Environment):
+    """The force (3,) (N, world frame) the wind and the gust apply to the plant at time ``t`` (s).
+
+    ``wind_force``, plus ``gust_force`` while ``gust_start <= t < gust_start + gust_duration``.
+    Differentiable in the forces (not in the window's edges: a step in time)."""
+    gusting = (t >= env.gust_start) & (t < env.gust_start + env.gust_duration)
+    return env.wind_force + jnp.where(gusting, env.gust_force, jnp.zeros_like(env.gust_force))
+
+
+def _rotation_quat(delta):
+    """The unit quaternion (4,) of the rotation vector ``delta`` (3,) rad (the exponential map)."""
+    sq = jnp.sum(delta**2)
+    turned = sq > 0
+    angle = jnp.sqrt(jnp.where(turned, sq, 1.0))
+    half_sinc = jnp.where(turned, jnp.sin(angle / 2) / angle, 0.5)
+    w = jnp.where(turned, jnp.cos(angle / 2), 1.0)
+    return jnp.concatenate([w[None], half_sinc * delta])
+
+
+def measured_state(x, index, env: Environment):
+    """The measurement (13,) of the true state ``x`` (13,) at sample ``index`` (an integer).
+
+    Gaussian noise of standard deviations ``env.noise_std`` = [position (m), attitude (rad),
+    velocity (m/s), body rate (rad/s)]: ``p + s_p n_p``, ``v + s_v n_v``, ``omega + s_w n_w`` and the
+    attitude ``q o exp(s_q n_q / 2)`` (a body-frame rotation by the vector ``s_q n_q``),
+    renormalised; ``n_*`` are independent N(0, I_3) draws from ``fold_in(key(noise_seed), index)``
+    (``noise_seed`` rounded to a uint32). A block whose std is 0 is ``x``'s own, to the bit.
+    Vmaps over seeds and states; differentiable in ``x`` and ``noise_std``."""
+    key = jax.random.fold_in(jax.random.key(env.noise_seed.astype(jnp.uint32)), index)
+    std = env.noise_std
+    n = jax.random.normal(key, (4, 3), x.dtype) * std[:, None]
+    q = quat_normalize(quat_multiply(x[3:7], _rotation_quat(n[1])))
+    return jnp.concatenate(
+        [
+            jnp.where(std[0] > 0, x[:3] + n[0], x[:3]),
+            jnp.where(std[1] > 0, q, x[3:7]),
+            jnp.where(std[2] > 0, x[7:10] + n[2], x[7:10]),
+            jnp.where(std[3] > 0, x[10:13] + n[3], x[10:13]),
+        ]
+    )

@@ -20,7 +20,14 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .environment import Environment, apply_plant_effects, surface_height
+from .environment import (
+    Environment,
+    _maneuver_offsets,
+    apply_plant_effects,
+    external_force,
+    surface_height,
+    ugv_velocity_at,
+)
 from .model import QuadrotorModel
 from .params import QuadParams
 
@@ -77,9 +84,22 @@ def plant_step(x, u, t, model: QuadrotorModel, plant: QuadParams, env: Environme
     """One plant step of length ``dt`` from ``x`` under the saturated command ``u`` (4,).
 
     Returns ``(x_next, thrust)``: the integrated state (contact not yet applied) and the thrust
-    the rotors produced."""
+    the rotors produced.
+
+    The wind and the gust (:func:`quadjax.environment.external_force` at the step's start ``t``,
+    held over the step) are a split step after the model's: the exact flow of ``p'' = F / m``
+    (``m = plant.mass``) over ``dt``, ``p += F dt^2 / (2 m)``, ``v += F dt / m``. The split is exact
+    for the force alone and first order in its coupling with the rest of the field (drag acting on
+    the velocity the force adds: an error ``O(C_d F dt^2 / m^2)`` per step). It acts only while
+    flying: :func:`contact` puts a landed vehicle on the deck. Without a force (the default) the
+    state is the model's, to the bit (selected, not added)."""
     thrust = apply_plant_effects(u, x, t, plant, env)
-    return model.step(x, thrust, plant, dt), thrust
+    xn = model.step(x, thrust, plant, dt)
+    force = external_force(t, env)
+    pushed = (
+        xn.at[:3].add(force * (dt**2 / (2.0 * plant.mass))).at[7:10].add(force * (dt / plant.mass))
+    )
+    return jnp.where(jnp.any(force != 0), pushed, xn), thrust
 
 
 def contact(x, xn, flight: Flight, env: Environment, crash_speed, dt):
@@ -93,7 +113,8 @@ def contact(x, xn, flight: Flight, env: Environment, crash_speed, dt):
     height = xn[2] - surface_height(xn[:3], tn, env)
     flying = status == STATUS.flying
     touch = flying & (height <= 0.0)
-    speed = jnp.sqrt(jnp.sum((xn[7:10] - env.ugv_velocity) ** 2))
+    deck_velocity = ugv_velocity_at(tn, env)
+    speed = jnp.sqrt(jnp.sum((xn[7:10] - deck_velocity) ** 2))
     finite = jnp.all(jnp.isfinite(xn))
     tilted = finite & (1.0 - 2.0 * (xn[4] ** 2 + xn[5] ** 2) < 0.0)  # R33 < 0: past 90 deg
     diverged = flying & (~finite | tilted)
@@ -104,13 +125,15 @@ def contact(x, xn, flight: Flight, env: Environment, crash_speed, dt):
         STATUS.diverged,
         STATUS.where(crashed, STATUS.crashed, STATUS.where(landed, STATUS.landed, status)),
     )
-    # landed: ride on the deck (position follows the UGV, velocity equals its velocity)
+    # landed: ride on the deck (position follows the UGV, velocity equals its velocity); the
+    # manoeuvre's offsets are exactly 0 without one, so this is ``x + dt v`` to the bit then
+    turned = _maneuver_offsets(tn, env)[0] - _maneuver_offsets(flight.t, env)[0]
     deck = jnp.concatenate(
         [
-            x[:2] + dt * env.ugv_velocity[:2],
+            x[:2] + dt * env.ugv_velocity[:2] + turned[:2],
             surface_height(x[:3], tn, env)[None],
             jnp.array([1.0, 0, 0, 0], dtype),
-            env.ugv_velocity,
+            deck_velocity,
             jnp.zeros(3, dtype),
         ]
     )

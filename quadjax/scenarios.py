@@ -32,6 +32,7 @@ from .validation import (
 
 __all__ = [
     "SCENARIOS",
+    "FAULT_SCENARIOS",
     "DEFAULTS",
     "VEHICLE_FIELDS",
     "override_names",
@@ -56,6 +57,17 @@ DEFAULTS = dict(
     start_offset=(0.0, 0.0, 0.0),  # m, added to the scenario's start position
     q_far=None,  # None: Table 5.2's Q_far (13,); e.g. a tuned.json's weights
     q_close=None,  # None: Table 5.2's Q_close (13,)
+    # faults beyond the thesis (quadjax.Environment; docs/model_notes.md, "Faults"), all off
+    wind_force=(0.0, 0.0, 0.0),  # N, world frame (a scalar: along world x)
+    gust_force=(0.0, 0.0, 0.0),  # N, world frame (a scalar: along world x)
+    gust_start=0.0,  # s
+    gust_duration=0.0,  # s
+    noise_std=(0.0, 0.0, 0.0, 0.0),  # [m, rad, m/s, rad/s]
+    noise_seed=0,  # an integer
+    measurement_delay=0,  # control steps
+    maneuver_time=0.0,  # s: the UGV brakes / turns from here on
+    brake_decel=0.0,  # m/s^2
+    turn_rate=0.0,  # rad/s
 )
 
 #: ``QuadParams`` fields: ``name`` sets the vehicle (the NMPC's / L1's model and the plant alike),
@@ -107,6 +119,46 @@ SCENARIOS = {
     ),
 }
 
+#: ``crazyflie()``'s inertia (kg m^2), for the inertia-error scenarios (a test checks it)
+_CRAZYFLIE_INERTIA = (2.4e-5, 2.4e-5, 3.2e-5)
+#: the faults beyond the thesis, each at a size a 27 g Crazyflie meets: name -> (what, its settings)
+_FAULTS = {
+    "gust": (
+        "a lateral gust of 0.1 N (0.37 g) for 0.2 s at t = 4 s",
+        dict(gust_force=(0.0, 0.1, 0.0), gust_start=4.0, gust_duration=0.2),
+    ),
+    "wind": (
+        "a steady crosswind force of 0.02 N (0.075 g) along y",
+        dict(wind_force=(0.0, 0.02, 0.0)),
+    ),
+    "noise": (
+        "measurement noise, std 2 mm, 0.5 deg, 5 mm/s, 0.05 rad/s (seed 0)",
+        dict(noise_std=(0.002, float(np.deg2rad(0.5)), 0.005, 0.05), noise_seed=0),
+    ),
+    "delay": ("the measurement 2 control steps (20 ms) late", dict(measurement_delay=2)),
+    "brake": (
+        "the UGV brakes at 0.5 m/s^2 from t = 3 s (stops at 4 s)",
+        dict(maneuver_time=3.0, brake_decel=0.5),
+    ),
+    "turn": ("the UGV turns at 0.3 rad/s from t = 3 s", dict(maneuver_time=3.0, turn_rate=0.3)),
+    "inertia": (
+        "the plant's inertia 30 % above the model's",
+        dict(plant_inertia=tuple(1.3 * v for v in _CRAZYFLIE_INERTIA)),
+    ),
+    "rotor_loss": ("rotor 4 lost (0 % thrust)", dict(rotor4=0.0)),
+}
+#: name -> (description, settings): the faults beyond the thesis, with ground effect, with and
+#: without the L1. Not in ``SCENARIOS`` (the thesis' chapter 5, whose claims ``reproduce`` checks);
+#: ``scenario(name)`` builds both, ``quadjax reproduce --faults`` runs these too.
+FAULT_SCENARIOS = {
+    f"{fault}_{ctrl}_ge": (
+        f"{what}, ground effect, {'NMPC + L1' if ctrl == 'l1' else 'NMPC'}",
+        dict(ge=True, l1=ctrl == "l1", **settings),
+    )
+    for fault, (what, settings) in _FAULTS.items()
+    for ctrl in ("l1", "nmpc")
+}
+
 
 #: override -> (shape, rule text, predicate) of the numeric settings ``scenario()`` checks itself
 #: (each also finite and real); vehicle fields are checked by ``crazyflie`` / ``QuadParams``
@@ -126,7 +178,39 @@ _RULES = {
     "rotor4": ((), "rotor4 >= 0 (thrust efficiency of rotor 4)", lambda a: a >= 0),
     "q_far": ((13,), "every weight >= 0 ([p(3), q(4), v(3), omega(3)])", lambda a: a >= 0),
     "q_close": ((13,), "every weight >= 0 ([p(3), q(4), v(3), omega(3)])", lambda a: a >= 0),
+    "wind_force": ([(), (3,)], None, None),  # any finite force (N)
+    "gust_force": ([(), (3,)], None, None),
+    "gust_start": ((), "gust_start >= 0 (s)", lambda a: a >= 0),
+    "gust_duration": ((), "gust_duration >= 0 (s)", lambda a: a >= 0),
+    "noise_std": ((4,), "every noise_std >= 0 ([m, rad, m/s, rad/s])", lambda a: a >= 0),
+    "noise_seed": (
+        (),
+        "noise_seed an integer in [0, 2^32)",
+        lambda a: (a >= 0) & (a < 2**32) & (a == np.round(a)),
+    ),
+    "measurement_delay": (
+        (),
+        "measurement_delay an integer >= 0 (control steps)",
+        lambda a: (a >= 0) & (a == np.round(a)),
+    ),
+    "maneuver_time": ((), "maneuver_time >= 0 (s)", lambda a: a >= 0),
+    "brake_decel": ((), "brake_decel >= 0 (m/s^2)", lambda a: a >= 0),
+    "turn_rate": ((), None, None),  # any finite rate (rad/s)
 }
+
+#: the overrides that become ``Environment`` fault fields (``ugv()`` keywords)
+_FAULT_NAMES = (
+    "wind_force",
+    "gust_force",
+    "gust_start",
+    "gust_duration",
+    "noise_std",
+    "noise_seed",
+    "measurement_delay",
+    "maneuver_time",
+    "brake_decel",
+    "turn_rate",
+)
 
 
 def _check_settings(own: dict, cfg: dict) -> None:
@@ -181,7 +265,7 @@ def scenario(
     predict_ground_effect: bool = False,
     **overrides,
 ) -> Scenario:
-    """Build a named scenario of ``SCENARIOS`` with ``overrides``.
+    """Build a named scenario of ``SCENARIOS`` or ``FAULT_SCENARIOS`` with ``overrides``.
 
     ``prediction_model`` / ``plant_model``: the equations of the NMPC's prediction
     (``Scenario.nmpc.prediction_model``) and of the true vehicle (``Scenario.plant_model``); the
@@ -194,7 +278,10 @@ def scenario(
     ``landing_height=0.1``, ``l1_cutoff=10.0``, ``start_offset=(0.1, 0, 0)``, ``q_far=...`` and
     ``q_close=...`` (13 weights each, e.g. ``**quadjax.load_weights("out/tune")``)), the scenario's own
     settings (``ge``, ``l1``, ``speed``, ``mass_factor`` (plant mass = factor x the plant's
-    ``mass``), ``rotor4``), and every ``QuadParams`` field: ``rho=4.0`` sets the vehicle (model and
+    ``mass``), ``rotor4``), the faults (``Environment``'s fields: ``wind_force`` / ``gust_force``
+    (3,) N or a scalar along world x, ``gust_start``, ``gust_duration`` (s, >= 0), ``noise_std``
+    (4,) >= 0, ``noise_seed`` and ``measurement_delay`` (integers >= 0), ``maneuver_time`` (s, >=
+    0), ``brake_decel`` (m/s^2, >= 0), ``turn_rate`` (rad/s)), and every ``QuadParams`` field: ``rho=4.0`` sets the vehicle (model and
     plant), ``model_drag=0.0`` only the NMPC's / L1's model, ``plant_inertia=...`` only the true
     vehicle. Raises ``ValueError`` for an unknown name or override (listing the known ones), or an
     invalid value (naming the override, its value and the rule). Every override is checked, also
@@ -210,10 +297,16 @@ def scenario(
     (``quadjax.sensitivity`` differentiates through this function), whose values are then not
     checked (their shapes and dtypes are).
     """
-    if name not in SCENARIOS:
-        raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
+    if name not in SCENARIOS and name not in FAULT_SCENARIOS:
+        raise ValueError(
+            f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}; "
+            f"fault scenarios: {', '.join(FAULT_SCENARIOS)}"
+        )
     own = dict(OWN_DEFAULTS, kind="landing")
-    own.update(SCENARIOS[name][1])
+    settings = (SCENARIOS.get(name) or FAULT_SCENARIOS[name])[1]
+    own.update({k: v for k, v in settings.items() if k in own})
+    # a fault scenario's other settings are overrides the caller's own overrides replace
+    overrides = {**{k: v for k, v in settings.items() if k not in own}, **overrides}
     cfg = dict(DEFAULTS)
     unknown = set(overrides) - set(override_names())
     if unknown:
@@ -239,10 +332,14 @@ def scenario(
     plant = _vehicle("plant", {**both, **plant_kw}) if plant_kw or model_kw else model
     plant = eqx.tree_at(lambda p: p.mass, plant, own["mass_factor"] * plant.mass)
     dtype = model.mass.dtype
+    faults = {k: cfg[k] for k in _FAULT_NAMES}
+    for k in ("wind_force", "gust_force"):  # a scalar force acts along world x
+        if np.ndim(faults[k]) == 0:
+            faults[k] = jnp.asarray(faults[k], dtype) * jnp.array([1.0, 0.0, 0.0], dtype)
     if own["kind"] == "hover":
         # Table 5.2: from the origin at rest to [0, 0, 5]; a fixed target, no UGV motion, no ground
         # effect (the thesis introduces it in 5.2)
-        env = ugv(model, speed=0.0, deck_height=0.0, ground_effect=False)
+        env = ugv(model, speed=0.0, deck_height=0.0, ground_effect=False, **faults)
         start = np.array([0.0, 0.0, 0.0])
         landing_height = 5.0
     else:
@@ -253,6 +350,7 @@ def scenario(
             platform_half_size=cfg["platform_half_size"],
             ground_effect=bool(own["ge"]),
             rotor_gain=(1.0, 1.0, 1.0, own["rotor4"]),
+            **faults,
         )
         start = np.array([2.0, 0.0, 5.0])  # Table 5.3
         landing_height = cfg["landing_height"]

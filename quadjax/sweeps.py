@@ -42,7 +42,14 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .scenarios import DEFAULTS, OWN_DEFAULTS, SCENARIOS, VEHICLE_FIELDS, override_names
+from .scenarios import (
+    DEFAULTS,
+    FAULT_SCENARIOS,
+    OWN_DEFAULTS,
+    SCENARIOS,
+    VEHICLE_FIELDS,
+    override_names,
+)
 
 __all__ = [
     "SweepConfig",
@@ -61,11 +68,12 @@ DISTRIBUTIONS = {
     "lognormal": ("mu", "sigma"),  # exp(mu + sigma * N(0, 1)): positive factors
 }
 #: overrides whose value is a vector: not a grid axis (``start_offset`` is a Monte-Carlo variable)
-_VECTOR_NAMES = {"platform_half_size", "start_offset", "q_far", "q_close"} | {
+_VECTOR_NAMES = {"platform_half_size", "start_offset", "q_far", "q_close", "noise_std"} | {
     f"{p}inertia" for p in ("", "model_", "plant_")
 }
 _TOP_KEYS = {
-    "scenario": "a name of quadjax.SCENARIOS, or a list of them (then a dimension 'scenario')",
+    "scenario": "a name of quadjax.SCENARIOS or FAULT_SCENARIOS, or a list of them (then a "
+    "dimension 'scenario')",
     "duration": "seconds simulated by every lane, whatever its ts (default 10.0)",
     "horizon": "NMPC horizon N: an int or a list of ints (dimension 'horizon'; default 100)",
     "samples": "Monte-Carlo draws per grid point (dimension 'sample'; default 1 = none)",
@@ -245,8 +253,9 @@ def parse_config(config) -> SweepConfig:
         raise ValueError(f"sweep config: 'scenario' is required ({_TOP_KEYS['scenario']})")
     names = _as_list("scenario", cfg["scenario"])
     for n in names:
-        if n not in SCENARIOS:
-            _err("scenario", n, f"is not a scenario; known: {', '.join(SCENARIOS)}")
+        if n not in SCENARIOS and n not in FAULT_SCENARIOS:
+            known = ", ".join([*SCENARIOS, *FAULT_SCENARIOS])
+            _err("scenario", n, f"is not a scenario; known: {known}")
     if len(set(names)) != len(names):
         _err("scenario", names, "names a scenario twice")
     duration = cfg.get("duration", 10.0)
@@ -404,7 +413,7 @@ def parse_config(config) -> SweepConfig:
 
 def _base_value(name, scenario_name):
     """The value an override has in a scenario when nobody sets it (for ``relative`` draws)."""
-    settings = SCENARIOS[scenario_name][1]
+    settings = (SCENARIOS.get(scenario_name) or FAULT_SCENARIOS[scenario_name])[1]
     if name in settings:
         return settings[name]
     if name in OWN_DEFAULTS:
