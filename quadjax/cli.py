@@ -103,11 +103,59 @@ def _reproduce(args) -> int:
     with open(os.path.join(args.out, "summary.md"), "w") as f:
         f.write(summary)
     print(summary)
+    if args.faults:
+        print(_faults(config, weights, args))
     print(
         f"wrote {args.out}/metrics.json, claims.json, summary.md and {len(figs)} figures "
         f"in {time.perf_counter() - t0:.1f} s"
     )
     return 0
+
+
+def _faults(config, weights, args) -> str:
+    """Run ``FAULT_SCENARIOS`` (one vmapped call) and write ``faults.json`` / ``faults.md``."""
+    import dataclasses
+
+    import jax
+
+    from .closed_loop import simulate_batch
+    from .metrics import METRIC_NAMES, to_records
+    from .scenarios import FAULT_SCENARIOS
+
+    names = list(FAULT_SCENARIOS)
+    t0 = time.perf_counter()
+    trajs = simulate_batch(
+        _fault_batch(names, weights),
+        dataclasses.replace(config, progress_every=0),
+    )
+    jax.block_until_ready(trajs)
+    t_sim = time.perf_counter() - t0
+    metrics = to_records(names, trajs, 0.01)
+    with open(os.path.join(args.out, "faults.json"), "w") as f:
+        json.dump(metrics, f, indent=2)
+    cols = [m for m in METRIC_NAMES if m not in ("altitude_change_m", "event_time_s")]
+    lines = [
+        "# quadjax reproduce --faults: faults beyond the thesis",
+        "",
+        f"{len(names)} scenarios x {config.steps} steps, N = {config.horizon}, "
+        f"{'float32' if args.float32 else 'float64'}; simulated (compile included) in {t_sim:.1f} s.",
+        "",
+        "| scenario | " + " | ".join(cols) + " |",
+        "|---" * (len(cols) + 1) + "|",
+    ]
+    for n in names:
+        lines.append(f"| {n} | " + " | ".join(_cell(metrics[n][c]) for c in cols) + " |")
+    lines += ["", "Scenarios: " + "; ".join(f"`{n}` {FAULT_SCENARIOS[n][0]}" for n in names), ""]
+    text = "\n".join(lines)
+    with open(os.path.join(args.out, "faults.md"), "w") as f:
+        f.write(text)
+    return text + f"\nwrote {args.out}/faults.json and faults.md"
+
+
+def _fault_batch(names, weights):
+    from .scenarios import scenario, stack
+
+    return stack([scenario(n, **weights) for n in names])
 
 
 def _sweep(args) -> int:
@@ -366,6 +414,12 @@ def main(argv=None) -> int:
         "(default 0: the nominal run only)",
     )
     rep.add_argument("--seed", type=int, default=0, help="seed of the perturbations (default 0)")
+    rep.add_argument(
+        "--faults",
+        action="store_true",
+        help="also run quadjax.FAULT_SCENARIOS (wind, gust, noise, delay, UGV braking and turning, "
+        "inertia error, rotor loss) and write faults.md / faults.json",
+    )
     rep.add_argument(
         "--weights",
         default=None,
