@@ -57,6 +57,7 @@ DEFAULTS = dict(
     start_offset=(0.0, 0.0, 0.0),  # m, added to the scenario's start position
     q_far=None,  # None: Table 5.2's Q_far (13,); e.g. a tuned.json's weights
     q_close=None,  # None: Table 5.2's Q_close (13,)
+    q_scale=1.0,  # both Q sets times this (a scalar axis for sweeps over the weights' size)
     # faults beyond the thesis (quadjax.Environment; docs/model_notes.md, "Faults"), all off
     wind_force=(0.0, 0.0, 0.0),  # N, world frame (a scalar: along world x)
     gust_force=(0.0, 0.0, 0.0),  # N, world frame (a scalar: along world x)
@@ -178,6 +179,7 @@ _RULES = {
     "rotor4": ((), "rotor4 >= 0 (thrust efficiency of rotor 4)", lambda a: a >= 0),
     "q_far": ((13,), "every weight >= 0 ([p(3), q(4), v(3), omega(3)])", lambda a: a >= 0),
     "q_close": ((13,), "every weight >= 0 ([p(3), q(4), v(3), omega(3)])", lambda a: a >= 0),
+    "q_scale": ((), "q_scale > 0 (Q_far and Q_close times this)", lambda a: a > 0),
     "wind_force": ([(), (3,)], None, None),  # any finite force (N)
     "gust_force": ([(), (3,)], None, None),
     "gust_start": ((), "gust_start >= 0 (s)", lambda a: a >= 0),
@@ -281,7 +283,8 @@ def scenario(
 
     Overrides (``override_names()`` lists them all): entries of ``DEFAULTS`` (e.g. ``r=0.5``,
     ``landing_height=0.1``, ``l1_cutoff=10.0``, ``start_offset=(0.1, 0, 0)``, ``q_far=...`` and
-    ``q_close=...`` (13 weights each, e.g. ``**quadjax.load_weights("out/tune")``)), the scenario's own
+    ``q_close=...`` (13 weights each, e.g. ``**quadjax.load_weights("out/tune")``), ``q_scale``
+    (both times a scalar)), the scenario's own
     settings (``ge``, ``l1``, ``speed``, ``mass_factor`` (plant mass = factor x the plant's
     ``mass``), ``rotor4``), the faults (``Environment``'s fields: ``wind_force`` / ``gust_force``
     (3,) N or a scalar along world x, ``gust_start``, ``gust_duration`` (s, >= 0), ``noise_std``
@@ -387,19 +390,25 @@ def scenario(
         x0 = hover_state(tuple(start + c) if np.any(c) else tuple(start), dtype)
     else:
         x0 = hover_state(tuple(start), dtype).at[:3].add(jnp.asarray(offset, dtype))
+    nmpc = nmpc_params(
+        model,
+        r=cfg["r"],
+        u_ref=cfg["u_ref"],
+        terminal_scale=cfg["terminal_scale"],
+        prediction_model=prediction_model,
+        **weights,
+    )
+    if "q_scale" in overrides:
+        scale = jnp.asarray(cfg["q_scale"], dtype)
+        nmpc = eqx.tree_at(
+            lambda n: (n.q_far, n.q_close), nmpc, (scale * nmpc.q_far, scale * nmpc.q_close)
+        )
     return Scenario(
         x0=x0,
         model=model,
         plant=plant,
         env=env,
-        nmpc=nmpc_params(
-            model,
-            r=cfg["r"],
-            u_ref=cfg["u_ref"],
-            terminal_scale=cfg["terminal_scale"],
-            prediction_model=prediction_model,
-            **weights,
-        ),
+        nmpc=nmpc,
         l1=l1_params(
             a=cfg["l1_a"],
             # not overridden: the default for the model's rotor lag (15 rad/s without one)

@@ -382,20 +382,41 @@ def test_weights_file_overrides_every_run(tmp_path):
         )
 
 
+PREDICTION_CONFIG = dict(
+    scenario="landing_l1_ge",
+    duration=0.3,
+    horizon=6,
+    chunk=2,
+    init_iters=5,
+    prediction=["stock", "lag_aware"],
+    grid=dict(motor_time_constant=[0.0, 0.05]),
+)
+
+
+def test_prediction_is_a_dimension_and_a_group():
+    """A ``prediction`` list is a dimension after the grid's; its values group the runs (a model
+    structure compiles apart) and reach ``scenario()`` as its keywords."""
+    config = sweeps.parse_config(PREDICTION_CONFIG)
+    assert [d for d, _ in config.dims] == ["motor_time_constant", "prediction", "horizon", "sample"]
+    runs = sweeps.run_table(config)
+    keys = {key for key, _, _ in sweeps._groups(runs, config.chunk)}
+    assert keys == {(6, 30, "stock"), (6, 30, "lag_aware")}
+    lanes = [sweeps._scenario(name, point) for name, point, _, _ in runs]
+    models = [type(sc.nmpc.prediction_model).__name__ for sc in lanes]
+    assert models == ["QuadrotorModel", "MotorLagModel"] * 2
+    # a sweep without the key keeps the fingerprint it had before the key existed
+    plain = sweeps.parse_config(dict(scenario="landing_l1_ge"))
+    assert "prediction" not in plain.to_dict()
+    single = sweeps.parse_config(dict(scenario="landing_l1_ge", prediction="lag_aware"))
+    assert [d for d, _ in single.dims] == ["horizon", "sample"]
+    assert sweeps.run_table(single)[0][1] == {"prediction": "lag_aware"}
+
+
+@pytest.mark.slow
 def test_prediction_models_share_one_sweep(tmp_path):
-    """A ``prediction`` dimension puts controllers with different model structures (13 and 17
-    states) into one dataset, each point equal to its run alone, and it reloads."""
-    config = dict(
-        scenario="landing_l1_ge",
-        duration=0.3,
-        horizon=6,
-        chunk=2,
-        init_iters=5,
-        prediction=["stock", "lag_aware"],
-        grid=dict(motor_time_constant=[0.0, 0.05]),
-    )
-    ds = qj.sweep(config, out=tmp_path / "p", progress=False)
-    assert list(ds.outcome.dims) == ["motor_time_constant", "prediction", "horizon", "sample"]
+    """Controllers with different model structures (13 and 17 states) in one dataset, each point
+    equal to its run alone, and it reloads."""
+    ds = qj.sweep(PREDICTION_CONFIG, out=tmp_path / "p", progress=False)
     assert list(ds.prediction.values) == ["stock", "lag_aware"]
     cfg = qj.SimConfig(steps=30, horizon=6, init_iters=5)
     for tau in (0.0, 0.05):
@@ -412,6 +433,13 @@ def test_prediction_models_share_one_sweep(tmp_path):
     assert float(lag.sel(prediction="stock")) != float(lag.sel(prediction="lag_aware"))
     back = qj.load_sweep(tmp_path / "p")
     assert list(back.prediction.values) == ["stock", "lag_aware"]
-    # a sweep without the key keeps the fingerprint it had before the key existed
-    plain = sweeps.parse_config(dict(scenario="landing_l1_ge"))
-    assert "prediction" not in plain.to_dict()
+
+
+def test_q_scale_scales_both_weight_sets():
+    base = qj.scenario("landing_nmpc")
+    sc = qj.scenario("landing_nmpc", q_scale=3.0)
+    np.testing.assert_array_equal(sc.nmpc.q_far, 3.0 * np.asarray(qj.nmpc.TABLE_5_2_Q_FAR))
+    np.testing.assert_array_equal(sc.nmpc.q_close, 3.0 * np.asarray(base.nmpc.q_close))
+    np.testing.assert_array_equal(sc.nmpc.r, base.nmpc.r)
+    with pytest.raises(ValueError, match="q_scale = 0.0 violates the rule: q_scale > 0"):
+        qj.scenario("landing_nmpc", q_scale=0.0)
