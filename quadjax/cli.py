@@ -135,11 +135,9 @@ def _faults(config, weights, args) -> str:
         json.dump(metrics, f, indent=2)
     cols = [m for m in METRIC_NAMES if m not in ("altitude_change_m", "event_time_s")]
     lines = [
-        "# quadjax reproduce --faults: faults beyond the thesis",
-        "",
-        f"{len(names)} scenarios x {config.steps} steps, N = {config.horizon}, "
-        f"{'float32' if args.float32 else 'float64'}; simulated (compile included) in {t_sim:.1f} s.",
-        "",
+        *_header(
+            "quadjax reproduce --faults: faults beyond the thesis", names, config, args, t_sim
+        ),
         "| scenario | " + " | ".join(cols) + " |",
         "|---" * (len(cols) + 1) + "|",
     ]
@@ -365,16 +363,23 @@ def _cell(v, digits=4):
     return str(v)
 
 
+def _header(title, names, config, args, t_sim) -> list:
+    """The first lines of a reproduce report: title, sizes, precision and time."""
+    return [
+        f"# {title}",
+        "",
+        f"{len(names)} scenarios x {config.steps} steps, N = {config.horizon}, "
+        f"{'float32' if args.float32 else 'float64'}; simulated (compile included) in {t_sim:.1f} s.",
+        "",
+    ]
+
+
 def _summary(names, metrics, claims, claim_text, scenarios, t_sim, config, args) -> str:
     from .metrics import METRIC_NAMES
 
     cols = [m for m in METRIC_NAMES if m not in ("altitude_change_m", "event_time_s")]
     lines = [
-        "# quadjax reproduce: thesis chapter 5",
-        "",
-        f"{len(names)} scenarios x {config.steps} steps, N = {config.horizon}, "
-        f"{'float32' if args.float32 else 'float64'}; simulated (compile included) in {t_sim:.1f} s.",
-        "",
+        *_header("quadjax reproduce: thesis chapter 5", names, config, args, t_sim),
         "## Metrics",
         "",
         "| scenario | " + " | ".join(cols) + " |",

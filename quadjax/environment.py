@@ -57,12 +57,8 @@ def ground_effect(height, params: QuadParams):
     return 1.0 / (1.0 - params.rho * (r / (4.0 * z)) ** 2)
 
 
-_ENV_FIELDS = (
-    "ugv_position0",
-    "ugv_velocity",
-    "platform_half_size",
-    "ground_effect_gain",
-    "rotor_gain",
+#: the fault fields (``ugv()`` keywords and ``scenario()`` overrides of the same names)
+FAULT_FIELDS = (
     "wind_force",
     "gust_force",
     "gust_start",
@@ -73,6 +69,14 @@ _ENV_FIELDS = (
     "maneuver_time",
     "brake_decel",
     "turn_rate",
+)
+_ENV_FIELDS = (
+    "ugv_position0",
+    "ugv_velocity",
+    "platform_half_size",
+    "ground_effect_gain",
+    "rotor_gain",
+    *FAULT_FIELDS,
 )
 #: batch dimensions may lead (a stacked batch); ``ugv`` builds one instance
 _ENV_SHAPES = {

@@ -15,7 +15,7 @@ import numpy as np
 
 from .closed_loop import Scenario
 from .dynamics import hover_state
-from .environment import ground_effect, ugv
+from .environment import FAULT_FIELDS, ground_effect, ugv
 from .l1 import MAX_A_TS, l1_params
 from .model import GroundEffectModel, MotorLagModel, QuadrotorModel
 from .nmpc import nmpc_params
@@ -201,18 +201,7 @@ _RULES = {
 }
 
 #: the overrides that become ``Environment`` fault fields (``ugv()`` keywords)
-_FAULT_NAMES = (
-    "wind_force",
-    "gust_force",
-    "gust_start",
-    "gust_duration",
-    "noise_std",
-    "noise_seed",
-    "measurement_delay",
-    "maneuver_time",
-    "brake_decel",
-    "turn_rate",
-)
+_FAULT_NAMES = FAULT_FIELDS
 
 
 def _check_settings(own: dict, cfg: dict) -> None:
