@@ -9,6 +9,7 @@ the converged OCP for the linearised NMPC law.
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -179,3 +180,19 @@ def test_a_batch_of_lag_aware_lanes_runs_and_equals_its_lanes_alone():
     for i in (0, 15):
         alone = qj.simulate(lanes[i], cfg)
         np.testing.assert_allclose(batch.x[i], alone.x, rtol=1e-10, atol=1e-13)
+
+
+def test_lag_aware_ocp_float32_smoke():
+    """The 17-state OCP in float32: finite, successful or budget-limited, near the float64 cost."""
+    x0, xref, weights, _ = _lag_instance(0.5)
+    params = qj.crazyflie(motor_time_constant=TAU)
+    f32 = lambda a: jnp.asarray(np.asarray(a), jnp.float32)  # noqa: E731
+    w32 = jax.tree.map(f32, weights)
+    p32 = jax.tree.map(f32, params)
+    cfg = SolverConfig(horizon=N)  # the IPOPT test's: the float64 solve reuses its compile
+    sol = qj.solve_ocp(f32(x0), f32(xref), w32, p32, f32(TS), cfg, model=qj.MotorLagModel())
+    assert sol.u.dtype == jnp.float32 and bool(jnp.all(jnp.isfinite(sol.u)))
+    ref = qj.solve_ocp(
+        _arr(x0), _arr(xref), weights, params, _arr(TS), cfg, model=qj.MotorLagModel()
+    )
+    assert abs(float(sol.cost) - float(ref.cost)) <= 1e-3 * float(ref.cost)
