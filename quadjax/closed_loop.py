@@ -362,16 +362,15 @@ def simulate_batch(
     ``measurement_delay`` (checked as in :func:`simulate`).
     """
     batch = jax.tree.leaves(scenarios)[0].shape[0]
-    native_riccati = config.riccati == "native"  # asked for: keeps the "stages" layout
-    config = config.resolve(scenarios.nmpc.prediction_model, scenarios.x0.dtype)
-    config = _fit_delay(config, scenarios.env.measurement_delay)
+    model, dtype = scenarios.nmpc.prediction_model, scenarios.x0.dtype
+    resolved = config.resolve(model, dtype)
     if config.linearize == "auto":
-        sweep = batch >= _SWEEP_BATCH and config.integrator != "native" and not native_riccati
-        # "sweep" takes the Jacobians inside the jax.numpy Riccati sweep
-        riccati = "jax" if sweep else config.riccati
-        config = dataclasses.replace(
-            config, linearize="sweep" if sweep else "stages", riccati=riccati
-        )
+        # a native Riccati asked for keeps the "stages" layout; "sweep" is resolved anew (its
+        # Jacobians are taken inside the jax.numpy Riccati sweep, so the Riccati becomes "jax")
+        sweep = batch >= _SWEEP_BATCH and resolved.integrator != "native"
+        lin = "sweep" if sweep and config.riccati != "native" else "stages"
+        resolved = dataclasses.replace(config, linearize=lin).resolve(model, dtype)
+    config = _fit_delay(resolved, scenarios.env.measurement_delay)
     devices = batch_devices(batch) if shard else []
     if chunk is None:
         chunk = _CHUNK if batch // max(len(devices), 1) > _CHUNK_FROM else 0

@@ -216,8 +216,10 @@ class MotorLagModel(QuadrotorModel):
         from .plant import motor_step  # the plant's motor model (plant imports this module)
 
         thrust, mean = motor_step(x[13:], u, params, ts)
-        body = rk4_increment(lambda y: dynamics(y, mean, params), x[:13], ts)
-        return jnp.concatenate([renormalize(body), thrust])
+        return jnp.concatenate([_RIGID_BODY.step(x[:13], mean, params, ts), thrust])
+
+
+_RIGID_BODY = QuadrotorModel()
 
 
 def _kernel_check_stages(model: QuadrotorModel, params: QuadParams, dtype, N=4, seed=0):

@@ -7,7 +7,6 @@ import dataclasses
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from .model import QuadrotorModel
 from .ocp import CostWeights, SolverConfig, _solve, shift_guess
@@ -18,7 +17,6 @@ from .validation import (
     check_float_dtype,
     check_range,
     check_shape,
-    concrete,
     fail,
     to_float,
 )
@@ -101,8 +99,6 @@ def nmpc_params(
     own = "nmpc_params()"
     prediction_model = QuadrotorModel() if prediction_model is None else prediction_model
     n, m = prediction_model.state_dim, prediction_model.input_dim
-    if n > 13:
-        q_far, q_close = (_pad_weights(w, n) for w in (q_far, q_close))
     if isinstance(u_ref, str):
         if u_ref == "hover":
             u_ref = jnp.full(m, hover_thrust(model), jnp.zeros(()).dtype)
@@ -111,8 +107,8 @@ def nmpc_params(
         else:
             fail(own, "u_ref", u_ref, "'hover', 'zero' or an array of 4 thrusts (N)")
     return NMPCParams(
-        q_far=to_float(own, "q_far", q_far, (n,), note="[p(3), q(4), v(3), omega(3)]"),
-        q_close=to_float(own, "q_close", q_close, (n,), note="[p(3), q(4), v(3), omega(3)]"),
+        q_far=_weights(own, "q_far", q_far, n),
+        q_close=_weights(own, "q_close", q_close, n),
         r=jnp.broadcast_to(to_float(own, "r", r, [(), (m,)]), (m,)),
         u_ref=to_float(own, "u_ref", u_ref, (m,)),
         terminal_scale=to_float(own, "terminal_scale", terminal_scale, ()),
@@ -120,13 +116,22 @@ def nmpc_params(
     )
 
 
-def _pad_weights(w, n):
-    a = np.asarray(w) if concrete(w) is not None or isinstance(w, (list, tuple)) else None
-    if a is not None and a.shape == (13,):
-        return np.concatenate([a.astype(float), np.zeros(n - 13)])
-    if a is None and jnp.shape(w) == (13,):  # a tracer
-        return jnp.concatenate([w, jnp.zeros(n - 13, w.dtype)])
-    return w
+def _weights(owner, field, w, n):
+    """``n`` state weights, or 13 padded with zeros for a model's extra states."""
+    shapes = [(n,)] if n == 13 else [(n,), (13,)]
+    w = to_float(owner, field, w, shapes, note="[p(3), q(4), v(3), omega(3)]")
+    return w if w.shape[-1] == n else jnp.concatenate([w, jnp.zeros(n - 13, w.dtype)])
+
+
+def extend_reference(xref, params: NMPCParams):
+    """The horizon reference (N + 1, 13) extended to the prediction model's states: the extra
+    states' reference is ``u_ref`` when they are one per input (rotor thrusts), else zero."""
+    extra = params.prediction_model.state_dim - 13
+    if not extra:
+        return xref
+    ref = params.u_ref if extra == params.u_ref.shape[-1] else jnp.zeros(extra, xref.dtype)
+    tail = jnp.broadcast_to(ref, (xref.shape[0], extra)).astype(xref.dtype)
+    return jnp.concatenate([xref, tail], axis=1)
 
 
 def blend_weights(position_error, params: NMPCParams):
@@ -209,11 +214,7 @@ def nmpc_step(
     xref = extrapolate_reference(p_ref, v_hat, ts, N)
     q = blend_weights(x[:3] - p_ref, params)
     weights = CostWeights(q, params.r, params.terminal_scale * q, params.u_ref)
-    xref = xref.astype(x.dtype)
-    extra = state.model_states.shape[-1]
-    if extra:  # their reference: the input reference for rotor-thrust states, else zero
-        ref = params.u_ref if extra == params.u_ref.shape[-1] else jnp.zeros(extra, x.dtype)
-        xref = jnp.concatenate([xref, jnp.broadcast_to(ref, (N + 1, extra)).astype(x.dtype)], 1)
+    xref = extend_reference(xref.astype(x.dtype), params)
     sol = _solve(
         _augment(x, state), xref, weights, model, ts, config, state.u_guess, params.prediction_model
     )

@@ -28,7 +28,8 @@ import jax.numpy as jnp
 
 from .closed_loop import Scenario
 from .dynamics import hover_state
-from .l1 import l1_control, l1_init, l1_predict
+from .l1 import L1State, l1_control, l1_init, l1_predict
+from .nmpc import extend_reference
 from .ocp import CostWeights, SolverConfig, _solve
 from .params import hover_thrust
 from .plant import motor_step
@@ -54,11 +55,8 @@ def hover_gain(sc: Scenario, horizon: int = 100, iters: int = 60):
     position error, where its derivative vanishes), R and u_ref of ``sc.nmpc``, converged; the
     extra states' reference is ``u_ref`` (as :func:`quadjax.nmpc.nmpc_step` sets it)."""
     x_eq = _hover(sc)
-    n = x_eq.shape[0]
     nm = sc.nmpc
-    xref = jnp.broadcast_to(x_eq, (horizon + 1, n))
-    if n > 13:
-        xref = xref.at[:, 13:].set(nm.u_ref[: n - 13])
+    xref = extend_reference(jnp.broadcast_to(x_eq[:13], (horizon + 1, 13)), nm)
     weights = CostWeights(nm.q_close, nm.r, nm.terminal_scale * nm.q_close, nm.u_ref)
     config = SolverConfig(horizon=horizon, max_iters=iters).resolve(nm.prediction_model)
     sol = _solve(x_eq, xref, weights, sc.model, sc.ts, config, None, nm.prediction_model)
@@ -90,7 +88,7 @@ def loop_matrix(sc: Scenario, horizon: int = 100):
         u_mpc = u_eq + K @ (x_aug - x_eq)
         if n > 13:  # the NMPC's estimate, propagated with its own command
             extra = model.step(x_aug, u_mpc, sc.model, ts)[13:]
-        st = l1_eq.__class__(z_hat, l1_eq.sigma_m, l1_eq.sigma_um, u_l1, l1_thrust)
+        st = L1State(z_hat, l1_eq.sigma_m, l1_eq.sigma_um, u_l1, l1_thrust)
         st = l1_control(st, x, sc.model, sc.l1, ts)
         u = u_mpc + sc.l1.gain * st.u_l1
         st = l1_predict(st, x, u, sc.model, sc.l1, ts)
