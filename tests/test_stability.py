@@ -36,6 +36,7 @@ def _at_hover(name, **kw):
     )
 
 
+@pytest.mark.slow  # the default tier checks the whole linearisation against the simulated loop
 def test_hover_gain_is_the_derivative_of_the_converged_first_input():
     sc = _at_hover("landing_nmpc")
     K = np.asarray(stability.hover_gain(sc, horizon=N))
