@@ -632,9 +632,12 @@ def solve_ipopt(
     ubw = np.full(ent["nw"], np.inf)
     lbw[u_idx] = lo
     ubw[u_idx] = hi
-    zg = np.zeros(ent["ng"])
+    return _run(ent["solver"], w0, pvec, lbw, ubw, ent["ng"], x_idx, u_idx)
 
-    solver = ent["solver"]
+
+def _run(solver, w0, pvec, lbw, ubw, ng, x_idx, u_idx) -> dict[str, Any]:
+    """Run an nlpsol (equality constraints g = 0) and return the solution dict of solve_ipopt."""
+    zg = np.zeros(ng)
     t0 = time.perf_counter()
     sol = solver(x0=w0, p=pvec, lbx=lbw, ubx=ubw, lbg=zg, ubg=zg)
     t1 = time.perf_counter()
@@ -785,21 +788,7 @@ def solve_ipopt_lag(
     ubw = np.full(ent["nw"], np.inf)
     lbw[ent["u"]] = _bounds_vec(t_min, DEFAULT_T_MIN)
     ubw[ent["u"]] = _bounds_vec(t_max, DEFAULT_T_MAX)
-    zg = np.zeros(ent["ng"])
-    t0 = time.perf_counter()
-    sol = ent["solver"](x0=w0, p=pvec, lbx=lbw, ubx=ubw, lbg=zg, ubg=zg)
-    t1 = time.perf_counter()
-    st = ent["solver"].stats()
-    w = np.asarray(sol["x"]).reshape(-1)
-    return {
-        "u": w[ent["u"]].copy(),
-        "x": w[ent["x"]].copy(),
-        "cost": float(sol["f"]),
-        "status": str(st.get("return_status", "")),
-        "success": bool(st.get("success", False)),
-        "iterations": int(st.get("iter_count", -1)),
-        "solve_time_s": t1 - t0,
-    }
+    return _run(ent["solver"], w0, pvec, lbw, ubw, ent["ng"], ent["x"], ent["u"])
 
 
 # ----------------------------------------------------------------------------
