@@ -29,9 +29,9 @@ import numpy as np
 
 from .cooperative import cooperative_control, cooperative_init, deck_segment
 from .environment import Environment, measured_state
-from .l1 import L1Params, l1_control, l1_init, l1_predict
+from .l1 import L1Params, L1State, l1_control, l1_init, l1_predict
 from .model import DisturbedModel, QuadrotorModel
-from .nmpc import NMPCParams, nmpc_control, nmpc_init
+from .nmpc import NMPCParams, NMPCState, nmpc_control, nmpc_init
 from .ocp import SolverConfig
 from .parallel import batch_devices, shard_batch, vmap_chunked, vmap_sharded
 from .params import QuadParams, hover_thrust
@@ -45,7 +45,23 @@ __all__ = [
     "SimConfig",
     "Trajectory",
     "STATUS",
+    "LoopState",
+    "VehicleState",
+    "StepOutput",
     "saturate",
+    "observe",
+    "over_the_delay",
+    "plant_substep",
+    "l1_substep",
+    "fly_control_step",
+    "control_step",
+    "loop_step",
+    "cooperative_step",
+    "loop_init",
+    "trajectory",
+    "report_progress",
+    "simulate_core",
+    "fit_delay",
     "simulate",
     "simulate_batch",
 ]
@@ -216,206 +232,322 @@ def saturate(u, model: QuadParams, plant: QuadParams):
     return u_sat, jnp.clip(u_sat, plant.t_min, plant.t_max)
 
 
-def _simulate(sc: Scenario, config: SimConfig, progress=None) -> Trajectory:
-    dtype = sc.x0.dtype
-    ts = sc.ts
-    dt_l1 = ts / config.l1_substeps
-    dt = dt_l1 / config.plant_substeps
-    solver_cfg = config.solver()
-    p_ref0 = landing_target(jnp.zeros((), dtype), sc.env, sc.landing_height)
-    coop = sc.ugv0 is not None  # static: the pytree's structure
-    if coop:
-        ugv = sc.nmpc.prediction_model.ugv
-        ugv_box = ugv.input_bounds()
-        nm0 = cooperative_init(sc.x0, sc.ugv0, sc.env, sc.landing_height, sc.nmpc, sc.model, ts,
-                               solver_cfg, config.init_iters)
-    else:
-        nm0 = nmpc_init(sc.x0, p_ref0, sc.nmpc, sc.model, ts, solver_cfg, config.init_iters)
-    offset_free = isinstance(sc.nmpc.prediction_model, DisturbedModel)
-    if offset_free:
-        nm0 = eqx.tree_at(lambda s: s.disturbance, nm0, jnp.zeros(3, dtype),
-                          is_leaf=lambda a: a is None)
-    decay = jnp.exp(-sc.l1.cutoff * ts)
+class VehicleState(eqx.Module):
+    """What the L1 and plant substeps carry between control instants: the plant's state ``x``,
+    the L1's :class:`quadjax.l1.L1State`, the :class:`quadjax.plant.Flight` record, the rotors'
+    thrusts (4,), the measurement ``y`` the controller sees next and ``buf``, the measurement
+    path's memory (the ring buffer of delayed measurements; with a delay-aware controller also
+    the commands of the last samples; a placeholder without a delay)."""
 
-    def unmatched_force(previous, l1s, y):
-        """``R(q) [sigma_um, 0]`` (world frame, N) through a first-order low-pass at the L1's
-        cutoff, one update per control step."""
-        raw = quat_to_rotmat(y[3:7]) @ jnp.concatenate([l1s.sigma_um, jnp.zeros(1, dtype)])
-        new = decay * previous + (1.0 - decay) * raw
-        return jnp.where(jnp.all(jnp.isfinite(new)), new, previous)
+    x: jax.Array
+    l1: L1State
+    flight: Flight
+    rotors: jax.Array
+    y: jax.Array
+    buf: jax.Array | tuple
 
-    # the L1 tracks the rotors' thrust through its model's lag (exactly the command at tau = 0)
-    l10 = l1_init(sc.x0, thrust=hover_thrust(sc.model))
-    nan = jnp.full((), jnp.nan, dtype)
-    # the measurement path: noise at every L1 sample i = k l1_substeps + j, then a ring buffer of
-    # max_delay control steps (of L1 samples); a slot not yet written holds x0
+
+class LoopState(eqx.Module):
+    """The closed loop's state at a control instant: the ``vehicle`` (:class:`VehicleState`),
+    the controller's memory ``nmpc`` (:class:`quadjax.nmpc.NMPCState`) and, of a cooperative
+    run, the UGV's state ``ugv`` (4,) ``[X, Y, psi, s]`` (``None`` otherwise)."""
+
+    vehicle: VehicleState
+    nmpc: NMPCState
+    ugv: jax.Array | None = None
+
+
+class StepOutput(eqx.Module):
+    """What one control step records (the rows of a :class:`Trajectory`): the state after the
+    step ``x``, the reference ``p_ref``, ``u_nmpc``, the last L1 sample's ``u_l1``, ``u_applied``
+    and ``thrust``, the solve's ``result`` code, the flight's ``status`` code after the step and
+    the measurement ``x_measured`` the controller received; of a cooperative run the UGV's state
+    after the step ``ugv`` and its command ``u_ugv``."""
+
+    x: jax.Array
+    p_ref: jax.Array
+    u_nmpc: jax.Array
+    u_l1: jax.Array
+    u_applied: jax.Array
+    thrust: jax.Array
+    result: jax.Array
+    status: jax.Array
+    x_measured: jax.Array
+    ugv: jax.Array | None = None
+    u_ugv: jax.Array | None = None
+
+
+def _substep_times(sc: Scenario, config: SimConfig):
+    """``(dt_l1, dt)``: the L1's sample time and the plant's step (s)."""
+    dt_l1 = sc.ts / config.l1_substeps
+    return dt_l1, dt_l1 / config.plant_substeps
+
+
+def _delay_line(sc: Scenario, config: SimConfig):
+    """``(ring, lag, aware)``: the measurement ring buffer's length (L1 samples, static), the
+    delay in L1 samples (traced, clamped to the buffer) and whether the controller compensates it
+    (static: the scenario's structure)."""
     ring = config.max_delay * config.l1_substeps
     lag = jnp.clip(sc.env.measurement_delay, 0, config.max_delay).astype(jnp.int32)
     lag = lag * config.l1_substeps
+    return ring, lag, sc.delay_compensation is not None and ring > 0
 
-    # a delay-aware controller (static: the scenario's structure) also keeps the commands of the
-    # last max_delay steps: the NMPC's, to predict the state over the delay, and the applied
-    # ones, to run the L1's predictor on the measurement's (delayed) timeline
-    aware = sc.delay_compensation is not None and ring > 0
 
-    def observe(x, buf, i):  # -> (the state the controller sees at sample i, buffer)
-        y = measured_state(x, i, sc.env)
-        if ring == 0:
-            return y, buf
-        ybuf = buf[0] if aware else buf
-        seen = jnp.where(lag == 0, y, ybuf[(i - lag) % ring])
-        ybuf = ybuf.at[i % ring].set(y)
-        return seen, ((ybuf, *buf[1:]) if aware else ybuf)
+def observe(sc: Scenario, config: SimConfig, x, buf, i):
+    """The measurement path at L1 sample ``i``: ``(the state the controller sees, buffer)``.
 
-    def over_the_delay(y, buf, i):
-        """The state at sample ``i`` predicted from the measurement ``y`` of sample ``i - lag``
-        by the controller's 13-state model under the NMPC commands of those samples."""
-        mbuf = buf[2]
-        model = QuadrotorModel()
+    Noise at every sample (:func:`quadjax.environment.measured_state`), then a ring buffer of
+    ``config.max_delay`` control steps (of L1 samples); a slot not yet written holds ``x0``."""
+    ring, lag, aware = _delay_line(sc, config)
+    y = measured_state(x, i, sc.env)
+    if ring == 0:
+        return y, buf
+    ybuf = buf[0] if aware else buf
+    seen = jnp.where(lag == 0, y, ybuf[(i - lag) % ring])
+    ybuf = ybuf.at[i % ring].set(y)
+    return seen, ((ybuf, *buf[1:]) if aware else ybuf)
 
-        def body(x, j):
-            xn = model.step(x, mbuf[(i - lag + j) % ring], sc.model, dt_l1)
-            return jnp.where(j < lag, xn, x), None
 
-        x_hat, _ = jax.lax.scan(body, y, jnp.arange(ring))
-        return x_hat
+def over_the_delay(sc: Scenario, config: SimConfig, y, buf, i):
+    """The state at sample ``i`` predicted from the measurement ``y`` of sample ``i - lag`` by
+    the controller's 13-state model under the NMPC commands of those samples (the delay-aware
+    controller)."""
+    ring, lag, _ = _delay_line(sc, config)
+    dt_l1, _ = _substep_times(sc, config)
+    mbuf = buf[2]
+    model = QuadrotorModel()
 
-    def substeps(env):  # the plant and L1 steps over an environment (the deck a control step sees)
-        def fly(carry, _):  # motors + plant + contact, one plant step
-            x, flight, rotors, u_rotor, _ = carry
-            rotors, thrust_mean = motor_step(rotors, rotor_command(u_rotor, sc.plant), sc.plant, dt)
-            xn, thrust = plant_step(x, thrust_mean, flight.t, sc.plant_model, sc.plant, env, dt)
-            x_next, flight = contact(x, xn, flight, env, sc.crash_speed, dt)
-            return (x_next, flight, rotors, u_rotor, thrust), None
+    def body(x, j):
+        xn = model.step(x, mbuf[(i - lag + j) % ring], sc.model, dt_l1)
+        return jnp.where(j < lag, xn, x), None
 
-        def l1_substep(carry, i):
-            x, l1s, flight, rotors, u_mpc, y, buf = carry
-            l1s = l1_control(l1s, y, sc.model, sc.l1, dt_l1)
-            u_l1 = sc.l1.gain * l1s.u_l1
-            u_sat, u_rotor = saturate(u_mpc + u_l1, sc.model, sc.plant)
-            (xn, flight, rotors, _, thrust), _ = jax.lax.scan(
-                fly,
-                (x, flight, rotors, u_rotor, jnp.zeros(4, dtype)),
-                None,
-                length=config.plant_substeps,
-            )
-            if aware:  # the predictor steps the measurement's time with the command of then
-                ybuf, lbuf, mbuf = buf
-                u_then = jnp.where(lag == 0, u_sat, lbuf[(i - lag) % ring])
-                buf = (ybuf, lbuf.at[i % ring].set(u_sat), mbuf.at[i % ring].set(u_mpc))
-                l1s = l1_predict(l1s, y, u_then, sc.model, sc.l1, dt_l1)
-            else:
-                l1s = l1_predict(l1s, y, u_sat, sc.model, sc.l1, dt_l1)
-            # a frozen lane keeps finite numbers in its controller memory
-            l1s = jax.tree.map(
-                lambda a: jnp.where(flight.status == STATUS.diverged, jnp.zeros_like(a), a), l1s
-            )
-            y, buf = observe(xn, buf, i + 1)  # for the next L1 sample
-            return (xn, l1s, flight, rotors, u_mpc, y, buf), (u_l1, u_sat, thrust)
+    x_hat, _ = jax.lax.scan(body, y, jnp.arange(ring))
+    return x_hat
 
-        return l1_substep
 
-    l1_substep = substeps(sc.env)
+def _unmatched_force(sc: Scenario, previous, l1s, y):
+    """``R(q) [sigma_um, 0]`` (world frame, N) through a first-order low-pass at the L1's cutoff,
+    one update per control step (the offset-free NMPC's force)."""
+    dtype = y.dtype
+    decay = jnp.exp(-sc.l1.cutoff * sc.ts)
+    raw = quat_to_rotmat(y[3:7]) @ jnp.concatenate([l1s.sigma_um, jnp.zeros(1, dtype)])
+    new = decay * previous + (1.0 - decay) * raw
+    return jnp.where(jnp.all(jnp.isfinite(new)), new, previous)
 
-    def control_step(carry, k):
-        x, nm, l1s, flight, rotors, y, buf = carry
-        if progress is not None and config.progress_every:
-            jax.lax.cond(
-                k % config.progress_every == 0,
-                lambda: jax.debug.callback(lambda k: progress(int(k)), k, ordered=False),
-                lambda: None,
-            )
-        t = k * ts
-        p_ref = landing_target(t, sc.env, sc.landing_height)
-        x_now = over_the_delay(y, buf, k * config.l1_substeps) if aware else y
-        nmpc = sc.nmpc
-        if offset_free:  # the L1's unmatched force, filtered, as a known force of the prediction
-            nm = eqx.tree_at(lambda s: s.disturbance, nm, unmatched_force(nm.disturbance, l1s, y))
-            nmpc = eqx.tree_at(lambda p: p.prediction_model.force, nmpc, nm.disturbance)
-        u_mpc, nm_next, result = nmpc_control(
-            nm, x_now, p_ref, nmpc, sc.model, ts, solver_cfg, x_fallback=sc.x0
-        )
-        flight = eqx.tree_at(lambda f: f.t, flight, t)
-        samples = k * config.l1_substeps + jnp.arange(config.l1_substeps)
-        (xn, l1s, flight, rotors, _, y_next, buf), (u_l1s, u_sats, thrusts) = jax.lax.scan(
-            l1_substep, (x, l1s, flight, rotors, u_mpc, y, buf), samples
-        )
-        codes = status_codes(flight.status)
-        out = (xn, p_ref, u_mpc, u_l1s[-1], u_sats[-1], thrusts[-1], result, codes, y)
-        return (xn, nm_next, l1s, flight, rotors, y_next, buf), out
 
-    def cooperative_step(carry, k):
-        (x, nm, l1s, flight, rotors, y, buf), g = carry
-        t = k * ts
-        u_all, nm_next, result = cooperative_control(
-            nm, y, g, t, sc.env, sc.landing_height, sc.nmpc, sc.model, ts, solver_cfg, sc.x0
-        )
-        u_mpc = u_all[:4]
-        lo, hi = ugv_box
-        w = jnp.clip(u_all[4:6], lo, hi)
-        g_next = ugv.step(g, w, ts)
-        g_next = jnp.where(jnp.all(jnp.isfinite(g_next)), g_next, g)
-        env_k = deck_segment(sc.env, g, g_next, t, ts)
-        p_ref = landing_target(t, env_k, sc.landing_height)
-        flight = eqx.tree_at(lambda f: f.t, flight, t)
-        samples = k * config.l1_substeps + jnp.arange(config.l1_substeps)
-        (xn, l1s, flight, rotors, _, y_next, buf), (u_l1s, u_sats, thrusts) = jax.lax.scan(
-            substeps(env_k), (x, l1s, flight, rotors, u_mpc, y, buf), samples
-        )
-        codes = status_codes(flight.status)
-        out = (xn, p_ref, u_mpc, u_l1s[-1], u_sats[-1], thrusts[-1], result, codes, y, g_next, w)
-        return ((xn, nm_next, l1s, flight, rotors, y_next, buf), g_next), out
+def plant_substep(sc: Scenario, env: Environment, x, flight: Flight, rotors, u_rotor, dt):
+    """One plant step of length ``dt``: the rotors' lag (:func:`quadjax.plant.motor_step`), the
+    plant (:func:`quadjax.plant.plant_step`) over ``env``, then contact
+    (:func:`quadjax.plant.contact`). Returns ``(x, flight, rotors, thrust)``."""
+    rotors, thrust_mean = motor_step(rotors, rotor_command(u_rotor, sc.plant), sc.plant, dt)
+    xn, thrust = plant_step(x, thrust_mean, flight.t, sc.plant_model, sc.plant, env, dt)
+    x_next, flight = contact(x, xn, flight, env, sc.crash_speed, dt)
+    return x_next, flight, rotors, thrust
 
+
+def l1_substep(sc: Scenario, config: SimConfig, env: Environment, u_mpc, v: VehicleState, i):
+    """One L1 sample ``i`` under the NMPC's command ``u_mpc``: the L1's input
+    (:func:`quadjax.l1.l1_control`), saturation (:func:`saturate`), ``config.plant_substeps``
+    plant steps (:func:`plant_substep`), the L1's predictor (:func:`quadjax.l1.l1_predict`) and
+    the measurement for the next sample. Returns ``(VehicleState, (u_l1, u_sat, thrust))``."""
+    dtype = v.x.dtype
+    dt_l1, dt = _substep_times(sc, config)
+    ring, lag, aware = _delay_line(sc, config)
+    l1s = l1_control(v.l1, v.y, sc.model, sc.l1, dt_l1)
+    u_l1 = sc.l1.gain * l1s.u_l1
+    u_sat, u_rotor = saturate(u_mpc + u_l1, sc.model, sc.plant)
+
+    def fly(carry, _):
+        x, flight, rotors, _ = carry
+        return plant_substep(sc, env, x, flight, rotors, u_rotor, dt), None
+
+    (xn, flight, rotors, thrust), _ = jax.lax.scan(
+        fly, (v.x, v.flight, v.rotors, jnp.zeros(4, dtype)), None, length=config.plant_substeps
+    )
+    buf = v.buf
+    if aware:  # the predictor steps the measurement's time with the command of then
+        ybuf, lbuf, mbuf = buf
+        u_then = jnp.where(lag == 0, u_sat, lbuf[(i - lag) % ring])
+        buf = (ybuf, lbuf.at[i % ring].set(u_sat), mbuf.at[i % ring].set(u_mpc))
+        l1s = l1_predict(l1s, v.y, u_then, sc.model, sc.l1, dt_l1)
+    else:
+        l1s = l1_predict(l1s, v.y, u_sat, sc.model, sc.l1, dt_l1)
+    # a frozen lane keeps finite numbers in its controller memory
+    l1s = jax.tree.map(
+        lambda a: jnp.where(flight.status == STATUS.diverged, jnp.zeros_like(a), a), l1s
+    )
+    y, buf = observe(sc, config, xn, buf, i + 1)  # for the next L1 sample
+    return VehicleState(xn, l1s, flight, rotors, y, buf), (u_l1, u_sat, thrust)
+
+
+def fly_control_step(sc: Scenario, config: SimConfig, env: Environment, v: VehicleState,
+                     u_mpc, k):
+    """The ``config.l1_substeps`` L1 samples of control step ``k`` (:func:`l1_substep`) under
+    the held NMPC command ``u_mpc`` over the world ``env``. Returns ``(VehicleState, (u_l1,
+    u_sat, thrust))`` of the step's last sample."""
+    v = eqx.tree_at(lambda s: s.flight.t, v, k * sc.ts)
+    samples = k * config.l1_substeps + jnp.arange(config.l1_substeps)
+    v, (u_l1s, u_sats, thrusts) = jax.lax.scan(
+        lambda s, i: l1_substep(sc, config, env, u_mpc, s, i), v, samples
+    )
+    return v, (u_l1s[-1], u_sats[-1], thrusts[-1])
+
+
+def control_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref):
+    """The NMPC's control step ``k`` towards ``p_ref`` (3,): the measurement (predicted over the
+    delay by a delay-aware controller; the offset-free NMPC's force updated from the L1), then
+    :func:`quadjax.nmpc.nmpc_control`. Returns ``(u_mpc (4,), NMPCState, result)``."""
+    v, nm = state.vehicle, state.nmpc
+    _, _, aware = _delay_line(sc, config)
+    x_now = over_the_delay(sc, config, v.y, v.buf, k * config.l1_substeps) if aware else v.y
+    nmpc = sc.nmpc
+    if isinstance(nmpc.prediction_model, DisturbedModel):
+        # the L1's unmatched force, filtered, as a known force of the prediction
+        nm = eqx.tree_at(lambda s: s.disturbance, nm, _unmatched_force(sc, nm.disturbance, v.l1,
+                                                                         v.y))
+        nmpc = eqx.tree_at(lambda p: p.prediction_model.force, nmpc, nm.disturbance)
+    return nmpc_control(nm, x_now, p_ref, nmpc, sc.model, sc.ts, config.solver(),
+                        x_fallback=sc.x0)
+
+
+def loop_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref=None, env=None):
+    """One control step of the thesis' loop (leader-follower): :func:`control_step` towards
+    ``p_ref`` (the landing target of ``sc.env`` when ``None``), then :func:`fly_control_step`
+    over ``env`` (``sc.env`` when ``None``). Returns ``(LoopState, StepOutput)``."""
+    env = sc.env if env is None else env
+    if p_ref is None:
+        p_ref = landing_target(k * sc.ts, sc.env, sc.landing_height)
+    u_mpc, nm_next, result = control_step(sc, config, state, k, p_ref)
+    v, (u_l1, u_sat, thrust) = fly_control_step(sc, config, env, state.vehicle, u_mpc, k)
+    out = StepOutput(v.x, p_ref, u_mpc, u_l1, u_sat, thrust, result,
+                     status_codes(v.flight.status), state.vehicle.y)
+    return LoopState(v, nm_next), out
+
+
+def cooperative_step(sc: Scenario, config: SimConfig, state: LoopState, k):
+    """One control step of the cooperative loop: the joint NMPC
+    (:func:`quadjax.cooperative.cooperative_control`) commands the thrusts and the UGV, the UGV
+    is integrated from its (boxed) command, and the vehicle flies over the deck's chord of the
+    step (:func:`quadjax.cooperative.deck_segment`). Returns ``(LoopState, StepOutput)``."""
+    v, g = state.vehicle, state.ugv
+    t = k * sc.ts
+    ugv = sc.nmpc.prediction_model.ugv
+    u_all, nm_next, result = cooperative_control(
+        state.nmpc, v.y, g, t, sc.env, sc.landing_height, sc.nmpc, sc.model, sc.ts,
+        config.solver(), sc.x0
+    )
+    u_mpc = u_all[:4]
+    lo, hi = ugv.input_bounds()
+    w = jnp.clip(u_all[4:6], lo, hi)
+    g_next = ugv.step(g, w, sc.ts)
+    g_next = jnp.where(jnp.all(jnp.isfinite(g_next)), g_next, g)
+    env_k = deck_segment(sc.env, g, g_next, t, sc.ts)
+    p_ref = landing_target(t, env_k, sc.landing_height)
+    v_next, (u_l1, u_sat, thrust) = fly_control_step(sc, config, env_k, v, u_mpc, k)
+    out = StepOutput(v_next.x, p_ref, u_mpc, u_l1, u_sat, thrust, result,
+                     status_codes(v_next.flight.status), v.y, g_next, w)
+    return LoopState(v_next, nm_next, g_next), out
+
+
+def loop_init(sc: Scenario, config: SimConfig) -> LoopState:
+    """The loop's state at ``t = 0``: the plant at ``sc.x0`` flying, the rotors at the plant's
+    hover thrust (the starts are at rest), the L1 at rest, the controller's memory from a
+    converged solve (``config.init_iters`` iterations) and the first measurement."""
+    dtype = sc.x0.dtype
+    solver_cfg = config.solver()
+    if sc.ugv0 is not None:
+        nm0 = cooperative_init(sc.x0, sc.ugv0, sc.env, sc.landing_height, sc.nmpc, sc.model,
+                               sc.ts, solver_cfg, config.init_iters)
+    else:
+        p_ref0 = landing_target(jnp.zeros((), dtype), sc.env, sc.landing_height)
+        nm0 = nmpc_init(sc.x0, p_ref0, sc.nmpc, sc.model, sc.ts, solver_cfg, config.init_iters)
+    if isinstance(sc.nmpc.prediction_model, DisturbedModel):
+        nm0 = eqx.tree_at(lambda s: s.disturbance, nm0, jnp.zeros(3, dtype),
+                          is_leaf=lambda a: a is None)
+    # the L1 tracks the rotors' thrust through its model's lag (exactly the command at tau = 0)
+    l10 = l1_init(sc.x0, thrust=hover_thrust(sc.model))
+    nan = jnp.full((), jnp.nan, dtype)
     flight0 = Flight(
         status=STATUS.flying, t=jnp.zeros((), dtype), touchdown_speed=nan, event_time=nan
     )
-    # the rotors start at the plant's hover thrust (the starts are at rest)
     rotors0 = jnp.full(4, hover_thrust(sc.plant), dtype)
+    ring, _, aware = _delay_line(sc, config)
     buf0 = jnp.broadcast_to(sc.x0, (max(ring, 1), sc.x0.shape[0]))
     if aware:  # before the start the vehicle hovers at rest
         hover = jnp.full((ring, 4), 1.0, dtype) * hover_thrust(sc.model)
         buf0 = (buf0, hover, hover)
-    y0, buf0 = observe(sc.x0, buf0, 0)
-    init = (sc.x0, nm0, l10, flight0, rotors0, y0, buf0)
-    ks = jnp.arange(config.steps)
-    t_grid = jnp.arange(config.steps + 1, dtype=dtype) * ts
+    y0, buf0 = observe(sc, config, sc.x0, buf0, 0)
+    return LoopState(VehicleState(sc.x0, l10, flight0, rotors0, y0, buf0), nm0, sc.ugv0)
+
+
+def trajectory(sc: Scenario, config: SimConfig, outs: StepOutput, last: LoopState,
+               p_ref_last=None) -> Trajectory:
+    """The :class:`Trajectory` of a run from its stacked :class:`StepOutput` rows and final
+    :class:`LoopState`; ``p_ref_last``: the reference at the end (``None``: the landing target
+    of the last instant)."""
+    dtype = sc.x0.dtype
+    T = config.steps * sc.ts
+    t_grid = jnp.arange(config.steps + 1, dtype=dtype) * sc.ts
     extra = {}
-    if coop:
-        ((_, _, _, flight, _, _, _), g_last), outs = jax.lax.scan(
-            cooperative_step, (init, sc.ugv0), ks
-        )
-        *outs, gs, ws = outs
-        extra = dict(ugv=jnp.concatenate([sc.ugv0[None], gs]), u_ugv=ws)
-        last = deck_segment(sc.env, g_last, g_last, config.steps * ts, ts)
-        p_ref_last = landing_target(config.steps * ts, last, sc.landing_height)
+    if last.ugv is not None:
+        extra = dict(ugv=jnp.concatenate([sc.ugv0[None], outs.ugv]), u_ugv=outs.u_ugv)
+        env = deck_segment(sc.env, last.ugv, last.ugv, T, sc.ts)
     else:
-        (_, _, _, flight, _, _, _), outs = jax.lax.scan(control_step, init, ks)
-        p_ref_last = landing_target(config.steps * ts, sc.env, sc.landing_height)
-    xs, p_refs, u_mpc, u_l1, u_app, thrust, res, status, x_meas = outs
+        env = sc.env
+    if p_ref_last is None:
+        p_ref_last = landing_target(T, env, sc.landing_height)
+    flight = last.vehicle.flight
     return Trajectory(
         t=t_grid,
-        x=jnp.concatenate([sc.x0[None], xs]),
-        p_ref=jnp.concatenate([p_refs, p_ref_last[None]]),
-        u_nmpc=u_mpc,
-        u_l1=u_l1,
-        u_applied=u_app,
-        thrust=thrust,
-        solver_result=res,
-        status=jnp.concatenate([jnp.zeros((1,), jnp.int32), status]),
+        x=jnp.concatenate([sc.x0[None], outs.x]),
+        p_ref=jnp.concatenate([outs.p_ref, p_ref_last[None]]),
+        u_nmpc=outs.u_nmpc,
+        u_l1=outs.u_l1,
+        u_applied=outs.u_applied,
+        thrust=outs.thrust,
+        solver_result=outs.result,
+        status=jnp.concatenate([jnp.zeros((1,), jnp.int32), outs.status]),
         touchdown_speed=flight.touchdown_speed,
         event_time=flight.event_time,
-        x_measured=x_meas,
+        x_measured=outs.x_measured,
         **extra,
     )
 
 
-_simulate_jit = eqx.filter_jit(_simulate)
+def report_progress(progress, config: SimConfig, k):
+    """Call ``progress(k)`` from the running computation every ``config.progress_every``-th
+    control step (nothing without a callback or with ``progress_every = 0``)."""
+    if progress is not None and config.progress_every:
+        jax.lax.cond(
+            k % config.progress_every == 0,
+            lambda: jax.debug.callback(lambda k: progress(int(k)), k, ordered=False),
+            lambda: None,
+        )
+
+
+def simulate_core(sc: Scenario, config: SimConfig, progress=None) -> Trajectory:
+    """The closed loop as a traceable function (no checks, no kernel resolution: ``config``
+    resolved, ``max_delay`` fitted): :func:`loop_init`, then ``config.steps`` of
+    :func:`loop_step` (:func:`cooperative_step` of a cooperative scenario) in one ``lax.scan``.
+    :func:`simulate` is it jitted behind the checks; differentiate or vmap it inside your own
+    traced code (``quadjax.tune`` does)."""
+    step = cooperative_step if sc.ugv0 is not None else loop_step
+
+    def body(state, k):
+        report_progress(progress, config, k)
+        return step(sc, config, state, k)
+
+    last, outs = jax.lax.scan(body, loop_init(sc, config), jnp.arange(config.steps))
+    return trajectory(sc, config, outs, last)
+
+
+_simulate_jit = eqx.filter_jit(simulate_core)
 
 
 def _lane(config, outputs, progress):
     if outputs is None:
-        return lambda s: _simulate(s, config, progress)
-    return lambda s: outputs(_simulate(s, config, progress), s)
+        return lambda s: simulate_core(s, config, progress)
+    return lambda s: outputs(simulate_core(s, config, progress), s)
 
 
 @eqx.filter_jit
@@ -442,7 +574,7 @@ def simulate(scenario: Scenario, config: SimConfig = SimConfig(), progress=None)
     (``< config.steps``). A traced delay is clamped to ``[0, config.max_delay]``.
     """
     config = config.resolve(scenario.nmpc.prediction_model, scenario.x0.dtype)
-    config = _fit_delay(config, scenario.env.measurement_delay)
+    config = fit_delay(config, scenario.env.measurement_delay)
     return _simulate_jit(scenario, config, progress)
 
 
@@ -477,7 +609,7 @@ def simulate_batch(
         sweep = batch >= _SWEEP_BATCH and resolved.integrator != "native"
         lin = "sweep" if sweep and config.riccati != "native" else "stages"
         resolved = dataclasses.replace(config, linearize=lin).resolve(model, dtype)
-    config = _fit_delay(resolved, scenarios.env.measurement_delay)
+    config = fit_delay(resolved, scenarios.env.measurement_delay)
     devices = batch_devices(batch) if shard else []
     if chunk is None:
         chunk = _CHUNK if batch // max(len(devices), 1) > _CHUNK_FROM else 0
@@ -487,7 +619,7 @@ def simulate_batch(
     return _simulate_chunked(scenarios, config, chunk, outputs, progress)
 
 
-def _fit_delay(config: SimConfig, delay) -> SimConfig:
+def fit_delay(config: SimConfig, delay) -> SimConfig:
     """``config`` with ``max_delay`` raised to the largest concrete ``delay``; checks the delay
     against the run (a traced one passes and is clamped in the loop)."""
     d = concrete(delay)

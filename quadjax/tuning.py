@@ -280,7 +280,7 @@ def _objective_fn(config, batch):
     import jax
     import jax.numpy as jnp
 
-    from .closed_loop import SimConfig, _simulate
+    from .closed_loop import SimConfig, simulate_core
 
     sim = SimConfig(
         steps=config.steps, horizon=config.horizon, init_iters=config.init_iters, linearize="stages"
@@ -291,7 +291,7 @@ def _objective_fn(config, batch):
         sc = _apply(batch, theta, base)
 
         def one(s):
-            return tracking_objective(_simulate(s, sim), s, config.effort_weight)
+            return tracking_objective(simulate_core(s, sim), s, config.effort_weight)
 
         per_run = jax.vmap(one)(sc)
         return jnp.mean(per_run), per_run
