@@ -17,6 +17,7 @@ from .environment import (
     ugv_position,
     ugv_velocity_at,
 )
+from .fleets import FleetScenario, fleet, fleet_metrics, simulate_fleet, simulate_fleet_batch
 from .integrate import rk4_step, rollout
 from .l1 import L1Params, L1State, l1_control, l1_init, l1_input, l1_params, l1_predict
 from .metrics import check_claims, run_metrics
@@ -54,6 +55,11 @@ from .tuning import TuneResult, load_weights, sensitivity, tune
 scenarios.override_names = override_names
 
 __all__ = [
+    "FleetScenario",
+    "fleet",
+    "fleet_metrics",
+    "simulate_fleet",
+    "simulate_fleet_batch",
     "INPUT_DIM",
     "RESULTS",
     "SCENARIOS",

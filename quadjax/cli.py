@@ -18,6 +18,7 @@ import argparse
 import json
 import math
 import os
+import pathlib
 import sys
 import time
 
@@ -579,6 +580,108 @@ def _sensitivity(args) -> int:
     return 0
 
 
+def _parse_value(option, text):
+    """A ``NAME=VALUE`` of ``--set`` / ``--vehicle``: the value as TOML reads it (a number, a
+    boolean, a list of numbers), else the string."""
+    import tomllib
+
+    if "=" not in text:
+        raise ValueError(f"{option} {text!r} violates the rule: NAME=VALUE")
+    name, value = text.split("=", 1)
+    try:
+        parsed = tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value
+    return name.strip(), parsed
+
+
+def _fleet(args) -> int:
+    _check_duration("--duration", args.duration)
+    _check_int("--horizon", args.horizon, 1)
+    _check_int("--n", args.n, 1)
+    rundir.check_not_file(args.out)  # before JAX starts
+    common = dict(_parse_value("--set", t) for t in args.set)
+    per = [{} for _ in range(args.n)]
+    for text in args.vehicle:
+        if ":" not in text:
+            raise ValueError(f"--vehicle {text!r} violates the rule: I:NAME=VALUE")
+        i, rest = text.split(":", 1)
+        if not i.strip().isdigit() or not int(i) < args.n:
+            raise ValueError(f"--vehicle {text!r} violates the rule: I an integer in [0, n)")
+        name, value = _parse_value("--vehicle", rest)
+        per[int(i)][name] = value
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    cache = _compile_cache(args.no_cache)
+    import numpy as np
+
+    from .closed_loop import SimConfig
+    from .fleets import FLEET_OUTCOMES, fleet, fleet_metrics, simulate_fleet
+    from .plots import animate_fleet, plot_fleet
+    from .provenance import provenance
+    from .trajectories import save_trajectories
+
+    fl = fleet(args.scenario, args.n, mission=args.mission, scheme=args.scheme, vehicles=per,
+               **common)  # every input checked here, before anything is written or compiled
+    steps = int(round(args.duration / float(np.asarray(fl.vehicles.ts)[0])))
+    config = SimConfig(steps=steps, horizon=args.horizon, progress_every=max(1, steps // 50))
+    arguments = dict(scenario=args.scenario, n=args.n, mission=args.mission, scheme=args.scheme,
+                     duration=args.duration, horizon=args.horizon, set=common, vehicles=per)
+    rundir.prepare(args.out, "fleet", arguments, force=args.force)
+    _report_setup("fleet", "float64", cache)
+    from tqdm import tqdm
+
+    bar = tqdm(total=steps, unit="step", desc=f"fleet of {args.n} (compiling)",
+               disable=args.quiet, dynamic_ncols=True)
+
+    def progress(k):
+        bar.set_description(f"fleet of {args.n}")
+        bar.update(k - bar.n)
+
+    t0 = time.perf_counter()
+    tr = simulate_fleet(fl, config, progress=progress)
+    m = jax.device_get(fleet_metrics(tr, fl))
+    bar.update(steps - bar.n)
+    bar.close()
+    wall = time.perf_counter() - t0
+    per_vehicle = {k: np.asarray(v).tolist() for k, v in m.items() if np.ndim(v) == 1}
+    from .plant import STATUS
+
+    per_vehicle["outcome"] = [STATUS.names[int(c)] for c in per_vehicle["outcome"]]
+    summary = {k: np.asarray(v).item() for k, v in m.items() if np.ndim(v) == 0}
+    summary["fleet_outcome"] = FLEET_OUTCOMES[int(summary["fleet_outcome"])]
+    out = pathlib.Path(args.out)
+    record = dict(arguments=arguments, fleet=summary, vehicles=per_vehicle,
+                  wall_s=wall, provenance=provenance())
+    (out / "fleet.json").write_text(json.dumps(record, indent=2, default=str) + "\n")
+    names = [f"vehicle_{i}" for i in range(args.n)]
+    save_trajectories(out / "trajectories.npz", names, tr)
+    title = f"{args.n} x {args.scenario}, {args.mission}, {args.scheme}"
+    plot_fleet(tr, fl, out / "fleet.png", title)
+    written = ["fleet.json", "summary.md", "fleet.png", "trajectories.npz"]
+    if not args.no_animation:
+        animate_fleet(tr, fl, out / "fleet.gif", title=title)
+        written.append("fleet.gif")
+    lines = [f"# quadjax fleet: {title}", "",
+             f"{args.duration} s, N = {args.horizon}, float64; simulated (compile included) in "
+             f"{wall:.1f} s.", "",
+             "| fleet | value |", "|---|---|"]
+    lines += [f"| {k} | {_cell(v)} |" for k, v in summary.items()]
+    lines += ["", "| vehicle | outcome | target error (m) | settling time (s) | max tilt (deg) |"
+              " solver failures |", "|---|---|---|---|---|---|"]
+    for i in range(args.n):
+        lines.append(
+            f"| {i} | {per_vehicle['outcome'][i]} | {_cell(per_vehicle['target_error_m'][i])} | "
+            f"{_cell(per_vehicle['settling_time_s'][i])} | "
+            f"{_cell(per_vehicle['max_tilt_deg'][i])} | {per_vehicle['solver_failures'][i]} |")
+    text = "\n".join(lines) + "\n"
+    (out / "summary.md").write_text(text)
+    print(text)
+    print(f"wrote {args.out}/" + ", ".join(written))
+    return 0
+
+
 def _list(args) -> int:
     from .metrics import METRIC_NAMES
     from .scenarios import FAULT_SCENARIOS, SCENARIOS, override_table
@@ -881,6 +984,31 @@ def _parser():
     se.add_argument("--duration", type=float, default=6.0, help="seconds (default 6)")
     se.add_argument("--horizon", type=int, default=50, help="NMPC horizon N (default 50)")
     se.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    fl = sub.add_parser(
+        "fleet", help="several quadrotors land on (or take off from) the pads of one UGV deck"
+    )
+    fl.add_argument("scenario", nargs="?", default="landing_l1_ge",
+                    help="every vehicle's landing scenario (default landing_l1_ge)")
+    fl.add_argument("--n", type=int, default=4, help="vehicles (default 4)")
+    fl.add_argument("--mission", default="landing", choices=["landing", "takeoff"],
+                    help="land on the pads or take off to the stations (default landing)")
+    fl.add_argument("--scheme", default="priority", choices=["priority", "jacobi", "none"],
+                    help="whom each vehicle yields to (default priority; none: no separation "
+                    "constraints)")
+    fl.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
+    fl.add_argument("--horizon", type=int, default=100, help="NMPC horizon N (default 100)")
+    fl.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="a fleet setting (separation, slot_gap, pads, downwash_gain, ...) or a "
+                    "scenario() override of every vehicle; repeatable")
+    fl.add_argument("--vehicle", action="append", default=[], metavar="I:NAME=VALUE",
+                    help="a scenario() override of vehicle I only (e.g. 1:mass_factor=2); "
+                    "repeatable")
+    fl.add_argument("--out", default="out/fleet",
+                    help="output directory (default out/fleet): fleet.json, summary.md, "
+                    "fleet.png, fleet.gif, trajectories.npz")
+    fl.add_argument("--no-animation", action="store_true", help="no fleet.gif")
+    fl.add_argument("--quiet", action="store_true", help="no progress bar")
+    out_options(fl, "a rerun of the same arguments rewrites its own files")
     ls = sub.add_parser(
         "list", help="scenarios, fault scenarios, overrides (defaults, units), metrics, models"
     )
@@ -901,6 +1029,7 @@ COMMANDS = dict(
     tune=_tune,
     sensitivity=_sensitivity,
     list=_list,
+    fleet=_fleet,
 )
 
 

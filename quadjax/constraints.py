@@ -16,8 +16,13 @@ your own by subclassing :class:`Constraint`::
         def __call__(self, x, u, args):
             return jnp.abs(x[1:2]) - self.half_width     # |y| <= half_width
 
+A constraint may also read data that changes along the horizon (other vehicles' predicted
+positions): the fields it names in ``horizon_fields`` have a leading axis over the horizon's
+``N + 1`` nodes, and stage ``k`` (the terminal state: node ``N``) sees node ``k``'s slice.
+
 Built-in: :func:`tilt_limit`, :func:`min_altitude`, :func:`max_altitude`, :func:`above_deck`,
-:func:`speed_limit`. Bad constraints (not a :class:`Constraint`, a value out of range, a ``g`` of
+:func:`speed_limit`; between vehicles (``quadjax.fleets``): :class:`Separation` and
+:class:`DownwashCylinder`. Bad constraints (not a :class:`Constraint`, a value out of range, a ``g`` of
 the wrong shape or not finite at the start, a floor above a ceiling) fail in :func:`check`, which
 every entry point runs before tracing, naming the constraint.
 """
@@ -42,11 +47,14 @@ __all__ = [
     "MaxAltitude",
     "AboveDeck",
     "SpeedLimit",
+    "Separation",
+    "DownwashCylinder",
     "tilt_limit",
     "min_altitude",
     "max_altitude",
     "above_deck",
     "speed_limit",
+    "at_nodes",
     "check",
 ]
 
@@ -64,9 +72,13 @@ class Constraint(eqx.Module):
     """Base class: ``__call__(x, u, args: ConstraintArgs) -> g`` (p,), feasible where ``g <= 0``.
 
     ``state_only`` (class attribute): ``g`` reads the state alone and is imposed on ``x_1 ..
-    x_N``; set it ``False`` for a constraint on the input, imposed on ``(x_k, u_k)``, ``k < N``."""
+    x_N``; set it ``False`` for a constraint on the input, imposed on ``(x_k, u_k)``, ``k < N``.
+    ``horizon_fields`` (class attribute): names of fields with a leading axis of the horizon's
+    ``N + 1`` nodes; stage ``k``'s call sees their node ``k`` (the others are the same at every
+    stage)."""
 
     state_only: ClassVar[bool] = True
+    horizon_fields: ClassVar[tuple[str, ...]] = ()
 
     def __call__(self, x, u, args: ConstraintArgs):
         raise NotImplementedError(f"{type(self).__name__} must define __call__(x, u, args) -> g")
@@ -136,6 +148,65 @@ class SpeedLimit(Constraint):
     def __call__(self, x, u, args):
         v = x[7:10]
         return jnp.reshape((jnp.sum(v * v) - self.v_max**2) / (2.0 * self.v_max), (1,))
+
+
+class Separation(Constraint):
+    """At least ``distance`` (m) from every active neighbour: ``(d^2 - |p - p_j|^2) / (2 d) <= 0``
+    per neighbour ``j`` (m near the limit, smooth everywhere).
+
+    ``others`` (N + 1, n, 3): the neighbours' predicted positions at each node of the horizon (a
+    horizon field); ``active`` (n,): 1 where the row applies, 0 where it does not (the vehicle
+    itself, a neighbour without a plan): an inactive row is ``-1``, never active."""
+
+    distance: jax.Array
+    others: jax.Array
+    active: jax.Array
+    horizon_fields: ClassVar[tuple[str, ...]] = ("others",)
+
+    def __call__(self, x, u, args):
+        d = x[None, 0:3] - self.others
+        g = (self.distance**2 - jnp.sum(d * d, axis=-1)) / (2.0 * self.distance)
+        return jnp.where(self.active > 0, g, -1.0)
+
+
+class DownwashCylinder(Constraint):
+    """No vehicle inside the vertical cylinder (``radius``, half length ``length``, m) around
+    another: per active neighbour ``j``, ``min((r^2 - rho^2) / (2 r), (L^2 - dz^2) / (2 L)) <= 0``
+    with ``rho`` the horizontal and ``dz`` the vertical distance. Both branches are positive only
+    when the vehicle is at most ``r`` from ``j``'s vertical axis and at most ``L`` above or below
+    it: in ``j``'s downwash, or ``j`` in its own. ``others`` and ``active`` as for
+    :class:`Separation`."""
+
+    radius: jax.Array
+    length: jax.Array
+    others: jax.Array
+    active: jax.Array
+    horizon_fields: ClassVar[tuple[str, ...]] = ("others",)
+
+    def __call__(self, x, u, args):
+        d = x[None, 0:3] - self.others
+        rho2 = jnp.sum(d[:, 0:2] ** 2, axis=-1)
+        side = (self.radius**2 - rho2) / (2.0 * self.radius)
+        vertical = (self.length**2 - d[:, 2] ** 2) / (2.0 * self.length)
+        return jnp.where(self.active > 0, jnp.minimum(side, vertical), -1.0)
+
+
+def at_nodes(c: Constraint, nodes, batch: int | None = None) -> Constraint:
+    """``c`` as one stage (or the stages ``nodes`` at once) sees it: its horizon fields indexed
+    by ``nodes`` (an int or a slice); with ``batch`` the other leaves broadcast to a leading axis
+    of that length (the stacked stages of the solver)."""
+    if batch is None:
+        out = c
+    else:
+        out = jax.tree.map(lambda a: jnp.broadcast_to(a, (batch, *jnp.shape(a))), c)
+    names = type(c).horizon_fields
+    if not names:
+        return out
+    return eqx.tree_at(
+        lambda m: tuple(getattr(m, n) for n in names),
+        out,
+        tuple(jax.tree.map(lambda a: a[nodes], getattr(c, n)) for n in names),
+    )
 
 
 def _scalar(owner, field, value, rule, predicate):
@@ -218,9 +289,10 @@ def check(owner: str, constraints, x0=None, u0=None, params: QuadParams | None =
                      f"a floor below the ceiling max_altitude({float(np.min(c))}) (infeasible)")
     if x0 is not None:
         args = ConstraintArgs(params, x_ref)
+        constraints_at_0 = tuple(at_nodes(c, 0) for c in constraints)
         leaves = jax.tree.leaves((constraints, params, x_ref, u0, x0))
         values = all(concrete(leaf) is not None for leaf in leaves)
-        for i, c in enumerate(constraints):
+        for i, c in enumerate(constraints_at_0):
             name = f"constraints[{i}] ({type(c).__name__})"
             try:  # compiled once per constraint class: a cheap check on every call after that
                 g = _evaluate(c, x0, u0, args) if values else jax.eval_shape(c, x0, u0, args)

@@ -156,7 +156,10 @@ class NMPCState(eqx.Module):
     from the commands sent (:func:`nmpc_commanded`). With constraints, ``multipliers`` ``(lam (N,
     p), lam_N (p_N,))`` and ``penalty``: the augmented Lagrangian's warm start, shifted with the
     inputs (``None`` without constraints). ``disturbance`` (3,): the filtered force estimate an
-    offset-free NMPC predicts with (:class:`quadjax.model.DisturbedModel`; ``None`` otherwise)."""
+    offset-free NMPC predicts with (:class:`quadjax.model.DisturbedModel`; ``None`` otherwise).
+    ``plan`` (N + 1, 3): the predicted positions of the last solution shifted one node (what this
+    vehicle tells its neighbours it will do from the next instant on: :mod:`quadjax.fleets`);
+    ``None`` (not tracked) otherwise."""
 
     u_guess: jax.Array
     p_ref_prev: jax.Array
@@ -164,6 +167,7 @@ class NMPCState(eqx.Module):
     multipliers: tuple | None = None
     penalty: jax.Array | None = None
     disturbance: jax.Array | None = None
+    plan: jax.Array | None = None
 
 
 def _augment(x, state: NMPCState):
@@ -241,8 +245,9 @@ def nmpc_step(
     weights = CostWeights(q, params.r, params.terminal_scale * q, params.u_ref)
     xref = extend_reference(xref.astype(x.dtype), params)
     sol, shifted = nmpc_solve(state, _augment(x, state), xref, weights, params, model, ts, config)
+    plan = None if state.plan is None else shift_guess(sol.x[:, 0:3])
     nxt = NMPCState(u_guess=shift_guess(sol.u), p_ref_prev=p_ref, model_states=state.model_states,
-                    disturbance=state.disturbance, **shifted)
+                    disturbance=state.disturbance, plan=plan, **shifted)
     nxt = nmpc_commanded(nxt, x, sol.u[0], params, model, ts)
     return sol.u[0], nxt, sol
 

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .constraints import ConstraintArgs
+from .constraints import ConstraintArgs, at_nodes
 from .constraints import check as check_constraints
 from .model import QuadrotorModel, native_kernels
 from .mpc import (
@@ -437,14 +437,14 @@ def constraint_problem(constraints, params, xref, N, m) -> Constraints:
     :class:`quadjax.constraints.Constraint`: state constraints on ``x_1 .. x_N`` (stages 1 .. N - 1
     and the terminal state), input constraints on stages 0 .. N - 1."""
     on_state, on_input = _split(constraints)
-    stage = ((on_state, on_input), params)
-    stage = jax.tree.map(lambda a: jnp.broadcast_to(a, (N, *jnp.shape(a))), stage)
+    stages = tuple(tuple(at_nodes(c, slice(0, N), N) for c in cs) for cs in (on_state, on_input))
+    stage_params = jax.tree.map(lambda a: jnp.broadcast_to(a, (N, *jnp.shape(a))), params)
     first = jnp.arange(N) == 0
     return Constraints(
         stage=_stage_constraint,
         terminal=_terminal_constraint if on_state else None,
-        stage_args=(*stage, xref[:-1], first),
-        terminal_args=(on_state, params, xref[-1], jnp.zeros(m)),
+        stage_args=(stages, stage_params, xref[:-1], first),
+        terminal_args=(tuple(at_nodes(c, N) for c in on_state), params, xref[-1], jnp.zeros(m)),
     )
 
 

@@ -54,6 +54,7 @@ class STATUS(eqx.Enumeration):
     landed = "touched down at most crash_speed and rides on the deck"
     crashed = "touched down faster than crash_speed"
     diverged = "a non-finite state or a tilt past 90 degrees"
+    collided = "came closer than the collision distance to another vehicle (quadjax.fleet)"
 
 
 #: the names in code order: ``Trajectory.status == STATUS.names.index("landed")``

@@ -27,6 +27,9 @@ __all__ = [
     "plot_success_map",
     "success_share",
     "write_sweep_figures",
+    "plot_cooperative",
+    "plot_fleet",
+    "animate_fleet",
 ]
 
 
@@ -439,5 +442,120 @@ def plot_cooperative(pairs, path):
             low.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _fleet_arrays(tr, fl):
+    x, p_ref, t = np.asarray(tr.x), np.asarray(tr.p_ref), np.asarray(tr.t)[0]
+    env = fl.vehicles.env
+    deck0 = np.asarray(env.ugv_position0)[0]
+    half = np.asarray(env.platform_half_size)[0]
+    deck = deck0[None] + t[:, None] * np.asarray(env.ugv_velocity)[0][None]
+    return x, p_ref, t, deck, half
+
+
+def _pairs(n):
+    return [(i, j) for i in range(n) for j in range(i + 1, n)]
+
+
+def plot_fleet(tr, fl, path, title="fleet"):
+    """A fleet run (``quadjax.simulate_fleet``'s stacked ``Trajectory`` and its
+    ``FleetScenario``): the top view of every vehicle's path with the deck (its outline at the
+    start and the end, its centre's path dashed) and each pad's end position, the side view
+    (x against height) and the distance between each pair of vehicles over time with the
+    separation and the collision distance. Writes ``path`` (PNG); returns it."""
+    x, p_ref, t, deck, half = _fleet_arrays(tr, fl)
+    n = x.shape[0]
+    colors = plt.cm.tab10(np.arange(n) % 10)
+    fig, (top, side, dist) = plt.subplots(1, 3, figsize=(15, 4.6))
+    for k, ls in ((0, ":"), (-1, "-")):
+        c = deck[k]
+        top.add_patch(plt.Rectangle((c[0] - half[0], c[1] - half[1]), 2 * half[0], 2 * half[1],
+                                    fill=False, ls=ls, color="0.4", lw=1))
+        side.plot([c[0] - half[0], c[0] + half[0]], [c[2], c[2]], ls, color="0.4", lw=3)
+    top.plot(deck[:, 0], deck[:, 1], "--", color="0.6", lw=1, label="deck centre")
+    for i in range(n):
+        top.plot(x[i, :, 0], x[i, :, 1], color=colors[i], lw=1.2, label=f"vehicle {i}")
+        top.plot(x[i, 0, 0], x[i, 0, 1], "o", color=colors[i], ms=4)
+        top.plot(p_ref[i, -1, 0], p_ref[i, -1, 1], "x", color=colors[i], ms=6)
+        side.plot(x[i, :, 0], x[i, :, 2], color=colors[i], lw=1.2)
+        side.plot(p_ref[i, -1, 0], p_ref[i, -1, 2], "x", color=colors[i], ms=6)
+    top.set_aspect("equal", adjustable="datalim")
+    top.set_xlabel("x (m)")
+    top.set_ylabel("y (m)")
+    top.set_title(f"{title}: top view (o start, x target at the end)", fontsize=9)
+    top.legend(fontsize=6, loc="best")
+    side.set_xlabel("x (m)")
+    side.set_ylabel("z (m)")
+    side.set_title("side view (the deck at the start and the end)", fontsize=9)
+    pos = np.swapaxes(x[:, :, 0:3], 0, 1)
+    for i, j in _pairs(n):
+        dist.plot(t, np.linalg.norm(pos[:, i] - pos[:, j], axis=1), lw=1, label=f"{i}-{j}")
+    dist.axhline(float(np.asarray(fl.separation)), color="tab:red", ls="--", lw=1,
+                 label="separation")
+    dist.axhline(float(np.asarray(fl.collision_distance)), color="k", ls=":", lw=1,
+                 label="collision")
+    dist.set_yscale("log")
+    dist.set_xlabel("t (s)")
+    dist.set_ylabel("distance between vehicles (m)")
+    dist.set_title("pairwise distances", fontsize=9)
+    if n <= 8:
+        dist.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def animate_fleet(tr, fl, path, fps=20, every=5, title="fleet"):
+    """A short animation of a fleet run (top and side views following the deck): one frame
+    every ``every`` control steps at ``fps`` frames a second; ``path`` ends in ``.gif``
+    (Pillow, which matplotlib requires) or ``.mp4`` (needs ffmpeg). Returns ``path``."""
+    from matplotlib import animation
+
+    x, p_ref, t, deck, half = _fleet_arrays(tr, fl)
+    n = x.shape[0]
+    colors = plt.cm.tab10(np.arange(n) % 10)
+    fig, (top, side) = plt.subplots(1, 2, figsize=(9, 4))
+    lo = np.min(x[:, :, 0:3], axis=(0, 1)) - 0.3
+    hi = np.max(x[:, :, 0:3], axis=(0, 1)) + 0.3
+    lo = np.minimum(lo, np.min(deck, axis=0) - half[0] - 0.1)
+    hi = np.maximum(hi, np.max(deck, axis=0) + half[0] + 0.1)
+    top.set_xlim(lo[0], hi[0])
+    top.set_ylim(min(lo[1], -1.0), max(hi[1], 1.0))
+    top.set_aspect("equal", adjustable="box")
+    side.set_xlim(lo[0], hi[0])
+    side.set_ylim(0.0, hi[2])
+    top.set_xlabel("x (m)")
+    top.set_ylabel("y (m)")
+    side.set_xlabel("x (m)")
+    side.set_ylabel("z (m)")
+    rect = plt.Rectangle((0, 0), 2 * half[0], 2 * half[1], fill=True, alpha=0.2, color="0.4")
+    top.add_patch(rect)
+    (slab,) = side.plot([], [], color="0.4", lw=4)
+    dots = top.scatter(x[:, 0, 0], x[:, 0, 1], c=colors, s=25, zorder=3)
+    sdots = side.scatter(x[:, 0, 0], x[:, 0, 2], c=colors, s=25, zorder=3)
+    trails = [top.plot([], [], color=colors[i], lw=0.8)[0] for i in range(n)]
+    strails = [side.plot([], [], color=colors[i], lw=0.8)[0] for i in range(n)]
+    label = fig.suptitle("")
+    frames = list(range(0, x.shape[1], every))
+
+    def draw(k):
+        c = deck[k]
+        rect.set_xy((c[0] - half[0], c[1] - half[1]))
+        slab.set_data([c[0] - half[0], c[0] + half[0]], [c[2], c[2]])
+        dots.set_offsets(x[:, k, 0:2])
+        sdots.set_offsets(x[:, k, [0, 2]])
+        for i in range(n):
+            trails[i].set_data(x[i, : k + 1, 0], x[i, : k + 1, 1])
+            strails[i].set_data(x[i, : k + 1, 0], x[i, : k + 1, 2])
+        label.set_text(f"{title}, t = {t[k]:.2f} s")
+        return [rect, slab, dots, sdots, label, *trails, *strails]
+
+    anim = animation.FuncAnimation(fig, draw, frames=frames, blit=False)
+    writer = (animation.PillowWriter(fps=fps) if str(path).endswith(".gif")
+              else animation.FFMpegWriter(fps=fps))
+    anim.save(path, writer=writer, dpi=80)
     plt.close(fig)
     return path

@@ -1,0 +1,576 @@
+"""A fleet on one deck: ``n`` quadrotors land on (or take off from) the ``n`` pads of one UGV.
+
+The thesis' last open problem (chapter 6): several quadrotors coordinating their landing and
+take-off on one UGV. Each vehicle is a whole :class:`quadjax.Scenario` (its own NMPC and L1, its
+own plant and faults: one heavy, one with a weak rotor); the fleet stacks them on a leading
+*vehicle* axis and runs them with ``jax.vmap`` (never a Python loop), and a batch of fleets is one
+more ``vmap`` (:func:`simulate_fleet_batch`).
+
+Coordination (docs/fleet.md):
+
+* **Separation as constraints.** Every vehicle's NMPC keeps ``separation + separation_margin``
+  from its neighbours' predicted positions (:class:`quadjax.constraints.Separation`) and stays out
+  of their downwash cylinders (:class:`quadjax.constraints.DownwashCylinder`), met by the solver's
+  augmented Lagrangian.
+* **Distributed MPC, prioritised Jacobi.** All vehicles solve at once (one ``vmap``: linear in
+  ``n``); each uses the plans its neighbours published at the previous instant, shifted one node
+  (``NMPCState.plan``). ``scheme="priority"`` (the default): a vehicle yields to the vehicles before
+  it in the landing order only (the first flies its own plan; no symmetric deadlock);
+  ``scheme="jacobi"``: every vehicle yields to every other. A vehicle that is no longer flying (a
+  wreck, a landed vehicle) is avoided by every vehicle, whatever the order.
+* **A schedule.** Vehicle ``i`` in the landing order waits at ``hold_height`` above its pad until
+  its slot ``i * slot_gap`` and then descends at ``transfer_speed`` (landing); on take-off it
+  leaves its pad for its station at its slot, its reference moving at ``transfer_speed``.
+
+Plant side: the thesis' ground effect over the deck for each vehicle, and a simple downwash model
+(off by default, ``downwash_gain``): a vehicle below another within ``downwash_radius`` of its
+axis and ``downwash_length`` under it is pushed down by ``gain x weight_j x (1 - (rho / r)^2)
+(1 - dz / L)`` (world frame, held over the control step; zero outside the cylinder). Two vehicles closer than
+``collision_distance`` have collided (``STATUS.collided``: both frozen where they met); a vehicle
+that crashes, diverges or collides is a status of that vehicle, the others fly on and avoid it.
+
+``fleet = 1`` is the single-vehicle closed loop (:func:`quadjax.simulate`) to the bit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .closed_loop import (
+    Scenario,
+    SimConfig,
+    Trajectory,
+    fit_delay,
+    loop_init,
+    loop_step,
+    report_progress,
+    trajectory,
+)
+from .constraints import DownwashCylinder, Separation
+from .metrics import SETTLE_RADIUS_M, run_metrics
+from .plant import STATUS, status_codes
+from .reference import landing_target
+from .validation import check_finite, check_real_dtype, concrete, fail
+
+__all__ = [
+    "FleetScenario",
+    "FLEET_DEFAULTS",
+    "FLEET_OUTCOMES",
+    "MISSIONS",
+    "SCHEMES",
+    "fleet",
+    "pad_layout",
+    "vehicle_targets",
+    "simulate_fleet",
+    "simulate_fleet_batch",
+    "fleet_metrics",
+    "pair_distances",
+]
+
+#: the fleet's settings (``fleet()`` overrides; the others go to every vehicle's ``scenario()``)
+FLEET_DEFAULTS = dict(
+    pads=None,  # (n, 2) m from the deck centre in the deck plane; None: pad_layout(n, deck)
+    stations=None,  # (n, 3) m from the deck centre's start, world-fixed (take-off targets)
+    start_offsets=None,  # (n, 3) m added to the scenario's start; None: the pads' pattern
+    start_spacing=0.5,  # m between neighbouring starts (landing) and stations (take-off)
+    station_height=1.5,  # m above the deck of the default stations
+    slot_gap=0.5,  # s between consecutive vehicles' slots in the landing order
+    order=None,  # (n,) the landing order (a permutation); None: 0, 1, ..., n - 1
+    hold_height=0.5,  # m above the deck where a landing vehicle waits for its slot
+    transfer_speed=0.5,  # m/s of the reference on its ramp (descent, or pad to station)
+    separation=0.2,  # m: the minimum distance between two vehicles
+    separation_margin=0.05,  # m the NMPCs add (their neighbours' plans are one step old)
+    downwash_radius=0.15,  # m: the downwash cylinder's radius
+    downwash_length=1.0,  # m: how far below a vehicle its downwash reaches
+    downwash_gain=0.0,  # 0: no downwash force on the plants (the model is off)
+    collision_distance=0.1,  # m: centres closer than this have collided
+)
+#: ``mission``: land on the pads, or take off from them to the stations
+MISSIONS = ("landing", "takeoff")
+#: ``scheme``: whom a vehicle yields to
+SCHEMES = ("priority", "jacobi", "none")
+#: the fleet's outcome (``fleet_metrics()["fleet_outcome"]`` codes)
+FLEET_OUTCOMES = ("success", "not_settled", "separation_violated", "vehicle_lost")
+#: how far (m) an invalid (non-finite) plan is moved so that no constraint row sees it
+_FAR = 1.0e3
+
+
+class FleetScenario(eqx.Module):
+    """A fleet: ``vehicles``, a :class:`quadjax.Scenario` stacked on a leading axis of ``n``
+    vehicles, and the fleet's settings as arrays (``FLEET_DEFAULTS`` explains each): ``pads``
+    (n, 2), ``stations`` (n, 3), ``slots`` (n,) s, ``rank`` (n,) each vehicle's place in the
+    landing order, ``hold_height``, ``transfer_speed``, ``separation``, ``separation_margin``,
+    ``downwash_radius``, ``downwash_length``, ``downwash_gain``, ``collision_distance``.
+    ``mission`` (``MISSIONS``) and ``scheme`` (``SCHEMES``) are static. Stack fleets of one
+    structure (same ``n``, mission and scheme) with ``quadjax.scenarios.stack`` for a batch."""
+
+    vehicles: Scenario
+    pads: jax.Array
+    stations: jax.Array
+    slots: jax.Array
+    rank: jax.Array
+    hold_height: jax.Array
+    transfer_speed: jax.Array
+    separation: jax.Array
+    separation_margin: jax.Array
+    downwash_radius: jax.Array
+    downwash_length: jax.Array
+    downwash_gain: jax.Array
+    collision_distance: jax.Array
+    mission: str = eqx.field(static=True, default="landing")
+    scheme: str = eqx.field(static=True, default="priority")
+
+    def __check_init__(self):
+        if self.mission not in MISSIONS:
+            fail("FleetScenario", "mission", self.mission, f"one of {MISSIONS}")
+        if self.scheme not in SCHEMES:
+            fail("FleetScenario", "scheme", self.scheme, f"one of {SCHEMES}")
+
+    @property
+    def size(self) -> int:
+        """The number of vehicles ``n`` (the vehicle axis is the last batch axis of ``pads``)."""
+        return self.pads.shape[-2]
+
+
+def pad_layout(n: int, half_size=(0.5, 0.5)):
+    """``n`` pads (n, 2) on a deck of ``half_size`` (m): a grid of ``cols = ceil(sqrt(n))``
+    columns along the deck's length (x) and ``ceil(n / cols)`` rows, each pad at the centre of
+    its cell (the last row centred when it is short)."""
+    _check_n("pad_layout()", n)
+    hx, hy = (float(v) for v in np.broadcast_to(np.asarray(half_size, float), (2,)))
+    cols = math.ceil(math.sqrt(n))
+    rows = math.ceil(n / cols)
+    pads = []
+    for r in range(rows):
+        in_row = min(cols, n - r * cols)
+        y = hy * (1.0 - (2 * r + 1) / rows) if rows > 1 else 0.0
+        for c in range(in_row):
+            x = hx * ((2 * c + 1 - in_row) / cols)
+            pads.append((x, y))
+    return np.asarray(pads)
+
+
+def _check_n(owner, n):
+    if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or n < 1:
+        fail(owner, "n", n, "an integer >= 1 (vehicles)")
+
+
+def _check_positive(owner, name, v):
+    check_real_dtype(owner, name, v)
+    check_finite(owner, name, v)
+    c = concrete(v)
+    if c is not None and not np.all(c > 0):
+        fail(owner, name, c.tolist(), f"{name} > 0 (m)" if name != "transfer_speed"
+             else "transfer_speed > 0 (m/s)")
+
+
+def _check_array(owner, name, v, shape, what):
+    a = np.asarray(v, dtype=float) if concrete(v) is not None else None
+    if a is None:
+        return jnp.asarray(v)
+    if a.shape != shape:
+        fail(owner, name, a.tolist(), f"an array of shape {shape} ({what})")
+    if not np.all(np.isfinite(a)):
+        fail(owner, name, a.tolist(), "finite")
+    return a
+
+
+def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
+          scheme: str = "priority", vehicles=None, **overrides) -> FleetScenario:
+    """A fleet of ``n`` vehicles, each ``quadjax.scenario(name, **overrides, **vehicles[i])``.
+
+    ``name``: a landing scenario of ``SCENARIOS`` / ``FAULT_SCENARIOS`` (every vehicle's
+    controller, plant and world; e.g. ``"landing_l1_ge"``: ground effect, NMPC + L1).
+    ``mission``: ``"landing"`` (from the scenario's start, spread in the pads' pattern, onto
+    the pads) or ``"takeoff"`` (from hovering ``landing_height`` above the pads, moving with the
+    deck, to the stations). ``scheme``: ``"priority"``, ``"jacobi"`` or ``"none"`` (no separation
+    constraints: the uncoordinated baseline); see the module docstring. ``vehicles``: ``None``
+    or a list of ``n`` dicts of per-vehicle ``scenario()`` overrides (one heavy:
+    ``{"mass_factor": 2.0}``, one with a weak rotor: ``{"rotor4": 0.5}``). ``overrides``: the
+    fleet's settings of ``FLEET_DEFAULTS`` and the ``scenario()`` overrides of every vehicle.
+
+    Raises ``ValueError`` naming the field, before anything compiles: ``n < 1``, more vehicles
+    than pads or pads of the wrong shape, a pad outside the deck (``platform_half_size``), two
+    pads closer than the separation or the downwash radius, a separation (or another distance, a
+    speed) ``<= 0``, a landing order that is not a permutation, a ``vehicles`` list of another
+    length, an unknown scenario or override.
+    """
+    from .scenarios import DEFAULTS, FAULT_SCENARIOS, SCENARIOS, scenario, stack
+
+    owner = "fleet()"
+    _check_n(owner, n)
+    if mission not in MISSIONS:
+        fail(owner, "mission", mission, f"one of {MISSIONS}")
+    if scheme not in SCHEMES:
+        fail(owner, "scheme", scheme, f"one of {SCHEMES}")
+    spec = SCENARIOS.get(name) or FAULT_SCENARIOS.get(name)
+    if spec is None or spec[1].get("kind") == "hover":
+        known = [k for k in (*SCENARIOS, *FAULT_SCENARIOS) if k != "hover"]
+        raise ValueError(f"fleet(): unknown landing scenario {name!r}; known: {', '.join(known)}")
+    settings = {k: overrides.pop(k) for k in list(overrides) if k in FLEET_DEFAULTS}
+    cfg = {**FLEET_DEFAULTS, **settings}
+    for k in ("start_spacing", "station_height", "hold_height", "transfer_speed", "separation",
+              "separation_margin", "downwash_radius", "downwash_length", "collision_distance"):
+        if k == "separation_margin":
+            check_real_dtype(owner, k, cfg[k])
+            check_finite(owner, k, cfg[k])
+            m = concrete(cfg[k])
+            if m is not None and not m >= 0:
+                fail(owner, k, m.tolist(), "separation_margin >= 0 (m)")
+            continue
+        _check_positive(owner, k, cfg[k])
+    for k in ("slot_gap", "downwash_gain"):
+        check_real_dtype(owner, k, cfg[k])
+        check_finite(owner, k, cfg[k])
+        c = concrete(cfg[k])
+        if c is not None and not c >= 0:
+            fail(owner, k, c.tolist(), f"{k} >= 0")
+    half = np.asarray(overrides.get("platform_half_size", DEFAULTS["platform_half_size"]), float)
+    half = np.broadcast_to(half, (2,))
+    if cfg["pads"] is None:
+        pads = pad_layout(n, half)
+    else:
+        pads = np.asarray(cfg["pads"], float)
+        if pads.ndim != 2 or pads.shape[1] != 2:
+            fail(owner, "pads", pads.tolist(), "an array of shape (pads, 2) (m in the deck plane)")
+        if pads.shape[0] < n:
+            fail(owner, "pads", f"{pads.shape[0]} pads",
+                 f"at least n = {n} pads (one per vehicle)")
+        pads = pads[:n]
+        if not np.all(np.isfinite(pads)):
+            fail(owner, "pads", pads.tolist(), "finite")
+    outside = np.any(np.abs(pads) > half + 1e-12, axis=1)
+    if np.any(outside):
+        fail(owner, "pads", pads[outside][0].tolist(),
+             f"on the deck: |x| <= {half[0]}, |y| <= {half[1]} m (platform_half_size)")
+    sep = max(float(concrete(cfg["separation"])), float(concrete(cfg["downwash_radius"])))
+    if n > 1:
+        d = np.linalg.norm(pads[:, None] - pads[None], axis=-1) + np.diag(np.full(n, np.inf))
+        i, j = np.unravel_index(np.argmin(d), d.shape)
+        if d[i, j] < sep:
+            fail(owner, "pads", f"pads {i} and {j} {d[i, j]:.4g} m apart",
+                 f"pads at least max(separation, downwash_radius) = {sep} m apart")
+    order = np.arange(n) if cfg["order"] is None else np.asarray(cfg["order"])
+    if order.shape != (n,) or sorted(order.tolist()) != list(range(n)):
+        fail(owner, "order", np.asarray(cfg["order"]).tolist(),
+             f"a permutation of 0 .. {n - 1} (the landing order)")
+    rank = np.empty(n, int)
+    rank[order] = np.arange(n)
+    per = [{}] * n if vehicles is None else list(vehicles)
+    if len(per) != n or not all(isinstance(v, dict) for v in per):
+        fail(owner, "vehicles", f"{len(per)} entries", f"a list of n = {n} dicts of overrides")
+    pitch = _pitch(pads)
+    if cfg["start_offsets"] is None:
+        starts = np.concatenate([pads / pitch * cfg["start_spacing"], np.zeros((n, 1))], 1)
+        starts = starts if n > 1 else np.zeros((1, 3))
+    else:
+        starts = _check_array(owner, "start_offsets", cfg["start_offsets"], (n, 3), "m")
+    base_offset = np.asarray(overrides.pop("start_offset", (0.0, 0.0, 0.0)), float)
+    built = []
+    for i in range(n):
+        kw = {**overrides, **per[i]}
+        if mission == "landing":
+            off = base_offset + starts[i]
+            kw["start_offset"] = tuple(off.tolist()) if np.any(off) else (0.0, 0.0, 0.0)
+        try:
+            built.append(scenario(name, **kw))
+        except (ValueError, TypeError) as e:
+            raise type(e)(f"fleet(): vehicle {i}: {e}") from None
+    vs = stack(built) if n > 1 else jax.tree.map(lambda a: a[None], built[0])
+    dtype = vs.x0.dtype
+    if cfg["stations"] is None:
+        st = np.concatenate([pads / pitch * cfg["start_spacing"],
+                             np.full((n, 1), float(cfg["station_height"]))], 1)
+    else:
+        st = _check_array(owner, "stations", cfg["stations"], (n, 3), "m")
+    if mission == "takeoff":  # hovering landing_height above the pads, moving with the deck
+        t0 = jnp.zeros((), dtype)
+        p0 = jax.vmap(lambda e, h: landing_target(t0, e, h))(vs.env, vs.landing_height)
+        pad3 = jnp.concatenate([jnp.asarray(pads, dtype), jnp.zeros((n, 1), dtype)], 1)
+        x0 = vs.x0.at[:, 0:3].set(p0 + pad3).at[:, 7:10].set(vs.env.ugv_velocity)
+        vs = eqx.tree_at(lambda s: s.x0, vs, x0)
+    asarray = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    return FleetScenario(
+        vehicles=vs,
+        pads=asarray(pads),
+        stations=asarray(st),
+        slots=asarray(rank * cfg["slot_gap"]),
+        rank=asarray(rank),
+        hold_height=asarray(cfg["hold_height"]),
+        transfer_speed=asarray(cfg["transfer_speed"]),
+        separation=asarray(cfg["separation"]),
+        separation_margin=asarray(cfg["separation_margin"]),
+        downwash_radius=asarray(cfg["downwash_radius"]),
+        downwash_length=asarray(cfg["downwash_length"]),
+        downwash_gain=asarray(cfg["downwash_gain"]),
+        collision_distance=asarray(cfg["collision_distance"]),
+        mission=mission,
+        scheme=scheme,
+    )
+
+
+def _pitch(pads):
+    """The smallest distance between two pads (1 for a single pad)."""
+    n = pads.shape[0]
+    if n < 2:
+        return 1.0
+    d = np.linalg.norm(pads[:, None] - pads[None], axis=-1) + np.diag(np.full(n, np.inf))
+    return float(np.min(d))
+
+
+def vehicle_targets(fl: FleetScenario, t):
+    """Every vehicle's reference position (n, 3) at time ``t`` (s).
+
+    Landing: its pad, ``landing_height`` above the moving deck; a vehicle with a later slot
+    (``slots > 0``) waits ``hold_height`` above the deck and from its slot on descends at
+    ``transfer_speed``. Take-off: until its slot the pad (``landing_height`` above it, moving
+    with the deck), then a point moving at ``transfer_speed`` along the segment from the pad
+    (where it was at the slot) to the station, which it stays at."""
+    vs = fl.vehicles
+    dtype = fl.pads.dtype
+    deck = jax.vmap(lambda e, h: landing_target(t, e, h))(vs.env, vs.landing_height)
+    pad3 = jnp.concatenate([fl.pads, jnp.zeros((fl.size, 1), dtype)], axis=1)
+    up = jnp.array([0.0, 0.0, 1.0], dtype)
+    late = jnp.maximum(t - fl.slots, 0.0)
+    if fl.mission == "landing":
+        rise = fl.hold_height - vs.landing_height
+        wait = jnp.clip(rise - fl.transfer_speed * late, 0.0, rise)
+        wait = jnp.where(fl.slots > 0, wait, 0.0)
+        return deck + pad3 + wait[:, None] * up[None, :]
+    start = deck + pad3
+    t0 = jnp.zeros((), dtype)
+    origin = jax.vmap(lambda e: landing_target(t0, e, 0.0))(vs.env)
+    goal = origin + fl.stations
+    at_slot = jax.vmap(lambda e, h, s: landing_target(s, e, h))(vs.env, vs.landing_height,
+                                                               fl.slots) + pad3
+    length = jnp.sqrt(jnp.sum((goal - at_slot) ** 2, axis=1))
+    frac = jnp.clip(fl.transfer_speed * late / jnp.maximum(length, 1e-9), 0.0, 1.0)
+    path = at_slot + frac[:, None] * (goal - at_slot)
+    return jnp.where((t >= fl.slots)[:, None], path, start)
+
+
+def pair_distances(positions):
+    """Distances (..., n, n) between the vehicles' positions (..., n, 3), ``inf`` on the
+    diagonal."""
+    d = positions[..., :, None, :] - positions[..., None, :, :]
+    n = positions.shape[-2]
+    dist = jnp.sqrt(jnp.sum(d * d, axis=-1))
+    return jnp.where(jnp.eye(n, dtype=bool), jnp.inf, dist)
+
+
+def _neighbour_plans(fl: FleetScenario, loops, ts, horizon: int):
+    """``(plans (n, N + 1, 3), valid (n,), flying (n,))``: what each vehicle publishes. A flying
+    vehicle its NMPC's shifted plan; a landed one rides the deck (its velocity held); a wreck
+    stays where it is; a non-finite plan is moved ``_FAR`` away and marked invalid."""
+    x = loops.vehicle.x
+    status = loops.vehicle.flight.status
+    flying = status == STATUS.flying
+    landed = status == STATUS.landed
+    j = jnp.arange(horizon + 1, dtype=x.dtype)[None, :, None]
+    velocity = jnp.where(landed[:, None], x[:, 7:10], 0.0)
+    held = x[:, None, 0:3] + j * ts[:, None, None] * velocity[:, None, :]
+    plans = jnp.where(flying[:, None, None], loops.nmpc.plan, held)
+    valid = jnp.all(jnp.isfinite(plans), axis=(1, 2))
+    return jnp.where(valid[:, None, None], plans, _FAR), valid, flying
+
+
+def _yield_to(fl: FleetScenario, valid, flying):
+    """``active`` (n, n): row ``i`` marks the vehicles vehicle ``i`` keeps away from."""
+    n = fl.size
+    other = ~jnp.eye(n, dtype=bool)
+    if fl.scheme == "jacobi":
+        ahead = other
+    else:  # priority: the vehicles before it in the landing order, and every non-flying one
+        ahead = fl.rank[None, :] < fl.rank[:, None]
+        ahead = ahead | ~flying[None, :]
+    return (other & ahead & valid[None, :]).astype(fl.pads.dtype)
+
+
+def _with_fleet_constraints(fl: FleetScenario, plans, active):
+    """The vehicles with :class:`Separation` and :class:`DownwashCylinder` appended to their
+    NMPCs' constraints, reading the plans (``scheme="none"``: unchanged)."""
+    vs = fl.vehicles
+    if fl.scheme == "none" or fl.size == 1:
+        return vs
+    n = fl.size
+    others = jnp.broadcast_to(jnp.swapaxes(plans, 0, 1), (n, *jnp.swapaxes(plans, 0, 1).shape))
+    full = lambda a: jnp.broadcast_to(a, (n,))  # noqa: E731
+    extra = (
+        Separation(full(fl.separation + fl.separation_margin), others, active),
+        DownwashCylinder(full(fl.downwash_radius + fl.separation_margin),
+                         full(fl.downwash_length), others, active),
+    )
+    return eqx.tree_at(lambda s: s.nmpc.constraints, vs, vs.nmpc.constraints + extra)
+
+
+def _downwash(fl: FleetScenario, x, status):
+    """The downwash force (n, 3) (N, world) on each vehicle from the flying vehicles above it."""
+    vs = fl.vehicles
+    p = x[:, 0:3]
+    d = p[None, :, :] - p[:, None, :]  # [i, j] = p_j - p_i
+    rho2 = jnp.sum(d[..., 0:2] ** 2, axis=-1)
+    dz = d[..., 2]
+    r, L = fl.downwash_radius, fl.downwash_length
+    weight = vs.plant.mass * vs.plant.gravity
+    shape = jnp.maximum(1.0 - rho2 / r**2, 0.0) * jnp.clip(1.0 - dz / L, 0.0, 1.0)
+    above = (dz > 0) & (status == STATUS.flying)[None, :] & ~jnp.eye(fl.size, dtype=bool)
+    push = fl.downwash_gain * jnp.sum(jnp.where(above, shape * weight[None, :], 0.0), axis=1)
+    push = jnp.where(jnp.isfinite(push), push, 0.0)
+    return jnp.zeros_like(p).at[:, 2].set(-push)
+
+
+def _collide(fl: FleetScenario, loops):
+    """Vehicles (flying or landed) closer than ``collision_distance`` to another have collided:
+    status ``collided``, frozen where they met."""
+    v = loops.vehicle
+    status = v.flight.status
+    d = pair_distances(v.x[:, 0:3])
+    hit = jnp.any(d < fl.collision_distance, axis=1)
+    moving = (status == STATUS.flying) | (status == STATUS.landed)
+    hit = hit & moving
+    new = jax.vmap(lambda h, st: STATUS.where(h, STATUS.collided, st))(hit, status)
+    flight = eqx.tree_at(
+        lambda f: (f.status, f.event_time), v.flight,
+        (new, jnp.where(hit, v.flight.t, v.flight.event_time)),
+    )
+    return eqx.tree_at(lambda s: s.vehicle.flight, loops, flight)
+
+
+def _only(tree):
+    """The one vehicle of a fleet of one (the vehicle axis dropped)."""
+    return jax.tree.map(lambda a: a[0], tree)
+
+
+def _expand(tree):
+    return jax.tree.map(lambda a: a[None], tree)
+
+
+def _fleet_init(fl: FleetScenario, config: SimConfig):
+    vs = fl.vehicles
+    N = config.horizon
+    if fl.size == 1:  # the single-vehicle loop itself (a vmap of one lane rounds otherwise)
+        return _expand(loop_init(_only(vs), config))
+    plans = jnp.broadcast_to(vs.x0[:, None, 0:3], (fl.size, N + 1, 3))
+    flying = jnp.ones(fl.size, bool)
+    active = _yield_to(fl, jnp.ones(fl.size, bool), flying)
+    loops = jax.vmap(loop_init, in_axes=(0, None))(_with_fleet_constraints(fl, plans, active),
+                                                  config)
+    return eqx.tree_at(lambda s: s.nmpc.plan, loops, plans, is_leaf=lambda a: a is None)
+
+
+def _fleet_step(fl: FleetScenario, config: SimConfig, loops, k):
+    vs = fl.vehicles
+    t = k * vs.ts[0]
+    targets = vehicle_targets(fl, t)
+    if fl.size == 1:
+        loops, outs = loop_step(_only(vs), config, _only(loops), k, targets[0])
+        return _expand(loops), _expand(outs)
+    plans, valid, flying = _neighbour_plans(fl, loops, vs.ts, config.horizon)
+    scs = _with_fleet_constraints(fl, plans, _yield_to(fl, valid, flying))
+    push = _downwash(fl, loops.vehicle.x, loops.vehicle.flight.status)
+    envs = eqx.tree_at(lambda e: e.wind_force, vs.env, vs.env.wind_force + push)
+    step = lambda s, st, p, e: loop_step(s, config, st, k, p, e)  # noqa: E731
+    loops, outs = jax.vmap(step)(scs, loops, targets, envs)
+    loops = _collide(fl, loops)
+    outs = eqx.tree_at(lambda o: o.status, outs, status_codes(loops.vehicle.flight.status))
+    return loops, outs
+
+
+def fleet_core(fl: FleetScenario, config: SimConfig, progress=None) -> Trajectory:
+    """The fleet's closed loop as a traceable function (``config`` resolved): every vehicle's
+    :class:`quadjax.Trajectory` stacked on the vehicle axis."""
+
+    def body(loops, k):
+        report_progress(progress, config, k)
+        return _fleet_step(fl, config, loops, k)
+
+    last, outs = jax.lax.scan(body, _fleet_init(fl, config), jnp.arange(config.steps))
+    T = config.steps * fl.vehicles.ts[0]
+    p_last = vehicle_targets(fl, T)
+    one = lambda s, o, st, p: trajectory(s, config, o, st, p)  # noqa: E731
+    return jax.vmap(one, in_axes=(0, 1, 0, 0))(fl.vehicles, outs, last, p_last)
+
+
+_fleet_jit = eqx.filter_jit(fleet_core)
+
+
+@eqx.filter_jit
+def _fleet_batch_jit(fleets, config, outputs, progress):
+    def lane(f):
+        tr = fleet_core(f, config, progress)
+        return tr if outputs is None else outputs(tr, f)
+
+    return jax.vmap(lane)(fleets)
+
+
+def _resolve(fl: FleetScenario, config: SimConfig) -> SimConfig:
+    vs = fl.vehicles
+    config = config.resolve(vs.nmpc.prediction_model, vs.x0.dtype)
+    ts = concrete(vs.ts)
+    if ts is not None and np.ptp(ts) != 0:
+        fail("simulate_fleet()", "ts", ts.tolist(), "one sample time for the whole fleet")
+    return fit_delay(config, vs.env.measurement_delay)
+
+
+def simulate_fleet(fl: FleetScenario, config: SimConfig = SimConfig(), progress=None):
+    """Run one fleet (jitted): every vehicle's :class:`quadjax.Trajectory` stacked on the vehicle
+    axis (``tr.x`` (n, K + 1, 13), ...). ``config`` and ``progress`` as for
+    :func:`quadjax.simulate` (one sample time for the whole fleet)."""
+    return _fleet_jit(fl, _resolve(fl, config), progress)
+
+
+def simulate_fleet_batch(fleets: FleetScenario, config: SimConfig = SimConfig(), outputs=None,
+                         progress=None):
+    """Run a stacked batch of fleets (a leading axis on every array: ``quadjax.scenarios.stack``) in
+    one compiled, vmapped call. ``outputs``: ``None`` (the trajectories, (B, n, ...)) or a
+    function ``(Trajectory of one fleet, FleetScenario) -> pytree`` applied inside the compiled
+    call (e.g. :func:`fleet_metrics`). A lane's failure stays in its lane."""
+    config = _resolve(jax.tree.map(lambda a: a[0], fleets), config)
+    config = fit_delay(config, fleets.vehicles.env.measurement_delay)
+    return _fleet_batch_jit(fleets, config, outputs, progress)
+
+
+def fleet_metrics(tr: Trajectory, fl: FleetScenario) -> dict:
+    """Metrics of one fleet run (pure ``jax.numpy``; vmap it over a batch of fleets).
+
+    Per vehicle (n,): every :func:`quadjax.run_metrics` entry, with ``target_error_m`` the final
+    distance to its pad (landing, ``landing_height`` above it) or its station (take-off).
+    Fleet: ``min_distance_m`` the least distance between two vehicles over the run;
+    ``min_distance_time_s`` when; ``collisions`` the vehicles that collided; ``lost`` the
+    vehicles that crashed, diverged or collided; ``all_settled_time_s`` the time from which
+    every vehicle stays within 5 cm of its target (NaN: some never does); ``fleet_outcome`` a
+    ``FLEET_OUTCOMES`` code: ``vehicle_lost`` if any is lost, else ``separation_violated`` if two
+    came closer than ``separation``, else ``not_settled`` if a vehicle is not within 5 cm of its
+    target at the end (or not settled), else ``success``."""
+    ts = fl.vehicles.ts[0]
+    per = jax.vmap(lambda t: run_metrics(t, ts))(tr)
+    d = pair_distances(jnp.swapaxes(tr.x[:, :, 0:3], 0, 1))  # (K + 1, n, n)
+    closest = jnp.min(d, axis=(1, 2))
+    k_min = jnp.argmin(closest)
+    status = tr.status[:, -1]
+    lost_codes = [STATUS.names.index(s) for s in ("crashed", "diverged", "collided")]
+    lost = jnp.isin(status, jnp.asarray(lost_codes))
+    collided = status == STATUS.names.index("collided")
+    error = per["final_position_error_m"]
+    settled = per["settled"] & (error < SETTLE_RADIUS_M)
+    all_settled = jnp.all(settled)
+    t_all = jnp.where(all_settled, jnp.max(per["settling_time_s"]), jnp.nan)
+    too_close = closest[k_min] < fl.separation
+    outcome = jnp.where(
+        jnp.any(lost), 3, jnp.where(too_close, 2, jnp.where(all_settled, 0, 1))
+    ).astype(jnp.int32)
+    return dict(
+        per,
+        target_error_m=error,
+        min_distance_m=closest[k_min],
+        min_distance_time_s=tr.t[0, k_min],
+        collisions=jnp.sum(collided).astype(jnp.int32),
+        lost=jnp.sum(lost).astype(jnp.int32),
+        all_settled_time_s=t_all,
+        fleet_outcome=outcome,
+    )

@@ -1,0 +1,240 @@
+"""A fleet on one deck: separation constraints, the schedule, downwash, collisions, failures.
+
+Oracles: the constraints' rows against their definitions written out per neighbour; the
+horizon fields against an explicit stage-by-stage evaluation; the downwash force against its
+formula for a vehicle straight below another; two vehicles whose straight paths cross against
+the same fleet without coordination (which comes closer than the separation: the test can fail);
+``fleet = 1`` against the single-vehicle loop to the bit; a poisoned or failed vehicle against
+the same fleets without it.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import quadjax as qj
+from quadjax.constraints import DownwashCylinder, Separation, at_nodes
+from quadjax.fleets import (
+    FLEET_OUTCOMES,
+    _downwash,
+    pad_layout,
+    pair_distances,
+    vehicle_targets,
+)
+from quadjax.ocp import constraint_problem
+from quadjax.scenarios import stack
+
+PARAMS = qj.crazyflie()
+#: one short loop for the fleet runs of the default tier (compiled once per fleet structure)
+SHORT = qj.SimConfig(steps=250, horizon=40, init_iters=20)
+#: two vehicles whose straight paths to their pads cross: each starts 0.6 m to the side of the
+#: deck's axis where the other's pad is
+CROSSING = dict(pads=[[0.0, -0.25], [0.0, 0.25]], start_offsets=[[0.0, 0.6, 0.0], [0.0, -0.6, 0.0]],
+                slot_gap=0.0, collision_distance=0.15)
+
+
+def test_separation_rows_against_their_definition():
+    others = jnp.array([[[0.1, 0.0, 1.0], [5.0, 5.0, 5.0], [0.0, 0.3, 1.2]]])
+    c = Separation(jnp.asarray(0.2), others, jnp.array([1.0, 0.0, 1.0]))
+    x = qj.hover_state((0.0, 0.0, 1.0))
+    g = at_nodes(c, 0)(x, None, None)
+    d = [0.1, None, np.sqrt(0.3**2 + 0.2**2)]
+    expected = [(0.04 - d[0] ** 2) / 0.4, -1.0, (0.04 - d[2] ** 2) / 0.4]
+    np.testing.assert_allclose(np.asarray(g), expected, rtol=1e-14)
+    assert g[0] > 0 and g[2] < 0  # 10 cm is too close, 36 cm is not
+
+
+def test_downwash_cylinder_rows_against_their_definition():
+    x = qj.hover_state((0.0, 0.0, 1.0))
+    # straight above within the length: inside; beside: outside; far above: outside
+    others = jnp.array([[[0.05, 0.0, 1.5], [0.3, 0.0, 1.0], [0.0, 0.0, 2.5]]])
+    c = DownwashCylinder(jnp.asarray(0.15), jnp.asarray(1.0), others, jnp.ones(3))
+    g = np.asarray(at_nodes(c, 0)(x, None, None))
+    side = [(0.15**2 - 0.05**2) / 0.3, (0.15**2 - 0.09) / 0.3, 0.15**2 / 0.3]
+    vertical = [(1 - 0.25) / 2, 1 / 2, (1 - 1.5**2) / 2]
+    np.testing.assert_allclose(g, np.minimum(side, vertical), rtol=1e-14)
+    assert g[0] > 0 and g[1] < 0 and g[2] < 0
+
+
+def test_horizon_fields_give_each_stage_its_node():
+    N = 5
+    others = jnp.arange((N + 1) * 2 * 3, dtype=float).reshape(N + 1, 2, 3) / 10.0
+    c = Separation(jnp.asarray(0.3), others, jnp.array([1.0, 1.0]))
+    xs = jnp.stack([qj.hover_state((0.1 * k, 0.2, 0.3 * k)) for k in range(N + 1)])
+    cons = constraint_problem((c,), PARAMS, jnp.zeros((N + 1, 13)), N, 4)
+    stage = jax.vmap(cons.stage)(xs[:-1], jnp.zeros((N, 4)), cons.stage_args)
+    terminal = cons.terminal(xs[-1], cons.terminal_args)
+    for k in range(1, N):
+        d = np.linalg.norm(np.asarray(xs[k, :3])[None] - np.asarray(others[k]), axis=1)
+        np.testing.assert_allclose(np.asarray(stage[k]), (0.09 - d**2) / 0.6, rtol=1e-13)
+    np.testing.assert_array_equal(np.asarray(stage[0]), -1.0)  # x_0 is measured, not decided
+    d = np.linalg.norm(np.asarray(xs[-1, :3])[None] - np.asarray(others[-1]), axis=1)
+    np.testing.assert_allclose(np.asarray(terminal), (0.09 - d**2) / 0.6, rtol=1e-13)
+
+
+def test_pad_layout_fits_the_deck_and_keeps_its_pitch():
+    for n in (1, 2, 3, 4, 8, 16):
+        pads = pad_layout(n)
+        assert pads.shape == (n, 2)
+        assert np.all(np.abs(pads) <= 0.5)
+        if n > 1:
+            d = np.asarray(pair_distances(jnp.asarray(np.c_[pads, np.zeros(n)])))
+            assert np.min(d) >= 0.25 - 1e-12, n  # the 1 m deck's grid of 0.25 m cells
+    np.testing.assert_allclose(pad_layout(4), [[-0.25, 0.25], [0.25, 0.25], [-0.25, -0.25],
+                                               [0.25, -0.25]])
+
+
+@pytest.mark.parametrize(
+    "kw, field",
+    [
+        (dict(n=0), "n"),
+        (dict(n=2.0), "n"),
+        (dict(n=3, pads=[[0.0, 0.0], [0.3, 0.0]]), "pads"),  # more vehicles than pads
+        (dict(n=2, pads=[[0.0, 0.0], [0.6, 0.0]]), "pads"),  # outside the 1 m deck
+        (dict(n=2, pads=[[0.0, 0.0], [0.1, 0.0]]), "pads"),  # closer than the separation
+        (dict(n=2, separation=0.0), "separation"),
+        (dict(n=2, separation=-0.1), "separation"),
+        (dict(n=2, downwash_radius=0.0), "downwash_radius"),
+        (dict(n=2, transfer_speed=float("nan")), "transfer_speed"),
+        (dict(n=3, order=[0, 0, 1]), "order"),
+        (dict(n=2, vehicles=[{}]), "vehicles"),
+        (dict(n=2, mission="hover"), "mission"),
+        (dict(n=2, scheme="sequential"), "scheme"),
+    ],
+)
+def test_bad_fleets_fail_naming_the_field(kw, field):
+    with pytest.raises((ValueError, TypeError), match=field):
+        qj.fleet("landing_l1_ge", **kw)
+
+
+def test_bad_vehicle_override_names_the_vehicle():
+    with pytest.raises(ValueError, match="vehicle 1.*mass_factor"):
+        qj.fleet("landing_l1_ge", n=2, vehicles=[{}, {"mass_factor": -1.0}])
+    with pytest.raises(ValueError, match="unknown landing scenario"):
+        qj.fleet("hover", n=2)
+
+
+def test_schedule_holds_then_descends_and_takeoff_ramps_to_the_station():
+    fl = qj.fleet("landing_l1_ge", n=2, slot_gap=1.0, hold_height=0.55, transfer_speed=0.25)
+    deck_z, h = 0.25, 0.05
+    at0 = np.asarray(vehicle_targets(fl, 0.0))
+    np.testing.assert_allclose(at0[:, 2], [deck_z + h, deck_z + 0.55])  # the second waits
+    np.testing.assert_allclose(at0[:, :2], np.asarray(fl.pads), atol=1e-15)
+    at = np.asarray(vehicle_targets(fl, 2.0))  # one second after its slot: 0.25 m lower
+    np.testing.assert_allclose(at[1, 2], deck_z + 0.55 - 0.25)
+    np.testing.assert_allclose(at[:, 0], np.asarray(fl.pads[:, 0]) + 0.5 * 2.0)  # on the deck
+    late = np.asarray(vehicle_targets(fl, 5.0))
+    np.testing.assert_allclose(late[:, 2], deck_z + h)
+    up = qj.fleet("landing_l1_ge", n=2, mission="takeoff", slot_gap=1.0)
+    goal = np.asarray(up.stations) + [0.0, 0.0, deck_z]
+    np.testing.assert_allclose(np.asarray(vehicle_targets(up, 60.0)), goal, atol=1e-12)
+    before = np.asarray(vehicle_targets(up, 0.5))  # the second still on its pad
+    np.testing.assert_allclose(before[1], [0.25 + 0.25, 0.0, deck_z + h], atol=1e-12)
+    np.testing.assert_allclose(np.asarray(up.vehicles.x0[:, 0:3]), np.asarray(
+        vehicle_targets(up, 0.0)), atol=1e-15)  # the take-off starts on the pads
+
+
+def test_downwash_force_against_its_formula():
+    fl = qj.fleet("landing_l1_ge", n=3, downwash_gain=0.3)
+    x = jnp.stack([qj.hover_state(p) for p in ((0.0, 0.0, 1.0), (0.05, 0.0, 1.4),
+                                                (2.0, 0.0, 1.2))])
+    status = jax.vmap(lambda _: qj.STATUS.flying)(jnp.arange(3))
+    f = np.asarray(_downwash(fl, x, status))
+    weight = float(PARAMS.mass * PARAMS.gravity)
+    expected = 0.3 * weight * (1 - 0.05**2 / 0.15**2) * (1 - 0.4 / 1.0)
+    np.testing.assert_allclose(f[0], [0.0, 0.0, -expected], rtol=1e-13)
+    np.testing.assert_array_equal(f[1:], 0.0)  # nobody above them (within the cylinder)
+    off = qj.fleet("landing_l1_ge", n=3)
+    np.testing.assert_array_equal(np.asarray(_downwash(off, x, status)), 0.0)
+
+
+def test_fleet_of_one_is_the_single_vehicle_loop_to_the_bit():
+    cfg = qj.SimConfig(steps=60, horizon=20, init_iters=10)
+    single = qj.simulate(qj.scenario("landing_l1_ge"), cfg)
+    one = qj.simulate_fleet(qj.fleet("landing_l1_ge", n=1), cfg)
+    for name in ("x", "p_ref", "u_nmpc", "u_l1", "u_applied", "thrust", "status"):
+        np.testing.assert_array_equal(np.asarray(getattr(one, name))[0],
+                                      np.asarray(getattr(single, name)), err_msg=name)
+
+
+@pytest.fixture(scope="module")
+def crossing():
+    """The crossing pair with the prioritised scheme and without coordination (one batch
+    program per scheme)."""
+    out = {}
+    for scheme in ("priority", "none"):
+        fl = qj.fleet("landing_l1_ge", n=2, scheme=scheme, **CROSSING)
+        out[scheme] = (fl, qj.simulate_fleet(fl, SHORT))
+    return out
+
+
+def test_crossing_paths_keep_the_separation(crossing):
+    fl, tr = crossing["priority"]
+    m = qj.fleet_metrics(tr, fl)
+    assert float(m["min_distance_m"]) >= float(fl.separation), float(m["min_distance_m"])
+    assert int(m["collisions"]) == 0 and int(m["lost"]) == 0
+    # the paths did cross: vehicle 0 (first in the order) flew across to its pad's side, the
+    # other gave way
+    x = np.asarray(tr.x)
+    assert x[0, 0, 1] > 0.5 and x[0, -1, 1] < -0.2
+    assert x[1, 0, 1] < -0.5
+
+
+def test_without_coordination_the_same_pair_collides(crossing):
+    fl, tr = crossing["none"]
+    m = qj.fleet_metrics(tr, fl)
+    assert float(m["min_distance_m"]) < float(fl.collision_distance)
+    collided = qj.STATUS.names.index("collided")
+    assert np.all(np.asarray(tr.status[:, -1]) == collided)
+    assert FLEET_OUTCOMES[int(m["fleet_outcome"])] == "vehicle_lost"
+    # both frozen where they met
+    k = int(np.argmax(np.asarray(tr.status[0]) == collided))
+    np.testing.assert_array_equal(np.asarray(tr.x[:, k]), np.asarray(tr.x[:, -1]))
+
+
+def test_a_failed_or_poisoned_vehicle_leaves_the_others_flying():
+    """Vehicle 1 of one fleet loses rotor 4, vehicle 2 of another starts from NaN: the others
+    fly on, and the first fleet, batched beside the poisoned one, is the fleet batched beside a
+    copy of itself, to the bit."""
+    nominal = qj.fleet("landing_l1_ge", n=3, slot_gap=0.0)
+    failed = qj.fleet("landing_l1_ge", n=3, slot_gap=0.0, vehicles=[{}, {"rotor4": 0.0}, {}])
+    poisoned = eqx_set_x0(nominal, 2, jnp.nan)
+    batch = qj.simulate_fleet_batch(stack([failed, poisoned]), SHORT)
+    status = np.asarray(batch.status[:, :, -1])
+    flying = qj.STATUS.names.index("flying")
+    assert status[0, 1] != flying and status[1, 2] == qj.STATUS.names.index("diverged")
+    for f, others in ((0, (0, 2)), (1, (0, 1))):
+        for i in others:
+            assert status[f, i] == flying, (f, i)
+            assert np.all(np.isfinite(np.asarray(batch.x[f, i])))
+    alone = qj.simulate_fleet_batch(stack([failed, failed]), SHORT)
+    np.testing.assert_array_equal(np.asarray(batch.x[0]), np.asarray(alone.x[1]))
+
+
+def eqx_set_x0(fl, i, value):
+    import equinox as eqx
+
+    return eqx.tree_at(lambda f: f.vehicles.x0, fl, fl.vehicles.x0.at[i].set(value))
+
+
+@pytest.mark.slow
+def test_fleet_of_four_lands_on_its_pads_within_2cm():
+    fl = qj.fleet("landing_l1_ge", n=4)
+    tr = qj.simulate_fleet(fl, qj.SimConfig(steps=900, horizon=100))
+    m = qj.fleet_metrics(tr, fl)
+    assert np.all(np.asarray(m["target_error_m"]) < 0.02), m["target_error_m"]
+    assert FLEET_OUTCOMES[int(m["fleet_outcome"])] == "success"
+    # on its own pad: the final horizontal position relative to the deck is the pad
+    rel = np.asarray(tr.x[:, -1, 0:2] - tr.p_ref[:, -1, 0:2])
+    assert np.all(np.abs(rel) < 0.02)
+
+
+@pytest.mark.slow
+def test_takeoff_of_four_reaches_its_stations():
+    fl = qj.fleet("landing_l1_ge", n=4, mission="takeoff")
+    tr = qj.simulate_fleet(fl, qj.SimConfig(steps=800, horizon=100))
+    m = qj.fleet_metrics(tr, fl)
+    goal = np.asarray(fl.stations) + np.asarray([0.0, 0.0, 0.25])
+    np.testing.assert_allclose(np.asarray(tr.x[:, -1, 0:3]), goal, atol=0.02)
+    assert float(m["min_distance_m"]) >= float(fl.separation)
