@@ -99,6 +99,10 @@ _TOP_KEYS = {
     "weights": "path of a tuned.json (quadjax tune): its weights override every run",
     "grid": "table: override name -> value or list of values (Cartesian product)",
     "monte_carlo": "table: override name -> {normal|uniform|lognormal = [a, b], relative, axes}",
+    "fleet": "vehicles per run: each run is a quadjax.fleet of that many on one deck (an integer "
+    ">= 1; the fleet's settings, e.g. separation or slot_gap, become grid and monte_carlo names)",
+    "mission": "a fleet's mission: 'landing' (default) or 'takeoff' (with fleet only)",
+    "scheme": "a fleet's coordination: 'priority' (default), 'jacobi' or 'none' (with fleet only)",
 }
 _FILE_VERSION = 1
 
@@ -161,6 +165,9 @@ class SweepConfig:
     scenario_is_dim: bool = False
     prediction: tuple = ("stock",)
     prediction_is_dim: bool = False
+    fleet: int = 0  # vehicles per run (0: single-vehicle runs)
+    mission: str = "landing"
+    scheme: str = "priority"
 
     def to_dict(self) -> dict:
         """The config as plain data (what the manifest stores and the fingerprint hashes)."""
@@ -185,6 +192,8 @@ class SweepConfig:
             out["prediction"] = (
                 list(self.prediction) if self.prediction_is_dim else self.prediction[0]
             )
+        if self.fleet:
+            out.update(fleet=self.fleet, mission=self.mission, scheme=self.scheme)
         return out
 
     def fingerprint(self) -> str:
@@ -308,10 +317,25 @@ def parse_config(config) -> SweepConfig:
     if not isinstance(paired, bool):
         _err("paired", paired, "must be true or false", TypeError)
 
+    fleet_n = _int_key(cfg, "fleet", 0, 1) if "fleet" in cfg else 0
+    mission = cfg.get("mission", "landing")
+    scheme = cfg.get("scheme", "priority")
+    if not fleet_n and ("mission" in cfg or "scheme" in cfg):
+        _err("mission" if "mission" in cfg else "scheme", cfg.get("mission", scheme),
+             "applies to fleets only (set fleet = n)")
+    from .fleets import MISSIONS, SCHEMES
+
+    if mission not in MISSIONS:
+        _err("mission", mission, f"is not one of {list(MISSIONS)}")
+    if scheme not in SCHEMES:
+        _err("scheme", scheme, f"is not one of {list(SCHEMES)}")
+    if fleet_n and "hover" in names:
+        _err("scenario", "hover", "is not a landing scenario (a fleet lands or takes off)")
+
     grid = cfg.get("grid", {})
     if not isinstance(grid, Mapping):
         _err("grid", grid, "must be a table of override -> value(s)", TypeError)
-    known = override_names()
+    known = override_names() + (FLEET_NAMES if fleet_n else [])
     grid_items = []
     for key, v in grid.items():
         if key not in known:
@@ -411,7 +435,7 @@ def parse_config(config) -> SweepConfig:
     for key, values in grid_items:  # cheap (no compile): a bad value fails here, naming its key
         for v in values:
             try:
-                _scenario(names[0], {key: v})
+                _build(fleet_n, mission, scheme, names[0], {key: v})
             except (ValueError, TypeError) as e:
                 raise type(e)(
                     f"sweep config: grid.{key} = {v!r} gives an invalid scenario: {e}"
@@ -442,6 +466,9 @@ def parse_config(config) -> SweepConfig:
         scenario_is_dim=isinstance(cfg["scenario"], (list, tuple)),
         prediction=tuple(predictions),
         prediction_is_dim=isinstance(cfg.get("prediction"), (list, tuple)),
+        fleet=fleet_n,
+        mission=mission,
+        scheme=scheme,
     )
 
 
@@ -517,6 +544,30 @@ def _scenario(name, kw):
     return scenario(name, **PREDICTIONS[kw.pop("prediction", "stock")], **kw)
 
 
+#: the fleet settings a fleet sweep may sweep or draw (the scalars of ``fleets.FLEET_DEFAULTS``)
+FLEET_NAMES = [
+    "start_spacing", "station_height", "slot_gap", "hold_height", "transfer_speed", "separation",
+    "separation_margin", "downwash_radius", "downwash_length", "downwash_gain",
+    "collision_distance",
+]
+
+
+def _build(fleet_n, mission, scheme, name, kw):
+    """A run: ``scenario(name, ...)``, or of a fleet sweep ``fleet(name, fleet_n, ...)`` (every
+    vehicle with the run's overrides and prediction)."""
+    if not fleet_n:
+        return _scenario(name, kw)
+    from .fleets import fleet
+
+    kw = dict(kw)
+    return fleet(name, fleet_n, mission=mission, scheme=scheme,
+                 **PREDICTIONS[kw.pop("prediction", "stock")], **kw)
+
+
+def _run(config, name, kw):
+    return _build(config.fleet, config.mission, config.scheme, name, kw)
+
+
 def run_table(config: SweepConfig) -> list:
     """Every run as ``(scenario, overrides, horizon, steps)`` in the dataset's C order (no draws).
 
@@ -577,7 +628,7 @@ def _check_scenarios(config, runs, kwargs):
         tries.append(("the run", dict(scenario=runs[i][0], **kwargs[i]), runs[i][0], kwargs[i]))
     for key, value, name, kw in tries:
         try:
-            _scenario(name, kw)
+            _run(config, name, kw)
         except (ValueError, TypeError) as e:
             raise type(e)(
                 f"sweep config: {key} = {value!r} gives an invalid scenario: {e}"
@@ -614,7 +665,7 @@ def estimate_memory(config: SweepConfig, chunk: int | None = None) -> float:
     itemsize = 8 if config.dtype == "float64" else 4
     steps = max(_steps_values(config))
     lanes_in_block = min(chunk, 64)
-    per_lane = itemsize * (
+    per_lane = max(config.fleet, 1) * itemsize * (
         steps * _TRAJ_FLOATS_PER_STEP * config.l1_substeps
         + (max(config.horizon) + 1) * _SOLVER_FLOATS_PER_STAGE
     )
@@ -629,7 +680,8 @@ def estimate_seconds(config: SweepConfig) -> float:
     ``benchmarks/results_2core_cpu.md`` (compiling, about a minute per static shape, not included)."""
     steps = float(np.mean(_steps_values(config)))
     stages = float(np.mean([n + 1 for n in config.horizon]))
-    return config.n_runs * steps * stages * config.rti_iters * _SECONDS_PER_STAGE_STEP
+    vehicles = max(config.fleet, 1)
+    return config.n_runs * vehicles * steps * stages * config.rti_iters * _SECONDS_PER_STAGE_STEP
 
 
 def check_size(config: SweepConfig, allow_large: bool = False) -> None:
@@ -687,6 +739,27 @@ def _lane_metrics(tr, sc):
     return run_metrics(tr, sc.ts)
 
 
+#: the per-vehicle metrics a fleet sweep keeps (dimension ``vehicle``), beside the fleet's scalars
+FLEET_VEHICLE_METRICS = ("outcome", "target_error_m", "settling_time_s", "max_tilt_deg",
+                         "solver_failures")
+#: the fleet's scalar metrics (``fleets.fleet_metrics``)
+FLEET_METRIC_NAMES = ("fleet_outcome", "min_distance_m", "min_distance_time_s", "collisions",
+                      "lost", "all_settled_time_s")
+
+
+def _fleet_lane_metrics(tr, fl):
+    from .fleets import fleet_metrics
+
+    m = fleet_metrics(tr, fl)
+    return {k: m[k] for k in (*FLEET_METRIC_NAMES, *FLEET_VEHICLE_METRICS)}
+
+
+def _metric_names(config) -> tuple:
+    from .metrics import METRIC_NAMES
+
+    return (*FLEET_METRIC_NAMES, *FLEET_VEHICLE_METRICS) if config.fleet else METRIC_NAMES
+
+
 def _groups(runs, chunk):
     """``[(group_key, c, [run indices])]``: the runs of one static shape, in order, cut into chunks
     (``c`` numbers the chunks of a group)."""
@@ -728,7 +801,11 @@ def _dispatch_chunk(config, runs, kwargs, indices, key):
     from .scenarios import stack
 
     padded = list(indices) + [indices[-1]] * (config.chunk - len(indices))
-    batch = stack([_scenario(runs[i][0], kwargs[i]) for i in padded])
+    batch = stack([_run(config, runs[i][0], kwargs[i]) for i in padded])
+    if config.fleet:
+        from .fleets import simulate_fleet_batch
+
+        return simulate_fleet_batch(batch, _sim_config(config, key), outputs=_fleet_lane_metrics)
     return simulate_batch(batch, _sim_config(config, key), outputs=_lane_metrics)
 
 
@@ -852,8 +929,7 @@ def sweep(
 
     from tqdm.auto import tqdm
 
-    from .metrics import METRIC_NAMES
-
+    metric_names = _metric_names(config)
     results = [None] * len(plan)
     todo = []
     for j, (key, c, idx) in enumerate(plan):
@@ -861,7 +937,7 @@ def sweep(
         if path is not None and path.exists():
             with np.load(path) as f:
                 # a chunk written before a metric existed is run again, not mixed in
-                if np.array_equal(f["runs"], idx) and set(METRIC_NAMES) <= set(f.files):
+                if np.array_equal(f["runs"], idx) and set(metric_names) <= set(f.files):
                     results[j] = {k: f[k] for k in f.files if k != "runs"}
                     continue
         todo.append((j, key, idx, path))
@@ -931,7 +1007,9 @@ def _dataset(config, runs, plan, results, draws):
     for k in names:
         dtype = results[0][k].dtype
         fill = -1 if np.issubdtype(dtype, np.integer) else np.nan
-        arr = np.full(n, fill, dtype=np.int64 if np.issubdtype(dtype, np.integer) else np.float64)
+        tail = results[0][k].shape[1:]  # (vehicles,) of a fleet's per-vehicle metric
+        arr = np.full((n, *tail), fill,
+                      dtype=np.int64 if np.issubdtype(dtype, np.integer) else np.float64)
         for (_, _, idx), res in zip(plan, results, strict=True):
             arr[np.asarray(idx)] = res[k]
         flat[k] = arr
@@ -939,7 +1017,10 @@ def _dataset(config, runs, plan, results, draws):
     coords = {}
     for d, values in config.dims:
         coords[d] = np.asarray(values)
-    data = {k: (dims, v.reshape(shape)) for k, v in flat.items()}
+    data = {k: (dims + ["vehicle"] * (v.ndim - 1), v.reshape(shape + v.shape[1:]))
+            for k, v in flat.items()}
+    if config.fleet:
+        coords["vehicle"] = np.arange(config.fleet)
     data["steps"] = (dims, np.array([r[3] for r in runs], dtype=np.int64).reshape(shape))
     for name, values in draws.items():
         if values.ndim == 1:
@@ -965,6 +1046,17 @@ def _dataset(config, runs, plan, results, draws):
     )
     for k, u in units.items():
         if k in ds:
+            ds[k].attrs["units"] = u
+    if config.fleet:
+        from .fleets import FLEET_OUTCOMES
+
+        ds["fleet_outcome"].attrs.update(
+            flag_values=np.arange(len(FLEET_OUTCOMES), dtype=np.int64),
+            flag_meanings=" ".join(FLEET_OUTCOMES),
+            long_name="the fleet's outcome (quadjax.fleets.FLEET_OUTCOMES)",
+        )
+        for k, u in (("min_distance_m", "m"), ("target_error_m", "m"),
+                     ("all_settled_time_s", "s"), ("min_distance_time_s", "s")):
             ds[k].attrs["units"] = u
     ds["settling_time_s"].attrs["long_name"] = (
         f"first time after which the position error stays < {SETTLE_RADIUS_M} m (NaN: never)"

@@ -238,3 +238,28 @@ def test_takeoff_of_four_reaches_its_stations():
     goal = np.asarray(fl.stations) + np.asarray([0.0, 0.0, 0.25])
     np.testing.assert_allclose(np.asarray(tr.x[:, -1, 0:3]), goal, atol=0.02)
     assert float(m["min_distance_m"]) >= float(fl.separation)
+
+
+def test_fleet_sweep_is_the_fleets_run_directly(tmp_path):
+    """``fleet = 2`` in a sweep config: every run a fleet, per-vehicle metrics on a ``vehicle``
+    dimension, each equal to the bit to the same fleet run through ``simulate_fleet_batch``."""
+    from quadjax.fleets import fleet_metrics
+    from quadjax.sweeps import parse_config
+
+    cfg = dict(scenario="landing_l1_ge", fleet=2, duration=0.3, horizon=10, init_iters=5,
+               chunk=1, grid={"separation": [0.2, 0.22]})
+    ds = qj.sweep(cfg, progress=False)
+    assert ds.target_error_m.dims == ("separation", "horizon", "sample", "vehicle")
+    config = qj.SimConfig(steps=30, horizon=10, init_iters=5)
+    for j, sep in enumerate((0.2, 0.22)):
+        fl = qj.fleet("landing_l1_ge", 2, separation=sep)
+        m = qj.simulate_fleet_batch(stack([fl]), config, outputs=fleet_metrics)
+        np.testing.assert_array_equal(ds.target_error_m.values[j, 0, 0],
+                                      np.asarray(m["target_error_m"])[0])
+        assert ds.fleet_outcome.values[j, 0, 0] == int(m["fleet_outcome"][0])
+    with pytest.raises(ValueError, match="mission"):
+        parse_config(dict(scenario="landing_l1_ge", mission="takeoff"))
+    with pytest.raises(ValueError, match="separation"):
+        parse_config(dict(scenario="landing_l1_ge", grid={"separation": [0.2]}))
+    with pytest.raises(ValueError, match="grid.separation"):
+        parse_config(dict(scenario="landing_l1_ge", fleet=2, grid={"separation": [-0.2]}))
