@@ -70,6 +70,9 @@ __all__ = [
     "simulate_fleet_batch",
     "fleet_metrics",
     "pair_distances",
+    "neighbour_plans",
+    "yield_to",
+    "with_fleet_constraints",
 ]
 
 #: the fleet's settings (``fleet()`` overrides; the others go to every vehicle's ``scenario()``)
@@ -363,23 +366,20 @@ def pair_distances(positions):
     return jnp.where(jnp.eye(n, dtype=bool), jnp.inf, dist)
 
 
-def _neighbour_plans(fl: FleetScenario, loops, ts, horizon: int):
-    """``(plans (n, N + 1, 3), valid (n,), flying (n,))``: what each vehicle publishes. A flying
-    vehicle its NMPC's shifted plan; a landed one rides the deck (its velocity held); a wreck
-    stays where it is; a non-finite plan is moved ``_FAR`` away and marked invalid."""
-    x = loops.vehicle.x
-    status = loops.vehicle.flight.status
-    flying = status == STATUS.flying
-    landed = status == STATUS.landed
+def neighbour_plans(x, flying, landed, plans, ts, horizon: int):
+    """``(plans (n, N + 1, 3), valid (n,))``: what each vehicle publishes, from the states ``x``
+    (n, 13), whether each flies or has landed (n,) and the NMPCs' shifted plans. A flying vehicle
+    its NMPC's plan; a landed one rides the deck (its velocity held); a wreck stays where it is; a
+    non-finite plan is moved ``_FAR`` away and marked invalid."""
     j = jnp.arange(horizon + 1, dtype=x.dtype)[None, :, None]
     velocity = jnp.where(landed[:, None], x[:, 7:10], 0.0)
     held = x[:, None, 0:3] + j * ts[:, None, None] * velocity[:, None, :]
-    plans = jnp.where(flying[:, None, None], loops.nmpc.plan, held)
+    plans = jnp.where(flying[:, None, None], plans, held)
     valid = jnp.all(jnp.isfinite(plans), axis=(1, 2))
-    return jnp.where(valid[:, None, None], plans, _FAR), valid, flying
+    return jnp.where(valid[:, None, None], plans, _FAR), valid
 
 
-def _yield_to(fl: FleetScenario, valid, flying):
+def yield_to(fl: FleetScenario, valid, flying):
     """``active`` (n, n): row ``i`` marks the vehicles vehicle ``i`` keeps away from."""
     n = fl.size
     other = ~jnp.eye(n, dtype=bool)
@@ -391,7 +391,7 @@ def _yield_to(fl: FleetScenario, valid, flying):
     return (other & ahead & valid[None, :]).astype(fl.pads.dtype)
 
 
-def _with_fleet_constraints(fl: FleetScenario, plans, active):
+def with_fleet_constraints(fl: FleetScenario, plans, active):
     """The vehicles with :class:`Separation` and :class:`DownwashCylinder` appended to their
     NMPCs' constraints, reading the plans (``scheme="none"``: unchanged)."""
     vs = fl.vehicles
@@ -457,8 +457,8 @@ def _fleet_init(fl: FleetScenario, config: SimConfig):
         return _expand(loop_init(_only(vs), config))
     plans = jnp.broadcast_to(vs.x0[:, None, 0:3], (fl.size, N + 1, 3))
     flying = jnp.ones(fl.size, bool)
-    active = _yield_to(fl, jnp.ones(fl.size, bool), flying)
-    loops = jax.vmap(loop_init, in_axes=(0, None))(_with_fleet_constraints(fl, plans, active),
+    active = yield_to(fl, jnp.ones(fl.size, bool), flying)
+    loops = jax.vmap(loop_init, in_axes=(0, None))(with_fleet_constraints(fl, plans, active),
                                                   config)
     return eqx.tree_at(lambda s: s.nmpc.plan, loops, plans, is_leaf=lambda a: a is None)
 
@@ -470,8 +470,11 @@ def _fleet_step(fl: FleetScenario, config: SimConfig, loops, k):
     if fl.size == 1:
         loops, outs = loop_step(_only(vs), config, _only(loops), k, targets[0])
         return _expand(loops), _expand(outs)
-    plans, valid, flying = _neighbour_plans(fl, loops, vs.ts, config.horizon)
-    scs = _with_fleet_constraints(fl, plans, _yield_to(fl, valid, flying))
+    status = loops.vehicle.flight.status
+    flying = status == STATUS.flying
+    plans, valid = neighbour_plans(loops.vehicle.x, flying, status == STATUS.landed,
+                                   loops.nmpc.plan, vs.ts, config.horizon)
+    scs = with_fleet_constraints(fl, plans, yield_to(fl, valid, flying))
     push = _downwash(fl, loops.vehicle.x, loops.vehicle.flight.status)
     envs = eqx.tree_at(lambda e: e.wind_force, vs.env, vs.env.wind_force + push)
     step = lambda s, st, p, e: loop_step(s, config, st, k, p, e)  # noqa: E731

@@ -263,3 +263,23 @@ def test_fleet_sweep_is_the_fleets_run_directly(tmp_path):
         parse_config(dict(scenario="landing_l1_ge", grid={"separation": [0.2]}))
     with pytest.raises(ValueError, match="grid.separation"):
         parse_config(dict(scenario="landing_l1_ge", fleet=2, grid={"separation": [-0.2]}))
+
+
+@pytest.mark.slow
+def test_joint_plan_is_no_worse_than_the_distributed_fixed_point():
+    """The centralised OCP's optimum is feasible and costs at most what the prioritised scheme's
+    fixed point costs (which is feasible for the joint problem too), and at least what the two
+    vehicles' own optima ignoring each other cost."""
+    from quadjax.fleet_ocp import distributed_plan, joint_plan
+
+    kw = dict(pads=[[0.0, -0.25], [0.0, 0.25]], slot_gap=0.0,
+              start_offsets=[[-2.0, 0.15, -4.45], [-2.0, -0.15, -4.45]])
+    fl = qj.fleet("landing_l1_ge", 2, **kw)
+    cfg = qj.SolverConfig(horizon=30)
+    joint = joint_plan(fl, fl.vehicles.x0, 0.0, cfg)
+    dist = distributed_plan(fl, fl.vehicles.x0, 0.0, cfg)
+    free = distributed_plan(qj.fleet("landing_l1_ge", 2, scheme="none", **kw), fl.vehicles.x0,
+                            0.0, cfg)
+    assert float(joint.max_violation) < 1e-5 and float(dist.max_violation) < 1e-5
+    assert float(free.min_distance) < 0.25 < float(joint.min_distance) + 1e-5
+    assert float(free.total) <= float(joint.total) <= float(dist.total) * (1 + 1e-6)
