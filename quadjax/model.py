@@ -71,6 +71,9 @@ class ModelKernels(eqx.Module):
     stage_jacobians: Callable = eqx.field(static=True)
     policy_rollout: Callable = eqx.field(static=True)
     unavailable_reason: Callable = eqx.field(static=True)
+    #: the kernels read ``(model, params, ts)`` (the model's array fields are runtime inputs: the
+    #: generated kernels of :mod:`quadjax.generated_model`) instead of ``(params, ts)``
+    model_argument: bool = eqx.field(static=True, default=False)
 
 
 class QuadrotorModel(eqx.Module):
@@ -148,10 +151,13 @@ class QuadrotorModel(eqx.Module):
         return jnp.concatenate([x0[None], xs])
 
     def kernels(self) -> ModelKernels | None:
-        """Compiled kernels of this exact model, or ``None`` (the JAX path). Only the stock class
-        has them: they implement its vector field, not a subclass's."""
+        """Compiled kernels of this model, or ``None`` (the JAX path). The stock class has its
+        hand-written ones (``quadrotor.cc``); any other model gets kernels generated from its own
+        ``step`` and ``step_jacobian`` (:mod:`quadjax.generated_model`), never the stock ones."""
         if type(self) is not QuadrotorModel:
-            return None
+            from . import generated_model
+
+            return generated_model.kernels_for(self)
         from . import native_model
 
         return native_model.KERNELS
@@ -270,27 +276,37 @@ def native_kernels(model: QuadrotorModel, dtype=None) -> ModelKernels | None:
     a ``RuntimeWarning`` naming the model, and the JAX path is used.
     """
     kernels = model.kernels()
-    if kernels is None or kernels.unavailable_reason() is not None:
+    if kernels is None:
         return None
     dtype = jnp.dtype(dtype or jnp.zeros(()).dtype)
     key = (type(model), dtype.name)
     if key not in _KERNEL_CHECKS:
-        with jax.ensure_compile_time_eval():  # concrete even when first reached inside a trace
-            _KERNEL_CHECKS[key] = _kernels_agree(model, kernels, dtype)
-        if not _KERNEL_CHECKS[key]:
+        reason = kernels.unavailable_reason()
+        if reason is not None:
+            if not kernels.model_argument:  # the stock library: resolve() reports it
+                return None
+            _KERNEL_CHECKS[key] = f"no generated kernels ({reason})"
+        else:
+            with jax.ensure_compile_time_eval():  # concrete even when first reached in a trace
+                _KERNEL_CHECKS[key] = _kernels_disagree(model, kernels, dtype)
+        if _KERNEL_CHECKS[key] is not None:
             warnings.warn(
-                f"{type(model).__name__}: its native kernels disagree with its JAX step on random "
-                "stages; using the JAX path",
+                f"{type(model).__name__}: {_KERNEL_CHECKS[key]}; using the JAX path",
                 RuntimeWarning,
                 stacklevel=2,
             )
-    return kernels if _KERNEL_CHECKS[key] else None
+    return kernels if _KERNEL_CHECKS[key] is None else None
 
 
-def _kernels_agree(model, kernels, dtype) -> bool:
+def _kernels_disagree(model, kernels, dtype) -> str | None:
+    """Why the kernels are refused (``None``: they agree with the model's JAX step)."""
     from .mpc import ddp
     from .params import crazyflie
 
+    if kernels.model_argument:  # generated kernels are checked on an unbatched instance
+        from .generated_model import probe_model
+
+        model = probe_model(model)
     params = jax.tree.map(lambda a: jnp.asarray(a, dtype), crazyflie())
     ts = jnp.asarray(0.01, dtype)
     xs, us = _kernel_check_stages(model, params, dtype)
@@ -306,17 +322,19 @@ def _kernels_agree(model, kernels, dtype) -> bool:
     hi = jnp.broadcast_to(jnp.asarray(params.t_max, dtype), (N, m))
     alpha = jnp.asarray(0.5, dtype)
     roll_ref = ddp.policy_rollout(step, xs, us, ks, Ks, lo, hi, alpha, args)
+    kargs = (model, *args) if kernels.model_argument else args
     try:
-        F = kernels.stage_jacobians(xs[:-1], us, args)
-        roll = kernels.policy_rollout(xs, us, ks, Ks, lo, hi, alpha, args)
-    except Exception:  # a kernel that cannot run on these operands is a kernel we do not use
-        return False
+        F = kernels.stage_jacobians(xs[:-1], us, kargs)
+        roll = kernels.policy_rollout(xs, us, ks, Ks, lo, hi, alpha, kargs)
+    except Exception as e:  # a kernel that cannot run on these operands is a kernel we do not use
+        return f"its native kernels failed on random stages ({type(e).__name__}: {e})"
     rtol = 1e-9 if dtype == jnp.float64 else 1e-4
     pairs = [(F, F_ref), *zip(roll, roll_ref, strict=True)]
-    return all(
+    agree = all(
         a.shape == b.shape and bool(jnp.all(jnp.abs(a - b) <= rtol * (1.0 + jnp.abs(b))))
         for a, b in pairs
     )
+    return None if agree else "its native kernels disagree with its JAX step on random stages"
 
 
 def check_model(model: QuadrotorModel, params: QuadParams | None = None, samples=3, seed=0):

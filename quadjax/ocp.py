@@ -189,8 +189,8 @@ class SolverConfig(eqx.Module):
             if integrator == "native" and kernels is None:
                 raise RuntimeError(
                     f"SolverConfig(integrator='native'): {type(model).__name__} has no usable "
-                    "native kernels (only the stock QuadrotorModel has them; they need the CPU "
-                    "and a C++ compiler)"
+                    "native kernels (the stock model's, or generated from a model whose step "
+                    "lowers to C++; they need the CPU and a C++ compiler)"
                 )
             integrator = "native" if kernels is not None else "jax"
         if (riccati, integrator) == (self.riccati, self.integrator):
@@ -383,11 +383,12 @@ def _problem(x0, xref, weights, params, ts, config, model, N, dtype):
         if kernels is None and config.integrator == "native":
             raise RuntimeError(f"{type(model).__name__} has no usable native kernels")
     hooks = {}
-    if kernels is not None:  # the kernels read (params, ts); the model is the stock one
+    if kernels is not None:  # stock kernels read (params, ts), generated ones (model, params, ts)
+        cut = 0 if kernels.model_argument else 1
         hooks = dict(
-            stage_jacobians=lambda xs, us, a: kernels.stage_jacobians(xs, us, a[1:]),
+            stage_jacobians=lambda xs, us, a: kernels.stage_jacobians(xs, us, a[cut:]),
             policy_rollout=lambda xs, us, ks, Ks, lo, hi, alpha, a: kernels.policy_rollout(
-                xs, us, ks, Ks, lo, hi, alpha, a[1:]
+                xs, us, ks, Ks, lo, hi, alpha, a[cut:]
             ),
         )
     lower, upper = model.input_bounds(params)

@@ -1,0 +1,133 @@
+// The XLA FFI handlers of a generated model kernel (quadjax/generated_model.py).
+//
+// Not a standalone header: quadjax.generated_model pastes it, after quadjax/mpc/ffi_parallel.h,
+// into each generated source behind the model's generated code, which defines in an anonymous
+// namespace:
+//
+//   using T = double;  (or float: one library per dtype)
+//   constexpr int64_t kStates, kInputs, kParams;  constexpr ffi::DataType kType;
+//   void step(const T* x, const T* u, const T* p, T* xn);  (model.step: RK4 or the model's own)
+//   void jacobian(const T* x, const T* u, const T* p, T* F);  (F = [f_x f_u], kStates rows)
+//
+// p is the model's packed runtime inputs (its array fields, the QuadParams leaves, ts; kParams
+// values per lane). The handlers are the stock quadrotor.cc's for any size: the step Jacobians
+// of every stage of every lane, and the DDP forward pass (feedback policy, box clipping, step).
+// Every leading axis of the operands is a batch axis (vmap_method="broadcast_all").
+
+namespace {
+
+constexpr int64_t kCols = kStates + kInputs;
+
+void all_jacobians(ffi::ThreadPool& pool, int64_t B, int64_t N, const T* xs, const T* us,
+                   const T* prm, T* F) {
+  quadjax::parallel_for(pool, B * N, 64, [=](int64_t start, int64_t stop) {
+    for (int64_t s = start; s < stop; ++s)
+      jacobian(xs + kStates * s, us + kInputs * s, prm + (s / N) * kParams, F + kStates * kCols * s);
+  });
+}
+
+// x_{k+1} = step(x_k, clip(ub_k + alpha k_k + K_k (x_k - xb_k), lo_k, hi_k)), x_0 = xb_0.
+void rollout_lane(int64_t b, int64_t N, const T* xb, const T* ub, const T* ks, const T* Ks,
+                  const T* lo, const T* hi, const T* alpha, const T* prm, T* xs, T* us) {
+  const T* p = prm + b * kParams;
+  const T a = alpha[b];
+  const T* xb_b = xb + b * (N + 1) * kStates;
+  T* xs_b = xs + b * (N + 1) * kStates;
+  for (int64_t i = 0; i < kStates; ++i) xs_b[i] = xb_b[i];
+  for (int64_t k = 0; k < N; ++k) {
+    const int64_t s = b * N + k;
+    const T* x = xs_b + kStates * k;
+    T dx[kStates];
+    for (int64_t i = 0; i < kStates; ++i) dx[i] = x[i] - xb_b[kStates * k + i];
+    T* u = us + kInputs * s;
+    for (int64_t j = 0; j < kInputs; ++j) {
+      const T* Kj = Ks + (kInputs * s + j) * kStates;
+      T fb = T(0);
+      for (int64_t i = 0; i < kStates; ++i) fb += Kj[i] * dx[i];
+      T v = (ub[kInputs * s + j] + a * ks[kInputs * s + j]) + fb;
+      v = std::fmax(v, lo[kInputs * s + j]);
+      u[j] = std::fmin(v, hi[kInputs * s + j]);
+    }
+    step(x, u, p, xs_b + kStates * (k + 1));
+  }
+}
+
+ffi::Error check(const ffi::AnyBuffer& b, int64_t count, const char* what) {
+  if (static_cast<int64_t>(b.element_count()) != count)
+    return ffi::Error::InvalidArgument(std::string("generated kernel: bad size of ") + what);
+  if (b.element_type() != kType)
+    return ffi::Error::InvalidArgument(std::string("generated kernel: dtype of ") + what);
+  return ffi::Error::Success();
+}
+
+const T* in(const ffi::AnyBuffer& b) { return static_cast<const T*>(b.untyped_data()); }
+
+// The batch size (product of the leading axes) and N of an operand (..., N, last).
+bool batch_and_steps(const ffi::AnyBuffer& b, int64_t last, int64_t* B, int64_t* N) {
+  const auto d = b.dimensions();
+  const int r = static_cast<int>(d.size());
+  if (r < 2 || d[r - 1] != last) return false;
+  *B = 1;
+  for (int i = 0; i < r - 2; ++i) *B *= d[i];
+  *N = d[r - 2];
+  return true;
+}
+
+ffi::Error JacobiansImpl(ffi::AnyBuffer xs, ffi::AnyBuffer us, ffi::AnyBuffer prm,
+                         ffi::Result<ffi::AnyBuffer> F, ffi::ThreadPool pool) {
+  int64_t B, N;
+  if (!batch_and_steps(xs, kStates, &B, &N))
+    return ffi::Error::InvalidArgument("generated jacobians: xs must be (..., N, n)");
+  for (auto e : {check(xs, B * N * kStates, "xs"), check(us, B * N * kInputs, "us"),
+                 check(prm, B * kParams, "params")})
+    if (!e.success()) return e;
+  all_jacobians(pool, B, N, in(xs), in(us), in(prm), static_cast<T*>(F->untyped_data()));
+  return ffi::Error::Success();
+}
+
+ffi::Error RolloutImpl(ffi::AnyBuffer xb, ffi::AnyBuffer ub, ffi::AnyBuffer ks, ffi::AnyBuffer Ks,
+                       ffi::AnyBuffer lo, ffi::AnyBuffer hi, ffi::AnyBuffer alpha,
+                       ffi::AnyBuffer prm, ffi::Result<ffi::AnyBuffer> xs,
+                       ffi::Result<ffi::AnyBuffer> us, ffi::ThreadPool pool) {
+  int64_t B, N;
+  if (!batch_and_steps(ub, kInputs, &B, &N))
+    return ffi::Error::InvalidArgument("generated rollout: us must be (..., N, m)");
+  for (auto e : {check(xb, B * (N + 1) * kStates, "xs"), check(ub, B * N * kInputs, "us"),
+                 check(ks, B * N * kInputs, "ks"), check(Ks, B * N * kInputs * kStates, "Ks"),
+                 check(lo, B * N * kInputs, "lower"), check(hi, B * N * kInputs, "upper"),
+                 check(alpha, B, "alpha"), check(prm, B * kParams, "params")})
+    if (!e.success()) return e;
+  const T *xb_ = in(xb), *ub_ = in(ub), *ks_ = in(ks), *Ks_ = in(Ks), *lo_ = in(lo),
+          *hi_ = in(hi), *al_ = in(alpha), *p_ = in(prm);
+  T* xs_ = static_cast<T*>(xs->untyped_data());
+  T* us_ = static_cast<T*>(us->untyped_data());
+  quadjax::parallel_for(pool, B, 4, [=](int64_t start, int64_t stop) {
+    for (int64_t b = start; b < stop; ++b)
+      rollout_lane(b, N, xb_, ub_, ks_, Ks_, lo_, hi_, al_, p_, xs_, us_);
+  });
+  return ffi::Error::Success();
+}
+
+}  // namespace
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxGeneratedJacobians, JacobiansImpl,
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::AnyBuffer>()  // xs (N, n)
+                                  .Arg<ffi::AnyBuffer>()  // us (N, m)
+                                  .Arg<ffi::AnyBuffer>()  // packed inputs (kParams,)
+                                  .Ret<ffi::AnyBuffer>()  // F (N, n, n + m)
+                                  .Ctx<ffi::ThreadPool>());
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxGeneratedRollout, RolloutImpl,
+                              ffi::Ffi::Bind()
+                                  .Arg<ffi::AnyBuffer>()  // xs (N + 1, n), the reference path
+                                  .Arg<ffi::AnyBuffer>()  // us (N, m)
+                                  .Arg<ffi::AnyBuffer>()  // ks (N, m)
+                                  .Arg<ffi::AnyBuffer>()  // Ks (N, m, n)
+                                  .Arg<ffi::AnyBuffer>()  // lower (N, m)
+                                  .Arg<ffi::AnyBuffer>()  // upper (N, m)
+                                  .Arg<ffi::AnyBuffer>()  // alpha ()
+                                  .Arg<ffi::AnyBuffer>()  // packed inputs (kParams,)
+                                  .Ret<ffi::AnyBuffer>()  // xs (N + 1, n)
+                                  .Ret<ffi::AnyBuffer>()  // us (N, m)
+                                  .Ctx<ffi::ThreadPool>());
