@@ -157,6 +157,11 @@ _BINARY = {
 _COMMUTATIVE = {"add", "add_any", "mul", "max", "min", "eq", "ne", "and", "or", "xor"}
 _COMPARISON = {"eq", "ne", "lt", "le", "gt", "ge", "is_finite"}
 
+#: in vector mode: infix operators stay, every function becomes ``qjv_<name>`` (VECTOR_PRELUDE)
+_VECTOR_INFIX = {"neg", "square", "add", "add_any", "sub", "mul", "div"} | (
+    _COMPARISON - {"is_finite"}
+) | {"and", "or", "xor"}
+
 #: helpers the emitted expressions call (NaN-propagating max/min as XLA's, sign, remainder)
 PRELUDE = """\
 template <typename T> inline T qj_max(T a, T b) { return (a != a) ? a : ((b != b) ? b : (a > b ? a : b)); }
@@ -165,6 +170,36 @@ template <typename T> inline T qj_sign(T a) { return (a > T(0)) ? T(1) : ((a < T
 template <typename T> inline T qj_rem(T a, T b) { if constexpr (std::is_floating_point_v<T>) return std::fmod(a, b); else return a % b; }
 inline bool qj_not(bool a) { return !a; }
 template <typename T> inline T qj_not(T a) { return ~a; }
+"""
+
+#: the vector mode's helpers, for ``T`` (the float type) and ``kW`` lanes declared before it:
+#: ``V`` (kW values of T, one per stage), ``VM`` (its comparison masks, -1 true / 0 false)
+VECTOR_PRELUDE = r"""
+typedef T V __attribute__((vector_size(sizeof(T) * kW)));
+typedef decltype(V{} < V{}) VM;
+inline V qjv_splat(T a) { return V{} + a; }
+inline VM qjv_mask(bool a) { return a ? (V{} == V{}) : (V{} != V{}); }
+inline V qjv_select(VM p, V a, V b) { return p ? b : a; }
+inline V qjv_b2f(VM m) { return m ? qjv_splat(T(1)) : V{}; }
+inline VM qjv_not(VM m) { return ~m; }
+inline V qjv_max(V a, V b) { return (a != a) ? a : ((b != b) ? b : (a > b ? a : b)); }
+inline V qjv_min(V a, V b) { return (a != a) ? a : ((b != b) ? b : (a < b ? a : b)); }
+inline V qjv_sign(V a) { return a > T(0) ? qjv_splat(T(1)) : (a < T(0) ? qjv_splat(T(-1)) : a); }
+#define QJV_UNARY(name, f)   inline V qjv_##name(V a) { V r; for (int i = 0; i < kW; ++i) r[i] = f(a[i]); return r; }
+#define QJV_BINARY(name, f)   inline V qjv_##name(V a, V b) { V r; for (int i = 0; i < kW; ++i) r[i] = f(a[i], b[i]); return r; }
+QJV_UNARY(sin, std::sin) QJV_UNARY(cos, std::cos) QJV_UNARY(tan, std::tan)
+QJV_UNARY(asin, std::asin) QJV_UNARY(acos, std::acos) QJV_UNARY(atan, std::atan)
+QJV_UNARY(sinh, std::sinh) QJV_UNARY(cosh, std::cosh) QJV_UNARY(tanh, std::tanh)
+QJV_UNARY(asinh, std::asinh) QJV_UNARY(acosh, std::acosh) QJV_UNARY(atanh, std::atanh)
+QJV_UNARY(exp, std::exp) QJV_UNARY(exp2, std::exp2) QJV_UNARY(log, std::log)
+QJV_UNARY(log1p, std::log1p) QJV_UNARY(expm1, std::expm1) QJV_UNARY(sqrt, std::sqrt)
+QJV_UNARY(cbrt, std::cbrt) QJV_UNARY(abs, std::abs) QJV_UNARY(floor, std::floor)
+QJV_UNARY(ceil, std::ceil) QJV_UNARY(erf, std::erf) QJV_UNARY(erfc, std::erfc)
+inline V qjv_rsqrt(V a) { return T(1) / qjv_sqrt(a); }
+inline V qjv_logistic(V a) { return T(1) / (T(1) + qjv_exp(-a)); }
+inline VM qjv_is_finite(V a) { return (a == a) & (qjv_abs(a) != std::numeric_limits<T>::infinity()); }
+QJV_BINARY(pow, std::pow) QJV_BINARY(atan2, std::atan2) QJV_BINARY(rem, std::fmod)
+QJV_BINARY(nextafter, std::nextafter)
 """
 
 
@@ -231,18 +266,31 @@ def _np_fold(name, args, out_dtype):
 class Emitter:
     """Straight-line C++ statements with constant folding and common-subexpression elimination."""
 
-    def __init__(self, prefix="v"):
+    def __init__(self, prefix="v", vector_dtype=None):
         self.lines: list[str] = []
         self._cse: dict = {}
         self._count = 0
         self._prefix = prefix
+        # vector mode: every local is a V (the float type ``vector_dtype``) or a VM (a mask),
+        # constants become splatted locals, functions the qjv_ helpers of VECTOR_PRELUDE
+        self.vector = None if vector_dtype is None else np.dtype(vector_dtype)
         self._neg_of: dict = {}  # a negated local -> the local it negates
 
     def _new(self, expr: str, dtype) -> Sym:
         name = f"{self._prefix}{self._count}"
         self._count += 1
-        self.lines.append(f"const {c_type(dtype)} {name} = {expr};")
+        self.lines.append(f"const {self.ctype(dtype)} {name} = {expr};")
         return Sym(name, dtype)
+
+    def ctype(self, dtype) -> str:
+        dtype = np.dtype(dtype)
+        if self.vector is None:
+            return c_type(dtype)
+        if dtype == self.vector:
+            return "V"
+        if dtype == np.bool_:
+            return "VM"
+        raise NotLowerable(f"not vectorisable: dtype {dtype.name}")
 
     def op(self, name: str, args, out_dtype) -> Sym | np.generic:
         """One elementwise operation on scalars."""
@@ -259,12 +307,17 @@ class Emitter:
         key = (name, out_dtype.name, *map(_key, args))
         if key in self._cse:
             return self._cse[key]
-        if name in _UNARY_FLOAT:
-            template = _UNARY_FLOAT[name]
-        elif name in _BINARY:
-            template = _BINARY[name]
-        else:
+        if name not in _UNARY_FLOAT and name not in _BINARY:
             raise NotLowerable(f"not lowerable: primitive {name}")
+        if self.vector is not None and name not in _VECTOR_INFIX:
+            if any(a.dtype.kind in "iu" for a in args) or out_dtype.kind in "iu":
+                raise NotLowerable(f"not vectorisable: integer {name}")
+            operands = ", ".join(f"{{{i}}}" for i in range(len(args)))
+            template = f"qjv_{name}({operands})"
+        elif name in _UNARY_FLOAT:
+            template = _UNARY_FLOAT[name]
+        else:
+            template = _BINARY[name]
         text = [self.text(a) for a in args]
         expr = template.format(*text, T=c_type(out_dtype))
         out = self._new(expr, out_dtype)
@@ -320,7 +373,10 @@ class Emitter:
         if len(cases) == 2 and pred.dtype == np.bool_:
             key = ("select", *map(_key, (pred, *cases)))
             if key not in self._cse:
-                expr = f"({pred.name} ? {self.text(cases[1])} : {self.text(cases[0])})"
+                if self.vector is not None:
+                    expr = f"qjv_select({pred.name}, {self.text(cases[0])}, {self.text(cases[1])})"
+                else:
+                    expr = f"({pred.name} ? {self.text(cases[1])} : {self.text(cases[0])})"
                 self._cse[key] = self._new(expr, dtype)
             return self._cse[key]
         out = cases[-1]
@@ -337,11 +393,29 @@ class Emitter:
             return np.asarray(a).astype(dtype)[()]
         key = ("convert", dtype.name, _key(a))
         if key not in self._cse:
-            self._cse[key] = self._new(f"static_cast<{c_type(dtype)}>({a.name})", dtype)
+            if self.vector is None:
+                expr = f"static_cast<{c_type(dtype)}>({a.name})"
+            elif a.dtype == np.bool_ and dtype == self.vector:
+                expr = f"qjv_b2f({a.name})"
+            else:
+                raise NotLowerable(f"not vectorisable: {a.dtype.name} to {dtype.name}")
+            self._cse[key] = self._new(expr, dtype)
         return self._cse[key]
 
     def text(self, a) -> str:
-        return a.name if isinstance(a, Sym) else _literal(a)
+        """The C++ operand of a scalar (in vector mode a constant is a splatted local)."""
+        if isinstance(a, Sym):
+            return a.name
+        if self.vector is None:
+            return _literal(a)
+        key = ("const", *_key(a))
+        if key not in self._cse:
+            if a.dtype == np.bool_:
+                expr, dtype = f"qjv_mask({_literal(a)})", np.bool_
+            else:
+                expr, dtype = f"qjv_splat({_literal(np.asarray(a).astype(self.vector)[()])})", self.vector
+            self._cse[key] = self._new(expr, dtype)
+        return self._cse[key].name
 
 
 # --------------------------------------------------------------------------------------------
@@ -671,7 +745,7 @@ def _scan(em, p, ins):
     return [*carry, *stacked]
 
 
-def lower(fn, in_avals, in_names, out_names, prefix="v"):
+def lower(fn, in_avals, in_names, out_names, prefix="v", vector_dtype=None):
     """Straight-line C++ statements computing ``fn`` (arrays in, arrays out).
 
     ``in_avals``: ``jax.ShapeDtypeStruct`` of each input; ``in_names``: for each input a function
@@ -679,9 +753,13 @@ def lower(fn, in_avals, in_names, out_names, prefix="v"):
     ``out_names``: for each output a function ``flat index -> C++ lvalue``. Returns the list of
     statements (the outputs written last, every element of every output). Raises
     :class:`NotLowerable` (naming the primitive) when the jaxpr cannot be lowered.
+
+    ``vector_dtype``: emit the vector mode instead, for ``VECTOR_PRELUDE``'s ``V`` of that float
+    dtype: the same statements on ``kW`` independent instances at once (one per SIMD lane), for
+    jaxprs whose run-time values are all of that dtype or boolean (``NotLowerable`` otherwise).
     """
     closed = jax.make_jaxpr(fn)(*in_avals)
-    em = Emitter(prefix)
+    em = Emitter(prefix, vector_dtype)
     args = []
     for aval, name in zip(in_avals, in_names, strict=True):
         a = np.empty(aval.shape, dtype=object)

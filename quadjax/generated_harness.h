@@ -8,6 +8,8 @@
 //   constexpr int64_t kStates, kInputs, kParams;  constexpr ffi::DataType kType;
 //   void step(const T* x, const T* u, const T* p, T* xn);  (model.step: RK4 or the model's own)
 //   void jacobian(const T* x, const T* u, const T* p, T* F);  (F = [f_x f_u], kStates rows)
+//   constexpr int kW; V, VM (codegen.VECTOR_PRELUDE); constexpr bool kVectorJacobian;
+//   void jacobian_v(const V* X, const V* U, const V* P, V* F);  (kW stages in SIMD lanes)
 //
 // p is the model's packed runtime inputs (its array fields, the QuadParams leaves, ts; kParams
 // values per lane). The handlers are the stock quadrotor.cc's for any size: the step Jacobians
@@ -18,10 +20,30 @@ namespace {
 
 constexpr int64_t kCols = kStates + kInputs;
 
+// kW stages s0 .. s0 + kW - 1 at once: their operands gathered into SIMD lanes, F scattered back.
+void jacobians_simd(int64_t s0, int64_t N, const T* xs, const T* us, const T* prm, T* F) {
+  alignas(64) V X[kStates], U[kInputs], P[kParams], J[kStates * kCols];
+  for (int l = 0; l < kW; ++l) {
+    const int64_t s = s0 + l;
+    for (int64_t i = 0; i < kStates; ++i) X[i][l] = xs[kStates * s + i];
+    for (int64_t i = 0; i < kInputs; ++i) U[i][l] = us[kInputs * s + i];
+    const T* p = prm + (s / N) * kParams;
+    for (int64_t i = 0; i < kParams; ++i) P[i][l] = p[i];
+  }
+  jacobian_v(X, U, P, J);
+  for (int l = 0; l < kW; ++l) {
+    T* out = F + kStates * kCols * (s0 + l);
+    for (int64_t i = 0; i < kStates * kCols; ++i) out[i] = J[i][l];
+  }
+}
+
 void all_jacobians(ffi::ThreadPool& pool, int64_t B, int64_t N, const T* xs, const T* us,
                    const T* prm, T* F) {
   quadjax::parallel_for(pool, B * N, 64, [=](int64_t start, int64_t stop) {
-    for (int64_t s = start; s < stop; ++s)
+    int64_t s = start;
+    if constexpr (kVectorJacobian)
+      for (; s + kW <= stop; s += kW) jacobians_simd(s, N, xs, us, prm, F);
+    for (; s < stop; ++s)
       jacobian(xs + kStates * s, us + kInputs * s, prm + (s / N) * kParams, F + kStates * kCols * s);
   });
 }

@@ -1,0 +1,153 @@
+#!/usr/bin/env python
+"""Generated kernels: the lag-aware model (17 states) against the stock one, in one process.
+
+    python benchmarks/bench_codegen.py [--reps 30] [--landing-s 2.0] [--float32]
+
+Three solvers of the landing OCP (N = 100, Ts = 0.01 s, start [2, 0, 5], Table 5.2's far
+weights, R = 1000): the stock ``QuadrotorModel`` with its hand-written kernels
+(``quadrotor.cc``), :class:`quadjax.MotorLagModel` (tau = 50 ms) on the JAX path
+(``integrator="jax"``) and the same model with the kernels generated from its JAX step
+(``integrator="auto"``, :mod:`quadjax.generated_model`). Medians of ``--reps`` calls, after a
+warm-up, of: one RTI through ``solve_ocp`` from the converged solution; a batch of 64 RTIs
+(``jax.jit(jax.vmap(solve_ocp))``, x0 perturbed); and a closed-loop landing
+(``qj.simulate(scenario("landing_nmpc"[, lag_aware=True]))``, ``--landing-s`` seconds, fewer
+repeats). Ratios are against the stock model. The Riccati sweep is the native one everywhere.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+TS = 0.01
+HORIZON = 100
+TAU = 0.05
+
+
+def _median(fn, reps):
+    import jax
+
+    jax.block_until_ready(fn())  # warm-up (compile)
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def _instance(model, dtype):
+    """``(x0, xref, weights, params, ts)`` of the landing for ``model`` (13 or 17 states)."""
+    import jax.numpy as jnp
+
+    import quadjax as qj
+    from quadjax.nmpc import TABLE_5_2_Q_FAR
+
+    params = qj.crazyflie(motor_time_constant=TAU)
+    hover = float(qj.hover_thrust(params))
+    extra = model.state_dim - 13
+    x0 = jnp.concatenate([qj.hover_state((2.0, 0.0, 5.0), dtype), jnp.full(extra, hover, dtype)])
+    ref = jnp.concatenate([qj.hover_state((0.0, 0.0, 0.3), dtype), jnp.full(extra, hover, dtype)])
+    xref = jnp.tile(ref, (HORIZON + 1, 1))
+    q = jnp.concatenate([jnp.asarray(TABLE_5_2_Q_FAR, dtype), jnp.zeros(extra, dtype)])
+    weights = qj.CostWeights(q, jnp.full(4, 1000.0, dtype), q, jnp.full(4, hover, dtype))
+    return x0, xref, weights, params, jnp.asarray(TS, dtype)
+
+
+def _solver_rows(name, model, integrator, dtype, reps):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import quadjax as qj
+
+    x0, xref, w, params, ts = _instance(model, dtype)
+    converged = qj.solve_ocp(
+        x0, xref, w, params, ts, qj.SolverConfig(horizon=HORIZON, integrator=integrator), model=model
+    )
+    u = converged.u
+    cfg = qj.SolverConfig(horizon=HORIZON, mode="rti", rti_iters=1, integrator=integrator)
+    resolved = cfg.resolve(model, dtype)
+    one = lambda: qj.solve_ocp(x0, xref, w, params, ts, cfg, u, model=model)  # noqa: E731
+    t_one = _median(one, reps)
+    rng = np.random.default_rng(0)
+    X = np.tile(np.asarray(x0, np.float64), (64, 1))
+    X[:, :3] += 0.05 * rng.standard_normal((64, 3))
+    X = jnp.asarray(X, dtype)
+    batched = jax.jit(jax.vmap(lambda x: qj.solve_ocp(x, xref, w, params, ts, cfg, u, model=model)))
+    t_batch = _median(lambda: batched(X), max(3, reps // 5))
+    return dict(name=name, integrator=resolved.integrator, rti=t_one, batch=t_batch)
+
+
+def _landing(name, lag_aware, integrator, dtype, seconds, reps):
+    import jax.numpy as jnp
+
+    import quadjax as qj
+
+    sc = qj.scenario("landing_nmpc", motor_time_constant=TAU, lag_aware=lag_aware)
+    sc = jax_cast(sc, dtype)
+    cfg = qj.SimConfig(steps=int(round(seconds / TS)), horizon=HORIZON, integrator=integrator)
+    traj = qj.simulate(sc, cfg)
+    t = _median(lambda: qj.simulate(sc, cfg), reps)
+    return t, float(jnp.linalg.norm(traj.x[-1, :3]))
+
+
+def jax_cast(tree, dtype):
+    import jax
+    import jax.numpy as jnp
+
+    return jax.tree.map(
+        lambda a: a.astype(dtype) if jnp.issubdtype(jnp.asarray(a).dtype, jnp.floating) else a, tree
+    )
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--reps", type=int, default=30)
+    ap.add_argument("--landing-s", type=float, default=2.0)
+    ap.add_argument("--landing-reps", type=int, default=3)
+    ap.add_argument("--float32", action="store_true")
+    args = ap.parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_x64", not args.float32)
+    import jax.numpy as jnp
+
+    import quadjax as qj
+
+    dtype = jnp.float32 if args.float32 else jnp.float64
+    cases = [
+        ("stock, hand-written kernels", qj.QuadrotorModel(), "auto", False),
+        ("lag-aware, JAX path", qj.MotorLagModel(), "jax", True),
+        ("lag-aware, generated kernels", qj.MotorLagModel(), "auto", True),
+    ]
+    rows = []
+    for name, model, integrator, lag in cases:
+        print(f"[bench_codegen] {name} ...", file=sys.stderr, flush=True)
+        row = _solver_rows(name, model, integrator, dtype, args.reps)
+        row["landing"], row["miss"] = _landing(
+            name, lag, integrator, dtype, args.landing_s, args.landing_reps
+        )
+        rows.append(row)
+    base = rows[0]
+    print(
+        f"\n{jnp.dtype(dtype).name}, N = {HORIZON}, medians ({args.reps} RTIs, "
+        f"{max(3, args.reps // 5)} batches, {args.landing_reps} landings of {args.landing_s} s)\n"
+    )
+    print("| model, kernels | integrator | one RTI (ms) | ratio | batch-64 RTI (ms) | ratio | "
+          "landing (s) | ratio |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['name']} | {r['integrator']} | {r['rti'] * 1e3:.3f} | "
+            f"{r['rti'] / base['rti']:.2f}x | {r['batch'] * 1e3:.2f} | "
+            f"{r['batch'] / base['batch']:.2f}x | {r['landing']:.3f} | "
+            f"{r['landing'] / base['landing']:.2f}x |"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
