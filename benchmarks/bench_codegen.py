@@ -8,7 +8,9 @@ weights, R = 1000): the stock ``QuadrotorModel`` with its hand-written kernels
 (``quadrotor.cc``), :class:`quadjax.MotorLagModel` (tau = 50 ms) on the JAX path
 (``integrator="jax"``) and the same model with the kernels generated from its JAX step
 (``integrator="auto"``, :mod:`quadjax.generated_model`). Medians of ``--reps`` calls, after a
-warm-up, of: one RTI through ``solve_ocp`` from the converged solution; a batch of 64 RTIs
+warm-up, of: one RTI from the converged solution (``jax.jit`` of ``solve_ocp``: the compiled
+program the closed loop runs; and a plain ``solve_ocp`` call, argument checks and dispatch
+included); a batch of 64 RTIs
 (``jax.jit(jax.vmap(solve_ocp))``, x0 perturbed); and a closed-loop landing
 (``qj.simulate(scenario("landing_nmpc"[, lag_aware=True]))``, ``--landing-s`` seconds, fewer
 repeats). Ratios are against the stock model. The Riccati sweep is the native one everywhere.
@@ -65,20 +67,28 @@ def _solver_rows(name, model, integrator, dtype, reps):
 
     x0, xref, w, params, ts = _instance(model, dtype)
     converged = qj.solve_ocp(
-        x0, xref, w, params, ts, qj.SolverConfig(horizon=HORIZON, integrator=integrator), model=model
+        x0,
+        xref,
+        w,
+        params,
+        ts,
+        qj.SolverConfig(horizon=HORIZON, integrator=integrator),
+        model=model,
     )
     u = converged.u
     cfg = qj.SolverConfig(horizon=HORIZON, mode="rti", rti_iters=1, integrator=integrator)
     resolved = cfg.resolve(model, dtype)
-    one = lambda: qj.solve_ocp(x0, xref, w, params, ts, cfg, u, model=model)  # noqa: E731
-    t_one = _median(one, reps)
+    call = lambda: qj.solve_ocp(x0, xref, w, params, ts, cfg, u, model=model)  # noqa: E731
+    t_call = _median(call, reps)
+    jitted = jax.jit(lambda x0, u: qj.solve_ocp(x0, xref, w, params, ts, cfg, u, model=model))
+    t_one = _median(lambda: jitted(x0, u), reps)
     rng = np.random.default_rng(0)
     X = np.tile(np.asarray(x0, np.float64), (64, 1))
     X[:, :3] += 0.05 * rng.standard_normal((64, 3))
     X = jnp.asarray(X, dtype)
     batched = jax.jit(jax.vmap(lambda x: qj.solve_ocp(x, xref, w, params, ts, cfg, u, model=model)))
     t_batch = _median(lambda: batched(X), max(3, reps // 5))
-    return dict(name=name, integrator=resolved.integrator, rti=t_one, batch=t_batch)
+    return dict(name=name, integrator=resolved.integrator, rti=t_one, call=t_call, batch=t_batch)
 
 
 def _landing(name, lag_aware, integrator, dtype, seconds, reps):
@@ -136,13 +146,16 @@ def main(argv=None) -> int:
         f"\n{jnp.dtype(dtype).name}, N = {HORIZON}, medians ({args.reps} RTIs, "
         f"{max(3, args.reps // 5)} batches, {args.landing_reps} landings of {args.landing_s} s)\n"
     )
-    print("| model, kernels | integrator | one RTI (ms) | ratio | batch-64 RTI (ms) | ratio | "
-          "landing (s) | ratio |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(
+        "| model, kernels | integrator | one RTI, jitted (ms) | ratio | one RTI, solve_ocp call "
+        "(ms) | ratio | batch-64 RTI (ms) | ratio | landing (s) | ratio |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
             f"| {r['name']} | {r['integrator']} | {r['rti'] * 1e3:.3f} | "
-            f"{r['rti'] / base['rti']:.2f}x | {r['batch'] * 1e3:.2f} | "
+            f"{r['rti'] / base['rti']:.2f}x | {r['call'] * 1e3:.3f} | "
+            f"{r['call'] / base['call']:.2f}x | {r['batch'] * 1e3:.2f} | "
             f"{r['batch'] / base['batch']:.2f}x | {r['landing']:.3f} | "
             f"{r['landing'] / base['landing']:.2f}x |"
         )

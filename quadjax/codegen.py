@@ -158,9 +158,11 @@ _COMMUTATIVE = {"add", "add_any", "mul", "max", "min", "eq", "ne", "and", "or", 
 _COMPARISON = {"eq", "ne", "lt", "le", "gt", "ge", "is_finite"}
 
 #: in vector mode: infix operators stay, every function becomes ``qjv_<name>`` (VECTOR_PRELUDE)
-_VECTOR_INFIX = {"neg", "square", "add", "add_any", "sub", "mul", "div"} | (
-    _COMPARISON - {"is_finite"}
-) | {"and", "or", "xor"}
+_VECTOR_INFIX = (
+    {"neg", "square", "add", "add_any", "sub", "mul", "div"}
+    | (_COMPARISON - {"is_finite"})
+    | {"and", "or", "xor"}
+)
 
 #: helpers the emitted expressions call (NaN-propagating max/min as XLA's, sign, remainder)
 PRELUDE = """\
@@ -413,7 +415,10 @@ class Emitter:
             if a.dtype == np.bool_:
                 expr, dtype = f"qjv_mask({_literal(a)})", np.bool_
             else:
-                expr, dtype = f"qjv_splat({_literal(np.asarray(a).astype(self.vector)[()])})", self.vector
+                expr, dtype = (
+                    f"qjv_splat({_literal(np.asarray(a).astype(self.vector)[()])})",
+                    self.vector,
+                )
             self._cse[key] = self._new(expr, dtype)
         return self._cse[key].name
 
@@ -493,16 +498,18 @@ def _constant_indices(a, what):
     return np.array([v for v in a.reshape(-1)]).reshape(a.shape)
 
 
-def _by_ids(prim, params, operands, index_positions):
-    """Apply a data-movement primitive by running it on element ids (its indices constant)."""
-    id_dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
+def _by_ids(prim, params, operands, index_positions, dtype):
+    """Apply a data-movement primitive by running it on element ids (its indices constant), in
+    the operands' own ``dtype`` (a scatter's update function is typed)."""
+    if np.dtype(dtype) == np.bool_ or sum(a.size for a in operands) >= 2**24:
+        raise NotLowerable(f"not lowerable: primitive {prim.name} of {np.dtype(dtype).name}")
     table, inputs, offset = [], [], 1
     for i, a in enumerate(operands):
         if i in index_positions:
             inputs.append(_constant_indices(a, prim.name))
             continue
         n = a.size
-        inputs.append(np.arange(offset, offset + n, dtype=id_dtype).reshape(a.shape))
+        inputs.append(np.arange(offset, offset + n).astype(dtype).reshape(a.shape))
         table.extend(a.reshape(-1))
         offset += n
     params = dict(params)
@@ -522,9 +529,8 @@ def _by_ids(prim, params, operands, index_positions):
 def _scatter_add(em, prim, params, operand, indices, updates, out_dtype):
     """``scatter-add`` with constant indices: each update added, in order, to its target."""
     idx = _constant_indices(indices, prim.name)
-    id_dtype = np.float64 if jax.config.jax_enable_x64 else np.float32
-    zeros = np.zeros(operand.shape, id_dtype)
-    basis = np.eye(updates.size, dtype=id_dtype).reshape((updates.size, *updates.shape))
+    zeros = np.zeros(operand.shape, out_dtype)
+    basis = np.eye(updates.size, dtype=out_dtype).reshape((updates.size, *updates.shape))
     with jax.ensure_compile_time_eval():
         hit = np.asarray(jax.vmap(lambda e: prim.bind(zeros, idx, e, **params))(basis))
     out = operand.copy()
@@ -676,9 +682,9 @@ def _apply(em: Emitter, eqn, ins):
         return _dot_general(em, ins[0], ins[1], p, dtype)
     if name in ("dynamic_slice", "dynamic_update_slice", "gather"):
         first = 1 if name != "dynamic_update_slice" else 2
-        return _by_ids(eqn.primitive, p, ins, set(range(first, len(ins))))
+        return _by_ids(eqn.primitive, p, ins, set(range(first, len(ins))), eqn.invars[0].aval.dtype)
     if name == "scatter":
-        return _by_ids(eqn.primitive, p, ins, {1})
+        return _by_ids(eqn.primitive, p, ins, {1}, dtype)
     if name == "scatter-add":
         return _scatter_add(em, eqn.primitive, p, ins[0], ins[1], ins[2], dtype)
     if name == "cumsum":
@@ -706,9 +712,14 @@ def _apply(em: Emitter, eqn, ins):
         return result
     if name == "scan":
         return _scan(em, p, ins)
-    if name in ("jit", "pjit", "closed_call", "core_call", "remat", "checkpoint") or name.startswith(
-        "custom_"
-    ):
+    if name in (
+        "jit",
+        "pjit",
+        "closed_call",
+        "core_call",
+        "remat",
+        "checkpoint",
+    ) or name.startswith("custom_"):
         jaxpr, consts = _sub_jaxpr(eqn)
         n = len(jaxpr.invars)
         return _eval(em, jaxpr, [_obj(np.asarray(c)) for c in consts], ins[:n])
@@ -770,8 +781,8 @@ def lower(fn, in_avals, in_names, out_names, prefix="v", vector_dtype=None):
     outs = _eval(em, closed.jaxpr, closed.consts, args)
     if len(outs) != len(out_names):
         raise NotLowerable(f"{len(outs)} outputs, expected {len(out_names)}")
-    lines = list(em.lines)
+    stores = []
     for out, name in zip(outs, out_names, strict=True):
         for i, v in enumerate(np.asarray(out).reshape(-1)):
-            lines.append(f"{name(i)} = {em.text(v)};")
-    return lines
+            stores.append(f"{name(i)} = {em.text(v)};")  # may declare a constant local first
+    return [*em.lines, *stores]

@@ -167,7 +167,9 @@ def _generate(static, dyn, params, ts, dtype) -> _Generated:
     try:
         if any(a.dtype != dtype for a in avals):
             raise codegen.NotLowerable("not vectorisable: a non-float input")
-        vector = codegen.lower(jacobian, all_avals, v_names, [lambda i: f"F[{i}]"], vector_dtype=dtype)
+        vector = codegen.lower(
+            jacobian, all_avals, v_names, [lambda i: f"F[{i}]"], vector_dtype=dtype
+        )
     except codegen.NotLowerable:
         vector = None
     cls = type(static).__name__
@@ -234,7 +236,7 @@ def _rollout_reference(static, xs, us, ks, Ks, lower, upper, alpha, dargs):
     return ddp.policy_rollout(step, xs, us, ks, Ks, lower, upper, alpha, (params, ts))
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _custom(static):
     """The ``custom_jvp`` kernels for one static part of a model (its array fields are inputs)."""
     n, m = static.state_dim, static.input_dim

@@ -163,6 +163,7 @@ def test_a_large_batch_of_a_model_without_kernels_gets_a_consistent_layout(monke
         return None
 
     monkeypatch.setattr(closed_loop, "_simulate_chunked", capture)
+    monkeypatch.setattr(qj.MotorLagModel, "kernels", lambda self: None)  # no generated kernels
     lanes = [qj.scenario("landing_l1_ge", motor_time_constant=0.05, lag_aware=True)] * 16
     qj.simulate_batch(stack(lanes), qj.SimConfig(steps=5, horizon=6), shard=False)
     cfg = seen["config"]

@@ -69,14 +69,20 @@ def test_declarations_follow_the_subclass():
             ignored_states = (0, 13)
 
 
-def test_kernels_belong_to_the_stock_class_only():
-    assert GroundEffectModel().kernels() is None
-    assert UndeclaredModel().kernels() is None
-    assert qj.QuadrotorModel().kernels() is not None
-    config = SolverConfig(horizon=N).resolve(GroundEffectModel())
-    assert config.integrator == "jax"
-    with pytest.raises(RuntimeError, match="GroundEffectModel"):
-        SolverConfig(horizon=N, integrator="native").resolve(GroundEffectModel())
+def test_hand_written_kernels_belong_to_the_stock_class_only():
+    """A subclass gets kernels generated from its own field (tests/test_codegen.py), never the
+    stock ones; without a usable kernel integrator='native' names the model."""
+    from quadjax import native_model
+
+    stock = qj.QuadrotorModel().kernels()
+    assert stock is native_model.KERNELS and not stock.model_argument
+    for model in (GroundEffectModel(), UndeclaredModel()):
+        assert model.kernels() is not stock and model.kernels().model_argument
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(GroundEffectModel, "kernels", lambda self: None)
+        assert SolverConfig(horizon=N).resolve(GroundEffectModel()).integrator == "jax"
+        with pytest.raises(RuntimeError, match="GroundEffectModel"):
+            SolverConfig(horizon=N, integrator="native").resolve(GroundEffectModel())
 
 
 def test_step_jacobian_uses_only_what_is_declared():
