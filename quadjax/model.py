@@ -20,10 +20,12 @@ What a model declares, the solver uses and never assumes:
   tangents through them. A subclass that overrides ``vector_field`` without declaring
   ``ignored_states`` gets ``()`` (plain ``jax.jacfwd``): a wrong declaration is the only way to get
   a wrong Jacobian, and :func:`check_model` tests a declaration numerically.
-* ``kernels()``: compiled step-Jacobian and rollout kernels (C++, CPU). Only the exact stock class
-  has them; a subclass gets the JAX path unless it overrides ``kernels`` with its own. At first use
-  (outside ``jit``) :func:`native_kernels` checks a model's kernels against its JAX step on random
-  stages and refuses them, with a warning naming the model, if they disagree.
+* ``kernels()``: compiled step-Jacobian and rollout kernels (C++, CPU). The exact stock class has
+  hand-written ones; any other model gets kernels generated from its own ``step`` and
+  ``step_jacobian`` (:mod:`quadjax.generated_model`), or may override ``kernels`` with its own. At
+  first use (outside ``jit``) :func:`native_kernels` checks a model's kernels against its JAX step
+  on random stages and refuses them, with a warning naming the model and the reason, if they
+  disagree or (generated ones) do not lower.
 
 A model holds no tuning numbers (those are in ``QuadParams``); a subclass may have array fields
 (a wind field's coefficients, say), which are leaves of the pytree and so can be vmapped and
