@@ -711,6 +711,14 @@ def _list(args) -> int:
     if what in ("all", "metrics"):
         lines += ["metrics (run_metrics; sweep data variables):"]
         lines += [f"  {n}" for n in METRIC_NAMES]
+    if what in ("all", "fleet"):
+        from .fleets import FLEET_DEFAULTS, FLEET_UNITS
+
+        lines += ["fleet settings (quadjax.fleet() keywords, `quadjax fleet --set`; the scalars "
+                  "are also grid / monte_carlo keys of a sweep with `fleet = n`): name, default, "
+                  "unit:"]
+        lines += [f"  {n:<28} {fmt(v):<24} {FLEET_UNITS[n]}".rstrip()
+                  for n, v in FLEET_DEFAULTS.items()]
     if what in ("all", "predictions"):
         lines += ["prediction models (a sweep's `prediction`):"]
         lines += [
@@ -1016,7 +1024,7 @@ def _parser():
         "what",
         nargs="?",
         default="all",
-        choices=["all", "scenarios", "faults", "overrides", "metrics", "predictions"],
+        choices=["all", "scenarios", "faults", "overrides", "metrics", "predictions", "fleet"],
         help="what to list (default: all)",
     )
     return parser

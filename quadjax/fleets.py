@@ -60,6 +60,7 @@ from .validation import check_finite, check_real_dtype, concrete, fail
 __all__ = [
     "FleetScenario",
     "FLEET_DEFAULTS",
+    "FLEET_UNITS",
     "FLEET_OUTCOMES",
     "MISSIONS",
     "SCHEMES",
@@ -92,6 +93,13 @@ FLEET_DEFAULTS = dict(
     downwash_length=1.0,  # m: how far below a vehicle its downwash reaches
     downwash_gain=0.0,  # 0: no downwash force on the plants (the model is off)
     collision_distance=0.1,  # m: centres closer than this have collided
+)
+#: the unit of each fleet setting
+FLEET_UNITS = dict(
+    pads="m (n, 2)", stations="m (n, 3)", start_offsets="m (n, 3)", start_spacing="m",
+    station_height="m", slot_gap="s", order="", hold_height="m", transfer_speed="m/s",
+    separation="m", separation_margin="m", downwash_radius="m", downwash_length="m",
+    downwash_gain="", collision_distance="m",
 )
 #: ``mission``: land on the pads, or take off from them to the stations
 MISSIONS = ("landing", "takeoff")

@@ -747,7 +747,7 @@ FLEET_METRIC_NAMES = ("fleet_outcome", "min_distance_m", "min_distance_time_s", 
                       "lost", "all_settled_time_s")
 
 
-def _fleet_lane_metrics(tr, fl):
+def fleet_lane_metrics(tr, fl):
     from .fleets import fleet_metrics
 
     m = fleet_metrics(tr, fl)
@@ -805,7 +805,7 @@ def _dispatch_chunk(config, runs, kwargs, indices, key):
     if config.fleet:
         from .fleets import simulate_fleet_batch
 
-        return simulate_fleet_batch(batch, _sim_config(config, key), outputs=_fleet_lane_metrics)
+        return simulate_fleet_batch(batch, _sim_config(config, key), outputs=fleet_lane_metrics)
     return simulate_batch(batch, _sim_config(config, key), outputs=_lane_metrics)
 
 

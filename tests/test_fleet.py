@@ -243,8 +243,7 @@ def test_takeoff_of_four_reaches_its_stations():
 def test_fleet_sweep_is_the_fleets_run_directly(tmp_path):
     """``fleet = 2`` in a sweep config: every run a fleet, per-vehicle metrics on a ``vehicle``
     dimension, each equal to the bit to the same fleet run through ``simulate_fleet_batch``."""
-    from quadjax.fleets import fleet_metrics
-    from quadjax.sweeps import parse_config
+    from quadjax.sweeps import fleet_lane_metrics, parse_config
 
     cfg = dict(scenario="landing_l1_ge", fleet=2, duration=0.3, horizon=10, init_iters=5,
                chunk=1, grid={"separation": [0.2, 0.22]})
@@ -253,7 +252,8 @@ def test_fleet_sweep_is_the_fleets_run_directly(tmp_path):
     config = qj.SimConfig(steps=30, horizon=10, init_iters=5)
     for j, sep in enumerate((0.2, 0.22)):
         fl = qj.fleet("landing_l1_ge", 2, separation=sep)
-        m = qj.simulate_fleet_batch(stack([fl]), config, outputs=fleet_metrics)
+        # the sweep's own compiled program (one lane, its outputs)
+        m = qj.simulate_fleet_batch(stack([fl]), config, outputs=fleet_lane_metrics)
         np.testing.assert_array_equal(ds.target_error_m.values[j, 0, 0],
                                       np.asarray(m["target_error_m"])[0])
         assert ds.fleet_outcome.values[j, 0, 0] == int(m["fleet_outcome"][0])
@@ -283,3 +283,43 @@ def test_joint_plan_is_no_worse_than_the_distributed_fixed_point():
     assert float(joint.max_violation) < 1e-5 and float(dist.max_violation) < 1e-5
     assert float(free.min_distance) < 0.25 < float(joint.min_distance) + 1e-5
     assert float(free.total) <= float(joint.total) <= float(dist.total) * (1 + 1e-6)
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--n", "0"], "--n"),
+        (["--n", "2", "--vehicle", "5:rotor4=0.5"], "--vehicle"),
+        (["--n", "2", "--vehicle", "rotor4=0.5"], "--vehicle"),
+        (["--n", "2", "--set", "separation=-1"], "separation"),
+        (["--n", "2", "--set", "pads=[[0, 0], [0.1, 0]]"], "pads"),
+        (["--n", "2", "--duration", "nan"], "--duration"),
+        (["--n", "2", "--set", "no_such_thing=1"], "no_such_thing"),
+    ],
+)
+def test_fleet_command_refuses_bad_input_in_one_line(argv, needle, tmp_path, capsys):
+    from quadjax.cli import main
+
+    assert main(["fleet", *argv, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err, err
+    assert not (tmp_path / "out").exists()  # nothing written
+
+
+def test_fleet_command_writes_its_run(tmp_path):
+    from quadjax.cli import main
+    from quadjax.trajectories import load_trajectories
+
+    out = tmp_path / "fleet"
+    argv = ["fleet", "--n", "2", "--duration", "0.2", "--horizon", "10", "--quiet",
+            "--no-animation", "--vehicle", "1:mass_factor=1.2", "--out", str(out)]
+    assert main(argv) == 0
+    import json
+
+    record = json.loads((out / "fleet.json").read_text())
+    assert record["fleet"]["fleet_outcome"] in FLEET_OUTCOMES
+    assert len(record["vehicles"]["target_error_m"]) == 2
+    runs = load_trajectories(out / "trajectories.npz")
+    assert list(runs) == ["vehicle_0", "vehicle_1"] and runs["vehicle_0"].x.shape == (21, 13)
+    assert (out / "fleet.png").stat().st_size > 0 and (out / "summary.md").exists()
+    assert main([*argv[:-2], "--set", "separation=0.21", "--out", str(out)]) == 2  # another run
