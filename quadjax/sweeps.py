@@ -21,6 +21,10 @@ How it runs:
   command's run or other files is refused unless ``force=True``, which deletes its contents
   (``quadjax.rundir``: ``run.json`` names the run). The dataset is written as ``out/results.nc``
   (netCDF4 via h5netcdf) and reloaded by ``load_sweep(out)``.
+* With ``client`` (a ``dask.distributed.Client``) the chunks are tasks on its cluster
+  (``compute_chunk``: the same code, the same lanes); this process still writes every chunk, the
+  manifest and the dataset, so a cluster sweep and a local one resume each other and give the same
+  dataset. A chunk whose worker dies is run again; each chunk is written once.
 * More than ``MAX_RUNS`` runs, or an estimated memory above 80 % of the machine's, is refused
   before anything is enumerated unless ``allow_large=True`` (``check_size``); scenarios are built
   one chunk at a time.
@@ -838,7 +842,134 @@ def _device_text():
     return f"{len(devs)} x {', '.join(kinds)}"
 
 
-def _manifest(config):
+# ---------------------------------------------------------------------------------------------------
+# chunks as tasks on a Dask cluster (``sweep(..., client=)``)
+
+#: retries of a chunk task that raised; a chunk whose worker died is rescheduled by the Dask
+#: scheduler itself (up to ``distributed.scheduler.allowed-failures`` deaths, 3 by default)
+CHUNK_RETRIES = 2
+_CACHE_OPTIONS = (
+    "jax_enable_compilation_cache",
+    "jax_compilation_cache_dir",
+    "jax_persistent_cache_min_compile_time_secs",
+    "jax_persistent_cache_min_entry_size_bytes",
+)
+
+
+def compile_cache_options() -> dict:
+    """This process's JAX persistent-compilation-cache settings, which ``compute_chunk`` applies on
+    a worker (workers that share a disk with this process reuse each other's compiled programs)."""
+    import jax
+
+    return {name: getattr(jax.config, name) for name in _CACHE_OPTIONS}
+
+
+def compute_chunk(config, lanes, key, cache=None):
+    """The metrics of one chunk of a sweep: the task a Dask worker runs for ``sweep(..., client=)``.
+
+    Args:
+      config: the ``SweepConfig``.
+      lanes: ``[(run index, scenario name, scenario() keywords)]`` of the chunk's runs in order,
+        from the client's ``run_table`` and draws (the lanes of the local sweep, to the bit).
+      key: the chunk's group ``(horizon, steps, prediction)``.
+      cache: ``compile_cache_options()`` of the client, applied here before anything compiles
+        (``None`` keeps this process's settings; a worker keeps the cache it first compiled with).
+
+    Returns ``({metric: array (len(lanes), ...)}, device text)``: what the local sweep writes for
+    the chunk, computed by the same code (padded to ``config.chunk`` lanes, the same ``SimConfig``,
+    the config's dtype: ``jax_enable_x64`` is set to it first, as a worker process starts in
+    float32). Pure: the same arguments give the same bits on the same kind of device.
+    """
+    import jax
+
+    jax.config.update("jax_enable_x64", config.dtype == "float64")
+    for name, value in (cache or {}).items():
+        if getattr(jax.config, name) != value:
+            jax.config.update(name, value)
+    indices = [i for i, _, _ in lanes]
+    runs = {i: (name,) for i, name, _ in lanes}
+    kwargs = {i: kw for i, _, kw in lanes}
+    pending = _dispatch_chunk(config, runs, kwargs, indices, key)
+    return _finish_chunk(pending, len(indices)), _device_text()
+
+
+def _cluster_device_text(client):
+    """The devices of a cluster's workers (their distinct ``_device_text``s, joined); waits for a
+    first worker to connect."""
+    if not client.nthreads():
+        client.wait_for_workers(1)
+    texts = sorted(set(client.run(_device_text).values()))
+    if len(texts) > 1:
+        warnings.warn(
+            f"sweep: the workers have different devices ({'; '.join(texts)}): chunks computed on "
+            f"different devices may differ in the last bits",
+            stacklevel=3,
+        )
+    return "; ".join(texts)
+
+
+def _cluster_text(client):
+    threads = client.nthreads()
+    return f"{len(threads)} dask worker(s), {sum(threads.values())} thread(s)"
+
+
+def _cluster_chunks(client, config, runs, kwargs, todo, store, device):
+    """Compute the chunks ``todo`` (``[(plan index, key, run indices, path)]``) as
+    ``compute_chunk`` tasks on ``client``'s cluster and ``store(item, metrics)`` each here as it
+    arrives, once (a duplicate result is ignored).
+
+    A task is keyed by the sweep's fingerprint and the chunk, submitted with ``CHUNK_RETRIES``; a
+    chunk whose worker dies is run again by the scheduler. At most 4 tasks per worker thread (16 at
+    least) are in flight. A task that fails for good raises here; the chunks stored so far stay,
+    and the same sweep resumes from them."""
+    from distributed import as_completed
+
+    cache = compile_cache_options()
+    prefix = f"quadjax-chunk-{config.fingerprint()}"
+    window = max(16, 4 * sum(client.nthreads().values()))
+    items = iter(todo)
+    in_flight = {}
+
+    def submit():
+        item = next(items, None)
+        if item is None:
+            return None
+        j, key, idx, _ = item
+        lanes = [(i, runs[i][0], kwargs[i]) for i in idx]
+        future = client.submit(
+            compute_chunk, config, lanes, key, cache, key=f"{prefix}-{j}", retries=CHUNK_RETRIES
+        )
+        in_flight[future.key] = (item, future)
+        return future
+
+    first = [f for f in (submit() for _ in range(window)) if f is not None]
+    ready = as_completed(first)
+    stored, warned = set(), False
+    try:
+        for future in ready:
+            item, _ = in_flight.pop(future.key, (None, None))
+            res, where = future.result()
+            future.release()
+            if item is None or item[0] in stored:
+                continue
+            stored.add(item[0])
+            if where != device and not warned:
+                warned = True
+                warnings.warn(
+                    f"sweep: a chunk ran on {where}, not on {device} (a worker that joined "
+                    f"later): it may differ from the others in the last bits",
+                    stacklevel=3,
+                )
+            store(item, res)
+            following = submit()
+            if following is not None:
+                ready.add(following)  # the iterator takes futures added while it runs
+    finally:
+        for _, future in in_flight.values():
+            future.cancel()
+
+
+def _manifest(config, device):
     import jax
 
     from . import __version__
@@ -849,14 +980,15 @@ def _manifest(config):
         config=config.to_dict(),
         quadjax_version=__version__,
         jax_version=jax.__version__,
-        device=_device_text(),
+        device=device,
         n_runs=config.n_runs,
     )
 
 
-def _prepare_out(out, config, force):
+def _prepare_out(out, config, force, device):
     """Claim ``out`` for this sweep (``quadjax.rundir``: the same fingerprint resumes, another run
-    is refused unless ``force``, which deletes it) and write ``sweep.json``."""
+    is refused unless ``force``, which deletes it) and write ``sweep.json``; ``device`` is the text
+    of the devices that compute the chunks (``_device_text``, or the workers' of a cluster)."""
     from . import rundir
 
     out = pathlib.Path(out)
@@ -867,16 +999,16 @@ def _prepare_out(out, config, force):
     )
     if state == "same" and manifest_path.exists():
         old = json.loads(manifest_path.read_text())
-        if old.get("device") != _device_text():
+        if old.get("device") != device:
             warnings.warn(
-                f"sweep: resuming a sweep started on {old.get('device')} on {_device_text()}; "
+                f"sweep: resuming a sweep started on {old.get('device')} on {device}; "
                 f"chunks computed here may differ from the others in the last bits",
                 stacklevel=3,
             )
     chunks.mkdir(parents=True, exist_ok=True)
     for stale in chunks.glob(".tmp-*"):  # a chunk whose writer was killed mid-write
         stale.unlink(missing_ok=True)
-    manifest = _manifest(config)
+    manifest = _manifest(config, device)
     tmp = manifest_path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(manifest, indent=2))
     os.replace(tmp, manifest_path)
@@ -884,7 +1016,13 @@ def _prepare_out(out, config, force):
 
 
 def sweep(
-    config, out=None, *, force: bool = False, progress: bool = True, allow_large: bool = False
+    config,
+    out=None,
+    *,
+    force: bool = False,
+    progress: bool = True,
+    allow_large: bool = False,
+    client=None,
 ):
     """Run a sweep (see the module docstring) and return its ``xarray.Dataset``.
 
@@ -897,6 +1035,11 @@ def sweep(
         deleted first; ``quadjax.rundir``).
       progress: a tqdm bar (runs done, runs/s, time left) on stderr.
       allow_large: run more than ``MAX_RUNS`` runs, or past the memory estimate (``check_size``).
+      client: a ``dask.distributed.Client``: every chunk still to compute is a task
+        (``compute_chunk``) on its cluster, retried when its worker dies; this process writes the
+        chunks, ``sweep.json`` and the dataset as without it, so the result, resume and the
+        fingerprint are those of a local sweep (``docs/sweeps.md``). ``None``: this process
+        computes them.
 
     The dtype of the config must be JAX's current default (``jax_enable_x64`` on for float64):
     set it before any array exists (``quadjax sweep`` does it for you).
@@ -923,9 +1066,10 @@ def sweep(
     plan = _groups(runs, config.chunk)
     for key in {key for key, _, _ in plan}:
         _sim_config(config, key)
+    device = _device_text() if client is None else _cluster_device_text(client)
     chunks_dir = None
     if out is not None:
-        out, chunks_dir = _prepare_out(out, config, force)
+        out, chunks_dir = _prepare_out(out, config, force, device)
 
     from tqdm.auto import tqdm
 
@@ -952,9 +1096,8 @@ def sweep(
     )
     compiled = set()
 
-    def finish(item, pending):
+    def store(item, res):
         j, key, idx, path = item
-        res = _finish_chunk(pending, len(idx))
         if path is not None:
             _atomic_save(path, dict(runs=np.asarray(idx), **res))
         results[j] = res
@@ -963,7 +1106,15 @@ def sweep(
             bar.set_description(f"sweep N={key[0]} steps={key[1]} {key[2]}")
         bar.update(len(idx))
 
+    def finish(item, pending):
+        store(item, _finish_chunk(pending, len(item[2])))
+
     try:
+        if client is not None:
+            bar.set_description(f"sweep on {_cluster_text(client)}")
+            compiled.update(key for _, key, _, _ in todo)  # the workers compile; one description
+            _cluster_chunks(client, config, runs, kwargs, todo, store, device)
+            todo = []
         previous = None
         for item in todo:
             key = item[1]
@@ -980,7 +1131,7 @@ def sweep(
             finish(*previous)
     finally:
         bar.close()
-    ds = _dataset(config, runs, plan, results, draws)
+    ds = _dataset(config, runs, plan, results, draws, device)
     if out is not None:
         _write_netcdf(ds, out / "results.nc")
         # beside the dataset, not in it: a resumed sweep's bits equal an uninterrupted one's
@@ -992,7 +1143,7 @@ def sweep(
     return ds
 
 
-def _dataset(config, runs, plan, results, draws):
+def _dataset(config, runs, plan, results, draws, device):
     import jax
     import xarray as xr
 
@@ -1073,7 +1224,7 @@ def _dataset(config, runs, plan, results, draws):
         quadjax_version=__version__,
         jax_version=jax.__version__,
         dtype=config.dtype,
-        device=_device_text(),
+        device=device,
     )
     return ds
 
