@@ -337,6 +337,7 @@ def _sweep(args) -> int:
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"CONFIG: {args.config!r} is not valid TOML: {e}") from None
     _check_int("--devices", args.devices, 0)
+    on_dask = _check_dask_options(args)
     if args.devices != 1:
         from .parallel import host_device_flag
 
@@ -351,22 +352,36 @@ def _sweep(args) -> int:
     config = parse_config(dict(raw, dtype=dtype))
     check_size(config, args.allow_large)
     rundir.check(args.out, "sweep", config.to_dict(), force=args.force, run_id=config.fingerprint())
-    print(
-        f"quadjax sweep: {config.n_runs} runs of {config.duration} s "
-        f"({' x '.join(f'{n} {len(v)}' for n, v in config.dims)}), {config.dtype}, "
-        f"{config.chunk} runs per compiled chunk, on {len(jax.local_devices())} device(s); "
-        f"estimated {_duration_text(estimate_seconds(config))} of simulation on a 2-core CPU "
-        f"plus compiling, {estimate_memory(config) / 1e9:.1f} GB"
-    )
-    _report_setup("sweep", config.dtype, cache)
-    t0 = time.perf_counter()
-    ds = sweep(
-        config,
-        out=args.out,
-        force=args.force,
-        progress=not args.quiet,
-        allow_large=args.allow_large,
-    )
+    client, cluster = _dask_client(args) if on_dask else (None, None)
+    try:
+        if client is None:
+            where = f"on {len(jax.local_devices())} device(s)"
+        else:
+            threads = client.nthreads()
+            what = "a local Dask cluster" if cluster else f"the Dask cluster {args.cluster}"
+            where = f"on {what} ({len(threads)} worker(s), {sum(threads.values())} thread(s))"
+        print(
+            f"quadjax sweep: {config.n_runs} runs of {config.duration} s "
+            f"({' x '.join(f'{n} {len(v)}' for n, v in config.dims)}), {config.dtype}, "
+            f"{config.chunk} runs per compiled chunk, {where}; "
+            f"estimated {_duration_text(estimate_seconds(config))} of simulation on a 2-core CPU "
+            f"plus compiling, {estimate_memory(config) / 1e9:.1f} GB"
+        )
+        _report_setup("sweep", config.dtype, cache)
+        t0 = time.perf_counter()
+        ds = sweep(
+            config,
+            out=args.out,
+            force=args.force,
+            progress=not args.quiet,
+            allow_large=args.allow_large,
+            client=client,
+        )
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
     from .closed_loop import STATUS
 
     counts = {n: int((ds.outcome == i).sum()) for i, n in enumerate(STATUS.names)}
@@ -376,6 +391,84 @@ def _sweep(args) -> int:
         + f"); reload with quadjax.load_sweep({args.out!r}), plot with `quadjax plot {args.out}`"
     )
     return 0
+
+
+#: seconds ``--cluster`` waits for the scheduler to answer
+_CONNECT_TIMEOUT_S = 10
+
+
+def _check_dask_options(args) -> bool:
+    """Validate ``--workers`` / ``--cluster`` before JAX starts; whether the sweep runs on Dask."""
+    if args.workers is None and args.cluster is None:
+        return False
+    option = "--workers" if args.workers is not None else "--cluster"
+    if args.workers is not None:
+        _check_int("--workers", args.workers, 1)
+        cores = os.cpu_count() or 1
+        if args.workers > cores:
+            raise ValueError(
+                f"--workers = {args.workers} violates the rule: at most the {cores} core(s) of this "
+                "machine (each worker is a process whose XLA uses every core; a larger cluster is "
+                "--cluster ADDRESS)"
+            )
+    if args.devices != 1:
+        raise ValueError(
+            f"--devices = {args.devices} applies to a sweep in this process; with {option} every "
+            "worker runs on its own devices (leave --devices out)"
+        )
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        raise ValueError(
+            f"{option} needs dask.distributed: pip install 'quadjax[cluster]'"
+        ) from None
+    if args.cluster is not None:
+        from distributed.comm import parse_address, parse_host_port
+        from distributed.comm.registry import get_backend
+
+        try:
+            scheme, location = parse_address(args.cluster)
+            get_backend(scheme)  # an unknown scheme is a ValueError listing the known ones
+            if scheme in ("tcp", "tls"):
+                parse_host_port(location)
+        except ValueError as e:
+            raise ValueError(
+                f"--cluster = {args.cluster!r} is not a scheduler address such as "
+                f"tcp://host:8786 ({e})"
+            ) from None
+    return True
+
+
+def _dask_client(args):
+    """``(client, cluster)``: a ``distributed.Client`` of a local cluster of ``--workers`` processes
+    (one thread each; ``cluster`` is it, to close) or of the scheduler at ``--cluster`` (``cluster``
+    None); a scheduler that does not answer is a ``ValueError`` naming the address."""
+    import socket
+
+    from distributed import Client, LocalCluster
+    from distributed.comm import parse_address, parse_host_port
+
+    if args.workers is not None:
+        cluster = LocalCluster(
+            n_workers=args.workers, threads_per_worker=1, processes=True, dashboard_address=None
+        )
+        return Client(cluster), cluster
+    scheme, location = parse_address(args.cluster)
+    try:
+        if scheme in ("tcp", "tls"):  # a plain probe first: a refused port fails at once
+            socket.create_connection(parse_host_port(location), timeout=_CONNECT_TIMEOUT_S).close()
+    except OSError as e:
+        raise ValueError(
+            f"--cluster = {args.cluster!r}: no Dask scheduler answered there within "
+            f"{_CONNECT_TIMEOUT_S} s ({e})"
+        ) from None
+    try:
+        return Client(args.cluster, timeout=_CONNECT_TIMEOUT_S), None
+    except Exception as e:  # whatever answered does not speak Dask's protocol (or timed out)
+        raise ValueError(
+            f"--cluster = {args.cluster!r}: what answered there is not a Dask scheduler "
+            f"(within {_CONNECT_TIMEOUT_S} s: {type(e).__name__}: {' '.join(str(e).split())[:200]})"
+        ) from None
 
 
 def _duration_text(seconds):
@@ -942,6 +1035,23 @@ def _parser():
         type=int,
         default=1,
         help="CPU devices to shard each chunk over (default 1; 0: one per core)",
+    )
+    on = sw.add_mutually_exclusive_group()
+    on.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        default=None,
+        help="run the chunks as tasks on the Dask scheduler at ADDRESS (tcp://host:8786; SLURM "
+        "and cloud clusters: docs/sweeps.md); this process writes the chunks and results.nc, so a "
+        "run resumes locally and the reverse (pip install 'quadjax[cluster]')",
+    )
+    on.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="start a local Dask cluster of N worker processes (one thread each) and run the "
+        "chunks on it",
     )
     pl = sub.add_parser(
         "plot", help="figures of a finished sweep (metric lines, heatmap, success map)"
