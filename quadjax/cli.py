@@ -450,7 +450,7 @@ def _dask_client(args):
 
     if args.workers is not None:
         cluster = LocalCluster(
-            n_workers=args.workers, threads_per_worker=1, processes=True, dashboard_address=None
+            n_workers=args.workers, threads_per_worker=1, processes=True, dashboard_address=":0"
         )
         return Client(cluster), cluster
     scheme, location = parse_address(args.cluster)
