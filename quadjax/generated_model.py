@@ -64,7 +64,7 @@ class _Generated:
                 path = folder / f"{self.name}-{self.digest}.cc"
                 if not path.exists():
                     folder.mkdir(parents=True, exist_ok=True)
-                    tmp = path.with_name(f"{path.name}.tmp{threading.get_ident()}")
+                    tmp = path.with_name(f"{path.name}.tmp{os.getpid()}.{threading.get_ident()}")
                     tmp.write_text(self.source)
                     tmp.replace(path)
                 _LIBRARIES[self.digest] = native.NativeLibrary(
