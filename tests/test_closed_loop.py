@@ -9,12 +9,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _shared import LOOP
 
 import quadjax as qj
 from quadjax.closed_loop import STATUS, SimConfig, simulate_batch
 from quadjax.metrics import check_claims, run_metrics, to_records
 
-CFG = SimConfig(steps=60, horizon=20, init_iters=20)
+CFG = LOOP  # one program for the batch of 3 and one for the single runs of this module
 
 
 @pytest.fixture(scope="module")
@@ -224,7 +225,7 @@ def test_cli_reproduce_smoke(tmp_path):
             "--duration",
             "0.3",
             "--horizon",
-            "20",
+            "10",  # the batch program of tests/test_trajectories.py's reproduce
             "--quiet",
         ]
     )
@@ -257,11 +258,11 @@ def test_cli_reproduce_smoke(tmp_path):
 
 def test_l1_and_plant_substeps_agree_with_single_rate():
     # no disturbance (ground effect off, far from the deck): the L1 estimates ~nothing, so running it
-    # and the plant at twice the rate changes the trajectory only by integration error
+    # and the plant at twice the rate changes the trajectory only by integration error (the single
+    # rate is CFG, the single-run program of this module)
     sc = qj.scenario("landing_l1_ge", ge=False)
-    fine = SimConfig(steps=30, horizon=20, init_iters=20, l1_substeps=2, plant_substeps=2)
-    coarse = SimConfig(steps=30, horizon=20, init_iters=20)
-    a, b = qj.simulate(sc, fine), qj.simulate(sc, coarse)
+    fine = SimConfig(steps=60, horizon=20, init_iters=20, l1_substeps=2, plant_substeps=2)
+    a, b = qj.simulate(sc, fine), qj.simulate(sc, CFG)
     assert np.max(np.abs(np.asarray(a.u_l1))) < 1e-3
     np.testing.assert_allclose(np.asarray(a.x), np.asarray(b.x), atol=1e-4)
     assert not np.allclose(np.asarray(a.x), np.asarray(b.x), atol=1e-13)  # it did run differently

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _shared import LOOP
 
 import quadjax as qj
 from quadjax.cooperative import CooperativeModel, relative_state, ugv_model
@@ -81,7 +82,7 @@ def test_joint_ocp_matches_ipopt():
     assert float(np.max(np.abs(np.asarray(sol.u[:, 4])))) > 0.5  # the UGV does help
 
 
-CFG = qj.SimConfig(steps=60, horizon=15)
+CFG = LOOP  # the leader-follower run is the single-run program of tests/test_closed_loop.py
 
 
 def test_cooperative_loop_deck_is_the_ugv_and_a_stuck_ugv_is_the_leader():

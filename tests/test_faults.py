@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _shared import LOOP
 
 import quadjax as qj
 from quadjax.closed_loop import SimConfig, simulate, simulate_batch
@@ -22,7 +23,7 @@ from quadjax.scenarios import _CRAZYFLIE_INERTIA, FAULT_SCENARIOS, SCENARIOS, st
 
 PARAMS = qj.crazyflie()
 #: the closed loop of tests/test_closed_loop.py (batches of 3 share its compiled program)
-CFG = SimConfig(steps=60, horizon=20, init_iters=20)
+CFG = LOOP
 NOISE = (0.002, float(np.deg2rad(0.5)), 0.005, 0.05)
 
 ugv_position_jit = jax.jit(qj.ugv_position)

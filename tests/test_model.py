@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _shared import TINY
 
 import quadjax as qj
 import quadjax.model
@@ -167,7 +168,7 @@ def test_model_is_a_value_of_the_closed_loop():
     """The NMPC's model travels in ``NMPCParams`` and the plant's in ``Scenario``; both reach the
     compiled loop (a plant model with ground effect everywhere flies differently)."""
     sc = qj.scenario("hover")
-    config = qj.SimConfig(steps=5, horizon=10, init_iters=3)
+    config = TINY
     base = qj.simulate(sc, config)
     ge_plant = qj.simulate(dataclasses.replace(sc, plant_model=GroundEffectModel()), config)
     assert np.max(np.abs(np.asarray(ge_plant.x) - np.asarray(base.x))) > 1e-6

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _shared import TINY
 
 import quadjax as qj
 from quadjax.plant import motor_step, rotor_command, speed_to_thrust, thrust_to_speed
@@ -241,7 +242,7 @@ def test_speed_limit_that_just_lifts_is_accepted():
 
 
 def test_lagging_rotors_reach_the_closed_loop():
-    cfg = qj.SimConfig(steps=8, horizon=10, init_iters=3)
+    cfg = TINY
     instant = qj.simulate(qj.scenario("landing_nmpc"), cfg)
     lagged = qj.simulate(qj.scenario("landing_nmpc", plant_motor_time_constant=0.05), cfg)
     # instant rotors produce the command; lagging ones do not, and the flight differs

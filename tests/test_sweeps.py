@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import xarray as xr
+from _shared import TINY
 
 import quadjax as qj
 from quadjax import sweeps
@@ -373,7 +374,7 @@ def test_scenario_vehicle_overrides():
 
 def test_a_plant_unlike_the_model_changes_the_flight():
     """The plant's own parameters reach the simulation (not only its mass)."""
-    cfg = qj.SimConfig(steps=30, horizon=6, init_iters=5)
+    cfg = TINY  # a point of the module's sweep (ts = 0.02, horizon 6): its single-run program
     nominal = qj.simulate(qj.scenario("landing_nmpc"), cfg)
     heavy_inertia = qj.simulate(qj.scenario("landing_nmpc", plant_inertia=(5e-5, 5e-5, 6e-5)), cfg)
     same = qj.simulate(qj.scenario("landing_nmpc", model_rho=1.0), cfg)  # the NMPC ignores rho
