@@ -8,8 +8,8 @@ fleets of n ``landing_l1_ge`` vehicles (N = 100, prioritised scheme: every vehic
 2 n separation rows per stage) for runs of ``--steps`` and twice as many control steps, times
 ``--repeats`` calls of each (compile excluded), and reports the cost of a control step (the
 difference of the two medians over ``--steps``), per vehicle-step, the start-up (the converged
-constrained solve at t = 0, whose augmented-Lagrangian loop runs all its outer iterations in a
-vmapped batch), and the ratio of the per-vehicle-step cost to the same B x n vehicles flown apart
+constrained solve at t = 0, here with one inner iteration per outer one: its augmented-Lagrangian
+loop runs all its outer iterations in a vmapped batch), and the ratio of the per-vehicle-step cost to the same B x n vehicles flown apart
 (``simulate_batch`` of B x n single scenarios, no constraints: the baseline measured in the same
 process). Linear in n means the per-vehicle-step cost stays flat as n grows.
 """
@@ -53,7 +53,7 @@ def _child(n, batch, steps, repeats):
 
     out = {}
     for k in (steps, 2 * steps):  # a step's cost: the difference of two run lengths / steps
-        config = qj.SimConfig(steps=k, horizon=100, init_iters=20)
+        config = qj.SimConfig(steps=k, horizon=100, init_iters=1)
         t0 = time.perf_counter()
         out[f"fleet_{k}"] = timed(lambda c=config: jax.block_until_ready(
             qj.simulate_fleet_batch(fleets, c, outputs=fleet_metrics)))
@@ -63,7 +63,7 @@ def _child(n, batch, steps, repeats):
     out["fleet_step_s"] = (out[f"fleet_{2 * steps}"] - out[f"fleet_{steps}"]) / steps
     out["apart_step_s"] = (out[f"apart_{2 * steps}"] - out[f"apart_{steps}"]) / steps
     out["fleet_init_s"] = out[f"fleet_{steps}"] - steps * out["fleet_step_s"]
-    config = qj.SimConfig(steps=2 * steps, horizon=100, init_iters=20)
+    config = qj.SimConfig(steps=2 * steps, horizon=100, init_iters=1)
     t0 = os.times()
     jax.block_until_ready(qj.simulate_fleet_batch(fleets, config, outputs=fleet_metrics))
     t1 = os.times()
@@ -76,7 +76,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1,2,4,8,16")
     ap.add_argument("--batches", default="1,4")
-    ap.add_argument("--steps", type=int, default=50)
+    ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--child", default=None, help=argparse.SUPPRESS)

@@ -165,13 +165,31 @@ HEAVY = {
         "test_sigkill_then_resume_gives_the_uninterrupted_dataset",
         "test_a_plant_unlike_the_model_changes_the_flight",
     },
+    "test_fleet.py": {
+        "test_fleet_of_one_is_the_single_vehicle_loop_to_the_bit",
+        "test_crossing_paths_keep_the_separation",
+        "test_without_coordination_the_same_pair_collides",
+        "test_a_failed_or_poisoned_vehicle_leaves_the_others_flying",
+        "test_fleet_sweep_is_the_fleets_run_directly",
+        "test_fleet_command_writes_its_run",
+    },
+    "test_codegen.py": {
+        "test_generated_jacobians_equal_jacfwd_of_the_jax_step",
+        "test_generated_rollout_equals_the_jax_forward_pass",
+        "test_vmap_over_parameters_and_model_fields_lane_by_lane",
+        "test_float32_generated_kernels",
+        "test_unlowerable_model_falls_back_with_the_reason",
+        "test_disagreeing_generated_kernels_are_refused",
+        "test_lag_aware_landing_equals_the_jax_path",
+    },
     "test_trajectories.py": {
         "test_reproduce_writes_what_it_plotted_and_the_figures_redraw",
         "test_round_trip_is_bitwise",
     },
 }
 #: module-scoped fixtures that compile a closed loop, a sweep, a tuning run or an N = 30 solve
-HEAVY_FIXTURES = {"batch_run", "noisy_runs", "delayed_runs", "swept", "tuned", "far_solution"}
+HEAVY_FIXTURES = {"batch_run", "noisy_runs", "delayed_runs", "swept", "tuned", "far_solution",
+                  "crossing", "local", "client"}
 
 
 def pytest_collection_modifyitems(config, items):
