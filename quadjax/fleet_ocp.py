@@ -70,8 +70,8 @@ def _references(fl: FleetScenario, x, t, N):
 def _own_cost(x, u, xref, w):
     """One vehicle's NMPC cost of a plan (the least-squares cost of quadjax.ocp, halved sums)."""
     e = jax.vmap(state_error)(x[:-1], xref[:-1])
-    du = u - w.u_ref
-    stage = jnp.sum(e * e * w.q) + jnp.sum(du * du * w.r)
+    du = u - w.u_ref[None, :]
+    stage = jnp.sum(e * e * w.q[None, :]) + jnp.sum(du * du * w.r[None, :])
     eN = state_error(x[-1], xref[-1])
     return 0.5 * (stage + jnp.sum(eN * eN * w.q_terminal))
 

@@ -329,9 +329,10 @@ def test_t_min_not_below_t_max_raises(fields, gap):
 
 
 @FEW
-@given(vehicles(), _finite(0.05, 1.0))
+@given(vehicles(), _finite(0.05, 0.99))
 def test_rotors_that_cannot_lift_the_weight_raise(fields, fraction):
-    """``sum(t_max) <= m g``: scale the box down to ``fraction`` of the weight."""
+    """``sum(t_max) <= m g``: scale the box down to ``fraction`` of the weight (below 1: at
+    exactly the weight the rescaled sum can round to one ulp above it, a box that does lift)."""
     weight = fields["mass"] * fields["gravity"]
     t_max = np.asarray(fields["t_max"], float)
     total = t_max.sum() if t_max.ndim else 4.0 * t_max
