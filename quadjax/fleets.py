@@ -82,6 +82,8 @@ FLEET_DEFAULTS = dict(
     stations=None,  # (n, 3) m from the deck centre's start, world-fixed (take-off targets)
     start_offsets=None,  # (n, 3) m added to the scenario's start; None: the pads' pattern
     start_spacing=0.5,  # m between neighbouring starts (landing) and stations (take-off)
+    start_jitter=0.0,  # m: each vehicle's start moved by its own N(0, start_jitter) in x and y
+    jitter_seed=0,  # the seed of those draws (a sweep sets it from its seed and the sample)
     station_height=1.5,  # m above the deck of the default stations
     slot_gap=0.5,  # s between consecutive vehicles' slots in the landing order
     order=None,  # (n,) the landing order (a permutation); None: 0, 1, ..., n - 1
@@ -97,6 +99,7 @@ FLEET_DEFAULTS = dict(
 #: the unit of each fleet setting
 FLEET_UNITS = dict(
     pads="m (n, 2)", stations="m (n, 3)", start_offsets="m (n, 3)", start_spacing="m",
+    start_jitter="m", jitter_seed="",
     station_height="m", slot_gap="s", order="", hold_height="m", transfer_speed="m/s",
     separation="m", separation_margin="m", downwash_radius="m", downwash_length="m",
     downwash_gain="", collision_distance="m",
@@ -235,7 +238,10 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
                 fail(owner, k, m.tolist(), "separation_margin >= 0 (m)")
             continue
         _check_positive(owner, k, cfg[k])
-    for k in ("slot_gap", "downwash_gain"):
+    seed = cfg["jitter_seed"]
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        fail(owner, "jitter_seed", seed, "an integer >= 0")
+    for k in ("slot_gap", "downwash_gain", "start_jitter"):
         check_real_dtype(owner, k, cfg[k])
         check_finite(owner, k, cfg[k])
         c = concrete(cfg[k])
@@ -281,6 +287,10 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
         starts = starts if n > 1 else np.zeros((1, 3))
     else:
         starts = _check_array(owner, "start_offsets", cfg["start_offsets"], (n, 3), "m")
+    jitter = float(concrete(cfg["start_jitter"]))
+    if jitter > 0:
+        draws = np.random.default_rng(int(seed)).normal(0.0, jitter, (n, 2))
+        starts = starts + np.concatenate([draws, np.zeros((n, 1))], axis=1)
     base_offset = np.asarray(overrides.pop("start_offset", (0.0, 0.0, 0.0)), float)
     built = []
     for i in range(n):

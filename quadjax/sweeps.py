@@ -550,9 +550,9 @@ def _scenario(name, kw):
 
 #: the fleet settings a fleet sweep may sweep or draw (the scalars of ``fleets.FLEET_DEFAULTS``)
 FLEET_NAMES = [
-    "start_spacing", "station_height", "slot_gap", "hold_height", "transfer_speed", "separation",
-    "separation_margin", "downwash_radius", "downwash_length", "downwash_gain",
-    "collision_distance",
+    "start_spacing", "start_jitter", "station_height", "slot_gap", "hold_height",
+    "transfer_speed", "separation", "separation_margin", "downwash_radius", "downwash_length",
+    "downwash_gain", "collision_distance",
 ]
 
 
@@ -615,8 +615,15 @@ def _resolve(config, runs, draws):
                 kw[name] = float(base) * float(v) if base.ndim == 0 else (base * float(v)).tolist()
             else:
                 kw[name] = float(v)
+        if config.fleet:  # each vehicle's own start draws (start_jitter): paired as the others
+            sample = i % config.samples if config.paired else i
+            kw["jitter_seed"] = config.seed * _JITTER_STRIDE + sample
         out.append(kw)
     return out
+
+
+#: a fleet sweep's ``jitter_seed`` of sample ``s``: ``seed * _JITTER_STRIDE + s``
+_JITTER_STRIDE = 1_000_003
 
 
 def _check_scenarios(config, runs, kwargs):

@@ -323,3 +323,26 @@ def test_fleet_command_writes_its_run(tmp_path):
     assert list(runs) == ["vehicle_0", "vehicle_1"] and runs["vehicle_0"].x.shape == (21, 13)
     assert (out / "fleet.png").stat().st_size > 0 and (out / "summary.md").exists()
     assert main([*argv[:-2], "--set", "separation=0.21", "--out", str(out)]) == 2  # another run
+
+
+def test_start_jitter_draws_each_vehicle_and_a_sweep_pairs_them_by_sample():
+    """``start_jitter`` moves each vehicle's start by its own seeded N(0, jitter) draw in x and
+    y; a fleet sweep seeds them from its seed and the sample, the same at every grid point."""
+    from quadjax.sweeps import _draws, _resolve, parse_config, run_table
+
+    nominal = qj.fleet("landing_l1_ge", 3)
+    moved = qj.fleet("landing_l1_ge", 3, start_jitter=0.05, jitter_seed=7)
+    draws = np.random.default_rng(7).normal(0.0, 0.05, (3, 2))
+    delta = np.asarray(moved.vehicles.x0 - nominal.vehicles.x0)
+    np.testing.assert_allclose(delta[:, 0:2], draws, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(delta[:, 2:], 0.0)
+    with pytest.raises(ValueError, match="jitter_seed"):
+        qj.fleet("landing_l1_ge", 2, jitter_seed=-1)
+    with pytest.raises(ValueError, match="start_jitter"):
+        qj.fleet("landing_l1_ge", 2, start_jitter=-0.1)
+    config = parse_config(dict(scenario="landing_l1_ge", fleet=2, samples=3, seed=2,
+                               grid={"start_jitter": [0.02, 0.05]}))
+    runs = run_table(config)
+    kwargs = _resolve(config, runs, _draws(config, np.float64))
+    seeds = [kw["jitter_seed"] for kw in kwargs]
+    assert seeds[:3] == seeds[3:] and len(set(seeds[:3])) == 3  # paired, one per sample
