@@ -49,6 +49,8 @@ __all__ = [
     "SpeedLimit",
     "Separation",
     "DownwashCylinder",
+    "separation_rows",
+    "downwash_rows",
     "tilt_limit",
     "min_altitude",
     "max_altitude",
@@ -150,6 +152,20 @@ class SpeedLimit(Constraint):
         return jnp.reshape((jnp.sum(v * v) - self.v_max**2) / (2.0 * self.v_max), (1,))
 
 
+def separation_rows(d, distance):
+    """``(d_min^2 - |d|^2) / (2 d_min)`` per row of the offsets ``d`` (..., 3) between two
+    vehicles: the rows of :class:`Separation` (m near the limit, smooth everywhere)."""
+    return (distance**2 - jnp.sum(d * d, axis=-1)) / (2.0 * distance)
+
+
+def downwash_rows(d, radius, length):
+    """``min((r^2 - rho^2) / (2 r), (L^2 - dz^2) / (2 L))`` per row of the offsets ``d`` (..., 3)
+    between two vehicles: the rows of :class:`DownwashCylinder`."""
+    side = (radius**2 - jnp.sum(d[..., 0:2] ** 2, axis=-1)) / (2.0 * radius)
+    vertical = (length**2 - d[..., 2] ** 2) / (2.0 * length)
+    return jnp.minimum(side, vertical)
+
+
 class Separation(Constraint):
     """At least ``distance`` (m) from every active neighbour: ``(d^2 - |p - p_j|^2) / (2 d) <= 0``
     per neighbour ``j`` (m near the limit, smooth everywhere).
@@ -164,8 +180,7 @@ class Separation(Constraint):
     horizon_fields: ClassVar[tuple[str, ...]] = ("others",)
 
     def __call__(self, x, u, args):
-        d = x[None, 0:3] - self.others
-        g = (self.distance**2 - jnp.sum(d * d, axis=-1)) / (2.0 * self.distance)
+        g = separation_rows(x[None, 0:3] - self.others, self.distance)
         return jnp.where(self.active > 0, g, -1.0)
 
 
@@ -184,11 +199,8 @@ class DownwashCylinder(Constraint):
     horizon_fields: ClassVar[tuple[str, ...]] = ("others",)
 
     def __call__(self, x, u, args):
-        d = x[None, 0:3] - self.others
-        rho2 = jnp.sum(d[:, 0:2] ** 2, axis=-1)
-        side = (self.radius**2 - rho2) / (2.0 * self.radius)
-        vertical = (self.length**2 - d[:, 2] ** 2) / (2.0 * self.length)
-        return jnp.where(self.active > 0, jnp.minimum(side, vertical), -1.0)
+        g = downwash_rows(x[None, 0:3] - self.others, self.radius, self.length)
+        return jnp.where(self.active > 0, g, -1.0)
 
 
 def at_nodes(c: Constraint, nodes, batch: int | None = None) -> Constraint:

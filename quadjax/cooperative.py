@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from .dynamics import dynamics
-from .environment import Environment, _speed_heading, ugv_position, ugv_velocity_at
+from .environment import Environment, speed_heading, ugv_position, ugv_velocity_at
 from .integrate import rk4_increment
 from .model import QuadrotorModel
 from .nmpc import NMPCParams, NMPCState, blend_weights, nmpc_solve
@@ -138,7 +138,7 @@ def relative_state(x, g, deck_height):
 
 
 def _heading0(env: Environment):
-    _, hx, hy = _speed_heading(env.ugv_velocity)
+    _, hx, hy = speed_heading(env.ugv_velocity)
     return jnp.arctan2(hy, hx)
 
 

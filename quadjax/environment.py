@@ -325,7 +325,7 @@ def _arc_integrals(phi):
     return (f1r, f1i), (f2r, f2i)
 
 
-def _speed_heading(v):
+def speed_heading(v):
     """Planar speed ``s0 = |v_xy|`` and unit heading ``(hx, hy)`` ((1, 0) at rest), safe at 0."""
     sq = v[0] ** 2 + v[1] ** 2
     moving = sq > 0
@@ -334,7 +334,7 @@ def _speed_heading(v):
     return s0, jnp.where(moving, v[0] / safe, 1.0), jnp.where(moving, v[1] / safe, 0.0)
 
 
-def _maneuver_offsets(t, env: Environment):
+def maneuver_offsets(t, env: Environment):
     """What the manoeuvre adds to the constant-velocity motion: ``(dp (3,), dv (3,))`` at ``t``.
 
     With ``tau = max(t - maneuver_time, 0)``, speed ``s(tau) = max(s0 - a tau, 0)`` and heading
@@ -345,7 +345,7 @@ def _maneuver_offsets(t, env: Environment):
     and the derivatives in ``a`` and ``r`` there are the true ones."""
     v = env.ugv_velocity
     a, r = env.brake_decel, env.turn_rate
-    s0, hx, hy = _speed_heading(v)
+    s0, hx, hy = speed_heading(v)
     tau = jnp.maximum(t - env.maneuver_time, 0.0)
     braking = a > 0
     stops = braking & (a * tau >= s0)
@@ -370,7 +370,7 @@ def ugv_position(t, env: Environment):
     as ``r -> 0`` and after the stop, with finite derivatives in ``t`` and every field). With
     ``brake_decel = turn_rate = 0`` it is ``p0 + t v`` to the bit. Elementwise in ``t``: vmap it.
     """
-    return env.ugv_position0 + t * env.ugv_velocity + _maneuver_offsets(t, env)[0]
+    return env.ugv_position0 + t * env.ugv_velocity + maneuver_offsets(t, env)[0]
 
 
 def ugv_velocity_at(t, env: Environment):
@@ -378,7 +378,7 @@ def ugv_velocity_at(t, env: Environment):
 
     ``env.ugv_velocity`` before ``maneuver_time`` (and always, to the bit, without a manoeuvre);
     after it ``max(s0 - a tau, 0) (cos(theta0 + r tau), sin(theta0 + r tau), 0)``."""
-    return env.ugv_velocity + _maneuver_offsets(t, env)[1]
+    return env.ugv_velocity + maneuver_offsets(t, env)[1]
 
 
 def surface_height(position, t, env: Environment):

@@ -19,6 +19,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .constraints import downwash_rows, separation_rows
 from .fleets import (
     FleetScenario,
     neighbour_plans,
@@ -82,13 +83,11 @@ def _pair_rows(p, fl: FleetScenario):
     n = p.shape[0]
     i, j = jnp.triu_indices(n, 1)
     d = p[i] - p[j]
-    sep = fl.separation + fl.separation_margin
-    g_sep = (sep**2 - jnp.sum(d * d, axis=1)) / (2.0 * sep)
-    r = fl.downwash_radius + fl.separation_margin
-    side = (r**2 - jnp.sum(d[:, 0:2] ** 2, axis=1)) / (2.0 * r)
-    L = fl.downwash_length
-    vertical = (L**2 - d[:, 2] ** 2) / (2.0 * L)
-    return jnp.concatenate([g_sep, jnp.minimum(side, vertical)])
+    margin = fl.separation_margin
+    return jnp.concatenate([
+        separation_rows(d, fl.separation + margin),
+        downwash_rows(d, fl.downwash_radius + margin, fl.downwash_length),
+    ])
 
 
 def _summary(fl, xs, us, xref, w):

@@ -532,8 +532,8 @@ def _fleet_batch_jit(fleets, config, outputs, progress):
 def _resolve(fl: FleetScenario, config: SimConfig) -> SimConfig:
     vs = fl.vehicles
     config = config.resolve(vs.nmpc.prediction_model, vs.x0.dtype)
-    ts = concrete(vs.ts)
-    if ts is not None and np.ptp(ts) != 0:
+    ts = concrete(vs.ts)  # (n,) of a fleet, (B, n) of a batch
+    if ts is not None and np.any(np.ptp(ts, axis=-1) != 0):
         fail("simulate_fleet()", "ts", ts.tolist(), "one sample time for the whole fleet")
     return fit_delay(config, vs.env.measurement_delay)
 
@@ -551,9 +551,7 @@ def simulate_fleet_batch(fleets: FleetScenario, config: SimConfig = SimConfig(),
     one compiled, vmapped call. ``outputs``: ``None`` (the trajectories, (B, n, ...)) or a
     function ``(Trajectory of one fleet, FleetScenario) -> pytree`` applied inside the compiled
     call (e.g. :func:`fleet_metrics`). A lane's failure stays in its lane."""
-    config = _resolve(jax.tree.map(lambda a: a[0], fleets), config)
-    config = fit_delay(config, fleets.vehicles.env.measurement_delay)
-    return _fleet_batch_jit(fleets, config, outputs, progress)
+    return _fleet_batch_jit(fleets, _resolve(fleets, config), outputs, progress)
 
 
 def fleet_metrics(tr: Trajectory, fl: FleetScenario) -> dict:

@@ -25,9 +25,9 @@ import jax.numpy as jnp
 
 from .environment import (
     Environment,
-    _maneuver_offsets,
     apply_plant_effects,
     external_force,
+    maneuver_offsets,
     surface_height,
     ugv_velocity_at,
 )
@@ -202,7 +202,7 @@ def contact(x, xn, flight: Flight, env: Environment, crash_speed, dt):
     )
     # landed: ride on the deck (position follows the UGV, velocity equals its velocity); the
     # manoeuvre's offsets are exactly 0 without one, so this is ``x + dt v`` to the bit then
-    turned = _maneuver_offsets(tn, env)[0] - _maneuver_offsets(flight.t, env)[0]
+    turned = maneuver_offsets(tn, env)[0] - maneuver_offsets(flight.t, env)[0]
     deck = jnp.concatenate(
         [
             x[:2] + dt * env.ugv_velocity[:2] + turned[:2],

@@ -480,7 +480,7 @@ def parse_config(config) -> SweepConfig:
 # the runs
 
 
-def _base_value(name, scenario_name):
+def base_value(name, scenario_name):
     """The value an override has in a scenario when nobody sets it (for ``relative`` draws)."""
     settings = (SCENARIOS.get(scenario_name) or FAULT_SCENARIOS[scenario_name])[1]
     if name in settings:
@@ -611,7 +611,7 @@ def _resolve(config, runs, draws):
             if name == "start_offset":
                 kw[name] = tuple(float(c) for c in v)
             elif name in relative:
-                base = np.asarray(point.get(name, _base_value(name, scen)), dtype=float)
+                base = np.asarray(point.get(name, base_value(name, scen)), dtype=float)
                 kw[name] = float(base) * float(v) if base.ndim == 0 else (base * float(v)).tolist()
             else:
                 kw[name] = float(v)

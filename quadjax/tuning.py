@@ -573,7 +573,7 @@ def sensitivity(name, wrt, metrics=None, *, config=None, **overrides):
     from .closed_loop import SimConfig, simulate
     from .metrics import run_metrics
     from .scenarios import scenario
-    from .sweeps import _base_value
+    from .sweeps import base_value
 
     if name not in SCENARIOS:
         raise ValueError(f"sensitivity: unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")
@@ -588,7 +588,7 @@ def sensitivity(name, wrt, metrics=None, *, config=None, **overrides):
             )
     point = {}
     for w in wrt:
-        v = overrides.get(w, _base_value(w, name))
+        v = overrides.get(w, base_value(w, name))
         if isinstance(v, (bool, str)) or v is None or np.ndim(v) != 0:
             raise ValueError(
                 f"sensitivity: {w!r} = {v!r} is not a scalar number (a switch, a choice or a "
