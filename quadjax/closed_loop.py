@@ -33,6 +33,8 @@ from .l1 import L1Params, L1State, l1_control, l1_init, l1_predict
 from .model import DisturbedModel, QuadrotorModel
 from .nmpc import NMPCParams, NMPCState, nmpc_control, nmpc_init
 from .ocp import SolverConfig
+from .options import check as check_options
+from .options import option, options
 from .parallel import batch_devices, shard_batch, vmap_chunked, vmap_sharded
 from .params import QuadParams, hover_thrust
 from .plant import STATUS, Flight, contact, motor_step, plant_step, rotor_command, status_codes
@@ -67,77 +69,81 @@ __all__ = [
 ]
 
 
-class SimConfig(eqx.Module):
-    """Static settings of a closed-loop run (shapes and loop counts only).
+#: the closed loop's NMPC by default: one real-time iteration per step, the layout decided per batch
+LOOP_SOLVER = SolverConfig(mode="rti", linearize="auto")
+#: the solver options a ``SimConfig`` accepts as keywords of its own (shorthands into ``solver``)
+SOLVER_SHORTHANDS = ("horizon", "rti_iters", "linearize", "integrator", "riccati")
 
-    steps: number of NMPC steps (duration = steps * ts). horizon: NMPC N. l1_substeps: L1 samples per
-    NMPC step. plant_substeps: RK4 plant steps per L1 sample. rti_iters: SQP iterations per control step.
-    init_iters: iterations of the converged solve before the first step. linearize: the solver's
-    Jacobian layout (``SolverConfig.linearize``); ``"auto"`` takes ``"stages"``, except for batches
-    of 16 scenarios or more when the native kernels are unavailable (``"sweep"`` is faster there
-    with the all-JAX solver, ``"stages"`` with the kernels). progress_every: call the ``progress``
-    callback of :func:`simulate` every this many control steps (0: never). integrator, riccati:
-    the solver's kernel choices (``SolverConfig``), resolved by :meth:`resolve` before tracing.
-    max_delay: the longest ``Environment.measurement_delay`` (control steps) the loop can hold: the
-    length of the measurement ring buffer (0: none, the delay-free loop); :func:`simulate` and
+
+class SimConfig(eqx.Module):
+    """Static settings of a closed-loop run (shapes and loop counts only), composed with the NMPC's
+    solver options.
+
+    The loop's own options are declared once (:mod:`quadjax.options`): steps (NMPC steps;
+    duration = steps * ts), l1_substeps (L1 samples per NMPC step), plant_substeps (RK4 plant steps
+    per L1 sample), init_iters (iterations of the converged solve before the first step),
+    progress_every (call the ``progress`` callback of :func:`simulate` every this many control
+    steps; 0: never) and max_delay (the longest ``Environment.measurement_delay``, in control
+    steps, the loop can hold: the length of the measurement ring buffer; :func:`simulate` and
     :func:`simulate_batch` raise it to the scenarios' largest delay, and a traced delay is clamped
-    to ``[0, max_delay]``.
+    to ``[0, max_delay]``).
+
+    solver: the NMPC's :class:`quadjax.SolverConfig` (default :data:`LOOP_SOLVER`: one real-time
+    iteration per step, ``linearize="auto"``, which takes ``"stages"``, except for batches of
+    :data:`quadjax.ocp.SWEEP_BATCH` scenarios or more when the native kernels are unavailable).
+    Its options are not repeated here: ``SimConfig(horizon=50, rti_iters=2)`` is a shorthand for
+    ``SimConfig(solver=SolverConfig(mode="rti", linearize="auto", horizon=50, rti_iters=2))``,
+    and ``config.horizon`` reads ``config.solver.horizon`` (the shorthands are
+    :data:`SOLVER_SHORTHANDS`). A ``"converge"`` solver solves every control step to its ``rtol``.
     """
 
-    steps: int = eqx.field(static=True, default=1000)
-    horizon: int = eqx.field(static=True, default=100)
-    l1_substeps: int = eqx.field(static=True, default=1)
-    plant_substeps: int = eqx.field(static=True, default=1)
-    rti_iters: int = eqx.field(static=True, default=1)
-    init_iters: int = eqx.field(static=True, default=40)
-    progress_every: int = eqx.field(static=True, default=0)
-    linearize: str = eqx.field(static=True, default="auto")
-    integrator: str = eqx.field(static=True, default="auto")
-    riccati: str = eqx.field(static=True, default="auto")
-    max_delay: int = eqx.field(static=True, default=0)
+    steps: int = option(1000, "NMPC steps of the run (duration = steps x ts)", low=1)
+    l1_substeps: int = option(1, "L1 samples per NMPC step", low=1)
+    plant_substeps: int = option(1, "RK4 plant steps per L1 sample", low=1)
+    init_iters: int = option(40, "iterations of the converged solve at t = 0", low=1)
+    progress_every: int = option(0, "control steps between progress reports (0: none)", low=0)
+    max_delay: int = option(0, "the longest measurement delay the loop holds (control steps)",
+                            low=0)
+    solver: SolverConfig = eqx.field(static=True, default=LOOP_SOLVER)
+
+    def __init__(self, steps=1000, l1_substeps=1, plant_substeps=1, init_iters=40,
+                 progress_every=0, max_delay=0, solver=LOOP_SOLVER, **shorthands):
+        unknown = sorted(set(shorthands) - set(SOLVER_SHORTHANDS))
+        if unknown:
+            raise TypeError(
+                f"SimConfig() got an unexpected keyword {unknown[0]!r}; the loop's options are "
+                f"{list(options(SimConfig))}, the solver's shorthands {list(SOLVER_SHORTHANDS)}"
+            )
+        if not isinstance(solver, SolverConfig):
+            fail("SimConfig", "solver", solver, "a quadjax.SolverConfig", TypeError)
+        if shorthands:
+            solver = dataclasses.replace(solver, **shorthands)
+        self.steps = steps
+        self.l1_substeps = l1_substeps
+        self.plant_substeps = plant_substeps
+        self.init_iters = init_iters
+        self.progress_every = progress_every
+        self.max_delay = max_delay
+        self.solver = solver
 
     def __check_init__(self):
-        choices = {
-            "linearize": ("auto", "stages", "sweep"),
-            "integrator": ("auto", "native", "jax"),
-            "riccati": ("auto", "native", "jax"),
-        }
-        for name, allowed in choices.items():
-            if getattr(self, name) not in allowed:
-                fail("SimConfig", name, getattr(self, name), f"one of {allowed}")
-        for name in (
-            "steps",
-            "horizon",
-            "l1_substeps",
-            "plant_substeps",
-            "rti_iters",
-            "init_iters",
-            "progress_every",
-            "max_delay",
-        ):
-            v = getattr(self, name)
-            low = 0 if name in ("progress_every", "max_delay") else 1
-            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < low:
-                fail("SimConfig", name, v, f"an integer >= {low}")
+        check_options(self)
 
-    def solver(self) -> SolverConfig:
-        linearize = "stages" if self.linearize == "auto" else self.linearize
-        return SolverConfig(
-            horizon=self.horizon,
-            mode="rti",
-            rti_iters=self.rti_iters,
-            linearize=linearize,
-            integrator=self.integrator,
-            riccati=self.riccati,
-        )
+    horizon = property(lambda self: self.solver.horizon, doc="``solver.horizon``")
+    rti_iters = property(lambda self: self.solver.rti_iters, doc="``solver.rti_iters``")
+    linearize = property(lambda self: self.solver.linearize, doc="``solver.linearize``")
+    integrator = property(lambda self: self.solver.integrator, doc="``solver.integrator``")
+    riccati = property(lambda self: self.solver.riccati, doc="``solver.riccati``")
 
-    def resolve(self, model: QuadrotorModel | None = None, dtype=None) -> SimConfig:
-        """This config with the solver's kernel choices decided for the NMPC's ``model``
-        (:meth:`quadjax.SolverConfig.resolve`); call outside ``jit``."""
-        solver = self.solver().resolve(model, dtype)
-        if (solver.integrator, solver.riccati) == (self.integrator, self.riccati):
+    def resolve(self, model: QuadrotorModel | None = None, dtype=None,
+                batch: int | None = None) -> SimConfig:
+        """This config with its solver's ``"auto"`` choices decided for the NMPC's ``model``, the
+        ``dtype`` and, in a vmapped batch, its size (:meth:`quadjax.SolverConfig.resolve`); call
+        outside ``jit``."""
+        solver = self.solver.resolve(model, dtype, batch)
+        if solver is self.solver:
             return self
-        return dataclasses.replace(self, integrator=solver.integrator, riccati=solver.riccati)
+        return dataclasses.replace(self, solver=solver)
 
 
 class Scenario(eqx.Module):
@@ -406,7 +412,7 @@ def control_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref):
         nm = eqx.tree_at(lambda s: s.disturbance, nm, _unmatched_force(sc, nm.disturbance, v.l1,
                                                                          v.y))
         nmpc = eqx.tree_at(lambda p: p.prediction_model.force, nmpc, nm.disturbance)
-    return nmpc_control(nm, x_now, p_ref, nmpc, sc.model, sc.ts, config.solver(),
+    return nmpc_control(nm, x_now, p_ref, nmpc, sc.model, sc.ts, config.solver,
                         x_fallback=sc.x0)
 
 
@@ -434,7 +440,7 @@ def cooperative_step(sc: Scenario, config: SimConfig, state: LoopState, k):
     ugv = sc.nmpc.prediction_model.ugv
     u_all, nm_next, result = cooperative_control(
         state.nmpc, v.y, g, t, sc.env, sc.landing_height, sc.nmpc, sc.model, sc.ts,
-        config.solver(), sc.x0
+        config.solver, sc.x0
     )
     u_mpc = u_all[:4]
     lo, hi = ugv.input_bounds()
@@ -454,7 +460,7 @@ def loop_init(sc: Scenario, config: SimConfig) -> LoopState:
     hover thrust (the starts are at rest), the L1 at rest, the controller's memory from a
     converged solve (``config.init_iters`` iterations) and the first measurement."""
     dtype = sc.x0.dtype
-    solver_cfg = config.solver()
+    solver_cfg = config.solver
     if sc.ugv0 is not None:
         nm0 = cooperative_init(sc.x0, sc.ugv0, sc.env, sc.landing_height, sc.nmpc, sc.model,
                                sc.ts, solver_cfg, config.init_iters)
@@ -602,14 +608,7 @@ def simulate_batch(
     """
     batch = jax.tree.leaves(scenarios)[0].shape[0]
     model, dtype = scenarios.nmpc.prediction_model, scenarios.x0.dtype
-    resolved = config.resolve(model, dtype)
-    if config.linearize == "auto":
-        # a native Riccati asked for keeps the "stages" layout; "sweep" is resolved anew (its
-        # Jacobians are taken inside the jax.numpy Riccati sweep, so the Riccati becomes "jax")
-        sweep = batch >= _SWEEP_BATCH and resolved.integrator != "native"
-        lin = "sweep" if sweep and config.riccati != "native" else "stages"
-        resolved = dataclasses.replace(config, linearize=lin).resolve(model, dtype)
-    config = fit_delay(resolved, scenarios.env.measurement_delay)
+    config = fit_delay(config.resolve(model, dtype, batch), scenarios.env.measurement_delay)
     devices = batch_devices(batch) if shard else []
     if chunk is None:
         chunk = _CHUNK if batch // max(len(devices), 1) > _CHUNK_FROM else 0
@@ -648,6 +647,3 @@ def fit_delay(config: SimConfig, delay) -> SimConfig:
 
 #: lanes per block of simulate_batch(chunk=None), from this many lanes a device on
 _CHUNK, _CHUNK_FROM = 32, 64
-#: batch size from which ``SimConfig(linearize="auto")`` linearises inside the sweep (measured on
-#: 2 CPU cores: per-instance RTI time is equal near B = 16, "sweep" is 1.26x faster at B = 256)
-_SWEEP_BATCH = 16

@@ -33,6 +33,8 @@ from .mpc import (
     solve_constrained,
 )
 from .mpc.constrained import constraint_values as constrained_values
+from .options import check as check_options
+from .options import option
 from .params import QuadParams, hover_thrust
 from .rotations import identity_deviation
 from .validation import check_float_dtype, check_shape, concrete, fail
@@ -117,66 +119,71 @@ class SolverConfig(eqx.Module):
     is resolved at trace time.
     """
 
-    horizon: int = eqx.field(static=True, default=100)
-    max_iters: int = eqx.field(static=True, default=250)
-    mode: str = eqx.field(static=True, default="converge")
-    rti_iters: int = eqx.field(static=True, default=1)
-    rtol: float = eqx.field(static=True, default=1e-10)
-    boxqp_iters: int = eqx.field(static=True, default=6)
-    mu_init: float = eqx.field(static=True, default=1e-6)
-    linearize: str = eqx.field(static=True, default="stages")
-    batch_branches: bool = eqx.field(static=True, default=True)
-    riccati: str = eqx.field(static=True, default="auto")
-    structured_cost: bool = eqx.field(static=True, default=True)
-    integrator: str = eqx.field(static=True, default="auto")
-    al_iters: int = eqx.field(static=True, default=30)
-    al_penalty: float = eqx.field(static=True, default=10.0)
-    al_rti_penalty: float = eqx.field(static=True, default=1e6)
-    al_penalty_factor: float = eqx.field(static=True, default=10.0)
-    al_penalty_max: float = eqx.field(static=True, default=1e9)
-    al_decrease: float = eqx.field(static=True, default=0.5)
-    constraint_tol: float = eqx.field(static=True, default=1e-6)
+    horizon: int = option(100, "NMPC horizon N (shooting intervals)", low=1)
+    max_iters: int = option(250, "Gauss-Newton iteration budget in 'converge' mode", low=1)
+    mode: str = option("converge", "'converge' (iterate to rtol) or 'rti' (rti_iters iterations)",
+                       choices=("converge", "rti"))
+    rti_iters: int = option(1, "Gauss-Newton iterations per call in 'rti' mode", low=1)
+    rtol: float = option(1e-10, "relative predicted-decrease tolerance of 'converge' mode",
+                         low=0.0, low_open=True)
+    boxqp_iters: int = option(6, "projected-Newton iterations per stage QP", low=1)
+    mu_init: float = option(1e-6, "initial Levenberg-Marquardt regularisation of the sweep", low=0.0)
+    linearize: str = option("stages", "where the Jacobians are taken: 'stages', 'sweep', 'scan' "
+                            "or 'auto' (decided by resolve, from the batch size in a batch)",
+                            choices=("stages", "sweep", "scan", "auto"))
+    batch_branches: bool = option(True, "under vmap, run a branch's expensive path only when "
+                                  "some lane needs it")
+    riccati: str = option("auto", "the backward sweep: 'native' (C++ kernel), 'jax' or 'auto'",
+                          choices=("auto", "native", "jax"))
+    structured_cost: bool = option(True, "the stage cost's Gauss-Newton terms from the residual's "
+                                   "structure")
+    integrator: str = option("auto", "the RK4 rollouts and Jacobians: 'native', 'jax' or 'auto'",
+                             choices=("auto", "native", "jax"))
+    al_iters: int = option(30, "multiplier updates of a constrained solve in 'converge' mode",
+                           low=1)
+    al_penalty: float = option(10.0, "initial augmented-Lagrangian penalty", low=0.0,
+                               low_open=True)
+    al_rti_penalty: float = option(1e6, "the penalty of a constrained real-time iteration",
+                                   low=0.0, low_open=True)
+    al_penalty_factor: float = option(10.0, "penalty growth when the violation did not fall",
+                                      low=1.0)
+    al_penalty_max: float = option(1e9, "largest penalty", low=0.0, low_open=True)
+    al_decrease: float = option(0.5, "the violation's required decrease between updates",
+                                low=0.0, high=1.0, low_open=True)
+    constraint_tol: float = option(1e-6, "tolerance of the constraints' feasibility measure "
+                                   "(their units)", low=0.0, low_open=True)
 
     def __check_init__(self):
-        if self.integrator not in ("auto", "native", "jax"):
-            raise ValueError(
-                f"SolverConfig.integrator = {self.integrator!r} must be 'auto', 'native' or 'jax'"
-            )
-        if self.riccati not in ("auto", "native", "jax"):
-            raise ValueError(
-                f"SolverConfig.riccati = {self.riccati!r} must be 'auto', 'native' or 'jax'"
-            )
+        check_options(self)
         if self.riccati == "native" and self.linearize == "sweep":
             raise ValueError(
                 "SolverConfig.riccati = 'native' needs linearize = 'stages' or 'scan' (with "
                 "'sweep' the Jacobians are taken inside the jax.numpy sweep)"
             )
-        if self.linearize not in ("stages", "sweep", "scan"):
-            raise ValueError(
-                f"SolverConfig.linearize = {self.linearize!r} must be 'stages', 'sweep' or 'scan'"
-            )
-        if not isinstance(self.horizon, int) or self.horizon < 1:
-            raise ValueError(
-                f"SolverConfig.horizon = {self.horizon!r} violates the rule: integer >= 1"
-            )
-        if self.mode not in ("converge", "rti"):
-            raise ValueError(f"SolverConfig.mode = {self.mode!r} must be 'converge' or 'rti'")
-        iters = self.max_iters if self.mode == "converge" else self.rti_iters
-        if not isinstance(iters, int) or iters < 1:
-            raise ValueError(f"SolverConfig iterations = {iters!r} violates the rule: integer >= 1")
-        if not self.rtol > 0:
-            raise ValueError(f"SolverConfig.rtol = {self.rtol!r} violates the rule: rtol > 0")
 
-    def resolve(self, model: QuadrotorModel | None = None, dtype=None) -> SolverConfig:
-        """This config with ``riccati`` and ``integrator`` decided (``"native"`` or ``"jax"``) for
-        ``model`` (default: the stock model) and ``dtype``. Call outside ``jit``: it may build the
-        kernels and check them (:func:`quadjax.model.native_kernels`)."""
-        return _resolve(self, model, dtype)
+    def resolve(self, model: QuadrotorModel | None = None, dtype=None,
+                batch: int | None = None) -> SolverConfig:
+        """This config with every ``"auto"`` decided, in this one place: ``riccati`` and
+        ``integrator`` (``"native"`` or ``"jax"``) for ``model`` (default: the stock model) and
+        ``dtype``, and ``linearize`` (``"stages"``; in a vmapped batch of ``batch`` instances,
+        ``"sweep"`` from :data:`SWEEP_BATCH` instances on when the native kernels are unavailable).
+        Call outside ``jit``: it may build the kernels and check them
+        (:func:`quadjax.model.native_kernels`)."""
+        return _resolve(self, model, dtype, batch)
 
-    def _decide(self, model: QuadrotorModel, dtype) -> SolverConfig:
+    def _decide(self, model: QuadrotorModel, dtype, batch) -> SolverConfig:
         cpu = jax.default_backend() == "cpu"
-        riccati = self.riccati
-        if self.linearize == "sweep":
+        config = self
+        if self.linearize == "auto":
+            lin = "stages"
+            if batch is not None and batch >= SWEEP_BATCH and self.riccati != "native":
+                # "sweep" is faster in large batches without the kernels (its Jacobians are taken
+                # inside the jax.numpy Riccati sweep); with the native rollouts "stages" is
+                probe = dataclasses.replace(self, linearize="stages")._decide(model, dtype, None)
+                lin = "sweep" if probe.integrator != "native" else "stages"
+            config = dataclasses.replace(self, linearize=lin)
+        riccati = config.riccati
+        if config.linearize == "sweep":
             riccati = "jax"  # the Jacobians are taken inside the jax.numpy sweep
         elif riccati == "auto":
             riccati = "native" if cpu and native.available() else "jax"
@@ -184,7 +191,7 @@ class SolverConfig(eqx.Module):
             reason = native.unavailable_reason()
             if reason is not None:
                 raise RuntimeError(f"SolverConfig(riccati='native'): {reason}")
-        integrator = self.integrator
+        integrator = config.integrator
         if integrator != "jax":
             kernels = native_kernels(model, dtype) if (cpu or integrator == "native") else None
             if integrator == "native" and kernels is None:
@@ -194,20 +201,21 @@ class SolverConfig(eqx.Module):
                     "lowers to C++; they need the CPU and a C++ compiler)"
                 )
             integrator = "native" if kernels is not None else "jax"
-        if (riccati, integrator) == (self.riccati, self.integrator):
-            return self
-        return dataclasses.replace(self, riccati=riccati, integrator=integrator)
+        if (riccati, integrator) == (config.riccati, config.integrator):
+            return config
+        return dataclasses.replace(config, riccati=riccati, integrator=integrator)
 
     def solver(self) -> BoxDDP:
         """The generic solver with these options (kernel choices resolved)."""
         rti = self.mode == "rti"
+        linearize = "stages" if self.linearize == "auto" else self.linearize
         return BoxDDP(
             max_iters=self.rti_iters if rti else self.max_iters,
             rtol=self.rtol,
             boxqp_iters=self.boxqp_iters,
             mu_init=self.mu_init,
             rti=rti,
-            linearize=self.linearize,
+            linearize=linearize,
             batch_branches=self.batch_branches,
             riccati=self.resolve().riccati if self.riccati == "auto" else self.riccati,
         )
@@ -230,18 +238,26 @@ _RESOLVED: dict = {}
 _RESOLVED_BY_VALUE: dict = {}
 
 
-def _resolve(config: SolverConfig, model: QuadrotorModel | None, dtype) -> SolverConfig:
-    """``config.resolve(model, dtype)``, cached per (config, model class, dtype): the kernel choice
-    depends on the class only (a plain function: a method lookup on a Module costs a wrapper)."""
+#: batch size from which ``linearize="auto"`` takes ``"sweep"`` without the native kernels (measured
+#: on 2 CPU cores: per-instance RTI time is equal near B = 16, "sweep" is 1.26x faster at B = 256)
+SWEEP_BATCH = 16
+
+
+def _resolve(config: SolverConfig, model: QuadrotorModel | None, dtype, batch=None) -> SolverConfig:
+    """``config.resolve(model, dtype, batch)``, cached per (config, model class, dtype, batch): the
+    kernel choice depends on the class only (a plain function: a method lookup on a Module costs a
+    wrapper)."""
     model = _STOCK if model is None else model
+    if config.linearize != "auto" or (batch is not None and batch < SWEEP_BATCH):
+        batch = None  # the batch decides nothing else
     # keyed by identity first (hashing a config walks its fields), by value on a miss
-    key = (id(config), type(model), None if dtype is None else jnp.dtype(dtype).name)
+    key = (id(config), type(model), None if dtype is None else jnp.dtype(dtype).name, batch)
     hit = _RESOLVED.get(key)
     if hit is not None and hit[0] is config:
         return hit[1]
     resolved = _RESOLVED_BY_VALUE.get(key[1:] + (config,))
     if resolved is None:
-        resolved = config._decide(model, dtype)
+        resolved = config._decide(model, dtype, batch)
         _RESOLVED_BY_VALUE[key[1:] + (config,)] = resolved
     _RESOLVED[key] = (config, resolved)  # the config is kept alive, so its id is not reused
     return resolved

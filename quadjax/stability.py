@@ -139,7 +139,7 @@ def _landing_step(sc: Scenario, config, t0, u_star=None, kappa=1.0):
     from .reference import landing_target
 
     ts = sc.ts
-    solver_cfg = config.solver()
+    solver_cfg = config.solver
     d0 = ugv_position(t0, sc.env)
     d1 = ugv_position(t0 + ts, sc.env)
     zeros = jnp.zeros(10, d0.dtype)
@@ -188,7 +188,7 @@ def landing_equilibrium(sc: Scenario, horizon: int = 100, steps: int = 3000, t0:
         jnp.zeros(3, dtype),
     ])
     p_prev = landing_target(t0 - ts, sc.env, sc.landing_height)
-    nm = nmpc_init(x0.at[:3].add(d0), p_prev, sc.nmpc, sc.model, ts, config.solver(),
+    nm = nmpc_init(x0.at[:3].add(d0), p_prev, sc.nmpc, sc.model, ts, config.solver,
                    config.init_iters)
     nm = eqx.tree_at(lambda s: s.p_ref_prev, nm, p_prev - d0)
     c = (x0, nm, l1_init(x0, thrust=hover_thrust(sc.model)),

@@ -5,8 +5,9 @@ Each check raises with one message format, naming where the value went, the valu
     QuadParams.mass = -1.0 violates the rule: mass > 0
     ugv(): speed = -0.1 violates the rule: speed >= 0 (m/s; use heading for direction)
 
-``owner`` is a class name (``"QuadParams"``: the message reads ``QuadParams.mass``) or a function
-written with its parentheses (``"ugv()"``: the message reads ``ugv(): speed``). Dtype errors are
+``owner`` is a class name (``"QuadParams"``: the message reads ``QuadParams.mass``), a function
+written with its parentheses (``"ugv()"``: the message reads ``ugv(): speed``) or a config file's
+table ending in a colon (``"sweep config:"``: the message reads ``sweep config: horizon``). Dtype errors are
 ``TypeError``, every other rule ``ValueError``.
 
 What is checked when: shapes and dtypes are static, so they are checked always, also for tracers
@@ -86,6 +87,8 @@ def _show(value) -> str:
 
 
 def _where(owner: str, field: str) -> str:
+    if owner.endswith(":"):  # a config file's table: "sweep config: horizon"
+        return f"{owner} {field}"
     return f"{owner}: {field}" if owner.endswith("()") else f"{owner}.{field}"
 
 

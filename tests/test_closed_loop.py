@@ -43,12 +43,18 @@ def test_unknown_scenario_and_bad_overrides():
     with pytest.raises(ValueError, match="linearize"):
         SimConfig(linearize="columns")
     with pytest.raises(ValueError, match="linearize"):
-        qj.SolverConfig(linearize="auto")
+        qj.SolverConfig(linearize="rows")
+    with pytest.raises(TypeError, match="SimConfig.*'nmpc_iters'.*shorthands"):
+        SimConfig(nmpc_iters=2)  # neither the loop's option nor a solver shorthand
+    # the shorthands are the composed solver's options, not copies of them
+    composed = SimConfig(steps=7, solver=qj.SolverConfig(mode="rti", linearize="auto", horizon=9))
+    assert SimConfig(steps=7, horizon=9) == composed
+    assert composed.horizon == composed.solver.horizon == 9
 
 
 def test_config_is_static():
     assert jax.tree.leaves(CFG) == []
-    assert jax.tree.leaves(CFG.solver()) == []
+    assert jax.tree.leaves(CFG.solver) == []
 
 
 def test_trajectory_shapes_and_reference(batch_run):

@@ -350,7 +350,7 @@ def test_configs_carry_no_arrays():
     "bad", [dict(horizon=0), dict(horizon=2.5), dict(mode="sqp"), dict(max_iters=0), dict(rtol=0.0)]
 )
 def test_solver_config_rejects_bad_values(bad):
-    with pytest.raises(ValueError, match="SolverConfig"):
+    with pytest.raises((ValueError, TypeError), match="SolverConfig"):
         quadjax.SolverConfig(**bad)
 
 

@@ -168,7 +168,7 @@ def test_a_large_batch_of_a_model_without_kernels_gets_a_consistent_layout(monke
     qj.simulate_batch(stack(lanes), qj.SimConfig(steps=5, horizon=6), shard=False)
     cfg = seen["config"]
     assert (cfg.linearize, cfg.riccati) == ("sweep", "jax")
-    cfg.solver()  # a valid SolverConfig
+    cfg.solver.solver()  # a valid solver
 
 
 @pytest.mark.slow
