@@ -44,6 +44,7 @@ from .ocp import (
     state_error,
 )
 from .params import QuadParams, crazyflie, hover_thrust, rotor_positions, torque_map
+from .predictions import PREDICTIONS, Prediction, PredictionRequest, register_prediction
 from .reference import estimate_velocity, extrapolate_reference, landing_target
 from .scenarios import FAULT_SCENARIOS, SCENARIOS, override_names, scenario, scenarios
 from .sweeps import SweepConfig, load_sweep, sweep
@@ -115,6 +116,10 @@ __all__ = [
     "nmpc_step",
     "ocp_cost",
     "override_names",
+    "PREDICTIONS",
+    "Prediction",
+    "PredictionRequest",
+    "register_prediction",
     "rk4_step",
     "rollout",
     "rotations",

@@ -15,13 +15,14 @@ import numpy as np
 
 from .closed_loop import Scenario
 from .constraints import AboveDeck, MinAltitude, SpeedLimit, TiltLimit
-from .cooperative import CooperativeModel, check_cooperative, ugv_model, ugv_start
+from .cooperative import CooperativeModel, ugv_start
 from .dynamics import hover_state
-from .environment import FAULT_FIELDS, ground_effect, ugv
+from .environment import FAULT_FIELDS, ugv
 from .l1 import MAX_A_TS, l1_params
-from .model import DisturbedModel, GroundEffectModel, MotorLagModel, QuadrotorModel
+from .model import QuadrotorModel
 from .nmpc import nmpc_params
 from .params import QuadParams, crazyflie, hover_thrust
+from .predictions import PREDICTIONS, PredictionRequest, prediction_names
 from .validation import (
     check_bool,
     check_finite,
@@ -44,46 +45,117 @@ __all__ = [
     "stack",
 ]
 
-#: Choices where the thesis is silent; each is an override of ``scenario()``.
-DEFAULTS = dict(
-    ts=0.01,  # Table 5.2
-    speed=0.5,  # section 5.2
-    deck_height=0.25,  # UGV deck above the ground (m); not given in the thesis
-    platform_half_size=(0.5, 0.5),  # deck footprint (m); not given
-    landing_height=0.05,  # reference above the deck (m): "slightly above the UGV platform"
-    crash_speed=0.5,  # touchdown speed (m/s) beyond which contact is a crash
-    r=1000.0,  # input weight (N^-2) on the deviation from hover thrust (docs/model_notes.md)
-    u_ref="hover",
-    terminal_scale=1.0,
-    l1_a=1.0,
-    l1_cutoff=15.0,  # rad/s; not overridden and a model rotor lag tau > 0: min(15, 0.3 / tau)
-    start_offset=(0.0, 0.0, 0.0),  # m, added to the scenario's start position
-    q_far=None,  # None: Table 5.2's Q_far (13,); e.g. a tuned.json's weights
-    q_close=None,  # None: Table 5.2's Q_close (13,)
-    q_scale=1.0,  # both Q sets times this (a scalar axis for sweeps over the weights' size)
+@dataclasses.dataclass(frozen=True)
+class Setting:
+    """One scenario override, declared once: its default, unit, shape, rule and doc.
+
+    shape: the shape it must have (a list: one of several); rule / ok: the rule's text and its
+    predicate on the numpy value (``None``: any finite value); optional: ``None`` is allowed (off).
+    ``DEFAULTS``, ``OVERRIDE_UNITS`` and the checks of ``scenario()`` are read from
+    :data:`SETTINGS`.
+    """
+
+    default: object
+    unit: str
+    doc: str
+    shape: object = ()
+    rule: str | None = None
+    ok: object = None
+    optional: bool = False
+
+
+_GE0 = lambda a: a >= 0  # noqa: E731
+_GT0 = lambda a: a > 0  # noqa: E731
+_WEIGHTS = "every weight >= 0 ([p(3), q(4), v(3), omega(3)])"
+
+#: every non-vehicle override of ``scenario()``: the choices where the thesis is silent (each with
+#: its reason in docs/model_notes.md), the faults beyond the thesis, the constraints and the
+#: cooperative UGV
+SETTINGS = {
+    "ts": Setting(0.01, "s", "control sample time (Table 5.2)", (), "ts > 0 (s)", _GT0),
+    "speed": Setting(0.5, "m/s", "UGV speed (section 5.2)", (), "speed >= 0 (m/s)", _GE0),
+    "deck_height": Setting(0.25, "m", "UGV deck above the ground; not given in the thesis", (),
+                           "deck_height >= 0 (m)", _GE0),
+    "platform_half_size": Setting((0.5, 0.5), "m", "deck footprint (half sizes); not given",
+                                  (2,), "every half size >= 0 (m)", _GE0),
+    "landing_height": Setting(0.05, "m", "reference above the deck: 'slightly above the UGV "
+                              "platform'", (), "landing_height >= 0 (m above the deck)", _GE0),
+    "crash_speed": Setting(0.5, "m/s", "touchdown speed beyond which contact is a crash", (),
+                           "crash_speed > 0 (m/s)", _GT0),
+    "r": Setting(1000.0, "N^-2", "input weight on the deviation from hover thrust "
+                 "(docs/model_notes.md)", [(), (4,)], "every r >= 0 (N^-2)", _GE0),
+    "u_ref": Setting("hover", "N", "the input reference: 'hover', 'zero' or (4,) thrusts",
+                     (4,)),
+    "terminal_scale": Setting(1.0, "", "terminal weight = this x Q", (), "terminal_scale >= 0",
+                              _GE0),
+    "l1_a": Setting(1.0, "1/s", "the L1 predictor's As = -a I", (),
+                    "l1_a > 0 (As = -a I must be Hurwitz)", _GT0),
+    "l1_cutoff": Setting(15.0, "rad/s", "the L1 filter's cutoff (not overridden and a model rotor "
+                         "lag tau > 0: min(15, 0.3 / tau))", (), "l1_cutoff > 0 (rad/s)", _GT0),
+    "start_offset": Setting((0.0, 0.0, 0.0), "m", "added to the scenario's start position",
+                            (3,)),
+    "q_far": Setting(None, "", "Q_far (13,); None: Table 5.2's (e.g. a tuned.json's weights)",
+                     (13,), _WEIGHTS, _GE0, optional=True),
+    "q_close": Setting(None, "", "Q_close (13,); None: Table 5.2's", (13,), _WEIGHTS, _GE0,
+                       optional=True),
+    "q_scale": Setting(1.0, "", "both Q sets times this (a scalar axis for sweeps)", (),
+                       "q_scale > 0 (Q_far and Q_close times this)", _GT0),
     # faults beyond the thesis (quadjax.Environment; docs/model_notes.md, "Faults"), all off
-    wind_force=(0.0, 0.0, 0.0),  # N, world frame (a scalar: along world x)
-    gust_force=(0.0, 0.0, 0.0),  # N, world frame (a scalar: along world x)
-    gust_start=0.0,  # s
-    gust_duration=0.0,  # s
-    noise_std=(0.0, 0.0, 0.0, 0.0),  # [m, rad, m/s, rad/s]
-    noise_seed=0,  # an integer
-    measurement_delay=0,  # control steps
-    maneuver_time=0.0,  # s: the UGV brakes / turns from here on
-    brake_decel=0.0,  # m/s^2
-    turn_rate=0.0,  # rad/s
+    "wind_force": Setting((0.0, 0.0, 0.0), "N", "steady wind, world frame (a scalar: along x)",
+                          [(), (3,)]),
+    "gust_force": Setting((0.0, 0.0, 0.0), "N", "gust, world frame (a scalar: along x)",
+                          [(), (3,)]),
+    "gust_start": Setting(0.0, "s", "the gust's start", (), "gust_start >= 0 (s)", _GE0),
+    "gust_duration": Setting(0.0, "s", "the gust's duration", (), "gust_duration >= 0 (s)",
+                             _GE0),
+    "noise_std": Setting((0.0, 0.0, 0.0, 0.0), "m, rad, m/s, rad/s", "sensor noise std",
+                         (4,), "every noise_std >= 0 ([m, rad, m/s, rad/s])", _GE0),
+    "noise_seed": Setting(0, "", "seed of the sensor noise", (),
+                          "noise_seed an integer in [0, 2^32)",
+                          lambda a: (a >= 0) & (a < 2**32) & (a == np.round(a))),
+    "measurement_delay": Setting(0, "control steps", "measurement delay", (),
+                                 "measurement_delay an integer >= 0 (control steps)",
+                                 lambda a: (a >= 0) & (a == np.round(a))),
+    "maneuver_time": Setting(0.0, "s", "the UGV brakes / turns from here on", (),
+                             "maneuver_time >= 0 (s)", _GE0),
+    "brake_decel": Setting(0.0, "m/s^2", "the UGV's braking", (), "brake_decel >= 0 (m/s^2)",
+                           _GE0),
+    "turn_rate": Setting(0.0, "rad/s", "the UGV's turn rate"),
     # state constraints of the NMPC (quadjax.constraints; docs/model_notes.md), all off (None)
-    tilt_limit=None,  # deg: the body z axis within this angle of the vertical
-    min_altitude=None,  # m: an absolute altitude floor
-    speed_limit=None,  # m/s: |v| at most this
-    deck_margin=None,  # m: height above the moving deck >= margin + deck_slope x distance
-    deck_slope=0.0,  # the corridor's slope (0: a floor moving with the deck)
-    # the cooperative UGV (scenario(name, cooperative=True); quadjax.cooperative)
-    ugv_accel_max=1.0,  # m/s^2: |a| of the UGV's command
-    ugv_yaw_rate_max=0.5,  # rad/s: |r| of the UGV's command
-    ugv_route_weight=1.0,  # weight on the UGV's deviation from its route ([X, Y, psi, s])
-    ugv_effort_weight=1.0,  # weight on the UGV's commands [a, r]
-)
+    "tilt_limit": Setting(None, "deg", "the body z axis within this angle of the vertical", (),
+                          "0 < tilt_limit <= 180 (deg; None: no limit)",
+                          lambda a: (a > 0) & (a <= 180), optional=True),
+    "min_altitude": Setting(None, "m", "an absolute altitude floor", optional=True),
+    "speed_limit": Setting(None, "m/s", "|v| at most this", (),
+                           "speed_limit > 0 (m/s; None: no limit)", _GT0, optional=True),
+    "deck_margin": Setting(None, "m", "height above the moving deck >= margin + deck_slope x "
+                           "distance (<= landing_height)", optional=True),
+    "deck_slope": Setting(0.0, "", "the corridor's slope (0: a floor moving with the deck)", (),
+                          "deck_slope >= 0", _GE0),
+    # the cooperative UGV (scenario(name, prediction="cooperative"); quadjax.cooperative)
+    "ugv_accel_max": Setting(1.0, "m/s^2", "|a| of the UGV's command", (),
+                             "ugv_accel_max > 0 (m/s^2)", _GT0),
+    "ugv_yaw_rate_max": Setting(0.5, "rad/s", "|r| of the UGV's command", (),
+                                "ugv_yaw_rate_max > 0 (rad/s)", _GT0),
+    "ugv_route_weight": Setting(1.0, "", "weight on the UGV's deviation from its route", (),
+                                "ugv_route_weight >= 0", _GE0),
+    "ugv_effort_weight": Setting(1.0, "", "weight on the UGV's commands [a, r]", (),
+                                 "ugv_effort_weight > 0 (the UGV's commands must pay)", _GT0),
+}
+
+#: the scenario's own settings (each table entry below sets some of them); also overrides
+OWN_SETTINGS = {
+    "ge": Setting(False, "", "ground effect in the plant (a bool, or 0 / 1)"),
+    "l1": Setting(False, "", "the L1 on (a bool, or 0 / 1)"),
+    "speed": SETTINGS["speed"],
+    "mass_factor": Setting(1.0, "", "plant mass = factor x mass", (),
+                           "mass_factor > 0 (plant mass = factor x mass)", _GT0),
+    "rotor4": Setting(1.0, "", "thrust efficiency of rotor 4", (),
+                      "rotor4 >= 0 (thrust efficiency of rotor 4)", _GE0),
+}
+
+#: every override's default (the choices where the thesis is silent, read from :data:`SETTINGS`)
+DEFAULTS = {name: s.default for name, s in SETTINGS.items()}
 
 #: the constraint overrides, off when None
 _CONSTRAINT_NAMES = ("tilt_limit", "min_altitude", "speed_limit", "deck_margin")
@@ -92,8 +164,8 @@ _CONSTRAINT_NAMES = ("tilt_limit", "min_altitude", "speed_limit", "deck_margin")
 #: ``model_<name>`` only the controller's model, ``plant_<name>`` only the true vehicle.
 VEHICLE_FIELDS = tuple(f.name for f in dataclasses.fields(QuadParams))
 
-#: the scenario's own settings (each table entry below sets some of them); also overrides
-OWN_DEFAULTS = dict(ge=False, l1=False, speed=DEFAULTS["speed"], mass_factor=1.0, rotor4=1.0)
+#: the scenario's own settings' defaults (:data:`OWN_SETTINGS`)
+OWN_DEFAULTS = {name: s.default for name, s in OWN_SETTINGS.items()}
 
 
 def override_names() -> list[str]:
@@ -104,46 +176,7 @@ def override_names() -> list[str]:
 
 #: unit of each non-vehicle override ("" for dimensionless or a switch); vehicle fields:
 #: ``params.FIELD_UNITS``
-OVERRIDE_UNITS = dict(
-    ts="s",
-    speed="m/s",
-    deck_height="m",
-    platform_half_size="m",
-    landing_height="m",
-    crash_speed="m/s",
-    r="N^-2",
-    u_ref="N",
-    terminal_scale="",
-    l1_a="1/s",
-    l1_cutoff="rad/s",
-    start_offset="m",
-    q_far="",
-    q_close="",
-    q_scale="",
-    wind_force="N",
-    gust_force="N",
-    gust_start="s",
-    gust_duration="s",
-    noise_std="m, rad, m/s, rad/s",
-    noise_seed="",
-    measurement_delay="control steps",
-    maneuver_time="s",
-    brake_decel="m/s^2",
-    turn_rate="rad/s",
-    tilt_limit="deg",
-    min_altitude="m",
-    speed_limit="m/s",
-    deck_margin="m",
-    deck_slope="",
-    ugv_accel_max="m/s^2",
-    ugv_yaw_rate_max="rad/s",
-    ugv_route_weight="",
-    ugv_effort_weight="",
-    ge="",
-    l1="",
-    mass_factor="",
-    rotor4="",
-)
+OVERRIDE_UNITS = {name: s.unit for name, s in {**SETTINGS, **OWN_SETTINGS}.items()}
 
 
 def override_table() -> list[tuple]:
@@ -261,49 +294,9 @@ FAULT_SCENARIOS = {
 #: override -> (shape, rule text, predicate) of the numeric settings ``scenario()`` checks itself
 #: (each also finite and real); vehicle fields are checked by ``crazyflie`` / ``QuadParams``
 _RULES = {
-    "ts": ((), "ts > 0 (s)", lambda a: a > 0),
-    "speed": ((), "speed >= 0 (m/s)", lambda a: a >= 0),
-    "deck_height": ((), "deck_height >= 0 (m)", lambda a: a >= 0),
-    "platform_half_size": ((2,), "every half size >= 0 (m)", lambda a: a >= 0),
-    "landing_height": ((), "landing_height >= 0 (m above the deck)", lambda a: a >= 0),
-    "crash_speed": ((), "crash_speed > 0 (m/s)", lambda a: a > 0),
-    "r": ([(), (4,)], "every r >= 0 (N^-2)", lambda a: a >= 0),
-    "terminal_scale": ((), "terminal_scale >= 0", lambda a: a >= 0),
-    "l1_a": ((), "l1_a > 0 (As = -a I must be Hurwitz)", lambda a: a > 0),
-    "l1_cutoff": ((), "l1_cutoff > 0 (rad/s)", lambda a: a > 0),
-    "start_offset": ((3,), None, None),  # any finite offset (m)
-    "mass_factor": ((), "mass_factor > 0 (plant mass = factor x mass)", lambda a: a > 0),
-    "rotor4": ((), "rotor4 >= 0 (thrust efficiency of rotor 4)", lambda a: a >= 0),
-    "q_far": ((13,), "every weight >= 0 ([p(3), q(4), v(3), omega(3)])", lambda a: a >= 0),
-    "q_close": ((13,), "every weight >= 0 ([p(3), q(4), v(3), omega(3)])", lambda a: a >= 0),
-    "q_scale": ((), "q_scale > 0 (Q_far and Q_close times this)", lambda a: a > 0),
-    "wind_force": ([(), (3,)], None, None),  # any finite force (N)
-    "gust_force": ([(), (3,)], None, None),
-    "gust_start": ((), "gust_start >= 0 (s)", lambda a: a >= 0),
-    "gust_duration": ((), "gust_duration >= 0 (s)", lambda a: a >= 0),
-    "noise_std": ((4,), "every noise_std >= 0 ([m, rad, m/s, rad/s])", lambda a: a >= 0),
-    "noise_seed": (
-        (),
-        "noise_seed an integer in [0, 2^32)",
-        lambda a: (a >= 0) & (a < 2**32) & (a == np.round(a)),
-    ),
-    "measurement_delay": (
-        (),
-        "measurement_delay an integer >= 0 (control steps)",
-        lambda a: (a >= 0) & (a == np.round(a)),
-    ),
-    "maneuver_time": ((), "maneuver_time >= 0 (s)", lambda a: a >= 0),
-    "brake_decel": ((), "brake_decel >= 0 (m/s^2)", lambda a: a >= 0),
-    "turn_rate": ((), None, None),  # any finite rate (rad/s)
-    "tilt_limit": ((), "0 < tilt_limit <= 180 (deg; None: no limit)", lambda a: (a > 0) & (a <= 180)),
-    "min_altitude": ((), None, None),  # any finite floor (m)
-    "speed_limit": ((), "speed_limit > 0 (m/s; None: no limit)", lambda a: a > 0),
-    "deck_margin": ((), None, None),  # checked against landing_height below
-    "deck_slope": ((), "deck_slope >= 0", lambda a: a >= 0),
-    "ugv_accel_max": ((), "ugv_accel_max > 0 (m/s^2)", lambda a: a > 0),
-    "ugv_yaw_rate_max": ((), "ugv_yaw_rate_max > 0 (rad/s)", lambda a: a > 0),
-    "ugv_route_weight": ((), "ugv_route_weight >= 0", lambda a: a >= 0),
-    "ugv_effort_weight": ((), "ugv_effort_weight > 0 (the UGV's commands must pay)", lambda a: a > 0),
+    name: (st.shape, st.rule, st.ok)
+    for name, st in {**SETTINGS, **OWN_SETTINGS}.items()
+    if name not in ("u_ref", "ge", "l1")  # a name or thrusts; switches: checked below
 }
 
 #: the overrides that become ``Environment`` fault fields (``ugv()`` keywords)
@@ -316,7 +309,7 @@ def _check_settings(own: dict, cfg: dict) -> None:
     values = {**cfg, **own}
     for name, (shape, rule, ok) in _RULES.items():
         v = values[name]
-        if v is None and name in ("q_far", "q_close", *_CONSTRAINT_NAMES):
+        if v is None and {**SETTINGS, **OWN_SETTINGS}[name].optional:
             continue
         check_real_dtype(owner, name, v)
         check_shape(owner, name, v, shape)
@@ -362,6 +355,7 @@ def _vehicle(which: str, fields: dict) -> QuadParams:
 def scenario(
     name: str,
     *,
+    prediction: str = "stock",
     prediction_model: QuadrotorModel | None = None,
     plant_model: QuadrotorModel | None = None,
     predict_ground_effect: bool = False,
@@ -373,24 +367,23 @@ def scenario(
 ) -> Scenario:
     """Build a named scenario of ``SCENARIOS`` or ``FAULT_SCENARIOS`` with ``overrides``.
 
-    ``prediction_model`` / ``plant_model``: the equations of the NMPC's prediction
-    (``Scenario.nmpc.prediction_model``) and of the true vehicle (``Scenario.plant_model``); the
-    stock :class:`quadjax.QuadrotorModel` by default. They are values, not numbers: not sweep names.
-    ``predict_ground_effect=True``: the NMPC predicts with :class:`quadjax.GroundEffectModel` above
-    the deck (an NMPC that knows ground effect; not with ``prediction_model``), and ``u_ref =
-    "hover"`` becomes the thrust that hovers at the landing reference in that model.
-    ``lag_aware=True``: the NMPC predicts with :class:`quadjax.MotorLagModel` (the rotor thrusts
-    as states, lagging by the model's ``motor_time_constant``: set it with
-    ``motor_time_constant=`` (model and plant) or ``model_motor_time_constant=``); the weights of
-    the four thrust states are 0 (13 weights are padded).
-    ``cooperative=True``: the UGV helps (:mod:`quadjax.cooperative`): one NMPC plans the quadrotor
-    relative to the deck and the UGV (:class:`quadjax.CooperativeModel`), whose route is the
-    scenario's UGV motion, weighted by ``ugv_route_weight``, its commands by
-    ``ugv_effort_weight``, within ``ugv_accel_max`` / ``ugv_yaw_rate_max``; landing scenarios
-    only, not with another prediction model.
-    ``offset_free=True``: the NMPC predicts with :class:`quadjax.model.DisturbedModel`, whose
-    force the loop sets every step from the L1's unmatched estimate (offset-free MPC: a steady
-    crosswind becomes a known force).
+    ``prediction``: the NMPC's model structure by name, a factory of
+    :data:`quadjax.predictions.PREDICTIONS` (``"stock"``, ``"lag_aware"``, ``"ground_effect"``,
+    ``"cooperative"``, ``"offset_free"``, or one added with :func:`quadjax.register_prediction`;
+    the module's docstring says what each builds). ``lag_aware=True``, ``predict_ground_effect=
+    True``, ``cooperative=True`` and ``offset_free=True`` are shorthands for the names
+    ``"lag_aware"``, ``"ground_effect"``, ``"cooperative"`` and ``"offset_free"``; one structure
+    per scenario. ``"lag_aware"``: the rotor thrusts as states, lagging by the model's
+    ``motor_time_constant`` (set it with ``motor_time_constant=`` (model and plant) or
+    ``model_motor_time_constant=``); the weights of the four thrust states are 0 (13 weights are
+    padded). ``"cooperative"``: the UGV helps (:mod:`quadjax.cooperative`): one NMPC plans the
+    quadrotor relative to the deck and the UGV, whose route is the scenario's UGV motion, weighted
+    by ``ugv_route_weight``, its commands by ``ugv_effort_weight``, within ``ugv_accel_max`` /
+    ``ugv_yaw_rate_max``; landing scenarios only.
+    ``prediction_model`` / ``plant_model``: the equations of the NMPC's prediction given as a value
+    (``Scenario.nmpc.prediction_model``; instead of ``prediction``) and of the true vehicle
+    (``Scenario.plant_model``); the stock :class:`quadjax.QuadrotorModel` by default. They are
+    values, not numbers: not sweep names.
     ``delay_aware=True``: a controller that knows the measurement delay (``measurement_delay``
     control steps): its NMPC starts from the measurement predicted over the delay with its model
     and the commands it sent, its L1's predictor runs on the delayed timeline.
@@ -483,50 +476,16 @@ def scenario(
         )
         start = np.array([2.0, 0.0, 5.0])  # Table 5.3
         landing_height = cfg["landing_height"]
-    check_bool("scenario()", "lag_aware", lag_aware)
-    check_bool("scenario()", "cooperative", cooperative)
+    prediction_model, u_ref, cooperative = _prediction(
+        prediction, prediction_model, own["kind"], cfg, model, landing_height, dtype,
+        lag_aware=lag_aware, ground_effect=predict_ground_effect, cooperative=cooperative,
+        offset_free=offset_free,
+    )
     check_bool("scenario()", "delay_aware", delay_aware)
-    check_bool("scenario()", "offset_free", offset_free)
-    if offset_free:
-        if lag_aware or predict_ground_effect or cooperative or prediction_model is not None:
-            raise ValueError(
-                "scenario(): offset_free=True is exclusive with lag_aware, predict_ground_effect, "
-                "cooperative and prediction_model (it chooses quadjax.model.DisturbedModel)"
-            )
-        prediction_model = DisturbedModel()
     if delay_aware and cooperative:
         raise ValueError("scenario(): delay_aware=True is not implemented for cooperative=True")
-    if cooperative:
-        check_cooperative("scenario()", own["kind"])
-        if lag_aware or predict_ground_effect or prediction_model is not None:
-            raise ValueError(
-                "scenario(): cooperative=True is exclusive with lag_aware, predict_ground_effect "
-                "and prediction_model (it chooses quadjax.CooperativeModel)"
-            )
-        prediction_model = CooperativeModel(
-            ugv=ugv_model(cfg["ugv_accel_max"], cfg["ugv_yaw_rate_max"])
-        )
-    check_bool("scenario()", "predict_ground_effect", predict_ground_effect)
-    if lag_aware:
-        if prediction_model is not None or predict_ground_effect:
-            raise ValueError(
-                "scenario(): lag_aware=True, predict_ground_effect=True and prediction_model are "
-                "exclusive (lag_aware chooses quadjax.MotorLagModel)"
-            )
-        prediction_model = MotorLagModel()
-    if predict_ground_effect:
-        if prediction_model is not None:
-            raise ValueError(
-                "scenario(): predict_ground_effect=True and prediction_model are exclusive "
-                "(predict_ground_effect chooses quadjax.GroundEffectModel above the deck)"
-            )
-        deck = jnp.asarray(0.0 if own["kind"] == "hover" else cfg["deck_height"], dtype)
-        prediction_model = GroundEffectModel(surface_height=deck)
-        if isinstance(cfg["u_ref"], str) and cfg["u_ref"] == "hover":
-            # the input the prediction needs to hover at the reference: thrust the cushion carries
-            # is not a deviation to penalise (else R pulls the vehicle below the reference)
-            cushion = ground_effect(jnp.asarray(landing_height, dtype), model)
-            cfg["u_ref"] = jnp.full(4, hover_thrust(model) / cushion, dtype)
+    if u_ref is not None:
+        cfg["u_ref"] = u_ref
     c = concrete(offset)
     if c is not None:
         c = c.astype(float)
@@ -571,6 +530,39 @@ def scenario(
         ugv0=ugv_start(env) if cooperative else None,
         delay_compensation=jnp.ones((), dtype) if delay_aware else None,
     )
+
+
+#: the boolean shorthands of ``scenario()`` and the prediction each names
+_SHORTHANDS = {"lag_aware": "lag_aware", "ground_effect": "ground_effect",
+               "cooperative": "cooperative", "offset_free": "offset_free"}
+
+
+def _prediction(name, value, kind, cfg, vehicle, landing_height, dtype, **flags):
+    """The NMPC's prediction model, its ``u_ref`` (``None``: the scenario's) and whether it is the
+    cooperative one, from ``prediction=`` / a model value / the boolean shorthands: one of them."""
+    for flag, on in flags.items():
+        check_bool("scenario()", "predict_ground_effect" if flag == "ground_effect" else flag, on)
+    if not isinstance(name, str) or name not in PREDICTIONS:
+        raise ValueError(
+            f"scenario(): prediction = {name!r} violates the rule: one of {prediction_names()}"
+        )
+    chosen = [f"prediction={name!r}"] if name != "stock" else []
+    chosen += [f"{'predict_ground_effect' if f == 'ground_effect' else f}=True"
+               for f, on in flags.items() if on]
+    if value is not None:
+        chosen.append("prediction_model")
+    if len(chosen) > 1:
+        raise ValueError(
+            f"scenario(): {', '.join(chosen)} are exclusive: one prediction structure per "
+            "scenario (prediction names it, prediction_model gives it as a value)"
+        )
+    if value is not None:
+        return value, None, isinstance(value, CooperativeModel)
+    for flag, on in flags.items():
+        if on:
+            name = _SHORTHANDS[flag]
+    built = PREDICTIONS[name](PredictionRequest(kind, cfg, vehicle, landing_height, dtype))
+    return built.model, built.u_ref, isinstance(built.model, CooperativeModel)
 
 
 def _cooperative_weights(cfg, weights, model, dtype):

@@ -65,3 +65,45 @@ def test_batch_decides_the_auto_layout_in_one_place(monkeypatch):
     native = dataclasses.replace(cfg, integrator="auto")
     if native.resolve().integrator == "native":
         assert native.resolve(batch=64).linearize == "stages"
+
+
+# -------------------------------------------------------------------------------------------------
+# the prediction registry
+def test_a_named_prediction_is_its_shorthand_and_builds_the_same_scenario():
+    import jax
+
+    for name, flag in [("lag_aware", "lag_aware"), ("ground_effect", "predict_ground_effect"),
+                       ("offset_free", "offset_free")]:
+        by_name = qj.scenario("landing_l1_ge", prediction=name)
+        by_flag = qj.scenario("landing_l1_ge", **{flag: True})
+        assert type(by_name.nmpc.prediction_model) is type(by_flag.nmpc.prediction_model)
+        for a, b in zip(jax.tree.leaves(by_name), jax.tree.leaves(by_flag), strict=True):
+            assert (a == b).all()
+
+
+def test_two_structures_are_refused_naming_both():
+    with pytest.raises(ValueError, match="prediction='lag_aware', cooperative=True are exclusive"):
+        qj.scenario("landing_l1_ge", prediction="lag_aware", cooperative=True)
+    with pytest.raises(ValueError, match="prediction = 'fast'.*one of"):
+        qj.scenario("landing_l1_ge", prediction="fast")
+
+
+def test_a_registered_prediction_reaches_the_nmpc():
+    from quadjax import predictions
+
+    seen = []
+
+    def factory(req):
+        seen.append((req.kind, float(req.landing_height)))
+        return qj.Prediction(qj.GroundEffectModel(surface_height=0.25), u_ref=None)
+
+    qj.register_prediction("deck_guess", factory)
+    try:
+        sc = qj.scenario("landing_l1_ge", prediction="deck_guess", landing_height=0.1)
+        assert isinstance(sc.nmpc.prediction_model, qj.GroundEffectModel)
+        assert float(sc.nmpc.prediction_model.surface_height) == 0.25
+        assert seen == [("landing", 0.1)]
+        with pytest.raises(ValueError, match="built-in"):
+            qj.register_prediction("stock", factory)
+    finally:
+        predictions.PREDICTIONS.pop("deck_guess")
