@@ -1,12 +1,18 @@
 """The scenarios of chapter 5, with the thesis' tables as defaults (Tables 5.1-5.3, sections 5.1-5.5).
 
-Values the thesis does not give are the defaults of ``DEFAULTS`` (see docs/model_notes.md).
+Values the thesis does not give are the defaults of ``SETTINGS`` (see docs/model_notes.md).
 Every scenario is a ``Scenario`` of arrays, so all of them stack into one vmapped run.
+
+``scenario(name, **kw)`` validates once into a :class:`ScenarioSpec` (:func:`scenario_spec`), then
+:func:`build` composes small builders: :func:`build_vehicles`, :func:`build_environment`,
+:func:`build_start` and :func:`build_controllers`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -15,12 +21,12 @@ import numpy as np
 
 from .closed_loop import Scenario
 from .constraints import AboveDeck, MinAltitude, SpeedLimit, TiltLimit
-from .cooperative import CooperativeModel, ugv_start
+from .cooperative import CooperativeModel, check_cooperative, ugv_start
 from .dynamics import hover_state
-from .environment import FAULT_FIELDS, ugv
-from .l1 import MAX_A_TS, l1_params
+from .environment import FAULT_FIELDS, Environment, ugv
+from .l1 import MAX_A_TS, L1Params, l1_params
 from .model import QuadrotorModel
-from .nmpc import nmpc_params
+from .nmpc import NMPCParams, nmpc_params
 from .params import QuadParams, crazyflie, hover_thrust
 from .predictions import PREDICTIONS, PredictionRequest, prediction_names
 from .validation import (
@@ -37,13 +43,24 @@ __all__ = [
     "SCENARIOS",
     "FAULT_SCENARIOS",
     "DEFAULTS",
+    "SETTINGS",
+    "OWN_SETTINGS",
+    "Setting",
     "VEHICLE_FIELDS",
+    "ScenarioSpec",
+    "scenario_spec",
+    "build",
+    "build_vehicles",
+    "build_environment",
+    "build_start",
+    "build_controllers",
     "override_names",
     "override_table",
     "scenario",
     "scenarios",
     "stack",
 ]
+
 
 @dataclasses.dataclass(frozen=True)
 class Setting:
@@ -415,6 +432,48 @@ def scenario(
     (``quadjax.sensitivity`` differentiates through this function), whose values are then not
     checked (their shapes and dtypes are).
     """
+    return build(scenario_spec(
+        name, prediction=prediction, prediction_model=prediction_model, plant_model=plant_model,
+        predict_ground_effect=predict_ground_effect, lag_aware=lag_aware, cooperative=cooperative,
+        delay_aware=delay_aware, offset_free=offset_free, **overrides,
+    ))
+
+
+@dataclasses.dataclass(frozen=True)
+class ScenarioSpec:
+    """A scenario as a validated description, before any array is built: what :func:`build`
+    turns into a :class:`quadjax.Scenario` (``scenario(name, **kw)`` is
+    ``build(scenario_spec(name, **kw))``).
+
+    name: the table entry. own: the scenario's own settings (``kind``, ``ge``, ``l1``, ``speed``,
+    ``mass_factor``, ``rotor4``). settings: every entry of :data:`SETTINGS` with its value.
+    vehicle / model_vehicle / plant_vehicle: ``QuadParams`` fields for both vehicles, the NMPC's
+    model only and the plant only. prediction: a name of :data:`quadjax.PREDICTIONS` (or
+    ``"value"`` when prediction_model is given). plant_model: the plant's equations (``None``:
+    stock). delay_aware: the controller knows the measurement delay. overridden: the names set by
+    the table entry or the caller (an unset ``l1_cutoff`` follows the rotor lag).
+    """
+
+    name: str
+    own: Mapping
+    settings: Mapping
+    vehicle: Mapping
+    model_vehicle: Mapping
+    plant_vehicle: Mapping
+    prediction: str
+    prediction_model: QuadrotorModel | None
+    plant_model: QuadrotorModel | None
+    delay_aware: bool
+    overridden: frozenset
+
+
+def scenario_spec(name: str, *, prediction: str = "stock",
+                  prediction_model: QuadrotorModel | None = None,
+                  plant_model: QuadrotorModel | None = None, predict_ground_effect: bool = False,
+                  lag_aware: bool = False, cooperative: bool = False, delay_aware: bool = False,
+                  offset_free: bool = False, **overrides) -> ScenarioSpec:
+    """The validated :class:`ScenarioSpec` of ``scenario(name, ...)`` (same arguments, same
+    errors); every check runs here, once."""
     if name not in SCENARIOS and name not in FAULT_SCENARIOS:
         raise ValueError(
             f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}; "
@@ -446,14 +505,31 @@ def scenario(
         else:
             (own if k in own else cfg)[k] = v
     _check_settings(own, cfg)
-    weights = {k: cfg[k] for k in ("q_far", "q_close") if cfg[k] is not None}
-    offset = cfg["start_offset"]
+    chosen = _chosen_prediction(prediction, prediction_model, lag_aware=lag_aware,
+                                ground_effect=predict_ground_effect, cooperative=cooperative,
+                                offset_free=offset_free)
+    check_bool("scenario()", "delay_aware", delay_aware)
+    if delay_aware and chosen == "cooperative":
+        raise ValueError("scenario(): delay_aware=True is not implemented for cooperative=True")
+    if chosen == "cooperative":
+        check_cooperative("scenario()", own["kind"])
+    return ScenarioSpec(name, own, cfg, both, model_kw, plant_kw, chosen, prediction_model,
+                        plant_model, bool(delay_aware), frozenset(overrides))
 
-    model = _vehicle("model", {**both, **model_kw})
-    # the plant is the model's vehicle unless told otherwise; its mass carries the payload factor
-    plant = _vehicle("plant", {**both, **plant_kw}) if plant_kw or model_kw else model
-    plant = eqx.tree_at(lambda p: p.mass, plant, own["mass_factor"] * plant.mass)
-    dtype = model.mass.dtype
+
+def build_vehicles(spec: ScenarioSpec) -> tuple[QuadParams, QuadParams]:
+    """The NMPC's / L1's model and the plant's ``QuadParams``: the plant is the model's vehicle
+    unless told otherwise, its mass times ``mass_factor`` (the payload)."""
+    model = _vehicle("model", {**spec.vehicle, **spec.model_vehicle})
+    plant = (_vehicle("plant", {**spec.vehicle, **spec.plant_vehicle})
+             if spec.plant_vehicle or spec.model_vehicle else model)
+    plant = eqx.tree_at(lambda p: p.mass, plant, spec.own["mass_factor"] * plant.mass)
+    return model, plant
+
+
+def build_environment(spec: ScenarioSpec, model: QuadParams) -> tuple[Environment, np.ndarray, Any]:
+    """The plant's world (``Environment``), the scenario's start position and landing height."""
+    cfg, own, dtype = spec.settings, spec.own, model.mass.dtype
     faults = {k: cfg[k] for k in _FAULT_NAMES}
     for k in ("wind_force", "gust_force"):  # a scalar force acts along world x
         if np.ndim(faults[k]) == 0:
@@ -462,37 +538,44 @@ def scenario(
         # Table 5.2: from the origin at rest to [0, 0, 5]; a fixed target, no UGV motion, no ground
         # effect (the thesis introduces it in 5.2)
         env = ugv(model, speed=0.0, deck_height=0.0, ground_effect=False, **faults)
-        start = np.array([0.0, 0.0, 0.0])
-        landing_height = 5.0
-    else:
-        env = ugv(
-            model,
-            speed=own["speed"],
-            deck_height=cfg["deck_height"],
-            platform_half_size=cfg["platform_half_size"],
-            ground_effect=bool(own["ge"]),
-            rotor_gain=(1.0, 1.0, 1.0, own["rotor4"]),
-            **faults,
-        )
-        start = np.array([2.0, 0.0, 5.0])  # Table 5.3
-        landing_height = cfg["landing_height"]
-    prediction_model, u_ref, cooperative = _prediction(
-        prediction, prediction_model, own["kind"], cfg, model, landing_height, dtype,
-        lag_aware=lag_aware, ground_effect=predict_ground_effect, cooperative=cooperative,
-        offset_free=offset_free,
+        return env, np.array([0.0, 0.0, 0.0]), 5.0
+    env = ugv(
+        model,
+        speed=own["speed"],
+        deck_height=cfg["deck_height"],
+        platform_half_size=cfg["platform_half_size"],
+        ground_effect=bool(own["ge"]),
+        rotor_gain=(1.0, 1.0, 1.0, own["rotor4"]),
+        **faults,
     )
-    check_bool("scenario()", "delay_aware", delay_aware)
-    if delay_aware and cooperative:
-        raise ValueError("scenario(): delay_aware=True is not implemented for cooperative=True")
-    if u_ref is not None:
-        cfg["u_ref"] = u_ref
+    return env, np.array([2.0, 0.0, 5.0]), cfg["landing_height"]  # Table 5.3
+
+
+def build_start(spec: ScenarioSpec, start: np.ndarray, dtype) -> jax.Array:
+    """The initial state: hover at ``start`` moved by ``start_offset`` (traceable)."""
+    offset = spec.settings["start_offset"]
     c = concrete(offset)
     if c is not None:
         c = c.astype(float)
-        x0 = hover_state(tuple(start + c) if np.any(c) else tuple(start), dtype)
+        return hover_state(tuple(start + c) if np.any(c) else tuple(start), dtype)
+    return hover_state(tuple(start), dtype).at[:3].add(jnp.asarray(offset, dtype))
+
+
+def build_controllers(spec: ScenarioSpec, model: QuadParams, landing_height,
+                      dtype) -> tuple[NMPCParams, L1Params]:
+    """The NMPC's parameters (its prediction structure from the registry, weights, constraints)
+    and the L1's."""
+    cfg = dict(spec.settings)
+    weights = {k: cfg[k] for k in ("q_far", "q_close") if cfg[k] is not None}
+    if spec.prediction_model is not None:
+        prediction_model = spec.prediction_model
     else:
-        x0 = hover_state(tuple(start), dtype).at[:3].add(jnp.asarray(offset, dtype))
-    if cooperative:
+        built = PREDICTIONS[spec.prediction](
+            PredictionRequest(spec.own["kind"], cfg, model, landing_height, dtype))
+        prediction_model = built.model
+        if built.u_ref is not None:
+            cfg["u_ref"] = built.u_ref
+    if isinstance(prediction_model, CooperativeModel):
         weights, r, u_ref = _cooperative_weights(cfg, weights, model, dtype)
     else:
         r, u_ref = cfg["r"], cfg["u_ref"]
@@ -505,30 +588,42 @@ def scenario(
         constraints=_nmpc_constraints(cfg, landing_height, dtype),
         **weights,
     )
-    if "q_scale" in overrides:
+    if "q_scale" in spec.overridden:
         scale = jnp.asarray(cfg["q_scale"], dtype)
         nmpc = eqx.tree_at(
             lambda n: (n.q_far, n.q_close), nmpc, (scale * nmpc.q_far, scale * nmpc.q_close)
         )
+    l1 = l1_params(
+        a=cfg["l1_a"],
+        # not overridden: the default for the model's rotor lag (15 rad/s without one)
+        cutoff=cfg["l1_cutoff"] if "l1_cutoff" in spec.overridden else None,
+        gain=1.0 if spec.own["l1"] else 0.0,
+        model=model,
+    )
+    return nmpc, l1
+
+
+def build(spec: ScenarioSpec) -> Scenario:
+    """The :class:`quadjax.Scenario` of a spec: vehicles, environment, start and controllers."""
+    model, plant = build_vehicles(spec)
+    dtype = model.mass.dtype
+    env, start, landing_height = build_environment(spec, model)
+    x0 = build_start(spec, start, dtype)
+    nmpc, l1 = build_controllers(spec, model, landing_height, dtype)
+    cfg = spec.settings
     return Scenario(
         x0=x0,
         model=model,
         plant=plant,
         env=env,
         nmpc=nmpc,
-        l1=l1_params(
-            a=cfg["l1_a"],
-            # not overridden: the default for the model's rotor lag (15 rad/s without one)
-            cutoff=cfg["l1_cutoff"] if "l1_cutoff" in overrides else None,
-            gain=1.0 if own["l1"] else 0.0,
-            model=model,
-        ),
+        l1=l1,
         ts=jnp.asarray(cfg["ts"], dtype),
         landing_height=jnp.asarray(landing_height, dtype),
         crash_speed=jnp.asarray(cfg["crash_speed"], dtype),
-        plant_model=QuadrotorModel() if plant_model is None else plant_model,
-        ugv0=ugv_start(env) if cooperative else None,
-        delay_compensation=jnp.ones((), dtype) if delay_aware else None,
+        plant_model=QuadrotorModel() if spec.plant_model is None else spec.plant_model,
+        ugv0=ugv_start(env) if isinstance(nmpc.prediction_model, CooperativeModel) else None,
+        delay_compensation=jnp.ones((), dtype) if spec.delay_aware else None,
     )
 
 
@@ -537,9 +632,9 @@ _SHORTHANDS = {"lag_aware": "lag_aware", "ground_effect": "ground_effect",
                "cooperative": "cooperative", "offset_free": "offset_free"}
 
 
-def _prediction(name, value, kind, cfg, vehicle, landing_height, dtype, **flags):
-    """The NMPC's prediction model, its ``u_ref`` (``None``: the scenario's) and whether it is the
-    cooperative one, from ``prediction=`` / a model value / the boolean shorthands: one of them."""
+def _chosen_prediction(name, value, **flags) -> str:
+    """The prediction's name from ``prediction=``, a model value (``"value"``) or the boolean
+    shorthands: one of them."""
     for flag, on in flags.items():
         check_bool("scenario()", "predict_ground_effect" if flag == "ground_effect" else flag, on)
     if not isinstance(name, str) or name not in PREDICTIONS:
@@ -557,12 +652,11 @@ def _prediction(name, value, kind, cfg, vehicle, landing_height, dtype, **flags)
             "scenario (prediction names it, prediction_model gives it as a value)"
         )
     if value is not None:
-        return value, None, isinstance(value, CooperativeModel)
+        return "cooperative" if isinstance(value, CooperativeModel) else "value"
     for flag, on in flags.items():
         if on:
             name = _SHORTHANDS[flag]
-    built = PREDICTIONS[name](PredictionRequest(kind, cfg, vehicle, landing_height, dtype))
-    return built.model, built.u_ref, isinstance(built.model, CooperativeModel)
+    return name
 
 
 def _cooperative_weights(cfg, weights, model, dtype):

@@ -107,3 +107,26 @@ def test_a_registered_prediction_reaches_the_nmpc():
             qj.register_prediction("stock", factory)
     finally:
         predictions.PREDICTIONS.pop("deck_guess")
+
+
+# -------------------------------------------------------------------------------------------------
+# the scenario as a validated spec
+def test_the_spec_is_checked_before_any_array_and_builds_the_scenario():
+    import importlib
+
+    import jax
+
+    sc_mod = importlib.import_module("quadjax.scenarios")  # the module (quadjax.scenarios is a function)
+    spec = sc_mod.scenario_spec("fast_l1_ge", q_scale=2.0, plant_mass=0.05)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        spec.name = "hover"
+    assert spec.own["l1"] is True and spec.plant_vehicle == {"mass": 0.05}
+    assert {"q_scale", "plant_mass"} <= spec.overridden
+    built, direct = sc_mod.build(spec), qj.scenario("fast_l1_ge", q_scale=2.0, plant_mass=0.05)
+    for a, b in zip(jax.tree.leaves(built), jax.tree.leaves(direct), strict=True):
+        assert (a == b).all()
+    # the table entry's own settings: the 1.5 m/s UGV of section 5.3
+    env, start, height = sc_mod.build_environment(spec, sc_mod.build_vehicles(spec)[0])
+    assert float(env.ugv_velocity[0]) == 1.5 and start.tolist() == [2.0, 0.0, 5.0] and height == 0.05
+    with pytest.raises(ValueError, match="q_scale"):
+        sc_mod.scenario_spec("fast_l1_ge", q_scale=-1.0)
