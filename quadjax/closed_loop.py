@@ -572,6 +572,17 @@ def simulate(scenario: Scenario, config: SimConfig = SimConfig(), progress=None)
     ``config.max_delay`` is raised to ``scenario.env.measurement_delay`` when that is concrete;
     ``ValueError`` naming ``measurement_delay`` unless it is an integer >= 0 shorter than the run
     (``< config.steps``). A traced delay is clamped to ``[0, config.max_delay]``.
+
+    Args:
+      scenario: one ``Scenario`` (``quadjax.scenario(name, ...)``).
+      config: the static ``SimConfig`` (steps, horizon, iterations).
+      progress: ``None`` or a callback ``k -> None``.
+
+    Returns:
+      Trajectory: the run, arrays per control step (``tr.x`` (K + 1, 13), ...).
+
+    Raises:
+      ValueError: a ``measurement_delay`` that is not an integer >= 0 below ``config.steps``.
     """
     config = config.resolve(scenario.nmpc.prediction_model, scenario.x0.dtype)
     config = fit_delay(config, scenario.env.measurement_delay)
@@ -599,6 +610,22 @@ def simulate_batch(
     function object each time: it is part of the compile cache key). ``progress``: as for
     :func:`simulate` (called per lane). ``config.max_delay`` is raised to the batch's largest
     ``measurement_delay`` (checked as in :func:`simulate`).
+
+    Args:
+      scenarios: a stacked ``Scenario`` (leading batch axis B on every array:
+        ``quadjax.scenarios.stack`` or ``quadjax.scenarios()``).
+      config: the static ``SimConfig``, shared by every lane.
+      shard: split the batch over the local devices (``False``: one device).
+      chunk: lanes per ``vmap_chunked`` block on each device (``None``: automatic, ``0``: one vmap).
+      outputs: ``None`` or a function ``(Trajectory, Scenario) -> pytree`` of one lane.
+      progress: ``None`` or a callback ``k -> None`` (per lane).
+
+    Returns:
+      Trajectory: the stacked runs (``tr.x`` (B, K + 1, 13), ...), or the stacked pytree of
+        ``outputs``.
+
+    Raises:
+      ValueError: a ``measurement_delay`` that is not an integer >= 0 below ``config.steps``.
     """
     batch = jax.tree.leaves(scenarios)[0].shape[0]
     model, dtype = scenarios.nmpc.prediction_model, scenarios.x0.dtype

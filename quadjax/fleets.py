@@ -213,6 +213,22 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
     pads closer than the separation or the downwash radius, a separation (or another distance, a
     speed) ``<= 0``, a landing order that is not a permutation, a ``vehicles`` list of another
     length, an unknown scenario or override.
+
+    Args:
+      name: a landing scenario of ``SCENARIOS`` / ``FAULT_SCENARIOS``.
+      n: number of vehicles, >= 1 (at most the deck's pads).
+      mission: ``"landing"`` or ``"takeoff"``.
+      scheme: ``"priority"``, ``"jacobi"`` or ``"none"``.
+      vehicles: ``None`` or ``n`` dicts of per-vehicle ``scenario()`` overrides.
+      **overrides: the fleet's settings (``FLEET_DEFAULTS``) and every vehicle's ``scenario()``
+        overrides.
+
+    Returns:
+      FleetScenario: the fleet (vehicles stacked on a leading axis of ``n``).
+
+    Raises:
+      ValueError: a bad count, pad, distance, order, ``vehicles`` list, scenario or override
+        (naming the field).
     """
     from .scenarios import DEFAULTS, FAULT_SCENARIOS, SCENARIOS, scenario, stack
 
@@ -541,7 +557,16 @@ def _resolve(fl: FleetScenario, config: SimConfig) -> SimConfig:
 def simulate_fleet(fl: FleetScenario, config: SimConfig = SimConfig(), progress=None):
     """Run one fleet (jitted): every vehicle's :class:`quadjax.Trajectory` stacked on the vehicle
     axis (``tr.x`` (n, K + 1, 13), ...). ``config`` and ``progress`` as for
-    :func:`quadjax.simulate` (one sample time for the whole fleet)."""
+    :func:`quadjax.simulate` (one sample time for the whole fleet).
+
+    Args:
+      fl: the ``FleetScenario`` (``quadjax.fleet(...)``).
+      config: the static ``SimConfig``, as for ``quadjax.simulate``.
+      progress: ``None`` or a callback ``k -> None``.
+
+    Returns:
+      Trajectory: every vehicle's run, stacked on a leading vehicle axis.
+    """
     return _fleet_jit(fl, _resolve(fl, config), progress)
 
 

@@ -166,6 +166,19 @@ def l1_params(a=_DEFAULT_A, cutoff=None, gain=1.0, model: QuadParams | None = No
     :func:`default_cutoff` ``(model)``: 15 rad/s for instant thrust, ``min(15, 0.3 / tau)`` for
     rotors lagging by ``tau = model.motor_time_constant`` (e.g. 6 rad/s at 50 ms). Raises ``ValueError`` as ``L1Params`` does, and for a non-scalar value; ``TypeError`` for a
     bool, complex or non-numeric value.
+
+    Args:
+      a: ``As = -a I`` (1/s), > 0 with ``a * ts < MAX_A_TS``.
+      cutoff: low-pass cutoff (rad/s), > 0; ``None``: ``default_cutoff(model)``.
+      gain: blend of the adaptive input, in [0, 1] (1 on, 0 off).
+      model: the controller's ``QuadParams`` (for ``cutoff=None``).
+
+    Returns:
+      L1Params: the L1's parameters, arrays of the default float dtype.
+
+    Raises:
+      ValueError: a value breaking a rule of ``L1Params``, or a non-scalar value.
+      TypeError: a bool, complex or non-numeric value.
     """
     dtype = jnp.zeros(()).dtype
     if model is not None and not isinstance(model, QuadParams):
@@ -330,7 +343,9 @@ def l1_predict(state: L1State, x, u_applied, params: QuadParams, l1p: L1Params, 
       state: the ``L1State`` returned by ``l1_control`` at this sample.
       x: (13,) the same measured state given to ``l1_control``.
       u_applied: (4,) rotor thrusts (N) actually commanded, after saturation.
-      params, l1p, ts: as for ``l1_control``.
+      params: as for ``l1_control``.
+      l1p: as for ``l1_control``.
+      ts: as for ``l1_control``.
 
     Returns the state with ``z_hat <- z_hat + ts [f(x, u_applied) + g sigma_m + g_perp sigma_um
     + As z~]``, ``z~ = z_hat - z``. This is (4.3.6) with the total applied input: the thesis

@@ -76,6 +76,13 @@ def run_metrics(tr: Trajectory, ts):
     ``min(round(2 / ts), samples // 2)`` samples; inf when only the earlier window is exactly zero,
     1 when both are). diverging (bool): error_growth > ``DIVERGENCE_GROWTH`` and the last window's
     RMS > ``DIVERGENCE_FLOOR_M``; a run still inside the 5 cm band can be diverging.
+
+    Args:
+      tr: one run's ``Trajectory`` (no batch axis: ``jax.vmap`` for a batch).
+      ts: the control sample time (s).
+
+    Returns:
+      dict: metric name -> scalar array (the names above).
     """
     z, z_ref = tr.x[:, 2], tr.p_ref[:, 2]
     err = jnp.sqrt(jnp.sum((tr.x[:, :3] - tr.p_ref) ** 2, axis=1))

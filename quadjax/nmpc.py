@@ -103,6 +103,19 @@ def nmpc_params(
     ``state_dim`` weights to weigh them. ``constraints``: :class:`quadjax.constraints.Constraint`
     values (e.g. ``(qj.constraints.tilt_limit(10.0),)``), met by the solver's augmented
     Lagrangian, one multiplier update per control step in RTI mode.
+
+    Args:
+      model: the controller's ``QuadParams`` (its hover thrust is ``u_ref = "hover"``).
+      q_far: state weights far from the target, (13,) or ``state_dim`` (Table 5.2).
+      q_close: state weights close to the target, (13,) or ``state_dim`` (Table 5.2).
+      r: input weight (N^-2), scalar or (4,).
+      u_ref: ``"hover"``, ``"zero"`` or (4,) thrusts (N) the input cost is measured from.
+      terminal_scale: weight of the terminal node relative to a stage.
+      prediction_model: the NMPC's model (default: the stock ``QuadrotorModel``).
+      constraints: a tuple of ``quadjax.constraints.Constraint``.
+
+    Returns:
+      NMPCParams: the controller's weights and prediction model.
     """
     own = "nmpc_params()"
     prediction_model = QuadrotorModel() if prediction_model is None else prediction_model
@@ -237,6 +250,19 @@ def nmpc_step(
     current position error (3.1.7), solves the OCP warm-started from ``state.u_guess`` (in ``config``'s
     mode: ``"rti"`` for the closed loop) and returns ``(u0 (4,), next_state, solution)``; the next
     state holds the shifted solution.
+
+    Args:
+      state: the ``NMPCState`` (warm start, previous reference, multipliers).
+      x: (13,) measured state.
+      p_ref: (3,) target position (m) at this instant.
+      params: ``NMPCParams`` (weights, prediction model, constraints).
+      model: the controller's ``QuadParams``.
+      ts: control sample time (s).
+      config: the static ``SolverConfig`` (``mode="rti"`` in the closed loop).
+
+    Returns:
+      tuple: ``(u0, next_state, solution)``: the (4,) thrust command (N), the next ``NMPCState``
+        and the ``OCPSolution``.
     """
     N = config.horizon
     v_hat = estimate_velocity(p_ref, state.p_ref_prev, ts)

@@ -511,21 +511,32 @@ def solve_ocp(
     """Solve the NMPC OCP from ``x0`` tracking ``xref`` with box thrust limits.
 
     Args:
-      x0: (13,) initial state. xref: (N + 1, 13) reference states (N = ``config.horizon``).
-      weights: ``CostWeights``. params: ``QuadParams`` (model and thrust box). ts: sample time (s).
-      config: ``SolverConfig`` (static). u_init: optional (N, 4) warm start; hover thrust by default.
+      x0: (13,) initial state.
+      xref: (N + 1, 13) reference states (N = ``config.horizon``).
+      weights: ``CostWeights``.
+      params: ``QuadParams`` (model and thrust box).
+      ts: sample time (s).
+      config: ``SolverConfig`` (static).
+      u_init: optional (N, 4) warm start; hover thrust by default.
       model: the prediction model (:class:`quadjax.QuadrotorModel`, the default, or a subclass).
       constraints: a tuple of :class:`quadjax.constraints.Constraint` (``g <= 0``: state
         constraints on the predicted ``x_1 .. x_N``, input constraints on ``u_0 .. u_{N-1}``),
         met by an augmented Lagrangian around the box-DDP (``SolverConfig``'s ``al_*`` options).
-        multipliers / penalty: its warm start (an earlier solution's ``multipliers`` and
-        ``penalty``).
+      multipliers: the augmented Lagrangian's warm start (an earlier solution's ``multipliers``).
+      penalty: the augmented Lagrangian's warm start (an earlier solution's ``penalty``).
 
     Returns an ``OCPSolution``. Jitted; vmap over ``x0, xref, weights, params, ts, u_init``; reverse-
     and forward-differentiable with respect to them through the unrolled iterations. Structural misuse
     (shapes, ``ts <= 0``, negative weights, non-finite concrete inputs) raises ``ValueError`` before
     tracing; non-finite values arising inside a batch give ``result == RESULTS.nonfinite`` for that
     element only.
+
+    Returns:
+      OCPSolution: the solution (inputs, states, cost, ``result``, iteration statistics).
+
+    Raises:
+      ValueError: structural misuse (shapes, ``ts <= 0``, negative weights, non-finite concrete
+        inputs), before tracing.
     """
     model = _STOCK if model is None else model
     if not isinstance(model, QuadrotorModel):

@@ -240,6 +240,16 @@ def crazyflie(**overrides) -> QuadParams:
     become arrays of the default float dtype (float64 when ``jax_enable_x64`` is on). Raises
     ``ValueError`` for an unknown field, a wrong shape or a value breaking a rule of ``QuadParams``,
     ``TypeError`` for a bool, complex or non-numeric value.
+
+    Args:
+      **overrides: ``QuadParams`` fields by name (``mass=0.054``, ``t_min=0.0``, ...).
+
+    Returns:
+      QuadParams: the vehicle's parameters.
+
+    Raises:
+      ValueError: an unknown field, a wrong shape or a value breaking a rule of ``QuadParams``.
+      TypeError: a bool, complex or non-numeric value.
     """
     values = dict(
         mass=_NOMINAL_MASS,

@@ -58,7 +58,15 @@ def _mark_event(ax, d):
 
 
 def plot_run(d, title):
-    """Position/altitude error, attitude error and per-rotor thrusts of one run (Figures 5.1, 5.3)."""
+    """Position/altitude error, attitude error and per-rotor thrusts of one run (Figures 5.1, 5.3).
+
+    Args:
+      d: one run's arrays, a dict with ``t``, ``x``, ``p_ref``, ``thrust`` and ``status`` (numpy).
+      title: the figure's title.
+
+    Returns:
+      matplotlib.figure.Figure: the figure (three panels).
+    """
     t = d["t"]
     fig, axes = plt.subplots(3, 1, figsize=(8, 9), sharex=True)
     e = d["x"][:, :3] - d["p_ref"]
@@ -90,6 +98,16 @@ def plot_compare(runs, title, *, quantity="altitude", zoom=None, l1_thrust=None)
 
     runs: list of (label, arrays dict). quantity: "altitude" (z - z_ref) or "position" (|p - p_ref|).
     zoom: optional (ymin, ymax) for an inset-like second panel on the steady state.
+
+    Args:
+      runs: a list of ``(label, arrays dict)``, the dicts as for ``plot_run``.
+      title: the figure's title.
+      quantity: ``"altitude"`` or ``"position"``.
+      zoom: ``None`` or ``(ymin, ymax)`` of the second panel (default ``(-0.02, 0.02)``).
+      l1_thrust: ``None`` or one run's arrays dict (with ``u_l1``) for a third panel.
+
+    Returns:
+      matplotlib.figure.Figure: the figure.
     """
     n = 2 + (l1_thrust is not None)
     fig, axes = plt.subplots(n, 1, figsize=(8, 3.2 * n), sharex=True)
@@ -133,6 +151,14 @@ def write_figures(names, trajs, out_dir):
     ``simulate_batch`` returns it), or a mapping ``{name: Trajectory}`` of single runs, as
     ``quadjax.load_trajectories`` returns it: ``write_figures(list(runs), runs, out_dir)`` redraws
     the figures of a ``quadjax reproduce`` directory from its ``trajectories.npz``.
+
+    Args:
+      names: the scenario names of the runs.
+      trajs: a batched ``Trajectory`` or a mapping ``{name: Trajectory}``.
+      out_dir: the directory the PNG files are written to.
+
+    Returns:
+      list: the paths of the PNG files written.
     """
     os.makedirs(out_dir, exist_ok=True)
     if isinstance(trajs, Mapping):
@@ -244,7 +270,22 @@ def _check_dims(ds, *dims):
 def plot_sweep_line(ds, metric, x, hue=None, select=None, ax=None):
     """``metric`` against the sweep dimension ``x``: the median over the Monte-Carlo samples and a
     10-90 % band, one line per value of ``hue``; other dimensions at ``select`` (default: their first
-    value). NaN values (e.g. a settling time of "never") are left out of the median and the band."""
+    value). NaN values (e.g. a settling time of "never") are left out of the median and the band.
+
+    Args:
+      ds: a sweep's ``xarray.Dataset`` (``quadjax.sweep`` / ``quadjax.load_sweep``).
+      metric: the data variable to plot.
+      x: the dimension on the x axis.
+      hue: ``None`` or a dimension with one line per value.
+      select: ``None`` or a mapping ``{dimension: value}`` for the other dimensions.
+      ax: ``None`` (a new figure) or a matplotlib ``Axes``.
+
+    Returns:
+      matplotlib.axes.Axes: the axes drawn on.
+
+    Raises:
+      ValueError: an unknown dimension or metric.
+    """
     _check_dims(ds, x, hue)
     if metric not in ds:
         raise ValueError(
@@ -302,7 +343,22 @@ def _grid_image(ax, values, xs, ys, x, y, cmap, label, fmt, vmin=None, vmax=None
 
 def plot_sweep_heatmap(ds, metric, x, y, select=None, ax=None):
     """The median over the samples of ``metric`` on the ``x`` x ``y`` grid (other dimensions at
-    ``select``, default their first value)."""
+    ``select``, default their first value).
+
+    Args:
+      ds: a sweep's ``xarray.Dataset``.
+      metric: the data variable to plot.
+      x: the dimension on the x axis.
+      y: the dimension on the y axis.
+      select: ``None`` or a mapping ``{dimension: value}`` for the other dimensions.
+      ax: ``None`` (a new figure) or a matplotlib ``Axes``.
+
+    Returns:
+      matplotlib.axes.Axes: the axes drawn on.
+
+    Raises:
+      ValueError: an unknown dimension.
+    """
     _check_dims(ds, x, y)
     sub, fixed = _reduce_to(ds, {x, y}, select)
     vals = np.asarray(sub[metric].transpose(y, x, "sample").values, dtype=float)
@@ -328,13 +384,34 @@ def plot_sweep_heatmap(ds, metric, x, y, select=None, ax=None):
 
 def success_share(ds):
     """Per grid point, the share of the samples whose position error settles within 5 cm
-    (``settling_time_s`` finite)."""
+    (``settling_time_s`` finite).
+
+    Args:
+      ds: a sweep's ``xarray.Dataset`` (with ``settling_time_s`` and a ``sample`` dimension).
+
+    Returns:
+      xarray.DataArray: the share in [0, 1] at every grid point.
+    """
     return np.isfinite(ds.settling_time_s).mean("sample")
 
 
 def plot_success_map(ds, x, y, select=None, ax=None):
     """Landing success on the ``x`` x ``y`` grid: the share of runs that settle within 5 cm of the
-    target (``success_share``); other dimensions at ``select`` (default their first value)."""
+    target (``success_share``); other dimensions at ``select`` (default their first value).
+
+    Args:
+      ds: a sweep's ``xarray.Dataset``.
+      x: the dimension on the x axis.
+      y: the dimension on the y axis.
+      select: ``None`` or a mapping ``{dimension: value}`` for the other dimensions.
+      ax: ``None`` (a new figure) or a matplotlib ``Axes``.
+
+    Returns:
+      matplotlib.axes.Axes: the axes drawn on.
+
+    Raises:
+      ValueError: an unknown dimension.
+    """
     _check_dims(ds, x, y)
     sub, fixed = _reduce_to(ds, {x, y}, select)
     share = np.asarray(success_share(sub).transpose(y, x).values, dtype=float)
@@ -365,7 +442,19 @@ def write_sweep_figures(ds, out_dir, metric="steady_altitude_error_m", x=None, y
 
     ``metric`` against every swept dimension (or ``x``), one line per horizon when there are
     several; with two swept dimensions or more, a heatmap of ``metric`` and a landing-success map
-    over the first two (or ``x`` and ``y``)."""
+    over the first two (or ``x`` and ``y``).
+
+    Args:
+      ds: a sweep's ``xarray.Dataset``.
+      out_dir: the directory the PNG files are written to.
+      metric: the data variable to plot.
+      x: ``None`` (every swept dimension) or one dimension.
+      y: ``None`` or the heatmap's second dimension.
+      select: ``None`` or a mapping ``{dimension: value}`` for the other dimensions.
+
+    Returns:
+      list: the paths of the PNG files written.
+    """
     os.makedirs(out_dir, exist_ok=True)
     swept = [d for d in ds.outcome.dims if d not in ("sample", "horizon") and ds.sizes[d] > 1]
     if ds.sizes["horizon"] > 1:
@@ -407,7 +496,15 @@ def plot_cooperative(pairs, path):
     cooperative)`` of ``pairs`` (single ``Trajectory``s, numpy or JAX), the top view of the
     quadrotor's and the deck's paths (first row), the approach relative to the deck (horizontal
     distance to the landing point against height above it, second row), and the UGV's speed with
-    both arms' distance to the landing point over time (third row). Writes ``path`` (PNG)."""
+    both arms' distance to the landing point over time (third row). Writes ``path`` (PNG).
+
+    Args:
+      pairs: a list of ``(title, leader_follower, cooperative)``, one column each.
+      path: the PNG file written.
+
+    Returns:
+      str | pathlib.Path: the ``path`` given.
+    """
     cols = len(pairs)
     fig, axes = plt.subplots(3, cols, figsize=(3.6 * cols, 9.6), squeeze=False)
     arms = (("leader-follower", "tab:gray"), ("cooperative", "tab:blue"))
@@ -464,7 +561,17 @@ def plot_fleet(tr, fl, path, title="fleet"):
     ``FleetScenario``): the top view of every vehicle's path with the deck (its outline at the
     start and the end, its centre's path dashed) and each pad's end position, the side view
     (x against height) and the distance between each pair of vehicles over time with the
-    separation and the collision distance. Writes ``path`` (PNG); returns it."""
+    separation and the collision distance. Writes ``path`` (PNG); returns it.
+
+    Args:
+      tr: the fleet's ``Trajectory`` (``quadjax.simulate_fleet``).
+      fl: its ``FleetScenario``.
+      path: the PNG file written.
+      title: the figure's title.
+
+    Returns:
+      str | pathlib.Path: the ``path`` given.
+    """
     x, p_ref, t, deck, half = _fleet_arrays(tr, fl)
     n = x.shape[0]
     colors = plt.cm.tab10(np.arange(n) % 10)
@@ -511,7 +618,19 @@ def plot_fleet(tr, fl, path, title="fleet"):
 def animate_fleet(tr, fl, path, fps=20, every=5, title="fleet"):
     """A short animation of a fleet run (top and side views following the deck): one frame
     every ``every`` control steps at ``fps`` frames a second; ``path`` ends in ``.gif``
-    (Pillow, which matplotlib requires) or ``.mp4`` (needs ffmpeg). Returns ``path``."""
+    (Pillow, which matplotlib requires) or ``.mp4`` (needs ffmpeg). Returns ``path``.
+
+    Args:
+      tr: the fleet's ``Trajectory`` (``quadjax.simulate_fleet``).
+      fl: its ``FleetScenario``.
+      path: the animation written (``.gif`` or ``.mp4``).
+      fps: frames per second.
+      every: control steps per frame.
+      title: the animation's title.
+
+    Returns:
+      str | pathlib.Path: the ``path`` given.
+    """
     from matplotlib import animation
 
     x, p_ref, t, deck, half = _fleet_arrays(tr, fl)

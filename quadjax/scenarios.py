@@ -421,6 +421,24 @@ def scenario(
     an experiment, not a vehicle one would build). Traceable: overrides may be tracers
     (``quadjax.sensitivity`` differentiates through this function), whose values are then not
     checked (their shapes and dtypes are).
+
+    Args:
+      name: a name of ``SCENARIOS`` or ``FAULT_SCENARIOS`` (``quadjax list scenarios``).
+      prediction_model: the NMPC's prediction equations (default: the stock model).
+      plant_model: the true vehicle's equations (default: the stock model).
+      predict_ground_effect: the NMPC predicts with ``GroundEffectModel`` above the deck.
+      lag_aware: the NMPC predicts with ``MotorLagModel`` (rotor thrusts as states).
+      cooperative: one NMPC plans the quadrotor and the UGV together (landing scenarios only).
+      delay_aware: the NMPC and the L1 know the measurement delay.
+      offset_free: the NMPC predicts the L1's unmatched force (``DisturbedModel``).
+      **overrides: the overrides above, by name (``override_names()``).
+
+    Returns:
+      Scenario: the scenario, a pytree of arrays (stack several with ``quadjax.scenarios.stack``).
+
+    Raises:
+      ValueError: an unknown name or override, or an invalid value (naming it, its value and the rule).
+      TypeError: a bool, complex or non-numeric value where a real number is expected.
     """
     if name not in SCENARIOS and name not in FAULT_SCENARIOS:
         raise ValueError(
