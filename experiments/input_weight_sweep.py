@@ -1,20 +1,25 @@
-"""Sweep the NMPC input weight R (and its reference) over the chapter-5 scenarios in one vmapped run.
+"""The input-weight sweep's table and figure, from the dataset of ``input_weight_sweep.toml``.
 
-The thesis gives no input weight R. This experiment shows how the choice changes the outcome of
-every scenario, which is how the default ``r = 1000`` (on the deviation from hover) was picked:
+The thesis gives no input weight R. The sweep (``experiments/input_weight_sweep.toml``: 7
+chapter-5 scenarios x u_ref = hover or zero x R = 1 ... 1000) shows how the choice changes the
+outcome of every scenario, which is how the default ``r = 1000`` (on the deviation from hover)
+was picked:
 
-    python experiments/input_weight_sweep.py --out out/sweep_r            # ~5 min on 2 cores
-    python experiments/input_weight_sweep.py --r 1,1000 --duration 5      # quicker
+    quadjax sweep experiments/input_weight_sweep.toml --out out/sweep_r     # 70 runs
+    python experiments/input_weight_sweep.py out/sweep_r
 
-Writes ``results.json`` (r, u_ref -> scenario -> metrics), ``summary.md`` and ``sweep_r.png``.
+Reads ``out/sweep_r/results.nc`` (xarray), prints the table and writes ``summary.md`` and
+``sweep_r.png`` beside it. The figure, the altitude error of ``landing_nmpc`` and
+``landing_nmpc_ge`` over time for every weighting, needs trajectories, which a sweep does not keep
+(its dataset holds each run's metrics): this script simulates those runs again, in one vmapped
+call, with the duration and horizon recorded in the dataset (``--no-figure`` skips it).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import time
+import pathlib
 
 import jax
 
@@ -27,82 +32,59 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import quadjax as qj  # noqa: E402
-from quadjax.metrics import to_records  # noqa: E402
 from quadjax.scenarios import stack  # noqa: E402
 
-NAMES = [
-    "landing_nmpc",
-    "landing_nmpc_ge",
-    "landing_l1_ge",
-    "heavy_nmpc_ge",
-    "heavy_l1_ge",
-    "rotor_nmpc_ge",
-    "rotor_l1_ge",
-]
+FIGURE_SCENARIOS = ("landing_nmpc", "landing_nmpc_ge")
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--r", default="1,30,100,300,1000", help="comma-separated input weights (N^-2)")
-    ap.add_argument("--u-ref", default="hover,zero", help="comma-separated: hover and/or zero")
-    ap.add_argument("--duration", type=float, default=10.0)
-    ap.add_argument("--out", default="out/sweep_r")
-    args = ap.parse_args(argv)
-    rs = [float(v) for v in args.r.split(",")]
-    urefs = args.u_ref.split(",")
-    combos = [(r, u) for u in urefs for r in rs]
-    items, labels = [], []
-    for r, u in combos:
-        for n in NAMES:
-            items.append(qj.scenario(n, r=r, u_ref=u))
-            labels.append((r, u, n))
-    batch = stack(items)
-    config = qj.SimConfig(steps=int(round(args.duration / 0.01)))
-    print(
-        f"{len(items)} closed-loop runs ({len(combos)} weightings x {len(NAMES)} scenarios), "
-        f"{config.steps} steps each, one vmapped call ...",
-        flush=True,
+def cell(run) -> str:
+    """One table cell: the event and its time, or the steady error and overshoot of a flight."""
+    outcome = qj.STATUS.names[int(run.outcome)]
+    if outcome != "flying":
+        return f"{outcome} @ {float(run.event_time_s):.2f} s"
+    return (
+        f"e_ss {float(run.steady_altitude_error_m) * 1e3:.2f} mm, "
+        f"os {float(run.max_overshoot_m) * 1e3:.1f} mm"
     )
-    t0 = time.perf_counter()
-    trajs = qj.simulate_batch(batch, config)
-    jax.block_until_ready(trajs)
-    wall = time.perf_counter() - t0
-    recs = to_records([f"{r}|{u}|{n}" for r, u, n in labels], trajs, 0.01)
-    results = {}
-    for (r, u, n), key in zip(labels, recs, strict=True):
-        results.setdefault(f"r={r:g}, u_ref={u}", {})[n] = recs[key]
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "results.json"), "w") as f:
-        json.dump(results, f, indent=2)
 
-    def cell(m):
-        if m["outcome"] != "flying":
-            return f"{m['outcome']} @ {m['event_time_s']:.2f} s"
-        return f"e_ss {m['steady_altitude_error_m'] * 1e3:.2f} mm, os {m['max_overshoot_m'] * 1e3:.1f} mm"
 
+def summary(ds) -> str:
+    """The markdown table: one row per (r, u_ref), one column per scenario."""
+    ds = ds.isel(horizon=0, sample=0)
+    names = [str(n) for n in ds.scenario.values]
     lines = [
-        f"# Input-weight sweep ({len(items)} runs in {wall:.0f} s, compile included)",
+        f"# Input-weight sweep ({ds.scenario.size * ds.u_ref.size * ds.r.size} runs)",
         "",
-        "| weighting | " + " | ".join(NAMES) + " |",
-        "|---" * (len(NAMES) + 1) + "|",
+        "| weighting | " + " | ".join(names) + " |",
+        "|---" * (len(names) + 1) + "|",
     ]
-    for k, row in results.items():
-        lines.append(f"| {k} | " + " | ".join(cell(row[n]) for n in NAMES) + " |")
+    for u in ds.u_ref.values:
+        for r in ds.r.values:
+            row = ds.sel(u_ref=u, r=r)
+            cells = [cell(row.sel(scenario=n)) for n in names]
+            lines.append(f"| r={float(r):g}, u_ref={u} | " + " | ".join(cells) + " |")
     lines += [
         "",
         "e_ss: steady altitude error (mean over the last 2 s); os: overshoot past the reference "
         "altitude; an event means the run ended in a crash (touchdown faster than 0.5 m/s), a "
         "landing, or a divergence (tilt past 90 degrees).",
     ]
-    text = "\n".join(lines) + "\n"
-    with open(os.path.join(args.out, "summary.md"), "w") as f:
-        f.write(text)
-    print(text)
+    return "\n".join(lines) + "\n"
 
+
+def figure(ds, path) -> None:
+    """Simulate the figure's runs again (a sweep keeps no trajectories) and plot their altitude error."""
+    config = json.loads(ds.attrs["config"])
+    urefs, rs = [str(u) for u in ds.u_ref.values], [float(r) for r in ds.r.values]
+    labels = [(r, u, n) for u in urefs for r in rs for n in FIGURE_SCENARIOS]
+    batch = stack([qj.scenario(n, r=r, u_ref=u) for r, u, n in labels])
+    horizon = int(ds.horizon.values[0])
+    steps = int(round(config["duration"] / 0.01))
+    trajs = qj.simulate_batch(batch, qj.SimConfig(steps=steps, horizon=horizon))
     fig, ax = plt.subplots(1, len(urefs), figsize=(6 * len(urefs), 4), squeeze=False)
     for j, u in enumerate(urefs):
         for i, (r, uu, n) in enumerate(labels):
-            if uu != u or n not in ("landing_nmpc", "landing_nmpc_ge"):
+            if uu != u:
                 continue
             z = np.asarray(trajs.x[i, :, 2] - trajs.p_ref[i, :, 2])
             ax[0, j].plot(
@@ -117,9 +99,25 @@ def main(argv=None):
         ax[0, j].grid(alpha=0.3)
         ax[0, j].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(os.path.join(args.out, "sweep_r.png"), dpi=110)
-    print(f"wrote {args.out}/results.json, summary.md, sweep_r.png")
+    fig.savefig(path, dpi=110)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("sweep", help="the sweep's --out directory (or its results.nc)")
+    ap.add_argument("--no-figure", action="store_true", help="the table only (no simulation)")
+    a = ap.parse_args(argv)
+    out = pathlib.Path(a.sweep)
+    out = out if out.is_dir() else out.parent
+    ds = qj.load_sweep(a.sweep)
+    text = summary(ds)
+    (out / "summary.md").write_text(text)
+    print(text)
+    if not a.no_figure:
+        figure(ds, out / "sweep_r.png")
+        print(f"wrote {out}/summary.md, sweep_r.png")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
