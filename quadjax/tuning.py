@@ -23,11 +23,27 @@ import math
 import os
 import pathlib
 import time
+import warnings
 from collections.abc import Mapping
 
+import equinox as eqx
+import jax
+import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
+from tqdm.auto import tqdm
 
-from .scenarios import SCENARIOS, override_names
+from .closed_loop import SimConfig, simulate, simulate_core
+from .metrics import run_metrics
+from .params import hover_thrust
+from .provenance import provenance
+from .scenarios import SCENARIOS, override_names, scenario, stack
+from .sweeps.config import base_value, load_table
+from .sweeps.weights import TUNABLE, load_weights
+
+# optax (about 0.1 s) and matplotlib (about 0.26 s, through quadjax.plots) are imported where a
+# tuning runs, not at module level: ``import quadjax`` imports this module (2-core CPU, measured
+# with ``python -X importtime``); xarray likewise, where ``sensitivity`` builds its DataArray
 
 __all__ = [
     "TUNABLE",
@@ -42,14 +58,6 @@ __all__ = [
     "sensitivity",
 ]
 
-#: name -> (path in the Scenario, what it is); every one is also a scenario() override
-TUNABLE = {
-    "q_far": (("nmpc", "q_far"), "Table 5.2 Q_far diagonal (13,)"),
-    "q_close": (("nmpc", "q_close"), "Table 5.2 Q_close diagonal (13,)"),
-    "r": (("nmpc", "r"), "input weight diagonal (4,)"),
-    "l1_cutoff": (("l1", "cutoff"), "L1 low-pass cutoff (rad/s)"),
-    "l1_a": (("l1", "a"), "L1 As = -a I (1/s)"),
-}
 OBJECTIVES = ("tracking",)
 _TOP = {
     "parameters": "list of names of TUNABLE (default ['q_far', 'q_close'])",
@@ -144,8 +152,6 @@ def parse_tune_config(config) -> TuneConfig:
     ``TypeError`` naming the key before anything is compiled."""
     if isinstance(config, TuneConfig):
         return config
-    from .sweeps import load_table
-
     cfg = load_table(config, "tune config", _TOP)
     params = cfg.get("parameters", ["q_far", "q_close"])
     if not isinstance(params, list) or not params:
@@ -197,14 +203,10 @@ def parse_tune_config(config) -> TuneConfig:
                 if p in kw:
                     _err(f"{key}.{p}", kw[p], "is a tuned parameter: it cannot also be fixed")
             try:
-                from .scenarios import scenario
-
                 scenario(s, ts=numbers["ts"], **kw)
             except (ValueError, TypeError) as e:
                 raise type(e)(f"tune config: {key} run {dict(scenario=s, **kw)}: {e}") from None
     if heldout and sorted(map(repr, heldout)) == sorted(map(repr, train)):
-        import warnings
-
         warnings.warn(
             "tune config: the held-out set equals the training set; its objective says nothing "
             "about generalisation",
@@ -228,18 +230,12 @@ def parse_tune_config(config) -> TuneConfig:
 
 def tracking_term(tr):
     """Mean over the run of ``|p - p_ref|^2 / |p(0) - p_ref(0)|^2`` (one ``Trajectory``)."""
-    import jax.numpy as jnp
-
     d0 = jnp.sum((tr.x[0, :3] - tr.p_ref[0]) ** 2)
     return jnp.mean(jnp.sum((tr.x[:, :3] - tr.p_ref) ** 2, axis=-1)) / d0
 
 
 def effort_term(tr, model):
     """Mean over the run of ``|u - u_hover|^2 / u_hover^2`` of the applied command."""
-    import jax.numpy as jnp
-
-    from .params import hover_thrust
-
     hover = hover_thrust(model)
     return jnp.mean(jnp.sum((tr.u_applied - hover) ** 2, axis=-1)) / hover**2
 
@@ -258,9 +254,6 @@ def _get(sc, path):
 
 def _apply(batch, theta, base):
     """The batch with every tuned field set to ``base * exp(theta)``."""
-    import equinox as eqx
-    import jax.numpy as jnp
-
     names = list(theta)
     return eqx.tree_at(
         lambda s: [_get(s, TUNABLE[n][0]) for n in names],
@@ -270,18 +263,11 @@ def _apply(batch, theta, base):
 
 
 def _batch(config, runs):
-    from .scenarios import scenario, stack
-
     return stack([scenario(s, ts=config.ts, **kw) for s, kw in runs])
 
 
 def _objective_fn(config, batch):
     """``theta -> (J, per-run J)``; ``batch``'s tuned fields are the base values."""
-    import jax
-    import jax.numpy as jnp
-
-    from .closed_loop import SimConfig, simulate_core
-
     sim = SimConfig(
         steps=config.steps, horizon=config.horizon, init_iters=config.init_iters, linearize="stages"
     ).resolve(batch.nmpc.prediction_model, batch.x0.dtype)  # kernel choices before tracing
@@ -307,11 +293,6 @@ def make_gradient(config):
     log-parameters at the start (zeros), ``grad_fn(theta) -> (dJ/dtheta, (J, per-run J))``, jitted,
     forward or reverse mode as ``config.gradient`` says. Cached per config, so a second call (a
     finite-difference check, a second tuning run) reuses the compiled function."""
-    import equinox as eqx
-    import jax
-    import jax.numpy as jnp
-    from jax.flatten_util import ravel_pytree
-
     config = parse_tune_config(config)
     key = (json.dumps(config.to_dict(), sort_keys=True, default=str), tracking_objective)
     if key in _GRADIENTS:
@@ -351,40 +332,6 @@ class TuneResult:
         return {k: np.asarray(v).tolist() for k, v in self.params.items()}
 
 
-def load_weights(path) -> dict:
-    """Read a ``tuned.json`` (or a directory holding one) as ``scenario()`` overrides, checked:
-    known names, finite numbers, the right lengths (13 for q_far / q_close, 1 or 4 for r)."""
-    path = pathlib.Path(path)
-    if path.is_dir():
-        path = path / "tuned.json"
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"weights: no such file {str(path)!r}") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"weights: {str(path)!r} is not JSON: {e}") from None
-    weights = data.get("weights", data) if isinstance(data, dict) else None
-    if not isinstance(weights, dict) or not weights:
-        raise ValueError(f"weights: {str(path)!r} holds no weights table")
-    sizes = dict(q_far=(13,), q_close=(13,), r=((), (4,)), l1_cutoff=((),), l1_a=((),))
-    out = {}
-    for k, v in weights.items():
-        if k not in TUNABLE:
-            raise ValueError(
-                f"weights: {str(path)!r}: {k!r} is not a tunable; known: {list(TUNABLE)}"
-            )
-        a = np.asarray(v, dtype=float)
-        allowed = sizes[k] if isinstance(sizes[k][0], tuple) else (sizes[k],)
-        if a.shape not in allowed:
-            raise ValueError(
-                f"weights: {str(path)!r}: {k} has shape {a.shape}, expected one of {allowed}"
-            )
-        if not np.all(np.isfinite(a)) or np.any(a < 0):
-            raise ValueError(f"weights: {str(path)!r}: {k} = {a.tolist()} must be finite and >= 0")
-        out[k] = a.tolist() if a.ndim else float(a)
-    return out
-
-
 def _write_json(path, data):
     tmp = path.with_name(".tmp-" + path.name)
     tmp.write_text(json.dumps(data, indent=2))
@@ -398,11 +345,7 @@ def tune(config, out=None, *, progress: bool = True) -> TuneResult:
 
     A non-finite objective or gradient stops the run with a ``FloatingPointError`` naming the
     iteration and the parameter, after the best weights so far are on disk."""
-    import equinox as eqx
-    import jax.numpy as jnp
     import optax
-    from tqdm.auto import tqdm
-
     config = parse_tune_config(config)
     train = _batch(config, config.train)
     held = _batch(config, config.heldout) if config.heldout else None
@@ -426,8 +369,6 @@ def tune(config, out=None, *, progress: bool = True) -> TuneResult:
     def values(fl):
         th = unravel(fl)
         return {n: base[n] * np.exp(np.asarray(th[n])) for n in config.parameters}
-
-    from .provenance import provenance
 
     origin = provenance()
 
@@ -565,15 +506,7 @@ def sensitivity(name, wrt, metrics=None, *, config=None, **overrides):
     settling time of "never", the touchdown speed of a run that never touched down) has NaN
     derivatives: it is undefined at the point, not insensitive to the parameters.
     """
-    import equinox as eqx
-    import jax
-    import jax.numpy as jnp
     import xarray as xr
-
-    from .closed_loop import SimConfig, simulate
-    from .metrics import run_metrics
-    from .scenarios import scenario
-    from .sweeps import base_value
 
     if name not in SCENARIOS:
         raise ValueError(f"sensitivity: unknown scenario {name!r}; known: {', '.join(SCENARIOS)}")

@@ -89,20 +89,20 @@ def client():
 def writes(monkeypatch):
     """The chunk files this process writes, counted (the client writes every chunk)."""
     counts = collections.Counter()
-    save = sweeps._atomic_save
+    save = sweeps.store.atomic_save
 
     def counting(path, arrays):
         counts[path.name] += 1
         save(path, arrays)
 
-    monkeypatch.setattr(sweeps, "_atomic_save", counting)
+    monkeypatch.setattr(sweeps.store, "atomic_save", counting)
     return counts
 
 
 def _chunk_names():
     config = sweeps.parse_config(CONFIG)
-    plan = sweeps._groups(sweeps.run_table(config), config.chunk)
-    return [sweeps._chunk_name(key, c) for key, c, _ in plan]
+    plan = sweeps.plan.group_runs(sweeps.run_table(config), config.chunk)
+    return [sweeps.store.chunk_name(key, c) for key, c, _ in plan]
 
 
 def _assert_same_chunks(a, b):

@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import time
+import zlib
 
 import jax
 import jax.numpy as jnp
@@ -114,11 +115,11 @@ def test_draws_paired_and_reproducible(swept):
     assert speed[0, 0] != speed[0, 1]
     assert np.all((speed >= 0.3) & (speed <= 1.0))
     # the draws depend on (seed, sample) only: a recomputation with another chunk size agrees
-    again = sweeps._draws(sweeps.parse_config(dict(CONFIG, chunk=3)), np.float64)
+    again = sweeps.plan.monte_carlo_draws(sweeps.parse_config(dict(CONFIG, chunk=3)), np.float64)
     np.testing.assert_array_equal(again["speed"], ds.mc_speed.values.reshape(-1))
     # and they are jax.random's draws of the documented key
     key = jax.random.fold_in(
-        jax.random.fold_in(jax.random.PRNGKey(3), 1), sweeps.zlib.crc32(b"speed")
+        jax.random.fold_in(jax.random.PRNGKey(3), 1), zlib.crc32(b"speed")
     )
     np.testing.assert_allclose(
         speed[0, 1], jax.random.uniform(key, (), jnp.float64, 0.3, 1.0), rtol=0
@@ -139,7 +140,7 @@ def test_draw_moments_and_unpaired():
             ),
         )
     )
-    d = sweeps._draws(config, np.float64)
+    d = sweeps.plan.monte_carlo_draws(config, np.float64)
     off = d["start_offset"]
     assert off.shape == (8000, 3)
     np.testing.assert_array_equal(off[:, 2], 0.0)  # axes = "xy"
@@ -149,7 +150,7 @@ def test_draw_moments_and_unpaired():
     # unpaired: the two grid points do not share draws
     assert not np.allclose(off[:4000], off[4000:])
     # relative: multiplies the scenario's own value (0.5 m/s)
-    kw = sweeps._resolve(config, sweeps.run_table(config), d)
+    kw = sweeps.plan.resolve_runs(config, sweeps.run_table(config), d)
     np.testing.assert_allclose(kw[7]["speed"], 0.5 * d["speed"][7], rtol=1e-15)
 
 
@@ -241,7 +242,7 @@ def test_bad_config_fails_before_compiling(changes, error, match, monkeypatch):
     def never(*a, **k):
         raise AssertionError("a chunk ran")
 
-    monkeypatch.setattr(sweeps, "_dispatch_chunk", never)
+    monkeypatch.setattr(sweeps.run, "dispatch_chunk", never)
     with pytest.raises(error, match=match):
         qj.sweep(_mutate(**changes), progress=False)
 
@@ -389,7 +390,7 @@ def test_weights_file_overrides_every_run(tmp_path):
     q = [float(i + 1) for i in range(13)]
     (tmp_path / "tuned.json").write_text(json.dumps({"weights": {"q_far": q, "l1_a": 2.0}}))
     config = sweeps.parse_config(dict(CONFIG, weights=str(tmp_path / "tuned.json")))
-    kwargs = sweeps._resolve(config, sweeps.run_table(config), sweeps._draws(config, np.float64))
+    kwargs = sweeps.plan.resolve_runs(config, sweeps.run_table(config), sweeps.plan.monte_carlo_draws(config, np.float64))
     assert all(kw["q_far"] == q and kw["l1_a"] == 2.0 for kw in kwargs)
     np.testing.assert_array_equal(qj.scenario("landing_l1_ge", **kwargs[0]).nmpc.q_far, q)
     assert config.fingerprint() != sweeps.parse_config(CONFIG).fingerprint()
@@ -417,9 +418,9 @@ def test_prediction_is_a_dimension_and_a_group():
     config = sweeps.parse_config(PREDICTION_CONFIG)
     assert [d for d, _ in config.dims] == ["motor_time_constant", "prediction", "horizon", "sample"]
     runs = sweeps.run_table(config)
-    keys = {key for key, _, _ in sweeps._groups(runs, config.chunk)}
+    keys = {key for key, _, _ in sweeps.plan.group_runs(runs, config.chunk)}
     assert keys == {(6, 30, "stock"), (6, 30, "lag_aware")}
-    lanes = [sweeps._scenario(name, point) for name, point, _, _ in runs]
+    lanes = [sweeps.config.run_scenario(name, point) for name, point, _, _ in runs]
     models = [type(sc.nmpc.prediction_model).__name__ for sc in lanes]
     assert models == ["QuadrotorModel", "MotorLagModel"] * 2
     # a sweep without the key keeps the fingerprint it had before the key existed

@@ -1,0 +1,245 @@
+"""A sweep's files: the chunk files, the manifest (``sweep.json``) and its fingerprint, the dataset
+assembled from the chunks, its netCDF file and ``load_sweep``."""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import tempfile
+import warnings
+
+import jax
+import numpy as np
+
+from .. import __version__, rundir
+from ..closed_loop import STATUS
+from ..fleets import FLEET_OUTCOMES
+from ..metrics import SETTLE_RADIUS_M
+from ..provenance import provenance
+
+__all__ = [
+    "chunk_name",
+    "atomic_save",
+    "load_chunk",
+    "prepare_out",
+    "assemble_dataset",
+    "write_netcdf",
+    "write_provenance",
+    "load_sweep",
+]
+
+#: the layout of ``sweep.json`` (``file_version``)
+_FILE_VERSION = 1
+
+# xarray is imported where a dataset is made or read, not at module level: ``import quadjax``
+# imports this module, and xarray (with pandas) adds about 0.23 s to it (2-core CPU) for every
+# command and script that never touches a sweep
+
+
+def chunk_name(key, c):
+    """The file name of chunk ``c`` of the group ``key = (horizon, steps, prediction)``."""
+    pred = "" if key[2] == "stock" else f"_{key[2]}"
+    return f"N{key[0]}_K{key[1]}{pred}_{c:05d}.npz"
+
+
+def atomic_save(path: pathlib.Path, arrays: dict):
+    """``np.savez(path, **arrays)`` through a temporary file in the same directory and
+    ``os.replace``: a reader sees the whole file or none (a writer killed mid-write leaves a
+    ``.tmp-*`` file, which ``prepare_out`` removes)."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".npz")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_chunk(path: pathlib.Path, indices, names) -> dict | None:
+    """The metrics of a chunk file written before (``{name: array}``), or ``None`` when there is
+    none, when it holds other runs than ``indices``, or when it lacks one of ``names`` (a chunk
+    written before a metric existed is run again, not mixed in)."""
+    if not path.exists():
+        return None
+    with np.load(path) as f:
+        if np.array_equal(f["runs"], indices) and set(names) <= set(f.files):
+            return {k: f[k] for k in f.files if k != "runs"}
+    return None
+
+
+def _manifest(config, device):
+    return dict(
+        file_version=_FILE_VERSION,
+        fingerprint=config.fingerprint(),
+        config=config.to_dict(),
+        quadjax_version=__version__,
+        jax_version=jax.__version__,
+        device=device,
+        n_runs=config.n_runs,
+    )
+
+
+def prepare_out(out, config, force, device):
+    """Claim ``out`` for this sweep (``quadjax.rundir``: the same fingerprint resumes, another run
+    is refused unless ``force``, which deletes it) and write ``sweep.json``; ``device`` is the text
+    of the devices that compute the chunks (``_device_text``, or the workers' of a cluster)."""
+    out = pathlib.Path(out)
+    chunks = out / "chunks"
+    manifest_path = out / "sweep.json"
+    state = rundir.prepare(
+        out, "sweep", config.to_dict(), force=force, option="--out", run_id=config.fingerprint()
+    )
+    if state == "same" and manifest_path.exists():
+        old = json.loads(manifest_path.read_text())
+        if old.get("device") != device:
+            warnings.warn(
+                f"sweep: resuming a sweep started on {old.get('device')} on {device}; "
+                f"chunks computed here may differ from the others in the last bits",
+                stacklevel=3,
+            )
+    chunks.mkdir(parents=True, exist_ok=True)
+    for stale in chunks.glob(".tmp-*"):  # a chunk whose writer was killed mid-write
+        stale.unlink(missing_ok=True)
+    manifest = _manifest(config, device)
+    tmp = manifest_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(manifest, indent=2))
+    os.replace(tmp, manifest_path)
+    return out, chunks
+
+
+def assemble_dataset(config, runs, plan, results, draws, device):
+    """The sweep's ``xarray.Dataset`` from its chunks' metrics.
+
+    Args:
+      config: the ``SweepConfig``.
+      runs: its ``run_table``.
+      plan: its ``group_runs`` (``[(group key, chunk, run indices)]``).
+      results: per entry of ``plan``, the chunk's ``{metric: array (runs in the chunk, ...)}``.
+      draws: ``monte_carlo_draws`` (``{name: array (n_runs,) or (n_runs, 3)}``).
+      device: the text of the devices that computed the chunks (the ``device`` attribute).
+
+    Returns:
+      One data variable per metric (dimensions ``config.dims``, plus ``vehicle`` for a fleet's
+      per-vehicle metrics), ``steps``, ``mc_<name>`` per draw, units and flag meanings as
+      attributes, and the config, fingerprint, seed, versions, dtype and device as the dataset's.
+    """
+    import xarray as xr
+
+    n = config.n_runs
+    shape = config.shape
+    names = [k for k in results[0]]
+    flat = {}
+    for k in names:
+        dtype = results[0][k].dtype
+        fill = -1 if np.issubdtype(dtype, np.integer) else np.nan
+        tail = results[0][k].shape[1:]  # (vehicles,) of a fleet's per-vehicle metric
+        arr = np.full((n, *tail), fill,
+                      dtype=np.int64 if np.issubdtype(dtype, np.integer) else np.float64)
+        for (_, _, idx), res in zip(plan, results, strict=True):
+            arr[np.asarray(idx)] = res[k]
+        flat[k] = arr
+    dims = [d for d, _ in config.dims]
+    coords = {}
+    for d, values in config.dims:
+        coords[d] = np.asarray(values)
+    data = {k: (dims + ["vehicle"] * (v.ndim - 1), v.reshape(shape + v.shape[1:]))
+            for k, v in flat.items()}
+    if config.fleet:
+        coords["vehicle"] = np.arange(config.fleet)
+    data["steps"] = (dims, np.array([r[3] for r in runs], dtype=np.int64).reshape(shape))
+    for name, values in draws.items():
+        if values.ndim == 1:
+            data[f"mc_{name}"] = (dims, values.reshape(shape))
+        else:
+            data[f"mc_{name}"] = (dims + ["axis"], values.reshape(shape + (3,)))
+            coords["axis"] = np.array(["x", "y", "z"])
+    ds = xr.Dataset(data, coords=coords)
+    ds["outcome"].attrs.update(
+        flag_values=np.arange(len(STATUS.names), dtype=np.int64),
+        flag_meanings=" ".join(STATUS.names),
+        long_name="closed-loop status at the end of the run (quadjax.STATUS)",
+    )
+    units = dict(
+        altitude_change_m="m",
+        steady_altitude_error_m="m",
+        max_overshoot_m="m",
+        settling_time_s="s",
+        final_position_error_m="m",
+        max_tilt_deg="degree",
+        touchdown_speed_mps="m/s",
+        event_time_s="s",
+    )
+    for k, u in units.items():
+        if k in ds:
+            ds[k].attrs["units"] = u
+    if config.fleet:
+        ds["fleet_outcome"].attrs.update(
+            flag_values=np.arange(len(FLEET_OUTCOMES), dtype=np.int64),
+            flag_meanings=" ".join(FLEET_OUTCOMES),
+            long_name="the fleet's outcome (quadjax.fleets.FLEET_OUTCOMES)",
+        )
+        for k, u in (("min_distance_m", "m"), ("target_error_m", "m"),
+                     ("all_settled_time_s", "s"), ("min_distance_time_s", "s")):
+            ds[k].attrs["units"] = u
+    ds["settling_time_s"].attrs["long_name"] = (
+        f"first time after which the position error stays < {SETTLE_RADIUS_M} m (NaN: never)"
+    )
+    for name, d in config.monte_carlo:
+        ds[f"mc_{name}"].attrs["distribution"] = json.dumps(d.to_dict())
+    ds.attrs.update(
+        title="quadjax sweep",
+        config=json.dumps(config.to_dict()),
+        fingerprint=config.fingerprint(),
+        seed=config.seed,
+        scenario=",".join(config.scenario),
+        duration_s=config.duration,
+        quadjax_version=__version__,
+        jax_version=jax.__version__,
+        dtype=config.dtype,
+        device=device,
+    )
+    return ds
+
+
+def write_netcdf(ds, path: pathlib.Path):
+    """Write ``ds`` to ``path`` (netCDF4 via h5netcdf) through a temporary file and
+    ``os.replace``."""
+    tmp = path.with_name(".tmp-" + path.name)
+    ds.to_netcdf(tmp, engine="h5netcdf")
+    os.replace(tmp, path)
+
+
+def load_sweep(out):
+    """Reload the dataset of a finished sweep from its directory (or the ``results.nc`` itself).
+
+    Raises ``FileNotFoundError`` for a directory without a sweep, and ``ValueError`` for one whose
+    sweep was interrupted (rerun the same command to finish it).
+    """
+    import xarray as xr
+
+    path = pathlib.Path(out)
+    if path.is_dir():
+        if not (path / "results.nc").exists():
+            if (path / "sweep.json").exists():
+                meta = json.loads((path / "sweep.json").read_text())
+                n_chunks = len(list((path / "chunks").glob("*.npz")))
+                raise ValueError(
+                    f"load_sweep: the sweep in {str(path)!r} is not finished ({n_chunks} chunk(s) "
+                    f"of {meta['n_runs']} runs written); rerun the same command to resume it"
+                )
+            raise FileNotFoundError(f"load_sweep: {str(path)!r} holds no sweep (no results.nc)")
+        path = path / "results.nc"
+    return xr.load_dataset(path, engine="h5netcdf")
+
+
+def write_provenance(out: pathlib.Path):
+    """Write ``provenance.json`` (``quadjax.provenance``) into the sweep directory ``out``: beside
+    the dataset, not in it, so that a resumed sweep's bits equal an uninterrupted one's."""
+    tmp = out / "provenance.json.tmp"
+    tmp.write_text(json.dumps(provenance(), indent=2))
+    os.replace(tmp, out / "provenance.json")
