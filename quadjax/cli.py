@@ -15,14 +15,64 @@ is refused unless ``--force``, which deletes what it replaces. A bad argument is
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
 import pathlib
+import socket
 import sys
 import time
+import tomllib
 
-from . import rundir
+import jax
+import numpy as np
+from tqdm import tqdm
+
+from . import __version__, reports, rundir
+from .closed_loop import STATUS, SimConfig, simulate_batch
+from .fleets import (
+    FLEET_DEFAULTS,
+    FLEET_OUTCOMES,
+    FLEET_UNITS,
+    fleet,
+    fleet_metrics,
+    simulate_fleet,
+)
+from .metrics import CLAIMS, METRIC_NAMES, check_claims, claim_probabilities, to_records
+from .mpc import native
+from .native_model import LIBRARY
+from .ocp import SolverConfig
+from .parallel import batch_devices, host_device_flag
+from .provenance import provenance
+from .scenarios import (
+    FAULT_SCENARIOS,
+    SCENARIOS,
+    override_table,
+    scenario,
+    scenarios,
+    stack,
+)
+from .sweeps import (
+    PREDICTIONS,
+    check_size,
+    estimate_memory,
+    estimate_seconds,
+    load_sweep,
+    parse_config,
+    sweep,
+)
+from .trajectories import save_trajectories
+from .tuning import load_weights, parse_tune_config, sensitivity, tune
+
+# matplotlib (through quadjax.plots) is imported by the commands that draw, not at module level:
+# it adds about 0.26 s to every command's start, `quadjax list` and `--help` included (2-core
+# CPU); dask.distributed is an optional dependency (the `cluster` extra), imported by --cluster
+# and --workers only
+
+
+def _dtype(args) -> str:
+    return "float32" if args.float32 else "float64"
 
 
 def _reproduce(args) -> int:
@@ -36,23 +86,11 @@ def _reproduce(args) -> int:
     rundir.check_not_file(args.out)  # before JAX starts
     if args.devices != 1:
         # before any JAX backend starts: one host device per core, the batch sharded over them
-        from .parallel import host_device_flag
-
         host_device_flag(args.devices or None)
-    import jax
-
     if not args.float32:
         jax.config.update("jax_enable_x64", True)
     cache = _compile_cache(args.no_cache)
-    from tqdm import tqdm
-
-    from .closed_loop import SimConfig, simulate_batch
-    from .metrics import CLAIMS, check_claims, to_records
-    from .parallel import batch_devices
     from .plots import write_figures
-    from .scenarios import SCENARIOS, scenarios
-    from .trajectories import save_trajectories
-
     ts = 0.01
     steps = int(round(args.duration / ts))
     every = max(1, steps // 50)
@@ -61,8 +99,6 @@ def _reproduce(args) -> int:
     )
     weights = {}
     if args.weights:
-        from .tuning import load_weights
-
         try:
             weights = load_weights(args.weights)
         except ValueError as e:
@@ -71,12 +107,8 @@ def _reproduce(args) -> int:
     # directory is claimed: a bad argument writes nothing
     batch = scenarios(names, **weights)
     if args.samples:
-        from .sweeps import parse_config
-
         parse_config(_monte_carlo_config(names, args))
     if args.faults:
-        from .scenarios import FAULT_SCENARIOS
-
         _fault_batch(list(FAULT_SCENARIOS), weights)
     if args.cooperative:
         _cooperative_batch(names, weights)
@@ -122,8 +154,6 @@ def _reproduce(args) -> int:
 
     metrics = to_records(names, trajs, ts)
     claims = check_claims(metrics)
-    from .provenance import provenance
-
     prov = provenance()
     with open(os.path.join(args.out, "metrics.json"), "w") as f:
         json.dump(dict(metrics, provenance=prov), f, indent=2)
@@ -131,7 +161,11 @@ def _reproduce(args) -> int:
         json.dump(dict(claims, provenance=prov), f, indent=2)
     figs = write_figures(names, trajs, args.out)
     save_trajectories(os.path.join(args.out, "trajectories.npz"), names, trajs)
-    summary = _summary(names, metrics, claims, CLAIMS, SCENARIOS, t_sim, config, args)
+    header = reports.report_header(
+        "quadjax reproduce: thesis chapter 5", len(names), config.steps, config.horizon,
+        _dtype(args), t_sim, prov,
+    )
+    summary = reports.reproduce_summary(names, metrics, claims, CLAIMS, SCENARIOS, header)
     if args.samples:
         summary += _monte_carlo_claims(names, claims, args)
     with open(os.path.join(args.out, "summary.md"), "w") as f:
@@ -150,8 +184,6 @@ def _reproduce(args) -> int:
 
 
 def _scenario_names(text):
-    from .scenarios import SCENARIOS
-
     names = list(SCENARIOS) if not text else text.split(",")
     unknown = [n for n in names if n not in SCENARIOS]
     if unknown:
@@ -179,14 +211,6 @@ def _check_duration(option, value, ts=0.01):
 
 def _faults(config, weights, args) -> str:
     """Run ``FAULT_SCENARIOS`` (one vmapped call) and write ``faults.json`` / ``faults.md``."""
-    import dataclasses
-
-    import jax
-
-    from .metrics import METRIC_NAMES, to_records
-    from .scenarios import FAULT_SCENARIOS
-    from .trajectories import save_trajectories
-
     names = list(FAULT_SCENARIOS)
     t0 = time.perf_counter()
     trajs = _simulate_groups(
@@ -198,18 +222,11 @@ def _faults(config, weights, args) -> str:
     with open(os.path.join(args.out, "faults.json"), "w") as f:
         json.dump(metrics, f, indent=2)
     save_trajectories(os.path.join(args.out, "faults_trajectories.npz"), names, trajs)
-    cols = [m for m in METRIC_NAMES if m not in ("altitude_change_m", "event_time_s")]
-    lines = [
-        *_header(
-            "quadjax reproduce --faults: faults beyond the thesis", names, config, args, t_sim
-        ),
-        "| scenario | " + " | ".join(cols) + " |",
-        "|---" * (len(cols) + 1) + "|",
-    ]
-    for n in names:
-        lines.append(f"| {n} | " + " | ".join(_cell(metrics[n][c]) for c in cols) + " |")
-    lines += ["", "Scenarios: " + "; ".join(f"`{n}` {FAULT_SCENARIOS[n][0]}" for n in names), ""]
-    text = "\n".join(lines)
+    header = reports.report_header(
+        "quadjax reproduce --faults: faults beyond the thesis", len(names), config.steps,
+        config.horizon, _dtype(args), t_sim, provenance(),
+    )
+    text = reports.faults_table(names, metrics, FAULT_SCENARIOS, header)
     with open(os.path.join(args.out, "faults.md"), "w") as f:
         f.write(text)
     return text + f"\nwrote {args.out}/faults.json, faults.md and faults_trajectories.npz"
@@ -217,8 +234,6 @@ def _faults(config, weights, args) -> str:
 
 def _cooperative_batch(names, weights):
     """The landing scenarios of ``names`` with the joint UAV + UGV NMPC (the hover one has no UGV)."""
-    from .scenarios import SCENARIOS, scenario, stack
-
     landings = [n for n in names if SCENARIOS[n][1].get("kind") != "hover"]
     if not landings:
         raise ValueError("--cooperative needs a landing scenario in --scenarios")
@@ -228,15 +243,6 @@ def _cooperative_batch(names, weights):
 def _cooperative(config, weights, args, names, metrics, lf_trajs) -> str:
     """The landing scenarios again with the UGV helping (one vmapped call); ``cooperative.json`` /
     ``cooperative.md`` beside the thesis' leader-follower numbers (which it never changes)."""
-    import dataclasses
-
-    import jax
-    import numpy as np
-
-    from .closed_loop import simulate_batch
-    from .metrics import to_records
-    from .trajectories import save_trajectories
-
     landings, batch = _cooperative_batch(names, weights)
     t0 = time.perf_counter()
     trajs = simulate_batch(batch, dataclasses.replace(config, progress_every=0))
@@ -252,24 +258,11 @@ def _cooperative(config, weights, args, names, metrics, lf_trajs) -> str:
     with open(os.path.join(args.out, "cooperative.json"), "w") as f:
         json.dump(coop, f, indent=2)
     save_trajectories(os.path.join(args.out, "cooperative_trajectories.npz"), landings, trajs)
-    cols = ("settling_time_s", "steady_altitude_error_m", "max_tilt_deg", "outcome")
-    lines = [
-        *_header(
-            "quadjax reproduce --cooperative: the UGV helps (joint NMPC) beside leader-follower",
-            landings, config, args, t_sim,
-        ),
-        "| scenario | arm | " + " | ".join(cols) + " | UGV effort (int a^2 + r^2) | UGV max accel |",
-        "|---" * (len(cols) + 4) + "|",
-    ]
-    for n in landings:
-        lf = metrics[n]
-        lines.append(f"| {n} | leader-follower | " + " | ".join(_cell(lf[c]) for c in cols)
-                     + " | 0 | 0 |")
-        lines.append(
-            f"| {n} | cooperative | " + " | ".join(_cell(coop[n][c]) for c in cols)
-            + f" | {_cell(coop[n]['ugv_effort'])} | {_cell(coop[n]['ugv_max_accel_mps2'])} |"
-        )
-    text = "\n".join(lines) + "\n"
+    header = reports.report_header(
+        "quadjax reproduce --cooperative: the UGV helps (joint NMPC) beside leader-follower",
+        len(landings), config.steps, config.horizon, _dtype(args), t_sim, provenance(),
+    )
+    text = reports.cooperative_table(landings, metrics, coop, header)
     with open(os.path.join(args.out, "cooperative.md"), "w") as f:
         f.write(text)
     from .plots import plot_cooperative
@@ -286,8 +279,6 @@ def _cooperative(config, weights, args, names, metrics, lf_trajs) -> str:
 
 
 def _fault_scenarios(names, weights):
-    from .scenarios import scenario
-
     return [scenario(n, **weights) for n in names]
 
 
@@ -299,10 +290,6 @@ def _fault_batch(names, weights):
 def _groups(items):
     """``[(indices, stacked scenarios)]``, one per pytree structure (a delay-aware controller's
     scenario is another program than the thesis' controller's)."""
-    import jax
-
-    from .scenarios import stack
-
     order = {}
     for i, sc in enumerate(items):
         order.setdefault(jax.tree.structure(sc), []).append(i)
@@ -312,11 +299,6 @@ def _groups(items):
 def _simulate_groups(items, config):
     """``simulate_batch`` of each structure group of ``items``; the trajectories stacked back in
     the order of ``items``."""
-    import jax
-    import numpy as np
-
-    from .closed_loop import simulate_batch
-
     parts, where = [], []
     for idx, batch in _groups(items):
         parts.append(jax.tree.map(np.asarray, simulate_batch(batch, config)))
@@ -326,8 +308,6 @@ def _simulate_groups(items, config):
 
 
 def _sweep(args) -> int:
-    import tomllib
-
     rundir.check_not_file(args.out)  # before JAX starts
     try:
         with open(args.config, "rb") as f:
@@ -339,16 +319,10 @@ def _sweep(args) -> int:
     _check_int("--devices", args.devices, 0)
     on_dask = _check_dask_options(args)
     if args.devices != 1:
-        from .parallel import host_device_flag
-
         host_device_flag(args.devices or None)
-    import jax
-
     dtype = raw.get("dtype", "float64")
     jax.config.update("jax_enable_x64", dtype != "float32")
     cache = _compile_cache(args.no_cache)
-    from .sweeps import check_size, estimate_memory, estimate_seconds, parse_config, sweep
-
     config = parse_config(dict(raw, dtype=dtype))
     check_size(config, args.allow_large)
     rundir.check(args.out, "sweep", config.to_dict(), force=args.force, run_id=config.fingerprint())
@@ -361,11 +335,9 @@ def _sweep(args) -> int:
             what = "a local Dask cluster" if cluster else f"the Dask cluster {args.cluster}"
             where = f"on {what} ({len(threads)} worker(s), {sum(threads.values())} thread(s))"
         print(
-            f"quadjax sweep: {config.n_runs} runs of {config.duration} s "
-            f"({' x '.join(f'{n} {len(v)}' for n, v in config.dims)}), {config.dtype}, "
-            f"{config.chunk} runs per compiled chunk, {where}; "
-            f"estimated {_duration_text(estimate_seconds(config))} of simulation on a 2-core CPU "
-            f"plus compiling, {estimate_memory(config) / 1e9:.1f} GB"
+            reports.sweep_plan_text(
+                config, where, estimate_seconds(config), estimate_memory(config)
+            )
         )
         _report_setup("sweep", config.dtype, cache)
         t0 = time.perf_counter()
@@ -382,14 +354,8 @@ def _sweep(args) -> int:
             client.close()
         if cluster is not None:
             cluster.close()
-    from .closed_loop import STATUS
-
     counts = {n: int((ds.outcome == i).sum()) for i, n in enumerate(STATUS.names)}
-    print(
-        f"wrote {args.out}/results.nc ({config.n_runs} runs in {time.perf_counter() - t0:.1f} s; "
-        + ", ".join(f"{n} {c}" for n, c in counts.items() if c)
-        + f"); reload with quadjax.load_sweep({args.out!r}), plot with `quadjax plot {args.out}`"
-    )
+    print(reports.sweep_done_text(args.out, config.n_runs, time.perf_counter() - t0, counts))
     return 0
 
 
@@ -443,8 +409,6 @@ def _dask_client(args):
     """``(client, cluster)``: a ``distributed.Client`` of a local cluster of ``--workers`` processes
     (one thread each; ``cluster`` is it, to close) or of the scheduler at ``--cluster`` (``cluster``
     None); a scheduler that does not answer is a ``ValueError`` naming the address."""
-    import socket
-
     from distributed import Client, LocalCluster
     from distributed.comm import parse_address, parse_host_port
 
@@ -471,18 +435,8 @@ def _dask_client(args):
         ) from None
 
 
-def _duration_text(seconds):
-    if seconds < 120:
-        return f"{seconds:.0f} s"
-    if seconds < 7200:
-        return f"{seconds / 60:.0f} min"
-    return f"{seconds / 3600:,.0f} h"
-
-
 def _plot(args) -> int:
     from .plots import write_sweep_figures
-    from .sweeps import load_sweep
-
     if not os.path.exists(args.dir):
         raise ValueError(f"DIR {args.dir!r} does not exist (give a sweep's --out directory)")
     out = args.out or os.path.join(args.dir, "plots")
@@ -553,10 +507,6 @@ def _monte_carlo_config(names, args) -> dict:
 
 
 def _monte_carlo_claims(names, claims, args) -> str:
-    from .metrics import CLAIMS, claim_probabilities
-    from .provenance import provenance
-    from .sweeps import sweep
-
     config = _monte_carlo_config(names, args)
     out = os.path.join(args.out, "monte_carlo")
     print(
@@ -564,64 +514,19 @@ def _monte_carlo_claims(names, claims, args) -> str:
         f"resumable in {out})"
     )
     ds = sweep(config, out=out, force=True, progress=not args.quiet)
-    probs = claim_probabilities(ds)
-    for cid, p in probs.items():
-        p["nominal"] = bool(claims[cid]["holds"]) if cid in claims else None
-        p["strict"]["nominal"] = bool(claims[cid]["strict"]) if cid in claims else None
+    record = reports.claims_mc_record(
+        claim_probabilities(ds), claims, args.samples, args.seed, REPRODUCE_PERTURBATIONS,
+        provenance(),
+    )
     with open(os.path.join(args.out, "claims_mc.json"), "w") as f:
-        json.dump(
-            dict(
-                samples=args.samples,
-                seed=args.seed,
-                perturbations=REPRODUCE_PERTURBATIONS,
-                decision=DECISION_RULE,
-                claims=probs,
-                provenance=provenance(),
-            ),
-            f,
-            indent=2,
-        )
-    lines = [
-        "",
-        f"## The claims over {args.samples} perturbed runs (seed {args.seed})",
-        "",
-        "Each sample moves every scenario's start by N(0, 5 cm) in x and y and scales its UGV speed "
-        "by N(1, 5 %), the same draw for every scenario of the sample (paired). " + DECISION_RULE,
-        "",
-        "| claim | nominal (lenient / strict) | lenient: holds in (95 % interval) | "
-        "strict: holds in (95 % interval) |",
-        "|---|---|---|---|",
-    ]
-
-    def cell(p):
-        lo, hi = p["ci95"]
-        verdict = p["verdict"] if p["verdict"] == "holds" else f"**{p['verdict']}**"
-        return f"{verdict}: {p['holds']} / {p['samples']} ({lo:.0%} - {hi:.0%})"
-
-    for cid, p in probs.items():
-        yes = {True: "yes", False: "**no**", None: "-"}
-        lines.append(
-            f"| `{cid}`: {CLAIMS[cid]} | {yes[p['nominal']]} / {yes[p['strict']['nominal']]} | "
-            f"{cell(p)} | {cell(p['strict'])} |"
-        )
-    return "\n".join(lines) + "\n"
-
-
-#: how ``reproduce`` turns a claim's count over the perturbed runs into a verdict (``metrics.decide``)
-DECISION_RULE = (
-    "A claim holds when the Wilson 95 % interval of the fraction of perturbed runs in which it "
-    "holds lies above 50 %, fails when it lies below, and is undecided when it contains 50 %."
-)
+        json.dump(record, f, indent=2)
+    return reports.claims_mc_table(record["claims"], args.samples, args.seed, CLAIMS)
 
 
 def _tune(args) -> int:
     rundir.check_not_file(args.out)  # before JAX starts
-    import jax
-
     jax.config.update("jax_enable_x64", True)
     cache = _compile_cache(args.no_cache)
-    from .tuning import parse_tune_config, tune
-
     config = parse_tune_config(args.config)
     rundir.prepare(args.out, "tune", config.to_dict(), force=args.force)
     _report_setup("tune", "float64", cache)
@@ -648,36 +553,24 @@ def _tune(args) -> int:
 def _sensitivity(args) -> int:
     _check_duration("--duration", args.duration)
     _check_int("--horizon", args.horizon, 1)
-    import jax
-
     jax.config.update("jax_enable_x64", True)
     cache = _compile_cache(args.no_cache)
-    from .closed_loop import SimConfig
-    from .tuning import sensitivity
-
     cfg = SimConfig(steps=int(round(args.duration / 0.01)), horizon=args.horizon, init_iters=20)
     wrt = args.wrt.split(",")
     metrics = args.metrics.split(",") if args.metrics else None
     da = sensitivity(args.scenario, wrt, metrics, config=cfg)  # validates its names first
     _report_setup("sensitivity", "float64", cache)
-    params = list(da.parameter.values)
-    print(
-        f"d metric / d parameter, {args.scenario}, {args.duration} s, N = {args.horizon} "
-        f"(forward mode), at {da.attrs['at']}"
+    text = reports.sensitivity_table(
+        args.scenario, args.duration, args.horizon, da.attrs["at"], list(da.metric.values),
+        list(da.parameter.values), da.value.values, da.values,
     )
-    print("| metric | value | " + " | ".join(f"d/d {p}" for p in params) + " |")
-    print("|---" * (len(params) + 2) + "|")
-    for i, m in enumerate(da.metric.values):
-        row = " | ".join(f"{v:.4g}" for v in da.values[i])
-        print(f"| {m} | {float(da.value.values[i]):.4g} | {row} |")
+    print(text, end="")
     return 0
 
 
 def _parse_value(option, text):
     """A ``NAME=VALUE`` of ``--set`` / ``--vehicle``: the value as TOML reads it (a number, a
     boolean, a list of numbers), else the string."""
-    import tomllib
-
     if "=" not in text:
         raise ValueError(f"{option} {text!r} violates the rule: NAME=VALUE")
     name, value = text.split("=", 1)
@@ -703,18 +596,9 @@ def _fleet(args) -> int:
             raise ValueError(f"--vehicle {text!r} violates the rule: I an integer in [0, n)")
         name, value = _parse_value("--vehicle", rest)
         per[int(i)][name] = value
-    import jax
-
     jax.config.update("jax_enable_x64", True)
     cache = _compile_cache(args.no_cache)
-    import numpy as np
-
-    from .closed_loop import SimConfig
-    from .fleets import FLEET_OUTCOMES, fleet, fleet_metrics, simulate_fleet
     from .plots import animate_fleet, plot_fleet
-    from .provenance import provenance
-    from .trajectories import save_trajectories
-
     fl = fleet(args.scenario, args.n, mission=args.mission, scheme=args.scheme, vehicles=per,
                **common)  # every input checked here, before anything is written or compiled
     steps = int(round(args.duration / float(np.asarray(fl.vehicles.ts)[0])))
@@ -723,8 +607,6 @@ def _fleet(args) -> int:
                      duration=args.duration, horizon=args.horizon, set=common, vehicles=per)
     rundir.prepare(args.out, "fleet", arguments, force=args.force)
     _report_setup("fleet", "float64", cache)
-    from tqdm import tqdm
-
     bar = tqdm(total=steps, unit="step", desc=f"fleet of {args.n} (compiling)",
                disable=args.quiet, dynamic_ncols=True)
 
@@ -739,8 +621,6 @@ def _fleet(args) -> int:
     bar.close()
     wall = time.perf_counter() - t0
     per_vehicle = {k: np.asarray(v).tolist() for k, v in m.items() if np.ndim(v) == 1}
-    from .plant import STATUS
-
     per_vehicle["outcome"] = [STATUS.names[int(c)] for c in per_vehicle["outcome"]]
     summary = {k: np.asarray(v).item() for k, v in m.items() if np.ndim(v) == 0}
     summary["fleet_outcome"] = FLEET_OUTCOMES[int(summary["fleet_outcome"])]
@@ -756,19 +636,7 @@ def _fleet(args) -> int:
     if not args.no_animation:
         animate_fleet(tr, fl, out / "fleet.gif", title=title)
         written.append("fleet.gif")
-    lines = [f"# quadjax fleet: {title}", "",
-             f"{args.duration} s, N = {args.horizon}, float64; simulated (compile included) in "
-             f"{wall:.1f} s.", "",
-             "| fleet | value |", "|---|---|"]
-    lines += [f"| {k} | {_cell(v)} |" for k, v in summary.items()]
-    lines += ["", "| vehicle | outcome | target error (m) | settling time (s) | max tilt (deg) |"
-              " solver failures |", "|---|---|---|---|---|---|"]
-    for i in range(args.n):
-        lines.append(
-            f"| {i} | {per_vehicle['outcome'][i]} | {_cell(per_vehicle['target_error_m'][i])} | "
-            f"{_cell(per_vehicle['settling_time_s'][i])} | "
-            f"{_cell(per_vehicle['max_tilt_deg'][i])} | {per_vehicle['solver_failures'][i]} |")
-    text = "\n".join(lines) + "\n"
+    text = reports.fleet_summary(title, args.duration, args.horizon, wall, summary, per_vehicle)
     (out / "summary.md").write_text(text)
     print(text)
     print(f"wrote {args.out}/" + ", ".join(written))
@@ -776,10 +644,6 @@ def _fleet(args) -> int:
 
 
 def _list(args) -> int:
-    from .metrics import METRIC_NAMES
-    from .scenarios import FAULT_SCENARIOS, SCENARIOS, override_table
-    from .sweeps import PREDICTIONS
-
     def fmt(v):
         if isinstance(v, float):
             return f"{v:.4g}"
@@ -805,8 +669,6 @@ def _list(args) -> int:
         lines += ["metrics (run_metrics; sweep data variables):"]
         lines += [f"  {n}" for n in METRIC_NAMES]
     if what in ("all", "fleet"):
-        from .fleets import FLEET_DEFAULTS, FLEET_UNITS
-
         lines += ["fleet settings (quadjax.fleet() keywords, `quadjax fleet --set`; the scalars "
                   "are also grid / monte_carlo keys of a sweep with `fleet = n`): name, default, "
                   "unit:"]
@@ -820,76 +682,6 @@ def _list(args) -> int:
         ]
     print("\n".join(lines))
     return 0
-
-
-def _cell(v, digits=4):
-    if v is None:
-        return "never"
-    if isinstance(v, float):
-        return f"{v:.{digits}g}"
-    return str(v)
-
-
-def _steady_cell(m, c) -> str:
-    """A metric's table cell; a steady metric of a run that did not settle says so."""
-    text = _cell(m[c])
-    if c == "steady_altitude_error_m" and m.get("settled") is False:
-        text += " (not settled)"
-    return text
-
-
-def _header(title, names, config, args, t_sim) -> list:
-    """The first lines of a reproduce report: title, sizes, precision, time and provenance."""
-    from .provenance import provenance
-
-    p = provenance()
-    commit = p.get("git_commit") or "no checkout"
-    return [
-        f"# {title}",
-        "",
-        f"{len(names)} scenarios x {config.steps} steps, N = {config.horizon}, "
-        f"{'float32' if args.float32 else 'float64'}; simulated (compile included) in {t_sim:.1f} s.",
-        f"quadjax {p.get('quadjax_version')} ({commit}), jax {p.get('jax_version')} / jaxlib "
-        f"{p.get('jaxlib_version')}, "
-        f"{p.get('cpu')}, {p.get('kernels')} kernels.",
-        "",
-    ]
-
-
-def _summary(names, metrics, claims, claim_text, scenarios, t_sim, config, args) -> str:
-    from .metrics import METRIC_NAMES
-
-    cols = [m for m in METRIC_NAMES if m not in ("altitude_change_m", "event_time_s")]
-    lines = [
-        *_header("quadjax reproduce: thesis chapter 5", names, config, args, t_sim),
-        "## Metrics",
-        "",
-        "| scenario | " + " | ".join(cols) + " |",
-        "|---" * (len(cols) + 1) + "|",
-    ]
-    for n in names:
-        lines.append(f"| {n} | " + " | ".join(_steady_cell(metrics[n], c) for c in cols) + " |")
-    lines += [
-        "",
-        "A steady altitude error marked (not settled) averages a window in which the run was not "
-        "within 5 cm of its reference throughout (the `settled` metric).",
-        "",
-        "## The thesis' claims",
-        "",
-        "The strict reading of 5.4 and 5.5 also asks that the NMPC alone survives the fault, as the "
-        "thesis reports; the lenient one counts its crash as a pass.",
-        "",
-        "| claim | holds (lenient) | strict | evidence |",
-        "|---|---|---|---|",
-    ]
-    for cid, c in claims.items():
-        evidence = c["evidence"] + (f"; {c['strict_evidence']}" if "strict_evidence" in c else "")
-        lines.append(
-            f"| `{cid}`: {claim_text[cid]} | {'yes' if c['holds'] else '**no**'} | "
-            f"{'yes' if c['strict'] else '**no**'} | {evidence} |"
-        )
-    lines += ["", "Scenarios: " + "; ".join(f"`{n}` {scenarios[n][0]}" for n in names), ""]
-    return "\n".join(lines)
 
 
 def _cache_dir(no_cache, environ, configured):
@@ -910,8 +702,6 @@ def _cache_dir(no_cache, environ, configured):
 def _compile_cache(no_cache: bool):
     """Turn JAX's persistent compilation cache on for this command (a rerun loads the compiled
     programs instead of compiling them; the numbers are the same); returns its directory or None."""
-    import jax
-
     path = _cache_dir(no_cache, os.environ, jax.config.jax_compilation_cache_dir)
     if path is None:
         jax.config.update("jax_enable_compilation_cache", False)
@@ -924,12 +714,6 @@ def _compile_cache(no_cache: bool):
 
 def _kernel_text(dtype) -> tuple[str, bool]:
     """Which kernels the solver runs here, and whether they are the native ones."""
-    import jax
-
-    from .mpc import native
-    from .native_model import LIBRARY
-    from .ocp import SolverConfig
-
     resolved = SolverConfig().resolve(None, dtype)
     if (resolved.riccati, resolved.integrator) == ("native", "native"):
         return "native C++ kernels (Riccati sweep, quadrotor Jacobians and rollouts)", True
@@ -953,8 +737,6 @@ def _report_setup(command, dtype, cache):
 
 
 def _parser():
-    from . import __version__
-
     parser = argparse.ArgumentParser(prog="quadjax", description=__doc__)
     parser.add_argument("--version", action="version", version=f"quadjax {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)

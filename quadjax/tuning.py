@@ -33,6 +33,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from tqdm.auto import tqdm
 
+from . import reports
 from .closed_loop import SimConfig, simulate, simulate_core
 from .metrics import run_metrics
 from .params import hover_thrust
@@ -148,8 +149,24 @@ def _is_optimizer(name, learning_rate) -> bool:
 
 
 def parse_tune_config(config) -> TuneConfig:
-    """Validate a tune config (a ``TuneConfig``, a dict, or a TOML path); ``ValueError`` /
-    ``TypeError`` naming the key before anything is compiled."""
+    """Validate a tune config.
+
+    Args:
+      config: a ``TuneConfig`` (returned as it is), a dict, or the path of a TOML file, with the
+        keys ``parameters`` (names of ``TUNABLE``), ``objective``, ``effort_weight``,
+        ``optimizer`` (an optax optimiser's name), ``learning_rate``, ``iterations``,
+        ``horizon``, ``duration``, ``ts``, ``init_iters``, ``gradient`` (``"forward"`` or
+        ``"reverse"``), ``train`` (required) and ``heldout`` (tables: ``scenario = name``, then
+        ``scenario()`` overrides; a list value makes one run per value).
+
+    Returns:
+      The ``TuneConfig`` (every run of ``train`` and ``heldout`` built once to check it).
+
+    Raises:
+      ValueError, TypeError: naming the key, the value and the rule (unknown keys or names,
+        wrong types, out-of-range numbers, a tuned parameter also fixed in a run), before
+        anything is compiled. A held-out set equal to the training set warns.
+    """
     if isinstance(config, TuneConfig):
         return config
     cfg = load_table(config, "tune config", _TOP)
@@ -339,12 +356,25 @@ def _write_json(path, data):
 
 
 def tune(config, out=None, *, progress: bool = True) -> TuneResult:
-    """Tune ``config.parameters`` by gradient (see the module docstring). ``out``: a directory
-    for ``tuned.json`` (rewritten with the best weights so far after every iteration),
-    ``history.json``, ``loss.png`` and ``summary.md``.
+    """Tune ``config.parameters`` by gradient (see the module docstring).
 
-    A non-finite objective or gradient stops the run with a ``FloatingPointError`` naming the
-    iteration and the parameter, after the best weights so far are on disk."""
+    Args:
+      config: a ``TuneConfig``, a dict or a TOML path (``parse_tune_config``).
+      out: a directory for ``tuned.json`` (rewritten with the best weights so far after every
+        iteration), ``history.json``, ``loss.png`` and ``summary.md``
+        (``reports.tune_summary``); ``None`` writes nothing.
+      progress: a tqdm bar (train and held-out objectives) on stderr.
+
+    Returns:
+      The ``TuneResult``: the best iterate's parameters (by training objective), the initial
+      ones, the history (per iteration: train and held-out objective, gradient norm, time) and
+      the objectives before and after.
+
+    Raises:
+      ValueError, TypeError: a bad config (``parse_tune_config``), before anything is compiled.
+      FloatingPointError: a non-finite objective or gradient, naming the iteration and the
+        parameter, after the best weights so far are on disk.
+    """
     import optax
     config = parse_tune_config(config)
     train = _batch(config, config.train)
@@ -439,7 +469,7 @@ def tune(config, out=None, *, progress: bool = True) -> TuneResult:
             dict(history=history, config=config.to_dict(), provenance=origin),
         )
         _loss_plot(history, out / "loss.png")
-        (out / "summary.md").write_text(_summary(config, result))
+        (out / "summary.md").write_text(reports.tune_summary(config, result))
     return result
 
 
@@ -457,37 +487,6 @@ def _loss_plot(history, path):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def _summary(config, r):
-    def pct(a, b):
-        return "" if a is None or b is None or a == 0 else f" ({(b - a) / a:+.1%})"
-
-    lines = [
-        f"# quadjax tune: {', '.join(config.parameters)}",
-        "",
-        f"{config.objective} objective, effort weight {config.effort_weight}; {config.optimizer} "
-        f"lr {config.learning_rate}, {config.iterations} iterations, N = {config.horizon}, "
-        f"{config.duration} s per run, {len(config.train)} training and {len(config.heldout)} "
-        f"held-out runs; best at iteration {r.best_iteration}.",
-        "",
-        "| objective | before | after |",
-        "|---|---|---|",
-        f"| train | {r.train_before:.5g} | {r.train_after:.5g}{pct(r.train_before, r.train_after)} |",
-    ]
-    if r.heldout_before is not None:
-        lines.append(
-            f"| held out | {r.heldout_before:.5g} | {r.heldout_after:.5g}"
-            f"{pct(r.heldout_before, r.heldout_after)} |"
-        )
-    lines += ["", "| parameter | before | after |", "|---|---|---|"]
-    for n in config.parameters:
-        b = np.atleast_1d(r.initial[n])
-        a = np.atleast_1d(r.params[n])
-        lines.append(
-            f"| {n} | {', '.join(f'{v:.4g}' for v in b)} | {', '.join(f'{v:.4g}' for v in a)} |"
-        )
-    return "\n".join(lines) + "\n"
 
 
 # ---------------------------------------------------------------------------------------------------

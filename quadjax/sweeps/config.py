@@ -247,9 +247,22 @@ def load_table(config, what: str, known: dict) -> dict:
 def parse_config(config) -> SweepConfig:
     """Validate a sweep config (a ``SweepConfig``, a dict, or the path of a TOML file).
 
-    Raises ``ValueError`` / ``TypeError`` naming the key, the value and the rule, for unknown keys,
-    scenario or override names (listing the known ones), empty lists, wrong types and out-of-range
-    values, before anything is compiled.
+    Args:
+      config: a ``SweepConfig`` (returned as it is), a dict, or the path of a TOML file, with the
+        keys of docs/sweeps.md (``scenario`` required; ``duration``,
+        ``horizon``, ``prediction``, ``samples``, ``seed``, ``chunk``, ``paired``, ``dtype``,
+        ``l1_substeps``, ``plant_substeps``, ``rti_iters``, ``init_iters``, ``weights``, ``grid``,
+        ``monte_carlo``, ``fleet``, ``mission``, ``scheme``; an unknown key's error lists them
+        with their meanings).
+
+    Returns:
+      The ``SweepConfig``: its ``to_dict()`` is what ``sweep.json`` stores and its
+      ``fingerprint()`` hashes, so the same config resumes the same directory.
+
+    Raises:
+      ValueError, TypeError: naming the key, the value and the rule, for unknown keys, scenario or
+        override names (listing the known ones), empty lists, wrong types, out-of-range values
+        and grid values that give an invalid scenario, before anything is compiled.
     """
     if isinstance(config, SweepConfig):
         return config

@@ -217,7 +217,7 @@ def sweep(
     """Run a sweep (see the module docstring) and return its ``xarray.Dataset``.
 
     Args:
-      config: a ``SweepConfig``, a dict, or the path of a TOML file (keys: ``_TOP_KEYS``; the
+      config: a ``SweepConfig``, a dict, or the path of a TOML file (``parse_config``; the
         README's "Sweeps" section shows one).
       out: a directory to write chunks, ``sweep.json`` and ``results.nc`` into, and to resume from.
         ``None`` keeps everything in memory.
@@ -230,6 +230,19 @@ def sweep(
         chunks, ``sweep.json`` and the dataset as without it, so the result, resume and the
         fingerprint are those of a local sweep (``docs/sweeps.md``). ``None``: this process
         computes them.
+
+    Returns:
+      The ``xarray.Dataset``: one dimension per grid key (plus ``scenario`` and ``prediction``
+      when several are named, then ``horizon`` and ``sample``), every metric as a data variable
+      (a fleet's per-vehicle ones with a ``vehicle`` dimension), ``steps``, the draws as
+      ``mc_<name>``, and the config, fingerprint, seed, versions, dtype and device as attributes.
+      With ``out`` it is also ``out/results.nc`` (``load_sweep``).
+
+    Raises:
+      ValueError, TypeError: a bad config (``parse_config``), a dtype other than JAX's current
+        default, a sweep too large (``check_size``), or an ``out`` holding another run, before
+        anything is compiled. A run that crashes or diverges is a value of ``outcome``, not an
+        error.
 
     The dtype of the config must be JAX's current default (``jax_enable_x64`` on for float64):
     set it before any array exists (``quadjax sweep`` does it for you).

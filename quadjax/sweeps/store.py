@@ -217,8 +217,16 @@ def write_netcdf(ds, path: pathlib.Path):
 def load_sweep(out):
     """Reload the dataset of a finished sweep from its directory (or the ``results.nc`` itself).
 
-    Raises ``FileNotFoundError`` for a directory without a sweep, and ``ValueError`` for one whose
-    sweep was interrupted (rerun the same command to finish it).
+    Args:
+      out: the sweep's ``out`` directory (``quadjax sweep --out``), or its ``results.nc``.
+
+    Returns:
+      The ``xarray.Dataset`` ``sweep`` returned, loaded into memory (the file is closed).
+
+    Raises:
+      FileNotFoundError: for a directory without a sweep.
+      ValueError: for a directory whose sweep was interrupted (it names the chunks written;
+        rerun the same command to finish it).
     """
     import xarray as xr
 
