@@ -6,6 +6,7 @@ killed part-way and resumed against an uninterrupted one (the same bits); analyt
 ``run_metrics`` with per-lane (traced) sample times.
 """
 
+import hashlib
 import os
 import pathlib
 import signal
@@ -24,6 +25,7 @@ from _shared import TINY
 import quadjax as qj
 from quadjax import sweeps
 from quadjax.closed_loop import STATUS, Trajectory
+from quadjax.provenance import provenance
 
 # a small sweep with everything in it: a Ts axis (two static step counts), two horizons, a rotor
 # that fails (a diverging lane), Monte-Carlo draws of the start and of the UGV speed
@@ -124,6 +126,58 @@ def test_draws_paired_and_reproducible(swept):
     np.testing.assert_allclose(
         speed[0, 1], jax.random.uniform(key, (), jnp.float64, 0.3, 1.0), rtol=0
     )
+
+
+#: the variables of ``swept``'s dataset as the single module ``quadjax/sweeps.py`` computed them
+#: (sha256 of dtype, shape and bytes, 16 hex digits; jax 0.10.2, float64, on the 2-core Intel Xeon
+#: of docs/performance.md), before it became the package
+BEFORE_THE_PACKAGE = {
+    "altitude_change_m": "15f1bcc9c68963eb",
+    "axis": "5c1425336e1cd0f2",
+    "diverging": "f7c6342af5096082",
+    "error_growth": "e1ebc5b78715ee40",
+    "event_time_s": "850e04719b5c7dc6",
+    "final_position_error_m": "acc5e102c9f4f833",
+    "horizon": "e0b45ba40d3c795a",
+    "max_overshoot_m": "f7c6342af5096082",
+    "max_tilt_deg": "b4f43c6f5bf88080",
+    "mc_speed": "6949df1c4fffd2e3",
+    "mc_start_offset": "f35889c8af5abae8",
+    "outcome": "08277679bc8aa305",
+    "rho": "31c892613d1b6c88",
+    "rotor4": "34763f2cb2e1e30c",
+    "sample": "e54cef6dddc97f4a",
+    "settled": "f7c6342af5096082",
+    "settling_time_s": "5c0c32d3c2b96215",
+    "solver_failures": "b5e61b684088229d",
+    "steady_altitude_error_m": "aa68b18e5868e849",
+    "steps": "7d5ab6def304f9ab",
+    "touchdown_speed_mps": "5c0c32d3c2b96215",
+    "ts": "412ceb696677d286",
+}
+
+
+def _digest(a):
+    a = np.ascontiguousarray(a)
+    return hashlib.sha256(f"{a.dtype.str}{a.shape}".encode() + a.tobytes()).hexdigest()[:16]
+
+
+def test_dataset_is_the_one_of_the_single_module_to_the_bit(swept):
+    """The package computes, chunks, stores and reloads the same bits as the module it replaced.
+    The metrics are compared where they were recorded (the same jax and CPU); the draws, the
+    step counts and the coordinates everywhere."""
+    ds, out = swept
+    assert ds.attrs["fingerprint"] == "f7337a230fec037a"
+    assert sorted(ds.variables) == sorted(BEFORE_THE_PACKAGE)
+    here = (jax.__version__, provenance()["cpu"])
+    names = [k for k in BEFORE_THE_PACKAGE if k.startswith("mc_") or k in ds.coords or k == "steps"]
+    if here == ("0.10.2", "Intel(R) Xeon(R) Processor"):
+        names = list(BEFORE_THE_PACKAGE)
+    for k in names:
+        assert _digest(ds[k].values) == BEFORE_THE_PACKAGE[k], k
+    reloaded = qj.load_sweep(out)
+    for k in names:
+        assert _digest(reloaded[k].values) == BEFORE_THE_PACKAGE[k], k
 
 
 def test_draw_moments_and_unpaired():

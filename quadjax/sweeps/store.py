@@ -87,7 +87,7 @@ def _manifest(config, device):
 def prepare_out(out, config, force, device):
     """Claim ``out`` for this sweep (``quadjax.rundir``: the same fingerprint resumes, another run
     is refused unless ``force``, which deletes it) and write ``sweep.json``; ``device`` is the text
-    of the devices that compute the chunks (``_device_text``, or the workers' of a cluster)."""
+    of the devices that compute the chunks (this process's, or the workers' of a cluster)."""
     out = pathlib.Path(out)
     chunks = out / "chunks"
     manifest_path = out / "sweep.json"
