@@ -29,8 +29,8 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
-from . import __version__, reports, rundir
-from .closed_loop import STATUS, SimConfig, simulate_batch
+from . import __version__, closed_loop, reports, rundir, sweeps, tuning
+from .closed_loop import STATUS, SimConfig
 from .fleets import (
     FLEET_DEFAULTS,
     FLEET_OUTCOMES,
@@ -60,15 +60,18 @@ from .sweeps import (
     estimate_seconds,
     load_sweep,
     parse_config,
-    sweep,
 )
 from .trajectories import save_trajectories
-from .tuning import load_weights, parse_tune_config, sensitivity, tune
+from .tuning import load_weights, parse_tune_config
 
+# the entry points that compile (closed_loop.simulate_batch, sweeps.sweep, tuning.tune,
+# tuning.sensitivity) are called through their modules, so that a caller or a test that replaces
+# one of them replaces it for the commands as well.
 # matplotlib (through quadjax.plots) is imported by the commands that draw, not at module level:
-# it adds about 0.26 s to every command's start, `quadjax list` and `--help` included (2-core
-# CPU); dask.distributed is an optional dependency (the `cluster` extra), imported by --cluster
-# and --workers only
+# it would add a quarter to every command's start, `quadjax list` and `--help` included
+# (``import quadjax.plots`` after ``import quadjax``: 1.58 s against 6.3 s, medians of 5 fresh
+# processes on the loaded 2-core CPU); dask.distributed is an optional dependency (the
+# ``cluster`` extra), imported by --cluster and --workers only
 
 
 def _dtype(args) -> str:
@@ -146,7 +149,7 @@ def _reproduce(args) -> int:
         bar.update(max(0, k - seen["k"]))
         seen["k"] = k
 
-    trajs = simulate_batch(batch, config, progress=None if args.quiet else hook)
+    trajs = closed_loop.simulate_batch(batch, config, progress=None if args.quiet else hook)
     jax.block_until_ready(trajs)
     bar.update(steps - seen["k"])
     bar.close()
@@ -245,7 +248,7 @@ def _cooperative(config, weights, args, names, metrics, lf_trajs) -> str:
     ``cooperative.md`` beside the thesis' leader-follower numbers (which it never changes)."""
     landings, batch = _cooperative_batch(names, weights)
     t0 = time.perf_counter()
-    trajs = simulate_batch(batch, dataclasses.replace(config, progress_every=0))
+    trajs = closed_loop.simulate_batch(batch, dataclasses.replace(config, progress_every=0))
     jax.block_until_ready(trajs)
     t_sim = time.perf_counter() - t0
     coop = to_records(landings, trajs, 0.01)
@@ -301,7 +304,7 @@ def _simulate_groups(items, config):
     the order of ``items``."""
     parts, where = [], []
     for idx, batch in _groups(items):
-        parts.append(jax.tree.map(np.asarray, simulate_batch(batch, config)))
+        parts.append(jax.tree.map(np.asarray, closed_loop.simulate_batch(batch, config)))
         where += idx
     inverse = np.argsort(np.asarray(where))
     return jax.tree.map(lambda *a: np.concatenate(a)[inverse], *parts)
@@ -341,7 +344,7 @@ def _sweep(args) -> int:
         )
         _report_setup("sweep", config.dtype, cache)
         t0 = time.perf_counter()
-        ds = sweep(
+        ds = sweeps.sweep(
             config,
             out=args.out,
             force=args.force,
@@ -513,7 +516,7 @@ def _monte_carlo_claims(names, claims, args) -> str:
         f"quadjax reproduce: {args.samples} perturbed copies of chapter 5 (seed {args.seed}; "
         f"resumable in {out})"
     )
-    ds = sweep(config, out=out, force=True, progress=not args.quiet)
+    ds = sweeps.sweep(config, out=out, force=True, progress=not args.quiet)
     record = reports.claims_mc_record(
         claim_probabilities(ds), claims, args.samples, args.seed, REPRODUCE_PERTURBATIONS,
         provenance(),
@@ -536,7 +539,7 @@ def _tune(args) -> int:
         f"{config.iterations} iterations, N = {config.horizon}, {config.duration} s"
     )
     try:
-        result = tune(config, out=args.out, progress=not args.quiet)
+        result = tuning.tune(config, out=args.out, progress=not args.quiet)
     except FloatingPointError as e:
         print(f"quadjax tune: error: {e}", file=sys.stderr)
         return 1
@@ -558,7 +561,7 @@ def _sensitivity(args) -> int:
     cfg = SimConfig(steps=int(round(args.duration / 0.01)), horizon=args.horizon, init_iters=20)
     wrt = args.wrt.split(",")
     metrics = args.metrics.split(",") if args.metrics else None
-    da = sensitivity(args.scenario, wrt, metrics, config=cfg)  # validates its names first
+    da = tuning.sensitivity(args.scenario, wrt, metrics, config=cfg)  # validates its names first
     _report_setup("sensitivity", "float64", cache)
     text = reports.sensitivity_table(
         args.scenario, args.duration, args.horizon, da.attrs["at"], list(da.metric.values),

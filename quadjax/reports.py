@@ -46,8 +46,16 @@ TABLE_METRICS = [m for m in METRIC_NAMES if m not in ("altitude_change_m", "even
 
 
 def cell(v, digits: int = 4) -> str:
-    """A table cell: ``"never"`` for ``None``, a float to ``digits`` significant digits, else
-    ``str(v)``."""
+    """A table cell.
+
+    Args:
+      v: a metric's value (a float, an int, a bool, a status name, or ``None``).
+      digits: significant digits of a float.
+
+    Returns:
+      ``"never"`` for ``None`` (an event that did not happen), a float to ``digits`` significant
+      digits (``nan`` as ``"nan"``), anything else as ``str(v)``.
+    """
     if v is None:
         return "never"
     if isinstance(v, float):
@@ -56,8 +64,16 @@ def cell(v, digits: int = 4) -> str:
 
 
 def steady_cell(m: dict, c: str) -> str:
-    """The cell of metric ``c`` of one run's metrics ``m``; a steady altitude error of a run that
-    did not settle (``m["settled"] is False``) says so."""
+    """The cell of one metric of one run.
+
+    Args:
+      m: the run's metrics (``{metric: value}``, with ``settled``).
+      c: the metric's name.
+
+    Returns:
+      ``cell(m[c])``; a steady altitude error of a run that did not settle
+      (``m["settled"] is False``) followed by `` (not settled)``.
+    """
     text = cell(m[c])
     if c == "steady_altitude_error_m" and m.get("settled") is False:
         text += " (not settled)"
@@ -142,10 +158,21 @@ def reproduce_summary(names, metrics, claims, claim_text, descriptions, header) 
 
 
 def claims_mc_record(probs, claims, samples, seed, perturbations, provenance) -> dict:
-    """The content of ``claims_mc.json``: ``probs`` (``metrics.claim_probabilities``) with each
-    claim's nominal verdicts (``claims``, ``None`` for a claim the nominal run did not decide)
-    added, the samples, seed, perturbations, ``DECISION_RULE`` and ``provenance``. ``probs`` is
-    updated in place (its ``nominal`` entries) and returned inside the record."""
+    """The content of ``claims_mc.json`` (``reproduce --samples``).
+
+    Args:
+      probs: ``metrics.claim_probabilities`` of the perturbed runs; each claim (and its
+        ``strict`` reading) gets a ``nominal`` entry, in place.
+      claims: the nominal run's ``metrics.check_claims``; a claim missing from it is
+        ``nominal = None``.
+      samples: perturbed runs per scenario.
+      seed: their seed.
+      perturbations: the ``monte_carlo`` table of the perturbations.
+      provenance: a ``quadjax.provenance.provenance()`` dict.
+
+    Returns:
+      ``{samples, seed, perturbations, decision (DECISION_RULE), claims (probs), provenance}``.
+    """
     for cid, p in probs.items():
         p["nominal"] = bool(claims[cid]["holds"]) if cid in claims else None
         p["strict"]["nominal"] = bool(claims[cid]["strict"]) if cid in claims else None
@@ -288,7 +315,15 @@ def fleet_summary(title, duration, horizon, wall_s, fleet, vehicles) -> str:
 
 
 def duration_text(seconds: float) -> str:
-    """``"42 s"``, ``"17 min"`` or ``"1,234 h"``."""
+    """A duration for a person.
+
+    Args:
+      seconds: the duration.
+
+    Returns:
+      Whole seconds below 2 minutes, whole minutes below 2 hours, else whole hours with
+      thousands separators (``"42 s"``, ``"17 min"``, ``"1,234 h"``).
+    """
     if seconds < 120:
         return f"{seconds:.0f} s"
     if seconds < 7200:
@@ -315,8 +350,14 @@ def sweep_plan_text(config, where, seconds, memory_bytes) -> str:
 
 
 def sweep_done_text(out, n_runs, wall_s, counts) -> str:
-    """The line ``quadjax sweep`` prints at the end: where the dataset is, how long it took and
-    ``counts`` (``{outcome name: runs}``; zero counts left out)."""
+    """The line ``quadjax sweep`` prints at the end.
+
+    Args:
+      out: the sweep's directory.
+      n_runs: its runs.
+      wall_s: seconds the sweep took.
+      counts: ``{outcome name: runs}`` (zero counts are left out).
+    """
     return (
         f"wrote {out}/results.nc ({n_runs} runs in {wall_s:.1f} s; "
         + ", ".join(f"{n} {c}" for n, c in counts.items() if c)

@@ -42,9 +42,11 @@ from .scenarios import SCENARIOS, override_names, scenario, stack
 from .sweeps.config import base_value, load_table
 from .sweeps.weights import TUNABLE, load_weights
 
-# optax (about 0.1 s) and matplotlib (about 0.26 s, through quadjax.plots) are imported where a
-# tuning runs, not at module level: ``import quadjax`` imports this module (2-core CPU, measured
-# with ``python -X importtime``); xarray likewise, where ``sensitivity`` builds its DataArray
+# optax and matplotlib (through quadjax.plots) are imported where a tuning runs, not at module
+# level: ``import quadjax`` imports this module, and after it ``import optax`` takes 8 % and
+# ``import quadjax.plots`` 25 % of the time of ``import quadjax`` itself (0.50 s and 1.58 s
+# against 6.3 s, medians of 5 fresh processes on the loaded 2-core CPU); xarray likewise (a
+# fifth), where ``sensitivity`` builds its DataArray
 
 __all__ = [
     "TUNABLE",

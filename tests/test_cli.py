@@ -37,7 +37,7 @@ def no_compile():
     """Replace the entry points that compile; restore them after (usable inside hypothesis)."""
     saved = [
         (closed_loop, "simulate_batch"),
-        (sweeps, "_dispatch_chunk"),
+        (sweeps.run, "dispatch_chunk"),
         (tuning, "tune"),
         (tuning, "sensitivity"),
     ]

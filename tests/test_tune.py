@@ -156,15 +156,12 @@ def test_sensitivity_of_a_nan_metric_is_nan(monkeypatch):
     """The closed loop replaced by closed forms of the plant mass m = mass_factor x m0: d(m^2)/d
     mass_factor = 2 m m0, and a metric that is NaN at the point (as "never" is) has NaN derivatives,
     although jnp.where gives its constant a zero tangent."""
-    import quadjax.closed_loop
-    import quadjax.metrics
-
     def fake_metrics(sc, ts):
         m = sc.plant.mass
         return dict(square=m**2, never=jnp.where(m > 0, jnp.nan, m), flat=0.0 * m + 1.0)
 
-    monkeypatch.setattr(quadjax.closed_loop, "simulate", lambda sc, config: sc)
-    monkeypatch.setattr(quadjax.metrics, "run_metrics", fake_metrics)
+    monkeypatch.setattr(tune_mod, "simulate", lambda sc, config: sc)
+    monkeypatch.setattr(tune_mod, "run_metrics", fake_metrics)
     m0 = float(qj.crazyflie().mass)
     da = qj.sensitivity(
         "landing_l1_ge", ["mass_factor"], ["square", "never", "flat"], mass_factor=1.5

@@ -158,6 +158,7 @@ def _cluster_chunks(client, config, runs, kwargs, todo, keep, device):
     chunk whose worker dies is run again by the scheduler. At most 4 tasks per worker thread (16 at
     least) are in flight. A task that fails for good raises here; the chunks stored so far stay,
     and the same sweep resumes from them."""
+    # dask.distributed is optional (the ``cluster`` extra): imported by a cluster sweep only
     from distributed import as_completed
 
     cache = compile_cache_options()

@@ -33,8 +33,9 @@ __all__ = [
 _FILE_VERSION = 1
 
 # xarray is imported where a dataset is made or read, not at module level: ``import quadjax``
-# imports this module, and xarray (with pandas) adds about 0.23 s to it (2-core CPU) for every
-# command and script that never touches a sweep
+# imports this module, and ``import xarray`` (with pandas) after ``import quadjax`` takes a fifth
+# of the time of ``import quadjax`` itself (1.3 s against 6.3 s, medians of 5 fresh processes on
+# the loaded 2-core CPU), paid by every command and script that never touches a sweep
 
 
 def chunk_name(key, c):
