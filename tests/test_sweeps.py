@@ -6,12 +6,14 @@ killed part-way and resumed against an uninterrupted one (the same bits); analyt
 ``run_metrics`` with per-lane (traced) sample times.
 """
 
+import hashlib
 import os
 import pathlib
 import signal
 import subprocess
 import sys
 import time
+import zlib
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +25,7 @@ from _shared import TINY
 import quadjax as qj
 from quadjax import sweeps
 from quadjax.closed_loop import STATUS, Trajectory
+from quadjax.provenance import provenance
 
 # a small sweep with everything in it: a Ts axis (two static step counts), two horizons, a rotor
 # that fails (a diverging lane), Monte-Carlo draws of the start and of the UGV speed
@@ -114,15 +117,67 @@ def test_draws_paired_and_reproducible(swept):
     assert speed[0, 0] != speed[0, 1]
     assert np.all((speed >= 0.3) & (speed <= 1.0))
     # the draws depend on (seed, sample) only: a recomputation with another chunk size agrees
-    again = sweeps._draws(sweeps.parse_config(dict(CONFIG, chunk=3)), np.float64)
+    again = sweeps.plan.monte_carlo_draws(sweeps.parse_config(dict(CONFIG, chunk=3)), np.float64)
     np.testing.assert_array_equal(again["speed"], ds.mc_speed.values.reshape(-1))
     # and they are jax.random's draws of the documented key
     key = jax.random.fold_in(
-        jax.random.fold_in(jax.random.PRNGKey(3), 1), sweeps.zlib.crc32(b"speed")
+        jax.random.fold_in(jax.random.PRNGKey(3), 1), zlib.crc32(b"speed")
     )
     np.testing.assert_allclose(
         speed[0, 1], jax.random.uniform(key, (), jnp.float64, 0.3, 1.0), rtol=0
     )
+
+
+#: the variables of ``swept``'s dataset as the single module ``quadjax/sweeps.py`` computed them
+#: (sha256 of dtype, shape and bytes, 16 hex digits; jax 0.10.2, float64, on the 2-core Intel Xeon
+#: of docs/performance.md), before it became the package
+BEFORE_THE_PACKAGE = {
+    "altitude_change_m": "15f1bcc9c68963eb",
+    "axis": "5c1425336e1cd0f2",
+    "diverging": "f7c6342af5096082",
+    "error_growth": "e1ebc5b78715ee40",
+    "event_time_s": "850e04719b5c7dc6",
+    "final_position_error_m": "acc5e102c9f4f833",
+    "horizon": "e0b45ba40d3c795a",
+    "max_overshoot_m": "f7c6342af5096082",
+    "max_tilt_deg": "b4f43c6f5bf88080",
+    "mc_speed": "6949df1c4fffd2e3",
+    "mc_start_offset": "f35889c8af5abae8",
+    "outcome": "08277679bc8aa305",
+    "rho": "31c892613d1b6c88",
+    "rotor4": "34763f2cb2e1e30c",
+    "sample": "e54cef6dddc97f4a",
+    "settled": "f7c6342af5096082",
+    "settling_time_s": "5c0c32d3c2b96215",
+    "solver_failures": "b5e61b684088229d",
+    "steady_altitude_error_m": "aa68b18e5868e849",
+    "steps": "7d5ab6def304f9ab",
+    "touchdown_speed_mps": "5c0c32d3c2b96215",
+    "ts": "412ceb696677d286",
+}
+
+
+def _digest(a):
+    a = np.ascontiguousarray(a)
+    return hashlib.sha256(f"{a.dtype.str}{a.shape}".encode() + a.tobytes()).hexdigest()[:16]
+
+
+def test_dataset_is_the_one_of_the_single_module_to_the_bit(swept):
+    """The package computes, chunks, stores and reloads the same bits as the module it replaced.
+    The metrics are compared where they were recorded (the same jax and CPU); the draws, the
+    step counts and the coordinates everywhere."""
+    ds, out = swept
+    assert ds.attrs["fingerprint"] == "f7337a230fec037a"
+    assert sorted(ds.variables) == sorted(BEFORE_THE_PACKAGE)
+    here = (jax.__version__, provenance()["cpu"])
+    names = [k for k in BEFORE_THE_PACKAGE if k.startswith("mc_") or k in ds.coords or k == "steps"]
+    if here == ("0.10.2", "Intel(R) Xeon(R) Processor"):
+        names = list(BEFORE_THE_PACKAGE)
+    for k in names:
+        assert _digest(ds[k].values) == BEFORE_THE_PACKAGE[k], k
+    reloaded = qj.load_sweep(out)
+    for k in names:
+        assert _digest(reloaded[k].values) == BEFORE_THE_PACKAGE[k], k
 
 
 def test_draw_moments_and_unpaired():
@@ -139,7 +194,7 @@ def test_draw_moments_and_unpaired():
             ),
         )
     )
-    d = sweeps._draws(config, np.float64)
+    d = sweeps.plan.monte_carlo_draws(config, np.float64)
     off = d["start_offset"]
     assert off.shape == (8000, 3)
     np.testing.assert_array_equal(off[:, 2], 0.0)  # axes = "xy"
@@ -149,7 +204,7 @@ def test_draw_moments_and_unpaired():
     # unpaired: the two grid points do not share draws
     assert not np.allclose(off[:4000], off[4000:])
     # relative: multiplies the scenario's own value (0.5 m/s)
-    kw = sweeps._resolve(config, sweeps.run_table(config), d)
+    kw = sweeps.plan.resolve_runs(config, sweeps.run_table(config), d)
     np.testing.assert_allclose(kw[7]["speed"], 0.5 * d["speed"][7], rtol=1e-15)
 
 
@@ -241,7 +296,7 @@ def test_bad_config_fails_before_compiling(changes, error, match, monkeypatch):
     def never(*a, **k):
         raise AssertionError("a chunk ran")
 
-    monkeypatch.setattr(sweeps, "_dispatch_chunk", never)
+    monkeypatch.setattr(sweeps.run, "dispatch_chunk", never)
     with pytest.raises(error, match=match):
         qj.sweep(_mutate(**changes), progress=False)
 
@@ -389,7 +444,7 @@ def test_weights_file_overrides_every_run(tmp_path):
     q = [float(i + 1) for i in range(13)]
     (tmp_path / "tuned.json").write_text(json.dumps({"weights": {"q_far": q, "l1_a": 2.0}}))
     config = sweeps.parse_config(dict(CONFIG, weights=str(tmp_path / "tuned.json")))
-    kwargs = sweeps._resolve(config, sweeps.run_table(config), sweeps._draws(config, np.float64))
+    kwargs = sweeps.plan.resolve_runs(config, sweeps.run_table(config), sweeps.plan.monte_carlo_draws(config, np.float64))
     assert all(kw["q_far"] == q and kw["l1_a"] == 2.0 for kw in kwargs)
     np.testing.assert_array_equal(qj.scenario("landing_l1_ge", **kwargs[0]).nmpc.q_far, q)
     assert config.fingerprint() != sweeps.parse_config(CONFIG).fingerprint()
@@ -417,9 +472,9 @@ def test_prediction_is_a_dimension_and_a_group():
     config = sweeps.parse_config(PREDICTION_CONFIG)
     assert [d for d, _ in config.dims] == ["motor_time_constant", "prediction", "horizon", "sample"]
     runs = sweeps.run_table(config)
-    keys = {key for key, _, _ in sweeps._groups(runs, config.chunk)}
+    keys = {key for key, _, _ in sweeps.plan.group_runs(runs, config.chunk)}
     assert keys == {(6, 30, "stock"), (6, 30, "lag_aware")}
-    lanes = [sweeps._scenario(name, point) for name, point, _, _ in runs]
+    lanes = [sweeps.config.run_scenario(name, point) for name, point, _, _ in runs]
     models = [type(sc.nmpc.prediction_model).__name__ for sc in lanes]
     assert models == ["QuadrotorModel", "MotorLagModel"] * 2
     # a sweep without the key keeps the fingerprint it had before the key existed
