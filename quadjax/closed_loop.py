@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .cooperative import cooperative_control, cooperative_init, deck_segment
+from .dynamics import quaternion
 from .environment import Environment, measured_state
 from .l1 import L1Params, L1State, l1_control, l1_init, l1_predict
 from .model import DisturbedModel, QuadrotorModel
@@ -330,7 +331,7 @@ def _unmatched_force(sc: Scenario, previous, l1s, y):
     one update per control step (the offset-free NMPC's force)."""
     dtype = y.dtype
     decay = jnp.exp(-sc.l1.cutoff * sc.ts)
-    raw = quat_to_rotmat(y[3:7]) @ jnp.concatenate([l1s.sigma_um, jnp.zeros(1, dtype)])
+    raw = quat_to_rotmat(quaternion(y)) @ jnp.concatenate([l1s.sigma_um, jnp.zeros(1, dtype)])
     new = decay * previous + (1.0 - decay) * raw
     return jnp.where(jnp.all(jnp.isfinite(new)), new, previous)
 

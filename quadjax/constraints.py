@@ -9,12 +9,15 @@ every entry of ``g`` non-positive along the predicted trajectory. ``args`` is a
 Where they apply: a constraint with ``state_only = True`` (all the built-in ones) is imposed on the
 predicted states ``x_1 .. x_N`` (the measured ``x_0`` is not a decision; a state constraint on it
 could only be infeasible), one with ``state_only = False`` on ``(x_k, u_k)`` for ``k < N``. Write
-your own by subclassing :class:`Constraint`::
+your own by subclassing :class:`Constraint` (read the state's blocks with the layout's accessors,
+:mod:`quadjax.dynamics`)::
+
+    from quadjax.dynamics import position
 
     class Corridor(qj.constraints.Constraint):
         half_width: jax.Array
         def __call__(self, x, u, args):
-            return jnp.abs(x[1:2]) - self.half_width     # |y| <= half_width
+            return jnp.abs(position(x)[1:2]) - self.half_width     # |y| <= half_width
 
 A constraint may also read data that changes along the horizon (other vehicles' predicted
 positions): the fields it names in ``horizon_fields`` have a leading axis over the horizon's
@@ -36,6 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .dynamics import LAYOUT
 from .params import QuadParams
 from .validation import concrete, fail, to_float
 
@@ -100,7 +104,7 @@ class TiltLimit(Constraint):
     max_deg: jax.Array
 
     def __call__(self, x, u, args):
-        q = x[3:7]
+        q = x[LAYOUT.quaternion]
         up = 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2)
         return jnp.reshape(jnp.cos(jnp.deg2rad(self.max_deg)) - up, (1,))
 
@@ -137,7 +141,7 @@ class AboveDeck(Constraint):
 
     def __call__(self, x, u, args):
         deck_z = args.x_ref[2] - self.reference_height
-        d = _safe_norm(x[0:2] - args.x_ref[0:2])
+        d = _safe_norm(x[LAYOUT.position][:2] - args.x_ref[LAYOUT.position][:2])
         return jnp.reshape(self.margin + self.slope * d - (x[2] - deck_z), (1,))
 
 
@@ -148,7 +152,7 @@ class SpeedLimit(Constraint):
     v_max: jax.Array
 
     def __call__(self, x, u, args):
-        v = x[7:10]
+        v = x[LAYOUT.velocity]
         return jnp.reshape((jnp.sum(v * v) - self.v_max**2) / (2.0 * self.v_max), (1,))
 
 
@@ -180,7 +184,7 @@ class Separation(Constraint):
     horizon_fields: ClassVar[tuple[str, ...]] = ("others",)
 
     def __call__(self, x, u, args):
-        g = separation_rows(x[None, 0:3] - self.others, self.distance)
+        g = separation_rows(x[None, LAYOUT.position] - self.others, self.distance)
         return jnp.where(self.active > 0, g, -1.0)
 
 
@@ -199,7 +203,7 @@ class DownwashCylinder(Constraint):
     horizon_fields: ClassVar[tuple[str, ...]] = ("others",)
 
     def __call__(self, x, u, args):
-        g = downwash_rows(x[None, 0:3] - self.others, self.radius, self.length)
+        g = downwash_rows(x[None, LAYOUT.position] - self.others, self.radius, self.length)
         return jnp.where(self.active > 0, g, -1.0)
 
 

@@ -32,7 +32,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .dynamics import dynamics
+from .dynamics import LAYOUT, STATE_DIM, StateLayout, dynamics, position
 from .environment import Environment, speed_heading, ugv_position, ugv_velocity_at
 from .integrate import rk4_increment
 from .model import QuadrotorModel
@@ -101,20 +101,31 @@ class CooperativeModel(QuadrotorModel):
     unicycle. ``ugv`` holds the UGV's input box (:meth:`input_bounds`)."""
 
     ugv: UGVModel = UGVModel(jnp.asarray(1.0), jnp.asarray(0.5))
-    state_dim: ClassVar[int] = 17
+    #: the relative rigid body, then the UGV's ``[X, Y, psi, s]``
+    layout: ClassVar[StateLayout] = LAYOUT.extend(("ugv", 4))
     input_dim: ClassVar[int] = 6
     ignored_states = (0, 1, 2, 13, 14)  # neither the relative position nor the UGV's
 
     def vector_field(self, x, u, params: QuadParams):
-        g, w = x[13:17], u[4:6]
+        b = self.layout.unpack(x)
+        g, w = b["ugv"], u[4:6]
         c, s = jnp.cos(g[2]), jnp.sin(g[2])
         zero = jnp.zeros_like(c)
         v_deck = g[3] * jnp.stack([c, s, zero])
         a_deck = jnp.stack([w[0] * c - g[3] * w[1] * s, w[0] * s + g[3] * w[1] * c, zero])
-        uav = jnp.concatenate([x[0:7], x[7:10] + v_deck, x[10:13]])
-        f = dynamics(uav, u[0:4], params)
-        return jnp.concatenate(
-            [x[7:10], f[3:7], f[7:10] - a_deck, f[10:13], self.ugv.vector_field(g, w)]
+        uav = LAYOUT.pack(
+            position=b["position"],
+            quaternion=b["quaternion"],
+            velocity=b["velocity"] + v_deck,
+            rates=b["rates"],
+        )
+        f = LAYOUT.unpack(dynamics(uav, u[0:4], params))
+        return self.layout.pack(
+            position=b["velocity"],
+            quaternion=f["quaternion"],
+            velocity=f["velocity"] - a_deck,
+            rates=f["rates"],
+            ugv=self.ugv.vector_field(g, w),
         )
 
     def input_bounds(self, params: QuadParams):
@@ -132,8 +143,13 @@ def relative_state(x, g, deck_height):
     """The cooperative state (17,) of the quadrotor's absolute state ``x`` (13,) and the UGV's
     ``g`` (4,): ``[p - c, q, v - v_deck, omega, g]``."""
     v_deck = g[3] * jnp.stack([jnp.cos(g[2]), jnp.sin(g[2]), jnp.zeros_like(g[2])])
-    return jnp.concatenate(
-        [x[0:3] - _deck_point(g, deck_height), x[3:7], x[7:10] - v_deck, x[10:13], g]
+    b = LAYOUT.unpack(x)
+    return CooperativeModel.layout.pack(
+        position=b["position"] - _deck_point(g, deck_height),
+        quaternion=b["quaternion"],
+        velocity=b["velocity"] - v_deck,
+        rates=b["rates"],
+        ugv=g,
     )
 
 
@@ -188,14 +204,19 @@ def check_cooperative(owner: str, kind: str):
 def _reference(t, env, landing_height, ts, horizon, dtype):
     """(N + 1, 17): the landing point on the deck at zero relative velocity, then the route."""
     target = jnp.stack([0.0, 0.0, 1.0]).astype(dtype) * landing_height
-    level = jnp.concatenate([target, jnp.array([1.0, 0.0, 0.0, 0.0], dtype), jnp.zeros(6, dtype)])
-    uav = jnp.broadcast_to(level, (horizon + 1, 13))
+    level = LAYOUT.pack(
+        position=target,
+        quaternion=jnp.array([1.0, 0.0, 0.0, 0.0], dtype),
+        velocity=jnp.zeros(3, dtype),
+        rates=jnp.zeros(3, dtype),
+    )
+    uav = jnp.broadcast_to(level, (horizon + 1, STATE_DIM))
     return jnp.concatenate([uav, horizon_route(t, env, ts, horizon).astype(dtype)], axis=1), target
 
 
 def _solve_joint(state: NMPCState, x_rel, xref, target, params: NMPCParams, model: QuadParams,
                  ts, config: SolverConfig):
-    q = blend_weights(x_rel[:3] - target, params)
+    q = blend_weights(position(x_rel) - target, params)
     weights = CostWeights(q, params.r, params.terminal_scale * q, params.u_ref)
     return nmpc_solve(state, x_rel, xref, weights, params, model, ts, config)
 
@@ -211,7 +232,8 @@ def cooperative_init(x0, g0, env: Environment, landing_height, params: NMPCParam
     )
     lam0 = pen0 = None
     if params.constraints:
-        lam0 = zero_multipliers(params.constraints, model, N, 17, 6, dtype)
+        lam0 = zero_multipliers(params.constraints, model, N, CooperativeModel.state_dim,
+                                CooperativeModel.input_dim, dtype)
         pen0 = jnp.asarray(config.al_penalty, dtype)
     state = NMPCState(u_guess=u0, p_ref_prev=jnp.zeros(3, dtype), model_states=jnp.zeros(0, dtype),
                       multipliers=lam0, penalty=pen0)

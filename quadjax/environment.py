@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .dynamics import LAYOUT
 from .params import QuadParams
 from .rotations import quat_multiply, quat_normalize
 from .validation import (
@@ -432,12 +433,11 @@ def measured_state(x, index, env: Environment):
     key = jax.random.fold_in(jax.random.key(env.noise_seed.astype(jnp.uint32)), index)
     std = env.noise_std
     n = jax.random.normal(key, (4, 3), x.dtype) * std[:, None]
-    q = quat_normalize(quat_multiply(x[3:7], _rotation_quat(n[1])))
-    return jnp.concatenate(
-        [
-            jnp.where(std[0] > 0, x[:3] + n[0], x[:3]),
-            jnp.where(std[1] > 0, q, x[3:7]),
-            jnp.where(std[2] > 0, x[7:10] + n[2], x[7:10]),
-            jnp.where(std[3] > 0, x[10:13] + n[3], x[10:13]),
-        ]
+    b = LAYOUT.unpack(x)
+    q = quat_normalize(quat_multiply(b["quaternion"], _rotation_quat(n[1])))
+    return LAYOUT.pack(
+        position=jnp.where(std[0] > 0, b["position"] + n[0], b["position"]),
+        quaternion=jnp.where(std[1] > 0, q, b["quaternion"]),
+        velocity=jnp.where(std[2] > 0, b["velocity"] + n[2], b["velocity"]),
+        rates=jnp.where(std[3] > 0, b["rates"] + n[3], b["rates"]),
     )

@@ -52,6 +52,7 @@ from .closed_loop import (
     trajectory,
 )
 from .constraints import DownwashCylinder, Separation
+from .dynamics import LAYOUT, position
 from .metrics import SETTLE_RADIUS_M, run_metrics
 from .plant import STATUS, status_codes
 from .reference import landing_target
@@ -313,7 +314,7 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
         t0 = jnp.zeros((), dtype)
         p0 = jax.vmap(lambda e, h: landing_target(t0, e, h))(vs.env, vs.landing_height)
         pad3 = jnp.concatenate([jnp.asarray(pads, dtype), jnp.zeros((n, 1), dtype)], 1)
-        x0 = vs.x0.at[:, 0:3].set(p0 + pad3).at[:, 7:10].set(vs.env.ugv_velocity)
+        x0 = vs.x0.at[:, LAYOUT.position].set(p0 + pad3).at[:, LAYOUT.velocity].set(vs.env.ugv_velocity)
         vs = eqx.tree_at(lambda s: s.x0, vs, x0)
     asarray = lambda v: jnp.asarray(v, dtype)  # noqa: E731
     return FleetScenario(
@@ -390,8 +391,8 @@ def neighbour_plans(x, flying, landed, plans, ts, horizon: int):
     its NMPC's plan; a landed one rides the deck (its velocity held); a wreck stays where it is; a
     non-finite plan is moved ``_FAR`` away and marked invalid."""
     j = jnp.arange(horizon + 1, dtype=x.dtype)[None, :, None]
-    velocity = jnp.where(landed[:, None], x[:, 7:10], 0.0)
-    held = x[:, None, 0:3] + j * ts[:, None, None] * velocity[:, None, :]
+    velocity = jnp.where(landed[:, None], x[:, LAYOUT.velocity], 0.0)
+    held = x[:, None, LAYOUT.position] + j * ts[:, None, None] * velocity[:, None, :]
     plans = jnp.where(flying[:, None, None], plans, held)
     valid = jnp.all(jnp.isfinite(plans), axis=(1, 2))
     return jnp.where(valid[:, None, None], plans, _FAR), valid
@@ -429,7 +430,7 @@ def with_fleet_constraints(fl: FleetScenario, plans, active):
 def _downwash(fl: FleetScenario, x, status):
     """The downwash force (n, 3) (N, world) on each vehicle from the flying vehicles above it."""
     vs = fl.vehicles
-    p = x[:, 0:3]
+    p = x[:, LAYOUT.position]
     d = p[None, :, :] - p[:, None, :]  # [i, j] = p_j - p_i
     rho2 = jnp.sum(d[..., 0:2] ** 2, axis=-1)
     dz = d[..., 2]
@@ -447,7 +448,7 @@ def _collide(fl: FleetScenario, loops):
     status ``collided``, frozen where they met."""
     v = loops.vehicle
     status = v.flight.status
-    d = pair_distances(v.x[:, 0:3])
+    d = pair_distances(position(v.x))
     hit = jnp.any(d < fl.collision_distance, axis=1)
     moving = (status == STATUS.flying) | (status == STATUS.landed)
     hit = hit & moving
@@ -473,7 +474,7 @@ def _fleet_init(fl: FleetScenario, config: SimConfig):
     N = config.horizon
     if fl.size == 1:  # the single-vehicle loop itself (a vmap of one lane rounds otherwise)
         return _expand(loop_init(_only(vs), config))
-    plans = jnp.broadcast_to(vs.x0[:, None, 0:3], (fl.size, N + 1, 3))
+    plans = jnp.broadcast_to(vs.x0[:, None, LAYOUT.position], (fl.size, N + 1, 3))
     flying = jnp.ones(fl.size, bool)
     active = yield_to(fl, jnp.ones(fl.size, bool), flying)
     loops = jax.vmap(loop_init, in_axes=(0, None))(with_fleet_constraints(fl, plans, active),
@@ -568,7 +569,7 @@ def fleet_metrics(tr: Trajectory, fl: FleetScenario) -> dict:
     target at the end (or not settled), else ``success``."""
     ts = fl.vehicles.ts[0]
     per = jax.vmap(lambda t: run_metrics(t, ts))(tr)
-    d = pair_distances(jnp.swapaxes(tr.x[:, :, 0:3], 0, 1))  # (K + 1, n, n)
+    d = pair_distances(jnp.swapaxes(position(tr.x), 0, 1))  # (K + 1, n, n)
     closest = jnp.min(d, axis=(1, 2))
     k_min = jnp.argmin(closest)
     status = tr.status[:, -1]

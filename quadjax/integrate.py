@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
-from .dynamics import check_input, check_state, dynamics
+from .dynamics import LAYOUT, check_input, check_state, dynamics
+from .mpc import ddp
 from .params import QuadParams
 from .rotations import quat_normalize
 
@@ -13,8 +13,10 @@ __all__ = ["rk4_step", "rk4_increment", "rollout", "renormalize"]
 
 
 def renormalize(x):
-    """Project the quaternion block ``x[3:7]`` of a state onto the unit sphere."""
-    return jnp.concatenate([x[:3], quat_normalize(x[3:7]), x[7:]])
+    """Project the quaternion block (``LAYOUT.quaternion``) of a state (n,) of any model's
+    layout onto the unit sphere; the other blocks are copied."""
+    q = LAYOUT.quaternion
+    return jnp.concatenate([x[: q.start], quat_normalize(x[q]), x[q.stop :]])
 
 
 def rk4_step(x, u, params: QuadParams, ts, vector_field=dynamics):
@@ -45,15 +47,12 @@ def rk4_increment(f, x, ts):
 def rollout(x0, us, params: QuadParams, ts, vector_field=dynamics):
     """Open-loop RK4 rollout of a control sequence with ``lax.scan``.
 
-    Args: x0 (13,); us (N, 4) thrusts held for ``ts`` each. Returns (N + 1, 13) states, ``x0`` first.
+    Args: x0 (13,); us (N, 4) thrusts held for ``ts`` each. Returns (N + 1, 13) states, ``x0`` first:
+    the solver's :func:`quadjax.mpc.ddp.rollout` of :func:`rk4_step` (the one rollout;
+    :meth:`quadjax.QuadrotorModel.rollout` is the same of the model's step).
     """
     check_state(x0, "x0")
     if us.ndim != 2 or us.shape[1] != 4:
         raise ValueError(f"us must have shape (N, 4), got {us.shape}")
-
-    def body(x, u):
-        xn = rk4_step(x, u, params, ts, vector_field)
-        return xn, xn
-
-    _, xs = jax.lax.scan(body, x0, us)
-    return jnp.concatenate([x0[None], xs])
+    step = lambda x, u, a: rk4_step(x, u, *a, vector_field)  # noqa: E731
+    return ddp.rollout(step, x0, us, (params, ts))

@@ -29,9 +29,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .dynamics import check_input, check_state
+from .dynamics import LAYOUT, check_input, check_state, motor_step
 from .params import QuadParams, torque_map
-from .plant import motor_step
 from .rotations import quat_to_rotmat
 from .validation import (
     check_finite,
@@ -185,7 +184,7 @@ class L1State(eqx.Module):
       u_l1 (4,): filtered adaptive input (N per rotor) (4.3.16), before ``L1Params.gain``.
       thrust (4,) or None: the L1's estimate of the rotor thrusts (N), propagated from the
         commands by the model's rotor lag (``QuadParams.motor_time_constant``,
-        :func:`quadjax.plant.motor_step`); the predictor is driven by it (see
+        :func:`quadjax.dynamics.motor_step`); the predictor is driven by it (see
         :func:`l1_predict`). ``None``: the predictor is driven by the command (the thesis' L1).
     """
 
@@ -229,7 +228,7 @@ def l1_init(x, dtype=None, thrust=None) -> L1State:
     if dtype is None:
         dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.zeros(()).dtype
     return L1State(
-        z_hat=x[7:13].astype(dtype),
+        z_hat=x[LAYOUT.span("velocity", "rates")].astype(dtype),
         sigma_m=jnp.zeros(4, dtype),
         sigma_um=jnp.zeros(2, dtype),
         u_l1=jnp.zeros(4, dtype),
@@ -247,7 +246,7 @@ def input_matrices(x, params: QuadParams):
     Differentiable in ``x`` and ``params``.
     """
     check_state(x)
-    R = quat_to_rotmat(x[3:7])
+    R = quat_to_rotmat(x[LAYOUT.quaternion])
     m = params.mass
     P_over_J = torque_map(params) / params.inertia[:, None]
     g = jnp.concatenate([jnp.tile(R[:, 2:3] / m, (1, 4)), P_over_J], axis=0)
@@ -257,7 +256,7 @@ def input_matrices(x, params: QuadParams):
 
 def _drift(x, params: QuadParams):
     """Input-free part of (4.3.4): ``[-g e3 - C_d v / m; -J^-1 (omega x J omega)]`` (6,)."""
-    v, w = x[7:10], x[10:13]
+    v, w = x[LAYOUT.velocity], x[LAYOUT.rates]
     J = params.inertia
     acc = (-params.drag / params.mass) * v
     acc = acc.at[2].add(-params.gravity)
@@ -267,9 +266,9 @@ def _drift(x, params: QuadParams):
 def nominal_field(x, u, params: QuadParams):
     """Nominal reduced dynamics ``f(x, u) = drift(x) + g(R) u`` (4.3.4), (6,) ``[dv_w, domega_b]``.
 
-    ``u`` (4,): rotor thrusts (N). Equal to ``dynamics(x, u, params)[7:13]``; written through ``g``
-    so the affine structure the L1 relies on, ``f(u_NMPC) + g u_L1 = f(u_NMPC + u_L1)``, is
-    explicit.
+    ``u`` (4,): rotor thrusts (N). Equal to the velocity and rate blocks of
+    ``dynamics(x, u, params)``; written through ``g`` so the affine structure the L1 relies on,
+    ``f(u_NMPC) + g u_L1 = f(u_NMPC + u_L1)``, is explicit.
     """
     check_state(x)
     check_input(u)
@@ -303,7 +302,7 @@ def l1_control(state: L1State, x, params: QuadParams, l1p: L1Params, ts) -> L1St
     check_state(x)
     _check_l1_state(state)
     _check_ts(ts, l1p, "l1_control()")
-    z_tilde = state.z_hat - x[7:13]
+    z_tilde = state.z_hat - x[LAYOUT.span("velocity", "rates")]
     g, g_perp = input_matrices(x, params)
     G = jnp.concatenate([g, g_perp], axis=1)
     a = l1p.a
@@ -340,7 +339,7 @@ def l1_predict(state: L1State, x, u_applied, params: QuadParams, l1p: L1Params, 
 
     With lagging rotors (``state.thrust`` not ``None``) the predictor is driven by the thrust
     the rotors produce, not by the command: ``state.thrust`` follows ``u_applied`` by the
-    model's lag (:func:`quadjax.plant.motor_step` with ``params.motor_time_constant``) and the
+    model's lag (:func:`quadjax.dynamics.motor_step` with ``params.motor_time_constant``) and the
     predictor integrates its mean over the step. The estimate ``sigma`` then holds the
     uncertainty only, not the lag (see docs/model_notes.md, "L1 with lagging rotors"); with
     ``motor_time_constant = 0`` the mean is ``u_applied`` to the bit. Differentiable in every
@@ -350,7 +349,7 @@ def l1_predict(state: L1State, x, u_applied, params: QuadParams, l1p: L1Params, 
     check_input(u_applied, "u_applied")
     _check_l1_state(state)
     _check_ts(ts, l1p, "l1_predict()")
-    z_tilde = state.z_hat - x[7:13]
+    z_tilde = state.z_hat - x[LAYOUT.span("velocity", "rates")]
     g, g_perp = input_matrices(x, params)
     thrust = state.thrust
     if thrust is not None:

@@ -43,10 +43,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .dynamics import INPUT_DIM, STATE_DIM, dynamics
+from .dynamics import INPUT_DIM, LAYOUT, StateLayout, dynamics, motor_step, position, rigid_body
 from .environment import ground_effect
 from .integrate import renormalize, rk4_increment
-from .params import QuadParams
+from .mpc import ddp
+from .params import QuadParams, crazyflie
 
 __all__ = [
     "QuadrotorModel",
@@ -86,14 +87,25 @@ class QuadrotorModel(eqx.Module):
     is RK4 with zero-order hold followed by :meth:`project` (the quaternion renormalised).
     """
 
-    #: dimensions of the state and of the input
-    state_dim: ClassVar[int] = STATE_DIM
+    #: the state's named blocks (:class:`quadjax.dynamics.StateLayout`); a subclass with more
+    #: states extends it (``LAYOUT.extend(("thrust", 4))``) and ``state_dim`` follows
+    layout: ClassVar[StateLayout] = LAYOUT
+    #: dimensions of the state (``layout.size``) and of the input
+    state_dim: ClassVar[int] = LAYOUT.size
     input_dim: ClassVar[int] = INPUT_DIM
     #: state indices the vector field does not read (see the module docstring)
     ignored_states: ClassVar[tuple[int, ...]] = (0, 1, 2)
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
+        if "layout" in cls.__dict__ and "state_dim" not in cls.__dict__:
+            cls.state_dim = cls.layout.size
+        if cls.layout.size != cls.state_dim:
+            raise ValueError(
+                f"{cls.__name__}.state_dim = {cls.state_dim} violates the rule: state_dim == "
+                f"layout.size = {cls.layout.size} (declare the layout, layout = "
+                "LAYOUT.extend((name, size), ...), and state_dim follows)"
+            )
         # a new field reads what it likes unless the subclass says otherwise
         if "vector_field" in cls.__dict__ and "ignored_states" not in cls.__dict__:
             cls.ignored_states = ()
@@ -143,14 +155,9 @@ class QuadrotorModel(eqx.Module):
         return fx, f_u
 
     def rollout(self, x0, us, params: QuadParams, ts):
-        """Open-loop states (N + 1, n) of the step under ``us`` (N, m), ``x0`` first."""
-
-        def body(x, u):
-            xn = self.step(x, u, params, ts)
-            return xn, xn
-
-        _, xs = jax.lax.scan(body, x0, us)
-        return jnp.concatenate([x0[None], xs])
+        """Open-loop states (N + 1, n) of the step under ``us`` (N, m), ``x0`` first: the
+        solver's :func:`quadjax.mpc.ddp.rollout` of :meth:`step`."""
+        return ddp.rollout(lambda x, u, a: self.step(x, u, *a), x0, us, (params, ts))
 
     def kernels(self) -> ModelKernels | None:
         """Compiled kernels of this model, or ``None`` (the JAX path). The stock class has its
@@ -192,7 +199,7 @@ class GroundEffectModel(QuadrotorModel):
     ignored_states = (0, 1)  # reads the height, not p_x, p_y
 
     def vector_field(self, x, u, params: QuadParams):
-        factor = ground_effect(x[2] - self.surface_height, params)
+        factor = ground_effect(position(x)[2] - self.surface_height, params)
         return dynamics(x, jnp.where(u > 0, factor * u, u), params)
 
 
@@ -211,7 +218,7 @@ class DisturbedModel(QuadrotorModel):
 
     def vector_field(self, x, u, params: QuadParams):
         f = dynamics(x, u, params)
-        return f.at[7:10].add(self.force.astype(f.dtype) / params.mass)
+        return f.at[LAYOUT.velocity].add(self.force.astype(f.dtype) / params.mass)
 
 
 class MotorLagModel(QuadrotorModel):
@@ -220,7 +227,7 @@ class MotorLagModel(QuadrotorModel):
     State ``[p_w (3), quat_wb (4), v_w (3), omega_b (3), thrust (4, N)]``, input the four thrust
     *commands* (N). Each rotor's thrust follows its command as ``dT/dt = (u - T) / tau``,
     ``tau = params.motor_time_constant`` (s), the plant's motor model
-    (:func:`quadjax.plant.motor_step`, with its spin-down constant where the plant has one).
+    (:func:`quadjax.dynamics.motor_step`, with its spin-down constant where the plant has one).
 
     :meth:`step` discretises it as the plant does: the lag is solved exactly over the step (the
     command is held), the rigid body takes one RK4 step (4.1.5) with the lagged thrust's mean over
@@ -232,23 +239,23 @@ class MotorLagModel(QuadrotorModel):
     commands it sent (:func:`quadjax.nmpc.nmpc_commanded`), so it still measures 13 states.
     """
 
-    state_dim = 17
+    layout = LAYOUT.extend(("thrust", 4))
     ignored_states = (0, 1, 2)  # the position, as for the stock model
 
     def vector_field(self, x, u, params: QuadParams):
-        """``[dynamics(x[:13], T), (u - T) / tau]`` with ``T = x[13:]`` (``tau > 0``; with
-        ``tau = 0`` the thrust states are not a differential equation: the rate reads 0)."""
+        """``[dynamics(body, T), (u - T) / tau]`` with ``body`` the rigid body's 13 states and
+        ``T`` the thrust block (``tau > 0``; with ``tau = 0`` the thrust states are not a
+        differential equation: the rate reads 0)."""
         tau = params.motor_time_constant
         lagged = tau > 0
-        rate = jnp.where(lagged, (u - x[13:]) / jnp.where(lagged, tau, 1.0), 0.0)
-        return jnp.concatenate([dynamics(x[:13], x[13:], params), rate])
+        thrust = x[self.layout.block("thrust")]
+        rate = jnp.where(lagged, (u - thrust) / jnp.where(lagged, tau, 1.0), 0.0)
+        return jnp.concatenate([dynamics(rigid_body(x), thrust, params), rate])
 
     def step(self, x, u, params: QuadParams, ts):
         """The exact lag over ``ts`` and one RK4 step of the rigid body under the mean thrust."""
-        from .plant import motor_step  # the plant's motor model (plant imports this module)
-
-        thrust, mean = motor_step(x[13:], u, params, ts)
-        return jnp.concatenate([_RIGID_BODY.step(x[:13], mean, params, ts), thrust])
+        thrust, mean = motor_step(x[self.layout.block("thrust")], u, params, ts)
+        return jnp.concatenate([_RIGID_BODY.step(rigid_body(x), mean, params, ts), thrust])
 
 
 _RIGID_BODY = QuadrotorModel()
@@ -259,9 +266,9 @@ def _kernel_check_stages(model: QuadrotorModel, params: QuadParams, dtype, N=4, 
     n, m = model.state_dim, model.input_dim
     k1, k2, k3 = jax.random.split(key, 3)
     xs = 0.3 * jax.random.normal(k1, (N + 1, n), dtype)
-    if n >= 7:  # a unit quaternion block where the stock layout has it
-        q = jax.random.normal(k2, (N + 1, 4), dtype)
-        xs = xs.at[:, 3:7].set(q / jnp.linalg.norm(q, axis=1, keepdims=True))
+    # a unit quaternion block where the layout has it
+    q = jax.random.normal(k2, (N + 1, 4), dtype)
+    xs = xs.at[:, model.layout.quaternion].set(q / jnp.linalg.norm(q, axis=1, keepdims=True))
     us = jnp.asarray(params.t_max, dtype) * jax.random.uniform(k3, (N, m), dtype, 0.2, 0.8)
     return xs, us
 
@@ -302,9 +309,6 @@ def native_kernels(model: QuadrotorModel, dtype=None) -> ModelKernels | None:
 
 def _kernels_disagree(model, kernels, dtype) -> str | None:
     """Why the kernels are refused (``None``: they agree with the model's JAX step)."""
-    from .mpc import ddp
-    from .params import crazyflie
-
     if kernels.model_argument:  # generated kernels are checked on an unbatched instance
         from .generated_model import probe_model
 
@@ -346,8 +350,6 @@ def check_model(model: QuadrotorModel, params: QuadParams | None = None, samples
     :meth:`QuadrotorModel.step_jacobian` (which trusts ``ignored_states``) equals plain
     ``jax.jacfwd`` of the step. Run it once after writing a model.
     """
-    from .params import crazyflie
-
     name = type(model).__name__
     params = crazyflie() if params is None else params
     dtype = jnp.zeros(()).dtype

@@ -21,6 +21,7 @@ import numpy as np
 
 from .constraints import ConstraintArgs, at_nodes
 from .constraints import check as check_constraints
+from .dynamics import LAYOUT, STATE_DIM
 from .model import QuadrotorModel, native_kernels
 from .mpc import (
     RESULTS,
@@ -271,14 +272,16 @@ def state_error(x, xref):
 
     The first 13 entries are the thesis' ``[p - p_ref, 1_q - q' o q_ref, v - v_ref, omega -
     omega_ref]``; a model with more states (e.g. :class:`quadjax.MotorLagModel`'s rotor thrusts)
-    appends them as plain differences ``x[13:] - xref[13:]``, so ``e`` has the state's length."""
+    appends them as plain differences (the blocks after the rigid body's), so ``e`` has the
+    state's length."""
+    p, q, v, w = LAYOUT.position, LAYOUT.quaternion, LAYOUT.velocity, LAYOUT.rates
     return jnp.concatenate(
         [
-            x[0:3] - xref[0:3],
-            identity_deviation(x[3:7], xref[3:7]),
-            x[7:10] - xref[7:10],
-            x[10:13] - xref[10:13],
-            x[13:] - xref[13:],
+            x[p] - xref[p],
+            identity_deviation(x[q], xref[q]),
+            x[v] - xref[v],
+            x[w] - xref[w],
+            x[STATE_DIM:] - xref[STATE_DIM:],
         ]
     )
 
@@ -303,10 +306,11 @@ def _stage_cost_derivatives(x, u, arg):
     the identity in every coordinate but the attitude error, which is linear in ``q`` (4 x 4)."""
     xref, q, r, u_ref = arg
     res, w = _stage_residual(x, u, arg)
-    Jq = jax.jacfwd(identity_deviation)(x[3:7], xref[3:7])
+    b = LAYOUT.quaternion
+    Jq = jax.jacfwd(identity_deviation)(x[b], xref[b])
     wr = w * res
-    lz = wr.at[3:7].set(Jq.T @ wr[3:7])
-    lzz = jnp.diag(w).at[3:7, 3:7].set(Jq.T @ (q[3:7, None] * Jq))
+    lz = wr.at[b].set(Jq.T @ wr[b])
+    lzz = jnp.diag(w).at[b, b].set(Jq.T @ (q[b, None] * Jq))
     return lz, lzz
 
 

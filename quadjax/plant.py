@@ -23,6 +23,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from .dynamics import LAYOUT, motor_step, position, quaternion, velocity
 from .environment import (
     Environment,
     apply_plant_effects,
@@ -121,40 +122,6 @@ def rotor_command(u, params: QuadParams):
     return jnp.where(quantised | limited, speed_to_thrust(w_c, params), u)
 
 
-def motor_step(thrust, u, plant: QuadParams, dt):
-    """The rotors' first-order lag over one plant step: ``(thrust_next, thrust_mean)``.
-
-    Each rotor's thrust ``T`` follows its command ``u`` (held over the step) as
-    ``dT/dt = (u - T) / tau``, solved exactly: ``T(dt) = u + (T - u) exp(-dt / tau)``;
-    ``thrust_mean`` is its mean over the step, ``u + (T - u) (tau / dt) (1 - exp(-dt / tau))``,
-    the thrust the rigid body integrates with. The constant is per rotor and per step: spinning up
-    (``u >= T``) ``tau = plant.motor_time_constant``, spinning down (``u < T``)
-    ``tau = plant.motor_spin_down_ratio * plant.motor_time_constant``; the command is held, so the
-    sign of ``u - T`` does not change within the step and this is the exact solution.
-    ``tau = 0`` gives ``u`` for both, to the bit (instant thrust, the thesis' plant), with finite
-    derivatives (the exponential is taken of a safe ``tau`` and selected away); ratio 1 is the
-    symmetric lag to the bit. Differentiable in ``motor_time_constant`` and
-    ``motor_spin_down_ratio``.
-    """
-    tau = plant.motor_time_constant
-    # one scalar decay per constant, then selected per rotor: ratio 1 changes no bit
-    up = _first_order(tau, dt)
-    down = _first_order(plant.motor_spin_down_ratio * tau, dt)
-    falling = u < thrust
-    decay = jnp.where(falling, down[0], up[0])
-    mean = jnp.where(falling, down[1], up[1])
-    return u + (thrust - u) * decay, u + (thrust - u) * mean
-
-
-def _first_order(tau, dt):
-    """``(exp(-dt / tau), (tau / dt) (1 - exp(-dt / tau)))``, both 0 for ``tau = 0`` (safe
-    derivatives: the exponential is taken of a safe ``tau`` and selected away)."""
-    lagged = tau > 0
-    safe = jnp.where(lagged, tau, 1.0)
-    decay = jnp.where(lagged, jnp.exp(-dt / safe), 0.0)
-    return decay, jnp.where(lagged, safe / dt * (1.0 - decay), 0.0)
-
-
 def plant_step(x, u, t, model: QuadrotorModel, plant: QuadParams, env: Environment, dt):
     """One plant step of length ``dt`` from ``x`` under the saturated command ``u`` (4,).
 
@@ -172,7 +139,8 @@ def plant_step(x, u, t, model: QuadrotorModel, plant: QuadParams, env: Environme
     xn = model.step(x, thrust, plant, dt)
     force = external_force(t, env)
     pushed = (
-        xn.at[:3].add(force * (dt**2 / (2.0 * plant.mass))).at[7:10].add(force * (dt / plant.mass))
+        xn.at[LAYOUT.position].add(force * (dt**2 / (2.0 * plant.mass)))
+        .at[LAYOUT.velocity].add(force * (dt / plant.mass))
     )
     return jnp.where(jnp.any(force != 0), pushed, xn), thrust
 
@@ -185,13 +153,14 @@ def contact(x, xn, flight: Flight, env: Environment, crash_speed, dt):
     dtype = x.dtype
     status = flight.status
     tn = flight.t + dt
-    height = xn[2] - surface_height(xn[:3], tn, env)
+    height = position(xn)[2] - surface_height(position(xn), tn, env)
     flying = status == STATUS.flying
     touch = flying & (height <= 0.0)
     deck_velocity = ugv_velocity_at(tn, env)
-    speed = jnp.sqrt(jnp.sum((xn[7:10] - deck_velocity) ** 2))
+    speed = jnp.sqrt(jnp.sum((velocity(xn) - deck_velocity) ** 2))
     finite = jnp.all(jnp.isfinite(xn))
-    tilted = finite & (1.0 - 2.0 * (xn[4] ** 2 + xn[5] ** 2) < 0.0)  # R33 < 0: past 90 deg
+    q = quaternion(xn)
+    tilted = finite & (1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2) < 0.0)  # R33 < 0: past 90 deg
     diverged = flying & (~finite | tilted)
     crashed = touch & ~diverged & (speed > crash_speed)
     landed = touch & ~diverged & ~crashed
@@ -203,18 +172,19 @@ def contact(x, xn, flight: Flight, env: Environment, crash_speed, dt):
     # landed: ride on the deck (position follows the UGV, velocity equals its velocity); the
     # manoeuvre's offsets are exactly 0 without one, so this is ``x + dt v`` to the bit then
     turned = maneuver_offsets(tn, env)[0] - maneuver_offsets(flight.t, env)[0]
-    deck = jnp.concatenate(
-        [
-            x[:2] + dt * env.ugv_velocity[:2] + turned[:2],
-            surface_height(x[:3], tn, env)[None],
-            jnp.array([1.0, 0, 0, 0], dtype),
-            deck_velocity,
-            jnp.zeros(3, dtype),
-        ]
+    floor = surface_height(position(x), tn, env)[None]
+    deck = LAYOUT.pack(
+        position=jnp.concatenate([position(x)[:2] + dt * env.ugv_velocity[:2] + turned[:2], floor]),
+        quaternion=jnp.array([1.0, 0, 0, 0], dtype),
+        velocity=deck_velocity,
+        rates=jnp.zeros(3, dtype),
     )
     # crashed: frozen where it hit the surface, at rest
-    wreck = jnp.concatenate(
-        [x[:2], surface_height(x[:3], tn, env)[None], x[3:7], jnp.zeros(6, dtype)]
+    wreck = LAYOUT.pack(
+        position=jnp.concatenate([position(x)[:2], floor]),
+        quaternion=x[LAYOUT.quaternion],
+        velocity=jnp.zeros(3, dtype),
+        rates=jnp.zeros(3, dtype),
     )
     x_next = jnp.where(
         flying & ~touch & ~diverged,

@@ -27,13 +27,15 @@ import jax
 import jax.flatten_util
 import jax.numpy as jnp
 
-from .closed_loop import Scenario
-from .dynamics import hover_state
+from .closed_loop import Scenario, SimConfig, saturate
+from .dynamics import LAYOUT, STATE_DIM, hover_state, motor_step, rigid_body
+from .environment import ugv_position, ugv_velocity_at
 from .l1 import L1State, l1_control, l1_init, l1_predict
-from .nmpc import extend_reference
+from .nmpc import extend_reference, nmpc_control, nmpc_init
 from .ocp import CostWeights, SolverConfig, solve_core
 from .params import hover_thrust
-from .plant import motor_step
+from .plant import plant_step, rotor_command
+from .reference import landing_target
 
 __all__ = [
     "hover_gain",
@@ -52,7 +54,7 @@ def _hover(sc: Scenario):
     dtype = sc.x0.dtype
     n = sc.nmpc.prediction_model.state_dim
     x13 = hover_state(HOVER_POSITION, dtype)
-    h = jnp.full(n - 13, 1.0, dtype) * hover_thrust(sc.model)
+    h = jnp.full(n - STATE_DIM, 1.0, dtype) * hover_thrust(sc.model)
     return jnp.concatenate([x13, h])
 
 
@@ -64,7 +66,7 @@ def hover_gain(sc: Scenario, horizon: int = 100, iters: int = 60):
     extra states' reference is ``u_ref`` (as :func:`quadjax.nmpc.nmpc_step` sets it)."""
     x_eq = _hover(sc)
     nm = sc.nmpc
-    xref = extend_reference(jnp.broadcast_to(x_eq[:13], (horizon + 1, 13)), nm)
+    xref = extend_reference(jnp.broadcast_to(rigid_body(x_eq), (horizon + 1, STATE_DIM)), nm)
     weights = CostWeights(nm.q_close, nm.r, nm.terminal_scale * nm.q_close, nm.u_ref)
     config = SolverConfig(horizon=horizon, max_iters=iters).resolve(nm.prediction_model)
     sol = solve_core(x_eq, xref, weights, sc.model, sc.ts, config, None, nm.prediction_model)
@@ -86,7 +88,7 @@ def loop_matrix(sc: Scenario, horizon: int = 100):
     n = x_eq.shape[0]
     K = hover_gain(sc, horizon)
     u_eq = jnp.full(4, 1.0, dtype) * hover_thrust(sc.model)
-    l1_eq = l1_init(x_eq[:13], thrust=hover_thrust(sc.model))
+    l1_eq = l1_init(rigid_body(x_eq), thrust=hover_thrust(sc.model))
     rotors_eq = jnp.full(4, 1.0, dtype) * hover_thrust(sc.plant)
     model = sc.nmpc.prediction_model
 
@@ -94,8 +96,8 @@ def loop_matrix(sc: Scenario, horizon: int = 100):
         x, rotors, z_hat, u_l1, l1_thrust, extra = c
         x_aug = jnp.concatenate([x, extra])
         u_mpc = u_eq + K @ (x_aug - x_eq)
-        if n > 13:  # the NMPC's estimate, propagated with its own command
-            extra = model.step(x_aug, u_mpc, sc.model, ts)[13:]
+        if n > STATE_DIM:  # the NMPC's estimate, propagated with its own command
+            extra = model.step(x_aug, u_mpc, sc.model, ts)[STATE_DIM:]
         st = L1State(z_hat, l1_eq.sigma_m, l1_eq.sigma_um, u_l1, l1_thrust)
         st = l1_control(st, x, sc.model, sc.l1, ts)
         u = u_mpc + sc.l1.gain * st.u_l1
@@ -104,7 +106,7 @@ def loop_matrix(sc: Scenario, horizon: int = 100):
         x = sc.plant_model.step(x, mean, sc.plant, ts)
         return (x, rotors, st.z_hat, st.u_l1, st.thrust, extra)
 
-    c_eq = (x_eq[:13], rotors_eq, l1_eq.z_hat, l1_eq.u_l1, l1_eq.thrust, x_eq[13:])
+    c_eq = (rigid_body(x_eq), rotors_eq, l1_eq.z_hat, l1_eq.u_l1, l1_eq.thrust, x_eq[STATE_DIM:])
     flat, unravel = jax.flatten_util.ravel_pytree(c_eq)
     return jax.jacfwd(lambda f: jax.flatten_util.ravel_pytree(step(unravel(f)))[0])(flat)
 
@@ -132,21 +134,18 @@ def _landing_step(sc: Scenario, config, t0, u_star=None, kappa=1.0):
     ``c -> (c_next, u_rotor)``, ``c = (x, NMPCState, L1State, rotors)`` with the positions of
     ``x`` and ``p_ref_prev`` relative to the deck at the step's time. ``kappa`` scales the plant
     input's deviation from ``u_star`` (a gain perturbation at the actuators)."""
-    from .closed_loop import saturate
-    from .environment import ugv_position
-    from .nmpc import nmpc_control
-    from .plant import plant_step, rotor_command
-    from .reference import landing_target
-
     ts = sc.ts
     solver_cfg = config.solver()
     d0 = ugv_position(t0, sc.env)
     d1 = ugv_position(t0 + ts, sc.env)
-    zeros = jnp.zeros(10, d0.dtype)
+
+    def deck_offset(d):  # the deck's position as a state offset (the other blocks 0)
+        z = lambda k: jnp.zeros(k, d.dtype)  # noqa: E731
+        return LAYOUT.pack(position=d, quaternion=z(4), velocity=z(3), rates=z(3))
 
     def step(c):
         x, nm, l1s, rotors = c
-        xa = x + jnp.concatenate([d0, zeros])
+        xa = x + deck_offset(d0)
         nm = eqx.tree_at(lambda s: s.p_ref_prev, nm, nm.p_ref_prev + d0)
         p_ref = landing_target(t0, sc.env, sc.landing_height)
         u_mpc, nm_next, _ = nmpc_control(nm, xa, p_ref, sc.nmpc, sc.model, ts, solver_cfg, xa)
@@ -158,7 +157,7 @@ def _landing_step(sc: Scenario, config, t0, u_star=None, kappa=1.0):
         xn, _ = plant_step(xa, mean, t0, sc.plant_model, sc.plant, sc.env, ts)
         l1s = l1_predict(l1s, xa, u_sat, sc.model, sc.l1, ts)
         nm_next = eqx.tree_at(lambda s: s.p_ref_prev, nm_next, nm_next.p_ref_prev - d1)
-        return (xn - jnp.concatenate([d1, zeros]), nm_next, l1s, rotors), u_rotor
+        return (xn - deck_offset(d1), nm_next, l1s, rotors), u_rotor
 
     return step
 
@@ -171,24 +170,19 @@ def landing_equilibrium(sc: Scenario, horizon: int = 100, steps: int = 3000, t0:
     of ``sc.env``, the plant ``sc.plant``) with the deck at constant velocity (``sc.env`` without
     a manoeuvre). Returns ``(carry, u_rotor, residual)``: the fixed point, the plant input there
     and ``max |F(c) - c|`` over the last step (small when the loop converged to it)."""
-    from .closed_loop import SimConfig
-    from .environment import ugv_position, ugv_velocity_at
-    from .nmpc import nmpc_init
-    from .reference import landing_target
-
     dtype = sc.x0.dtype
     ts = sc.ts
     config = SimConfig(steps=1, horizon=horizon).resolve(sc.nmpc.prediction_model, dtype)
     t0 = jnp.asarray(t0, dtype)
     d0 = ugv_position(t0, sc.env)
-    x0 = jnp.concatenate([
-        jnp.stack([0.0, 0.0, 1.0]).astype(dtype) * sc.landing_height,
-        jnp.array([1.0, 0.0, 0.0, 0.0], dtype),
-        ugv_velocity_at(t0, sc.env),
-        jnp.zeros(3, dtype),
-    ])
+    x0 = LAYOUT.pack(
+        position=jnp.stack([0.0, 0.0, 1.0]).astype(dtype) * sc.landing_height,
+        quaternion=jnp.array([1.0, 0.0, 0.0, 0.0], dtype),
+        velocity=ugv_velocity_at(t0, sc.env),
+        rates=jnp.zeros(3, dtype),
+    )
     p_prev = landing_target(t0 - ts, sc.env, sc.landing_height)
-    nm = nmpc_init(x0.at[:3].add(d0), p_prev, sc.nmpc, sc.model, ts, config.solver(),
+    nm = nmpc_init(x0.at[LAYOUT.position].add(d0), p_prev, sc.nmpc, sc.model, ts, config.solver(),
                    config.init_iters)
     nm = eqx.tree_at(lambda s: s.p_ref_prev, nm, p_prev - d0)
     c = (x0, nm, l1_init(x0, thrust=hover_thrust(sc.model)),
@@ -206,8 +200,6 @@ def landing_loop_matrix(sc: Scenario, equilibrium, horizon: int = 100, t0: float
     """``A`` (d, d): the Jacobian of one step of the real loop (its RTI, warm start, L1, ground
     effect) at ``equilibrium`` (:func:`landing_equilibrium`), the plant input's deviation scaled
     by ``kappa`` (1: the loop as it is)."""
-    from .closed_loop import SimConfig
-
     c, u_star, _ = equilibrium
     config = SimConfig(steps=1, horizon=horizon).resolve(sc.nmpc.prediction_model, sc.x0.dtype)
     step = _landing_step(sc, config, jnp.asarray(t0, sc.x0.dtype), u_star, kappa)

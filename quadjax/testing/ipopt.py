@@ -76,8 +76,13 @@ from typing import Any
 
 import numpy as np
 
-NX = 13
-NU = 4
+from ..dynamics import INPUT_DIM, LAYOUT, STATE_DIM
+
+NX = STATE_DIM
+NU = INPUT_DIM
+# the state's blocks (the package's layout): CasADi vectors take the same slices
+_P, _Q, _V, _W = LAYOUT.position, LAYOUT.quaternion, LAYOUT.velocity, LAYOUT.rates
+_TWIST = LAYOUT.span("velocity", "rates")
 
 # Default (Crazyflie) physical parameters.
 DEFAULT_PARAMS: dict[str, float] = {
@@ -228,10 +233,10 @@ def _ground_effect_thrust(z, u, ge, mode):
 def _rhs(x, u, theta, ge=None, mode=None):
     ca = _casadi()
     m, l, jx, jy, jz, c_tau, c_d, g = (theta[i] for i in range(NPARAM))
-    p = x[0:3]
-    qq = x[3:7]
-    v = x[7:10]
-    om = x[10:13]
+    p = x[_P]
+    qq = x[_Q]
+    v = x[_V]
+    om = x[_W]
     if mode is not None:
         u = _ground_effect_thrust(p[2], u, ge, mode)
     del p
@@ -273,8 +278,8 @@ def _model(mode: str | None = None):
     k3 = f(x + 0.5 * ts * k2, u, th, *extra)
     k4 = f(x + ts * k3, u, th, *extra)
     xn = x + ts / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    qn = xn[3:7] / ca.norm_2(xn[3:7])
-    xn = ca.vertcat(xn[0:3], qn, xn[7:13])
+    qn = xn[_Q] / ca.norm_2(xn[_Q])
+    xn = ca.vertcat(xn[_P], qn, xn[_TWIST])
     F = ca.Function(
         "F" + suffix, [x, u, ts, th, *extra], [xn], ["x", "u", "ts", "theta", *names], ["x_next"]
     )
@@ -282,8 +287,8 @@ def _model(mode: str | None = None):
     # stage error
     xr = ca.SX.sym("xref", NX)
     qc = ca.vertcat(x[3], -x[4], -x[5], -x[6])
-    eq = ca.vertcat(1, 0, 0, 0) - _quat_mul(qc, xr[3:7])
-    e = ca.vertcat(x[0:3] - xr[0:3], eq, x[7:10] - xr[7:10], x[10:13] - xr[10:13])
+    eq = ca.vertcat(1, 0, 0, 0) - _quat_mul(qc, xr[_Q])
+    e = ca.vertcat(x[_P] - xr[_P], eq, x[_V] - xr[_V], x[_W] - xr[_W])
     E = ca.Function("E", [x, xr], [e], ["x", "xref"], ["e"])
     return f, F, E
 
@@ -340,8 +345,8 @@ def _np_quat_mul(a, b):
 
 def _np_err(x, xr):
     qc = np.array([x[3], -x[4], -x[5], -x[6]])
-    eq = np.array([1.0, 0.0, 0.0, 0.0]) - _np_quat_mul(qc, xr[3:7])
-    return np.concatenate([x[0:3] - xr[0:3], eq, x[7:10] - xr[7:10], x[10:13] - xr[10:13]])
+    eq = np.array([1.0, 0.0, 0.0, 0.0]) - _np_quat_mul(qc, xr[_Q])
+    return np.concatenate([x[_P] - xr[_P], eq, x[_V] - xr[_V], x[_W] - xr[_W]])
 
 
 def _np_rhs(x, u, pr, ge=None):
@@ -352,7 +357,7 @@ def _np_rhs(x, u, pr, ge=None):
         u = gain * np.maximum(u, 0.0) + np.minimum(u, 0.0) if ge["positive_only"] else gain * u
     d = pr["l"] / np.sqrt(2.0)
     J = np.array([pr["Jx"], pr["Jy"], pr["Jz"]])
-    w, qx, qy, qz = x[3:7]
+    w, qx, qy, qz = x[_Q]
     R = np.array(
         [
             [w * w + qx * qx - qy * qy - qz * qz, 2 * (qx * qy - w * qz), 2 * (qx * qz + w * qy)],
@@ -363,8 +368,8 @@ def _np_rhs(x, u, pr, ge=None):
     P = np.array(
         [[-d, -d, d, d], [d, -d, -d, d], [-pr["c_tau"], pr["c_tau"], -pr["c_tau"], pr["c_tau"]]]
     )
-    v, om = x[7:10], x[10:13]
-    qdot = 0.5 * _np_quat_mul(x[3:7], np.array([0.0, *om]))
+    v, om = x[_V], x[_W]
+    qdot = 0.5 * _np_quat_mul(x[_Q], np.array([0.0, *om]))
     vdot = (
         R @ np.array([0.0, 0.0, np.sum(u)]) / pr["m"]
         - pr["C_d"] * v / pr["m"]
@@ -388,7 +393,7 @@ def simulate_numpy(x0, us, ts, params=None, ground_effect=None) -> np.ndarray:
         k3 = _np_rhs(x + 0.5 * ts * k2, u, pr, ge)
         k4 = _np_rhs(x + ts * k3, u, pr, ge)
         xn = x + ts / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        xn[3:7] /= np.linalg.norm(xn[3:7])
+        xn[_Q] /= np.linalg.norm(xn[_Q])
         xs[k + 1] = xn
     return xs
 
@@ -469,12 +474,12 @@ def _inequality(spec, x, x_ref) -> list:
     if kind == "max_altitude":
         return [x[2] - nums[0]]
     if kind == "speed":
-        return [ca.sumsqr(x[7:10]) - nums[0] ** 2]
+        return [ca.sumsqr(x[_V]) - nums[0] ** 2]
     margin, slope, h = nums
     clearance = x[2] - (x_ref[2] - h) - margin
     rows = [-clearance]
     if slope > 0:
-        rows.append(slope**2 * ca.sumsqr(x[0:2] - x_ref[0:2]) - clearance**2)
+        rows.append(slope**2 * ca.sumsqr(x[_P][:2] - x_ref[_P][:2]) - clearance**2)
     return rows
 
 
@@ -905,18 +910,18 @@ def _coop_model():
     psi, s = x[15], x[16]
     a, w = u[4], u[5]
     c, sn = ca.cos(psi), ca.sin(psi)
-    v_rel = x[7:10]
+    v_rel = x[_V]
     v_d = ca.vertcat(s * c, s * sn, 0)
     a_d = ca.vertcat(a * c - s * w * sn, a * sn + s * w * c, 0)
-    d_abs = f13(ca.vertcat(x[0:7], v_rel + v_d, x[10:13]), u[0:NU], th)
-    xdot = ca.vertcat(v_rel, d_abs[3:7], d_abs[7:10] - a_d, d_abs[10:13], s * c, s * sn, w, a)
+    d_abs = f13(ca.vertcat(x[_P], x[_Q], v_rel + v_d, x[_W]), u[0:NU], th)
+    xdot = ca.vertcat(v_rel, d_abs[_Q], d_abs[_V] - a_d, d_abs[_W], s * c, s * sn, w, a)
     f = ca.Function("f_coop", [x, u, th], [xdot])
     k1 = f(x, u, th)
     k2 = f(x + 0.5 * ts * k1, u, th)
     k3 = f(x + 0.5 * ts * k2, u, th)
     k4 = f(x + ts * k3, u, th)
     xn = x + ts / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-    xn = ca.vertcat(xn[0:3], xn[3:7] / ca.norm_2(xn[3:7]), xn[7:NX_COOP])
+    xn = ca.vertcat(xn[_P], xn[_Q] / ca.norm_2(xn[_Q]), xn[_V.start : NX_COOP])
     F_coop = ca.Function("F_coop", [x, u, ts, th], [xn])
     xr = ca.SX.sym("xref", NX_COOP)
     E_coop = ca.Function("E_coop", [x, xr], [ca.vertcat(E(x[:NX], xr[:NX]), x[NX:] - xr[NX:])])
