@@ -121,3 +121,33 @@ def test_cooperative_bad_input():
         qj.scenario("landing_nmpc", cooperative=True, lag_aware=True)
     with pytest.raises(ValueError, match=r"ugv_model\(\): yaw_rate_max"):
         ugv_model(yaw_rate_max=-1.0)
+
+
+def test_field_and_relative_state_are_the_literal_slices_to_the_bit():
+    """Written with the layout, the joint field and the relative state are what the literal
+    indices computed (the code before the layout)."""
+    model = CooperativeModel()
+
+    def field(x, u):
+        g, w = x[13:17], u[4:6]
+        c, s = jnp.cos(g[2]), jnp.sin(g[2])
+        zero = jnp.zeros_like(c)
+        v_deck = g[3] * jnp.stack([c, s, zero])
+        a_deck = jnp.stack([w[0] * c - g[3] * w[1] * s, w[0] * s + g[3] * w[1] * c, zero])
+        f = qj.dynamics(jnp.concatenate([x[0:7], x[7:10] + v_deck, x[10:13]]), u[0:4], PARAMS)
+        return jnp.concatenate(
+            [x[7:10], f[3:7], f[7:10] - a_deck, f[10:13], model.ugv.vector_field(g, w)])
+
+    def relative(x, g, h):
+        v_deck = g[3] * jnp.stack([jnp.cos(g[2]), jnp.sin(g[2]), jnp.zeros_like(g[2])])
+        c = jnp.stack([g[0], g[1], h])
+        return jnp.concatenate([x[0:3] - c, x[3:7], x[7:10] - v_deck, x[10:13], g])
+
+    k1, k2, k3 = jax.random.split(jax.random.PRNGKey(3), 3)
+    x = jax.random.normal(k1, (17,))
+    u = 0.07 * jax.random.uniform(k2, (6,))
+    np.testing.assert_array_equal(jax.jit(lambda x, u: model.vector_field(x, u, PARAMS))(x, u),
+                                  jax.jit(field)(x, u))
+    g = jax.random.normal(k3, (4,))
+    np.testing.assert_array_equal(jax.jit(relative_state)(x[:13], g, 0.3),
+                                  jax.jit(relative)(x[:13], g, 0.3))

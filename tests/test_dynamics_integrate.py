@@ -407,3 +407,88 @@ def test_float32_smoke(float32):
         assert out.dtype == jnp.float32 and out.shape == shape
         assert bool(jnp.all(jnp.isfinite(out)))
     assert quadjax.STATE_DIM == 13 and quadjax.INPUT_DIM == 4
+
+
+# -------------------------------------------------------------------------------------------------
+# the state layout: named blocks in place of literal indices, bit-equal to the literal slices
+
+
+def test_layout_is_the_thesis_state():
+    """The documented layout ``[p (3), q (4), v (3), omega (3)]`` (2.3.10), written here as
+    indices, and the models' extensions after it."""
+    from quadjax.dynamics import LAYOUT
+
+    assert (LAYOUT.position, LAYOUT.quaternion, LAYOUT.velocity, LAYOUT.rates) == (
+        slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13))
+    assert LAYOUT.size == quadjax.STATE_DIM == 13
+    assert LAYOUT.span("velocity", "rates") == slice(7, 13)
+    assert quadjax.MotorLagModel.layout.block("thrust") == slice(13, 17)
+    assert quadjax.MotorLagModel.state_dim == 17
+    assert quadjax.CooperativeModel.layout.block("ugv") == slice(13, 17)
+    assert quadjax.CooperativeModel.state_dim == 17
+
+
+@given(st.integers(0, 2**31 - 1), st.sampled_from([(), (5,), (2, 3)]))
+def test_layout_unpack_then_pack_is_the_identity_to_the_bit(seed, batch):
+    from quadjax.dynamics import LAYOUT, position, quaternion, rates, rigid_body, velocity
+
+    for layout in (LAYOUT, quadjax.MotorLagModel.layout):
+        x = jax.random.normal(jax.random.PRNGKey(seed), (*batch, layout.size))
+        np.testing.assert_array_equal(layout.pack(**layout.unpack(x)), x)
+        parts = layout.unpack(x)
+        np.testing.assert_array_equal(position(x), x[..., 0:3])
+        np.testing.assert_array_equal(quaternion(x), x[..., 3:7])
+        np.testing.assert_array_equal(velocity(x), x[..., 7:10])
+        np.testing.assert_array_equal(rates(x), x[..., 10:13])
+        np.testing.assert_array_equal(rigid_body(x), x[..., :13])
+        assert [p.shape[-1] for p in parts.values()] == [n for _, n in layout.blocks]
+
+
+def test_layout_errors_name_the_rule():
+    from quadjax.dynamics import LAYOUT, StateLayout
+
+    with pytest.raises(ValueError, match="no block 'thrust'"):
+        LAYOUT.block("thrust")
+    with pytest.raises(ValueError, match="distinct names"):
+        LAYOUT.extend(("position", 2))
+    with pytest.raises(ValueError, match="last axis of 13"):
+        LAYOUT.unpack(jnp.zeros(12))
+    with pytest.raises(ValueError, match="give exactly the blocks"):
+        LAYOUT.pack(position=jnp.zeros(3))
+    with pytest.raises(ValueError, match="state_dim == layout.size"):
+
+        class Wrong(quadjax.QuadrotorModel):  # a state dimension without its layout
+            state_dim = 15
+
+    class Extended(quadjax.QuadrotorModel):  # the layout gives the dimension
+        layout = LAYOUT.extend(("battery", 1))
+
+    assert Extended.state_dim == 14
+    assert StateLayout().size == 13
+
+
+def _renormalize_literal(x):  # the literal slices of the code before the layout
+    return jnp.concatenate([x[:3], quadjax.rotations.quat_normalize(x[3:7]), x[7:]])
+
+
+@given(st.integers(0, 2**31 - 1), st.sampled_from([13, 17]))
+def test_renormalize_is_the_literal_slices_to_the_bit(seed, n):
+    from quadjax.integrate import renormalize
+
+    x = jax.random.normal(jax.random.PRNGKey(seed), (n,))
+    np.testing.assert_array_equal(jax.jit(renormalize)(x), jax.jit(_renormalize_literal)(x))
+
+
+def test_model_rollout_is_the_integrator_rollout_to_the_bit():
+    """The two public rollouts run one implementation (``mpc.ddp.rollout``) on the same step;
+    a Python loop of the model's step is the independent reference."""
+    model = quadjax.QuadrotorModel()
+    us = jnp.tile(U_TUMBLE, (20, 1))
+    a = jax.jit(model.rollout)(X_TUMBLE, us, PARAMS, 0.01)
+    np.testing.assert_array_equal(a, rollout_jit(X_TUMBLE, us, PARAMS, 0.01))
+    step = jax.jit(model.step)
+    x, loop = X_TUMBLE, [X_TUMBLE]
+    for u in us:
+        x = step(x, u, PARAMS, 0.01)
+        loop.append(x)
+    np.testing.assert_allclose(a, jnp.stack(loop), rtol=1e-14, atol=1e-15)

@@ -277,3 +277,19 @@ def test_extrapolate_reference_custom_attitude_and_jit():
     ref = np.asarray(f(jnp.zeros(3), jnp.ones(3), 0.1, 5, q))
     np.testing.assert_allclose(ref[:, 3:7], np.tile(q, (6, 1)), rtol=1e-15)
     np.testing.assert_allclose(ref[-1, :3], [0.5, 0.5, 0.5], rtol=1e-15)
+
+
+def test_measurement_noise_lands_in_its_own_block_only():
+    """Noise on one of [position, attitude, velocity, rates] changes that block of the state and
+    leaves the other three x's own, to the bit (the blocks of the thesis' layout, by index)."""
+    import quadjax as qj
+
+    blocks = [slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13)]
+    x = hover_state((0.1, -0.2, 1.0)).at[7:].set(jnp.array([0.3, -0.1, 0.2, 1.0, -2.0, 0.5]))
+    for i in range(len(blocks)):
+        std = [0.0] * 4
+        std[i] = 0.05
+        y = jax.jit(qj.measured_state)(x, 3, ugv(PARAMS, noise_std=tuple(std), noise_seed=7))
+        for j, other in enumerate(blocks):
+            same = np.array_equal(np.asarray(y[other]), np.asarray(x[other]))
+            assert same == (i != j), (i, j)

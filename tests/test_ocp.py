@@ -541,3 +541,17 @@ def test_a_short_budget_is_reported_as_such():
     sol = _solve(x0, xref, weights, params, SolverConfig(horizon=100, max_iters=60))
     assert sol.result == RESULTS.max_steps_reached
     assert int(sol.stats.iterations) == 60
+
+
+def test_state_error_is_the_literal_slices_to_the_bit():
+    """The layout's blocks give the error the literal indices gave (a 13- and a 17-state)."""
+    from quadjax.rotations import identity_deviation
+
+    def literal(x, xref):  # the code before the layout
+        return jnp.concatenate([x[0:3] - xref[0:3], identity_deviation(x[3:7], xref[3:7]),
+                                x[7:10] - xref[7:10], x[10:13] - xref[10:13], x[13:] - xref[13:]])
+
+    for n in (13, 17):
+        x, xref = jax.random.normal(jax.random.PRNGKey(n), (2, n))
+        got = jax.jit(quadjax.ocp.state_error)(x, xref)
+        np.testing.assert_array_equal(got, jax.jit(literal)(x, xref))
