@@ -115,7 +115,7 @@ class MinAltitude(Constraint):
     z: jax.Array
 
     def __call__(self, x, u, args):
-        return jnp.reshape(self.z - x[2], (1,))
+        return jnp.reshape(self.z - x[LAYOUT.position][2], (1,))
 
 
 class MaxAltitude(Constraint):
@@ -124,7 +124,7 @@ class MaxAltitude(Constraint):
     z: jax.Array
 
     def __call__(self, x, u, args):
-        return jnp.reshape(x[2] - self.z, (1,))
+        return jnp.reshape(x[LAYOUT.position][2] - self.z, (1,))
 
 
 class AboveDeck(Constraint):
@@ -140,9 +140,9 @@ class AboveDeck(Constraint):
     reference_height: jax.Array
 
     def __call__(self, x, u, args):
-        deck_z = args.x_ref[2] - self.reference_height
+        deck_z = args.x_ref[LAYOUT.position][2] - self.reference_height
         d = _safe_norm(x[LAYOUT.position][:2] - args.x_ref[LAYOUT.position][:2])
-        return jnp.reshape(self.margin + self.slope * d - (x[2] - deck_z), (1,))
+        return jnp.reshape(self.margin + self.slope * d - (x[LAYOUT.position][2] - deck_z), (1,))
 
 
 class SpeedLimit(Constraint):

@@ -397,7 +397,8 @@ def apply_plant_effects(thrust_sat, x, t, params: QuadParams, env: Environment):
     amplification). Height is taken above the surface below the quadrotor.
     """
     t_rotor = env.rotor_gain * thrust_sat
-    height = x[2] - surface_height(x[:3], t, env)
+    p = x[LAYOUT.position]
+    height = p[2] - surface_height(p, t, env)
     factor = 1.0 + env.ground_effect_gain * (ground_effect(height, params) - 1.0)
     return jnp.where(t_rotor > 0, factor * t_rotor, t_rotor)
 

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .closed_loop import STATUS, Trajectory
+from .dynamics import position, quaternion
 from .mpc import RESULTS
 
 __all__ = [
@@ -77,15 +78,16 @@ def run_metrics(tr: Trajectory, ts):
     1 when both are). diverging (bool): error_growth > ``DIVERGENCE_GROWTH`` and the last window's
     RMS > ``DIVERGENCE_FLOOR_M``; a run still inside the 5 cm band can be diverging.
     """
-    z, z_ref = tr.x[:, 2], tr.p_ref[:, 2]
-    err = jnp.sqrt(jnp.sum((tr.x[:, :3] - tr.p_ref) ** 2, axis=1))
+    p = position(tr.x)
+    z, z_ref = p[:, 2], tr.p_ref[:, 2]
+    err = jnp.sqrt(jnp.sum((p - tr.p_ref) ** 2, axis=1))
     # the last STEADY_WINDOW_S seconds as a per-lane count of samples, so that ``ts`` may be traced
     # (a batch of lanes with different sample times)
     n_samples = z.shape[0]
     n_window = jnp.clip(jnp.round(STEADY_WINDOW_S / jnp.asarray(ts, z.dtype)), 1, n_samples)
     in_window = jnp.arange(n_samples) >= n_samples - n_window
     steady = jnp.sum(jnp.where(in_window, jnp.abs(z - z_ref), 0.0)) / n_window
-    start_above = tr.x[0, 2] > z_ref[0]
+    start_above = p[0, 2] > z_ref[0]
     past = jnp.where(start_above, z_ref - z, z - z_ref)
     overshoot = jnp.maximum(jnp.max(past), 0.0)
     outside = err >= SETTLE_RADIUS_M
@@ -95,7 +97,8 @@ def run_metrics(tr: Trajectory, ts):
     settle = jnp.where(never, jnp.nan, tr.t[jnp.minimum(last_out + 1, err.shape[0] - 1)])
     # tilt = 2 asin(sqrt(qx^2 + qy^2)) (cos tilt = 1 - 2 (qx^2 + qy^2)), with a double-where
     # square root so that its derivative is finite (zero) at the level attitude
-    s2 = tr.x[:, 4] ** 2 + tr.x[:, 5] ** 2
+    q = quaternion(tr.x)
+    s2 = q[:, 1] ** 2 + q[:, 2] ** 2
     level = s2 <= 0.0
     s = jnp.where(level, 0.0, jnp.sqrt(jnp.where(level, 1.0, s2)))
     tilt = jnp.degrees(2.0 * jnp.arcsin(jnp.clip(s, 0.0, 1.0)))
