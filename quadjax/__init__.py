@@ -1,6 +1,5 @@
 """quadjax: adaptive nonlinear MPC (NMPC + L1) of a quadrotor landing on a moving UGV, in JAX."""
 
-__version__ = "0.1.0"
 
 from . import constraints, rotations
 from .closed_loop import STATUS, Scenario, SimConfig, Trajectory, simulate, simulate_batch
@@ -50,6 +49,7 @@ from .scenarios import FAULT_SCENARIOS, SCENARIOS, override_names, scenario, sce
 from .sweeps import SweepConfig, load_sweep, sweep
 from .trajectories import load_trajectories, save_trajectories
 from .tuning import TuneResult, load_weights, sensitivity, tune
+from .version import __version__ as __version__
 
 # ``quadjax.scenarios`` is the function (it shadows the module's name here): it carries the
 # module's ``override_names`` so that ``quadjax.scenarios.override_names()`` works as well

@@ -29,7 +29,7 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
-from . import __version__, closed_loop, reports, rundir, sweeps, tuning
+from . import closed_loop, reports, rundir, sweeps, tuning
 from .closed_loop import STATUS, SimConfig
 from .fleets import (
     FLEET_DEFAULTS,
@@ -63,6 +63,7 @@ from .sweeps import (
 )
 from .trajectories import save_trajectories
 from .tuning import load_weights, parse_tune_config
+from .version import __version__
 
 # the entry points that compile (closed_loop.simulate_batch, sweeps.sweep, tuning.tune,
 # tuning.sensitivity) are called through their modules, so that a caller or a test that replaces

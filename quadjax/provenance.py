@@ -12,6 +12,8 @@ import platform
 import subprocess
 import sys
 
+from .version import __version__
+
 __all__ = ["provenance"]
 
 
@@ -61,7 +63,6 @@ def provenance(argv=None) -> dict:
     import jax
     import jaxlib
 
-    from . import __version__
 
     return dict(
         quadjax_version=__version__,

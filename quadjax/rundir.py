@@ -23,6 +23,8 @@ import os
 import pathlib
 import shutil
 
+from .version import __version__
+
 __all__ = ["MANIFEST", "fingerprint", "check_not_file", "check", "prepare", "read"]
 
 MANIFEST = "run.json"
@@ -140,7 +142,6 @@ def prepare(out, command: str, arguments: dict, *, force=False, option="--out", 
         _empty(out)
     out.mkdir(parents=True, exist_ok=True)
     if state != "same" or not (out / MANIFEST).is_file():
-        from . import __version__
 
         manifest = dict(
             file_version=_FILE_VERSION,

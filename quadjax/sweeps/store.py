@@ -12,11 +12,12 @@ import warnings
 import jax
 import numpy as np
 
-from .. import __version__, rundir
+from .. import rundir
 from ..closed_loop import STATUS
 from ..fleets import FLEET_OUTCOMES
 from ..metrics import SETTLE_RADIUS_M
 from ..provenance import provenance
+from ..version import __version__
 
 __all__ = [
     "chunk_name",
