@@ -43,9 +43,12 @@ from .metrics import CLAIMS, METRIC_NAMES, check_claims, claim_probabilities, to
 from .mpc import native
 from .native_model import LIBRARY
 from .ocp import SolverConfig
+from .options import options as options_schema
+from .options import table as options_table
 from .parallel import batch_devices, host_device_flag
 from .provenance import provenance
 from .scenarios import (
+    DEFAULTS,
     FAULT_SCENARIOS,
     SCENARIOS,
     override_table,
@@ -62,7 +65,7 @@ from .sweeps import (
     parse_config,
 )
 from .trajectories import save_trajectories
-from .tuning import load_weights, parse_tune_config
+from .tuning import TuneConfig, load_weights, parse_tune_config
 from .version import __version__
 
 # the entry points that compile (closed_loop.simulate_batch, sweeps.sweep, tuning.tune,
@@ -95,7 +98,7 @@ def _reproduce(args) -> int:
         jax.config.update("jax_enable_x64", True)
     cache = _compile_cache(args.no_cache)
     from .plots import write_figures
-    ts = 0.01
+    ts = DEFAULTS["ts"]
     steps = int(round(args.duration / ts))
     every = max(1, steps // 50)
     config = SimConfig(
@@ -204,7 +207,13 @@ def _check_int(option, value, lo):
         raise ValueError(f"{option} = {value!r} violates the rule: an integer >= {lo}")
 
 
-def _check_duration(option, value, ts=0.01):
+def _help(schema, name, default):
+    """A flag's help from the option's declaration (quadjax.options), with the command's default."""
+    spec = options_schema(schema)[name]
+    return f"{spec.doc} ({spec.rule}; default {default})"
+
+
+def _check_duration(option, value, ts=DEFAULTS["ts"]):
     if not (math.isfinite(value) and value > 0):
         raise ValueError(f"{option} = {value!r} violates the rule: finite and > 0 (seconds)")
     if round(value / ts) < 1:
@@ -222,7 +231,7 @@ def _faults(config, weights, args) -> str:
     )
     jax.block_until_ready(trajs)
     t_sim = time.perf_counter() - t0
-    metrics = to_records(names, trajs, 0.01)
+    metrics = to_records(names, trajs, DEFAULTS["ts"])
     with open(os.path.join(args.out, "faults.json"), "w") as f:
         json.dump(metrics, f, indent=2)
     save_trajectories(os.path.join(args.out, "faults_trajectories.npz"), names, trajs)
@@ -252,9 +261,9 @@ def _cooperative(config, weights, args, names, metrics, lf_trajs) -> str:
     trajs = closed_loop.simulate_batch(batch, dataclasses.replace(config, progress_every=0))
     jax.block_until_ready(trajs)
     t_sim = time.perf_counter() - t0
-    coop = to_records(landings, trajs, 0.01)
+    coop = to_records(landings, trajs, DEFAULTS["ts"])
     w = np.asarray(trajs.u_ugv)
-    effort = np.sum(w[..., 0] ** 2 + w[..., 1] ** 2, axis=1) * 0.01
+    effort = np.sum(w[..., 0] ** 2 + w[..., 1] ** 2, axis=1) * DEFAULTS["ts"]
     for i, n in enumerate(landings):
         coop[n]["ugv_effort"] = float(effort[i])
         coop[n]["ugv_max_accel_mps2"] = float(np.max(np.abs(w[i, :, 0])))
@@ -559,7 +568,8 @@ def _sensitivity(args) -> int:
     _check_int("--horizon", args.horizon, 1)
     jax.config.update("jax_enable_x64", True)
     cache = _compile_cache(args.no_cache)
-    cfg = SimConfig(steps=int(round(args.duration / 0.01)), horizon=args.horizon, init_iters=20)
+    cfg = SimConfig(steps=int(round(args.duration / DEFAULTS["ts"])), horizon=args.horizon,
+                    init_iters=20)
     wrt = args.wrt.split(",")
     metrics = args.metrics.split(",") if args.metrics else None
     da = tuning.sensitivity(args.scenario, wrt, metrics, config=cfg)  # validates its names first
@@ -679,11 +689,19 @@ def _list(args) -> int:
         lines += [f"  {n:<28} {fmt(v):<24} {FLEET_UNITS[n]}".rstrip()
                   for n, v in FLEET_DEFAULTS.items()]
     if what in ("all", "predictions"):
-        lines += ["prediction models (a sweep's `prediction`):"]
+        lines += ["prediction models (scenario(name, prediction=...), a sweep's `prediction`):"]
         lines += [
-            f"  {n:<14} " + (", ".join(f"scenario({k}=True)" for k in kw) or "the stock model")
+            f"  {n:<14} "
+            + (", ".join(f"scenario({k}={v!r})" for k, v in kw.items()) or "the stock model")
             for n, kw in PREDICTIONS.items()
         ]
+    if what in ("all", "options"):
+        for cls, where in ((SimConfig, "SimConfig: the closed loop"),
+                           (SolverConfig, "SolverConfig: the NMPC's solver (SimConfig(solver=...))"),
+                           (TuneConfig, "tune config (`quadjax tune`)")):
+            lines += [f"options of {where}: name, default, rule, doc:"]
+            lines += [f"  {n:<18} {fmt(d)!s:<10} {rule}; {doc}"
+                      for n, _, d, rule, doc in options_table(cls)]
     print("\n".join(lines))
     return 0
 
@@ -771,9 +789,9 @@ def _parser():
     out_options(rep, "a rerun of the same arguments rewrites its own files")
     rep.add_argument("--scenarios", default="", help="comma-separated subset (default: all)")
     rep.add_argument("--duration", type=float, default=10.0, help="seconds per run (default 10)")
-    rep.add_argument("--horizon", type=int, default=100, help="NMPC horizon N (default 100)")
+    rep.add_argument("--horizon", type=int, default=100, help=_help(SolverConfig, "horizon", 100))
     rep.add_argument(
-        "--l1-substeps", type=int, default=1, help="L1 samples per NMPC step (default 1)"
+        "--l1-substeps", type=int, default=1, help=_help(SimConfig, "l1_substeps", 1)
     )
     rep.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -886,7 +904,7 @@ def _parser():
         "--metrics", default="", help="comma-separated run_metrics names (default: all)"
     )
     se.add_argument("--duration", type=float, default=6.0, help="seconds (default 6)")
-    se.add_argument("--horizon", type=int, default=50, help="NMPC horizon N (default 50)")
+    se.add_argument("--horizon", type=int, default=50, help=_help(SolverConfig, "horizon", 50))
     se.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
     fl = sub.add_parser(
         "fleet", help="several quadrotors land on (or take off from) the pads of one UGV deck"
@@ -900,7 +918,7 @@ def _parser():
                     help="whom each vehicle yields to (default priority; none: no separation "
                     "constraints)")
     fl.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
-    fl.add_argument("--horizon", type=int, default=100, help="NMPC horizon N (default 100)")
+    fl.add_argument("--horizon", type=int, default=100, help=_help(SolverConfig, "horizon", 100))
     fl.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a fleet setting (separation, slot_gap, pads, downwash_gain, ...) or a "
                     "scenario() override of every vehicle; repeatable")
@@ -914,13 +932,15 @@ def _parser():
     fl.add_argument("--quiet", action="store_true", help="no progress bar")
     out_options(fl, "a rerun of the same arguments rewrites its own files")
     ls = sub.add_parser(
-        "list", help="scenarios, fault scenarios, overrides (defaults, units), metrics, models"
+        "list", help="scenarios, fault scenarios, overrides (defaults, units), metrics, models, "
+        "options"
     )
     ls.add_argument(
         "what",
         nargs="?",
         default="all",
-        choices=["all", "scenarios", "faults", "overrides", "metrics", "predictions", "fleet"],
+        choices=["all", "scenarios", "faults", "overrides", "metrics", "predictions", "fleet",
+                 "options"],
         help="what to list (default: all)",
     )
     return parser

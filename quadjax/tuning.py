@@ -36,9 +36,11 @@ from tqdm.auto import tqdm
 from . import reports
 from .closed_loop import SimConfig, simulate, simulate_core
 from .metrics import run_metrics
+from .ocp import SolverConfig
+from .options import describe, option, options, parse
 from .params import hover_thrust
 from .provenance import provenance
-from .scenarios import SCENARIOS, override_names, scenario, stack
+from .scenarios import DEFAULTS, SCENARIOS, SETTINGS, override_names, scenario, stack
 from .sweeps.config import base_value, load_table
 from .sweeps.weights import TUNABLE, load_weights
 
@@ -62,40 +64,27 @@ __all__ = [
 ]
 
 OBJECTIVES = ("tracking",)
-_TOP = {
-    "parameters": "list of names of TUNABLE (default ['q_far', 'q_close'])",
-    "objective": "'tracking' (the only one so far)",
-    "effort_weight": "weight of the thrust-effort term (default 0.1)",
-    "optimizer": "an optax optimiser by name (default 'adam')",
-    "learning_rate": "> 0 (default 0.1), on the log-parameters",
-    "iterations": "optimiser steps >= 1 (default 20)",
-    "horizon": "NMPC horizon N (default 50)",
-    "duration": "seconds simulated per run (default 6.0)",
-    "ts": "control sample time (default 0.01 s)",
-    "init_iters": "iterations of the converged solve at t = 0 (default 20)",
-    "gradient": "'forward' (default) or 'reverse'",
-    "train": "table: scenario = name, then overrides; a list value makes one run per value",
-    "heldout": "same form as train; never seen by the optimiser",
-}
-
-
 def _err(key, value, rule, kind=ValueError):
     raise kind(f"tune config: {key} = {value!r} {rule}")
 
 
 @dataclasses.dataclass(frozen=True)
 class TuneConfig:
+    """A validated tune config (:func:`parse_tune_config`); its scalar keys are declared once
+    (:mod:`quadjax.options`), the parser, the reference of the keys and the errors read them."""
+
     parameters: tuple = ("q_far", "q_close")
-    objective: str = "tracking"
-    effort_weight: float = 0.1
-    optimizer: str = "adam"
-    learning_rate: float = 0.1
-    iterations: int = 20
-    horizon: int = 50
-    duration: float = 6.0
-    ts: float = 0.01
-    init_iters: int = 20
-    gradient: str = "forward"
+    objective: str = option("tracking", "the objective", choices=OBJECTIVES)
+    effort_weight: float = option(0.1, "weight of the thrust-effort term", low=0.0)
+    optimizer: str = option("adam", "an optax optimiser by name (e.g. 'adam', 'sgd', 'lion')")
+    learning_rate: float = option(0.1, "step size on the log-parameters", low=0.0, low_open=True)
+    iterations: int = option(20, "optimiser steps", low=1)
+    horizon: int = option(50, options(SolverConfig)["horizon"].doc, low=1)
+    duration: float = option(6.0, "seconds simulated per run", low=0.0, low_open=True)
+    ts: float = option(DEFAULTS["ts"], SETTINGS["ts"].doc, unit="s", low=0.0, low_open=True)
+    init_iters: int = option(20, options(SimConfig)["init_iters"].doc, low=1)
+    gradient: str = option("forward", "forward- or reverse-mode gradient of the closed loop",
+                           choices=("forward", "reverse"))
     train: tuple = ()  # ((scenario, {overrides}), ...)
     heldout: tuple = ()
 
@@ -109,6 +98,14 @@ class TuneConfig:
         d["heldout"] = [dict(scenario=s, **kw) for s, kw in self.heldout]
         d["parameters"] = list(self.parameters)
         return d
+
+
+_TOP = {
+    "parameters": "list of names of TUNABLE (default ['q_far', 'q_close'])",
+    **{name: describe(TuneConfig, name) for name in options(TuneConfig)},
+    "train": "table: scenario = name, then overrides; a list value makes one run per value",
+    "heldout": "same form as train; never seen by the optimiser",
+}
 
 
 def _runs(key, table):
@@ -180,38 +177,13 @@ def parse_tune_config(config) -> TuneConfig:
             _err("parameters", p, f"is not tunable; known: {', '.join(TUNABLE)}")
     if len(set(params)) != len(params):
         _err("parameters", params, "names a parameter twice")
-    objective = cfg.get("objective", "tracking")
-    if objective not in OBJECTIVES:
-        _err("objective", objective, f"is not one of {list(OBJECTIVES)}")
-    numbers = {}
-    for key, default, rule, ok in (
-        ("effort_weight", 0.1, ">= 0", lambda v: v >= 0),
-        ("learning_rate", 0.1, "> 0", lambda v: v > 0),
-        ("duration", 6.0, "> 0", lambda v: v > 0),
-        ("ts", 0.01, "> 0", lambda v: v > 0),
-    ):
-        v = cfg.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            _err(key, v, "must be a number", TypeError)
-        if not (math.isfinite(v) and ok(v)):
-            _err(key, v, f"violates the rule: finite and {rule}")
-        numbers[key] = float(v)
-    ints = {}
-    for key, default in (("iterations", 20), ("horizon", 50), ("init_iters", 20)):
-        v = cfg.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, int):
-            _err(key, v, "must be an integer", TypeError)
-        if v < 1:
-            _err(key, v, "violates the rule: >= 1")
-        ints[key] = v
-    if round(numbers["duration"] / numbers["ts"]) < 1:
-        _err("duration", numbers["duration"], f"is shorter than one sample ts = {numbers['ts']}")
-    opt = cfg.get("optimizer", "adam")
-    if not _is_optimizer(opt, numbers["learning_rate"]):
-        _err("optimizer", opt, "is not an optax optimiser (e.g. 'adam', 'sgd', 'adamw', 'lion')")
-    gradient = cfg.get("gradient", "forward")
-    if gradient not in ("forward", "reverse"):
-        _err("gradient", gradient, "must be 'forward' or 'reverse'")
+    scalars = {name: spec.default for name, spec in options(TuneConfig).items()}
+    scalars.update(parse(TuneConfig, cfg, "tune config"))
+    if round(scalars["duration"] / scalars["ts"]) < 1:
+        _err("duration", scalars["duration"], f"is shorter than one sample ts = {scalars['ts']}")
+    if not _is_optimizer(scalars["optimizer"], scalars["learning_rate"]):
+        _err("optimizer", scalars["optimizer"],
+             "is not an optax optimiser (e.g. 'adam', 'sgd', 'adamw', 'lion')")
     if "train" not in cfg:
         raise ValueError("tune config: a [train] table is required (scenario = name, overrides)")
     train = _runs("train", cfg["train"])
@@ -222,7 +194,7 @@ def parse_tune_config(config) -> TuneConfig:
                 if p in kw:
                     _err(f"{key}.{p}", kw[p], "is a tuned parameter: it cannot also be fixed")
             try:
-                scenario(s, ts=numbers["ts"], **kw)
+                scenario(s, ts=scalars["ts"], **kw)
             except (ValueError, TypeError) as e:
                 raise type(e)(f"tune config: {key} run {dict(scenario=s, **kw)}: {e}") from None
     if heldout and sorted(map(repr, heldout)) == sorted(map(repr, train)):
@@ -231,16 +203,7 @@ def parse_tune_config(config) -> TuneConfig:
             "about generalisation",
             stacklevel=2,
         )
-    return TuneConfig(
-        parameters=tuple(params),
-        objective=objective,
-        optimizer=opt,
-        gradient=gradient,
-        train=train,
-        heldout=heldout,
-        **numbers,
-        **ints,
-    )
+    return TuneConfig(parameters=tuple(params), train=train, heldout=heldout, **scalars)
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -22,8 +22,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..closed_loop import SimConfig
 from ..fleets import MISSIONS, SCHEMES, fleet
+from ..ocp import SolverConfig
+from ..options import Option, describe, options, parse
 from ..params import crazyflie
+from ..predictions import PREDICTIONS as registered_predictions
 from ..scenarios import (
     DEFAULTS,
     FAULT_SCENARIOS,
@@ -62,6 +66,21 @@ _VECTOR_NAMES = {"platform_half_size", "start_offset", "q_far", "q_close", "nois
 }
 
 
+#: the sweep's own scalar keys, declared once (quadjax.options); the loop's and the solver's keys
+#: are those of SimConfig and SolverConfig, so their rules and docs are read from there
+_OWN_SCHEMA = {
+    "samples": Option("int", 1, "Monte-Carlo draws per grid point (dimension 'sample'; 1: none)",
+                      low=1, name="samples"),
+    "seed": Option("int", 0, "seed of the Monte-Carlo draws", low=0, name="seed"),
+    "chunk": Option("int", 16, "runs per compiled call and per written chunk", low=1,
+                    name="chunk"),
+}
+_SIM_SCHEMA = {name: spec for name, spec in options(SimConfig).items()
+               if name in ("l1_substeps", "plant_substeps", "init_iters")}
+_SIM_SCHEMA["rti_iters"] = options(SolverConfig)["rti_iters"]
+#: every scalar key read through the schema, in the order of the manifest
+_SCHEMA = {**_OWN_SCHEMA, **_SIM_SCHEMA}
+
 _TOP_KEYS = {
     "scenario": "a name of quadjax.SCENARIOS or FAULT_SCENARIOS, or a list of them (then a "
     "dimension 'scenario')",
@@ -69,15 +88,15 @@ _TOP_KEYS = {
     "horizon": "NMPC horizon N: an int or a list of ints (dimension 'horizon'; default 100)",
     "prediction": "the NMPC's model: 'stock' (default), 'lag_aware' (quadjax.MotorLagModel) or "
     "'ground_effect' (quadjax.GroundEffectModel above the deck), or a list (dimension 'prediction')",
-    "samples": "Monte-Carlo draws per grid point (dimension 'sample'; default 1 = none)",
-    "seed": "seed of the Monte-Carlo draws (default 0)",
-    "chunk": "runs per compiled call and per written chunk (default 16)",
+    "samples": describe(_SCHEMA, "samples"),
+    "seed": describe(_SCHEMA, "seed"),
+    "chunk": describe(_SCHEMA, "chunk"),
     "paired": "true (default): the same draws at every grid point; false: fresh draws per run",
     "dtype": "'float64' or 'float32' (default: JAX's current default float type)",
-    "l1_substeps": "L1 samples per NMPC step (default 1)",
-    "plant_substeps": "RK4 plant steps per L1 sample (default 1)",
-    "rti_iters": "SQP iterations per control step (default 1)",
-    "init_iters": "iterations of the converged solve at t = 0 (default 40)",
+    "l1_substeps": describe(_SCHEMA, "l1_substeps"),
+    "plant_substeps": describe(_SCHEMA, "plant_substeps"),
+    "rti_iters": describe(_SCHEMA, "rti_iters"),
+    "init_iters": describe(_SCHEMA, "init_iters"),
     "weights": "path of a tuned.json (quadjax tune): its weights override every run",
     "grid": "table: override name -> value or list of values (Cartesian product)",
     "monte_carlo": "table: override name -> {normal|uniform|lognormal = [a, b], relative, axes}",
@@ -423,8 +442,9 @@ def parse_config(config) -> SweepConfig:
                 raise type(e)(
                     f"sweep config: grid.{key} = {v!r} gives an invalid scenario: {e}"
                 ) from None
-    samples = _int_key(cfg, "samples", 1, 1)
-    if samples == 1 and mc_items:
+    scalars = {name: spec.default for name, spec in _SCHEMA.items()}
+    scalars.update(parse(_SCHEMA, cfg, "sweep config"))
+    if scalars["samples"] == 1 and mc_items:
         warnings.warn(
             "sweep config: samples = 1 runs the nominal point only; monte_carlo is ignored",
             stacklevel=2,
@@ -434,15 +454,9 @@ def parse_config(config) -> SweepConfig:
         scenario=tuple(names),
         duration=float(duration),
         horizon=tuple(int(n) for n in horizons),
-        samples=samples,
-        seed=_int_key(cfg, "seed", 0, 0),
-        chunk=_int_key(cfg, "chunk", 16, 1),
         paired=paired,
         dtype=dtype,
-        l1_substeps=_int_key(cfg, "l1_substeps", 1, 1),
-        plant_substeps=_int_key(cfg, "plant_substeps", 1, 1),
-        rti_iters=_int_key(cfg, "rti_iters", 1, 1),
-        init_iters=_int_key(cfg, "init_iters", 40, 1),
+        **{name: int(v) for name, v in scalars.items()},
         weights=weights,
         grid=tuple(grid_items),
         monte_carlo=tuple(mc_items),
@@ -471,14 +485,32 @@ def base_value(name, scenario_name):
 
 
 #: the ``prediction`` values and the ``scenario()`` keywords each stands for
-PREDICTIONS = {
-    "stock": {},
-    "lag_aware": {"lag_aware": True},
-    "ground_effect": {"predict_ground_effect": True},
-    "cooperative": {"cooperative": True},  # the joint UAV + UGV NMPC (quadjax.cooperative)
-    "delay_aware": {"delay_aware": True},  # the NMPC and L1 that know the measurement delay
-    "offset_free": {"offset_free": True},  # the NMPC that predicts the L1's unmatched force
-}
+class _Predictions(Mapping):
+    """The ``prediction`` values of a sweep and the ``scenario()`` keywords each stands for: every
+    name of the registry (``quadjax.predictions.PREDICTIONS``, a user's registered ones included)
+    and ``"delay_aware"`` (the NMPC and L1 that know the measurement delay: a controller, not a
+    prediction model, swept on the same axis)."""
+
+    def _names(self):
+        return [*registered_predictions, "delay_aware"]
+
+    def __getitem__(self, name):
+        if name == "delay_aware":
+            return {"delay_aware": True}
+        if name not in registered_predictions:
+            raise KeyError(name)
+        return {} if name == "stock" else {"prediction": name}
+
+    def __iter__(self):
+        return iter(self._names())
+
+    def __len__(self):
+        return len(self._names())
+
+
+#: the ``prediction`` values and the ``scenario()`` keywords each stands for (a live view of the
+#: registry)
+PREDICTIONS = _Predictions()
 
 
 def run_scenario(name, kw):
