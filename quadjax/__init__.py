@@ -4,7 +4,7 @@
 from . import constraints, rotations
 from .closed_loop import STATUS, Scenario, SimConfig, Trajectory, simulate, simulate_batch
 from .cooperative import CooperativeModel, UGVModel, ugv_model
-from .dynamics import INPUT_DIM, STATE_DIM, dynamics, hover_state, split_state
+from .dynamics import INPUT_DIM, LAYOUT, STATE_DIM, StateLayout, dynamics, hover_state, split_state
 from .environment import (
     Environment,
     apply_plant_effects,
@@ -116,6 +116,8 @@ __all__ = [
     "nmpc_step",
     "ocp_cost",
     "override_names",
+    "LAYOUT",
+    "StateLayout",
     "PREDICTIONS",
     "Prediction",
     "PredictionRequest",

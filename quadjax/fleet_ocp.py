@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from .constraints import downwash_rows, separation_rows
+from .dynamics import LAYOUT
 from .fleets import (
     FleetScenario,
     neighbour_plans,
@@ -92,7 +93,7 @@ def _pair_rows(p, fl: FleetScenario):
 
 def _summary(fl, xs, us, xref, w):
     cost = jax.vmap(_own_cost)(xs, us, xref, w)
-    p = jnp.swapaxes(xs[:, :, 0:3], 0, 1)  # (N + 1, n, 3)
+    p = jnp.swapaxes(xs[:, :, LAYOUT.position], 0, 1)  # (N + 1, n, 3)
     d = p[:, :, None, :] - p[:, None, :, :]
     n = xs.shape[0]
     dist = jnp.where(jnp.eye(n, dtype=bool), jnp.inf, jnp.sqrt(jnp.sum(d * d, axis=-1)))
@@ -111,22 +112,22 @@ def _joint(fl, x, t, config):
     def dynamics(z, u, args):
         params, h = args
         xs = jax.vmap(lambda xi, ui, pi: _STOCK.step(xi, ui, pi, h))(
-            z.reshape(n, 13), u.reshape(n, 4), params)
+            z.reshape(n, LAYOUT.size), u.reshape(n, 4), params)
         return xs.reshape(-1)
 
     def residual(z, u, arg):
         xr, q, r, u_ref = arg
-        e = jax.vmap(state_error)(z.reshape(n, 13), xr)
+        e = jax.vmap(state_error)(z.reshape(n, LAYOUT.size), xr)
         du = u.reshape(n, 4) - u_ref
         return jnp.concatenate([e.reshape(-1), du.reshape(-1)]), jnp.concatenate(
             [q.reshape(-1), r.reshape(-1)])
 
     def terminal(z, arg):
         xr, qN = arg
-        return jax.vmap(state_error)(z.reshape(n, 13), xr).reshape(-1), qN.reshape(-1)
+        return jax.vmap(state_error)(z.reshape(n, LAYOUT.size), xr).reshape(-1), qN.reshape(-1)
 
     stage_args = (jnp.swapaxes(xref[:, :-1], 0, 1),
-                  jnp.broadcast_to(w.q[None], (N, n, 13)),
+                  jnp.broadcast_to(w.q[None], (N, n, LAYOUT.size)),
                   jnp.broadcast_to(w.r[None], (N, n, 4)),
                   jnp.broadcast_to(w.u_ref[None], (N, n, 4)))
     lo, hi = jax.vmap(lambda p: tuple(jnp.broadcast_to(b, (4,)) for b in _STOCK.input_bounds(p)))(
@@ -140,14 +141,14 @@ def _joint(fl, x, t, config):
     first = jnp.arange(N) == 0
 
     def stage_rows(z, u, is_first):
-        g = _pair_rows(z.reshape(n, 13)[:, 0:3], fl)
+        g = _pair_rows(z.reshape(n, LAYOUT.size)[:, LAYOUT.position], fl)
         return jnp.where(is_first, -1.0, g)
 
     cons = Constraints(stage=stage_rows, terminal=lambda z, _: _pair_rows(
-        z.reshape(n, 13)[:, 0:3], fl), stage_args=first, terminal_args=jnp.zeros(()))
+        z.reshape(n, LAYOUT.size)[:, LAYOUT.position], fl), stage_args=first, terminal_args=jnp.zeros(()))
     u0 = jax.vmap(lambda p: hover_guess(p, N, dtype))(vs.model)  # (n, N, 4)
     al = solve_constrained(problem, cons, config.al_solver(), jnp.swapaxes(u0, 0, 1).reshape(N, -1))
-    xs = jnp.swapaxes(al.solution.x.reshape(N + 1, n, 13), 0, 1)
+    xs = jnp.swapaxes(al.solution.x.reshape(N + 1, n, LAYOUT.size), 0, 1)
     us = jnp.swapaxes(al.solution.u.reshape(N, n, 4), 0, 1)
     return _summary(fl, xs, us, xref, w)
 
@@ -167,7 +168,7 @@ def _distributed(fl, x, t, config, rounds):
     n, N = fl.size, config.horizon
     dtype = x.dtype
     xref, w = _references(fl, x, t, N)
-    plans0 = jnp.broadcast_to(x[:, None, 0:3], (n, N + 1, 3))
+    plans0 = jnp.broadcast_to(x[:, None, LAYOUT.position], (n, N + 1, 3))
 
     def solve_all(plans):
         flying = jnp.ones(n, bool)
@@ -183,7 +184,7 @@ def _distributed(fl, x, t, config, rounds):
 
     def round_(plans, _):
         sol = solve_all(plans)
-        return sol.x[:, :, 0:3], None
+        return sol.x[:, :, LAYOUT.position], None
 
     plans, _ = jax.lax.scan(round_, plans0, None, length=rounds)
     sol = solve_all(plans)

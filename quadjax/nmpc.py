@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 
 from .constraints import check as check_constraints
+from .dynamics import LAYOUT
 from .model import QuadrotorModel
 from .ocp import CostWeights, SolverConfig, shift_guess, solve_core, zero_multipliers
 from .params import QuadParams, hover_thrust
@@ -267,7 +268,7 @@ def nmpc_step(
     N = config.horizon
     v_hat = estimate_velocity(p_ref, state.p_ref_prev, ts)
     xref = extrapolate_reference(p_ref, v_hat, ts, N)
-    q = blend_weights(x[:3] - p_ref, params)
+    q = blend_weights(x[LAYOUT.position] - p_ref, params)
     weights = CostWeights(q, params.r, params.terminal_scale * q, params.u_ref)
     xref = extend_reference(xref.astype(x.dtype), params)
     sol, shifted = nmpc_solve(state, _augment(x, state), xref, weights, params, model, ts, config)

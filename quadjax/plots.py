@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .closed_loop import STATUS  # noqa: E402
+from .dynamics import LAYOUT  # noqa: E402
 
 __all__ = [
     "plot_run",
@@ -596,7 +597,7 @@ def plot_fleet(tr, fl, path, title="fleet"):
     side.set_xlabel("x (m)")
     side.set_ylabel("z (m)")
     side.set_title("side view (the deck at the start and the end)", fontsize=9)
-    pos = np.swapaxes(x[:, :, 0:3], 0, 1)
+    pos = np.swapaxes(x[:, :, LAYOUT.position], 0, 1)
     for i, j in _pairs(n):
         dist.plot(t, np.linalg.norm(pos[:, i] - pos[:, j], axis=1), lw=1, label=f"{i}-{j}")
     dist.axhline(float(np.asarray(fl.separation)), color="tab:red", ls="--", lw=1,
@@ -637,8 +638,8 @@ def animate_fleet(tr, fl, path, fps=20, every=5, title="fleet"):
     n = x.shape[0]
     colors = plt.cm.tab10(np.arange(n) % 10)
     fig, (top, side) = plt.subplots(1, 2, figsize=(9, 4))
-    lo = np.min(x[:, :, 0:3], axis=(0, 1)) - 0.3
-    hi = np.max(x[:, :, 0:3], axis=(0, 1)) + 0.3
+    lo = np.min(x[:, :, LAYOUT.position], axis=(0, 1)) - 0.3
+    hi = np.max(x[:, :, LAYOUT.position], axis=(0, 1)) + 0.3
     lo = np.minimum(lo, np.min(deck, axis=0) - half[0] - 0.1)
     hi = np.maximum(hi, np.max(deck, axis=0) + half[0] + 0.1)
     top.set_xlim(lo[0], hi[0])
@@ -664,7 +665,7 @@ def animate_fleet(tr, fl, path, fps=20, every=5, title="fleet"):
         c = deck[k]
         rect.set_xy((c[0] - half[0], c[1] - half[1]))
         slab.set_data([c[0] - half[0], c[0] + half[0]], [c[2], c[2]])
-        dots.set_offsets(x[:, k, 0:2])
+        dots.set_offsets(x[:, k, LAYOUT.position][:, :2])
         sdots.set_offsets(x[:, k, [0, 2]])
         for i in range(n):
             trails[i].set_data(x[i, : k + 1, 0], x[i, : k + 1, 1])
