@@ -11,6 +11,7 @@ are the sweep ``experiments/motor_lag.toml``; this prints the metrics of ``landi
 
 import argparse
 import math
+import pathlib
 
 import quadjax as qj
 
@@ -33,7 +34,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("sweep", help="the sweep's --out directory (or its results.nc)")
     a = ap.parse_args(argv)
-    ds = qj.load_sweep(a.sweep).isel(horizon=0, sample=0)
+    if not pathlib.Path(a.sweep).exists():
+        ap.error(f"sweep {a.sweep!r} does not exist (quadjax sweep experiments/motor_lag.toml --out DIR)")
+    try:
+        ds = qj.load_sweep(a.sweep).isel(horizon=0, sample=0)
+    except (FileNotFoundError, ValueError) as e:  # no sweep there, or an unfinished one
+        ap.error(str(e))
     for tau in ds.plant_motor_time_constant.values:
         for n in ds.scenario.values:
             run = ds.sel(scenario=n, plant_motor_time_constant=tau)

@@ -119,7 +119,12 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     out = pathlib.Path(a.sweep)
     out = out if out.is_dir() else out.parent
-    ds = qj.load_sweep(a.sweep)
+    if not pathlib.Path(a.sweep).exists():
+        ap.error(f"sweep {a.sweep!r} does not exist (quadjax sweep experiments/predict_ground_effect.toml --out DIR)")
+    try:
+        ds = qj.load_sweep(a.sweep)
+    except (FileNotFoundError, ValueError) as e:  # no sweep there, or an unfinished one
+        ap.error(str(e))
     text = summary(ds)
     (out / "summary.md").write_text(text)
     print(text)
