@@ -516,3 +516,22 @@ def test_q_scale_scales_both_weight_sets():
     np.testing.assert_array_equal(sc.nmpc.r, base.nmpc.r)
     with pytest.raises(ValueError, match="q_scale = 0.0 violates the rule: q_scale > 0"):
         qj.scenario("landing_nmpc", q_scale=0.0)
+
+
+@pytest.mark.parametrize(
+    "path", sorted((pathlib.Path(__file__).resolve().parents[1] / "experiments").glob("*.toml")),
+    ids=lambda p: p.name,
+)
+def test_every_shipped_config_parses_as_a_sweep_or_a_tune(path):
+    """The experiments are configs of the tools: each TOML file is a valid sweep or tune config
+    (a tune config has a [train] table), checked without running it."""
+    import tomllib
+
+    from quadjax.tuning import parse_tune_config
+
+    table = tomllib.loads(path.read_text())
+    if "train" in table:
+        assert parse_tune_config(path).iterations >= 1
+    else:
+        config = sweeps.parse_config(path)
+        assert config.n_runs >= 1 and sweeps.estimate_seconds(config) > 0
