@@ -69,15 +69,15 @@ def _child(mode, dtype, runs, duration):
     elif mode == "batch":
         config = sweeps.parse_config(_config(runs, duration, dtype))
         table = sweeps.run_table(config)
-        draws = sweeps._draws(config, jax.numpy.zeros(()).dtype)
-        kwargs = sweeps._resolve(config, table, draws)
+        draws = sweeps.plan.monte_carlo_draws(config, jax.numpy.zeros(()).dtype)
+        kwargs = sweeps.plan.resolve_runs(config, table, draws)
         batch = stack([qj.scenario(r[0], **kw) for r, kw in zip(table, kwargs, strict=True)])
         sim = qj.SimConfig(steps=table[0][3], horizon=100)
         t0 = time.perf_counter()
-        jax.block_until_ready(qj.simulate_batch(batch, sim, outputs=sweeps._lane_metrics))
+        jax.block_until_ready(qj.simulate_batch(batch, sim, outputs=sweeps.run.lane_metrics))
         first = time.perf_counter() - t0
         t0 = time.perf_counter()
-        jax.block_until_ready(qj.simulate_batch(batch, sim, outputs=sweeps._lane_metrics))
+        jax.block_until_ready(qj.simulate_batch(batch, sim, outputs=sweeps.run.lane_metrics))
         result["run_s"] = time.perf_counter() - t0
         result["compile_s"] = first - result["run_s"]
     elif mode in ("grouped", "padded"):
@@ -87,15 +87,15 @@ def _child(mode, dtype, runs, duration):
         else:  # every lane padded to the longest run: Ts = 0.02 lanes simulate 2 x the duration
             config = sweeps.parse_config(_config(runs, duration, dtype, grid=dict(ts=[0.01, 0.02])))
             table = sweeps.run_table(config)
-            draws = sweeps._draws(config, jax.numpy.zeros(()).dtype)
-            kwargs = sweeps._resolve(config, table, draws)
+            draws = sweeps.plan.monte_carlo_draws(config, jax.numpy.zeros(()).dtype)
+            kwargs = sweeps.plan.resolve_runs(config, table, draws)
             steps = max(r[3] for r in table)
             sim = qj.SimConfig(steps=steps, horizon=100)
             for c in range(0, runs, 16):
                 batch = stack(
                     [qj.scenario(table[i][0], **kwargs[i]) for i in range(c, min(c + 16, runs))]
                 )
-                jax.block_until_ready(qj.simulate_batch(batch, sim, outputs=sweeps._lane_metrics))
+                jax.block_until_ready(qj.simulate_batch(batch, sim, outputs=sweeps.run.lane_metrics))
         result["total_s"] = time.perf_counter() - t0
     result["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     print("RESULT " + json.dumps(result))

@@ -696,11 +696,13 @@ def _list(args) -> int:
             for n, kw in PREDICTIONS.items()
         ]
     if what in ("all", "options"):
-        for cls, where in ((SimConfig, "SimConfig: the closed loop"),
-                           (SolverConfig, "SolverConfig: the NMPC's solver (SimConfig(solver=...))"),
-                           (TuneConfig, "tune config (`quadjax tune`)")):
+        for cls, prefix, where in (
+            (SimConfig, "sim", "SimConfig: the closed loop; a sweep's key of the same name"),
+            (SolverConfig, "solver", "SolverConfig: the NMPC's solver (SimConfig(solver=...))"),
+            (TuneConfig, "tune", "a tune config (`quadjax tune`)"),
+        ):
             lines += [f"options of {where}: name, default, rule, doc:"]
-            lines += [f"  {n:<18} {fmt(d)!s:<10} {rule}; {doc}"
+            lines += [f"  {prefix + '.' + n:<24} {fmt(d)!s:<10} {rule}; {doc}"
                       for n, _, d, rule, doc in options_table(cls)]
     print("\n".join(lines))
     return 0

@@ -346,3 +346,14 @@ def test_cache_directory_rules(tmp_path):
     assert cli._cache_dir(False, dict(env, QUADJAX_JAX_CACHE="0"), "/mine") is None
     assert cli._cache_dir(False, dict(env, QUADJAX_JAX_CACHE="/x"), "/mine") == "/x"
     assert cli._cache_dir(False, env, "/mine") == "/mine"  # JAX_COMPILATION_CACHE_DIR wins
+
+
+def test_list_options_prints_each_declared_option_once_with_its_rule(capsys):
+    from quadjax import options as opt
+
+    assert cli.main(["list", "options"]) == 0
+    rows = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()
+            if line.startswith("  ")}
+    for prefix, cls in (("sim", qj.SimConfig), ("solver", qj.SolverConfig)):
+        for name, spec in opt.options(cls).items():
+            assert spec.rule in rows[f"{prefix}.{name}"] and spec.doc in rows[f"{prefix}.{name}"]

@@ -302,8 +302,8 @@ def test_sweep_configs_over_noise_seed_and_gust_force_reach_the_scenarios():
         dict(scenario="noise_l1_ge", duration=1.0, grid={"noise_seed": [0, 1, 2]})
     )
     runs = sweeps.run_table(config)
-    kwargs = sweeps._resolve(config, runs, sweeps._draws(config, np.float64))
-    sweeps._check_scenarios(config, runs, kwargs)
+    kwargs = sweeps.plan.resolve_runs(config, runs, sweeps.plan.monte_carlo_draws(config, np.float64))
+    sweeps.plan.check_scenarios(config, runs, kwargs)
     envs = [scenario(r[0], **kw).env for r, kw in zip(runs, kwargs, strict=True)]
     assert [float(e.noise_seed) for e in envs] == [0.0, 1.0, 2.0]
     assert all(float(e.noise_std[0]) == NOISE[0] for e in envs)
@@ -317,7 +317,7 @@ def test_sweep_configs_over_noise_seed_and_gust_force_reach_the_scenarios():
         )
     )
     runs = sweeps.run_table(config)
-    kwargs = sweeps._resolve(config, runs, sweeps._draws(config, np.float64))
+    kwargs = sweeps.plan.resolve_runs(config, runs, sweeps.plan.monte_carlo_draws(config, np.float64))
     forces = [
         np.asarray(scenario(r[0], **kw).env.gust_force) for r, kw in zip(runs, kwargs, strict=True)
     ]

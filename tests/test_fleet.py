@@ -328,7 +328,8 @@ def test_fleet_command_writes_its_run(tmp_path):
 def test_start_jitter_draws_each_vehicle_and_a_sweep_pairs_them_by_sample():
     """``start_jitter`` moves each vehicle's start by its own seeded N(0, jitter) draw in x and
     y; a fleet sweep seeds them from its seed and the sample, the same at every grid point."""
-    from quadjax.sweeps import _draws, _resolve, parse_config, run_table
+    from quadjax.sweeps import parse_config, run_table
+    from quadjax.sweeps.plan import monte_carlo_draws, resolve_runs
 
     nominal = qj.fleet("landing_l1_ge", 3)
     moved = qj.fleet("landing_l1_ge", 3, start_jitter=0.05, jitter_seed=7)
@@ -343,6 +344,6 @@ def test_start_jitter_draws_each_vehicle_and_a_sweep_pairs_them_by_sample():
     config = parse_config(dict(scenario="landing_l1_ge", fleet=2, samples=3, seed=2,
                                grid={"start_jitter": [0.02, 0.05]}))
     runs = run_table(config)
-    kwargs = _resolve(config, runs, _draws(config, np.float64))
+    kwargs = resolve_runs(config, runs, monte_carlo_draws(config, np.float64))
     seeds = [kw["jitter_seed"] for kw in kwargs]
     assert seeds[:3] == seeds[3:] and len(set(seeds[:3])) == 3  # paired, one per sample

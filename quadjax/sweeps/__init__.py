@@ -55,23 +55,14 @@ from .config import FLEET_NAMES as FLEET_NAMES
 from .config import PREDICTIONS as PREDICTIONS
 from .config import base_value as base_value
 from .config import load_table as load_table
-from .plan import (
-    MAX_RUNS,
-    check_scenarios,
-    check_size,
-    estimate_memory,
-    estimate_seconds,
-    monte_carlo_draws,
-    resolve_runs,
-    run_table,
-)
+from .plan import MAX_RUNS, check_size, estimate_memory, estimate_seconds, run_table
 from .run import CHUNK_RETRIES as CHUNK_RETRIES
 from .run import FLEET_METRIC_NAMES as FLEET_METRIC_NAMES
 from .run import FLEET_VEHICLE_METRICS as FLEET_VEHICLE_METRICS
 from .run import compile_cache_options as compile_cache_options
 from .run import compute_chunk as compute_chunk
 from .run import fleet_lane_metrics as fleet_lane_metrics
-from .run import lane_metrics, sweep
+from .run import sweep
 from .store import load_sweep
 
 __all__ = [
@@ -87,10 +78,3 @@ __all__ = [
     "MAX_RUNS",
     "DISTRIBUTIONS",
 ]
-
-# the names benchmarks/bench_sweep.py, tests/test_faults.py and tests/test_fleet.py call from before
-# the package existed (private then); new code calls the public ones
-_draws = monte_carlo_draws
-_resolve = resolve_runs
-_check_scenarios = check_scenarios
-_lane_metrics = lane_metrics
