@@ -538,21 +538,32 @@ def _monte_carlo_claims(names, claims, args) -> str:
 
 def _tune(args) -> int:
     rundir.check_not_file(args.out)  # before JAX starts
+    args.devices = 1  # a tuning runs on this process's devices, or on the workers'
+    on_dask = _check_dask_options(args)
     jax.config.update("jax_enable_x64", True)
     cache = _compile_cache(args.no_cache)
     config = parse_tune_config(args.config)
     rundir.prepare(args.out, "tune", config.to_dict(), force=args.force)
     _report_setup("tune", "float64", cache)
+    client, cluster = _dask_client(args) if on_dask else (None, None)
+    where = "" if client is None else (
+        f", on {'a local Dask cluster' if cluster else 'the Dask cluster ' + args.cluster} "
+        f"({len(client.nthreads())} worker(s))")
     print(
         f"quadjax tune: {', '.join(config.parameters)} by {config.optimizer} over "
         f"{len(config.train)} training run(s) ({len(config.heldout)} held out), "
-        f"{config.iterations} iterations, N = {config.horizon}, {config.duration} s"
+        f"{config.iterations} iterations, N = {config.horizon}, {config.duration} s{where}"
     )
     try:
-        result = tuning.tune(config, out=args.out, progress=not args.quiet)
+        result = tuning.tune(config, out=args.out, progress=not args.quiet, client=client)
     except FloatingPointError as e:
         print(f"quadjax tune: error: {e}", file=sys.stderr)
         return 1
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
     with open(os.path.join(args.out, "summary.md")) as f:
         print(f.read())
     print(
@@ -895,6 +906,18 @@ def _parser():
     tu.add_argument("--out", required=True, help="directory for tuned.json, history.json, ...")
     out_options(tu, "a rerun of the same config rewrites its own files")
     tu.add_argument("--quiet", action="store_true", help="no progress bar")
+    on = tu.add_mutually_exclusive_group()
+    on.add_argument(
+        "--cluster",
+        metavar="ADDRESS",
+        default=None,
+        help="each iteration's gradient of each training run is a task on the Dask scheduler at "
+        "ADDRESS; the optimiser and the files stay here (pip install 'quadjax[cluster]')",
+    )
+    on.add_argument(
+        "--workers", type=int, default=None, metavar="N",
+        help="start a local Dask cluster of N worker processes and compute the gradients on it",
+    )
     se = sub.add_parser("sensitivity", help="d metric / d parameter of one scenario (forward mode)")
     se.add_argument("scenario", help="a name of quadjax.SCENARIOS")
     se.add_argument(

@@ -42,6 +42,7 @@ from .params import hover_thrust
 from .provenance import provenance
 from .scenarios import DEFAULTS, SCENARIOS, SETTINGS, override_names, scenario, stack
 from .sweeps.config import base_value, load_table
+from .sweeps.run import CHUNK_RETRIES, compile_cache_options
 from .sweeps.weights import TUNABLE, load_weights
 
 # optax and matplotlib (through quadjax.plots) are imported where a tuning runs, not at module
@@ -59,6 +60,8 @@ __all__ = [
     "effort_term",
     "tracking_objective",
     "tune",
+    "make_objective",
+    "run_task",
     "load_weights",
     "sensitivity",
 ]
@@ -293,6 +296,74 @@ def make_gradient(config):
     return _GRADIENTS[key]
 
 
+_OBJECTIVES = {}
+
+
+def make_objective(config):
+    """``(theta0, unravel, objective_fn)`` of ``config``'s training runs without the gradient:
+    ``objective_fn(theta) -> (J, per-run J)``, jitted, cached per config (the held-out
+    objective of a tuning is this function of a config whose train runs are the held-out ones)."""
+    config = parse_tune_config(config)
+    key = (json.dumps(config.to_dict(), sort_keys=True, default=str), tracking_objective)
+    if key not in _OBJECTIVES:
+        train = _batch(config, config.train)
+        objective = _objective_fn(config, train)
+        theta0 = {n: jnp.zeros_like(_get(train, TUNABLE[n][0])[0]) for n in config.parameters}
+        flat0, unravel = ravel_pytree(theta0)
+        _OBJECTIVES[key] = (flat0, unravel, eqx.filter_jit(lambda fl: objective(unravel(fl))))
+    return _OBJECTIVES[key]
+
+
+def run_task(config, which: str, index: int, flat, x64: bool = True, cache=None):
+    """One run of a tuning, alone: the task a Dask worker runs for ``tune(..., client=)``.
+
+    Args:
+      config: the ``TuneConfig``.
+      which: ``"train"`` (the run's objective and its gradient) or ``"heldout"`` (the objective).
+      index: the run's position in ``config.train`` / ``config.heldout``.
+      flat: the flat log-parameters (numpy) at which to evaluate.
+      x64: the client's ``jax_enable_x64`` (a worker process starts in float32).
+      cache: ``sweeps.compile_cache_options()`` of the client (workers that share its disk reuse
+        its compiled programs), applied before anything compiles.
+
+    Returns:
+      ``(J, gradient)`` (a float and a numpy array; the gradient is ``None`` for a held-out run).
+      The same value as the run's lane of the batched objective to round-off, not to the bit: a
+      batch of one lane differs from a lane of a batch in the last bits.
+    """
+    jax.config.update("jax_enable_x64", x64)
+    for name, value in (cache or {}).items():
+        if getattr(jax.config, name) != value:
+            jax.config.update(name, value)
+    config = parse_tune_config(config)
+    runs = config.train if which == "train" else config.heldout
+    alone = dataclasses.replace(config, train=(runs[index],), heldout=())
+    theta = jnp.asarray(flat)
+    if which == "train":
+        g, (J, _) = make_gradient(alone)[2](theta)
+        return float(J), np.asarray(g)
+    J, _ = make_objective(alone)[2](theta)
+    return float(J), None
+
+
+def _on_cluster(client, config, which, flat):
+    """``(J, gradient or None)`` of the mean over ``which``'s runs, each run a task of
+    :func:`run_task` (a killed worker's task is rerun)."""
+    cache = compile_cache_options()
+    x64 = bool(jax.config.jax_enable_x64)
+    runs = config.train if which == "train" else config.heldout
+    futures = [
+        client.submit(run_task, config, which, i, np.asarray(flat), x64, cache, pure=False,
+                      retries=CHUNK_RETRIES)
+        for i in range(len(runs))
+    ]
+    results = client.gather(futures)
+    J = float(np.mean([j for j, _ in results]))
+    if which != "train":
+        return J, None
+    return J, np.mean(np.stack([g for _, g in results]), axis=0)
+
+
 @dataclasses.dataclass
 class TuneResult:
     """What ``tune`` found: ``params`` (name -> tuned array, numpy), ``initial`` (the same at
@@ -320,7 +391,7 @@ def _write_json(path, data):
     os.replace(tmp, path)
 
 
-def tune(config, out=None, *, progress: bool = True) -> TuneResult:
+def tune(config, out=None, *, progress: bool = True, client=None) -> TuneResult:
     """Tune ``config.parameters`` by gradient (see the module docstring).
 
     Args:
@@ -329,6 +400,10 @@ def tune(config, out=None, *, progress: bool = True) -> TuneResult:
         iteration), ``history.json``, ``loss.png`` and ``summary.md``
         (``reports.tune_summary``); ``None`` writes nothing.
       progress: a tqdm bar (train and held-out objectives) on stderr.
+      client: a ``dask.distributed.Client``: every iteration's gradient is the mean of one task
+        per training run (:func:`run_task`, retried when a worker dies), the held-out objective
+        likewise; the optimiser stays here. The objectives and gradients equal the local ones to
+        round-off, not to the bit (docs/tuning.md). ``None``: one vmapped, compiled call here.
 
     Returns:
       The ``TuneResult``: the best iterate's parameters (by training objective), the initial
@@ -346,7 +421,14 @@ def tune(config, out=None, *, progress: bool = True) -> TuneResult:
     held = _batch(config, config.heldout) if config.heldout else None
     flat0, unravel, grad_fn = make_gradient(config)
     held_fn = None
-    if held is not None:
+    if client is not None:
+        def grad_fn(fl):  # noqa: F811 (the cluster's gradient, same contract)
+            J, g = _on_cluster(client, config, "train", fl)
+            return g, (J, None)
+
+        if held is not None:
+            held_fn = lambda fl: _on_cluster(client, config, "heldout", fl)[0]  # noqa: E731
+    elif held is not None:
         held_obj = _objective_fn(config, held)
         held_fn = eqx.filter_jit(lambda flat: held_obj(unravel(flat))[0])
 

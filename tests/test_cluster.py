@@ -265,3 +265,31 @@ def test_cli_sweep_on_local_workers(local, tmp_path):
     out = tmp_path / "workers"
     assert main(["sweep", str(cfg), "--out", str(out), "--workers", "2", "--quiet"]) == 0
     xr.testing.assert_identical(qj.load_sweep(out), ds_local)
+
+
+# -------------------------------------------------------------------------------------------------
+# tuning on the cluster: one task per training run and iteration
+_TUNE = dict(
+    parameters=["q_far"], iterations=2, horizon=8, duration=0.2, init_iters=3,
+    learning_rate=0.05, train=dict(scenario="landing_l1_ge", speed=[0.4, 0.7]),
+    heldout=dict(scenario="landing_l1_ge", speed=0.55),
+)
+
+
+@pytest.mark.slow  # ~4 min on the 2-core CPU: the closed loop's gradient compiles here and on each worker
+def test_cluster_tuning_is_the_local_tuning_to_round_off(client):
+    """Every iteration's training and held-out objective, and the tuned weights, of a tuning whose
+    gradients are tasks (one per run) equal the local vmapped tuning's to 1e-10 relative: the
+    runs are the same, only the batch they are computed in differs (a lane of a batch of two
+    against a batch of one, which differ in the last bits)."""
+    from quadjax import tuning
+
+    here = tuning.tune(_TUNE, progress=False)
+    there = tuning.tune(_TUNE, progress=False, client=client)
+    for a, b in zip(here.history, there.history, strict=True):
+        np.testing.assert_allclose(b["train"], a["train"], rtol=1e-10)
+        np.testing.assert_allclose(b["heldout"], a["heldout"], rtol=1e-10)
+        np.testing.assert_allclose(b["grad_norm"], a["grad_norm"], rtol=1e-8)
+    np.testing.assert_allclose(there.params["q_far"], here.params["q_far"], rtol=1e-9)
+    # and the tuning moved: the test could fail
+    assert here.history[-1]["train"] != here.history[0]["train"]
