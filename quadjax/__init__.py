@@ -2,6 +2,10 @@
 
 
 from . import constraints, rotations
+
+# the kernel modules fill in quadjax.model.KERNEL_PROVIDERS (the model layer imports neither)
+from . import generated_model as generated_model  # noqa: I001
+from . import native_model as native_model
 from .closed_loop import STATUS, Scenario, SimConfig, Trajectory, simulate, simulate_batch
 from .cooperative import CooperativeModel, UGVModel, ugv_model
 from .dynamics import INPUT_DIM, LAYOUT, STATE_DIM, StateLayout, dynamics, hover_state, split_state

@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import codegen
+from .model import KERNEL_PROVIDERS, ModelKernels
 from .mpc import ddp, native
 
 __all__ = ["kernels_for", "unavailable_reason", "generate_source", "probe_model"]
@@ -348,11 +349,13 @@ def unavailable_reason(model, dtype=None) -> str | None:
 
 def kernels_for(model):
     """The generated :class:`quadjax.ModelKernels` of ``model``'s class (built lazily)."""
-    from .model import ModelKernels
-
     return ModelKernels(
         stage_jacobians=stage_jacobians,
         policy_rollout=policy_rollout,
         unavailable_reason=functools.partial(unavailable_reason, model),
         model_argument=True,
     )
+
+
+KERNEL_PROVIDERS["generated"] = kernels_for
+KERNEL_PROVIDERS["probe"] = probe_model

@@ -60,6 +60,14 @@ __all__ = [
 ]
 
 
+#: Where ``QuadrotorModel.kernels()`` finds compiled kernels, filled in by the kernel modules when
+#: ``quadjax`` imports them (so this module imports neither): ``"stock"`` the stock class's
+#: hand-written kernels (:mod:`quadjax.native_model`), ``"generated"`` a function ``model ->
+#: ModelKernels | None`` for any other class and ``"probe"`` the instance its first-use check runs
+#: on (:mod:`quadjax.generated_model`). Empty: every model runs on the JAX path.
+KERNEL_PROVIDERS: dict = {}
+
+
 class ModelKernels(eqx.Module):
     """Compiled replacements of a model's JAX functions, each bound to return what the reference
     returns (to round-off) and to differentiate as the reference does (``jax.custom_jvp``).
@@ -164,12 +172,9 @@ class QuadrotorModel(eqx.Module):
         hand-written ones (``quadrotor.cc``); any other model gets kernels generated from its own
         ``step`` and ``step_jacobian`` (:mod:`quadjax.generated_model`), never the stock ones."""
         if type(self) is not QuadrotorModel:
-            from . import generated_model
-
-            return generated_model.kernels_for(self)
-        from . import native_model
-
-        return native_model.KERNELS
+            generate = KERNEL_PROVIDERS.get("generated")
+            return None if generate is None else generate(self)
+        return KERNEL_PROVIDERS.get("stock")
 
     def check_dims(self, x=None, u=None):
         """Raise ``ValueError`` at trace time unless ``x`` is (state_dim,) and ``u`` (input_dim,)."""
@@ -310,9 +315,7 @@ def native_kernels(model: QuadrotorModel, dtype=None) -> ModelKernels | None:
 def _kernels_disagree(model, kernels, dtype) -> str | None:
     """Why the kernels are refused (``None``: they agree with the model's JAX step)."""
     if kernels.model_argument:  # generated kernels are checked on an unbatched instance
-        from .generated_model import probe_model
-
-        model = probe_model(model)
+        model = KERNEL_PROVIDERS["probe"](model)
     params = jax.tree.map(lambda a: jnp.asarray(a, dtype), crazyflie())
     ts = jnp.asarray(0.01, dtype)
     xs, us = _kernel_check_stages(model, params, dtype)

@@ -24,6 +24,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
+from .model import KERNEL_PROVIDERS, ModelKernels, QuadrotorModel
 from .mpc import ddp, native
 from .params import QuadParams, torque_map
 
@@ -51,8 +52,6 @@ LIBRARY = native.NativeLibrary(
 
 
 def _stock():
-    from .model import QuadrotorModel
-
     return QuadrotorModel()
 
 
@@ -160,8 +159,6 @@ def policy_rollout(xs, us, ks, Ks, lower, upper, alpha, args):
 
 
 def _kernels():
-    from .model import ModelKernels
-
     return ModelKernels(
         stage_jacobians=stage_jacobians,
         policy_rollout=policy_rollout,
@@ -171,3 +168,4 @@ def _kernels():
 
 #: What :meth:`quadjax.QuadrotorModel.kernels` returns.
 KERNELS = _kernels()
+KERNEL_PROVIDERS["stock"] = KERNELS
