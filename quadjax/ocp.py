@@ -91,7 +91,9 @@ class SolverConfig(eqx.Module):
     ``quadjax.mpc.native``; needs ``linearize="stages"`` and the CPU), ``"jax"`` (``jax.numpy``,
     any backend) or ``"auto"`` (native when ``linearize="stages"``, the default backend is the CPU
     and the kernel builds; else jax). The same numbers to round-off; derivatives always go through
-    the ``jax.numpy`` sweep. structured_cost: form the stage cost's Gauss-Newton gradient and
+    the ``jax.numpy`` sweep. riccati_blocks: under ``vmap`` the native sweep runs blocks of 8
+    lanes (16 in float32) at once, lanes innermost; bit-identical lane by lane to
+    ``False`` (one lane at a time), so only a speed option. structured_cost: form the stage cost's Gauss-Newton gradient and
     Hessian from the residual's structure (identity but for the 4 x 4 attitude block) instead of
     the generic ``R' W R`` over the 17 x 17 residual Jacobian. Same matrices. integrator: how the
     model's RK4 rollouts and step Jacobians run: ``"native"`` (the compiled kernels of
@@ -127,6 +129,7 @@ class SolverConfig(eqx.Module):
     linearize: str = eqx.field(static=True, default="stages")
     batch_branches: bool = eqx.field(static=True, default=True)
     riccati: str = eqx.field(static=True, default="auto")
+    riccati_blocks: bool = eqx.field(static=True, default=True)
     structured_cost: bool = eqx.field(static=True, default=True)
     integrator: str = eqx.field(static=True, default="auto")
     al_iters: int = eqx.field(static=True, default=30)
@@ -150,6 +153,10 @@ class SolverConfig(eqx.Module):
             raise ValueError(
                 "SolverConfig.riccati = 'native' needs linearize = 'stages' or 'scan' (with "
                 "'sweep' the Jacobians are taken inside the jax.numpy sweep)"
+            )
+        if not isinstance(self.riccati_blocks, bool):
+            raise ValueError(
+                f"SolverConfig.riccati_blocks = {self.riccati_blocks!r} must be True or False"
             )
         if self.linearize not in ("stages", "sweep", "scan"):
             raise ValueError(
@@ -210,6 +217,7 @@ class SolverConfig(eqx.Module):
             linearize=self.linearize,
             batch_branches=self.batch_branches,
             riccati=self.resolve().riccati if self.riccati == "auto" else self.riccati,
+            riccati_blocks=self.riccati_blocks,
         )
 
     def al_solver(self) -> AugmentedLagrangian:

@@ -164,3 +164,57 @@ def test_solver_native_equals_jax():
     assert np.sum(np.asarray(sols["jax"].u) <= 1e-12) >= 4
     np.testing.assert_allclose(sols["native"].cost, sols["jax"].cost, rtol=1e-10)
     np.testing.assert_allclose(sols["native"].u, sols["jax"].u, atol=1e-7)
+
+
+def _bits_equal(a, b):
+    """Bit-identical arrays (NaN where NaN)."""
+    return all(
+        np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    )
+
+
+@needs_native
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+@pytest.mark.parametrize("n", [13, 17])
+def test_lane_blocks_are_bit_identical_to_one_lane_at_a_time(dtype, n):
+    """The lanes-innermost block kernel against the per-lane kernel, lane by lane and bit for bit:
+    19 lanes (whole blocks and lanes left over), bounds inactive, some and most active, and a
+    lane with an indefinite stage Hessian (the projected-Newton path with a failed factorisation)."""
+    sweep = lambda blocks: jax.jit(
+        jax.vmap(lambda *a: native.riccati_sweep(*a, blocks=blocks))
+    )
+    keys = jax.random.split(jax.random.PRNGKey(n), 19)
+    for scale in (0.01, 1.0, 30.0):
+        batch = jax.vmap(lambda k, s=scale: _instance(k, 20, n, 4, s, dtype))(keys)
+        if scale == 30.0:  # one lane with an indefinite l_uu at one stage: a non-positive pivot
+            batch = list(batch)
+            batch[2] = batch[2].at[5, 7, n:, n:].set(-jnp.eye(4, dtype=dtype))
+        ref, out = sweep(False)(*batch), sweep(True)(*batch)
+        if scale >= 1.0:
+            assert _active(tuple(a[0] for a in batch), ref[0][0]) > 0
+        assert _bits_equal(out, ref), (dtype, n, scale)
+
+
+@needs_native
+def test_lane_blocks_are_bit_identical_in_landing_solves():
+    """Batched real-time iterations of the landing OCP from 11 perturbed starts, with a thrust
+    box that binds (t_max below the first step's demand): every output bit-identical with
+    ``riccati_blocks`` on and off."""
+    params = qj.crazyflie(t_max=0.12)
+    xref = jnp.tile(qj.hover_state((0.0, 0.0, 0.3)), (41, 1))
+    q = jnp.asarray([7.0, 7, 1, 20, 20, 20, 20, 2, 2, 3, 7, 7, 7])
+    w = qj.CostWeights(q, jnp.ones(4), q, jnp.full(4, float(qj.hover_thrust(params))))
+    x0s = jax.vmap(qj.hover_state)(
+        jnp.asarray([[2.0, 0.0, 5.0]]) + jax.random.normal(jax.random.PRNGKey(1), (11, 3))
+    )
+
+    def solve(blocks):
+        cfg = qj.SolverConfig(horizon=40, mode="rti", rti_iters=3, riccati_blocks=blocks)
+        return jax.jit(jax.vmap(lambda x0: qj.solve_ocp(x0, xref, w, params, 0.01, cfg).u))(x0s)
+
+    ref = solve(False)
+    assert np.sum(np.asarray(ref) >= 0.12 - 1e-12) > 0  # bounds active
+    assert _bits_equal(solve(True), ref)
+    with pytest.raises(ValueError, match="riccati_blocks"):
+        qj.SolverConfig(riccati_blocks=1)

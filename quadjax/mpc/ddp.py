@@ -91,6 +91,8 @@ class BoxDDP(eqx.Module):
     unconstrained, a solve already finished); ``False`` gives plain ``lax.cond``, which ``vmap``
     turns into running both paths. riccati: ``"jax"`` or ``"native"`` (the C++ kernel of
     ``native``; not with ``linearize="sweep"``; derivatives through the ``jax.numpy`` sweep).
+    riccati_blocks: under ``vmap``, the native sweep takes blocks of lanes at once (lanes
+    innermost; ``native.riccati_sweep(blocks=...)``): bit-identical lane by lane, a speed option.
 
     The contract: ``init(problem, u_init) -> DDPState``; ``step(problem, state) -> (DDPState,
     (cost, step_norm))`` one iteration; ``terminate(problem, state) -> (done, RESULTS)``;
@@ -111,6 +113,7 @@ class BoxDDP(eqx.Module):
     linearize: str = eqx.field(static=True, default="stages")
     batch_branches: bool = eqx.field(static=True, default=True)
     riccati: str = eqx.field(static=True, default="jax")
+    riccati_blocks: bool = eqx.field(static=True, default=True)
 
     def __check_init__(self):
         def bad(field, rule):
@@ -122,6 +125,8 @@ class BoxDDP(eqx.Module):
             bad("riccati", "'jax' or 'native'")
         if self.riccati == "native" and self.linearize == "sweep":
             bad("riccati", "'native' needs linearize = 'stages' or 'scan'")
+        if not isinstance(self.riccati_blocks, bool):
+            bad("riccati_blocks", "True or False")
         if not isinstance(self.max_iters, int) or self.max_iters < 1:
             bad("max_iters", "integer >= 1")
         if not isinstance(self.boxqp_iters, int) or self.boxqp_iters < 1:
@@ -566,10 +571,10 @@ def _backward(problem: BoxOCP, solver: BoxDDP, lin, us, mu, lower, upper):
     """The backward Riccati sweep of an iteration: ``(ks, Ks, dv1, dv2)``."""
     if solver.linearize != "sweep":
         F, lz, lzz, VxN, VxxN = lin
-        sweep = native.riccati_sweep if solver.riccati == "native" else riccati_sweep
-        return sweep(
-            F, lz, lzz, us, lower, upper, VxN, VxxN, mu, solver.boxqp_iters, solver.batch_branches
-        )
+        args = (F, lz, lzz, us, lower, upper, VxN, VxxN, mu, solver.boxqp_iters)
+        if solver.riccati == "native":
+            return native.riccati_sweep(*args, solver.batch_branches, solver.riccati_blocks)
+        return riccati_sweep(*args, solver.batch_branches)
     xs = lin
     VxN, VxxN = _terminal_terms(problem, xs[-1])
 

@@ -196,7 +196,7 @@ def library_path() -> Path:
     return RICCATI.library_path()
 
 
-def _call(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters):
+def _call(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters, blocks=True):
     RICCATI.require("the native Riccati sweep")
     dtype = F.dtype
     N, n, nz = F.shape
@@ -212,31 +212,40 @@ def _call(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters):
         jax.ShapeDtypeStruct((2,), dtype),
     )
     ks, Ks, dv = jax.ffi.ffi_call(_TARGET, out, vmap_method="broadcast_all")(
-        *args, boxqp_iters=np.int64(boxqp_iters)
+        *args, boxqp_iters=np.int64(boxqp_iters), blocks=np.int64(bool(blocks))
     )
     return ks, Ks, dv[0], dv[1]
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(9, 10))
-def _sweep(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters, batch_branches):
-    return _call(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters)
+@functools.partial(jax.custom_jvp, nondiff_argnums=(9, 10, 11))
+def _sweep(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters, batch_branches, blocks):
+    return _call(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters, blocks)
 
 
 @_sweep.defjvp
-def _sweep_jvp(boxqp_iters, batch_branches, primals, tangents):
+def _sweep_jvp(boxqp_iters, batch_branches, blocks, primals, tangents):
     from .ddp import riccati_sweep as reference
 
     # The primal outputs come from the kernel, not from the reference: under vmap the reference's
     # scan-stacked outputs carry their batch axis second, and jax (0.10) mislabels them when a
     # batched custom_jvp is differentiated inside a cond or scan body (jvp/grad of vmap of a solve).
     _, t_out = jax.jvp(lambda *a: reference(*a, boxqp_iters, batch_branches), primals, tangents)
-    return _sweep(*primals, boxqp_iters, batch_branches), t_out
+    return _sweep(*primals, boxqp_iters, batch_branches, blocks), t_out
 
 
-def riccati_sweep(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters=6, batch_branches=True):
+def riccati_sweep(
+    F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters=6, batch_branches=True, blocks=True
+):
     """``ddp.riccati_sweep`` (same arguments and results) computed by the C++ kernel.
 
     ``batch_branches`` only affects the derivative (the ``jax.numpy`` sweep that is differentiated).
-    Raises ``RuntimeError`` when the kernel is unavailable (see :func:`unavailable_reason`).
+    ``blocks`` (static): under ``vmap``, sweep blocks of 8 lanes (float64; 16 in float32) at once,
+    laid out lanes innermost so that each value of the stage is one vector register across the
+    lanes (n = 13 or 17 states, m = 4 inputs; other sizes and the lanes left over run one at a
+    time). Each lane's results are bit-identical to the lane swept alone (``blocks=False``): only
+    the speed changes. Raises ``RuntimeError`` when the kernel is unavailable (see
+    :func:`unavailable_reason`).
     """
-    return _sweep(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters, batch_branches)
+    if not isinstance(blocks, bool):
+        raise ValueError(f"riccati_sweep: blocks = {blocks!r} must be True or False")
+    return _sweep(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters, batch_branches, blocks)

@@ -16,6 +16,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -170,6 +171,48 @@ inline void box_qp(const T* H, const T* g, const T* lo, const T* hi, int iters, 
   for (int i = 0; i < m; ++i) free_[i] = !clamped[i];
 }
 
+// The stage QP's small dense steps, compiled once and called by both sweep_lane and sweep_block
+// (noinline): the compiler's choice of which products to fuse into FMAs in this code depends on its
+// surroundings, so one compiled copy keeps a lane's results independent of the kernel that runs it.
+// The unconstrained Newton step: L = chol(H), sol = H^-1 sol (MS x C1).
+template <typename T, int MS, int C1>
+__attribute__((noinline)) void newton_solve(const T* H, T* L, T* sol) {
+  cholesky(H, L, MS);
+  chol_solve(L, sol, MS, C1);
+}
+
+// The bound-constrained step: k by projected Newton, K = -(H_ff)^-1 Q_ux on the free set (rows
+// of Q_ux ld apart).
+template <typename T, int NS, int MS>
+__attribute__((noinline)) void constrained_step(const T* H, const T* Qu, const T* dlo,
+                                                const T* dhi, const T* Qux, int ld, int iters,
+                                                Work<T>& w, T* kout, T* Kout) {
+  constexpr int n = NS, m = MS;
+  T* kk = w.kk.data();
+  char* free_ = w.free_.data();
+  box_qp(H, Qu, dlo, dhi, iters, m, w, kk, free_);
+  masked(H, free_, w.Hf.data(), m);
+  T* L = w.L.data();
+  cholesky(w.Hf.data(), L, m);
+  T* rhs = w.rhs.data();
+  for (int i = 0; i < m; ++i)
+    for (int j = 0; j < n; ++j) rhs[i * n + j] = free_[i] ? Qux[i * ld + j] : T(0);
+  chol_solve(L, rhs, m, n);
+  for (int i = 0; i < m; ++i) {
+    kout[i] = kk[i];
+    for (int j = 0; j < n; ++j) Kout[i * n + j] = -rhs[i * n + j];
+  }
+}
+
+// The stage's share of the predicted decrease: dv1 += k'Q_u, dv2 += 1/2 k'Q_uu k.
+template <typename T, int MS>
+__attribute__((noinline, optimize("fp-contract=off"))) void decrease_terms(const T* k, const T* Qu, const T* Quuk, T* dv) {
+  for (int i = 0; i < MS; ++i) {
+    dv[0] += k[i] * Qu[i];
+    dv[1] += T(0.5) * k[i] * Quuk[i];
+  }
+}
+
 // One lane's sweep. NS, MS > 0 fix n and m at compile time (then equal to n, m).
 template <typename T, int NS, int MS>
 void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, const T* lzz, const T* u,
@@ -265,8 +308,12 @@ void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, const T* lzz, co
       sol[i * c1] = Qu[i];
       for (int j = 0; j < n; ++j) sol[i * c1 + 1 + j] = Qzz[(n + i) * nz + j];  // Q_ux
     }
-    cholesky(H, L, m);
-    chol_solve(L, sol, m, c1);
+    if constexpr (NS > 0 && MS > 0) {
+      newton_solve<T, MS, 1 + NS>(H, L, sol);
+    } else {
+      cholesky(H, L, m);
+      chol_solve(L, sol, m, c1);
+    }
     bool easy = true;
     for (int i = 0; i < m; ++i) {
       const T x0 = clip(T(0), dlo[i], dhi[i]);
@@ -279,6 +326,8 @@ void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, const T* lzz, co
         kout[i] = -sol[i * c1];
         for (int j = 0; j < n; ++j) Kout[i * n + j] = -sol[i * c1 + 1 + j];
       }
+    } else if constexpr (NS > 0 && MS > 0) {
+      constrained_step<T, NS, MS>(H, Qu, dlo, dhi, Qzz + n * nz, nz, iters, w, kout, Kout);
     } else {
       box_qp(H, Qu, dlo, dhi, iters, m, w, kk, free_);
       masked(H, free_, w.Hf.data(), m);
@@ -322,20 +371,333 @@ void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, const T* lzz, co
     for (int a = 0; a < n; ++a)
       for (int c = 0; c < n; ++c)
         Vxx[a * n + c] = Qzz[a * nz + c] + T(0.5) * (S[a * n + c] + S[c * n + a]);
-    for (int i = 0; i < m; ++i) {
-      dv1 += kout[i] * Qu[i];
-      dv2 += T(0.5) * kout[i] * Quuk[i];
+    if constexpr (NS > 0 && MS > 0) {
+      T d[2] = {dv1, dv2};
+      decrease_terms<T, MS>(kout, Qu, Quuk, d);
+      dv1 = d[0];
+      dv2 = d[1];
+    } else {
+      for (int i = 0; i < m; ++i) {
+        dv1 += kout[i] * Qu[i];
+        dv2 += T(0.5) * kout[i] * Quuk[i];
+      }
     }
   }
   dv[0] = dv1;
   dv[1] = dv2;
 }
 
+
+// A block of L lanes with lanes innermost: every per-stage array is laid out [row][col][lane], so
+// the loops over the lanes vectorise. Each lane performs exactly the scalar operations of
+// sweep_lane<T, NS, MS> in the same order (the same expressions, statement by statement: FP
+// contraction then pairs the same products and sums; the 4 x 4 factorisations, the stage QP and
+// the decrease terms call the one compiled copy of newton_solve, constrained_step and
+// decrease_terms), so its results are
+// bit-identical to sweep_lane's, which tests check.
+template <typename T, int NS, int MS, int L>
+struct LaneWork {
+  static constexpr int NZ = NS + MS, C1 = 1 + NS;
+  typedef T V __attribute__((vector_size(L * sizeof(T))));  // one element per lane
+  alignas(64) T Vx[NS * L], Vxx[NS * NS * L], Qz[NZ * L], F[NS * NZ * L], VF[NS * NZ * L];
+  alignas(64) T Qzz[NZ * NZ * L], Quu[MS * MS * L], H[MS * MS * L];
+  alignas(64) T sol[MS * C1 * L], Quuk[MS * L], M[MS * NS * L], S[NS * NS * L];
+  alignas(64) T kout[MS * L], Kout[MS * NS * L], Qu[MS * L], dlo[MS * L], dhi[MS * L];
+  alignas(64) T dv1[L], dv2[L], mu[L];
+  alignas(64) T hs[MS * MS], ls[MS * MS], ss[MS * C1], qus[MS], los[MS], his[MS], rhs[MS * NS];
+  alignas(64) T kk[MS], ks[MS * NS];
+  char easy[L];
+};
+
+template <typename T, int NS, int MS, int L>
+void sweep_block(int N, const T* const* Fp, const T* const* lzp, const T* const* lzzp,
+                 const T* const* up, const T* const* lop, const T* const* hip,
+                 const T* const* VxNp, const T* const* VxxNp, const T* mup, int iters,
+                 T* const* ksp, T* const* Ksp, T* const* dvp, LaneWork<T, NS, MS, L>& w,
+                 Work<T>& sw) {
+  constexpr int n = NS, m = MS, nz = NS + MS, c1 = 1 + NS;
+  T* __restrict Vx = w.Vx;
+  T* __restrict Vxx = w.Vxx;
+  T* __restrict Qz = w.Qz;
+  T* __restrict Fk = w.F;
+  T* __restrict VF = w.VF;
+  T* __restrict Qzz = w.Qzz;
+  T* __restrict Quu = w.Quu;
+  T* __restrict H = w.H;
+  T* __restrict sol = w.sol;
+  T* __restrict Quuk = w.Quuk;
+  T* __restrict M = w.M;
+  T* __restrict S = w.S;
+  T* __restrict kout = w.kout;
+  T* __restrict Kout = w.Kout;
+  T* __restrict Qu = w.Qu;
+  T* __restrict dlo = w.dlo;
+  T* __restrict dhi = w.dhi;
+  T* __restrict dv1 = w.dv1;
+  T* __restrict dv2 = w.dv2;
+  T* __restrict mu = w.mu;
+  for (int l = 0; l < L; ++l) {
+    for (int i = 0; i < n; ++i) Vx[i * L + l] = VxNp[l][i];
+    for (int i = 0; i < n * n; ++i) Vxx[i * L + l] = VxxNp[l][i];
+    dv1[l] = T(0);
+    dv2[l] = T(0);
+    mu[l] = mup[l];
+  }
+  for (int k = N - 1; k >= 0; --k) {
+    const int64_t oF = static_cast<int64_t>(k) * n * nz, oz = static_cast<int64_t>(k) * nz;
+    const int64_t ozz = static_cast<int64_t>(k) * nz * nz, om = static_cast<int64_t>(k) * m;
+    if (k > 0)  // the next stage's operands of every lane, L streams that hardware prefetch misses
+      for (int l = 0; l < L; ++l) {
+        const char* f = reinterpret_cast<const char*>(Fp[l] + oF - n * nz);
+        const char* q = reinterpret_cast<const char*>(lzzp[l] + ozz - nz * nz);
+        for (int b = 0; b < n * nz * int(sizeof(T)); b += 64) __builtin_prefetch(f + b);
+        for (int b = 0; b < nz * nz * int(sizeof(T)); b += 64) __builtin_prefetch(q + b);
+      }
+    for (int l = 0; l < L; ++l) {
+      const T* __restrict src = Fp[l] + oF;
+      for (int i = 0; i < n * nz; ++i) Fk[i * L + l] = src[i];
+      const T* __restrict q = lzp[l] + oz;
+      for (int j = 0; j < nz; ++j) Qz[j * L + l] = q[j];
+    }
+    // Q_z = l_z + F' V_x
+    for (int i = 0; i < n; ++i)
+      for (int j = 0; j < nz; ++j)
+        for (int l = 0; l < L; ++l) Qz[j * L + l] += Vx[i * L + l] * Fk[(i * nz + j) * L + l];
+    // VF = V_xx F: a row of VF in nz vector registers, one lane per vector element
+    using V = typename LaneWork<T, NS, MS, L>::V;
+    {
+      const V* __restrict Fv = reinterpret_cast<const V*>(Fk);
+      const V* __restrict Vv = reinterpret_cast<const V*>(Vxx);
+      V* __restrict VFv = reinterpret_cast<V*>(VF);
+      // tiles of 2 rows x J columns in registers (each element still sums over q in order)
+      constexpr int J = (nz + 1) / 2;
+      for (int i = 0; i < n; i += 2) {
+        const int i1 = i + 1 < n ? i + 1 : i;
+        for (int j0 = 0; j0 < nz; j0 += J) {
+          const int nj = nz - j0 < J ? nz - j0 : J;
+          V a0[J], a1[J];
+          for (int j = 0; j < J; ++j) a0[j] = a1[j] = V{};
+          for (int q = 0; q < n; ++q) {
+            const V v0 = Vv[i * n + q], v1 = Vv[i1 * n + q];
+            for (int j = 0; j < J; ++j) {
+              if (j < nj) {
+                const V f = Fv[q * nz + j0 + j];
+                a0[j] += v0 * f;
+                a1[j] += v1 * f;
+              }
+            }
+          }
+          for (int j = 0; j < nj; ++j) VFv[i * nz + j0 + j] = a0[j];
+          for (int j = 0; j < nj; ++j) VFv[i1 * nz + j0 + j] = a1[j];
+        }
+      }
+    }
+    // Q_zz = l_zz + F' VF
+    for (int l = 0; l < L; ++l) {
+      const T* __restrict q = lzzp[l] + ozz;
+      for (int i = 0; i < nz * nz; ++i) Qzz[i * L + l] = q[i];
+    }
+    {
+      const V* __restrict Fv = reinterpret_cast<const V*>(Fk);
+      const V* __restrict VFv = reinterpret_cast<const V*>(VF);
+      V* __restrict Qv = reinterpret_cast<V*>(Qzz);
+      constexpr int J = (nz + 1) / 2;
+      for (int a = 0; a < nz; a += 2) {
+        const int a1 = a + 1 < nz ? a + 1 : a;
+        for (int c0 = 0; c0 < nz; c0 += J) {
+          const int nc = nz - c0 < J ? nz - c0 : J;
+          V b0[J], b1[J];
+          for (int c = 0; c < J; ++c) {
+            b0[c] = c < nc ? Qv[a * nz + c0 + c] : V{};
+            b1[c] = c < nc ? Qv[a1 * nz + c0 + c] : V{};
+          }
+          for (int i = 0; i < n; ++i) {
+            const V f0 = Fv[i * nz + a], f1 = Fv[i * nz + a1];
+            for (int c = 0; c < J; ++c) {
+              if (c < nc) {
+                const V g = VFv[i * nz + c0 + c];
+                b0[c] += f0 * g;
+                b1[c] += f1 * g;
+              }
+            }
+          }
+          // row a1 == a (the last, odd row) computed twice: store the same values
+          for (int c = 0; c < nc; ++c) Qv[a1 * nz + c0 + c] = b1[c];
+          for (int c = 0; c < nc; ++c) Qv[a * nz + c0 + c] = b0[c];
+        }
+      }
+    }
+    // Q_uu symmetrised as in the reference; H = Q_uu + mu I
+    for (int i = 0; i < m; ++i)
+      for (int j = 0; j < m; ++j)
+        for (int l = 0; l < L; ++l) {
+          const T q = T(0.5) * (Qzz[((n + i) * nz + n + j) * L + l] + Qzz[((n + j) * nz + n + i) * L + l]);
+          Quu[(i * m + j) * L + l] = q;
+          H[(i * m + j) * L + l] = q + (i == j ? mu[l] : T(0));
+        }
+    for (int l = 0; l < L; ++l)
+      for (int i = 0; i < m; ++i) {
+        dlo[i * L + l] = lop[l][om + i] - up[l][om + i];
+        dhi[i * L + l] = hip[l][om + i] - up[l][om + i];
+      }
+    for (int i = 0; i < m; ++i)
+      for (int l = 0; l < L; ++l) Qu[i * L + l] = Qz[(n + i) * L + l];
+    // unconstrained Newton step (k and K with one factorisation): cholesky, chol_solve
+    for (int i = 0; i < m; ++i)
+      for (int l = 0; l < L; ++l) {
+        sol[(i * c1) * L + l] = Qu[i * L + l];
+        for (int j = 0; j < n; ++j) sol[(i * c1 + 1 + j) * L + l] = Qzz[((n + i) * nz + j) * L + l];
+      }
+    for (int l = 0; l < L; ++l) {
+      for (int i = 0; i < m * m; ++i) w.hs[i] = H[i * L + l];
+      for (int i = 0; i < m * c1; ++i) w.ss[i] = sol[i * L + l];
+      newton_solve<T, MS, 1 + NS>(w.hs, w.ls, w.ss);
+      for (int i = 0; i < m * c1; ++i) sol[i * L + l] = w.ss[i];
+    }
+    bool all_easy = true;
+    for (int l = 0; l < L; ++l) {
+      bool easy = true;
+      for (int i = 0; i < m; ++i) {
+        const T lo_ = dlo[i * L + l], hi_ = dhi[i * L + l], qu = Qu[i * L + l];
+        const T x0 = clip(T(0), lo_, hi_);
+        const bool clamped0 = (x0 <= lo_ && qu > T(0)) || (x0 >= hi_ && qu < T(0));
+        const T kf = -sol[(i * c1) * L + l];
+        easy = easy && !clamped0 && x0 == T(0) && kf > lo_ && kf < hi_;
+      }
+      w.easy[l] = easy;
+      all_easy = all_easy && easy;
+    }
+    for (int i = 0; i < m; ++i)
+      for (int l = 0; l < L; ++l) {
+        kout[i * L + l] = -sol[(i * c1) * L + l];
+        for (int j = 0; j < n; ++j) Kout[(i * n + j) * L + l] = -sol[(i * c1 + 1 + j) * L + l];
+      }
+    if (!all_easy) {
+      for (int l = 0; l < L; ++l) {
+        if (w.easy[l]) continue;
+        // this lane's stage QP by the scalar code of sweep_lane
+        for (int i = 0; i < m * m; ++i) w.hs[i] = H[i * L + l];
+        for (int i = 0; i < m; ++i) {
+          w.qus[i] = Qu[i * L + l];
+          w.los[i] = dlo[i * L + l];
+          w.his[i] = dhi[i * L + l];
+          for (int j = 0; j < n; ++j) w.rhs[i * n + j] = Qzz[((n + i) * nz + j) * L + l];
+        }
+        constrained_step<T, NS, MS>(w.hs, w.qus, w.los, w.his, w.rhs, n, iters, sw, w.kk, w.ks);
+        for (int i = 0; i < m; ++i) {
+          kout[i * L + l] = w.kk[i];
+          for (int j = 0; j < n; ++j) Kout[(i * n + j) * L + l] = w.ks[i * n + j];
+        }
+      }
+    }
+    for (int l = 0; l < L; ++l) {
+      T* __restrict ko = ksp[l] + om;
+      T* __restrict Ko = Ksp[l] + om * n;
+      for (int i = 0; i < m; ++i) ko[i] = kout[i * L + l];
+      for (int i = 0; i < m * n; ++i) Ko[i] = Kout[i * L + l];
+    }
+    // value update with the symmetrised Q_uu (no mu)
+    for (int i = 0; i < m; ++i)
+      for (int l = 0; l < L; ++l) {
+        T s = T(0);
+        for (int j = 0; j < m; ++j) s += Quu[(i * m + j) * L + l] * kout[j * L + l];
+        Quuk[i * L + l] = s;
+      }
+    for (int j = 0; j < n; ++j)
+      for (int l = 0; l < L; ++l) {
+        T s = Qz[j * L + l];
+        for (int i = 0; i < m; ++i)
+          s += Kout[(i * n + j) * L + l] * (Quuk[i * L + l] + Qu[i * L + l]) +
+               kout[i * L + l] * Qzz[((n + i) * nz + j) * L + l];
+        Vx[j * L + l] = s;
+      }
+    // M = Q_uu K + 2 Q_ux ;  V_xx = Q_xx + sym(K' M)
+    for (int i = 0; i < m; ++i)
+      for (int j = 0; j < n; ++j)
+        for (int l = 0; l < L; ++l) {
+          T s = T(2) * Qzz[((n + i) * nz + j) * L + l];
+          for (int q = 0; q < m; ++q) s += Quu[(i * m + q) * L + l] * Kout[(q * n + j) * L + l];
+          M[(i * n + j) * L + l] = s;
+        }
+    {
+      const V* __restrict Kv = reinterpret_cast<const V*>(Kout);
+      const V* __restrict Mv = reinterpret_cast<const V*>(M);
+      V* __restrict Sv = reinterpret_cast<V*>(S);
+      for (int a = 0; a < n; ++a) {
+        V acc[n];
+        for (int c = 0; c < n; ++c) acc[c] = V{};
+        for (int i = 0; i < m; ++i) {
+          const V ka = Kv[i * n + a];
+          for (int c = 0; c < n; ++c) acc[c] += ka * Mv[i * n + c];
+        }
+        for (int c = 0; c < n; ++c) Sv[a * n + c] = acc[c];
+      }
+    }
+    for (int a = 0; a < n; ++a)
+      for (int c = 0; c < n; ++c)
+        for (int l = 0; l < L; ++l)
+          Vxx[(a * n + c) * L + l] =
+              Qzz[(a * nz + c) * L + l] + T(0.5) * (S[(a * n + c) * L + l] + S[(c * n + a) * L + l]);
+    for (int l = 0; l < L; ++l) {
+      T kl[MS], ql[MS], pl[MS], d[2] = {dv1[l], dv2[l]};
+      for (int i = 0; i < m; ++i) {
+        kl[i] = kout[i * L + l];
+        ql[i] = Qu[i * L + l];
+        pl[i] = Quuk[i * L + l];
+      }
+      decrease_terms<T, MS>(kl, ql, pl, d);
+      dv1[l] = d[0];
+      dv2[l] = d[1];
+    }
+  }
+  for (int l = 0; l < L; ++l) {
+    dvp[l][0] = dv1[l];
+    dvp[l][1] = dv2[l];
+  }
+}
+
+// Blocks of L lanes by sweep_block (lanes [b0, b0 + L)), the B % L lanes left by sweep_lane.
+template <typename T, int NS, int MS, int L>
+void run_blocks(ffi::ThreadPool& pool, int64_t B, int N, const T* pF, const T* plz, const T* plzz,
+                const T* pu, const T* plo, const T* phi, const T* pV, const T* pVV, const T* pmu,
+                T* pks, T* pKs, T* pdv, int iters) {
+  constexpr int n = NS, m = MS, nz = NS + MS;
+  const int64_t blocks = B / L, total = blocks + (B % L != 0);
+  quadjax::parallel_for(pool, total, 1, [=](int64_t start, int64_t stop) {
+    Work<T> sw(n, m);
+    auto w = std::make_unique<LaneWork<T, NS, MS, L>>();
+    for (int64_t blk = start; blk < stop; ++blk) {
+      const int64_t b0 = blk * L;
+      if (blk == blocks) {  // the lanes left over
+        for (int64_t b = b0; b < B; ++b)
+          sweep_lane<T, NS, MS>(N, n, m, pF + b * N * n * nz, plz + b * N * nz,
+                                plzz + b * N * nz * nz, pu + b * N * m, plo + b * N * m,
+                                phi + b * N * m, pV + b * n, pVV + b * n * n, pmu[b], iters,
+                                pks + b * N * m, pKs + b * N * m * n, pdv + b * 2, sw);
+        continue;
+      }
+      const T *F[L], *lz[L], *lzz[L], *u[L], *lo[L], *hi[L], *V[L], *VV[L];
+      T *ks[L], *Ks[L], *dv[L];
+      for (int l = 0; l < L; ++l) {
+        const int64_t b = b0 + l;
+        F[l] = pF + b * N * n * nz, lz[l] = plz + b * N * nz, lzz[l] = plzz + b * N * nz * nz;
+        u[l] = pu + b * N * m, lo[l] = plo + b * N * m, hi[l] = phi + b * N * m;
+        V[l] = pV + b * n, VV[l] = pVV + b * n * n;
+        ks[l] = pks + b * N * m, Ks[l] = pKs + b * N * m * n, dv[l] = pdv + b * 2;
+      }
+      sweep_block<T, NS, MS, L>(N, F, lz, lzz, u, lo, hi, V, VV, pmu + b0, iters, ks, Ks, dv, *w,
+                                sw);
+    }
+  });
+}
+
+// blocks = 0: one lane at a time (sweep_lane); 1: blocks of 64 bytes' worth of lanes (8 in float64,
+// 16 in float32: one vector register per value) by sweep_block, for the specialised sizes.
 template <typename T>
 ffi::Error run(ffi::ThreadPool& pool, int64_t B, int N, int n, int m, ffi::AnyBuffer F,
                ffi::AnyBuffer lz, ffi::AnyBuffer lzz, ffi::AnyBuffer u, ffi::AnyBuffer lo,
                ffi::AnyBuffer hi, ffi::AnyBuffer VxN, ffi::AnyBuffer VxxN, ffi::AnyBuffer mu,
-               ffi::AnyBuffer ks, ffi::AnyBuffer Ks, ffi::AnyBuffer dv, int iters) {
+               ffi::AnyBuffer ks, ffi::AnyBuffer Ks, ffi::AnyBuffer dv, int iters, bool blocks) {
   const int nz = n + m;
   const T* pF = static_cast<const T*>(F.untyped_data());
   const T* plz = static_cast<const T*>(lz.untyped_data());
@@ -349,6 +711,19 @@ ffi::Error run(ffi::ThreadPool& pool, int64_t B, int N, int n, int m, ffi::AnyBu
   T* pks = static_cast<T*>(ks.untyped_data());
   T* pKs = static_cast<T*>(Ks.untyped_data());
   T* pdv = static_cast<T*>(dv.untyped_data());
+  constexpr int L = 64 / sizeof(T);
+  if (blocks && B > 1 && m == 4) {
+    if (n == 13) {
+      run_blocks<T, 13, 4, L>(pool, B, N, pF, plz, plzz, pu, plo, phi, pV, pVV, pmu, pks, pKs, pdv,
+                              iters);
+      return ffi::Error::Success();
+    }
+    if (n == 17) {
+      run_blocks<T, 17, 4, L>(pool, B, N, pF, plz, plzz, pu, plo, phi, pV, pVV, pmu, pks, pKs, pdv,
+                              iters);
+      return ffi::Error::Success();
+    }
+  }
   // lanes in parallel (one lane's sweep is ~100 us: worth a task from two lanes on)
   quadjax::parallel_for(pool, B, 1, [=](int64_t start, int64_t stop) {
     Work<T> w(n, m);
@@ -377,7 +752,7 @@ ffi::Error RiccatiSweepImpl(ffi::AnyBuffer F, ffi::AnyBuffer lz, ffi::AnyBuffer 
                             ffi::AnyBuffer u, ffi::AnyBuffer lo, ffi::AnyBuffer hi,
                             ffi::AnyBuffer VxN, ffi::AnyBuffer VxxN, ffi::AnyBuffer mu,
                             ffi::Result<ffi::AnyBuffer> ks, ffi::Result<ffi::AnyBuffer> Ks,
-                            ffi::Result<ffi::AnyBuffer> dv, int64_t boxqp_iters,
+                            ffi::Result<ffi::AnyBuffer> dv, int64_t boxqp_iters, int64_t blocks,
                             ffi::ThreadPool pool) {
   const auto d = F.dimensions();
   const int r = static_cast<int>(d.size());
@@ -402,11 +777,15 @@ ffi::Error RiccatiSweepImpl(ffi::AnyBuffer F, ffi::AnyBuffer lz, ffi::AnyBuffer 
       return ffi::Error::InvalidArgument(std::string("riccati_sweep: dtype of ") + c.name);
   }
   const int iters = static_cast<int>(boxqp_iters);
+  if (blocks != 0 && blocks != 1)
+    return ffi::Error::InvalidArgument("riccati_sweep: blocks must be 0 or 1");
   switch (F.element_type()) {
     case ffi::DataType::F64:
-      return run<double>(pool, B, N, n, m, F, lz, lzz, u, lo, hi, VxN, VxxN, mu, *ks, *Ks, *dv, iters);
+      return run<double>(pool, B, N, n, m, F, lz, lzz, u, lo, hi, VxN, VxxN, mu, *ks, *Ks, *dv, iters,
+                          blocks != 0);
     case ffi::DataType::F32:
-      return run<float>(pool, B, N, n, m, F, lz, lzz, u, lo, hi, VxN, VxxN, mu, *ks, *Ks, *dv, iters);
+      return run<float>(pool, B, N, n, m, F, lz, lzz, u, lo, hi, VxN, VxxN, mu, *ks, *Ks, *dv, iters,
+                          blocks != 0);
     default:
       return ffi::Error::InvalidArgument("riccati_sweep: float32 or float64 only");
   }
@@ -429,4 +808,5 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxRiccatiSweep, RiccatiSweepImpl,
                                   .Ret<ffi::AnyBuffer>()  // K
                                   .Ret<ffi::AnyBuffer>()  // (dv1, dv2)
                                   .Attr<int64_t>("boxqp_iters")
+                                  .Attr<int64_t>("blocks")
                                   .Ctx<ffi::ThreadPool>());
