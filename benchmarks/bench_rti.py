@@ -1,0 +1,242 @@
+"""Real-time iteration (RTI) throughput against a baseline commit, measured in one run.
+
+``python benchmarks/bench_rti.py [--base d179303] [--rounds 2] [--quick] [--json FILE]``
+
+Each variant runs in its own subprocess (a fresh JAX, its own compiled kernels), the variants
+alternated round by round so that a drift of the shared machine hits them alike:
+
+* ``base``: the baseline commit, imported from a ``git worktree`` of it (``/tmp/rti_base`` by
+  default, created when missing);
+* ``new``: this checkout;
+* ``new-noynn``: this checkout with ``--xla_cpu_experimental_ynn_fusion_type=`` appended to
+  ``XLA_FLAGS`` (XLA:CPU's YNN fusions off).
+
+Each worker measures, float64, the landing OCP of ``bench_solver.py`` (N = 100, Ts = 0.01 s,
+13 states, 4 inputs), warm-started one step into a closed loop:
+
+* one RTI (``rti_iters = 1``), ``jax.jit`` of ``solve_ocp`` (B = 1), median ms;
+* batched RTI, ``jax.jit(jax.vmap(solve_ocp))`` at B = 64 and ``quadjax.parallel.vmap_chunked``
+  (64-lane blocks) at B = 256 and 1024, solves/s;
+* a closed-loop landing batch: ``simulate_batch`` of 64 perturbed ``landing_nmpc`` scenarios for
+  2 s (200 NMPC steps), landings/hour;
+* the process's CPU time / wall time over each timed loop (2.0: both cores busy);
+* the machine's matmul rate (``jnp.dot`` of 1024 x 1024, float64) per core of CPU time, and the
+  per-lane cost of a batched RTI in that unit: per-lane CPU time x matmul rate / the Gauss-Newton
+  iteration's FLOP count (``FLOP_PER_RTI``: 2.8 MFLOP, Jacobians 0.9 + sweep 1.7 + the rest),
+  i.e. how many times slower than matmul speed the RTI runs.
+
+The ratios printed are medians of ``new`` (and ``new-noynn``) over medians of ``base``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+FLOP_PER_RTI = 2.8e6  # one Gauss-Newton iteration at N = 100 (estimate: Jacobians 0.9, sweep 1.7)
+NOYNN = "--xla_cpu_experimental_ynn_fusion_type="
+
+
+def _timed(fn, reps):
+    """Median wall time of ``fn()`` over ``reps`` calls and the CPU / wall ratio over them all."""
+    ts = []
+    c0, w0 = os.times(), time.perf_counter()
+    for _ in range(reps):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    c1, w1 = os.times(), time.perf_counter()
+    cpu = (c1.user - c0.user) + (c1.system - c0.system)
+    return statistics.median(ts), cpu / (w1 - w0), cpu / reps
+
+
+def _rti(xref, weights, params, ts, config, x0, u):
+    import quadjax as qj
+
+    return qj.solve_ocp(x0, xref, weights, params, ts, config, u).u
+
+
+def worker(quick: bool) -> dict:
+    """All measurements of this process's quadjax (see the module docstring)."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    import quadjax as qj
+    from benchmarks.bench_solver import HORIZON, landing_instance
+
+    reps = 5 if quick else 20
+    out = {"quadjax": str(Path(qj.__file__).parent), "xla_flags": os.environ.get("XLA_FLAGS", "")}
+
+    a = jnp.ones((1024, 1024), jnp.float64) * 1.0001
+    dot = jax.jit(jnp.dot)
+    jax.block_until_ready(dot(a, a))
+    t, busy, cpu = _timed(lambda: jax.block_until_ready(dot(a, a)), reps)
+    out["matmul_gflops_wall"] = 2 * 1024**3 / t / 1e9
+    out["matmul_gflops_per_core"] = 2 * 1024**3 / cpu / 1e9
+    out["matmul_busy"] = busy
+
+    params, ts_, x0, xref, weights = landing_instance(jnp.float64)
+    conv = qj.solve_ocp(x0, xref, weights, params, ts_, qj.SolverConfig(horizon=HORIZON))
+    x1, u1 = conv.x[1], qj.shift_guess(conv.u)
+    cfg = qj.SolverConfig(horizon=HORIZON, mode="rti", rti_iters=1)
+    one = lambda x, u: qj.solve_ocp(x, xref, weights, params, ts_, cfg, u).u
+
+    f1 = jax.jit(one)
+    jax.block_until_ready(f1(x1, u1))
+    t, busy, _ = _timed(lambda: jax.block_until_ready(f1(x1, u1)), reps * 5)
+    out["rti_b1_ms"] = t * 1e3
+    out["rti_b1_busy"] = busy
+
+    key = jax.random.PRNGKey(0)
+    for B in (64, 256, 1024):
+        xs = jnp.tile(x1, (B, 1)).at[:, :3].add(0.05 * jax.random.normal(key, (B, 3)))
+        us = jnp.tile(u1, (B, 1, 1))
+        fb = jax.jit(jax.vmap(one) if B <= 64 else qj.parallel.vmap_chunked(one, 64))
+        jax.block_until_ready(fb(xs, us))
+        t, busy, cpu = _timed(lambda fb=fb, xs=xs, us=us: jax.block_until_ready(fb(xs, us)), reps)
+        out[f"rti_b{B}_solves_s"] = B / t
+        out[f"rti_b{B}_busy"] = busy
+        out[f"rti_b{B}_cpu_us_per_lane"] = cpu / B * 1e6
+
+    import equinox as eqx
+
+    # the lanes-innermost sweep blocks on and off, calls alternated (this checkout only)
+    if "riccati_blocks" in {f.name for f in dataclasses.fields(qj.SolverConfig)}:
+        xs = jnp.tile(x1, (64, 1)).at[:, :3].add(0.05 * jax.random.normal(key, (64, 3)))
+        us = jnp.tile(u1, (64, 1, 1))
+        for dt, name in ((jnp.float64, "f64"), (jnp.float32, "f32")):
+            args = [jnp.asarray(a, dt) for a in (xs, us)]
+            p_, t_, _, r_, w_ = landing_instance(dt)
+            fns = {}
+            for blocks in (False, True):
+                c = qj.SolverConfig(horizon=HORIZON, mode="rti", riccati_blocks=blocks)
+                fn = jax.jit(jax.vmap(functools.partial(_rti, r_, w_, p_, t_, c)))
+                jax.block_until_ready(fn(*args))
+                fns[blocks] = fn
+            times = {False: [], True: []}
+            for _ in range(reps):
+                for blocks, fn in fns.items():
+                    c0 = os.times()
+                    jax.block_until_ready(fn(*args))
+                    c1 = os.times()
+                    times[blocks].append((c1.user - c0.user) + (c1.system - c0.system))
+            off, on = (statistics.median(times[b]) for b in (False, True))
+            out[f"blocks_{name}_cpu_ratio"] = off / on
+
+    from quadjax.scenarios import stack
+
+    sc = qj.scenario("landing_nmpc")
+    B = 64
+    offs = 0.05 * jax.random.normal(jax.random.PRNGKey(1), (B, 3))
+    batch = stack([eqx.tree_at(lambda s: s.x0, sc, sc.x0.at[:3].add(o)) for o in offs])
+    sim = qj.SimConfig(steps=200)
+    jax.block_until_ready(qj.simulate_batch(batch, sim))
+    t, busy, _ = _timed(
+        lambda: jax.block_until_ready(qj.simulate_batch(batch, sim)), max(2, reps // 5)
+    )
+    out["landing_b64_s"] = t
+    out["landings_per_hour"] = B * 3600 / t
+    out["landing_busy"] = busy
+    per_lane = out["rti_b64_cpu_us_per_lane"] * 1e-6
+    out["rti_b64_matmul_ratio"] = per_lane * out["matmul_gflops_per_core"] * 1e9 / FLOP_PER_RTI
+    return out
+
+
+def _ensure_base(base: str, path: Path) -> Path:
+    if not (path / "quadjax").is_dir():
+        subprocess.run(
+            ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(path), base], check=True
+        )
+    return path
+
+
+def _run(checkout: Path, quick: bool, extra_xla: str = "") -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(checkout)
+    if extra_xla:
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + extra_xla).strip()
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker"] + (
+        ["--quick"] if quick else []
+    )
+    proc = subprocess.run(cmd, cwd=checkout, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"worker in {checkout} failed:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+KEYS = [
+    ("rti_b1_ms", "one RTI, B = 1, jit (ms)"),
+    ("rti_b64_solves_s", "batched RTI, B = 64 (solves/s)"),
+    ("rti_b256_solves_s", "batched RTI, B = 256 (solves/s)"),
+    ("rti_b1024_solves_s", "batched RTI, B = 1024 (solves/s)"),
+    ("landings_per_hour", "2-s landings, B = 64 (landings/hour)"),
+    ("rti_b64_cpu_us_per_lane", "batched RTI B = 64: CPU time per lane (us)"),
+    ("rti_b64_matmul_ratio", "per-lane cost / FLOP count at matmul rate"),
+    ("blocks_f64_cpu_ratio", "B = 64 RTI CPU time, riccati_blocks off / on, float64"),
+    ("blocks_f32_cpu_ratio", "B = 64 RTI CPU time, riccati_blocks off / on, float32"),
+    ("rti_b64_busy", "CPU / wall, batched RTI B = 64"),
+    ("rti_b1024_busy", "CPU / wall, batched RTI B = 1024"),
+    ("landing_busy", "CPU / wall, landings"),
+    ("matmul_gflops_per_core", "matmul 1024^2 f64, GFLOP/s per core"),
+    ("matmul_gflops_wall", "matmul 1024^2 f64, GFLOP/s wall"),
+]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke test)")
+    ap.add_argument("--base", default="d179303", help="baseline commit (default d179303)")
+    ap.add_argument("--base-dir", default="/tmp/rti_base", help="worktree of the baseline")
+    ap.add_argument("--rounds", type=int, default=2, help="alternations of the variants")
+    ap.add_argument("--no-ynn-variant", action="store_true", help="skip the YNN-off variant")
+    ap.add_argument("--json", default=None, help="write all measurements to this file")
+    args = ap.parse_args(argv)
+    if args.worker:
+        print(json.dumps(worker(args.quick)))
+        return
+    base = _ensure_base(args.base, Path(args.base_dir))
+    variants = {"base": (base, ""), "new": (ROOT, "")}
+    if not args.no_ynn_variant:
+        variants["new-noynn"] = (ROOT, NOYNN)
+    runs = {name: [] for name in variants}
+    for r in range(args.rounds):
+        for name, (checkout, xla) in variants.items():
+            t0 = time.perf_counter()
+            runs[name].append(_run(checkout, args.quick, xla))
+            print(f"round {r + 1} {name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    nan = float("nan")
+    med = {
+        n: {k: statistics.median(o.get(k, nan) for o in rs) for k, _ in KEYS}
+        for n, rs in runs.items()
+    }
+    names = list(variants)
+    print(
+        "| measurement | "
+        + " | ".join(names)
+        + " | "
+        + " | ".join(f"{n} / base" for n in names[1:])
+        + " |"
+    )
+    print("|---" * (2 * len(names)) + "|")
+    for k, label in KEYS:
+        vals = " | ".join(f"{med[n][k]:.4g}" for n in names)
+        ratios = " | ".join(f"{med[n][k] / med['base'][k]:.2f}x" for n in names[1:])
+        print(f"| {label} | {vals} | {ratios} |")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"runs": runs, "medians": med}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
