@@ -19,7 +19,7 @@ Each worker measures, float64, the landing OCP of ``bench_solver.py`` (N = 100, 
   (64-lane blocks) at B = 256 and 1024, solves/s;
 * a closed-loop landing batch: ``simulate_batch`` of 64 perturbed ``landing_nmpc`` scenarios for
   2 s (200 NMPC steps), landings/hour;
-* the process's CPU time / wall time over each timed loop (2.0: both cores busy);
+* the process's CPU time (``time.process_time``, all its threads) / wall time over each timed loop (2.0: both cores busy);
 * the machine's matmul rate (``jnp.dot`` of 1024 x 1024, float64) per core of CPU time, and the
   per-lane cost of a batched RTI in that unit: per-lane CPU time x matmul rate / the Gauss-Newton
   iteration's FLOP count (``FLOP_PER_RTI``: 2.8 MFLOP, Jacobians 0.9 + sweep 1.7 + the rest),
@@ -49,13 +49,13 @@ NOYNN = "--xla_cpu_experimental_ynn_fusion_type="
 def _timed(fn, reps):
     """Median wall time of ``fn()`` over ``reps`` calls and the CPU / wall ratio over them all."""
     ts = []
-    c0, w0 = os.times(), time.perf_counter()
+    c0, w0 = time.process_time(), time.perf_counter()
     for _ in range(reps):
         t = time.perf_counter()
         fn()
         ts.append(time.perf_counter() - t)
-    c1, w1 = os.times(), time.perf_counter()
-    cpu = (c1.user - c0.user) + (c1.system - c0.system)
+    c1, w1 = time.process_time(), time.perf_counter()
+    cpu = c1 - c0
     return statistics.median(ts), cpu / (w1 - w0), cpu / reps
 
 
@@ -127,10 +127,9 @@ def worker(quick: bool) -> dict:
             times = {False: [], True: []}
             for _ in range(reps):
                 for blocks, fn in fns.items():
-                    c0 = os.times()
+                    c0 = time.process_time()
                     jax.block_until_ready(fn(*args))
-                    c1 = os.times()
-                    times[blocks].append((c1.user - c0.user) + (c1.system - c0.system))
+                    times[blocks].append(time.process_time() - c0)
             off, on = (statistics.median(times[b]) for b in (False, True))
             out[f"blocks_{name}_cpu_ratio"] = off / on
 
