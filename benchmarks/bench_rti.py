@@ -25,6 +25,9 @@ Each worker measures, float64, the landing OCP of ``bench_solver.py`` (N = 100, 
   iteration's FLOP count (``FLOP_PER_RTI``: 2.8 MFLOP, Jacobians 0.9 + sweep 1.7 + the rest),
   i.e. how many times slower than matmul speed the RTI runs.
 
+``--breakdown`` prints, for this checkout alone, where one RTI's CPU time goes at B = 1 and 64 (its
+three native kernels timed alone on the same shapes) and the compiled RTI's op count.
+
 The ratios printed are medians of ``new`` (and ``new-noynn``) over medians of ``base``.
 """
 
@@ -152,6 +155,103 @@ def worker(quick: bool) -> dict:
     return out
 
 
+def _sweep_instance(key, N, n=13, m=4):
+    """A random, well-posed sweep input (N stages) with no bound active."""
+    import jax
+    import jax.numpy as jnp
+
+    k = jax.random.split(key, 7)
+    A = jnp.eye(n)[None] + 0.05 * jax.random.normal(k[0], (N, n, n))
+    F = jnp.concatenate([A, 0.1 * jax.random.normal(k[1], (N, n, m))], axis=2)
+    R = jax.random.normal(k[2], (N, n + m, n + m))
+    lzz = jnp.einsum("kij,kil->kjl", R, R) + 0.1 * jnp.eye(n + m)[None]
+    lz = 0.01 * jax.random.normal(k[3], (N, n + m))
+    us = jax.random.uniform(k[4], (N, m))
+    S = jax.random.normal(k[6], (n, n))
+    Vx = jax.random.normal(k[5], (n,))
+    return F, lz, lzz, us, jnp.zeros((N, m)), jnp.ones((N, m)), Vx, S @ S.T, jnp.asarray(1e-3)
+
+
+def breakdown() -> None:
+    """Where one RTI's CPU time goes at B = 1 and 64 (float64, this checkout): the whole jitted RTI
+    and its three native kernels alone on the same shapes, calls alternated, medians of
+    ``time.process_time``; and the RTI's compiled op count (top-level HLO instructions)."""
+    import collections
+    import re
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    import quadjax as qj
+    from benchmarks.bench_solver import HORIZON, landing_instance
+    from quadjax import native_model
+    from quadjax.mpc import native
+
+    N = HORIZON
+    params, ts_, x0, xref, w = landing_instance(jnp.float64)
+    conv = qj.solve_ocp(x0, xref, w, params, ts_, qj.SolverConfig(horizon=N))
+    x1, u1 = conv.x[1], qj.shift_guess(conv.u)
+    lo, hi = jnp.zeros((N, 4)), jnp.full((N, 4), float(params.t_max))
+    ks, Ks = jnp.zeros((N, 4)), jnp.zeros((N, 4, 13))
+
+    def rti(blocks):
+        cfg = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1, riccati_blocks=blocks)
+        return functools.partial(_rti, xref, w, params, ts_, cfg)
+
+    sweep_in = _sweep_instance(jax.random.PRNGKey(0), N)
+    pieces = {
+        "RTI, blocks on": (rti(True), (x1, u1)),
+        "RTI, blocks off": (rti(False), (x1, u1)),
+        "RK4 Jacobians": (
+            lambda xs, us: native_model.stage_jacobians(xs[:-1], us, (params, ts_)),
+            (conv.x, conv.u),
+        ),
+        "rollout": (
+            lambda xs, us: native_model.policy_rollout(xs, us, ks, Ks, lo, hi, 1.0, (params, ts_)),
+            (conv.x, conv.u),
+        ),
+        "sweep, blocks on": (lambda *a: native.riccati_sweep(*a, blocks=True), sweep_in),
+        "sweep, blocks off": (lambda *a: native.riccati_sweep(*a, blocks=False), sweep_in),
+    }
+    for B in (1, 64):
+        fns = {}
+        for name, (f, args) in pieces.items():
+            if B > 1:
+                args = tuple(jnp.broadcast_to(a, (B, *jnp.shape(a))) for a in args)
+                f = jax.vmap(f)
+            g = jax.jit(f)
+            jax.block_until_ready(g(*args))
+            fns[name] = (g, args)
+        t = {n: [] for n in fns}
+        for _ in range(30 if B == 1 else 10):
+            for n, (g, args) in fns.items():
+                c = time.process_time()
+                jax.block_until_ready(g(*args))
+                t[n].append(time.process_time() - c)
+        med = {n: statistics.median(v) for n, v in t.items()}
+        tot = med["RTI, blocks on"]
+        print(f"B = {B}, CPU time per lane (share of the RTI):")
+        for n, v in med.items():
+            print(f"  {n:18s} {v / B * 1e6:7.0f} us  ({v / tot * 100:3.0f} %)")
+        g, args = fns["RTI, blocks on"]
+        text = g.lower(*args).compile().as_text()
+        ops = collections.Counter()
+        for comp in re.split(r"\n(?=\S)", text):
+            if "fused" in comp.split("\n", 1)[0] or comp.startswith("HloModule"):
+                continue
+            for line in comp.split("\n")[1:]:
+                m = re.match(r"\s+(?:ROOT )?\S+ = \S+ ([a-z-]+)\(", line)
+                if m:
+                    ops[m.group(1)] += 1
+        for k in ("parameter", "get-tuple-element", "tuple", "constant", "bitcast"):
+            ops.pop(k, None)
+        print(
+            f"  compiled RTI: {sum(ops.values())} HLO ops outside fusions; {dict(ops.most_common(6))}"
+        )
+
+
 def _ensure_base(base: str, path: Path) -> Path:
     if not (path / "quadjax").is_dir():
         subprocess.run(
@@ -195,6 +295,9 @@ KEYS = [
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--breakdown", action="store_true", help="only the CPU-time breakdown of this checkout"
+    )
     ap.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke test)")
     ap.add_argument("--base", default="d179303", help="baseline commit (default d179303)")
     ap.add_argument("--base-dir", default="/tmp/rti_base", help="worktree of the baseline")
@@ -204,6 +307,10 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.worker:
         print(json.dumps(worker(args.quick)))
+        return
+    if args.breakdown:
+        sys.path.insert(0, str(ROOT))  # this checkout's quadjax, not an installed one
+        breakdown()
         return
     base = _ensure_base(args.base, Path(args.base_dir))
     variants = {"base": (base, ""), "new": (ROOT, "")}
