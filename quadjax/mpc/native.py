@@ -14,7 +14,9 @@ computes what ``ddp.riccati_sweep`` computes (to round-off) and is used by the s
 * Other kernels: a module that owns compiled kernels (a model's RK4 step, for instance) declares
   its own :class:`NativeLibrary`; this module names no file outside ``quadjax/mpc``.
 * ``vmap``: every leading axis is a batch axis of the kernel (``vmap_method="broadcast_all"``); each
-  lane takes its own branches (no batch-wide select).
+  lane takes its own branches (no batch-wide select). Lanes are swept in blocks of 8 (float64; 16
+  in float32) laid out lanes innermost (``blocks=True``, the default), bit-identical lane by lane
+  to one lane at a time.
 * Derivatives: ``jax.custom_jvp`` whose rule differentiates the ``jax.numpy`` sweep, so forward and
   reverse mode, ``vmap`` of them and nested transformations behave exactly as without the kernel.
 """

@@ -10,8 +10,10 @@
 //
 // accumulating dv1 = sum k'Q_u and dv2 = sum 1/2 k'Q_uu k. Every leading axis of the operands is a
 // batch axis (jax.vmap with vmap_method="broadcast_all"); lanes are independent and each one takes its
-// own branches (no batch-wide select). Sizes are read from the shapes; two common sizes, (n, m) =
-// (13, 4) and (17, 4), have compile-time specialisations (a speed-up, not a restriction). Derivatives are not computed here: the Python
+// own branches (no batch-wide select); with the attribute blocks = 1 the specialised sizes sweep
+// blocks of lanes at once, lanes innermost (sweep_block, bit-identical per lane). Sizes are read
+// from the shapes; two common sizes, (n, m) = (13, 4) and (17, 4), have compile-time
+// specialisations (a speed-up, not a restriction). Derivatives are not computed here: the Python
 // wrapper differentiates the jax.numpy reference instead.
 
 #include <cmath>
