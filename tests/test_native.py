@@ -216,5 +216,5 @@ def test_lane_blocks_are_bit_identical_in_landing_solves():
     ref = solve(False)
     assert np.sum(np.asarray(ref) >= 0.12 - 1e-12) > 0  # bounds active
     assert _bits_equal(solve(True), ref)
-    with pytest.raises(ValueError, match="riccati_blocks"):
+    with pytest.raises(TypeError, match="riccati_blocks"):
         qj.SolverConfig(riccati_blocks=1)
