@@ -38,8 +38,8 @@ import jax
 import jax.numpy as jnp
 
 from . import native
-from .boxqp import box_qp, masked_hessian, spd_solve
 from .lanes import branch
+from .riccati import SUM_FEEDBACK, backward_sweep, mm, riccati_sweep
 
 __all__ = [
     "RESULTS",
@@ -394,7 +394,7 @@ def policy_rollout(dynamics, xs, us, ks, Ks, lower, upper, alpha, dyn_args):
 
     def body(x, inp):
         xb, ub, k, K, lo, hi = inp
-        u = jnp.clip(ub + alpha * k + _mm(K, x - xb, _SUM_FEEDBACK), lo, hi)
+        u = jnp.clip(ub + alpha * k + mm(K, x - xb, SUM_FEEDBACK), lo, hi)
         xn = dynamics(x, u, dyn_args)
         return xn, (xn, u)
 
@@ -418,98 +418,9 @@ def _total_cost(residual, terminal_residual, xs, us, stage_args, terminal_args):
     return jnp.sum(w * r * r) + jnp.sum(wN * rN * rN)
 
 
-#: ``lax.scan`` unroll factors of the backward sweep and of the forward rollouts (tuned on XLA:CPU).
-_UNROLL_BACKWARD = 1
+#: ``lax.scan`` unroll factor of the forward rollouts (tuned on XLA:CPU; the backward sweep's is
+#: ``riccati.UNROLL_BACKWARD``).
 _UNROLL_FORWARD = 1
-#: Which small products are written as multiply-and-sum (one fused elementwise loop) rather than
-#: ``dot_general`` (slow on XLA:CPU when tiny). Measured: the value-function update products
-#: (m x m, m x n) win single-instance (~15 %) at no batched cost; the ``F``-products (n x n_z) and the
-#: rollout feedback ``K dx`` do not help single-instance and cost ~15 % under ``vmap``.
-_SUM_VALUE_UPDATE = True
-_SUM_F_PRODUCTS = False
-_SUM_FEEDBACK = False
-
-
-def _mm(a, b, as_sum):
-    """``a @ b`` for 1-D/2-D operands, as multiply-and-sum when ``as_sum`` (static)."""
-    if not as_sum:
-        return a @ b
-    if a.ndim == 2 and b.ndim == 2:
-        return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
-    if a.ndim == 2:
-        return jnp.sum(a * b[None, :], axis=1)
-    if b.ndim == 2:
-        return jnp.sum(a[:, None] * b, axis=0)
-    return jnp.sum(a * b)
-
-
-def _stage_qp(H, Qu, Qux, du_lo, du_hi, boxqp_iters, batch_branches):
-    """``(k, K)`` of one stage: the box QP ``min 1/2 k'Hk + Qu'k, du_lo <= k <= du_hi`` from ``k = 0``
-    and the feedback ``K = -Hf^{-1} Qux`` on its free set (as in ``ddp``)."""
-    # Projected Newton from 0 (ddp/boxqp): nothing clamped at 0 and the Newton step strictly inside
-    # the box -> the first iteration takes that step and every later one is a fixed point.
-    zero = jnp.zeros_like(Qu)
-    x0 = jnp.clip(zero, du_lo, du_hi)
-    clamped0 = ((x0 <= du_lo) & (Qu > 0)) | ((x0 >= du_hi) & (Qu < 0))
-    sol = spd_solve(H, jnp.concatenate([Qu[:, None], Qux], axis=1))
-    k_free = -sol[:, 0]
-    K_free = -sol[:, 1:]
-    easy = ~jnp.any(clamped0) & jnp.all(x0 == 0) & jnp.all(k_free > du_lo) & jnp.all(k_free < du_hi)
-
-    def hard(_):
-        k, free = box_qp(H, Qu, du_lo, du_hi, zero, boxqp_iters, batch_branches)
-        Hf = masked_hessian(H, free)
-        K = -spd_solve(Hf, jnp.where(free[:, None], Qux, 0.0))
-        return k, K
-
-    return branch(batch_branches)(easy, lambda _: (k_free, K_free), hard, None)
-
-
-def _sweep(stage, seq, VxN, VxxN, mu, boxqp_iters, batch_branches):
-    """The backward Riccati sweep over ``seq`` (reversed); ``stage(inp) -> (F, l_z, l_zz, u, lo, hi)``."""
-    n = VxN.shape[0]
-    dtype = VxN.dtype
-
-    def body(carry, inp):
-        Vx, Vxx, dv1, dv2 = carry
-        Fk, qz, qzz, u, lo, hi = stage(inp)
-        m = u.shape[0]
-        Qz = qz + _mm(Vx, Fk, _SUM_F_PRODUCTS)
-        VF = _mm(Vxx, Fk, _SUM_F_PRODUCTS)
-        Qzz = qzz + _mm(Fk.T, VF, _SUM_F_PRODUCTS)
-        Qx, Qu = Qz[:n], Qz[n:]
-        Qxx, Quu, Qux = Qzz[:n, :n], Qzz[n:, n:], Qzz[n:, :n]
-        Quu = 0.5 * (Quu + Quu.T)
-        H = Quu + mu * jnp.eye(m, dtype=dtype)
-        k, K = _stage_qp(H, Qu, Qux, lo - u, hi - u, boxqp_iters, batch_branches)
-        s = _SUM_VALUE_UPDATE
-        Quu_k = _mm(Quu, k, s)
-        Vx = Qx + _mm(Quu_k + Qu, K, s) + _mm(k, Qux, s)
-        # K' Quu K + K' Qux + Qux' K has the symmetric part of K' (Quu K + 2 Qux): one product
-        S = _mm(K.T, _mm(Quu, K, s) + 2.0 * Qux, s)
-        Vxx = Qxx + 0.5 * (S + S.T)
-        return (Vx, Vxx, dv1 + _mm(k, Qu, s), dv2 + 0.5 * _mm(k, Quu_k, s)), (k, K)
-
-    zero = jnp.zeros((), dtype)
-    (_, _, dv1, dv2), (ks, Ks) = jax.lax.scan(
-        body, (VxN, VxxN, zero, zero), seq, reverse=True, unroll=_UNROLL_BACKWARD
-    )
-    return ks, Ks, dv1, dv2
-
-
-def riccati_sweep(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters=6, batch_branches=True):
-    """The backward sweep of one Gauss-Newton iteration (the reference, in ``jax.numpy``).
-
-    ``F`` (N, n, n + m) stage Jacobians ``[A B]``, ``lz`` (N, n + m) and ``lzz`` (N, n + m, n + m)
-    the stage cost's gradient and Gauss-Newton Hessian, ``us``/``lower``/``upper`` (N, m) the
-    current inputs and their box, ``VxN``/``VxxN`` the terminal value's gradient and Hessian, ``mu``
-    the regularisation of ``Q_uu``. Returns ``(ks (N, m), Ks (N, m, n), dv1, dv2)``: the step and
-    feedback of every stage and the model's decrease terms (``-(dv1 + dv2)`` at the full step).
-    ``native.riccati_sweep`` computes the same in C++.
-    """
-    return _sweep(
-        lambda inp: inp, (F, lz, lzz, us, lower, upper), VxN, VxxN, mu, boxqp_iters, batch_branches
-    )
 
 
 def _residual_jacobian(residual, x, u, arg):
@@ -583,7 +494,7 @@ def _backward(problem: BoxOCP, solver: BoxDDP, lin, us, mu, lower, upper):
         Fk, qz, qzz = _stage_linearization(problem, xk, u, argk)
         return Fk, qz, qzz, u, lo, hi
 
-    return _sweep(
+    return backward_sweep(
         stage,
         (xs[:-1], problem.stage_args, us, lower, upper),
         VxN,

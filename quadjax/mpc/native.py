@@ -37,6 +37,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .riccati import riccati_sweep as reference
+
 __all__ = [
     "NativeLibrary",
     "available",
@@ -226,8 +228,6 @@ def _sweep(F, lz, lzz, us, lower, upper, VxN, VxxN, mu, boxqp_iters, batch_branc
 
 @_sweep.defjvp
 def _sweep_jvp(boxqp_iters, batch_branches, blocks, primals, tangents):
-    from .ddp import riccati_sweep as reference
-
     # The primal outputs come from the kernel, not from the reference: under vmap the reference's
     # scan-stacked outputs carry their batch axis second, and jax (0.10) mislabels them when a
     # batched custom_jvp is differentiated inside a cond or scan body (jvp/grad of vmap of a solve).
