@@ -233,9 +233,9 @@ class Trajectory(eqx.Module):
     u_ugv: jax.Array | None = None
 
 
-def saturate(u, model: QuadParams, plant: QuadParams):
+def saturate(u, vehicle: QuadParams, plant: QuadParams):
     """The command box of the controller (4.2.11), then what the real rotors can give."""
-    u_sat = jnp.clip(u, model.t_min, model.t_max)
+    u_sat = jnp.clip(u, vehicle.t_min, vehicle.t_max)
     return u_sat, jnp.clip(u_sat, plant.t_min, plant.t_max)
 
 

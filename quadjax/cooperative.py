@@ -214,25 +214,25 @@ def _reference(t, env, landing_height, ts, horizon, dtype):
     return jnp.concatenate([uav, horizon_route(t, env, ts, horizon).astype(dtype)], axis=1), target
 
 
-def _solve_joint(state: NMPCState, x_rel, xref, target, params: NMPCParams, model: QuadParams,
+def _solve_joint(state: NMPCState, x_rel, xref, target, params: NMPCParams, vehicle: QuadParams,
                  ts, config: SolverConfig):
     q = blend_weights(position(x_rel) - target, params)
     weights = CostWeights(q, params.r, params.terminal_scale * q, params.u_ref)
-    return nmpc_solve(state, x_rel, xref, weights, params, model, ts, config)
+    return nmpc_solve(state, x_rel, xref, weights, params, vehicle, ts, config)
 
 
 def cooperative_init(x0, g0, env: Environment, landing_height, params: NMPCParams,
-                     model: QuadParams, ts, config: SolverConfig, iters: int = 40) -> NMPCState:
+                     vehicle: QuadParams, ts, config: SolverConfig, iters: int = 40) -> NMPCState:
     """The cooperative controller's initial memory: a converged joint solve at ``t = 0`` from the
     hover guess (thrusts) and a UGV that holds its speed and heading."""
     N = config.horizon
     dtype = x0.dtype
     u0 = jnp.concatenate(
-        [jnp.full((N, 4), 1.0, dtype) * hover_thrust(model), jnp.zeros((N, 2), dtype)], axis=1
+        [jnp.full((N, 4), 1.0, dtype) * hover_thrust(vehicle), jnp.zeros((N, 2), dtype)], axis=1
     )
     lam0 = pen0 = None
     if params.constraints:
-        lam0 = zero_multipliers(params.constraints, model, N, CooperativeModel.state_dim,
+        lam0 = zero_multipliers(params.constraints, vehicle, N, CooperativeModel.state_dim,
                                 CooperativeModel.input_dim, dtype)
         pen0 = jnp.asarray(config.al_penalty, dtype)
     state = NMPCState(u_guess=u0, p_ref_prev=jnp.zeros(3, dtype), model_states=jnp.zeros(0, dtype),
@@ -240,14 +240,14 @@ def cooperative_init(x0, g0, env: Environment, landing_height, params: NMPCParam
     cold = dataclasses.replace(config, max_iters=iters, mode="converge")
     x_rel = relative_state(x0, g0, env.ugv_position0[2])
     xref, target = _reference(jnp.zeros((), dtype), env, landing_height, ts, N, dtype)
-    sol, _ = _solve_joint(state, x_rel, xref, target, params, model, ts, cold)
+    sol, _ = _solve_joint(state, x_rel, xref, target, params, vehicle, ts, cold)
     rti_penalty = None if pen0 is None else jnp.asarray(config.al_rti_penalty, dtype)
     return eqx.tree_at(lambda s: (s.u_guess, s.multipliers, s.penalty), state,
                        (sol.u, sol.multipliers, rti_penalty), is_leaf=lambda a: a is None)
 
 
 def cooperative_control(state: NMPCState, x, g, t, env: Environment, landing_height,
-                        params: NMPCParams, model: QuadParams, ts, config: SolverConfig,
+                        params: NMPCParams, vehicle: QuadParams, ts, config: SolverConfig,
                         x_fallback):
     """One control step of the joint NMPC: the measured quadrotor ``x`` (13,) and UGV ``g`` (4,)
     at time ``t`` -> ``(u (6,) = [thrusts, a, r], next state, result)``, guarded for a batch lane
@@ -257,7 +257,7 @@ def cooperative_control(state: NMPCState, x, g, t, env: Environment, landing_hei
     x_meas = jnp.where(jnp.all(jnp.isfinite(x)), x, x_fallback)
     x_rel = relative_state(x_meas, g, env.ugv_position0[2])
     xref, target = _reference(t, env, landing_height, ts, config.horizon, dtype)
-    sol, shifted = _solve_joint(state, x_rel, xref, target, params, model, ts, config)
+    sol, shifted = _solve_joint(state, x_rel, xref, target, params, vehicle, ts, config)
     nxt = NMPCState(u_guess=shift_guess(sol.u), p_ref_prev=state.p_ref_prev,
                     model_states=state.model_states, **shifted)
     u = sol.u[0]

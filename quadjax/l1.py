@@ -117,26 +117,27 @@ class L1Params(eqx.Module):
         )
 
 
-def default_cutoff(model: QuadParams | None = None):
-    """The default L1 cutoff (rad/s) for the controller's ``model``: 15 rad/s, lowered to
-    ``LAG_CUTOFF_PRODUCT / tau`` for rotors that lag by ``tau = model.motor_time_constant``.
+def default_cutoff(vehicle: QuadParams | None = None):
+    """The default L1 cutoff (rad/s) for the controller's ``vehicle`` (its ``QuadParams``): 15 rad/s,
+    lowered to ``LAG_CUTOFF_PRODUCT / tau`` for rotors that lag by
+    ``tau = vehicle.motor_time_constant``.
 
     With the predictor driven by the lagged thrust (:func:`l1_predict`) a known lag leaves the
     L1's loop open and any cutoff stable; a lag error closes it again through
     ``C(s) (M_true(s) - M_model(s))``, which peaks near ``omega ~ 1 / tau``. The rule keeps the
     filter ``C`` below that band: with the plant's lag 1.5x the model's, the linearised loop
     (:mod:`quadjax.stability`) stays stable wherever the NMPC alone is (docs/model_notes.md,
-    "L1 with lagging rotors"). Traceable in ``model``."""
-    if model is None:
+    "L1 with lagging rotors"). Traceable in ``vehicle``."""
+    if vehicle is None:
         return _DEFAULT_CUTOFF
-    tau = jnp.asarray(model.motor_time_constant)
+    tau = jnp.asarray(vehicle.motor_time_constant)
     safe = jnp.where(tau > 0, tau, 1.0)
     return jnp.where(
         tau > 0, jnp.minimum(_DEFAULT_CUTOFF, LAG_CUTOFF_PRODUCT / safe), _DEFAULT_CUTOFF
     )
 
 
-def l1_params(a=_DEFAULT_A, cutoff=None, gain=1.0, model: QuadParams | None = None) -> L1Params:
+def l1_params(a=_DEFAULT_A, cutoff=None, gain=1.0, vehicle: QuadParams | None = None) -> L1Params:
     """``L1Params`` with defaults tuned for ``ts = 0.01`` s (the thesis' Ts, Table 5.2).
 
     Values are real scalars (Python ints too; batch with ``jax.vmap``) and become arrays of the
@@ -161,16 +162,16 @@ def l1_params(a=_DEFAULT_A, cutoff=None, gain=1.0, model: QuadParams | None = No
 
     For a sub-stepped L1 (smaller ``ts``) both stay valid; ``a`` may then be raised in proportion.
 
-    ``model``: the controller's ``QuadParams``; ``cutoff=None`` (the default) then takes
-    :func:`default_cutoff` ``(model)``: 15 rad/s for instant thrust, ``min(15, 0.3 / tau)`` for
-    rotors lagging by ``tau = model.motor_time_constant`` (e.g. 6 rad/s at 50 ms). Raises ``ValueError`` as ``L1Params`` does, and for a non-scalar value; ``TypeError`` for a
+    ``vehicle``: the controller's ``QuadParams``; ``cutoff=None`` (the default) then takes
+    :func:`default_cutoff` ``(vehicle)``: 15 rad/s for instant thrust, ``min(15, 0.3 / tau)`` for
+    rotors lagging by ``tau = vehicle.motor_time_constant`` (e.g. 6 rad/s at 50 ms). Raises ``ValueError`` as ``L1Params`` does, and for a non-scalar value; ``TypeError`` for a
     bool, complex or non-numeric value.
 
     Args:
       a: ``As = -a I`` (1/s), > 0 with ``a * ts < MAX_A_TS``.
-      cutoff: low-pass cutoff (rad/s), > 0; ``None``: ``default_cutoff(model)``.
+      cutoff: low-pass cutoff (rad/s), > 0; ``None``: ``default_cutoff(vehicle)``.
       gain: blend of the adaptive input, in [0, 1] (1 on, 0 off).
-      model: the controller's ``QuadParams`` (for ``cutoff=None``).
+      vehicle: the controller's ``QuadParams`` (for ``cutoff=None``).
 
     Returns:
       L1Params: the L1's parameters, arrays of the default float dtype.
@@ -180,9 +181,9 @@ def l1_params(a=_DEFAULT_A, cutoff=None, gain=1.0, model: QuadParams | None = No
       TypeError: a bool, complex or non-numeric value.
     """
     dtype = jnp.zeros(()).dtype
-    if model is not None and not isinstance(model, QuadParams):
-        raise TypeError(f"l1_params(model={model!r}): model must be a QuadParams")
-    cutoff = default_cutoff(model) if cutoff is None else cutoff
+    if vehicle is not None and not isinstance(vehicle, QuadParams):
+        raise TypeError(f"l1_params(vehicle={vehicle!r}): vehicle must be a QuadParams")
+    cutoff = default_cutoff(vehicle) if cutoff is None else cutoff
     values = dict(a=a, cutoff=cutoff, gain=gain)
     return L1Params(**{k: to_float("L1Params", k, v, (), dtype) for k, v in values.items()})
 

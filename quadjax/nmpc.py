@@ -84,7 +84,7 @@ class NMPCParams(eqx.Module):
 
 
 def nmpc_params(
-    model: QuadParams,
+    vehicle: QuadParams,
     *,
     q_far=TABLE_5_2_Q_FAR,
     q_close=TABLE_5_2_Q_CLOSE,
@@ -96,7 +96,7 @@ def nmpc_params(
 ) -> NMPCParams:
     """Table 5.2 weights with the choices the thesis leaves open (see docs/model_notes.md).
 
-    ``r``: scalar or (4,) input weight; ``u_ref``: ``"hover"`` (model's ``m g / 4``), ``"zero"`` (the
+    ``r``: scalar or (4,) input weight; ``u_ref``: ``"hover"`` (the vehicle's ``m g / 4``), ``"zero"`` (the
     thesis' literal ``u' R u``) or an array; ``prediction_model``: the NMPC's model (default: the
     stock :class:`quadjax.QuadrotorModel`). For a model with more than 13 states
     (:class:`quadjax.MotorLagModel`), 13 weights (Table 5.2's) are padded with zeros for the extra
@@ -106,7 +106,7 @@ def nmpc_params(
     Lagrangian, one multiplier update per control step in RTI mode.
 
     Args:
-      model: the controller's ``QuadParams`` (its hover thrust is ``u_ref = "hover"``).
+      vehicle: the controller's ``QuadParams`` (its hover thrust is ``u_ref = "hover"``).
       q_far: state weights far from the target, (13,) or ``state_dim`` (Table 5.2).
       q_close: state weights close to the target, (13,) or ``state_dim`` (Table 5.2).
       r: input weight (N^-2), scalar or (4,).
@@ -123,7 +123,7 @@ def nmpc_params(
     n, m = prediction_model.state_dim, prediction_model.input_dim
     if isinstance(u_ref, str):
         if u_ref == "hover":
-            u_ref = jnp.full(m, hover_thrust(model), jnp.zeros(()).dtype)
+            u_ref = jnp.full(m, hover_thrust(vehicle), jnp.zeros(()).dtype)
         elif u_ref == "zero":
             u_ref = jnp.zeros(m)
         else:
@@ -192,7 +192,7 @@ def _augment(x, state: NMPCState):
 
 
 def nmpc_commanded(
-    state: NMPCState, x, u_sent, params: NMPCParams, model: QuadParams, dt
+    state: NMPCState, x, u_sent, params: NMPCParams, vehicle: QuadParams, dt
 ) -> NMPCState:
     """Update the estimate of the unmeasured model states from a command actually sent.
 
@@ -208,13 +208,13 @@ def nmpc_commanded(
     """
     if state.model_states.shape[-1] == 0:
         return state
-    new = params.prediction_model.step(_augment(x, state), u_sent, model, dt)[13:]
+    new = params.prediction_model.step(_augment(x, state), u_sent, vehicle, dt)[13:]
     new = jnp.where(jnp.all(jnp.isfinite(new)), new, state.model_states)  # a frozen lane
     return eqx.tree_at(lambda s: s.model_states, state, new)
 
 
 def nmpc_init(
-    x0, p_ref0, params: NMPCParams, model: QuadParams, ts, config: SolverConfig, iters: int = 40
+    x0, p_ref0, params: NMPCParams, vehicle: QuadParams, ts, config: SolverConfig, iters: int = 40
 ) -> NMPCState:
     """Initial controller state: a converged solve from the hover guess at the first reference.
 
@@ -223,18 +223,18 @@ def nmpc_init(
     N = config.horizon
     dtype = x0.dtype
     extra = params.prediction_model.state_dim - 13
-    u0 = jnp.full((N, 4), 1.0, dtype) * hover_thrust(model)
+    u0 = jnp.full((N, 4), 1.0, dtype) * hover_thrust(vehicle)
     # the extra states (rotor thrusts) start at the model's hover thrust (the starts are at rest)
-    ms0 = jnp.full((extra,), 1.0, dtype) * hover_thrust(model)
+    ms0 = jnp.full((extra,), 1.0, dtype) * hover_thrust(vehicle)
     lam0 = pen0 = None
     if params.constraints:
         n = params.prediction_model.state_dim
-        lam0 = zero_multipliers(params.constraints, model, N, n, 4, dtype)
+        lam0 = zero_multipliers(params.constraints, vehicle, N, n, 4, dtype)
         pen0 = jnp.asarray(config.al_penalty, dtype)
     state = NMPCState(u_guess=u0, p_ref_prev=p_ref0, model_states=ms0, multipliers=lam0,
                       penalty=pen0)
     cold = dataclasses.replace(config, max_iters=iters, mode="converge")
-    _, _, sol = nmpc_step(state, x0, p_ref0, params, model, ts, cold)
+    _, _, sol = nmpc_step(state, x0, p_ref0, params, vehicle, ts, cold)
     # the real-time iterations start from the converged multipliers at the RTI penalty (fixed:
     # one multiplier update per control step does the converging)
     rti_penalty = None if pen0 is None else jnp.asarray(config.al_rti_penalty, dtype)
@@ -243,7 +243,7 @@ def nmpc_init(
 
 
 def nmpc_step(
-    state: NMPCState, x, p_ref, params: NMPCParams, model: QuadParams, ts, config: SolverConfig
+    state: NMPCState, x, p_ref, params: NMPCParams, vehicle: QuadParams, ts, config: SolverConfig
 ):
     """One NMPC control step.
 
@@ -257,7 +257,7 @@ def nmpc_step(
       x: (13,) measured state.
       p_ref: (3,) target position (m) at this instant.
       params: ``NMPCParams`` (weights, prediction model, constraints).
-      model: the controller's ``QuadParams``.
+      vehicle: the controller's ``QuadParams``.
       ts: control sample time (s).
       config: the static ``SolverConfig`` (``mode="rti"`` in the closed loop).
 
@@ -271,25 +271,25 @@ def nmpc_step(
     q = blend_weights(x[LAYOUT.position] - p_ref, params)
     weights = CostWeights(q, params.r, params.terminal_scale * q, params.u_ref)
     xref = extend_reference(xref.astype(x.dtype), params)
-    sol, shifted = nmpc_solve(state, _augment(x, state), xref, weights, params, model, ts, config)
+    sol, shifted = nmpc_solve(state, _augment(x, state), xref, weights, params, vehicle, ts, config)
     plan = None if state.plan is None else shift_guess(sol.x[:, 0:3])
     nxt = NMPCState(u_guess=shift_guess(sol.u), p_ref_prev=p_ref, model_states=state.model_states,
                     disturbance=state.disturbance, plan=plan, **shifted)
-    nxt = nmpc_commanded(nxt, x, sol.u[0], params, model, ts)
+    nxt = nmpc_commanded(nxt, x, sol.u[0], params, vehicle, ts)
     return sol.u[0], nxt, sol
 
 
-def nmpc_solve(state: NMPCState, x, xref, weights, params: NMPCParams, model: QuadParams, ts,
+def nmpc_solve(state: NMPCState, x, xref, weights, params: NMPCParams, vehicle: QuadParams, ts,
                config: SolverConfig):
     """The OCP of one control step from the prediction model's state ``x``, warm-started from
     ``state``: ``(solution, memory)`` with ``memory`` the constraints' shifted multipliers and
     penalty for the next :class:`NMPCState` (empty without constraints: then the solve is the
     thesis' unconstrained program, to the bit)."""
     if not params.constraints:
-        sol = solve_core(x, xref, weights, model, ts, config, state.u_guess,
+        sol = solve_core(x, xref, weights, vehicle, ts, config, state.u_guess,
                          params.prediction_model)
         return sol, {}
-    sol = solve_core(x, xref, weights, model, ts, config, state.u_guess, params.prediction_model,
+    sol = solve_core(x, xref, weights, vehicle, ts, config, state.u_guess, params.prediction_model,
                      params.constraints, state.multipliers, state.penalty)
     lam, lam_N = sol.multipliers
     return sol, dict(multipliers=(shift_guess(lam), lam_N), penalty=sol.penalty)
@@ -300,7 +300,7 @@ def nmpc_control(
     x,
     p_ref,
     params: NMPCParams,
-    model: QuadParams,
+    vehicle: QuadParams,
     ts,
     config: SolverConfig,
     x_fallback,
@@ -311,7 +311,7 @@ def nmpc_control(
     is replaced by zero thrust and the controller keeps its previous memory. Returns ``(u (4,),
     next_state, result)`` with ``result`` the solve's ``RESULTS`` code (int32)."""
     x_meas = jnp.where(jnp.all(jnp.isfinite(x)), x, x_fallback)
-    u, nxt, sol = nmpc_step(state, x_meas, p_ref, params, model, ts, config)
+    u, nxt, sol = nmpc_step(state, x_meas, p_ref, params, vehicle, ts, config)
     ok = jnp.all(jnp.isfinite(u))
     u = jnp.where(ok, u, jnp.zeros_like(u))
     nxt = jax.tree.map(lambda new, old: jnp.where(ok, new, old), nxt, state)

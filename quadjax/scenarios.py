@@ -545,9 +545,9 @@ def build_vehicles(spec: ScenarioSpec) -> tuple[QuadParams, QuadParams]:
     return model, plant
 
 
-def build_environment(spec: ScenarioSpec, model: QuadParams) -> tuple[Environment, np.ndarray, Any]:
+def build_environment(spec: ScenarioSpec, vehicle: QuadParams) -> tuple[Environment, np.ndarray, Any]:
     """The plant's world (``Environment``), the scenario's start position and landing height."""
-    cfg, own, dtype = spec.settings, spec.own, model.mass.dtype
+    cfg, own, dtype = spec.settings, spec.own, vehicle.mass.dtype
     faults = {k: cfg[k] for k in _FAULT_NAMES}
     for k in ("wind_force", "gust_force"):  # a scalar force acts along world x
         if np.ndim(faults[k]) == 0:
@@ -555,10 +555,10 @@ def build_environment(spec: ScenarioSpec, model: QuadParams) -> tuple[Environmen
     if own["kind"] == "hover":
         # Table 5.2: from the origin at rest to [0, 0, 5]; a fixed target, no UGV motion, no ground
         # effect (the thesis introduces it in 5.2)
-        env = ugv(model, speed=0.0, deck_height=0.0, ground_effect=False, **faults)
+        env = ugv(vehicle, speed=0.0, deck_height=0.0, ground_effect=False, **faults)
         return env, np.array([0.0, 0.0, 0.0]), 5.0
     env = ugv(
-        model,
+        vehicle,
         speed=own["speed"],
         deck_height=cfg["deck_height"],
         platform_half_size=cfg["platform_half_size"],
@@ -579,7 +579,7 @@ def build_start(spec: ScenarioSpec, start: np.ndarray, dtype) -> jax.Array:
     return hover_state(tuple(start), dtype).at[:3].add(jnp.asarray(offset, dtype))
 
 
-def build_controllers(spec: ScenarioSpec, model: QuadParams, landing_height,
+def build_controllers(spec: ScenarioSpec, vehicle: QuadParams, landing_height,
                       dtype) -> tuple[NMPCParams, L1Params]:
     """The NMPC's parameters (its prediction structure from the registry, weights, constraints)
     and the L1's."""
@@ -589,16 +589,16 @@ def build_controllers(spec: ScenarioSpec, model: QuadParams, landing_height,
         prediction_model = spec.prediction_model
     else:
         built = PREDICTIONS[spec.prediction](
-            PredictionRequest(spec.own["kind"], cfg, model, landing_height, dtype))
+            PredictionRequest(spec.own["kind"], cfg, vehicle, landing_height, dtype))
         prediction_model = built.model
         if built.u_ref is not None:
             cfg["u_ref"] = built.u_ref
     if isinstance(prediction_model, CooperativeModel):
-        weights, r, u_ref = _cooperative_weights(cfg, weights, model, dtype)
+        weights, r, u_ref = _cooperative_weights(cfg, weights, vehicle, dtype)
     else:
         r, u_ref = cfg["r"], cfg["u_ref"]
     nmpc = nmpc_params(
-        model,
+        vehicle,
         r=r,
         u_ref=u_ref,
         terminal_scale=cfg["terminal_scale"],
@@ -616,7 +616,7 @@ def build_controllers(spec: ScenarioSpec, model: QuadParams, landing_height,
         # not overridden: the default for the model's rotor lag (15 rad/s without one)
         cutoff=cfg["l1_cutoff"] if "l1_cutoff" in spec.overridden else None,
         gain=1.0 if spec.own["l1"] else 0.0,
-        model=model,
+        vehicle=vehicle,
     )
     return nmpc, l1
 

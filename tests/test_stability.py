@@ -94,20 +94,20 @@ def test_an_l1_that_tracks_the_known_lag_leaves_the_nmpc_spectrum_alone():
 
 def test_l1_params_default_cutoff_follows_the_lag():
     assert float(qj.l1_params().cutoff) == 15.0
-    assert float(qj.l1_params(model=qj.crazyflie()).cutoff) == 15.0
+    assert float(qj.l1_params(vehicle=qj.crazyflie()).cutoff) == 15.0
     np.testing.assert_allclose(
-        qj.l1_params(model=qj.crazyflie(motor_time_constant=0.05)).cutoff, 6.0
+        qj.l1_params(vehicle=qj.crazyflie(motor_time_constant=0.05)).cutoff, 6.0
     )
     assert (
-        float(qj.l1_params(cutoff=20.0, model=qj.crazyflie(motor_time_constant=0.05)).cutoff)
+        float(qj.l1_params(cutoff=20.0, vehicle=qj.crazyflie(motor_time_constant=0.05)).cutoff)
         == 20.0
     )
     assert float(qj.scenario("landing_l1_ge", motor_time_constant=0.1).l1.cutoff) == pytest.approx(
         3.0
     )
     assert float(qj.scenario("landing_l1_ge", plant_motor_time_constant=0.1).l1.cutoff) == 15.0
-    with pytest.raises(TypeError, match="model"):
-        qj.l1_params(model=0.05)
+    with pytest.raises(TypeError, match="vehicle"):
+        qj.l1_params(vehicle=0.05)
 
 
 @pytest.mark.slow  # two 20-s fixed-point runs and a 200 x 200 Jacobian through the RTI

@@ -1,15 +1,16 @@
 """The experiment modules' layering: no import cycle, sweeps never import tuning, reports no cli;
-the public names of ``quadjax.sweeps`` as before the package; fingerprints of existing configs.
+the public names of ``quadjax.sweeps`` as before the package; fingerprints of existing configs
+(private names across modules: ``tests/test_layering.py``, for every module).
 
 Oracles: the import graph read from the source (the AST of every ``quadjax/**/*.py``, imports
 inside functions included), checked itself on a made-up package with a lazy cycle; the names and
 fingerprints the single-module ``quadjax/sweeps.py`` had (recorded from it).
 """
 
-import ast
 import pathlib
 
 import pytest
+from test_layering import import_graph as layered_import_graph
 
 import quadjax
 from quadjax import sweeps
@@ -43,47 +44,14 @@ FLEET = dict(scenario="landing_l1_ge", duration=0.05, horizon=3, samples=2, seed
              init_iters=2, fleet=2, grid=dict(separation=[0.3, 0.4]))
 
 
-def import_graph(root: pathlib.Path, package: str = "quadjax") -> dict:
-    """``{module: {imported module of the package: "top" or "lazy"}}`` from the source.
-
-    ``from a import b`` is an edge to ``a.b`` when that is a module, else to ``a``; an import
-    inside a function is ``"lazy"`` (it is a dependency all the same: a cycle through it is a
-    cycle). A module's own ancestors (packages run before it anyway) are not edges."""
-    files = {}
-    for path in (root / package).rglob("*.py"):
-        parts = list(path.relative_to(root).with_suffix("").parts)
-        if parts[-1] == "__init__":
-            parts = parts[:-1]
-        files[".".join(parts)] = path
-    graph = {}
-    for mod, path in files.items():
-        is_pkg = path.name == "__init__.py"
-        here = mod.split(".") if is_pkg else mod.split(".")[:-1]
-        edges = {}
-
-        def add(target, lazy, mod=mod, edges=edges):
-            if target in files and target != mod and not mod.startswith(target + "."):
-                edges[target] = "lazy" if lazy else edges.get(target, "top")
-
-        def visit(node, lazy, here=here, add=add):
-            for child in ast.iter_child_nodes(node):
-                inner = lazy or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef))
-                if isinstance(child, ast.ImportFrom):
-                    if child.level:
-                        base = here[: len(here) - child.level + 1]
-                        target = ".".join(base + ([child.module] if child.module else []))
-                    else:
-                        target = child.module or ""
-                    for alias in child.names:
-                        full = f"{target}.{alias.name}"
-                        add(full if full in files else target, inner)
-                elif isinstance(child, ast.Import):
-                    for alias in child.names:
-                        add(alias.name, inner)
-                visit(child, inner)
-
-        visit(ast.parse(path.read_text()), False)
-        graph[mod] = edges
+def import_graph(root: pathlib.Path) -> dict:
+    """``{module: {imported module of the package: "top" or "lazy"}}``: the graph of
+    ``tests/test_layering.py`` (read from the source; an import inside a function is ``"lazy"``,
+    a dependency all the same), by module."""
+    mods, edges = layered_import_graph(root)
+    graph = {m: {} for m in mods}
+    for (a, b), uses in edges.items():
+        graph[a][b] = "top" if any(not lazy for *_, lazy in uses) else "lazy"
     return graph
 
 
@@ -132,16 +100,6 @@ def test_experiment_modules_have_no_import_cycle():
     # the schema modules import no executor: the tune config reads its file through them
     for m in ("quadjax.sweeps.config", "quadjax.sweeps.weights"):
         assert not {"quadjax.sweeps.run", "quadjax.sweeps.store"} & reachable(graph, m), m
-
-
-def test_no_private_name_is_imported_across_the_experiment_modules():
-    for path in [*(ROOT / "quadjax" / "sweeps").glob("*.py"), ROOT / "quadjax" / "tuning.py",
-                 ROOT / "quadjax" / "reports.py", ROOT / "quadjax" / "cli.py"]:
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.level:
-                private = [a.name for a in node.names if a.name.startswith("_")
-                           and a.name != "__version__"]
-                assert not private, f"{path.name} imports {private} from {node.module}"
 
 
 def test_public_names_are_those_of_the_single_module():
