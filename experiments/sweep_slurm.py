@@ -4,11 +4,11 @@
     python experiments/sweep_slurm.py --jobs 8 --queue cpu --account myproject
 
 Run it on the login node (or in a small job of its own): this process is the client, which submits
-the worker jobs (``dask_jobqueue.SLURMCluster``), runs ``experiments/sweep_example.toml`` on them
+the worker jobs (``dask_jobqueue.SLURMCluster``), runs ``quadjax/examples/sweep_example.toml`` on them
 and writes the chunks, ``sweep.json`` and ``results.nc`` under ``--out`` as ``quadjax sweep`` does.
 Killed or preempted jobs cost only the chunks they were computing (the scheduler runs them again
 on the other workers); the client itself killed, the same command (or ``quadjax sweep
-experiments/sweep_example.toml --out out/sweep_slurm`` on any machine) resumes.
+quadjax/examples/sweep_example.toml --out out/sweep_slurm`` on any machine) resumes.
 
 Each job books ``--cpus`` cores for one worker process of one thread: one chunk at a time, whose
 XLA program uses all the job's cores. The persistent compilation cache sits in the home directory

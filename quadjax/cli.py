@@ -78,6 +78,10 @@ from .version import __version__
 # ``cluster`` extra), imported by --cluster and --workers only
 
 
+
+#: the example configs shipped with the package (``quadjax list examples``)
+EXAMPLES = pathlib.Path(__file__).with_name("examples")
+
 def _dtype(args) -> str:
     return "float32" if args.float32 else "float64"
 
@@ -706,6 +710,9 @@ def _list(args) -> int:
             + (", ".join(f"scenario({k}={v!r})" for k, v in kw.items()) or "the stock model")
             for n, kw in PREDICTIONS.items()
         ]
+    if what in ("all", "examples"):
+        lines += ["example configs shipped with the package (copy one and edit it):"]
+        lines += [f"  {p.stem:<16} {p}" for p in sorted(EXAMPLES.glob("*.toml"))]
     if what in ("all", "options"):
         for cls, prefix, where in (
             (SimConfig, "sim", "SimConfig: the closed loop; a sweep's key of the same name"),
@@ -965,7 +972,7 @@ def _parser():
         nargs="?",
         default="all",
         choices=["all", "scenarios", "faults", "overrides", "metrics", "predictions", "fleet",
-                 "options"],
+                 "options", "examples"],
         help="what to list (default: all)",
     )
     return parser

@@ -12,6 +12,7 @@ import contextlib
 import io
 import json
 import math
+import pathlib
 
 import numpy as np
 import pytest
@@ -357,3 +358,11 @@ def test_list_options_prints_each_declared_option_once_with_its_rule(capsys):
     for prefix, cls in (("sim", qj.SimConfig), ("solver", qj.SolverConfig)):
         for name, spec in opt.options(cls).items():
             assert spec.rule in rows[f"{prefix}.{name}"] and spec.doc in rows[f"{prefix}.{name}"]
+
+
+def test_list_examples_names_the_configs_shipped_with_the_package(capsys):
+    assert cli.main(["list", "examples"]) == 0
+    paths = [line.split()[1] for line in capsys.readouterr().out.splitlines()
+             if line.startswith("  ")]
+    assert {pathlib.Path(p).name for p in paths} >= {"sweep_example.toml", "tune_example.toml"}
+    assert all(pathlib.Path(p).is_file() for p in paths)

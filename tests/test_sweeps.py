@@ -394,7 +394,7 @@ def test_cli_sweep_reports_bad_config(tmp_path, capsys):
 
 def test_example_config_parses():
     """The README's config parses as written."""
-    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "sweep_example.toml"
+    path = pathlib.Path(__file__).resolve().parents[1] / "quadjax" / "examples" / "sweep_example.toml"
     config = sweeps.parse_config(path)
     assert config.n_runs == 2 * 2 * 3 * 2 * 2 * 2 * 4
     assert [d for d, _ in config.dims] == [
@@ -519,7 +519,8 @@ def test_q_scale_scales_both_weight_sets():
 
 
 @pytest.mark.parametrize(
-    "path", sorted((pathlib.Path(__file__).resolve().parents[1] / "experiments").glob("*.toml")),
+    "path", sorted([*(pathlib.Path(__file__).resolve().parents[1] / "experiments").glob("*.toml"),
+                    *(pathlib.Path(__file__).resolve().parents[1] / "quadjax" / "examples").glob("*.toml")]),
     ids=lambda p: p.name,
 )
 def test_every_shipped_config_parses_as_a_sweep_or_a_tune(path):

@@ -31,7 +31,7 @@ FINGERPRINTS = {
     "experiments/claims_map.toml": "5f9efaef5396745e",
     "experiments/lag_study_aware.toml": "633f1b28cc94ce8e",
     "experiments/lag_study_unaware.toml": "4b8e18ad04ceb277",
-    "experiments/sweep_example.toml": "3d4fdf40572e4f4a",
+    "quadjax/examples/sweep_example.toml": "3d4fdf40572e4f4a",
 }
 #: two configs written here, by the single module as well
 TINY = dict(

@@ -176,7 +176,7 @@ def test_example_config_parses():
     """The README's tuning config parses as written (3 training and 2 held-out runs)."""
     import pathlib
 
-    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "tune_example.toml"
+    path = pathlib.Path(__file__).resolve().parents[1] / "quadjax" / "examples" / "tune_example.toml"
     config = tune_mod.parse_tune_config(path)
     assert config.parameters == ("q_far", "q_close") and config.steps == 600
     assert [kw["speed"] for _, kw in config.train] == [0.25, 0.5, 1.0]
