@@ -186,7 +186,7 @@ def test_disagreeing_generated_kernels_are_refused(monkeypatch):
         wrong = lambda xs, us, args: 1.001 * k.stage_jacobians(xs, us, args)  # noqa: E731
         return dataclasses.replace(k, stage_jacobians=wrong)
 
-    monkeypatch.setattr(gm, "kernels_for", tampered)
+    monkeypatch.setitem(quadjax.model.KERNEL_PROVIDERS, "generated", tampered)
     monkeypatch.setattr(quadjax.model, "_KERNEL_CHECKS", {})
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
