@@ -2,7 +2,7 @@ site_name: quadjax
 site_description: Adaptive nonlinear MPC (NMPC + L1) of a quadrotor landing on a moving ground vehicle, in JAX
 repo_name: quadjax
 strict: true
-site_dir: out/site  # out/ is ignored by git
+site_dir: site  # ignored by git; not out/, which the README's commands write
 theme:
   name: material
   features:
