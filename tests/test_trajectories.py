@@ -126,16 +126,30 @@ def test_reproduce_writes_what_it_plotted_and_the_figures_redraw(tmp_path, monke
 
 @pytest.mark.slow  # two more compiles: the fault batch and the 17-state joint NMPC
 def test_faults_and_cooperative_write_their_trajectories(tmp_path, monkeypatch):
+    from quadjax import cli
     from quadjax.cli import main
 
     computed = []
-    simulate_batch = quadjax.closed_loop.simulate_batch
+    simulate_batch, simulate_groups = quadjax.closed_loop.simulate_batch, cli._simulate_groups
+    inside_groups = []
 
     def recording(*args, **kwargs):
-        computed.append(simulate_batch(*args, **kwargs))
-        return computed[-1]
+        out = simulate_batch(*args, **kwargs)
+        if not inside_groups:  # a batch of the fault scenarios is recorded stitched, below
+            computed.append(out)
+        return out
+
+    def recording_groups(*args, **kwargs):  # the fault scenarios, one batch per controller
+        inside_groups.append(True)
+        try:
+            out = simulate_groups(*args, **kwargs)
+        finally:
+            inside_groups.pop()
+        computed.append(out)
+        return out
 
     monkeypatch.setattr(quadjax.closed_loop, "simulate_batch", recording)
+    monkeypatch.setattr(cli, "_simulate_groups", recording_groups)
     out = tmp_path / "out"
     argv = [
         "reproduce",
