@@ -32,7 +32,7 @@ import numpy as np
 
 from .validation import fail
 
-__all__ = ["Option", "option", "options", "check", "check_value", "to_dict", "parse", "describe",
+__all__ = ["Option", "option", "options", "check", "check_value", "is_int", "is_number", "to_dict", "parse", "describe",
            "table"]
 
 _KINDS = ("int", "float", "bool", "str")
@@ -68,20 +68,14 @@ class Option:
         """The rule in words, as the error messages and the help text state it."""
         if self.choices is not None:
             return "one of " + ", ".join(repr(c) for c in self.choices)
-        what = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a name"}
-        text = what[self.kind]
+        text = {"int": "an integer", "float": "a finite number", "bool": "true or false",
+                "str": "a name"}[self.kind]
         bounds = []
         if self.low is not None:
             bounds.append(f"{'>' if self.low_open else '>='} {_num(self.low)}")
         if self.high is not None:
             bounds.append(f"{'<' if self.high_open else '<='} {_num(self.high)}")
-        if self.kind == "float":
-            text = "a finite number"
         return text + (" " + " and ".join(bounds) if bounds else "")
-
-    def check(self, owner: str, value) -> None:
-        """Raise the house message unless ``value`` follows this option's type and rule."""
-        check_value(owner, self.name, value, self)
 
 
 def _num(x) -> str:
@@ -113,11 +107,13 @@ def options(cls) -> dict:
     return out
 
 
-def _is_int(v) -> bool:
+def is_int(v) -> bool:
+    """A Python or numpy integer, not a bool."""
     return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
 
-def _is_number(v) -> bool:
+def is_number(v) -> bool:
+    """A real Python or numpy number, not a bool."""
     return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
 
 
@@ -131,10 +127,10 @@ def check_value(owner: str, name: str, value, spec: Option) -> None:
     if kind == "str":
         if not isinstance(value, str):
             fail(owner, name, value, spec.rule, TypeError if spec.choices is None else ValueError)
-    elif kind == "int" and not _is_int(value):
+    elif kind == "int" and not is_int(value):
         fail(owner, name, value, spec.rule, TypeError)
     elif kind == "float":
-        if not _is_number(value):
+        if not is_number(value):
             fail(owner, name, value, spec.rule, TypeError)
         if not math.isfinite(value):
             fail(owner, name, value, spec.rule)
@@ -172,7 +168,7 @@ def parse(schema, table: Mapping, owner: str, only=None) -> dict:
             continue
         value = table[name]
         spec = specs[name]
-        if spec.kind == "float" and _is_int(value):
+        if spec.kind == "float" and is_int(value):
             value = float(value)
         check_value(where, name, value, spec)
         out[name] = value

@@ -25,7 +25,7 @@ import numpy as np
 from ..closed_loop import SimConfig
 from ..fleets import MISSIONS, SCHEMES, fleet
 from ..ocp import SolverConfig
-from ..options import Option, describe, options, parse
+from ..options import Option, describe, is_int, is_number, options, parse
 from ..params import crazyflie
 from ..predictions import PREDICTIONS as registered_predictions
 from ..scenarios import (
@@ -215,17 +215,9 @@ class SweepConfig:
         return int(np.prod(self.shape))
 
 
-def _is_int(v):
-    return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
-
-
-def _is_number(v):
-    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
-
-
 def _int_key(cfg, key, default, lo):
     v = cfg.get(key, default)
-    if not _is_int(v):
+    if not is_int(v):
         _err(key, v, "must be an integer", TypeError)
     if v < lo:
         _err(key, v, f"violates the rule: >= {lo}")
@@ -296,13 +288,13 @@ def parse_config(config) -> SweepConfig:
     if len(set(names)) != len(names):
         _err("scenario", names, "names a scenario twice")
     duration = cfg.get("duration", 10.0)
-    if not _is_number(duration):
+    if not is_number(duration):
         _err("duration", duration, "must be a number of seconds", TypeError)
     if not (math.isfinite(duration) and duration > 0):
         _err("duration", duration, "violates the rule: finite and > 0")
     horizons = _as_list("horizon", cfg.get("horizon", 100))
     for n in horizons:
-        if not _is_int(n):
+        if not is_int(n):
             _err("horizon", n, "must be an integer (or a list of them)", TypeError)
         if n < 1:
             _err("horizon", n, "violates the rule: >= 1")
@@ -352,13 +344,13 @@ def parse_config(config) -> SweepConfig:
         for x in values:
             if not isinstance(x, (bool, int, float, str, np.integer, np.floating)):
                 _err(f"grid.{key}", x, "must be a number, a boolean or a string", TypeError)
-            if _is_number(x) and not math.isfinite(x):
+            if is_number(x) and not math.isfinite(x):
                 _err(f"grid.{key}", x, "violates the rule: finite")
         if len(set(values)) != len(values):
             _err(f"grid.{key}", values, "repeats a value")
         if key == "ts":
             for x in values:
-                if not _is_number(x) or not x > 0:
+                if not is_number(x) or not x > 0:
                     _err("grid.ts", x, "violates the rule: a number > 0")
                 if round(duration / x) < 1:
                     _err("grid.ts", x, f"is longer than the duration {duration} s")
@@ -395,7 +387,7 @@ def parse_config(config) -> SweepConfig:
         if (
             not isinstance(params, (list, tuple))
             or len(params) != 2
-            or not all(_is_number(p) and math.isfinite(p) for p in params)
+            or not all(is_number(p) and math.isfinite(p) for p in params)
         ):
             _err(f"{where}.{dist}", params, f"must be two finite numbers {DISTRIBUTIONS[dist]}")
         a, b = float(params[0]), float(params[1])
