@@ -85,6 +85,9 @@ class ModelKernels(eqx.Module):
     #: the kernels read ``(model, params, ts)`` (the model's array fields are runtime inputs: the
     #: generated kernels of :mod:`quadjax.generated_model`) instead of ``(params, ts)``
     model_argument: bool = eqx.field(static=True, default=False)
+    #: one whole Gauss-Newton iteration of the quadrotor OCP as one kernel
+    #: (:func:`quadjax.native_model.ocp_step`; the stock model only), or ``None``
+    ocp_step: Callable | None = eqx.field(static=True, default=None)
 
 
 class QuadrotorModel(eqx.Module):

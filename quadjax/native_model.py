@@ -23,6 +23,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .model import KERNEL_PROVIDERS, ModelKernels, QuadrotorModel
 from .mpc import ddp, native
@@ -35,6 +36,8 @@ __all__ = [
     "policy_rollout",
     "stage_jacobians_reference",
     "policy_rollout_reference",
+    "ocp_step",
+    "OCP_STEP_SCALARS",
 ]
 
 N_PACKED = 19
@@ -42,12 +45,13 @@ N_PACKED = 19
 #: The compiled library of this module's kernels (``quadrotor.cc``).
 LIBRARY = native.NativeLibrary(
     "quadrotor",
-    [Path(__file__).with_name("quadrotor.cc")],
+    [Path(__file__).with_name("quadrotor.cc"), Path(__file__).with_name("ocp_step.cc")],
     {
         "quadjax_rk4_jacobians": "QuadjaxRk4Jacobians",
         "quadjax_policy_rollout": "QuadjaxPolicyRollout",
+        "quadjax_ocp_step": "QuadjaxOcpStep",
     },
-    headers=[native.PARALLEL_HEADER],
+    headers=[native.PARALLEL_HEADER, native.RICCATI_HEADER, Path(__file__).with_name("quadrotor.h")],
 )
 
 
@@ -158,11 +162,53 @@ def policy_rollout(xs, us, ks, Ks, lower, upper, alpha, args):
     return _rollout(xs, us, ks, Ks, lower, upper, alpha, args)
 
 
+#: the scalar outputs of :func:`ocp_step` (``ocp_step.cc``), in order
+OCP_STEP_SCALARS = ("cost", "mu", "pred", "step_norm", "done", "nonfinite", "ls_dead", "iters")
+
+
+def ocp_step(xs, us, cost, mu, K, lower, upper, args, xref, q, r, u_ref, q_terminal, options,
+             boxqp_iters):
+    """One Gauss-Newton iteration of the quadrotor OCP on the stock model as one C++ kernel
+    (``ocp_step.cc``): the linearisation, the cost terms, the Riccati sweep, the line search and
+    the regularisation update of ``ddp.BoxDDP.step`` for the residual of ``ocp._stage_residual``.
+
+    ``xs`` (N + 1, 13), ``us`` (N, 4), ``cost``, ``mu``, ``K`` (N, 4, 13): the iterate;
+    ``lower``/``upper`` (N, 4); ``args = (params, ts)``; ``xref`` (N + 1, 13), ``q`` (N, 13),
+    ``r``/``u_ref`` (N, 4), ``q_terminal`` (13,): the cost; ``options``: ``[armijo, rtol, atol,
+    mu_factor, mu_min, mu_max, stall, *steps]`` (``ocp`` packs them). Returns ``(xs, us, K,
+    scalars)``, ``scalars`` (8,) ordered as :data:`OCP_STEP_SCALARS` (flags as 0 / 1). No
+    derivative rule: ``ddp`` differentiates the unfused iteration instead."""
+    _require()
+    params, ts = args
+    dtype = xs.dtype
+    N = us.shape[0]
+    shapes = (("xs", xs, (N + 1, 13)), ("us", us, (N, 4)), ("cost", cost, ()), ("mu", mu, ()),
+              ("K", K, (N, 4, 13)), ("lower", lower, (N, 4)), ("upper", upper, (N, 4)),
+              ("xref", xref, (N + 1, 13)), ("q", q, (N, 13)), ("r", r, (N, 4)),
+              ("u_ref", u_ref, (N, 4)), ("q_terminal", q_terminal, (13,)))
+    for name, a, shape in shapes:
+        _check(name, jnp.asarray(a), shape)
+    ops = [jnp.asarray(a).astype(dtype) for _, a, _ in shapes]
+    ops.insert(7, pack_params(params, ts, dtype))
+    ops.append(jnp.asarray(options, dtype))
+    out = (
+        jax.ShapeDtypeStruct((N + 1, 13), dtype),
+        jax.ShapeDtypeStruct((N, 4), dtype),
+        jax.ShapeDtypeStruct((N, 4, 13), dtype),
+        jax.ShapeDtypeStruct((len(OCP_STEP_SCALARS),), dtype),
+    )
+    nsteps = ops[-1].shape[0] - 7
+    return jax.ffi.ffi_call("quadjax_ocp_step", out, vmap_method="broadcast_all")(
+        *ops, boxqp_iters=np.int64(boxqp_iters), nsteps=np.int64(nsteps)
+    )
+
+
 def _kernels():
     return ModelKernels(
         stage_jacobians=stage_jacobians,
         policy_rollout=policy_rollout,
         unavailable_reason=LIBRARY.unavailable_reason,
+        ocp_step=ocp_step,
     )
 
 

@@ -29,6 +29,7 @@ from .mpc import (
     BoxDDP,
     BoxOCP,
     Constraints,
+    DDPState,
     native,
     solve,
     solve_constrained,
@@ -145,6 +146,10 @@ class SolverConfig(eqx.Module):
                                    "structure")
     integrator: str = option("auto", "the RK4 rollouts and Jacobians: 'native', 'jax' or 'auto'",
                              choices=("auto", "native", "jax"))
+    iteration: str = option("auto", "one Gauss-Newton iteration as one native kernel ('fused': "
+                            "the stock model with native kernels, no constraints), as its parts "
+                            "('split') or 'auto' (fused when it can be)",
+                            choices=("auto", "fused", "split"))
     al_iters: int = option(30, "multiplier updates of a constrained solve in 'converge' mode",
                            low=1)
     al_penalty: float = option(10.0, "initial augmented-Lagrangian penalty", low=0.0,
@@ -207,9 +212,26 @@ class SolverConfig(eqx.Module):
                     "lowers to C++; they need the CPU and a C++ compiler)"
                 )
             integrator = "native" if kernels is not None else "jax"
-        if (riccati, integrator) == (config.riccati, config.integrator):
+        iteration = config.iteration
+        if iteration != "split":
+            kernels = native_kernels(model, dtype) if integrator == "native" else None
+            fusable = (
+                riccati == "native"
+                and getattr(kernels, "ocp_step", None) is not None
+                and config.linearize != "sweep"
+            )
+            if iteration == "fused" and not fusable:
+                raise RuntimeError(
+                    f"SolverConfig(iteration='fused'): {type(model).__name__} with riccati = "
+                    f"{riccati!r}, integrator = {integrator!r} has no fused iteration (it needs "
+                    "the stock model's native kernels and the native sweep)"
+                )
+            iteration = "fused" if fusable else "split"
+        new = (riccati, integrator, iteration)
+        if new == (config.riccati, config.integrator, config.iteration):
             return config
-        return dataclasses.replace(config, riccati=riccati, integrator=integrator)
+        return dataclasses.replace(config, riccati=riccati, integrator=integrator,
+                                   iteration=iteration)
 
     def solver(self) -> BoxDDP:
         """The generic solver with these options (kernel choices resolved)."""
@@ -395,8 +417,47 @@ def _validate(x0, xref, weights, ts, config, u_init, model):
         check_shape(own, "u_init", u_init, (N, m), "(horizon inputs)")
 
 
-def _problem(x0, xref, weights, params, ts, config, model, N, dtype):
-    """The OCP as an instance of the generic solver's problem."""
+def _fused_options(solver, dtype):
+    """The solver's options as ``native_model.ocp_step`` reads them (the values
+    ``BoxDDP.unfused_step`` computes with, in ``dtype``)."""
+    eps = jnp.finfo(dtype).eps
+    values = [solver.armijo, max(solver.rtol, 100.0 * eps), solver.atol, solver.mu_factor,
+              solver.mu_min, solver.mu_max, 1e3 * eps, *solver.steps]
+    return np.asarray([np.asarray(v, dtype) for v in values], dtype)
+
+
+def _fused_step(ocp_step, solver, problem, state):
+    """``BoxOCP.fused_step`` of the quadrotor OCP: one iteration of ``solver`` by the kernel."""
+    _, params, ts = problem.dyn_args
+    xref, q, r, u_ref = problem.stage_args
+    xref_N, q_terminal = problem.terminal_args
+    N, m = state.u.shape
+    dtype = state.u.dtype
+    lower, upper = problem.box(N, m, dtype)
+    xs, us, K, scalars = ocp_step(
+        state.x, state.u, state.cost, state.mu, state.K, lower, upper, (params, ts),
+        jnp.concatenate([xref, xref_N[None]]), q, r, u_ref, q_terminal,
+        _fused_options(solver, dtype), solver.boxqp_iters,
+    )
+    cost, mu, pred, step_norm, done, nonfinite, ls_dead, iters = (
+        scalars[..., i] for i in range(scalars.shape[-1])
+    )
+    result = RESULTS.where(
+        nonfinite > 0,
+        RESULTS.nonfinite,
+        RESULTS.where(ls_dead > 0, RESULTS.line_search_failed, RESULTS.successful),
+    )
+    new = DDPState(
+        u=us, x=xs, cost=cost, mu=mu, done=done > 0, result=result,
+        iters=state.iters + iters.astype(state.iters.dtype), pred=pred, step_norm=step_norm, K=K,
+    )
+    return new, (cost, step_norm)
+
+
+def _problem(x0, xref, weights, params, ts, config, model, N, dtype, fused=False):
+    """The OCP as an instance of the generic solver's problem (``fused``: with the one-kernel
+    iteration when the config resolved to it; not for a constrained solve, whose cost has more
+    terms)."""
     n, m = model.state_dim, model.input_dim
     stage_args = (
         xref[:-1],
@@ -418,6 +479,8 @@ def _problem(x0, xref, weights, params, ts, config, model, N, dtype):
                 xs, us, ks, Ks, lo, hi, alpha, a[cut:]
             ),
         )
+        if fused and config.iteration == "fused" and kernels.ocp_step is not None:
+            hooks["fused_step"] = functools.partial(_fused_step, kernels.ocp_step)
     lower, upper = model.input_bounds(params)
     return BoxOCP(
         dynamics=_model_step,
@@ -500,7 +563,8 @@ def _solve(x0, xref, weights, params, ts, config, u_init, model=None, constraint
             u_init = jnp.concatenate([u_init, jnp.zeros((N, model.input_dim - 4), dtype)], 1)
     else:
         u_init = u_init.astype(dtype)
-    problem = _problem(x0, xref, weights, params, ts, config, model, N, dtype)
+    problem = _problem(x0, xref, weights, params, ts, config, model, N, dtype,
+                       fused=not constraints)
     if not constraints:  # the box-DDP alone (the unconstrained program, to the bit)
         sol = solve(problem, config.solver(), u_init)
         return OCPSolution(

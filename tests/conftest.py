@@ -84,6 +84,7 @@ HEAVY = {
         "test_soft_touchdown_is_a_landing_and_rides_the_deck",
         "test_poisoned_lane_of_a_vmapped_solve",
     },
+    "test_ocp_step.py": {"test_fused_float32_agrees_with_the_split_float32"},
     "test_constraints.py": {
         "test_closed_loop_holds_a_tilt_limit_the_thesis_nmpc_exceeds",
         "test_double_integrator_matches_slsqp",

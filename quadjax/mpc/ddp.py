@@ -30,6 +30,7 @@ the unrolled iterations.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -179,7 +180,14 @@ class BoxDDP(eqx.Module):
         )
 
     def step(self, problem: BoxOCP, state: DDPState) -> tuple[DDPState, tuple]:
-        """One Gauss-Newton iteration: linearise, sweep backward, line-search forward."""
+        """One Gauss-Newton iteration: linearise, sweep backward, line-search forward (the
+        problem's own ``fused_step`` when it has one: the same iteration, one kernel)."""
+        if problem.fused_step is not None:
+            return _fused_step(self, problem, state)
+        return self.unfused_step(problem, state)
+
+    def unfused_step(self, problem: BoxOCP, state: DDPState) -> tuple[DDPState, tuple]:
+        """:meth:`step` from its parts (the reference of a problem's ``fused_step``)."""
         c = state
         dtype = c.u.dtype
         N, m = c.u.shape
@@ -297,7 +305,9 @@ class BoxOCP(eqx.Module):
     for a model with its own (e.g. compiled) kernels ``stage_jacobians(xs (N, n), us, dyn_args) ->
     F (N, n, n + m)`` (reference :func:`stage_jacobians`; unless ``linearize="sweep"``) and
     ``policy_rollout(xs, us, ks, Ks, lower, upper, alpha, dyn_args) -> (xs, us)`` (reference
-    :func:`policy_rollout`; every rollout of the solve, the first one with ``ks = Ks = 0``).
+    :func:`policy_rollout`; every rollout of the solve, the first one with ``ks = Ks = 0``);
+    ``fused_step(solver, problem, state) -> (DDPState, (cost, step_norm))``, one whole iteration
+    (reference :meth:`BoxDDP.unfused_step`, which also gives its derivatives).
     """
 
     dynamics: Callable = eqx.field(static=True)
@@ -313,6 +323,7 @@ class BoxOCP(eqx.Module):
     cost_derivatives: Callable | None = eqx.field(static=True, default=None)
     stage_jacobians: Callable | None = eqx.field(static=True, default=None)
     policy_rollout: Callable | None = eqx.field(static=True, default=None)
+    fused_step: Callable | None = eqx.field(static=True, default=None)
 
     def box(self, N, m, dtype):
         return (
@@ -374,6 +385,18 @@ class DDPSolution(eqx.Module):
     result: RESULTS
     stats: DDPStats
     K: jax.Array
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _fused_step(solver: BoxDDP, problem: BoxOCP, state: DDPState):
+    return problem.fused_step(solver, problem, state)
+
+
+@_fused_step.defjvp
+def _fused_step_jvp(solver, primals, tangents):
+    # the derivative of the unfused iteration; the primal from the kernel (see native._sweep_jvp)
+    _, t_out = jax.jvp(solver.unfused_step, primals, tangents)
+    return _fused_step(solver, *primals), t_out
 
 
 def rollout(dynamics, x0, us, dyn_args):

@@ -52,6 +52,9 @@ _FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC")
 #: The header every kernel source may include (``#include "ffi_parallel.h"`` next to it, or
 #: ``"mpc/ffi_parallel.h"`` from the package root).
 PARALLEL_HEADER = Path(__file__).with_name("ffi_parallel.h")
+#: The sweep's templates (``sweep_lane``, ``run_blocks``), for kernels that run the sweep inside a
+#: larger computation (``#include "mpc/riccati.h"`` from the package root).
+RICCATI_HEADER = Path(__file__).with_name("riccati.h")
 
 
 def cache_dir() -> Path:
@@ -181,7 +184,7 @@ RICCATI = NativeLibrary(
     "riccati",
     [Path(__file__).with_name("riccati.cc")],
     {_TARGET: "QuadjaxRiccatiSweep"},
-    headers=[PARALLEL_HEADER],
+    headers=[PARALLEL_HEADER, RICCATI_HEADER],
 )
 
 

@@ -1,0 +1,147 @@
+"""The fused Gauss-Newton iteration (``ocp_step.cc``, ``SolverConfig(iteration="fused")``) against
+the same iteration from its parts (``iteration="split"``: the native Jacobian, sweep and rollout
+kernels with XLA operations between them), which the rest of the suite checks against JAX.
+
+The two differ only in the order of the cost sums, so they agree to round-off: the tolerances
+below are a few hundred ulps of the values, far below any change of a step's acceptance."""
+
+import dataclasses
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import quadjax as qj
+from quadjax import ocp
+from quadjax.mpc import native
+
+pytestmark = pytest.mark.skipif(
+    not native.available(), reason=f"native kernels unavailable: {native.unavailable_reason()}"
+)
+
+N = 30
+TS = 0.01
+
+
+def _instance(dtype=jnp.float64, r=1.0):
+    params = qj.crazyflie()
+    x0 = qj.hover_state((0.0, 0.0, 1.0), dtype)
+    xref = jnp.tile(qj.hover_state((0.3, -0.2, 0.5), dtype), (N + 1, 1))
+    q = jnp.asarray(qj.nmpc.TABLE_5_2_Q_FAR, dtype)
+    u_hover = jnp.full((4,), qj.hover_thrust(params), dtype)
+    weights = qj.CostWeights(q, jnp.full((4,), r, dtype), q, u_hover)
+    return params, x0, xref, weights
+
+
+def _config(iteration, **kw):
+    return qj.SolverConfig(**{"horizon": N, "iteration": iteration, **kw})
+
+
+def _solve(iteration, x0, xref, weights, params, u_init=None, dtype=jnp.float64, **kw):
+    config = _config(iteration, **kw).resolve(None, dtype)
+    assert config.iteration == iteration
+    return ocp.solve_core(x0, xref, weights, params, jnp.asarray(TS, dtype), config, u_init)
+
+
+def _perturbed(key, x0, B, scale):
+    """B tilted, moving, spinning starts around x0 (unit quaternions)."""
+    d = scale * jax.random.normal(key, (B, 13))
+    xs = x0[None] + d
+    return xs.at[:, 3:7].set(xs[:, 3:7] / jnp.linalg.norm(xs[:, 3:7], axis=1, keepdims=True))
+
+
+def _assert_same(a, b, rtol=1e-10):
+    assert np.array_equal(np.asarray(a.result._value), np.asarray(b.result._value))
+    assert np.array_equal(np.asarray(a.stats.iterations), np.asarray(b.stats.iterations))
+    for name in ("u", "x", "cost", "K"):
+        x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        scale = np.max(np.abs(y)) + 1e-300
+        np.testing.assert_allclose(x, y, rtol=rtol, atol=rtol * scale, err_msg=name)
+    np.testing.assert_allclose(a.stats.regularization, b.stats.regularization, rtol=1e-12)
+
+
+def test_auto_resolves_to_the_fused_iteration_on_the_stock_model_only():
+    assert qj.SolverConfig().resolve().iteration == "fused"
+    assert qj.SolverConfig(integrator="jax").resolve().iteration == "split"
+    assert qj.SolverConfig(riccati="jax").resolve().iteration == "split"
+    with pytest.raises(RuntimeError, match="iteration='fused'"):
+        qj.SolverConfig(iteration="fused", integrator="jax").resolve()
+    with pytest.raises(ValueError, match="iteration"):
+        qj.SolverConfig(iteration="yes")
+
+
+@pytest.mark.parametrize("mode,iters", [("converge", 250), ("rti", 3)])
+def test_fused_solve_equals_the_split_solve(mode, iters):
+    params, x0, xref, weights = _instance()
+    kw = dict(mode=mode, rti_iters=iters) if mode == "rti" else {}
+    fused = _solve("fused", x0, xref, weights, params, **kw)
+    split = _solve("split", x0, xref, weights, params, **kw)
+    assert int(fused.result._value) == int(qj.RESULTS.successful._value)
+    _assert_same(fused, split)
+
+
+def test_fused_batch_equals_the_split_batch_lane_by_lane():
+    """Tilted spinning starts (full steps rejected, shorter ones taken) and a thrust box that
+    binds: every lane's branches as in the split iteration."""
+    params, x0, xref, weights = _instance()
+    params = dataclasses.replace(params, t_max=jnp.asarray(0.11))
+    xs = _perturbed(jax.random.PRNGKey(3), x0, 9, 0.6)
+
+    def run(iteration):
+        solve = lambda x: _solve(iteration, x, xref, weights, params, mode="rti", rti_iters=4)
+        return jax.jit(jax.vmap(solve))(xs)
+
+    fused, split = run("fused"), run("split")
+    hi = float(params.t_max)
+    assert np.any(np.asarray(fused.u) >= hi - 1e-12), "the box should bind in some lane"
+    assert np.any(np.asarray(fused.stats.step_history) < 1.0), "some step should be shortened"
+    _assert_same(fused, split, rtol=1e-9)
+
+
+def test_fused_iteration_reports_a_failed_line_search_as_the_split_one():
+    """A start the Gauss-Newton model cannot improve at the largest regularisation (mu_init at
+    its cap): the same result code, the iterate kept."""
+    params, x0, xref, weights = _instance()
+    x_bad = _perturbed(jax.random.PRNGKey(5), x0, 1, 3.0)[0]
+    kw = dict(mode="rti", rti_iters=2, mu_init=1e6)
+    fused = _solve("fused", x_bad, xref, weights, params, **kw)
+    split = _solve("split", x_bad, xref, weights, params, **kw)
+    _assert_same(fused, split, rtol=1e-9)
+
+
+@pytest.mark.slow  # compiling a derivative through the native kernels takes ~100 s even at N = 5
+def test_gradients_through_the_fused_iteration_are_the_split_ones():
+    params, x0, xref, weights = _instance()
+    xref = xref[:6]  # a short horizon: the derivative's compile grows with it
+
+    def loss(iteration):
+        def f(q, x):
+            w = qj.CostWeights(q, weights.r, weights.q_terminal, weights.u_ref)
+            sol = _solve(iteration, x, xref, w, params, mode="rti", rti_iters=2, horizon=5)
+            return jnp.sum(sol.u**2) + sol.cost
+
+        return jax.grad(f, argnums=(0, 1))(weights.q, x0 + 0.01)
+
+    chex.assert_trees_all_close(loss("fused"), loss("split"), rtol=1e-9, atol=1e-12)
+
+
+def test_fused_float32_agrees_with_the_split_float32():
+    params, x0, xref, weights = _instance(jnp.float32)
+    f32 = _solve("fused", x0, xref, weights, params, dtype=jnp.float32, mode="rti", rti_iters=3)
+    s32 = _solve("split", x0, xref, weights, params, dtype=jnp.float32, mode="rti", rti_iters=3)
+    assert f32.u.dtype == jnp.float32
+    np.testing.assert_allclose(f32.u, s32.u, rtol=1e-4, atol=1e-6)
+
+
+def test_constrained_solves_do_not_take_the_fused_iteration():
+    """A constrained solve's cost has penalty terms the kernel does not know: its inner solver
+    must run the split iteration, whatever the config says."""
+    params, x0, xref, weights = _instance()
+    cons = (qj.constraints.tilt_limit(np.deg2rad(5.0)),)
+    out = {}
+    for iteration in ("fused", "split"):
+        config = _config(iteration, mode="rti", rti_iters=2).resolve()
+        out[iteration] = qj.solve_ocp(x0, xref, weights, params, TS, config, constraints=cons)
+    chex.assert_trees_all_equal(out["fused"].u, out["split"].u)
