@@ -7,7 +7,10 @@ alternated round by round so that a drift of the shared machine hits them alike:
 
 * ``base``: the baseline commit, imported from a ``git worktree`` of it (``/tmp/rti_base`` by
   default, created when missing);
-* ``new``: this checkout;
+* ``new``: this checkout (the fused iteration: ``SolverConfig(iteration="auto")`` takes
+  ``ocp_step.cc`` on the stock model);
+* ``new-split``: this checkout with ``iteration="split"`` (``QUADJAX_BENCH_ITERATION=split``:
+  the Jacobian, sweep and rollout kernels with XLA operations between them, as before the fusion);
 * ``new-noynn``: this checkout with ``--xla_cpu_experimental_ynn_fusion_type=`` appended to
   ``XLA_FLAGS`` (XLA:CPU's YNN fusions off).
 
@@ -28,7 +31,8 @@ Each worker measures, float64, the landing OCP of ``bench_solver.py`` (N = 100, 
 ``--breakdown`` prints, for this checkout alone, where one RTI's CPU time goes at B = 1 and 64 (its
 three native kernels timed alone on the same shapes) and the compiled RTI's op count.
 
-The ratios printed are medians of ``new`` (and ``new-noynn``) over medians of ``base``.
+The ratios printed are medians of each variant over medians of ``base`` (for the one-RTI time, below
+1 is faster).
 """
 
 from __future__ import annotations
@@ -92,7 +96,11 @@ def worker(quick: bool) -> dict:
     params, ts_, x0, xref, weights = landing_instance(jnp.float64)
     conv = qj.solve_ocp(x0, xref, weights, params, ts_, qj.SolverConfig(horizon=HORIZON))
     x1, u1 = conv.x[1], qj.shift_guess(conv.u)
-    cfg = qj.SolverConfig(horizon=HORIZON, mode="rti", rti_iters=1)
+    # QUADJAX_BENCH_ITERATION: the SolverConfig.iteration of the variant ("split": the iteration from
+    # its parts, as before the fused kernel); unset: the default
+    iteration = os.environ.get("QUADJAX_BENCH_ITERATION")
+    it_kw = {"iteration": iteration} if iteration else {}
+    cfg = qj.SolverConfig(horizon=HORIZON, mode="rti", rti_iters=1, **it_kw)
     one = lambda x, u: qj.solve_ocp(x, xref, weights, params, ts_, cfg, u).u
 
     f1 = jax.jit(one)
@@ -123,7 +131,7 @@ def worker(quick: bool) -> dict:
             p_, t_, _, r_, w_ = landing_instance(dt)
             fns = {}
             for blocks in (False, True):
-                c = qj.SolverConfig(horizon=HORIZON, mode="rti", riccati_blocks=blocks)
+                c = qj.SolverConfig(horizon=HORIZON, mode="rti", riccati_blocks=blocks, **it_kw)
                 fn = jax.jit(jax.vmap(functools.partial(_rti, r_, w_, p_, t_, c)))
                 jax.block_until_ready(fn(*args))
                 fns[blocks] = fn
@@ -143,6 +151,10 @@ def worker(quick: bool) -> dict:
     offs = 0.05 * jax.random.normal(jax.random.PRNGKey(1), (B, 3))
     batch = stack([eqx.tree_at(lambda s: s.x0, sc, sc.x0.at[:3].add(o)) for o in offs])
     sim = qj.SimConfig(steps=200)
+    if iteration:
+        sim = eqx.tree_at(
+            lambda c: c.solver, sim, dataclasses.replace(sim.solver, iteration=iteration)
+        )
     jax.block_until_ready(qj.simulate_batch(batch, sim))
     t, busy, _ = _timed(
         lambda: jax.block_until_ready(qj.simulate_batch(batch, sim)), max(2, reps // 5)
@@ -176,8 +188,6 @@ def breakdown() -> None:
     """Where one RTI's CPU time goes at B = 1 and 64 (float64, this checkout): the whole jitted RTI
     and its three native kernels alone on the same shapes, calls alternated, medians of
     ``time.process_time``; and the RTI's compiled op count (top-level HLO instructions)."""
-    import collections
-    import re
 
     import jax
 
@@ -196,12 +206,15 @@ def breakdown() -> None:
     lo, hi = jnp.zeros((N, 4)), jnp.full((N, 4), float(params.t_max))
     ks, Ks = jnp.zeros((N, 4)), jnp.zeros((N, 4, 13))
 
-    def rti(blocks):
-        cfg = qj.SolverConfig(horizon=N, mode="rti", rti_iters=1, riccati_blocks=blocks)
+    def rti(blocks, iteration="split"):
+        cfg = qj.SolverConfig(
+            horizon=N, mode="rti", rti_iters=1, riccati_blocks=blocks, iteration=iteration
+        )
         return functools.partial(_rti, xref, w, params, ts_, cfg)
 
     sweep_in = _sweep_instance(jax.random.PRNGKey(0), N)
     pieces = {
+        "RTI, fused": (rti(True, "fused"), (x1, u1)),
         "RTI, blocks on": (rti(True), (x1, u1)),
         "RTI, blocks off": (rti(False), (x1, u1)),
         "RK4 Jacobians": (
@@ -231,25 +244,34 @@ def breakdown() -> None:
                 jax.block_until_ready(g(*args))
                 t[n].append(time.process_time() - c)
         med = {n: statistics.median(v) for n, v in t.items()}
-        tot = med["RTI, blocks on"]
+        tot = med["RTI, blocks on"]  # the split iteration: its parts are timed below
         print(f"B = {B}, CPU time per lane (share of the RTI):")
         for n, v in med.items():
             print(f"  {n:18s} {v / B * 1e6:7.0f} us  ({v / tot * 100:3.0f} %)")
-        g, args = fns["RTI, blocks on"]
-        text = g.lower(*args).compile().as_text()
-        ops = collections.Counter()
-        for comp in re.split(r"\n(?=\S)", text):
-            if "fused" in comp.split("\n", 1)[0] or comp.startswith("HloModule"):
-                continue
-            for line in comp.split("\n")[1:]:
-                m = re.match(r"\s+(?:ROOT )?\S+ = \S+ ([a-z-]+)\(", line)
-                if m:
-                    ops[m.group(1)] += 1
-        for k in ("parameter", "get-tuple-element", "tuple", "constant", "bitcast"):
-            ops.pop(k, None)
-        print(
-            f"  compiled RTI: {sum(ops.values())} HLO ops outside fusions; {dict(ops.most_common(6))}"
-        )
+        for which in ("RTI, blocks on", "RTI, fused"):
+            _op_count(which, *fns[which])
+
+
+def _op_count(name, g, args):
+    """Print the compiled function's top-level HLO op count (outside fusions)."""
+    import collections
+    import re
+
+    text = g.lower(*args).compile().as_text()
+    ops = collections.Counter()
+    for comp in re.split(r"\n(?=\S)", text):
+        if "fused" in comp.split("\n", 1)[0] or comp.startswith("HloModule"):
+            continue
+        for line in comp.split("\n")[1:]:
+            m = re.match(r"\s+(?:ROOT )?\S+ = \S+ ([a-z-]+)\(", line)
+            if m:
+                ops[m.group(1)] += 1
+    for k in ("parameter", "get-tuple-element", "tuple", "constant", "bitcast"):
+        ops.pop(k, None)
+    print(
+        f"  compiled {name}: {sum(ops.values())} HLO ops outside fusions; "
+        f"{dict(ops.most_common(6))}"
+    )
 
 
 def _ensure_base(base: str, path: Path) -> Path:
@@ -260,9 +282,12 @@ def _ensure_base(base: str, path: Path) -> Path:
     return path
 
 
-def _run(checkout: Path, quick: bool, extra_xla: str = "") -> dict:
+def _run(checkout: Path, quick: bool, extra_xla: str = "", iteration: str = "") -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(checkout)
+    env.pop("QUADJAX_BENCH_ITERATION", None)
+    if iteration:
+        env["QUADJAX_BENCH_ITERATION"] = iteration
     if extra_xla:
         env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + extra_xla).strip()
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker"] + (
@@ -313,14 +338,14 @@ def main(argv=None):
         breakdown()
         return
     base = _ensure_base(args.base, Path(args.base_dir))
-    variants = {"base": (base, ""), "new": (ROOT, "")}
+    variants = {"base": (base, "", ""), "new": (ROOT, "", ""), "new-split": (ROOT, "", "split")}
     if not args.no_ynn_variant:
-        variants["new-noynn"] = (ROOT, NOYNN)
+        variants["new-noynn"] = (ROOT, NOYNN, "")
     runs = {name: [] for name in variants}
     for r in range(args.rounds):
-        for name, (checkout, xla) in variants.items():
+        for name, (checkout, xla, iteration) in variants.items():
             t0 = time.perf_counter()
-            runs[name].append(_run(checkout, args.quick, xla))
+            runs[name].append(_run(checkout, args.quick, xla, iteration))
             print(f"round {r + 1} {name}: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     nan = float("nan")
     med = {
