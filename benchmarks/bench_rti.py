@@ -152,9 +152,7 @@ def worker(quick: bool) -> dict:
     batch = stack([eqx.tree_at(lambda s: s.x0, sc, sc.x0.at[:3].add(o)) for o in offs])
     sim = qj.SimConfig(steps=200)
     if iteration:
-        sim = eqx.tree_at(
-            lambda c: c.solver, sim, dataclasses.replace(sim.solver, iteration=iteration)
-        )
+        sim = dataclasses.replace(sim, solver=dataclasses.replace(sim.solver, iteration=iteration))
     jax.block_until_ready(qj.simulate_batch(batch, sim))
     t, busy, _ = _timed(
         lambda: jax.block_until_ready(qj.simulate_batch(batch, sim)), max(2, reps // 5)
