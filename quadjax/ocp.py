@@ -97,7 +97,13 @@ class SolverConfig(eqx.Module):
     and the kernel builds; else jax). The same numbers to round-off; derivatives always go through
     the ``jax.numpy`` sweep. riccati_blocks: under ``vmap`` the native sweep runs blocks of 8
     lanes (16 in float32) at once, lanes innermost; bit-identical lane by lane to ``False`` (one
-    lane at a time), so only a speed option. structured_cost: form the stage cost's Gauss-Newton
+    lane at a time), so only a speed option, off by default (neutral on an Intel Xeon, 1.44x the
+    CPU time of one lane at a time on an AMD EPYC: docs/performance.md). iteration: ``"fused"``
+    runs each Gauss-Newton iteration as one native kernel (``quadjax/ocp_step.cc``: the stock
+    model's kernels, the native sweep, no constraints), ``"split"`` from its parts (the native
+    Jacobian, sweep and rollout kernels with XLA operations between them), ``"auto"`` fused
+    when it can be. The same trajectories (the cost differs in its last digits: the order of its
+    sums); derivatives through the split iteration. structured_cost: form the stage cost's Gauss-Newton
     gradient and Hessian from the residual's structure (identity but for the 4 x 4 attitude
     block) instead of the generic ``R' W R`` over the 17 x 17 residual Jacobian. Same matrices.
     integrator: how the
@@ -140,7 +146,7 @@ class SolverConfig(eqx.Module):
                                   "some lane needs it")
     riccati: str = option("auto", "the backward sweep: 'native' (C++ kernel), 'jax' or 'auto'",
                           choices=("auto", "native", "jax"))
-    riccati_blocks: bool = option(True, "under vmap, the native sweep takes blocks of 8 (float64) / "
+    riccati_blocks: bool = option(False, "under vmap, the native sweep takes blocks of 8 (float64) / "
                                   "16 (float32) lanes, lanes innermost; bit-identical per lane")
     structured_cost: bool = option(True, "the stage cost's Gauss-Newton terms from the residual's "
                                    "structure")

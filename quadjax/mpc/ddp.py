@@ -114,7 +114,7 @@ class BoxDDP(eqx.Module):
     linearize: str = eqx.field(static=True, default="stages")
     batch_branches: bool = eqx.field(static=True, default=True)
     riccati: str = eqx.field(static=True, default="jax")
-    riccati_blocks: bool = eqx.field(static=True, default=True)
+    riccati_blocks: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
         def bad(field, rule):
