@@ -166,14 +166,15 @@ def policy_rollout(xs, us, ks, Ks, lower, upper, alpha, args):
 OCP_STEP_SCALARS = ("cost", "mu", "pred", "step_norm", "done", "nonfinite", "ls_dead", "iters")
 
 
-def ocp_step(xs, us, cost, mu, K, lower, upper, args, xref, q, r, u_ref, q_terminal, options,
-             boxqp_iters):
+def ocp_step(xs, us, cost, mu, K, lower, upper, args, xref, xref_terminal, q, r, u_ref, q_terminal,
+             options, boxqp_iters):
     """One Gauss-Newton iteration of the quadrotor OCP on the stock model as one C++ kernel
     (``ocp_step.cc``): the linearisation, the cost terms, the Riccati sweep, the line search and
     the regularisation update of ``ddp.BoxDDP.step`` for the residual of ``ocp._stage_residual``.
 
     ``xs`` (N + 1, 13), ``us`` (N, 4), ``cost``, ``mu``, ``K`` (N, 4, 13): the iterate;
-    ``lower``/``upper`` (N, 4); ``args = (params, ts)``; ``xref`` (N + 1, 13), ``q`` (N, 13),
+    ``lower``/``upper`` (N, 4); ``args = (params, ts)``; ``xref`` (N, 13) and
+    ``xref_terminal`` (13,) (the stages' and the last reference state), ``q`` (N, 13),
     ``r``/``u_ref`` (N, 4), ``q_terminal`` (13,): the cost; ``options``: ``[armijo, rtol, atol,
     mu_factor, mu_min, mu_max, stall, *steps]`` (``ocp`` packs them). Returns ``(xs, us, K,
     scalars)``, ``scalars`` (8,) ordered as :data:`OCP_STEP_SCALARS` (flags as 0 / 1). No
@@ -184,7 +185,8 @@ def ocp_step(xs, us, cost, mu, K, lower, upper, args, xref, q, r, u_ref, q_termi
     N = us.shape[0]
     shapes = (("xs", xs, (N + 1, 13)), ("us", us, (N, 4)), ("cost", cost, ()), ("mu", mu, ()),
               ("K", K, (N, 4, 13)), ("lower", lower, (N, 4)), ("upper", upper, (N, 4)),
-              ("xref", xref, (N + 1, 13)), ("q", q, (N, 13)), ("r", r, (N, 4)),
+              ("xref", xref, (N, 13)), ("xref_terminal", xref_terminal, (13,)),
+              ("q", q, (N, 13)), ("r", r, (N, 4)),
               ("u_ref", u_ref, (N, 4)), ("q_terminal", q_terminal, (13,)))
     for name, a, shape in shapes:
         _check(name, jnp.asarray(a), shape)

@@ -209,6 +209,7 @@ class SolverConfig(eqx.Module):
             if reason is not None:
                 raise RuntimeError(f"SolverConfig(riccati='native'): {reason}")
         integrator = config.integrator
+        kernels = None
         if integrator != "jax":
             kernels = native_kernels(model, dtype) if (cpu or integrator == "native") else None
             if integrator == "native" and kernels is None:
@@ -220,9 +221,9 @@ class SolverConfig(eqx.Module):
             integrator = "native" if kernels is not None else "jax"
         iteration = config.iteration
         if iteration != "split":
-            kernels = native_kernels(model, dtype) if integrator == "native" else None
             fusable = (
-                riccati == "native"
+                integrator == "native"
+                and riccati == "native"
                 and getattr(kernels, "ocp_step", None) is not None
                 and config.linearize != "sweep"
             )
@@ -442,7 +443,7 @@ def _fused_step(ocp_step, solver, problem, state):
     lower, upper = problem.box(N, m, dtype)
     xs, us, K, scalars = ocp_step(
         state.x, state.u, state.cost, state.mu, state.K, lower, upper, (params, ts),
-        jnp.concatenate([xref, xref_N[None]]), q, r, u_ref, q_terminal,
+        xref, xref_N, q, r, u_ref, q_terminal,
         _fused_options(solver, dtype), solver.boxqp_iters,
     )
     cost, mu, pred, step_norm, done, nonfinite, ls_dead, iters = (

@@ -92,8 +92,8 @@ struct StepWork {
 
 // sum_k (r_k' W_k r_k) + r_N' W_N r_N of a trajectory (ddp._total_cost of the OCP's residuals)
 template <typename T>
-T trajectory_cost(int64_t N, const T* xs, const T* us, const T* xref, const T* q, const T* r,
-                  const T* uref, const T* qN) {
+T trajectory_cost(int64_t N, const T* xs, const T* us, const T* xref, const T* xrefN, const T* q,
+                  const T* r, const T* uref, const T* qN) {
   T total = T(0), e[kX];
   for (int64_t k = 0; k < N; ++k) {
     state_error(xs + kX * k, xref + kX * k, e);
@@ -105,7 +105,7 @@ T trajectory_cost(int64_t N, const T* xs, const T* us, const T* xref, const T* q
     }
     total += s;
   }
-  state_error(xs + kX * N, xref + kX * N, e);
+  state_error(xs + kX * N, xrefN, e);
   T s = T(0);
   for (int i = 0; i < kX; ++i) s += qN[i] * e[i] * e[i];
   return total + s;
@@ -113,9 +113,9 @@ T trajectory_cost(int64_t N, const T* xs, const T* us, const T* xref, const T* q
 
 template <typename T>
 void step_lane(int64_t N, int iters, int nsteps, const T* x, const T* u, T cost, T mu,
-               const T* Kold, const T* lo, const T* hi, const T* prm, const T* xref, const T* q,
-               const T* r, const T* uref, const T* qN, const T* opts, T* xo, T* uo, T* Ko, T* out,
-               StepWork<T>& w) {
+               const T* Kold, const T* lo, const T* hi, const T* prm, const T* xref,
+               const T* xrefN, const T* q, const T* r, const T* uref, const T* qN, const T* opts,
+               T* xo, T* uo, T* Ko, T* out, StepWork<T>& w) {
   const Params<T> p(prm);
   T* F = w.F.data();
   T* lz = w.lz.data();
@@ -135,8 +135,8 @@ void step_lane(int64_t N, int iters, int nsteps, const T* x, const T* u, T cost,
     gauss_newton(e, wt, J, kZ, lz + kZ * k, lzz + kZ * kZ * k);
   }
   T VxN[kX], VxxN[kX * kX];
-  state_error(x + kX * N, xref + kX * N, e);
-  attitude_jacobian(xref + kX * N, J);
+  state_error(x + kX * N, xrefN, e);
+  attitude_jacobian(xrefN, J);
   gauss_newton(e, qN, J, kX, VxN, VxxN);
   // sweep
   T dv[2];
@@ -154,7 +154,7 @@ void step_lane(int64_t N, int iters, int nsteps, const T* x, const T* u, T cost,
     for (int s = 0; s < nsteps; ++s) {
       const T alpha = steps[s];
       rollout_lane<T>(0, N, x, u, ks, Ks, lo, hi, &alpha, prm, xo, uo);
-      const T c = trajectory_cost(N, xo, uo, xref, q, r, uref, qN);
+      const T c = trajectory_cost(N, xo, uo, xref, xrefN, q, r, uref, qN);
       const T expected = -(alpha * dv1 + alpha * alpha * dv2);
       if (std::isfinite(c) && (cost - c >= opts[kArmijoOpt] * expected)) {
         any_ok = true;
@@ -204,29 +204,32 @@ const T* data(const ffi::AnyBuffer& b) {
 }
 
 template <typename T>
-void run_steps(ffi::ThreadPool& pool, int64_t B, int64_t N, int iters, int nsteps, int nopts,
-               const ffi::AnyBuffer* a, T* xo, T* uo, T* Ko, T* out) {
+ffi::Error run_steps(ffi::ThreadPool& pool, int64_t B, int64_t N, int iters, int nsteps, int nopts,
+                     const ffi::AnyBuffer* a, ffi::AnyBuffer* const* res) {
   const T *x = data<T>(a[0]), *u = data<T>(a[1]), *cost = data<T>(a[2]), *mu = data<T>(a[3]);
   const T *K = data<T>(a[4]), *lo = data<T>(a[5]), *hi = data<T>(a[6]), *prm = data<T>(a[7]);
-  const T *xref = data<T>(a[8]), *q = data<T>(a[9]), *r = data<T>(a[10]), *uref = data<T>(a[11]);
-  const T *qN = data<T>(a[12]), *opts = data<T>(a[13]);
+  const T *xref = data<T>(a[8]), *xrefN = data<T>(a[9]), *q = data<T>(a[10]);
+  const T *r = data<T>(a[11]), *uref = data<T>(a[12]), *qN = data<T>(a[13]), *opts = data<T>(a[14]);
+  T *xo = static_cast<T*>(res[0]->untyped_data()), *uo = static_cast<T*>(res[1]->untyped_data());
+  T *Ko = static_cast<T*>(res[2]->untyped_data()), *out = static_cast<T*>(res[3]->untyped_data());
   // one lane's iteration is ~0.2 ms: a task from one lane on
   quadjax::parallel_for(pool, B, 1, [=](int64_t start, int64_t stop) {
     StepWork<T> w(N);
     for (int64_t b = start; b < stop; ++b) {
       const int64_t X = (N + 1) * kX, U = N * kU, KK = N * kU * kX;
       step_lane<T>(N, iters, nsteps, x + b * X, u + b * U, cost[b], mu[b], K + b * KK, lo + b * U,
-                   hi + b * U, prm + b * kParams, xref + b * X, q + b * N * kX, r + b * U,
-                   uref + b * U, qN + b * kX, opts + b * nopts, xo + b * X, uo + b * U,
-                   Ko + b * KK, out + b * kScalarsOut, w);
+                   hi + b * U, prm + b * kParams, xref + b * N * kX, xrefN + b * kX,
+                   q + b * N * kX, r + b * U, uref + b * U, qN + b * kX, opts + b * nopts,
+                   xo + b * X, uo + b * U, Ko + b * KK, out + b * kScalarsOut, w);
     }
   });
+  return ffi::Error::Success();
 }
 
 ffi::Error OcpStepImpl(ffi::AnyBuffer xs, ffi::AnyBuffer us, ffi::AnyBuffer cost, ffi::AnyBuffer mu,
                        ffi::AnyBuffer K, ffi::AnyBuffer lo, ffi::AnyBuffer hi, ffi::AnyBuffer prm,
-                       ffi::AnyBuffer xref, ffi::AnyBuffer q, ffi::AnyBuffer r, ffi::AnyBuffer uref,
-                       ffi::AnyBuffer qN, ffi::AnyBuffer opts, ffi::Result<ffi::AnyBuffer> xo,
+                       ffi::AnyBuffer xref, ffi::AnyBuffer xrefN, ffi::AnyBuffer q,
+                       ffi::AnyBuffer r, ffi::AnyBuffer uref, ffi::AnyBuffer qN, ffi::AnyBuffer opts, ffi::Result<ffi::AnyBuffer> xo,
                        ffi::Result<ffi::AnyBuffer> uo, ffi::Result<ffi::AnyBuffer> Ko,
                        ffi::Result<ffi::AnyBuffer> out, int64_t boxqp_iters, int64_t nsteps,
                        ffi::ThreadPool pool) {
@@ -239,34 +242,26 @@ ffi::Error OcpStepImpl(ffi::AnyBuffer xs, ffi::AnyBuffer us, ffi::AnyBuffer cost
   const int64_t N = d[rank - 2];
   const int64_t nopts = kStepsOpt + nsteps;
   if (nsteps < 1) return ffi::Error::InvalidArgument("ocp_step: nsteps must be >= 1");
-  const ffi::AnyBuffer ops[] = {xs, us, cost, mu, K, lo, hi, prm, xref, q, r, uref, qN, opts};
-  const int64_t counts[] = {(N + 1) * kX, N * kU, 1,      1,     N * kU * kX, N * kU, N * kU,
-                            kParams,      (N + 1) * kX, N * kX, N * kU, N * kU, kX,   nopts};
-  const char* names[] = {"xs", "us", "cost", "mu", "K", "lower", "upper", "params", "xref", "q",
-                         "r", "u_ref", "q_terminal", "options"};
+  const ffi::AnyBuffer ops[] = {xs, us, cost, mu, K, lo, hi, prm, xref, xrefN, q, r, uref, qN, opts};
+  const int64_t counts[] = {(N + 1) * kX, N * kU, 1,  1,      N * kU * kX, N * kU, N * kU, kParams,
+                            N * kX,       kX,     N * kX, N * kU, N * kU,  kX,     nopts};
+  const char* names[] = {"xs", "us", "cost", "mu", "K", "lower", "upper", "params", "xref",
+                         "xref_terminal", "q", "r", "u_ref", "q_terminal", "options"};
+  constexpr int kOperands = sizeof(names) / sizeof(names[0]);
   const auto t = us.element_type();
-  for (int i = 0; i < 14; ++i) {
+  for (int i = 0; i < kOperands; ++i) {
     if (static_cast<int64_t>(ops[i].element_count()) != B * counts[i])
       return ffi::Error::InvalidArgument(std::string("ocp_step: bad size of ") + names[i]);
     if (ops[i].element_type() != t)
       return ffi::Error::InvalidArgument(std::string("ocp_step: dtype of ") + names[i]);
   }
   const int iters = static_cast<int>(boxqp_iters), ns = static_cast<int>(nsteps);
+  ffi::AnyBuffer* const res[] = {&*xo, &*uo, &*Ko, &*out};
   switch (t) {
     case ffi::DataType::F64:
-      run_steps<double>(pool, B, N, iters, ns, static_cast<int>(nopts), ops,
-                        static_cast<double*>(xo->untyped_data()),
-                        static_cast<double*>(uo->untyped_data()),
-                        static_cast<double*>(Ko->untyped_data()),
-                        static_cast<double*>(out->untyped_data()));
-      return ffi::Error::Success();
+      return run_steps<double>(pool, B, N, iters, ns, static_cast<int>(nopts), ops, res);
     case ffi::DataType::F32:
-      run_steps<float>(pool, B, N, iters, ns, static_cast<int>(nopts), ops,
-                       static_cast<float*>(xo->untyped_data()),
-                       static_cast<float*>(uo->untyped_data()),
-                       static_cast<float*>(Ko->untyped_data()),
-                       static_cast<float*>(out->untyped_data()));
-      return ffi::Error::Success();
+      return run_steps<float>(pool, B, N, iters, ns, static_cast<int>(nopts), ops, res);
     default:
       return ffi::Error::InvalidArgument("ocp_step: float32 or float64 only");
   }
@@ -284,7 +279,8 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxOcpStep, OcpStepImpl,
                                   .Arg<ffi::AnyBuffer>()  // lower (N, 4)
                                   .Arg<ffi::AnyBuffer>()  // upper (N, 4)
                                   .Arg<ffi::AnyBuffer>()  // packed params (19,)
-                                  .Arg<ffi::AnyBuffer>()  // xref (N + 1, 13)
+                                  .Arg<ffi::AnyBuffer>()  // xref (N, 13), the stages'
+                                  .Arg<ffi::AnyBuffer>()  // xref_terminal (13,)
                                   .Arg<ffi::AnyBuffer>()  // q (N, 13)
                                   .Arg<ffi::AnyBuffer>()  // r (N, 4)
                                   .Arg<ffi::AnyBuffer>()  // u_ref (N, 4)
