@@ -3,11 +3,13 @@
 
     python benchmarks/bench_codegen.py [--reps 30] [--landing-s 2.0] [--float32]
 
-Three solvers of the landing OCP (N = 100, Ts = 0.01 s, start [2, 0, 5], Table 5.2's far
-weights, R = 1000): the stock ``QuadrotorModel`` with its hand-written kernels
-(``quadrotor.cc``), :class:`quadjax.MotorLagModel` (tau = 50 ms) on the JAX path
-(``integrator="jax"``) and the same model with the kernels generated from its JAX step
-(``integrator="auto"``, :mod:`quadjax.generated_model`). Medians of ``--reps`` calls, after a
+Solvers of the landing OCP (N = 100, Ts = 0.01 s, start [2, 0, 5], Table 5.2's far weights,
+R = 1000): the stock ``QuadrotorModel`` with its hand-written kernels (``quadrotor.cc``, the
+fused iteration of ``ocp_step.h`` and, for reference, the split one),
+:class:`quadjax.MotorLagModel` (tau = 50 ms) on the JAX path (``integrator="jax"``) and with
+the kernels generated from its JAX step (:mod:`quadjax.generated_model`), split
+(``iteration="split"``: Jacobian, sweep and rollout kernels with XLA operations between them)
+and fused (the default ``"auto"``). Medians of ``--reps`` calls, after a
 warm-up, of: one RTI from the converged solution (``jax.jit`` of ``solve_ocp``: the compiled
 program the closed loop runs; and a plain ``solve_ocp`` call, argument checks and dispatch
 included); a batch of 64 RTIs
@@ -58,7 +60,7 @@ def _instance(model, dtype):
     return x0, xref, weights, params, jnp.asarray(TS, dtype)
 
 
-def _solver_rows(name, model, integrator, dtype, reps):
+def _solver_rows(name, model, integrator, iteration, dtype, reps):
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -72,11 +74,12 @@ def _solver_rows(name, model, integrator, dtype, reps):
         w,
         params,
         ts,
-        qj.SolverConfig(horizon=HORIZON, integrator=integrator),
+        qj.SolverConfig(horizon=HORIZON, integrator=integrator, iteration=iteration),
         model=model,
     )
     u = converged.u
-    cfg = qj.SolverConfig(horizon=HORIZON, mode="rti", rti_iters=1, integrator=integrator)
+    cfg = qj.SolverConfig(horizon=HORIZON, mode="rti", rti_iters=1, integrator=integrator,
+                          iteration=iteration)
     resolved = cfg.resolve(model, dtype)
     call = lambda: qj.solve_ocp(x0, xref, w, params, ts, cfg, u, model=model)  # noqa: E731
     t_call = _median(call, reps)
@@ -88,10 +91,13 @@ def _solver_rows(name, model, integrator, dtype, reps):
     X = jnp.asarray(X, dtype)
     batched = jax.jit(jax.vmap(lambda x: qj.solve_ocp(x, xref, w, params, ts, cfg, u, model=model)))
     t_batch = _median(lambda: batched(X), max(3, reps // 5))
-    return dict(name=name, integrator=resolved.integrator, rti=t_one, call=t_call, batch=t_batch)
+    return dict(name=name, integrator=resolved.integrator, iteration=resolved.iteration, rti=t_one,
+                call=t_call, batch=t_batch)
 
 
-def _landing(name, lag_aware, integrator, dtype, seconds, reps):
+def _landing(name, lag_aware, integrator, iteration, dtype, seconds, reps):
+    import dataclasses
+
     import jax.numpy as jnp
 
     import quadjax as qj
@@ -99,6 +105,7 @@ def _landing(name, lag_aware, integrator, dtype, seconds, reps):
     sc = qj.scenario("landing_nmpc", motor_time_constant=TAU, lag_aware=lag_aware)
     sc = jax_cast(sc, dtype)
     cfg = qj.SimConfig(steps=int(round(seconds / TS)), horizon=HORIZON, integrator=integrator)
+    cfg = dataclasses.replace(cfg, solver=dataclasses.replace(cfg.solver, iteration=iteration))
     traj = qj.simulate(sc, cfg)
     t = _median(lambda: qj.simulate(sc, cfg), reps)
     return t, float(jnp.linalg.norm(traj.x[-1, :3]))
@@ -129,16 +136,18 @@ def main(argv=None) -> int:
 
     dtype = jnp.float32 if args.float32 else jnp.float64
     cases = [
-        ("stock, hand-written kernels", qj.QuadrotorModel(), "auto", False),
-        ("lag-aware, JAX path", qj.MotorLagModel(), "jax", True),
-        ("lag-aware, generated kernels", qj.MotorLagModel(), "auto", True),
+        ("stock, hand-written kernels", qj.QuadrotorModel(), "auto", "auto", False),
+        ("stock, hand-written kernels, split", qj.QuadrotorModel(), "auto", "split", False),
+        ("lag-aware, JAX path", qj.MotorLagModel(), "jax", "auto", True),
+        ("lag-aware, generated kernels, split", qj.MotorLagModel(), "auto", "split", True),
+        ("lag-aware, generated kernels", qj.MotorLagModel(), "auto", "auto", True),
     ]
     rows = []
-    for name, model, integrator, lag in cases:
+    for name, model, integrator, iteration, lag in cases:
         print(f"[bench_codegen] {name} ...", file=sys.stderr, flush=True)
-        row = _solver_rows(name, model, integrator, dtype, args.reps)
+        row = _solver_rows(name, model, integrator, iteration, dtype, args.reps)
         row["landing"], row["miss"] = _landing(
-            name, lag, integrator, dtype, args.landing_s, args.landing_reps
+            name, lag, integrator, iteration, dtype, args.landing_s, args.landing_reps
         )
         rows.append(row)
     base = rows[0]
@@ -147,13 +156,13 @@ def main(argv=None) -> int:
         f"{max(3, args.reps // 5)} batches, {args.landing_reps} landings of {args.landing_s} s)\n"
     )
     print(
-        "| model, kernels | integrator | one RTI, jitted (ms) | ratio | one RTI, solve_ocp call "
-        "(ms) | ratio | batch-64 RTI (ms) | ratio | landing (s) | ratio |"
+        "| model, kernels | integrator, iteration | one RTI, jitted (ms) | ratio | one RTI, "
+        "solve_ocp call (ms) | ratio | batch-64 RTI (ms) | ratio | landing (s) | ratio |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
-            f"| {r['name']} | {r['integrator']} | {r['rti'] * 1e3:.3f} | "
+            f"| {r['name']} | {r['integrator']}, {r['iteration']} | {r['rti'] * 1e3:.3f} | "
             f"{r['rti'] / base['rti']:.2f}x | {r['call'] * 1e3:.3f} | "
             f"{r['call'] / base['call']:.2f}x | {r['batch'] * 1e3:.2f} | "
             f"{r['batch'] / base['batch']:.2f}x | {r['landing']:.3f} | "

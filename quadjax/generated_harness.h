@@ -1,7 +1,8 @@
 // The XLA FFI handlers of a generated model kernel (quadjax/generated_model.py).
 //
-// Not a standalone header: quadjax.generated_model pastes it, after quadjax/mpc/ffi_parallel.h,
-// into each generated source behind the model's generated code, which defines in an anonymous
+// Not a standalone header: quadjax.generated_model pastes it into each generated source behind
+// quadjax/mpc/ffi_parallel.h, the model's generated code, quadjax/mpc/riccati.h and
+// quadjax/ocp_step.h (their local includes dropped). The generated code defines in an anonymous
 // namespace:
 //
 //   using T = double;  (or float: one library per dtype)
@@ -12,8 +13,9 @@
 //   void jacobian_v(const V* X, const V* U, const V* P, V* F);  (kW stages in SIMD lanes)
 //
 // p is the model's packed runtime inputs (its array fields, the QuadParams leaves, ts; kParams
-// values per lane). The handlers are the stock quadrotor.cc's for any size: the step Jacobians
-// of every stage of every lane, and the DDP forward pass (feedback policy, box clipping, step).
+// values per lane). The handlers are the stock quadrotor.cc's and ocp_step.cc's for any size: the
+// step Jacobians of every stage of every lane, the DDP forward pass (feedback policy, box
+// clipping, step), and the fused Gauss-Newton iteration of the OCP (ocp_step.h).
 // Every leading axis of the operands is a batch axis (vmap_method="broadcast_all").
 
 namespace {
@@ -130,7 +132,32 @@ ffi::Error RolloutImpl(ffi::AnyBuffer xb, ffi::AnyBuffer ub, ffi::AnyBuffer ks, 
   return ffi::Error::Success();
 }
 
+// The model's lane of the fused iteration (ocp_step.h): the Jacobians kW stages at a time where
+// they vectorise, then one by one, and the forward pass above.
+struct GeneratedLane {
+  static constexpr int kX = static_cast<int>(kStates), kU = static_cast<int>(kInputs);
+  static constexpr int64_t kP = kParams;
+  const T* p;
+  explicit GeneratedLane(const T* prm) : p(prm) {}
+  void jacobians(int64_t N, const T* xs, const T* us, T* F) const {
+    int64_t k = 0;
+    if constexpr (kVectorJacobian)
+      for (; k + kW <= N; k += kW) jacobians_simd(k, N, xs, us, p, F);
+    for (; k < N; ++k) jacobian(xs + kStates * k, us + kInputs * k, p, F + kStates * kCols * k);
+  }
+  void rollout(int64_t N, const T* xs, const T* us, const T* ks, const T* Ks, const T* lo,
+               const T* hi, T alpha, T* xo, T* uo) const {
+    rollout_lane(0, N, xs, us, ks, Ks, lo, hi, &alpha, p, xo, uo);
+  }
+};
+
+using GeneratedLane64 = std::conditional_t<std::is_same_v<T, double>, GeneratedLane, void>;
+using GeneratedLane32 = std::conditional_t<std::is_same_v<T, float>, GeneratedLane, void>;
+
 }  // namespace
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxGeneratedOcpStep,
+                              (ocp::handler<GeneratedLane64, GeneratedLane32>), ocp::binding());
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxGeneratedJacobians, JacobiansImpl,
                               ffi::Ffi::Bind()

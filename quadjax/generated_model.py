@@ -36,10 +36,14 @@ import numpy as np
 from . import codegen
 from .model import KERNEL_PROVIDERS, ModelKernels
 from .mpc import ddp, native
+from .native_model import OCP_STEP_SCALARS
 
-__all__ = ["kernels_for", "unavailable_reason", "generate_source", "probe_model"]
+__all__ = ["kernels_for", "unavailable_reason", "generate_source", "probe_model", "ocp_step"]
 
 HARNESS = Path(__file__).with_name("generated_harness.h")
+#: the fused iteration's templates, pasted in front of the harness (``ocp_step.h`` includes
+#: ``riccati.h``, which includes ``ffi_parallel.h``)
+FUSED_HEADERS = (native.RICCATI_HEADER, Path(__file__).with_name("ocp_step.h"))
 #: bytes of one SIMD vector of the Jacobian kernel (``kW`` stages at once)
 VECTOR_BYTES = 64
 
@@ -57,6 +61,7 @@ class _Generated:
         self.n_params = n_params
         self.jacobians_target = f"quadjax_gen_{self.digest}_jacobians"
         self.rollout_target = f"quadjax_gen_{self.digest}_rollout"
+        self.ocp_step_target = f"quadjax_gen_{self.digest}_ocp_step"
         self.name = name
 
     def library(self) -> native.NativeLibrary:
@@ -75,6 +80,7 @@ class _Generated:
                     {
                         self.jacobians_target: "QuadjaxGeneratedJacobians",
                         self.rollout_target: "QuadjaxGeneratedRollout",
+                        self.ocp_step_target: "QuadjaxGeneratedOcpStep",
                     },
                 )
             return _LIBRARIES[self.digest]
@@ -202,10 +208,18 @@ def _generate(static, dyn, params, ts, dtype) -> _Generated:
         "void jacobian_v(const V* __restrict X, const V* __restrict U, const V* __restrict P, "
         "V* __restrict F) {\n  " + "\n  ".join(vector or []) + "\n}\n",
         "}  // namespace\n",
+        *(_pasted(h) for h in FUSED_HEADERS),
         HARNESS.read_text(),
     ]
     name = f"{cls.lower()}-{jnp.dtype(dtype).name}"
     return _Generated("\n".join(src), name, int(offsets[-1]))
+
+
+def _pasted(header: Path) -> str:
+    """A header's text without its includes of the project's own headers (pasted before it)."""
+    lines = header.read_text().splitlines(keepends=True)
+    own = ('#include "mpc/', '#include "ffi_parallel.h"', '#include "riccati.h"')
+    return "".join(line for line in lines if not line.startswith(own))
 
 
 def _ready(model, params, ts, dtype) -> _Generated:
@@ -291,7 +305,35 @@ def _custom(static):
         _, t_out = jax.jvp(ref, primals, tangents)
         return rollout(*primals), t_out
 
-    return jacobians, rollout
+    def ocp_step(xs, us, cost, mu, K, lower, upper, dargs, xref, xref_terminal, q, r, u_ref,
+                 q_terminal, options, boxqp_iters):
+        # no derivative rule: quadjax.mpc.ddp differentiates the unfused iteration instead
+        dyn, params, ts = dargs
+        dtype = xs.dtype
+        N = us.shape[0]
+        shapes = (("xs", xs, (N + 1, n)), ("us", us, (N, m)), ("cost", cost, ()),
+                  ("mu", mu, ()), ("K", K, (N, m, n)), ("lower", lower, (N, m)),
+                  ("upper", upper, (N, m)), ("xref", xref, (N, n)),
+                  ("xref_terminal", xref_terminal, (n,)), ("q", q, (N, n)), ("r", r, (N, m)),
+                  ("u_ref", u_ref, (N, m)), ("q_terminal", q_terminal, (n,)))
+        for name, a, shape in shapes:
+            _check(name, jnp.asarray(a), shape)
+        gen = _ready(eqx.combine(dyn, static), params, ts, dtype)
+        ops = [jnp.asarray(a).astype(dtype) for _, a, _ in shapes]
+        ops.insert(7, _pack_for(gen, dyn, params, ts, dtype))
+        ops.append(jnp.asarray(options, dtype))
+        out = (
+            jax.ShapeDtypeStruct((N + 1, n), dtype),
+            jax.ShapeDtypeStruct((N, m), dtype),
+            jax.ShapeDtypeStruct((N, m, n), dtype),
+            jax.ShapeDtypeStruct((len(OCP_STEP_SCALARS),), dtype),
+        )
+        nsteps = ops[-1].shape[0] - 7
+        return jax.ffi.ffi_call(gen.ocp_step_target, out, vmap_method="broadcast_all")(
+            *ops, boxqp_iters=np.int64(boxqp_iters), nsteps=np.int64(nsteps)
+        )
+
+    return jacobians, rollout, ocp_step
 
 
 def _bound(static):
@@ -315,6 +357,17 @@ def policy_rollout(xs, us, ks, Ks, lower, upper, alpha, args):
     model, params, ts = args
     dyn, static = _split(model)
     return _bound(static)[1](xs, us, ks, Ks, lower, upper, alpha, (dyn, params, ts))
+
+
+def ocp_step(xs, us, cost, mu, K, lower, upper, args, xref, xref_terminal, q, r, u_ref, q_terminal,
+             options, boxqp_iters):
+    """One Gauss-Newton iteration of the OCP on a generated model as one kernel (``ocp_step.h``),
+    ``args = (model, params, ts)``; otherwise :func:`quadjax.native_model.ocp_step` for ``n``
+    states and ``m`` inputs (the state error of :func:`quadjax.ocp.state_error`)."""
+    model, params, ts = args
+    dyn, static = _split(model)
+    return _bound(static)[2](xs, us, cost, mu, K, lower, upper, (dyn, params, ts), xref,
+                             xref_terminal, q, r, u_ref, q_terminal, options, boxqp_iters)
 
 
 def probe_model(model):
@@ -354,6 +407,7 @@ def kernels_for(model):
         policy_rollout=policy_rollout,
         unavailable_reason=functools.partial(unavailable_reason, model),
         model_argument=True,
+        ocp_step=ocp_step,
     )
 
 

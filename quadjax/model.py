@@ -86,7 +86,7 @@ class ModelKernels(eqx.Module):
     #: generated kernels of :mod:`quadjax.generated_model`) instead of ``(params, ts)``
     model_argument: bool = eqx.field(static=True, default=False)
     #: one whole Gauss-Newton iteration of the quadrotor OCP as one kernel
-    #: (:func:`quadjax.native_model.ocp_step`; the stock model only), or ``None``
+    #: (:func:`quadjax.native_model.ocp_step`, :func:`quadjax.generated_model.ocp_step`), or ``None``
     ocp_step: Callable | None = eqx.field(static=True, default=None)
 
 

@@ -51,7 +51,12 @@ LIBRARY = native.NativeLibrary(
         "quadjax_policy_rollout": "QuadjaxPolicyRollout",
         "quadjax_ocp_step": "QuadjaxOcpStep",
     },
-    headers=[native.PARALLEL_HEADER, native.RICCATI_HEADER, Path(__file__).with_name("quadrotor.h")],
+    headers=[
+        native.PARALLEL_HEADER,
+        native.RICCATI_HEADER,
+        Path(__file__).with_name("quadrotor.h"),
+        Path(__file__).with_name("ocp_step.h"),
+    ],
 )
 
 

@@ -99,8 +99,9 @@ class SolverConfig(eqx.Module):
     lanes (16 in float32) at once, lanes innermost; bit-identical lane by lane to ``False`` (one
     lane at a time), so only a speed option, off by default (neutral on an Intel Xeon, 1.44x the
     CPU time of one lane at a time on an AMD EPYC: docs/performance.md). iteration: ``"fused"``
-    runs each Gauss-Newton iteration as one native kernel (``quadjax/ocp_step.cc``: the stock
-    model's kernels, the native sweep, no constraints), ``"split"`` from its parts (the native
+    runs each Gauss-Newton iteration as one native kernel (``quadjax/ocp_step.h``: the model's
+    native kernels, stock or generated, the native sweep, no constraints), ``"split"`` from its
+    parts (the native
     Jacobian, sweep and rollout kernels with XLA operations between them), ``"auto"`` fused
     when it can be. The same trajectories (the cost differs in its last digits: the order of its
     sums); derivatives through the split iteration. structured_cost: form the stage cost's Gauss-Newton
@@ -231,7 +232,7 @@ class SolverConfig(eqx.Module):
                 raise RuntimeError(
                     f"SolverConfig(iteration='fused'): {type(model).__name__} with riccati = "
                     f"{riccati!r}, integrator = {integrator!r} has no fused iteration (it needs "
-                    "the stock model's native kernels and the native sweep)"
+                    "the model's native kernels, stock or generated, and the native sweep)"
                 )
             iteration = "fused" if fusable else "split"
         new = (riccati, integrator, iteration)
@@ -433,16 +434,17 @@ def _fused_options(solver, dtype):
     return np.asarray([np.asarray(v, dtype) for v in values], dtype)
 
 
-def _fused_step(ocp_step, solver, problem, state):
-    """``BoxOCP.fused_step`` of the quadrotor OCP: one iteration of ``solver`` by the kernel."""
-    _, params, ts = problem.dyn_args
+def _fused_step(ocp_step, cut, solver, problem, state):
+    """``BoxOCP.fused_step`` of the quadrotor OCP: one iteration of ``solver`` by the kernel (which
+    reads ``problem.dyn_args[cut:]``: ``(params, ts)`` for the stock kernel, ``(model, params,
+    ts)`` for a generated one)."""
     xref, q, r, u_ref = problem.stage_args
     xref_N, q_terminal = problem.terminal_args
     N, m = state.u.shape
     dtype = state.u.dtype
     lower, upper = problem.box(N, m, dtype)
     xs, us, K, scalars = ocp_step(
-        state.x, state.u, state.cost, state.mu, state.K, lower, upper, (params, ts),
+        state.x, state.u, state.cost, state.mu, state.K, lower, upper, problem.dyn_args[cut:],
         xref, xref_N, q, r, u_ref, q_terminal,
         _fused_options(solver, dtype), solver.boxqp_iters,
     )
@@ -487,7 +489,7 @@ def _problem(x0, xref, weights, params, ts, config, model, N, dtype, fused=False
             ),
         )
         if fused and config.iteration == "fused" and kernels.ocp_step is not None:
-            hooks["fused_step"] = functools.partial(_fused_step, kernels.ocp_step)
+            hooks["fused_step"] = functools.partial(_fused_step, kernels.ocp_step, cut)
     lower, upper = model.input_bounds(params)
     return BoxOCP(
         dynamics=_model_step,

@@ -39,10 +39,12 @@ def _config(iteration, **kw):
     return qj.SolverConfig(**{"horizon": N, "iteration": iteration, **kw})
 
 
-def _solve(iteration, x0, xref, weights, params, u_init=None, dtype=jnp.float64, **kw):
-    config = _config(iteration, **kw).resolve(None, dtype)
+def _solve(iteration, x0, xref, weights, params, u_init=None, dtype=jnp.float64, model=None,
+           **kw):
+    config = _config(iteration, **kw).resolve(model, dtype)
     assert config.iteration == iteration
-    return ocp.solve_core(x0, xref, weights, params, jnp.asarray(TS, dtype), config, u_init)
+    return ocp.solve_core(x0, xref, weights, params, jnp.asarray(TS, dtype), config, u_init,
+                          model)
 
 
 def _perturbed(key, x0, B, scale):
@@ -62,8 +64,9 @@ def _assert_same(a, b, rtol=1e-10):
     np.testing.assert_allclose(a.stats.regularization, b.stats.regularization, rtol=1e-12)
 
 
-def test_auto_resolves_to_the_fused_iteration_on_the_stock_model_only():
+def test_auto_resolves_to_the_fused_iteration_where_the_kernels_run():
     assert qj.SolverConfig().resolve().iteration == "fused"
+    assert qj.SolverConfig().resolve(qj.MotorLagModel()).iteration == "fused"
     assert qj.SolverConfig(integrator="jax").resolve().iteration == "split"
     assert qj.SolverConfig(riccati="jax").resolve().iteration == "split"
     with pytest.raises(RuntimeError, match="iteration='fused'"):
@@ -145,3 +148,29 @@ def test_constrained_solves_do_not_take_the_fused_iteration():
         config = _config(iteration, mode="rti", rti_iters=2).resolve()
         out[iteration] = qj.solve_ocp(x0, xref, weights, params, TS, config, constraints=cons)
     chex.assert_trees_all_equal(out["fused"].u, out["split"].u)
+
+
+def test_fused_iteration_of_a_generated_model_equals_its_split_iteration():
+    """MotorLagModel (17 states, generated kernels): lagging thrusts away from their commands,
+    tilted spinning starts, a binding thrust box; every lane as in the split iteration."""
+    model = qj.MotorLagModel()
+    params, x0, xref, weights = _instance()
+    params = dataclasses.replace(params, motor_time_constant=jnp.asarray(0.03),
+                                 t_max=jnp.asarray(0.11))
+    u_hover = weights.u_ref
+    pad = lambda x: jnp.concatenate([x, jnp.broadcast_to(u_hover, x.shape[:-1] + (4,))], -1)
+    xref = pad(xref)
+    q = jnp.concatenate([weights.q, jnp.zeros(4)])
+    weights = qj.CostWeights(q, weights.r, q, u_hover)
+    xs = pad(_perturbed(jax.random.PRNGKey(7), x0, 5, 0.5))
+    xs = xs.at[:, 13:].multiply(jnp.linspace(0.2, 1.8, 5)[:, None])
+
+    def run(iteration):
+        solve = lambda x: _solve(iteration, x, xref, weights, params, mode="rti", rti_iters=3,
+                                 model=model)
+        return jax.jit(jax.vmap(solve))(xs)
+
+    fused, split = run("fused"), run("split")
+    assert fused.x.shape == (5, N + 1, 17)
+    assert np.any(np.asarray(fused.u) >= float(params.t_max) - 1e-12), "the box should bind"
+    _assert_same(fused, split, rtol=1e-9)
