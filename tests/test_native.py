@@ -27,9 +27,11 @@ def test_builds_where_a_compiler_exists():
     assert native.unavailable_reason() is None
 
 
-def _instance(key, N, n, m, scale, dtype=jnp.float64):
+def _instance(key, N, n, m, scale, dtype=jnp.float64, eye_columns=False):
     k = jax.random.split(key, 8)
     A = jnp.eye(n)[None] + 0.05 * jax.random.normal(k[0], (N, n, n))
+    if eye_columns:  # the first three columns those of the identity, as a position-free model's
+        A = jnp.where(jnp.arange(n) < 3, jnp.eye(n)[None], A)
     F = jnp.concatenate([A, 0.1 * jax.random.normal(k[1], (N, n, m))], axis=2)
     R = jax.random.normal(k[2], (N, n + m, n + m))
     lzz = jnp.einsum("kij,kil->kjl", R, R) + 0.1 * jnp.eye(n + m)[None]
@@ -86,6 +88,7 @@ def test_vmap_is_lanewise_and_float32():
     chex.assert_trees_all_close(out32[1], ref64[1], rtol=2e-3, atol=2e-3)
 
 
+@pytest.mark.slow
 @needs_native
 def test_derivatives_are_the_reference_derivatives():
     """Forward mode equals the reference's; the reverse-mode gradient of a scalar of the result
@@ -180,13 +183,17 @@ def _bits_equal(a, b):
 def test_lane_blocks_are_bit_identical_to_one_lane_at_a_time(dtype, n):
     """The lanes-innermost block kernel against the per-lane kernel, lane by lane and bit for bit:
     19 lanes (whole blocks and lanes left over), bounds inactive, some and most active, and a
-    lane with an indefinite stage Hessian (the projected-Newton path with a failed factorisation)."""
+    lane with an indefinite stage Hessian (the projected-Newton path with a failed factorisation).
+    Every other lane's F has the identity's first three columns, which the per-lane kernel's
+    products skip (the block kernel's are dense)."""
     sweep = lambda blocks: jax.jit(
         jax.vmap(lambda *a: native.riccati_sweep(*a, blocks=blocks))
     )
     keys = jax.random.split(jax.random.PRNGKey(n), 19)
     for scale in (0.01, 1.0, 30.0):
-        batch = jax.vmap(lambda k, s=scale: _instance(k, 20, n, 4, s, dtype))(keys)
+        batch = [jnp.stack(parts) for parts in zip(*(
+            _instance(k, 20, n, 4, scale, dtype, eye_columns=i % 2 == 0)
+            for i, k in enumerate(keys)), strict=True)]
         if scale == 30.0:  # one lane with an indefinite l_uu at one stage: a non-positive pivot
             batch = list(batch)
             batch[2] = batch[2].at[5, 7, n:, n:].set(-jnp.eye(4, dtype=dtype))

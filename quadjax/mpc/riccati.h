@@ -204,6 +204,53 @@ __attribute__((noinline, optimize("fp-contract=off"))) void decrease_terms(const
   }
 }
 
+// The leading columns of F that are exactly those of the identity ([I; 0]): the position columns
+// of a model whose vector field does not read the position (the stock model, the lag-aware one),
+// checked per stage so a model that does read it (ground effect) takes the dense products.
+constexpr int kIdentityColumns = 3;
+template <typename T, int NS, int MS, int J>
+inline bool identity_columns(const T* __restrict Fk) {
+  constexpr int NZ = NS + MS;
+  bool eye = NS >= J;
+  for (int i = 0; i < NS; ++i)
+    for (int j = 0; j < J; ++j) eye = eye && Fk[i * NZ + j] == (i == j ? T(1) : T(0));
+  return eye;
+}
+
+// VF = V_xx F and Q_zz = l_zz + F' VF with sizes known (each output row accumulates in registers).
+// The products skip F's exact zeros where that is cheap to know: with the first J columns of F
+// those of the identity, their columns of VF are copies of V_xx's; a column of Q_zz sums over the
+// rows from the first to the last nonzero of F's column (a position-free model's rate rows are
+// zero in the position, attitude and velocity columns). Only terms that are exactly zero are
+// left out (or a product by exactly one), the rest in the same order, so the result is the
+// dense products' bit for bit.
+template <typename T, int NS, int MS, int J>
+inline void stage_products(const T* __restrict Fk, const T* __restrict Vxx,
+                           const T* __restrict qzz, T* __restrict VF, T* __restrict Qzz) {
+  constexpr int NZ = NS + MS;
+  for (int i = 0; i < NS; ++i) {  // VF = V_xx F
+    T acc[NZ] = {};
+    for (int l = 0; l < NS; ++l) {
+      const T v = Vxx[i * NS + l];
+      for (int j = J; j < NZ; ++j) acc[j] += v * Fk[l * NZ + j];
+    }
+    for (int j = 0; j < J; ++j) acc[j] = Vxx[i * NS + j];
+    for (int j = 0; j < NZ; ++j) VF[i * NZ + j] = acc[j];
+  }
+  for (int a = 0; a < NZ; ++a) {  // Q_zz = l_zz + F' VF
+    int i0 = 0, i1 = NS;
+    while (i0 < i1 && Fk[i0 * NZ + a] == T(0)) ++i0;
+    while (i1 > i0 && Fk[(i1 - 1) * NZ + a] == T(0)) --i1;
+    T acc[NZ];
+    for (int c = 0; c < NZ; ++c) acc[c] = qzz[a * NZ + c];
+    for (int i = i0; i < i1; ++i) {
+      const T f = Fk[i * NZ + a];
+      for (int c = 0; c < NZ; ++c) acc[c] += f * VF[i * NZ + c];
+    }
+    for (int c = 0; c < NZ; ++c) Qzz[a * NZ + c] = acc[c];
+  }
+}
+
 // One lane's sweep. NS, MS > 0 fix n and m at compile time (then equal to n, m).
 template <typename T, int NS, int MS>
 void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, const T* lzz, const T* u,
@@ -241,25 +288,10 @@ void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, const T* lzz, co
     for (int i = 0; i < n; ++i)
       for (int j = 0; j < nz; ++j) Qz[j] += Vx[i] * Fk[i * nz + j];
     if constexpr (NS > 0 && MS > 0) {
-      // sizes known: each output row accumulates in registers
-      constexpr int NZ = NS + MS;
-      for (int i = 0; i < NS; ++i) {  // VF = V_xx F
-        T acc[NZ] = {};
-        for (int l = 0; l < NS; ++l) {
-          const T v = Vxx[i * NS + l];
-          for (int j = 0; j < NZ; ++j) acc[j] += v * Fk[l * NZ + j];
-        }
-        for (int j = 0; j < NZ; ++j) VF[i * NZ + j] = acc[j];
-      }
-      for (int a = 0; a < NZ; ++a) {  // Q_zz = l_zz + F' VF
-        T acc[NZ];
-        for (int c = 0; c < NZ; ++c) acc[c] = qzz[a * NZ + c];
-        for (int i = 0; i < NS; ++i) {
-          const T f = Fk[i * NZ + a];
-          for (int c = 0; c < NZ; ++c) acc[c] += f * VF[i * NZ + c];
-        }
-        for (int c = 0; c < NZ; ++c) Qzz[a * NZ + c] = acc[c];
-      }
+      if (identity_columns<T, NS, MS, kIdentityColumns>(Fk))
+        stage_products<T, NS, MS, kIdentityColumns>(Fk, Vxx, qzz, VF, Qzz);
+      else
+        stage_products<T, NS, MS, 0>(Fk, Vxx, qzz, VF, Qzz);
     } else {
       for (int i = 0; i < n; ++i) {
         for (int j = 0; j < nz; ++j) VF[i * nz + j] = T(0);
