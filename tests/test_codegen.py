@@ -75,10 +75,11 @@ def _jacfwd(model, xs, us, params=PARAMS):
     return jnp.concatenate([fx, fu], axis=2)
 
 
+# the lag-aware model in the default tier; each further model compiles its own kernels (~40 s)
 MODELS = [
     qj.MotorLagModel(),
-    qj.GroundEffectModel(surface_height=jnp.asarray(0.02)),
-    WindDragModel(),
+    pytest.param(qj.GroundEffectModel(surface_height=jnp.asarray(0.02)), marks=pytest.mark.slow),
+    pytest.param(WindDragModel(), marks=pytest.mark.slow),
 ]
 
 
@@ -152,6 +153,7 @@ def test_vmap_over_parameters_and_model_fields_lane_by_lane():
     assert abs(float(d_ref)) > 0
 
 
+@pytest.mark.slow
 def test_float32_generated_kernels():
     model = qj.MotorLagModel()
     xs, us = _stages(model, jax.random.PRNGKey(4), near=1.0)

@@ -106,6 +106,7 @@ def test_double_integrator_matches_slsqp():
     assert np.all(lam >= 0) and np.all(lam[slack] == 0) and lam.max() > 0
 
 
+@pytest.mark.slow
 def test_envelope_theorem_and_gradient():
     """dJ*/dvmax = -(sum of the multipliers), and the unrolled solve's gradient agrees with both."""
     vmax, h = 0.33, 1e-4  # not 0.3: three full-thrust steps reach it exactly (degenerate)
@@ -197,6 +198,7 @@ def _check_against_ipopt(N, start, constraints, active):
     return sol
 
 
+@pytest.mark.slow
 def test_tilt_and_altitude_against_ipopt():
     N, start = 50, (2.0, 0.0, 5.0)
     _check_against_ipopt(N, start, (C.tilt_limit(1.5),), lambda xs: _tilt_excess(xs, 1.5))

@@ -57,6 +57,7 @@ def test_joint_model_with_a_standing_ugv_is_the_stock_model():
     np.testing.assert_array_equal(np.asarray(joint[13:]), np.asarray(g))
 
 
+@pytest.mark.slow
 def test_joint_ocp_matches_ipopt():
     """A moving UGV that may help: the joint optimum of the box-DDP is IPOPT's."""
     ipopt = pytest.importorskip("quadjax.testing.ipopt")

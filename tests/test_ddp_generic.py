@@ -375,6 +375,7 @@ def test_batch_branches_give_the_loop_answer_on_mixed_lanes():
             np.testing.assert_allclose(float(got.cost), float(single.cost), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_reverse_gradient_through_vmapped_solves_equals_per_lane_gradients():
     """``lane_cond`` keeps real branches under vmap; the reverse pass through them must still give
     each lane its own gradient (here d cost / d x0, lanes that saturate and lanes that do not)."""

@@ -34,6 +34,7 @@ def test_delay_aware_bad_input():
         qj.scenario("landing_nmpc", delay_aware="yes")
 
 
+@pytest.mark.slow
 def test_offset_free_nmpc_removes_the_crosswind_offset():
     """The NMPC that predicts the L1's unmatched estimate as a force: the lateral offset a steady
     crosswind leaves is gone (the stock NMPC + L1 keeps it: the L1 compensates thrust only)."""

@@ -193,6 +193,7 @@ def test_without_coordination_the_same_pair_collides(crossing):
     np.testing.assert_array_equal(np.asarray(tr.x[:, k]), np.asarray(tr.x[:, -1]))
 
 
+@pytest.mark.slow
 def test_a_failed_or_poisoned_vehicle_leaves_the_others_flying():
     """Vehicle 1 of one fleet loses rotor 4, vehicle 2 of another starts from NaN: the others
     fly on, and the first fleet, batched beside the poisoned one, is the fleet batched beside a
@@ -240,6 +241,7 @@ def test_takeoff_of_four_reaches_its_stations():
     assert float(m["min_distance_m"]) >= float(fl.separation)
 
 
+@pytest.mark.slow
 def test_fleet_sweep_is_the_fleets_run_directly(tmp_path):
     """``fleet = 2`` in a sweep config: every run a fleet, per-vehicle metrics on a ``vehicle``
     dimension, each equal to the bit to the same fleet run through ``simulate_fleet_batch``."""

@@ -67,6 +67,7 @@ def test_lag_model_at_tau_zero_is_the_stock_model_to_the_bit():
     np.testing.assert_array_equal(xn[13:], u)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rotor_weight", [0.0, 0.5])
 def test_lag_aware_ocp_solves_to_the_ipopt_optimum(rotor_weight):
     """The 17-state OCP (thrusts lagging by 50 ms) by the box-DDP equals IPOPT's optimum."""
@@ -183,6 +184,7 @@ def test_a_batch_of_lag_aware_lanes_runs_and_equals_its_lanes_alone():
         np.testing.assert_allclose(batch.x[i], alone.x, rtol=1e-10, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_lag_aware_ocp_float32_smoke():
     """The 17-state OCP in float32: finite, successful or budget-limited, near the float64 cost."""
     x0, xref, weights, _ = _lag_instance(0.5)

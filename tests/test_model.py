@@ -86,6 +86,7 @@ def test_hand_written_kernels_belong_to_the_stock_class_only():
             SolverConfig(horizon=N, integrator="native").resolve(GroundEffectModel())
 
 
+@pytest.mark.slow
 def test_step_jacobian_uses_only_what_is_declared():
     params = qj.crazyflie()
     x = qj.hover_state((0.3, -0.2, 0.04)).at[7:].set(jnp.array([0.1, -0.2, 0.3, 1.0, -0.5, 0.2]))
@@ -106,6 +107,7 @@ def test_step_jacobian_uses_only_what_is_declared():
         qj.check_model(WrongDeclarationModel(), qj.crazyflie(), samples=2)
 
 
+@pytest.mark.slow
 def test_height_dependent_model_solves_to_the_ipopt_optimum():
     """The proof that nothing assumes the stock model: a user's field with ground effect in the
     prediction, solved by the box-DDP, equals IPOPT's optimum of the same OCP whose field is

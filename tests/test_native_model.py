@@ -95,6 +95,7 @@ def test_vmap_over_params_lane_by_lane_and_float32():
     chex.assert_trees_all_close(F32, ref, rtol=1e-4, atol=1e-4 * float(jnp.max(jnp.abs(ref))))
 
 
+@pytest.mark.slow
 def test_derivatives_are_the_reference_derivatives():
     """Forward mode equals the reference's; ``<grad, t>`` of a scalar equals that JVP (reverse mode
     through the custom JVP), for the Jacobians and for the rollout, parameters included."""
@@ -138,6 +139,7 @@ def test_derivatives_are_the_reference_derivatives():
         np.testing.assert_allclose(d_rev, d_ref, rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_solver_with_native_integrator_equals_jax():
     """Converged solves from a tilted, spinning start with ``t_min = 0``: native kernels (both
     layouts) and the JAX model reach the same optimum; a gradient through the solve matches."""

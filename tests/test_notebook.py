@@ -15,7 +15,7 @@ NOTEBOOKS = pathlib.Path(__file__).resolve().parents[1] / "notebooks"
     "name",
     [
         "landing.ipynb",
-        "sweeps.ipynb",
+        pytest.param("sweeps.ipynb", marks=pytest.mark.slow),
         # compiles forward-mode closed loops (~2 min): in the slow tier
         pytest.param("tuning.ipynb", marks=pytest.mark.slow),
     ],

@@ -151,6 +151,7 @@ def test_far_start_equals_ipopt_quick(far_solution):
     _compare_with_ipopt("far", N, far_solution)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["far", "tilted_spinning"])
 def test_linearize_in_sweep_equals_ipopt(name):
     """The other Jacobian layout (stage by stage inside the backward sweep) reaches IPOPT's optimum."""
@@ -324,6 +325,7 @@ def _assert_grad_close(ad, fd):
 
 
 # "near": box inactive along the whole horizon; "far": box clearly active at the first stages.
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["near", "far"])
 def test_forward_mode_derivative_equals_finite_differences(name):
     cost, args, fixed = _cost_of(name)
@@ -434,6 +436,7 @@ def test_zero_horizon_raises(horizon):
 # ------------------------------------------------------------------------------------------------
 # (f) float32 smoke test
 # ------------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_float32_far_start_smoke(far_solution, float32):
     """Everything built in float32 (x64 off): finite, converged or out of iterations, within 5 %."""
     assert not jax.config.jax_enable_x64

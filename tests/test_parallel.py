@@ -72,6 +72,7 @@ _CHILD = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_sharded_batch_equals_unsharded_on_two_host_devices():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
     env.pop("JAX_ENABLE_X64", None)

@@ -76,6 +76,7 @@ def test_dataset_layout_and_reload(swept):
     xr.testing.assert_identical(qj.load_sweep(out), ds)
 
 
+@pytest.mark.slow
 def test_grid_points_equal_single_runs(swept):
     """Each run's metrics equal those of ``simulate`` of the same scenario alone."""
     ds, _ = swept
