@@ -37,6 +37,7 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <memory>
 #include <string>
 #include <type_traits>
 #include <vector>
@@ -108,6 +109,20 @@ struct StepWork {
   explicit StepWork(int64_t N)
       : F(N * NX * NZ), lz(N * NZ), lzz(N * NZ * NZ), ks(N * NU), Ks(N * NU * NX), sweep(NX, NU) {}
 };
+
+// This thread's scratch for horizon N, kept between calls: allocating (and zeroing) ~0.5 MB per
+// block of lanes cost more than the copies it held. Every element is written before it is read,
+// in the same places on every call of one (T, NX, NU), so reuse changes no result.
+template <typename T, int NX, int NU>
+StepWork<T, NX, NU>& thread_work(int64_t N) {
+  thread_local std::unique_ptr<StepWork<T, NX, NU>> work;
+  thread_local int64_t horizon = -1;
+  if (horizon != N) {
+    work = std::make_unique<StepWork<T, NX, NU>>(N);
+    horizon = N;
+  }
+  return *work;
+}
 
 // sum_k (r_k' W_k r_k) + r_N' W_N r_N of a trajectory (ddp._total_cost of the OCP's residuals)
 template <typename T, int NX, int NU>
@@ -235,7 +250,7 @@ void run_steps(ffi::ThreadPool& pool, int64_t B, int64_t N, int iters, int nstep
   T *Ko = static_cast<T*>(res[2]->untyped_data()), *out = static_cast<T*>(res[3]->untyped_data());
   // one lane's iteration is ~0.5 ms (13 states, N = 100): a task from one lane on
   quadjax::parallel_for(pool, B, 1, [=](int64_t start, int64_t stop) {
-    StepWork<T, NX, NU> w(N);
+    StepWork<T, NX, NU>& w = thread_work<T, NX, NU>(N);
     for (int64_t b = start; b < stop; ++b) {
       const int64_t X = (N + 1) * NX, U = N * NU, KK = N * NU * NX;
       step_lane<T, Lane>(N, iters, nsteps, x + b * X, u + b * U, cost[b], mu[b], K + b * KK,

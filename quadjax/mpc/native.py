@@ -49,6 +49,10 @@ __all__ = [
 ]
 
 _FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC")
+#: GCC only: keep the kernels' short copy and fill loops (a 17-element row of a stage product, a
+#: Jacobian's tangent rows) as inline vector moves instead of ``memcpy`` / ``memset`` calls, whose
+#: call overhead was ~8 % of a fused iteration. Copies are exact, so no result changes.
+_GCC_FLAGS = ("-fno-tree-loop-distribute-patterns",)
 #: The header every kernel source may include (``#include "ffi_parallel.h"`` next to it, or
 #: ``"mpc/ffi_parallel.h"`` from the package root).
 PARALLEL_HEADER = Path(__file__).with_name("ffi_parallel.h")
@@ -80,6 +84,21 @@ def _compiler() -> str:
     return os.environ.get("CXX", "c++")
 
 
+@functools.cache
+def _is_gcc(compiler: str) -> bool:
+    try:
+        out = subprocess.run([compiler, "--version"], capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    text = out.stdout.lower()
+    return "clang" not in text and ("gcc" in text or "g++" in text or "free software" in text)
+
+
+def _flags() -> tuple[str, ...]:
+    """The compiler's flags: ``_FLAGS``, and ``_GCC_FLAGS`` where ``$CXX`` is GCC."""
+    return _FLAGS + (_GCC_FLAGS if _is_gcc(_compiler()) else ())
+
+
 class NativeLibrary:
     """A set of C++ XLA FFI handlers built into one shared library on first use, then registered.
 
@@ -107,7 +126,7 @@ class NativeLibrary:
         h = hashlib.sha256()
         for part in (
             *(src.read_bytes() for src in (*self.sources, *self.headers)),
-            " ".join(_FLAGS).encode(),
+            " ".join(_flags()).encode(),
             _compiler().encode(),
             jax.__version__.encode(),
             platform.machine().encode(),
@@ -122,7 +141,7 @@ class NativeLibrary:
         tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
         cmd = [
             _compiler(),
-            *_FLAGS,
+            *_flags(),
             f"-I{jax.ffi.include_dir()}",
             *map(str, self.sources),
             "-o",
