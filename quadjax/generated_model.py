@@ -36,7 +36,7 @@ import numpy as np
 from . import codegen
 from .model import KERNEL_PROVIDERS, ModelKernels
 from .mpc import ddp, native
-from .native_model import OCP_STEP_SCALARS
+from .native_model import call_ocp_step
 
 __all__ = ["kernels_for", "unavailable_reason", "generate_source", "probe_model", "ocp_step"]
 
@@ -309,28 +309,11 @@ def _custom(static):
                  q_terminal, options, boxqp_iters):
         # no derivative rule: quadjax.mpc.ddp differentiates the unfused iteration instead
         dyn, params, ts = dargs
-        dtype = xs.dtype
-        N = us.shape[0]
-        shapes = (("xs", xs, (N + 1, n)), ("us", us, (N, m)), ("cost", cost, ()),
-                  ("mu", mu, ()), ("K", K, (N, m, n)), ("lower", lower, (N, m)),
-                  ("upper", upper, (N, m)), ("xref", xref, (N, n)),
-                  ("xref_terminal", xref_terminal, (n,)), ("q", q, (N, n)), ("r", r, (N, m)),
-                  ("u_ref", u_ref, (N, m)), ("q_terminal", q_terminal, (n,)))
-        for name, a, shape in shapes:
-            _check(name, jnp.asarray(a), shape)
-        gen = _ready(eqx.combine(dyn, static), params, ts, dtype)
-        ops = [jnp.asarray(a).astype(dtype) for _, a, _ in shapes]
-        ops.insert(7, _pack_for(gen, dyn, params, ts, dtype))
-        ops.append(jnp.asarray(options, dtype))
-        out = (
-            jax.ShapeDtypeStruct((N + 1, n), dtype),
-            jax.ShapeDtypeStruct((N, m), dtype),
-            jax.ShapeDtypeStruct((N, m, n), dtype),
-            jax.ShapeDtypeStruct((len(OCP_STEP_SCALARS),), dtype),
-        )
-        nsteps = ops[-1].shape[0] - 7
-        return jax.ffi.ffi_call(gen.ocp_step_target, out, vmap_method="broadcast_all")(
-            *ops, boxqp_iters=np.int64(boxqp_iters), nsteps=np.int64(nsteps)
+        gen = _ready(eqx.combine(dyn, static), params, ts, xs.dtype)
+        return call_ocp_step(
+            gen.ocp_step_target, n, m, lambda dtype: _pack_for(gen, dyn, params, ts, dtype), xs,
+            us, cost, mu, K, lower, upper, xref, xref_terminal, q, r, u_ref, q_terminal, options,
+            boxqp_iters,
         )
 
     return jacobians, rollout, ocp_step

@@ -38,6 +38,7 @@ __all__ = [
     "policy_rollout_reference",
     "ocp_step",
     "OCP_STEP_SCALARS",
+    "call_ocp_step",
 ]
 
 N_PACKED = 19
@@ -186,26 +187,42 @@ def ocp_step(xs, us, cost, mu, K, lower, upper, args, xref, xref_terminal, q, r,
     derivative rule: ``ddp`` differentiates the unfused iteration instead."""
     _require()
     params, ts = args
+    return call_ocp_step(
+        "quadjax_ocp_step", 13, 4, lambda dtype: pack_params(params, ts, dtype), xs, us, cost, mu,
+        K, lower, upper, xref, xref_terminal, q, r, u_ref, q_terminal, options, boxqp_iters,
+    )
+
+
+#: the options ahead of the line search's steps (``[armijo, rtol, atol, mu_factor, mu_min,
+#: mu_max, stall]``, ``kStepsOpt`` of ``ocp_step.h``)
+N_OCP_STEP_OPTIONS = 7
+
+
+def call_ocp_step(target, n, m, packed, xs, us, cost, mu, K, lower, upper, xref, xref_terminal,
+                  q, r, u_ref, q_terminal, options, boxqp_iters):
+    """The FFI call of a fused-iteration kernel (``ocp_step.h``) for ``n`` states and ``m``
+    inputs: the operands checked and cast to ``xs``'s dtype, ``packed(dtype)`` the kernel's packed
+    parameters. What :func:`ocp_step` and the generated models' kernels share."""
     dtype = xs.dtype
     N = us.shape[0]
-    shapes = (("xs", xs, (N + 1, 13)), ("us", us, (N, 4)), ("cost", cost, ()), ("mu", mu, ()),
-              ("K", K, (N, 4, 13)), ("lower", lower, (N, 4)), ("upper", upper, (N, 4)),
-              ("xref", xref, (N, 13)), ("xref_terminal", xref_terminal, (13,)),
-              ("q", q, (N, 13)), ("r", r, (N, 4)),
-              ("u_ref", u_ref, (N, 4)), ("q_terminal", q_terminal, (13,)))
+    shapes = (("xs", xs, (N + 1, n)), ("us", us, (N, m)), ("cost", cost, ()), ("mu", mu, ()),
+              ("K", K, (N, m, n)), ("lower", lower, (N, m)), ("upper", upper, (N, m)),
+              ("xref", xref, (N, n)), ("xref_terminal", xref_terminal, (n,)),
+              ("q", q, (N, n)), ("r", r, (N, m)),
+              ("u_ref", u_ref, (N, m)), ("q_terminal", q_terminal, (n,)))
     for name, a, shape in shapes:
         _check(name, jnp.asarray(a), shape)
     ops = [jnp.asarray(a).astype(dtype) for _, a, _ in shapes]
-    ops.insert(7, pack_params(params, ts, dtype))
+    ops.insert(7, packed(dtype))
     ops.append(jnp.asarray(options, dtype))
     out = (
-        jax.ShapeDtypeStruct((N + 1, 13), dtype),
-        jax.ShapeDtypeStruct((N, 4), dtype),
-        jax.ShapeDtypeStruct((N, 4, 13), dtype),
+        jax.ShapeDtypeStruct((N + 1, n), dtype),
+        jax.ShapeDtypeStruct((N, m), dtype),
+        jax.ShapeDtypeStruct((N, m, n), dtype),
         jax.ShapeDtypeStruct((len(OCP_STEP_SCALARS),), dtype),
     )
-    nsteps = ops[-1].shape[0] - 7
-    return jax.ffi.ffi_call("quadjax_ocp_step", out, vmap_method="broadcast_all")(
+    nsteps = ops[-1].shape[0] - N_OCP_STEP_OPTIONS
+    return jax.ffi.ffi_call(target, out, vmap_method="broadcast_all")(
         *ops, boxqp_iters=np.int64(boxqp_iters), nsteps=np.int64(nsteps)
     )
 
