@@ -87,8 +87,9 @@ inline void step_values(const T* x, const T* u, const Params<T>& prm, T* xn) {
 // out) applied to the 16-wide tangent rows Y (d y / d[q, v, w, u] of the RK4 stage point); E is
 // the thrust tangent (columns 10..13). Sized 16 so the row loops vectorise.
 template <typename T>
-inline void field_tangents(const T* y, const T* u, const Params<T>& p,
-                           const T (*__restrict Y)[kTangents], T (*__restrict K)[kTangents]) {
+QUADJAX_INLINED void field_tangents(const T* y, const T* u, const Params<T>& p,
+                                    const T (*__restrict Y)[kTangents],
+                                    T (*__restrict K)[kTangents]) {
   const T qw = y[0], qx = y[1], qy = y[2], qz = y[3];
   const T wx = y[7], wy = y[8], wz = y[9];
   const T tm = ((u[0] + u[1]) + (u[2] + u[3])) / p.m, dm = p.cd / p.m;
@@ -130,7 +131,7 @@ inline void stage_point(const T* r, const T* k, const T (*D)[kTangents], const T
 
 // F = [df/dx df/du] (13 x 17, row-major) of one step, by the chain rule through the RK4 stages.
 template <typename T>
-inline void step_jacobian(const T* x, const T* u, const Params<T>& prm, T* F) {
+QUADJAX_PINNED void step_jacobian(const T* x, const T* u, const Params<T>& prm, T* F) {
   const T h = prm.ts, h2 = T(0.5) * prm.ts, h6 = prm.ts / T(6);
   const T* r = x + 3;
   alignas(64) T D[10][kTangents] = {}, Y[10][kTangents], K1[10][kTangents], K2[10][kTangents],
@@ -194,8 +195,9 @@ void jacobians(ffi::ThreadPool& pool, int64_t B, int64_t N, const T* xs, const T
 
 // x_{k+1} = step(x_k, clip(ub_k + alpha k_k + K_k (x_k - xb_k), lo_k, hi_k)), x_0 = xb_0.
 template <typename T>
-void rollout_lane(int64_t b, int64_t N, const T* xb, const T* ub, const T* ks, const T* Ks,
-                  const T* lo, const T* hi, const T* alpha, const T* prm, T* xs, T* us) {
+QUADJAX_PINNED void rollout_lane(int64_t b, int64_t N, const T* xb, const T* ub, const T* ks,
+                                 const T* Ks, const T* lo, const T* hi, const T* alpha,
+                                 const T* prm, T* xs, T* us) {
     const Params<T> p(prm + b * kParams);
     const T a = alpha[b];
     const T* xb_b = xb + b * (N + 1) * 13;

@@ -2,8 +2,10 @@
 the same iteration from its parts (``iteration="split"``: the native Jacobian, sweep and rollout
 kernels with XLA operations between them), which the rest of the suite checks against JAX.
 
-The two differ only in the order of the cost sums, so they agree to round-off: the tolerances
-below are a few hundred ulps of the values, far below any change of a step's acceptance."""
+The two differ only in the order of the cost sums. On the stock model the trajectories, inputs and
+gains are the same to the bit (the kernels' arithmetic is compiled once whatever calls it:
+QUADJAX_PINNED in ``mpc/ffi_parallel.h``), so only the cost is compared to round-off; a generated
+model's are compared within a few hundred ulps, far below any change of a step's acceptance."""
 
 import dataclasses
 
@@ -54,9 +56,13 @@ def _perturbed(key, x0, B, scale):
     return xs.at[:, 3:7].set(xs[:, 3:7] / jnp.linalg.norm(xs[:, 3:7], axis=1, keepdims=True))
 
 
-def _assert_same(a, b, rtol=1e-10):
+def _assert_same(a, b, rtol=1e-10, bits=True):
+    """``bits``: ``u``, ``x`` and ``K`` equal to the bit (the stock model), else within ``rtol``."""
     assert np.array_equal(np.asarray(a.result._value), np.asarray(b.result._value))
     assert np.array_equal(np.asarray(a.stats.iterations), np.asarray(b.stats.iterations))
+    for name in ("u", "x", "K"):
+        if bits:
+            assert np.array_equal(np.asarray(getattr(a, name)), np.asarray(getattr(b, name))), name
     for name in ("u", "x", "cost", "K"):
         x, y = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
         scale = np.max(np.abs(y)) + 1e-300
@@ -135,7 +141,8 @@ def test_fused_float32_agrees_with_the_split_float32():
     f32 = _solve("fused", x0, xref, weights, params, dtype=jnp.float32, mode="rti", rti_iters=3)
     s32 = _solve("split", x0, xref, weights, params, dtype=jnp.float32, mode="rti", rti_iters=3)
     assert f32.u.dtype == jnp.float32
-    np.testing.assert_allclose(f32.u, s32.u, rtol=1e-4, atol=1e-6)
+    for name in ("u", "x", "K"):
+        assert np.array_equal(np.asarray(getattr(f32, name)), np.asarray(getattr(s32, name))), name
 
 
 def test_constrained_solves_do_not_take_the_fused_iteration():
@@ -173,4 +180,4 @@ def test_fused_iteration_of_a_generated_model_equals_its_split_iteration():
     fused, split = run("fused"), run("split")
     assert fused.x.shape == (5, N + 1, 17)
     assert np.any(np.asarray(fused.u) >= float(params.t_max) - 1e-12), "the box should bind"
-    _assert_same(fused, split, rtol=1e-9)
+    _assert_same(fused, split, rtol=1e-9, bits=False)

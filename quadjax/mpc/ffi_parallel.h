@@ -18,6 +18,16 @@
 
 #include "xla/ffi/api/ffi.h"
 
+// One compiled body per translation unit, whatever calls it. With -march=native the compiler fuses
+// a product and a sum into an FMA where it sees both, and what it sees depends on what it has
+// inlined, which depends on the caller (the size of the surrounding function, the other call sites
+// in the file). A function marked QUADJAX_PINNED is never inlined, and one marked QUADJAX_INLINED
+// always is, so the arithmetic of the step Jacobian, the rollout and the sweep is compiled the same
+// in the split kernels (quadrotor.cc, riccati.cc) and the fused iteration (ocp_step.cc): the two
+// paths give the same bits (tests/test_ocp_step.py, benchmarks/check_fused.py).
+#define QUADJAX_PINNED __attribute__((noinline))
+#define QUADJAX_INLINED __attribute__((always_inline)) inline
+
 namespace quadjax {
 
 template <typename Fn>

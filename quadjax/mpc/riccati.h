@@ -111,8 +111,8 @@ struct Work {
 
 // Projected Newton for min 1/2 x'Hx + g'x, lo <= x <= hi, from x = clip(0) (boxqp.box_qp).
 template <typename T>
-inline void box_qp(const T* H, const T* g, const T* lo, const T* hi, int iters, int m, Work<T>& w,
-                   T* x, char* free_) {
+QUADJAX_PINNED void box_qp(const T* H, const T* g, const T* lo, const T* hi, int iters, int m,
+                           Work<T>& w, T* x, char* free_) {
   char* clamped = w.clamped.data();
   char* clamped_next = w.clamped_next.data();
   T* grad = w.grad.data();
@@ -163,11 +163,11 @@ inline void box_qp(const T* H, const T* g, const T* lo, const T* hi, int iters, 
 }
 
 // The stage QP's small dense steps, compiled once and called by both sweep_lane and sweep_block
-// (noinline): the compiler's choice of which products to fuse into FMAs in this code depends on its
+// (QUADJAX_PINNED): the compiler's choice of which products to fuse into FMAs in this code depends on its
 // surroundings, so one compiled copy keeps a lane's results independent of the kernel that runs it.
 // The unconstrained Newton step: L = chol(H), sol = H^-1 sol (MS x C1).
 template <typename T, int MS, int C1>
-__attribute__((noinline)) void newton_solve(const T* H, T* L, T* sol) {
+QUADJAX_PINNED void newton_solve(const T* H, T* L, T* sol) {
   cholesky(H, L, MS);
   chol_solve(L, sol, MS, C1);
 }
@@ -175,9 +175,9 @@ __attribute__((noinline)) void newton_solve(const T* H, T* L, T* sol) {
 // The bound-constrained step: k by projected Newton, K = -(H_ff)^-1 Q_ux on the free set (rows
 // of Q_ux ld apart).
 template <typename T, int NS, int MS>
-__attribute__((noinline)) void constrained_step(const T* H, const T* Qu, const T* dlo,
-                                                const T* dhi, const T* Qux, int ld, int iters,
-                                                Work<T>& w, T* kout, T* Kout) {
+QUADJAX_PINNED void constrained_step(const T* H, const T* Qu, const T* dlo, const T* dhi,
+                                     const T* Qux, int ld, int iters, Work<T>& w, T* kout,
+                                     T* Kout) {
   constexpr int n = NS, m = MS;
   T* kk = w.kk.data();
   char* free_ = w.free_.data();
@@ -225,8 +225,8 @@ inline bool identity_columns(const T* __restrict Fk) {
 // left out (or a product by exactly one), the rest in the same order, so the result is the
 // dense products' bit for bit.
 template <typename T, int NS, int MS, int J>
-inline void stage_products(const T* __restrict Fk, const T* __restrict Vxx,
-                           const T* __restrict qzz, T* __restrict VF, T* __restrict Qzz) {
+QUADJAX_PINNED void stage_products(const T* __restrict Fk, const T* __restrict Vxx,
+                                   const T* __restrict qzz, T* __restrict VF, T* __restrict Qzz) {
   constexpr int NZ = NS + MS;
   for (int i = 0; i < NS; ++i) {  // VF = V_xx F
     T acc[NZ] = {};
@@ -253,9 +253,9 @@ inline void stage_products(const T* __restrict Fk, const T* __restrict Vxx,
 
 // One lane's sweep. NS, MS > 0 fix n and m at compile time (then equal to n, m).
 template <typename T, int NS, int MS>
-void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, const T* lzz, const T* u,
-                const T* lo, const T* hi, const T* VxN, const T* VxxN, T mu, int iters, T* ks,
-                T* Ks, T* dv, Work<T>& w) {
+QUADJAX_PINNED void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, const T* lzz,
+                               const T* u, const T* lo, const T* hi, const T* VxN, const T* VxxN,
+                               T mu, int iters, T* ks, T* Ks, T* dv, Work<T>& w) {
   const int n = NS > 0 ? NS : n_;
   const int m = MS > 0 ? MS : m_;
   const int nz = n + m;
