@@ -217,6 +217,48 @@ inline bool identity_columns(const T* __restrict Fk) {
   return eye;
 }
 
+// A row of C values held in registers: C / W vectors of W = 32 bytes / sizeof(T) and C % W scalars.
+// add(a, p) is row += a * p[0..C) element by element, each element's multiply-add the same as the
+// scalar loop's (acc[j] += a * p[j], contracted to one FMA), so a product accumulated with it has
+// the scalar loop's bits; the compiler keeps the vectors in registers, where it kept the scalar
+// loop's array on the stack.
+template <typename T, int C>
+struct RegisterRow {
+  static constexpr int W = 32 / static_cast<int>(sizeof(T)), NV = C / W, NR = C % W;
+  typedef T V __attribute__((vector_size(32)));
+  V v[NV > 0 ? NV : 1];
+  T r[NR > 0 ? NR : 1];
+  static V load(const T* p) {
+    V x;
+    __builtin_memcpy(&x, p, sizeof(V));
+    return x;
+  }
+  void set(const T* p) {
+#pragma GCC unroll 8
+    for (int k = 0; k < NV; ++k) v[k] = load(p + k * W);
+#pragma GCC unroll 8
+    for (int k = 0; k < NR; ++k) r[k] = p[NV * W + k];
+  }
+  void zero() {
+#pragma GCC unroll 8
+    for (int k = 0; k < NV; ++k) v[k] = V{};
+#pragma GCC unroll 8
+    for (int k = 0; k < NR; ++k) r[k] = T(0);
+  }
+  void add(T a, const T* p) {
+#pragma GCC unroll 8
+    for (int k = 0; k < NV; ++k) v[k] += a * load(p + k * W);
+#pragma GCC unroll 8
+    for (int k = 0; k < NR; ++k) r[k] += a * p[NV * W + k];
+  }
+  void store(T* p) const {
+#pragma GCC unroll 8
+    for (int k = 0; k < NV; ++k) __builtin_memcpy(p + k * W, &v[k], sizeof(V));
+#pragma GCC unroll 8
+    for (int k = 0; k < NR; ++k) p[NV * W + k] = r[k];
+  }
+};
+
 // VF = V_xx F and Q_zz = l_zz + F' VF with sizes known (each output row accumulates in registers).
 // The products skip F's exact zeros where that is cheap to know: with the first J columns of F
 // those of the identity, their columns of VF are copies of V_xx's; a column of Q_zz sums over the
@@ -228,26 +270,21 @@ template <typename T, int NS, int MS, int J>
 QUADJAX_PINNED void stage_products(const T* __restrict Fk, const T* __restrict Vxx,
                                    const T* __restrict qzz, T* __restrict VF, T* __restrict Qzz) {
   constexpr int NZ = NS + MS;
-  for (int i = 0; i < NS; ++i) {  // VF = V_xx F
-    T acc[NZ] = {};
-    for (int l = 0; l < NS; ++l) {
-      const T v = Vxx[i * NS + l];
-      for (int j = J; j < NZ; ++j) acc[j] += v * Fk[l * NZ + j];
-    }
-    for (int j = 0; j < J; ++j) acc[j] = Vxx[i * NS + j];
-    for (int j = 0; j < NZ; ++j) VF[i * NZ + j] = acc[j];
+  for (int i = 0; i < NS; ++i) {  // VF = V_xx F (all NZ columns; the first J then replaced)
+    RegisterRow<T, NZ> acc;
+    acc.zero();
+    for (int l = 0; l < NS; ++l) acc.add(Vxx[i * NS + l], Fk + l * NZ);
+    acc.store(VF + i * NZ);
+    for (int j = 0; j < J; ++j) VF[i * NZ + j] = Vxx[i * NS + j];
   }
   for (int a = 0; a < NZ; ++a) {  // Q_zz = l_zz + F' VF
     int i0 = 0, i1 = NS;
     while (i0 < i1 && Fk[i0 * NZ + a] == T(0)) ++i0;
     while (i1 > i0 && Fk[(i1 - 1) * NZ + a] == T(0)) --i1;
-    T acc[NZ];
-    for (int c = 0; c < NZ; ++c) acc[c] = qzz[a * NZ + c];
-    for (int i = i0; i < i1; ++i) {
-      const T f = Fk[i * NZ + a];
-      for (int c = 0; c < NZ; ++c) acc[c] += f * VF[i * NZ + c];
-    }
-    for (int c = 0; c < NZ; ++c) Qzz[a * NZ + c] = acc[c];
+    RegisterRow<T, NZ> acc;
+    acc.set(qzz + a * NZ);
+    for (int i = i0; i < i1; ++i) acc.add(Fk[i * NZ + a], VF + i * NZ);
+    acc.store(Qzz + a * NZ);
   }
 }
 
@@ -284,9 +321,16 @@ QUADJAX_PINNED void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, c
     const T* __restrict qz = lz + static_cast<int64_t>(k) * nz;
     const T* __restrict qzz = lzz + static_cast<int64_t>(k) * nz * nz;
     // Q_z = l_z + F' V_x ;  VF = V_xx F ;  Q_zz = l_zz + F' VF
-    for (int j = 0; j < nz; ++j) Qz[j] = qz[j];
-    for (int i = 0; i < n; ++i)
-      for (int j = 0; j < nz; ++j) Qz[j] += Vx[i] * Fk[i * nz + j];
+    if constexpr (NS > 0 && MS > 0) {  // the row accumulated in registers (the same sums)
+      RegisterRow<T, NS + MS> acc;
+      acc.set(qz);
+      for (int i = 0; i < NS; ++i) acc.add(Vx[i], Fk + i * (NS + MS));
+      acc.store(Qz);
+    } else {
+      for (int j = 0; j < nz; ++j) Qz[j] = qz[j];
+      for (int i = 0; i < n; ++i)
+        for (int j = 0; j < nz; ++j) Qz[j] += Vx[i] * Fk[i * nz + j];
+    }
     if constexpr (NS > 0 && MS > 0) {
       if (identity_columns<T, NS, MS, kIdentityColumns>(Fk))
         stage_products<T, NS, MS, kIdentityColumns>(Fk, Vxx, qzz, VF, Qzz);
@@ -377,18 +421,38 @@ QUADJAX_PINNED void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, c
       Vx[j] = s;
     }
     // M = Q_uu K + 2 Q_ux ;  V_xx = Q_xx + sym(K' M)
-    for (int i = 0; i < m; ++i)
-      for (int j = 0; j < n; ++j) {
-        T s = T(2) * Qzz[(n + i) * nz + j];
-        for (int l = 0; l < m; ++l) s += Quu[i * m + l] * Kout[l * n + j];
-        M[i * n + j] = s;
+    if constexpr (NS > 0 && MS > 0) {  // each row of M in registers (the same sums)
+      for (int i = 0; i < MS; ++i) {
+        T two[NS];
+        for (int j = 0; j < NS; ++j) two[j] = T(2) * Qzz[(NS + i) * (NS + MS) + j];
+        RegisterRow<T, NS> acc;
+        acc.set(two);
+        for (int l = 0; l < MS; ++l) acc.add(Quu[i * MS + l], Kout + l * NS);
+        acc.store(M + i * NS);
       }
+    } else {
+      for (int i = 0; i < m; ++i)
+        for (int j = 0; j < n; ++j) {
+          T s = T(2) * Qzz[(n + i) * nz + j];
+          for (int l = 0; l < m; ++l) s += Quu[i * m + l] * Kout[l * n + j];
+          M[i * n + j] = s;
+        }
+    }
     T* __restrict S = w.S.data();
-    for (int a = 0; a < n; ++a) {
-      for (int c = 0; c < n; ++c) S[a * n + c] = T(0);
-      for (int i = 0; i < m; ++i) {
-        const T ka = Kout[i * n + a];
-        for (int c = 0; c < n; ++c) S[a * n + c] += ka * M[i * n + c];
+    if constexpr (NS > 0 && MS > 0) {  // each row of S = K' M accumulated in registers
+      for (int a = 0; a < NS; ++a) {
+        RegisterRow<T, NS> acc;
+        acc.zero();
+        for (int i = 0; i < MS; ++i) acc.add(Kout[i * NS + a], M + i * NS);
+        acc.store(S + a * NS);
+      }
+    } else {
+      for (int a = 0; a < n; ++a) {
+        for (int c = 0; c < n; ++c) S[a * n + c] = T(0);
+        for (int i = 0; i < m; ++i) {
+          const T ka = Kout[i * n + a];
+          for (int c = 0; c < n; ++c) S[a * n + c] += ka * M[i * n + c];
+        }
       }
     }
     for (int a = 0; a < n; ++a)
