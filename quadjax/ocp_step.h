@@ -104,10 +104,10 @@ inline void gauss_newton(const T* r, const T* w, const T (*J)[4], int nz, T* g, 
 template <typename T, int NX, int NU>
 struct StepWork {
   static constexpr int NZ = NX + NU;
-  std::vector<T> F, lz, lzz, ks, Ks;
+  std::vector<T> F, lz, lzz, ks;  // the gains K go straight into the kernel's output
   Work<T> sweep;
   explicit StepWork(int64_t N)
-      : F(N * NX * NZ), lz(N * NZ), lzz(N * NZ * NZ), ks(N * NU), Ks(N * NU * NX), sweep(NX, NU) {}
+      : F(N * NX * NZ), lz(N * NZ), lzz(N * NZ * NZ), ks(N * NU), sweep(NX, NU) {}
 };
 
 // This thread's scratch for horizon N, kept between calls: allocating (and zeroing) ~0.5 MB per
@@ -145,6 +145,21 @@ T trajectory_cost(int64_t N, const T* xs, const T* us, const T* xref, const T* x
   return total + s;
 }
 
+// Whether every x[i] is finite, as a loop of std::isfinite: the exponent bits tested (all ones is
+// inf or NaN) and or-ed as integers, so the loop vectorises and has no branch.
+template <typename T>
+inline bool all_finite(const T* x, int64_t n) {
+  using U = std::conditional_t<sizeof(T) == 8, uint64_t, uint32_t>;
+  constexpr U kExp = sizeof(T) == 8 ? U(0x7ff0000000000000ull) : U(0x7f800000u);
+  U bad = 0;
+  for (int64_t i = 0; i < n; ++i) {
+    U b;
+    __builtin_memcpy(&b, x + i, sizeof(U));
+    bad |= U((b & kExp) == kExp);
+  }
+  return bad == 0;
+}
+
 template <typename T, class Lane>
 void step_lane(int64_t N, int iters, int nsteps, const T* x, const T* u, T cost, T mu,
                const T* Kold, const T* lo, const T* hi, const T* prm, const T* xref,
@@ -156,7 +171,7 @@ void step_lane(int64_t N, int iters, int nsteps, const T* x, const T* u, T cost,
   T* lz = w.lz.data();
   T* lzz = w.lzz.data();
   T* ks = w.ks.data();
-  T* Ks = w.Ks.data();
+  T* Ks = Ko;  // the sweep writes its gains into the output (Kold is copied over them if not finite)
   // linearise
   lane.jacobians(N, x, u, F);
   T e[NZ], wt[NZ], J[4][4];
@@ -214,14 +229,14 @@ void step_lane(int64_t N, int iters, int nsteps, const T* x, const T* u, T cost,
     else if (a > kmax) kmax = a;
   }
   if (nan) kmax = std::numeric_limits<T>::quiet_NaN();
-  for (int64_t i = 0; i < N * NU * NX; ++i) finite = finite && std::isfinite(Ks[i]);
+  finite = finite && all_finite(Ks, N * NU * NX);
   const T mu_new = any_ok ? std::max(mu / opts[kMuFactorOpt], opts[kMuMinOpt])
                           : std::min(mu * opts[kMuFactorOpt], opts[kMuMaxOpt]);
   const bool stalled = !any_ok && (pred <= opts[kStallOpt] * std::fabs(cost));
   converged = converged || stalled;
   const bool ls_dead = !any_ok && !converged && (mu >= opts[kMuMaxOpt]);
-  const T* Ksrc = finite ? Ks : Kold;
-  for (int64_t i = 0; i < N * NU * NX; ++i) Ko[i] = Ksrc[i];
+  if (!finite)
+    for (int64_t i = 0; i < N * NU * NX; ++i) Ko[i] = Kold[i];
   out[kCostOut] = take ? cost_a : cost;
   out[kMuOut] = mu_new;
   out[kPredOut] = pred;

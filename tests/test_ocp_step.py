@@ -181,3 +181,28 @@ def test_fused_iteration_of_a_generated_model_equals_its_split_iteration():
     assert fused.x.shape == (5, N + 1, 17)
     assert np.any(np.asarray(fused.u) >= float(params.t_max) - 1e-12), "the box should bind"
     _assert_same(fused, split, rtol=1e-9, bits=False)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+def test_fused_kernel_keeps_the_last_gains_when_the_step_is_not_finite(dtype):
+    """A NaN in one stage's weights makes the sweep's gains NaN: the kernel flags the step as not
+    finite and returns the gains it was given, every element (the gains are written into the
+    output first and replaced)."""
+    from quadjax import native_model
+
+    params, x0, xref, weights = _instance()
+    ts = jnp.asarray(TS)
+    u = jnp.tile(weights.u_ref, (N, 1))
+    xs = qj.QuadrotorModel().rollout(x0, u, params, ts).astype(dtype)  # the kernel's dtype
+    q = jnp.tile(weights.q, (N, 1)).at[N // 2, 0].set(jnp.nan)
+    K_old = jax.random.normal(jax.random.PRNGKey(1), (N, 4, 13), dtype)
+    lo, hi = jnp.zeros((N, 4), dtype), jnp.full((N, 4), 0.2, dtype)
+    config = _config("fused").resolve(None, dtype)
+    out = native_model.ocp_step(
+        xs, u, jnp.asarray(1.0, dtype), jnp.asarray(1e-6, dtype), K_old, lo, hi, (params, ts),
+        xref[:N], xref[N], q, jnp.tile(weights.r, (N, 1)), u, weights.q_terminal,
+        ocp._fused_options(config.solver(), dtype), config.boxqp_iters,
+    )
+    scalars = dict(zip(native_model.OCP_STEP_SCALARS, np.asarray(out[3]), strict=True))
+    assert scalars["nonfinite"] == 1 and scalars["done"] == 1
+    assert np.array_equal(np.asarray(out[2]), np.asarray(K_old))
