@@ -251,6 +251,16 @@ struct RegisterRow {
 #pragma GCC unroll 8
     for (int k = 0; k < NR; ++k) r[k] += a * p[NV * W + k];
   }
+  // p[j] = q[j] + 1/2 (row[j] + other[j]), each element as the scalar expression
+  void half_sum_plus(const RegisterRow& other, const T* q, T* p) const {
+#pragma GCC unroll 8
+    for (int k = 0; k < NV; ++k) {
+      const V x = load(q + k * W) + T(0.5) * (v[k] + other.v[k]);
+      __builtin_memcpy(p + k * W, &x, sizeof(V));
+    }
+#pragma GCC unroll 8
+    for (int k = 0; k < NR; ++k) p[NV * W + k] = q[NV * W + k] + T(0.5) * (r[k] + other.r[k]);
+  }
   void store(T* p) const {
 #pragma GCC unroll 8
     for (int k = 0; k < NV; ++k) __builtin_memcpy(p + k * W, &v[k], sizeof(V));
@@ -439,12 +449,18 @@ QUADJAX_PINNED void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, c
         }
     }
     T* __restrict S = w.S.data();
-    if constexpr (NS > 0 && MS > 0) {  // each row of S = K' M accumulated in registers
+    if constexpr (NS > 0 && MS > 0) {
+      // row a of S = K' M and column a of S (row a of M' K: the same products, factors swapped)
+      // in registers, then V_xx's row a = Q_xx's + 1/2 (S + S') without S in memory
       for (int a = 0; a < NS; ++a) {
-        RegisterRow<T, NS> acc;
-        acc.zero();
-        for (int i = 0; i < MS; ++i) acc.add(Kout[i * NS + a], M + i * NS);
-        acc.store(S + a * NS);
+        RegisterRow<T, NS> row, col;
+        row.zero();
+        col.zero();
+        for (int i = 0; i < MS; ++i) {
+          row.add(Kout[i * NS + a], M + i * NS);
+          col.add(M[i * NS + a], Kout + i * NS);
+        }
+        row.half_sum_plus(col, Qzz + a * (NS + MS), Vxx + a * NS);
       }
     } else {
       for (int a = 0; a < n; ++a) {
@@ -454,10 +470,10 @@ QUADJAX_PINNED void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, c
           for (int c = 0; c < n; ++c) S[a * n + c] += ka * M[i * n + c];
         }
       }
+      for (int a = 0; a < n; ++a)
+        for (int c = 0; c < n; ++c)
+          Vxx[a * n + c] = Qzz[a * nz + c] + T(0.5) * (S[a * n + c] + S[c * n + a]);
     }
-    for (int a = 0; a < n; ++a)
-      for (int c = 0; c < n; ++c)
-        Vxx[a * n + c] = Qzz[a * nz + c] + T(0.5) * (S[a * n + c] + S[c * n + a]);
     if constexpr (NS > 0 && MS > 0) {
       T d[2] = {dv1, dv2};
       decrease_terms<T, MS>(kout, Qu, Quuk, d);
