@@ -448,7 +448,6 @@ QUADJAX_PINNED void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, c
           M[i * n + j] = s;
         }
     }
-    T* __restrict S = w.S.data();
     if constexpr (NS > 0 && MS > 0) {
       // row a of S = K' M and column a of S (row a of M' K: the same products, factors swapped)
       // in registers, then V_xx's row a = Q_xx's + 1/2 (S + S') without S in memory
@@ -463,6 +462,7 @@ QUADJAX_PINNED void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, c
         row.half_sum_plus(col, Qzz + a * (NS + MS), Vxx + a * NS);
       }
     } else {
+      T* __restrict S = w.S.data();
       for (int a = 0; a < n; ++a) {
         for (int c = 0; c < n; ++c) S[a * n + c] = T(0);
         for (int i = 0; i < m; ++i) {
