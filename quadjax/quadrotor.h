@@ -27,9 +27,12 @@ struct Params {
   }
 };
 
-// The vector field on r = [q(4), v(3), w(3)] (the position does not enter).
+// The vector field on r = [q(4), v(3), w(3)] (the position does not enter). Inlined where it is
+// called directly (the RK4 steps of the rollouts), one out-of-line call in the step Jacobian
+// (field_call): each call site's inlining fixed, so its arithmetic does not depend on how much else
+// the translation unit holds (see ffi_parallel.h).
 template <typename T>
-inline void field(const T* r, const T* u, const Params<T>& p, T* dr) {
+QUADJAX_INLINED void field(const T* r, const T* u, const Params<T>& p, T* dr) {
   const T &qw = r[0], &qx = r[1], &qy = r[2], &qz = r[3];
   const T &wx = r[7], &wy = r[8], &wz = r[9];
   // third column of R(q) (quaternion.quat_to_rotmat)
@@ -57,9 +60,14 @@ inline void field(const T* r, const T* u, const Params<T>& p, T* dr) {
   }
 }
 
+template <typename T>
+QUADJAX_PINNED void field_call(const T* r, const T* u, const Params<T>& p, T* dr) {
+  field(r, u, p, dr);
+}
+
 // One RK4 step: (p, r) -> (pn, rn); quaternion renormalised.
 template <typename T>
-inline void rk4(const T* p, const T* r, const T* u, const Params<T>& prm, T* pn, T* rn) {
+QUADJAX_INLINED void rk4(const T* p, const T* r, const T* u, const Params<T>& prm, T* pn, T* rn) {
   const T h = prm.ts, h2 = T(0.5) * prm.ts, h6 = prm.ts / T(6);
   T k1[10], k2[10], k3[10], k4[10], y[10];
   field(r, u, prm, k1);
@@ -79,7 +87,7 @@ inline void rk4(const T* p, const T* r, const T* u, const Params<T>& prm, T* pn,
 }
 
 template <typename T>
-inline void step_values(const T* x, const T* u, const Params<T>& prm, T* xn) {
+QUADJAX_INLINED void step_values(const T* x, const T* u, const Params<T>& prm, T* xn) {
   rk4(x, x + 3, u, prm, xn, xn + 3);
 }
 
@@ -121,7 +129,7 @@ QUADJAX_INLINED void field_tangents(const T* y, const T* u, const Params<T>& p,
 
 // The next RK4 stage point y = r + c k and its tangent rows Y = D + c K.
 template <typename T>
-inline void stage_point(const T* r, const T* k, const T (*D)[kTangents], const T (*K)[kTangents],
+QUADJAX_INLINED void stage_point(const T* r, const T* k, const T (*D)[kTangents], const T (*K)[kTangents],
                         T c, T* y, T (*Y)[kTangents]) {
   for (int i = 0; i < 10; ++i) {
     y[i] = r[i] + c * k[i];
@@ -138,20 +146,20 @@ QUADJAX_PINNED void step_jacobian(const T* x, const T* u, const Params<T>& prm, 
                 K3[10][kTangents], K4[10][kTangents], V2[3][kTangents], V3[3][kTangents];
   for (int i = 0; i < 10; ++i) D[i][i] = T(1);
   T k1[10], k2[10], k3[10], k4[10], y[10], rn[10];
-  field(r, u, prm, k1);
+  field_call(r, u, prm, k1);
   field_tangents(r, u, prm, D, K1);
   stage_point(r, k1, D, K1, h2, y, Y);
-  field(y, u, prm, k2);
+  field_call(y, u, prm, k2);
   field_tangents(y, u, prm, Y, K2);
   for (int i = 0; i < 3; ++i)
     for (int t = 0; t < kTangents; ++t) V2[i][t] = Y[4 + i][t];
   stage_point(r, k2, D, K2, h2, y, Y);
-  field(y, u, prm, k3);
+  field_call(y, u, prm, k3);
   field_tangents(y, u, prm, Y, K3);
   for (int i = 0; i < 3; ++i)
     for (int t = 0; t < kTangents; ++t) V3[i][t] = Y[4 + i][t];
   stage_point(r, k3, D, K3, h, y, Y);
-  field(y, u, prm, k4);
+  field_call(y, u, prm, k4);
   field_tangents(y, u, prm, Y, K4);
   // position rows: h/6 (v1 + 2 v2 + 2 v3 + v4), v_i the stage velocities
   for (int i = 0; i < 3; ++i) {

@@ -206,3 +206,20 @@ def test_fused_kernel_keeps_the_last_gains_when_the_step_is_not_finite(dtype):
     scalars = dict(zip(native_model.OCP_STEP_SCALARS, np.asarray(out[3]), strict=True))
     assert scalars["nonfinite"] == 1 and scalars["done"] == 1
     assert np.array_equal(np.asarray(out[2]), np.asarray(K_old))
+
+
+def test_fused_closed_loop_equals_the_split_closed_loop_to_the_bit():
+    """20 NMPC steps of a chapter-5 scenario whose line search and ground effect take every path
+    of the kernels (the rotor at 50 %, ground effect in the plant), fused and split: every array of
+    the two trajectories equal to the bit. A change of how the compiler inlines one kernel's code in
+    one translation unit (which decides where it fuses a product and a sum into one rounding) shows
+    here within ~10 steps, where single solves agree."""
+    sc = qj.scenario("rotor_nmpc_ge")
+    runs = {}
+    for it in ("fused", "split"):
+        sim = qj.SimConfig(steps=20)
+        sim = dataclasses.replace(sim, solver=dataclasses.replace(sim.solver, iteration=it))
+        runs[it] = jax.tree_util.tree_leaves(qj.simulate(sc, sim))
+    for a, b in zip(runs["fused"], runs["split"], strict=True):
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.dtype == b.dtype and a.tobytes() == b.tobytes()

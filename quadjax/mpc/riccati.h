@@ -269,32 +269,131 @@ struct RegisterRow {
   }
 };
 
-// VF = V_xx F and Q_zz = l_zz + F' VF with sizes known (each output row accumulates in registers).
-// The products skip F's exact zeros where that is cheap to know: with the first J columns of F
-// those of the identity, their columns of VF are copies of V_xx's; a column of Q_zz sums over the
-// rows from the first to the last nonzero of F's column (a position-free model's rate rows are
-// zero in the position, attitude and velocity columns). Only terms that are exactly zero are
-// left out (or a product by exactly one), the rest in the same order, so the result is the
-// dense products' bit for bit.
+// Columns [C0, C0 + C) of a row as NV 32-byte vectors, the last one ending at C0 + C (it overlaps
+// the one before it where W does not divide C: those columns are computed twice, alike).
+template <typename T, int C0, int C>
+struct Span {
+  static constexpr int W = 32 / static_cast<int>(sizeof(T));
+  static_assert(C >= W, "a span is at least one vector wide");
+  static constexpr int NV = (C + W - 1) / W;
+  static constexpr int off(int k) { return C0 + (W * k + W <= C ? W * k : C - W); }
+  typedef T V __attribute__((vector_size(32)));
+  static V load(const T* p) {
+    V x;
+    __builtin_memcpy(&x, p, sizeof(V));
+    return x;
+  }
+  static void store(T* p, const V& x) { __builtin_memcpy(p, &x, sizeof(V)); }
+};
+
+// R rows of a product over the span's columns: out_r = init_r + sum_{l0 <= l < l1} a_r[l] P_l (a_r's
+// elements astride apart, P's rows ld apart; init null: zero). Each element accumulates as
+// RegisterRow::add does (one multiply-add per l, in the order of l), so the bits are the same; the
+// R rows share each load of P_l (held in a register for all R, where the compiler would otherwise
+// fold one load into each multiply-add: the loads, not the multiply-adds, bound these products).
+template <typename T, class Sp, int R>
+QUADJAX_INLINED void rows_times(const T* const* a, int astride, const T* P, int ld, int l0,
+                                int l1, const T* const* init, T* const* out) {
+  typedef typename Sp::V V;
+  constexpr int NV = Sp::NV;
+  V acc[R][NV];
+#pragma GCC unroll 4
+  for (int r = 0; r < R; ++r)
+#pragma GCC unroll 8
+    for (int k = 0; k < NV; ++k) acc[r][k] = init ? Sp::load(init[r] + Sp::off(k)) : V{};
+  for (int l = l0; l < l1; ++l) {
+    V p[NV];
+#pragma GCC unroll 8
+    for (int k = 0; k < NV; ++k) {
+      p[k] = Sp::load(P + l * ld + Sp::off(k));
+      if (R > 1) asm("" : "+x"(p[k]));  // materialised once, in a register
+    }
+#pragma GCC unroll 4
+    for (int r = 0; r < R; ++r) {
+      const T s = a[r][l * astride];
+#pragma GCC unroll 8
+      for (int k = 0; k < NV; ++k) acc[r][k] += s * p[k];
+    }
+  }
+#pragma GCC unroll 4
+  for (int r = 0; r < R; ++r)
+#pragma GCC unroll 8
+    for (int k = 0; k < NV; ++k) Sp::store(out[r] + Sp::off(k), acc[r][k]);
+}
+
+// VF = V_xx F and Q_zz = l_zz + F' VF with sizes known, in register tiles of two rows. The products
+// skip F's exact zeros where that is cheap to know: with the first J columns of F those of the
+// identity, their columns of VF are copies of V_xx's; a row of Q_zz sums over the rows from the
+// first to the last nonzero of F's column (a position-free model's rate rows are zero in the
+// position, attitude and velocity columns), two rows at a time where those ranges agree. Q_zz's
+// state rows are computed over the state columns only (Q_xu is never read). Only terms that are
+// exactly zero are left out (or a product by exactly one), the rest in the same order, so the
+// result is the dense products' bit for bit.
 template <typename T, int NS, int MS, int J>
 QUADJAX_PINNED void stage_products(const T* __restrict Fk, const T* __restrict Vxx,
                                    const T* __restrict qzz, T* __restrict VF, T* __restrict Qzz) {
-  constexpr int NZ = NS + MS;
-  for (int i = 0; i < NS; ++i) {  // VF = V_xx F (all NZ columns; the first J then replaced)
-    RegisterRow<T, NZ> acc;
-    acc.zero();
-    for (int l = 0; l < NS; ++l) acc.add(Vxx[i * NS + l], Fk + l * NZ);
-    acc.store(VF + i * NZ);
-    for (int j = 0; j < J; ++j) VF[i * NZ + j] = Vxx[i * NS + j];
-  }
-  for (int a = 0; a < NZ; ++a) {  // Q_zz = l_zz + F' VF
-    int i0 = 0, i1 = NS;
-    while (i0 < i1 && Fk[i0 * NZ + a] == T(0)) ++i0;
-    while (i1 > i0 && Fk[(i1 - 1) * NZ + a] == T(0)) --i1;
-    RegisterRow<T, NZ> acc;
-    acc.set(qzz + a * NZ);
-    for (int i = i0; i < i1; ++i) acc.add(Fk[i * NZ + a], VF + i * NZ);
-    acc.store(Qzz + a * NZ);
+  constexpr int NZ = NS + MS, W = 32 / static_cast<int>(sizeof(T));
+  if constexpr (NS >= W && NZ - J >= W) {
+    using SV = Span<T, J, NZ - J>;  // VF's computed columns
+    constexpr int RV = SV::NV <= 5 ? 2 : 1;
+    int i = 0;
+    for (; i + RV <= NS; i += RV) {
+      const T* a[RV];
+      T* o[RV];
+      for (int r = 0; r < RV; ++r) a[r] = Vxx + (i + r) * NS, o[r] = VF + (i + r) * NZ;
+      rows_times<T, SV, RV>(a, 1, Fk, NZ, 0, NS, nullptr, o);
+    }
+    for (; i < NS; ++i) {
+      const T* a[1] = {Vxx + i * NS};
+      T* o[1] = {VF + i * NZ};
+      rows_times<T, SV, 1>(a, 1, Fk, NZ, 0, NS, nullptr, o);
+    }
+    for (i = 0; i < NS; ++i)
+      for (int j = 0; j < J; ++j) VF[i * NZ + j] = Vxx[i * NS + j];
+    int lo[NZ], hi[NZ];
+    for (int a = 0; a < NZ; ++a) {
+      int i0 = 0, i1 = NS;
+      while (i0 < i1 && Fk[i0 * NZ + a] == T(0)) ++i0;
+      while (i1 > i0 && Fk[(i1 - 1) * NZ + a] == T(0)) --i1;
+      lo[a] = i0;
+      hi[a] = i1;
+    }
+    using SX = Span<T, 0, NS>;  // a state row's columns
+    using SZ = Span<T, 0, NZ>;  // an input row's
+    constexpr int RX = SX::NV <= 5 ? 2 : 1, RZ = SZ::NV <= 5 ? 2 : 1;
+    int a = 0;
+    while (a < NZ) {
+      const bool pair = a + 1 < NZ && lo[a] == lo[a + 1] && hi[a] == hi[a + 1] &&
+                        (a + 1 < NS || a >= NS);
+      const T* f[2] = {Fk + a, Fk + a + 1};
+      const T* q[2] = {qzz + a * NZ, qzz + (a + 1) * NZ};
+      T* o[2] = {Qzz + a * NZ, Qzz + (a + 1) * NZ};
+      if (a < NS) {
+        if (pair && RX == 2) rows_times<T, SX, RX>(f, NZ, VF, NZ, lo[a], hi[a], q, o);
+        else rows_times<T, SX, 1>(f, NZ, VF, NZ, lo[a], hi[a], q, o);
+      } else {
+        if (pair && RZ == 2) rows_times<T, SZ, RZ>(f, NZ, VF, NZ, lo[a], hi[a], q, o);
+        else rows_times<T, SZ, 1>(f, NZ, VF, NZ, lo[a], hi[a], q, o);
+      }
+      a += (pair && (a < NS ? RX : RZ) == 2) ? 2 : 1;
+    }
+  } else {  // rows narrower than one vector: one row at a time, in RegisterRow
+    for (int i = 0; i < NS; ++i) {  // VF = V_xx F (all NZ columns; the first J then replaced)
+      RegisterRow<T, NZ> acc;
+      acc.zero();
+      for (int l = 0; l < NS; ++l) acc.add(Vxx[i * NS + l], Fk + l * NZ);
+      acc.store(VF + i * NZ);
+      for (int j = 0; j < J; ++j) VF[i * NZ + j] = Vxx[i * NS + j];
+    }
+    for (int a = 0; a < NZ; ++a) {  // Q_zz = l_zz + F' VF
+      int i0 = 0, i1 = NS;
+      while (i0 < i1 && Fk[i0 * NZ + a] == T(0)) ++i0;
+      while (i1 > i0 && Fk[(i1 - 1) * NZ + a] == T(0)) --i1;
+      RegisterRow<T, NZ> acc;
+      acc.set(qzz + a * NZ);
+      for (int i = i0; i < i1; ++i) acc.add(Fk[i * NZ + a], VF + i * NZ);
+      acc.store(Qzz + a * NZ);
+    }
   }
 }
 
