@@ -24,7 +24,11 @@
 // in the file). A function marked QUADJAX_PINNED is never inlined, and one marked QUADJAX_INLINED
 // always is, so the arithmetic of the step Jacobian, the rollout and the sweep is compiled the same
 // in the split kernels (quadrotor.cc, riccati.cc) and the fused iteration (ocp_step.cc): the two
-// paths give the same bits (tests/test_ocp_step.py, benchmarks/check_fused.py).
+// paths give the same bits (tests/test_ocp_step.py, benchmarks/check_fused.py). With -mtune=znver*
+// GCC also leaves an accumulation that runs around a loop unfused (--param avoid-fma-max-bits=256)
+// while it fuses the same chain fully unrolled, so unrolling decides bits too. Any function whose
+// inlining is left to the compiler can change its arithmetic when the rest of its translation unit
+// grows: benchmarks/check_codegen.py lists the functions whose instructions changed.
 #define QUADJAX_PINNED __attribute__((noinline))
 #define QUADJAX_INLINED __attribute__((always_inline)) inline
 
