@@ -272,14 +272,6 @@ def _op_count(name, g, args):
     )
 
 
-def _ensure_base(base: str, path: Path) -> Path:
-    if not (path / "quadjax").is_dir():
-        subprocess.run(
-            ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(path), base], check=True
-        )
-    return path
-
-
 def _run(checkout: Path, quick: bool, extra_xla: str = "", iteration: str = "") -> dict:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(checkout)
@@ -335,7 +327,10 @@ def main(argv=None):
         sys.path.insert(0, str(ROOT))  # this checkout's quadjax, not an installed one
         breakdown()
         return
-    base = _ensure_base(args.base, Path(args.base_dir))
+    sys.path.insert(0, str(ROOT))
+    from benchmarks.harness import ensure_worktree
+
+    base = ensure_worktree(ROOT, args.base, Path(args.base_dir))
     variants = {"base": (base, "", ""), "new": (ROOT, "", ""), "new-split": (ROOT, "", "split")}
     if not args.no_ynn_variant:
         variants["new-noynn"] = (ROOT, NOYNN, "")

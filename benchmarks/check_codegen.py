@@ -89,23 +89,6 @@ def compare(base: dict[str, list[str]], new: dict[str, list[str]]):
     ]
 
 
-def _ensure_worktree(base: str, path: Path) -> Path:
-    commit = subprocess.run(
-        ["git", "-C", str(ROOT), "rev-parse", base], check=True, capture_output=True, text=True
-    ).stdout.strip()
-    if path.exists():
-        have = subprocess.run(
-            ["git", "-C", str(path), "rev-parse", "HEAD"], capture_output=True, text=True
-        ).stdout.strip()
-        if have == commit:
-            return path
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(path)],
-                       check=True)
-    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(path), commit],
-                   check=True, capture_output=True)
-    return path
-
-
 def _short(name: str, width: int = 110) -> str:
     name = name.replace("(anonymous namespace)::", "")
     return name if len(name) <= width else name[: width - 3] + "..."
@@ -118,7 +101,10 @@ def main(argv=None) -> int:
     ap.add_argument("--allow", nargs="*", default=[],
                     help="functions expected to change (substrings of their names)")
     args = ap.parse_args(argv)
-    base_dir = _ensure_worktree(args.base, Path(args.base_dir))
+    sys.path.insert(0, str(ROOT))
+    from benchmarks.harness import ensure_worktree
+
+    base_dir = ensure_worktree(ROOT, args.base, Path(args.base_dir))
     libs_base, libs_new = build(base_dir), build(ROOT)
     bad = 0
     for name in libs_new:

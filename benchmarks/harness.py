@@ -214,6 +214,25 @@ def result_name(sol):
 # ---------------------------------------------------------------------------------------------------
 # Provenance
 # ---------------------------------------------------------------------------------------------------
+def ensure_worktree(root: Path, commit: str, path: Path) -> Path:
+    """A ``git worktree`` of ``commit`` (of the repository at ``root``) at ``path``: the one there
+    if it holds that commit, else a new one (an old worktree of another commit is replaced)."""
+    sha = subprocess.run(
+        ["git", "-C", str(root), "rev-parse", commit], check=True, capture_output=True, text=True
+    ).stdout.strip()
+    if path.exists():
+        have = subprocess.run(
+            ["git", "-C", str(path), "rev-parse", "HEAD"], capture_output=True, text=True
+        ).stdout.strip()
+        if have == sha:
+            return path
+        subprocess.run(["git", "-C", str(root), "worktree", "remove", "--force", str(path)],
+                       check=True)
+    subprocess.run(["git", "-C", str(root), "worktree", "add", "--detach", str(path), sha],
+                   check=True, capture_output=True)
+    return path
+
+
 def cpu_model():
     try:
         with open("/proc/cpuinfo") as f:

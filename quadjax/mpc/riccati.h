@@ -273,16 +273,13 @@ struct RegisterRow {
 // the one before it where W does not divide C: those columns are computed twice, alike).
 template <typename T, int C0, int C>
 struct Span {
-  static constexpr int W = 32 / static_cast<int>(sizeof(T));
+  using Row = RegisterRow<T, C>;
+  using V = typename Row::V;
+  static constexpr int W = Row::W;
   static_assert(C >= W, "a span is at least one vector wide");
   static constexpr int NV = (C + W - 1) / W;
   static constexpr int off(int k) { return C0 + (W * k + W <= C ? W * k : C - W); }
-  typedef T V __attribute__((vector_size(32)));
-  static V load(const T* p) {
-    V x;
-    __builtin_memcpy(&x, p, sizeof(V));
-    return x;
-  }
+  static V load(const T* p) { return Row::load(p); }
   static void store(T* p, const V& x) { __builtin_memcpy(p, &x, sizeof(V)); }
 };
 
@@ -332,68 +329,49 @@ QUADJAX_INLINED void rows_times(const T* const* a, int astride, const T* P, int 
 template <typename T, int NS, int MS, int J>
 QUADJAX_PINNED void stage_products(const T* __restrict Fk, const T* __restrict Vxx,
                                    const T* __restrict qzz, T* __restrict VF, T* __restrict Qzz) {
-  constexpr int NZ = NS + MS, W = 32 / static_cast<int>(sizeof(T));
-  if constexpr (NS >= W && NZ - J >= W) {
-    using SV = Span<T, J, NZ - J>;  // VF's computed columns
-    constexpr int RV = SV::NV <= 5 ? 2 : 1;
-    int i = 0;
-    for (; i + RV <= NS; i += RV) {
-      const T* a[RV];
-      T* o[RV];
-      for (int r = 0; r < RV; ++r) a[r] = Vxx + (i + r) * NS, o[r] = VF + (i + r) * NZ;
-      rows_times<T, SV, RV>(a, 1, Fk, NZ, 0, NS, nullptr, o);
+  constexpr int NZ = NS + MS;
+  using SV = Span<T, J, NZ - J>;  // VF's computed columns
+  using SX = Span<T, 0, NS>;      // a state row's columns of Q_zz
+  using SZ = Span<T, 0, NZ>;      // an input row's
+  // two rows a tile where their accumulators and the shared row fit in the 16 vector registers
+  constexpr int RV = SV::NV <= 5 ? 2 : 1, RX = SX::NV <= 5 ? 2 : 1, RZ = SZ::NV <= 5 ? 2 : 1;
+  int i = 0;
+  for (; i + RV <= NS; i += RV) {
+    const T* a[RV];
+    T* o[RV];
+    for (int r = 0; r < RV; ++r) a[r] = Vxx + (i + r) * NS, o[r] = VF + (i + r) * NZ;
+    rows_times<T, SV, RV>(a, 1, Fk, NZ, 0, NS, nullptr, o);
+  }
+  for (; i < NS; ++i) {
+    const T* a[1] = {Vxx + i * NS};
+    T* o[1] = {VF + i * NZ};
+    rows_times<T, SV, 1>(a, 1, Fk, NZ, 0, NS, nullptr, o);
+  }
+  for (i = 0; i < NS; ++i)
+    for (int j = 0; j < J; ++j) VF[i * NZ + j] = Vxx[i * NS + j];
+  int lo[NZ], hi[NZ];  // the rows from the first to the last nonzero of each column of F
+  for (int a = 0; a < NZ; ++a) {
+    int i0 = 0, i1 = NS;
+    while (i0 < i1 && Fk[i0 * NZ + a] == T(0)) ++i0;
+    while (i1 > i0 && Fk[(i1 - 1) * NZ + a] == T(0)) --i1;
+    lo[a] = i0;
+    hi[a] = i1;
+  }
+  for (int a = 0; a < NZ;) {
+    const bool state = a < NS;
+    const bool two = (state ? RX : RZ) == 2 && a + 1 < (state ? NS : NZ) && lo[a] == lo[a + 1] &&
+                     hi[a] == hi[a + 1];
+    const T* f[2] = {Fk + a, Fk + a + 1};
+    const T* q[2] = {qzz + a * NZ, qzz + (a + 1) * NZ};
+    T* o[2] = {Qzz + a * NZ, Qzz + (a + 1) * NZ};
+    if (state) {
+      if (two) rows_times<T, SX, RX>(f, NZ, VF, NZ, lo[a], hi[a], q, o);
+      else rows_times<T, SX, 1>(f, NZ, VF, NZ, lo[a], hi[a], q, o);
+    } else {
+      if (two) rows_times<T, SZ, RZ>(f, NZ, VF, NZ, lo[a], hi[a], q, o);
+      else rows_times<T, SZ, 1>(f, NZ, VF, NZ, lo[a], hi[a], q, o);
     }
-    for (; i < NS; ++i) {
-      const T* a[1] = {Vxx + i * NS};
-      T* o[1] = {VF + i * NZ};
-      rows_times<T, SV, 1>(a, 1, Fk, NZ, 0, NS, nullptr, o);
-    }
-    for (i = 0; i < NS; ++i)
-      for (int j = 0; j < J; ++j) VF[i * NZ + j] = Vxx[i * NS + j];
-    int lo[NZ], hi[NZ];
-    for (int a = 0; a < NZ; ++a) {
-      int i0 = 0, i1 = NS;
-      while (i0 < i1 && Fk[i0 * NZ + a] == T(0)) ++i0;
-      while (i1 > i0 && Fk[(i1 - 1) * NZ + a] == T(0)) --i1;
-      lo[a] = i0;
-      hi[a] = i1;
-    }
-    using SX = Span<T, 0, NS>;  // a state row's columns
-    using SZ = Span<T, 0, NZ>;  // an input row's
-    constexpr int RX = SX::NV <= 5 ? 2 : 1, RZ = SZ::NV <= 5 ? 2 : 1;
-    int a = 0;
-    while (a < NZ) {
-      const bool pair = a + 1 < NZ && lo[a] == lo[a + 1] && hi[a] == hi[a + 1] &&
-                        (a + 1 < NS || a >= NS);
-      const T* f[2] = {Fk + a, Fk + a + 1};
-      const T* q[2] = {qzz + a * NZ, qzz + (a + 1) * NZ};
-      T* o[2] = {Qzz + a * NZ, Qzz + (a + 1) * NZ};
-      if (a < NS) {
-        if (pair && RX == 2) rows_times<T, SX, RX>(f, NZ, VF, NZ, lo[a], hi[a], q, o);
-        else rows_times<T, SX, 1>(f, NZ, VF, NZ, lo[a], hi[a], q, o);
-      } else {
-        if (pair && RZ == 2) rows_times<T, SZ, RZ>(f, NZ, VF, NZ, lo[a], hi[a], q, o);
-        else rows_times<T, SZ, 1>(f, NZ, VF, NZ, lo[a], hi[a], q, o);
-      }
-      a += (pair && (a < NS ? RX : RZ) == 2) ? 2 : 1;
-    }
-  } else {  // rows narrower than one vector: one row at a time, in RegisterRow
-    for (int i = 0; i < NS; ++i) {  // VF = V_xx F (all NZ columns; the first J then replaced)
-      RegisterRow<T, NZ> acc;
-      acc.zero();
-      for (int l = 0; l < NS; ++l) acc.add(Vxx[i * NS + l], Fk + l * NZ);
-      acc.store(VF + i * NZ);
-      for (int j = 0; j < J; ++j) VF[i * NZ + j] = Vxx[i * NS + j];
-    }
-    for (int a = 0; a < NZ; ++a) {  // Q_zz = l_zz + F' VF
-      int i0 = 0, i1 = NS;
-      while (i0 < i1 && Fk[i0 * NZ + a] == T(0)) ++i0;
-      while (i1 > i0 && Fk[(i1 - 1) * NZ + a] == T(0)) --i1;
-      RegisterRow<T, NZ> acc;
-      acc.set(qzz + a * NZ);
-      for (int i = i0; i < i1; ++i) acc.add(Fk[i * NZ + a], VF + i * NZ);
-      acc.store(Qzz + a * NZ);
-    }
+    a += two ? 2 : 1;
   }
 }
 
