@@ -17,6 +17,7 @@ import jax.numpy as jnp
 
 from .params import QuadParams, torque_map
 from .rotations import quat_multiply, quat_to_rotmat
+from .validation import default_float
 
 __all__ = [
     "StateLayout",
@@ -220,7 +221,7 @@ def dynamics(x, u, params: QuadParams):
 
 def hover_state(position=(0.0, 0.0, 0.0), dtype=None):
     """A level state at rest at ``position`` (m): ``[p, (1, 0, 0, 0), 0, 0]``."""
-    dtype = dtype or jnp.zeros(()).dtype
+    dtype = dtype or default_float()
     p = jnp.asarray(position, dtype=dtype)
     return jnp.concatenate([p, jnp.array([1.0, 0, 0, 0], dtype), jnp.zeros(6, dtype)])
 

@@ -22,6 +22,7 @@ from .validation import (
     check_real_dtype,
     check_shape,
     concrete,
+    default_float,
     fail,
     to_float,
 )
@@ -257,7 +258,7 @@ def ugv(
     if not isinstance(params, QuadParams):
         fail(owner, "params", type(params).__name__, "a QuadParams", TypeError)
     check_bool(owner, "ground_effect", ground_effect)
-    dtype = jnp.zeros(()).dtype
+    dtype = default_float()
     speed = to_float(owner, "speed", speed, (), dtype)
     check_range(
         owner, "speed", speed, "speed >= 0 (m/s; use heading for direction)", lambda a: a >= 0

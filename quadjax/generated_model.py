@@ -37,6 +37,7 @@ from . import codegen
 from .model import KERNEL_PROVIDERS, ModelKernels
 from .mpc import ddp, native
 from .native_model import call_ocp_step
+from .validation import default_float
 
 __all__ = ["kernels_for", "unavailable_reason", "generate_source", "probe_model", "ocp_step"]
 
@@ -372,7 +373,7 @@ def unavailable_reason(model, dtype=None) -> str | None:
 
     if os.environ.get("QUADJAX_NATIVE", "1") == "0":
         return "disabled by QUADJAX_NATIVE=0"
-    dtype = jnp.dtype(dtype or jnp.zeros(()).dtype)
+    dtype = jnp.dtype(dtype or default_float())
     probe = probe_model(model)
     params = jax.tree.map(lambda a: jnp.asarray(a, dtype), crazyflie())
     try:

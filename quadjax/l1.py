@@ -39,6 +39,7 @@ from .validation import (
     check_real_dtype,
     check_shape,
     concrete,
+    default_float,
     to_float,
 )
 
@@ -180,7 +181,7 @@ def l1_params(a=_DEFAULT_A, cutoff=None, gain=1.0, vehicle: QuadParams | None = 
       ValueError: a value breaking a rule of ``L1Params``, or a non-scalar value.
       TypeError: a bool, complex or non-numeric value.
     """
-    dtype = jnp.zeros(()).dtype
+    dtype = default_float()
     if vehicle is not None and not isinstance(vehicle, QuadParams):
         raise TypeError(f"l1_params(vehicle={vehicle!r}): vehicle must be a QuadParams")
     cutoff = default_cutoff(vehicle) if cutoff is None else cutoff
@@ -240,7 +241,7 @@ def l1_init(x, dtype=None, thrust=None) -> L1State:
     check_state(x)
     x = jnp.asarray(x)
     if dtype is None:
-        dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else jnp.zeros(()).dtype
+        dtype = x.dtype if jnp.issubdtype(x.dtype, jnp.floating) else default_float()
     return L1State(
         z_hat=x[LAYOUT.span("velocity", "rates")].astype(dtype),
         sigma_m=jnp.zeros(4, dtype),

@@ -48,6 +48,7 @@ from .environment import ground_effect
 from .integrate import renormalize, rk4_increment
 from .mpc import ddp
 from .params import QuadParams, crazyflie
+from .validation import default_float
 
 __all__ = [
     "QuadrotorModel",
@@ -295,7 +296,7 @@ def native_kernels(model: QuadrotorModel, dtype=None) -> ModelKernels | None:
     kernels = model.kernels()
     if kernels is None:
         return None
-    dtype = jnp.dtype(dtype or jnp.zeros(()).dtype)
+    dtype = jnp.dtype(dtype or default_float())
     key = (type(model), dtype.name)
     if key not in _KERNEL_CHECKS:
         reason = kernels.unavailable_reason()
@@ -358,7 +359,7 @@ def check_model(model: QuadrotorModel, params: QuadParams | None = None, samples
     """
     name = type(model).__name__
     params = crazyflie() if params is None else params
-    dtype = jnp.zeros(()).dtype
+    dtype = default_float()
     xs, us = _kernel_check_stages(model, params, dtype, N=samples, seed=seed)
     ts = jnp.asarray(0.01, dtype)
     # the model is an argument (its array fields are leaves), not part of a jitted function

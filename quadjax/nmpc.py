@@ -19,6 +19,7 @@ from .validation import (
     check_float_dtype,
     check_range,
     check_shape,
+    default_float,
     fail,
     to_float,
 )
@@ -123,7 +124,7 @@ def nmpc_params(
     n, m = prediction_model.state_dim, prediction_model.input_dim
     if isinstance(u_ref, str):
         if u_ref == "hover":
-            u_ref = jnp.full(m, hover_thrust(vehicle), jnp.zeros(()).dtype)
+            u_ref = jnp.full(m, hover_thrust(vehicle), default_float())
         elif u_ref == "zero":
             u_ref = jnp.zeros(m)
         else:

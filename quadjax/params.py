@@ -21,6 +21,7 @@ from .validation import (
     check_range,
     check_shape,
     concrete,
+    default_float,
     fail,
     to_float,
 )
@@ -275,7 +276,7 @@ def crazyflie(**overrides) -> QuadParams:
             f"crazyflie(): unknown field(s) {sorted(unknown)}; known: {sorted(values)}"
         )
     values.update(overrides)
-    dtype = jnp.zeros(()).dtype
+    dtype = default_float()
     arrays = {
         k: to_float("QuadParams", k, v, _SHAPES[k], dtype, finite=k not in _INFINITE_OK)
         for k, v in values.items()

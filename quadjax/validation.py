@@ -43,6 +43,7 @@ __all__ = [
     "check_range",
     "check_bool",
     "to_float",
+    "default_float",
 ]
 
 #: arrays with more entries than this are shown by shape and dtype in messages, not listed
@@ -218,4 +219,15 @@ def to_float(owner: str, field: str, value, shape, dtype=None, note: str = "", f
     check_real_dtype(owner, field, value)
     check_shape(owner, field, value, shape, note)
     (check_finite if finite else check_not_nan)(owner, field, value)
-    return jnp.asarray(value, dtype if dtype is not None else jnp.zeros(()).dtype)
+    dtype = default_float() if dtype is None else dtype
+    if isinstance(value, jax.Array) or is_traced(value):
+        return jnp.asarray(value, dtype)
+    # a host value: converted by numpy (the same rounding), then one transfer, which costs a
+    # third of jnp.asarray's conversion (the builders make ~40 of these per scenario)
+    return jnp.asarray(np.asarray(value, dtype))
+
+
+def default_float():
+    """JAX's default float dtype here (float64 with ``jax_enable_x64``, else float32), without
+    creating an array."""
+    return jax.dtypes.canonicalize_dtype(jnp.float64)

@@ -38,7 +38,7 @@ def no_compile():
     """Replace the entry points that compile; restore them after (usable inside hypothesis)."""
     saved = [
         (closed_loop, "simulate_batch"),
-        (sweeps.run, "dispatch_chunk"),
+        (sweeps.run, "run_chunk"),
         (tuning, "tune"),
         (tuning, "sensitivity"),
     ]

@@ -12,6 +12,7 @@ import pathlib
 import signal
 import subprocess
 import sys
+import threading
 import time
 import zlib
 
@@ -297,9 +298,65 @@ def test_bad_config_fails_before_compiling(changes, error, match, monkeypatch):
     def never(*a, **k):
         raise AssertionError("a chunk ran")
 
-    monkeypatch.setattr(sweeps.run, "dispatch_chunk", never)
+    monkeypatch.setattr(sweeps.run, "run_chunk", never)
     with pytest.raises(error, match=match):
         qj.sweep(_mutate(**changes), progress=False)
+
+
+class _Bar:
+    def set_description(self, text):
+        pass
+
+
+def _fake_chunks(monkeypatch, fail_at=None):
+    """``build_chunk`` / ``run_chunk`` stand-ins that log what runs where; chunk 0's run waits
+    until chunk 1 is built (so a loop that does not overlap them fails, after 10 s)."""
+    events, second_built = [], threading.Event()
+
+    def build(config, runs, kwargs, indices):
+        events.append(("build", indices[0]))
+        if indices[0] == 1:
+            second_built.set()
+        return indices
+
+    def run(config, batch, key):
+        events.append(("run", batch[0], jax.config.jax_enable_x64, threading.current_thread()))
+        if batch[0] == 0 and not second_built.wait(10):
+            raise AssertionError("chunk 1 was not built while chunk 0 computed")
+        if batch[0] == fail_at:
+            raise FloatingPointError("a chunk failed")
+        return {"x": np.asarray(batch)}
+
+    monkeypatch.setattr(sweeps.run, "build_chunk", build)
+    monkeypatch.setattr(sweeps.run, "run_chunk", run)
+    todo = [(j, (8, 60, "stock"), [j], None) for j in range(4)]
+    return events, todo
+
+
+def test_the_next_chunk_is_built_while_one_computes(monkeypatch):
+    """The local sweep overlaps a chunk's host work with the computation before it, computes in
+    another thread under the caller's precision (a thread-local setting) and keeps the chunks in
+    order."""
+    events, todo = _fake_chunks(monkeypatch)
+    kept = []
+    with jax.enable_x64(False):
+        sweeps.run._local_chunks(None, None, None, todo, lambda it, r: kept.append((it[0], r)),
+                                 set(), _Bar())
+    assert [(j, r["x"].tolist()) for j, r in kept] == [(j, [j]) for j in range(4)]
+    runs = [e for e in events if e[0] == "run"]
+    assert [e[1] for e in runs] == [0, 1, 2, 3]
+    assert all(e[2] is False for e in runs)  # float32, as the caller, where x64 is on globally
+    assert all(e[3] is not threading.current_thread() for e in runs)
+
+
+def test_a_failed_chunk_stops_the_local_sweep(monkeypatch):
+    events, todo = _fake_chunks(monkeypatch, fail_at=1)
+    kept = []
+    with pytest.raises(FloatingPointError, match="a chunk failed"):
+        sweeps.run._local_chunks(None, None, None, todo, lambda it, r: kept.append(it[0]), set(),
+                                 _Bar())
+    assert kept == [0]
+    assert [e[1] for e in events if e[0] == "run"] == [0, 1]  # nothing started after it
 
 
 def test_directory_of_another_sweep_is_refused(swept, tmp_path):

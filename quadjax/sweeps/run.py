@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import numpy as np
@@ -29,6 +30,8 @@ from .plan import (
 __all__ = [
     "sweep",
     "compute_chunk",
+    "build_chunk",
+    "run_chunk",
     "dispatch_chunk",
     "compile_cache_options",
     "lane_metrics",
@@ -61,16 +64,25 @@ def _metric_names(config) -> tuple:
     return (*FLEET_METRIC_NAMES, *FLEET_VEHICLE_METRICS) if config.fleet else METRIC_NAMES
 
 
-def dispatch_chunk(config, runs, kwargs, indices, key):
-    """Start the metrics of the runs ``indices`` (one group), padded to ``config.chunk`` lanes.
-
-    Returns the not-yet-finished device arrays (JAX dispatches asynchronously), so the caller can
-    build the next chunk while this one runs."""
+def build_chunk(config, runs, kwargs, indices):
+    """The stacked scenarios of the runs ``indices`` (one group), padded to ``config.chunk`` lanes
+    with copies of the last (host work: no compile)."""
     padded = list(indices) + [indices[-1]] * (config.chunk - len(indices))
-    batch = stack([make_run(config, runs[i][0], kwargs[i]) for i in padded])
+    return stack([make_run(config, runs[i][0], kwargs[i]) for i in padded])
+
+
+def run_chunk(config, batch, key):
+    """The metrics of a chunk's stacked scenarios ``batch`` (``build_chunk``) in group ``key``:
+    one compiled ``simulate_batch`` call, which returns when they are computed (equinox's
+    ``filter_jit`` waits for its result)."""
     if config.fleet:
         return simulate_fleet_batch(batch, sim_config(config, key), outputs=fleet_lane_metrics)
     return simulate_batch(batch, sim_config(config, key), outputs=lane_metrics)
+
+
+def dispatch_chunk(config, runs, kwargs, indices, key):
+    """The metrics of the runs ``indices`` (one group): ``run_chunk`` of ``build_chunk``."""
+    return run_chunk(config, build_chunk(config, runs, kwargs, indices), key)
 
 
 def _finish_chunk(pending, n):
@@ -206,6 +218,50 @@ def _cluster_chunks(client, config, runs, kwargs, todo, keep, device):
             future.cancel()
 
 
+def _in_worker(fn, *args):
+    """``fn(*args)`` under the calling thread's precision and default device (thread-local
+    settings, which a new thread does not inherit), for ``_local_chunks``' computing thread."""
+    x64, device = jax.config.jax_enable_x64, jax.config.jax_default_device
+
+    def call():
+        with jax.enable_x64(x64), jax.default_device(device):
+            return fn(*args)
+
+    return call
+
+
+def _local_chunks(config, runs, kwargs, todo, keep, compiled, bar):
+    """Compute the chunks ``todo`` in this process and ``keep`` each, in order.
+
+    One thread computes (``run_chunk``: both cores, the call returns when its chunk is done)
+    while this one builds the next chunk's scenarios (``build_chunk``), so the host work of a
+    chunk overlaps the computation of the one before. A new group's first chunk starts after the
+    last chunk of the group before it is kept (its compile is shown on the bar)."""
+
+    def computed(item, batch):
+        return _finish_chunk(run_chunk(config, batch, item[1]), len(item[2]))
+
+    pool = ThreadPoolExecutor(1, thread_name_prefix="quadjax-sweep")
+    previous = None  # (item, future of its metrics)
+    try:
+        for item in todo:
+            key = item[1]
+            if key not in compiled and (previous is None or previous[0][1] != key):
+                if previous is not None:  # finish the last chunk of a group before compiling
+                    keep(previous[0], previous[1].result())
+                    previous = None
+                bar.set_description(f"sweep N={key[0]} steps={key[1]} {key[2]} (compiling)")
+            batch = build_chunk(config, runs, kwargs, item[2])
+            if previous is not None:
+                keep(previous[0], previous[1].result())
+            previous = (item, pool.submit(_in_worker(computed, item, batch)))
+        if previous is not None:
+            keep(previous[0], previous[1].result())
+    finally:
+        # an interrupt or an error: no new chunk starts (one being computed runs to its end)
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
 def sweep(
     config,
     out=None,
@@ -300,29 +356,13 @@ def sweep(
             bar.set_description(f"sweep N={key[0]} steps={key[1]} {key[2]}")
         bar.update(len(idx))
 
-    def finish(item, pending):
-        keep(item, _finish_chunk(pending, len(item[2])))
-
     try:
         if client is not None:
             bar.set_description(f"sweep on {_cluster_text(client)}")
             compiled.update(key for _, key, _, _ in todo)  # the workers compile; one description
             _cluster_chunks(client, config, runs, kwargs, todo, keep, device)
             todo = []
-        previous = None
-        for item in todo:
-            key = item[1]
-            if key not in compiled and (previous is None or previous[0][1] != key):
-                if previous is not None:  # finish the last chunk of a group before compiling
-                    finish(*previous)
-                    previous = None
-                bar.set_description(f"sweep N={key[0]} steps={key[1]} {key[2]} (compiling)")
-            pending = dispatch_chunk(config, runs, kwargs, item[2], key)
-            if previous is not None:
-                finish(*previous)
-            previous = (item, pending)
-        if previous is not None:
-            finish(*previous)
+        _local_chunks(config, runs, kwargs, todo, keep, compiled, bar)
     finally:
         bar.close()
     ds = store.assemble_dataset(config, runs, plan, results, draws, device)
