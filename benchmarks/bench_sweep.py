@@ -16,7 +16,8 @@ Every measurement runs in a fresh child process (so peak memory, ``ru_maxrss``, 
   against padding every lane to the longest run (one compile; the Ts = 0.02 lanes simulate twice
   their duration), compile included, in fresh processes.
 
-Prints a markdown table; ratios are against the ``one batch`` row of the same dtype.
+Prints a markdown table; ratios are against the ``one batch`` row of the same dtype; "CPU / wall" is
+the process's CPU time (every thread) over the wall time of the timed part (2.0: both cores busy).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -45,6 +47,12 @@ def _config(runs, duration, dtype, chunk=16, grid=None):
     )
 
 
+def _cpu_s():
+    """This process's CPU time (user + system, every thread), s."""
+    t = os.times()
+    return t.user + t.system
+
+
 def _child(mode, dtype, runs, duration):
     import resource
 
@@ -61,10 +69,11 @@ def _child(mode, dtype, runs, duration):
         t0 = time.perf_counter()
         qj.sweep(_config(16, duration, dtype), progress=False)
         first = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_s()
         out = os.path.join(tmp, "full") if mode == "sweep" else None
         qj.sweep(_config(runs, duration, dtype), out=out, progress=False)
         result["run_s"] = time.perf_counter() - t0
+        result["cpu_wall"] = (_cpu_s() - c0) / result["run_s"]
         result["compile_s"] = first - result["run_s"] * 16 / runs
     elif mode == "batch":
         config = sweeps.parse_config(_config(runs, duration, dtype))
@@ -76,9 +85,10 @@ def _child(mode, dtype, runs, duration):
         t0 = time.perf_counter()
         jax.block_until_ready(qj.simulate_batch(batch, sim, outputs=sweeps.run.lane_metrics))
         first = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_s()
         jax.block_until_ready(qj.simulate_batch(batch, sim, outputs=sweeps.run.lane_metrics))
         result["run_s"] = time.perf_counter() - t0
+        result["cpu_wall"] = (_cpu_s() - c0) / result["run_s"]
         result["compile_s"] = first - result["run_s"]
     elif mode in ("grouped", "padded"):
         t0 = time.perf_counter()
@@ -98,6 +108,7 @@ def _child(mode, dtype, runs, duration):
                 jax.block_until_ready(qj.simulate_batch(batch, sim, outputs=sweeps.run.lane_metrics))
         result["total_s"] = time.perf_counter() - t0
     result["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    shutil.rmtree(tmp, ignore_errors=True)
     print("RESULT " + json.dumps(result))
 
 
@@ -146,16 +157,17 @@ def main():
             )
         )
     print(
-        "| dtype | layout | landings/h (no compile) | steps/s | run (s) | compile (s) | vs one batch | peak RSS (GB) |"
+        "| dtype | layout | landings/h (no compile) | steps/s | run (s) | compile (s) | vs one batch "
+        "| CPU / wall | peak RSS (GB) |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     steps = duration / 0.01
     for name, r, base in rows:
         per_h = r["runs"] / r["run_s"] * 3600
         print(
             f"| {r['dtype']} | {name} | {per_h:,.0f} | {r['runs'] * steps / r['run_s']:,.0f} | "
             f"{r['run_s']:.1f} | {r['compile_s']:.1f} | {base['run_s'] / r['run_s']:.3f}x | "
-            f"{r['peak_rss_gb']:.2f} |"
+            f"{r['cpu_wall']:.2f} | {r['peak_rss_gb']:.2f} |"
         )
     n = min(runs, 64)
     g = _run("grouped", "float64", n, duration)
