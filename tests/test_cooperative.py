@@ -86,6 +86,7 @@ def test_joint_ocp_matches_ipopt():
 CFG = LOOP  # the leader-follower run is the single-run program of tests/test_closed_loop.py
 
 
+@pytest.mark.slow
 def test_cooperative_loop_deck_is_the_ugv_and_a_stuck_ugv_is_the_leader():
     lf = qj.simulate(qj.scenario("landing_nmpc_ge"), CFG)
     from quadjax.scenarios import stack

@@ -308,6 +308,7 @@ def test_fleet_command_refuses_bad_input_in_one_line(argv, needle, tmp_path, cap
     assert not (tmp_path / "out").exists()  # nothing written
 
 
+@pytest.mark.slow
 def test_fleet_command_writes_its_run(tmp_path):
     from quadjax.cli import main
     from quadjax.trajectories import load_trajectories

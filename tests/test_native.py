@@ -65,6 +65,7 @@ def test_equals_reference(n, m, scale):
 
 
 @needs_native
+@pytest.mark.slow
 def test_vmap_is_lanewise_and_float32():
     keys = jax.random.split(jax.random.PRNGKey(3), 4)
     batch = jax.vmap(lambda k: _instance(k, 10, 13, 4, 3.0))(keys)

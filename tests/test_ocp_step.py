@@ -136,6 +136,7 @@ def test_gradients_through_the_fused_iteration_are_the_split_ones():
     chex.assert_trees_all_close(loss("fused"), loss("split"), rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_fused_float32_agrees_with_the_split_float32():
     params, x0, xref, weights = _instance(jnp.float32)
     f32 = _solve("fused", x0, xref, weights, params, dtype=jnp.float32, mode="rti", rti_iters=3)
