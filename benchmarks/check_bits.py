@@ -1,6 +1,7 @@
 """Solver outputs of this checkout against a baseline commit's, bit for bit (not a timing).
 
-``python benchmarks/check_bits.py [--base HEAD] [--base-dir /tmp/bits_base]`` (~1 minute)
+``python benchmarks/check_bits.py [--base HEAD] [--base-dir /tmp/bits_base]`` (~3 minutes with
+the baseline's kernel build)
 
 What ``quadjax reproduce`` does not cover (it runs the float64 fused iteration, whose boxes rarely
 bind): each checkout, in its own child process, computes
