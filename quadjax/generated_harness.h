@@ -137,6 +137,7 @@ ffi::Error RolloutImpl(ffi::AnyBuffer xb, ffi::AnyBuffer ub, ffi::AnyBuffer ks, 
 struct GeneratedLane {
   static constexpr int kX = static_cast<int>(kStates), kU = static_cast<int>(kInputs);
   static constexpr int64_t kP = kParams;
+  static constexpr int64_t kStages = kVectorJacobian ? kW : 1;  // jacobians_simd's groups
   const T* p;
   explicit GeneratedLane(const T* prm) : p(prm) {}
   void jacobians(int64_t N, const T* xs, const T* us, T* F) const {

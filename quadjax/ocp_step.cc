@@ -11,6 +11,7 @@ template <typename T>
 struct StockLane {
   static constexpr int kX = 13, kU = 4;
   static constexpr int64_t kP = kParams;
+  static constexpr int64_t kStages = 1;  // step_jacobian, one stage at a time
   const T* prm;
   Params<T> p;
   explicit StockLane(const T* prm) : prm(prm), p(prm) {}

@@ -16,11 +16,16 @@
 //
 //   struct Lane {
 //     static constexpr int kX, kU;  static constexpr int64_t kP;   // states, inputs, packed params
+//     static constexpr int64_t kStages;  // jacobians takes stages in groups of kStages from its first
 //     explicit Lane(const T* params);
 //     void jacobians(int64_t N, const T* xs, const T* us, T* F) const;  // F (N, kX, kX + kU)
 //     void rollout(int64_t N, const T* xs, const T* us, const T* ks, const T* Ks, const T* lo,
 //                  const T* hi, T alpha, T* xo, T* uo) const;          // the DDP forward pass
 //   };
+//
+// A stage's Jacobian must not depend on the range it is computed in, so long as the range starts
+// at a multiple of kStages: run_steps splits one lane's stages over the threads when the batch is
+// smaller than the thread pool.
 //
 // ocp_step.cc instantiates it for the stock model (quadrotor.h), quadjax.generated_model for a
 // generated one (generated_harness.h, which has this file pasted in). The state is the rigid
@@ -164,16 +169,20 @@ template <typename T, class Lane>
 void step_lane(int64_t N, int iters, int nsteps, const T* x, const T* u, T cost, T mu,
                const T* Kold, const T* lo, const T* hi, const T* prm, const T* xref,
                const T* xrefN, const T* q, const T* r, const T* uref, const T* qN, const T* opts,
-               T* xo, T* uo, T* Ko, T* out, StepWork<T, Lane::kX, Lane::kU>& w) {
+               T* xo, T* uo, T* Ko, T* out, StepWork<T, Lane::kX, Lane::kU>& w,
+               const T* Fpre) {
   constexpr int NX = Lane::kX, NU = Lane::kU, NZ = NX + NU;
   const Lane lane(prm);
-  T* F = w.F.data();
+  const T* F = Fpre;
   T* lz = w.lz.data();
   T* lzz = w.lzz.data();
   T* ks = w.ks.data();
   T* Ks = Ko;  // the sweep writes its gains into the output (Kold is copied over them if not finite)
-  // linearise
-  lane.jacobians(N, x, u, F);
+  // linearise (the Jacobians are in Fpre when run_steps took them stage-parallel)
+  if (F == nullptr) {
+    lane.jacobians(N, x, u, w.F.data());
+    F = w.F.data();
+  }
   T e[NZ], wt[NZ], J[4][4];
   for (int64_t k = 0; k < N; ++k) {
     state_error<T, NX>(x + NX * k, xref + NX * k, e);
@@ -252,10 +261,36 @@ const T* data(const ffi::AnyBuffer& b) {
   return static_cast<const T*>(b.untyped_data());
 }
 
+// Stages per block of stage_parallel_jacobians: 16 (~8 us of the 13-state model), rounded up to
+// a multiple of Lane::kStages
+template <class Lane>
+constexpr int64_t stage_block() {
+  return (16 + Lane::kStages - 1) / Lane::kStages * Lane::kStages;
+}
+
+// The Jacobians of lanes [0, B) into F (B, N, NX, NZ), their stages in blocks of a multiple of
+// Lane::kStages spread over the pool: for a batch smaller than the pool, whose lanes alone would
+// leave threads idle. Each stage is the same call as in step_lane, so F has the same bits.
+template <typename T, class Lane>
+void stage_parallel_jacobians(ffi::ThreadPool& pool, int64_t B, int64_t N, const T* x, const T* u,
+                              const T* prm, T* F) {
+  constexpr int NX = Lane::kX, NU = Lane::kU, NZ = NX + NU;
+  constexpr int64_t kBlock = stage_block<Lane>();
+  const int64_t blocks = (N + kBlock - 1) / kBlock;
+  quadjax::parallel_for(pool, B * blocks, 1, [=](int64_t start, int64_t stop) {
+    for (int64_t i = start; i < stop; ++i) {
+      const int64_t b = i / blocks, k0 = (i % blocks) * kBlock, n = std::min(kBlock, N - k0);
+      const Lane lane(prm + b * Lane::kP);
+      lane.jacobians(n, x + b * (N + 1) * NX + k0 * NX, u + b * N * NU + k0 * NU,
+                     F + (b * N + k0) * NX * NZ);
+    }
+  });
+}
+
 template <typename T, class Lane>
 void run_steps(ffi::ThreadPool& pool, int64_t B, int64_t N, int iters, int nsteps, int nopts,
                const ffi::AnyBuffer* a, ffi::AnyBuffer* const* res) {
-  constexpr int NX = Lane::kX, NU = Lane::kU;
+  constexpr int NX = Lane::kX, NU = Lane::kU, NZ = NX + NU;
   constexpr int64_t NP = Lane::kP;
   const T *x = data<T>(a[0]), *u = data<T>(a[1]), *cost = data<T>(a[2]), *mu = data<T>(a[3]);
   const T *K = data<T>(a[4]), *lo = data<T>(a[5]), *hi = data<T>(a[6]), *prm = data<T>(a[7]);
@@ -263,7 +298,16 @@ void run_steps(ffi::ThreadPool& pool, int64_t B, int64_t N, int iters, int nstep
   const T *r = data<T>(a[11]), *uref = data<T>(a[12]), *qN = data<T>(a[13]), *opts = data<T>(a[14]);
   T *xo = static_cast<T*>(res[0]->untyped_data()), *uo = static_cast<T*>(res[1]->untyped_data());
   T *Ko = static_cast<T*>(res[2]->untyped_data()), *out = static_cast<T*>(res[3]->untyped_data());
-  // one lane's iteration is ~0.5 ms (13 states, N = 100): a task from one lane on
+  // Fewer lanes than threads (a single solve): the Jacobians, a quarter of a lane's time, first
+  // over every thread by stage blocks, kept in this thread's buffer between calls.
+  const T* Fs = nullptr;
+  if (B < pool.num_threads() && N >= 2 * stage_block<Lane>()) {
+    thread_local std::vector<T> pre;
+    pre.resize(B * N * NX * NZ);
+    stage_parallel_jacobians<T, Lane>(pool, B, N, x, u, prm, pre.data());
+    Fs = pre.data();
+  }
+  // one lane's iteration is ~0.2 ms (13 states, N = 100): a task from one lane on
   quadjax::parallel_for(pool, B, 1, [=](int64_t start, int64_t stop) {
     StepWork<T, NX, NU>& w = thread_work<T, NX, NU>(N);
     for (int64_t b = start; b < stop; ++b) {
@@ -271,7 +315,8 @@ void run_steps(ffi::ThreadPool& pool, int64_t B, int64_t N, int iters, int nstep
       step_lane<T, Lane>(N, iters, nsteps, x + b * X, u + b * U, cost[b], mu[b], K + b * KK,
                          lo + b * U, hi + b * U, prm + b * NP, xref + b * N * NX, xrefN + b * NX,
                          q + b * N * NX, r + b * U, uref + b * U, qN + b * NX, opts + b * nopts,
-                         xo + b * X, uo + b * U, Ko + b * KK, out + b * kScalarsOut, w);
+                         xo + b * X, uo + b * U, Ko + b * KK, out + b * kScalarsOut, w,
+                         Fs == nullptr ? nullptr : Fs + b * N * NX * NZ);
     }
   });
 }

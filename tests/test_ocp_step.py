@@ -224,3 +224,34 @@ def test_fused_closed_loop_equals_the_split_closed_loop_to_the_bit():
     for a, b in zip(runs["fused"], runs["split"], strict=True):
         a, b = np.asarray(a), np.asarray(b)
         assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.parametrize("generated", [False, True], ids=["stock", "generated"])
+def test_a_single_solve_has_the_bits_of_the_same_lane_in_a_batch(generated):
+    """Fewer lanes than threads (one solve): the fused kernel first takes the lane's Jacobians by
+    blocks of stages on every thread (``ocp_step.h``, ``stage_parallel_jacobians``), a batch in
+    each lane's own loop. Both give the same bits, for the stock model and for a generated one
+    (Jacobians ``kW`` stages at a time, the last 5 of N = 45 one by one)."""
+    n = 45
+    params, x0, _, weights = _instance()
+    xref = jnp.tile(qj.hover_state((0.3, -0.2, 0.5)), (n + 1, 1))
+    model = None
+    xs = _perturbed(jax.random.PRNGKey(11), x0, 3, 0.3)
+    if generated:
+        model = qj.MotorLagModel()
+        params = dataclasses.replace(params, motor_time_constant=jnp.asarray(0.03))
+        pad = lambda x: jnp.concatenate(
+            [x, jnp.broadcast_to(weights.u_ref, x.shape[:-1] + (4,))], -1)
+        xref, xs = pad(xref), pad(xs).at[:, 13:].multiply(1.3)
+        q = jnp.concatenate([weights.q, jnp.zeros(4)])
+        weights = qj.CostWeights(q, weights.r, q, weights.u_ref)
+    config = qj.SolverConfig(horizon=n, iteration="fused", mode="rti", rti_iters=2)
+
+    def solve(x):
+        return ocp.solve_core(x, xref, weights, params, jnp.asarray(TS), config, None, model)
+
+    batch = jax.jit(jax.vmap(solve))(xs)
+    single = jax.jit(solve)(xs[1])
+    for name in ("u", "x", "K"):
+        a, b = np.asarray(getattr(single, name)), np.asarray(getattr(batch, name))[1]
+        assert a.tobytes() == b.tobytes(), name
