@@ -34,6 +34,10 @@ ROOT = Path(__file__).resolve().parents[1]
 _ARITH = re.compile(
     r"^v?(fn?m(add|sub)(sub|add)?\d*[ps][sd]|(mul|add|sub|div|sqrt|min|max)[ps][sd])$"
 )
+# vfmadd132 / 213 / 231 (and the sub / nmadd forms) are one fused multiply-add each; the digits
+# say which register holds the addend, which is register allocation, not arithmetic: a * b + c
+# rounds once whichever operand is where. So the forms compare as one.
+_FMA_FORM = re.compile(r"^(v?fn?m(?:add|sub)(?:sub|add)?)\d+")
 _BUILD = (
     "import jax; jax.config.update('jax_enable_x64', True)\n"
     "from quadjax import native_model\n"
@@ -76,12 +80,41 @@ def arithmetic(library: Path) -> dict[str, list[str]]:
         if current is not None and len(parts) >= 2 and parts[1].split():
             op = parts[1].split()[0]
             if _ARITH.match(op):
-                current.append(op)
+                current.append(_FMA_FORM.sub(r"\1", op))
     return funcs
 
 
+def _unsigned(name: str) -> str:
+    """``name`` without its parameter list (and its repeat number kept): the key that pairs a
+    function with itself after its signature changed."""
+    plain, _, repeat = name.replace("(anonymous namespace)::", "").partition(" #")
+    return plain.split("(", 1)[0] + (f" #{repeat}" if repeat else "")
+
+
+def paired(base: dict[str, list[str]], new: dict[str, list[str]]) -> dict[str, list[str]]:
+    """``base`` with the functions whose parameter list changed, and nothing else of their name,
+    under their new name: a base function and a new one, each the only one of its side with that
+    name without parameters, are taken for the same function."""
+    base = dict(base)
+    gone = collections.defaultdict(list)
+    added = collections.defaultdict(list)
+    for n in base:
+        if n not in new:
+            gone[_unsigned(n)].append(n)
+    for n in new:
+        if n not in base:
+            added[_unsigned(n)].append(n)
+    for key, olds in gone.items():
+        news = added.get(key, [])
+        if len(olds) == 1 and len(news) == 1:
+            base[news[0]] = base.pop(olds[0])
+    return base
+
+
 def compare(base: dict[str, list[str]], new: dict[str, list[str]]):
-    """(names compared, names whose sequence changed, names only in base, names only in new)."""
+    """(names compared, names whose sequence changed, names only in base, names only in new).
+    A function whose parameter list changed is compared under its new name."""
+    base = paired(base, new)
     shared = [n for n in base if n in new and (base[n] or new[n])]
     changed = [n for n in shared if base[n] != new[n]]
     return shared, changed, [n for n in base if n not in new and base[n]], [
@@ -108,7 +141,8 @@ def main(argv=None) -> int:
     libs_base, libs_new = build(base_dir), build(ROOT)
     bad = 0
     for name in libs_new:
-        a, b = arithmetic(libs_base[name]), arithmetic(libs_new[name])
+        b = arithmetic(libs_new[name])
+        a = paired(arithmetic(libs_base[name]), b)
         shared, changed, gone, added = compare(a, b)
         print(f"{name}: {len(shared)} functions compared, {len(changed)} with other arithmetic")
         for n in changed:

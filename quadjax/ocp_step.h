@@ -24,8 +24,8 @@
 //   };
 //
 // A stage's Jacobian must not depend on the range it is computed in, so long as the range starts
-// at a multiple of kStages: run_steps splits one lane's stages over the threads when the batch is
-// smaller than the thread pool.
+// at a multiple of kStages: for a single solve run_steps has another thread take the lane's
+// Jacobians in blocks of stages (JacobianPipeline).
 //
 // ocp_step.cc instantiates it for the stock model (quadrotor.h), quadjax.generated_model for a
 // generated one (generated_harness.h, which has this file pasted in). The state is the rigid
@@ -42,7 +42,9 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <atomic>
 #include <memory>
+#include <thread>
 #include <string>
 #include <type_traits>
 #include <vector>
@@ -261,31 +263,73 @@ const T* data(const ffi::AnyBuffer& b) {
   return static_cast<const T*>(b.untyped_data());
 }
 
-// Stages per block of stage_parallel_jacobians: 16 (~8 us of the 13-state model), rounded up to
+// Stages per block of JacobianPipeline: 16 (~8 us of the 13-state model), rounded up to
 // a multiple of Lane::kStages
 template <class Lane>
 constexpr int64_t stage_block() {
   return (16 + Lane::kStages - 1) / Lane::kStages * Lane::kStages;
 }
 
-// The Jacobians of lanes [0, B) into F (B, N, NX, NZ), their stages in blocks of a multiple of
-// Lane::kStages spread over the pool: for a batch smaller than the pool, whose lanes alone would
-// leave threads idle. Each stage is the same call as in step_lane, so F has the same bits.
+// One lane's Jacobians for its sweep, made by another thread while this one takes the cost terms:
+// blocks of stages (stage_block) claimed from the last down, the order the sweep reads them in,
+// by a pool task and, when it has not got to the block the sweep needs (or never started: every
+// pool thread busy), by the sweep's own thread, so nothing waits on a task that has not started.
+// until(k) returns once stage k's block is written. Each stage is the same call as in step_lane.
 template <typename T, class Lane>
-void stage_parallel_jacobians(ffi::ThreadPool& pool, int64_t B, int64_t N, const T* x, const T* u,
-                              const T* prm, T* F) {
-  constexpr int NX = Lane::kX, NU = Lane::kU, NZ = NX + NU;
-  constexpr int64_t kBlock = stage_block<Lane>();
-  const int64_t blocks = (N + kBlock - 1) / kBlock;
-  quadjax::parallel_for(pool, B * blocks, 1, [=](int64_t start, int64_t stop) {
-    for (int64_t i = start; i < stop; ++i) {
-      const int64_t b = i / blocks, k0 = (i % blocks) * kBlock, n = std::min(kBlock, N - k0);
-      const Lane lane(prm + b * Lane::kP);
-      lane.jacobians(n, x + b * (N + 1) * NX + k0 * NX, u + b * N * NU + k0 * NU,
-                     F + (b * N + k0) * NX * NZ);
+class JacobianPipeline final : public StageReady {
+  static constexpr int NX = Lane::kX, NU = Lane::kU, NZ = NX + NU;
+  static constexpr int64_t kBlock = stage_block<Lane>();
+
+  struct Shared {
+    std::atomic<int64_t> next{0};  // blocks claimed, counted from the last
+    std::unique_ptr<std::atomic<int>[]> done;
+    int64_t N, blocks;
+    const T *x, *u, *prm;
+    T* F;
+    // claims the next block and writes it; false when every block is claimed
+    bool produce() {
+      const int64_t c = next.fetch_add(1, std::memory_order_relaxed);
+      if (c >= blocks) return false;
+      const int64_t j = blocks - 1 - c, k0 = j * kBlock, n = std::min(kBlock, N - k0);
+      const Lane lane(prm);
+      lane.jacobians(n, x + k0 * NX, u + k0 * NU, F + k0 * NX * NZ);
+      done[j].store(1, std::memory_order_release);
+      return true;
     }
-  });
-}
+  };
+  std::shared_ptr<Shared> s_;
+
+ public:
+  JacobianPipeline(ffi::ThreadPool& pool, int64_t N, const T* x, const T* u, const T* prm, T* F)
+      : s_(std::make_shared<Shared>()) {
+    Shared& s = *s_;
+    s.N = N;
+    s.blocks = (N + kBlock - 1) / kBlock;
+    s.done.reset(new std::atomic<int>[s.blocks]);
+    for (int64_t j = 0; j < s.blocks; ++j) s.done[j].store(0, std::memory_order_relaxed);
+    s.x = x, s.u = u, s.prm = prm, s.F = F;
+    auto shared = s_;  // a task that starts late finds every block claimed and returns
+    pool.Schedule([shared]() { while (shared->produce()) {} });
+  }
+  void until(int k) const override {
+    Shared& s = *s_;
+    std::atomic<int>& d = s.done[k / kBlock];
+    while (d.load(std::memory_order_acquire) == 0)
+      if (!s.produce())
+        while (d.load(std::memory_order_acquire) == 0) std::this_thread::yield();
+  }
+  // every block written (the sweep reads them all; this makes the kernel's exit not depend on it)
+  void finish() const {
+    for (int64_t j = 0; j < s_->blocks; ++j) until(static_cast<int>(j * kBlock));
+  }
+};
+
+// stage_ready set for this thread while in scope
+class StageReadyScope {
+ public:
+  explicit StageReadyScope(const StageReady* r) { stage_ready = r; }
+  ~StageReadyScope() { stage_ready = nullptr; }
+};
 
 template <typename T, class Lane>
 void run_steps(ffi::ThreadPool& pool, int64_t B, int64_t N, int iters, int nsteps, int nopts,
@@ -298,25 +342,32 @@ void run_steps(ffi::ThreadPool& pool, int64_t B, int64_t N, int iters, int nstep
   const T *r = data<T>(a[11]), *uref = data<T>(a[12]), *qN = data<T>(a[13]), *opts = data<T>(a[14]);
   T *xo = static_cast<T*>(res[0]->untyped_data()), *uo = static_cast<T*>(res[1]->untyped_data());
   T *Ko = static_cast<T*>(res[2]->untyped_data()), *out = static_cast<T*>(res[3]->untyped_data());
-  // Fewer lanes than threads (a single solve): the Jacobians, a quarter of a lane's time, first
-  // over every thread by stage blocks, kept in this thread's buffer between calls.
-  const T* Fs = nullptr;
-  if (B < pool.num_threads() && N >= 2 * stage_block<Lane>()) {
+  const int64_t X = (N + 1) * NX, U = N * NU, KK = N * NU * NX;
+  // A single solve: its Jacobians, a quarter of a lane's time, made on a pool thread while this one
+  // takes the cost terms, and read by the sweep as they come (JacobianPipeline), into this
+  // thread's buffer (kept between calls). A batch keeps every thread busy with lanes.
+  if (B == 1 && pool.num_threads() > 0 && N >= 2 * stage_block<Lane>()) {
     thread_local std::vector<T> pre;
-    pre.resize(B * N * NX * NZ);
-    stage_parallel_jacobians<T, Lane>(pool, B, N, x, u, prm, pre.data());
-    Fs = pre.data();
+    pre.resize(N * NX * NZ);
+    const JacobianPipeline<T, Lane> pipe(pool, N, x, u, prm, pre.data());
+    {
+      const StageReadyScope scope(&pipe);
+      step_lane<T, Lane>(N, iters, nsteps, x, u, cost[0], mu[0], K, lo, hi, prm, xref, xrefN, q,
+                         r, uref, qN, opts, xo, uo, Ko, out, thread_work<T, NX, NU>(N),
+                         pre.data());
+    }
+    pipe.finish();
+    return;
   }
   // one lane's iteration is ~0.2 ms (13 states, N = 100): a task from one lane on
   quadjax::parallel_for(pool, B, 1, [=](int64_t start, int64_t stop) {
     StepWork<T, NX, NU>& w = thread_work<T, NX, NU>(N);
     for (int64_t b = start; b < stop; ++b) {
-      const int64_t X = (N + 1) * NX, U = N * NU, KK = N * NU * NX;
       step_lane<T, Lane>(N, iters, nsteps, x + b * X, u + b * U, cost[b], mu[b], K + b * KK,
                          lo + b * U, hi + b * U, prm + b * NP, xref + b * N * NX, xrefN + b * NX,
                          q + b * N * NX, r + b * U, uref + b * U, qN + b * NX, opts + b * nopts,
                          xo + b * X, uo + b * U, Ko + b * KK, out + b * kScalarsOut, w,
-                         Fs == nullptr ? nullptr : Fs + b * N * NX * NZ);
+                         nullptr);
     }
   });
 }

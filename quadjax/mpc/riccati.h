@@ -375,11 +375,21 @@ QUADJAX_PINNED void stage_products(const T* __restrict Fk, const T* __restrict V
   }
 }
 
+// What a sweep waits on before each stage, if anything: stage k's inputs (F_k, l_z, l_zz) being
+// written by another thread (ocp_step.h's pipelined single solve). until(k) returns once they
+// are. Set per thread (stage_ready) rather than passed, so that sweep_lane's signature, and with
+// it every caller's compiled copy (GCC clones a function for a constant argument), stays as it is.
+struct StageReady {
+  virtual void until(int k) const = 0;
+};
+thread_local const StageReady* stage_ready = nullptr;
+
 // One lane's sweep. NS, MS > 0 fix n and m at compile time (then equal to n, m).
 template <typename T, int NS, int MS>
 QUADJAX_PINNED void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, const T* lzz,
                                const T* u, const T* lo, const T* hi, const T* VxN, const T* VxxN,
                                T mu, int iters, T* ks, T* Ks, T* dv, Work<T>& w) {
+  const StageReady* ready = stage_ready;
   const int n = NS > 0 ? NS : n_;
   const int m = MS > 0 ? MS : m_;
   const int nz = n + m;
@@ -404,6 +414,7 @@ QUADJAX_PINNED void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, c
   char* free_ = w.free_.data();
   char* clamped0 = w.clamped0.data();
   for (int k = N - 1; k >= 0; --k) {
+    if (ready != nullptr) ready->until(k);
     const T* __restrict Fk = F + static_cast<int64_t>(k) * n * nz;
     const T* __restrict qz = lz + static_cast<int64_t>(k) * nz;
     const T* __restrict qzz = lzz + static_cast<int64_t>(k) * nz * nz;
