@@ -17,7 +17,7 @@ alternated round by round so that a drift of the shared machine hits them alike:
 Each worker measures, float64, the landing OCP of ``bench_solver.py`` (N = 100, Ts = 0.01 s,
 13 states, 4 inputs), warm-started one step into a closed loop:
 
-* one RTI (``rti_iters = 1``), ``jax.jit`` of ``solve_ocp`` (B = 1), median ms;
+* one RTI (``rti_iters = 1``), ``jax.jit`` of ``solve_ocp`` (B = 1), median ms of 1,000 calls;
 * batched RTI, ``jax.jit(jax.vmap(solve_ocp))`` at B = 64 and ``quadjax.parallel.vmap_chunked``
   (64-lane blocks) at B = 256 and 1024, solves/s;
 * a closed-loop landing batch: ``simulate_batch`` of 64 perturbed ``landing_nmpc`` scenarios for
@@ -105,7 +105,8 @@ def worker(quick: bool) -> dict:
 
     f1 = jax.jit(one)
     jax.block_until_ready(f1(x1, u1))
-    t, busy, _ = _timed(lambda: jax.block_until_ready(f1(x1, u1)), reps * 5)
+    # 1,000 calls (0.3 s): a median over fewer moved with this machine's noisy spells
+    t, busy, _ = _timed(lambda: jax.block_until_ready(f1(x1, u1)), reps * 50)
     out["rti_b1_ms"] = t * 1e3
     out["rti_b1_busy"] = busy
 

@@ -17,7 +17,11 @@ the rest of the translation unit: an edit to one function can move the bits of a
 did not change (docs/performance.md, "The bits of unchanged code"). A function whose sequence is
 unchanged rounds as before; the ones listed changed, and are the ones to check by their outputs
 (the functions edited on purpose: ``--allow`` names them, by substring). Exit status 1 when a
-function not allowed changed.
+function not allowed changed. A function whose parameter list changed (and nothing else of its
+name) is compared under its new name; the three operand forms of one fused multiply-add
+(``vfmadd132`` / ``213`` / ``231``: which register holds the addend) compare as one. "reordered"
+means the same instructions in another order: the scheduler's, or sums in another order, which
+only the outputs tell apart.
 """
 
 from __future__ import annotations

@@ -228,10 +228,10 @@ def test_fused_closed_loop_equals_the_split_closed_loop_to_the_bit():
 
 @pytest.mark.parametrize("generated", [False, True], ids=["stock", "generated"])
 def test_a_single_solve_has_the_bits_of_the_same_lane_in_a_batch(generated):
-    """Fewer lanes than threads (one solve): the fused kernel first takes the lane's Jacobians by
-    blocks of stages on every thread (``ocp_step.h``, ``stage_parallel_jacobians``), a batch in
-    each lane's own loop. Both give the same bits, for the stock model and for a generated one
-    (Jacobians ``kW`` stages at a time, the last 5 of N = 45 one by one)."""
+    """A single solve has its Jacobians made on another thread, block by block from the last
+    stage, while the sweep reads them as they come (``ocp_step.h``, ``JacobianPipeline``); a batch
+    takes them in each lane's own loop. Both give the same bits, for the stock model and for a
+    generated one (Jacobians ``kW`` stages at a time, the last 5 of N = 45 one by one)."""
     n = 45
     params, x0, _, weights = _instance()
     xref = jnp.tile(qj.hover_state((0.3, -0.2, 0.5)), (n + 1, 1))
