@@ -39,13 +39,13 @@
 #ifndef QUADJAX_OCP_STEP_H_
 #define QUADJAX_OCP_STEP_H_
 
+#include <atomic>
 #include <cmath>
 #include <cstdint>
 #include <limits>
-#include <atomic>
 #include <memory>
-#include <thread>
 #include <string>
+#include <thread>
 #include <type_traits>
 #include <vector>
 
@@ -180,7 +180,7 @@ void step_lane(int64_t N, int iters, int nsteps, const T* x, const T* u, T cost,
   T* lzz = w.lzz.data();
   T* ks = w.ks.data();
   T* Ks = Ko;  // the sweep writes its gains into the output (Kold is copied over them if not finite)
-  // linearise (the Jacobians are in Fpre when run_steps took them stage-parallel)
+  // linearise (a single solve's Jacobians are in Fpre, being made by run_steps' JacobianPipeline)
   if (F == nullptr) {
     lane.jacobians(N, x, u, w.F.data());
     F = w.F.data();
