@@ -37,20 +37,6 @@ MEASURES = (
 )
 
 
-def _median_time(fn, calls):
-    import time
-
-    import jax
-
-    jax.block_until_ready(fn())
-    ts = []
-    for _ in range(calls):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
-
-
 def _child(calls: int) -> None:
     import jax
 
@@ -58,7 +44,7 @@ def _child(calls: int) -> None:
     import jax.numpy as jnp
 
     import quadjax as qj
-    from benchmarks.bench_codegen import _instance
+    from benchmarks.bench_codegen import _instance, _median
     from benchmarks.bench_solver import HORIZON, landing_instance
 
     out = {}
@@ -67,7 +53,7 @@ def _child(calls: int) -> None:
     x1, u1 = conv.x[1], qj.shift_guess(conv.u)
     cfg = qj.SolverConfig(horizon=HORIZON, mode="rti", rti_iters=1)
     f = jax.jit(lambda x, u: qj.solve_ocp(x, xref, weights, params, ts, cfg, u).u)
-    out["rti_ms"] = _median_time(lambda: f(x1, u1), calls) * 1e3
+    out["rti_ms"] = _median(lambda: f(x1, u1), calls) * 1e3
 
     model = qj.MotorLagModel()
     x0, xref, weights, params, ts = _instance(model, jnp.float64)
@@ -75,11 +61,11 @@ def _child(calls: int) -> None:
                         model=model)
     x1, u1 = conv.x[1], qj.shift_guess(conv.u)
     g = jax.jit(lambda x, u: qj.solve_ocp(x, xref, weights, params, ts, cfg, u, model=model).u)
-    out["rti_lag_ms"] = _median_time(lambda: g(x1, u1), calls) * 1e3
+    out["rti_lag_ms"] = _median(lambda: g(x1, u1), calls) * 1e3
 
     sc = qj.scenario("landing_nmpc")
     sim = qj.SimConfig(steps=200)
-    out["loop_s"] = _median_time(lambda: qj.simulate(sc, sim), 5)
+    out["loop_s"] = _median(lambda: qj.simulate(sc, sim), 5)
     print("RESULT " + json.dumps(out))
 
 

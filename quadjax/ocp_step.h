@@ -180,7 +180,8 @@ void step_lane(int64_t N, int iters, int nsteps, const T* x, const T* u, T cost,
   T* lzz = w.lzz.data();
   T* ks = w.ks.data();
   T* Ks = Ko;  // the sweep writes its gains into the output (Kold is copied over them if not finite)
-  // linearise (a single solve's Jacobians are in Fpre, being made by run_steps' JacobianPipeline)
+  // linearise (a single solve's Jacobians are in Fpre, w.F being filled by run_steps'
+  // JacobianPipeline)
   if (F == nullptr) {
     lane.jacobians(N, x, u, w.F.data());
     F = w.F.data();
@@ -334,7 +335,7 @@ class StageReadyScope {
 template <typename T, class Lane>
 void run_steps(ffi::ThreadPool& pool, int64_t B, int64_t N, int iters, int nsteps, int nopts,
                const ffi::AnyBuffer* a, ffi::AnyBuffer* const* res) {
-  constexpr int NX = Lane::kX, NU = Lane::kU, NZ = NX + NU;
+  constexpr int NX = Lane::kX, NU = Lane::kU;
   constexpr int64_t NP = Lane::kP;
   const T *x = data<T>(a[0]), *u = data<T>(a[1]), *cost = data<T>(a[2]), *mu = data<T>(a[3]);
   const T *K = data<T>(a[4]), *lo = data<T>(a[5]), *hi = data<T>(a[6]), *prm = data<T>(a[7]);
@@ -345,16 +346,14 @@ void run_steps(ffi::ThreadPool& pool, int64_t B, int64_t N, int iters, int nstep
   const int64_t X = (N + 1) * NX, U = N * NU, KK = N * NU * NX;
   // A single solve: its Jacobians, a quarter of a lane's time, made on a pool thread while this one
   // takes the cost terms, and read by the sweep as they come (JacobianPipeline), into this
-  // thread's buffer (kept between calls). A batch keeps every thread busy with lanes.
+  // thread's scratch. A batch keeps every thread busy with lanes.
   if (B == 1 && pool.num_threads() > 0 && N >= 2 * stage_block<Lane>()) {
-    thread_local std::vector<T> pre;
-    pre.resize(N * NX * NZ);
-    const JacobianPipeline<T, Lane> pipe(pool, N, x, u, prm, pre.data());
+    StepWork<T, NX, NU>& w = thread_work<T, NX, NU>(N);
+    const JacobianPipeline<T, Lane> pipe(pool, N, x, u, prm, w.F.data());
     {
       const StageReadyScope scope(&pipe);
       step_lane<T, Lane>(N, iters, nsteps, x, u, cost[0], mu[0], K, lo, hi, prm, xref, xrefN, q,
-                         r, uref, qN, opts, xo, uo, Ko, out, thread_work<T, NX, NU>(N),
-                         pre.data());
+                         r, uref, qN, opts, xo, uo, Ko, out, w, w.F.data());
     }
     pipe.finish();
     return;
