@@ -591,8 +591,9 @@ def simulate(scenario: Scenario, config: SimConfig = SimConfig(), progress=None)
     Raises:
       ValueError: a ``measurement_delay`` that is not an integer >= 0 below ``config.steps``.
     """
-    config = config.resolve(scenario.nmpc.prediction_model, scenario.x0.dtype)
+    # the delay checked first: a bad one is refused before the kernels are built and checked
     config = fit_delay(config, scenario.env.measurement_delay)
+    config = config.resolve(scenario.nmpc.prediction_model, scenario.x0.dtype)
     return _simulate_jit(scenario, config, progress)
 
 
@@ -636,7 +637,7 @@ def simulate_batch(
     """
     batch = jax.tree.leaves(scenarios)[0].shape[0]
     model, dtype = scenarios.nmpc.prediction_model, scenarios.x0.dtype
-    config = fit_delay(config.resolve(model, dtype, batch), scenarios.env.measurement_delay)
+    config = fit_delay(config, scenarios.env.measurement_delay).resolve(model, dtype, batch)
     devices = batch_devices(batch) if shard else []
     if chunk is None:
         chunk = _CHUNK if batch // max(len(devices), 1) > _CHUNK_FROM else 0

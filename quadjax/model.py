@@ -317,34 +317,52 @@ def native_kernels(model: QuadrotorModel, dtype=None) -> ModelKernels | None:
 
 
 def _kernels_disagree(model, kernels, dtype) -> str | None:
-    """Why the kernels are refused (``None``: they agree with the model's JAX step)."""
+    """Why the kernels are refused (``None``: they agree with the model's JAX step).
+
+    The stages, the JAX references and the kernels' outputs are each one compiled program: run op
+    by op (this runs under ``ensure_compile_time_eval``), the references' few hundred operations
+    took ~7 s of dispatch and one-op compilations at every process's first solve."""
     if kernels.model_argument:  # generated kernels are checked on an unbatched instance
         model = KERNEL_PROVIDERS["probe"](model)
     params = jax.tree.map(lambda a: jnp.asarray(a, dtype), crazyflie())
     ts = jnp.asarray(0.01, dtype)
-    xs, us = _kernel_check_stages(model, params, dtype)
-    N, m = us.shape
-    n = xs.shape[1]
     args = (params, ts)
     step = lambda x, u, a: model.step(x, u, *a)
     jac = lambda x, u, a: model.step_jacobian(x, u, *a)
-    F_ref = ddp.stage_jacobians(jac, xs[:-1], us, args)
-    ks = 0.01 * jnp.ones((N, m), dtype)
-    Ks = 0.01 * jnp.ones((N, m, n), dtype)
-    lo = jnp.broadcast_to(jnp.asarray(params.t_min, dtype), (N, m))
-    hi = jnp.broadcast_to(jnp.asarray(params.t_max, dtype), (N, m))
-    alpha = jnp.asarray(0.5, dtype)
-    roll_ref = ddp.policy_rollout(step, xs, us, ks, Ks, lo, hi, alpha, args)
+
+    def operands():
+        xs, us = _kernel_check_stages(model, params, dtype)
+        N, m = us.shape
+        n = xs.shape[1]
+        ks = 0.01 * jnp.ones((N, m), dtype)
+        Ks = 0.01 * jnp.ones((N, m, n), dtype)
+        lo = jnp.broadcast_to(jnp.asarray(params.t_min, dtype), (N, m))
+        hi = jnp.broadcast_to(jnp.asarray(params.t_max, dtype), (N, m))
+        return xs, us, ks, Ks, lo, hi, jnp.asarray(0.5, dtype)
+
+    ops = jax.jit(operands)()
+    xs, us = ops[:2]
+
+    def references(xs, us, ks, Ks, lo, hi, alpha):
+        F_ref = ddp.stage_jacobians(jac, xs[:-1], us, args)
+        return F_ref, ddp.policy_rollout(step, xs, us, ks, Ks, lo, hi, alpha, args)
+
+    F_ref, roll_ref = jax.jit(references)(*ops)
     kargs = (model, *args) if kernels.model_argument else args
-    try:
+
+    def native(xs, us, ks, Ks, lo, hi, alpha):
         F = kernels.stage_jacobians(xs[:-1], us, kargs)
-        roll = kernels.policy_rollout(xs, us, ks, Ks, lo, hi, alpha, kargs)
+        return F, kernels.policy_rollout(xs, us, ks, Ks, lo, hi, alpha, kargs)
+
+    try:
+        F, roll = jax.block_until_ready(jax.jit(native)(*ops))
     except Exception as e:  # a kernel that cannot run on these operands is a kernel we do not use
         return f"its native kernels failed on random stages ({type(e).__name__}: {e})"
     rtol = 1e-9 if dtype == jnp.float64 else 1e-4
     pairs = [(F, F_ref), *zip(roll, roll_ref, strict=True)]
     agree = all(
-        a.shape == b.shape and bool(jnp.all(jnp.abs(a - b) <= rtol * (1.0 + jnp.abs(b))))
+        np.shape(a) == np.shape(b)
+        and bool(np.all(np.abs(np.asarray(a) - np.asarray(b)) <= rtol * (1.0 + np.abs(np.asarray(b)))))
         for a, b in pairs
     )
     return None if agree else "its native kernels disagree with its JAX step on random stages"
