@@ -270,8 +270,8 @@ class MotorLagModel(QuadrotorModel):
 _RIGID_BODY = QuadrotorModel()
 
 
-def _kernel_check_stages(model: QuadrotorModel, params: QuadParams, dtype, N=4, seed=0):
-    key = jax.random.PRNGKey(seed)
+def _kernel_check_stages(model: QuadrotorModel, params: QuadParams, dtype, N=4, seed=0, key=None):
+    key = jax.random.PRNGKey(seed) if key is None else key
     n, m = model.state_dim, model.input_dim
     k1, k2, k3 = jax.random.split(key, 3)
     xs = 0.3 * jax.random.normal(k1, (N + 1, n), dtype)
@@ -330,8 +330,8 @@ def _kernels_disagree(model, kernels, dtype) -> str | None:
     step = lambda x, u, a: model.step(x, u, *a)
     jac = lambda x, u, a: model.step_jacobian(x, u, *a)
 
-    def operands():
-        xs, us = _kernel_check_stages(model, params, dtype)
+    def operands(key):  # the key an argument: concrete, the draws would run op by op
+        xs, us = _kernel_check_stages(model, params, dtype, key=key)
         N, m = us.shape
         n = xs.shape[1]
         ks = 0.01 * jnp.ones((N, m), dtype)
@@ -340,7 +340,7 @@ def _kernels_disagree(model, kernels, dtype) -> str | None:
         hi = jnp.broadcast_to(jnp.asarray(params.t_max, dtype), (N, m))
         return xs, us, ks, Ks, lo, hi, jnp.asarray(0.5, dtype)
 
-    ops = jax.jit(operands)()
+    ops = jax.jit(operands)(jax.random.PRNGKey(0))
     xs, us = ops[:2]
 
     def references(xs, us, ks, Ks, lo, hi, alpha):
