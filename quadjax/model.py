@@ -319,18 +319,17 @@ def native_kernels(model: QuadrotorModel, dtype=None) -> ModelKernels | None:
 def _kernels_disagree(model, kernels, dtype) -> str | None:
     """Why the kernels are refused (``None``: they agree with the model's JAX step).
 
-    The stages, the JAX references and the kernels' outputs are each one compiled program: run op
-    by op (this runs under ``ensure_compile_time_eval``), the references' few hundred operations
-    took ~7 s of dispatch and one-op compilations at every process's first solve."""
+    The stages, the JAX references and the kernels' outputs are each one compiled program, with
+    the model, its parameters and the stages as arguments: this runs under
+    ``ensure_compile_time_eval``, where an operation on concrete values runs by itself, and op by
+    op the check took ~7 s of every process's first solve."""
     if kernels.model_argument:  # generated kernels are checked on an unbatched instance
         model = KERNEL_PROVIDERS["probe"](model)
     params = jax.tree.map(lambda a: jnp.asarray(a, dtype), crazyflie())
-    ts = jnp.asarray(0.01, dtype)
-    args = (params, ts)
-    step = lambda x, u, a: model.step(x, u, *a)
-    jac = lambda x, u, a: model.step_jacobian(x, u, *a)
+    args = (params, jnp.asarray(0.01, dtype))
 
-    def operands(key):  # the key an argument: concrete, the draws would run op by op
+    @eqx.filter_jit
+    def operands(model, params, key):
         xs, us = _kernel_check_stages(model, params, dtype, key=key)
         N, m = us.shape
         n = xs.shape[1]
@@ -340,22 +339,23 @@ def _kernels_disagree(model, kernels, dtype) -> str | None:
         hi = jnp.broadcast_to(jnp.asarray(params.t_max, dtype), (N, m))
         return xs, us, ks, Ks, lo, hi, jnp.asarray(0.5, dtype)
 
-    ops = jax.jit(operands)(jax.random.PRNGKey(0))
-    xs, us = ops[:2]
-
-    def references(xs, us, ks, Ks, lo, hi, alpha):
+    @eqx.filter_jit
+    def references(model, args, xs, us, ks, Ks, lo, hi, alpha):
+        step = lambda x, u, a: model.step(x, u, *a)
+        jac = lambda x, u, a: model.step_jacobian(x, u, *a)
         F_ref = ddp.stage_jacobians(jac, xs[:-1], us, args)
         return F_ref, ddp.policy_rollout(step, xs, us, ks, Ks, lo, hi, alpha, args)
 
-    F_ref, roll_ref = jax.jit(references)(*ops)
-    kargs = (model, *args) if kernels.model_argument else args
-
-    def native(xs, us, ks, Ks, lo, hi, alpha):
+    @eqx.filter_jit
+    def native(model, args, xs, us, ks, Ks, lo, hi, alpha):
+        kargs = (model, *args) if kernels.model_argument else args
         F = kernels.stage_jacobians(xs[:-1], us, kargs)
         return F, kernels.policy_rollout(xs, us, ks, Ks, lo, hi, alpha, kargs)
 
+    ops = operands(model, params, jax.random.PRNGKey(0))
+    F_ref, roll_ref = references(model, args, *ops)
     try:
-        F, roll = jax.block_until_ready(jax.jit(native)(*ops))
+        F, roll = jax.block_until_ready(native(model, args, *ops))
     except Exception as e:  # a kernel that cannot run on these operands is a kernel we do not use
         return f"its native kernels failed on random stages ({type(e).__name__}: {e})"
     rtol = 1e-9 if dtype == jnp.float64 else 1e-4
