@@ -148,7 +148,8 @@ def test_height_dependent_model_solves_to_the_ipopt_optimum():
 
 
 def test_disagreeing_kernels_are_refused_with_a_warning(monkeypatch):
-    """A model whose kernels compute something else: the first-use check refuses them."""
+    """Models whose kernels compute something else, or raise on the check's random stages: the
+    first-use check refuses both, naming the model and why."""
     if qj.QuadrotorModel().kernels().unavailable_reason() is not None:
         pytest.skip("native kernels unavailable")
     stock = qj.QuadrotorModel().kernels()
@@ -164,11 +165,25 @@ def test_disagreeing_kernels_are_refused_with_a_warning(monkeypatch):
                 unavailable_reason=stock.unavailable_reason,
             )
 
+    def failing_jacobians(xs, us, args):  # a kernel that cannot run on the check's operands
+        raise ValueError("bad operands")
+
+    class Broken(qj.QuadrotorModel):
+        def kernels(self):
+            return qj.ModelKernels(
+                stage_jacobians=failing_jacobians,
+                policy_rollout=stock.policy_rollout,
+                unavailable_reason=stock.unavailable_reason,
+            )
+
     monkeypatch.setattr(quadjax.model, "_KERNEL_CHECKS", {})
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         assert quadjax.model.native_kernels(Tampered()) is None
-    assert any("Tampered" in str(w.message) for w in caught)
+        assert quadjax.model.native_kernels(Broken()) is None
+    messages = [str(w.message) for w in caught]
+    assert any("Tampered" in m and "disagree" in m for m in messages), messages
+    assert any("Broken" in m and "failed" in m and "bad operands" in m for m in messages), messages
     assert quadjax.model.native_kernels(qj.QuadrotorModel()) is not None
 
 
