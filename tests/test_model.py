@@ -154,27 +154,23 @@ def test_disagreeing_kernels_are_refused_with_a_warning(monkeypatch):
         pytest.skip("native kernels unavailable")
     stock = qj.QuadrotorModel().kernels()
 
-    def wrong_jacobians(xs, us, args):
-        return 1.01 * stock.stage_jacobians(xs, us, args)
+    def replaced(name, stage_jacobians):  # a stock model class with its Jacobian kernel replaced
+        class Replaced(qj.QuadrotorModel):
+            def kernels(self):
+                return qj.ModelKernels(
+                    stage_jacobians=stage_jacobians,
+                    policy_rollout=stock.policy_rollout,
+                    unavailable_reason=stock.unavailable_reason,
+                )
 
-    class Tampered(qj.QuadrotorModel):
-        def kernels(self):
-            return qj.ModelKernels(
-                stage_jacobians=wrong_jacobians,
-                policy_rollout=stock.policy_rollout,
-                unavailable_reason=stock.unavailable_reason,
-            )
+        Replaced.__name__ = Replaced.__qualname__ = name
+        return Replaced
 
     def failing_jacobians(xs, us, args):  # a kernel that cannot run on the check's operands
         raise ValueError("bad operands")
 
-    class Broken(qj.QuadrotorModel):
-        def kernels(self):
-            return qj.ModelKernels(
-                stage_jacobians=failing_jacobians,
-                policy_rollout=stock.policy_rollout,
-                unavailable_reason=stock.unavailable_reason,
-            )
+    Tampered = replaced("Tampered", lambda xs, us, args: 1.01 * stock.stage_jacobians(xs, us, args))
+    Broken = replaced("Broken", failing_jacobians)
 
     monkeypatch.setattr(quadjax.model, "_KERNEL_CHECKS", {})
     with warnings.catch_warnings(record=True) as caught:
