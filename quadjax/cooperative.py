@@ -100,7 +100,9 @@ class CooperativeModel(QuadrotorModel):
     v_deck`` (drag acts on it), minus the deck's acceleration for the relative velocity, and the
     unicycle. ``ugv`` holds the UGV's input box (:meth:`input_bounds`)."""
 
-    ugv: UGVModel = UGVModel(jnp.asarray(1.0), jnp.asarray(0.5))
+    # a factory, so that importing quadjax starts no JAX backend (the CLI's --devices sets
+    # XLA_FLAGS before the first one)
+    ugv: UGVModel = eqx.field(default_factory=lambda: UGVModel(jnp.asarray(1.0), jnp.asarray(0.5)))
     #: the relative rigid body, then the UGV's ``[X, Y, psi, s]``
     layout: ClassVar[StateLayout] = LAYOUT.extend(("ugv", 4))
     input_dim: ClassVar[int] = 6

@@ -45,6 +45,21 @@ def test_host_device_flag_edits_only_an_unset_flag():
     assert not host_device_flag(1, {})  # one device: nothing to ask for
 
 
+def test_importing_quadjax_leaves_the_device_count_to_the_cli():
+    """The CLI's --devices edits XLA_FLAGS after ``import quadjax``: the import must start no JAX
+    backend (an array made at import time fixed the count at one device)."""
+    child = (
+        "import quadjax.cli\n"
+        "from quadjax.parallel import host_device_flag\n"
+        "assert host_device_flag(2)\n"
+        "import jax\n"
+        "print(len(jax.local_devices()))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", child], env=env, capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.split()[-1] == "2", out.stderr[-2000:]
+
+
 def test_shard_batch_on_one_device_is_the_identity():
     tree = {"a": jnp.arange(6.0).reshape(3, 2), "b": jnp.ones(3)}
     out = shard_batch(tree, devices=jax.local_devices()[:1])
