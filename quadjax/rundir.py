@@ -9,9 +9,11 @@ directory is
   their own files);
 * a different run, or a non-empty directory without ``run.json``: refused with a ``ValueError``
   naming ``--out`` unless ``force``, which deletes the directory's contents first, so that no
-  file of the earlier run (a stale figure) remains.
+  file of the earlier run (a stale figure) remains; never a directory that is or holds one of the
+  command's inputs (its config, the sweep it plots, a weights file).
 
-A path that is a file is refused (``ValueError``), with or without ``force``. A sweep directory
+A path that is a file, or a directory that cannot be read or made, is refused (``ValueError``),
+with or without ``force``. A sweep directory
 written before ``run.json`` existed is recognised by its ``sweep.json`` (same fingerprint: resume).
 """
 
@@ -97,13 +99,19 @@ def _differs(old: dict, new: dict) -> str:
     return ", ".join(keys)
 
 
-def check(out, command: str, arguments: dict, *, force=False, option="--out", run_id=None):
+def check(out, command: str, arguments: dict, *, force=False, option="--out", run_id=None,
+          inputs=()):
     """Whether ``command`` with ``arguments`` may write ``out`` (see the module docstring), without
     writing anything: ``"new"`` (missing or empty), ``"same"`` (the same run), ``"replace"``
-    (``force`` given for a different run); ``ValueError`` naming ``option`` otherwise."""
+    (``force`` given for a different run); ``ValueError`` naming ``option`` otherwise. ``inputs``:
+    the paths the command reads (a config, a sweep, a weights file), which ``force`` never
+    deletes: an ``out`` that is or holds one is refused."""
     out = check_not_file(out, option)
-    if not out.exists() or not any(out.iterdir()):
-        return "new"
+    try:
+        if not out.exists() or not any(out.iterdir()):
+            return "new"
+    except OSError as e:
+        raise ValueError(f"{option} {str(out)!r} cannot be read: {e.strerror or e}") from None
     fp = fingerprint(arguments) if run_id is None else run_id
     new = {"command": command, "fingerprint": fp, "arguments": arguments}
     old = read(out)
@@ -127,17 +135,37 @@ def check(out, command: str, arguments: dict, *, force=False, option="--out", ru
             "it (deletes its contents)"
         )
     _check_deletable(out, option)
+    real = out.resolve()
+    for path in inputs:
+        if path is not None and (real == (p := pathlib.Path(path).resolve()) or real in p.parents):
+            raise ValueError(
+                f"{option} {str(out)!r} holds {str(path)!r}, an input of this command: --force "
+                "would delete it; write to another directory"
+            )
     return "replace"
 
 
-def prepare(out, command: str, arguments: dict, *, force=False, option="--out", run_id=None):
+def prepare(out, command: str, arguments: dict, *, force=False, option="--out", run_id=None,
+            inputs=()):
     """Claim ``out`` for ``command`` (``check``, then empty it if it is replaced, then write
     ``run.json``); returns the ``check`` answer. Call it after every argument is validated and
     before anything else is written. ``run_id``: the run's fingerprint when it is not
-    ``fingerprint(arguments)`` (a sweep's ``SweepConfig.fingerprint()``)."""
-    state = check(out, command, arguments, force=force, option=option, run_id=run_id)
+    ``fingerprint(arguments)`` (a sweep's ``SweepConfig.fingerprint()``); ``inputs``: as for
+    ``check``. A directory that cannot be made or written is a ``ValueError`` naming ``option``."""
+    state = check(out, command, arguments, force=force, option=option, run_id=run_id,
+                  inputs=inputs)
+    try:
+        _claim(pathlib.Path(out), command, arguments, state, run_id)
+    except OSError as e:
+        raise ValueError(
+            f"{option} {str(out)!r} cannot be written: {e.strerror or e}"
+            + (f" ({e.filename})" if e.filename and str(e.filename) != str(out) else "")
+        ) from None
+    return state
+
+
+def _claim(out, command, arguments, state, run_id):
     fp = fingerprint(arguments) if run_id is None else run_id
-    out = pathlib.Path(out)
     if state == "replace":
         _empty(out)
     out.mkdir(parents=True, exist_ok=True)

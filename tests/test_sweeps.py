@@ -513,6 +513,72 @@ def test_weights_file_overrides_every_run(tmp_path):
         )
 
 
+MIXED_CONFIG = dict(
+    scenario=["landing_l1_ge", "delay_aware_l1_ge", "landing_nmpc_ge"],
+    duration=0.3,
+    horizon=6,
+    chunk=2,
+    init_iters=5,
+)
+
+
+def _runs(config):
+    config = sweeps.parse_config(config)
+    runs = sweeps.run_table(config)
+    draws = sweeps.plan.monte_carlo_draws(config, np.float64)
+    return config, runs, sweeps.plan.resolve_runs(config, runs, draws)
+
+
+def test_scenarios_of_another_kind_are_a_group_of_their_own():
+    """A delay-aware scenario beside plain ones has another controller structure: its runs form a
+    group of their own (before, the first chunk stacked a plain and a delay-aware scenario and the
+    sweep failed there), and a sweep of one kind keeps its groups and chunk names."""
+    config, runs, kwargs = _runs(MIXED_CONFIG)
+    structures = sweeps.plan.run_structures(config, runs, kwargs)
+    assert structures == [0, 1, 0]
+    plan = sweeps.plan.group_runs(runs, config.chunk, structures)
+    assert [(key, idx) for key, _, idx in plan] == [
+        ((6, 30, "stock", 0), [0, 2]),
+        ((6, 30, "stock", 1), [1]),
+    ]
+    names = [sweeps.store.chunk_name(key, c) for key, c, _ in plan]
+    assert names == ["N6_K30_00000.npz", "N6_K30_s1_00000.npz"]
+    for _, _, idx in plan:
+        sweeps.run.build_chunk(config, runs, kwargs, idx)
+    with pytest.raises(ValueError, match=r"run 1 \(delay_aware_l1_ge.*another structure"):
+        sweeps.run.build_chunk(config, runs, kwargs, [0, 1])
+    one = _runs(dict(MIXED_CONFIG, scenario=["landing_l1_ge", "landing_nmpc_ge"]))
+    assert sweeps.plan.run_structures(*one) == [0, 0]
+
+
+@pytest.mark.parametrize("error", [ValueError("run 1 is bad"), KeyboardInterrupt()])
+def test_the_chunk_in_flight_is_kept_when_the_next_fails_or_is_interrupted(monkeypatch, error):
+    """Building the next chunk fails (an invalid run) or the user interrupts: the chunk being
+    computed meanwhile is still written, so a rerun resumes after it."""
+    from tqdm import tqdm
+
+    config, runs, kwargs = _runs(dict(MIXED_CONFIG, scenario="landing_l1_ge", chunk=1,
+                                      grid=dict(rho=[4.0, 6.0, 8.0])))
+    plan = sweeps.plan.group_runs(runs, config.chunk)
+    todo = [(j, key, idx, None) for j, (key, _, idx) in enumerate(plan)]
+    built = []
+
+    def build(config, runs, kwargs, indices):
+        if built:
+            raise error
+        built.append(indices)
+        return np.asarray(indices, float)
+
+    monkeypatch.setattr(sweeps.run, "build_chunk", build)
+    monkeypatch.setattr(sweeps.run, "run_chunk", lambda config, batch, key: {"m": batch})
+    kept = []
+    with pytest.raises(type(error)):
+        sweeps.run._local_chunks(config, runs, kwargs, todo,
+                                 lambda item, res: kept.append((item[0], res["m"].tolist())),
+                                 set(), tqdm(disable=True))
+    assert kept == [(0, [0.0])]
+
+
 PREDICTION_CONFIG = dict(
     scenario="landing_l1_ge",
     duration=0.3,
@@ -531,7 +597,7 @@ def test_prediction_is_a_dimension_and_a_group():
     assert [d for d, _ in config.dims] == ["motor_time_constant", "prediction", "horizon", "sample"]
     runs = sweeps.run_table(config)
     keys = {key for key, _, _ in sweeps.plan.group_runs(runs, config.chunk)}
-    assert keys == {(6, 30, "stock"), (6, 30, "lag_aware")}
+    assert keys == {(6, 30, "stock", 0), (6, 30, "lag_aware", 0)}
     lanes = [sweeps.config.run_scenario(name, point) for name, point, _, _ in runs]
     models = [type(sc.nmpc.prediction_model).__name__ for sc in lanes]
     assert models == ["QuadrotorModel", "MotorLagModel"] * 2

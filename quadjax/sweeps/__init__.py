@@ -53,6 +53,8 @@ Dependencies point one way, ``config -> plan -> run``, ``store`` beside them; no
 from .config import DISTRIBUTIONS, Draw, SweepConfig, parse_config
 from .config import FLEET_NAMES as FLEET_NAMES
 from .config import PREDICTIONS as PREDICTIONS
+from .config import SEED_MAX as SEED_MAX
+from .config import SWEEP_SIM_KEYS as SWEEP_SIM_KEYS
 from .config import base_value as base_value
 from .config import load_table as load_table
 from .plan import MAX_RUNS, check_size, estimate_memory, estimate_seconds, run_table

@@ -48,6 +48,9 @@ __all__ = [
     "base_value",
     "PREDICTIONS",
     "FLEET_NAMES",
+    "SWEEP_SIM_KEYS",
+    "VECTOR_NAMES",
+    "SEED_MAX",
     "run_scenario",
     "build_run",
 ]
@@ -61,23 +64,29 @@ DISTRIBUTIONS = {
 
 
 #: overrides whose value is a vector: not a grid axis (``start_offset`` is a Monte-Carlo variable)
-_VECTOR_NAMES = {"platform_half_size", "start_offset", "q_far", "q_close", "noise_std"} | {
+VECTOR_NAMES = {"platform_half_size", "start_offset", "q_far", "q_close", "noise_std"} | {
     f"{p}inertia" for p in ("", "model_", "plant_")
 }
 
+
+#: the largest seed: JAX's PRNG keys take 32 bits (a larger seed would repeat a smaller one's
+#: draws in float32 and overflow in float64)
+SEED_MAX = 2**32 - 1
 
 #: the sweep's own scalar keys, declared once (quadjax.options); the loop's and the solver's keys
 #: are those of SimConfig and SolverConfig, so their rules and docs are read from there
 _OWN_SCHEMA = {
     "samples": Option("int", 1, "Monte-Carlo draws per grid point (dimension 'sample'; 1: none)",
                       low=1, name="samples"),
-    "seed": Option("int", 0, "seed of the Monte-Carlo draws", low=0, name="seed"),
+    "seed": Option("int", 0, "seed of the Monte-Carlo draws", low=0, high=SEED_MAX, name="seed"),
     "chunk": Option("int", 16, "runs per compiled call and per written chunk", low=1,
                     name="chunk"),
 }
 _SIM_SCHEMA = {name: spec for name, spec in options(SimConfig).items()
                if name in ("l1_substeps", "plant_substeps", "init_iters")}
 _SIM_SCHEMA["rti_iters"] = options(SolverConfig)["rti_iters"]
+#: the SimConfig / SolverConfig options a sweep config takes as keys of its own
+SWEEP_SIM_KEYS = tuple(_SIM_SCHEMA)
 #: every scalar key read through the schema, in the order of the manifest
 _SCHEMA = {**_OWN_SCHEMA, **_SIM_SCHEMA}
 
@@ -165,6 +174,29 @@ class SweepConfig:
     fleet: int = 0  # vehicles per run (0: single-vehicle runs)
     mission: str = "landing"
     scheme: str = "priority"
+
+    def __post_init__(self):
+        # the types and ranges of the fields, for a SweepConfig built by hand (parse_config, which
+        # builds one from a dict or a TOML file, checks everything else)
+        where = "SweepConfig (build one with quadjax.sweeps.parse_config(dict or TOML path))"
+        if not isinstance(self.scenario, tuple) or not self.scenario or not all(
+            isinstance(n, str) for n in self.scenario
+        ):
+            raise TypeError(f"{where}: scenario = {self.scenario!r} must be a non-empty tuple of "
+                            "scenario names")
+        if not (isinstance(self.duration, (int, float)) and math.isfinite(self.duration)
+                and self.duration > 0):
+            raise ValueError(f"{where}: duration = {self.duration!r} must be a number > 0 (s)")
+        for name in ("samples", "chunk", "l1_substeps", "plant_substeps", "rti_iters"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{where}: {name} = {v!r} must be an integer >= 1")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not (
+            0 <= self.seed <= SEED_MAX
+        ):
+            raise ValueError(f"{where}: seed = {self.seed!r} must be an integer in [0, {SEED_MAX}]")
+        if not isinstance(self.horizon, tuple) or not self.horizon:
+            raise TypeError(f"{where}: horizon = {self.horizon!r} must be a non-empty tuple of ints")
 
     def to_dict(self) -> dict:
         """The config as plain data (what the manifest stores and the fingerprint hashes)."""
@@ -338,7 +370,7 @@ def parse_config(config) -> SweepConfig:
             raise ValueError(
                 f"sweep config: grid.{key} is not a scenario() override; known: {', '.join(known)}"
             )
-        if key in _VECTOR_NAMES:
+        if key in VECTOR_NAMES:
             _err(f"grid.{key}", v, "is a vector-valued override: not a grid axis (use scalars)")
         values = _as_list(f"grid.{key}", v)
         for x in values:
@@ -368,7 +400,7 @@ def parse_config(config) -> SweepConfig:
             raise ValueError(
                 f"sweep config: {where} is not a scenario() override; known: {', '.join(known)}"
             )
-        if key in _VECTOR_NAMES - {"start_offset"}:
+        if key in VECTOR_NAMES - {"start_offset"}:
             _err(where, spec, "is a vector-valued override: only start_offset can be drawn")
         if key in grid:
             _err(where, spec, "is also a grid key: a name is either swept or drawn")

@@ -20,6 +20,7 @@ __all__ = [
     "resolve_runs",
     "check_scenarios",
     "group_runs",
+    "run_structures",
     "make_run",
     "sim_config",
     "estimate_memory",
@@ -135,12 +136,33 @@ def check_scenarios(config, runs, kwargs):
             ) from None
 
 
-def group_runs(runs, chunk):
+def run_structures(config, runs, kwargs) -> list:
+    """Each run's structure class: 0 for the pytree structure of the first run's scenario, 1 for
+    the next different one, and so on. One scenario is built for each scenario name (with the
+    keywords of its first run), so a sweep over scenarios whose controllers differ in kind (a
+    delay-aware or offset-free one beside a plain one) puts them in different groups: their lanes
+    cannot share a compiled call."""
+    classes, by_name, out = [], {}, []
+    for i, run in enumerate(runs):
+        name = run[0]
+        if name not in by_name:
+            tree = jax.tree_util.tree_structure(make_run(config, name, kwargs[i]))
+            if tree not in classes:
+                classes.append(tree)
+            by_name[name] = classes.index(tree)
+        out.append(by_name[name])
+    return out
+
+
+def group_runs(runs, chunk, structures=None):
     """``[(group_key, c, [run indices])]``: the runs of one static shape, in order, cut into chunks
-    (``c`` numbers the chunks of a group)."""
+    (``c`` numbers the chunks of a group). ``group_key = (horizon, steps, prediction,
+    structure)``, the last from ``structures`` (``run_structures``; default: 0 for every run)."""
     by_key = {}
     for i, (_, point, horizon, steps) in enumerate(runs):
-        by_key.setdefault((horizon, steps, point.get("prediction", "stock")), []).append(i)
+        structure = 0 if structures is None else structures[i]
+        key = (horizon, steps, point.get("prediction", "stock"), structure)
+        by_key.setdefault(key, []).append(i)
     return [
         (key, c // chunk, idx[c : c + chunk])
         for key, idx in sorted(by_key.items())
@@ -149,8 +171,9 @@ def group_runs(runs, chunk):
 
 
 def sim_config(config, key):
-    """The ``SimConfig`` of a group ``(horizon, steps, prediction)`` (validated on construction)."""
-    horizon, steps, _ = key
+    """The ``SimConfig`` of a group ``(horizon, steps, prediction, structure)`` (validated on
+    construction)."""
+    horizon, steps = key[:2]
     return SimConfig(
         steps=steps,
         horizon=horizon,

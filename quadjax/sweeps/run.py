@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 
@@ -23,6 +24,7 @@ from .plan import (
     make_run,
     monte_carlo_draws,
     resolve_runs,
+    run_structures,
     run_table,
     sim_config,
 )
@@ -66,9 +68,35 @@ def _metric_names(config) -> tuple:
 
 def build_chunk(config, runs, kwargs, indices):
     """The stacked scenarios of the runs ``indices`` (one group), padded to ``config.chunk`` lanes
-    with copies of the last (host work: no compile)."""
+    with copies of the last (host work: no compile).
+
+    Raises ``ValueError`` naming the run (its scenario and keywords) whose scenario cannot be
+    built or differs in structure from the chunk's first run."""
     padded = list(indices) + [indices[-1]] * (config.chunk - len(indices))
-    return stack([make_run(config, runs[i][0], kwargs[i]) for i in padded])
+    built = []
+    for i in padded:
+        try:
+            built.append(make_run(config, runs[i][0], kwargs[i]))
+        except (ValueError, TypeError) as e:
+            raise ValueError(
+                f"sweep: run {i} ({runs[i][0]}, {_kw_text(kwargs[i])}) gives an invalid "
+                f"scenario: {e}"
+            ) from None
+    first = jax.tree_util.tree_structure(built[0])
+    for i, sc in zip(padded, built, strict=True):
+        if jax.tree_util.tree_structure(sc) != first:
+            raise ValueError(
+                f"sweep: run {i} ({runs[i][0]}, {_kw_text(kwargs[i])}) builds a scenario of "
+                f"another structure than run {padded[0]} ({runs[padded[0]][0]}, "
+                f"{_kw_text(kwargs[padded[0]])}): an override that changes the controller's kind "
+                f"cannot be a grid or monte_carlo key beside runs without it; sweep them separately"
+            )
+    return stack(built)
+
+
+def _kw_text(kw, limit=200):
+    text = ", ".join(f"{k}={v!r}" for k, v in kw.items()) or "no overrides"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def run_chunk(config, batch, key):
@@ -121,7 +149,7 @@ def compute_chunk(config, lanes, key, cache=None):
       config: the ``SweepConfig``.
       lanes: ``[(run index, scenario name, scenario() keywords)]`` of the chunk's runs in order,
         from the client's ``run_table`` and draws (the lanes of the local sweep, to the bit).
-      key: the chunk's group ``(horizon, steps, prediction)``.
+      key: the chunk's group ``(horizon, steps, prediction, structure)``.
       cache: ``compile_cache_options()`` of the client, applied here before anything compiles
         (``None`` keeps this process's settings; a worker keeps the cache it first compiled with).
 
@@ -243,22 +271,39 @@ def _local_chunks(config, runs, kwargs, todo, keep, compiled, bar):
 
     pool = ThreadPoolExecutor(1, thread_name_prefix="quadjax-sweep")
     previous = None  # (item, future of its metrics)
+
+    def keep_previous():
+        nonlocal previous
+        item, future = previous
+        previous = None  # taken, whether its result comes or raises
+        keep(item, future.result())
+
     try:
         for item in todo:
             key = item[1]
             if key not in compiled and (previous is None or previous[0][1] != key):
                 if previous is not None:  # finish the last chunk of a group before compiling
-                    keep(previous[0], previous[1].result())
-                    previous = None
+                    keep_previous()
                 bar.set_description(f"sweep N={key[0]} steps={key[1]} {key[2]} (compiling)")
             batch = build_chunk(config, runs, kwargs, item[2])
             if previous is not None:
-                keep(previous[0], previous[1].result())
+                keep_previous()
             previous = (item, pool.submit(_in_worker(computed, item, batch)))
         if previous is not None:
-            keep(previous[0], previous[1].result())
+            keep_previous()
+    except BaseException as e:
+        # an error building the next chunk, or an interrupt: no new chunk starts, and the one being
+        # computed is kept when it ends (a second interrupt abandons it)
+        if previous is not None:
+            if isinstance(e, KeyboardInterrupt):
+                bar.write("sweep: interrupted; keeping the chunk being computed (Ctrl-C again to "
+                          "abandon it)")
+            try:
+                keep_previous()
+            except BaseException:
+                pass
+        raise
     finally:
-        # an interrupt or an error: no new chunk starts (one being computed runs to its end)
         pool.shutdown(wait=False, cancel_futures=True)
 
 
@@ -274,8 +319,8 @@ def sweep(
     """Run a sweep (see the module docstring) and return its ``xarray.Dataset``.
 
     Args:
-      config: a ``SweepConfig``, a dict, or the path of a TOML file (``parse_config``; the
-        README's "Sweeps" section shows one).
+      config: a ``SweepConfig``, a dict, or the path of a TOML file (``parse_config``;
+        ``quadjax/examples/sweep_example.toml`` is one, docs/sweeps.md lists every key).
       out: a directory to write chunks, ``sweep.json`` and ``results.nc`` into, and to resume from.
         ``None`` keeps everything in memory.
       force: replace a directory that holds a different sweep or another run (its contents are
@@ -304,6 +349,7 @@ def sweep(
     The dtype of the config must be JAX's current default (``jax_enable_x64`` on for float64):
     set it before any array exists (``quadjax sweep`` does it for you).
     """
+    inputs = [config] if isinstance(config, (str, os.PathLike)) else []  # never deleted by force
     config = parse_config(config)
     current = "float64" if jax.config.jax_enable_x64 else "float32"
     if config.dtype != current:
@@ -314,18 +360,19 @@ def sweep(
         )
     check_size(config, allow_large)
     if out is not None:
-        rundir.check(out, "sweep", config.to_dict(), force=force, run_id=config.fingerprint())
+        rundir.check(out, "sweep", config.to_dict(), force=force, run_id=config.fingerprint(),
+                     inputs=inputs)
     runs = run_table(config)
     draws = monte_carlo_draws(config, np.float64 if config.dtype == "float64" else np.float32)
     kwargs = resolve_runs(config, runs, draws)
     check_scenarios(config, runs, kwargs)
-    plan = group_runs(runs, config.chunk)
+    plan = group_runs(runs, config.chunk, run_structures(config, runs, kwargs))
     for key in {key for key, _, _ in plan}:
         sim_config(config, key)
     device = _device_text() if client is None else _cluster_device_text(client)
     chunks_dir = None
     if out is not None:
-        out, chunks_dir = store.prepare_out(out, config, force, device)
+        out, chunks_dir = store.prepare_out(out, config, force, device, inputs)
 
     metric_names = _metric_names(config)
     results = [None] * len(plan)

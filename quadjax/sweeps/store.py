@@ -40,9 +40,11 @@ _FILE_VERSION = 1
 
 
 def chunk_name(key, c):
-    """The file name of chunk ``c`` of the group ``key = (horizon, steps, prediction)``."""
+    """The file name of chunk ``c`` of the group ``key = (horizon, steps, prediction, structure)``
+    (the structure class named only where it is not 0: a sweep's first kind of scenario)."""
     pred = "" if key[2] == "stock" else f"_{key[2]}"
-    return f"N{key[0]}_K{key[1]}{pred}_{c:05d}.npz"
+    kind = f"_s{key[3]}" if len(key) > 3 and key[3] else ""
+    return f"N{key[0]}_K{key[1]}{pred}{kind}_{c:05d}.npz"
 
 
 def atomic_save(path: pathlib.Path, arrays: dict):
@@ -86,7 +88,7 @@ def _manifest(config, device):
     )
 
 
-def prepare_out(out, config, force, device):
+def prepare_out(out, config, force, device, inputs=()):
     """Claim ``out`` for this sweep (``quadjax.rundir``: the same fingerprint resumes, another run
     is refused unless ``force``, which deletes it) and write ``sweep.json``; ``device`` is the text
     of the devices that compute the chunks (this process's, or the workers' of a cluster)."""
@@ -94,7 +96,8 @@ def prepare_out(out, config, force, device):
     chunks = out / "chunks"
     manifest_path = out / "sweep.json"
     state = rundir.prepare(
-        out, "sweep", config.to_dict(), force=force, option="--out", run_id=config.fingerprint()
+        out, "sweep", config.to_dict(), force=force, option="--out", run_id=config.fingerprint(),
+        inputs=inputs,
     )
     if state == "same" and manifest_path.exists():
         old = json.loads(manifest_path.read_text())
@@ -228,7 +231,7 @@ def load_sweep(out):
     Raises:
       FileNotFoundError: for a directory without a sweep.
       ValueError: for a directory whose sweep was interrupted (it names the chunks written;
-        rerun the same command to finish it).
+        rerun the same command to finish it), or a file that is not a readable result.
     """
     import xarray as xr
 
@@ -244,7 +247,10 @@ def load_sweep(out):
                 )
             raise FileNotFoundError(f"load_sweep: {str(path)!r} holds no sweep (no results.nc)")
         path = path / "results.nc"
-    return xr.load_dataset(path, engine="h5netcdf")
+    try:
+        return xr.load_dataset(path, engine="h5netcdf")
+    except OSError as e:  # not netCDF / HDF5, or a truncated file
+        raise ValueError(f"load_sweep: {str(path)!r} is not a readable sweep result ({e})") from None
 
 
 def write_provenance(out: pathlib.Path):
