@@ -33,15 +33,15 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 from tqdm.auto import tqdm
 
-from . import reports
+from . import reports, rundir
 from .closed_loop import SimConfig, simulate, simulate_core
-from .metrics import run_metrics
+from .metrics import METRIC_NAMES, run_metrics
 from .ocp import SolverConfig
 from .options import describe, option, options, parse
 from .params import hover_thrust
 from .provenance import provenance
 from .scenarios import DEFAULTS, SCENARIOS, SETTINGS, override_names, scenario, stack
-from .sweeps.config import base_value, load_table
+from .sweeps.config import VECTOR_NAMES, base_value, load_table
 from .sweeps.run import CHUNK_RETRIES, compile_cache_options
 from .sweeps.weights import TUNABLE, load_weights
 
@@ -106,7 +106,8 @@ class TuneConfig:
 _TOP = {
     "parameters": "list of names of TUNABLE (default ['q_far', 'q_close'])",
     **{name: describe(TuneConfig, name) for name in options(TuneConfig)},
-    "train": "table: scenario = name, then overrides; a list value makes one run per value",
+    "train": "table: scenario = name, then overrides; a list value makes one run per value (a "
+    "vector override's: a list of lists)",
     "heldout": "same form as train; never seen by the optimiser",
 }
 
@@ -116,6 +117,9 @@ def _runs(key, table):
         _err(key, table, "must be a table: scenario = name, then overrides", TypeError)
     table = dict(table)
     name = table.pop("scenario", None)
+    if not isinstance(name, str):
+        _err(f"{key}.scenario", name, "must be one scenario name (a set's runs share one scenario)",
+             TypeError)
     if name not in SCENARIOS:
         _err(f"{key}.scenario", name, f"is not a scenario; known: {', '.join(SCENARIOS)}")
     known = override_names()
@@ -124,15 +128,36 @@ def _runs(key, table):
             raise ValueError(
                 f"tune config: {key}.{k} is not a scenario() override; known: {', '.join(known)}"
             )
-    lists = {k: v for k, v in table.items() if isinstance(v, list)}
+
+    def several(k, v):  # a list of values (one run each); a vector override's value is a list
+        if not isinstance(v, list):
+            return False
+        if _is_vector(k, name):
+            return bool(v) and all(isinstance(e, list) for e in v)
+        return True
+
+    lists = {k: v for k, v in table.items() if several(k, v)}
     for k, v in lists.items():
         if not v:
             _err(f"{key}.{k}", v, "is an empty list: the set would have no run")
+        if len({json.dumps(e) for e in v}) < len(v):
+            _err(f"{key}.{k}", v, "lists a value twice (the run would count twice)")
     fixed = {k: v for k, v in table.items() if k not in lists}
     runs = []
     for combo in itertools.product(*lists.values()) if lists else [()]:
         runs.append((name, dict(fixed, **dict(zip(lists, combo, strict=True)))))
     return tuple(runs)
+
+
+def _is_vector(k, name) -> bool:
+    """Whether the override ``k`` takes a vector (its value in ``name`` is one): then a list of
+    numbers is one value, a list of lists one run per value."""
+    if k in VECTOR_NAMES:
+        return True
+    try:
+        return np.ndim(base_value(k, name)) > 0
+    except (KeyError, TypeError, ValueError):
+        return False
 
 
 def _is_optimizer(name, learning_rate) -> bool:
@@ -391,6 +416,50 @@ def _write_json(path, data):
     os.replace(tmp, path)
 
 
+#: the file of ``tune``'s state after each iteration, from which the same tuning resumes
+CHECKPOINT = "checkpoint.npz"
+
+
+def _write_checkpoint(path, run_id, next_iteration, flat, state, best, history):
+    """The iterate, the optimiser's state, the best iterate and the history before iteration
+    ``next_iteration``, written atomically (a reader sees the whole file or the previous one)."""
+    leaves = jax.tree_util.tree_leaves(state)
+    tmp = path.with_name(".tmp-" + path.name)
+    with open(tmp, "wb") as f:
+        np.savez(
+            f,
+            meta=np.asarray(json.dumps(dict(
+                run_id=run_id, next_iteration=next_iteration, best_objective=best[0],
+                best_iteration=best[1], history=history, n_state=len(leaves),
+            ))),
+            flat=np.asarray(flat),
+            best_flat=np.asarray(best[2]),
+            **{f"state_{k}": np.asarray(leaf) for k, leaf in enumerate(leaves)},
+        )
+    os.replace(tmp, path)
+
+
+def _read_checkpoint(path, run_id, state0):
+    """``(next iteration, flat, optimiser state, best, history)`` of the tuning ``run_id`` from
+    ``path``; ``None`` when there is none, or it is another tuning's (a different config)."""
+    if not path.is_file():
+        return None
+    with np.load(path) as z:
+        meta = json.loads(str(z["meta"]))
+        if meta["run_id"] != run_id:
+            return None
+        leaves, tree = jax.tree_util.tree_flatten(state0)
+        if meta["n_state"] != len(leaves):
+            return None
+        state = jax.tree_util.tree_unflatten(
+            tree, [jnp.asarray(z[f"state_{k}"], leaf.dtype) for k, leaf in enumerate(leaves)]
+        )
+        flat, best_flat = jnp.asarray(z["flat"]), jnp.asarray(z["best_flat"])
+    best_j = meta["best_objective"]
+    best = (math.inf if best_j is None else best_j, meta["best_iteration"], best_flat)
+    return meta["next_iteration"], flat, state, best, meta["history"]
+
+
 def tune(config, out=None, *, progress: bool = True, client=None) -> TuneResult:
     """Tune ``config.parameters`` by gradient (see the module docstring).
 
@@ -398,7 +467,10 @@ def tune(config, out=None, *, progress: bool = True, client=None) -> TuneResult:
       config: a ``TuneConfig``, a dict or a TOML path (``parse_tune_config``).
       out: a directory for ``tuned.json`` (rewritten with the best weights so far after every
         iteration), ``history.json``, ``loss.png`` and ``summary.md``
-        (``reports.tune_summary``); ``None`` writes nothing.
+        (``reports.tune_summary``), and ``checkpoint.npz`` (the iterate, the optimiser's state,
+        the best iterate and the history after every iteration): the same config tuned into the
+        same ``out`` again resumes from it, to the bit of a run never interrupted (another
+        config starts afresh). ``None`` writes nothing.
       progress: a tqdm bar (train and held-out objectives) on stderr.
       client: a ``dask.distributed.Client``: every iteration's gradient is the mean of one task
         per training run (:func:`run_task`, retried when a worker dies), the held-out objective
@@ -441,7 +513,12 @@ def tune(config, out=None, *, progress: bool = True, client=None) -> TuneResult:
         out.mkdir(parents=True, exist_ok=True)
     history, best = [], (math.inf, 0, flat0)
     stopped = None
-    t0 = time.perf_counter()
+    first = 0
+    run_id = rundir.fingerprint(config.to_dict())
+    resumed = None if out is None else _read_checkpoint(out / CHECKPOINT, run_id, state)
+    if resumed is not None:  # the same tuning, interrupted: go on from its last iteration
+        first, flat, state, best, history = resumed
+    t0 = time.perf_counter() - (history[-1]["time_s"] if history else 0.0)
 
     def values(fl):
         th = unravel(fl)
@@ -462,7 +539,14 @@ def tune(config, out=None, *, progress: bool = True, client=None) -> TuneResult:
                 ),
             )
 
-    bar = tqdm(range(config.iterations + 1), desc="tune", unit="it", disable=not progress)
+    bar = tqdm(
+        range(first, config.iterations + 1),
+        desc="tune" if not first else f"tune (resumed at iteration {first})",
+        unit="it",
+        initial=first,
+        total=config.iterations + 1,
+        disable=not progress,
+    )
     for i in bar:
         g, (J, _) = grad_fn(flat)
         J = float(J)
@@ -499,6 +583,8 @@ def tune(config, out=None, *, progress: bool = True, client=None) -> TuneResult:
             break
         updates, state = opt.update(jnp.asarray(g), state, flat)
         flat = optax.apply_updates(flat, updates)
+        if out is not None:
+            _write_checkpoint(out / CHECKPOINT, run_id, i + 1, flat, state, best, history)
     result = TuneResult(
         params=values(best[2]),
         initial={n: base[n] for n in config.parameters},
@@ -539,6 +625,17 @@ def _loss_plot(history, path):
 # ---------------------------------------------------------------------------------------------------
 # sensitivities
 
+#: the metrics :func:`sensitivity` differentiates by default: those that vary continuously
+SENSITIVITY_METRICS = (
+    "steady_altitude_error_m",
+    "max_overshoot_m",
+    "settling_time_s",
+    "final_position_error_m",
+    "max_tilt_deg",
+    "touchdown_speed_mps",
+    "event_time_s",
+)
+
 
 def sensitivity(name, wrt, metrics=None, *, config=None, **overrides):
     """``d metric / d parameter`` of one closed-loop run, forward mode, as an ``xarray.DataArray``
@@ -546,8 +643,9 @@ def sensitivity(name, wrt, metrics=None, *, config=None, **overrides):
 
     ``name``: a scenario of ``SCENARIOS``; ``wrt``: scalar ``scenario()`` overrides (``rho``,
     ``speed``, ``mass_factor``, ``l1_cutoff``, ``plant_drag``, ...), taken at their values in
-    ``overrides`` or the scenario's own; ``metrics``: names of ``run_metrics`` (default: all
-    continuous ones). ``config``: a ``SimConfig`` (default 6 s, N = 50). Metrics that are piecewise
+    ``overrides`` or the scenario's own, each once; ``metrics``: names of ``run_metrics``
+    (default: the continuous ones, ``SENSITIVITY_METRICS``), checked before tracing.
+    ``config``: a ``SimConfig`` (default 6 s, N = 50). Metrics that are piecewise
     constant (``outcome``, ``solver_failures``) have derivative 0. A metric whose value is NaN (a
     settling time of "never", the touchdown speed of a run that never touched down) has NaN
     derivatives: it is undefined at the point, not insensitive to the parameters.
@@ -565,6 +663,18 @@ def sensitivity(name, wrt, metrics=None, *, config=None, **overrides):
             raise ValueError(
                 f"sensitivity: {w!r} is not a scenario() override; known: {', '.join(known)}"
             )
+    if len(set(wrt)) < len(wrt):
+        raise ValueError(f"sensitivity: wrt names a parameter twice: {wrt}")
+    metrics = (
+        list(SENSITIVITY_METRICS)
+        if metrics is None
+        else ([metrics] if isinstance(metrics, str) else list(metrics))
+    )
+    for k in metrics:
+        if k not in METRIC_NAMES:
+            raise ValueError(
+                f"sensitivity: unknown metric {k!r}; known: {', '.join(METRIC_NAMES)}"
+            )
     point = {}
     for w in wrt:
         v = overrides.get(w, base_value(w, name))
@@ -577,20 +687,6 @@ def sensitivity(name, wrt, metrics=None, *, config=None, **overrides):
     config = config or SimConfig(steps=600, horizon=50, init_iters=20)
     rest = {k: v for k, v in overrides.items() if k not in wrt}
     scenario(name, **rest, **point)  # validates the point before tracing
-    continuous = [
-        "steady_altitude_error_m",
-        "max_overshoot_m",
-        "settling_time_s",
-        "final_position_error_m",
-        "max_tilt_deg",
-        "touchdown_speed_mps",
-        "event_time_s",
-    ]
-    metrics = (
-        continuous
-        if metrics is None
-        else ([metrics] if isinstance(metrics, str) else list(metrics))
-    )
 
     def f(v):
         sc = scenario(name, **rest, **dict(zip(wrt, v, strict=True)))

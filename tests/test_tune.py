@@ -89,6 +89,46 @@ def test_nonfinite_gradient_stops_naming_iteration_and_parameter(tuned, tmp_path
     assert json.loads((tmp_path / "history.json").read_text())["stopped"].startswith("iteration 1")
 
 
+def test_an_interrupted_tuning_resumes_from_its_last_iteration(tuned, tmp_path, monkeypatch):
+    """Interrupted in its second iteration, the same tuning run again goes on from the checkpoint
+    of the first: the same objectives and weights as the run that was never interrupted (the
+    gradient is deterministic), with only the iterations left computed."""
+    reference, _ = tuned
+    flat0, unravel, grad_fn = tune_mod.make_gradient(CONFIG)
+    calls = []
+
+    def counted(theta, stop_at=None):
+        calls.append(1)
+        if len(calls) == stop_at:
+            raise KeyboardInterrupt
+        return grad_fn(theta)
+
+    monkeypatch.setattr(
+        tune_mod, "make_gradient", lambda c: (flat0, unravel, lambda t: counted(t, stop_at=2))
+    )
+    with pytest.raises(KeyboardInterrupt):
+        qj.tune(CONFIG, out=tmp_path, progress=False)
+    assert (tmp_path / tune_mod.CHECKPOINT).is_file()
+    calls.clear()
+    monkeypatch.setattr(tune_mod, "make_gradient", lambda c: (flat0, unravel, counted))
+    result = qj.tune(CONFIG, out=tmp_path, progress=False)
+    assert len(calls) == CONFIG["iterations"]  # iterations 1 and 2; 0 came from the checkpoint
+    for key in ("train", "heldout", "grad_norm"):
+        np.testing.assert_array_equal(
+            [h[key] for h in result.history], [h[key] for h in reference.history], err_msg=key
+        )
+    for name in CONFIG["parameters"]:
+        np.testing.assert_array_equal(result.params[name], reference.params[name])
+    assert result.best_iteration == reference.best_iteration
+    saved = qj.load_weights(tmp_path)
+    np.testing.assert_array_equal(saved["q_far"], reference.params["q_far"])
+    # another config in the same directory does not take the checkpoint
+    other = dict(CONFIG, learning_rate=0.05)
+    calls.clear()
+    qj.tune(other, out=tmp_path, progress=False)
+    assert len(calls) == CONFIG["iterations"] + 1
+
+
 @pytest.mark.parametrize(
     "changes, error, match",
     [
@@ -103,11 +143,25 @@ def test_nonfinite_gradient_stops_naming_iteration_and_parameter(tuned, tmp_path
         (dict(train=dict(scenario="landing_l1_ge", sped=1.0)), ValueError, "train.sped"),
         (dict(train=dict(scenario="landing_l1_ge", speed=-1.0)), ValueError, "speed"),
         (dict(colour=1), ValueError, "unknown key"),
+        (dict(train=dict(scenario=["landing_l1_ge"])), TypeError, "one scenario name"),
+        (dict(train=dict(scenario="landing_l1_ge", speed=[0.5, 0.5])), ValueError, "twice"),
     ],
 )
 def test_bad_tune_config(changes, error, match):
     with pytest.raises(error, match=match):
         tune_mod.parse_tune_config(dict(CONFIG, **changes))
+
+
+def test_a_vector_override_is_one_value_and_a_list_of_them_one_run_each():
+    """``wind_force = [0.0, 0.02, 0.0]`` is one wind (before, three runs of a scalar wind)."""
+    one = tune_mod.parse_tune_config(
+        dict(CONFIG, train=dict(scenario="landing_l1_ge", wind_force=[0.0, 0.02, 0.0]))
+    )
+    assert one.train == (("landing_l1_ge", {"wind_force": [0.0, 0.02, 0.0]}),)
+    two = tune_mod.parse_tune_config(
+        dict(CONFIG, train=dict(scenario="landing_l1_ge", wind_force=[[0.0, 0.02, 0.0], [0.01, 0.0, 0.0]]))
+    )
+    assert [kw["wind_force"] for _, kw in two.train] == [[0.0, 0.02, 0.0], [0.01, 0.0, 0.0]]
 
 
 def test_heldout_equal_to_train_warns():
@@ -162,6 +216,7 @@ def test_sensitivity_of_a_nan_metric_is_nan(monkeypatch):
 
     monkeypatch.setattr(tune_mod, "simulate", lambda sc, config: sc)
     monkeypatch.setattr(tune_mod, "run_metrics", fake_metrics)
+    monkeypatch.setattr(tune_mod, "METRIC_NAMES", ("square", "never", "flat"))
     m0 = float(qj.crazyflie().mass)
     da = qj.sensitivity(
         "landing_l1_ge", ["mass_factor"], ["square", "never", "flat"], mass_factor=1.5
@@ -170,6 +225,17 @@ def test_sensitivity_of_a_nan_metric_is_nan(monkeypatch):
     assert np.isnan(da.sel(metric="never").values).all()
     assert np.isnan(da.value.sel(metric="never").values)
     np.testing.assert_array_equal(da.sel(metric="flat").values, [0.0])  # finite and flat: 0
+
+
+def test_sensitivity_checks_its_names_before_tracing(monkeypatch):
+    def traced(*a, **k):
+        raise AssertionError("traced")
+
+    monkeypatch.setattr(tune_mod, "simulate", traced)
+    with pytest.raises(ValueError, match="names a parameter twice"):
+        qj.sensitivity("landing_l1_ge", ["speed", "speed"])
+    with pytest.raises(ValueError, match="unknown metric 'tilt'.*max_tilt_deg"):
+        qj.sensitivity("landing_l1_ge", ["speed"], ["tilt"])
 
 
 def test_example_config_parses():
