@@ -49,15 +49,18 @@ from .ocp import (
 from .params import QuadParams, crazyflie, hover_thrust, rotor_positions, torque_map
 from .predictions import PREDICTIONS, Prediction, PredictionRequest, register_prediction
 from .reference import estimate_velocity, extrapolate_reference, landing_target
-from .scenarios import FAULT_SCENARIOS, SCENARIOS, override_names, scenario, scenarios
+from .scenarios import FAULT_SCENARIOS, SCENARIOS, override_names, scenario, scenarios, stack
 from .sweeps import SweepConfig, load_sweep, sweep
 from .trajectories import load_trajectories, save_trajectories
 from .tuning import TuneResult, load_weights, sensitivity, tune
 from .version import __version__ as __version__
 
 # ``quadjax.scenarios`` is the function (it shadows the module's name here): it carries the
-# module's ``override_names`` so that ``quadjax.scenarios.override_names()`` works as well
+# module's ``override_names`` and ``stack`` so that ``quadjax.scenarios.override_names()`` and
+# ``quadjax.scenarios.stack(...)``, as the docstrings write them, work as well
 scenarios.override_names = override_names
+scenarios.stack = stack
+del stack
 
 __all__ = [
     "FleetScenario",

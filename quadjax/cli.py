@@ -57,7 +57,10 @@ from .scenarios import (
     stack,
 )
 from .sweeps import (
+    FLEET_NAMES,
     PREDICTIONS,
+    SEED_MAX,
+    SWEEP_SIM_KEYS,
     check_size,
     estimate_memory,
     estimate_seconds,
@@ -92,7 +95,12 @@ def _reproduce(args) -> int:
     _check_int("--horizon", args.horizon, 1)
     _check_int("--l1-substeps", args.l1_substeps, 1)
     _check_int("--samples", args.samples, 0)
-    _check_int("--seed", args.seed, 0)
+    if args.samples == 1:
+        raise ValueError(
+            "--samples = 1: one perturbed copy gives no probability; give 0 (the nominal run "
+            "only) or at least 2"
+        )
+    _check_int("--seed", args.seed, 0, SEED_MAX)
     _check_int("--devices", args.devices, 0)
     rundir.check_not_file(args.out)  # before JAX starts
     if args.devices != 1:
@@ -136,7 +144,7 @@ def _reproduce(args) -> int:
         weights=weights,
         devices=args.devices,
     )
-    rundir.prepare(args.out, "reproduce", arguments, force=args.force)
+    rundir.prepare(args.out, "reproduce", arguments, force=args.force, inputs=[args.weights])
     if args.weights:
         print(f"quadjax reproduce: weights from {args.weights}: {', '.join(weights)}")
     _report_setup("reproduce", "float32" if args.float32 else "float64", cache)
@@ -206,9 +214,10 @@ def _scenario_names(text):
     return names
 
 
-def _check_int(option, value, lo):
-    if not isinstance(value, int) or value < lo:
-        raise ValueError(f"{option} = {value!r} violates the rule: an integer >= {lo}")
+def _check_int(option, value, lo, hi=None):
+    if not isinstance(value, int) or value < lo or (hi is not None and value > hi):
+        rule = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+        raise ValueError(f"{option} = {value!r} violates the rule: an integer {rule}")
 
 
 def _help(schema, name, default):
@@ -342,7 +351,8 @@ def _sweep(args) -> int:
     cache = _compile_cache(args.no_cache)
     config = parse_config(dict(raw, dtype=dtype))
     check_size(config, args.allow_large)
-    rundir.check(args.out, "sweep", config.to_dict(), force=args.force, run_id=config.fingerprint())
+    rundir.check(args.out, "sweep", config.to_dict(), force=args.force, run_id=config.fingerprint(),
+                 inputs=[args.config])
     client, cluster = _dask_client(args) if on_dask else (None, None)
     try:
         if client is None:
@@ -456,7 +466,9 @@ def _plot(args) -> int:
     from .plots import write_sweep_figures
     if not os.path.exists(args.dir):
         raise ValueError(f"DIR {args.dir!r} does not exist (give a sweep's --out directory)")
-    out = args.out or os.path.join(args.dir, "plots")
+    # a sweep's directory, or its results.nc: the figures go beside it by default
+    here = args.dir if os.path.isdir(args.dir) else os.path.dirname(os.path.abspath(args.dir))
+    out = args.out or os.path.join(here, "plots")
     rundir.check_not_file(out)  # before reading the sweep
     try:
         ds = load_sweep(args.dir)
@@ -466,6 +478,8 @@ def _plot(args) -> int:
     for option, d in (("--x", args.x), ("--y", args.y)):
         if d is not None and d not in dims:
             raise ValueError(f"{option} {d!r} is not a dimension of the sweep; known: {dims}")
+    if args.x is not None and args.x == args.y:
+        raise ValueError(f"--x and --y are both {args.x!r}: the heatmap needs two dimensions")
     scalars = [v for v in ds.data_vars if set(ds[v].dims) <= set(dims)]
     if args.metric not in ds.data_vars:
         raise ValueError(
@@ -485,14 +499,18 @@ def _plot(args) -> int:
                 f"{[d for d in dims if d != 'sample']}"
             )
         values = ds[key].values.tolist()
-        try:
-            v = type(values[0])(value)
-        except ValueError:
-            v = None
+        if isinstance(values[0], bool):  # bool("False") is True: read the words
+            v = {"true": True, "1": True, "false": False, "0": False}.get(value.lower())
+        else:
+            try:
+                v = type(values[0])(value)
+            except ValueError:
+                v = None
         if v not in values:
             raise ValueError(f"--select {item!r}: {value!r} is not a value of {key}: {values}")
         select[key] = v
-    rundir.prepare(out, "plot", {"sweep": ds.attrs.get("fingerprint")}, force=args.force)
+    rundir.prepare(out, "plot", {"sweep": ds.attrs.get("fingerprint")}, force=args.force,
+                   inputs=[args.dir])
     paths = write_sweep_figures(ds, out, metric=args.metric, x=args.x, y=args.y, select=select)
     print("wrote " + ", ".join(paths))
     return 0
@@ -547,7 +565,7 @@ def _tune(args) -> int:
     jax.config.update("jax_enable_x64", True)
     cache = _compile_cache(args.no_cache)
     config = parse_tune_config(args.config)
-    rundir.prepare(args.out, "tune", config.to_dict(), force=args.force)
+    rundir.prepare(args.out, "tune", config.to_dict(), force=args.force, inputs=[args.config])
     _report_setup("tune", "float64", cache)
     client, cluster = _dask_client(args) if on_dask else (None, None)
     where = "" if client is None else (
@@ -698,9 +716,9 @@ def _list(args) -> int:
         lines += ["metrics (run_metrics; sweep data variables):"]
         lines += [f"  {n}" for n in METRIC_NAMES]
     if what in ("all", "fleet"):
-        lines += ["fleet settings (quadjax.fleet() keywords, `quadjax fleet --set`; the scalars "
-                  "are also grid / monte_carlo keys of a sweep with `fleet = n`): name, default, "
-                  "unit:"]
+        lines += ["fleet settings (quadjax.fleet() keywords, `quadjax fleet --set`; "
+                  f"{', '.join(FLEET_NAMES)} are also grid / monte_carlo keys of a sweep with "
+                  "`fleet = n`): name, default, unit:"]
         lines += [f"  {n:<28} {fmt(v):<24} {FLEET_UNITS[n]}".rstrip()
                   for n, v in FLEET_DEFAULTS.items()]
     if what in ("all", "predictions"):
@@ -715,8 +733,12 @@ def _list(args) -> int:
         lines += [f"  {p.stem:<16} {p}" for p in sorted(EXAMPLES.glob("*.toml"))]
     if what in ("all", "options"):
         for cls, prefix, where in (
-            (SimConfig, "sim", "SimConfig: the closed loop; a sweep's key of the same name"),
-            (SolverConfig, "solver", "SolverConfig: the NMPC's solver (SimConfig(solver=...))"),
+            (SimConfig, "sim", "SimConfig: the closed loop (a sweep config takes "
+             f"{', '.join(k for k in SWEEP_SIM_KEYS if k in options_schema(SimConfig))} "
+             "as keys)"),
+            (SolverConfig, "solver", "SolverConfig: the NMPC's solver (SimConfig(solver=...); a "
+             f"sweep config takes "
+             f"{', '.join(k for k in SWEEP_SIM_KEYS if k in options_schema(SolverConfig))})"),
             (TuneConfig, "tune", "a tune config (`quadjax tune`)"),
         ):
             lines += [f"options of {where}: name, default, rule, doc:"]
@@ -787,7 +809,8 @@ def _parser():
         p.add_argument(
             "--force",
             action="store_true",
-            help=f"replace a directory holding another run (deletes its contents); {what}",
+            help=f"replace a directory holding another run (deletes its contents, never this "
+            f"command's inputs); {what}",
         )
         p.add_argument(
             "--no-cache",
@@ -891,7 +914,12 @@ def _parser():
     pl.add_argument("dir", help="the sweep's --out directory")
     pl.add_argument("--metric", default="steady_altitude_error_m", help="data variable to plot")
     pl.add_argument("--x", default=None, help="dimension on the x axis (default: every swept one)")
-    pl.add_argument("--y", default=None, help="second dimension of the heatmap and success map")
+    pl.add_argument(
+        "--y",
+        default=None,
+        help="second dimension of the heatmap and success map (with --x or alone; the other from "
+        "the swept ones)",
+    )
     pl.add_argument(
         "--select",
         action="append",
@@ -933,7 +961,11 @@ def _parser():
         help="comma-separated scalar scenario() overrides (default mass_factor,rho,speed,l1_cutoff,l1_a)",
     )
     se.add_argument(
-        "--metrics", default="", help="comma-separated run_metrics names (default: all)"
+        "--metrics",
+        default="",
+        help="comma-separated run_metrics names (default: the continuous ones, "
+        + ", ".join(tuning.SENSITIVITY_METRICS)
+        + ")",
     )
     se.add_argument("--duration", type=float, default=6.0, help="seconds (default 6)")
     se.add_argument("--horizon", type=int, default=50, help=_help(SolverConfig, "horizon", 50))
@@ -1006,6 +1038,11 @@ def main(argv=None) -> int:
         message = " ".join(str(e).split())
         print(f"quadjax {args.command}: error: {message}", file=sys.stderr)
         return 2
+    except OSError as e:  # the machine's: a full disk, a file that vanished (what was written stays)
+        if os.environ.get("QUADJAX_TRACEBACK") == "1":
+            raise
+        print(f"quadjax {args.command}: error: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

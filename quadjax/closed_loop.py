@@ -591,10 +591,29 @@ def simulate(scenario: Scenario, config: SimConfig = SimConfig(), progress=None)
     Raises:
       ValueError: a ``measurement_delay`` that is not an integer >= 0 below ``config.steps``.
     """
+    _check_arguments("simulate", scenario, config)
+    if np.ndim(scenario.x0) != 1:
+        raise ValueError(
+            f"simulate: scenario.x0 has shape {np.shape(scenario.x0)}: a stacked batch of "
+            f"scenarios runs with simulate_batch"
+        )
     # the delay checked first: a bad one is refused before the kernels are built and checked
     config = fit_delay(config, scenario.env.measurement_delay)
     config = config.resolve(scenario.nmpc.prediction_model, scenario.x0.dtype)
     return _simulate_jit(scenario, config, progress)
+
+
+def _check_arguments(where, scenario, config):
+    if not isinstance(scenario, Scenario):
+        raise TypeError(
+            f"{where}: scenario is a {type(scenario).__name__}, not a Scenario "
+            f"(quadjax.scenario(name, ...))"
+        )
+    if not isinstance(config, SimConfig):
+        raise TypeError(
+            f"{where}: config is a {type(config).__name__}, not a SimConfig "
+            f"(quadjax.SimConfig(steps=..., horizon=...))"
+        )
 
 
 def simulate_batch(
@@ -635,6 +654,13 @@ def simulate_batch(
     Raises:
       ValueError: a ``measurement_delay`` that is not an integer >= 0 below ``config.steps``.
     """
+    _check_arguments("simulate_batch", scenarios, config)
+    if np.ndim(scenarios.x0) != 2:
+        raise ValueError(
+            f"simulate_batch: scenarios.x0 has shape {np.shape(scenarios.x0)}, not (B, state): "
+            f"stack the scenarios first (quadjax.scenarios([...]) or quadjax.scenarios.stack); "
+            f"one scenario runs with simulate"
+        )
     batch = jax.tree.leaves(scenarios)[0].shape[0]
     model, dtype = scenarios.nmpc.prediction_model, scenarios.x0.dtype
     config = fit_delay(config, scenarios.env.measurement_delay).resolve(model, dtype, batch)

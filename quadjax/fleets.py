@@ -184,6 +184,20 @@ def _check_positive(owner, name, v):
              else "transfer_speed > 0 (m/s)")
 
 
+def _host_vector(owner, name, v, shape, what):
+    """``v`` as a finite float array of ``shape`` (a scalar broadcast to it), ``ValueError``
+    naming ``name`` otherwise."""
+    try:
+        a = np.asarray(v, dtype=float)
+    except (TypeError, ValueError):
+        fail(owner, name, v, f"a number or an array of shape {shape} ({what})")
+    if a.shape not in ((), shape):
+        fail(owner, name, a.tolist(), f"a number or an array of shape {shape} ({what})")
+    if not np.all(np.isfinite(a)):
+        fail(owner, name, a.tolist(), "finite")
+    return np.broadcast_to(a, shape)
+
+
 def _check_array(owner, name, v, shape, what):
     a = np.asarray(v, dtype=float) if concrete(v) is not None else None
     if a is None:
@@ -264,8 +278,9 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
         c = concrete(cfg[k])
         if c is not None and not c >= 0:
             fail(owner, k, c.tolist(), f"{k} >= 0")
-    half = np.asarray(overrides.get("platform_half_size", DEFAULTS["platform_half_size"]), float)
-    half = np.broadcast_to(half, (2,))
+    half = _host_vector(owner, "platform_half_size",
+                        overrides.get("platform_half_size", DEFAULTS["platform_half_size"]), (2,),
+                        "m, the deck's half sizes")
     if cfg["pads"] is None:
         pads = pad_layout(n, half)
     else:
@@ -308,7 +323,8 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
     if jitter > 0:
         draws = np.random.default_rng(int(seed)).normal(0.0, jitter, (n, 2))
         starts = starts + np.concatenate([draws, np.zeros((n, 1))], axis=1)
-    base_offset = np.asarray(overrides.pop("start_offset", (0.0, 0.0, 0.0)), float)
+    base_offset = _host_vector(owner, "start_offset", overrides.pop("start_offset", (0.0, 0.0, 0.0)),
+                               (3,), "m")
     built = []
     for i in range(n):
         kw = {**overrides, **per[i]}

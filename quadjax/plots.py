@@ -443,14 +443,15 @@ def write_sweep_figures(ds, out_dir, metric="steady_altitude_error_m", x=None, y
 
     ``metric`` against every swept dimension (or ``x``), one line per horizon when there are
     several; with two swept dimensions or more, a heatmap of ``metric`` and a landing-success map
-    over the first two (or ``x`` and ``y``).
+    over ``x`` and ``y``, a missing one taken from the other swept dimensions in order.
 
     Args:
       ds: a sweep's ``xarray.Dataset``.
       out_dir: the directory the PNG files are written to.
       metric: the data variable to plot.
       x: ``None`` (every swept dimension) or one dimension.
-      y: ``None`` or the heatmap's second dimension.
+      y: ``None`` or the heatmap's second dimension (with ``x`` ``None``, the first is the
+        first other swept dimension).
       select: ``None`` or a mapping ``{dimension: value}`` for the other dimensions.
 
     Returns:
@@ -461,6 +462,8 @@ def write_sweep_figures(ds, out_dir, metric="steady_altitude_error_m", x=None, y
     if ds.sizes["horizon"] > 1:
         swept.append("horizon")
     _check_dims(ds, x, y)
+    if x is not None and x == y:
+        raise ValueError(f"plot: x and y are both {x!r}: the heatmap needs two dimensions")
     paths = []
     hue = "horizon" if ds.sizes["horizon"] > 1 else None
     for d in [x] if x is not None else swept:
@@ -471,7 +474,10 @@ def write_sweep_figures(ds, out_dir, metric="steady_altitude_error_m", x=None, y
         fig.savefig(p, dpi=110)
         plt.close(fig)
         paths.append(p)
-    pair = [x, y] if x is not None and y is not None else swept[:2]
+    # the heatmap's pair: x and y where given, the first other swept dimensions for the rest
+    rest = iter(d for d in swept if d not in (x, y))
+    pair = [d if d is not None else next(rest, None) for d in (x, y)]
+    pair = pair if None not in pair else []
     if len(pair) == 2:
         for name, fn in (
             ("heatmap", lambda ax: plot_sweep_heatmap(ds, metric, *pair, select=select, ax=ax)),

@@ -71,7 +71,9 @@ BAD_REPRODUCE = st.one_of(
     st.tuples(st.just("--horizon"), st.integers(max_value=0).map(str)),
     st.tuples(st.just("--l1-substeps"), st.integers(max_value=0).map(str)),
     st.tuples(st.just("--samples"), st.integers(max_value=-1).map(str)),
+    st.tuples(st.just("--samples"), st.just("1")),  # one perturbed copy: no probability
     st.tuples(st.just("--seed"), st.integers(max_value=-1).map(str)),
+    st.tuples(st.just("--seed"), st.integers(min_value=2**32).map(str)),  # past a PRNG key
     st.tuples(st.just("--devices"), st.integers(max_value=-1).map(str)),
     st.tuples(st.just("--duration"), BAD_DURATIONS.map(repr)),
     st.tuples(st.just("--scenarios"), st.sampled_from(["nope", "hover,nope", "hover,hover"])),
@@ -221,6 +223,61 @@ def test_rundir_states(tmp_path):
         rundir.check(foreign, "tune", {}, force=True)
 
 
+def test_force_never_deletes_the_commands_inputs(tmp_path, capsys):
+    """``--force`` replaces the run in --out, not what the command reads: a sweep plotted into its
+    own directory, a config or weights file inside --out."""
+    sw = _fake_sweep(tmp_path / "sw")
+    assert cli.main(["plot", str(sw), "--out", str(sw), "--force"]) == 2
+    assert "an input of this command" in _error_line(capsys, "plot")
+    assert (sw / "results.nc").is_file()
+    d = tmp_path / "d"
+    d.mkdir()
+    (d / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="holds .*tune.toml.*an input"):
+        rundir.check(d, "tune", {}, force=True, inputs=[d / "tune.toml"])
+    with pytest.raises(ValueError, match="an input"):
+        rundir.check(d, "tune", {}, force=True, inputs=[d])
+    assert rundir.check(d, "tune", {}, force=True, inputs=[tmp_path / "tune.toml", None]) == "replace"
+
+
+def test_unwritable_out_and_unreadable_sweep_are_one_line(tmp_path, capsys):
+    """An --out that cannot be made (below a file) and a results.nc that is not netCDF are one
+    line naming the path, not an OSError's traceback; a sweep's results.nc itself may be DIR."""
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(ValueError, match="--out .*cannot be written"):
+        rundir.prepare(f / "sub", "tune", {})
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "results.nc").write_text("not netCDF")
+    assert cli.main(["plot", str(bad)]) == 2
+    assert "not a readable sweep result" in _error_line(capsys, "plot")
+    sw = _fake_sweep(tmp_path / "sw")
+    assert cli.main(["plot", str(sw / "results.nc")]) == 0
+    assert any(p.suffix == ".png" for p in (sw / "plots").iterdir())
+
+
+def test_plot_select_reads_bools_as_words(tmp_path, monkeypatch):
+    """``--select ge=False`` selects False (``bool("False")`` is True)."""
+    dims = ["ge", "horizon", "sample"]
+    ds = xr.Dataset(
+        {"steady_altitude_error_m": (dims, np.ones((2, 1, 2))),
+         "outcome": (dims, np.zeros((2, 1, 2), dtype=np.int64))},
+        coords=dict(ge=[False, True], horizon=[6], sample=[0, 1]),
+        attrs=dict(fingerprint="bools"),
+    )
+    (tmp_path / "s").mkdir()
+    ds.to_netcdf(tmp_path / "s" / "results.nc", engine="h5netcdf")
+    seen = []
+    monkeypatch.setattr(
+        "quadjax.plots.write_sweep_figures", lambda ds, out, **kw: seen.append(kw["select"]) or []
+    )
+    for word, value in (("False", False), ("false", False), ("0", False), ("True", True)):
+        assert cli.main(["plot", str(tmp_path / "s"), "--select", f"ge={word}", "--force"]) == 0
+        assert seen[-1] == {"ge": value}, word
+    assert cli.main(["plot", str(tmp_path / "s"), "--select", "ge=maybe"]) == 2
+
+
 def test_force_refuses_the_working_directory(tmp_path, monkeypatch):
     (tmp_path / "notes.txt").write_text("mine")
     monkeypatch.chdir(tmp_path)
@@ -303,6 +360,31 @@ def test_bad_plot_arguments_are_one_line(tmp_path, capsys, extra, words):
     line = _error_line(capsys, "plot")
     assert all(w in line for w in words), line
     assert not (sweep_dir / "plots").exists()
+
+
+def test_plot_heatmap_pair_from_x_or_y_alone(tmp_path, capsys):
+    """A lone --x or --y takes its slot of the heatmap's pair; the other is the next swept one."""
+    rng = np.random.default_rng(1)
+    dims = ["rho", "mass", "horizon", "sample"]
+    ds = xr.Dataset(
+        {
+            "steady_altitude_error_m": (dims, rng.uniform(0, 1e-2, (2, 3, 1, 2))),
+            "settling_time_s": (dims, rng.uniform(2, 4, (2, 3, 1, 2))),
+            "outcome": (dims, np.zeros((2, 3, 1, 2), dtype=np.int64)),
+        },
+        coords=dict(rho=[4.0, 8.6], mass=[0.03, 0.04, 0.05], horizon=[6], sample=[0, 1]),
+        attrs=dict(fingerprint="pair"),
+    )
+    (tmp_path / "s").mkdir()
+    ds.to_netcdf(tmp_path / "s" / "results.nc", engine="h5netcdf")
+    for extra, pair in ((["--y", "rho"], "mass_rho"), (["--x", "mass"], "mass_rho"), ([], "rho_mass")):
+        out = tmp_path / f"plots{len(extra)}{pair}{extra[:1]}"
+        assert cli.main(["plot", str(tmp_path / "s"), "--out", str(out), *extra]) == 0
+        names = {p.name for p in out.iterdir()}
+        assert {f"heatmap_{pair}_steady_altitude_error_m.png", f"success_{pair}.png"} <= names
+    capsys.readouterr()
+    assert cli.main(["plot", str(tmp_path / "s"), "--x", "rho", "--y", "rho"]) == 2
+    assert "two dimensions" in _error_line(capsys, "plot")
 
 
 def test_plot_directory_of_another_sweep(tmp_path, capsys):

@@ -52,6 +52,20 @@ def test_unknown_scenario_and_bad_overrides():
     assert composed.horizon == composed.solver.horizon == 9
 
 
+def test_simulate_refuses_what_is_not_its_input():
+    """A config that is not a SimConfig, and a batch where one scenario is expected (or the
+    reverse), fail at once naming what to pass, not inside the trace."""
+    sc = qj.scenario("landing_l1_ge")
+    with pytest.raises(TypeError, match="config is a str, not a SimConfig"):
+        qj.simulate(sc, "abc")
+    with pytest.raises(TypeError, match="scenario is a dict, not a Scenario"):
+        qj.simulate({"x0": 1.0}, CFG)
+    with pytest.raises(ValueError, match="simulate_batch: scenarios.x0 has shape \\(13,\\).*stack"):
+        qj.simulate_batch(sc, CFG)
+    with pytest.raises(ValueError, match="simulate: scenario.x0 has shape \\(2, 13\\).*simulate_batch"):
+        qj.simulate(qj.scenarios(["hover", "landing_nmpc"]), CFG)
+
+
 def test_config_is_static():
     assert jax.tree.leaves(CFG) == []
     assert jax.tree.leaves(CFG.solver) == []

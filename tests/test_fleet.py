@@ -101,6 +101,9 @@ def test_pad_layout_fits_the_deck_and_keeps_its_pitch():
         (dict(n=2, vehicles=[{}]), "vehicles"),
         (dict(n=2, mission="hover"), "mission"),
         (dict(n=2, scheme="sequential"), "scheme"),
+        (dict(n=2, start_offset=[0.1, 0.2]), "start_offset"),  # `quadjax fleet --set` values
+        (dict(n=2, platform_half_size="abc"), "platform_half_size"),
+        (dict(n=2, platform_half_size=[0.5, 0.5, 0.5]), "platform_half_size"),
     ],
 )
 def test_bad_fleets_fail_naming_the_field(kw, field):
