@@ -869,8 +869,9 @@ def _parser():
         type=int,
         default=1,
         help="CPU devices to shard the scenarios over (default 1: one device, results independent "
-        "of the machine's core count; 0: one per core, ~15%% faster on 2 cores; ignored if "
-        "XLA_FLAGS already sets a host device count)",
+        "of the machine's core count; 0: one per core, which changes the last bits and is no "
+        "faster where the native kernels already use every core; ignored if XLA_FLAGS already "
+        "sets a host device count)",
     )
     sw = sub.add_parser(
         "sweep",
