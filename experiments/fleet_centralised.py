@@ -59,7 +59,7 @@ def main(argv=None):
         "# Centralised against distributed plans at one instant",
         "",
         f"`python experiments/fleet_centralised.py --horizon {args.horizon}` (float64, 2-core CPU; "
-        "the time includes compiling). Two vehicles 0.3 m apart, 0.55 m above the deck, each bound "
+        "the time includes compiling). Two vehicles 0.3 m apart, 0.55 m above the ground (0.30 m above the deck), each bound "
         "for the pad on the other's side; the plans' least distance must be at least 0.25 m "
         "(separation 0.2 m + margin 0.05 m).",
         "",

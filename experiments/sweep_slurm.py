@@ -26,7 +26,9 @@ HERE = pathlib.Path(__file__).resolve().parent
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--config", default=str(HERE / "sweep_example.toml"))
+    parser.add_argument(
+        "--config", default=str(HERE.parent / "quadjax" / "examples" / "sweep_example.toml")
+    )
     parser.add_argument("--out", default="out/sweep_slurm")
     parser.add_argument("--jobs", type=int, default=8, help="SLURM jobs, one worker each")
     parser.add_argument("--cpus", type=int, default=8, help="cores per job (default 8)")

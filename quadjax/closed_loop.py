@@ -456,17 +456,20 @@ def cooperative_step(sc: Scenario, config: SimConfig, state: LoopState, k):
     return LoopState(v_next, nm_next, g_next), out
 
 
-def loop_init(sc: Scenario, config: SimConfig) -> LoopState:
+def loop_init(sc: Scenario, config: SimConfig, p_ref0=None) -> LoopState:
     """The loop's state at ``t = 0``: the plant at ``sc.x0`` flying, the rotors at the plant's
     hover thrust (the starts are at rest), the L1 at rest, the controller's memory from a
-    converged solve (``config.init_iters`` iterations) and the first measurement."""
+    converged solve (``config.init_iters`` iterations) towards the first reference ``p_ref0``
+    (default: the landing target above the deck's centre; a fleet's vehicle passes its own) and
+    the first measurement."""
     dtype = sc.x0.dtype
     solver_cfg = config.solver
     if sc.ugv0 is not None:
         nm0 = cooperative_init(sc.x0, sc.ugv0, sc.env, sc.landing_height, sc.nmpc, sc.model,
                                sc.ts, solver_cfg, config.init_iters)
     else:
-        p_ref0 = landing_target(jnp.zeros((), dtype), sc.env, sc.landing_height)
+        if p_ref0 is None:
+            p_ref0 = landing_target(jnp.zeros((), dtype), sc.env, sc.landing_height)
         nm0 = nmpc_init(sc.x0, p_ref0, sc.nmpc, sc.model, sc.ts, solver_cfg, config.init_iters)
     if isinstance(sc.nmpc.prediction_model, DisturbedModel):
         nm0 = eqx.tree_at(lambda s: s.disturbance, nm0, jnp.zeros(3, dtype),

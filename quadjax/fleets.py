@@ -325,16 +325,33 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
         starts = starts + np.concatenate([draws, np.zeros((n, 1))], axis=1)
     base_offset = _host_vector(owner, "start_offset", overrides.pop("start_offset", (0.0, 0.0, 0.0)),
                                (3,), "m")
+    own_offsets = [_host_vector(owner, f"vehicles[{i}].start_offset",
+                                per[i].get("start_offset", (0.0, 0.0, 0.0)), (3,), "m")
+                   for i in range(n)]
+    if mission == "takeoff":  # every vehicle starts on its pad: a start setting would do nothing
+        moved = [(k, v) for k, v, on in (
+            ("start_offset", base_offset.tolist(), np.any(base_offset)),
+            ("start_offsets", cfg["start_offsets"], cfg["start_offsets"] is not None),
+            ("start_jitter", jitter, jitter > 0),
+            ("vehicles[i].start_offset", [o.tolist() for o in own_offsets],
+             any(map(np.any, own_offsets))),
+        ) if on]
+        if moved:
+            fail(owner, moved[0][0], moved[0][1], "unset (0) for mission = 'takeoff': the "
+                 "vehicles start on their pads")
     built = []
     for i in range(n):
         kw = {**overrides, **per[i]}
-        if mission == "landing":
-            off = base_offset + starts[i]
+        if mission == "landing":  # the formation's offset, the vehicle's start and its own offset
+            off = base_offset + starts[i] + own_offsets[i]
             kw["start_offset"] = tuple(off.tolist()) if np.any(off) else (0.0, 0.0, 0.0)
         try:
             built.append(scenario(name, **kw))
         except (ValueError, TypeError) as e:
             raise type(e)(f"fleet(): vehicle {i}: {e}") from None
+    if built[0].ugv0 is not None:
+        fail(owner, "cooperative", True, "False: a fleet's vehicles follow the UGV (its loop "
+             "plans no UGV input)")
     vs = stack(built) if n > 1 else jax.tree.map(lambda a: a[None], built[0])
     dtype = vs.x0.dtype
     if cfg["stations"] is None:
@@ -509,8 +526,11 @@ def _fleet_init(fl: FleetScenario, config: SimConfig):
     plans = jnp.broadcast_to(vs.x0[:, None, LAYOUT.position], (fl.size, N + 1, 3))
     flying = jnp.ones(fl.size, bool)
     active = yield_to(fl, jnp.ones(fl.size, bool), flying)
-    loops = jax.vmap(loop_init, in_axes=(0, None))(with_fleet_constraints(fl, plans, active),
-                                                  config)
+    # each vehicle's solver starts towards its own first reference (its pad or hold point), which
+    # the first step's velocity estimate (4.2.13) then differences against: no jump at k = 0
+    first = vehicle_targets(fl, jnp.zeros((), vs.x0.dtype))
+    loops = jax.vmap(loop_init, in_axes=(0, None, 0))(with_fleet_constraints(fl, plans, active),
+                                                     config, first)
     return eqx.tree_at(lambda s: s.nmpc.plan, loops, plans, is_leaf=lambda a: a is None)
 
 

@@ -124,7 +124,8 @@ def nmpc_params(
     n, m = prediction_model.state_dim, prediction_model.input_dim
     if isinstance(u_ref, str):
         if u_ref == "hover":
-            u_ref = jnp.full(m, hover_thrust(vehicle), default_float())
+            # the rotors at hover thrust; any further inputs (a UGV's) at zero
+            u_ref = jnp.zeros(m, default_float()).at[:4].set(hover_thrust(vehicle))
         elif u_ref == "zero":
             u_ref = jnp.zeros(m)
         else:

@@ -86,13 +86,16 @@ class SolverConfig(eqx.Module):
     mode: ``"converge"`` (iterate to ``rtol``) or ``"rti"`` (exactly ``rti_iters`` iterations, the
     real-time-iteration scheme for warm-started closed loops). rtol: relative predicted-decrease
     tolerance. boxqp_iters: projected-Newton iterations per stage QP. linearize: where the dynamics
-    and cost Jacobians are taken: ``"stages"`` (all stages at once; fastest for a single solve) or
-    ``"sweep"`` (stage by stage inside the backward Riccati sweep; faster under ``vmap`` over ~16
-    instances or more, where the all-at-once arrays fall out of cache). batch_branches: under
+    and cost Jacobians are taken: ``"stages"`` (all stages at once; fastest for a single solve),
+    ``"scan"`` (one stage per step of a ``lax.scan`` before the sweep; a model's own stage
+    Jacobian kernel, where it has one, still takes all stages at once), ``"sweep"`` (stage by
+    stage inside the backward Riccati sweep; faster under ``vmap`` over ~16 instances or more,
+    where the all-at-once arrays fall out of cache) or ``"auto"`` (decided by :meth:`resolve`
+    from the batch size). batch_branches: under
     ``vmap``, run a branch's expensive path only when some lane needs it (a rejected full step, a
     stage QP with an active bound, an unfinished solve); ``False`` runs every path for every lane,
     as ``vmap`` of ``lax.cond`` does (slower in batches; see docs/performance.md). riccati: how the backward Riccati sweep runs: ``"native"`` (the compiled C++ kernel of
-    ``quadjax.mpc.native``; needs ``linearize="stages"`` and the CPU), ``"jax"`` (``jax.numpy``,
+    ``quadjax.mpc.native``; needs ``linearize="stages"`` or ``"scan"`` and the CPU), ``"jax"`` (``jax.numpy``,
     any backend) or ``"auto"`` (native when ``linearize="stages"``, the default backend is the CPU
     and the kernel builds; else jax). The same numbers to round-off; derivatives always go through
     the ``jax.numpy`` sweep. riccati_blocks: under ``vmap`` the native sweep runs blocks of 8

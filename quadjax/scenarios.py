@@ -531,6 +531,13 @@ def scenario_spec(name: str, *, prediction: str = "stock",
         raise ValueError("scenario(): delay_aware=True is not implemented for cooperative=True")
     if chosen == "cooperative":
         check_cooperative("scenario()", own["kind"])
+        for key in ("min_altitude", "speed_limit"):
+            if cfg.get(key) is not None:  # the joint state holds p - c and v - v_deck
+                raise ValueError(
+                    f"scenario(): {key} is a world-frame constraint and cooperative=True plans "
+                    "the position and velocity relative to the deck; use deck_margin / tilt_limit, "
+                    "or the leader-follower prediction"
+                )
     return ScenarioSpec(name, own, cfg, both, model_kw, plant_kw, chosen, prediction_model,
                         plant_model, bool(delay_aware), frozenset(overrides))
 

@@ -639,7 +639,7 @@ SENSITIVITY_METRICS = (
 
 def sensitivity(name, wrt, metrics=None, *, config=None, **overrides):
     """``d metric / d parameter`` of one closed-loop run, forward mode, as an ``xarray.DataArray``
-    with dimensions ``(metric, parameter)`` (attribute ``values``: the metrics themselves).
+    with dimensions ``(metric, parameter)`` (coordinate ``value``: the metrics themselves).
 
     ``name``: a scenario of ``SCENARIOS``; ``wrt``: scalar ``scenario()`` overrides (``rho``,
     ``speed``, ``mass_factor``, ``l1_cutoff``, ``plant_drag``, ...), taken at their values in

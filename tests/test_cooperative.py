@@ -123,6 +123,10 @@ def test_cooperative_bad_input():
         qj.scenario("landing_nmpc", cooperative=True, lag_aware=True)
     with pytest.raises(ValueError, match=r"ugv_model\(\): yaw_rate_max"):
         ugv_model(yaw_rate_max=-1.0)
+    # world-frame constraints would read the deck-relative slots of the joint state
+    for key in ("min_altitude", "speed_limit"):
+        with pytest.raises(ValueError, match=f"{key} is a world-frame constraint"):
+            qj.scenario("landing_nmpc", cooperative=True, **{key: 0.1})
 
 
 def test_field_and_relative_state_are_the_literal_slices_to_the_bit():

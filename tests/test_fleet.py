@@ -8,6 +8,7 @@ the same fleet without coordination (which comes closer than the separation: the
 the same fleets without it.
 """
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -104,11 +105,28 @@ def test_pad_layout_fits_the_deck_and_keeps_its_pitch():
         (dict(n=2, start_offset=[0.1, 0.2]), "start_offset"),  # `quadjax fleet --set` values
         (dict(n=2, platform_half_size="abc"), "platform_half_size"),
         (dict(n=2, platform_half_size=[0.5, 0.5, 0.5]), "platform_half_size"),
+        # a take-off starts on the pads: a start setting would silently do nothing
+        (dict(n=2, mission="takeoff", start_jitter=0.1), "start_jitter"),
+        (dict(n=2, mission="takeoff", start_offset=(1.0, 0.0, 0.0)), "start_offset"),
+        (dict(n=2, mission="takeoff", start_offsets=[[0.0, 0.0, 1.0]] * 2), "start_offsets"),
+        (dict(n=2, mission="takeoff", vehicles=[{"start_offset": (0.1, 0.0, 0.0)}, {}]),
+         "start_offset"),
+        (dict(n=2, cooperative=True), "cooperative"),  # the fleet's loop plans no UGV input
     ],
 )
 def test_bad_fleets_fail_naming_the_field(kw, field):
     with pytest.raises((ValueError, TypeError), match=field):
         qj.fleet("landing_l1_ge", **kw)
+
+
+def test_a_vehicles_own_start_offset_adds_to_the_formations():
+    """``vehicles[i]["start_offset"]`` moves vehicle i from its place in the formation (it was
+    overwritten by the formation's offset)."""
+    plain = np.asarray(qj.fleet("landing_l1_ge", n=2).vehicles.x0)
+    moved = np.asarray(qj.fleet("landing_l1_ge", n=2,
+                                vehicles=[{"start_offset": (0.3, -0.2, 0.1)}, {}]).vehicles.x0)
+    np.testing.assert_allclose(moved[0, :3] - plain[0, :3], [0.3, -0.2, 0.1], atol=1e-12)
+    np.testing.assert_array_equal(moved[1], plain[1])
 
 
 def test_bad_vehicle_override_names_the_vehicle():
@@ -161,6 +179,28 @@ def test_fleet_of_one_is_the_single_vehicle_loop_to_the_bit():
                                       np.asarray(getattr(single, name)), err_msg=name)
 
 
+@pytest.mark.parametrize("mission", ["landing", pytest.param("takeoff", marks=pytest.mark.slow)])
+def test_each_vehicle_starts_towards_its_own_reference(mission):
+    """Each vehicle's controller starts with its own first reference (its pad, or its hold point
+    above it), so the first step's velocity estimate (4.2.13) is the deck's 0.5 m/s; it started
+    from the deck's centre, an estimate of 25-45 m/s that stretched the first horizon 25-45 m."""
+    from quadjax.fleets import _fleet_init
+    from quadjax.reference import estimate_velocity
+
+    fl = qj.fleet("landing_l1_ge", n=4, mission=mission)
+    loops = eqx.filter_jit(_fleet_init)(fl, qj.SimConfig(steps=5, horizon=6, init_iters=3))
+    ts = float(np.asarray(fl.vehicles.ts)[0])
+    np.testing.assert_allclose(np.asarray(loops.nmpc.p_ref_prev),
+                               np.asarray(vehicle_targets(fl, 0.0)), rtol=0, atol=1e-12)
+    v = jax.vmap(estimate_velocity, in_axes=(0, 0, None))(
+        vehicle_targets(fl, ts), loops.nmpc.p_ref_prev, ts)
+    if mission == "landing":  # every vehicle waits or descends with the deck
+        np.testing.assert_allclose(np.asarray(v), np.tile([0.5, 0.0, 0.0], (4, 1)), atol=1e-9)
+    else:  # the first in the order already climbs: at most the deck's and the transfer speed
+        speed = np.linalg.norm(np.asarray(v), axis=1)
+        assert np.all(speed <= 0.5 + float(fl.transfer_speed) + 1e-9), speed
+
+
 @pytest.fixture(scope="module")
 def crossing():
     """The crossing pair with the prioritised scheme and without coordination (one batch
@@ -177,10 +217,10 @@ def test_crossing_paths_keep_the_separation(crossing):
     m = qj.fleet_metrics(tr, fl)
     assert float(m["min_distance_m"]) >= float(fl.separation), float(m["min_distance_m"])
     assert int(m["collisions"]) == 0 and int(m["lost"]) == 0
-    # the paths did cross: vehicle 0 (first in the order) flew across to its pad's side, the
-    # other gave way
+    # the paths did cross: vehicle 0 (first in the order) flew across the deck's axis to its
+    # pad's side, the other gave way
     x = np.asarray(tr.x)
-    assert x[0, 0, 1] > 0.5 and x[0, -1, 1] < -0.2
+    assert x[0, 0, 1] > 0.5 and x[0, -1, 1] < 0.0
     assert x[1, 0, 1] < -0.5
 
 
