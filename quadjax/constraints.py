@@ -26,8 +26,10 @@ positions): the fields it names in ``horizon_fields`` have a leading axis over t
 Built-in: :func:`tilt_limit`, :func:`min_altitude`, :func:`max_altitude`, :func:`above_deck`,
 :func:`speed_limit`; between vehicles (``quadjax.fleets``): :class:`Separation` and
 :class:`DownwashCylinder`. Bad constraints (not a :class:`Constraint`, a value out of range, a ``g`` of
-the wrong shape or not finite at the start, a floor above a ceiling) fail in :func:`check`, which
-every entry point runs before tracing, naming the constraint.
+the wrong shape or not finite at the start, a floor above a ceiling) fail in :func:`check`, naming
+the constraint: ``solve_ocp`` runs all of it before tracing (at its ``x0``); ``nmpc_params`` and
+``scenario()`` check the types and the values (no state to evaluate ``g`` at), so a user
+constraint whose ``g`` has the wrong shape is caught when a closed loop is traced.
 """
 
 from __future__ import annotations

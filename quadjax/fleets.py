@@ -582,12 +582,24 @@ def _fleet_batch_jit(fleets, config, outputs, progress):
     return jax.vmap(lane)(fleets)
 
 
-def _resolve(fl: FleetScenario, config: SimConfig) -> SimConfig:
+def _resolve(fl: FleetScenario, config: SimConfig, where: str, batched: bool) -> SimConfig:
+    if not isinstance(fl, FleetScenario):
+        raise TypeError(f"{where}: fl is a {type(fl).__name__}, not a FleetScenario "
+                        "(quadjax.fleet(name, n, ...))")
+    if not isinstance(config, SimConfig):
+        raise TypeError(f"{where}: config is a {type(config).__name__}, not a SimConfig")
+    if np.ndim(fl.pads) != (3 if batched else 2):
+        raise ValueError(
+            f"{where}: pads has shape {np.shape(fl.pads)}: "
+            + ("stack the fleets first (quadjax.scenarios.stack); one fleet runs with "
+               "simulate_fleet" if batched else
+               "a stacked batch of fleets runs with simulate_fleet_batch")
+        )
     vs = fl.vehicles
     config = config.resolve(vs.nmpc.prediction_model, vs.x0.dtype)
     ts = concrete(vs.ts)  # (n,) of a fleet, (B, n) of a batch
     if ts is not None and np.any(np.ptp(ts, axis=-1) != 0):
-        fail("simulate_fleet()", "ts", ts.tolist(), "one sample time for the whole fleet")
+        fail(where, "ts", ts.tolist(), "one sample time for the whole fleet")
     return fit_delay(config, vs.env.measurement_delay)
 
 
@@ -604,7 +616,7 @@ def simulate_fleet(fl: FleetScenario, config: SimConfig = SimConfig(), progress=
     Returns:
       Trajectory: every vehicle's run, stacked on a leading vehicle axis.
     """
-    return _fleet_jit(fl, _resolve(fl, config), progress)
+    return _fleet_jit(fl, _resolve(fl, config, "simulate_fleet()", False), progress)
 
 
 def simulate_fleet_batch(fleets: FleetScenario, config: SimConfig = SimConfig(), outputs=None,
@@ -613,7 +625,8 @@ def simulate_fleet_batch(fleets: FleetScenario, config: SimConfig = SimConfig(),
     one compiled, vmapped call. ``outputs``: ``None`` (the trajectories, (B, n, ...)) or a
     function ``(Trajectory of one fleet, FleetScenario) -> pytree`` applied inside the compiled
     call (e.g. :func:`fleet_metrics`). A lane's failure stays in its lane."""
-    return _fleet_batch_jit(fleets, _resolve(fleets, config), outputs, progress)
+    return _fleet_batch_jit(fleets, _resolve(fleets, config, "simulate_fleet_batch()", True),
+                            outputs, progress)
 
 
 def fleet_metrics(tr: Trajectory, fl: FleetScenario) -> dict:

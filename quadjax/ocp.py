@@ -426,6 +426,9 @@ def _validate(x0, xref, weights, ts, config, u_init, model):
             fail(own, field, a, f"{field.split('.')[-1]} >= 0")
     if u_init is not None:
         check_shape(own, "u_init", u_init, (N, m), "(horizon inputs)")
+        c = concrete(u_init)
+        if c is not None and not np.all(np.isfinite(c)):
+            fail(own, "u_init", u_init, "finite (no NaN or inf)")
 
 
 def _fused_options(solver, dtype):
@@ -613,19 +616,22 @@ def solve_ocp(
     """Solve the NMPC OCP from ``x0`` tracking ``xref`` with box thrust limits.
 
     Args:
-      x0: (13,) initial state.
-      xref: (N + 1, 13) reference states (N = ``config.horizon``).
+      x0: (n,) initial state (n: the model's states, 13 for the stock model).
+      xref: (N + 1, n) reference states (N = ``config.horizon``).
       weights: ``CostWeights``.
       params: ``QuadParams`` (model and thrust box).
       ts: sample time (s).
       config: ``SolverConfig`` (static).
-      u_init: optional (N, 4) warm start; hover thrust by default.
+      u_init: optional (N, m) warm start (m: the model's inputs, 4 for the stock model); hover
+        thrust by default (a cooperative model's UGV inputs at zero).
       model: the prediction model (:class:`quadjax.QuadrotorModel`, the default, or a subclass).
       constraints: a tuple of :class:`quadjax.constraints.Constraint` (``g <= 0``: state
         constraints on the predicted ``x_1 .. x_N``, input constraints on ``u_0 .. u_{N-1}``),
         met by an augmented Lagrangian around the box-DDP (``SolverConfig``'s ``al_*`` options).
-      multipliers: the augmented Lagrangian's warm start (an earlier solution's ``multipliers``).
-      penalty: the augmented Lagrangian's warm start (an earlier solution's ``penalty``).
+      multipliers: the augmented Lagrangian's warm start (an earlier solution's ``multipliers``);
+        unused without ``constraints``.
+      penalty: the augmented Lagrangian's warm start (an earlier solution's ``penalty``); unused
+        without ``constraints``.
 
     Returns an ``OCPSolution``. Jitted; vmap over ``x0, xref, weights, params, ts, u_init``; reverse-
     and forward-differentiable with respect to them through the unrolled iterations. Structural misuse

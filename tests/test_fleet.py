@@ -129,6 +129,18 @@ def test_a_vehicles_own_start_offset_adds_to_the_formations():
     np.testing.assert_array_equal(moved[1], plain[1])
 
 
+def test_simulate_fleet_refuses_what_is_not_its_input():
+    fl = qj.fleet("landing_l1_ge", n=2)
+    with pytest.raises(TypeError, match="config is a str, not a SimConfig"):
+        qj.simulate_fleet(fl, "abc")
+    with pytest.raises(TypeError, match="not a FleetScenario"):
+        qj.simulate_fleet(qj.scenario("landing_l1_ge"), SHORT)
+    with pytest.raises(ValueError, match="simulate_fleet_batch\\(\\): pads has shape \\(2, 2\\).*stack"):
+        qj.simulate_fleet_batch(fl, SHORT)
+    with pytest.raises(ValueError, match="simulate_fleet\\(\\): pads has shape \\(1, 2, 2\\)"):
+        qj.simulate_fleet(stack([fl]), SHORT)
+
+
 def test_bad_vehicle_override_names_the_vehicle():
     with pytest.raises(ValueError, match="vehicle 1.*mass_factor"):
         qj.fleet("landing_l1_ge", n=2, vehicles=[{}, {"mass_factor": -1.0}])

@@ -425,6 +425,8 @@ def test_bad_input_raises_value_error_naming_the_argument(changes, match):
 def test_bad_u_init_shape_raises():
     with pytest.raises(ValueError, match="u_init"):
         solve_ocp(**_good(), u_init=jnp.zeros((N - 1, 4)))
+    with pytest.raises(ValueError, match="u_init.*finite"):  # as the docstring promises
+        solve_ocp(**_good(), u_init=jnp.full((N, 4), jnp.nan))
 
 
 @pytest.mark.parametrize("horizon", [0, -3])
