@@ -173,6 +173,7 @@ HEAVY = {
         "test_a_failed_or_poisoned_vehicle_leaves_the_others_flying",
         "test_fleet_sweep_is_the_fleets_run_directly",
         "test_fleet_command_writes_its_run",
+        "test_each_vehicle_starts_towards_its_own_reference",
     },
     "test_codegen.py": {
         "test_generated_jacobians_equal_jacfwd_of_the_jax_step",
