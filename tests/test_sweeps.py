@@ -551,6 +551,14 @@ def test_scenarios_of_another_kind_are_a_group_of_their_own():
     assert sweeps.plan.run_structures(*one) == [0, 0]
 
 
+def test_a_delay_not_shorter_than_its_run_is_refused_at_validation():
+    """A delayed scenario in a run too short for its delay fails before anything runs, naming the
+    run (it failed when its chunk was computed)."""
+    with pytest.raises(ValueError, match=r"run 1 \(delay50_aware_l1_ge.*measurement_delay = 5.*4 steps"):
+        sweeps.sweep(dict(MIXED_CONFIG, scenario=["landing_l1_ge", "delay50_aware_l1_ge"],
+                          duration=0.04), None, progress=False)
+
+
 @pytest.mark.parametrize("error", [ValueError("run 1 is bad"), KeyboardInterrupt()])
 def test_the_chunk_in_flight_is_kept_when_the_next_fails_or_is_interrupted(monkeypatch, error):
     """Building the next chunk fails (an invalid run) or the user interrupts: the chunk being

@@ -134,6 +134,17 @@ def check_scenarios(config, runs, kwargs):
             raise type(e)(
                 f"sweep config: {key} = {value!r} gives an invalid scenario: {e}"
             ) from None
+    # every run's measurement delay against its own length (no scenario built: a grid or draw of
+    # the delay, or a delayed scenario in a short run, fails here and not when its chunk runs)
+    base = {name: base_value("measurement_delay", name) for name in config.scenario}
+    for i, (name, _, _, steps) in enumerate(runs):
+        delay = kwargs[i].get("measurement_delay", base[name])
+        if np.ndim(delay) == 0 and np.isfinite(delay) and delay >= steps:
+            raise ValueError(
+                f"sweep config: run {i} ({name}, {kwargs[i] or 'no overrides'}) has "
+                f"measurement_delay = {delay!r} control steps, not shorter than its {steps} steps "
+                f"(duration / ts): lengthen the duration or shorten the delay"
+            )
 
 
 def run_structures(config, runs, kwargs) -> list:
