@@ -37,6 +37,7 @@ from . import reports, rundir
 from .closed_loop import SimConfig, simulate, simulate_core
 from .metrics import METRIC_NAMES, run_metrics
 from .ocp import SolverConfig
+from .options import check as check_options
 from .options import describe, option, options, parse
 from .params import hover_thrust
 from .provenance import provenance
@@ -90,6 +91,11 @@ class TuneConfig:
                            choices=("forward", "reverse"))
     train: tuple = ()  # ((scenario, {overrides}), ...)
     heldout: tuple = ()
+
+    def __post_init__(self):
+        # the declared options' rules, for a TuneConfig built by hand (parse_tune_config, which
+        # builds one from a dict or a TOML file, also checks the parameters and the runs)
+        check_options(self)
 
     @property
     def steps(self) -> int:

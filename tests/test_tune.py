@@ -164,6 +164,13 @@ def test_a_vector_override_is_one_value_and_a_list_of_them_one_run_each():
     assert [kw["wind_force"] for _, kw in two.train] == [[0.0, 0.02, 0.0], [0.01, 0.0, 0.0]]
 
 
+def test_a_tune_config_built_by_hand_checks_its_options():
+    with pytest.raises(ValueError, match="TuneConfig.learning_rate = 0.0"):
+        tune_mod.TuneConfig(learning_rate=0.0)
+    with pytest.raises(ValueError, match="TuneConfig.objective = 'comfort'"):
+        tune_mod.TuneConfig(objective="comfort")
+
+
 def test_heldout_equal_to_train_warns():
     with pytest.warns(UserWarning, match="equals the training set"):
         tune_mod.parse_tune_config(dict(CONFIG, heldout=CONFIG["train"]))
