@@ -75,8 +75,10 @@ def run_metrics(tr: Trajectory, ts):
     metrics of a run that ends before it settles are not read as steady (they keep their values).
     error_growth: RMS |p - p_ref| over the last 2 s over that of the 2 s before (windows of
     ``min(round(2 / ts), samples // 2)`` samples; inf when only the earlier window is exactly zero,
-    1 when both are). diverging (bool): error_growth > ``DIVERGENCE_GROWTH`` and the last window's
-    RMS > ``DIVERGENCE_FLOOR_M``; a run still inside the 5 cm band can be diverging.
+    1 when both are, NaN when either holds a NaN error). diverging (bool): error_growth >
+    ``DIVERGENCE_GROWTH`` and the last window's RMS > ``DIVERGENCE_FLOOR_M``, or a NaN error in the
+    last window; a run still inside the 5 cm band can be diverging. A NaN error counts as outside
+    the 5 cm band for settling_time_s and settled.
 
     Args:
       tr: one run's ``Trajectory`` (no batch axis: ``jax.vmap`` for a batch).
@@ -97,7 +99,7 @@ def run_metrics(tr: Trajectory, ts):
     start_above = p[0, 2] > z_ref[0]
     past = jnp.where(start_above, z_ref - z, z - z_ref)
     overshoot = jnp.maximum(jnp.max(past), 0.0)
-    outside = err >= SETTLE_RADIUS_M
+    outside = ~(err < SETTLE_RADIUS_M)  # a NaN error is outside (as for ``settled``)
     idx = jnp.arange(err.shape[0])
     last_out = jnp.max(jnp.where(outside, idx, -1))
     never = outside[-1]
@@ -126,6 +128,8 @@ def run_metrics(tr: Trajectory, ts):
         jnp.sqrt(ms_last / jnp.where(positive, ms_before, 1.0)),
         jnp.where(ms_last > 0.0, jnp.inf, 1.0),
     )
+    undefined = jnp.isnan(ms_last) | jnp.isnan(ms_before)  # a NaN error in either window
+    growth = jnp.where(undefined, jnp.nan, growth)
     return dict(
         altitude_change_m=jnp.abs(z[0] - z_ref[0]),
         steady_altitude_error_m=steady,
@@ -139,7 +143,8 @@ def run_metrics(tr: Trajectory, ts):
         event_time_s=tr.event_time,
         settled=settled,
         error_growth=growth,
-        diverging=(growth > DIVERGENCE_GROWTH) & (ms_last > DIVERGENCE_FLOOR_M**2),
+        diverging=((growth > DIVERGENCE_GROWTH) & (ms_last > DIVERGENCE_FLOOR_M**2))
+        | jnp.isnan(ms_last),
     )
 
 
@@ -165,6 +170,11 @@ def _record(values) -> dict:
         if rec.get(k) is not None:
             rec[k] = bool(rec[k])
     return rec
+
+
+#: the metrics the claims compare as numbers
+_COMPARED = ("altitude_change_m", "steady_altitude_error_m", "max_overshoot_m",
+             "final_position_error_m", "max_tilt_deg")
 
 
 def _fmt(x, unit="", digits=4):
@@ -210,6 +220,12 @@ def check_claims(metrics: dict) -> dict:
     ``STRICT_READINGS`` (5.4, 5.5), whose strict reading also asks that the NMPC alone survives, as
     the thesis reports; those verdicts carry ``strict_evidence`` too."""
     out = {}
+    # a value that is NaN in the run (None in the records) compares as NaN: the claim fails
+    # rather than the check raising (the times keep None: "never" has a meaning of its own)
+    metrics = {
+        name: {k: (math.nan if v is None and k in _COMPARED else v) for k, v in m.items()}
+        for name, m in metrics.items()
+    }
 
     def have(*names):
         return all(n in metrics for n in names)

@@ -91,6 +91,21 @@ def test_error_growth_edge_cases():
     assert set(zero) == set(METRIC_NAMES)
 
 
+def test_a_nan_error_is_never_settled_and_its_growth_undefined():
+    """NaN errors at the end: no settling time (it read the NaN samples as inside 5 cm), the
+    growth NaN and the run diverging (it was 1 and not diverging); claims on a NaN metric fail
+    rather than raise."""
+    err = jnp.full(601, 0.01).at[-5:].set(jnp.nan)
+    m = run_metrics(_trajectory(err), TS)
+    assert math.isnan(float(m["settling_time_s"])) and not bool(m["settled"])
+    assert math.isnan(float(m["error_growth"])) and bool(m["diverging"])
+    metrics = _base_metrics()
+    metrics["landing_nmpc_ge"]["steady_altitude_error_m"] = None
+    claims = check_claims(metrics)
+    assert not claims["ground_effect_raises_error"]["holds"]
+    assert not claims["l1_removes_ground_effect_error"]["holds"]
+
+
 def _base_metrics():
     base = dict(
         steady_altitude_error_m=1e-6,
