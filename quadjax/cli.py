@@ -352,7 +352,7 @@ def _sweep(args) -> int:
     config = parse_config(dict(raw, dtype=dtype))
     check_size(config, args.allow_large)
     rundir.check(args.out, "sweep", config.to_dict(), force=args.force, run_id=config.fingerprint(),
-                 inputs=[args.config])
+                 inputs=[args.config, raw.get("weights")])
     client, cluster = _dask_client(args) if on_dask else (None, None)
     try:
         if client is None:

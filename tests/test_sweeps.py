@@ -7,6 +7,7 @@ killed part-way and resumed against an uninterrupted one (the same bits); analyt
 """
 
 import hashlib
+import json
 import os
 import pathlib
 import signal
@@ -549,6 +550,45 @@ def test_scenarios_of_another_kind_are_a_group_of_their_own():
         sweeps.run.build_chunk(config, runs, kwargs, [0, 1])
     one = _runs(dict(MIXED_CONFIG, scenario=["landing_l1_ge", "landing_nmpc_ge"]))
     assert sweeps.plan.run_structures(*one) == [0, 0]
+
+
+def test_a_resume_with_the_grid_keys_in_another_order_is_refused(tmp_path):
+    """Swapping two grid keys keeps the fingerprint but reorders the dimensions and the runs: a
+    resume refuses it (it resumed, each chunk's results landing on other grid points)."""
+    grid = dict(l1_cutoff=[5.0, 15.0], l1_a=[1.0, 10.0])
+    a = sweeps.parse_config(dict(scenario="landing_l1_ge", grid=grid))
+    b = sweeps.parse_config(dict(scenario="landing_l1_ge", grid=dict(reversed(grid.items()))))
+    assert a.fingerprint() == b.fingerprint()
+    out, _ = sweeps.store.prepare_out(tmp_path / "s", a, False, "cpu")
+    sweeps.store.prepare_out(out, a, False, "cpu")  # the same order resumes
+    with pytest.raises(ValueError, match="grid keys in the order \\['l1_cutoff', 'l1_a'\\]"):
+        sweeps.store.prepare_out(out, b, False, "cpu")
+
+
+def test_resume_reads_only_the_metrics_the_code_has_and_warns_on_other_versions(tmp_path):
+    path = tmp_path / "c.npz"
+    np.savez(path, runs=np.array([0, 1]), a=np.ones(2), retired=np.zeros(2))
+    assert set(sweeps.store.load_chunk(path, [0, 1], ("a",))) == {"a"}
+    config = sweeps.parse_config(dict(scenario="landing_l1_ge"))
+    out, _ = sweeps.store.prepare_out(tmp_path / "s", config, False, "cpu")
+    manifest = json.loads((out / "sweep.json").read_text())
+    (out / "sweep.json").write_text(json.dumps(dict(manifest, jax_version="0.0.1")))
+    with pytest.warns(UserWarning, match="other versions \\(jax 0.0.1 ->"):
+        sweeps.store.prepare_out(out, config, False, "cpu")
+
+
+def test_force_spares_the_sweeps_weights_file(tmp_path):
+    from quadjax import rundir
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "tuned.json").write_text("{}")
+    cfg = tmp_path / "s.toml"
+    cfg.write_text(f'scenario = "landing_l1_ge"\nweights = "{out / "tuned.json"}"\n')
+    inputs = sweeps.config.sweep_inputs(str(cfg))
+    assert [str(p) for p in inputs] == [str(cfg), str(out / "tuned.json")]
+    with pytest.raises(ValueError, match="an input of this command"):
+        rundir.check(out, "sweep", {}, force=True, inputs=inputs)
 
 
 def test_a_delay_not_shorter_than_its_run_is_refused_at_validation():

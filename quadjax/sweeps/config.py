@@ -49,6 +49,7 @@ __all__ = [
     "PREDICTIONS",
     "FLEET_NAMES",
     "SWEEP_SIM_KEYS",
+    "sweep_inputs",
     "VECTOR_NAMES",
     "SEED_MAX",
     "run_scenario",
@@ -226,6 +227,8 @@ class SweepConfig:
         return out
 
     def fingerprint(self) -> str:
+        """A hash of ``to_dict()`` (keys sorted: the grid's order is not in it, and a resume checks
+        it against the manifest's, ``store.prepare_out``)."""
         text = json.dumps(self.to_dict(), sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -491,6 +494,20 @@ def parse_config(config) -> SweepConfig:
         mission=mission,
         scheme=scheme,
     )
+
+
+def sweep_inputs(config) -> list:
+    """The files a sweep config reads (its TOML, its ``weights``), which ``--force`` never deletes;
+    a config that does not load gives what it can (``parse_config`` reports the error)."""
+    if isinstance(config, SweepConfig):
+        return []
+    paths = [config] if isinstance(config, (str, os.PathLike)) else []
+    try:
+        table = load_table(config, "sweep config", _TOP_KEYS)
+    except (OSError, ValueError, TypeError):
+        return paths
+    weights = table.get("weights")
+    return paths + ([weights] if isinstance(weights, (str, os.PathLike)) else [])
 
 
 def base_value(name, scenario_name):

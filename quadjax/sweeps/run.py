@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 
@@ -16,7 +15,7 @@ from ..fleets import fleet_metrics, simulate_fleet_batch
 from ..metrics import METRIC_NAMES, run_metrics
 from ..scenarios import stack
 from . import store
-from .config import parse_config
+from .config import parse_config, sweep_inputs
 from .plan import (
     check_scenarios,
     check_size,
@@ -225,8 +224,10 @@ def _cluster_chunks(client, config, runs, kwargs, todo, keep, device):
     try:
         for future in ready:
             item, _ = in_flight.pop(future.key, (None, None))
-            res, where = future.result()
-            future.release()
+            try:
+                res, where = future.result()
+            finally:  # an erred task too: a rerun on this client submits its key afresh
+                future.release()
             if item is None or item[0] in stored:
                 continue
             stored.add(item[0])
@@ -349,7 +350,7 @@ def sweep(
     The dtype of the config must be JAX's current default (``jax_enable_x64`` on for float64):
     set it before any array exists (``quadjax sweep`` does it for you).
     """
-    inputs = [config] if isinstance(config, (str, os.PathLike)) else []  # never deleted by force
+    inputs = sweep_inputs(config)  # the config and its weights: never deleted by force
     config = parse_config(config)
     current = "float64" if jax.config.jax_enable_x64 else "float32"
     if config.dtype != current:

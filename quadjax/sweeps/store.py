@@ -72,7 +72,7 @@ def load_chunk(path: pathlib.Path, indices, names) -> dict | None:
         return None
     with np.load(path) as f:
         if np.array_equal(f["runs"], indices) and set(names) <= set(f.files):
-            return {k: f[k] for k in f.files if k != "runs"}
+            return {k: f[k] for k in names}  # a metric the code no longer has stays out
     return None
 
 
@@ -101,10 +101,26 @@ def prepare_out(out, config, force, device, inputs=()):
     )
     if state == "same" and manifest_path.exists():
         old = json.loads(manifest_path.read_text())
+        order = list(old.get("config", {}).get("grid", {}))  # as written: in the config's order
+        if order and order != [k for k, _ in config.grid]:
+            raise ValueError(
+                f"sweep: --out {str(out)!r} holds this sweep with its grid keys in the order "
+                f"{order}, which orders its dimensions and runs; put the keys back in that order "
+                f"to resume it, or use another --out"
+            )
         if old.get("device") != device:
             warnings.warn(
                 f"sweep: resuming a sweep started on {old.get('device')} on {device}; "
                 f"chunks computed here may differ from the others in the last bits",
+                stacklevel=3,
+            )
+        versions = {"quadjax": (old.get("quadjax_version"), __version__),
+                    "jax": (old.get("jax_version"), jax.__version__)}
+        changed = [f"{k} {a} -> {b}" for k, (a, b) in versions.items() if a is not None and a != b]
+        if changed:
+            warnings.warn(
+                f"sweep: resuming a sweep started with other versions ({', '.join(changed)}); "
+                f"chunks computed here may differ from the others",
                 stacklevel=3,
             )
     chunks.mkdir(parents=True, exist_ok=True)
