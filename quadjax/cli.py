@@ -55,6 +55,7 @@ from .scenarios import (
     scenario,
     scenarios,
     stack,
+    structure_groups,
 )
 from .sweeps import (
     FLEET_NAMES,
@@ -66,6 +67,7 @@ from .sweeps import (
     estimate_seconds,
     load_sweep,
     parse_config,
+    sweep_inputs,
 )
 from .trajectories import save_trajectories
 from .tuning import TuneConfig, load_weights, parse_tune_config
@@ -316,10 +318,7 @@ def _fault_batch(names, weights):
 def _groups(items):
     """``[(indices, stacked scenarios)]``, one per pytree structure (a delay-aware controller's
     scenario is another program than the thesis' controller's)."""
-    order = {}
-    for i, sc in enumerate(items):
-        order.setdefault(jax.tree.structure(sc), []).append(i)
-    return [(idx, stack([items[i] for i in idx])) for idx in order.values()]
+    return [(idx, stack([items[i] for i in idx])) for idx in structure_groups(items)]
 
 
 def _simulate_groups(items, config):
@@ -352,7 +351,7 @@ def _sweep(args) -> int:
     config = parse_config(dict(raw, dtype=dtype))
     check_size(config, args.allow_large)
     rundir.check(args.out, "sweep", config.to_dict(), force=args.force, run_id=config.fingerprint(),
-                 inputs=[args.config, raw.get("weights")])
+                 inputs=sweep_inputs(args.config))
     client, cluster = _dask_client(args) if on_dask else (None, None)
     try:
         if client is None:

@@ -56,7 +56,7 @@ from .dynamics import LAYOUT, position
 from .metrics import SETTLE_RADIUS_M, run_metrics
 from .plant import STATUS, status_codes
 from .reference import landing_target
-from .validation import check_finite, check_real_dtype, concrete, fail
+from .validation import check_finite, check_real_dtype, concrete, fail, is_traced
 
 __all__ = [
     "FleetScenario",
@@ -184,29 +184,21 @@ def _check_positive(owner, name, v):
              else "transfer_speed > 0 (m/s)")
 
 
-def _host_vector(owner, name, v, shape, what):
-    """``v`` as a finite float array of ``shape`` (a scalar broadcast to it), ``ValueError``
-    naming ``name`` otherwise."""
+def _check_array(owner, name, v, shape, what, scalar=False):
+    """``v`` as a finite float array of ``shape`` (``scalar``: a number too, broadcast to it),
+    ``ValueError`` naming ``name`` otherwise; a traced ``v`` is returned as a JAX array."""
+    if is_traced(v):
+        return jnp.asarray(v)
+    rule = f"{'a number or ' if scalar else ''}an array of shape {shape} ({what})"
     try:
         a = np.asarray(v, dtype=float)
-    except (TypeError, ValueError):
-        fail(owner, name, v, f"a number or an array of shape {shape} ({what})")
-    if a.shape not in ((), shape):
-        fail(owner, name, a.tolist(), f"a number or an array of shape {shape} ({what})")
+    except (TypeError, ValueError):  # not numbers, or ragged
+        fail(owner, name, v, rule)
+    if a.shape != shape and not (scalar and a.shape == ()):
+        fail(owner, name, a.tolist(), rule)
     if not np.all(np.isfinite(a)):
         fail(owner, name, a.tolist(), "finite")
-    return np.broadcast_to(a, shape)
-
-
-def _check_array(owner, name, v, shape, what):
-    a = np.asarray(v, dtype=float) if concrete(v) is not None else None
-    if a is None:
-        return jnp.asarray(v)
-    if a.shape != shape:
-        fail(owner, name, a.tolist(), f"an array of shape {shape} ({what})")
-    if not np.all(np.isfinite(a)):
-        fail(owner, name, a.tolist(), "finite")
-    return a
+    return np.broadcast_to(a, shape) if scalar else a
 
 
 def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
@@ -278,9 +270,9 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
         c = concrete(cfg[k])
         if c is not None and not c >= 0:
             fail(owner, k, c.tolist(), f"{k} >= 0")
-    half = _host_vector(owner, "platform_half_size",
+    half = _check_array(owner, "platform_half_size",
                         overrides.get("platform_half_size", DEFAULTS["platform_half_size"]), (2,),
-                        "m, the deck's half sizes")
+                        "m, the deck's half sizes", scalar=True)
     if cfg["pads"] is None:
         pads = pad_layout(n, half)
     else:
@@ -323,10 +315,10 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
     if jitter > 0:
         draws = np.random.default_rng(int(seed)).normal(0.0, jitter, (n, 2))
         starts = starts + np.concatenate([draws, np.zeros((n, 1))], axis=1)
-    base_offset = _host_vector(owner, "start_offset", overrides.pop("start_offset", (0.0, 0.0, 0.0)),
-                               (3,), "m")
-    own_offsets = [_host_vector(owner, f"vehicles[{i}].start_offset",
-                                per[i].get("start_offset", (0.0, 0.0, 0.0)), (3,), "m")
+    base_offset = _check_array(owner, "start_offset", overrides.pop("start_offset", (0.0, 0.0, 0.0)),
+                               (3,), "m", scalar=True)
+    own_offsets = [_check_array(owner, f"vehicles[{i}].start_offset",
+                                per[i].get("start_offset", (0.0, 0.0, 0.0)), (3,), "m", scalar=True)
                    for i in range(n)]
     if mission == "takeoff":  # every vehicle starts on its pad: a start setting would do nothing
         moved = [(k, v) for k, v, on in (

@@ -40,6 +40,7 @@ from .validation import (
 )
 
 __all__ = [
+    "structure_groups",
     "SCENARIOS",
     "FAULT_SCENARIOS",
     "DEFAULTS",
@@ -724,6 +725,16 @@ def _nmpc_constraints(cfg: dict, landing_height, dtype) -> tuple:
 def stack(items) -> Scenario:
     """Stack scenarios along a new leading axis (for ``simulate_batch`` / ``jax.vmap``)."""
     return jax.tree.map(lambda *a: jnp.stack(a), *items)
+
+
+def structure_groups(items) -> list:
+    """The indices of ``items`` (scenarios, or any pytrees) grouped by pytree structure, in order
+    of first appearance: each group can be stacked into one batch (a delay-aware controller's
+    scenario is another program than the thesis' controller's)."""
+    groups = {}
+    for i, sc in enumerate(items):
+        groups.setdefault(jax.tree.structure(sc), []).append(i)
+    return list(groups.values())
 
 
 def scenarios(names=None, **overrides) -> Scenario:

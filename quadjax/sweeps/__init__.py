@@ -57,6 +57,7 @@ from .config import SEED_MAX as SEED_MAX
 from .config import SWEEP_SIM_KEYS as SWEEP_SIM_KEYS
 from .config import base_value as base_value
 from .config import load_table as load_table
+from .config import sweep_inputs as sweep_inputs
 from .plan import MAX_RUNS, check_size, estimate_memory, estimate_seconds, run_table
 from .run import CHUNK_RETRIES as CHUNK_RETRIES
 from .run import FLEET_METRIC_NAMES as FLEET_METRIC_NAMES

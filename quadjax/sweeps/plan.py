@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..closed_loop import SimConfig
-from ..scenarios import DEFAULTS
+from ..scenarios import DEFAULTS, structure_groups
 from .config import SweepConfig, base_value, build_run, parse_config
 
 __all__ = [
@@ -153,16 +153,13 @@ def run_structures(config, runs, kwargs) -> list:
     keywords of its first run), so a sweep over scenarios whose controllers differ in kind (a
     delay-aware or offset-free one beside a plain one) puts them in different groups: their lanes
     cannot share a compiled call."""
-    classes, by_name, out = [], {}, []
+    first = {}  # each scenario name's first run
     for i, run in enumerate(runs):
-        name = run[0]
-        if name not in by_name:
-            tree = jax.tree_util.tree_structure(make_run(config, name, kwargs[i]))
-            if tree not in classes:
-                classes.append(tree)
-            by_name[name] = classes.index(tree)
-        out.append(by_name[name])
-    return out
+        first.setdefault(run[0], i)
+    names = list(first)
+    groups = structure_groups([make_run(config, n, kwargs[first[n]]) for n in names])
+    kind = {names[j]: c for c, group in enumerate(groups) for j in group}
+    return [kind[run[0]] for run in runs]
 
 
 def group_runs(runs, chunk, structures=None):

@@ -81,16 +81,20 @@ def build_chunk(config, runs, kwargs, indices):
                 f"sweep: run {i} ({runs[i][0]}, {_kw_text(kwargs[i])}) gives an invalid "
                 f"scenario: {e}"
             ) from None
-    first = jax.tree_util.tree_structure(built[0])
-    for i, sc in zip(padded, built, strict=True):
-        if jax.tree_util.tree_structure(sc) != first:
-            raise ValueError(
-                f"sweep: run {i} ({runs[i][0]}, {_kw_text(kwargs[i])}) builds a scenario of "
-                f"another structure than run {padded[0]} ({runs[padded[0]][0]}, "
-                f"{_kw_text(kwargs[padded[0]])}): an override that changes the controller's kind "
-                f"cannot be a grid or monte_carlo key beside runs without it; sweep them separately"
-            )
-    return stack(built)
+    try:
+        return stack(built)
+    except (ValueError, TypeError):  # only then look for the run that does not fit the first
+        first = jax.tree_util.tree_structure(built[0])
+        i = next((i for i, sc in zip(padded, built, strict=True)
+                  if jax.tree_util.tree_structure(sc) != first), None)
+        if i is None:  # the same structure: stack's own error says what else differs
+            raise
+        raise ValueError(
+            f"sweep: run {i} ({runs[i][0]}, {_kw_text(kwargs[i])}) builds a scenario of "
+            f"another structure than run {padded[0]} ({runs[padded[0]][0]}, "
+            f"{_kw_text(kwargs[padded[0]])}): an override that changes the controller's kind "
+            f"cannot be a grid or monte_carlo key beside runs without it; sweep them separately"
+        ) from None
 
 
 def _kw_text(kw, limit=200):
