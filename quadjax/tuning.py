@@ -44,6 +44,7 @@ from .provenance import provenance
 from .scenarios import DEFAULTS, SCENARIOS, SETTINGS, override_names, scenario, stack
 from .sweeps.config import VECTOR_NAMES, base_value, load_table
 from .sweeps.run import CHUNK_RETRIES, compile_cache_options
+from .sweeps.store import atomic_save
 from .sweeps.weights import TUNABLE, load_weights
 
 # optax and matplotlib (through quadjax.plots) are imported where a tuning runs, not at module
@@ -430,19 +431,14 @@ def _write_checkpoint(path, run_id, next_iteration, flat, state, best, history):
     """The iterate, the optimiser's state, the best iterate and the history before iteration
     ``next_iteration``, written atomically (a reader sees the whole file or the previous one)."""
     leaves = jax.tree_util.tree_leaves(state)
-    tmp = path.with_name(".tmp-" + path.name)
-    with open(tmp, "wb") as f:
-        np.savez(
-            f,
-            meta=np.asarray(json.dumps(dict(
-                run_id=run_id, next_iteration=next_iteration, best_objective=best[0],
-                best_iteration=best[1], history=history, n_state=len(leaves),
-            ))),
-            flat=np.asarray(flat),
-            best_flat=np.asarray(best[2]),
-            **{f"state_{k}": np.asarray(leaf) for k, leaf in enumerate(leaves)},
-        )
-    os.replace(tmp, path)
+    meta = dict(run_id=run_id, next_iteration=next_iteration, best_objective=best[0],
+                best_iteration=best[1], history=history, n_state=len(leaves))
+    atomic_save(path, dict(
+        meta=np.asarray(json.dumps(meta)),
+        flat=np.asarray(flat),
+        best_flat=np.asarray(best[2]),
+        **{f"state_{k}": np.asarray(leaf) for k, leaf in enumerate(leaves)},
+    ))
 
 
 def _read_checkpoint(path, run_id, state0):
