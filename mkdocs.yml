@@ -14,6 +14,7 @@ nav:
       - Sweeps and Monte-Carlo runs: sweeps.md
       - Tuning and sensitivities: tuning.md
       - Fleets: fleet.md
+      - The controller in a robot's loop: realtime.md
   - Results: results.md
   - Model notes: model_notes.md
   - Performance: performance.md

@@ -7,6 +7,7 @@ from . import constraints, rotations
 from . import generated_model as generated_model  # noqa: I001
 from . import native_model as native_model
 from .closed_loop import STATUS, Scenario, SimConfig, Trajectory, simulate, simulate_batch
+from .controller import Controller
 from .cooperative import CooperativeModel, UGVModel, ugv_model
 from .dynamics import INPUT_DIM, LAYOUT, STATE_DIM, StateLayout, dynamics, hover_state, split_state
 from .environment import (
@@ -63,6 +64,7 @@ scenarios.stack = stack
 del stack
 
 __all__ = [
+    "Controller",
     "FleetScenario",
     "fleet",
     "fleet_metrics",

@@ -25,11 +25,14 @@ import sys
 import time
 import tomllib
 
+import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
 from . import closed_loop, reports, rundir, sweeps, tuning
+from . import compare as compare_runs
 from .closed_loop import STATUS, SimConfig
 from .fleets import (
     FLEET_DEFAULTS,
@@ -39,7 +42,15 @@ from .fleets import (
     fleet_metrics,
     simulate_fleet,
 )
-from .metrics import CLAIMS, METRIC_NAMES, check_claims, claim_probabilities, to_records
+from .metrics import (
+    CLAIMS,
+    METRIC_NAMES,
+    check_claims,
+    claim_probabilities,
+    sensitivity,
+    sensitivity_shifts,
+    to_records,
+)
 from .mpc import native
 from .native_model import LIBRARY
 from .ocp import SolverConfig
@@ -167,17 +178,32 @@ def _reproduce(args) -> int:
         bar.update(max(0, k - seen["k"]))
         seen["k"] = k
 
-    trajs = closed_loop.simulate_batch(batch, config, progress=None if args.quiet else hook)
-    jax.block_until_ready(trajs)
+    # every scenario with its two sensitivity twins (the start moved by +-1e-9 m in x) in the same
+    # batch: a lane's bits do not depend on its neighbours, so the nominal lanes are the runs
+    # that a batch of the scenarios alone (or simulate of one) gives
+    shifts = sensitivity_shifts(batch.x0, batch.x0.dtype)
+    twins = [eqx.tree_at(lambda s: s.x0, batch, batch.x0.at[:, 0].add(d)) for d in shifts]
+    lanes = jax.tree.map(lambda *a: jnp.concatenate(a), batch, *twins)
+    everything = closed_loop.simulate_batch(lanes, config, progress=None if args.quiet else hook)
+    jax.block_until_ready(everything)
     bar.update(steps - seen["k"])
     bar.close()
     t_sim = time.perf_counter() - t0
+    B = len(names)
+    trajs = jax.tree.map(lambda a: a[:B], everything)
 
     metrics = to_records(names, trajs, ts)
     claims = check_claims(metrics)
+    sens = sensitivity(metrics, [
+        to_records(names, jax.tree.map(lambda a, i=i: a[i * B:(i + 1) * B], everything), ts)
+        for i in (1, 2)
+    ])
+    sens["shifts_m"] = list(shifts)
+    for cid, c in claims.items():
+        c["sensitive"] = sens["claims"][cid]["sensitive"]
     prov = provenance()
     with open(os.path.join(args.out, "metrics.json"), "w") as f:
-        json.dump(dict(metrics, provenance=prov), f, indent=2)
+        json.dump(dict(metrics, sensitivity=sens, provenance=prov), f, indent=2)
     with open(os.path.join(args.out, "claims.json"), "w") as f:
         json.dump(dict(claims, provenance=prov), f, indent=2)
     figs = write_figures(names, trajs, args.out)
@@ -186,7 +212,7 @@ def _reproduce(args) -> int:
         "quadjax reproduce: thesis chapter 5", len(names), config.steps, config.horizon,
         _dtype(args), t_sim, prov,
     )
-    summary = reports.reproduce_summary(names, metrics, claims, CLAIMS, SCENARIOS, header)
+    summary = reports.reproduce_summary(names, metrics, claims, CLAIMS, SCENARIOS, header, sens)
     if args.samples:
         summary += _monte_carlo_claims(names, claims, args)
     with open(os.path.join(args.out, "summary.md"), "w") as f:
@@ -1007,10 +1033,37 @@ def _parser():
                  "options", "examples"],
         help="what to list (default: all)",
     )
+    co = sub.add_parser(
+        "compare",
+        help="two reproduce directories: which values moved, by how much, and whether the runs "
+        "agree as two machines should (the same claims, non-sensitive metrics within --rtol)",
+    )
+    co.add_argument("new", help="a `quadjax reproduce` output directory")
+    co.add_argument("base", help="the one to compare it with")
+    co.add_argument("--rtol", type=float, default=compare_runs.RTOL,
+                    help=f"relative tolerance of a non-sensitive metric (default "
+                    f"{compare_runs.RTOL:g}; 0: every value identical)")
+    co.add_argument("--atol", type=float, default=compare_runs.ATOL,
+                    help=f"absolute tolerance next to zero (default {compare_runs.ATOL:g})")
     return parser
 
 
+def _compare(args) -> int:
+    for name in ("--rtol", "--atol"):
+        v = getattr(args, name[2:])
+        if not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"{name} = {v}: a finite number >= 0")
+    result = compare_runs.compare(
+        compare_runs.load_run(args.new), compare_runs.load_run(args.base), args.rtol, args.atol
+    )
+    print(compare_runs.format_comparison(result, (args.new, args.base)))
+    if args.rtol == 0 and args.atol == 0:
+        return 0 if result["identical"] else 1
+    return 0 if result["agree"] else 1
+
+
 COMMANDS = dict(
+    compare=_compare,
     reproduce=_reproduce,
     sweep=_sweep,
     plot=_plot,

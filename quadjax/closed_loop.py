@@ -352,17 +352,40 @@ def plant_substep(sc: Scenario, env: Environment, x, flight: Flight, rotors, u_r
     return x_next, flight, rotors, thrust
 
 
-def l1_substep(sc: Scenario, config: SimConfig, env: Environment, u_mpc, v: VehicleState, i):
-    """One L1 sample ``i`` under the NMPC's command ``u_mpc``: the L1's input
-    (:func:`quadjax.l1.l1_control`), saturation (:func:`saturate`), ``config.plant_substeps``
-    plant steps (:func:`plant_substep`), the L1's predictor (:func:`quadjax.l1.l1_predict`) and
-    the measurement for the next sample. Returns ``(VehicleState, (u_l1, u_sat, thrust))``."""
-    dtype = v.x.dtype
-    dt_l1, dt = _substep_times(sc, config)
-    ring, lag, aware = _delay_line(sc, config)
-    l1s = l1_control(v.l1, v.y, sc.model, sc.l1, dt_l1)
+def l1_command(sc: Scenario, config: SimConfig, l1, y, u_mpc):
+    """The controller's part of an L1 sample before the plant moves: the L1's input from its
+    state ``l1`` and the measurement ``y`` (:func:`quadjax.l1.l1_control`), added to the NMPC's
+    ``u_mpc`` and saturated (:func:`saturate`). Returns ``(l1 state, u_l1, u_sat, u_rotor)``:
+    ``u_sat`` within the controller's box, ``u_rotor`` within the plant's too (the world's)."""
+    dt_l1, _ = _substep_times(sc, config)
+    l1s = l1_control(l1, y, sc.model, sc.l1, dt_l1)
     u_l1 = sc.l1.gain * l1s.u_l1
     u_sat, u_rotor = saturate(u_mpc + u_l1, sc.model, sc.plant)
+    return l1s, u_l1, u_sat, u_rotor
+
+
+def l1_update(sc: Scenario, config: SimConfig, l1s, y, u_sat, u_mpc, buf, i):
+    """The controller's part of an L1 sample ``i`` after the command went out: the L1's predictor
+    (:func:`quadjax.l1.l1_predict`) stepped with the sent command (a delay-aware controller: with
+    the command of the measurement's time, and its command memory in ``buf`` updated). Returns
+    ``(l1 state, buf)``."""
+    dt_l1, _ = _substep_times(sc, config)
+    ring, lag, aware = _delay_line(sc, config)
+    if aware:  # the predictor steps the measurement's time with the command of then
+        ybuf, lbuf, mbuf = buf
+        u_then = jnp.where(lag == 0, u_sat, lbuf[(i - lag) % ring])
+        buf = (ybuf, lbuf.at[i % ring].set(u_sat), mbuf.at[i % ring].set(u_mpc))
+        return l1_predict(l1s, y, u_then, sc.model, sc.l1, dt_l1), buf
+    return l1_predict(l1s, y, u_sat, sc.model, sc.l1, dt_l1), buf
+
+
+def l1_substep(sc: Scenario, config: SimConfig, env: Environment, u_mpc, v: VehicleState, i):
+    """One L1 sample ``i`` under the NMPC's command ``u_mpc``: the controller's
+    :func:`l1_command`, ``config.plant_substeps`` plant steps (:func:`plant_substep`), the
+    controller's :func:`l1_update` and the measurement for the next sample (the world's). Returns ``(VehicleState, (u_l1, u_sat, thrust))``."""
+    dtype = v.x.dtype
+    _, dt = _substep_times(sc, config)
+    l1s, u_l1, u_sat, u_rotor = l1_command(sc, config, v.l1, v.y, u_mpc)
 
     def fly(carry, _):
         x, flight, rotors, _ = carry
@@ -371,14 +394,7 @@ def l1_substep(sc: Scenario, config: SimConfig, env: Environment, u_mpc, v: Vehi
     (xn, flight, rotors, thrust), _ = jax.lax.scan(
         fly, (v.x, v.flight, v.rotors, jnp.zeros(4, dtype)), None, length=config.plant_substeps
     )
-    buf = v.buf
-    if aware:  # the predictor steps the measurement's time with the command of then
-        ybuf, lbuf, mbuf = buf
-        u_then = jnp.where(lag == 0, u_sat, lbuf[(i - lag) % ring])
-        buf = (ybuf, lbuf.at[i % ring].set(u_sat), mbuf.at[i % ring].set(u_mpc))
-        l1s = l1_predict(l1s, v.y, u_then, sc.model, sc.l1, dt_l1)
-    else:
-        l1s = l1_predict(l1s, v.y, u_sat, sc.model, sc.l1, dt_l1)
+    l1s, buf = l1_update(sc, config, l1s, v.y, u_sat, u_mpc, v.buf, i)
     # a frozen lane keeps finite numbers in its controller memory
     l1s = jax.tree.map(
         lambda a: jnp.where(flight.status == STATUS.diverged, jnp.zeros_like(a), a), l1s
@@ -551,8 +567,6 @@ def simulate_core(sc: Scenario, config: SimConfig, progress=None) -> Trajectory:
     return trajectory(sc, config, outs, last)
 
 
-_simulate_jit = eqx.filter_jit(simulate_core)
-
 
 def _lane(config, outputs, progress):
     if outputs is None:
@@ -574,7 +588,9 @@ def simulate(scenario: Scenario, config: SimConfig = SimConfig(), progress=None)
     """Run one closed-loop scenario (jitted). See the module docstring for the loop's structure.
 
     Differentiable with respect to every array in ``scenario`` (through the RTI iterations and the
-    plant), vmappable over scenarios (``simulate_batch`` does it for a stacked batch).
+    plant). It runs the compiled program of :func:`simulate_batch` with one lane, so the run is,
+    bit for bit, the same scenario's lane in any batch (``quadjax reproduce``'s included); to vmap
+    or differentiate inside your own traced code, use :func:`simulate_core`.
     ``progress``: ``None`` or a function ``k -> None`` called (from the running computation) at
     every ``config.progress_every``-th control step ``k``; it is part of the compile cache key, so
     reuse one function object across calls.
@@ -600,10 +616,12 @@ def simulate(scenario: Scenario, config: SimConfig = SimConfig(), progress=None)
             f"simulate: scenario.x0 has shape {np.shape(scenario.x0)}: a stacked batch of "
             f"scenarios runs with simulate_batch"
         )
-    # the delay checked first: a bad one is refused before the kernels are built and checked
-    config = fit_delay(config, scenario.env.measurement_delay)
-    config = config.resolve(scenario.nmpc.prediction_model, scenario.x0.dtype)
-    return _simulate_jit(scenario, config, progress)
+    # the run is the one-lane batch of simulate_batch: XLA compiles the vmapped loop to other
+    # arithmetic than the unbatched one (one ulp apart from the first steps of a ground-effect
+    # run), and a lane's bits do not depend on the batch around it, so this run is, bit for bit,
+    # its lane in any batch (reproduce's included)
+    one = jax.tree.map(lambda a: jnp.expand_dims(a, 0), scenario)
+    return jax.tree.map(lambda a: a[0], simulate_batch(one, config, progress=progress))
 
 
 def _check_arguments(where, scenario, config):

@@ -30,7 +30,11 @@ __all__ = [
     "wilson_interval",
     "decide",
     "CLAIMS",
+    "CLAIM_SCENARIOS",
     "STRICT_READINGS",
+    "SENSITIVITY_SHIFT_M",
+    "sensitivity_shifts",
+    "sensitivity",
 ]
 
 SETTLE_RADIUS_M = 0.05
@@ -193,6 +197,17 @@ CLAIMS = {
     "heavy_l1_smaller_overshoot": "5.4: with double mass the NMPC overshoots the reference and the "
     "L1's overshoot is much smaller",
     "rotor_l1_settles_sooner": "5.5: with rotor 4 at 50 % the L1 reaches the platform much sooner",
+}
+
+#: claim id -> the scenarios its verdict reads (``check_claims`` judges it when all of them ran)
+CLAIM_SCENARIOS = {
+    "hover_no_overshoot": ("hover",),
+    "landing_no_overshoot": ("landing_nmpc",),
+    "ground_effect_raises_error": ("landing_nmpc", "landing_nmpc_ge"),
+    "l1_removes_ground_effect_error": ("landing_nmpc", "landing_nmpc_ge", "landing_l1_ge"),
+    "fast_l1_removes_error": ("fast_nmpc_ge", "fast_l1_ge"),
+    "heavy_l1_smaller_overshoot": ("heavy_nmpc_ge", "heavy_l1_ge"),
+    "rotor_l1_settles_sooner": ("rotor_nmpc_ge", "rotor_l1_ge"),
 }
 
 #: claim id -> what its strict reading adds, where the thesis says more than the lenient verdict
@@ -361,6 +376,52 @@ def _strict_evidence(cid, nmpc) -> str:
     return f"strict reading: {STRICT_READINGS[cid]}; the NMPC alone ends {nmpc['outcome']}" + (
         "" if survived else f" (at {_fmt(nmpc['event_time_s'], ' s')}): it did not survive"
     )
+
+
+#: the sensitivity twins' shift of the start (``quadjax reproduce``): a run is judged again from
+#: its start moved by +- this in x, far below anything a sensor or the thesis could resolve
+SENSITIVITY_SHIFT_M = 1e-9
+
+
+def sensitivity_shifts(x0, dtype) -> tuple:
+    """The two shifts of the start's x that make a run's sensitivity twins: ``+-SENSITIVITY_SHIFT_M``,
+    widened to 4 units in the last place of the largest start coordinate where that is larger (in
+    float32 1e-9 m next to 2 m would round away)."""
+    ulp = float(np.spacing(np.asarray(np.max(np.abs(np.asarray(x0)[..., 0])), dtype)))
+    d = max(SENSITIVITY_SHIFT_M, 4.0 * ulp)
+    return (d, -d)
+
+
+def sensitivity(nominal: dict, twins: list) -> dict:
+    """Which runs and claims hinge on a rounding: the nominal records against the same scenarios
+    run from starts moved by a negligible amount (``sensitivity_shifts``).
+
+    A run is ``sensitive`` when its outcome (``STATUS`` name) differs in a twin; a claim is
+    ``sensitive`` when its verdict (lenient or strict) differs in a twin or it reads a sensitive
+    run (``CLAIM_SCENARIOS``). A sensitive claim's nominal verdict is an accident of the
+    arithmetic (the CPU, the build, float32): its verdict is the Monte-Carlo one.
+
+    Args:
+      nominal: ``{scenario: record}`` (``to_records``) of the nominal runs.
+      twins: a list of such dicts, one per shift, for the same scenarios.
+
+    Returns:
+      ``{"runs": {scenario: {"sensitive", "outcomes"}}, "claims": {claim: {"sensitive",
+      "verdicts", "runs"}}}``: the outcomes nominal first, then the twins'; ``verdicts`` the
+      ``[lenient, strict]`` pairs in the same order; ``runs`` the claim's sensitive runs.
+    """
+    runs = {}
+    for name, m in nominal.items():
+        outcomes = [m["outcome"], *(t[name]["outcome"] for t in twins)]
+        runs[name] = dict(sensitive=len(set(outcomes)) > 1, outcomes=outcomes)
+    judged = [check_claims(nominal), *(check_claims(t) for t in twins)]
+    claims = {}
+    for cid in judged[0]:
+        verdicts = [[bool(j[cid]["holds"]), bool(j[cid]["strict"])] for j in judged]
+        on = [n for n in CLAIM_SCENARIOS.get(cid, ()) if runs.get(n, {}).get("sensitive")]
+        flips = any(v != verdicts[0] for v in verdicts[1:])
+        claims[cid] = dict(sensitive=bool(flips or on), verdicts=verdicts, runs=on)
+    return dict(runs=runs, claims=claims)
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple:

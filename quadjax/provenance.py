@@ -53,10 +53,36 @@ def _kernels() -> dict:
     return dict(kernels="jax" if reasons else "native", kernels_unavailable=reasons or None)
 
 
+#: the CPU features that decide which instructions the kernels and XLA may use
+_ISA = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512vl", "asimd", "sve")
+
+
+def _isa() -> list:
+    """The CPU's vector features among ``_ISA`` (``/proc/cpuinfo``'s flags)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith(("flags", "Features")):
+                    have = set(line.split(":", 1)[1].split())
+                    return [x for x in _ISA if x in have]
+    except OSError:
+        pass
+    return []
+
+
+def _build() -> dict:
+    """How the kernels are compiled: the compiler's first ``--version`` line and its flags."""
+    from .mpc import native
+
+    compiler = native.compiler_version()
+    return dict(native_compiler=compiler, native_flags=" ".join(native.build_flags()))
+
+
 def provenance(argv=None) -> dict:
     """Plain-data record of what produced a result: quadjax version, git commit of the package's
     checkout (``None`` for an installed copy), jax / jaxlib versions, Python, platform, CPU, JAX
-    backend and devices, the solver's kernel path (``"native"`` or ``"jax"``), the default float
+    backend and devices, the CPU's vector features, the solver's kernel path (``"native"`` or
+    ``"jax"``) with the compiler and flags that build it (the contract of docs/development.md), the default float
     dtype and the command line (``sys.argv`` unless ``argv`` is given). Never raises for a missing
     git or ``/proc``; loading the kernels may build them (as the first solve would).
     """
@@ -75,7 +101,9 @@ def provenance(argv=None) -> dict:
         cpu_count=os.cpu_count(),
         backend=jax.default_backend(),
         devices=[str(d) for d in jax.devices()],
+        cpu_isa=_isa(),
         **_kernels(),
+        **_build(),
         dtype="float64" if jax.config.jax_enable_x64 else "float32",
         argv=list(sys.argv if argv is None else argv),
     )

@@ -23,6 +23,7 @@ __all__ = [
     "steady_cell",
     "report_header",
     "reproduce_summary",
+    "sensitivity_paragraph",
     "claims_mc_record",
     "claims_mc_table",
     "faults_table",
@@ -109,7 +110,35 @@ def report_header(title, n_scenarios, steps, horizon, dtype, t_sim, provenance) 
     ]
 
 
-def reproduce_summary(names, metrics, claims, claim_text, descriptions, header) -> str:
+def _sensitive_mark(c) -> str:
+    return " (sensitive)" if c.get("sensitive") else ""
+
+
+def sensitivity_paragraph(sens) -> list:
+    """The lines of ``summary.md`` that name the runs and claims that hinge on a rounding (none
+    when nothing is sensitive; ``sens``: ``metrics.sensitivity`` with ``shifts_m``)."""
+    runs = [n for n, r in sens["runs"].items() if r["sensitive"]]
+    claims = [c for c, v in sens["claims"].items() if v["sensitive"]]
+    shift = _g(abs(sens["shifts_m"][0]))
+    if not runs and not claims:
+        return ["", f"No run's outcome and no verdict moves when the starts move by +-{shift} m "
+                "(the sensitivity twins): every nominal verdict stands."]
+    lines = ["", f"**Sensitive** (the outcome or the verdict moves when the start moves by "
+             f"+-{shift} m in x, the sensitivity twins): "]
+    parts = [f"`{n}` ({' / '.join(sens['runs'][n]['outcomes'])}: nominal, +, -)" for n in runs]
+    parts += [f"claim `{c}`" for c in claims]
+    lines[-1] += "; ".join(parts) + (
+        ". A sensitive nominal verdict depends on the arithmetic (CPU, build, precision): its "
+        "verdict is the Monte-Carlo one (--samples).")
+    return lines
+
+
+def _g(x) -> str:
+    return f"{x:g}"
+
+
+def reproduce_summary(names, metrics, claims, claim_text, descriptions, header,
+                      sensitivity=None) -> str:
     """``summary.md`` of ``quadjax reproduce``: the metrics table, the claims table, the scenarios.
 
     Args:
@@ -120,6 +149,8 @@ def reproduce_summary(names, metrics, claims, claim_text, descriptions, header) 
       claim_text: ``{claim id: what the thesis claims}`` (``metrics.CLAIMS``).
       descriptions: ``{name: (description, settings)}`` (``quadjax.SCENARIOS``).
       header: the first lines (``report_header``).
+      sensitivity: ``None``, or ``metrics.sensitivity`` (with ``shifts_m``): a sensitive claim's
+        verdicts are marked and the sensitive runs named after the claims.
 
     Returns:
       The Markdown text (no trailing newline after the last line).
@@ -150,9 +181,12 @@ def reproduce_summary(names, metrics, claims, claim_text, descriptions, header) 
     for cid, c in claims.items():
         evidence = c["evidence"] + (f"; {c['strict_evidence']}" if "strict_evidence" in c else "")
         lines.append(
-            f"| `{cid}`: {claim_text[cid]} | {'yes' if c['holds'] else '**no**'} | "
-            f"{'yes' if c['strict'] else '**no**'} | {evidence} |"
+            f"| `{cid}`: {claim_text[cid]} | {'yes' if c['holds'] else '**no**'}"
+            f"{_sensitive_mark(c)} | {'yes' if c['strict'] else '**no**'}{_sensitive_mark(c)} | "
+            f"{evidence} |"
         )
+    if sensitivity is not None:
+        lines += sensitivity_paragraph(sensitivity)
     lines += ["", "Scenarios: " + "; ".join(f"`{n}` {descriptions[n][0]}" for n in names), ""]
     return "\n".join(lines)
 
@@ -176,6 +210,8 @@ def claims_mc_record(probs, claims, samples, seed, perturbations, provenance) ->
     for cid, p in probs.items():
         p["nominal"] = bool(claims[cid]["holds"]) if cid in claims else None
         p["strict"]["nominal"] = bool(claims[cid]["strict"]) if cid in claims else None
+        if "sensitive" in claims.get(cid, {}):  # reproduce's runs carry it (metrics.sensitivity)
+            p["sensitive"] = bool(claims[cid]["sensitive"])
     return dict(
         samples=samples,
         seed=seed,
@@ -219,9 +255,16 @@ def claims_mc_table(probs, samples, seed, claim_text) -> str:
     for cid, p in probs.items():
         yes = {True: "yes", False: "**no**", None: "-"}
         lines.append(
-            f"| `{cid}`: {claim_text[cid]} | {yes[p['nominal']]} / {yes[p['strict']['nominal']]} | "
-            f"{fraction(p)} | {fraction(p['strict'])} |"
+            f"| `{cid}`: {claim_text[cid]} | {yes[p['nominal']]} / {yes[p['strict']['nominal']]}"
+            f"{_sensitive_mark(p)} | {fraction(p)} | {fraction(p['strict'])} |"
         )
+    sensitive = [cid for cid, p in probs.items() if p.get("sensitive")]
+    if sensitive:
+        lines += ["", "A claim marked (sensitive) rests on a run whose outcome moves with a rounding "
+                  "(the sensitivity twins above): its nominal verdict is no evidence, its verdict is "
+                  "the one over the perturbed runs: " + "; ".join(
+                      f"`{c}` {probs[c]['verdict']} (strict: {probs[c]['strict']['verdict']})"
+                      for c in sensitive) + "."]
     return "\n".join(lines) + "\n"
 
 
@@ -233,6 +276,8 @@ def faults_table(names, metrics, descriptions, header) -> str:
       metrics: ``{name: {metric: value}}`` (``metrics.to_records``).
       descriptions: ``{name: (description, settings)}`` (``quadjax.FAULT_SCENARIOS``).
       header: the first lines (``report_header``).
+      sensitivity: ``None``, or ``metrics.sensitivity`` (with ``shifts_m``): a sensitive claim's
+        verdicts are marked and the sensitive runs named after the claims.
 
     Returns:
       The Markdown text (no trailing newline after the last line).

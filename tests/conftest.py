@@ -78,6 +78,7 @@ HEAVY = {
     "test_cli.py": {"test_reproduce_into_a_tune_directory_is_refused_then_forced"},
     "test_closed_loop.py": {
         "test_cli_reproduce_smoke",
+        "test_every_chapter_5_run_equals_its_lane_in_the_batch",
         "test_l1_and_plant_substeps_agree_with_single_rate",
         "test_near_the_deck_ground_effect_offsets_the_nmpc_and_the_l1_removes_it",
         "test_contact_is_detected_not_integrated_through",
@@ -85,6 +86,7 @@ HEAVY = {
         "test_poisoned_lane_of_a_vmapped_solve",
     },
     "test_ocp_step.py": {"test_fused_float32_agrees_with_the_split_float32"},
+    "test_controller.py": {"test_delay_aware_controller_keeps_its_own_command_memory"},
     "test_constraints.py": {
         "test_closed_loop_holds_a_tilt_limit_the_thesis_nmpc_exceeds",
         "test_double_integrator_matches_slsqp",
@@ -190,7 +192,7 @@ HEAVY = {
     },
 }
 #: module-scoped fixtures that compile a closed loop, a sweep, a tuning run or an N = 30 solve
-HEAVY_FIXTURES = {"batch_run", "noisy_runs", "delayed_runs", "swept", "tuned", "far_solution",
+HEAVY_FIXTURES = {"batch_run", "controller_run", "noisy_runs", "delayed_runs", "swept", "tuned", "far_solution",
                   "crossing", "local", "client"}
 
 

@@ -95,11 +95,31 @@ def test_ground_effect_absent_far_from_ground(batch_run):
     assert np.max(np.abs(np.asarray(tr.u_l1[2]))) < 2e-3
 
 
+def _same_run(a, b, where):
+    """Every array of two trajectories equal bit for bit (NaNs where the other has them)."""
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        x, y = np.asarray(x), np.asarray(y)
+        assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), where
+
+
 def test_vmap_equals_single_runs(batch_run):
+    """A lane of a batch is its single run, bit for bit: the kernels' arithmetic is the source's
+    in both (docs/development.md, the contract), and the loop's XLA code is the same per lane."""
     names, batch, tr = batch_run
     for i, name in enumerate(names):
         single = qj.simulate(qj.scenario(name), CFG)
-        np.testing.assert_allclose(np.asarray(single.x), np.asarray(tr.x[i]), rtol=1e-9, atol=1e-10)
+        _same_run(single, jax.tree.map(lambda a, i=i: a[i], tr), name)
+
+
+def test_every_chapter_5_run_equals_its_lane_in_the_batch():
+    """``simulate`` of each chapter-5 scenario and its lane of the batch of all ten (what
+    ``reproduce`` runs) give the same trajectory, bit for bit, so a reported nominal number does
+    not depend on the entry point."""
+    names = list(qj.SCENARIOS)
+    batch = qj.scenarios(names)
+    tr = simulate_batch(batch, CFG)
+    for i, name in enumerate(names):
+        _same_run(qj.simulate(qj.scenario(name), CFG), jax.tree.map(lambda a, i=i: a[i], tr), name)
 
 
 def test_poisoned_lanes_leave_every_other_lane_exactly_as_it_was(batch_run):
@@ -116,7 +136,7 @@ def test_poisoned_lanes_leave_every_other_lane_exactly_as_it_was(batch_run):
     for a_bad, a in zip(jax.tree.leaves(tr_bad), jax.tree.leaves(tr), strict=True):
         np.testing.assert_array_equal(np.asarray(a_bad[2]), np.asarray(a[2]))
     single = qj.simulate(qj.scenario(names[2]), CFG)
-    np.testing.assert_allclose(np.asarray(tr_bad.x[2]), np.asarray(single.x), rtol=1e-9, atol=1e-10)
+    _same_run(jax.tree.map(lambda a: a[2], tr_bad), single, names[2])
     assert np.all(np.isfinite(np.asarray(tr_bad.x[1:])))
 
 
@@ -251,7 +271,12 @@ def test_cli_reproduce_smoke(tmp_path):
     )
     assert rc == 0
     metrics = json.loads((out / "metrics.json").read_text())
-    assert set(metrics) == {"landing_nmpc", "landing_l1_ge", "provenance"}
+    assert set(metrics) == {"landing_nmpc", "landing_l1_ge", "provenance", "sensitivity"}
+    # the sensitivity twins ran beside each scenario: 0.3 s from 5 m up, nothing can flip
+    sens = metrics["sensitivity"]
+    assert sens["shifts_m"] == [1e-9, -1e-9]
+    assert sens["runs"]["landing_l1_ge"] == {"sensitive": False,
+                                             "outcomes": ["flying", "flying", "flying"]}
     assert "steady_altitude_error_m" in metrics["landing_nmpc"]
     assert metrics["landing_nmpc"]["settled"] is False  # 0.3 s: still 5 m away
     assert metrics["provenance"]["argv"] == sys.argv and metrics["provenance"]["dtype"] == "float64"
@@ -260,6 +285,7 @@ def test_cli_reproduce_smoke(tmp_path):
     assert set(claims) == {"landing_no_overshoot", "provenance"}
     assert claims["landing_no_overshoot"]["holds"] is False  # 0.3 s: still 5 m away
     assert claims["landing_no_overshoot"]["strict"] is False
+    assert claims["landing_no_overshoot"]["sensitive"] is False
     # by default 8 perturbed copies: 0 / 8 is a decided failure
     mc = json.loads((out / "claims_mc.json").read_text())
     p = mc["claims"]["landing_no_overshoot"]

@@ -183,8 +183,16 @@ def test_downwash_force_against_its_formula():
 
 
 def test_fleet_of_one_is_the_single_vehicle_loop_to_the_bit():
+    """The fleet's loop with one vehicle is the single vehicle's (unbatched) loop program,
+    ``simulate_core`` jitted (``simulate`` runs the one-lane batch program, whose XLA arithmetic
+    is the batch's: tests/test_closed_loop.py)."""
+    import equinox as eqx
+
+    from quadjax.closed_loop import simulate_core
+
     cfg = qj.SimConfig(steps=60, horizon=20, init_iters=10)
-    single = qj.simulate(qj.scenario("landing_l1_ge"), cfg)
+    sc = qj.scenario("landing_l1_ge")
+    single = eqx.filter_jit(simulate_core)(sc, cfg.resolve(sc.nmpc.prediction_model, sc.x0.dtype))
     one = qj.simulate_fleet(qj.fleet("landing_l1_ge", n=1), cfg)
     for name in ("x", "p_ref", "u_nmpc", "u_l1", "u_applied", "thrust", "status"):
         np.testing.assert_array_equal(np.asarray(getattr(one, name))[0],

@@ -226,3 +226,97 @@ def test_lane_blocks_are_bit_identical_in_landing_solves():
     assert _bits_equal(solve(True), ref)
     with pytest.raises(TypeError, match="riccati_blocks"):
         qj.SolverConfig(riccati_blocks=1)
+
+
+def _libraries():
+    """Every kernel library of the package: the sweep, the stock model's, a generated model's."""
+    from quadjax import generated_model, native_model
+
+    libs = [native.RICCATI, native_model.LIBRARY]
+    params = qj.crazyflie(motor_time_constant=0.05)
+    gen = generated_model._ready(qj.MotorLagModel(), params, jnp.asarray(0.01), jnp.float64)
+    return [*libs, gen.library()]
+
+
+@needs_native
+def test_every_library_keeps_the_floating_point_contract():
+    """The kernels are compiled with no implicit FMA: each library's witness ``x * y + z`` is
+    rounded twice (0.0), not once (-2^-60), so their bits do not depend on the CPU."""
+    import ctypes
+
+    for lib in _libraries():
+        assert lib.available(), lib
+        assert native.FP_CONTRACT_FLAGS[0] in " ".join(native._flags())
+        assert native.contract_witness(ctypes.cdll.LoadLibrary(str(lib.library_path()))) == 0.0
+
+
+@needs_native
+def test_a_library_compiled_with_contraction_is_refused(tmp_path):
+    """The witness can fail: built with ``-ffp-contract=fast`` on an FMA target (x86-64-v3, or any
+    aarch64), the same source fuses, and the check refuses the library, naming the flags."""
+    import ctypes
+    import platform
+    import subprocess
+
+    src = tmp_path / "w.cc"
+    src.write_text('#include "mpc/ffi_parallel.h"\n')
+    target = ["-march=x86-64-v3"] if platform.machine() in ("x86_64", "AMD64") else []
+    so = tmp_path / "w.so"
+    cmd = [native._compiler(), "-O2", *target, "-ffp-contract=fast", "-std=c++17", "-shared",
+           "-fPIC", f"-I{jax.ffi.include_dir()}", f"-I{native.PARALLEL_HEADER.parents[1]}",
+           str(src), "-o", str(so)]
+    subprocess.run(cmd, check=True, capture_output=True)
+    lib = ctypes.cdll.LoadLibrary(str(so))  # loading runs nothing: the witness is a plain function
+    assert native.contract_witness(lib) == -(2.0**-60)
+    with pytest.raises(RuntimeError, match="ffp-contract=off"):
+        native.check_contract(lib, so)
+
+
+def _other_build(tmp_path, solves):
+    """This build's outputs of ``tests/_cross_build.py`` and those of the kernels built for the
+    instruction-set baseline (x86-64: SSE2, no AVX, no FMA; aarch64: armv8-a) in a second
+    process."""
+    import platform
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    here = Path(__file__).parent
+    sys.path.insert(0, str(here))
+    try:
+        import _cross_build
+    finally:
+        sys.path.remove(str(here))
+    mine = _cross_build.outputs(solves)
+    march = "x86-64" if platform.machine() in ("x86_64", "AMD64") else "armv8-a"
+    env = dict(os.environ, QUADJAX_NATIVE_MARCH=march, QUADJAX_NATIVE_CACHE=str(tmp_path / "so"))
+    cmd = [sys.executable, str(here / "_cross_build.py"), str(tmp_path / "o.npz")]
+    proc = subprocess.run(cmd + ([] if solves else ["--sweep"]), env=env, capture_output=True,
+                          text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert list((tmp_path / "so").glob("*.so")), "the second build compiled nothing"
+    return mine, dict(np.load(tmp_path / "o.npz"))
+
+
+def _assert_bits(mine, other):
+    assert set(other) == set(mine)
+    for k, v in mine.items():
+        assert other[k].dtype == v.dtype and other[k].tobytes() == v.tobytes(), k
+
+
+@needs_native
+@pytest.mark.slow  # ~50 s: a second build of the sweep kernel for the baseline ISA
+def test_kernels_built_for_another_cpu_give_the_same_bits(tmp_path):
+    """The contract's promise across instruction sets: the sweep kernel built for the baseline
+    (no AVX, no FMA) in a second process gives this build's (``-march=native``) bits, blocks and
+    lanes, float64 and float32."""
+    _assert_bits(*_other_build(tmp_path, solves=False))
+
+
+@needs_native
+@pytest.mark.slow
+def test_solves_with_kernels_built_for_another_cpu_give_the_same_bits(tmp_path):
+    """The same for whole solves (every library: the sweep, the stock model's Jacobians and
+    rollouts, the fused iteration): a converged landing solve and a vmapped RTI whose thrust box
+    binds."""
+    _assert_bits(*_other_build(tmp_path, solves=True))

@@ -18,17 +18,24 @@
 
 #include "xla/ffi/api/ffi.h"
 
-// One compiled body per translation unit, whatever calls it. With -march=native the compiler fuses
-// a product and a sum into an FMA where it sees both, and what it sees depends on what it has
-// inlined, which depends on the caller (the size of the surrounding function, the other call sites
-// in the file). A function marked QUADJAX_PINNED is never inlined, and one marked QUADJAX_INLINED
-// always is, so the arithmetic of the step Jacobian, the rollout and the sweep is compiled the same
-// in the split kernels (quadrotor.cc, riccati.cc) and the fused iteration (ocp_step.cc): the two
-// paths give the same bits (tests/test_ocp_step.py, benchmarks/check_fused.py). With -mtune=znver*
-// GCC also leaves an accumulation that runs around a loop unfused (--param avoid-fma-max-bits=256)
-// while it fuses the same chain fully unrolled, so unrolling decides bits too. Any function whose
-// inlining is left to the compiler can change its arithmetic when the rest of its translation unit
-// grows: benchmarks/check_codegen.py lists the functions whose instructions changed.
+// The floating-point contract (docs/development.md, "The kernels' floating-point contract"): every
+// kernel is compiled with -ffp-contract=off (quadjax/mpc/native.py, FP_CONTRACT_FLAGS), so each
+// multiply and each add is rounded on its own, as written, on every CPU and whatever the compiler
+// inlines, unrolls or vectorises; an FMA exists only where the source writes std::fma. Without the
+// rule, -march=native let the compiler fuse a product and a sum where it saw both, and what it saw
+// depended on the CPU model (-mtune=znver* leaves an accumulation around a loop unfused that it
+// fuses unrolled), on the inlining and on the rest of the translation unit: the per-lane and the
+// block kernel, or one CPU and another, gave different bits. The witness below is compiled into
+// every library: NativeLibrary refuses a library whose witness fuses (tests/test_native.py).
+extern "C" __attribute__((used, visibility("default"))) inline double quadjax_fp_contract_witness(
+    double x, double y, double z) {
+  return x * y + z;  // rounded twice under the contract; once if the compiler fused it
+}
+
+// QUADJAX_PINNED (never inlined) and QUADJAX_INLINED (always) keep one compiled body of the step
+// Jacobian, the rollout and the sweep in the split kernels (quadrotor.cc, riccati.cc) and the
+// fused iteration (ocp_step.cc). Under the contract the bits no longer depend on it; the
+// instruction schedule (and so the timings benchmarks/check_codegen.py compares) still does.
 #define QUADJAX_PINNED __attribute__((noinline))
 #define QUADJAX_INLINED __attribute__((always_inline)) inline
 

@@ -6,7 +6,8 @@ computes what ``ddp.riccati_sweep`` computes (to round-off) and is used by the s
 ``SolverConfig(riccati="native")`` (the default ``"auto"`` picks it on the CPU when it builds).
 
 * Build: on first use, ``$CXX`` (default ``c++``) compiles ``riccati.cc`` against the XLA FFI
-  headers that ship with jaxlib, ``-O3 -march=native``, into a cache folder
+  headers that ship with jaxlib, ``-O3 -march=native -ffp-contract=off`` (no FMA the source does
+  not write: the same bits on every CPU, docs/development.md), into a cache folder
   (``$QUADJAX_NATIVE_CACHE``, else ``$XDG_CACHE_HOME/quadjax`` or ``~/.cache/quadjax``), keyed by
   the source, the compiler flags, jax's version and the CPU's feature flags; about 10 s once per
   machine. ``QUADJAX_NATIVE=0`` disables it. When no compiler is found the solver falls back to the
@@ -41,6 +42,11 @@ from .riccati import riccati_sweep as reference
 
 __all__ = [
     "NativeLibrary",
+    "FP_CONTRACT_FLAGS",
+    "build_flags",
+    "compiler_version",
+    "contract_witness",
+    "check_contract",
     "available",
     "unavailable_reason",
     "riccati_sweep",
@@ -48,7 +54,13 @@ __all__ = [
     "cache_dir",
 ]
 
-_FLAGS = ("-O3", "-march=native", "-std=c++17", "-shared", "-fPIC")
+#: ``-ffp-contract=off``: no multiply and add is fused into an FMA unless the source says so
+#: (``std::fma``); with contraction left to the compiler, which products it fused depended on the
+#: CPU (``-march=native``), the inlining context and the unrolling, so the bits did too
+#: (docs/development.md, "The kernels' floating-point contract"). ``-fno-fast-math`` states the IEEE
+#: default that the contract assumes (no reassociation, no reciprocal approximations).
+FP_CONTRACT_FLAGS = ("-ffp-contract=off", "-fno-fast-math")
+_FLAGS = ("-O3", "-march=native", *FP_CONTRACT_FLAGS, "-std=c++17", "-shared", "-fPIC")
 #: GCC only: keep the kernels' short copy and fill loops (a 17-element row of a stage product, a
 #: Jacobian's tangent rows) as inline vector moves instead of ``memcpy`` / ``memset`` calls, whose
 #: call overhead was ~8 % of a fused iteration. Copies are exact, so no result changes.
@@ -95,8 +107,53 @@ def _is_gcc(compiler: str) -> bool:
 
 
 def _flags() -> tuple[str, ...]:
-    """The compiler's flags: ``_FLAGS``, and ``_GCC_FLAGS`` where ``$CXX`` is GCC."""
-    return _FLAGS + (_GCC_FLAGS if _is_gcc(_compiler()) else ())
+    """The compiler's flags: ``_FLAGS``, and ``_GCC_FLAGS`` where ``$CXX`` is GCC;
+    ``$QUADJAX_NATIVE_MARCH`` replaces ``native`` in ``-march=native`` (a portable build, or the
+    tests' second build of the same kernels: under the contract the bits are the same)."""
+    march = os.environ.get("QUADJAX_NATIVE_MARCH")
+    flags = tuple(f"-march={march}" if march and f == "-march=native" else f for f in _FLAGS)
+    return flags + (_GCC_FLAGS if _is_gcc(_compiler()) else ())
+
+
+def build_flags() -> tuple[str, ...]:
+    """The flags every kernel library is compiled with (``$CXX`` and ``$QUADJAX_NATIVE_MARCH`` read)."""
+    return _flags()
+
+
+@functools.cache
+def compiler_version() -> str | None:
+    """The first line of ``$CXX --version``, or ``None`` when it does not run."""
+    try:
+        out = subprocess.run([_compiler(), "--version"], capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    return (out.stdout.splitlines() or [None])[0]
+
+
+def contract_witness(lib) -> float:
+    """``x * y + z`` as the library computes it, for ``x, y, z = 1 + 2^-30, 1 - 2^-30, -1``.
+
+    The exact product is ``1 - 2^-60``: rounded on its own it is 1 and the sum 0, fused into one
+    FMA the result is ``-2^-60``. Every library includes the witness (``ffi_parallel.h``)."""
+    fn = lib.quadjax_fp_contract_witness
+    fn.restype = ctypes.c_double
+    fn.argtypes = (ctypes.c_double,) * 3
+    return fn(1.0 + 2.0**-30, 1.0 - 2.0**-30, -1.0)
+
+
+def check_contract(lib, path) -> None:
+    """Refuse a library compiled without the floating-point contract (``FP_CONTRACT_FLAGS``)."""
+    try:
+        value = contract_witness(lib)
+    except AttributeError:
+        raise RuntimeError(
+            f"{path} has no quadjax_fp_contract_witness (its sources do not include ffi_parallel.h)"
+        ) from None
+    if value != 0.0:
+        raise RuntimeError(
+            f"{path} fuses multiplies and adds (x * y + z = {value!r}, not 0.0): it was compiled "
+            f"without {' '.join(FP_CONTRACT_FLAGS)}, so its bits would depend on the CPU"
+        )
 
 
 class NativeLibrary:
@@ -175,6 +232,7 @@ class NativeLibrary:
                 if not path.exists():
                     self._build(path)
                 lib = ctypes.cdll.LoadLibrary(str(path))
+                check_contract(lib, path)
                 for target, symbol in self.targets.items():
                     jax.ffi.register_ffi_target(
                         target, jax.ffi.pycapsule(getattr(lib, symbol)), platform="cpu"

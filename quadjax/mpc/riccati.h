@@ -163,8 +163,8 @@ QUADJAX_PINNED void box_qp(const T* H, const T* g, const T* lo, const T* hi, int
 }
 
 // The stage QP's small dense steps, compiled once and called by both sweep_lane and sweep_block
-// (QUADJAX_PINNED): the compiler's choice of which products to fuse into FMAs in this code depends on its
-// surroundings, so one compiled copy keeps a lane's results independent of the kernel that runs it.
+// (QUADJAX_PINNED: one compiled copy; under the contract of ffi_parallel.h the bits would be the
+// same inlined).
 // The unconstrained Newton step: L = chol(H), sol = H^-1 sol (MS x C1).
 template <typename T, int MS, int C1>
 QUADJAX_PINNED void newton_solve(const T* H, T* L, T* sol) {
@@ -197,7 +197,7 @@ QUADJAX_PINNED void constrained_step(const T* H, const T* Qu, const T* dlo, cons
 
 // The stage's share of the predicted decrease: dv1 += k'Q_u, dv2 += 1/2 k'Q_uu k.
 template <typename T, int MS>
-__attribute__((noinline, optimize("fp-contract=off"))) void decrease_terms(const T* k, const T* Qu, const T* Quuk, T* dv) {
+QUADJAX_PINNED void decrease_terms(const T* k, const T* Qu, const T* Quuk, T* dv) {
   for (int i = 0; i < MS; ++i) {
     dv[0] += k[i] * Qu[i];
     dv[1] += T(0.5) * k[i] * Quuk[i];
@@ -218,8 +218,8 @@ inline bool identity_columns(const T* __restrict Fk) {
 }
 
 // A row of C values held in registers: C / W vectors of W = 32 bytes / sizeof(T) and C % W scalars.
-// add(a, p) is row += a * p[0..C) element by element, each element's multiply-add the same as the
-// scalar loop's (acc[j] += a * p[j], contracted to one FMA), so a product accumulated with it has
+// add(a, p) is row += a * p[0..C) element by element, each element's multiply and add the same as the
+// scalar loop's (acc[j] += a * p[j], rounded twice: no contraction), so a product accumulated with it has
 // the scalar loop's bits; the compiler keeps the vectors in registers, where it kept the scalar
 // loop's array on the stack.
 template <typename T, int C>
@@ -303,7 +303,9 @@ QUADJAX_INLINED void rows_times(const T* const* a, int astride, const T* P, int 
 #pragma GCC unroll 8
     for (int k = 0; k < NV; ++k) {
       p[k] = Sp::load(P + l * ld + Sp::off(k));
+#if defined(__AVX__)  // a 32-byte vector fits one x86 register (a scheduling hint, no arithmetic)
       if (R > 1) asm("" : "+x"(p[k]));  // materialised once, in a register
+#endif
     }
 #pragma GCC unroll 4
     for (int r = 0; r < R; ++r) {
@@ -581,8 +583,8 @@ QUADJAX_PINNED void sweep_lane(int N, int n_, int m_, const T* F, const T* lz, c
 
 // A block of L lanes with lanes innermost: every per-stage array is laid out [row][col][lane], so
 // the loops over the lanes vectorise. Each lane performs exactly the scalar operations of
-// sweep_lane<T, NS, MS> in the same order (the same expressions, statement by statement: FP
-// contraction then pairs the same products and sums; the 4 x 4 factorisations, the stage QP and
+// sweep_lane<T, NS, MS> in the same order (the same expressions, statement by statement, each
+// multiply and add rounded on its own under the contract of ffi_parallel.h; the 4 x 4 factorisations, the stage QP and
 // the decrease terms call the one compiled copy of newton_solve, constrained_step and
 // decrease_terms), so its results are
 // bit-identical to sweep_lane's, which tests check.
