@@ -15,22 +15,79 @@ directory is
 A path that is a file, or a directory that cannot be read or made, is refused (``ValueError``),
 with or without ``force``. A sweep directory
 written before ``run.json`` existed is recognised by its ``sweep.json`` (same fingerprint: resume).
+
+One writer per directory: :func:`prepare` takes an advisory lock (``flock`` on ``.quadjax.lock``
+in the directory, which names the holder's process id and command) and holds it until the process
+ends or :func:`release`; a second process that prepares the same directory is refused with a
+:class:`Busy` (a ``ValueError``: one line naming the directory and the holder, exit 2 on the
+command line) before it changes anything. The lock file is the lock's, never a run's: it does not
+make a directory non-empty, and ``force`` leaves it.
 """
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
 import pathlib
 import shutil
+import threading
 
 from .version import __version__
 
-__all__ = ["MANIFEST", "fingerprint", "check_not_file", "check", "prepare", "read"]
+__all__ = ["MANIFEST", "LOCK", "Busy", "fingerprint", "check_not_file", "check", "prepare", "read",
+           "lock", "release"]
 
 MANIFEST = "run.json"
+#: the advisory lock file of a run directory (``flock``; its text names the holder)
+LOCK = ".quadjax.lock"
 _FILE_VERSION = 1
+_HELD: dict = {}  # resolved directory -> open descriptor of its lock, held by this process
+_HELD_LOCK = threading.Lock()
+
+
+class Busy(ValueError):
+    """Another process is writing the directory (it holds its lock)."""
+
+
+def lock(out, command: str, option: str = "--out") -> None:
+    """Take the directory's writer lock for this process (made if missing); re-entrant within
+    the process. :class:`Busy` naming ``option``, the directory and the holder when another
+    process holds it."""
+    out = pathlib.Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    key = str(out.resolve())
+    with _HELD_LOCK:
+        if key in _HELD:
+            return
+        fd = os.open(out / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.read(fd, 200).decode(errors="replace").strip() or "another process"
+            os.close(fd)
+            raise Busy(
+                f"{option} {str(out)!r} is being written by {holder}; wait for it to finish, or "
+                f"use another directory"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"process {os.getpid()} (`quadjax {command}`)\n".encode(), 0)
+        _HELD[key] = fd
+
+
+def release(out) -> None:
+    """Give up this process's lock of ``out`` (nothing if it holds none)."""
+    key = str(pathlib.Path(out).resolve())
+    with _HELD_LOCK:
+        fd = _HELD.pop(key, None)
+    if fd is not None:
+        os.close(fd)  # closing the descriptor releases the flock
+
+
+def _entries(out: pathlib.Path) -> list:
+    """The directory's entries, less its lock file."""
+    return [e for e in out.iterdir() if e.name != LOCK]
 
 
 def fingerprint(arguments) -> str:
@@ -84,7 +141,7 @@ def _check_deletable(out: pathlib.Path, option: str):
 
 
 def _empty(out: pathlib.Path):
-    for entry in out.iterdir():
+    for entry in _entries(out):
         if entry.is_dir() and not entry.is_symlink():
             shutil.rmtree(entry)
         else:
@@ -108,7 +165,7 @@ def check(out, command: str, arguments: dict, *, force=False, option="--out", ru
     deletes: an ``out`` that is or holds one is refused."""
     out = check_not_file(out, option)
     try:
-        if not out.exists() or not any(out.iterdir()):
+        if not out.exists() or not _entries(out):
             return "new"
     except OSError as e:
         raise ValueError(f"{option} {str(out)!r} cannot be read: {e.strerror or e}") from None
@@ -149,9 +206,18 @@ def prepare(out, command: str, arguments: dict, *, force=False, option="--out", 
             inputs=()):
     """Claim ``out`` for ``command`` (``check``, then empty it if it is replaced, then write
     ``run.json``); returns the ``check`` answer. Call it after every argument is validated and
-    before anything else is written. ``run_id``: the run's fingerprint when it is not
+    before anything else is written; it takes the directory's writer lock (:func:`lock`) first,
+    so a second process writing it is refused (:class:`Busy`). ``run_id``: the run's fingerprint when it is not
     ``fingerprint(arguments)`` (a sweep's ``SweepConfig.fingerprint()``); ``inputs``: as for
     ``check``. A directory that cannot be made or written is a ``ValueError`` naming ``option``."""
+    check(out, command, arguments, force=force, option=option, run_id=run_id, inputs=inputs)
+    try:
+        lock(out, command, option)
+    except Busy:
+        raise
+    except OSError as e:
+        raise ValueError(f"{option} {str(out)!r} cannot be written: {e.strerror or e}") from None
+    # judged again under the lock: the directory may have changed while another writer held it
     state = check(out, command, arguments, force=force, option=option, run_id=run_id,
                   inputs=inputs)
     try:

@@ -209,7 +209,8 @@ def test_rundir_states(tmp_path):
     with pytest.raises(ValueError, match="a run of `quadjax tune`"):
         rundir.prepare(out, "reproduce", {"a": 1})
     assert rundir.prepare(out, "reproduce", {"b": 1}, force=True) == "replace"
-    assert sorted(p.name for p in out.iterdir()) == ["run.json"]  # the tune's files are gone
+    # the tune's files are gone; the lock file is the lock's (this process holds it)
+    assert sorted(p.name for p in out.iterdir()) == [rundir.LOCK, "run.json"]
     empty = tmp_path / "empty"
     empty.mkdir()
     assert rundir.prepare(empty, "plot", {}) == "new"
@@ -221,6 +222,48 @@ def test_rundir_states(tmp_path):
     (foreign / ".git").mkdir()
     with pytest.raises(ValueError, match="git checkout"):
         rundir.check(foreign, "tune", {}, force=True)
+
+
+def _tree(folder):
+    return sorted((str(p.relative_to(folder)), p.stat().st_size, p.stat().st_mtime_ns)
+                  for p in folder.rglob("*"))
+
+
+def test_a_second_writer_is_refused_and_changes_nothing(tmp_path, capsys):
+    """Another process holds a sweep directory (it prepared it for the same sweep): this one is
+    refused, by the API (``rundir.Busy`` naming the holder's process) and by ``quadjax sweep``
+    (one line, exit 2), and nothing in the directory changes; once the holder is gone, the same
+    run goes on."""
+    import subprocess
+    import sys
+
+    config = pathlib.Path(qj.__file__).parent / "examples" / "sweep_example.toml"
+    out = tmp_path / "sweep"
+    holder = (
+        "import sys, jax; jax.config.update('jax_enable_x64', True); "
+        "from quadjax import rundir; from quadjax.sweeps import parse_config; "
+        f"c = parse_config({str(config)!r}); "
+        f"rundir.prepare({str(out)!r}, 'sweep', c.to_dict(), run_id=c.fingerprint()); "
+        "print('held', flush=True); sys.stdin.read()"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", holder], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "held"
+        before = _tree(out)
+        config_ = sweeps.parse_config(config)
+        with pytest.raises(rundir.Busy, match=rf"process {proc.pid} \(`quadjax sweep`\)"):
+            rundir.prepare(out, "sweep", config_.to_dict(), run_id=config_.fingerprint())
+        capsys.readouterr()
+        assert cli.main(["sweep", str(config), "--out", str(out), "--quiet"]) == 2
+        err = [ln for ln in capsys.readouterr().err.splitlines() if "error" in ln]
+        assert len(err) == 1 and err[0].startswith("quadjax sweep: error: --out")
+        assert f"is being written by process {proc.pid}" in err[0] and str(out) in err[0]
+        assert _tree(out) == before
+    finally:
+        proc.communicate("")
+    assert rundir.prepare(out, "sweep", config_.to_dict(), run_id=config_.fingerprint()) == "same"
+    rundir.release(out)
 
 
 def test_force_never_deletes_the_commands_inputs(tmp_path, capsys):
@@ -313,7 +356,7 @@ def test_reproduce_into_a_tune_directory_is_refused_then_forced(tmp_path, capsys
     (out / "fig_5_9_rotor.png").write_text("a stale figure")
     with no_compile(), pytest.raises(Compiled):
         cli.main(_reproduce(out, "--quiet", "--force"))
-    assert sorted(p.name for p in out.iterdir()) == ["run.json"]
+    assert sorted(p.name for p in out.iterdir()) == [rundir.LOCK, "run.json"]
     manifest = json.loads((out / "run.json").read_text())
     assert manifest["command"] == "reproduce" and manifest["arguments"]["scenarios"] == ["hover"]
     # the same arguments again: the same run (goes on); others: refused

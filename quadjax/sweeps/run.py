@@ -353,7 +353,18 @@ def sweep(
 
     The dtype of the config must be JAX's current default (``jax_enable_x64`` on for float64):
     set it before any array exists (``quadjax sweep`` does it for you).
+
+    While it runs, ``out`` is locked against other processes (``quadjax.rundir.lock``: a second
+    sweep into it is refused before it changes anything); the lock is released when it returns.
     """
+    try:
+        return _sweep(config, out, force, progress, allow_large, client)
+    finally:
+        if out is not None:
+            rundir.release(out)
+
+
+def _sweep(config, out, force, progress, allow_large, client):
     inputs = sweep_inputs(config)  # the config and its weights: never deleted by force
     config = parse_config(config)
     current = "float64" if jax.config.jax_enable_x64 else "float32"
