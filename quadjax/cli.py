@@ -363,9 +363,12 @@ def _sweep(args) -> int:
     try:
         with open(args.config, "rb") as f:
             raw = tomllib.load(f)
-    except (FileNotFoundError, IsADirectoryError):
+    except FileNotFoundError:
         raise ValueError(f"CONFIG: no such config file {args.config!r}") from None
-    except tomllib.TOMLDecodeError as e:
+    except IsADirectoryError:
+        raise ValueError(f"CONFIG: {args.config!r} is a directory, not a TOML config "
+                         f"file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"CONFIG: {args.config!r} is not valid TOML: {e}") from None
     _check_int("--devices", args.devices, 0)
     on_dask = _check_dask_options(args)
@@ -1083,8 +1086,20 @@ def main(argv=None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as e:  # --help, --version, argparse's usage errors
         return e.code if isinstance(e.code, int) else 0 if e.code is None else 2
+    before = rundir.held()
     try:
-        return COMMANDS[args.command](args)
+        try:
+            return COMMANDS[args.command](args)
+        finally:
+            rundir.release_all(keep=before)  # what the command wrote is recorded in run.json
+    except KeyboardInterrupt:  # Ctrl-C: what was written stays, and a rerun resumes from it
+        if os.environ.get("QUADJAX_TRACEBACK") == "1":
+            raise
+        where = getattr(args, "out", None)
+        print(f"quadjax {args.command}: interrupted"
+              + (f"; what was written to {where} is kept: rerun the same command to go on"
+                 if where else ""), file=sys.stderr)
+        return 130
     except (ValueError, TypeError) as e:
         if os.environ.get("QUADJAX_TRACEBACK") == "1":
             raise

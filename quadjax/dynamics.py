@@ -220,9 +220,12 @@ def dynamics(x, u, params: QuadParams):
 
 
 def hover_state(position=(0.0, 0.0, 0.0), dtype=None):
-    """A level state at rest at ``position`` (m): ``[p, (1, 0, 0, 0), 0, 0]``."""
+    """A level state at rest at ``position`` (m): ``[p, (1, 0, 0, 0), 0, 0]``; ``ValueError``
+    unless ``position`` has 3 elements (vmap it for several)."""
     dtype = dtype or default_float()
     p = jnp.asarray(position, dtype=dtype)
+    if p.shape != (3,):
+        raise ValueError(f"hover_state: position has shape {p.shape}, not (3,): x, y, z in m")
     return jnp.concatenate([p, jnp.array([1.0, 0, 0, 0], dtype), jnp.zeros(6, dtype)])
 
 

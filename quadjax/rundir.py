@@ -7,10 +7,14 @@ directory is
 
 * the same run (same command and fingerprint): it goes on (a sweep resumes, the others rewrite
   their own files);
-* a different run, or a non-empty directory without ``run.json``: refused with a ``ValueError``
-  naming ``--out`` unless ``force``, which deletes the directory's contents first, so that no
-  file of the earlier run (a stale figure) remains; never a directory that is or holds one of the
-  command's inputs (its config, the sweep it plots, a weights file).
+* a different run: refused with a ``ValueError`` naming ``--out`` unless ``force``, which
+  deletes the directory's contents first (and lists them on stderr), so that no file of the
+  earlier run (a stale figure) remains; only when they are all the earlier run's (``run.json``'s
+  ``"files"``, recorded when the run releases the directory): a file of someone else's beside
+  them is refused, and nothing deleted; never a directory that is or holds one of the command's
+  inputs (its config, the sweep it plots, a weights file);
+* a non-empty directory without ``run.json`` (files no quadjax run wrote): refused, with or
+  without ``force``, naming what it holds; a symlinked ``--out`` is judged by its target.
 
 A path that is a file, or a directory that cannot be read or made, is refused (``ValueError``),
 with or without ``force``. A sweep directory
@@ -32,19 +36,23 @@ import json
 import os
 import pathlib
 import shutil
+import sys
 import threading
 
 from .version import __version__
 
 __all__ = ["MANIFEST", "LOCK", "Busy", "fingerprint", "check_not_file", "check", "prepare", "read",
-           "lock", "release"]
+           "lock", "release", "release_all", "held"]
 
 MANIFEST = "run.json"
 #: the advisory lock file of a run directory (``flock``; its text names the holder)
 LOCK = ".quadjax.lock"
 _FILE_VERSION = 1
 _HELD: dict = {}  # resolved directory -> open descriptor of its lock, held by this process
+_CLAIMED: dict = {}  # resolved directory -> (its path, the claim's time in ns)
 _HELD_LOCK = threading.Lock()
+#: entries written this close before the claim still count as the run's (file-system clocks)
+_CLOCK_SLACK_NS = 2_000_000_000
 
 
 class Busy(ValueError):
@@ -77,12 +85,50 @@ def lock(out, command: str, option: str = "--out") -> None:
 
 
 def release(out) -> None:
-    """Give up this process's lock of ``out`` (nothing if it holds none)."""
+    """Give up this process's lock of ``out`` (nothing if it holds none), first recording in
+    ``run.json`` what the run wrote (``"files"``: the directory's entries made or changed since
+    it was claimed, with those recorded before), which is all that a later ``force`` removes."""
     key = str(pathlib.Path(out).resolve())
     with _HELD_LOCK:
         fd = _HELD.pop(key, None)
-    if fd is not None:
-        os.close(fd)  # closing the descriptor releases the flock
+        claimed = _CLAIMED.pop(key, None)
+    try:
+        if claimed is not None:
+            _record(*claimed)
+    finally:
+        if fd is not None:
+            os.close(fd)  # closing the descriptor releases the flock
+
+
+def held() -> frozenset:
+    """The directories (resolved) this process holds."""
+    with _HELD_LOCK:
+        return frozenset(_HELD)
+
+
+def release_all(keep=frozenset()) -> None:
+    """:func:`release` every directory this process holds but those of ``keep`` (``held()``
+    before a command: the command line releases what the command claimed, as it ends)."""
+    with _HELD_LOCK:
+        keys = [k for k in _HELD if k not in keep]
+    for key in keys:
+        release(key)
+
+
+def _record(out: pathlib.Path, since_ns: int) -> None:
+    manifest = out / MANIFEST
+    try:
+        data = json.loads(manifest.read_text())
+        files = set(data.get("files", []))
+        for e in _entries(out):
+            if e.name == MANIFEST or e.lstat().st_mtime_ns >= since_ns - _CLOCK_SLACK_NS:
+                files.add(e.name)
+        data["files"] = sorted(files)
+        tmp = out / f".{MANIFEST}.tmp"
+        tmp.write_text(json.dumps(data, indent=2, default=str) + "\n")
+        os.replace(tmp, manifest)
+    except (OSError, ValueError):
+        pass  # a directory removed or unreadable meanwhile: nothing to record
 
 
 def _entries(out: pathlib.Path) -> list:
@@ -119,8 +165,15 @@ def read(out) -> dict | None:
 
 def check_not_file(out, option: str = "--out") -> pathlib.Path:
     """``out`` as a path; ``ValueError`` naming ``option`` if it exists and is not a directory."""
+    if str(out) == "":
+        raise ValueError(f"{option} is empty: give a directory")
     out = pathlib.Path(out)
-    if out.exists() and not out.is_dir():
+    try:
+        is_file = out.exists() and not out.is_dir()
+    except OSError as e:  # a name too long, a loop of links: the path cannot be a directory
+        shown = str(out) if len(str(out)) <= 80 else f"{str(out)[:60]}... ({len(str(out))} characters)"
+        raise ValueError(f"{option} {shown!r} is not a usable path: {e.strerror or e}") from None
+    if is_file:
         raise ValueError(f"{option} {str(out)!r} is a file, not a directory")
     return out
 
@@ -199,6 +252,28 @@ def check(out, command: str, arguments: dict, *, force=False, option="--out", ru
                 f"{option} {str(out)!r} holds {str(path)!r}, an input of this command: --force "
                 "would delete it; write to another directory"
             )
+    foreign = []
+    if old is not None and isinstance(old.get("files"), list):  # what the earlier run wrote
+        ours = set(old["files"]) | {MANIFEST}
+        foreign = sorted(e.name + ("/" if e.is_dir() else "") for e in _entries(out)
+                         if e.name not in ours)
+    if foreign:
+        shown = ", ".join(foreign[:5]) + (f" and {len(foreign) - 5} more" if len(foreign) > 5
+                                          else "")
+        raise ValueError(
+            f"{option} {str(out)!r} holds, beside the earlier quadjax run, files it did not write: "
+            f"{shown}; --force removes only a run's own files, so nothing was deleted: move them, "
+            "or use another directory"
+        )
+    if old is None:  # no quadjax run wrote it: --force replaces a run, never someone's files
+        names = sorted(e.name + ("/" if e.is_dir() else "") for e in _entries(out))
+        shown = ", ".join(names[:5]) + (f" and {len(names) - 5} more" if len(names) > 5 else "")
+        where = f" (a link to {str(real)!r})" if out.is_symlink() else ""
+        raise ValueError(
+            f"{option} {str(out)!r}{where} holds files of no quadjax run (no run.json): {shown}; "
+            "--force replaces only a quadjax run's directory, so nothing was deleted; use another "
+            "directory"
+        )
     return "replace"
 
 
@@ -222,6 +297,9 @@ def prepare(out, command: str, arguments: dict, *, force=False, option="--out", 
                   inputs=inputs)
     try:
         _claim(pathlib.Path(out), command, arguments, state, run_id)
+        with _HELD_LOCK:
+            key = str(pathlib.Path(out).resolve())
+            _CLAIMED.setdefault(key, (pathlib.Path(out), _now_ns(pathlib.Path(out))))
     except OSError as e:
         raise ValueError(
             f"{option} {str(out)!r} cannot be written: {e.strerror or e}"
@@ -230,10 +308,24 @@ def prepare(out, command: str, arguments: dict, *, force=False, option="--out", 
     return state
 
 
+def _now_ns(out: pathlib.Path) -> int:
+    """The file system's clock now (the mtime of a file touched in ``out``)."""
+    probe = out / f".{MANIFEST}.clock"
+    probe.write_bytes(b"")
+    try:
+        return probe.stat().st_mtime_ns
+    finally:
+        probe.unlink(missing_ok=True)
+
+
 def _claim(out, command, arguments, state, run_id):
     fp = fingerprint(arguments) if run_id is None else run_id
     if state == "replace":
+        names = sorted(e.name + ("/" if e.is_dir() else "") for e in _entries(out))
         _empty(out)
+        shown = ", ".join(names[:8]) + (f" and {len(names) - 8} more" if len(names) > 8 else "")
+        print(f"quadjax {command}: --force: removed the earlier run's {len(names)} entries from "
+              f"{str(out)!r}: {shown}", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     if state != "same" or not (out / MANIFEST).is_file():
 

@@ -22,6 +22,7 @@ import json
 import math
 import os
 import pathlib
+import sys
 import time
 import warnings
 from collections.abc import Mapping
@@ -44,7 +45,7 @@ from .provenance import provenance
 from .scenarios import DEFAULTS, SCENARIOS, SETTINGS, override_names, scenario, stack
 from .sweeps.config import VECTOR_NAMES, base_value, load_table
 from .sweeps.run import CHUNK_RETRIES, compile_cache_options
-from .sweeps.store import atomic_save
+from .sweeps.store import UNREADABLE, atomic_save, set_aside
 from .sweeps.weights import TUNABLE, load_weights
 
 # optax and matplotlib (through quadjax.plots) are imported where a tuning runs, not at module
@@ -427,9 +428,17 @@ def _write_json(path, data):
 CHECKPOINT = "checkpoint.npz"
 
 
+def _previous(path):
+    return path.with_name(path.stem + ".previous" + path.suffix)
+
+
 def _write_checkpoint(path, run_id, next_iteration, flat, state, best, history):
     """The iterate, the optimiser's state, the best iterate and the history before iteration
-    ``next_iteration``, written atomically (a reader sees the whole file or the previous one)."""
+    ``next_iteration``, written atomically (a reader sees the whole file or the previous one);
+    the checkpoint before it is kept as ``checkpoint.previous.npz``, to resume from when this one
+    does not load."""
+    if path.is_file():
+        os.replace(path, _previous(path))
     leaves = jax.tree_util.tree_leaves(state)
     meta = dict(run_id=run_id, next_iteration=next_iteration, best_objective=best[0],
                 best_iteration=best[1], history=history, n_state=len(leaves))
@@ -443,9 +452,27 @@ def _write_checkpoint(path, run_id, next_iteration, flat, state, best, history):
 
 def _read_checkpoint(path, run_id, state0):
     """``(next iteration, flat, optimiser state, best, history)`` of the tuning ``run_id`` from
-    ``path``; ``None`` when there is none, or it is another tuning's (a different config)."""
-    if not path.is_file():
-        return None
+    ``path``; ``None`` when there is none, or it is another tuning's (a different config). A
+    checkpoint that does not load (truncated, garbage) is set aside (``*.corrupt``, said on
+    stderr) and the one before it (``checkpoint.previous.npz``) read instead; with neither the
+    tuning starts over, with a warning."""
+    for candidate in (path, _previous(path)):
+        if not candidate.is_file():
+            continue
+        try:
+            resumed = _load_checkpoint(candidate, run_id, state0)
+        except UNREADABLE as e:
+            set_aside(candidate, e, "tune")
+            continue
+        if candidate != path and resumed is not None:
+            print(f"tune: resuming from {candidate.name}, one iteration earlier", file=sys.stderr)
+        return resumed
+    if any(path.parent.glob(path.name + ".corrupt*")):
+        warnings.warn("tune: no checkpoint loads; the tuning starts over", stacklevel=3)
+    return None
+
+
+def _load_checkpoint(path, run_id, state0):
     with np.load(path) as z:
         meta = json.loads(str(z["meta"]))
         if meta["run_id"] != run_id:

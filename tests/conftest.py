@@ -165,7 +165,7 @@ HEAVY = {
     "test_sweeps.py": {
         "test_steady_window_with_traced_ts",
         "test_grid_points_equal_single_runs",
-        "test_sigkill_then_resume_gives_the_uninterrupted_dataset",
+        "test_ctrl_c_keeps_the_chunk_in_flight_and_exits_130",
         "test_a_plant_unlike_the_model_changes_the_flight",
     },
     "test_fleet.py": {

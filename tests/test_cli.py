@@ -280,7 +280,41 @@ def test_force_never_deletes_the_commands_inputs(tmp_path, capsys):
         rundir.check(d, "tune", {}, force=True, inputs=[d / "tune.toml"])
     with pytest.raises(ValueError, match="an input"):
         rundir.check(d, "tune", {}, force=True, inputs=[d])
-    assert rundir.check(d, "tune", {}, force=True, inputs=[tmp_path / "tune.toml", None]) == "replace"
+    # a directory no quadjax run wrote is never emptied, not even with --force
+    with pytest.raises(ValueError, match="files of no quadjax run .*notes.txt.*nothing was deleted"):
+        rundir.check(d, "tune", {}, force=True, inputs=[tmp_path / "tune.toml", None])
+    assert (d / "notes.txt").read_text() == "mine"
+
+
+def test_force_replaces_only_a_quadjax_run_and_lists_what_it_removed(tmp_path, capsys):
+    """A user's directory (files and a folder, no run.json) is refused even with --force, also
+    through a symlink; an earlier run's directory is emptied and its entries listed."""
+    user = tmp_path / "user"
+    (user / "sub").mkdir(parents=True)
+    for name in ("notes.txt", "data.csv", "sub/keep.txt"):
+        (user / name).write_text("mine")
+    link = tmp_path / "link"
+    link.symlink_to(user)
+    for out in (user, link):
+        with pytest.raises(ValueError, match="files of no quadjax run.*data.csv, notes.txt, sub/"):
+            rundir.prepare(out, "tune", {"a": 1}, force=True)
+    assert sorted(str(p.relative_to(user)) for p in user.rglob("*")) == [
+        "data.csv", "notes.txt", "sub", "sub/keep.txt"]
+    run = tmp_path / "run"
+    rundir.prepare(run, "tune", {"a": 1})
+    (run / "tuned.json").write_text("{}")
+    rundir.release(run)  # the run ends: what it wrote is recorded
+    assert json.loads((run / "run.json").read_text())["files"] == ["run.json", "tuned.json"]
+    (run / "notes.txt").write_text("mine, added later")
+    with pytest.raises(ValueError, match="files it did not write: notes.txt.*nothing was deleted"):
+        rundir.prepare(run, "tune", {"a": 2}, force=True)
+    assert (run / "notes.txt").is_file() and (run / "tuned.json").is_file()
+    (run / "notes.txt").unlink()
+    capsys.readouterr()
+    assert rundir.prepare(run, "tune", {"a": 2}, force=True) == "replace"
+    err = capsys.readouterr().err
+    assert "removed the earlier run's 2 entries" in err and "run.json, tuned.json" in err
+    rundir.release(run)
 
 
 def test_unwritable_out_and_unreadable_sweep_are_one_line(tmp_path, capsys):
@@ -491,3 +525,23 @@ def test_list_examples_names_the_configs_shipped_with_the_package(capsys):
              if line.startswith("  ")]
     assert {pathlib.Path(p).name for p in paths} >= {"sweep_example.toml", "tune_example.toml"}
     assert all(pathlib.Path(p).is_file() for p in paths)
+
+
+def test_empty_and_unusable_out_and_a_short_position_are_one_line(tmp_path, capsys):
+    """``--out ""`` is refused (it meant ``.``), a 5,000-character ``--out`` is a line naming
+    ``--out`` (not an OSError), ``hover_state`` of two coordinates is refused (it returned a
+    12-element state)."""
+    for out, words in (("", "--out is empty"), ("a" * 5000, "5000 characters")):
+        assert cli.main(["reproduce", "--out", out, "--samples", "0"]) == 2
+        line = _error_line(capsys, "reproduce")
+        assert words in line and len(line) < 300
+    with pytest.raises(ValueError, match=r"shape \(2,\), not \(3,\)"):
+        qj.hover_state((0.0, 0.0))
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(bytes(range(128, 256)))
+    for command in ("sweep", "tune"):
+        for config, words in ((tmp_path, "is a directory, not a TOML config file"),
+                              (binary, "not valid TOML")):
+            assert cli.main([command, str(config), "--out", str(tmp_path / "o")]) == 2
+            line = _error_line(capsys, command)
+            assert words in line and str(config) in line

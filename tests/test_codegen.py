@@ -115,6 +115,7 @@ def test_generated_rollout_equals_the_jax_forward_pass():
     chex.assert_trees_all_close(out, ref, rtol=1e-12, atol=1e-13)
 
 
+@pytest.mark.slow  # ~50-70 s from a cold cache: docs/development.md, test tiers
 def test_vmap_over_parameters_and_model_fields_lane_by_lane():
     """Masses, ts and the surface height batched: one library, every lane its own inputs; the
     derivative with respect to a model field is the JAX reference's."""
@@ -201,6 +202,7 @@ def test_stock_model_keeps_its_hand_written_kernels():
     assert not native_model.KERNELS.model_argument
 
 
+@pytest.mark.slow  # ~50-70 s from a cold cache: docs/development.md, test tiers
 def test_lag_aware_landing_equals_the_jax_path():
     """A closed-loop lag-aware landing: generated kernels and the JAX path give the same run."""
     sc = qj.scenario("landing_nmpc", motor_time_constant=0.05, lag_aware=True)

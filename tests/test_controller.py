@@ -10,12 +10,13 @@ import logging
 
 import numpy as np
 import pytest
+from _shared import LOOP
 
 import quadjax as qj
 from quadjax import controller as ctl_module
 from quadjax.environment import ugv_position
 
-CFG = qj.SimConfig(steps=40, horizon=20, init_iters=20)
+CFG = LOOP  # the landing's simulate program is tests/test_closed_loop.py's
 
 
 @pytest.fixture(scope="module")
@@ -34,7 +35,7 @@ def _replay(ctl, sc, tr, steps):
 
 def _assert_commands(us, tr, steps):
     ua = np.asarray(tr.u_applied)[:steps]
-    # one ulp of a 0.07 N thrust is 1.4e-17; 40 steps of the loop leave them a few ulp apart
+    # one ulp of a 0.07 N thrust is 1.4e-17; the steps of the loop leave them a few ulp apart
     np.testing.assert_allclose(us, ua, rtol=1e-12, atol=1e-15)
 
 
@@ -59,10 +60,11 @@ def test_commands_are_the_simulated_runs(controller_run):
 def test_delay_aware_controller_keeps_its_own_command_memory():
     """The delay-aware controller predicts over the delay with the commands it sent: its memory
     is the object's, and the commands are the simulated run's."""
+    cfg = qj.SimConfig(steps=80, horizon=10, max_delay=3)  # tests/test_delay.py's program
     sc = qj.scenario("landing_nmpc", measurement_delay=3, delay_aware=True)
-    tr = qj.simulate(sc, CFG)
-    ctl = qj.Controller(sc, CFG)
-    _assert_commands(_replay(ctl, sc, tr, CFG.steps), tr, CFG.steps)
+    tr = qj.simulate(sc, cfg)
+    ctl = qj.Controller(sc, cfg)
+    _assert_commands(_replay(ctl, sc, tr, cfg.steps), tr, cfg.steps)
 
 
 def test_hover_at_rest_commands_the_hover_thrust():

@@ -374,6 +374,26 @@ def test_directory_of_another_sweep_is_refused(swept, tmp_path):
         qj.load_sweep(tmp_path / "x")
 
 
+def test_a_damaged_chunk_is_set_aside_and_computed_again(swept, tmp_path, capsys):
+    """A truncated chunk and one overwritten with garbage: the rerun names each, moves it to
+    ``*.corrupt``, computes its runs again and ends with the uninterrupted run's dataset."""
+    import shutil
+
+    ds, out = swept
+    copy = tmp_path / "sweep"
+    shutil.copytree(out, copy)
+    (copy / "results.nc").unlink()
+    first, second = sorted((copy / "chunks").glob("*.npz"))[:2]
+    first.write_bytes(first.read_bytes()[:200])
+    second.write_bytes(b"not a chunk at all")
+    capsys.readouterr()
+    xr.testing.assert_identical(qj.sweep(CONFIG, out=copy, progress=False), ds)
+    err = capsys.readouterr().err
+    for chunk in (first, second):
+        assert f"{chunk} does not load" in err
+        assert chunk.with_name(chunk.name + ".corrupt").is_file() and chunk.is_file()
+
+
 def test_a_chunk_missing_a_metric_is_run_again(swept, tmp_path):
     """A chunk written before a metric existed is recomputed on resume, not mixed in."""
     import shutil
@@ -408,6 +428,7 @@ start_offset = { normal = [0.0, 0.2] }
 """
 
 
+@pytest.mark.slow  # ~50-70 s from a cold cache: docs/development.md, test tiers
 def test_sigkill_then_resume_gives_the_uninterrupted_dataset(tmp_path):
     cfg = tmp_path / "sweep.toml"
     cfg.write_text(_KILL_TOML)
@@ -439,6 +460,37 @@ def test_sigkill_then_resume_gives_the_uninterrupted_dataset(tmp_path):
     # a rerun of a finished sweep computes nothing and returns the same dataset
     again = qj.sweep(tomllib.loads(_KILL_TOML), out=tmp_path / "fresh", progress=False)
     xr.testing.assert_identical(again, fresh)
+
+
+def test_ctrl_c_keeps_the_chunk_in_flight_and_exits_130(tmp_path):
+    """SIGINT to a running ``quadjax sweep``: the chunk being computed is kept (said so), the
+    command ends with one line and exit status 130, no traceback; the rerun resumes to the
+    uninterrupted dataset (``test_sigkill_then_resume_gives_the_uninterrupted_dataset``)."""
+    cfg = tmp_path / "sweep.toml"
+    cfg.write_text(_KILL_TOML)
+    out = tmp_path / "interrupted"
+    cmd = [sys.executable, "-m", "quadjax", "sweep", str(cfg), "--out", str(out)]
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    chunks = out / "chunks"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        if chunks.is_dir() and len(list(chunks.glob("N*.npz"))) >= 1:
+            break
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    written = len(list(chunks.glob("N*.npz")))
+    if written == 6:
+        pytest.skip("the sweep finished before the interrupt landed")
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert "quadjax sweep: interrupted; what was written to" in err
+    # the chunk in flight when the signal came is kept (none is in flight only in the instant
+    # between keeping one and starting the next)
+    if "keeping the chunk being computed" in err:
+        assert written >= 2
 
 
 def test_cli_sweep_reports_bad_config(tmp_path, capsys):

@@ -89,6 +89,54 @@ def test_nonfinite_gradient_stops_naming_iteration_and_parameter(tuned, tmp_path
     assert json.loads((tmp_path / "history.json").read_text())["stopped"].startswith("iteration 1")
 
 
+def test_a_damaged_checkpoint_resumes_from_the_one_before_or_starts_over(tuned, tmp_path,
+                                                                       monkeypatch, capsys):
+    """Interrupted in its third iteration, with its checkpoint then truncated: the rerun sets it
+    aside (named on stderr), resumes from the one before (iteration 1: two gradients computed
+    again, not one) and ends with the uninterrupted run's weights; with both checkpoints garbage
+    it warns and starts over, to the same weights."""
+    reference, _ = tuned
+    flat0, unravel, grad_fn = tune_mod.make_gradient(CONFIG)
+    calls = []
+
+    def counted(theta, stop_at=None):
+        calls.append(1)
+        if len(calls) == stop_at:
+            raise KeyboardInterrupt
+        return grad_fn(theta)
+
+    def interrupted(out):
+        calls.clear()
+        monkeypatch.setattr(tune_mod, "make_gradient",
+                            lambda c: (flat0, unravel, lambda t: counted(t, stop_at=3)))
+        with pytest.raises(KeyboardInterrupt):
+            qj.tune(CONFIG, out=out, progress=False)
+        calls.clear()
+        monkeypatch.setattr(tune_mod, "make_gradient", lambda c: (flat0, unravel, counted))
+
+    def same_as_reference(result):
+        for name in CONFIG["parameters"]:
+            np.testing.assert_array_equal(result.params[name], reference.params[name])
+
+    ck = tmp_path / tune_mod.CHECKPOINT
+    interrupted(tmp_path)
+    assert ck.is_file() and (tmp_path / "checkpoint.previous.npz").is_file()
+    ck.write_bytes(ck.read_bytes()[:100])  # truncated
+    capsys.readouterr()
+    same_as_reference(qj.tune(CONFIG, out=tmp_path, progress=False))
+    assert len(calls) == 2  # iterations 1 and 2, from the checkpoint before the damaged one
+    err = capsys.readouterr().err
+    assert "checkpoint.npz does not load" in err and "checkpoint.previous.npz" in err
+    assert (tmp_path / "checkpoint.npz.corrupt").is_file()
+    other = tmp_path / "other"
+    interrupted(other)
+    for name in (tune_mod.CHECKPOINT, "checkpoint.previous.npz"):
+        (other / name).write_bytes(b"garbage, not a zip")
+    with pytest.warns(UserWarning, match="starts over"):
+        same_as_reference(qj.tune(CONFIG, out=other, progress=False))
+    assert len(calls) == CONFIG["iterations"] + 1  # every gradient again, iteration 0 included
+
+
 def test_an_interrupted_tuning_resumes_from_its_last_iteration(tuned, tmp_path, monkeypatch):
     """Interrupted in its second iteration, the same tuning run again goes on from the checkpoint
     of the first: the same objectives and weights as the run that was never interrupted (the

@@ -272,12 +272,14 @@ def load_table(config, what: str, known: dict) -> dict:
     (name -> meaning, listed in the message)."""
     if isinstance(config, (str, os.PathLike)):
         path = pathlib.Path(config)
+        if path.is_dir():
+            raise ValueError(f"{what}: {str(path)!r} is a directory, not a TOML config file")
         if not path.is_file():
             raise ValueError(f"{what}: no such file {str(path)!r}")
         with open(path, "rb") as f:
             try:
                 config = tomllib.load(f)
-            except tomllib.TOMLDecodeError as e:
+            except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
                 raise ValueError(f"{what} {str(path)!r}: not valid TOML: {e}") from None
     if not isinstance(config, Mapping):
         raise TypeError(f"{what} must be a dict or a TOML path, got {type(config).__name__}")

@@ -280,8 +280,11 @@ def _local_chunks(config, runs, kwargs, todo, keep, compiled, bar):
     def keep_previous():
         nonlocal previous
         item, future = previous
-        previous = None  # taken, whether its result comes or raises
-        keep(item, future.result())
+        # an interrupt while waiting leaves the chunk in flight: the handler below waits for it
+        # again (and a second interrupt abandons it)
+        result = future.result()
+        previous = None
+        keep(item, result)
 
     try:
         for item in todo:

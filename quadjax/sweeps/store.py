@@ -6,8 +6,10 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import sys
 import tempfile
 import warnings
+import zipfile
 
 import jax
 import numpy as np
@@ -64,15 +66,40 @@ def atomic_save(path: pathlib.Path, arrays: dict):
         raise
 
 
+#: what reading a damaged ``.npz`` raises (truncated: a bad zip; garbage: not a zip or a pickle)
+UNREADABLE = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile)
+
+
+def set_aside(path: pathlib.Path, why, what: str = "sweep") -> pathlib.Path:
+    """Move a file that does not load to ``<name>.corrupt`` (``.corrupt-2``, ... if taken), say so
+    in one line on stderr, and return the new path: the file is kept for a look, never read
+    again."""
+    new = path.with_name(path.name + ".corrupt")
+    k = 2
+    while new.exists():
+        new = path.with_name(f"{path.name}.corrupt-{k}")
+        k += 1
+    os.replace(path, new)
+    reason = " ".join(str(why).split()) or type(why).__name__
+    print(f"{what}: {path} does not load ({type(why).__name__}: {reason}); moved to {new.name}",
+          file=sys.stderr)
+    return new
+
+
 def load_chunk(path: pathlib.Path, indices, names) -> dict | None:
     """The metrics of a chunk file written before (``{name: array}``), or ``None`` when there is
     none, when it holds other runs than ``indices``, or when it lacks one of ``names`` (a chunk
-    written before a metric existed is run again, not mixed in)."""
+    written before a metric existed is run again, not mixed in). A file that does not load (a
+    truncated or overwritten chunk) is set aside (:func:`set_aside`) and its runs computed
+    again."""
     if not path.exists():
         return None
-    with np.load(path) as f:
-        if np.array_equal(f["runs"], indices) and set(names) <= set(f.files):
-            return {k: f[k] for k in names}  # a metric the code no longer has stays out
+    try:
+        with np.load(path) as f:
+            if np.array_equal(f["runs"], indices) and set(names) <= set(f.files):
+                return {k: np.asarray(f[k]) for k in names}  # a metric no longer made stays out
+    except UNREADABLE as e:
+        set_aside(path, e)
     return None
 
 
