@@ -428,6 +428,18 @@ start_offset = { normal = [0.0, 0.2] }
 """
 
 
+def _when_chunks(proc, out, n):
+    """Wait (5 minutes at most) until the sweep process ``proc`` has written ``n`` chunks into
+    ``out`` or ended; returns the chunks' folder."""
+    chunks = out / "chunks"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        if chunks.is_dir() and len(list(chunks.glob("N*.npz"))) >= n:
+            break
+        time.sleep(0.005)
+    return chunks
+
+
 @pytest.mark.slow  # ~50-70 s from a cold cache: docs/development.md, test tiers
 def test_sigkill_then_resume_gives_the_uninterrupted_dataset(tmp_path):
     cfg = tmp_path / "sweep.toml"
@@ -436,12 +448,7 @@ def test_sigkill_then_resume_gives_the_uninterrupted_dataset(tmp_path):
     cmd = [sys.executable, "-m", "quadjax", "sweep", str(cfg), "--out", str(out), "--quiet"]
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    chunks = out / "chunks"
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline and proc.poll() is None:
-        if chunks.is_dir() and len(list(chunks.glob("N*.npz"))) >= 2:
-            break
-        time.sleep(0.005)
+    chunks = _when_chunks(proc, out, 2)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     written = len(list(chunks.glob("N*.npz")))
@@ -473,12 +480,7 @@ def test_ctrl_c_keeps_the_chunk_in_flight_and_exits_130(tmp_path):
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-    chunks = out / "chunks"
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline and proc.poll() is None:
-        if chunks.is_dir() and len(list(chunks.glob("N*.npz"))) >= 1:
-            break
-        time.sleep(0.005)
+    chunks = _when_chunks(proc, out, 1)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=300)
     written = len(list(chunks.glob("N*.npz")))

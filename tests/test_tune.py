@@ -89,13 +89,9 @@ def test_nonfinite_gradient_stops_naming_iteration_and_parameter(tuned, tmp_path
     assert json.loads((tmp_path / "history.json").read_text())["stopped"].startswith("iteration 1")
 
 
-def test_a_damaged_checkpoint_resumes_from_the_one_before_or_starts_over(tuned, tmp_path,
-                                                                       monkeypatch, capsys):
-    """Interrupted in its third iteration, with its checkpoint then truncated: the rerun sets it
-    aside (named on stderr), resumes from the one before (iteration 1: two gradients computed
-    again, not one) and ends with the uninterrupted run's weights; with both checkpoints garbage
-    it warns and starts over, to the same weights."""
-    reference, _ = tuned
+def _counting_gradient():
+    """The tuning's gradient function, counting its calls in ``calls``; ``counted(theta,
+    stop_at=k)`` raises ``KeyboardInterrupt`` at the k-th call (an interrupt mid-tuning)."""
     flat0, unravel, grad_fn = tune_mod.make_gradient(CONFIG)
     calls = []
 
@@ -104,6 +100,18 @@ def test_a_damaged_checkpoint_resumes_from_the_one_before_or_starts_over(tuned, 
         if len(calls) == stop_at:
             raise KeyboardInterrupt
         return grad_fn(theta)
+
+    return flat0, unravel, counted, calls
+
+
+def test_a_damaged_checkpoint_resumes_from_the_one_before_or_starts_over(tuned, tmp_path,
+                                                                       monkeypatch, capsys):
+    """Interrupted in its third iteration, with its checkpoint then truncated: the rerun sets it
+    aside (named on stderr), resumes from the one before (iteration 1: two gradients computed
+    again, not one) and ends with the uninterrupted run's weights; with both checkpoints garbage
+    it warns and starts over, to the same weights."""
+    reference, _ = tuned
+    flat0, unravel, counted, calls = _counting_gradient()
 
     def interrupted(out):
         calls.clear()
@@ -142,14 +150,7 @@ def test_an_interrupted_tuning_resumes_from_its_last_iteration(tuned, tmp_path, 
     of the first: the same objectives and weights as the run that was never interrupted (the
     gradient is deterministic), with only the iterations left computed."""
     reference, _ = tuned
-    flat0, unravel, grad_fn = tune_mod.make_gradient(CONFIG)
-    calls = []
-
-    def counted(theta, stop_at=None):
-        calls.append(1)
-        if len(calls) == stop_at:
-            raise KeyboardInterrupt
-        return grad_fn(theta)
+    flat0, unravel, counted, calls = _counting_gradient()
 
     monkeypatch.setattr(
         tune_mod, "make_gradient", lambda c: (flat0, unravel, lambda t: counted(t, stop_at=2))
