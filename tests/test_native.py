@@ -258,9 +258,12 @@ def test_a_library_compiled_with_contraction_is_refused(tmp_path):
     import platform
     import subprocess
 
+    x86 = platform.machine() in ("x86_64", "AMD64")
+    if x86 and "fma" not in native._cpu_flags().split():
+        pytest.skip("this x86-64 CPU has no FMA to fuse with")
     src = tmp_path / "w.cc"
     src.write_text('#include "mpc/ffi_parallel.h"\n')
-    target = ["-march=x86-64-v3"] if platform.machine() in ("x86_64", "AMD64") else []
+    target = ["-march=x86-64-v3"] if x86 else []
     so = tmp_path / "w.so"
     cmd = [native._compiler(), "-O2", *target, "-ffp-contract=fast", "-std=c++17", "-shared",
            "-fPIC", f"-I{jax.ffi.include_dir()}", f"-I{native.PARALLEL_HEADER.parents[1]}",
