@@ -568,16 +568,21 @@ def tune(config, out=None, *, progress: bool = True, client=None) -> TuneResult:
                 ),
             )
 
+    # one gradient per iterate: iterations 0 .. config.iterations (the last one judges the final
+    # weights), so the bar's total is iterations + 1 evaluations; the first one compiles
+    name = "tune" if not first else f"tune (resumed at iteration {first})"
     bar = tqdm(
         range(first, config.iterations + 1),
-        desc="tune" if not first else f"tune (resumed at iteration {first})",
-        unit="it",
+        desc=f"{name}: compiling the gradient",
+        unit="gradient",
         initial=first,
         total=config.iterations + 1,
         disable=not progress,
     )
     for i in bar:
         g, (J, _) = grad_fn(flat)
+        if i == first:
+            bar.set_description(name)
         J = float(J)
         g = np.asarray(g)
         H = float(held_fn(flat)) if held_fn is not None else None

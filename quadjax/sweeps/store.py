@@ -257,9 +257,12 @@ def assemble_dataset(config, runs, plan, results, draws, device):
 def write_netcdf(ds, path: pathlib.Path):
     """Write ``ds`` to ``path`` (netCDF4 via h5netcdf) through a temporary file and
     ``os.replace``."""
-    tmp = path.with_name(".tmp-" + path.name)
-    ds.to_netcdf(tmp, engine="h5netcdf")
-    os.replace(tmp, path)
+    tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")  # this process's own
+    try:
+        ds.to_netcdf(tmp, engine="h5netcdf")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def load_sweep(out):
