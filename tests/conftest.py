@@ -1,4 +1,4 @@
-"""Test configuration: float64 and strict rank promotion everywhere (STYLE.md, "Tests are oracles").
+"""Test configuration: float64 and strict rank promotion everywhere (every test compares with an answer the code did not compute).
 
 The ``jax.config`` updates run at import, before any test module imports ``quadjax``, so every
 array the suite creates is float64 unless a test opts out with the ``float32`` fixture.

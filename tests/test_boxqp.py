@@ -1,4 +1,4 @@
-"""The stage QP kernels of the box-DDP solver against independent answers (STYLE.md 15).
+"""The stage QP kernels of the box-DDP solver against independent answers (an independent oracle, never the code's own output).
 
 ``box_qp`` is checked against an exhaustive enumeration of the 3^m faces of the box (for a strictly
 convex QP the minimiser is the unconstrained minimiser of the face whose relative interior holds it,

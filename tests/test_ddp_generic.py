@@ -1,4 +1,4 @@
-"""The generic box-DDP solver on problems with answers it did not compute itself (STYLE.md 9, 15).
+"""The generic box-DDP solver on problems with answers it did not compute itself (independent oracles; the solver generic over dynamics and residuals).
 
 * Linear dynamics + quadratic cost, box inactive: the finite-horizon discrete LQR (a numpy Riccati
   recursion written here), reached in at most 2 iterations (Gauss-Newton is exact on an LQ problem).

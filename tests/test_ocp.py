@@ -1,4 +1,4 @@
-"""The thesis' NMPC OCP (``solve_ocp``) against answers it did not compute itself (STYLE.md 15).
+"""The thesis' NMPC OCP (``solve_ocp``) against answers it did not compute itself (an independent oracle, never the code's own output).
 
 * Hover is a fixed point: zero cost at ``u = m g / 4`` (a number computed here, not by the package).
 * An independent CasADi/IPOPT multiple-shooting solve of the same OCP (``quadjax.testing.ipopt``,
