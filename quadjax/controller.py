@@ -43,7 +43,6 @@ from .closed_loop import (
     l1_update,
     loop_init,
 )
-from .dynamics import LAYOUT
 
 __all__ = ["Controller", "ControllerState"]
 
@@ -229,6 +228,3 @@ class Controller:
         return (f"Controller(ts={self.ts}, horizon={self.config.horizon}, "
                 f"calls={self.stats['calls']})")
 
-
-# the measured state's layout, as the docs name it
-MEASUREMENT_LAYOUT = LAYOUT

@@ -287,9 +287,7 @@ def prepare(out, command: str, arguments: dict, *, force=False, option="--out", 
     ``check``. A directory that cannot be made or written is a ``ValueError`` naming ``option``."""
     check(out, command, arguments, force=force, option=option, run_id=run_id, inputs=inputs)
     try:
-        lock(out, command, option)
-    except Busy:
-        raise
+        lock(out, command, option)  # Busy (a ValueError) passes through
     except OSError as e:
         raise ValueError(f"{option} {str(out)!r} cannot be written: {e.strerror or e}") from None
     # judged again under the lock: the directory may have changed while another writer held it
