@@ -25,6 +25,7 @@ nav:
       - Solvers and the OCP: api/ocp.md
       - L1 adaptive control: api/l1.md
       - Constraints: api/constraints.md
+      - Touchdown and MuJoCo: api/touchdown.md
       - Fleets: api/fleets.md
       - Sweeps: api/sweeps.md
       - Tuning: api/tuning.md

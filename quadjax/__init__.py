@@ -1,7 +1,7 @@
 """quadjax: adaptive nonlinear MPC (NMPC + L1) of a quadrotor landing on a moving UGV, in JAX."""
 
 
-from . import constraints, rotations
+from . import constraints, rotations, touchdown
 
 # the kernel modules fill in quadjax.model.KERNEL_PROVIDERS (the model layer imports neither)
 from . import generated_model as generated_model  # noqa: I001
@@ -135,6 +135,7 @@ __all__ = [
     "rollout",
     "rotations",
     "constraints",
+    "touchdown",
     "rotor_positions",
     "run_metrics",
     "save_trajectories",

@@ -144,6 +144,8 @@ def _reproduce(args) -> int:
         _fault_batch(list(FAULT_SCENARIOS), weights)
     if args.cooperative:
         _cooperative_batch(names, weights)
+    if args.touchdown:
+        _touchdown_batch(names, weights)
     arguments = dict(
         scenarios=names,
         duration=args.duration,
@@ -154,6 +156,7 @@ def _reproduce(args) -> int:
         seed=args.seed,
         faults=args.faults,
         cooperative=args.cooperative,
+        touchdown=args.touchdown,
         weights=weights,
         devices=args.devices,
     )
@@ -222,6 +225,8 @@ def _reproduce(args) -> int:
         print(_faults(config, weights, args))
     if args.cooperative:
         print(_cooperative(config, weights, args, names, metrics, trajs))
+    if args.touchdown:
+        print(_touchdown(config, weights, args, names))
     print(
         f"wrote {args.out}/metrics.json, claims.json, summary.md, {len(figs)} figures and "
         f"trajectories.npz in {time.perf_counter() - t0:.1f} s (redraw the figures from it: "
@@ -284,6 +289,58 @@ def _faults(config, weights, args) -> str:
     with open(os.path.join(args.out, "faults.md"), "w") as f:
         f.write(text)
     return text + f"\nwrote {args.out}/faults.json, faults.md and faults_trajectories.npz"
+
+
+#: the touchdown runs beyond the chapter-5 landings: name -> (scenario, overrides, what)
+TOUCHDOWN_EXTRA = {
+    "brake_l1_ge": ("brake_l1_ge", {}, "the UGV brakes at 0.5 m/s^2 from t = 3 s"),
+    "turn_l1_ge": ("turn_l1_ge", {}, "the UGV turns at 0.3 rad/s from t = 3 s"),
+    "landing_l1_ge_legs+1cm": ("landing_l1_ge", {"plant_leg_length": 0.025},
+                               "the real legs 1 cm longer than the model's"),
+    "landing_l1_ge_legs-1cm": ("landing_l1_ge", {"plant_leg_length": 0.005},
+                               "the real legs 1 cm shorter than the model's"),
+}
+
+
+def _touchdown_batch(names, weights):
+    """The touchdown runs (``name -> (description, scenario)``): every landing scenario of
+    ``names`` with ``mission='touchdown'``, then :data:`TOUCHDOWN_EXTRA`."""
+    runs = {n: (SCENARIOS[n][0], scenario(n, mission="touchdown", **weights))
+            for n in names if SCENARIOS[n][1].get("kind") != "hover"}
+    for label, (name, kw, what) in TOUCHDOWN_EXTRA.items():
+        runs[label] = (what, scenario(name, mission="touchdown", **kw, **weights))
+    return runs
+
+
+def _touchdown(config, weights, args, names) -> str:
+    """Land on the deck (one vmapped call): ``touchdown.json`` / ``touchdown.md`` /
+    ``touchdown.png`` / ``touchdown_trajectories.npz``; the chapter-5 runs are not touched."""
+    from .plots import plot_touchdown
+
+    runs = _touchdown_batch(names, weights)
+    labels = list(runs)
+    t0 = time.perf_counter()
+    trajs = closed_loop.simulate_batch(stack([sc for _, sc in runs.values()]), config)
+    jax.block_until_ready(trajs)
+    t_sim = time.perf_counter() - t0
+    metrics = to_records(labels, trajs, DEFAULTS["ts"])
+    prov = provenance()
+    with open(os.path.join(args.out, "touchdown.json"), "w") as f:
+        json.dump(dict(metrics, provenance=prov), f, indent=2)
+    save_trajectories(os.path.join(args.out, "touchdown_trajectories.npz"), labels, trajs)
+    header = reports.report_header(
+        "quadjax reproduce --touchdown: landings that end on the deck", len(labels),
+        config.steps, config.horizon, _dtype(args), t_sim, prov,
+    )
+    text = reports.touchdown_table(labels, metrics, {k: v[0] for k, v in runs.items()}, header)
+    with open(os.path.join(args.out, "touchdown.md"), "w") as f:
+        f.write(text + "\n")
+    pick = [n for n in ("landing_l1_ge", "fast_l1_ge", "heavy_l1_ge", "rotor_l1_ge",
+                        "brake_l1_ge", "landing_l1_ge_legs-1cm") if n in runs]
+    plot_touchdown([(n, jax.tree.map(lambda a, i=labels.index(n): a[i], trajs), runs[n][1])
+                    for n in pick], os.path.join(args.out, "touchdown.png"))
+    return text + (f"\nwrote {args.out}/touchdown.json, touchdown.md, touchdown.png, "
+                   "touchdown_trajectories.npz")
 
 
 def _cooperative_batch(names, weights):
@@ -886,6 +943,13 @@ def _parser():
         help="also run the landing scenarios with the UGV helping (one joint NMPC of both "
         "vehicles) and write cooperative.md / cooperative.json / cooperative.png / "
         "cooperative_trajectories.npz",
+    )
+    rep.add_argument(
+        "--touchdown",
+        action="store_true",
+        help="also land the landing scenarios on the deck (mission='touchdown': feet, contact, "
+        "motor cut-off), with a braking and a turning UGV and legs 1 cm off the model's, and "
+        "write touchdown.md / touchdown.json / touchdown.png / touchdown_trajectories.npz",
     )
     rep.add_argument(
         "--weights",

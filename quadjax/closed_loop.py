@@ -29,7 +29,12 @@ import numpy as np
 
 from .cooperative import cooperative_control, cooperative_init, deck_segment
 from .dynamics import quaternion
-from .environment import Environment, measured_state
+from .environment import (
+    Environment,
+    apply_plant_effects,
+    measured_state,
+    ugv_position,
+)
 from .l1 import L1Params, L1State, l1_control, l1_init, l1_predict
 from .model import DisturbedModel, QuadrotorModel
 from .nmpc import NMPCParams, NMPCState, nmpc_control, nmpc_init
@@ -41,6 +46,17 @@ from .params import QuadParams, hover_thrust
 from .plant import STATUS, Flight, contact, motor_step, plant_step, rotor_command, status_codes
 from .reference import landing_target
 from .rotations import quat_to_rotmat
+from .touchdown import (
+    CONTACT_STEP,
+    MissionState,
+    TouchdownParams,
+    TouchRecord,
+    mission_init,
+    mission_reference,
+    mission_step,
+    touch_init,
+)
+from .touchdown import plant_step as contact_plant_step
 from .validation import check_finite, check_float_dtype, check_range, check_shape, concrete, fail
 
 __all__ = [
@@ -55,6 +71,9 @@ __all__ = [
     "observe",
     "over_the_delay",
     "plant_substep",
+    "mission_command",
+    "freeze_l1",
+    "touchdown_command",
     "l1_substep",
     "fly_control_step",
     "control_step",
@@ -65,6 +84,7 @@ __all__ = [
     "report_progress",
     "simulate_core",
     "fit_delay",
+    "fit_contact",
     "simulate",
     "simulate_batch",
 ]
@@ -164,6 +184,10 @@ class Scenario(eqx.Module):
     controller, ``scenario(name, delay_aware=True)``): the NMPC receives the measurement
     predicted over the known ``env.measurement_delay`` with the controller's model and its stored
     commands, and the L1's predictor runs on the measurement's timeline (docs/model_notes.md).
+    touchdown: ``None`` (the thesis' landing: a hover ``landing_height`` above the deck, contact
+    an event) or a :class:`quadjax.touchdown.TouchdownParams` (``scenario(name,
+    mission="touchdown")``: the landing ends on the deck, the plant's feet in compliant contact with
+    it, the controller descending, settling and idling its rotors: :mod:`quadjax.touchdown`).
     """
 
     x0: jax.Array
@@ -178,6 +202,7 @@ class Scenario(eqx.Module):
     plant_model: QuadrotorModel = QuadrotorModel()
     ugv0: jax.Array | None = None
     delay_compensation: jax.Array | None = None
+    touchdown: TouchdownParams | None = None
 
     def __check_init__(self):
         if not isinstance(self.plant_model, QuadrotorModel):
@@ -214,7 +239,9 @@ class Trajectory(eqx.Module):
     x_measured (K, 13) the state the NMPC received at each step (the noisy, delayed measurement;
     ``x[:-1]`` to the bit without sensor faults; ``None`` in hand-built trajectories). Of a
     cooperative run: ugv (K + 1, 4) the UGV's states ``[X, Y, psi, s]`` and u_ugv (K, 2) its
-    commands ``[a, r]`` (``None`` otherwise).
+    commands ``[a, r]`` (``None`` otherwise). Of a touchdown run: touch, the final
+    :class:`quadjax.touchdown.TouchRecord`, and phase (K,) the mission's phase of each step (an
+    index into ``quadjax.touchdown.PHASES``; ``None`` otherwise).
     """
 
     t: jax.Array
@@ -231,6 +258,8 @@ class Trajectory(eqx.Module):
     x_measured: jax.Array | None = None
     ugv: jax.Array | None = None
     u_ugv: jax.Array | None = None
+    touch: TouchRecord | None = None
+    phase: jax.Array | None = None
 
 
 def saturate(u, vehicle: QuadParams, plant: QuadParams):
@@ -257,11 +286,13 @@ class VehicleState(eqx.Module):
 class LoopState(eqx.Module):
     """The closed loop's state at a control instant: the ``vehicle`` (:class:`VehicleState`),
     the controller's memory ``nmpc`` (:class:`quadjax.nmpc.NMPCState`) and, of a cooperative
-    run, the UGV's state ``ugv`` (4,) ``[X, Y, psi, s]`` (``None`` otherwise)."""
+    run, the UGV's state ``ugv`` (4,) ``[X, Y, psi, s]`` (``None`` otherwise) and, of a
+    touchdown run, the mission's memory ``mission`` (:class:`quadjax.touchdown.MissionState`)."""
 
     vehicle: VehicleState
     nmpc: NMPCState
     ugv: jax.Array | None = None
+    mission: MissionState | None = None
 
 
 class StepOutput(eqx.Module):
@@ -282,6 +313,7 @@ class StepOutput(eqx.Module):
     x_measured: jax.Array
     ugv: jax.Array | None = None
     u_ugv: jax.Array | None = None
+    phase: jax.Array | None = None
 
 
 def _substep_times(sc: Scenario, config: SimConfig):
@@ -347,8 +379,12 @@ def plant_substep(sc: Scenario, env: Environment, x, flight: Flight, rotors, u_r
     plant (:func:`quadjax.plant.plant_step`) over ``env``, then contact
     (:func:`quadjax.plant.contact`). Returns ``(x, flight, rotors, thrust)``."""
     rotors, thrust_mean = motor_step(rotors, rotor_command(u_rotor, sc.plant), sc.plant, dt)
-    xn, thrust = plant_step(x, thrust_mean, flight.t, sc.plant_model, sc.plant, env, dt)
-    x_next, flight = contact(x, xn, flight, env, sc.crash_speed, dt)
+    if sc.touchdown is not None:  # the feet's contact is part of the plant's vector field
+        thrust = apply_plant_effects(thrust_mean, x, flight.t, sc.plant, env)
+        xn = contact_plant_step(x, thrust, flight.t, sc.plant_model, sc.plant, env, dt)
+    else:
+        xn, thrust = plant_step(x, thrust_mean, flight.t, sc.plant_model, sc.plant, env, dt)
+    x_next, flight = contact(x, xn, flight, env, sc.crash_speed, dt, sc.plant)
     return x_next, flight, rotors, thrust
 
 
@@ -379,13 +415,51 @@ def l1_update(sc: Scenario, config: SimConfig, l1s, y, u_sat, u_mpc, buf, i):
     return l1_predict(l1s, y, u_sat, sc.model, sc.l1, dt_l1), buf
 
 
-def l1_substep(sc: Scenario, config: SimConfig, env: Environment, u_mpc, v: VehicleState, i):
+def mission_command(sc: Scenario, l1_prev: L1State, u_mpc, u_l1, u_sat, u_rotor, override):
+    """The touchdown mission's say in an L1 sample's command (``override`` ``None``: none, the
+    arguments back). Where ``on``: the L1's input held at its last one (``l1_prev``), the command
+    faded into ``idle``, ``(1 - frac) (u_mpc + u_l1) + frac idle``, saturated (:func:`saturate`).
+    Returns ``(u_l1, u_sat, u_rotor)``."""
+    if override is None:
+        return u_l1, u_sat, u_rotor
+    on, frac, idle = override
+    u_l1 = jnp.where(on, sc.l1.gain * l1_prev.u_l1, u_l1)
+    faded = (1.0 - frac) * (u_mpc + u_l1) + frac * idle
+    own_sat, own_rotor = saturate(faded, sc.model, sc.plant)
+    return u_l1, jnp.where(on, own_sat, u_sat), jnp.where(on, own_rotor, u_rotor)
+
+
+def freeze_l1(l1s: L1State, l1_prev: L1State, override) -> L1State:
+    """The L1's state after a sample: ``l1_prev`` where the touchdown mission freezes it (the
+    contact force is no disturbance to learn), ``l1s`` otherwise."""
+    if override is None:
+        return l1s
+    return jax.tree.map(lambda new, old: jnp.where(override[0], old, new), l1s, l1_prev)
+
+
+def touchdown_command(sc: Scenario, ms: MissionState, y, k, deck):
+    """The touchdown mission's part of control step ``k``: its phase from the measurement ``y``
+    and the deck's reported position ``deck`` (:func:`quadjax.touchdown.mission_step`) and the
+    reference the NMPC tracks. Returns ``(mission state, p_ref, override)``."""
+    t = k * sc.ts
+    now = mission_reference(ms, t, deck, sc.landing_height, sc.model, sc.touchdown)
+    ms, override = mission_step(ms, y, t, deck, now, sc.landing_height, sc.model, sc.touchdown,
+                                sc.ts)
+    return ms, mission_reference(ms, t, deck, sc.landing_height, sc.model, sc.touchdown), override
+
+
+def l1_substep(sc: Scenario, config: SimConfig, env: Environment, u_mpc, v: VehicleState, i,
+               override=None):
     """One L1 sample ``i`` under the NMPC's command ``u_mpc``: the controller's
     :func:`l1_command`, ``config.plant_substeps`` plant steps (:func:`plant_substep`), the
-    controller's :func:`l1_update` and the measurement for the next sample (the world's). Returns ``(VehicleState, (u_l1, u_sat, thrust))``."""
+    controller's :func:`l1_update` and the measurement for the next sample (the world's). Returns ``(VehicleState, (u_l1, u_sat, thrust))``.
+    ``override``: ``None`` or ``(on, frac, idle)`` of the touchdown mission
+    (:func:`quadjax.touchdown.mission_step`): where ``on``, the L1 is frozen and the command
+    fades into ``idle``, ``(1 - frac) (u_mpc + u_l1) + frac idle``, saturated."""
     dtype = v.x.dtype
     _, dt = _substep_times(sc, config)
     l1s, u_l1, u_sat, u_rotor = l1_command(sc, config, v.l1, v.y, u_mpc)
+    u_l1, u_sat, u_rotor = mission_command(sc, v.l1, u_mpc, u_l1, u_sat, u_rotor, override)
 
     def fly(carry, _):
         x, flight, rotors, _ = carry
@@ -395,6 +469,7 @@ def l1_substep(sc: Scenario, config: SimConfig, env: Environment, u_mpc, v: Vehi
         fly, (v.x, v.flight, v.rotors, jnp.zeros(4, dtype)), None, length=config.plant_substeps
     )
     l1s, buf = l1_update(sc, config, l1s, v.y, u_sat, u_mpc, v.buf, i)
+    l1s = freeze_l1(l1s, v.l1, override)
     # a frozen lane keeps finite numbers in its controller memory
     l1s = jax.tree.map(
         lambda a: jnp.where(flight.status == STATUS.diverged, jnp.zeros_like(a), a), l1s
@@ -404,14 +479,15 @@ def l1_substep(sc: Scenario, config: SimConfig, env: Environment, u_mpc, v: Vehi
 
 
 def fly_control_step(sc: Scenario, config: SimConfig, env: Environment, v: VehicleState,
-                     u_mpc, k):
+                     u_mpc, k, override=None):
     """The ``config.l1_substeps`` L1 samples of control step ``k`` (:func:`l1_substep`) under
-    the held NMPC command ``u_mpc`` over the world ``env``. Returns ``(VehicleState, (u_l1,
-    u_sat, thrust))`` of the step's last sample."""
+    the held NMPC command ``u_mpc`` over the world ``env`` (``override``: the touchdown
+    mission's, see :func:`l1_substep`). Returns ``(VehicleState, (u_l1, u_sat, thrust))`` of the
+    step's last sample."""
     v = eqx.tree_at(lambda s: s.flight.t, v, k * sc.ts)
     samples = k * config.l1_substeps + jnp.arange(config.l1_substeps)
     v, (u_l1s, u_sats, thrusts) = jax.lax.scan(
-        lambda s, i: l1_substep(sc, config, env, u_mpc, s, i), v, samples
+        lambda s, i: l1_substep(sc, config, env, u_mpc, s, i, override), v, samples
     )
     return v, (u_l1s[-1], u_sats[-1], thrusts[-1])
 
@@ -438,6 +514,8 @@ def loop_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref=None, 
     ``p_ref`` (the landing target of ``sc.env`` when ``None``), then :func:`fly_control_step`
     over ``env`` (``sc.env`` when ``None``). Returns ``(LoopState, StepOutput)``."""
     env = sc.env if env is None else env
+    if state.mission is not None:
+        return _touchdown_step(sc, config, state, k, env)
     if p_ref is None:
         p_ref = landing_target(k * sc.ts, sc.env, sc.landing_height)
     u_mpc, nm_next, result = control_step(sc, config, state, k, p_ref)
@@ -445,6 +523,22 @@ def loop_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref=None, 
     out = StepOutput(v.x, p_ref, u_mpc, u_l1, u_sat, thrust, result,
                      status_codes(v.flight.status), state.vehicle.y)
     return LoopState(v, nm_next), out
+
+
+def _touchdown_step(sc: Scenario, config: SimConfig, state: LoopState, k, env):
+    """:func:`loop_step` of a touchdown scenario: the mission's phase
+    (:func:`quadjax.touchdown.mission_step`) from the measurement and the deck's reported
+    position, the NMPC towards the mission's reference, the mission's own command while settling
+    and down."""
+    y = state.vehicle.y
+    ms, p_ref, override = touchdown_command(sc, state.mission, y, k,
+                                            ugv_position(k * sc.ts, sc.env))
+    u_mpc, nm_next, result = control_step(sc, config, state, k, p_ref)
+    v, (u_l1, u_sat, thrust) = fly_control_step(sc, config, env, state.vehicle, u_mpc, k,
+                                                override)
+    out = StepOutput(v.x, p_ref, u_mpc, u_l1, u_sat, thrust, result,
+                     status_codes(v.flight.status), y, phase=ms.phase)
+    return LoopState(v, nm_next, None, ms), out
 
 
 def cooperative_step(sc: Scenario, config: SimConfig, state: LoopState, k):
@@ -494,7 +588,8 @@ def loop_init(sc: Scenario, config: SimConfig, p_ref0=None) -> LoopState:
     l10 = l1_init(sc.x0, thrust=hover_thrust(sc.model))
     nan = jnp.full((), jnp.nan, dtype)
     flight0 = Flight(
-        status=STATUS.flying, t=jnp.zeros((), dtype), touchdown_speed=nan, event_time=nan
+        status=STATUS.flying, t=jnp.zeros((), dtype), touchdown_speed=nan, event_time=nan,
+        touch=None if sc.touchdown is None else touch_init(dtype),
     )
     rotors0 = jnp.full(4, hover_thrust(sc.plant), dtype)
     ring, _, aware = _delay_line(sc, config)
@@ -503,7 +598,10 @@ def loop_init(sc: Scenario, config: SimConfig, p_ref0=None) -> LoopState:
         hover = jnp.full((ring, 4), 1.0, dtype) * hover_thrust(sc.model)
         buf0 = (buf0, hover, hover)
     y0, buf0 = observe(sc, config, sc.x0, buf0, 0)
-    return LoopState(VehicleState(sc.x0, l10, flight0, rotors0, y0, buf0), nm0, sc.ugv0)
+    mission0 = (None if sc.touchdown is None
+                else mission_init(ugv_position(jnp.zeros((), dtype), sc.env)))
+    return LoopState(VehicleState(sc.x0, l10, flight0, rotors0, y0, buf0), nm0, sc.ugv0,
+                     mission0)
 
 
 def trajectory(sc: Scenario, config: SimConfig, outs: StepOutput, last: LoopState,
@@ -536,6 +634,8 @@ def trajectory(sc: Scenario, config: SimConfig, outs: StepOutput, last: LoopStat
         touchdown_speed=flight.touchdown_speed,
         event_time=flight.event_time,
         x_measured=outs.x_measured,
+        touch=flight.touch,
+        phase=outs.phase,
         **extra,
     )
 
@@ -685,6 +785,7 @@ def simulate_batch(
     batch = jax.tree.leaves(scenarios)[0].shape[0]
     model, dtype = scenarios.nmpc.prediction_model, scenarios.x0.dtype
     config = fit_delay(config, scenarios.env.measurement_delay).resolve(model, dtype, batch)
+    config = fit_contact(config, scenarios)
     devices = batch_devices(batch) if shard else []
     if chunk is None:
         chunk = _CHUNK if batch // max(len(devices), 1) > _CHUNK_FROM else 0
@@ -692,6 +793,20 @@ def simulate_batch(
         scenarios = shard_batch(scenarios, devices)
         return _simulate_sharded(scenarios, config, tuple(devices), chunk, outputs, progress)
     return _simulate_chunked(scenarios, config, chunk, outputs, progress)
+
+
+def fit_contact(config: SimConfig, scenarios: Scenario) -> SimConfig:
+    """``config`` with ``plant_substeps`` raised so that a touchdown scenario's plant steps at
+    most :data:`quadjax.touchdown.CONTACT_STEP` (the feet's contact is stiff); unchanged for the
+    thesis' scenarios or a traced ``ts``."""
+    ts = concrete(scenarios.ts)
+    if scenarios.touchdown is None or ts is None:
+        return config
+    per_sample = float(np.max(ts)) / config.l1_substeps
+    need = int(np.ceil(per_sample / CONTACT_STEP - 1e-9))
+    if need <= config.plant_substeps:
+        return config
+    return dataclasses.replace(config, plant_substeps=need)
 
 
 def fit_delay(config: SimConfig, delay) -> SimConfig:

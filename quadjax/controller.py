@@ -17,7 +17,9 @@ simulation's; the controller reads its own model (``scenario.model``, ``scenario
 input for the instant is applied and the sample counted (``ctl.stats["held"]``).
 
 Variants that run through it: L1 on or off, the lag-aware NMPC and L1, the delay-aware controller
-(its command memory is the controller's), the offset-free NMPC, state constraints. Not yet: the
+(its command memory is the controller's), the offset-free NMPC, state constraints, the touchdown
+mission (``scenario(name, mission="touchdown")``: it descends, settles and idles its rotors on
+the deck from the measurements and the deck's reports alone). Not yet: the
 cooperative controller (it commands the UGV too), fleets, and L1 samples between control instants
 (``l1_substeps > 1``): each is refused with a line saying so.
 """
@@ -39,42 +41,62 @@ from .closed_loop import (
     VehicleState,
     control_step,
     fit_delay,
+    freeze_l1,
     l1_command,
     l1_update,
     loop_init,
+    mission_command,
+    touchdown_command,
 )
+from .touchdown import PHASES
 
 __all__ = ["Controller", "ControllerState"]
+
+#: the compiled (init, step) programs by scenario structure, array shapes and config
+_COMPILED: dict = {}
 
 
 class ControllerState(eqx.Module):
     """What the controller carries between periods: the NMPC's memory, the L1's state, the
     delay-aware controller's command memory (the loop's ``VehicleState.buf``; its measurement
-    slots are the world's and unused here) and the control step's index ``k``."""
+    slots are the world's and unused here), the control step's index ``k`` and, of a touchdown
+    scenario, the mission's memory (:class:`quadjax.touchdown.MissionState`; ``None``
+    otherwise)."""
 
     nmpc: object
     l1: object
     buf: object
     k: jax.Array
+    mission: object = None
 
 
 def _init(sc: Scenario, config: SimConfig) -> ControllerState:
     s = loop_init(sc, config)
     v = s.vehicle
-    return ControllerState(s.nmpc, v.l1, v.buf, jnp.zeros((), jnp.int32))
+    return ControllerState(s.nmpc, v.l1, v.buf, jnp.zeros((), jnp.int32), s.mission)
 
 
 def _step(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck):
-    """One control period: ``(u_sat (4,), u_mpc (4,), u_l1 (4,), result, next state)``."""
+    """One control period: ``(u_sat (4,), u_mpc (4,), u_l1 (4,), result, phase, next
+    state)``."""
     k = cs.k
-    p_ref = deck + jnp.array([0.0, 0.0, 1.0], dtype=deck.dtype) * sc.landing_height
+    ms, override = cs.mission, None
+    if ms is not None:
+        # the deck's velocity is the difference of its reports: none before the second
+        ms = eqx.tree_at(lambda m: m.deck_prev, ms, jnp.where(k == 0, deck, ms.deck_prev))
+        ms, p_ref, override = touchdown_command(sc, ms, y, k, deck)
+    else:
+        p_ref = deck + jnp.array([0.0, 0.0, 1.0], dtype=deck.dtype) * sc.landing_height
     # the loop's own state at the control instant, less the plant (the controller never reads it)
     v = VehicleState(x=y, l1=cs.l1, flight=None, rotors=None, y=y, buf=cs.buf)
     u_mpc, nm_next, result = control_step(sc, config, LoopState(v, cs.nmpc), k, p_ref)
     i = k * config.l1_substeps
     l1s, u_l1, u_sat, _ = l1_command(sc, config, cs.l1, y, u_mpc)
+    u_l1, u_sat, _ = mission_command(sc, cs.l1, u_mpc, u_l1, u_sat, u_sat, override)
     l1s, buf = l1_update(sc, config, l1s, y, u_sat, u_mpc, cs.buf, i)
-    return u_sat, u_mpc, u_l1, result, ControllerState(nm_next, l1s, buf, k + 1)
+    l1s = freeze_l1(l1s, cs.l1, override)
+    phase = jnp.zeros((), jnp.int32) if ms is None else ms.phase
+    return u_sat, u_mpc, u_l1, result, phase, ControllerState(nm_next, l1s, buf, k + 1, ms)
 
 
 class Controller:
@@ -91,7 +113,8 @@ class Controller:
       ts: the control period (s).
       stats: per-call latencies (``"latency_s"``, a list), ``"calls"``, ``"misses"`` (calls whose
         compute took longer than ``ts``), ``"held"`` (measurements refused), ``"compile_s"``.
-      last: the last step's parts as NumPy (``u_nmpc``, ``u_l1``, ``u``, ``result`` code).
+      last: the last step's parts as NumPy (``u_nmpc``, ``u_l1``, ``u``, ``result`` code,
+        ``phase``: the touchdown mission's, ``"approach"`` for the thesis' landing).
 
     Raises:
       TypeError: a scenario or config of another type.
@@ -132,17 +155,34 @@ class Controller:
 
         def step(arrays, cs, y, deck):
             # the command and its parts packed into one array: one transfer per call
-            u_sat, u_mpc, u_l1, result, nxt = _step(eqx.combine(arrays, static), cfg, cs, y, deck)
-            return jnp.concatenate([u_sat, u_mpc, u_l1, result.astype(u_sat.dtype)[None]]), nxt
+            u_sat, u_mpc, u_l1, result, phase, nxt = _step(eqx.combine(arrays, static), cfg, cs,
+                                                           y, deck)
+            parts = [u_sat, u_mpc, u_l1, result.astype(u_sat.dtype)[None],
+                     phase.astype(u_sat.dtype)[None]]
+            return jnp.concatenate(parts), nxt
 
-        self._init = jax.jit(init).lower(arrays).compile()
+        # a scenario of the same structure and shapes reuses the programs (another vehicle of a
+        # Monte-Carlo set, another world for the same controller): they take the arrays
+        key = (jax.tree.structure(scenario),
+               tuple((x.shape, str(x.dtype)) for x in jax.tree.leaves(arrays)), cfg,
+               tuple(jax.tree.leaves(static)))
+        try:
+            compiled = _COMPILED.get(key)
+        except TypeError:  # an unhashable constant: compile for this object alone
+            key, compiled = None, None
+        if compiled is None:
+            init_c = jax.jit(init).lower(arrays).compile()
+            state = init_c(arrays)
+            step_c = (
+                jax.jit(step, donate_argnums=1)  # the memory is replaced every period
+                .lower(arrays, state, jnp.asarray(scenario.x0), jnp.zeros(3, self.dtype))
+                .compile()
+            )
+            compiled = (init_c, step_c)
+            if key is not None:
+                _COMPILED[key] = compiled
+        self._init, self._step = compiled
         self._state = self._init(arrays)
-        y0 = jnp.asarray(scenario.x0)
-        self._step = (
-            jax.jit(step, donate_argnums=1)  # the memory is replaced every period
-            .lower(arrays, self._state, y0, jnp.zeros(3, self.dtype))
-            .compile()
-        )
         self._initial = self._state
         self._state = jax.tree.map(jnp.copy, self._initial)  # the step donates its memory
         self.stats = dict(latency_s=[], calls=0, misses=0, held=0,
@@ -191,7 +231,8 @@ class Controller:
             packed, self._state = self._step(self._arrays, self._state, y, d)
             out = np.asarray(packed)
             u = out[0:4]
-            self.last = dict(u=u, u_nmpc=out[4:8], u_l1=out[8:12], result=int(out[12]))
+            self.last = dict(u=u, u_nmpc=out[4:8], u_l1=out[8:12], result=int(out[12]),
+                             phase=PHASES[int(out[13])])
         dt = time.perf_counter() - t_start
         self.stats["latency_s"].append(dt)
         self.stats["calls"] += 1

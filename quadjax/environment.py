@@ -72,6 +72,13 @@ FAULT_FIELDS = (
     "brake_decel",
     "turn_rate",
 )
+#: the landing gear's contact with the deck and the ground (:mod:`quadjax.touchdown`; read only
+#: by a touchdown scenario): ``ugv()`` keywords and ``scenario()`` overrides of the same names
+CONTACT_FIELDS = ("contact_stiffness", "contact_damping", "friction")
+#: per foot: a 27 g Crazyflie standing on four feet sinks mg / (4 k) = 0.66 mm into the deck, its
+#: vertical mode rings at sqrt(4 k / m) = 122 rad/s with damping ratio
+#: c / (2 sqrt(k m / 4)) = 0.61 (docs/model_notes.md, "Touchdown")
+CONTACT_DEFAULTS = dict(contact_stiffness=100.0, contact_damping=1.0, friction=0.6)
 _ENV_FIELDS = (
     "ugv_position0",
     "ugv_velocity",
@@ -79,6 +86,7 @@ _ENV_FIELDS = (
     "ground_effect_gain",
     "rotor_gain",
     *FAULT_FIELDS,
+    *CONTACT_FIELDS,
 )
 #: batch dimensions may lead (a stacked batch); ``ugv`` builds one instance
 _ENV_SHAPES = {
@@ -97,6 +105,9 @@ _ENV_SHAPES = {
     "maneuver_time": (...,),
     "brake_decel": (...,),
     "turn_rate": (...,),
+    "contact_stiffness": (...,),
+    "contact_damping": (...,),
+    "friction": (...,),
 }
 #: ``noise_seed`` becomes a ``uint32`` key seed
 _MAX_SEED = 2**32 - 1
@@ -129,13 +140,18 @@ class Environment(eqx.Module):
         UGV's speed falls at ``brake_decel`` until it stops and its heading turns at ``turn_rate``
         (both 0 by default: constant velocity; :func:`ugv_position`).
 
+    The landing gear's contact (:mod:`quadjax.touchdown`; only a touchdown scenario's plant reads
+    them): contact_stiffness (N/m) and contact_damping (N s/m) of each foot's spring-damper normal
+    force, friction (Coulomb coefficient of a foot on the deck or the ground).
+
     Rules, checked on construction with concrete values (``ValueError`` naming the field, its value
     and the rule): every field finite and of the shape above (leading batch dimensions pass); deck
     height ``ugv_position0[2] >= 0``; ``ugv_velocity[2] == 0`` (the UGV drives on flat ground: the
     landed quadrotor rides the deck in the plane); ``platform_half_size >= 0``; ``0 <=
     ground_effect_gain <= 1``; every ``rotor_gain >= 0``; ``gust_duration >= 0``; every
     ``noise_std >= 0``; ``noise_seed`` an integer in ``[0, 2^32)``; ``measurement_delay`` an
-    integer >= 0; ``maneuver_time >= 0``; ``brake_decel >= 0``. Every field is a floating array
+    integer >= 0; ``maneuver_time >= 0``; ``brake_decel >= 0``; ``contact_stiffness > 0``;
+    ``contact_damping >= 0``; ``friction >= 0``. Every field is a floating array
     (``TypeError`` otherwise; ``ugv`` converts Python numbers). Tracers are not checked.
 
     The plant's own vehicle parameters (its true mass, inertia, rho, ...) are ``Scenario.plant``.
@@ -156,6 +172,11 @@ class Environment(eqx.Module):
     maneuver_time: jax.Array
     brake_decel: jax.Array
     turn_rate: jax.Array
+    contact_stiffness: jax.Array = eqx.field(
+        converter=jnp.asarray, default=CONTACT_DEFAULTS["contact_stiffness"])
+    contact_damping: jax.Array = eqx.field(
+        converter=jnp.asarray, default=CONTACT_DEFAULTS["contact_damping"])
+    friction: jax.Array = eqx.field(converter=jnp.asarray, default=CONTACT_DEFAULTS["friction"])
 
     def __check_init__(self):
         owner = "Environment"
@@ -211,6 +232,9 @@ class Environment(eqx.Module):
                 "brake_decel >= 0 (m/s^2; the UGV slows down and stops)",
                 lambda a: a >= 0,
             ),
+            ("contact_stiffness", "contact_stiffness > 0 (N/m per foot)", lambda a: a > 0),
+            ("contact_damping", "contact_damping >= 0 (N s/m per foot)", lambda a: a >= 0),
+            ("friction", "friction >= 0 (Coulomb coefficient)", lambda a: a >= 0),
         ):
             check_range(owner, name, getattr(self, name), rule, ok)
 
@@ -235,6 +259,9 @@ def ugv(
     maneuver_time=0.0,
     brake_decel=0.0,
     turn_rate=0.0,
+    contact_stiffness=CONTACT_DEFAULTS["contact_stiffness"],
+    contact_damping=CONTACT_DEFAULTS["contact_damping"],
+    friction=CONTACT_DEFAULTS["friction"],
 ) -> Environment:
     """Build an ``Environment``: a UGV moving at ``speed`` (m/s) along ``heading`` in the plane.
 
@@ -282,6 +309,9 @@ def ugv(
         ("maneuver_time", maneuver_time, ()),
         ("brake_decel", brake_decel, ()),
         ("turn_rate", turn_rate, ()),
+        ("contact_stiffness", contact_stiffness, ()),
+        ("contact_damping", contact_damping, ()),
+        ("friction", friction, ()),
     ):
         faults[name] = to_float(owner, name, value, shape, dtype)
     check_real_dtype(owner, "heading", heading)

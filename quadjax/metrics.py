@@ -24,6 +24,8 @@ __all__ = [
     "DIVERGENCE_GROWTH",
     "DIVERGENCE_FLOOR_M",
     "run_metrics",
+    "TOUCHDOWN_METRICS",
+    "touchdown_metrics",
     "to_records",
     "check_claims",
     "claim_probabilities",
@@ -73,7 +75,8 @@ def run_metrics(tr: Trajectory, ts):
     past the reference altitude on the far side from the start (below it when starting above, as in
     landing; above it for hover). settling_time_s: first time after which |p - p_ref| stays < 5 cm.
     final_position_error_m, max_tilt_deg, solver_failures (RTI steps that were not successful),
-    plus outcome (``STATUS`` code at the end), touchdown_speed_mps and event_time_s.
+    plus outcome (``STATUS`` code at the end), touchdown_speed_mps and event_time_s; a touchdown
+    run (``tr.touch`` set) also has :data:`TOUCHDOWN_METRICS` (:func:`touchdown_metrics`).
 
     settled (bool): |p - p_ref| < 5 cm at every sample of the steady window, so that the "steady"
     metrics of a run that ends before it settles are not read as steady (they keep their values).
@@ -149,6 +152,38 @@ def run_metrics(tr: Trajectory, ts):
         error_growth=growth,
         diverging=((growth > DIVERGENCE_GROWTH) & (ms_last > DIVERGENCE_FLOOR_M**2))
         | jnp.isnan(ms_last),
+    ) | touchdown_metrics(tr)
+
+
+#: a touchdown run's metrics (:func:`touchdown_metrics`)
+TOUCHDOWN_METRICS = (
+    "touchdown_time_s",
+    "touchdown_vertical_speed_mps",
+    "touchdown_horizontal_speed_mps",
+    "touchdown_tilt_deg",
+    "peak_contact_force_n",
+    "pad_error_at_rest_m",
+    "bounces",
+)
+
+
+def touchdown_metrics(tr: Trajectory) -> dict:
+    """A touchdown run's contact metrics (``{}`` for the thesis' runs, ``tr.touch`` None): the
+    first contact's time (s) and its speeds relative to the deck (vertical: sinking positive;
+    horizontal), the tilt then (deg), the largest total normal force (N), the centre of mass's
+    horizontal distance to the deck's centre while at rest (m; NaN never at rest) and the
+    bounces (:class:`quadjax.touchdown.TouchRecord`). NaN before any contact."""
+    t = tr.touch
+    if t is None:
+        return {}
+    return dict(
+        touchdown_time_s=t.first_contact,
+        touchdown_vertical_speed_mps=t.touchdown_vertical_speed,
+        touchdown_horizontal_speed_mps=t.touchdown_horizontal_speed,
+        touchdown_tilt_deg=t.touchdown_tilt_deg,
+        peak_contact_force_n=t.peak_force,
+        pad_error_at_rest_m=t.pad_error,
+        bounces=t.bounces,
     )
 
 

@@ -31,6 +31,7 @@ __all__ = [
     "crazyflie",
     "torque_map",
     "rotor_positions",
+    "feet",
     "hover_thrust",
     "RHO_MAX",
 ]
@@ -47,6 +48,11 @@ _ROTOR_SPEED_AT_T_MAX = 2500.0
 #: N / (rad/s)^2: ``T = k_f w |w|`` reaches the rotor box ``_T_MAX`` at ``_ROTOR_SPEED_AT_T_MAX``
 _THRUST_COEFFICIENT = _T_MAX / _ROTOR_SPEED_AT_T_MAX**2
 
+
+#: m: the Crazyflie 2.1's feet (the bottoms of its motor mounts) below its centre of mass. The
+#: datasheet gives the frame's height, 29 mm from the feet to the top of the motors; the PCB and
+#: the battery, most of the mass, sit about half of it above the feet (docs/model_notes.md).
+_LEG_LENGTH = 0.015
 
 #: (3.1.9) at the clamp ``z / r = 0.8`` (``environment.GROUND_EFFECT_MIN_RATIO``) is
 #: ``1 / (1 - rho / (4 * 0.8)^2)``: finite and positive iff ``rho < 10.24``.
@@ -72,6 +78,7 @@ _FIELDS = (
     "rotor_speed_min",
     "rotor_speed_max",
     "rotor_speed_step",
+    "leg_length",
 )
 #: field -> SI unit ("" for dimensionless), as in ``QuadParams``' docstring
 FIELD_UNITS = {
@@ -91,6 +98,7 @@ FIELD_UNITS = {
     "rotor_speed_min": "rad/s",
     "rotor_speed_max": "rad/s",
     "rotor_speed_step": "rad/s",
+    "leg_length": "m",
 }
 #: fields whose infinities mean "no limit" (NaN is refused there too)
 _INFINITE_OK = ("rotor_speed_min", "rotor_speed_max")
@@ -120,6 +128,10 @@ _RANGES = {
         "rotor_speed_step >= 0 (rad/s; 0: continuous speed commands)",
         lambda a: a >= 0,
     ),
+    "leg_length": (
+        "leg_length > 0 (m: the feet below the centre of mass)",
+        lambda a: a > 0,
+    ),
 }
 #: shapes a single instance has in ``crazyflie``; the container also allows batch dimensions
 _SHAPES = {name: () for name in _FIELDS} | {
@@ -147,6 +159,10 @@ class QuadParams(eqx.Module):
       are no limit), rotor_speed_step (rad/s, the resolution of a rotor speed command; 0, the
       default, is continuous). The last four act in the plant only
       (:func:`quadjax.plant.rotor_command`); the defaults leave the command untouched to the bit.
+      leg_length (m): the landing gear's four feet lie this far below the centre of mass, each
+      under its rotor (:func:`feet`); read only by the touchdown mission
+      (:mod:`quadjax.touchdown`): the plant's feet touch the deck, the controller's model's
+      tell it where its feet are.
 
     Rules, checked on construction with concrete values (``ValueError`` naming the field, its value
     and the rule): every field finite but ``rotor_speed_min`` / ``rotor_speed_max`` (+-inf allowed,
@@ -178,6 +194,7 @@ class QuadParams(eqx.Module):
     rotor_speed_min: jax.Array = eqx.field(converter=jnp.asarray, default=-math.inf)
     rotor_speed_max: jax.Array = eqx.field(converter=jnp.asarray, default=math.inf)
     rotor_speed_step: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
+    leg_length: jax.Array = eqx.field(converter=jnp.asarray, default=_LEG_LENGTH)
 
     def __check_init__(self):
         owner = "QuadParams"
@@ -269,6 +286,7 @@ def crazyflie(**overrides) -> QuadParams:
         rotor_speed_min=-math.inf,
         rotor_speed_max=math.inf,
         rotor_speed_step=0.0,
+        leg_length=_LEG_LENGTH,
     )
     unknown = set(overrides) - set(values)
     if unknown:
@@ -298,6 +316,15 @@ def rotor_positions(params: QuadParams):
     sx = jnp.array([-1.0, 1.0, 1.0, -1.0], dtype=jnp.result_type(d))
     sy = jnp.array([-1.0, -1.0, 1.0, 1.0], dtype=jnp.result_type(d))
     return jnp.stack([sx * d, sy * d], axis=-1)
+
+
+def feet(params: QuadParams):
+    """Body-frame positions (4, 3) of the landing gear's feet: under the rotors
+    (:func:`rotor_positions`), ``leg_length`` below the centre of mass (the Crazyflie stands on
+    its motor mounts). Differentiable in ``arm_length`` and ``leg_length``."""
+    xy = rotor_positions(params)
+    z = jnp.broadcast_to(-params.leg_length, xy.shape[:-1])[..., None]
+    return jnp.concatenate([xy, z.astype(xy.dtype)], axis=-1)
 
 
 def torque_map(params: QuadParams):

@@ -23,7 +23,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .dynamics import LAYOUT, motor_step, position, quaternion, velocity
+from .dynamics import LAYOUT, motor_step, position, quaternion, rates, velocity
 from .environment import (
     Environment,
     apply_plant_effects,
@@ -34,6 +34,18 @@ from .environment import (
 )
 from .model import QuadrotorModel
 from .params import QuadParams
+from .rotations import quat_to_rotmat
+from .touchdown import (
+    BOUNCE_CLEARANCE,
+    REST_RATE,
+    REST_SPEED,
+    REST_TIME,
+    TIP_TILT_DEG,
+    TouchRecord,
+    contact_wrench,
+    deck_frame,
+    foot_states,
+)
 
 __all__ = [
     "STATUS",
@@ -44,6 +56,7 @@ __all__ = [
     "motor_step",
     "plant_step",
     "contact",
+    "touch_update",
     "status_codes",
 ]
 
@@ -56,6 +69,11 @@ class STATUS(eqx.Enumeration):
     crashed = "touched down faster than crash_speed"
     diverged = "a non-finite state or a tilt past 90 degrees"
     collided = "came closer than the collision distance to another vehicle (quadjax.fleet)"
+    # a touchdown scenario's outcomes (quadjax.touchdown); "landed" there means at rest on the deck
+    bounced = "left the deck again after a contact (touchdown) and has not landed since"
+    tipped_over = "tilted past 60 degrees with a foot on a surface (touchdown)"
+    slid_off = "landed, then a foot slid past the deck's edge (touchdown)"
+    missed_deck = "a foot touched the ground beside the deck (touchdown)"
 
 
 #: the names in code order: ``Trajectory.status == STATUS.names.index("landed")``
@@ -69,12 +87,15 @@ def status_codes(status: STATUS) -> jax.Array:
 
 class Flight(eqx.Module):
     """What the contact step tracks: ``status`` (STATUS), ``t`` (s), ``touchdown_speed`` (m/s,
-    NaN before contact) and ``event_time`` (s of the last status change, NaN before)."""
+    NaN before contact), ``event_time`` (s of the last status change, NaN before) and, of a
+    touchdown scenario, ``touch`` (:class:`quadjax.touchdown.TouchRecord`; ``None`` otherwise:
+    contact is then the event of :func:`contact`)."""
 
     status: STATUS
     t: jax.Array
     touchdown_speed: jax.Array
     event_time: jax.Array
+    touch: object = None
 
 
 def speed_to_thrust(w, params: QuadParams):
@@ -145,11 +166,15 @@ def plant_step(x, u, t, model: QuadrotorModel, plant: QuadParams, env: Environme
     return jnp.where(jnp.any(force != 0), pushed, xn), thrust
 
 
-def contact(x, xn, flight: Flight, env: Environment, crash_speed, dt):
+def contact(x, xn, flight: Flight, env: Environment, crash_speed, dt, vehicle=None):
     """Apply contact and divergence to a plant step ``x -> xn`` ending at ``flight.t + dt``.
 
     Returns ``(x_next, flight)``: the state after contact (``xn`` while flying; on the deck, at
-    rest on the surface, or frozen) and the updated flight record."""
+    rest on the surface, or frozen) and the updated flight record. A touchdown scenario's flight
+    (``flight.touch`` set) integrated its contact in the step: its outcome is
+    :func:`quadjax.touchdown.touch_update` with the plant's ``vehicle`` (its feet)."""
+    if flight.touch is not None:
+        return touch_update(x, xn, flight, vehicle, env, crash_speed, dt)
     dtype = x.dtype
     status = flight.status
     tn = flight.t + dt
@@ -198,3 +223,83 @@ def contact(x, xn, flight: Flight, env: Environment, crash_speed, dt):
         touchdown_speed=jnp.where(touch, speed, flight.touchdown_speed),
         event_time=jnp.where(changed, tn, flight.event_time),
     )
+
+
+def _tilt_deg(q):
+    c = 1.0 - 2.0 * (q[1] ** 2 + q[2] ** 2)
+    return jnp.degrees(jnp.arccos(jnp.clip(c, -1.0, 1.0)))
+
+
+def touch_update(x, xn, flight, vehicle: QuadParams, env: Environment, crash_speed, dt):
+    """The flight's status and its :class:`TouchRecord` (``flight.touch``) after a plant step
+    ``x -> xn`` ending at ``flight.t + dt`` (a :class:`quadjax.plant.Flight`). Returns
+    ``(x_next, flight)``:
+    the state is the integrated one (contact is physics here, never a teleport), frozen only when
+    it diverges (non-finite)."""
+    tn = flight.t + dt
+    status, rec = flight.status, flight.touch
+    finite = jnp.all(jnp.isfinite(xn))
+    xs = jnp.where(finite, xn, x)
+    s = foot_states(xs, tn, vehicle, env)
+    _, _, fn = contact_wrench(xs, tn, vehicle, env)
+    touching = s["depth"] > 0
+    n_touch = jnp.sum(touching).astype(jnp.int32)
+    any_touch = n_touch > 0
+    c, _, vd, yaw_rate = deck_frame(tn, env)
+    rel_v = velocity(xs) - vd
+    first = any_touch & jnp.isnan(rec.first_contact)
+    speed = jnp.sqrt(jnp.sum(rel_v**2))
+    tilt = _tilt_deg(quaternion(xs))
+    clearance = jnp.min(-s["depth"])
+    bounced_now = (~jnp.isnan(rec.first_contact)) & (~any_touch) & (clearance > BOUNCE_CLEARANCE)
+    R = quat_to_rotmat(quaternion(xs))
+    rel_w = rates(xs) - R[2] * yaw_rate  # the body rates relative to the turning deck's
+    at_rest = (
+        jnp.all(touching & s["on_deck"])
+        & (jnp.sqrt(jnp.sum(rel_v**2)) < REST_SPEED)
+        & (jnp.sqrt(jnp.sum(rel_w**2)) < REST_RATE)
+    )
+    rest_since = jnp.where(at_rest, jnp.where(jnp.isnan(rec.rest_since), tn, rec.rest_since),
+                           jnp.nan)
+    pad = jnp.sqrt(jnp.sum((position(xs)[:2] - c[:2]) ** 2))
+    rested = at_rest & (tn - rest_since >= REST_TIME - 0.5 * dt)
+    ground = jnp.any(touching & ~s["on_deck"])
+
+    flying, landed, bounced = (status == STATUS.flying, status == STATUS.landed,
+                               status == STATUS.bounced)
+    open_ = flying | landed | bounced  # the statuses a later event may still change
+    diverged = open_ & ~finite
+    crashed = open_ & finite & first & (speed > crash_speed)
+    tipped = open_ & finite & any_touch & (tilt > TIP_TILT_DEG)
+    missed = open_ & finite & ground & ~landed
+    slid = landed & finite & jnp.any(~s["on_deck"])
+    new_landed = (flying | bounced) & finite & rested
+    new_bounced = flying & finite & bounced_now
+    new = status
+    for cond, value in ((new_bounced, STATUS.bounced), (new_landed, STATUS.landed),
+                        (slid, STATUS.slid_off), (missed, STATUS.missed_deck),
+                        (tipped, STATUS.tipped_over), (crashed, STATUS.crashed),
+                        (diverged, STATUS.diverged)):  # the later, the stronger
+        new = STATUS.where(cond, value, new)
+    changed = status_codes(new) != status_codes(status)
+    rec = TouchRecord(
+        first_contact=jnp.where(first, tn, rec.first_contact),
+        touchdown_vertical_speed=jnp.where(first, -rel_v[2], rec.touchdown_vertical_speed),
+        touchdown_horizontal_speed=jnp.where(first, jnp.sqrt(jnp.sum(rel_v[:2] ** 2)),
+                                             rec.touchdown_horizontal_speed),
+        touchdown_tilt_deg=jnp.where(first, tilt, rec.touchdown_tilt_deg),
+        peak_force=jnp.maximum(rec.peak_force, jnp.where(finite, jnp.sum(fn), 0.0)),
+        rest_since=rest_since,
+        pad_error=jnp.where(at_rest, pad, rec.pad_error),
+        bounces=rec.bounces + (bounced_now & ~rec.airborne).astype(jnp.int32),
+        airborne=jnp.where(any_touch, False, rec.airborne | bounced_now),
+        contacts=n_touch,
+    )
+    flight = Flight(
+        status=new,
+        t=tn,
+        touchdown_speed=jnp.where(first, speed, flight.touchdown_speed),
+        event_time=jnp.where(changed, tn, flight.event_time),
+        touch=rec,
+    )
+    return xs, flight

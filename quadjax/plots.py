@@ -13,11 +13,15 @@ import matplotlib
 
 if "inline" not in os.environ.get("MPLBACKEND", ""):
     matplotlib.use("Agg")
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .closed_loop import STATUS  # noqa: E402
 from .dynamics import LAYOUT  # noqa: E402
+from .environment import ugv_position  # noqa: E402
+from .touchdown import PHASES  # noqa: E402
 
 __all__ = [
     "plot_run",
@@ -496,6 +500,50 @@ def write_sweep_figures(ds, out_dir, metric="steady_altitude_error_m", x=None, y
             plt.close(fig)
             paths.append(p)
     return paths
+
+
+def plot_touchdown(runs, path):
+    """Touchdowns: for each ``(title, trajectory, scenario)`` of ``runs`` (one run each, numpy or
+    JAX), the height of the centre of mass above the deck with its reference and the model's
+    rest height (the feet on the deck) over the last seconds before and after first contact
+    (first row), and the total rotor thrust with the mission's phase (second row). Writes
+    ``path`` (PNG) and returns it."""
+    cols = len(runs)
+    fig, axes = plt.subplots(2, cols, figsize=(3.4 * cols, 6.0), squeeze=False, sharex="col")
+    for j, (title, tr, sc) in enumerate(runs):
+        t, x, p_ref = np.asarray(tr.t), np.asarray(tr.x), np.asarray(tr.p_ref)
+        deck = np.asarray(jax.vmap(ugv_position, in_axes=(0, None))(jnp.asarray(t), sc.env))
+        first = float(np.asarray(tr.touch.first_contact))
+        t0 = first if np.isfinite(first) else t[-1]
+        window = (t >= t0 - 2.5) & (t <= t0 + 1.5)
+        top, low = axes[:, j]
+        top.plot(t[window], (x[:, 2] - deck[:, 2])[window] * 100, label="centre of mass")
+        top.plot(t[window], (p_ref[:, 2] - deck[:, 2])[window] * 100, "--", lw=1, label="reference")
+        top.axhline(float(np.asarray(sc.model.leg_length)) * 100, color="k", lw=0.8, ls=":",
+                    label="model's legs on the deck")
+        if np.isfinite(first):
+            top.axvline(first, color="tab:red", lw=0.8, label="first contact")
+        top.set_title(title, fontsize=9)
+        top.set_ylabel("height above the deck (cm)")
+        top.set_ylim(-1, 25)
+        u = np.asarray(tr.u_applied).sum(axis=1)
+        low.plot(t[:-1][window[:-1]], u[window[:-1]], color="tab:green", label="total thrust (N)")
+        weight = float(np.asarray(sc.plant.mass)) * float(np.asarray(sc.plant.gravity))
+        low.axhline(weight, color="k", lw=0.8, ls=":", label="weight (N)")
+        phase = np.asarray(tr.phase)
+        for k, name in enumerate(PHASES[1:], start=1):
+            on = (phase == k) & window[:-1]
+            if on.any():
+                low.fill_between(t[:-1], 0, 1, where=on, alpha=0.12,
+                                 transform=low.get_xaxis_transform(), label=name)
+        low.set_xlabel("t (s)")
+        if j == 0:
+            top.legend(fontsize=7)
+            low.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def plot_cooperative(pairs, path):

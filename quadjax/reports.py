@@ -294,6 +294,37 @@ def faults_table(names, metrics, descriptions, header) -> str:
     return "\n".join(lines)
 
 
+#: the columns of the touchdown table (``reproduce --touchdown``)
+TOUCHDOWN_COLUMNS = ("outcome", "touchdown_time_s", "touchdown_vertical_speed_mps",
+                     "touchdown_horizontal_speed_mps", "touchdown_tilt_deg",
+                     "peak_contact_force_n", "pad_error_at_rest_m", "bounces")
+
+
+def touchdown_table(names, metrics, descriptions, header) -> str:
+    """``touchdown.md`` of ``reproduce --touchdown``: each run's outcome on the deck and its
+    touchdown (:data:`quadjax.metrics.TOUCHDOWN_METRICS`).
+
+    Args:
+      names: the touchdown runs, in the table's order.
+      metrics: ``{name: {metric: value}}`` (``metrics.to_records``).
+      descriptions: ``{name: text}`` of each run.
+      header: the first lines (``report_header``).
+
+    Returns:
+      The Markdown text (no trailing newline after the last line).
+    """
+    cols = TOUCHDOWN_COLUMNS
+    lines = [
+        *header,
+        "| run | " + " | ".join(cols) + " |",
+        "|---" * (len(cols) + 1) + "|",
+    ]
+    for n in names:
+        lines.append(f"| {n} | " + " | ".join(cell(metrics[n].get(c)) for c in cols) + " |")
+    lines += ["", "Runs: " + "; ".join(f"`{n}` {descriptions[n]}" for n in names), ""]
+    return "\n".join(lines)
+
+
 #: the metrics of the cooperative table
 COOPERATIVE_METRICS = ("settling_time_s", "steady_altitude_error_m", "max_tilt_deg", "outcome")
 

@@ -23,12 +23,13 @@ from .closed_loop import Scenario
 from .constraints import AboveDeck, MinAltitude, SpeedLimit, TiltLimit
 from .cooperative import CooperativeModel, check_cooperative, ugv_start
 from .dynamics import hover_state
-from .environment import FAULT_FIELDS, Environment, ugv
+from .environment import CONTACT_DEFAULTS, CONTACT_FIELDS, FAULT_FIELDS, Environment, ugv
 from .l1 import MAX_A_TS, L1Params, l1_params
 from .model import QuadrotorModel
 from .nmpc import NMPCParams, nmpc_params
 from .params import QuadParams, crazyflie, hover_thrust
 from .predictions import PREDICTIONS, PredictionRequest, prediction_names
+from .touchdown import TOUCHDOWN_DEFAULTS, touchdown_params
 from .validation import (
     check_bool,
     check_finite,
@@ -45,6 +46,7 @@ __all__ = [
     "FAULT_SCENARIOS",
     "DEFAULTS",
     "SETTINGS",
+    "MISSIONS",
     "OWN_SETTINGS",
     "Setting",
     "VEHICLE_FIELDS",
@@ -159,7 +161,28 @@ SETTINGS = {
                                 "ugv_route_weight >= 0", _GE0),
     "ugv_effort_weight": Setting(1.0, "", "weight on the UGV's commands [a, r]", (),
                                  "ugv_effort_weight > 0 (the UGV's commands must pay)", _GT0),
+    # the touchdown mission (scenario(name, mission="touchdown"); quadjax.touchdown)
+    "sink_rate": Setting(TOUCHDOWN_DEFAULTS["sink_rate"], "m/s", "the touchdown's descent speed",
+                         (), "sink_rate > 0 (m/s)", _GT0),
+    "idle_thrust": Setting(TOUCHDOWN_DEFAULTS["idle_thrust"], "N", "each rotor's thrust after "
+                           "touchdown", (), "idle_thrust >= 0 (N: real rotors cannot push down)",
+                           _GE0),
+    "contact_stiffness": Setting(CONTACT_DEFAULTS["contact_stiffness"], "N/m", "each foot's "
+                                 "contact spring", (), "contact_stiffness > 0 (N/m)", _GT0),
+    "contact_damping": Setting(CONTACT_DEFAULTS["contact_damping"], "N s/m", "each foot's "
+                               "contact damper", (), "contact_damping >= 0 (N s/m)", _GE0),
+    "friction": Setting(CONTACT_DEFAULTS["friction"], "", "Coulomb friction of a foot on the "
+                        "deck or the ground", (), "friction >= 0", _GE0),
 }
+
+#: the missions of ``scenario(name, mission=...)``: the thesis' hover above the deck, or a
+#: landing that ends on it (:mod:`quadjax.touchdown`)
+MISSIONS = ("hover_above", "touchdown")
+#: m: a touchdown's approach reference above the deck (``landing_height`` unless set): the
+#: thesis' 5 cm leaves the feet 3.5 cm above the deck, inside the approach's overshoot (rotor 4
+#: at 50 % touches the deck at 0.96 m/s before its descent begins); from 20 cm the descent at
+#: ``sink_rate`` starts clear of it (docs/model_notes.md, "Touchdown")
+TOUCHDOWN_APPROACH_HEIGHT = 0.2
 
 #: the scenario's own settings (each table entry below sets some of them); also overrides
 OWN_SETTINGS = {
@@ -381,6 +404,7 @@ def scenario(
     cooperative: bool = False,
     delay_aware: bool = False,
     offset_free: bool = False,
+    mission: str = "hover_above",
     **overrides,
 ) -> Scenario:
     """Build a named scenario of ``SCENARIOS`` or ``FAULT_SCENARIOS`` with ``overrides``.
@@ -405,6 +429,13 @@ def scenario(
     ``delay_aware=True``: a controller that knows the measurement delay (``measurement_delay``
     control steps): its NMPC starts from the measurement predicted over the delay with its model
     and the commands it sent, its L1's predictor runs on the delayed timeline.
+    ``mission``: ``"hover_above"`` (the thesis' reference, ``landing_height`` above the deck, and
+    contact as an event) or ``"touchdown"`` (the landing ends on the deck: the plant's feet in
+    compliant contact, the controller descends at ``sink_rate``, detects the touchdown from its
+    measurements and idles its rotors at ``idle_thrust``; :mod:`quadjax.touchdown`). A touchdown
+    flies a physical thrust box: ``t_min`` is 0 unless set, and must be >= 0; its approach
+    reference is ``landing_height`` = :data:`TOUCHDOWN_APPROACH_HEIGHT` (0.2 m) unless set;
+    landing scenarios of the leader-follower controller only.
 
     Overrides (``override_names()`` lists them all): entries of ``DEFAULTS`` (e.g. ``r=0.5``,
     ``landing_height=0.1``, ``l1_cutoff=10.0``, ``start_offset=(0.1, 0, 0)``, ``q_far=...`` and
@@ -442,6 +473,7 @@ def scenario(
       cooperative: one NMPC plans the quadrotor and the UGV together (landing scenarios only).
       delay_aware: the NMPC and the L1 know the measurement delay.
       offset_free: the NMPC predicts the L1's unmatched force (``DisturbedModel``).
+      mission: ``"hover_above"`` or ``"touchdown"`` (:data:`MISSIONS`).
       **overrides: the overrides above, by name (``override_names()``).
 
     Returns:
@@ -454,7 +486,7 @@ def scenario(
     return build(scenario_spec(
         name, prediction=prediction, prediction_model=prediction_model, plant_model=plant_model,
         predict_ground_effect=predict_ground_effect, lag_aware=lag_aware, cooperative=cooperative,
-        delay_aware=delay_aware, offset_free=offset_free, **overrides,
+        delay_aware=delay_aware, offset_free=offset_free, mission=mission, **overrides,
     ))
 
 
@@ -484,13 +516,15 @@ class ScenarioSpec:
     plant_model: QuadrotorModel | None
     delay_aware: bool
     overridden: frozenset
+    mission: str = "hover_above"
 
 
 def scenario_spec(name: str, *, prediction: str = "stock",
                   prediction_model: QuadrotorModel | None = None,
                   plant_model: QuadrotorModel | None = None, predict_ground_effect: bool = False,
                   lag_aware: bool = False, cooperative: bool = False, delay_aware: bool = False,
-                  offset_free: bool = False, **overrides) -> ScenarioSpec:
+                  offset_free: bool = False, mission: str = "hover_above",
+                  **overrides) -> ScenarioSpec:
     """The validated :class:`ScenarioSpec` of ``scenario(name, ...)`` (same arguments, same
     errors); every check runs here, once."""
     if name not in SCENARIOS and name not in FAULT_SCENARIOS:
@@ -539,8 +573,45 @@ def scenario_spec(name: str, *, prediction: str = "stock",
                     "the position and velocity relative to the deck; use deck_margin / tilt_limit, "
                     "or the leader-follower prediction"
                 )
+    if not isinstance(mission, str) or mission not in MISSIONS:
+        fail("scenario()", "mission", mission, f"one of {list(MISSIONS)}")
+    if mission == "touchdown":
+        _check_touchdown(own["kind"], chosen, both, model_kw, plant_kw)
+        if "landing_height" not in overrides:
+            cfg["landing_height"] = TOUCHDOWN_APPROACH_HEIGHT
     return ScenarioSpec(name, own, cfg, both, model_kw, plant_kw, chosen, prediction_model,
-                        plant_model, bool(delay_aware), frozenset(overrides))
+                        plant_model, bool(delay_aware), frozenset(overrides), mission)
+
+
+def _check_deck(half_size, plant: QuadParams) -> None:
+    """The vehicle's feet fit on the deck: every half size above the feet's half span."""
+    half, arm = concrete(half_size), concrete(plant.arm_length)
+    if half is None or arm is None:
+        return
+    span = float(np.max(arm)) / np.sqrt(2.0)
+    if not np.all(np.asarray(half) > span):
+        fail("scenario()", "platform_half_size", np.asarray(half).tolist(),
+             f"every platform_half_size > {span:.4f} m with mission='touchdown' (the feet's "
+             "half span: the vehicle must fit on the deck)")
+
+
+def _check_touchdown(kind, chosen, both, model_kw, plant_kw) -> None:
+    """A touchdown's structure and thrust box: a landing of the leader-follower controller with
+    rotors that cannot push down (``t_min`` 0 unless set, >= 0); fills in ``t_min``."""
+    owner = "scenario()"
+    if kind != "landing":
+        fail(owner, "mission", "touchdown", "a landing scenario (the hover has no deck)")
+    if chosen == "cooperative":
+        raise ValueError("scenario(): mission='touchdown' is not implemented for "
+                         "cooperative=True (the leader-follower controller lands on the deck)")
+    for prefix, kw in (("", both), ("model_", model_kw), ("plant_", plant_kw)):
+        if "t_min" in kw:
+            lo = concrete(kw["t_min"])
+            if lo is not None and not np.all(lo >= 0):
+                fail(owner, f"{prefix}t_min", lo.tolist(), f"{prefix}t_min >= 0 with "
+                     "mission='touchdown' (real rotors cannot push down)")
+    if "t_min" not in both:
+        both["t_min"] = 0.0
 
 
 def build_vehicles(spec: ScenarioSpec) -> tuple[QuadParams, QuadParams]:
@@ -556,7 +627,7 @@ def build_vehicles(spec: ScenarioSpec) -> tuple[QuadParams, QuadParams]:
 def build_environment(spec: ScenarioSpec, vehicle: QuadParams) -> tuple[Environment, np.ndarray, Any]:
     """The plant's world (``Environment``), the scenario's start position and landing height."""
     cfg, own, dtype = spec.settings, spec.own, vehicle.mass.dtype
-    faults = {k: cfg[k] for k in _FAULT_NAMES}
+    faults = {k: cfg[k] for k in (*_FAULT_NAMES, *CONTACT_FIELDS)}
     for k in ("wind_force", "gust_force"):  # a scalar force acts along world x
         if np.ndim(faults[k]) == 0:
             faults[k] = jnp.asarray(faults[k], dtype) * jnp.array([1.0, 0.0, 0.0], dtype)
@@ -633,6 +704,8 @@ def build(spec: ScenarioSpec) -> Scenario:
     """The :class:`quadjax.Scenario` of a spec: vehicles, environment, start and controllers."""
     model, plant = build_vehicles(spec)
     dtype = model.mass.dtype
+    if spec.mission == "touchdown":
+        _check_deck(spec.settings["platform_half_size"], plant)
     env, start, landing_height = build_environment(spec, model)
     x0 = build_start(spec, start, dtype)
     nmpc, l1 = build_controllers(spec, model, landing_height, dtype)
@@ -650,6 +723,9 @@ def build(spec: ScenarioSpec) -> Scenario:
         plant_model=QuadrotorModel() if spec.plant_model is None else spec.plant_model,
         ugv0=ugv_start(env) if isinstance(nmpc.prediction_model, CooperativeModel) else None,
         delay_compensation=jnp.ones((), dtype) if spec.delay_aware else None,
+        touchdown=(touchdown_params(dtype, sink_rate=cfg["sink_rate"],
+                                    idle_thrust=cfg["idle_thrust"])
+                   if spec.mission == "touchdown" else None),
     )
 
 

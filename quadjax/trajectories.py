@@ -22,6 +22,7 @@ import jax
 import numpy as np
 
 from .closed_loop import Trajectory
+from .touchdown import TouchRecord
 
 __all__ = ["load_trajectories", "save_trajectories"]
 
@@ -48,10 +49,7 @@ def save_trajectories(path, names, trajs: Trajectory) -> str:
     if bad:
         raise ValueError(f"names {bad!r} violate the rule: non-empty and without '/'")
     arrays = {"names": np.asarray(names, dtype=np.str_)}
-    for field in FIELDS:
-        value = getattr(trajs, field)
-        if value is None:
-            continue
+    for field, value in _flat_fields(trajs):
         value = np.asarray(jax.device_get(value))
         if value.ndim == 0 or value.shape[0] != len(names):
             raise ValueError(
@@ -98,7 +96,27 @@ def load_trajectories(path) -> dict[str, Trajectory]:
                     f"{os.fspath(path)!r}: the run {n!r} lacks the field(s) {missing} that every "
                     "Trajectory has"
                 )
-            runs[n] = Trajectory(
-                **{f: data[f"{n}/{f}"] for f in FIELDS if f"{n}/{f}" in data.files}
-            )
+            fields = {f: data[f"{n}/{f}"] for f in FIELDS if f"{n}/{f}" in data.files}
+            touch = [f for f in TOUCH_FIELDS if f"{n}/touch.{f}" in data.files]
+            if touch:
+                fields["touch"] = TouchRecord(**{f: data[f"{n}/touch.{f}"] for f in TOUCH_FIELDS})
+            runs[n] = Trajectory(**fields)
     return runs
+
+
+#: a touchdown run's record (``Trajectory.touch``) is stored field by field, ``name/touch.<field>``
+TOUCH_FIELDS = tuple(f.name for f in dataclasses.fields(TouchRecord))
+
+
+def _flat_fields(trajs: Trajectory):
+    """``(key, array)`` of every stored field of ``trajs``: the arrays, and the touchdown
+    record's fields as ``touch.<field>``."""
+    for field in FIELDS:
+        value = getattr(trajs, field)
+        if value is None:
+            continue
+        if field == "touch":
+            for f in TOUCH_FIELDS:
+                yield f"touch.{f}", getattr(value, f)
+            continue
+        yield field, value

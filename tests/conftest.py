@@ -193,7 +193,7 @@ HEAVY = {
 }
 #: module-scoped fixtures that compile a closed loop, a sweep, a tuning run or an N = 30 solve
 HEAVY_FIXTURES = {"batch_run", "controller_run", "noisy_runs", "delayed_runs", "swept", "tuned", "far_solution",
-                  "crossing", "local", "client"}
+                  "crossing", "local", "client", "standing_deck_landing"}
 
 
 def pytest_collection_modifyitems(config, items):

@@ -115,6 +115,7 @@ def _assert_same_chunks(a, b):
                 np.testing.assert_array_equal(fa[k], fb[k], err_msg=f"{name}: {k}")
 
 
+@pytest.mark.slow  # ~60 s: the default tier resumes a cluster run locally (the same chunks)
 def test_cluster_sweep_is_the_local_sweep(local, client, writes, tmp_path):
     """The same dataset to the bit, attributes included (the workers' devices are this machine's
     CPU, so even ``device`` agrees), the same chunk files and manifest; each chunk written once."""

@@ -287,6 +287,7 @@ def _max_tilt(tr):
     return float(_tilt_deg(tr.x).max())
 
 
+@pytest.mark.slow  # ~55 s: two closed loops; the default tier isolates an infeasible lane
 def test_closed_loop_holds_a_tilt_limit_the_thesis_nmpc_exceeds():
     """RTI with one multiplier update per step: the flown tilt stays near the limit (within 10 %:
     one Gauss-Newton iteration per step, not a converged solve) where the unconstrained landing

@@ -209,6 +209,7 @@ def test_fused_kernel_keeps_the_last_gains_when_the_step_is_not_finite(dtype):
     assert np.array_equal(np.asarray(out[2]), np.asarray(K_old))
 
 
+@pytest.mark.slow  # ~60 s: the default tier holds the fused batch lane by lane
 def test_fused_closed_loop_equals_the_split_closed_loop_to_the_bit():
     """20 NMPC steps of a chapter-5 scenario whose line search and ground effect take every path
     of the kernels (the rotor at 50 %, ground effect in the plant), fused and split: every array of

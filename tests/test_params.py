@@ -74,8 +74,8 @@ def test_dtypes_follow_x64():
 def test_leaves_are_all_arrays():
     leaves = jax.tree.leaves(crazyflie())
     # ten physical fields of Table 5.1 / 5.2, the motor lag and its spin-down ratio, the thrust
-    # curve, the speed limits and the speed command step
-    assert len(leaves) == 16
+    # curve, the speed limits, the speed command step and the landing gear's leg length
+    assert len(leaves) == 17
     assert all(isinstance(leaf, jax.Array) for leaf in leaves)
     assert all(eqx.is_array(leaf) for leaf in leaves)
 

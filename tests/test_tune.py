@@ -33,6 +33,7 @@ def tuned(tmp_path_factory):
     return qj.tune(CONFIG, out=out, progress=False), out
 
 
+@pytest.mark.slow  # the tuning fixture compiles the closed loop's gradient: ~2-3 min
 def test_tuning_gradient_matches_central_differences(tuned):
     """The forward-mode gradient of the closed-loop objective equals central differences (float64;
     relative tolerance 1e-5 on entries of both parameters). The objective values come from the same
@@ -50,6 +51,7 @@ def test_tuning_gradient_matches_central_differences(tuned):
         np.testing.assert_allclose(float(grad[i]), fd, rtol=1e-5, atol=1e-9, err_msg=f"entry {i}")
 
 
+@pytest.mark.slow  # the tuning fixture compiles the closed loop's gradient: ~2-3 min
 def test_tune_writes_its_files_and_improves(tuned):
     result, out = tuned
     assert result.train_after <= result.train_before
@@ -68,6 +70,7 @@ def test_tune_writes_its_files_and_improves(tuned):
     assert "held out" in (out / "summary.md").read_text()
 
 
+@pytest.mark.slow  # the tuning fixture compiles the closed loop's gradient: ~2-3 min
 def test_nonfinite_gradient_stops_naming_iteration_and_parameter(tuned, tmp_path, monkeypatch):
     """A NaN in the gradient of q_far at the second iteration stops the run, keeping iteration 0's
     weights on disk (the compiled gradient is wrapped, so nothing recompiles)."""
@@ -104,6 +107,7 @@ def _counting_gradient():
     return flat0, unravel, counted, calls
 
 
+@pytest.mark.slow  # the tuning fixture compiles the closed loop's gradient: ~2-3 min
 def test_a_damaged_checkpoint_resumes_from_the_one_before_or_starts_over(tuned, tmp_path,
                                                                        monkeypatch, capsys):
     """Interrupted in its third iteration, with its checkpoint then truncated: the rerun sets it
@@ -145,6 +149,7 @@ def test_a_damaged_checkpoint_resumes_from_the_one_before_or_starts_over(tuned, 
     assert len(calls) == CONFIG["iterations"] + 1  # every gradient again, iteration 0 included
 
 
+@pytest.mark.slow  # the tuning fixture compiles the closed loop's gradient: ~2-3 min
 def test_an_interrupted_tuning_resumes_from_its_last_iteration(tuned, tmp_path, monkeypatch):
     """Interrupted in its second iteration, the same tuning run again goes on from the checkpoint
     of the first: the same objectives and weights as the run that was never interrupted (the

@@ -1,0 +1,112 @@
+"""MuJoCo as a second world: its generated model against ``QuadParams`` (the torque map, mass and
+inertia to round-off), its deck against the UGV's path, its contact carrying a landed vehicle,
+and (slow tier) the controller flying in it: the same flight as quadjax's plant before contact,
+a landing on the deck after."""
+
+import sys
+
+import numpy as np
+import pytest
+
+import quadjax as qj
+from quadjax.plant import STATUS
+
+mujoco = pytest.importorskip("mujoco")
+from quadjax.worlds import mujoco as qm  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def world():
+    sc = qj.scenario("landing_l1_ge", mission="touchdown", plant_mass=0.03,
+                     plant_inertia=(2.1e-5, 2.6e-5, 3.5e-5), plant_c_tau=4.1e-3,
+                     plant_arm_length=0.046)
+    return sc, qm.MujocoWorld(sc)
+
+
+def test_the_model_is_the_plants_mass_inertia_and_torque_map(world):
+    sc, w = world
+    m, d = w.model, w.data
+    assert m.body_mass[w._quad] == float(sc.plant.mass)
+    np.testing.assert_array_equal(m.body_inertia[w._quad], np.asarray(sc.plant.inertia))
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        x = np.asarray(sc.x0).copy()
+        q = rng.normal(size=4)
+        x[3:7] = q / np.linalg.norm(q)
+        u = rng.uniform(0.0, 0.15, 4)
+        w.reset(x)
+        d.ctrl[:] = u
+        mujoco.mj_forward(m, d)
+        R = np.asarray(qj.rotations.quat_to_rotmat(x[3:7]))
+        # the free joint: the world-frame force R e3 sum(T) and the body torque P T of (3.1.4)
+        np.testing.assert_allclose(d.qfrc_actuator[3:6], R[:, 2] * u.sum(), rtol=1e-12,
+                                   atol=1e-16)
+        np.testing.assert_allclose(d.qfrc_actuator[6:9], np.asarray(qj.torque_map(sc.plant)) @ u,
+                                   rtol=1e-12, atol=1e-16)
+
+
+def test_the_feet_are_the_plants_and_the_deck_follows_the_ugv(world):
+    sc, w = world
+    w.reset()
+    m, d = w.model, w.data
+    R = np.asarray(qj.rotations.quat_to_rotmat(sc.x0[3:7]))
+    feet = np.asarray(qj.params.feet(sc.plant))
+    for i, fid in enumerate(w._feet):
+        lowest = d.geom_xpos[fid] - np.array([0.0, 0.0, m.geom_size[fid][0]])
+        np.testing.assert_allclose(lowest, np.asarray(sc.x0[:3]) + R @ feet[i], atol=1e-15)
+    top = d.geom_xpos[w._deck_geom][2] + m.geom_size[w._deck_geom][2]
+    assert top == pytest.approx(float(sc.env.ugv_position0[2]), abs=1e-15)
+    for _ in range(30):
+        w.step(np.zeros(4))
+    t = w.t
+    c = np.asarray(qj.environment.ugv_position(t, sc.env))
+    np.testing.assert_allclose(d.qpos[0:2], c[:2], atol=1e-12)
+    np.testing.assert_allclose(d.qvel[0:2], np.asarray(qj.environment.ugv_velocity_at(t, sc.env))
+                               [:2], atol=1e-12)
+
+
+def test_friction_carries_a_vehicle_resting_on_the_moving_deck():
+    sc = qj.scenario("landing_l1_ge", mission="touchdown")
+    w = qm.MujocoWorld(sc)
+    c = np.asarray(sc.env.ugv_position0)
+    x = np.array(qj.hover_state(tuple(c + [0.0, 0.0, float(sc.plant.leg_length)])))
+    x[7:10] = np.asarray(sc.env.ugv_velocity)
+    w.reset(x)
+    for _ in range(100):  # 1 s, rotors idle
+        x = w.step(np.zeros(4))
+    c1 = np.asarray(qj.environment.ugv_position(w.t, sc.env))
+    assert np.abs(x[:2] - c1[:2]).max() < 1e-3  # carried, not left behind
+    assert abs(x[7] - float(sc.env.ugv_velocity[0])) < 1e-3
+    on_deck, on_ground, force = w.contacts()
+    assert on_deck.all() and not on_ground.any()
+    assert force == pytest.approx(float(sc.plant.mass) * 9.81, rel=1e-3)
+
+
+def test_bad_input_is_one_line():
+    sc = qj.scenario("landing_l1_ge")
+    with pytest.raises(ValueError, match="timestep <= the control period"):
+        qm.mjcf(sc, timestep=0.02)
+    with pytest.raises(ValueError, match="whole number"):
+        qm.mjcf(sc, timestep=0.003)
+
+
+def test_without_mujoco_the_error_names_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "mujoco", None)
+    with pytest.raises(ImportError, match=r"quadjax\[mujoco\]"):
+        qm.require_mujoco()
+
+
+@pytest.mark.slow  # ~1.5 min: the controller compiled, 6 s flown in both engines
+def test_before_contact_mujoco_flies_the_plants_flight_and_then_lands():
+    sc = qj.scenario("landing_l1_ge", mission="touchdown")
+    cfg = qj.SimConfig(steps=950, plant_substeps=10)  # both engines at 1 ms
+    tm = qm.fly(sc, cfg)
+    tq = qj.simulate(sc, cfg)
+    first = float(tq.touch.first_contact)
+    before = np.asarray(tq.t) < first - 0.1
+    # a wrong frame, sign or torque map would part them by metres: they agree to 0.1 mm
+    err = np.abs(tm.x[before, :3] - np.asarray(tq.x)[before, :3]).max()
+    assert err < 1e-4, err
+    assert STATUS.names[tm.status[-1]] == "landed"
+    assert float(tm.touch.touchdown_vertical_speed) < float(sc.crash_speed)
+
