@@ -25,10 +25,12 @@ import numpy as np  # noqa: E402
 
 import quadjax as qj  # noqa: E402
 from quadjax.metrics import to_records  # noqa: E402
+from quadjax.reports import cell  # noqa: E402
+from quadjax.scenarios import DEFAULTS, SCENARIOS, stack  # noqa: E402
 from quadjax.worlds import mujoco as qm  # noqa: E402
 
 CASES = {
-    **{n: (n, {}) for n, (_, s) in qj.SCENARIOS.items() if s.get("kind") != "hover"},
+    **{n: (n, {}) for n, (_, s) in SCENARIOS.items() if s.get("kind") != "hover"},
     "brake_l1_ge": ("brake_l1_ge", {}),
     "turn_l1_ge": ("turn_l1_ge", {}),
     "landing_l1_ge_legs+1cm": ("landing_l1_ge", {"plant_leg_length": 0.025}),
@@ -44,12 +46,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="experiments/results")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
-    ts = qj.scenarios.DEFAULTS["ts"]
+    ts = DEFAULTS["ts"]
     cfg = qj.SimConfig(steps=int(round(args.duration / ts)), plant_substeps=10)
     labels = list(CASES)
     scs = [qj.scenario(n, mission="touchdown", **kw) for n, kw in CASES.values()]
     t0 = time.perf_counter()
-    own = to_records(labels, qj.simulate_batch(qj.scenarios.stack(scs), cfg), ts)
+    own = to_records(labels, qj.simulate_batch(stack(scs), cfg), ts)
     print(f"quadjax: {len(labels)} runs in {time.perf_counter() - t0:.1f} s")
     mj = {}
     for label, sc in zip(labels, scs, strict=True):
@@ -60,7 +62,7 @@ def main(argv=None) -> int:
     lines = ["| run | engine | " + " | ".join(COLUMNS) + " |", "|---" * (len(COLUMNS) + 2) + "|"]
     for label in labels:
         for engine, rec in (("quadjax", own[label]), ("MuJoCo", mj[label])):
-            cells = [qj.reports.cell(rec.get(c)) for c in COLUMNS]
+            cells = [cell(rec.get(c)) for c in COLUMNS]
             lines.append(f"| {label} | {engine} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
     print(text)

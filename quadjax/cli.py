@@ -690,7 +690,18 @@ def _sensitivity(args) -> int:
                     init_iters=20)
     wrt = args.wrt.split(",")
     metrics = args.metrics.split(",") if args.metrics else None
-    da = tuning.sensitivity(args.scenario, wrt, metrics, config=cfg)  # validates its names first
+    t0 = time.perf_counter()
+
+    def started():
+        print(f"sensitivity: compiling and running the forward-mode derivative of "
+              f"{args.scenario} ({cfg.steps} steps, N = {args.horizon}, {len(wrt)} "
+              f"direction(s); 2-3 min on 2 cores from a cold compilation cache) ...", file=sys.stderr,
+              flush=True)
+
+    # validates its names first, then says it compiles
+    fixed = dict(_parse_value("--set", t) for t in args.set)
+    da = tuning.sensitivity(args.scenario, wrt, metrics, config=cfg, on_start=started, **fixed)
+    print(f"sensitivity: done in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     _report_setup("sensitivity", "float64", cache)
     text = reports.sensitivity_table(
         args.scenario, args.duration, args.horizon, da.attrs["at"], list(da.metric.values),
@@ -1062,6 +1073,9 @@ def _parser():
     )
     se.add_argument("--duration", type=float, default=6.0, help="seconds (default 6)")
     se.add_argument("--horizon", type=int, default=50, help=_help(SolverConfig, "horizon", 50))
+    se.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                    help="a scenario() override held fixed (repeatable; a TOML value: "
+                    "--set 'start_offset=[-2, 0, -4.7]')")
     se.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
     fl = sub.add_parser(
         "fleet", help="several quadrotors land on (or take off from) the pads of one UGV deck"

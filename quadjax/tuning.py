@@ -671,7 +671,7 @@ SENSITIVITY_METRICS = (
 )
 
 
-def sensitivity(name, wrt, metrics=None, *, config=None, **overrides):
+def sensitivity(name, wrt, metrics=None, *, config=None, on_start=None, **overrides):
     """``d metric / d parameter`` of one closed-loop run, forward mode, as an ``xarray.DataArray``
     with dimensions ``(metric, parameter)`` (coordinate ``value``: the metrics themselves).
 
@@ -683,6 +683,8 @@ def sensitivity(name, wrt, metrics=None, *, config=None, **overrides):
     constant (``outcome``, ``solver_failures``) have derivative 0. A metric whose value is NaN (a
     settling time of "never", the touchdown speed of a run that never touched down) has NaN
     derivatives: it is undefined at the point, not insensitive to the parameters.
+    ``on_start``: ``None`` or a function of no arguments called once every name is checked,
+    before the compile (the command line says it is compiling).
     """
     import xarray as xr
 
@@ -731,6 +733,8 @@ def sensitivity(name, wrt, metrics=None, *, config=None, **overrides):
         return jnp.stack([jnp.asarray(m[k], jnp.result_type(float)) for k in metrics])
 
     v0 = jnp.asarray([point[w] for w in wrt])
+    if on_start is not None:
+        on_start()
     value, jac = eqx.filter_jit(lambda v: (f(v), jax.jacfwd(f)(v)))(v0)
     value = np.asarray(value)
     # a NaN metric is a constant NaN under jnp.where, whose tangent is 0: undefined, not flat

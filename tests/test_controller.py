@@ -57,6 +57,7 @@ def test_commands_are_the_simulated_runs(controller_run):
     assert again.tobytes() == us[:5].tobytes()
 
 
+@pytest.mark.slow  # ~30 s: its own simulate program; the default tier replays the landing and the touchdown
 def test_delay_aware_controller_keeps_its_own_command_memory():
     """The delay-aware controller predicts over the delay with the commands it sent: its memory
     is the object's, and the commands are the simulated run's."""

@@ -199,7 +199,8 @@ def test_fleet_of_one_is_the_single_vehicle_loop_to_the_bit():
                                       np.asarray(getattr(single, name)), err_msg=name)
 
 
-@pytest.mark.parametrize("mission", ["landing", pytest.param("takeoff", marks=pytest.mark.slow)])
+@pytest.mark.slow  # ~25 s each: the default tier's fleet-of-one and crossing loops hold the fleet
+@pytest.mark.parametrize("mission", ["landing", "takeoff"])
 def test_each_vehicle_starts_towards_its_own_reference(mission):
     """Each vehicle's controller starts with its own first reference (its pad, or its hold point
     above it), so the first step's velocity estimate (4.2.13) is the deck's 0.5 m/s; it started

@@ -78,6 +78,26 @@ def test_dataset_layout_and_reload(swept):
     xr.testing.assert_identical(qj.load_sweep(out), ds)
 
 
+def test_a_dataset_written_over_is_refused_against_its_chunks(swept, tmp_path):
+    """``load_sweep`` checks ``results.nc`` against the chunks it was assembled from: a dataset
+    whose values a second writer replaced (the issue's 0.0 for every run) is one line naming the
+    chunk and the metric, never loaded silently."""
+    import shutil
+
+    _, out = swept
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    ds = qj.load_sweep(copy)
+    bad = ds.copy(deep=True)
+    bad["max_tilt_deg"].values[...] = 0.0
+    (copy / "results.nc").unlink()
+    bad.to_netcdf(copy / "results.nc", engine="h5netcdf")
+    with pytest.raises(ValueError, match=r"does not match its chunk N\d+_K\d+_\d+\.npz "
+                       r"\(max_tilt_deg differs\)") as e:
+        qj.load_sweep(copy)
+    assert "\n" not in str(e.value)
+
+
 @pytest.mark.slow
 def test_grid_points_equal_single_runs(swept):
     """Each run's metrics equal those of ``simulate`` of the same scenario alone."""

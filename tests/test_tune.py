@@ -324,3 +324,75 @@ def test_cli_reports_bad_input(tmp_path, capsys):
     assert (
         main(["reproduce", "--weights", str(tmp_path / "none.json"), "--out", str(tmp_path)]) == 2
     )
+
+
+def _quadratic_tuning(monkeypatch):
+    """The tuning loop around a stand-in objective with a known minimum, ``sum((theta - c)^2)``
+    (no closed loop compiles): the checkpoint and resume machinery in the default tier. Returns
+    ``calls`` (a list the gradient appends to) and ``stop`` (``stop[0] = k`` interrupts the k-th
+    gradient)."""
+    from jax.flatten_util import ravel_pytree
+
+    config = tune_mod.parse_tune_config(CONFIG)
+    train = tune_mod._batch(config, config.train)
+    theta0 = {n: jnp.zeros_like(tune_mod._get(train, tune_mod.TUNABLE[n][0])[0])
+              for n in config.parameters}
+    flat0, unravel = ravel_pytree(theta0)
+    c = jnp.linspace(-0.3, 0.4, flat0.size)
+    calls, stop = [], [None]
+
+    def grad_fn(flat):
+        calls.append(1)
+        if len(calls) == stop[0]:
+            raise KeyboardInterrupt
+        J = jnp.sum((flat - c) ** 2)
+        return 2.0 * (flat - c), (J, jnp.stack([J, J]))
+
+    def objective_fn(config, batch):
+        return lambda theta: (jnp.sum((ravel_pytree(theta)[0] - c) ** 2), None)
+
+    monkeypatch.setattr(tune_mod, "make_gradient", lambda cfg: (flat0, unravel, grad_fn))
+    monkeypatch.setattr(tune_mod, "_objective_fn", objective_fn)
+    return calls, stop
+
+
+def test_interrupted_and_damaged_tunings_resume_to_the_uninterrupted_weights(tmp_path,
+                                                                            monkeypatch, capsys):
+    """The checkpoint machinery on a stand-in objective (the closed loop's gradient is the slow
+    tier's): an interrupt mid-run resumes from the last iteration; a truncated checkpoint is set
+    aside (named on stderr) and the one before resumes; two garbage checkpoints warn and start
+    over; every path ends with the weights of the run never interrupted."""
+    calls, stop = _quadratic_tuning(monkeypatch)
+    reference = qj.tune(CONFIG, out=tmp_path / "ref", progress=False)
+    n = CONFIG["iterations"] + 1
+
+    def interrupted(out, at):
+        calls.clear()
+        stop[0] = at
+        with pytest.raises(KeyboardInterrupt):
+            qj.tune(CONFIG, out=out, progress=False)
+        calls.clear()
+        stop[0] = None
+
+    def same(result):
+        for name in CONFIG["parameters"]:
+            np.testing.assert_array_equal(result.params[name], reference.params[name])
+
+    interrupted(tmp_path / "a", 2)
+    same(qj.tune(CONFIG, out=tmp_path / "a", progress=False))
+    assert len(calls) == n - 1  # iteration 0 came from the checkpoint
+    interrupted(tmp_path / "b", 3)
+    ck = tmp_path / "b" / tune_mod.CHECKPOINT
+    ck.write_bytes(ck.read_bytes()[:100])  # truncated
+    capsys.readouterr()
+    same(qj.tune(CONFIG, out=tmp_path / "b", progress=False))
+    assert len(calls) == n - 1  # from the checkpoint before the damaged one
+    err = capsys.readouterr().err
+    assert "checkpoint.npz does not load" in err and (tmp_path / "b" / "checkpoint.npz.corrupt"
+                                                      ).is_file()
+    interrupted(tmp_path / "c", 3)
+    for name in (tune_mod.CHECKPOINT, "checkpoint.previous.npz"):
+        (tmp_path / "c" / name).write_bytes(b"garbage, not a zip")
+    with pytest.warns(UserWarning, match="starts over"):
+        same(qj.tune(CONFIG, out=tmp_path / "c", progress=False))
+    assert len(calls) == n

@@ -294,9 +294,41 @@ def load_sweep(out):
             raise FileNotFoundError(f"load_sweep: {str(path)!r} holds no sweep (no results.nc)")
         path = path / "results.nc"
     try:
-        return xr.load_dataset(path, engine="h5netcdf")
+        ds = xr.load_dataset(path, engine="h5netcdf")
     except OSError as e:  # not netCDF / HDF5, or a truncated file
         raise ValueError(f"load_sweep: {str(path)!r} is not a readable sweep result ({e})") from None
+    check_against_chunks(ds, path)
+    return ds
+
+
+def check_against_chunks(ds, path: pathlib.Path) -> None:
+    """``ValueError`` unless every chunk beside ``path`` (``chunks/*.npz``) holds, bit for bit,
+    the values the dataset has for its runs (a ``results.nc`` written by another process, or over
+    by one, no longer matches the chunks it was assembled from). Nothing to check without
+    chunks."""
+    chunks = sorted((path.parent / "chunks").glob("*.npz"))
+    if not chunks:
+        return
+    n, nd = int(ds["steps"].size), ds["steps"].ndim  # the runs, in the sweep's order
+    for chunk in chunks:
+        try:
+            with np.load(chunk) as f:
+                runs = np.asarray(f["runs"])
+                values = {k: np.asarray(f[k]) for k in f.files if k != "runs"}
+        except UNREADABLE as e:
+            raise ValueError(f"load_sweep: the chunk {chunk.name} beside {str(path)!r} does not "
+                             f"load ({type(e).__name__}); rerun the sweep's command to recompute "
+                             "it") from None
+        for k, v in values.items():
+            if k not in ds:
+                continue
+            flat = ds[k].values.reshape((n, *ds[k].shape[nd:]))
+            if not np.array_equal(flat[runs].astype(v.dtype), v, equal_nan=v.dtype.kind == "f"):
+                raise ValueError(
+                    f"load_sweep: {str(path)!r} does not match its chunk {chunk.name} ({k} "
+                    "differs): the dataset was written over or damaged; delete it and rerun the "
+                    "sweep's command to assemble it again from the chunks"
+                )
 
 
 def write_provenance(out: pathlib.Path):
