@@ -618,6 +618,9 @@ def trajectory(sc: Scenario, config: SimConfig, outs: StepOutput, last: LoopStat
         env = deck_segment(sc.env, last.ugv, last.ugv, T, sc.ts)
     else:
         env = sc.env
+    if p_ref_last is None and last.mission is not None:  # the mission's reference at the end
+        p_ref_last = mission_reference(last.mission, T, ugv_position(T, sc.env),
+                                       sc.landing_height, sc.model, sc.touchdown)
     if p_ref_last is None:
         p_ref_last = landing_target(T, env, sc.landing_height)
     flight = last.vehicle.flight

@@ -77,7 +77,7 @@ def _init(sc: Scenario, config: SimConfig) -> ControllerState:
 
 
 def _step(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck):
-    """One control period: ``(u_sat (4,), u_mpc (4,), u_l1 (4,), result, phase, next
+    """One control period: ``(u_sat (4,), u_mpc (4,), u_l1 (4,), result, phase, p_ref (3,), next
     state)``."""
     k = cs.k
     ms, override = cs.mission, None
@@ -96,7 +96,8 @@ def _step(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck):
     l1s, buf = l1_update(sc, config, l1s, y, u_sat, u_mpc, cs.buf, i)
     l1s = freeze_l1(l1s, cs.l1, override)
     phase = jnp.zeros((), jnp.int32) if ms is None else ms.phase
-    return u_sat, u_mpc, u_l1, result, phase, ControllerState(nm_next, l1s, buf, k + 1, ms)
+    return (u_sat, u_mpc, u_l1, result, phase, p_ref,
+            ControllerState(nm_next, l1s, buf, k + 1, ms))
 
 
 class Controller:
@@ -114,7 +115,8 @@ class Controller:
       stats: per-call latencies (``"latency_s"``, a list), ``"calls"``, ``"misses"`` (calls whose
         compute took longer than ``ts``), ``"held"`` (measurements refused), ``"compile_s"``.
       last: the last step's parts as NumPy (``u_nmpc``, ``u_l1``, ``u``, ``result`` code,
-        ``phase``: the touchdown mission's, ``"approach"`` for the thesis' landing).
+        ``phase``: the touchdown mission's, ``"approach"`` for the thesis' landing; ``p_ref``,
+        the reference position the NMPC tracked).
 
     Raises:
       TypeError: a scenario or config of another type.
@@ -155,10 +157,10 @@ class Controller:
 
         def step(arrays, cs, y, deck):
             # the command and its parts packed into one array: one transfer per call
-            u_sat, u_mpc, u_l1, result, phase, nxt = _step(eqx.combine(arrays, static), cfg, cs,
-                                                           y, deck)
+            u_sat, u_mpc, u_l1, result, phase, p_ref, nxt = _step(eqx.combine(arrays, static),
+                                                                  cfg, cs, y, deck)
             parts = [u_sat, u_mpc, u_l1, result.astype(u_sat.dtype)[None],
-                     phase.astype(u_sat.dtype)[None]]
+                     phase.astype(u_sat.dtype)[None], p_ref.astype(u_sat.dtype)]
             return jnp.concatenate(parts), nxt
 
         # a scenario of the same structure and shapes reuses the programs (another vehicle of a
@@ -232,7 +234,7 @@ class Controller:
             out = np.asarray(packed)
             u = out[0:4]
             self.last = dict(u=u, u_nmpc=out[4:8], u_l1=out[8:12], result=int(out[12]),
-                             phase=PHASES[int(out[13])])
+                             phase=PHASES[int(out[13])], p_ref=out[14:17])
         dt = time.perf_counter() - t_start
         self.stats["latency_s"].append(dt)
         self.stats["calls"] += 1

@@ -325,6 +325,38 @@ def touchdown_table(names, metrics, descriptions, header) -> str:
     return "\n".join(lines)
 
 
+#: the rows of ``quadjax fly``'s table
+FLY_METRICS = ("outcome", "event_time_s", "touchdown_time_s", "touchdown_vertical_speed_mps",
+               "touchdown_horizontal_speed_mps", "touchdown_tilt_deg", "peak_contact_force_n",
+               "pad_error_at_rest_m", "bounces", "settling_time_s", "steady_altitude_error_m",
+               "max_overshoot_m", "max_tilt_deg", "final_position_error_m")
+
+
+def fly_summary(name, mission, duration, horizon, timestep, worlds, metrics, wall) -> str:
+    """``summary.md`` of ``quadjax fly``: the run's metrics in each world, side by side, and
+    what differs (a changed outcome, or a number apart by more than 1 % and 1 mm / 1 mm/s)."""
+    lines = [f"# quadjax fly: {name}, mission {mission}", "",
+             f"{duration} s, N = {horizon}, physics step {timestep * 1000:g} ms, float64; "
+             + ", ".join(f"{w} {wall[w]:.1f} s" for w in worlds) + ".", "",
+             "| metric | " + " | ".join(worlds) + " |", "|---" * (len(worlds) + 1) + "|"]
+    rows = [m for m in FLY_METRICS if any(m in metrics[w] for w in worlds)]
+    for m in rows:
+        lines.append(f"| {m} | " + " | ".join(cell(metrics[w].get(m)) for w in worlds) + " |")
+    if len(worlds) == 2:
+        a, b = (metrics[w] for w in worlds)
+        moved = []
+        for m in rows:
+            x, y = a.get(m), b.get(m)
+            if isinstance(x, str) or isinstance(y, str) or x is None or y is None:
+                if x != y:
+                    moved.append(m)
+            elif abs(x - y) > max(0.01 * max(abs(x), abs(y)), 1e-3):
+                moved.append(m)
+        lines += ["", "Differs (outcome, or beyond 1 % and 1e-3): " + (", ".join(moved) or
+                                                                     "nothing")]
+    return "\n".join(lines) + "\n"
+
+
 #: the metrics of the cooperative table
 COOPERATIVE_METRICS = ("settling_time_s", "steady_altitude_error_m", "max_tilt_deg", "outcome")
 

@@ -175,6 +175,7 @@ def test_a_worker_killed_mid_chunk_costs_its_chunk(local, client, writes, tmp_pa
     assert pid not in client.run(os.getpid).values()
 
 
+@pytest.mark.slow  # the cluster fixtures (~50 s) and two cluster sweeps: the extra [cluster]
 def test_resume_a_cluster_run_locally_and_the_reverse(local, client, writes, tmp_path):
     """A directory of either kind missing chunks (an interrupted run) is finished by the other,
     which computes only the missing chunks; both give the local sweep's dataset."""
@@ -204,6 +205,7 @@ def test_resume_a_cluster_run_locally_and_the_reverse(local, client, writes, tmp
     _assert_same_chunks(out, out_local)
 
 
+@pytest.mark.slow
 def test_cli_sweep_on_a_cluster(local, client, tmp_path):
     """``quadjax sweep --cluster ADDRESS`` writes the local sweep's dataset."""
     from quadjax.cli import main

@@ -182,6 +182,7 @@ def test_downwash_force_against_its_formula():
     np.testing.assert_array_equal(np.asarray(_downwash(off, x, status)), 0.0)
 
 
+@pytest.mark.slow  # ~35 s: the default tier keeps the crossing fleet
 def test_fleet_of_one_is_the_single_vehicle_loop_to_the_bit():
     """The fleet's loop with one vehicle is the single vehicle's (unbatched) loop program,
     ``simulate_core`` jitted (``simulate`` runs the one-lane batch program, whose XLA arithmetic

@@ -110,3 +110,37 @@ def test_before_contact_mujoco_flies_the_plants_flight_and_then_lands():
     assert STATUS.names[tm.status[-1]] == "landed"
     assert float(tm.touch.touchdown_vertical_speed) < float(sc.crash_speed)
 
+
+
+def test_fly_bad_input_is_one_line(tmp_path, capsys, monkeypatch):
+    from quadjax.cli import main
+
+    out = str(tmp_path / "o")
+    assert main(["fly", "landing_l1_ge", "--timestep", "0.02", "--out", out]) == 2
+    assert "--timestep = 0.02" in capsys.readouterr().err
+    assert main(["fly", "landing_l1_ge", "--timestep", "0.003", "--out", out]) == 2
+    assert "whole number of timesteps" in capsys.readouterr().err
+    assert main(["fly", "hover", "--out", out]) == 2
+    assert "landing scenario" in capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "mujoco", None)
+    assert main(["fly", "landing_l1_ge", "--world", "mujoco", "--out", out]) == 2
+    err = capsys.readouterr().err
+    assert "quadjax[mujoco]" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()  # nothing written before every input passed
+
+
+@pytest.mark.slow  # ~2 min: the controller and the loop compiled, 9 s flown in each world
+def test_fly_both_worlds_writes_the_run_and_what_differs(tmp_path):
+    import json
+
+    from quadjax.cli import main
+
+    out = tmp_path / "fly"
+    assert main(["fly", "landing_l1_ge", "--duration", "9", "--out", str(out), "--quiet"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["quadjax"]["outcome"] == m["mujoco"]["outcome"] == "landed"
+    assert (out / "touchdown.png").stat().st_size > 0
+    summary = (out / "summary.md").read_text()
+    assert "| outcome | landed | landed |" in summary and "Differs" in summary
+    runs = qj.load_trajectories(out / "trajectories.npz")
+    assert set(runs) == {"quadjax", "mujoco"} and runs["mujoco"].touch is not None

@@ -73,6 +73,7 @@ def test_rollout_equals_the_model_and_the_policy_reference():
     chex.assert_trees_all_close(out, ref, rtol=1e-11, atol=1e-12)
 
 
+@pytest.mark.slow  # ~33 s: the default tier holds the threaded batches and the Jacobians
 def test_vmap_over_params_lane_by_lane_and_float32():
     xs, us = _states(jax.random.PRNGKey(3), 6)
     masses = jnp.array([0.028, 0.056, 0.04])

@@ -82,6 +82,7 @@ def test_bad_names_and_files_are_value_errors(tmp_path):
         qj.load_trajectories(tmp_path / "text.npz")
 
 
+@pytest.mark.slow  # ~30 s: a reproduce run of its own; the round trips stay in the default tier
 def test_reproduce_writes_what_it_plotted_and_the_figures_redraw(tmp_path, monkeypatch):
     from quadjax.cli import main
 

@@ -49,6 +49,7 @@ from ..touchdown import (
     TIP_TILT_DEG,
     TouchRecord,
     deck_frame,
+    mission_reference,
 )
 
 __all__ = ["MUJOCO_VERSION", "FOOT_RADIUS", "require_mujoco", "mjcf", "MujocoWorld", "fly"]
@@ -409,7 +410,7 @@ def fly(scenario: Scenario, config: SimConfig = SimConfig(), timestep: float = 1
     deck_reported = np.asarray(jax.vmap(ugv_position, in_axes=(0, None))(times, scenario.env))
     outcome = _Outcome(scenario.crash_speed)
     x = world.state()
-    xs, us, u_mpc, u_l1, status, phase = [x], [], [], [], [outcome.status], []
+    xs, us, u_mpc, u_l1, status, phase, refs = [x], [], [], [], [outcome.status], [], []
     foot = np.asarray(feet(scenario.plant), float)
     for k in range(K):
         u = ctl.step(x, deck_reported[k], k * ts)
@@ -417,6 +418,8 @@ def fly(scenario: Scenario, config: SimConfig = SimConfig(), timestep: float = 1
         last = ctl.last or {}
         u_mpc.append(last.get("u_nmpc", u))
         u_l1.append(last.get("u_l1", np.zeros(4)))
+        refs.append(last.get("p_ref", deck_reported[k] + np.array([0.0, 0.0, 1.0])
+                             * _num(scenario.landing_height)))
         phase.append(["approach", "descend", "settle", "down"].index(last.get("phase",
                                                                               "approach")))
         x = world.step(u)
@@ -440,10 +443,16 @@ def fly(scenario: Scenario, config: SimConfig = SimConfig(), timestep: float = 1
             rest_since=np.asarray(rec["rest"]), pad_error=np.asarray(rec["pad"]),
             bounces=np.asarray(rec["bounces"], np.int32), airborne=np.asarray(rec["airborne"]),
             contacts=np.asarray(rec["contacts"], np.int32))
-    landing = c + np.array([0.0, 0.0, 1.0]) * _num(scenario.landing_height)
+    # the reference the controller tracked, and at the end the one it would track next
+    end = deck_reported[K] + np.array([0.0, 0.0, 1.0]) * _num(scenario.landing_height)
+    ms = getattr(ctl.state, "mission", None)
+    if ms is not None:
+        end = np.asarray(mission_reference(ms, K * ts, jnp.asarray(deck_reported[K]),
+                                           scenario.landing_height, scenario.model,
+                                           scenario.touchdown))
     xs = np.array(xs)
     return Trajectory(
-        t=np.asarray(times), x=xs, p_ref=landing, u_nmpc=np.array(u_mpc), u_l1=np.array(u_l1),
+        t=np.asarray(times), x=xs, p_ref=np.array([*refs, end]), u_nmpc=np.array(u_mpc), u_l1=np.array(u_l1),
         u_applied=np.array(us), thrust=np.array(us), solver_result=np.zeros(K, np.int32),
         status=np.array(status, np.int32), touchdown_speed=np.asarray(outcome.speed),
         event_time=np.asarray(outcome.event_time), x_measured=xs[:-1], touch=touch,
