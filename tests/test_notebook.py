@@ -14,7 +14,9 @@ NOTEBOOKS = pathlib.Path(__file__).resolve().parents[1] / "notebooks"
 @pytest.mark.parametrize(
     "name",
     [
-        "landing.ipynb",
+        # ~30 s each (their cells' closed loops): the slow tier; the default tier runs the
+        # notebooks' code paths through the library's own tests
+        pytest.param("landing.ipynb", marks=pytest.mark.slow),
         pytest.param("sweeps.ipynb", marks=pytest.mark.slow),
         # compiles forward-mode closed loops (~2 min): in the slow tier
         pytest.param("tuning.ipynb", marks=pytest.mark.slow),
