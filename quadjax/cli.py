@@ -1156,8 +1156,10 @@ def _parser():
         "fly", help="one scenario in quadjax's plant, in MuJoCo, or both side by side"
     )
     fy.add_argument("scenario", help="a name of quadjax.SCENARIOS or quadjax.FAULT_SCENARIOS")
-    fy.add_argument("--mission", default="touchdown", choices=["touchdown", "hover_above"],
-                    help="land on the deck (default) or the thesis' hover above it")
+    fy.add_argument("--mission", default="touchdown",
+                    choices=["touchdown", "takeoff", "hover_above"],
+                    help="land on the deck (default), take off from it, or the thesis' hover "
+                    "above it")
     fy.add_argument("--world", default="both", choices=list(WORLDS),
                     help="quadjax's plant, MuJoCo (pip install 'quadjax[mujoco]') or both "
                     "(default)")

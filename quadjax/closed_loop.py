@@ -587,11 +587,16 @@ def loop_init(sc: Scenario, config: SimConfig, p_ref0=None) -> LoopState:
     # the L1 tracks the rotors' thrust through its model's lag (exactly the command at tau = 0)
     l10 = l1_init(sc.x0, thrust=hover_thrust(sc.model))
     nan = jnp.full((), jnp.nan, dtype)
-    flight0 = Flight(
-        status=STATUS.flying, t=jnp.zeros((), dtype), touchdown_speed=nan, event_time=nan,
-        touch=None if sc.touchdown is None else touch_init(dtype),
-    )
     rotors0 = jnp.full(4, hover_thrust(sc.plant), dtype)
+    status0 = STATUS.flying
+    if sc.touchdown is not None:  # a take-off starts at rest on the deck, its rotors idle
+        resting = sc.touchdown.takeoff > 0
+        rotors0 = jnp.where(resting, jnp.full(4, 1.0, dtype) * sc.touchdown.idle_thrust, rotors0)
+        status0 = STATUS.where(resting, STATUS.landed, STATUS.flying)
+    flight0 = Flight(
+        status=status0, t=jnp.zeros((), dtype), touchdown_speed=nan, event_time=nan,
+        touch=None if sc.touchdown is None else touch_init(dtype, sc.touchdown.takeoff > 0),
+    )
     ring, _, aware = _delay_line(sc, config)
     buf0 = jnp.broadcast_to(sc.x0, (max(ring, 1), sc.x0.shape[0]))
     if aware:  # before the start the vehicle hovers at rest
@@ -599,7 +604,7 @@ def loop_init(sc: Scenario, config: SimConfig, p_ref0=None) -> LoopState:
         buf0 = (buf0, hover, hover)
     y0, buf0 = observe(sc, config, sc.x0, buf0, 0)
     mission0 = (None if sc.touchdown is None
-                else mission_init(ugv_position(jnp.zeros((), dtype), sc.env)))
+                else mission_init(ugv_position(jnp.zeros((), dtype), sc.env), sc.touchdown))
     return LoopState(VehicleState(sc.x0, l10, flight0, rotors0, y0, buf0), nm0, sc.ugv0,
                      mission0)
 
@@ -633,7 +638,7 @@ def trajectory(sc: Scenario, config: SimConfig, outs: StepOutput, last: LoopStat
         u_applied=outs.u_applied,
         thrust=outs.thrust,
         solver_result=outs.result,
-        status=jnp.concatenate([jnp.zeros((1,), jnp.int32), outs.status]),
+        status=jnp.concatenate([_status0(sc)[None], outs.status]),
         touchdown_speed=flight.touchdown_speed,
         event_time=flight.event_time,
         x_measured=outs.x_measured,
@@ -641,6 +646,14 @@ def trajectory(sc: Scenario, config: SimConfig, outs: StepOutput, last: LoopStat
         phase=outs.phase,
         **extra,
     )
+
+
+def _status0(sc: Scenario):
+    """The status code at ``t = 0``: flying, or landed for a take-off (at rest on the deck)."""
+    flying = status_codes(STATUS.flying)
+    if sc.touchdown is None:
+        return flying
+    return jnp.where(sc.touchdown.takeoff > 0, status_codes(STATUS.landed), flying)
 
 
 def report_progress(progress, config: SimConfig, k):

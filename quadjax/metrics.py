@@ -158,6 +158,7 @@ def run_metrics(tr: Trajectory, ts):
 #: a touchdown run's metrics (:func:`touchdown_metrics`)
 TOUCHDOWN_METRICS = (
     "touchdown_time_s",
+    "liftoff_time_s",
     "touchdown_vertical_speed_mps",
     "touchdown_horizontal_speed_mps",
     "touchdown_tilt_deg",
@@ -172,12 +173,14 @@ def touchdown_metrics(tr: Trajectory) -> dict:
     first contact's time (s) and its speeds relative to the deck (vertical: sinking positive;
     horizontal), the tilt then (deg), the largest total normal force (N), the centre of mass's
     horizontal distance to the deck's centre while at rest (m; NaN never at rest) and the
-    bounces (:class:`quadjax.touchdown.TouchRecord`). NaN before any contact."""
+    bounces (:class:`quadjax.touchdown.TouchRecord`), and the last lift-off's time (s; a
+    take-off's). NaN before any contact (or lift-off)."""
     t = tr.touch
     if t is None:
         return {}
     return dict(
         touchdown_time_s=t.first_contact,
+        liftoff_time_s=t.liftoff,
         touchdown_vertical_speed_mps=t.touchdown_vertical_speed,
         touchdown_horizontal_speed_mps=t.touchdown_horizontal_speed,
         touchdown_tilt_deg=t.touchdown_tilt_deg,

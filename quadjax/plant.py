@@ -251,7 +251,10 @@ def touch_update(x, xn, flight, vehicle: QuadParams, env: Environment, crash_spe
     speed = jnp.sqrt(jnp.sum(rel_v**2))
     tilt = _tilt_deg(quaternion(xs))
     clearance = jnp.min(-s["depth"])
-    bounced_now = (~jnp.isnan(rec.first_contact)) & (~any_touch) & (clearance > BOUNCE_CLEARANCE)
+    clear = (~any_touch) & (clearance > BOUNCE_CLEARANCE)
+    # a resting vehicle that leaves the surface lifts off; one that had not come to rest bounced
+    lifted = (status == STATUS.landed) & finite & clear
+    bounced_now = (~jnp.isnan(rec.first_contact)) & clear & (status != STATUS.landed)
     R = quat_to_rotmat(quaternion(xs))
     rel_w = rates(xs) - R[2] * yaw_rate  # the body rates relative to the turning deck's
     at_rest = (
@@ -274,9 +277,10 @@ def touch_update(x, xn, flight, vehicle: QuadParams, env: Environment, crash_spe
     missed = open_ & finite & ground & ~landed
     slid = landed & finite & jnp.any(~s["on_deck"])
     new_landed = (flying | bounced) & finite & rested
-    new_bounced = flying & finite & bounced_now
+    new_bounced = flying & finite & bounced_now & ~rec.airborne
     new = status
-    for cond, value in ((new_bounced, STATUS.bounced), (new_landed, STATUS.landed),
+    for cond, value in ((lifted, STATUS.flying), (new_bounced, STATUS.bounced),
+                        (new_landed, STATUS.landed),
                         (slid, STATUS.slid_off), (missed, STATUS.missed_deck),
                         (tipped, STATUS.tipped_over), (crashed, STATUS.crashed),
                         (diverged, STATUS.diverged)):  # the later, the stronger
@@ -284,6 +288,7 @@ def touch_update(x, xn, flight, vehicle: QuadParams, env: Environment, crash_spe
     changed = status_codes(new) != status_codes(status)
     rec = TouchRecord(
         first_contact=jnp.where(first, tn, rec.first_contact),
+        liftoff=jnp.where(lifted, tn, rec.liftoff),
         touchdown_vertical_speed=jnp.where(first, -rel_v[2], rec.touchdown_vertical_speed),
         touchdown_horizontal_speed=jnp.where(first, jnp.sqrt(jnp.sum(rel_v[:2] ** 2)),
                                              rec.touchdown_horizontal_speed),
@@ -292,7 +297,7 @@ def touch_update(x, xn, flight, vehicle: QuadParams, env: Environment, crash_spe
         rest_since=rest_since,
         pad_error=jnp.where(at_rest, pad, rec.pad_error),
         bounces=rec.bounces + (bounced_now & ~rec.airborne).astype(jnp.int32),
-        airborne=jnp.where(any_touch, False, rec.airborne | bounced_now),
+        airborne=jnp.where(any_touch, False, rec.airborne | bounced_now | lifted),
         contacts=n_touch,
     )
     flight = Flight(

@@ -326,7 +326,8 @@ def touchdown_table(names, metrics, descriptions, header) -> str:
 
 
 #: the rows of ``quadjax fly``'s table
-FLY_METRICS = ("outcome", "event_time_s", "touchdown_time_s", "touchdown_vertical_speed_mps",
+FLY_METRICS = ("outcome", "event_time_s", "touchdown_time_s", "liftoff_time_s",
+               "touchdown_vertical_speed_mps",
                "touchdown_horizontal_speed_mps", "touchdown_tilt_deg", "peak_contact_force_n",
                "pad_error_at_rest_m", "bounces", "settling_time_s", "steady_altitude_error_m",
                "max_overshoot_m", "max_tilt_deg", "final_position_error_m")

@@ -177,12 +177,14 @@ SETTINGS = {
 
 #: the missions of ``scenario(name, mission=...)``: the thesis' hover above the deck, or a
 #: landing that ends on it (:mod:`quadjax.touchdown`)
-MISSIONS = ("hover_above", "touchdown")
+MISSIONS = ("hover_above", "touchdown", "takeoff")
 #: m: a touchdown's approach reference above the deck (``landing_height`` unless set): the
 #: thesis' 5 cm leaves the feet 3.5 cm above the deck, inside the approach's overshoot (rotor 4
 #: at 50 % touches the deck at 0.96 m/s before its descent begins); from 20 cm the descent at
 #: ``sink_rate`` starts clear of it (docs/model_notes.md, "Touchdown")
 TOUCHDOWN_APPROACH_HEIGHT = 0.2
+#: m: a take-off's hover above the deck (``landing_height`` unless set)
+TAKEOFF_HEIGHT = 1.0
 
 #: the scenario's own settings (each table entry below sets some of them); also overrides
 OWN_SETTINGS = {
@@ -435,7 +437,11 @@ def scenario(
     measurements and idles its rotors at ``idle_thrust``; :mod:`quadjax.touchdown`). A touchdown
     flies a physical thrust box: ``t_min`` is 0 unless set, and must be >= 0; its approach
     reference is ``landing_height`` = :data:`TOUCHDOWN_APPROACH_HEIGHT` (0.2 m) unless set;
-    landing scenarios of the leader-follower controller only.
+    landing scenarios of the leader-follower controller only. ``"takeoff"``: the reverse, from
+    rest on the deck (the plant's feet on it at ``t = 0``, moving with the UGV, rotors at
+    ``idle_thrust``; plus ``start_offset``) to a hover ``landing_height`` = :data:`TAKEOFF_HEIGHT`
+    (1 m) above the deck unless set: the command fades in from idle over the mission's
+    ``settle_time`` with the L1 frozen, then the closed loop flies.
 
     Overrides (``override_names()`` lists them all): entries of ``DEFAULTS`` (e.g. ``r=0.5``,
     ``landing_height=0.1``, ``l1_cutoff=10.0``, ``start_offset=(0.1, 0, 0)``, ``q_far=...`` and
@@ -575,10 +581,11 @@ def scenario_spec(name: str, *, prediction: str = "stock",
                 )
     if not isinstance(mission, str) or mission not in MISSIONS:
         fail("scenario()", "mission", mission, f"one of {list(MISSIONS)}")
-    if mission == "touchdown":
-        _check_touchdown(own["kind"], chosen, both, model_kw, plant_kw)
+    if mission in ("touchdown", "takeoff"):
+        _check_touchdown(own["kind"], chosen, both, model_kw, plant_kw, mission)
         if "landing_height" not in overrides:
-            cfg["landing_height"] = TOUCHDOWN_APPROACH_HEIGHT
+            cfg["landing_height"] = (TOUCHDOWN_APPROACH_HEIGHT if mission == "touchdown"
+                                     else TAKEOFF_HEIGHT)
     return ScenarioSpec(name, own, cfg, both, model_kw, plant_kw, chosen, prediction_model,
                         plant_model, bool(delay_aware), frozenset(overrides), mission)
 
@@ -595,21 +602,21 @@ def _check_deck(half_size, plant: QuadParams) -> None:
              "half span: the vehicle must fit on the deck)")
 
 
-def _check_touchdown(kind, chosen, both, model_kw, plant_kw) -> None:
+def _check_touchdown(kind, chosen, both, model_kw, plant_kw, mission="touchdown") -> None:
     """A touchdown's structure and thrust box: a landing of the leader-follower controller with
     rotors that cannot push down (``t_min`` 0 unless set, >= 0); fills in ``t_min``."""
     owner = "scenario()"
     if kind != "landing":
-        fail(owner, "mission", "touchdown", "a landing scenario (the hover has no deck)")
+        fail(owner, "mission", mission, "a landing scenario (the hover has no deck)")
     if chosen == "cooperative":
-        raise ValueError("scenario(): mission='touchdown' is not implemented for "
+        raise ValueError(f"scenario(): mission='{mission}' is not implemented for "
                          "cooperative=True (the leader-follower controller lands on the deck)")
     for prefix, kw in (("", both), ("model_", model_kw), ("plant_", plant_kw)):
         if "t_min" in kw:
             lo = concrete(kw["t_min"])
             if lo is not None and not np.all(lo >= 0):
                 fail(owner, f"{prefix}t_min", lo.tolist(), f"{prefix}t_min >= 0 with "
-                     "mission='touchdown' (real rotors cannot push down)")
+                     f"mission='{mission}' (real rotors cannot push down)")
     if "t_min" not in both:
         both["t_min"] = 0.0
 
@@ -704,10 +711,17 @@ def build(spec: ScenarioSpec) -> Scenario:
     """The :class:`quadjax.Scenario` of a spec: vehicles, environment, start and controllers."""
     model, plant = build_vehicles(spec)
     dtype = model.mass.dtype
-    if spec.mission == "touchdown":
+    if spec.mission in ("touchdown", "takeoff"):
         _check_deck(spec.settings["platform_half_size"], plant)
     env, start, landing_height = build_environment(spec, model)
     x0 = build_start(spec, start, dtype)
+    if spec.mission == "takeoff":  # at rest on the deck, moving with it, on the plant's legs
+        sink = plant.mass * plant.gravity / (4.0 * env.contact_stiffness)
+        on_deck = env.ugv_position0 + jnp.stack([0.0, 0.0, 1.0]).astype(dtype) * (
+            plant.leg_length - sink)
+        offset = jnp.asarray(spec.settings["start_offset"], dtype)
+        x0 = (hover_state((0.0, 0.0, 0.0), dtype).at[:3].set(on_deck + offset)
+              .at[7:10].set(env.ugv_velocity))
     nmpc, l1 = build_controllers(spec, model, landing_height, dtype)
     cfg = spec.settings
     return Scenario(
@@ -724,8 +738,9 @@ def build(spec: ScenarioSpec) -> Scenario:
         ugv0=ugv_start(env) if isinstance(nmpc.prediction_model, CooperativeModel) else None,
         delay_compensation=jnp.ones((), dtype) if spec.delay_aware else None,
         touchdown=(touchdown_params(dtype, sink_rate=cfg["sink_rate"],
-                                    idle_thrust=cfg["idle_thrust"])
-                   if spec.mission == "touchdown" else None),
+                                    idle_thrust=cfg["idle_thrust"],
+                                    takeoff=float(spec.mission == "takeoff"))
+                   if spec.mission in ("touchdown", "takeoff") else None),
     )
 
 

@@ -96,7 +96,7 @@ BOUNCE_CLEARANCE = 0.005
 TIP_TILT_DEG = 60.0
 
 #: the mission's phases, in order (``MissionState.phase`` is an index)
-PHASES = ("approach", "descend", "settle", "down")
+PHASES = ("approach", "descend", "settle", "down", "spinup")
 
 _TD_FIELDS = {
     "sink_rate": ("sink_rate > 0 (m/s)", lambda a: a > 0),
@@ -111,6 +111,8 @@ _TD_FIELDS = {
     "fall_depth": ("fall_depth > 0 (m)", lambda a: a > 0),
     "idle_thrust": ("idle_thrust >= 0 (N per rotor: real rotors cannot push down)",
                     lambda a: a >= 0),
+    "takeoff": ("takeoff 0 (land on the deck) or 1 (take off from it)",
+                lambda a: (a == 0) | (a == 1)),
 }
 
 
@@ -123,7 +125,11 @@ class TouchdownParams(eqx.Module):
     floor_depth (m, the descending reference's floor below the model's rest height),
     contact_height (m), stall_speed (m/s), stall_error (m), confirm (s), settle_time (s),
     fall_depth (m: a vehicle that sinks this far below where it stalled was flying),
-    idle_thrust (N per rotor).
+    idle_thrust (N per rotor), takeoff (0: land on the deck; 1: take off from it, ``scenario(name,
+    mission="takeoff")``: the vehicle starts at rest on the deck with its rotors idle, spins up,
+    fading the closed loop's command in from idle over ``settle_time`` with the L1 frozen, then
+    (or as soon as the measured height is 5 mm above the model's rest height: airborne, the L1
+    on) flies to ``landing_height`` above the deck and never descends).
     """
 
     sink_rate: jax.Array
@@ -137,6 +143,7 @@ class TouchdownParams(eqx.Module):
     settle_time: jax.Array
     fall_depth: jax.Array
     idle_thrust: jax.Array
+    takeoff: jax.Array
 
     def __check_init__(self):
         owner = "TouchdownParams"
@@ -161,6 +168,7 @@ TOUCHDOWN_DEFAULTS = dict(
     settle_time=0.2,
     fall_depth=0.02,  # more than the legs' uncertainty: a sink of up to 2 cm is a touchdown
     idle_thrust=0.0,  # the Crazyflie's firmware stops the motors at zero thrust by default
+    takeoff=0.0,
 )
 
 
@@ -272,7 +280,8 @@ def plant_step(x, thrust, t, model, plant: QuadParams, env: Environment, dt):
 class TouchRecord(eqx.Module):
     """What the plant records of the contact (NaN or 0 before it).
 
-    first_contact (s), touchdown_vertical_speed / touchdown_horizontal_speed (m/s, of the centre
+    first_contact (s), liftoff (s: the last time a resting vehicle left the surface; NaN
+    never), touchdown_vertical_speed / touchdown_horizontal_speed (m/s, of the centre
     of mass relative to the deck at first contact: sink speed positive), touchdown_tilt_deg,
     peak_force (N, the largest total normal force), rest_since (s: the start of the current
     stretch at rest on the deck; NaN when not at rest), pad_error (m, horizontal distance of the
@@ -281,6 +290,7 @@ class TouchRecord(eqx.Module):
     (feet touching after the last step)."""
 
     first_contact: jax.Array
+    liftoff: jax.Array
     touchdown_vertical_speed: jax.Array
     touchdown_horizontal_speed: jax.Array
     touchdown_tilt_deg: jax.Array
@@ -292,12 +302,14 @@ class TouchRecord(eqx.Module):
     contacts: jax.Array
 
 
-def touch_init(dtype) -> TouchRecord:
-    """The record before any contact."""
+def touch_init(dtype, resting=False) -> TouchRecord:
+    """The record before any contact, or (``resting``: a take-off) of a vehicle at rest on the
+    deck at ``t = 0`` (in contact since 0, at rest since 0)."""
     nan = jnp.full((), jnp.nan, dtype)
     zero = jnp.zeros((), dtype)
-    return TouchRecord(nan, nan, nan, nan, zero, nan, nan, jnp.zeros((), jnp.int32),
-                       jnp.zeros((), bool), jnp.zeros((), jnp.int32))
+    since = jnp.where(resting, zero, nan)
+    return TouchRecord(since, nan, nan, nan, nan, zero, since, nan, jnp.zeros((), jnp.int32),
+                       jnp.zeros((), bool), jnp.where(resting, 4, 0).astype(jnp.int32))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -319,12 +331,13 @@ class MissionState(eqx.Module):
     deck_prev: jax.Array
 
 
-def mission_init(deck0) -> MissionState:
-    """Approaching, the deck first reported at ``deck0`` (3,)."""
+def mission_init(deck0, td: TouchdownParams) -> MissionState:
+    """Approaching (a landing) or spinning up (a take-off), the deck first reported at ``deck0``
+    (3,)."""
     deck0 = jnp.asarray(deck0)
     zero = jnp.zeros((), deck0.dtype)
-    return MissionState(jnp.zeros((), jnp.int32), jnp.full((), jnp.nan, deck0.dtype), zero, zero,
-                        zero, deck0)
+    phase = jnp.where(td.takeoff > 0, PHASES.index("spinup"), 0).astype(jnp.int32)
+    return MissionState(phase, jnp.full((), jnp.nan, deck0.dtype), zero, zero, zero, deck0)
 
 
 def mission_reference(ms: MissionState, t, deck, landing_height, vehicle: QuadParams,
@@ -356,8 +369,8 @@ def mission_step(ms: MissionState, y, t, deck, p_ref, landing_height, vehicle: Q
     still = jnp.sqrt(jnp.sum(rel_v**2)) < td.start_speed
     at_hover = jnp.abs(height - landing_height) < td.start_radius
     phase = ms.phase
-    # approach -> descend
-    start = (phase == 0) & over_pad & still & at_hover
+    # approach -> descend (a landing's)
+    start = (phase == 0) & over_pad & still & at_hover & (td.takeoff <= 0)
     # descend -> settle: the descent stalls near the deck
     stalled = (
         (height < vehicle.leg_length + td.contact_height)
@@ -369,8 +382,12 @@ def mission_step(ms: MissionState, y, t, deck, p_ref, landing_height, vehicle: Q
     # settle -> descend (still flying) or -> down (the ramp is over)
     falling = (phase == 2) & (height < ms.stall_height - td.fall_depth)
     done = (phase == 2) & ~falling & (t - ms.phase_start >= td.settle_time - 0.5 * ts)
+    # spinup -> approach (a take-off's): the command faded in, or the vehicle off the deck (the
+    # L1 then learns what the rotors really give, a weak rotor's included)
+    airborne = height > vehicle.leg_length + 0.25 * td.contact_height
+    spun = (phase == 4) & ((t - ms.phase_start >= td.settle_time - 0.5 * ts) | airborne)
     new_phase = jnp.where(start, 1, jnp.where(settle, 2, jnp.where(falling, 1, jnp.where(
-        done, 3, phase)))).astype(jnp.int32)
+        done, 3, jnp.where(spun, 0, phase))))).astype(jnp.int32)
     moved = new_phase != phase
     ms = MissionState(
         phase=new_phase,
@@ -380,6 +397,6 @@ def mission_step(ms: MissionState, y, t, deck, p_ref, landing_height, vehicle: Q
         stall_height=jnp.where(settle, height, ms.stall_height),
         deck_prev=deck,
     )
-    frac = jnp.where(new_phase == 3, 1.0,
-                     jnp.clip((t - ms.phase_start) / td.settle_time, 0.0, 1.0))
+    elapsed = jnp.clip((t - ms.phase_start) / td.settle_time, 0.0, 1.0)
+    frac = jnp.where(new_phase == 3, 1.0, jnp.where(new_phase == 4, 1.0 - elapsed, elapsed))
     return ms, (new_phase >= 2, frac.astype(y.dtype), td.idle_thrust)

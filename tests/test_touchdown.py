@@ -32,13 +32,14 @@ def _state(p, v=(0.0, 0.0, 0.0), tilt_deg=0.0, w=(0.0, 0.0, 0.0)):
 
 
 @jax.jit
-def _flight(x0, plant, env, crash_speed, thrust, steps):
+def _flight(x0, plant, env, crash_speed, thrust, steps, resting=False):
     """``steps`` plant steps of DT under a constant per-rotor ``thrust``; returns the states
     (steps, 13), the status codes (steps,) and the final flight."""
     model = qj.QuadrotorModel()
     u = jnp.full(4, thrust)
     nan = jnp.full((), jnp.nan)
-    flight = Flight(STATUS.flying, jnp.zeros(()), nan, nan, td.touch_init(jnp.float64))
+    flight = Flight(STATUS.where(resting, STATUS.landed, STATUS.flying), jnp.zeros(()), nan, nan,
+                    td.touch_init(jnp.float64, resting))
 
     def body(carry, _):
         x, fl = carry
@@ -50,8 +51,9 @@ def _flight(x0, plant, env, crash_speed, thrust, steps):
     return xs, codes, flight
 
 
-def _fly(x0, plant, env, crash_speed, steps, thrust=0.0):
-    xs, codes, flight = _flight(x0, plant, env, crash_speed, jnp.asarray(thrust), jnp.zeros(steps))
+def _fly(x0, plant, env, crash_speed, steps, thrust=0.0, resting=False):
+    xs, codes, flight = _flight(x0, plant, env, crash_speed, jnp.asarray(thrust), jnp.zeros(steps),
+                                jnp.asarray(resting))
     return np.asarray(xs), np.asarray(codes), flight
 
 
@@ -178,7 +180,7 @@ def test_mission_phases_follow_the_measurements():
     prm, model = sc.touchdown, sc.model
     deck, vd = jnp.asarray([1.0, 0.0, 0.25]), jnp.zeros(3)  # a standing deck, reported each step
     h = sc.landing_height
-    ms = td.mission_init(deck)
+    ms = td.mission_init(deck, prm)
     hover = jnp.concatenate([deck + jnp.asarray([0.0, 0.0, 1.0]) * h, jnp.asarray([1.0, 0, 0, 0]),
                              vd, jnp.zeros(3)])
     ref = td.mission_reference(ms, 3.0, deck, h, model, prm)
@@ -331,3 +333,69 @@ def test_reproduce_touchdown_lands_every_l1_landing(tmp_path):
     assert "| landing_l1_ge | landed |" in (out / "touchdown.md").read_text()
     # the thesis' own runs are the hover above the deck, as before
     assert json.loads((out / "metrics.json").read_text())["landing_l1_ge"]["outcome"] == "flying"
+
+
+def test_a_resting_vehicle_lifts_off_when_its_thrust_beats_its_weight():
+    """The take-off's start: at rest on the deck (landed since t = 0); below its weight it stays,
+    above it it lifts off (flying again, the lift-off time recorded, no bounce counted)."""
+    plant, env, crash = _world()
+    c = _deck(env)
+    sink = float(plant.mass) * G / (4 * float(env.contact_stiffness))
+    x0 = _state(c + [0, 0, float(plant.leg_length) - sink])
+    hover = float(qj.hover_thrust(plant))
+    _, codes, flight = _fly(x0, plant, env, crash, 300, thrust=0.9 * hover, resting=True)
+    assert {STATUS.names[k] for k in codes} == {"landed"}
+    assert np.isnan(float(flight.touch.liftoff))
+    xs, codes, flight = _fly(x0, plant, env, crash, 300, thrust=1.2 * hover, resting=True)
+    assert STATUS.names[codes[-1]] == "flying" and int(flight.touch.bounces) == 0
+    # clear by 5 mm after rising 5 mm + the springs' sink at a net upward acceleration between
+    # 0.2 g (the thrust's excess alone) and 1.2 g (with the springs' full push at the start)
+    rise = td.BOUNCE_CLEARANCE + sink
+    assert (np.sqrt(2 * rise / (1.2 * G)) < float(flight.touch.liftoff)
+            <= np.sqrt(2 * rise / (0.2 * G)) + DT)
+
+
+def test_takeoff_starts_at_rest_on_the_deck_and_spins_up():
+    sc = qj.scenario("landing_l1_ge", mission="takeoff")
+    deck = np.asarray(sc.env.ugv_position0)
+    sink = float(sc.plant.mass) * G / (4 * float(sc.env.contact_stiffness))
+    np.testing.assert_allclose(np.asarray(sc.x0[:3]), deck + [0, 0, float(sc.plant.leg_length)
+                                                              - sink], atol=1e-15)
+    np.testing.assert_array_equal(np.asarray(sc.x0[7:10]), np.asarray(sc.env.ugv_velocity))
+    assert float(sc.landing_height) == 1.0 and float(sc.touchdown.takeoff) == 1.0
+    ms = td.mission_init(jnp.asarray(deck), sc.touchdown)
+    assert td.PHASES[int(ms.phase)] == "spinup"
+    y = sc.x0.at[7:10].set(0.0)  # at rest on a deck reported standing
+    ref = td.mission_reference(ms, 0.1, jnp.asarray(deck), sc.landing_height, sc.model,
+                               sc.touchdown)
+    ms1, (on, frac, _) = td.mission_step(ms, y, 0.1, jnp.asarray(deck), ref, sc.landing_height,
+                                         sc.model, sc.touchdown, 0.01)
+    assert bool(on) and float(frac) == pytest.approx(1 - 0.1 / float(sc.touchdown.settle_time))
+    # off the deck: airborne, the closed loop (and the L1) takes over; a take-off never descends
+    up = y.at[2].add(0.02)
+    ms2, (on, _, _) = td.mission_step(ms1, up, 0.11, jnp.asarray(deck), ref, sc.landing_height,
+                                      sc.model, sc.touchdown, 0.01)
+    assert td.PHASES[int(ms2.phase)] == "approach" and not bool(on)
+    hover = y.at[2].set(deck[2] + float(sc.landing_height))
+    ms3, _ = td.mission_step(ms2, hover, 5.0, jnp.asarray(deck), ref, sc.landing_height, sc.model,
+                             sc.touchdown, 0.01)
+    assert td.PHASES[int(ms3.phase)] == "approach"
+
+
+@pytest.mark.slow  # ~1.5 min: the take-off's closed loop, and MuJoCo's
+def test_takeoff_lifts_off_and_reaches_its_hover_in_both_engines():
+    from quadjax.worlds import mujoco as qm
+
+    cfg = qj.SimConfig(steps=300, plant_substeps=10)
+    for name in ("landing_l1_ge", "rotor_l1_ge"):
+        sc = qj.scenario(name, mission="takeoff")
+        tq = qj.simulate(sc, cfg)
+        target = np.asarray(tq.p_ref[-1])
+        assert STATUS.names[int(tq.status[0])] == "landed"
+        assert STATUS.names[int(tq.status[-1])] == "flying", name
+        assert 0 < float(tq.touch.liftoff) < 0.2 and int(tq.touch.bounces) == 0
+        assert np.abs(np.asarray(tq.x[-1, :3]) - target).max() < 0.01, name
+        if name == "landing_l1_ge":
+            tm = qm.fly(sc, cfg)
+            assert STATUS.names[int(tm.status[-1])] == "flying"
+            assert np.abs(tm.x[:, :3] - np.asarray(tq.x)[:, :3]).max() < 0.005

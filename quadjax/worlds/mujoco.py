@@ -43,6 +43,7 @@ from ..params import feet, rotor_positions
 from ..plant import STATUS, rotor_command
 from ..touchdown import (
     BOUNCE_CLEARANCE,
+    PHASES,
     REST_RATE,
     REST_SPEED,
     REST_TIME,
@@ -222,8 +223,8 @@ class MujocoWorld:
 
     def reset(self, x0=None, t0: float = 0.0) -> None:
         """The vehicle at ``x0`` (13,) (default: the scenario's start), the rotors at the plant's
-        hover thrust (as :func:`quadjax.closed_loop.loop_init`), the deck where the UGV is at
-        ``t0``."""
+        hover thrust (idle for a take-off; as :func:`quadjax.closed_loop.loop_init`), the deck
+        where the UGV is at ``t0``."""
         self._mj.mj_resetData(self.model, self.data)
         x = np.asarray(self.scenario.x0 if x0 is None else x0, float)
         self.data.qpos[3:10] = np.concatenate([x[:3], x[3:7] / np.linalg.norm(x[3:7])])
@@ -231,6 +232,9 @@ class MujocoWorld:
         self.t = self._t0 = float(t0)
         self._k = 0  # timesteps since the reset
         self._rotors = np.full(4, self._mass * _num(self.scenario.plant.gravity) / 4.0)
+        td = self.scenario.touchdown
+        if td is not None and _num(td.takeoff) > 0:  # a take-off starts with its rotors idle
+            self._rotors = np.full(4, _num(td.idle_thrust))
         self._path = (-1, None)
         self._set_deck(*self._deck_at(0))
         self._mj.mj_forward(self.model, self.data)
@@ -329,14 +333,15 @@ class _Outcome:
     """The touchdown rules of :mod:`quadjax.touchdown` read off MuJoCo's contacts, one control
     period at a time (NumPy)."""
 
-    def __init__(self, crash_speed):
+    def __init__(self, crash_speed, resting=False):
         self.crash = float(crash_speed)
-        self.status = STATUS.names.index("flying")
+        self.status = STATUS.names.index("landed" if resting else "flying")
         self.event_time = math.nan
-        self.first = math.nan
+        self.first = 0.0 if resting else math.nan
         self.speed = math.nan
-        self.rec = dict(vz=math.nan, vh=math.nan, tilt=math.nan, peak=0.0, rest=math.nan,
-                        pad=math.nan, bounces=0, airborne=False, contacts=0)
+        self.rec = dict(vz=math.nan, vh=math.nan, tilt=math.nan, peak=0.0,
+                        rest=0.0 if resting else math.nan, pad=math.nan, bounces=0,
+                        airborne=False, contacts=4 if resting else 0, liftoff=math.nan)
 
     def update(self, t, x, deck_c, deck_v, yaw_rate, on_deck, on_ground, force, clearance):
         S = STATUS.names
@@ -359,9 +364,15 @@ class _Outcome:
         rec["rest"] = (t if math.isnan(rec["rest"]) else rec["rest"]) if at_rest else math.nan
         if at_rest:
             rec["pad"] = float(np.linalg.norm(x[:2] - deck_c[:2]))
-        bounced_now = (not math.isnan(self.first)) and not any_touch and clearance > BOUNCE_CLEARANCE
-        rec["bounces"] += int(bounced_now and not rec["airborne"])
-        rec["airborne"] = False if any_touch else (rec["airborne"] or bounced_now)
+        clear = not any_touch and clearance > BOUNCE_CLEARANCE
+        lifted = S[self.status] == "landed" and clear
+        if lifted:
+            rec["liftoff"] = t
+        bounced_now = (not math.isnan(self.first)) and clear and not lifted and \
+            S[self.status] != "landed"
+        was_airborne = rec["airborne"]
+        rec["bounces"] += int(bounced_now and not was_airborne)
+        rec["airborne"] = False if any_touch else (was_airborne or bounced_now or lifted)
         rec["contacts"] = int(touching.sum())
         name = S[self.status]
         new = name
@@ -370,8 +381,10 @@ class _Outcome:
             rested = at_rest and t - rec["rest"] >= REST_TIME - 1e-9
             if name in ("flying", "bounced") and rested:
                 new = "landed"
-            if name == "flying" and bounced_now:
+            if name == "flying" and bounced_now and not was_airborne:
                 new = "bounced"
+            if lifted:
+                new = "flying"
             if name == "landed" and not bool(on_deck.all()) and any_touch and on_ground.any():
                 new = "slid_off"
             if name != "landed" and on_ground.any():
@@ -408,7 +421,8 @@ def fly(scenario: Scenario, config: SimConfig = SimConfig(), timestep: float = 1
     times = jnp.arange(K + 1) * ts
     c, _, v, r = (np.asarray(a) for a in _deck_path(times, scenario.env))
     deck_reported = np.asarray(jax.vmap(ugv_position, in_axes=(0, None))(times, scenario.env))
-    outcome = _Outcome(scenario.crash_speed)
+    resting = scenario.touchdown is not None and _num(scenario.touchdown.takeoff) > 0
+    outcome = _Outcome(scenario.crash_speed, resting)
     x = world.state()
     xs, us, u_mpc, u_l1, status, phase, refs = [x], [], [], [], [outcome.status], [], []
     foot = np.asarray(feet(scenario.plant), float)
@@ -420,8 +434,7 @@ def fly(scenario: Scenario, config: SimConfig = SimConfig(), timestep: float = 1
         u_l1.append(last.get("u_l1", np.zeros(4)))
         refs.append(last.get("p_ref", deck_reported[k] + np.array([0.0, 0.0, 1.0])
                              * _num(scenario.landing_height)))
-        phase.append(["approach", "descend", "settle", "down"].index(last.get("phase",
-                                                                              "approach")))
+        phase.append(PHASES.index(last.get("phase", "approach")))
         x = world.step(u)
         on_deck, on_ground, force = world.contacts()
         R = _rotmat(x[3:7])
@@ -437,7 +450,8 @@ def fly(scenario: Scenario, config: SimConfig = SimConfig(), timestep: float = 1
     touch = None
     if scenario.touchdown is not None:
         touch = TouchRecord(
-            first_contact=np.asarray(outcome.first), touchdown_vertical_speed=np.asarray(rec["vz"]),
+            first_contact=np.asarray(outcome.first), liftoff=np.asarray(rec["liftoff"]),
+            touchdown_vertical_speed=np.asarray(rec["vz"]),
             touchdown_horizontal_speed=np.asarray(rec["vh"]),
             touchdown_tilt_deg=np.asarray(rec["tilt"]), peak_force=np.asarray(rec["peak"]),
             rest_since=np.asarray(rec["rest"]), pad_error=np.asarray(rec["pad"]),
