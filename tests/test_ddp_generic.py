@@ -354,6 +354,7 @@ def test_solver_config_rejects_bad_values(bad):
         quadjax.SolverConfig(**bad)
 
 
+@pytest.mark.slow  # ~17 s: the default tier isolates a NaN lane in a vmapped batch
 def test_batch_branches_give_the_loop_answer_on_mixed_lanes():
     """Lanes that saturate (swing-up from hanging, |u| <= 4), backtrack, or start near upright: the
     branch-keeping batch (``batch_branches=True``, the default) and plain ``lax.cond`` under vmap

@@ -183,6 +183,7 @@ def test_disagreeing_kernels_are_refused_with_a_warning(monkeypatch):
     assert quadjax.model.native_kernels(qj.QuadrotorModel()) is not None
 
 
+@pytest.mark.slow  # ~17 s: two closed loops; the ground-effect model against the plant stays
 def test_model_is_a_value_of_the_closed_loop():
     """The NMPC's model travels in ``NMPCParams`` and the plant's in ``Scenario``; both reach the
     compiled loop (a plant model with ground effect everywhere flies differently)."""

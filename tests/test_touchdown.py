@@ -294,6 +294,7 @@ def test_closed_loop_touches_down_rests_and_idles(standing_deck_landing):
     assert float(m["touchdown_time_s"]) == pytest.approx(float(tr.touch.first_contact[0]))
 
 
+@pytest.mark.slow  # ~15 s: the object's compile; tests/test_controller.py replays the landing
 def test_the_controller_object_flies_the_touchdown_of_the_simulation(standing_deck_landing):
     """The touchdown mission through ``quadjax.Controller``: a run's measurements and the deck's
     reports in, that run's commands and phases out (the same stage functions; round-off apart,
