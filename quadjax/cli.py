@@ -45,6 +45,7 @@ from .fleets import (
 from .metrics import (
     CLAIMS,
     METRIC_NAMES,
+    TOUCHDOWN_METRICS,
     check_claims,
     claim_probabilities,
     sensitivity,
@@ -877,6 +878,12 @@ def _list(args) -> int:
     if what in ("all", "faults"):
         lines += ["fault scenarios (`quadjax reproduce --faults`, a sweep's scenario):"]
         lines += [f"  {n:<22} {d}" for n, (d, _) in FAULT_SCENARIOS.items()]
+    if what in ("all", "missions"):
+        lines += ["missions (scenario(name, mission=...), `quadjax fly --mission`):",
+                  "  hover_above      the thesis' reference, landing_height above the deck "
+                  "(default)",
+                  "  touchdown        descend onto the deck, detect the touchdown, idle the rotors",
+                  "  takeoff          from rest on the deck, rotors idle, to landing_height above it"]
     if what in ("all", "overrides"):
         lines += [
             "overrides (scenario() keywords, sweep grid / monte_carlo keys): name, default, unit;"
@@ -886,6 +893,7 @@ def _list(args) -> int:
     if what in ("all", "metrics"):
         lines += ["metrics (run_metrics; sweep data variables):"]
         lines += [f"  {n}" for n in METRIC_NAMES]
+        lines += ["  and of a touchdown or take-off run: " + ", ".join(TOUCHDOWN_METRICS)]
     if what in ("all", "fleet"):
         lines += ["fleet settings (quadjax.fleet() keywords, `quadjax fleet --set`; "
                   f"{', '.join(FLEET_NAMES)} are also grid / monte_carlo keys of a sweep with "
@@ -1205,8 +1213,8 @@ def _parser():
         "what",
         nargs="?",
         default="all",
-        choices=["all", "scenarios", "faults", "overrides", "metrics", "predictions", "fleet",
-                 "options", "examples"],
+        choices=["all", "scenarios", "faults", "missions", "overrides", "metrics",
+                 "predictions", "fleet", "options", "examples"],
         help="what to list (default: all)",
     )
     co = sub.add_parser(
