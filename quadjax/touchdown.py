@@ -26,12 +26,16 @@ controller, and leaves the thesis' scenarios as they are:
   the deck (the measured height within ``contact_height`` of the model's rest height, the vertical
   speed relative to the deck below ``stall_speed``, the vehicle ``stall_error`` above its
   reference, for ``confirm`` s): the closed loop's command fades into ``idle_thrust`` over
-  ``settle_time`` (the NMPC keeps the attitude while it fades) with the L1 frozen (it would otherwise integrate the contact force as a
-  disturbance); a sink of more than ``fall_depth`` below the height where it stalled means the
-  vehicle was still flying (it stalled in the air, on a cushion of ground effect) and returns it
-  to *descend*; *down* when the ramp ends: the rotors at idle.
-* **Outcome** (:func:`quadjax.plant.touch_update`, :data:`quadjax.plant.STATUS`): ``landed`` (all four feet on
-  the deck, at rest relative to it for ``REST_TIME``), ``bounced`` (airborne by more than
+  ``settle_time`` (the NMPC keeps the attitude while it fades) with the L1 frozen (it would
+  otherwise integrate the contact force as a disturbance); a sink of more than ``fall_depth``
+  below the height where it stalled means the vehicle was still flying (it stalled in the air,
+  on a cushion of ground effect) and returns it to *descend*; *down* when the ramp ends: the
+  rotors at idle. A take-off (``mission="takeoff"``, ``TouchdownParams.takeoff``) runs the other
+  way: *spinup* from rest on the deck (the command fading in from idle, the L1 frozen) until
+  the vehicle is airborne, then the closed loop to its hover; it never descends.
+* **Outcome** (:func:`quadjax.plant.touch_update`, :data:`quadjax.plant.STATUS`): ``landed``
+  (all four feet on the deck, at rest relative to it for ``REST_TIME``; a take-off starts so and
+  lifts off to ``flying``), ``bounced`` (airborne by more than
   ``BOUNCE_CLEARANCE`` after a contact, not landed since), ``tipped_over`` (tilt past
   ``TIP_TILT_DEG`` in contact), ``slid_off`` (a landed vehicle's foot past the deck's edge),
   ``missed_deck`` (a foot on the ground) and ``crashed`` (first contact faster than
