@@ -24,17 +24,16 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 import quadjax as qj  # noqa: E402
+from quadjax.cli import TOUCHDOWN_EXTRA  # noqa: E402
 from quadjax.metrics import to_records  # noqa: E402
 from quadjax.reports import cell  # noqa: E402
 from quadjax.scenarios import DEFAULTS, SCENARIOS, stack  # noqa: E402
 from quadjax.worlds import mujoco as qm  # noqa: E402
 
+#: the chapter-5 landings, then the runs ``reproduce --touchdown`` adds
 CASES = {
     **{n: (n, {}) for n, (_, s) in SCENARIOS.items() if s.get("kind") != "hover"},
-    "brake_l1_ge": ("brake_l1_ge", {}),
-    "turn_l1_ge": ("turn_l1_ge", {}),
-    "landing_l1_ge_legs+1cm": ("landing_l1_ge", {"plant_leg_length": 0.025}),
-    "landing_l1_ge_legs-1cm": ("landing_l1_ge", {"plant_leg_length": 0.005}),
+    **{label: (name, kw) for label, (name, kw, _) in TOUCHDOWN_EXTRA.items()},
 }
 COLUMNS = ("outcome", "touchdown_time_s", "touchdown_vertical_speed_mps",
            "touchdown_horizontal_speed_mps", "touchdown_tilt_deg", "pad_error_at_rest_m")

@@ -34,7 +34,6 @@ from .environment import (
 )
 from .model import QuadrotorModel
 from .params import QuadParams
-from .rotations import quat_to_rotmat
 from .touchdown import (
     BOUNCE_CLEARANCE,
     REST_RATE,
@@ -42,9 +41,9 @@ from .touchdown import (
     REST_TIME,
     TIP_TILT_DEG,
     TouchRecord,
-    contact_wrench,
     deck_frame,
     foot_states,
+    normal_force,
 )
 
 __all__ = [
@@ -241,7 +240,7 @@ def touch_update(x, xn, flight, vehicle: QuadParams, env: Environment, crash_spe
     finite = jnp.all(jnp.isfinite(xn))
     xs = jnp.where(finite, xn, x)
     s = foot_states(xs, tn, vehicle, env)
-    _, _, fn = contact_wrench(xs, tn, vehicle, env)
+    fn = normal_force(s, env)
     touching = s["depth"] > 0
     n_touch = jnp.sum(touching).astype(jnp.int32)
     any_touch = n_touch > 0
@@ -255,7 +254,7 @@ def touch_update(x, xn, flight, vehicle: QuadParams, env: Environment, crash_spe
     # a resting vehicle that leaves the surface lifts off; one that had not come to rest bounced
     lifted = (status == STATUS.landed) & finite & clear
     bounced_now = (~jnp.isnan(rec.first_contact)) & clear & (status != STATUS.landed)
-    R = quat_to_rotmat(quaternion(xs))
+    R = s["rotation"]
     rel_w = rates(xs) - R[2] * yaw_rate  # the body rates relative to the turning deck's
     at_rest = (
         jnp.all(touching & s["on_deck"])

@@ -282,15 +282,21 @@ def faults_table(names, metrics, descriptions, header) -> str:
     Returns:
       The Markdown text (no trailing newline after the last line).
     """
-    cols = TABLE_METRICS
+    return _runs_table(names, metrics, TABLE_METRICS, header, "scenario", "Scenarios",
+                       {n: descriptions[n][0] for n in names})
+
+
+def _runs_table(names, metrics, cols, header, first, legend, descriptions) -> str:
+    """A Markdown table of one row per run (``first``: the first column's title) with the
+    metrics ``cols`` (a metric a run lacks: ``never``), then ``legend: `name` description; ...``."""
     lines = [
         *header,
-        "| scenario | " + " | ".join(cols) + " |",
+        f"| {first} | " + " | ".join(cols) + " |",
         "|---" * (len(cols) + 1) + "|",
     ]
     for n in names:
-        lines.append(f"| {n} | " + " | ".join(cell(metrics[n][c]) for c in cols) + " |")
-    lines += ["", "Scenarios: " + "; ".join(f"`{n}` {descriptions[n][0]}" for n in names), ""]
+        lines.append(f"| {n} | " + " | ".join(cell(metrics[n].get(c)) for c in cols) + " |")
+    lines += ["", f"{legend}: " + "; ".join(f"`{n}` {descriptions[n]}" for n in names), ""]
     return "\n".join(lines)
 
 
@@ -313,16 +319,7 @@ def touchdown_table(names, metrics, descriptions, header) -> str:
     Returns:
       The Markdown text (no trailing newline after the last line).
     """
-    cols = TOUCHDOWN_COLUMNS
-    lines = [
-        *header,
-        "| run | " + " | ".join(cols) + " |",
-        "|---" * (len(cols) + 1) + "|",
-    ]
-    for n in names:
-        lines.append(f"| {n} | " + " | ".join(cell(metrics[n].get(c)) for c in cols) + " |")
-    lines += ["", "Runs: " + "; ".join(f"`{n}` {descriptions[n]}" for n in names), ""]
-    return "\n".join(lines)
+    return _runs_table(names, metrics, TOUCHDOWN_COLUMNS, header, "run", "Runs", descriptions)
 
 
 #: the rows of ``quadjax fly``'s table

@@ -73,6 +73,7 @@ __all__ = [
     "MissionState",
     "deck_frame",
     "foot_states",
+    "normal_force",
     "contact_wrench",
     "plant_step",
     "touch_init",
@@ -221,7 +222,8 @@ def foot_states(x, t, vehicle: QuadParams, env: Environment):
     ``position`` (4, 3) and ``velocity`` (4, 3) world frame; ``on_deck`` (bool: inside the deck's
     footprint in the deck's frame); ``depth`` (m, penetration into the surface below: the deck's
     top inside the footprint, the ground outside; negative above it); ``slip`` (4, 3) the foot's
-    velocity relative to the surface's point under it (the deck translates and turns)."""
+    velocity relative to the surface's point under it (the deck translates and turns); and the
+    ``rotation`` (3, 3) and body-frame feet ``body`` (4, 3) they were computed with."""
     p, q, v, w = position(x), quaternion(x), velocity(x), rates(x)
     R = quat_to_rotmat(q)
     b = feet(vehicle).astype(x.dtype)
@@ -235,25 +237,28 @@ def foot_states(x, t, vehicle: QuadParams, env: Environment):
     surface = jnp.where(on_deck, c[2], jnp.zeros_like(c[2]))
     deck_point = vd[None, :] + r * jnp.stack([-rel[:, 1], rel[:, 0], jnp.zeros_like(rel[:, 0])], -1)
     slip = vf - jnp.where(on_deck[:, None], deck_point, 0.0)
-    return dict(position=pf, velocity=vf, on_deck=on_deck, depth=surface - pf[:, 2], slip=slip)
+    return dict(position=pf, velocity=vf, on_deck=on_deck, depth=surface - pf[:, 2], slip=slip,
+                rotation=R, body=b)
+
+
+def normal_force(states, env: Environment):
+    """Each foot's normal force (4,) (N) from its :func:`foot_states`: the spring-damper of the
+    module docstring, 0 off the surface, never pulling."""
+    d, slip = states["depth"], states["slip"]
+    ramp = jnp.clip(d / CONTACT_DAMPING_DEPTH, 0.0, 1.0)
+    fn = env.contact_stiffness * d - env.contact_damping * ramp * slip[:, 2]
+    return jnp.where(d > 0, jnp.maximum(fn, 0.0), 0.0)
 
 
 def contact_wrench(x, t, vehicle: QuadParams, env: Environment):
     """The feet's contact forces at time ``t``: ``(force (3,) N world frame, torque (3,) N m body
     frame, normal (4,) N per foot)``; zero in the air. See the module docstring."""
     s = foot_states(x, t, vehicle, env)
-    d = s["depth"]
-    slip = s["slip"]
-    touching = d > 0
-    ramp = jnp.clip(d / CONTACT_DAMPING_DEPTH, 0.0, 1.0)
-    fn = env.contact_stiffness * d - env.contact_damping * ramp * slip[:, 2]
-    fn = jnp.where(touching, jnp.maximum(fn, 0.0), 0.0)
-    vt = slip[:, :2]
+    fn = normal_force(s, env)
+    vt = s["slip"][:, :2]
     scale = env.friction * fn / jnp.sqrt(jnp.sum(vt**2, axis=-1) + FRICTION_SPEED**2)
     f = jnp.concatenate([-scale[:, None] * vt, fn[:, None]], axis=-1)  # (4, 3) world
-    R = quat_to_rotmat(quaternion(x))
-    b = feet(vehicle).astype(x.dtype)
-    torque = jnp.sum(jnp.cross(b, f @ R), axis=0)  # body frame: b x R^T f
+    torque = jnp.sum(jnp.cross(s["body"], f @ s["rotation"]), axis=0)  # body frame: b x R^T f
     return jnp.sum(f, axis=0), torque, fn
 
 

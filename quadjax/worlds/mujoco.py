@@ -262,12 +262,17 @@ class MujocoWorld:
         w = self.data.qvel[3:9]
         return np.concatenate([q[:3], q[3:7], w[:3], w[3:6]])
 
-    def _ground_effect(self, z_com, xy) -> float:
+    def over_deck(self, xy) -> bool:
+        """Whether the point ``xy`` (2,) (world frame) is inside the deck's footprint, in the
+        deck's frame (its heading from the hinge)."""
         c, psi = self.data.qpos[0:2], self.data.qpos[2]
-        rel = xy - c
+        rel = np.asarray(xy) - c
         local = np.array([math.cos(psi) * rel[0] + math.sin(psi) * rel[1],
                           -math.sin(psi) * rel[0] + math.cos(psi) * rel[1]])
-        surface = self._deck_top if np.all(np.abs(local) <= self._half) else 0.0
+        return bool(np.all(np.abs(local) <= self._half))
+
+    def _ground_effect(self, z_com, xy) -> float:
+        surface = self._deck_top if self.over_deck(xy) else 0.0
         z = max(z_com - surface, 0.8 * self._r)  # (3.1.9), clamped at z / r = 0.8
         return 1.0 + self._ge * (1.0 / (1.0 - self._rho * (self._r / (4.0 * z)) ** 2) - 1.0)
 
@@ -437,9 +442,9 @@ def fly(scenario: Scenario, config: SimConfig = SimConfig(), timestep: float = 1
         phase.append(PHASES.index(last.get("phase", "approach")))
         x = world.step(u)
         on_deck, on_ground, force = world.contacts()
-        R = _rotmat(x[3:7])
+        R = world.data.xmat[world._quad].reshape(3, 3)  # MuJoCo's own, of the state reached
         low = x[2] + (foot @ R.T)[:, 2].min()
-        clearance = low - (c[k + 1][2] if _over_deck(x, c[k + 1], world) else 0.0)
+        clearance = low - (c[k + 1][2] if world.over_deck(x[:2]) else 0.0)
         outcome.update((k + 1) * ts, x, c[k + 1], v[k + 1], r[k + 1], on_deck, on_ground, force,
                        clearance)
         xs.append(x)
@@ -473,19 +478,3 @@ def fly(scenario: Scenario, config: SimConfig = SimConfig(), timestep: float = 1
         phase=np.array(phase, np.int32) if scenario.touchdown is not None else None,
     )
 
-
-def _rotmat(q):
-    w, x, y, z = q / np.linalg.norm(q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def _over_deck(x, c, world) -> bool:
-    psi = world.data.qpos[2]
-    rel = x[:2] - c[:2]
-    local = np.array([math.cos(psi) * rel[0] + math.sin(psi) * rel[1],
-                      -math.sin(psi) * rel[0] + math.cos(psi) * rel[1]])
-    return bool(np.all(np.abs(local) <= world._half))
