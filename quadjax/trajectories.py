@@ -98,8 +98,10 @@ def load_trajectories(path) -> dict[str, Trajectory]:
                 )
             fields = {f: data[f"{n}/{f}"] for f in FIELDS if f"{n}/{f}" in data.files}
             touch = [f for f in TOUCH_FIELDS if f"{n}/touch.{f}" in data.files]
-            if touch:
-                fields["touch"] = TouchRecord(**{f: data[f"{n}/touch.{f}"] for f in TOUCH_FIELDS})
+            if touch:  # a field the file predates is NaN (never happened)
+                fields["touch"] = TouchRecord(**{
+                    f: data[f"{n}/touch.{f}"] if f in touch else np.asarray(np.nan)
+                    for f in TOUCH_FIELDS})
             runs[n] = Trajectory(**fields)
     return runs
 

@@ -60,6 +60,27 @@ def test_round_trip_is_bitwise(tmp_path, dtype, ugv):
     assert not [p for p in tmp_path.iterdir() if p.name != "t.npz"]  # no temporary file left
 
 
+def test_a_touchdown_record_round_trips_and_an_older_file_still_loads(tmp_path):
+    """A touchdown run's record is stored field by field and comes back to the bit; a file
+    written before a field existed (here ``liftoff``) loads with that field NaN."""
+    from quadjax import touchdown as td
+
+    rec = jax.tree.map(lambda a: jnp.stack([a, a]), td.touch_init(jnp.float64, True))
+    rec = dataclasses.replace(rec, peak_force=jnp.asarray([0.5, 0.25]))
+    batch = dataclasses.replace(_hand_built(), touch=rec)
+    path = qj.save_trajectories(tmp_path / "t.npz", ["a", "b"], batch)
+    runs = qj.load_trajectories(path)
+    for i, n in enumerate(("a", "b")):
+        for f in dataclasses.fields(td.TouchRecord):
+            np.testing.assert_array_equal(getattr(runs[n].touch, f.name),
+                                          np.asarray(getattr(rec, f.name))[i], err_msg=f.name)
+    with np.load(path) as data:
+        older = {k: data[k] for k in data.files if not k.endswith("touch.liftoff")}
+    np.savez(tmp_path / "old.npz", **older)
+    old = qj.load_trajectories(tmp_path / "old.npz")
+    assert np.isnan(old["a"].touch.liftoff) and old["b"].touch.peak_force == 0.25
+
+
 def test_bad_names_and_files_are_value_errors(tmp_path):
     batch = _hand_built()
     for names, rule in (
