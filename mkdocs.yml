@@ -26,6 +26,7 @@ nav:
       - L1 adaptive control: api/l1.md
       - Constraints: api/constraints.md
       - Touchdown and MuJoCo: api/touchdown.md
+      - Real time and ROS 2: api/realtime.md
       - Fleets: api/fleets.md
       - Sweeps: api/sweeps.md
       - Tuning: api/tuning.md

@@ -24,6 +24,7 @@ import socket
 import sys
 import time
 import tomllib
+import types
 
 import equinox as eqx
 import jax
@@ -59,6 +60,7 @@ from .options import options as options_schema
 from .options import table as options_table
 from .parallel import batch_devices, host_device_flag
 from .provenance import provenance
+from .realtime import cli as realtime_cli
 from .scenarios import (
     DEFAULTS,
     FAULT_SCENARIOS,
@@ -1205,6 +1207,7 @@ def _parser():
     fl.add_argument("--no-animation", action="store_true", help="no fleet.gif")
     fl.add_argument("--quiet", action="store_true", help="no progress bar")
     out_options(fl, "a rerun of the same arguments rewrites its own files")
+    realtime_cli.add_parser(sub, out_options)
     ls = sub.add_parser(
         "list", help="scenarios, fault scenarios, overrides (defaults, units), metrics, models, "
         "options"
@@ -1256,6 +1259,9 @@ COMMANDS = dict(
     list=_list,
     fleet=_fleet,
     fly=_fly,
+    realtime=lambda args: realtime_cli.main(args, types.SimpleNamespace(
+        check_int=_check_int, check_duration=_check_duration, parse_value=_parse_value,
+        compile_cache=_compile_cache, report_setup=_report_setup)),
 )
 
 

@@ -566,6 +566,25 @@ def cooperative_step(sc: Scenario, config: SimConfig, state: LoopState, k):
     return LoopState(v_next, nm_next, g_next), out
 
 
+def plant_init(sc: Scenario):
+    """The plant's ``(Flight, rotor thrusts (4,))`` at ``t = 0``: flying with the rotors at the
+    plant's hover thrust (the starts are at rest); a take-off at rest on the deck, its rotors
+    idle."""
+    dtype = sc.x0.dtype
+    nan = jnp.full((), jnp.nan, dtype)
+    rotors0 = jnp.full(4, hover_thrust(sc.plant), dtype)
+    status0 = STATUS.flying
+    if sc.touchdown is not None:  # a take-off starts at rest on the deck, its rotors idle
+        resting = sc.touchdown.takeoff > 0
+        rotors0 = jnp.where(resting, jnp.full(4, 1.0, dtype) * sc.touchdown.idle_thrust, rotors0)
+        status0 = STATUS.where(resting, STATUS.landed, STATUS.flying)
+    flight0 = Flight(
+        status=status0, t=jnp.zeros((), dtype), touchdown_speed=nan, event_time=nan,
+        touch=None if sc.touchdown is None else touch_init(dtype, sc.touchdown.takeoff > 0),
+    )
+    return flight0, rotors0
+
+
 def loop_init(sc: Scenario, config: SimConfig, p_ref0=None) -> LoopState:
     """The loop's state at ``t = 0``: the plant at ``sc.x0`` flying, the rotors at the plant's
     hover thrust (the starts are at rest), the L1 at rest, the controller's memory from a
@@ -586,17 +605,7 @@ def loop_init(sc: Scenario, config: SimConfig, p_ref0=None) -> LoopState:
                           is_leaf=lambda a: a is None)
     # the L1 tracks the rotors' thrust through its model's lag (exactly the command at tau = 0)
     l10 = l1_init(sc.x0, thrust=hover_thrust(sc.model))
-    nan = jnp.full((), jnp.nan, dtype)
-    rotors0 = jnp.full(4, hover_thrust(sc.plant), dtype)
-    status0 = STATUS.flying
-    if sc.touchdown is not None:  # a take-off starts at rest on the deck, its rotors idle
-        resting = sc.touchdown.takeoff > 0
-        rotors0 = jnp.where(resting, jnp.full(4, 1.0, dtype) * sc.touchdown.idle_thrust, rotors0)
-        status0 = STATUS.where(resting, STATUS.landed, STATUS.flying)
-    flight0 = Flight(
-        status=status0, t=jnp.zeros((), dtype), touchdown_speed=nan, event_time=nan,
-        touch=None if sc.touchdown is None else touch_init(dtype, sc.touchdown.takeoff > 0),
-    )
+    flight0, rotors0 = plant_init(sc)
     ring, _, aware = _delay_line(sc, config)
     buf0 = jnp.broadcast_to(sc.x0, (max(ring, 1), sc.x0.shape[0]))
     if aware:  # before the start the vehicle hovers at rest

@@ -50,7 +50,7 @@ from .closed_loop import (
 )
 from .touchdown import PHASES
 
-__all__ = ["Controller", "ControllerState"]
+__all__ = ["Controller", "ControllerState", "check_supported"]
 
 #: the compiled (init, step) programs by scenario structure, array shapes and config
 _COMPILED: dict = {}
@@ -100,6 +100,26 @@ def _step(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck):
             ControllerState(nm_next, l1s, buf, k + 1, ms))
 
 
+def check_supported(scenario: Scenario, config: SimConfig = SimConfig()) -> None:
+    """A ``TypeError`` / ``ValueError`` (one line) if :class:`Controller` cannot run ``scenario``
+    with ``config``: a cooperative scenario, a fleet, ``l1_substeps > 1``."""
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"Controller: scenario is a {type(scenario).__name__}, not a Scenario "
+                        f"(quadjax.scenario(name, ...))")
+    if not isinstance(config, SimConfig):
+        raise TypeError(f"Controller: config is a {type(config).__name__}, not a SimConfig")
+    if np.ndim(scenario.x0) != 1:
+        raise ValueError(f"Controller: scenario.x0 has shape {np.shape(scenario.x0)}: one "
+                         f"vehicle's scenario (a fleet's controllers are not objects yet)")
+    if scenario.ugv0 is not None:
+        raise ValueError("Controller: a cooperative scenario (the NMPC also commands the UGV) "
+                         "is not supported yet; run it with quadjax.simulate")
+    if config.l1_substeps != 1:
+        raise ValueError(f"Controller: l1_substeps = {config.l1_substeps}: the object runs the "
+                         f"L1 once per control period (l1_substeps = 1); between periods it "
+                         f"would need measurements it is not given")
+
+
 class Controller:
     """The NMPC + L1 of a scenario as an object stepped once per control period.
 
@@ -124,21 +144,7 @@ class Controller:
     """
 
     def __init__(self, scenario: Scenario, config: SimConfig = SimConfig()):
-        if not isinstance(scenario, Scenario):
-            raise TypeError(f"Controller: scenario is a {type(scenario).__name__}, not a Scenario "
-                            f"(quadjax.scenario(name, ...))")
-        if not isinstance(config, SimConfig):
-            raise TypeError(f"Controller: config is a {type(config).__name__}, not a SimConfig")
-        if np.ndim(scenario.x0) != 1:
-            raise ValueError(f"Controller: scenario.x0 has shape {np.shape(scenario.x0)}: one "
-                             f"vehicle's scenario (a fleet's controllers are not objects yet)")
-        if scenario.ugv0 is not None:
-            raise ValueError("Controller: a cooperative scenario (the NMPC also commands the UGV) "
-                             "is not supported yet; run it with quadjax.simulate")
-        if config.l1_substeps != 1:
-            raise ValueError(f"Controller: l1_substeps = {config.l1_substeps}: the object runs the "
-                             f"L1 once per control period (l1_substeps = 1); between periods it "
-                             f"would need measurements it is not given")
+        check_supported(scenario, config)
         self.scenario = scenario
         self.config = fit_delay(config, scenario.env.measurement_delay).resolve(
             scenario.nmpc.prediction_model, scenario.x0.dtype

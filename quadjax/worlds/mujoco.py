@@ -280,15 +280,23 @@ class MujocoWorld:
     def _deck_top(self) -> float:
         return float(np.asarray(self.scenario.env.ugv_position0[2]))
 
-    def step(self, u) -> np.ndarray:
-        """Hold the command ``u`` (4,) (N, the controller's output) for one control period:
-        ``substeps`` MuJoCo steps with the bridge's rotor lag, faults, ground effect, drag, wind
-        and gust applied at each. Returns the state after it."""
+    def _target(self, u):
         target = np.clip(np.asarray(u, float), *self._t_box)
         if self._command is not None:
             target = np.asarray(self._command(jnp.asarray(target), self.scenario.plant), float)
+        return target
+
+    def step(self, u, previous=None, switch: int = 0) -> np.ndarray:
+        """Hold the command ``u`` (4,) (N, the controller's output) for one control period:
+        ``substeps`` MuJoCo steps with the bridge's rotor lag, faults, ground effect, drag, wind
+        and gust applied at each. Returns the state after it. ``previous``, ``switch``: the
+        command in force before ``u`` arrived and the MuJoCo step at which it did (a real-time
+        plant's; ``previous`` holds for the period's first ``switch`` steps)."""
+        new = self._target(u)
+        old = new if previous is None or switch <= 0 else self._target(previous)
         dt = self.timestep
         for j in range(self.substeps):
+            target = old if j < switch else new
             if self._tau > 0:  # the exact first-order lag over the step, its mean applied
                 tau = np.where(target < self._rotors, self._ratio * self._tau, self._tau)
                 decay = np.exp(-dt / tau)
@@ -405,6 +413,56 @@ class _Outcome:
         return self.status
 
 
+class Record:
+    """A run in a :class:`MujocoWorld`, period by period: the deck's path over ``K`` periods (its
+    reported positions ``deck_reported`` (K + 1, 3), heading ``psi``, velocity ``v``, yaw rate
+    ``r``) and the outcome read off MuJoCo's contacts after each period (:meth:`after`): the states
+    ``xs`` and status codes ``status`` so far."""
+
+    def __init__(self, world: MujocoWorld, K: int):
+        from ..environment import ugv_position
+
+        sc = world.scenario
+        self.world, ts = world, _num(sc.ts)
+        times = jnp.arange(K + 1) * ts
+        self.c, self.psi, self.v, self.r = (np.asarray(a) for a in _deck_path(times, sc.env))
+        self.deck_reported = np.asarray(jax.vmap(ugv_position, in_axes=(0, None))(times, sc.env))
+        resting = sc.touchdown is not None and _num(sc.touchdown.takeoff) > 0
+        self.outcome = _Outcome(sc.crash_speed, resting)
+        self.xs, self.status = [world.state()], [self.outcome.status]
+        self._foot = np.asarray(feet(sc.plant), float)
+        self._ts = ts
+
+    def after(self, k: int) -> np.ndarray:
+        """Read the world after period ``k``: its state (returned) and the outcome's rules."""
+        world, c = self.world, self.c
+        x = world.state()
+        on_deck, on_ground, force = world.contacts()
+        R = world.data.xmat[world._quad].reshape(3, 3)  # MuJoCo's own, of the state reached
+        low = x[2] + (self._foot @ R.T)[:, 2].min()
+        clearance = low - (c[k + 1][2] if world.over_deck(x[:2]) else 0.0)
+        self.outcome.update((k + 1) * self._ts, x, c[k + 1], self.v[k + 1], self.r[k + 1],
+                            on_deck, on_ground, force, clearance)
+        self.xs.append(x)
+        self.status.append(self.outcome.status)
+        return x
+
+    def touch(self):
+        """The run's :class:`quadjax.touchdown.TouchRecord` (``None`` without a touchdown)."""
+        if self.world.scenario.touchdown is None:
+            return None
+        outcome = self.outcome
+        rec = outcome.rec
+        return TouchRecord(
+            first_contact=np.asarray(outcome.first), liftoff=np.asarray(rec["liftoff"]),
+            touchdown_vertical_speed=np.asarray(rec["vz"]),
+            touchdown_horizontal_speed=np.asarray(rec["vh"]),
+            touchdown_tilt_deg=np.asarray(rec["tilt"]), peak_force=np.asarray(rec["peak"]),
+            rest_since=np.asarray(rec["rest"]), pad_error=np.asarray(rec["pad"]),
+            bounces=np.asarray(rec["bounces"], np.int32), airborne=np.asarray(rec["airborne"]),
+            contacts=np.asarray(rec["contacts"], np.int32))
+
+
 def fly(scenario: Scenario, config: SimConfig = SimConfig(), timestep: float = 1e-3,
         controller=None, progress=None) -> Trajectory:
     """Fly ``scenario`` in MuJoCo in lock-step: each control period the controller
@@ -417,20 +475,15 @@ def fly(scenario: Scenario, config: SimConfig = SimConfig(), timestep: float = 1
     None`` called every period.
     """
     from ..controller import Controller
-    from ..environment import ugv_position
 
     world = MujocoWorld(scenario, timestep)
     ctl = Controller(scenario, config) if controller is None else controller
     ctl.reset()
     K, ts = config.steps, _num(scenario.ts)
-    times = jnp.arange(K + 1) * ts
-    c, _, v, r = (np.asarray(a) for a in _deck_path(times, scenario.env))
-    deck_reported = np.asarray(jax.vmap(ugv_position, in_axes=(0, None))(times, scenario.env))
-    resting = scenario.touchdown is not None and _num(scenario.touchdown.takeoff) > 0
-    outcome = _Outcome(scenario.crash_speed, resting)
+    run = Record(world, K)
+    deck_reported = run.deck_reported
     x = world.state()
-    xs, us, u_mpc, u_l1, status, phase, refs = [x], [], [], [], [outcome.status], [], []
-    foot = np.asarray(feet(scenario.plant), float)
+    us, u_mpc, u_l1, phase, refs = [], [], [], [], []
     for k in range(K):
         u = ctl.step(x, deck_reported[k], k * ts)
         us.append(u)
@@ -440,28 +493,10 @@ def fly(scenario: Scenario, config: SimConfig = SimConfig(), timestep: float = 1
         refs.append(last.get("p_ref", deck_reported[k] + np.array([0.0, 0.0, 1.0])
                              * _num(scenario.landing_height)))
         phase.append(PHASES.index(last.get("phase", "approach")))
-        x = world.step(u)
-        on_deck, on_ground, force = world.contacts()
-        R = world.data.xmat[world._quad].reshape(3, 3)  # MuJoCo's own, of the state reached
-        low = x[2] + (foot @ R.T)[:, 2].min()
-        clearance = low - (c[k + 1][2] if world.over_deck(x[:2]) else 0.0)
-        outcome.update((k + 1) * ts, x, c[k + 1], v[k + 1], r[k + 1], on_deck, on_ground, force,
-                       clearance)
-        xs.append(x)
-        status.append(outcome.status)
+        world.step(u)
+        x = run.after(k)
         if progress is not None:
             progress(k)
-    rec = outcome.rec
-    touch = None
-    if scenario.touchdown is not None:
-        touch = TouchRecord(
-            first_contact=np.asarray(outcome.first), liftoff=np.asarray(rec["liftoff"]),
-            touchdown_vertical_speed=np.asarray(rec["vz"]),
-            touchdown_horizontal_speed=np.asarray(rec["vh"]),
-            touchdown_tilt_deg=np.asarray(rec["tilt"]), peak_force=np.asarray(rec["peak"]),
-            rest_since=np.asarray(rec["rest"]), pad_error=np.asarray(rec["pad"]),
-            bounces=np.asarray(rec["bounces"], np.int32), airborne=np.asarray(rec["airborne"]),
-            contacts=np.asarray(rec["contacts"], np.int32))
     # the reference the controller tracked, and at the end the one it would track next
     end = deck_reported[K] + np.array([0.0, 0.0, 1.0]) * _num(scenario.landing_height)
     ms = getattr(ctl.state, "mission", None)
@@ -469,12 +504,12 @@ def fly(scenario: Scenario, config: SimConfig = SimConfig(), timestep: float = 1
         end = np.asarray(mission_reference(ms, K * ts, jnp.asarray(deck_reported[K]),
                                            scenario.landing_height, scenario.model,
                                            scenario.touchdown))
-    xs = np.array(xs)
     return Trajectory(
-        t=np.asarray(times), x=xs, p_ref=np.array([*refs, end]), u_nmpc=np.array(u_mpc), u_l1=np.array(u_l1),
-        u_applied=np.array(us), thrust=np.array(us), solver_result=np.zeros(K, np.int32),
-        status=np.array(status, np.int32), touchdown_speed=np.asarray(outcome.speed),
-        event_time=np.asarray(outcome.event_time), x_measured=xs[:-1], touch=touch,
+        t=np.arange(K + 1) * ts, x=np.array(run.xs), p_ref=np.array([*refs, end]),
+        u_nmpc=np.array(u_mpc), u_l1=np.array(u_l1), u_applied=np.array(us),
+        thrust=np.array(us), solver_result=np.zeros(K, np.int32),
+        status=np.array(run.status, np.int32), touchdown_speed=np.asarray(run.outcome.speed),
+        event_time=np.asarray(run.outcome.event_time), x_measured=np.array(run.xs[:-1]),
+        touch=run.touch(),
         phase=np.array(phase, np.int32) if scenario.touchdown is not None else None,
     )
-

@@ -1,0 +1,518 @@
+"""The plant and the controller as two loops exchanging ROS 2 messages, against a clock.
+
+The plant's loop (:func:`plant_loop`) owns the world (quadjax's plant,
+:class:`quadjax.worlds.native.PlantWorld`, or MuJoCo, :class:`quadjax.worlds.mujoco.MujocoWorld`).
+Each control period ``k`` it publishes the vehicle's measured state (``/cf1/odom``) and the deck's
+report (``/ugv/odom``) at the period's tick, waits for the command stamped ``k``
+(``/cf1/rotor_thrust``) and integrates the period: the command in force until then for the
+physics steps before it arrived, the new one after, so the computation and the transport delay are
+the plant's, as they would be a robot's. The controller's loop (:func:`controller_loop`) waits
+for a state, calls :class:`quadjax.Controller` and publishes the command.
+
+Clocks:
+
+- ``"realtime"``: the plant's ticks are a wall clock's (``time.perf_counter``, Linux'
+  ``CLOCK_MONOTONIC``, one clock for every process of the machine), paced per period. A command
+  that has not arrived ``margin`` before the next tick (the plant's own integration time) is
+  *missed*: the period runs on the command in force, and the command, when it comes, is applied
+  from the next period on (*late*). A newer measurement waiting when the controller is ready
+  supersedes an older one (the older is *skipped*).
+- ``"lockstep"``: the plant waits for each command (simulated time, as fast as both go): with
+  quadjax's plant the run is :func:`quadjax.simulate`'s, to round-off (the tests).
+
+Every step's times are logged (:data:`TIMES`) on the clock both processes share, and
+:func:`timing_summary` reads latencies, misses and stalls off them.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import queue as queue_mod
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import messages as msg
+from .transport import bus, connect
+
+__all__ = ["RunSpec", "TIMES", "plant_loop", "controller_loop", "run", "replay", "trajectory",
+           "timing_summary",
+           "MARGIN_S"]
+
+#: the part of a period the plant keeps for its own integration (s): a command later than
+#: ``ts - MARGIN_S`` after its tick is missed for the period
+MARGIN_S = 2e-3
+_DIVERGED = 3  # quadjax.plant.STATUS.names.index("diverged"), checked by the tests
+#: per step times (s, ``time.perf_counter``): the scheduled tick, the state sent (plant), received
+#: (controller), the computation's start and end, the command sent (controller) and received
+#: (plant), the plant's period done
+TIMES = ("tick", "state_sent", "state_received", "compute_start", "compute_end", "command_sent",
+         "command_received", "period_end")
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What both processes build their side from (picklable).
+
+    Attributes:
+      scenario, mission, overrides: ``quadjax.scenario(scenario, mission=mission, **overrides)``.
+      steps: control periods to run; horizon: the NMPC's.
+      plant: ``"quadjax"`` or ``"mujoco"``; timestep: the physics step of either world (s; the
+        plant applies a command from the first step after it arrived).
+      clock: ``"realtime"`` or ``"lockstep"``.
+      cache: JAX's compilation cache directory (``None``: none).
+      answer_timeout: how long a lock-step plant waits for a command (s).
+    """
+
+    scenario: str
+    mission: str = "hover_above"
+    overrides: dict = field(default_factory=dict)
+    steps: int = 1000
+    horizon: int = 100
+    plant: str = "quadjax"
+    timestep: float = 1e-3
+    clock: str = "realtime"
+    cache: str | None = None
+    answer_timeout: float = 60.0
+
+    def build(self):
+        """``(scenario, SimConfig)`` of the run (float64)."""
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+        if self.cache:
+            jax.config.update("jax_compilation_cache_dir", self.cache)
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+        from ..closed_loop import SimConfig
+        from ..scenarios import scenario
+
+        sc = scenario(self.scenario, mission=self.mission, **self.overrides)
+        substeps = max(1, round(float(sc.ts) / self.timestep))
+        return sc, SimConfig(steps=self.steps, horizon=self.horizon, plant_substeps=substeps)
+
+
+def _sleep_until(t: float) -> None:
+    left = t - time.perf_counter()
+    if left > 1e-3:
+        time.sleep(left - 5e-4)
+    while time.perf_counter() < t:
+        pass
+
+
+class _MujocoPlant:
+    """A :class:`quadjax.worlds.mujoco.MujocoWorld` with the run's record, as the plant loop
+    reads a world."""
+
+    def __init__(self, sc, steps, timestep):
+        from ..worlds.mujoco import MujocoWorld, Record
+
+        self.world = MujocoWorld(sc, timestep)
+        self.substeps = self.world.substeps
+        self.ts = float(sc.ts)
+        self._record = Record(self.world, steps)
+        self.thrust = []
+
+    def measurement(self):
+        return self.world.state()
+
+    def deck(self, k):
+        r = self._record
+        return r.deck_reported[k], float(r.psi[k]), r.v[k], float(r.r[k])
+
+    def step(self, u, previous=None, switch=0):
+        self.world.step(u, previous, switch)
+        self.thrust.append(np.asarray(u, float))
+        return self._record.after(len(self._record.xs) - 1)
+
+    @property
+    def xs(self):
+        return self._record.xs
+
+    @property
+    def status(self):
+        return self._record.status
+
+    def outcome(self):
+        o = self._record.outcome
+        return dict(touchdown_speed=float(o.speed), event_time=float(o.event_time),
+                    touch=self._record.touch())
+
+
+def _native_outcome(world):
+    import jax
+
+    f = world.flight
+    return dict(touchdown_speed=float(f.touchdown_speed), event_time=float(f.event_time),
+                touch=None if f.touch is None else jax.tree.map(np.asarray, f.touch))
+
+
+def make_world(spec: RunSpec, sc, config):
+    """The plant's world of ``spec`` (``"quadjax"``: :class:`quadjax.worlds.native.PlantWorld`;
+    ``"mujoco"``: MuJoCo)."""
+    if spec.plant == "mujoco":
+        return _MujocoPlant(sc, spec.steps, spec.timestep)
+    from ..worlds.native import PlantWorld
+
+    w = PlantWorld(sc, config)
+    w.outcome = lambda: _native_outcome(w)
+    return w
+
+
+def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
+               initial_command, answer_timeout: float = 60.0) -> dict:
+    """Run ``steps`` control periods of ``world`` over the transport end ``end``; ``start``: the
+    first tick (``time.perf_counter``). Returns the log: :data:`TIMES`' plant entries (arrays
+    (steps,)), ``switch`` (the physics step each command took over), ``missed`` / ``late``
+    (bools), ``previous`` / ``applied`` (the step of the command in force before and after each
+    command's switch, -1 the initial one) and the world's record (``xs``, ``status``, ``thrust``,
+    the outcome)."""
+    nan = np.full(steps, np.nan)
+    log = dict(tick=nan.copy(), state_sent=nan.copy(), command_received=nan.copy(),
+               period_end=nan.copy(), switch=np.zeros(steps, np.int32),
+               missed=np.zeros(steps, bool), late=np.zeros(steps, bool),
+               previous=np.full(steps, -1, np.int32), applied=np.full(steps, -1, np.int32))
+    n = world.substeps
+    u_now, now = np.asarray(initial_command, float), -1  # the command in force, its step
+    realtime = clock == "realtime"
+    for k in range(steps):
+        tick = start + k * ts if realtime else time.perf_counter()
+        if realtime:
+            _sleep_until(tick)
+        log["tick"][k] = tick
+        p, psi, v, r = world.deck(k)
+        stamp = k * ts
+        end.publish("/ugv/odom", msg.deck_odometry(p, psi, v, r, stamp))
+        end.publish("/cf1/odom", msg.odometry_from_state(world.measurement(), stamp))
+        log["state_sent"][k] = time.perf_counter()
+        deadline = tick + ts - MARGIN_S if realtime else time.perf_counter() + answer_timeout
+        command = None
+        while command is None:
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                break
+            for topic, data, t_in in end.receive(left):
+                if topic != "/cf1/rotor_thrust":
+                    continue
+                c = msg.decode_command(data)
+                j = round(c["t"] / ts)
+                if j == k:
+                    command = (c["thrust"], t_in)
+                elif now < j < k:  # a late answer to an earlier state: in force from now on
+                    log["late"][j] = True
+                    u_now, now = c["thrust"], j
+        log["previous"][k] = now
+        if command is None:
+            if not realtime:
+                raise TimeoutError(f"the controller did not answer the state of step {k} within "
+                                   f"{answer_timeout} s")
+            log["missed"][k] = True
+            world.step(u_now, u_now, 0)
+        else:
+            u_new, t_in = command
+            log["command_received"][k] = t_in
+            switch = min(n, max(0, math.ceil((t_in - tick) / ts * n - 1e-9))) if realtime else 0
+            log["switch"][k] = switch
+            world.step(u_new, u_now, switch)
+            u_now, now = u_new, k
+        log["applied"][k] = now
+        log["period_end"][k] = time.perf_counter()
+        if world.status[-1] == _DIVERGED:  # the world's numbers are gone
+            break
+    log.update(xs=np.array(world.xs), status=np.array(world.status, np.int32),
+               thrust=np.array(world.thrust), **world.outcome())
+    return log
+
+
+def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
+    """Answer the plant's states with ``ctl``'s commands until ``stop`` is set (or ``steps`` were
+    answered). Returns the log: :data:`TIMES`' controller entries (arrays (steps,)), ``skipped``
+    (states superseded before they were computed), ``u_nmpc`` / ``u_l1`` / ``p_ref``
+    / ``phase`` / ``result`` of each answered step and the controller's ``held`` count."""
+    from ..touchdown import PHASES
+
+    nan = np.full(steps, np.nan)
+    log = dict(state_received=nan.copy(), compute_start=nan.copy(), compute_end=nan.copy(),
+               command_sent=nan.copy(), skipped=np.zeros(steps, bool),
+               u_nmpc=np.full((steps, 4), np.nan), u_l1=np.full((steps, 4), np.nan),
+               p_ref=np.full((steps, 3), np.nan), phase=np.zeros(steps, np.int32),
+               result=np.zeros(steps, np.int32), deck_step=np.full(steps, -1, np.int32),
+               u=np.full((steps, 4), np.nan))
+    decks: dict = {}
+    pending = None  # the newest state not yet answered: (k, x, t, t_received)
+    answered = 0
+    while answered < steps and not stop.is_set():
+        for topic, data, t_in in end.receive(0.05):
+            if topic == "/ugv/odom":
+                m = msg.decode_odometry(data)
+                decks[round(m["t"] / ts)] = m["position"]
+            elif topic == "/cf1/odom":
+                if pending is not None and 0 <= pending[0] < steps:
+                    log["skipped"][pending[0]] = True  # superseded before it was computed
+                x, t = msg.state_from_odometry(data)
+                pending = (round(t / ts), x, t, t_in)
+        if pending is None or (clock == "lockstep" and pending[0] not in decks):
+            continue
+        k, x, t, t_in = pending
+        pending = None
+        # the newest deck report at or before the state's stamp (the UGV's own may lag)
+        known = [j for j in decks if j <= k]
+        deck_step = max(known) if known else -1
+        deck = decks[deck_step] if known else np.full(3, np.nan)
+        for j in [j for j in decks if j < k - 1]:
+            del decks[j]
+        c0 = time.perf_counter()
+        u = ctl.step(x, deck, t)
+        c1 = time.perf_counter()
+        end.publish("/cf1/rotor_thrust", msg.encode_command(t, u))
+        c2 = time.perf_counter()
+        if 0 <= k < steps:
+            log["state_received"][k], log["compute_start"][k] = t_in, c0
+            log["compute_end"][k], log["command_sent"][k] = c1, c2
+            log["deck_step"][k], log["u"][k] = deck_step, u
+            last = ctl.last or {}
+            log["u_nmpc"][k] = last.get("u_nmpc", u)
+            log["u_l1"][k] = last.get("u_l1", np.zeros(4))
+            log["p_ref"][k] = last.get("p_ref", np.full(3, np.nan))
+            log["phase"][k] = PHASES.index(last.get("phase", "approach"))
+            log["result"][k] = last.get("result", 0)
+        answered += 1
+    log["held"] = int(ctl.stats["held"])
+    return log
+
+
+def _startup_rate_check(ctl, x0, deck0, ts) -> str | None:
+    """A warning line if the controller's measured compute time would not meet ``ts`` (20 steps
+    from the start, then reset), else ``None``."""
+    lat = []
+    for _ in range(20):
+        t0 = time.perf_counter()
+        ctl.step(x0, deck0, 0.0)
+        lat.append(time.perf_counter() - t0)
+    ctl.reset()
+    med = float(np.median(lat))
+    if med > 0.8 * (ts - MARGIN_S):
+        return (f"warning: the controller's compute time at start-up is {med * 1e3:.2f} ms "
+                f"(median of 20 steps) against a period of {ts * 1e3:.1f} ms less the plant's "
+                f"{MARGIN_S * 1e3:.0f} ms margin: expect missed commands (a lower --rate or "
+                f"--horizon)")
+    return None
+
+
+def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results):
+    """One process' (or thread's) side of the run; everything it reports goes to ``results``."""
+    try:
+        sc, config = spec.build()
+        end = connect(bus_spec, role)
+        ts = float(sc.ts)
+        if role == "controller":
+            from ..controller import Controller
+
+            t0 = time.perf_counter()
+            ctl = Controller(sc, config)
+            warning = None
+            if spec.clock == "realtime":
+                from ..environment import ugv_position
+
+                warning = _startup_rate_check(ctl, np.asarray(sc.x0),
+                                              np.asarray(ugv_position(0.0, sc.env)), ts)
+            end.wait_matched(30.0)
+            results.put(("ready", role, dict(startup_s=time.perf_counter() - t0,
+                                             warning=warning)))
+            ready.set()
+            log = controller_loop(ctl, end, spec.steps, ts, stop, spec.clock)
+            log["latency_s"] = np.asarray(ctl.stats["latency_s"])
+        else:
+            world = make_world(spec, sc, config)
+            from ..closed_loop import plant_init
+
+            _, rotors0 = plant_init(sc)
+            end.wait_matched(30.0)
+            results.put(("ready", role, {}))
+            ready.set()
+            go.wait()
+            start = time.perf_counter() + 0.05
+            log = plant_loop(world, end, spec.steps, ts, spec.clock, start,
+                             np.asarray(rotors0), spec.answer_timeout)
+        end.close()
+        results.put(("log", role, log))
+    except BaseException as e:  # reported to the parent as one line
+        results.put(("error", role, f"{type(e).__name__}: {e}", traceback.format_exc()))
+        ready.set()
+
+
+def run(spec: RunSpec, transport: str = "pipe", domain: int = 0, progress=None,
+        timeout: float | None = None) -> dict:
+    """Run ``spec`` with the plant and the controller in two processes (``transport`` ``"pipe"``
+    or ``"dds"``) or two threads of this one (``"local"``). Returns ``dict(plant=log,
+    controller=log, startup=..., warning=...)``; a side's failure is a ``RuntimeError`` with its
+    message."""
+    if transport == "local":
+        import queue
+
+        results = queue.Queue()
+        ready = [threading.Event(), threading.Event()]
+        go, stop = threading.Event(), threading.Event()
+        bus_spec = bus("local")
+        sides = [threading.Thread(target=_side, args=(role, spec, bus_spec, r, go, stop,
+                                                      results), daemon=True)
+                 for role, r in zip(("plant", "controller"), ready, strict=True)]
+    else:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # JAX's threads do not survive a fork
+        results = ctx.Queue()
+        ready = [ctx.Event(), ctx.Event()]
+        go, stop = ctx.Event(), ctx.Event()
+        bus_spec = bus(transport, domain, ctx)
+        sides = [ctx.Process(target=_side, args=(role, spec, bus_spec, r, go, stop, results),
+                             daemon=True, name=f"quadjax-{role}")
+                 for role, r in zip(("plant", "controller"), ready, strict=True)]
+    for s in sides:
+        s.start()
+    got: dict = {}
+    limit = time.monotonic() + (timeout or 600.0 + 3 * spec.steps * 0.01)
+
+    def collect(until):
+        while not until():
+            try:
+                item = results.get(timeout=0.2)
+            except queue_mod.Empty:
+                if time.monotonic() > limit:
+                    raise TimeoutError("the real-time run did not finish in time") from None
+                if transport != "local" and not all(s.is_alive() for s in sides) \
+                        and not until():
+                    dead = [s.name for s in sides if not s.is_alive()]
+                    try:
+                        item = results.get(timeout=1.0)
+                    except queue_mod.Empty:
+                        raise RuntimeError(f"{', '.join(dead)} exited without a report") from None
+                else:
+                    continue
+            if item[0] == "error":
+                raise RuntimeError(f"the {item[1]}: {item[2]}"
+                                   + (f"\n{item[3]}" if os.environ.get("QUADJAX_TRACEBACK")
+                                      else ""))
+            got[(item[0], item[1])] = item[2]
+            if progress is not None:
+                progress(item[0], item[1])
+
+    try:
+        collect(lambda: ("ready", "plant") in got and ("ready", "controller") in got)
+        go.set()
+        collect(lambda: ("log", "plant") in got)
+        stop.set()
+        collect(lambda: ("log", "controller") in got)
+    finally:
+        stop.set()
+        go.set()
+        for s in sides:
+            s.join(timeout=10)
+            if transport != "local" and s.is_alive():
+                s.terminate()
+    info = got[("ready", "controller")]
+    return dict(plant=got[("log", "plant")], controller=got[("log", "controller")],
+                startup_s=info["startup_s"], warning=info["warning"])
+
+
+def _stats(a) -> dict:
+    a = np.asarray(a, float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return dict(median=math.nan, p99=math.nan, max=math.nan, n=0)
+    return dict(median=float(np.median(a)), p99=float(np.percentile(a, 99)),
+                max=float(a.max()), n=int(a.size))
+
+
+def timing_summary(plant: dict, controller: dict, ts: float) -> dict:
+    """Latencies (s: median, p99, max) and counts of a run's logs: ``compute`` (the controller's
+    step), ``state_transport`` / ``command_transport`` (sent to received), ``end_to_end`` (state
+    sent to command received), ``missed`` / ``late`` commands, ``skipped`` states, plant
+    ``overruns`` (periods that ended after the next tick) and the ``longest_stall`` (the latest a
+    state went out after its tick, s)."""
+    p, c = plant, controller
+    ran = np.isfinite(p["tick"])
+    compute = c["compute_end"] - c["compute_start"]
+    overrun = (p["period_end"] - p["tick"]) > ts
+    return dict(
+        steps=int(ran.sum()),
+        compute=_stats(compute),
+        state_transport=_stats(c["state_received"] - p["state_sent"]),
+        command_transport=_stats(p["command_received"] - c["command_sent"]),
+        end_to_end=_stats(p["command_received"] - p["state_sent"]),
+        missed=int(p["missed"][ran].sum()),
+        late=int(p["late"][ran].sum()),
+        skipped=int(c["skipped"][ran].sum()),
+        held=int(c.get("held", 0)),
+        overruns=int(overrun[ran].sum()),
+        longest_stall=float(np.nanmax(p["state_sent"] - p["tick"])) if ran.any() else math.nan,
+    )
+
+
+def replay(spec: RunSpec, plant: dict, controller: dict, ctl=None) -> dict:
+    """The run of ``spec`` again, in this process and without a clock, with the delays a real-time
+    run measured (its logs ``plant`` / ``controller``): each command takes over at the physics step
+    it did (``switch``), a missed one leaves its period to the command in force, a skipped state is
+    never computed, each step sees the deck report it saw. Deterministic; a run's own replay gives
+    its states to round-off (the test of the accounting). Returns the plant log's record (``xs``,
+    ``status``, ``thrust``, the outcome) and the commands ``u`` (steps, 4)."""
+    sc, config = spec.build()
+    if ctl is None:
+        from ..controller import Controller
+
+        ctl = Controller(sc, config)
+    ctl.reset()
+    world = make_world(spec, sc, config)
+    from ..closed_loop import plant_init
+
+    steps, ts = spec.steps, float(sc.ts)
+    ran = int(np.isfinite(plant["tick"]).sum())
+    commands = {-1: np.asarray(plant_init(sc)[1], float)}
+    answered = np.isfinite(controller["compute_start"])
+    for k in range(ran):
+        if answered[k]:
+            j = int(controller["deck_step"][k])
+            deck = world.deck(j)[0] if j >= 0 else np.full(3, np.nan)
+            commands[k] = ctl.step(world.measurement(), deck, k * ts)
+        prev, now = int(plant["previous"][k]), int(plant["applied"][k])
+        world.step(commands[now], commands[prev], int(plant["switch"][k]) if now == k else 0)
+    u = np.full((steps, 4), np.nan)
+    for k, v in commands.items():
+        if 0 <= k < steps:
+            u[k] = v
+    return dict(xs=np.array(world.xs), status=np.array(world.status, np.int32),
+                thrust=np.array(world.thrust), u=u, **world.outcome())
+
+
+def trajectory(sc, steps: int, plant: dict, controller: dict):
+    """The :class:`quadjax.Trajectory` (NumPy) of a run's logs: the plant's states, status and
+    outcome, the controller's parts of each answered step (NaN where it answered none), the command
+    in force at each period's end as ``u_applied``; ``x_measured`` is not logged (``None``)."""
+    from ..closed_loop import Trajectory
+
+    ran = len(plant["xs"]) - 1
+    ts = float(sc.ts)
+    xs = np.asarray(plant["xs"])
+    status = np.asarray(plant["status"], np.int32)
+    if ran < steps:  # a diverged world stops early: its last state holds
+        xs = np.concatenate([xs, np.repeat(xs[-1:], steps - ran, 0)])
+        status = np.concatenate([status, np.repeat(status[-1:], steps - ran)])
+    thrust = np.zeros((steps, 4))
+    thrust[:ran] = np.asarray(plant["thrust"]).reshape(-1, 4)[:ran]
+    u = np.asarray(controller["u"])
+    applied_idx = np.asarray(plant["applied"])
+    u_applied = np.where((applied_idx >= 0)[:, None], u[np.maximum(applied_idx, 0)], thrust)
+    p_ref = np.asarray(controller["p_ref"])
+    p_ref = np.concatenate([p_ref, p_ref[-1:]])
+    touch = plant.get("touch")
+    return Trajectory(
+        t=np.arange(steps + 1) * ts, x=xs, p_ref=p_ref, u_nmpc=np.asarray(controller["u_nmpc"]),
+        u_l1=np.asarray(controller["u_l1"]), u_applied=u_applied, thrust=thrust,
+        solver_result=np.asarray(controller["result"], np.int32), status=status,
+        touchdown_speed=np.asarray(plant["touchdown_speed"]),
+        event_time=np.asarray(plant["event_time"]), touch=touch,
+        phase=np.asarray(controller["phase"], np.int32) if sc.touchdown is not None else None,
+    )

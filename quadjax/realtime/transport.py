@@ -1,0 +1,210 @@
+"""How the plant and the controller exchange their messages: the topics, and three transports.
+
+Every transport carries the same bytes, the ROS 2 CDR of :mod:`quadjax.realtime.messages`:
+
+- ``"local"``: queues inside one process (threads; the tests);
+- ``"pipe"``: queues between processes (``multiprocessing``), no DDS needed;
+- ``"dds"``: DDS through Eclipse Cyclone DDS (``pip install 'quadjax[realtime]'``) with ROS 2's
+  names, so a ROS 2 system on the same domain sees the topics: topic ``/cf1/odom`` is DDS topic
+  ``rt/cf1/odom``, type ``nav_msgs::msg::dds_::Odometry_``, XCDR1 data, QoS reliable, volatile,
+  keep last 10 (ROS 2's default profile).
+
+A transport is named by a picklable *spec* (:func:`bus`) and opened in the process that uses it
+(:func:`connect`): DDS entities cannot cross a process boundary.
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+from dataclasses import dataclass
+
+from .messages import JOINT_STATE, ODOMETRY, TWIST, dds_type_name
+
+__all__ = ["TOPICS", "PLANT_TOPICS", "CONTROLLER_TOPICS", "DOMAIN_MAX", "bus", "connect",
+           "require_cyclonedds", "check_domain"]
+
+#: topic -> ROS 2 message type
+TOPICS = {
+    "/cf1/odom": ODOMETRY,  # the vehicle's (measured) state, from the plant
+    "/ugv/odom": ODOMETRY,  # the deck, as the UGV reports it
+    "/cf1/rotor_thrust": JOINT_STATE,  # the controller's command
+    "/ugv/cmd_vel": TWIST,  # the cooperative controller's UGV command
+}
+#: what each side publishes
+PLANT_TOPICS = ("/cf1/odom", "/ugv/odom")
+CONTROLLER_TOPICS = ("/cf1/rotor_thrust", "/ugv/cmd_vel")
+#: DDS' domain ids a participant can join (0 ... 232 with the standard port mapping)
+DOMAIN_MAX = 232
+
+
+def check_domain(domain: int) -> int:
+    """``domain`` if it is a DDS domain id (0 ... 232), else a ``ValueError``."""
+    if isinstance(domain, bool) or not isinstance(domain, int) or not 0 <= domain <= DOMAIN_MAX:
+        raise ValueError(f"--domain = {domain!r} violates the rule: a DDS domain id is an integer "
+                         f"in 0 ... {DOMAIN_MAX} (ROS_DOMAIN_ID's range)")
+    return domain
+
+
+def require_cyclonedds():
+    """The ``cyclonedds`` module, or an ``ImportError`` naming the extra that installs it."""
+    try:
+        import cyclonedds.domain  # noqa: F401
+    except ImportError:
+        raise ImportError("the DDS transport needs Eclipse Cyclone DDS: pip install "
+                          "'quadjax[realtime]' (or run with --transport pipe)") from None
+    import cyclonedds
+
+    return cyclonedds
+
+
+@dataclass
+class _QueueSpec:
+    inboxes: dict  # role -> queue
+
+
+def bus(kind: str, domain: int = 0, context=None):
+    """The picklable spec of a transport between the roles ``"plant"`` and ``"controller"``:
+    ``kind`` ``"local"`` / ``"pipe"`` (``context``: the ``multiprocessing`` context whose queues
+    cross its processes) / ``"dds"`` (``domain``: the DDS domain id)."""
+    if kind == "local":
+        return _QueueSpec({r: queue.Queue() for r in ("plant", "controller")})
+    if kind == "pipe":
+        return _QueueSpec({r: context.Queue() for r in ("plant", "controller")})
+    if kind == "dds":
+        require_cyclonedds()
+        return ("dds", check_domain(domain))
+    raise ValueError(f"transport {kind!r}: one of 'local', 'pipe', 'dds'")
+
+
+def connect(spec, role: str):
+    """Open ``role``'s end (``"plant"`` or ``"controller"``) of the transport ``spec``: an object
+    with ``publish(topic, data)``, ``receive(timeout) -> [(topic, data, t_received)]`` (``t``
+    from ``time.perf_counter``, every message waiting, oldest first; empty after ``timeout`` s)
+    and ``close()``."""
+    if role not in ("plant", "controller"):
+        raise ValueError(f"role {role!r}: 'plant' or 'controller'")
+    if isinstance(spec, _QueueSpec):
+        return _QueueEnd(spec, role)
+    return _DdsEnd(spec[1], role)
+
+
+class _QueueEnd:
+    def __init__(self, spec: _QueueSpec, role: str):
+        self._inbox = spec.inboxes[role]
+        self._peer = spec.inboxes["controller" if role == "plant" else "plant"]
+        self._own = PLANT_TOPICS if role == "plant" else CONTROLLER_TOPICS
+
+    def publish(self, topic: str, data: bytes) -> None:
+        if topic not in self._own:
+            raise ValueError(f"topic {topic!r} is not one this side publishes: {self._own}")
+        self._peer.put((topic, data))
+
+    def receive(self, timeout: float | None):
+        out = []
+        try:
+            out.append(self._inbox.get(timeout=timeout))
+            while True:
+                out.append(self._inbox.get_nowait())
+        except queue.Empty:
+            pass
+        now = time.perf_counter()
+        return [(topic, data, now) for topic, data in out]
+
+    def wait_matched(self, timeout: float) -> None:
+        """Nothing to discover between queues."""
+
+    def close(self) -> None:
+        pass
+
+
+def _dds_types():
+    """The IDL structs of the messages (ROS 2's type names), built on first use."""
+    from dataclasses import dataclass as dc
+
+    import cyclonedds.idl.annotations as annotate
+    from cyclonedds.idl import IdlStruct
+    from cyclonedds.idl.types import array, float64, int32, sequence, uint32
+
+    def struct(ros, fields):
+        cls = type(ros.split("/")[-1], (IdlStruct,), {"__annotations__": fields},
+                   typename=dds_type_name(ros))
+        return annotate.final(dc(cls))
+
+    Time = struct("builtin_interfaces/msg/Time", dict(sec=int32, nanosec=uint32))
+    Header = struct("std_msgs/msg/Header", dict(stamp=Time, frame_id=str))
+    V3 = struct("geometry_msgs/msg/Vector3", dict(x=float64, y=float64, z=float64))
+    Pt = struct("geometry_msgs/msg/Point", dict(x=float64, y=float64, z=float64))
+    Q = struct("geometry_msgs/msg/Quaternion", dict(x=float64, y=float64, z=float64, w=float64))
+    Pose = struct("geometry_msgs/msg/Pose", dict(position=Pt, orientation=Q))
+    Twist = struct(TWIST, dict(linear=V3, angular=V3))
+    PoseC = struct("geometry_msgs/msg/PoseWithCovariance",
+                   dict(pose=Pose, covariance=array[float64, 36]))
+    TwistC = struct("geometry_msgs/msg/TwistWithCovariance",
+                    dict(twist=Twist, covariance=array[float64, 36]))
+    Odometry = struct(ODOMETRY, dict(header=Header, child_frame_id=str, pose=PoseC,
+                                     twist=TwistC))
+    JointState = struct(JOINT_STATE, dict(header=Header, name=sequence[str],
+                                          position=sequence[float64],
+                                          velocity=sequence[float64], effort=sequence[float64]))
+    return {ODOMETRY: Odometry, JOINT_STATE: JointState, TWIST: Twist}
+
+
+class _DdsEnd:
+    def __init__(self, domain: int, role: str):
+        require_cyclonedds()
+        from cyclonedds.core import ReadCondition, SampleState, WaitSet
+        from cyclonedds.domain import DomainParticipant
+        from cyclonedds.pub import DataWriter
+        from cyclonedds.qos import Policy, Qos
+        from cyclonedds.sub import DataReader
+        from cyclonedds.topic import Topic
+        from cyclonedds.util import duration
+
+        self._duration = duration
+        types = _dds_types()
+        qos = Qos(Policy.Reliability.Reliable(duration(milliseconds=100)),
+                  Policy.History.KeepLast(10), Policy.Durability.Volatile,
+                  Policy.DataRepresentation(use_cdrv0_representation=True))
+        self._dp = DomainParticipant(domain)
+        own = PLANT_TOPICS if role == "plant" else CONTROLLER_TOPICS
+        other = CONTROLLER_TOPICS if role == "plant" else PLANT_TOPICS
+        topic = {name: Topic(self._dp, "rt" + name, types[TOPICS[name]], qos=qos)
+                 for name in TOPICS}
+        self._types = {name: types[TOPICS[name]] for name in TOPICS}
+        self._writers = {name: DataWriter(self._dp, topic[name], qos=qos) for name in own}
+        self._readers = {name: DataReader(self._dp, topic[name], qos=qos) for name in other}
+        self._ws = WaitSet(self._dp)
+        for r in self._readers.values():
+            self._ws.attach(ReadCondition(r, SampleState.NotRead))
+
+    def publish(self, topic: str, data: bytes) -> None:
+        if topic not in self._writers:
+            raise ValueError(f"topic {topic!r} is not one this side publishes: "
+                             f"{tuple(self._writers)}")
+        self._writers[topic].write(self._types[topic].deserialize(data))
+
+    def receive(self, timeout: float | None):
+        if timeout is None or timeout > 0:
+            wait = 2**62 if timeout is None else int(timeout * 1e9)
+            self._ws.wait(wait)
+        out = []
+        for name, r in self._readers.items():
+            for s in r.take(N=64):
+                out.append((name, s.serialize(), time.perf_counter()))
+        return out
+
+    def wait_matched(self, timeout: float) -> None:
+        """Wait until DDS' discovery matched every topic both ways (a reliable, volatile message
+        sent before it is lost); a ``TimeoutError`` after ``timeout`` s."""
+        limit = time.monotonic() + timeout
+        while not (all(w.get_matched_subscriptions() for w in self._writers.values())
+                   and all(r.get_matched_publications() for r in self._readers.values())):
+            if time.monotonic() > limit:
+                raise TimeoutError(f"DDS discovery found no peer within {timeout} s (is the other "
+                                   f"side on the same domain? a firewall between them?)")
+            time.sleep(0.01)
+
+    def close(self) -> None:
+        self._ws = self._readers = self._writers = None
+        self._dp = None

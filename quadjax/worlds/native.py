@@ -1,0 +1,167 @@
+"""quadjax's own plant as a world stepped one control period at a time, outside ``simulate``.
+
+:class:`PlantWorld` runs the stage functions :func:`quadjax.simulate` runs for the plant
+(:func:`quadjax.closed_loop.plant_substep`: the rotors' lag and faults, ground effect, drag, wind,
+the feet's contact; :func:`quadjax.environment.measured_state`: the sensor noise), compiled once,
+with NumPy in and out: the plant of a real-time loop (:mod:`quadjax.realtime`), where the
+controller is another process and its command arrives part way through a period. Held for a
+whole period from its instant, the command gives ``simulate``'s plant to the bit.
+
+What it leaves to the loop around it: the measurement delay (``env.measurement_delay``): in a
+real-time loop the delay is the transport's and the computation's, measured, not simulated.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..closed_loop import Scenario, SimConfig, fit_contact, plant_init, plant_substep
+from ..environment import measured_state, ugv_position
+from ..plant import STATUS, status_codes
+from ..touchdown import deck_frame
+
+__all__ = ["PlantWorld"]
+
+#: the compiled (period, start, deck) programs by scenario structure, shapes and substeps
+_COMPILED: dict = {}
+
+
+def _period(sc: Scenario, substeps: int, x, flight, rotors, u_prev, u_new, switch, k):
+    """Control period ``k``: ``substeps`` plant steps, the first ``switch`` under ``u_prev``, the
+    rest under ``u_new`` (both within the plant's thrust box), then the measurement of step
+    ``k + 1``. Returns ``(x, flight, rotors, packed)``, ``packed`` the state (13,), measurement
+    (13,), last thrust (4,) and status code (1,) in one array."""
+    dtype = x.dtype
+    dt = sc.ts / substeps
+    flight = eqx.tree_at(lambda f: f.t, flight, k * sc.ts)
+
+    def body(carry, j):
+        x, flight, rotors, _ = carry
+        u = jnp.clip(jnp.where(j < switch, u_prev, u_new), sc.plant.t_min, sc.plant.t_max)
+        return plant_substep(sc, sc.env, x, flight, rotors, u, dt), None
+
+    (x, flight, rotors, thrust), _ = jax.lax.scan(
+        body, (x, flight, rotors, jnp.zeros(4, dtype)), jnp.arange(substeps))
+    # what the loop reads each period, one array (one transfer): state, measurement, thrust, status
+    packed = jnp.concatenate([x, measured_state(x, k + 1, sc.env), thrust,
+                              status_codes(flight.status).astype(dtype)[None]])
+    return x, flight, rotors, packed
+
+
+def _deck(sc: Scenario, t):
+    """The deck's reported position (:func:`quadjax.environment.ugv_position`), heading,
+    velocity and yaw rate at ``t``."""
+    _, psi, v, r = deck_frame(t, sc.env)
+    return ugv_position(t, sc.env), psi, v, r
+
+
+class PlantWorld:
+    """The scenario's world in quadjax's plant, stepped one control period at a time.
+
+    Args:
+      scenario: one :class:`quadjax.Scenario`: its plant (``plant``, ``plant_model``) and world
+        (``env``) are simulated; its controller is not read.
+      config: a :class:`quadjax.SimConfig` whose ``plant_substeps`` (x ``l1_substeps``) is the
+        number of plant steps a period (raised to the touchdown's contact step,
+        :func:`quadjax.closed_loop.fit_contact`).
+
+    Attributes:
+      substeps: plant steps a control period.
+      k: control periods since the reset.
+    """
+
+    def __init__(self, scenario: Scenario, config: SimConfig = SimConfig()):
+        if np.ndim(scenario.x0) != 1:
+            raise ValueError(f"PlantWorld: scenario.x0 has shape {np.shape(scenario.x0)}: one "
+                             f"vehicle's scenario")
+        config = fit_contact(config, scenario)
+        self.scenario = scenario
+        self.substeps = int(config.plant_substeps * config.l1_substeps)
+        self.ts = float(scenario.ts)
+        arrays, static = eqx.partition(scenario, eqx.is_array)
+        self._arrays = arrays
+        n = self.substeps
+
+        key = (jax.tree.structure(scenario),
+               tuple((a.shape, str(a.dtype)) for a in jax.tree.leaves(arrays)), n,
+               tuple(jax.tree.leaves(static)))
+        try:
+            programs = _COMPILED.get(key)
+        except TypeError:  # an unhashable constant: compile for this object alone
+            key, programs = None, None
+        if programs is None:
+            def period(arrays, *args):
+                return _period(eqx.combine(arrays, static), n, *args)
+
+            def start(arrays):
+                sc = eqx.combine(arrays, static)
+                flight, rotors = plant_init(sc)
+                return (flight, rotors, measured_state(sc.x0, 0, sc.env),
+                        status_codes(flight.status))
+
+            def deck(arrays, t):
+                return _deck(eqx.combine(arrays, static), t)
+
+            programs = (jax.jit(period), jax.jit(start), jax.jit(deck))
+            if key is not None:
+                _COMPILED[key] = programs
+        self._period, self._start, self._deck = programs
+        self.reset()
+        # compiled now, not in the first period
+        self._period(arrays, self._x, self._flight, self._rotors, self._rotors, self._rotors,
+                     np.int32(0), np.int32(0))
+        self.deck(0)
+
+    def reset(self) -> None:
+        """The plant at the scenario's start (as :func:`quadjax.closed_loop.loop_init`)."""
+        self._x = jnp.asarray(self.scenario.x0)
+        self._flight, self._rotors, y, status = self._start(self._arrays)
+        self._y = np.asarray(y)
+        self.k = 0
+        self.xs = [np.asarray(self._x)]
+        self.status = [int(status)]
+        self.thrust = []
+
+    def state(self) -> np.ndarray:
+        """The true state (13,)."""
+        return self.xs[-1]
+
+    def measurement(self) -> np.ndarray:
+        """What the vehicle's sensors report now (13,): the state with the scenario's noise."""
+        return self._y
+
+    def deck(self, k: int):
+        """The deck at control step ``k``: ``(position (3,), heading, velocity (3,), yaw rate)``,
+        NumPy (the position as the UGV reports it: the platform centre at its top surface)."""
+        p, psi, v, r = self._deck(self._arrays, jnp.asarray(k * self.ts, self._x.dtype))
+        return np.asarray(p), float(psi), np.asarray(v), float(r)
+
+    def step(self, u, previous=None, switch: int = 0) -> np.ndarray:
+        """Hold the command ``u`` (4,) (N) for one control period; ``previous`` held for its first
+        ``switch`` plant steps (the command in force until ``u`` arrived). Returns the state."""
+        dtype = np.dtype(self._x.dtype)
+        u = np.asarray(u, dtype)
+        prev = u if previous is None else np.asarray(previous, dtype)
+        self._x, self._flight, self._rotors, packed = self._period(
+            self._arrays, self._x, self._flight, self._rotors, prev, u,
+            np.int32(min(max(int(switch), 0), self.substeps)), np.int32(self.k))
+        packed = np.asarray(packed)
+        self.k += 1
+        self.xs.append(packed[:13])
+        self._y = packed[13:26]
+        self.thrust.append(packed[26:30])
+        self.status.append(int(packed[30]))
+        return packed[:13]
+
+    @property
+    def flight(self):
+        """The plant's :class:`quadjax.plant.Flight` record (status, touchdown speed, event time,
+        touchdown record)."""
+        return self._flight
+
+    @property
+    def diverged(self) -> bool:
+        return self.status[-1] == int(STATUS.diverged)

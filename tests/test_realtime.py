@@ -1,0 +1,328 @@
+"""``quadjax.realtime``: ROS 2's wire format, the transports, the plant's and the controller's
+loops, their accounting and ``quadjax realtime``.
+
+Oracles: ``rosbags``' CDR serializer (an independent implementation of ROS 2's wire format) and
+Cyclone DDS' own (the bytes it puts on the wire), hand-computed byte layouts, a rotation done by
+hand, ``quadjax.simulate`` of the same scenario (a lock-step run is its loop, to round-off), a
+run's own replay (its measured delays, without a clock), synthetic logs whose latencies are known.
+"""
+
+import math
+import os
+import struct
+
+import numpy as np
+import pytest
+
+import quadjax as qj
+from quadjax.realtime import messages as m
+from quadjax.realtime import transport as tr
+from quadjax.realtime.runner import RunSpec, replay, run, timing_summary
+
+#: the run the loop tests share (0.6 s, N = 20: one compiled controller)
+SPEC = RunSpec("landing_l1_ge", mission="hover_above", steps=60, horizon=20, clock="lockstep")
+#: DDS on the loopback interface only, unicast: a test machine's other interfaces stay quiet
+LOOPBACK = ('<CycloneDDS><Domain><General><Interfaces><NetworkInterface name="lo"/></Interfaces>'
+            '<AllowMulticast>false</AllowMulticast></General><Discovery><Peers>'
+            '<Peer address="127.0.0.1"/></Peers><ParticipantIndex>auto</ParticipantIndex>'
+            '</Discovery></Domain></CycloneDDS>')
+
+
+def _state(yaw=0.7, seed=0):
+    rng = np.random.default_rng(seed)
+    q = np.array([math.cos(yaw / 2), 0.1, -0.05, math.sin(yaw / 2)])
+    q /= np.linalg.norm(q)
+    return np.concatenate([rng.normal(size=3), q, rng.normal(size=3), rng.normal(size=3)])
+
+
+# --- the wire format ------------------------------------------------------------------------
+
+
+def test_twist_bytes_are_the_encapsulation_header_and_six_little_endian_doubles():
+    b = m.encode_twist([1.0, 2.0, 3.0], [4.0, 5.0, 6.0])
+    assert b == bytes.fromhex("00010000") + struct.pack("<6d", 1, 2, 3, 4, 5, 6)
+    np.testing.assert_array_equal(m.decode_twist(b)["angular"], [4, 5, 6])
+
+
+def test_command_layout_by_hand():
+    b = m.encode_command(1.25, [0.1, 0.2, 0.3, 0.4], frame_id="cf1")
+    w = bytearray()
+    w += struct.pack("<iI", 1, 250_000_000) + struct.pack("<I", 4) + b"cf1\x00"
+    w += struct.pack("<I", 4)  # four joint names, each length (with NUL) + bytes, 4-aligned
+    for name in m.ROTORS:
+        w += b"\x00" * (-len(w) % 4) + struct.pack("<I", 7) + name.encode() + b"\x00"
+    w += b"\x00" * (-len(w) % 4) + struct.pack("<II", 0, 0)  # empty position, velocity
+    w += struct.pack("<I", 4)
+    w += b"\x00" * (-len(w) % 8) + struct.pack("<4d", 0.1, 0.2, 0.3, 0.4)
+    assert b == b"\x00\x01\x00\x00" + bytes(w)
+    got = m.decode_command(b)
+    assert got["t"] == 1.25 and got["frame_id"] == "cf1"
+    np.testing.assert_array_equal(got["thrust"], [0.1, 0.2, 0.3, 0.4])
+
+
+def test_odometry_twist_is_in_the_body_frame_and_the_quaternion_x_y_z_w():
+    # yawed 90 degrees: the world's +x is the body's -y
+    x = np.zeros(13)
+    x[3:7] = [math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)]
+    x[7:10] = [1.0, 0.0, 0.0]
+    x[10:13] = [0.1, 0.2, 0.3]
+    d = m.decode_odometry(m.odometry_from_state(x, 2.0))
+    np.testing.assert_allclose(d["linear"], [0.0, -1.0, 0.0], atol=1e-15)
+    np.testing.assert_allclose(d["orientation_xyzw"], [0, 0, math.sin(math.pi / 4),
+                                                       math.cos(math.pi / 4)])
+    np.testing.assert_array_equal(d["angular"], [0.1, 0.2, 0.3])
+    assert (d["frame_id"], d["child_frame_id"], d["t"]) == ("odom", "cf1/base_link", 2.0)
+
+
+def test_state_round_trips_through_odometry():
+    x = _state()
+    y, t = m.state_from_odometry(m.odometry_from_state(x, 0.37))
+    assert t == pytest.approx(0.37, abs=1e-9)
+    np.testing.assert_array_equal(y[:7], x[:7])
+    np.testing.assert_allclose(y[7:], x[7:], rtol=0, atol=1e-15)
+
+
+def test_stamps_split_into_seconds_and_nanoseconds():
+    d = m.decode_odometry(m.odometry_from_state(_state(), 12.34))
+    assert d["t"] == pytest.approx(12.34, abs=1e-9)
+    raw = m.odometry_from_state(_state(), 12.34)
+    assert struct.unpack_from("<iI", raw, 4) == (12, 340_000_000)
+
+
+def test_bad_messages_are_one_line_errors():
+    with pytest.raises(ValueError, match="plain-CDR"):
+        m.decode_odometry(b"\x00\x00\x00\x00" + b"\x00" * 700)  # big-endian CDR header
+    with pytest.raises(ValueError, match="truncated"):
+        m.decode_odometry(m.odometry_from_state(_state(), 0.0)[:100])
+    bad = bytearray(m.encode_command(0.0, [1, 2, 3, 4]))
+    with pytest.raises(ValueError, match="names the joints"):
+        m.decode_command(bytes(bad).replace(b"rotor4", b"rotor9"))
+    with pytest.raises(ValueError, match="4 rotor thrusts"):
+        m.encode_command(0.0, [1, 2, 3])
+
+
+def test_dds_type_names_are_ros2s():
+    assert m.dds_type_name(m.ODOMETRY) == "nav_msgs::msg::dds_::Odometry_"
+    assert m.dds_type_name(m.JOINT_STATE) == "sensor_msgs::msg::dds_::JointState_"
+
+
+@pytest.fixture(scope="module")
+def typestore():
+    rosbags = pytest.importorskip("rosbags.typesys")
+    return rosbags.get_typestore(rosbags.Stores.ROS2_HUMBLE)
+
+
+@pytest.mark.parametrize("t", [0.0, 0.01, 7.29, 123.456789])
+def test_odometry_bytes_are_ros2s(typestore, t):
+    b = m.odometry_from_state(_state(seed=int(t * 100)), t)
+    msg = typestore.deserialize_cdr(b, m.ODOMETRY)
+    assert typestore.serialize_cdr(msg, m.ODOMETRY) == b
+    assert msg.header.stamp.sec == int(round(t * 1e9)) // 10**9
+    x = _state(seed=int(t * 100))
+    assert msg.pose.pose.position.x == x[0] and msg.pose.pose.orientation.w == x[3]
+
+
+def test_command_deck_and_twist_bytes_are_ros2s(typestore):
+    for ros, b in ((m.JOINT_STATE, m.encode_command(3.5, [0.05, 0.06, 0.07, 0.08])),
+                   (m.ODOMETRY, m.deck_odometry([1.0, 2.0, 0.1], 0.3, [0.5, 0.1, 0.0], 0.02, 1.0)),
+                   (m.TWIST, m.encode_twist([0.5, 0, 0], [0, 0, 0.1]))):
+        msg = typestore.deserialize_cdr(b, ros)
+        assert typestore.serialize_cdr(msg, ros) == b
+    js = typestore.deserialize_cdr(m.encode_command(3.5, [0.05, 0.06, 0.07, 0.08]),
+                                   m.JOINT_STATE)
+    assert list(js.name) == list(m.ROTORS) and list(js.effort) == [0.05, 0.06, 0.07, 0.08]
+    # a message rosbags wrote decodes here
+    Twist, V3 = typestore.types[m.TWIST], typestore.types["geometry_msgs/msg/Vector3"]
+    raw = typestore.serialize_cdr(Twist(V3(1.0, 2.0, 3.0), V3(0.0, 0.0, 0.5)), m.TWIST)
+    np.testing.assert_array_equal(m.decode_twist(raw)["linear"], [1, 2, 3])
+
+
+def test_cyclone_dds_serializes_the_messages_to_the_same_bytes():
+    pytest.importorskip("cyclonedds")
+    types = tr._dds_types()
+    for ros, b in ((m.ODOMETRY, m.odometry_from_state(_state(), 4.56)),
+                   (m.JOINT_STATE, m.encode_command(4.56, [0.1, 0.2, 0.3, 0.4])),
+                   (m.TWIST, m.encode_twist([1, 2, 3], [4, 5, 6]))):
+        assert types[ros].deserialize(b).serialize() == b
+
+
+# --- transports and input checks ------------------------------------------------------------
+
+
+def test_domain_and_transport_checks():
+    assert tr.check_domain(0) == 0 and tr.check_domain(232) == 232
+    for bad in (-1, 233, 1.5, True):
+        with pytest.raises(ValueError, match="domain id"):
+            tr.check_domain(bad)
+    with pytest.raises(ValueError, match="one of"):
+        tr.bus("udp")
+    with pytest.raises(ValueError, match="role"):
+        tr.connect(tr.bus("local"), "ugv")
+
+
+def test_local_transport_delivers_in_order_and_only_the_peers_topics():
+    spec = tr.bus("local")
+    plant, ctl = tr.connect(spec, "plant"), tr.connect(spec, "controller")
+    plant.publish("/ugv/odom", b"a")
+    plant.publish("/cf1/odom", b"b")
+    got = ctl.receive(1.0)
+    assert [(t, d) for t, d, _ in got] == [("/ugv/odom", b"a"), ("/cf1/odom", b"b")]
+    assert ctl.receive(0.01) == [] and plant.receive(0.01) == []
+    with pytest.raises(ValueError, match="not one this side publishes"):
+        ctl.publish("/cf1/odom", b"c")
+
+
+def test_dds_transport_in_one_process(monkeypatch):
+    pytest.importorskip("cyclonedds")
+    monkeypatch.setenv("CYCLONEDDS_URI", LOOPBACK)
+    spec = tr.bus("dds", 41)
+    plant, ctl = tr.connect(spec, "plant"), tr.connect(spec, "controller")
+    plant.wait_matched(10.0)
+    ctl.wait_matched(10.0)
+    b = m.odometry_from_state(_state(), 0.5)
+    plant.publish("/cf1/odom", b)
+    got = ctl.receive(2.0)
+    assert [(t, d) for t, d, _ in got] == [("/cf1/odom", b)]
+    plant.close()
+    ctl.close()
+
+
+# --- the accounting, on synthetic logs ------------------------------------------------------
+
+
+def test_timing_summary_reads_known_latencies():
+    ts, n = 0.01, 5
+    tick = np.arange(n) * ts
+    plant = dict(tick=tick, state_sent=tick + 1e-4, command_received=tick + 2.1e-3,
+                 period_end=tick + 3e-3, missed=np.zeros(n, bool), late=np.zeros(n, bool))
+    plant["command_received"][3] = np.nan  # step 3 missed, its command arrived late
+    plant["missed"][3] = plant["late"][3] = True
+    plant["period_end"][4] = tick[4] + 0.012  # overran
+    plant["state_sent"][2] = tick[2] + 4e-3  # a stall of 4 ms
+    ctl = dict(state_received=plant["state_sent"] + 2e-4, compute_start=plant["state_sent"] + 3e-4,
+               compute_end=plant["state_sent"] + 1.3e-3, command_sent=plant["state_sent"] + 1.4e-3,
+               skipped=np.zeros(n, bool), held=1)
+    s = timing_summary(plant, ctl, ts)
+    assert s["compute"]["median"] == pytest.approx(1e-3)
+    assert s["state_transport"]["max"] == pytest.approx(2e-4)
+    # end to end: 2 ms on four steps, -1.9 ms on the stalled one (its state went out late)
+    assert s["end_to_end"]["n"] == 4 and s["end_to_end"]["median"] == pytest.approx(2e-3)
+    assert (s["missed"], s["late"], s["overruns"], s["held"]) == (1, 1, 1, 1)
+    assert s["longest_stall"] == pytest.approx(4e-3)
+
+
+# --- the loops ------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def simulated():
+    sc, config = SPEC.build()
+    return sc, config, qj.simulate(sc, config)
+
+
+def test_lockstep_run_is_simulate(simulated):
+    sc, config, sim = simulated
+    out = run(SPEC, "local")
+    p, c = out["plant"], out["controller"]
+    assert config.plant_substeps == 10  # 1 ms physics steps
+    np.testing.assert_allclose(p["xs"], np.asarray(sim.x), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c["u"], np.asarray(sim.u_applied), rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(p["status"], np.asarray(sim.status))
+    assert not p["missed"].any() and not c["skipped"].any() and (p["switch"] == 0).all()
+
+
+def test_realtime_run_replays_to_round_off(simulated):
+    spec = RunSpec(**{**SPEC.__dict__, "clock": "realtime"})
+    out = run(spec, "local")
+    p, c = out["plant"], out["controller"]
+    assert np.isfinite(p["tick"]).all()
+    # on a wall clock the commands arrive part way through their periods
+    assert (p["switch"][~p["missed"]] >= 1).all()
+    rep = replay(spec, p, c)
+    np.testing.assert_allclose(rep["xs"], p["xs"], rtol=0, atol=1e-12)
+    s = timing_summary(p, c, 0.01)
+    assert s["steps"] == 60 and s["compute"]["n"] + s["skipped"] == 60
+
+
+def test_two_processes_over_a_pipe_in_lockstep(simulated):
+    _, _, sim = simulated
+    out = run(SPEC, "pipe")
+    np.testing.assert_allclose(out["plant"]["xs"], np.asarray(sim.x), rtol=0, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_two_processes_over_dds_in_lockstep(simulated, monkeypatch):
+    pytest.importorskip("cyclonedds")
+    monkeypatch.setenv("CYCLONEDDS_URI", LOOPBACK)
+    _, _, sim = simulated
+    out = run(SPEC, "dds", domain=42)
+    np.testing.assert_allclose(out["plant"]["xs"], np.asarray(sim.x), rtol=0, atol=1e-12)
+
+
+def test_a_failing_side_is_one_error():
+    bad = RunSpec("landing_l1_ge", steps=5, horizon=20, overrides={"no_such_setting": 1})
+    with pytest.raises(RuntimeError, match="no_such_setting"):
+        run(bad, "local")
+
+
+# --- quadjax realtime -----------------------------------------------------------------------
+
+
+def test_cli_bad_input_is_one_line(tmp_path, capsys):
+    from quadjax.cli import main
+
+    cases = [
+        (["--domain", "300", "--transport", "dds"], "domain id"),
+        (["--rate", "0"], "--rate"),
+        (["--timestep", "0.003"], "whole number"),
+        (["--duration", "0"], "--duration"),
+    ]
+    for extra, text in cases:
+        assert main(["realtime", "landing_l1_ge", "--out", str(tmp_path / "x"), *extra]) == 2
+        assert text in capsys.readouterr().err
+    assert main(["realtime", "compare", str(tmp_path)]) == 2
+    assert "no quadjax realtime run" in capsys.readouterr().err
+    assert main(["realtime", "landing_l1_ge", "--set", "cooperative=true",
+                 "--out", str(tmp_path / "y"), "--transport", "pipe"]) == 2
+    assert not (tmp_path / "x").exists()
+
+
+def test_cli_without_cyclonedds_names_the_extra(tmp_path, capsys, monkeypatch):
+    def missing():
+        raise ImportError("the DDS transport needs Eclipse Cyclone DDS: pip install "
+                          "'quadjax[realtime]' (or run with --transport pipe)")
+
+    monkeypatch.setattr(tr, "require_cyclonedds", missing)
+    from quadjax.cli import main
+
+    assert main(["realtime", "landing_l1_ge", "--out", str(tmp_path / "x")]) == 2
+    assert "quadjax[realtime]" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_cli_run_and_compare(tmp_path, capsys):
+    from quadjax.cli import main
+
+    out = tmp_path / "rt"
+    args = ["realtime", "landing_l1_ge", "--mission", "hover_above", "--duration", "0.6",
+            "--horizon", "20", "--transport", "pipe", "--out", str(out), "--quiet"]
+    assert main(args) == 0
+    for name in ("timing.md", "timing.npz", "latency.png", "metrics.json", "trajectories.npz",
+                 "run.json"):
+        assert (out / name).is_file(), name
+    assert "end to end" in capsys.readouterr().out
+    assert main(["realtime", "compare", str(out), "--quiet"]) == 0
+    text = (out / "compare.md").read_text()
+    assert "realtime vs replay" in text
+    import json
+
+    diff = json.loads((out / "compare.json").read_text())["differences"]
+    assert diff["realtime vs replay"][0] < 1e-9
+
+
+def test_plant_status_code_of_divergence_is_the_runners():
+    from quadjax.plant import STATUS
+    from quadjax.realtime import runner
+
+    assert STATUS.names.index("diverged") == runner._DIVERGED
+    assert os.path.basename(runner.__file__) == "runner.py"
