@@ -1,6 +1,6 @@
 """``quadjax.Controller`` stepped as a robot's loop would (a timing, not a test).
 
-``python benchmarks/bench_controller.py [--steps 2000] [--horizon 100] [--paced]``
+``python benchmarks/bench_controller.py [--steps 2000] [--horizon 100] [--paced] [--split]``
 
 Builds the controller of ``landing_l1_ge`` (float64, N = 100, one RTI a step: the closed loop's
 solver), replays the measurements of a ``simulate`` run of the same scenario into it, and prints:
@@ -10,7 +10,9 @@ solver), replays the measurements of a ``simulate`` run of the same scenario int
 * per-step latency (measurement in, command out: the whole step, the RTI and the L1) median, p99
   and max over ``--steps`` calls, and the calls that took longer than the 10 ms period;
 * ``--paced``: the same with each call started on a 100 Hz wall clock (``time.sleep`` to the next
-  tick), as a real loop runs it; the baseline is the unpaced run in the same process.
+  tick), as a real loop runs it; the baseline is the unpaced run in the same process;
+* ``--split``: the split real-time iteration's feedback phase (measurement in, command out) and
+  its preparation phase (after the command), each timed.
 
 The baseline for the ratio is the hand-built step of the issue this object replaced: the
 unbatched ``simulate`` of the same scenario, per control step (its wall time / steps), run in the
@@ -37,6 +39,9 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--horizon", type=int, default=100)
     ap.add_argument("--paced", action="store_true", help="also run on a 100 Hz wall clock")
+    ap.add_argument("--split", action="store_true",
+                    help="also the split real-time iteration (SimConfig(rti_split=True)): its "
+                    "feedback and preparation phases")
     args = ap.parse_args(argv)
     steps = args.steps
     cfg = qj.SimConfig(steps=min(steps, 1000), horizon=args.horizon)
@@ -52,7 +57,7 @@ def main(argv=None) -> int:
     xs = np.asarray(tr.x_measured)
     decks = np.asarray(jax.vmap(lambda t: ugv_position(t, sc.env))(np.arange(cfg.steps) * 0.01))
 
-    def run(paced):
+    def run(ctl, paced, xs=xs):
         ctl.reset()
         tick = time.perf_counter()
         for k in range(steps):
@@ -60,16 +65,36 @@ def main(argv=None) -> int:
                 tick += ctl.ts
                 time.sleep(max(0.0, tick - time.perf_counter()))
             j = k % cfg.steps
-            ctl.step(xs[j], decks[j], 0.01 * k)
+            if ctl.split:  # the command, then the preparation (as a robot's loop, after sending)
+                ctl.feedback(xs[j], decks[j], 0.01 * k)
+                ctl.prepare()
+            else:
+                ctl.step(xs[j], decks[j], 0.01 * k)
         return ctl.latency(), ctl.stats["misses"]
 
-    rows = [("unpaced", *run(False))]
+    rows = [("joint step, unpaced", *run(ctl, False))]
     if args.paced:
-        rows.append(("paced 100 Hz", *run(True)))
+        rows.append(("joint step, paced 100 Hz", *run(ctl, True)))
+    if args.split:
+        split_cfg = qj.SimConfig(steps=cfg.steps, horizon=args.horizon, rti_split=True)
+        t0 = time.perf_counter()
+        sctl = qj.Controller(sc, split_cfg)
+        split_startup = time.perf_counter() - t0
+        sxs = np.asarray(qj.simulate(sc, split_cfg).x_measured)
+        for paced in (False, True) if args.paced else (False,):
+            lat, misses = run(sctl, paced, sxs)
+            prep = np.asarray(sctl.stats["prepare_s"])
+            label = "paced 100 Hz" if paced else "unpaced"
+            rows.append((f"split: feedback phase, {label}", lat, misses))
+            rows.append((f"split: preparation phase, {label}",
+                         dict(median=float(np.median(prep)), p99=float(np.percentile(prep, 99)),
+                              max=float(prep.max())), int((prep > sctl.ts).sum())))
     cpu = provenance()["cpu"]
     print(f"quadjax.Controller, landing_l1_ge, N = {args.horizon}, float64, {steps} steps, {cpu}")
     print(f"start-up (compile + initial solve): {startup:.2f} s; simulate per control step "
           f"(the whole loop, baseline): {per_step_sim * 1e3:.3f} ms")
+    if args.split:
+        print(f"start-up of the split controller: {split_startup:.2f} s")
     print("| run | median (ms) | p99 (ms) | max (ms) | calls over 10 ms | median / simulate's step |")
     print("|---|---|---|---|---|---|")
     for name, lat, misses in rows:

@@ -48,23 +48,26 @@ def main(argv=None) -> int:
     sim = qj.simulate(sc, config)
     ctl = qj.Controller(sc, config)
     lat = []
+    xs = np.asarray(sim.x_measured)
+    decks = np.asarray(jax.vmap(lambda t: ugv_position(t, sc.env))(np.arange(steps) * 0.01))
     for k in range(min(steps, 2000)):
-        deck = np.asarray(ugv_position(k * 0.01, sc.env))
         t0 = time.perf_counter()
-        ctl.step(np.asarray(sim.x_measured[k]), deck, k * 0.01)
+        ctl.feedback(xs[k], decks[k], k * 0.01)
         lat.append(time.perf_counter() - t0)
+        ctl.prepare()
     base = float(np.median(lat))
     prov = provenance()
     print(f"machine: {prov['cpu']} ({prov['cpu_count']} cores), {prov['platform']}, jax "
           f"{prov['jax_version']}, git {prov['git_commit']}")
-    print(f"baseline: Controller.step back to back, median {base * 1e3:.3f} ms, p99 "
+    print(f"baseline: the split Controller's feedback phase back to back (its preparation run "
+          f"after each), median {base * 1e3:.3f} ms, p99 "
           f"{np.percentile(lat, 99) * 1e3:.3f} ms ({len(lat)} steps)")
     m_sim = to_records(["sim"], jax.tree.map(lambda a: np.asarray(a)[None], sim), 0.01)["sim"]
-    print(f"lock-step twin (simulate): outcome {m_sim['outcome']}, landing time "
-          f"{m_sim['landing_time_s']} s")
+    print(f"lock-step twin (simulate): outcome {m_sim['outcome']}, touchdown time "
+          f"{m_sim['touchdown_time_s']} s")
     print("| plant | transport | compute ms (median / p99 / max) | state transport | command "
           "transport | end to end | missed | overruns | longest stall ms | start-up s | "
-          "outcome | landing time s | end-to-end / baseline |")
+          "outcome | touchdown time s | end-to-end / baseline |")
     print("|---" * 13 + "|")
     for plant in args.plant:
         for transport in args.transport:
@@ -73,7 +76,7 @@ def main(argv=None) -> int:
             s = timing_summary(out["plant"], out["controller"], 0.01)
             tr = trajectory(sc, steps, out["plant"], out["controller"])
             m = to_records(["rt"], jax.tree.map(lambda a: np.asarray(a)[None], tr), 0.01)["rt"]
-            landing = m["landing_time_s"]
+            landing = m["touchdown_time_s"]
             print(f"| {plant} | {transport} | {_ms(s['compute'])} | {_ms(s['state_transport'])} | "
                   f"{_ms(s['command_transport'])} | {_ms(s['end_to_end'])} | "
                   f"{s['missed']} / {s['steps']} | {s['overruns']} | "

@@ -37,7 +37,15 @@ from .environment import (
 )
 from .l1 import L1Params, L1State, l1_control, l1_init, l1_predict
 from .model import DisturbedModel, QuadrotorModel
-from .nmpc import NMPCParams, NMPCState, nmpc_control, nmpc_init
+from .nmpc import (
+    NMPCParams,
+    NMPCState,
+    nmpc_control,
+    nmpc_control_feedback,
+    nmpc_control_prepare,
+    nmpc_init,
+    nmpc_prepare_at,
+)
 from .ocp import SolverConfig
 from .options import check as check_options
 from .options import option, options
@@ -107,7 +115,10 @@ class SimConfig(eqx.Module):
     steps; 0: never) and max_delay (the longest ``Environment.measurement_delay``, in control
     steps, the loop can hold: the length of the measurement ring buffer; :func:`simulate` and
     :func:`simulate_batch` raise it to the scenarios' largest delay, and a traced delay is clamped
-    to ``[0, max_delay]``).
+    to ``[0, max_delay]``) and rti_split (each control step's real-time iteration split as
+    acados' ``rti_phase``: the command from the feedback law prepared at the previous step,
+    :func:`quadjax.nmpc.nmpc_feedback`, then the next law prepared from the predicted next state,
+    :func:`quadjax.nmpc.nmpc_prepare`; off: the thesis' loop, solved from each measurement).
 
     solver: the NMPC's :class:`quadjax.SolverConfig` (default :data:`LOOP_SOLVER`: one real-time
     iteration per step, ``linearize="auto"``, which takes ``"stages"``, except for batches of
@@ -125,10 +136,13 @@ class SimConfig(eqx.Module):
     progress_every: int = option(0, "control steps between progress reports (0: none)", low=0)
     max_delay: int = option(0, "the longest measurement delay the loop holds (control steps)",
                             low=0)
+    rti_split: bool = option(False, "the real-time iteration split into a feedback phase at the "
+                             "measurement and a preparation phase after the command")
     solver: SolverConfig = eqx.field(static=True, default=LOOP_SOLVER)
 
     def __init__(self, steps=1000, l1_substeps=1, plant_substeps=1, init_iters=40,
-                 progress_every=0, max_delay=0, solver=LOOP_SOLVER, **shorthands):
+                 progress_every=0, max_delay=0, rti_split=False, solver=LOOP_SOLVER,
+                 **shorthands):
         unknown = sorted(set(shorthands) - set(SOLVER_SHORTHANDS))
         if unknown:
             raise TypeError(
@@ -145,6 +159,7 @@ class SimConfig(eqx.Module):
         self.init_iters = init_iters
         self.progress_every = progress_every
         self.max_delay = max_delay
+        self.rti_split = rti_split
         self.solver = solver
 
     def __check_init__(self):
@@ -492,21 +507,59 @@ def fly_control_step(sc: Scenario, config: SimConfig, env: Environment, v: Vehic
     return v, (u_l1s[-1], u_sats[-1], thrusts[-1])
 
 
-def control_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref):
-    """The NMPC's control step ``k`` towards ``p_ref`` (3,): the measurement (predicted over the
-    delay by a delay-aware controller; the offset-free NMPC's force updated from the L1), then
-    :func:`quadjax.nmpc.nmpc_control`. Returns ``(u_mpc (4,), NMPCState, result)``."""
+def _controller_view(sc: Scenario, config: SimConfig, state: LoopState, k):
+    """``(x_now, NMPCState, NMPCParams)``: the measurement (predicted over the delay by a
+    delay-aware controller) and the NMPC's memory and parameters with the offset-free NMPC's force
+    updated from the L1."""
     v, nm = state.vehicle, state.nmpc
     _, _, aware = _delay_line(sc, config)
     x_now = over_the_delay(sc, config, v.y, v.buf, k * config.l1_substeps) if aware else v.y
-    nmpc = sc.nmpc
-    if isinstance(nmpc.prediction_model, DisturbedModel):
+    if isinstance(sc.nmpc.prediction_model, DisturbedModel):
         # the L1's unmatched force, filtered, as a known force of the prediction
         nm = eqx.tree_at(lambda s: s.disturbance, nm, _unmatched_force(sc, nm.disturbance, v.l1,
                                                                          v.y))
-        nmpc = eqx.tree_at(lambda p: p.prediction_model.force, nmpc, nm.disturbance)
-    return nmpc_control(nm, x_now, p_ref, nmpc, sc.model, sc.ts, config.solver,
-                        x_fallback=sc.x0)
+    return x_now, nm, _prediction_params(sc, nm)
+
+
+def _prediction_params(sc: Scenario, nm: NMPCState):
+    """The NMPC's parameters, the offset-free NMPC's known force from its memory."""
+    if isinstance(sc.nmpc.prediction_model, DisturbedModel):
+        return eqx.tree_at(lambda p: p.prediction_model.force, sc.nmpc, nm.disturbance)
+    return sc.nmpc
+
+
+def control_feedback(sc: Scenario, config: SimConfig, state: LoopState, k):
+    """The feedback phase of a split control step ``k`` (``config.rti_split``): the command from
+    the law prepared at the previous step (:func:`quadjax.nmpc.nmpc_control_feedback`). Returns
+    ``(u_mpc (4,), pending)``, ``pending`` what :func:`control_prepare` needs besides the
+    controller's memory (``(x_meas, u, ok, disturbance)``, small: a robot's loop carries it
+    between the two phases)."""
+    x_now, nm, _ = _controller_view(sc, config, state, k)
+    u, ok, x_meas = nmpc_control_feedback(nm, x_now, sc.model, x_fallback=sc.x0)
+    return u, (x_meas, u, ok, nm.disturbance)
+
+
+def control_prepare(sc: Scenario, config: SimConfig, nm: NMPCState, pending, p_ref):
+    """The preparation phase of a split control step after its command went out: the next
+    feedback law (:func:`quadjax.nmpc.nmpc_control_prepare`) from the memory ``nm`` of the step
+    towards its ``p_ref`` (3,) extrapolated one step. Returns ``(NMPCState, result)``."""
+    x_meas, u, ok, disturbance = pending
+    nm = eqx.tree_at(lambda s: s.disturbance, nm, disturbance, is_leaf=lambda a: a is None)
+    return nmpc_control_prepare(nm, x_meas, u, ok, p_ref, _prediction_params(sc, nm), sc.model,
+                                sc.ts, config.solver)
+
+
+def control_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref):
+    """The NMPC's control step ``k`` towards ``p_ref`` (3,): the measurement (predicted over the
+    delay by a delay-aware controller; the offset-free NMPC's force updated from the L1), then
+    :func:`quadjax.nmpc.nmpc_control` (with ``config.rti_split``: :func:`control_feedback`, then
+    :func:`control_prepare`). Returns ``(u_mpc (4,), NMPCState, result)``."""
+    if config.rti_split:
+        u, pending = control_feedback(sc, config, state, k)
+        nm_next, result = control_prepare(sc, config, state.nmpc, pending, p_ref)
+        return u, nm_next, result
+    x_now, nm, nmpc = _controller_view(sc, config, state, k)
+    return nmpc_control(nm, x_now, p_ref, nmpc, sc.model, sc.ts, config.solver, x_fallback=sc.x0)
 
 
 def loop_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref=None, env=None):
@@ -600,6 +653,8 @@ def loop_init(sc: Scenario, config: SimConfig, p_ref0=None) -> LoopState:
         if p_ref0 is None:
             p_ref0 = landing_target(jnp.zeros((), dtype), sc.env, sc.landing_height)
         nm0 = nmpc_init(sc.x0, p_ref0, sc.nmpc, sc.model, sc.ts, solver_cfg, config.init_iters)
+        if config.rti_split:  # the first feedback law: an iteration from the start
+            nm0, _ = nmpc_prepare_at(nm0, sc.x0, p_ref0, sc.nmpc, sc.model, sc.ts, solver_cfg)
     if isinstance(sc.nmpc.prediction_model, DisturbedModel):
         nm0 = eqx.tree_at(lambda s: s.disturbance, nm0, jnp.zeros(3, dtype),
                           is_leaf=lambda a: a is None)
@@ -760,6 +815,9 @@ def _check_arguments(where, scenario, config):
             f"{where}: config is a {type(config).__name__}, not a SimConfig "
             f"(quadjax.SimConfig(steps=..., horizon=...))"
         )
+    if config.rti_split and scenario.ugv0 is not None:
+        raise ValueError(f"{where}: rti_split = True with a cooperative scenario: the joint "
+                         f"NMPC of the quadrotor and the UGV has no split iteration yet")
 
 
 def simulate_batch(

@@ -33,12 +33,15 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
 from .closed_loop import (
     LoopState,
     Scenario,
     SimConfig,
     VehicleState,
+    control_feedback,
+    control_prepare,
     control_step,
     fit_delay,
     freeze_l1,
@@ -48,9 +51,14 @@ from .closed_loop import (
     mission_command,
     touchdown_command,
 )
+from .params import hover_thrust
+from .rotations import quat_to_rpy
 from .touchdown import PHASES
 
-__all__ = ["Controller", "ControllerState", "check_supported"]
+__all__ = ["Controller", "ControllerState", "Pending", "attitude_setpoint", "check_supported"]
+
+#: what :meth:`Controller.step` returns: the four rotor thrusts, or the firmware's setpoint
+OUTPUTS = ("thrusts", "attitude")
 
 #: the compiled (init, step) programs by scenario structure, array shapes and config
 _COMPILED: dict = {}
@@ -76,28 +84,101 @@ def _init(sc: Scenario, config: SimConfig) -> ControllerState:
     return ControllerState(s.nmpc, v.l1, v.buf, jnp.zeros((), jnp.int32), s.mission)
 
 
+def _mission(sc: Scenario, cs: ControllerState, y, deck):
+    """``(mission state, p_ref, override)`` of the step: the touchdown mission's phase and
+    reference from the measurement and the deck's report, else the thesis' target above the
+    deck."""
+    k, ms = cs.k, cs.mission
+    if ms is None:
+        return None, deck + jnp.array([0.0, 0.0, 1.0], dtype=deck.dtype) * sc.landing_height, None
+    # the deck's velocity is the difference of its reports: none before the second
+    ms = eqx.tree_at(lambda m: m.deck_prev, ms, jnp.where(k == 0, deck, ms.deck_prev))
+    return touchdown_command(sc, ms, y, k, deck)
+
+
+def _view(cs: ControllerState, y):
+    # the loop's own state at the control instant, less the plant (the controller never reads it)
+    return LoopState(VehicleState(x=y, l1=cs.l1, flight=None, rotors=None, y=y, buf=cs.buf),
+                     cs.nmpc)
+
+
+def _command(sc, config, cs, y, u_mpc, override):
+    """The L1's input added and the mission's say: ``(l1 state, u_l1, u_sat)``."""
+    l1s, u_l1, u_sat, _ = l1_command(sc, config, cs.l1, y, u_mpc)
+    u_l1, u_sat, _ = mission_command(sc, cs.l1, u_mpc, u_l1, u_sat, u_sat, override)
+    return l1s, u_l1, u_sat
+
+
+def _after(sc, config, cs, y, u_mpc, u_sat, l1s, override, nm_next, ms):
+    """The controller's memory after the command went out: the L1's predictor stepped with it."""
+    l1s, buf = l1_update(sc, config, l1s, y, u_sat, u_mpc, cs.buf, cs.k * config.l1_substeps)
+    l1s = freeze_l1(l1s, cs.l1, override)
+    return ControllerState(nm_next, l1s, buf, cs.k + 1, ms)
+
+
+def attitude_setpoint(sc: Scenario, cs: ControllerState, y, u_mpc, u_sat):
+    """The setpoint a Crazyflie's firmware takes instead of four thrusts, from the plan one step
+    ahead (as crazyflie_nmpc sends it): ``[roll, pitch, yaw]`` (deg, ZYX Euler angles of the
+    attitude the prediction model reaches one period after ``y`` under the NMPC's command, world
+    frame z up, body frame x forward, z up), ``[p, q, r]`` (deg/s, the body rates it reaches) and
+    the collective thrust (N, the sum of the four rotor commands ``u_sat`` sent now), (7,)."""
+    model = sc.nmpc.prediction_model
+    aug = y if model.state_dim == 13 else jnp.concatenate([y, cs.nmpc.model_states])
+    nxt = model.step(aug, u_mpc, sc.model, sc.ts)
+    deg = 180.0 / jnp.pi
+    return jnp.concatenate([quat_to_rpy(nxt[3:7]) * deg, nxt[10:13] * deg,
+                            jnp.sum(u_sat)[None]]).astype(y.dtype)
+
+
+def _zeros(shapes):
+    """Arrays of zeros of a pytree of ``jax.ShapeDtypeStruct`` (to build ``ravel_pytree``'s
+    unravel function of a structure without computing it)."""
+    return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+
+def _phase(ms):
+    return jnp.zeros((), jnp.int32) if ms is None else ms.phase
+
+
 def _step(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck):
     """One control period: ``(u_sat (4,), u_mpc (4,), u_l1 (4,), result, phase, p_ref (3,), next
     state)``."""
-    k = cs.k
-    ms, override = cs.mission, None
-    if ms is not None:
-        # the deck's velocity is the difference of its reports: none before the second
-        ms = eqx.tree_at(lambda m: m.deck_prev, ms, jnp.where(k == 0, deck, ms.deck_prev))
-        ms, p_ref, override = touchdown_command(sc, ms, y, k, deck)
-    else:
-        p_ref = deck + jnp.array([0.0, 0.0, 1.0], dtype=deck.dtype) * sc.landing_height
-    # the loop's own state at the control instant, less the plant (the controller never reads it)
-    v = VehicleState(x=y, l1=cs.l1, flight=None, rotors=None, y=y, buf=cs.buf)
-    u_mpc, nm_next, result = control_step(sc, config, LoopState(v, cs.nmpc), k, p_ref)
-    i = k * config.l1_substeps
-    l1s, u_l1, u_sat, _ = l1_command(sc, config, cs.l1, y, u_mpc)
-    u_l1, u_sat, _ = mission_command(sc, cs.l1, u_mpc, u_l1, u_sat, u_sat, override)
-    l1s, buf = l1_update(sc, config, l1s, y, u_sat, u_mpc, cs.buf, i)
-    l1s = freeze_l1(l1s, cs.l1, override)
-    phase = jnp.zeros((), jnp.int32) if ms is None else ms.phase
-    return (u_sat, u_mpc, u_l1, result, phase, p_ref,
-            ControllerState(nm_next, l1s, buf, k + 1, ms))
+    ms, p_ref, override = _mission(sc, cs, y, deck)
+    u_mpc, nm_next, result = control_step(sc, config, _view(cs, y), cs.k, p_ref)
+    l1s, u_l1, u_sat = _command(sc, config, cs, y, u_mpc, override)
+    return (u_sat, u_mpc, u_l1, result, _phase(ms), p_ref,
+            _after(sc, config, cs, y, u_mpc, u_sat, l1s, override, nm_next, ms))
+
+
+class Pending(eqx.Module):
+    """What a split step's feedback phase leaves for its preparation phase: the NMPC's part
+    (:func:`quadjax.closed_loop.control_feedback`), the measurement, the commands, the L1's state
+    after the command, the mission's state, reference and override."""
+
+    nmpc: tuple
+    y: jax.Array
+    u_mpc: jax.Array
+    u_sat: jax.Array
+    l1: object
+    mission: object
+    p_ref: jax.Array
+    override: object
+
+
+def _feedback(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck):
+    """The feedback phase of a split period: ``(u_sat, u_mpc, u_l1, phase, p_ref, Pending)``."""
+    ms, p_ref, override = _mission(sc, cs, y, deck)
+    u_mpc, nmpc_part = control_feedback(sc, config, _view(cs, y), cs.k)
+    l1s, u_l1, u_sat = _command(sc, config, cs, y, u_mpc, override)
+    return (u_sat, u_mpc, u_l1, _phase(ms), p_ref,
+            Pending(nmpc_part, y, u_mpc, u_sat, l1s, ms, p_ref, override))
+
+
+def _prepare(sc: Scenario, config: SimConfig, cs: ControllerState, p: Pending):
+    """The preparation phase of a split period: ``(result, next state)``."""
+    nm_next, result = control_prepare(sc, config, cs.nmpc, p.nmpc, p.p_ref)
+    return result, _after(sc, config, cs, p.y, p.u_mpc, p.u_sat, p.l1, p.override, nm_next,
+                          p.mission)
 
 
 def check_supported(scenario: Scenario, config: SimConfig = SimConfig()) -> None:
@@ -127,24 +208,35 @@ class Controller:
       scenario: a :class:`quadjax.Scenario` (``quadjax.scenario(name, ...)``): its controller
         (``model``, ``nmpc``, ``l1``, ``ts``, ``landing_height``) is what runs; its start ``x0`` is
         the default of :meth:`reset` (and the solver's fallback).
-      config: the :class:`quadjax.SimConfig` whose solver options, ``init_iters`` and
-        ``max_delay`` apply (``steps`` is not used: the object runs until you stop calling it).
+      config: the :class:`quadjax.SimConfig` whose solver options, ``init_iters``,
+        ``max_delay`` and ``rti_split`` apply (``steps`` is not used: the object runs until you
+        stop calling it). With ``rti_split=True`` a period is :meth:`feedback` (the command) then
+        :meth:`prepare` (the next law, after the command is sent).
+      output: what :meth:`step` returns: ``"thrusts"`` (default, the four rotor thrusts, N) or
+        ``"attitude"`` (the firmware's setpoint, :func:`attitude_setpoint`: roll, pitch, yaw
+        (deg), body rates (deg/s), collective thrust (N)).
 
     Attributes:
       ts: the control period (s).
-      stats: per-call latencies (``"latency_s"``, a list), ``"calls"``, ``"misses"`` (calls whose
-        compute took longer than ``ts``), ``"held"`` (measurements refused), ``"compile_s"``.
+      stats: per-call latencies (``"latency_s"``, a list: measurement in to command out),
+        ``"feedback_s"`` / ``"prepare_s"`` (a split controller's phases), ``"calls"``,
+        ``"misses"`` (calls whose compute took longer than ``ts``), ``"held"`` (measurements
+        refused), ``"compile_s"``.
       last: the last step's parts as NumPy (``u_nmpc``, ``u_l1``, ``u``, ``result`` code,
         ``phase``: the touchdown mission's, ``"approach"`` for the thesis' landing; ``p_ref``,
-        the reference position the NMPC tracked).
+        the reference position the NMPC tracked; ``attitude``, the firmware's setpoint).
 
     Raises:
       TypeError: a scenario or config of another type.
       ValueError: a scenario the object cannot run (cooperative, a fleet, ``l1_substeps > 1``).
     """
 
-    def __init__(self, scenario: Scenario, config: SimConfig = SimConfig()):
+    def __init__(self, scenario: Scenario, config: SimConfig = SimConfig(),
+                 output: str = "thrusts"):
         check_supported(scenario, config)
+        if output not in OUTPUTS:
+            raise ValueError(f"Controller: output = {output!r}: one of {OUTPUTS}")
+        self.output = output
         self.scenario = scenario
         self.config = fit_delay(config, scenario.env.measurement_delay).resolve(
             scenario.nmpc.prediction_model, scenario.x0.dtype
@@ -152,22 +244,29 @@ class Controller:
         self.ts = float(scenario.ts)
         self.dtype = scenario.x0.dtype
         t0 = time.perf_counter()
-        # the scenario's arrays are arguments of the two compiled programs (so reset(x0) and a
-        # new measurement never recompile), its structure and the config their constants
+        # the scenario's arrays are arguments of the compiled programs (so reset(x0) and a new
+        # measurement never recompile), its structure and the config their constants. The
+        # arrays, the controller's memory and what a split step's feedback leaves for its
+        # preparation each cross a program's boundary as one flat vector (ravel_pytree): a
+        # pytree of modules costs a Python flatten on every call (0.3 ms a call measured)
         arrays, static = eqx.partition(scenario, eqx.is_array)
         cfg = self.config
-        self._arrays = arrays
+        flat_arrays, unravel_arrays = ravel_pytree(arrays)
 
-        def init(arrays):
-            return _init(eqx.combine(arrays, static), cfg)
+        def sc_of(flat):
+            return eqx.combine(unravel_arrays(flat), static)
 
-        def step(arrays, cs, y, deck):
+        def pack(sc, cs, y, u_sat, u_mpc, u_l1, result, phase, p_ref):
             # the command and its parts packed into one array: one transfer per call
-            u_sat, u_mpc, u_l1, result, phase, p_ref, nxt = _step(eqx.combine(arrays, static),
-                                                                  cfg, cs, y, deck)
             parts = [u_sat, u_mpc, u_l1, result.astype(u_sat.dtype)[None],
-                     phase.astype(u_sat.dtype)[None], p_ref.astype(u_sat.dtype)]
-            return jnp.concatenate(parts), nxt
+                     phase.astype(u_sat.dtype)[None], p_ref.astype(u_sat.dtype),
+                     attitude_setpoint(sc, cs, y, u_mpc, u_sat)]
+            return jnp.concatenate(parts)
+
+        def feedback(sc, cs, y, deck):
+            u_sat, u_mpc, u_l1, phase, p_ref, pending = _feedback(sc, cfg, cs, y, deck)
+            return pack(sc, cs, y, u_sat, u_mpc, u_l1, jnp.zeros((), jnp.int32), phase,
+                        p_ref), pending
 
         # a scenario of the same structure and shapes reuses the programs (another vehicle of a
         # Monte-Carlo set, another world for the same controller): they take the arrays
@@ -178,22 +277,65 @@ class Controller:
             compiled = _COMPILED.get(key)
         except TypeError:  # an unhashable constant: compile for this object alone
             key, compiled = None, None
+        y0, d0 = jnp.asarray(scenario.x0), jnp.zeros(3, self.dtype)
         if compiled is None:
-            init_c = jax.jit(init).lower(arrays).compile()
-            state = init_c(arrays)
-            step_c = (
-                jax.jit(step, donate_argnums=1)  # the memory is replaced every period
-                .lower(arrays, state, jnp.asarray(scenario.x0), jnp.zeros(3, self.dtype))
-                .compile()
-            )
-            compiled = (init_c, step_c)
+            _, unravel_state = ravel_pytree(_zeros(jax.eval_shape(
+                lambda f: _init(sc_of(f), cfg), flat_arrays)))
+
+            def init(fa):
+                return ravel_pytree(_init(sc_of(fa), cfg))[0]
+
+            init_c = jax.jit(init).lower(flat_arrays).compile()
+            flat_state = init_c(flat_arrays)
+            if cfg.rti_split:
+                flat_pending, unravel_pending = ravel_pytree(_zeros(jax.eval_shape(
+                    lambda fa, fs: feedback(sc_of(fa), unravel_state(fs), y0, d0)[1],
+                    flat_arrays, flat_state)))
+
+                def prepare(fa, fs, fp):
+                    result, nxt = _prepare(sc_of(fa), cfg, unravel_state(fs),
+                                           unravel_pending(fp))
+                    return result, ravel_pytree(nxt)[0]
+
+                step_c = (jax.jit(prepare, donate_argnums=1)
+                          .lower(flat_arrays, flat_state, flat_pending).compile())
+            else:
+                def step(fa, fs, y, deck):
+                    sc, cs = sc_of(fa), unravel_state(fs)
+                    u_sat, u_mpc, u_l1, result, phase, p_ref, nxt = _step(sc, cfg, cs, y, deck)
+                    return (pack(sc, cs, y, u_sat, u_mpc, u_l1, result, phase, p_ref),
+                            ravel_pytree(nxt)[0])
+
+                step_c = (
+                    jax.jit(step, donate_argnums=1)  # the memory is replaced every period
+                    .lower(flat_arrays, flat_state, y0, d0)
+                    .compile()
+                )
+            compiled = (init_c, step_c, unravel_state)
             if key is not None:
                 _COMPILED[key] = compiled
-        self._init, self._step = compiled
-        self._state = self._init(arrays)
-        self._initial = self._state
-        self._state = jax.tree.map(jnp.copy, self._initial)  # the step donates its memory
-        self.stats = dict(latency_s=[], calls=0, misses=0, held=0,
+        self._init, program, self._unravel = compiled
+        self.split = cfg.rti_split
+        self._arrays, self._unravel_arrays = flat_arrays, unravel_arrays
+        self._step = self._prepare = self._feedback = None
+        if self.split:
+            self._prepare = program
+            # the feedback phase's program is this object's own: the scenario's numbers are its
+            # constants (folded by XLA: a quarter of the time of the same program taking them)
+            unravel_state = self._unravel
+
+            def feedback_flat(fs, y, deck):
+                packed, pending = feedback(sc_of(flat_arrays), unravel_state(fs), y, deck)
+                return packed, ravel_pytree(pending)[0]
+
+            self._feedback = (jax.jit(feedback_flat)
+                              .lower(self._init(flat_arrays), y0, d0).compile())
+        else:
+            self._step = program
+        self._pending = None
+        self._initial = self._init(flat_arrays)
+        self._state = jnp.copy(self._initial)  # the step donates its memory
+        self.stats = dict(latency_s=[], feedback_s=[], prepare_s=[], calls=0, misses=0, held=0,
                           compile_s=time.perf_counter() - t0)
         self.last = None
         self.t = None
@@ -202,14 +344,17 @@ class Controller:
         """Start a new run: the controller's memory from a converged solve at ``x0`` (default: the
         scenario's start; compiled, so no recompilation), the statistics cleared."""
         if x0 is None:
-            self._state = jax.tree.map(jnp.copy, self._initial)
+            self._state = jnp.copy(self._initial)
         else:
             x0 = self._measurement(x0, "reset: x0")
             if x0 is None:
                 raise ValueError("Controller.reset: x0 has a NaN or an infinity")
-            self._state = self._init(eqx.tree_at(lambda s: s.x0, self._arrays, jnp.asarray(x0)))
-        self.stats.update(latency_s=[], calls=0, misses=0, held=0)
+            arrays = eqx.tree_at(lambda s: s.x0, self._unravel_arrays(self._arrays),
+                                 jnp.asarray(x0))
+            self._state = self._init(ravel_pytree(arrays)[0])
+        self.stats.update(latency_s=[], feedback_s=[], prepare_s=[], calls=0, misses=0, held=0)
         self.last = None
+        self._pending = None
         self.t = float(t0)
 
     def _measurement(self, x, what):
@@ -221,49 +366,112 @@ class Controller:
                              f"(3)]")
         return a if np.all(np.isfinite(a)) else None
 
-    def step(self, x, deck, t: float | None = None) -> np.ndarray:
-        """The rotor thrusts (4,) (N, after saturation) for the measured state ``x`` (13,) and the
-        deck's position ``deck`` (3,) at time ``t`` (s; recorded, the step index is the object's
-        own count). A non-finite ``x`` or ``deck`` is held: the plan's input for this instant is
-        returned and nothing is solved."""
-        t_start = time.perf_counter()
-        y = self._measurement(x, "step: x")
+    def _inputs(self, x, deck, what):
+        y = self._measurement(x, f"{what}: x")
         d = np.asarray(deck, dtype=self.dtype)
         if d.shape != (3,):
-            raise ValueError(f"Controller.step: deck has shape {d.shape}, not (3,): the platform "
-                             f"centre's world position (m)")
-        if y is None or not np.all(np.isfinite(d)):
-            self.stats["held"] += 1
-            u = self.plan_input()
-        else:
-            packed, self._state = self._step(self._arrays, self._state, y, d)
-            out = np.asarray(packed)
-            u = out[0:4]
-            self.last = dict(u=u, u_nmpc=out[4:8], u_l1=out[8:12], result=int(out[12]),
-                             phase=PHASES[int(out[13])], p_ref=out[14:17])
+            raise ValueError(f"Controller.{what}: deck has shape {d.shape}, not (3,): the "
+                             f"platform centre's world position (m)")
+        return (None, d) if y is None or not np.all(np.isfinite(d)) else (y, d)
+
+    def _unpack(self, packed):
+        out = np.asarray(packed)
+        u = out[0:4]
+        self.last = dict(u=u, u_nmpc=out[4:8], u_l1=out[8:12], result=int(out[12]),
+                         phase=PHASES[int(out[13])], p_ref=out[14:17], attitude=out[17:24])
+        return out[17:24] if self.output == "attitude" else u
+
+    def _account(self, t_start, t):
         dt = time.perf_counter() - t_start
         self.stats["latency_s"].append(dt)
         self.stats["calls"] += 1
         self.stats["misses"] += dt > self.ts
         self.t = None if t is None else float(t)
+
+    def step(self, x, deck, t: float | None = None) -> np.ndarray:
+        """The rotor thrusts (4,) (N, after saturation) for the measured state ``x`` (13,) and the
+        deck's position ``deck`` (3,) at time ``t`` (s; recorded, the step index is the object's
+        own count). A non-finite ``x`` or ``deck`` is held: the plan's input for this instant is
+        returned and nothing is solved. With ``config.rti_split``: :meth:`feedback`, then
+        :meth:`prepare` (a robot's loop calls the two itself, sending the command between)."""
+        t_start = time.perf_counter()
+        if self.split:
+            u = self.feedback(x, deck, t, _account=False)
+            self.prepare()
+        else:
+            y, d = self._inputs(x, deck, "step")
+            if y is None:
+                u = self._held()
+            else:
+                packed, self._state = self._step(self._arrays, self._state, y, d)
+                u = self._unpack(packed)
+        self._account(t_start, t)
         return u
+
+    def feedback(self, x, deck, t: float | None = None, _account: bool = True) -> np.ndarray:
+        """The feedback phase of a split real-time iteration (``SimConfig(rti_split=True)``):
+        the command for the measurement from the law the last :meth:`prepare` left (a few small
+        products, no solve); send it, then call :meth:`prepare`. A preparation not yet run runs
+        first. Arguments and held measurements as :meth:`step`."""
+        if not self.split:
+            raise ValueError("Controller.feedback: this controller solves each step whole "
+                             "(build it with SimConfig(rti_split=True) to split it)")
+        if self._pending is not None:
+            self.prepare()
+        t_start = time.perf_counter()
+        y, d = self._inputs(x, deck, "feedback")
+        if y is None:
+            u = self._held()
+        else:
+            packed, self._pending = self._feedback(self._state, y, d)
+            u = self._unpack(packed)
+        self.stats["feedback_s"].append(time.perf_counter() - t_start)
+        if _account:
+            self._account(t_start, t)
+        return u
+
+    def prepare(self) -> None:
+        """The preparation phase of a split real-time iteration, after the command of
+        :meth:`feedback` went out: the L1's predictor stepped with it, the next state predicted,
+        the real-time iteration solved from it (the next feedback law). Nothing to do without a
+        pending feedback."""
+        if self._pending is None:
+            return
+        t_start = time.perf_counter()
+        result, self._state = self._prepare(self._arrays, self._state, self._pending)
+        self._pending = None
+        if self.last is not None:
+            self.last["result"] = int(result)
+        self.stats["prepare_s"].append(time.perf_counter() - t_start)
+
+    def _held(self) -> np.ndarray:
+        self.stats["held"] += 1
+        if self.output == "attitude":
+            if self.last is not None:
+                return self.last["attitude"]
+            thrust = float(np.sum(np.clip(np.full(4, 1.0) * float(hover_thrust(
+                self.scenario.model)), *(float(np.asarray(b).min()) for b in (
+                    self.scenario.model.t_min, self.scenario.model.t_max)))))
+            return np.array([0.0] * 6 + [thrust])
+        return self.plan_input()
 
     def plan_input(self) -> np.ndarray:
         """The plan's input for the coming instant (the shifted warm start's first row), within
         the controller's thrust box: what a held step applies."""
         m = self.scenario.model
-        u = np.asarray(self._state.nmpc.u_guess[0])
+        nmpc = self.state.nmpc
+        u = np.asarray(nmpc.u_guess[0] if nmpc.prepared is None else nmpc.prepared.u0)
         return np.clip(u, np.asarray(m.t_min), np.asarray(m.t_max))
 
     @property
     def plan(self) -> np.ndarray:
         """The plan's inputs (N, 4): the last solution shifted one node (the next warm start)."""
-        return np.asarray(self._state.nmpc.u_guess)
+        return np.asarray(self.state.nmpc.u_guess)
 
     @property
     def state(self) -> ControllerState:
-        """The controller's memory (a pytree of arrays)."""
-        return self._state
+        """The controller's memory (a :class:`ControllerState` of arrays)."""
+        return self._unravel(self._state)
 
     def latency(self) -> dict:
         """Median, p99 and max of the per-call latency (s) so far (NaN before the first call)."""

@@ -32,6 +32,13 @@ __all__ = [
     "nmpc_init",
     "nmpc_step",
     "nmpc_control",
+    "nmpc_control_split",
+    "nmpc_control_feedback",
+    "nmpc_control_prepare",
+    "nmpc_feedback",
+    "nmpc_prepare",
+    "nmpc_prepare_at",
+    "Prepared",
     "nmpc_commanded",
     "nmpc_solve",
     "TABLE_5_2_Q_FAR",
@@ -184,6 +191,19 @@ class NMPCState(eqx.Module):
     penalty: jax.Array | None = None
     disturbance: jax.Array | None = None
     plan: jax.Array | None = None
+    prepared: Prepared | None = None
+
+
+class Prepared(eqx.Module):
+    """The feedback phase's law of a split real-time iteration (:func:`nmpc_prepare`):
+    ``u = clip(u0 + K (x - x0))``, with ``u0`` (4,) the prepared solve's first input, ``x0`` (n,)
+    the prediction model's state it was solved from (the predicted state of the instant) and ``K``
+    (4, n) the first feedback gain of its LQ subproblem (zero in the directions the thrust box
+    clamps)."""
+
+    u0: jax.Array
+    x0: jax.Array
+    K: jax.Array
 
 
 def _augment(x, state: NMPCState):
@@ -245,7 +265,8 @@ def nmpc_init(
 
 
 def nmpc_step(
-    state: NMPCState, x, p_ref, params: NMPCParams, vehicle: QuadParams, ts, config: SolverConfig
+    state: NMPCState, x, p_ref, params: NMPCParams, vehicle: QuadParams, ts, config: SolverConfig,
+    commanded: bool = True,
 ):
     """One NMPC control step.
 
@@ -262,6 +283,8 @@ def nmpc_step(
       vehicle: the controller's ``QuadParams``.
       ts: control sample time (s).
       config: the static ``SolverConfig`` (``mode="rti"`` in the closed loop).
+      commanded: update the unmeasured model states with ``u0`` (:func:`nmpc_commanded`); a
+        split iteration (:func:`nmpc_prepare`) does it with the command the feedback sent.
 
     Returns:
       tuple: ``(u0, next_state, solution)``: the (4,) thrust command (N), the next ``NMPCState``
@@ -277,7 +300,8 @@ def nmpc_step(
     plan = None if state.plan is None else shift_guess(sol.x[:, 0:3])
     nxt = NMPCState(u_guess=shift_guess(sol.u), p_ref_prev=p_ref, model_states=state.model_states,
                     disturbance=state.disturbance, plan=plan, **shifted)
-    nxt = nmpc_commanded(nxt, x, sol.u[0], params, vehicle, ts)
+    if commanded:
+        nxt = nmpc_commanded(nxt, x, sol.u[0], params, vehicle, ts)
     return sol.u[0], nxt, sol
 
 
@@ -295,6 +319,76 @@ def nmpc_solve(state: NMPCState, x, xref, weights, params: NMPCParams, vehicle: 
                      params.constraints, state.multipliers, state.penalty)
     lam, lam_N = sol.multipliers
     return sol, dict(multipliers=(shift_guess(lam), lam_N), penalty=sol.penalty)
+
+
+def nmpc_feedback(state: NMPCState, x, vehicle: QuadParams):
+    """The feedback phase of a split real-time iteration: the command (4,) for the measured ``x``
+    (13,) from the prepared law (:class:`Prepared`, ``state.prepared``), ``clip(u0 + K (x_aug -
+    x0), t_min, t_max)``, ``x_aug`` the measurement with the controller's estimates of the
+    unmeasured model states. A few small products: no model, no solve."""
+    p = state.prepared
+    u = p.u0 + p.K @ (_augment(x, state) - p.x0)
+    return jnp.clip(u, vehicle.t_min, vehicle.t_max)
+
+
+def nmpc_prepare(state: NMPCState, x, u_sent, p_ref, params: NMPCParams, vehicle: QuadParams,
+                 ts, config: SolverConfig):
+    """The preparation phase of a split real-time iteration, run after the command ``u_sent``
+    (4,) for the measurement ``x`` (13,) went out: the unmeasured model states propagated with
+    ``u_sent`` (:func:`nmpc_commanded`), the next instant's state predicted by the prediction
+    model, the reference extrapolated one step ((4.2.13)-(4.2.14): ``p_ref + (p_ref -
+    p_ref_prev)``), and the real-time iteration (:func:`nmpc_step`) solved from them. Returns
+    ``(next NMPCState, result)``: the memory with ``prepared`` holding the next feedback law and
+    ``p_ref_prev = p_ref`` (the reference of this instant, as reported)."""
+    state = nmpc_commanded(state, x, u_sent, params, vehicle, ts)
+    x_next = params.prediction_model.step(_augment(x, state), u_sent, vehicle, ts)[:13]
+    p_next = p_ref + (p_ref - state.p_ref_prev)
+    return nmpc_prepare_at(eqx.tree_at(lambda s: s.p_ref_prev, state, p_ref), x_next, p_next,
+                           params, vehicle, ts, config)
+
+
+def nmpc_prepare_at(state: NMPCState, x, p_ref, params: NMPCParams, vehicle: QuadParams, ts,
+                    config: SolverConfig):
+    """The real-time iteration from the (predicted) state ``x`` (13,) towards ``p_ref`` as the
+    next feedback law (:class:`Prepared`); ``state.p_ref_prev`` is kept. Returns ``(next
+    NMPCState, result)``; :func:`nmpc_prepare`'s last part, and the first law of a run (from the
+    start, after :func:`nmpc_init`)."""
+    _, nxt, sol = nmpc_step(state, x, p_ref, params, vehicle, ts, config, commanded=False)
+    prepared = Prepared(sol.u[0], _augment(x, state), sol.K[0])
+    nxt = eqx.tree_at(lambda s: (s.p_ref_prev, s.prepared), nxt, (state.p_ref_prev, prepared),
+                      is_leaf=lambda a: a is None)
+    return nxt, jnp.asarray(sol.result._value, jnp.int32)
+
+
+def nmpc_control_feedback(state: NMPCState, x, vehicle: QuadParams, x_fallback):
+    """The feedback phase of :func:`nmpc_control_split`: ``(u (4,), ok, x_meas)``, the command of
+    the prepared law (zero thrust if it is not finite, ``ok`` false) for the measurement (a
+    non-finite one replaced by ``x_fallback``)."""
+    x_meas = jnp.where(jnp.all(jnp.isfinite(x)), x, x_fallback)
+    u = nmpc_feedback(state, x_meas, vehicle)
+    ok = jnp.all(jnp.isfinite(u))
+    return jnp.where(ok, u, jnp.zeros_like(u)), ok, x_meas
+
+
+def nmpc_control_prepare(state: NMPCState, x_meas, u, ok, p_ref, params: NMPCParams,
+                         vehicle: QuadParams, ts, config: SolverConfig):
+    """The preparation phase of :func:`nmpc_control_split` after the command ``u`` went out
+    (:func:`nmpc_prepare`); the controller keeps its memory where the command or the new law is
+    not finite. Returns ``(next_state, result)``."""
+    nxt, result = nmpc_prepare(state, x_meas, u, p_ref, params, vehicle, ts, config)
+    ok = ok & jnp.all(jnp.isfinite(nxt.prepared.u0))
+    return jax.tree.map(lambda new, old: jnp.where(ok, new, old), nxt, state), result
+
+
+def nmpc_control_split(state: NMPCState, x, p_ref, params: NMPCParams, vehicle: QuadParams, ts,
+                       config: SolverConfig, x_fallback):
+    """:func:`nmpc_control` as a split real-time iteration: the feedback phase
+    (:func:`nmpc_control_feedback`) gives the command, the preparation phase
+    (:func:`nmpc_control_prepare`) the next law. Returns ``(u (4,), next_state, result)``,
+    ``result`` the preparation's."""
+    u, ok, x_meas = nmpc_control_feedback(state, x, vehicle, x_fallback)
+    nxt, result = nmpc_control_prepare(state, x_meas, u, ok, p_ref, params, vehicle, ts, config)
+    return u, nxt, result
 
 
 def nmpc_control(

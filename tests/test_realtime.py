@@ -197,8 +197,8 @@ def test_timing_summary_reads_known_latencies():
                  period_end=tick + 3e-3, missed=np.zeros(n, bool), late=np.zeros(n, bool))
     plant["command_received"][3] = np.nan  # step 3 missed, its command arrived late
     plant["missed"][3] = plant["late"][3] = True
-    plant["period_end"][4] = tick[4] + 0.012  # overran
-    plant["state_sent"][2] = tick[2] + 4e-3  # a stall of 4 ms
+    plant["substeps"] = 10  # 1 ms physics steps
+    plant["state_sent"][2] = tick[2] + 4e-3  # a stall of 4 ms: the plant behind its clock
     ctl = dict(state_received=plant["state_sent"] + 2e-4, compute_start=plant["state_sent"] + 3e-4,
                compute_end=plant["state_sent"] + 1.3e-3, command_sent=plant["state_sent"] + 1.4e-3,
                skipped=np.zeros(n, bool), held=1)

@@ -46,6 +46,10 @@ def add_parser(sub, out_options) -> None:
                     help="the plant paced by the wall clock (default) or waiting for each "
                     "command (simulated time, as fast as both go)")
     rt.add_argument("--horizon", type=int, default=100, help="the NMPC's horizon (default 100)")
+    rt.add_argument("--rti", default="split", choices=["split", "joint"],
+                    help="the real-time iteration split into a feedback phase (the command) and a "
+                    "preparation phase after it (default), or solved whole from each measurement "
+                    "(the thesis' loop)")
     rt.add_argument("--timestep", type=float, default=0.001,
                     help="the plant's physics step (s, default 0.001): a command takes over from "
                     "the first step after it arrived")
@@ -127,14 +131,18 @@ def main(args, cli) -> int:
                          f"ts = {ts} s is a whole number (>= 1) of timesteps")
     steps = int(round(args.duration / ts))
     check_supported(sc, SimConfig(steps=steps, horizon=args.horizon))
+    if args.rti == "split" and sc.ugv0 is not None:
+        raise ValueError("--rti split with a cooperative scenario: not supported")
     from .runner import RunSpec, run, timing_summary
 
     spec = RunSpec(scenario=args.scenario, mission=args.mission, overrides=overrides,
                    steps=steps, horizon=args.horizon, plant=args.plant,
-                   timestep=args.timestep, clock=args.clock, cache=cache)
+                   timestep=args.timestep, clock=args.clock, rti_split=args.rti == "split",
+                   cache=cache)
     arguments = dict(scenario=args.scenario, mission=args.mission, plant=args.plant,
                      duration=args.duration, rate=1.0 / ts, horizon=args.horizon,
-                     timestep=args.timestep, clock=args.clock, transport=args.transport,
+                     timestep=args.timestep, clock=args.clock, rti=args.rti,
+                     transport=args.transport,
                      domain=domain, set=overrides)
     rundir.prepare(args.out, "realtime", arguments, force=args.force)
     cli.report_setup("realtime", "float64", cache)
@@ -251,7 +259,8 @@ def compare(args, cli) -> int:
     ts = 1.0 / a["rate"]
     spec = RunSpec(scenario=a["scenario"], mission=a["mission"], overrides=a["set"],
                    steps=int(round(a["duration"] * a["rate"])), horizon=a["horizon"],
-                   plant=a["plant"], timestep=a["timestep"], clock="lockstep", cache=cache)
+                   plant=a["plant"], timestep=a["timestep"], clock="lockstep",
+                   rti_split=a.get("rti", "joint") == "split", cache=cache)
     sc, config = spec.build()
     plant, controller = _load_logs(out / "timing.npz")
     realtime = load_trajectories(out / "trajectories.npz")["realtime"]

@@ -12,7 +12,8 @@ from ..reports import cell
 __all__ = ["timing_markdown", "plot_latency", "compare_markdown"]
 
 _ROWS = (
-    ("compute", "controller step (measurement in, command out)"),
+    ("compute", "controller: measurement in, command out (a split step's feedback phase)"),
+    ("prepare", "controller: preparation phase, after the command (split steps)"),
     ("state_transport", "state: plant sent to controller received"),
     ("command_transport", "command: controller sent to plant received"),
     ("end_to_end", "end to end: state sent to command received"),
@@ -35,11 +36,13 @@ def timing_markdown(summary: dict, header: str, ts: float) -> str:
     pct = (lambda c: f"{c} ({100.0 * c / n:.2f} %)") if n else str
     lines += [
         "",
-        f"Periods run: {n} of {ts * 1e3:g} ms. Commands missed (not there {2:g} ms before the "
-        f"next tick): {pct(summary['missed'])}; of those applied later: {summary['late']}. "
+        f"Periods run: {n} of {ts * 1e3:g} ms. Commands missed (not there before the period's "
+        f"last physics step): {pct(summary['missed'])}; of those applied later: "
+        f"{summary['late']}. "
         f"States superseded before the controller took them: {pct(summary['skipped'])}. "
-        f"Measurements held (NaN or wrong): {summary['held']}. Plant periods that ended after the "
-        f"next tick: {pct(summary['overruns'])}; the latest a state went out after its tick: "
+        f"Measurements held (NaN or wrong): {summary['held']}. Periods whose state went out more "
+        f"than a physics step late (the plant behind its clock): {pct(summary['overruns'])}; the "
+        f"latest a state went out after its tick: "
         f"{_ms(summary['longest_stall'])} ms.",
     ]
     return "\n".join(lines) + "\n"
@@ -47,13 +50,11 @@ def timing_markdown(summary: dict, header: str, ts: float) -> str:
 
 def plot_latency(plant: dict, controller: dict, ts: float, path) -> None:
     """``latency.png``: histograms of the compute, transport and end-to-end latencies (ms, log
-    scale) with the period and the plant's deadline marked, and the compute time per step."""
+    scale) with the period and its last physics step marked, and the compute time per step."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from .runner import MARGIN_S
 
     p, c = plant, controller
     series = {
@@ -62,16 +63,20 @@ def plot_latency(plant: dict, controller: dict, ts: float, path) -> None:
         "command transport": p["command_received"] - c["command_sent"],
         "end to end": p["command_received"] - p["state_sent"],
     }
+    if "prepare_end" in c and np.isfinite(c["prepare_end"] - c["command_sent"]).any():
+        series["preparation"] = c["prepare_end"] - c["command_sent"]
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
     finite = [v[np.isfinite(v)] * 1e3 for v in series.values()]
-    lo = max(min((v.min() for v in finite if v.size), default=1e-3), 1e-3)
+    lo = max(min((v.min() for v in finite if v.size), default=0.05), 0.05)
     hi = max(max((v.max() for v in finite if v.size), default=ts * 1e3), ts * 1e3)
     bins = np.geomspace(lo, hi * 1.1, 60)
     for (name, _), v in zip(series.items(), finite, strict=True):
         if v.size:
             ax.hist(v, bins=bins, histtype="step", label=name)
     ax.axvline(ts * 1e3, color="k", ls="--", lw=1, label="period")
-    ax.axvline((ts - MARGIN_S) * 1e3, color="r", ls=":", lw=1, label="plant's deadline")
+    n = int(p.get("substeps", 10))
+    ax.axvline(ts * (n - 1) / n * 1e3, color="r", ls=":", lw=1,
+               label="the period's last physics step")
     ax.set(xscale="log", yscale="log", xlabel="latency (ms)", ylabel="steps")
     ax.legend(fontsize=8)
     k = np.arange(len(series["compute"]))

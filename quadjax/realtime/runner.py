@@ -3,20 +3,24 @@
 The plant's loop (:func:`plant_loop`) owns the world (quadjax's plant,
 :class:`quadjax.worlds.native.PlantWorld`, or MuJoCo, :class:`quadjax.worlds.mujoco.MujocoWorld`).
 Each control period ``k`` it publishes the vehicle's measured state (``/cf1/odom``) and the deck's
-report (``/ugv/odom``) at the period's tick, waits for the command stamped ``k``
-(``/cf1/rotor_thrust``) and integrates the period: the command in force until then for the
-physics steps before it arrived, the new one after, so the computation and the transport delay are
-the plant's, as they would be a robot's. The controller's loop (:func:`controller_loop`) waits
+report (``/ugv/odom``) at the period's tick and integrates the period so that the command stamped
+``k`` (``/cf1/rotor_thrust``) takes over from the first physics step after it arrived, the
+command in force until then before: computation and transport delay act on the plant as they
+would on a robot's. MuJoCo's world is stepped as its clock goes, one physics step at each step's
+time (a step and its Python bridge cost about 0.15 ms); quadjax's plant integrates its period in
+one compiled program (0.5-1 ms; 0.4 ms a physics step as separate calls) once the command arrived
+or :data:`MARGIN_S` before the next tick. The controller's loop (:func:`controller_loop`) waits
 for a state, calls :class:`quadjax.Controller` and publishes the command.
 
 Clocks:
 
 - ``"realtime"``: the plant's ticks are a wall clock's (``time.perf_counter``, Linux'
-  ``CLOCK_MONOTONIC``, one clock for every process of the machine), paced per period. A command
-  that has not arrived ``margin`` before the next tick (the plant's own integration time) is
-  *missed*: the period runs on the command in force, and the command, when it comes, is applied
-  from the next period on (*late*). A newer measurement waiting when the controller is ready
-  supersedes an older one (the older is *skipped*).
+  ``CLOCK_MONOTONIC``, one clock for every process of the machine). A command that has not
+  arrived before the period's last physics step (MuJoCo) or :data:`MARGIN_S` before the next tick
+  (quadjax's plant) is *missed*: the period runs on the command in force, and the command, when
+  it comes, takes over then (*late*; quadjax's plant: from the start of the period it arrives in).
+  A newer measurement waiting when the controller is ready supersedes an older one (the older is
+  *skipped*).
 - ``"lockstep"``: the plant waits for each command (simulated time, as fast as both go): with
   quadjax's plant the run is :func:`quadjax.simulate`'s, to round-off (the tests).
 
@@ -26,6 +30,8 @@ Every step's times are logged (:data:`TIMES`) on the clock both processes share,
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
 import os
 import queue as queue_mod
@@ -43,7 +49,7 @@ __all__ = ["RunSpec", "TIMES", "plant_loop", "controller_loop", "run", "replay",
            "timing_summary",
            "MARGIN_S"]
 
-#: the part of a period the plant keeps for its own integration (s): a command later than
+#: the part of a period quadjax's plant keeps for its own integration (s): a command later than
 #: ``ts - MARGIN_S`` after its tick is missed for the period
 MARGIN_S = 2e-3
 _DIVERGED = 3  # quadjax.plant.STATUS.names.index("diverged"), checked by the tests
@@ -64,6 +70,8 @@ class RunSpec:
       plant: ``"quadjax"`` or ``"mujoco"``; timestep: the physics step of either world (s; the
         plant applies a command from the first step after it arrived).
       clock: ``"realtime"`` or ``"lockstep"``.
+      rti_split: the controller's real-time iteration split (``SimConfig.rti_split``): the
+        command from the prepared feedback law, the next law prepared after it is sent.
       cache: JAX's compilation cache directory (``None``: none).
       answer_timeout: how long a lock-step plant waits for a command (s).
     """
@@ -76,6 +84,7 @@ class RunSpec:
     plant: str = "quadjax"
     timestep: float = 1e-3
     clock: str = "realtime"
+    rti_split: bool = True
     cache: str | None = None
     answer_timeout: float = 60.0
 
@@ -92,7 +101,8 @@ class RunSpec:
 
         sc = scenario(self.scenario, mission=self.mission, **self.overrides)
         substeps = max(1, round(float(sc.ts) / self.timestep))
-        return sc, SimConfig(steps=self.steps, horizon=self.horizon, plant_substeps=substeps)
+        return sc, SimConfig(steps=self.steps, horizon=self.horizon, plant_substeps=substeps,
+                             rti_split=self.rti_split)
 
 
 def _sleep_until(t: float) -> None:
@@ -105,12 +115,16 @@ def _sleep_until(t: float) -> None:
 
 class _MujocoPlant:
     """A :class:`quadjax.worlds.mujoco.MujocoWorld` with the run's record, as the plant loop
-    reads a world."""
+    reads a world; ``paced``: stepped one physics step at a time as the clock goes (a MuJoCo step
+    and its Python bridge cost about 0.15 ms, a whole period after the command up to 5 ms)."""
+
+    paced = True
 
     def __init__(self, sc, steps, timestep):
         from ..worlds.mujoco import MujocoWorld, Record
 
         self.world = MujocoWorld(sc, timestep)
+        self.world.reserve(steps + 1)
         self.substeps = self.world.substeps
         self.ts = float(sc.ts)
         self._record = Record(self.world, steps)
@@ -126,6 +140,15 @@ class _MujocoPlant:
     def step(self, u, previous=None, switch=0):
         self.world.step(u, previous, switch)
         self.thrust.append(np.asarray(u, float))
+        return self._record.after(len(self._record.xs) - 1)
+
+    def substep(self, u):
+        self.world.substep(u)
+        self._last = u
+
+    def finish(self):
+        self.world.finish()
+        self.thrust.append(np.asarray(self._last, float))
         return self._record.after(len(self._record.xs) - 1)
 
     @property
@@ -158,6 +181,7 @@ def make_world(spec: RunSpec, sc, config):
     from ..worlds.native import PlantWorld
 
     w = PlantWorld(sc, config)
+    w.reserve(spec.steps)
     w.outcome = lambda: _native_outcome(w)
     return w
 
@@ -167,16 +191,19 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
     """Run ``steps`` control periods of ``world`` over the transport end ``end``; ``start``: the
     first tick (``time.perf_counter``). Returns the log: :data:`TIMES`' plant entries (arrays
     (steps,)), ``switch`` (the physics step each command took over), ``missed`` / ``late``
-    (bools), ``previous`` / ``applied`` (the step of the command in force before and after each
-    command's switch, -1 the initial one) and the world's record (``xs``, ``status``, ``thrust``,
-    the outcome)."""
+    (bools), ``previous`` / ``applied`` (the step of the command in force at the period's start
+    and end, -1 the initial one), ``changes`` (m, 3) (period, physics step, command's step) of
+    each change of the command in force (real time) and the world's record (``xs``, ``status``,
+    ``thrust``, the outcome)."""
     nan = np.full(steps, np.nan)
     log = dict(tick=nan.copy(), state_sent=nan.copy(), command_received=nan.copy(),
                period_end=nan.copy(), switch=np.zeros(steps, np.int32),
                missed=np.zeros(steps, bool), late=np.zeros(steps, bool),
                previous=np.full(steps, -1, np.int32), applied=np.full(steps, -1, np.int32))
     n = world.substeps
+
     u_now, now = np.asarray(initial_command, float), -1  # the command in force, its step
+    changes = []  # (period, physics step, command's step): the command in force changed
     realtime = clock == "realtime"
     for k in range(steps):
         tick = start + k * ts if realtime else time.perf_counter()
@@ -188,55 +215,103 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
         end.publish("/ugv/odom", msg.deck_odometry(p, psi, v, r, stamp))
         end.publish("/cf1/odom", msg.odometry_from_state(world.measurement(), stamp))
         log["state_sent"][k] = time.perf_counter()
-        deadline = tick + ts - MARGIN_S if realtime else time.perf_counter() + answer_timeout
-        command = None
-        while command is None:
-            left = deadline - time.perf_counter()
-            if left <= 0:
-                break
-            for topic, data, t_in in end.receive(left):
-                if topic != "/cf1/rotor_thrust":
-                    continue
-                c = msg.decode_command(data)
-                j = round(c["t"] / ts)
-                if j == k:
-                    command = (c["thrust"], t_in)
-                elif now < j < k:  # a late answer to an earlier state: in force from now on
-                    log["late"][j] = True
-                    u_now, now = c["thrust"], j
-        log["previous"][k] = now
-        if command is None:
-            if not realtime:
-                raise TimeoutError(f"the controller did not answer the state of step {k} within "
-                                   f"{answer_timeout} s")
-            log["missed"][k] = True
-            world.step(u_now, u_now, 0)
+        if not realtime:
+            command = None
+            deadline = time.perf_counter() + answer_timeout
+            while command is None:
+                left = deadline - time.perf_counter()
+                if left <= 0:
+                    raise TimeoutError(f"the controller did not answer the state of step {k} "
+                                       f"within {answer_timeout} s")
+                for topic, data, t_in in end.receive(left):
+                    if topic == "/cf1/rotor_thrust":
+                        c = msg.decode_command(data)
+                        if round(c["t"] / ts) == k:
+                            command = (c["thrust"], t_in)
+            log["previous"][k] = now
+            log["command_received"][k] = command[1]
+            world.step(command[0], u_now, 0)
+            u_now, now = command[0], k
+        elif not getattr(world, "paced", False):
+            # the period integrated at once (one compiled program) when its command arrived or
+            # MARGIN_S before the next tick: the command in force until then for the physics steps
+            # before its arrival, the new one after
+            log["previous"][k] = now
+            deadline = tick + ts - MARGIN_S
+            command = None
+            while command is None:
+                left = deadline - time.perf_counter()
+                if left <= 0:
+                    break
+                for topic, data, t_in in end.receive(left):
+                    if topic != "/cf1/rotor_thrust":
+                        continue
+                    c = msg.decode_command(data)
+                    i = round(c["t"] / ts)
+                    if i == k:
+                        command = (c["thrust"], t_in)
+                    elif now < i < k:  # a late answer: in force from the period's start
+                        log["late"][i] = True
+                        u_now, now = c["thrust"], i
+                        log["previous"][k] = now
+            if command is None:
+                log["missed"][k] = True
+                log["switch"][k] = n
+                world.step(u_now, u_now, 0)
+            else:
+                switch = min(n, max(0, math.ceil((command[1] - tick) / ts * n - 1e-9)))
+                log["command_received"][k], log["switch"][k] = command[1], switch
+                world.step(command[0], u_now, switch)
+                u_now, now = command[0], k
         else:
-            u_new, t_in = command
-            log["command_received"][k] = t_in
-            switch = min(n, max(0, math.ceil((t_in - tick) / ts * n - 1e-9))) if realtime else 0
-            log["switch"][k] = switch
-            world.step(u_new, u_now, switch)
-            u_now, now = u_new, k
+            # the period as the clock goes: physics step j at tick + j dt, under the command in
+            # force then (a command that arrived before it takes over; each change is logged)
+            log["previous"][k] = now
+            log["missed"][k] = True
+            log["switch"][k] = n
+            for j in range(n):
+                t_j = tick + j * ts / n
+                while True:
+                    for topic, data, t_in in end.receive(max(0.0, t_j - time.perf_counter())):
+                        if topic != "/cf1/rotor_thrust":
+                            continue
+                        c = msg.decode_command(data)
+                        i = round(c["t"] / ts)
+                        if i == k and now < k:
+                            log["command_received"][k], log["switch"][k] = t_in, j
+                            log["missed"][k] = False
+                        elif not now < i < k:
+                            continue  # older than the command in force
+                        else:  # a late answer to an earlier state: in force from now on
+                            log["late"][i] = True
+                        u_now, now = c["thrust"], i
+                        changes.append((k, j, i))
+                    if time.perf_counter() >= t_j:
+                        break
+                world.substep(u_now)
+            world.finish()
         log["applied"][k] = now
         log["period_end"][k] = time.perf_counter()
         if world.status[-1] == _DIVERGED:  # the world's numbers are gone
             break
-    log.update(xs=np.array(world.xs), status=np.array(world.status, np.int32),
-               thrust=np.array(world.thrust), **world.outcome())
+    log.update(substeps=n, xs=np.array(world.xs), status=np.array(world.status, np.int32),
+               thrust=np.array(world.thrust), changes=np.array(changes, np.int32).reshape(-1, 3),
+               **world.outcome())
     return log
 
 
 def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
     """Answer the plant's states with ``ctl``'s commands until ``stop`` is set (or ``steps`` were
-    answered). Returns the log: :data:`TIMES`' controller entries (arrays (steps,)), ``skipped``
+    answered): with a split controller its feedback phase, the command sent, then its preparation
+    phase. Returns the log: :data:`TIMES`' controller entries and ``prepare_end`` (arrays
+    (steps,)), ``skipped``
     (states superseded before they were computed), ``u_nmpc`` / ``u_l1`` / ``p_ref``
     / ``phase`` / ``result`` of each answered step and the controller's ``held`` count."""
     from ..touchdown import PHASES
 
     nan = np.full(steps, np.nan)
     log = dict(state_received=nan.copy(), compute_start=nan.copy(), compute_end=nan.copy(),
-               command_sent=nan.copy(), skipped=np.zeros(steps, bool),
+               command_sent=nan.copy(), prepare_end=nan.copy(), skipped=np.zeros(steps, bool),
                u_nmpc=np.full((steps, 4), np.nan), u_l1=np.full((steps, 4), np.nan),
                p_ref=np.full((steps, 3), np.nan), phase=np.zeros(steps, np.int32),
                result=np.zeros(steps, np.int32), deck_step=np.full(steps, -1, np.int32),
@@ -265,13 +340,16 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
         for j in [j for j in decks if j < k - 1]:
             del decks[j]
         c0 = time.perf_counter()
-        u = ctl.step(x, deck, t)
+        u = ctl.feedback(x, deck, t) if ctl.split else ctl.step(x, deck, t)
         c1 = time.perf_counter()
         end.publish("/cf1/rotor_thrust", msg.encode_command(t, u))
         c2 = time.perf_counter()
+        ctl.prepare()  # the next feedback law, while the plant flies the command (split only)
+        c3 = time.perf_counter()
         if 0 <= k < steps:
             log["state_received"][k], log["compute_start"][k] = t_in, c0
             log["compute_end"][k], log["command_sent"][k] = c1, c2
+            log["prepare_end"][k] = c3
             log["deck_step"][k], log["u"][k] = deck_step, u
             last = ctl.last or {}
             log["u_nmpc"][k] = last.get("u_nmpc", u)
@@ -297,13 +375,38 @@ def _startup_rate_check(ctl, x0, deck0, ts) -> str | None:
     if med > 0.8 * (ts - MARGIN_S):
         return (f"warning: the controller's compute time at start-up is {med * 1e3:.2f} ms "
                 f"(median of 20 steps) against a period of {ts * 1e3:.1f} ms less the plant's "
-                f"{MARGIN_S * 1e3:.0f} ms margin: expect missed commands (a lower --rate or "
+                f"{MARGIN_S * 1e3:.0f} ms for the plant: expect missed commands (a lower --rate or "
                 f"--horizon)")
     return None
 
 
-def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results):
-    """One process' (or thread's) side of the run; everything it reports goes to ``results``."""
+@contextlib.contextmanager
+def _no_gc():
+    """Python's cyclic garbage collector off while a loop runs against the clock (a collection
+    stalls a process for milliseconds), one collection after."""
+    gc.collect()
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+        gc.collect()
+
+
+def _orphan_watch(parent: int) -> None:
+    """End this process when the one that started it is gone (killed: no ``stop`` will come)."""
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os._exit(1)
+
+
+def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results, parent=None):
+    """One process' (or thread's) side of the run; everything it reports goes to ``results``.
+    ``parent``: the starting process' id (a process side ends itself when it is gone)."""
+    if parent is not None:
+        threading.Thread(target=_orphan_watch, args=(parent,), daemon=True).start()
     try:
         sc, config = spec.build()
         end = connect(bus_spec, role)
@@ -323,7 +426,8 @@ def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results):
             results.put(("ready", role, dict(startup_s=time.perf_counter() - t0,
                                              warning=warning)))
             ready.set()
-            log = controller_loop(ctl, end, spec.steps, ts, stop, spec.clock)
+            with _no_gc():
+                log = controller_loop(ctl, end, spec.steps, ts, stop, spec.clock)
             log["latency_s"] = np.asarray(ctl.stats["latency_s"])
         else:
             world = make_world(spec, sc, config)
@@ -335,8 +439,9 @@ def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results):
             ready.set()
             go.wait()
             start = time.perf_counter() + 0.05
-            log = plant_loop(world, end, spec.steps, ts, spec.clock, start,
-                             np.asarray(rotors0), spec.answer_timeout)
+            with _no_gc():
+                log = plant_loop(world, end, spec.steps, ts, spec.clock, start,
+                                 np.asarray(rotors0), spec.answer_timeout)
         end.close()
         results.put(("log", role, log))
     except BaseException as e:  # reported to the parent as one line
@@ -368,7 +473,8 @@ def run(spec: RunSpec, transport: str = "pipe", domain: int = 0, progress=None,
         ready = [ctx.Event(), ctx.Event()]
         go, stop = ctx.Event(), ctx.Event()
         bus_spec = bus(transport, domain, ctx)
-        sides = [ctx.Process(target=_side, args=(role, spec, bus_spec, r, go, stop, results),
+        sides = [ctx.Process(target=_side, args=(role, spec, bus_spec, r, go, stop, results,
+                                                 os.getpid()),
                              daemon=True, name=f"quadjax-{role}")
                  for role, r in zip(("plant", "controller"), ready, strict=True)]
     for s in sides:
@@ -429,17 +535,23 @@ def _stats(a) -> dict:
 
 def timing_summary(plant: dict, controller: dict, ts: float) -> dict:
     """Latencies (s: median, p99, max) and counts of a run's logs: ``compute`` (the controller's
-    step), ``state_transport`` / ``command_transport`` (sent to received), ``end_to_end`` (state
+    step, measurement in to command out: a split controller's feedback phase), ``prepare`` (a split
+    controller's preparation phase, after the command was sent), ``state_transport`` / ``command_transport`` (sent to received), ``end_to_end`` (state
     sent to command received), ``missed`` / ``late`` commands, ``skipped`` states, plant
-    ``overruns`` (periods that ended after the next tick) and the ``longest_stall`` (the latest a
-    state went out after its tick, s)."""
+    ``overruns`` (periods whose state went out more than one physics step after its tick: the
+    plant behind its clock) and the ``longest_stall`` (the latest a state went out after its
+    tick, s)."""
     p, c = plant, controller
     ran = np.isfinite(p["tick"])
     compute = c["compute_end"] - c["compute_start"]
-    overrun = (p["period_end"] - p["tick"]) > ts
+    late_out = p["state_sent"] - p["tick"]
+    step = ts / int(p.get("substeps", 1))
+    prepare = c["prepare_end"] - c["command_sent"] if "prepare_end" in c else compute * np.nan
+    overrun = late_out > step
     return dict(
         steps=int(ran.sum()),
         compute=_stats(compute),
+        prepare=_stats(prepare),
         state_transport=_stats(c["state_received"] - p["state_sent"]),
         command_transport=_stats(p["command_received"] - c["command_sent"]),
         end_to_end=_stats(p["command_received"] - p["state_sent"]),
@@ -472,13 +584,27 @@ def replay(spec: RunSpec, plant: dict, controller: dict, ctl=None) -> dict:
     ran = int(np.isfinite(plant["tick"]).sum())
     commands = {-1: np.asarray(plant_init(sc)[1], float)}
     answered = np.isfinite(controller["compute_start"])
+    changes: dict = {}
+    for k, j, i in np.asarray(plant.get("changes", np.zeros((0, 3), np.int32))):
+        changes.setdefault(int(k), []).append((int(j), int(i)))
     for k in range(ran):
         if answered[k]:
             j = int(controller["deck_step"][k])
             deck = world.deck(j)[0] if j >= 0 else np.full(3, np.nan)
             commands[k] = ctl.step(world.measurement(), deck, k * ts)
-        prev, now = int(plant["previous"][k]), int(plant["applied"][k])
-        world.step(commands[now], commands[prev], int(plant["switch"][k]) if now == k else 0)
+        if spec.clock == "lockstep":
+            world.step(commands[k], commands[int(plant["previous"][k])], 0)
+            continue
+        if not getattr(world, "paced", False):
+            prev, now = int(plant["previous"][k]), int(plant["applied"][k])
+            world.step(commands[now], commands[prev], int(plant["switch"][k]) if now == k else 0)
+            continue
+        now, todo = int(plant["previous"][k]), changes.get(k, [])
+        for j in range(world.substeps):
+            while todo and todo[0][0] == j:
+                now = todo.pop(0)[1]
+            world.substep(commands[now])
+        world.finish()
     u = np.full((steps, 4), np.nan)
     for k, v in commands.items():
         if 0 <= k < steps:

@@ -191,7 +191,8 @@ class _DdsEnd:
         out = []
         for name, r in self._readers.items():
             for s in r.take(N=64):
-                out.append((name, s.serialize(), time.perf_counter()))
+                if hasattr(s, "serialize"):  # not an instance-state notice (a peer that left)
+                    out.append((name, s.serialize(), time.perf_counter()))
         return out
 
     def wait_matched(self, timeout: float) -> None:

@@ -231,6 +231,7 @@ class MujocoWorld:
         self.data.qvel[3:9] = np.concatenate([x[7:10], x[10:13]])
         self.t = self._t0 = float(t0)
         self._k = 0  # timesteps since the reset
+        self._j = 0  # timesteps into the current control period
         self._rotors = np.full(4, self._mass * _num(self.scenario.plant.gravity) / 4.0)
         td = self.scenario.touchdown
         if td is not None and _num(td.takeoff) > 0:  # a take-off starts with its rotors idle
@@ -239,12 +240,17 @@ class MujocoWorld:
         self._set_deck(*self._deck_at(0))
         self._mj.mj_forward(self.model, self.data)
 
-    def _deck_at(self, j):
+    def reserve(self, periods: int) -> None:
+        """Compute the deck's path for the next ``periods`` control periods now (a real-time plant
+        calls it before its clock starts: the blocks computed on the way stall a period)."""
+        self._deck_at(self._k, n=periods * self.substeps + 1)
+
+    def _deck_at(self, j, n: int = 8192):
         """The deck's ``(centre, psi, velocity, yaw rate)`` ``j`` timesteps after the reset's
         time (computed by :func:`quadjax.touchdown.deck_frame` a block at a time)."""
         start, block = self._path
-        if block is None or not start <= j < start + len(block[0]):
-            n = 8192
+        if block is None or not start <= j < start + len(block[0]) or (
+                n != 8192 and start + len(block[0]) < j + n):
             times = self._t0 + self.timestep * np.arange(j, j + n)
             block = tuple(np.asarray(a) for a in _deck_path(jnp.asarray(times),
                                                              self.scenario.env))
@@ -294,30 +300,47 @@ class MujocoWorld:
         plant's; ``previous`` holds for the period's first ``switch`` steps)."""
         new = self._target(u)
         old = new if previous is None or switch <= 0 else self._target(previous)
-        dt = self.timestep
         for j in range(self.substeps):
-            target = old if j < switch else new
-            if self._tau > 0:  # the exact first-order lag over the step, its mean applied
-                tau = np.where(target < self._rotors, self._ratio * self._tau, self._tau)
-                decay = np.exp(-dt / tau)
-                mean = target + (self._rotors - target) * (tau / dt) * (1.0 - decay)
-                self._rotors = target + (self._rotors - target) * decay
-            else:
-                mean = self._rotors = target
-            thrust = self._gain * mean
-            pos = self.data.qpos[3:6]
-            factor = self._ground_effect(pos[2], pos[:2])
-            self.data.ctrl[:] = np.where(thrust > 0, factor * thrust, thrust)
-            force = -self._drag * self.data.qvel[3:6] + self._wind
-            g_f, g_0, g_d = self._gust
-            if g_0 <= self.t + j * dt < g_0 + g_d:
-                force = force + g_f
-            self.data.xfrc_applied[self._quad, :3] = force
-            self._mj.mj_step(self.model, self.data)
-            self._k += 1
-            self._set_deck(*self._deck_at(self._k))  # the next step's forward pass reads it
+            self._advance(old if j < switch else new)
+        return self.finish()
+
+    def substep(self, u) -> None:
+        """One MuJoCo step of the period under the command ``u`` (4,) (a real-time plant steps a
+        period this way, one timestep at a time as its clock goes; :meth:`finish` ends it)."""
+        if self._j >= self.substeps:
+            raise ValueError(f"MujocoWorld.substep: the period's {self.substeps} steps are done; "
+                             f"call finish()")
+        self._advance(self._target(u))
+
+    def _advance(self, target) -> None:
+        dt = self.timestep
+        if self._tau > 0:  # the exact first-order lag over the step, its mean applied
+            tau = np.where(target < self._rotors, self._ratio * self._tau, self._tau)
+            decay = np.exp(-dt / tau)
+            mean = target + (self._rotors - target) * (tau / dt) * (1.0 - decay)
+            self._rotors = target + (self._rotors - target) * decay
+        else:
+            mean = self._rotors = target
+        thrust = self._gain * mean
+        pos = self.data.qpos[3:6]
+        factor = self._ground_effect(pos[2], pos[:2])
+        self.data.ctrl[:] = np.where(thrust > 0, factor * thrust, thrust)
+        force = -self._drag * self.data.qvel[3:6] + self._wind
+        g_f, g_0, g_d = self._gust
+        if g_0 <= self.t + self._j * dt < g_0 + g_d:
+            force = force + g_f
+        self.data.xfrc_applied[self._quad, :3] = force
+        self._mj.mj_step(self.model, self.data)
+        self._k += 1
+        self._j += 1
+        self._set_deck(*self._deck_at(self._k))  # the next step's forward pass reads it
+
+    def finish(self) -> np.ndarray:
+        """End the control period (after its ``substeps`` steps): the contacts of the state
+        reached; returns the state."""
         self._mj.mj_forward(self.model, self.data)  # the contacts of the state reached
-        self.t = self._t0 + self._k * dt
+        self.t = self._t0 + self._k * self.timestep
+        self._j = 0
         return self.state()
 
     def contacts(self):

@@ -17,6 +17,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
 from ..closed_loop import Scenario, SimConfig, fit_contact, plant_init, plant_substep
 from ..environment import measured_state, ugv_position
@@ -49,6 +50,20 @@ def _period(sc: Scenario, substeps: int, x, flight, rotors, u_prev, u_new, switc
     packed = jnp.concatenate([x, measured_state(x, k + 1, sc.env), thrust,
                               status_codes(flight.status).astype(dtype)[None]])
     return x, flight, rotors, packed
+
+
+def _substep(sc: Scenario, substeps: int, x, flight, rotors, u, j, k):
+    """Plant step ``j`` of control period ``k`` under ``u`` (within the plant's thrust box): one
+    step of :func:`_period`'s scan. Returns ``(x, flight, rotors, thrust)``."""
+    flight = eqx.tree_at(lambda f: f.t, flight, jnp.where(j == 0, k * sc.ts, flight.t))
+    u = jnp.clip(u, sc.plant.t_min, sc.plant.t_max)
+    return plant_substep(sc, sc.env, x, flight, rotors, u, sc.ts / substeps)
+
+
+def _finish(sc: Scenario, x, flight, thrust, k):
+    """The end of period ``k``: :func:`_period`'s ``packed``."""
+    return jnp.concatenate([x, measured_state(x, k + 1, sc.env), thrust,
+                            status_codes(flight.status).astype(x.dtype)[None]])
 
 
 def _deck(sc: Scenario, t):
@@ -105,14 +120,38 @@ class PlantWorld:
             def deck(arrays, t):
                 return _deck(eqx.combine(arrays, static), t)
 
-            programs = (jax.jit(period), jax.jit(start), jax.jit(deck))
+            # the sub-step programs take the scenario and the plant's state as flat vectors (a
+            # real-time plant calls them every millisecond: a pytree's flatten costs 0.1 ms)
+            flat0, unravel_arrays = ravel_pytree(arrays)
+            flight0, rotors0 = plant_init(scenario)
+            _, unravel_state = ravel_pytree((scenario.x0, flight0, rotors0,
+                                             jnp.zeros(4, scenario.x0.dtype)))
+
+            def one(fa, fs, u, j, k):
+                sc = eqx.combine(unravel_arrays(fa), static)
+                x, flight, rotors, _ = unravel_state(fs)
+                return ravel_pytree(_substep(sc, n, x, flight, rotors, u, j, k))[0]
+
+            def finish(fa, fs, k):
+                sc = eqx.combine(unravel_arrays(fa), static)
+                x, flight, _, thrust = unravel_state(fs)
+                return _finish(sc, x, flight, thrust, k)
+
+            programs = (jax.jit(period), jax.jit(start), jax.jit(deck), jax.jit(one),
+                        jax.jit(finish), unravel_state)
             if key is not None:
                 _COMPILED[key] = programs
-        self._period, self._start, self._deck = programs
+        (self._period, self._start, self._deck, self._one, self._finish,
+         self._unravel_state) = programs
+        self._flat_arrays = ravel_pytree(arrays)[0]
+        self._decks = None
         self.reset()
         # compiled now, not in the first period
         self._period(arrays, self._x, self._flight, self._rotors, self._rotors, self._rotors,
                      np.int32(0), np.int32(0))
+        fs = ravel_pytree((self._x, self._flight, self._rotors, self._rotors))[0]
+        fs = self._one(self._flat_arrays, fs, self._rotors, np.int32(0), np.int32(0))
+        self._finish(self._flat_arrays, fs, np.int32(0))
         self.deck(0)
 
     def reset(self) -> None:
@@ -121,6 +160,7 @@ class PlantWorld:
         self._flight, self._rotors, y, status = self._start(self._arrays)
         self._y = np.asarray(y)
         self.k = 0
+        self._j = 0
         self.xs = [np.asarray(self._x)]
         self.status = [int(status)]
         self.thrust = []
@@ -133,9 +173,19 @@ class PlantWorld:
         """What the vehicle's sensors report now (13,): the state with the scenario's noise."""
         return self._y
 
+    def reserve(self, periods: int) -> None:
+        """Compute the deck at the control instants ``0 ... periods`` now, in one call (a
+        real-time plant reads it every period)."""
+        t = jnp.arange(periods + 1, dtype=self._x.dtype) * self.ts
+        p, psi, v, r = jax.vmap(self._deck, in_axes=(None, 0))(self._arrays, t)
+        self._decks = (np.asarray(p), np.asarray(psi), np.asarray(v), np.asarray(r))
+
     def deck(self, k: int):
         """The deck at control step ``k``: ``(position (3,), heading, velocity (3,), yaw rate)``,
         NumPy (the position as the UGV reports it: the platform centre at its top surface)."""
+        if self._decks is not None and k < len(self._decks[0]):
+            p, psi, v, r = (a[k] for a in self._decks)
+            return p, float(psi), v, float(r)
         p, psi, v, r = self._deck(self._arrays, jnp.asarray(k * self.ts, self._x.dtype))
         return np.asarray(p), float(psi), np.asarray(v), float(r)
 
@@ -149,6 +199,33 @@ class PlantWorld:
             self._arrays, self._x, self._flight, self._rotors, prev, u,
             np.int32(min(max(int(switch), 0), self.substeps)), np.int32(self.k))
         packed = np.asarray(packed)
+        self.k += 1
+        self.xs.append(packed[:13])
+        self._y = packed[13:26]
+        self.thrust.append(packed[26:30])
+        self.status.append(int(packed[30]))
+        return packed[:13]
+
+    def substep(self, u) -> None:
+        """One plant step of the period under the command ``u`` (4,) (a real-time plant steps a
+        period this way, one step at a time as its clock goes; :meth:`finish` ends it). The same
+        arithmetic as :meth:`step`, in other compiled programs (equal to round-off)."""
+        if self._j >= self.substeps:
+            raise ValueError(f"PlantWorld.substep: the period's {self.substeps} steps are done; "
+                             f"call finish()")
+        if self._j == 0:
+            self._flat = ravel_pytree((self._x, self._flight, self._rotors,
+                                       jnp.zeros(4, self._x.dtype)))[0]
+        self._flat = self._one(self._flat_arrays, self._flat,
+                               np.asarray(u, np.dtype(self._x.dtype)), np.int32(self._j),
+                               np.int32(self.k))
+        self._j += 1
+
+    def finish(self) -> np.ndarray:
+        """End the control period after its :meth:`substep` calls; returns the state."""
+        packed = np.asarray(self._finish(self._flat_arrays, self._flat, np.int32(self.k)))
+        self._x, self._flight, self._rotors, _ = self._unravel_state(self._flat)
+        self._j = 0
         self.k += 1
         self.xs.append(packed[:13])
         self._y = packed[13:26]
