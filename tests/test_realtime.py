@@ -231,7 +231,7 @@ def test_lockstep_run_is_simulate(simulated):
     assert not p["missed"].any() and not c["skipped"].any() and (p["switch"] == 0).all()
 
 
-def test_realtime_run_replays_to_round_off(simulated):
+def test_realtime_run_replays_to_round_off():
     spec = RunSpec(**{**SPEC.__dict__, "clock": "realtime"})
     out = run(spec, "local")
     p, c = out["plant"], out["controller"]
@@ -244,6 +244,7 @@ def test_realtime_run_replays_to_round_off(simulated):
     assert s["steps"] == 60 and s["compute"]["n"] + s["skipped"] == 60
 
 
+@pytest.mark.slow
 def test_two_processes_over_a_pipe_in_lockstep(simulated):
     _, _, sim = simulated
     out = run(SPEC, "pipe")

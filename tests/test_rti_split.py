@@ -83,11 +83,18 @@ def test_preparation_solves_from_the_predicted_state(prepared):
 @pytest.fixture(scope="module")
 def loops():
     sc = qj.scenario("landing_l1_ge")
-    return sc, qj.simulate(sc, LOOP), qj.simulate(sc, SPLIT)
+    return sc, None, qj.simulate(sc, SPLIT)
 
 
-def test_split_loop_flies_as_the_joint_loop(loops):
-    _, joint, split = loops
+@pytest.fixture(scope="module")
+def joint():
+    sc = qj.scenario("landing_l1_ge")
+    return qj.simulate(sc, LOOP)
+
+
+@pytest.mark.slow
+def test_split_loop_flies_as_the_joint_loop(loops, joint):
+    _, _, split = loops
     dx = np.abs(np.asarray(split.x)[:, :3] - np.asarray(joint.x)[:, :3]).max()
     assert dx < 5e-3, dx  # another algorithm: the same landing to millimetres
     assert dx > 0  # and not the same program
