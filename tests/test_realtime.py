@@ -269,8 +269,15 @@ def test_a_failing_side_is_one_error():
 # --- quadjax realtime -----------------------------------------------------------------------
 
 
-def test_cli_bad_input_is_one_line(tmp_path, capsys):
+@pytest.mark.parametrize("dds", ["installed", "missing"])
+def test_cli_bad_input_is_one_line(tmp_path, capsys, monkeypatch, dds):
     from quadjax.cli import main
+
+    if dds == "missing":  # each argument's own error comes before the extra's
+        def missing():
+            raise ImportError("pip install 'quadjax[realtime]'")
+
+        monkeypatch.setattr(tr, "require_cyclonedds", missing)
 
     cases = [
         (["--domain", "300", "--transport", "dds"], "domain id"),

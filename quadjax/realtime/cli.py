@@ -93,13 +93,6 @@ def main(args, cli) -> int:
     if args.rate is not None and not (math.isfinite(args.rate) and 1.0 <= args.rate <= 1000.0):
         raise ValueError(f"--rate = {args.rate} violates the rule: 1 <= rate <= 1000 (Hz)")
     domain = _domain(args) if args.transport == "dds" else 0
-    if args.transport == "dds":
-        from .transport import require_cyclonedds
-
-        try:
-            require_cyclonedds()
-        except ImportError as e:
-            raise ValueError(str(e)) from None
     if args.plant == "mujoco":
         from ..worlds import mujoco as mj
 
@@ -144,6 +137,13 @@ def main(args, cli) -> int:
                      timestep=args.timestep, clock=args.clock, rti=args.rti,
                      transport=args.transport,
                      domain=domain, set=overrides)
+    if args.transport == "dds":  # the extras last: every argument's own error comes first
+        from . import transport
+
+        try:
+            transport.require_cyclonedds()
+        except ImportError as e:
+            raise ValueError(str(e)) from None
     rundir.prepare(args.out, "realtime", arguments, force=args.force)
     cli.report_setup("realtime", "float64", cache)
     where = (f"DDS domain {domain} (topics /cf1/odom, /ugv/odom, /cf1/rotor_thrust)"
