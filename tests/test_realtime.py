@@ -220,6 +220,7 @@ def simulated():
     return sc, config, qj.simulate(sc, config)
 
 
+@pytest.mark.slow
 def test_lockstep_run_is_simulate(simulated):
     sc, config, sim = simulated
     out = run(SPEC, "local")
