@@ -3,6 +3,7 @@ over ROS 2's topics; ``quadjax realtime compare DIR``: that run beside the same 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -271,7 +272,7 @@ def compare(args, cli) -> int:
         lockstep = mj.fly(sc, config, timestep=a["timestep"])
     else:
         lockstep = jax.device_get(simulate(sc, config))
-    rep = replay(spec, plant, controller)
+    rep = replay(dataclasses.replace(spec, clock=a["clock"]), plant, controller)
     replayed = trajectory(sc, spec.steps, dict(plant, **rep), dict(controller, u=rep["u"]))
     names = ["realtime", "replay", "lockstep"]
     runs = [realtime, replayed, lockstep]
