@@ -198,13 +198,8 @@ class PlantWorld:
         self._x, self._flight, self._rotors, packed = self._period(
             self._arrays, self._x, self._flight, self._rotors, prev, u,
             np.int32(min(max(int(switch), 0), self.substeps)), np.int32(self.k))
-        packed = np.asarray(packed)
         self.k += 1
-        self.xs.append(packed[:13])
-        self._y = packed[13:26]
-        self.thrust.append(packed[26:30])
-        self.status.append(int(packed[30]))
-        return packed[:13]
+        return self._record(packed)
 
     def substep(self, u) -> None:
         """One plant step of the period under the command ``u`` (4,) (a real-time plant steps a
@@ -227,6 +222,11 @@ class PlantWorld:
         self._x, self._flight, self._rotors, _ = self._unravel_state(self._flat)
         self._j = 0
         self.k += 1
+        return self._record(packed)
+
+    def _record(self, packed) -> np.ndarray:
+        """Keep a period's state, measurement, thrust and status (``_finish``'s packing)."""
+        packed = np.asarray(packed)
         self.xs.append(packed[:13])
         self._y = packed[13:26]
         self.thrust.append(packed[26:30])
