@@ -452,15 +452,18 @@ def freeze_l1(l1s: L1State, l1_prev: L1State, override) -> L1State:
     return jax.tree.map(lambda new, old: jnp.where(override[0], old, new), l1s, l1_prev)
 
 
-def touchdown_command(sc: Scenario, ms: MissionState, y, k, deck):
+def touchdown_command(sc: Scenario, ms: MissionState, y, k, deck, hover=None, go=True):
     """The touchdown mission's part of control step ``k``: its phase from the measurement ``y``
     and the deck's reported position ``deck`` (:func:`quadjax.touchdown.mission_step`) and the
-    reference the NMPC tracks. Returns ``(mission state, p_ref, override)``."""
+    reference the NMPC tracks. ``hover``, ``go``: a fleet's vehicle's point of its schedule
+    while approaching (``deck`` is then its pad's position) and whether its turn has come
+    (:func:`quadjax.touchdown.mission_reference`). Returns ``(mission state, p_ref,
+    override)``."""
     t = k * sc.ts
-    now = mission_reference(ms, t, deck, sc.landing_height, sc.model, sc.touchdown)
-    ms, override = mission_step(ms, y, t, deck, now, sc.landing_height, sc.model, sc.touchdown,
-                                sc.ts)
-    return ms, mission_reference(ms, t, deck, sc.landing_height, sc.model, sc.touchdown), override
+    td, h = sc.touchdown, sc.landing_height
+    now = mission_reference(ms, t, deck, h, sc.model, td, hover)
+    ms, override = mission_step(ms, y, t, deck, now, h, sc.model, td, sc.ts, go)
+    return ms, mission_reference(ms, t, deck, h, sc.model, td, hover), override
 
 
 def l1_substep(sc: Scenario, config: SimConfig, env: Environment, u_mpc, v: VehicleState, i,
@@ -562,13 +565,17 @@ def control_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref):
     return nmpc_control(nm, x_now, p_ref, nmpc, sc.model, sc.ts, config.solver, x_fallback=sc.x0)
 
 
-def loop_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref=None, env=None):
+def loop_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref=None, env=None,
+              pad=None, go=True):
     """One control step of the thesis' loop (leader-follower): :func:`control_step` towards
     ``p_ref`` (the landing target of ``sc.env`` when ``None``), then :func:`fly_control_step`
-    over ``env`` (``sc.env`` when ``None``). Returns ``(LoopState, StepOutput)``."""
+    over ``env`` (``sc.env`` when ``None``). Of a touchdown scenario ``p_ref`` is the approach's
+    reference (``None``: the mission's own), ``pad`` (3,) the vehicle's pad's offset from the
+    deck's centre (``None``: the centre) and ``go`` whether its turn has come
+    (:func:`touchdown_command`). Returns ``(LoopState, StepOutput)``."""
     env = sc.env if env is None else env
     if state.mission is not None:
-        return _touchdown_step(sc, config, state, k, env)
+        return _touchdown_step(sc, config, state, k, env, p_ref, pad, go)
     if p_ref is None:
         p_ref = landing_target(k * sc.ts, sc.env, sc.landing_height)
     u_mpc, nm_next, result = control_step(sc, config, state, k, p_ref)
@@ -578,14 +585,16 @@ def loop_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref=None, 
     return LoopState(v, nm_next), out
 
 
-def _touchdown_step(sc: Scenario, config: SimConfig, state: LoopState, k, env):
+def _touchdown_step(sc: Scenario, config: SimConfig, state: LoopState, k, env, hover=None,
+                    pad=None, go=True):
     """:func:`loop_step` of a touchdown scenario: the mission's phase
     (:func:`quadjax.touchdown.mission_step`) from the measurement and the deck's reported
-    position, the NMPC towards the mission's reference, the mission's own command while settling
-    and down."""
+    position (its pad's, of a fleet's vehicle), the NMPC towards the mission's reference, the
+    mission's own command while settling and down."""
     y = state.vehicle.y
-    ms, p_ref, override = touchdown_command(sc, state.mission, y, k,
-                                            ugv_position(k * sc.ts, sc.env))
+    deck = ugv_position(k * sc.ts, sc.env)
+    deck = deck if pad is None else deck + pad
+    ms, p_ref, override = touchdown_command(sc, state.mission, y, k, deck, hover, go)
     u_mpc, nm_next, result = control_step(sc, config, state, k, p_ref)
     v, (u_l1, u_sat, thrust) = fly_control_step(sc, config, env, state.vehicle, u_mpc, k,
                                                 override)
@@ -598,13 +607,19 @@ def cooperative_step(sc: Scenario, config: SimConfig, state: LoopState, k):
     """One control step of the cooperative loop: the joint NMPC
     (:func:`quadjax.cooperative.cooperative_control`) commands the thrusts and the UGV, the UGV
     is integrated from its (boxed) command, and the vehicle flies over the deck's chord of the
-    step (:func:`quadjax.cooperative.deck_segment`). Returns ``(LoopState, StepOutput)``."""
+    step (:func:`quadjax.cooperative.deck_segment`). Of a touchdown scenario the mission runs on
+    the deck the UGV's state reports (its phase, the joint NMPC's reference height above the
+    deck, the fade to idle). Returns ``(LoopState, StepOutput)``."""
     v, g = state.vehicle, state.ugv
     t = k * sc.ts
     ugv = sc.nmpc.prediction_model.ugv
+    height, ms, override = sc.landing_height, state.mission, None
+    if ms is not None:
+        deck = jnp.stack([g[0], g[1], sc.env.ugv_position0[2]]).astype(v.y.dtype)
+        ms, p_mission, override = touchdown_command(sc, ms, v.y, k, deck)
+        height = p_mission[2] - deck[2]
     u_all, nm_next, result = cooperative_control(
-        state.nmpc, v.y, g, t, sc.env, sc.landing_height, sc.nmpc, sc.model, sc.ts,
-        config.solver, sc.x0
+        state.nmpc, v.y, g, t, sc.env, height, sc.nmpc, sc.model, sc.ts, config.solver, sc.x0
     )
     u_mpc = u_all[:4]
     lo, hi = ugv.input_bounds()
@@ -612,11 +627,12 @@ def cooperative_step(sc: Scenario, config: SimConfig, state: LoopState, k):
     g_next = ugv.step(g, w, sc.ts)
     g_next = jnp.where(jnp.all(jnp.isfinite(g_next)), g_next, g)
     env_k = deck_segment(sc.env, g, g_next, t, sc.ts)
-    p_ref = landing_target(t, env_k, sc.landing_height)
-    v_next, (u_l1, u_sat, thrust) = fly_control_step(sc, config, env_k, v, u_mpc, k)
+    p_ref = landing_target(t, env_k, height)
+    v_next, (u_l1, u_sat, thrust) = fly_control_step(sc, config, env_k, v, u_mpc, k, override)
     out = StepOutput(v_next.x, p_ref, u_mpc, u_l1, u_sat, thrust, result,
-                     status_codes(v_next.flight.status), v.y, g_next, w)
-    return LoopState(v_next, nm_next, g_next), out
+                     status_codes(v_next.flight.status), v.y, g_next, w,
+                     phase=None if ms is None else ms.phase)
+    return LoopState(v_next, nm_next, g_next, ms), out
 
 
 def plant_init(sc: Scenario):

@@ -55,7 +55,8 @@ from .params import hover_thrust
 from .rotations import quat_to_rpy
 from .touchdown import PHASES
 
-__all__ = ["Controller", "ControllerState", "Pending", "attitude_setpoint", "check_supported"]
+__all__ = ["Controller", "ControllerState", "Pending", "attitude_setpoint", "check_supported",
+           "control_period", "controller_state"]
 
 #: what :meth:`Controller.step` returns: the four rotor thrusts, or the firmware's setpoint
 OUTPUTS = ("thrusts", "attitude")
@@ -78,22 +79,30 @@ class ControllerState(eqx.Module):
     mission: object = None
 
 
-def _init(sc: Scenario, config: SimConfig) -> ControllerState:
-    s = loop_init(sc, config)
+def controller_state(s: LoopState) -> ControllerState:
+    """The controller's part of the loop's state ``s`` (:func:`quadjax.closed_loop.loop_init`):
+    what a :class:`Controller` (or a fleet's, :class:`quadjax.fleets.FleetController`) carries
+    between periods."""
     v = s.vehicle
-    return ControllerState(s.nmpc, v.l1, v.buf, jnp.zeros((), jnp.int32), s.mission)
+    k = jnp.zeros(jnp.shape(v.x)[:-1], jnp.int32)
+    return ControllerState(s.nmpc, v.l1, v.buf, k, s.mission)
 
 
-def _mission(sc: Scenario, cs: ControllerState, y, deck):
+def _init(sc: Scenario, config: SimConfig) -> ControllerState:
+    return controller_state(loop_init(sc, config))
+
+
+def _mission(sc: Scenario, cs: ControllerState, y, deck, hover=None, go=True):
     """``(mission state, p_ref, override)`` of the step: the touchdown mission's phase and
     reference from the measurement and the deck's report, else the thesis' target above the
-    deck."""
+    deck (``hover``: a fleet's vehicle's point of its schedule)."""
     k, ms = cs.k, cs.mission
     if ms is None:
-        return None, deck + jnp.array([0.0, 0.0, 1.0], dtype=deck.dtype) * sc.landing_height, None
+        up = jnp.array([0.0, 0.0, 1.0], dtype=deck.dtype)
+        return None, deck + up * sc.landing_height if hover is None else hover, None
     # the deck's velocity is the difference of its reports: none before the second
     ms = eqx.tree_at(lambda m: m.deck_prev, ms, jnp.where(k == 0, deck, ms.deck_prev))
-    return touchdown_command(sc, ms, y, k, deck)
+    return touchdown_command(sc, ms, y, k, deck, hover, go)
 
 
 def _view(cs: ControllerState, y):
@@ -140,10 +149,14 @@ def _phase(ms):
     return jnp.zeros((), jnp.int32) if ms is None else ms.phase
 
 
-def _step(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck):
-    """One control period: ``(u_sat (4,), u_mpc (4,), u_l1 (4,), result, phase, p_ref (3,), next
-    state)``."""
-    ms, p_ref, override = _mission(sc, cs, y, deck)
+def control_period(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck, hover=None,
+                   go=True):
+    """One control period of the controller from its memory ``cs``, the measurement ``y`` (13,)
+    and the deck's reported position ``deck`` (3,): ``(u_sat (4,), u_mpc (4,), u_l1 (4,), result,
+    phase, p_ref (3,), next state)``. ``hover``, ``go``: a fleet's vehicle's point of its
+    schedule and whether its turn has come, ``deck`` then its pad's position
+    (:func:`quadjax.closed_loop.touchdown_command`)."""
+    ms, p_ref, override = _mission(sc, cs, y, deck, hover, go)
     u_mpc, nm_next, result = control_step(sc, config, _view(cs, y), cs.k, p_ref)
     l1s, u_l1, u_sat = _command(sc, config, cs, y, u_mpc, override)
     return (u_sat, u_mpc, u_l1, result, _phase(ms), p_ref,
@@ -302,7 +315,7 @@ class Controller:
             else:
                 def step(fa, fs, y, deck):
                     sc, cs = sc_of(fa), unravel_state(fs)
-                    u_sat, u_mpc, u_l1, result, phase, p_ref, nxt = _step(sc, cfg, cs, y, deck)
+                    u_sat, u_mpc, u_l1, result, phase, p_ref, nxt = control_period(sc, cfg, cs, y, deck)
                     return (pack(sc, cs, y, u_sat, u_mpc, u_l1, result, phase, p_ref),
                             ravel_pytree(nxt)[0])
 

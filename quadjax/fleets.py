@@ -45,6 +45,7 @@ from .closed_loop import (
     Scenario,
     SimConfig,
     Trajectory,
+    fit_contact,
     fit_delay,
     loop_init,
     loop_step,
@@ -52,7 +53,9 @@ from .closed_loop import (
     trajectory,
 )
 from .constraints import DownwashCylinder, Separation
+from .controller import ControllerState, control_period, controller_state
 from .dynamics import LAYOUT, position
+from .environment import ugv_position
 from .metrics import SETTLE_RADIUS_M, run_metrics
 from .plant import STATUS, status_codes
 from .reference import landing_target
@@ -75,6 +78,13 @@ __all__ = [
     "neighbour_plans",
     "yield_to",
     "with_fleet_constraints",
+    "vehicle_turns",
+    "fleet_view",
+    "mission_states",
+    "final_references",
+    "fleet_controller_init",
+    "fleet_control_period",
+    "FleetController",
 ]
 
 #: the fleet's settings (``fleet()`` overrides; the others go to every vehicle's ``scenario()``)
@@ -121,7 +131,8 @@ class FleetScenario(eqx.Module):
     (n, 2), ``stations`` (n, 3), ``slots`` (n,) s, ``rank`` (n,) each vehicle's place in the
     landing order, ``hold_height``, ``transfer_speed``, ``separation``, ``separation_margin``,
     ``downwash_radius``, ``downwash_length``, ``downwash_gain``, ``collision_distance``.
-    ``mission`` (``MISSIONS``) and ``scheme`` (``SCHEMES``) are static. Stack fleets of one
+    ``mission`` (``MISSIONS``), ``scheme`` (``SCHEMES``) and ``contact`` (the vehicles' touchdown
+    missions: land on their pads' surface, or take off from rest on them) are static. Stack fleets of one
     structure (same ``n``, mission and scheme) with ``quadjax.scenarios.stack`` for a batch."""
 
     vehicles: Scenario
@@ -139,6 +150,7 @@ class FleetScenario(eqx.Module):
     collision_distance: jax.Array
     mission: str = eqx.field(static=True, default="landing")
     scheme: str = eqx.field(static=True, default="priority")
+    contact: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
         if self.mission not in MISSIONS:
@@ -202,7 +214,8 @@ def _check_array(owner, name, v, shape, what, scalar=False):
 
 
 def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
-          scheme: str = "priority", vehicles=None, **overrides) -> FleetScenario:
+          scheme: str = "priority", contact: bool = False, vehicles=None,
+          **overrides) -> FleetScenario:
     """A fleet of ``n`` vehicles, each ``quadjax.scenario(name, **overrides, **vehicles[i])``.
 
     ``name``: a landing scenario of ``SCENARIOS`` / ``FAULT_SCENARIOS`` (every vehicle's
@@ -210,7 +223,13 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
     ``mission``: ``"landing"`` (from the scenario's start, spread in the pads' pattern, onto
     the pads) or ``"takeoff"`` (from hovering ``landing_height`` above the pads, moving with the
     deck, to the stations). ``scheme``: ``"priority"``, ``"jacobi"`` or ``"none"`` (no separation
-    constraints: the uncoordinated baseline); see the module docstring. ``vehicles``: ``None``
+    constraints: the uncoordinated baseline); see the module docstring. ``contact``: ``False``
+    (the thesis' hover above the pads) or ``True``: every vehicle flies the touchdown mission
+    (``scenario(name, mission="touchdown")``, :mod:`quadjax.touchdown`) onto its pad, in contact
+    with the deck, its descent starting when its slot's hold is over; a take-off starts at rest
+    on the pads, rotors idle, each vehicle spinning up at its slot (``scenario(name,
+    mission="takeoff")``, its approach point ``landing_height`` 0.2 m above its pad unless set).
+    ``vehicles``: ``None``
     or a list of ``n`` dicts of per-vehicle ``scenario()`` overrides (one heavy:
     ``{"mass_factor": 2.0}``, one with a weak rotor: ``{"rotor4": 0.5}``). ``overrides``: the
     fleet's settings of ``FLEET_DEFAULTS`` and the ``scenario()`` overrides of every vehicle.
@@ -226,6 +245,7 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
       n: number of vehicles, >= 1 (at most the deck's pads).
       mission: ``"landing"`` or ``"takeoff"``.
       scheme: ``"priority"``, ``"jacobi"`` or ``"none"``.
+      contact: the vehicles' touchdown missions (land on, take off from the pads' surface).
       vehicles: ``None`` or ``n`` dicts of per-vehicle ``scenario()`` overrides.
       **overrides: the fleet's settings (``FLEET_DEFAULTS``) and every vehicle's ``scenario()``
         overrides.
@@ -237,7 +257,14 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
       ValueError: a bad count, pad, distance, order, ``vehicles`` list, scenario or override
         (naming the field).
     """
-    from .scenarios import DEFAULTS, FAULT_SCENARIOS, SCENARIOS, scenario, stack
+    from .scenarios import (
+        DEFAULTS,
+        FAULT_SCENARIOS,
+        SCENARIOS,
+        TOUCHDOWN_APPROACH_HEIGHT,
+        scenario,
+        stack,
+    )
 
     owner = "fleet()"
     _check_n(owner, n)
@@ -245,6 +272,8 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
         fail(owner, "mission", mission, f"one of {MISSIONS}")
     if scheme not in SCHEMES:
         fail(owner, "scheme", scheme, f"one of {SCHEMES}")
+    if not isinstance(contact, (bool, np.bool_)):
+        fail(owner, "contact", contact, "True or False")
     spec = SCENARIOS.get(name) or FAULT_SCENARIOS.get(name)
     if spec is None or spec[1].get("kind") == "hover":
         known = [k for k in (*SCENARIOS, *FAULT_SCENARIOS) if k != "hover"]
@@ -305,6 +334,9 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
     per = [{}] * n if vehicles is None else list(vehicles)
     if len(per) != n or not all(isinstance(v, dict) for v in per):
         fail(owner, "vehicles", f"{len(per)} entries", f"a list of n = {n} dicts of overrides")
+    if any("mission" in v for v in per):
+        fail(owner, "vehicles[i].mission", [v["mission"] for v in per if "mission" in v][0],
+             "unset: the fleet's mission and contact choose every vehicle's")
     pitch = _pitch(pads)
     if cfg["start_offsets"] is None:
         starts = np.concatenate([pads / pitch * cfg["start_spacing"], np.zeros((n, 1))], 1)
@@ -337,6 +369,11 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
         if mission == "landing":  # the formation's offset, the vehicle's start and its own offset
             off = base_offset + starts[i] + own_offsets[i]
             kw["start_offset"] = tuple(off.tolist()) if np.any(off) else (0.0, 0.0, 0.0)
+        if contact:  # the touchdown missions; a take-off at rest on the vehicle's own pad
+            kw["mission"] = "touchdown" if mission == "landing" else "takeoff"
+            if mission == "takeoff":
+                kw["start_offset"] = (float(pads[i, 0]), float(pads[i, 1]), 0.0)
+                kw.setdefault("landing_height", TOUCHDOWN_APPROACH_HEIGHT)
         try:
             built.append(scenario(name, **kw))
         except (ValueError, TypeError) as e:
@@ -351,7 +388,7 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
                              np.full((n, 1), float(cfg["station_height"]))], 1)
     else:
         st = _check_array(owner, "stations", cfg["stations"], (n, 3), "m")
-    if mission == "takeoff":  # hovering landing_height above the pads, moving with the deck
+    if mission == "takeoff" and not contact:  # hovering landing_height above the pads
         t0 = jnp.zeros((), dtype)
         p0 = jax.vmap(lambda e, h: landing_target(t0, e, h))(vs.env, vs.landing_height)
         pad3 = jnp.concatenate([jnp.asarray(pads, dtype), jnp.zeros((n, 1), dtype)], 1)
@@ -374,6 +411,7 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
         collision_distance=asarray(cfg["collision_distance"]),
         mission=mission,
         scheme=scheme,
+        contact=bool(contact),
     )
 
 
@@ -397,14 +435,11 @@ def vehicle_targets(fl: FleetScenario, t):
     vs = fl.vehicles
     dtype = fl.pads.dtype
     deck = jax.vmap(lambda e, h: landing_target(t, e, h))(vs.env, vs.landing_height)
-    pad3 = jnp.concatenate([fl.pads, jnp.zeros((fl.size, 1), dtype)], axis=1)
+    pad3 = _pads3(fl)
     up = jnp.array([0.0, 0.0, 1.0], dtype)
     late = jnp.maximum(t - fl.slots, 0.0)
     if fl.mission == "landing":
-        rise = fl.hold_height - vs.landing_height
-        wait = jnp.clip(rise - fl.transfer_speed * late, 0.0, rise)
-        wait = jnp.where(fl.slots > 0, wait, 0.0)
-        return deck + pad3 + wait[:, None] * up[None, :]
+        return deck + pad3 + _hold(fl, t)[:, None] * up[None, :]
     start = deck + pad3
     t0 = jnp.zeros((), dtype)
     origin = jax.vmap(lambda e: landing_target(t0, e, 0.0))(vs.env)
@@ -415,6 +450,59 @@ def vehicle_targets(fl: FleetScenario, t):
     frac = jnp.clip(fl.transfer_speed * late / jnp.maximum(length, 1e-9), 0.0, 1.0)
     path = at_slot + frac[:, None] * (goal - at_slot)
     return jnp.where((t >= fl.slots)[:, None], path, start)
+
+
+def _pads3(fl: FleetScenario):
+    """The pads (n, 3) as offsets from the deck's centre (in its plane)."""
+    return jnp.concatenate([fl.pads, jnp.zeros((fl.size, 1), fl.pads.dtype)], axis=1)
+
+
+def _hold(fl: FleetScenario, t):
+    """How far (n,) m above its pad's ``landing_height`` a landing vehicle's reference waits at
+    ``t``: ``hold_height - landing_height`` until its slot, then descending at
+    ``transfer_speed`` to 0 (0 throughout for the first slot)."""
+    vs = fl.vehicles
+    late = jnp.maximum(t - fl.slots, 0.0)
+    rise = fl.hold_height - vs.landing_height
+    wait = jnp.clip(rise - fl.transfer_speed * late, 0.0, rise)
+    return jnp.where(fl.slots > 0, wait, 0.0)
+
+
+def vehicle_turns(fl: FleetScenario, t):
+    """(n,) whether each vehicle's turn has come at ``t`` (a contact fleet's ``go``,
+    :func:`quadjax.touchdown.mission_step`): a landing's hold is over (its reference at
+    ``landing_height`` above its pad: the touchdown's descent may start), a take-off's slot is
+    reached (it may spin up)."""
+    if fl.mission == "landing":
+        return _hold(fl, t) <= 0.0
+    return t >= fl.slots
+
+
+def mission_states(fl: FleetScenario, deck0):
+    """The contact fleet's touchdown missions at the start (:func:`quadjax.touchdown.mission_init`,
+    batched): each vehicle's deck its pad (``deck0`` (3,), the deck's reported centre, plus its
+    pad's offset), a take-off of a later slot holding at rest."""
+    from .touchdown import mission_init
+
+    return jax.vmap(mission_init)(deck0[None, :] + _pads3(fl), fl.vehicles.touchdown,
+                                  fl.slots > 0)
+
+
+def fleet_view(fl: FleetScenario, status, phase):
+    """``(flying, landed)`` (n,) of each vehicle as its neighbours treat it: the plant's status
+    (``None`` where the controllers do not have it: a fleet flying in another engine) and, of a
+    contact fleet, the vehicle's own mission: a vehicle whose rotors are at idle on its pad
+    (phase ``down``) rests on the deck."""
+    from .touchdown import PHASES
+
+    if status is None:
+        flying, landed = jnp.ones(fl.size, bool), jnp.zeros(fl.size, bool)
+    else:
+        flying, landed = status == STATUS.flying, status == STATUS.landed
+    if fl.contact:
+        resting = phase == PHASES.index("down")
+        flying, landed = flying & ~resting, landed | resting
+    return flying, landed
 
 
 def pair_distances(positions):
@@ -514,7 +602,7 @@ def _fleet_init(fl: FleetScenario, config: SimConfig):
     vs = fl.vehicles
     N = config.horizon
     if fl.size == 1:  # the single-vehicle loop itself (a vmap of one lane rounds otherwise)
-        return _expand(loop_init(_only(vs), config))
+        return _with_missions(fl, _expand(loop_init(_only(vs), config)))
     plans = jnp.broadcast_to(vs.x0[:, None, LAYOUT.position], (fl.size, N + 1, 3))
     flying = jnp.ones(fl.size, bool)
     active = yield_to(fl, jnp.ones(fl.size, bool), flying)
@@ -523,25 +611,36 @@ def _fleet_init(fl: FleetScenario, config: SimConfig):
     first = vehicle_targets(fl, jnp.zeros((), vs.x0.dtype))
     loops = jax.vmap(loop_init, in_axes=(0, None, 0))(with_fleet_constraints(fl, plans, active),
                                                      config, first)
-    return eqx.tree_at(lambda s: s.nmpc.plan, loops, plans, is_leaf=lambda a: a is None)
+    loops = eqx.tree_at(lambda s: s.nmpc.plan, loops, plans, is_leaf=lambda a: a is None)
+    return _with_missions(fl, loops)
+
+
+def _with_missions(fl: FleetScenario, loops):
+    if not fl.contact:
+        return loops
+    deck0 = ugv_position(jnp.zeros((), fl.pads.dtype), _only(fl.vehicles.env))
+    return eqx.tree_at(lambda s: s.mission, loops, mission_states(fl, deck0))
 
 
 def _fleet_step(fl: FleetScenario, config: SimConfig, loops, k):
     vs = fl.vehicles
     t = k * vs.ts[0]
     targets = vehicle_targets(fl, t)
+    contact = dict(pad=_pads3(fl), go=vehicle_turns(fl, t)) if fl.contact else {}
     if fl.size == 1:
-        loops, outs = loop_step(_only(vs), config, _only(loops), k, targets[0])
+        one = {key: v[0] for key, v in contact.items()}
+        loops, outs = loop_step(_only(vs), config, _only(loops), k, targets[0], **one)
         return _expand(loops), _expand(outs)
     status = loops.vehicle.flight.status
-    flying = status == STATUS.flying
-    plans, valid = neighbour_plans(loops.vehicle.x, flying, status == STATUS.landed,
-                                   loops.nmpc.plan, vs.ts, config.horizon)
+    flying, landed = fleet_view(fl, status, None if loops.mission is None
+                                else loops.mission.phase)
+    plans, valid = neighbour_plans(loops.vehicle.x, flying, landed, loops.nmpc.plan, vs.ts,
+                                   config.horizon)
     scs = with_fleet_constraints(fl, plans, yield_to(fl, valid, flying))
     push = _downwash(fl, loops.vehicle.x, loops.vehicle.flight.status)
     envs = eqx.tree_at(lambda e: e.wind_force, vs.env, vs.env.wind_force + push)
-    step = lambda s, st, p, e: loop_step(s, config, st, k, p, e)  # noqa: E731
-    loops, outs = jax.vmap(step)(scs, loops, targets, envs)
+    step = lambda s, st, p, e, kw: loop_step(s, config, st, k, p, e, **kw)  # noqa: E731
+    loops, outs = jax.vmap(step)(scs, loops, targets, envs, contact)
     loops = _collide(fl, loops)
     outs = eqx.tree_at(lambda o: o.status, outs, status_codes(loops.vehicle.flight.status))
     return loops, outs
@@ -558,8 +657,21 @@ def fleet_core(fl: FleetScenario, config: SimConfig, progress=None) -> Trajector
     last, outs = jax.lax.scan(body, _fleet_init(fl, config), jnp.arange(config.steps))
     T = config.steps * fl.vehicles.ts[0]
     p_last = vehicle_targets(fl, T)
+    if fl.contact:  # the missions' references at the end
+        p_last = final_references(fl, last.mission, T, p_last)
     one = lambda s, o, st, p: trajectory(s, config, o, st, p)  # noqa: E731
     return jax.vmap(one, in_axes=(0, 1, 0, 0))(fl.vehicles, outs, last, p_last)
+
+
+def final_references(fl: FleetScenario, missions, t, targets):
+    """A contact fleet's references (n, 3) at ``t`` from its missions' states: each vehicle's
+    :func:`quadjax.touchdown.mission_reference` on its pad, approaching its ``targets``."""
+    from .touchdown import mission_reference
+
+    vs = fl.vehicles
+    deck = ugv_position(t, _only(vs.env))[None, :] + _pads3(fl)
+    return jax.vmap(lambda ms, d, h, m, td, hv: mission_reference(ms, t, d, h, m, td, hv))(
+        missions, deck, vs.landing_height, vs.model, vs.touchdown, targets)
 
 
 _fleet_jit = eqx.filter_jit(fleet_core)
@@ -592,7 +704,7 @@ def _resolve(fl: FleetScenario, config: SimConfig, where: str, batched: bool) ->
     ts = concrete(vs.ts)  # (n,) of a fleet, (B, n) of a batch
     if ts is not None and np.any(np.ptp(ts, axis=-1) != 0):
         fail(where, "ts", ts.tolist(), "one sample time for the whole fleet")
-    return fit_delay(config, vs.env.measurement_delay)
+    return fit_contact(fit_delay(config, vs.env.measurement_delay), vs)
 
 
 def simulate_fleet(fl: FleetScenario, config: SimConfig = SimConfig(), progress=None):
@@ -629,7 +741,11 @@ def fleet_metrics(tr: Trajectory, fl: FleetScenario) -> dict:
     Fleet: ``min_distance_m`` the least distance between two vehicles over the run;
     ``min_distance_time_s`` when; ``collisions`` the vehicles that collided; ``lost`` the
     vehicles that crashed, diverged or collided; ``all_settled_time_s`` the time from which
-    every vehicle stays within 5 cm of its target (NaN: some never does); ``fleet_outcome`` a
+    every vehicle stays within 5 cm of its target (NaN: some never does; of a contact landing,
+    the time from which every vehicle rests on the deck); of a contact landing,
+    ``target_error_m`` is the horizontal distance to the pad's centre at the end and a vehicle is
+    settled when its status is ``landed`` (at rest on the deck, :mod:`quadjax.touchdown`) within
+    5 cm of it; ``fleet_outcome`` a
     ``FLEET_OUTCOMES`` code: ``vehicle_lost`` if any is lost, else ``separation_violated`` if two
     came closer than ``separation``, else ``not_settled`` if a vehicle is not within 5 cm of its
     target at the end (or not settled), else ``success``."""
@@ -644,8 +760,14 @@ def fleet_metrics(tr: Trajectory, fl: FleetScenario) -> dict:
     collided = status == STATUS.names.index("collided")
     error = per["final_position_error_m"]
     settled = per["settled"] & (error < SETTLE_RADIUS_M)
+    if fl.contact and fl.mission == "landing":  # resting on the deck, on its pad
+        error = jnp.sqrt(jnp.sum((tr.x[:, -1, 0:2] - tr.p_ref[:, -1, 0:2]) ** 2, axis=-1))
+        settled = (status == STATUS.names.index("landed")) & (error < SETTLE_RADIUS_M)
     all_settled = jnp.all(settled)
-    t_all = jnp.where(all_settled, jnp.max(per["settling_time_s"]), jnp.nan)
+    since = per["settling_time_s"]
+    if fl.contact and fl.mission == "landing":  # since when it rests on the deck
+        since = tr.touch.rest_since
+    t_all = jnp.where(all_settled, jnp.max(since), jnp.nan)
     too_close = closest[k_min] < fl.separation
     outcome = jnp.where(
         jnp.any(lost), 3, jnp.where(too_close, 2, jnp.where(all_settled, 0, 1))
@@ -660,3 +782,110 @@ def fleet_metrics(tr: Trajectory, fl: FleetScenario) -> dict:
         all_settled_time_s=t_all,
         fleet_outcome=outcome,
     )
+
+
+# ----------------------------------------------------------------------------------------------
+# the fleet's controllers as an object (another engine steps the vehicles)
+
+
+def fleet_controller_init(fl: FleetScenario, config: SimConfig) -> ControllerState:
+    """Every vehicle's controller memory at ``t = 0`` (batched on the vehicle axis): the loop's
+    (:func:`simulate_fleet`'s start) less the plants."""
+    return controller_state(_fleet_init(fl, config))
+
+
+def fleet_control_period(fl: FleetScenario, config: SimConfig, cs: ControllerState, y, deck):
+    """One control period of the fleet's controllers from their memory ``cs``, the measurements
+    ``y`` (n, 13) and the deck's reported position ``deck`` (3,): each vehicle's NMPC keeps its
+    separation from the plans its neighbours published last period (a vehicle whose
+    measurement is not finite, or that rests on its pad, publishes where it is, moving with the
+    deck), its reference its schedule's point (:func:`vehicle_targets`), a contact fleet's
+    mission on its own pad. Returns ``(u_sat (n, 4), u_mpc, u_l1, result, phase, p_ref (n, 3),
+    next memory)``; the controllers read nothing but ``y`` and ``deck`` (no plant status)."""
+    vs = fl.vehicles
+    t = cs.k[0] * vs.ts[0]
+    targets = vehicle_targets(fl, t)
+    flying, landed = fleet_view(fl, None, None if cs.mission is None else cs.mission.phase)
+    flying = flying & jnp.all(jnp.isfinite(y), axis=1)
+    plans, valid = neighbour_plans(y, flying, landed, cs.nmpc.plan, vs.ts, config.horizon)
+    scs = with_fleet_constraints(fl, plans, yield_to(fl, valid, flying))
+    pads = deck[None, :] + _pads3(fl)
+
+    def one(sc, c, yi, pad, hover, go):
+        return control_period(sc, config, c, yi, pad, hover, go)
+
+    return jax.vmap(one)(scs, cs, y, pads, targets, vehicle_turns(fl, t))
+
+
+_fleet_controller_init = eqx.filter_jit(fleet_controller_init)
+_fleet_control_period = eqx.filter_jit(fleet_control_period)
+
+
+class FleetController:
+    """A fleet's controllers as one object stepped once per control period, for a world that is
+    not quadjax's plant (MuJoCo: :func:`quadjax.worlds.mujoco.fly_fleet`): every vehicle's NMPC
+    + L1 (and, of a contact fleet, its touchdown mission) in one compiled, vmapped step
+    (:func:`fleet_control_period`), the distributed MPC of :func:`simulate_fleet`.
+
+    Args:
+      fl: one :class:`FleetScenario` (``quadjax.fleet(...)``).
+      config: the :class:`quadjax.SimConfig` whose solver options, ``horizon`` and
+        ``init_iters`` apply (``l1_substeps`` 1: the L1 runs once a period).
+
+    Attributes:
+      last: the last step's parts as NumPy: ``u`` (n, 4), ``u_nmpc``, ``u_l1``, ``p_ref`` (n,
+        3), ``phase`` (n,) (indices into ``quadjax.touchdown.PHASES``; 0 without contact).
+      stats: ``latency_s`` (per call), ``calls``, ``compile_s``.
+
+    Raises:
+      TypeError, ValueError: not a fleet, a batch of fleets, another config, ``l1_substeps > 1``.
+    """
+
+    def __init__(self, fl: FleetScenario, config: SimConfig = SimConfig()):
+        import time
+
+        self.config = _resolve(fl, config, "FleetController", False)
+        if self.config.l1_substeps != 1:
+            fail("FleetController", "l1_substeps", self.config.l1_substeps,
+                 "1 (the object runs the L1 once per control period)")
+        self.fleet = fl
+        self.n = fl.size
+        self.ts = float(np.asarray(fl.vehicles.ts)[0])
+        t0 = time.perf_counter()
+        self.reset()
+        dtype = fl.vehicles.x0.dtype
+        # compiled before the first period: one call on the start, its result discarded
+        jax.block_until_ready(_fleet_control_period(
+            fl, self.config, self._state, fl.vehicles.x0, jnp.zeros(3, dtype)))
+        self.stats = dict(latency_s=[], calls=0, compile_s=time.perf_counter() - t0)
+        self.last = None
+
+    def reset(self) -> None:
+        """Start a new run: every controller's memory from its converged solve at the start."""
+        self._state = _fleet_controller_init(self.fleet, self.config)
+        self.last = None
+
+    @property
+    def state(self) -> ControllerState:
+        """The controllers' memory (batched on the vehicle axis)."""
+        return self._state
+
+    def step(self, x, deck, t: float | None = None) -> np.ndarray:
+        """The rotor thrusts (n, 4) (N, after saturation) for the measurements ``x`` (n, 13) and
+        the deck's reported position ``deck`` (3,) (``t``: unused, the period's index counts)."""
+        import time
+
+        dtype = self.fleet.vehicles.x0.dtype
+        x = np.asarray(x, float)
+        if x.shape != (self.n, 13):
+            fail("FleetController.step", "x", f"shape {x.shape}", f"shape ({self.n}, 13)")
+        t0 = time.perf_counter()
+        u, u_mpc, u_l1, _, phase, p_ref, self._state = _fleet_control_period(
+            self.fleet, self.config, self._state, jnp.asarray(x, dtype),
+            jnp.asarray(np.asarray(deck, float), dtype))
+        u = np.asarray(u)
+        self.stats["latency_s"].append(time.perf_counter() - t0)
+        self.stats["calls"] += 1
+        self.last = dict(u=u, u_nmpc=np.asarray(u_mpc), u_l1=np.asarray(u_l1),
+                         p_ref=np.asarray(p_ref), phase=np.asarray(phase))
+        return u

@@ -185,6 +185,10 @@ MISSIONS = ("hover_above", "touchdown", "takeoff")
 TOUCHDOWN_APPROACH_HEIGHT = 0.2
 #: m: a take-off's hover above the deck (``landing_height`` unless set)
 TAKEOFF_HEIGHT = 1.0
+#: the share of the feet's friction a cooperative touchdown's UGV may use: its acceleration is
+#: boxed to ``BRAKE_SHARE * friction * g`` (with ``ugv_accel_max``), so that a vehicle landed on
+#: the deck is carried by friction with a margin of 2 (docs/model_notes.md, "Touchdown")
+BRAKE_SHARE = 0.5
 
 #: the scenario's own settings (each table entry below sets some of them); also overrides
 OWN_SETTINGS = {
@@ -608,9 +612,9 @@ def _check_touchdown(kind, chosen, both, model_kw, plant_kw, mission="touchdown"
     owner = "scenario()"
     if kind != "landing":
         fail(owner, "mission", mission, "a landing scenario (the hover has no deck)")
-    if chosen == "cooperative":
-        raise ValueError(f"scenario(): mission='{mission}' is not implemented for "
-                         "cooperative=True (the leader-follower controller lands on the deck)")
+    if chosen == "cooperative" and mission == "takeoff":
+        raise ValueError("scenario(): mission='takeoff' is not implemented for cooperative=True "
+                         "(the leader-follower controller takes off from the deck)")
     for prefix, kw in (("", both), ("model_", model_kw), ("plant_", plant_kw)):
         if "t_min" in kw:
             lo = concrete(kw["t_min"])
@@ -679,6 +683,11 @@ def build_controllers(spec: ScenarioSpec, vehicle: QuadParams, landing_height,
         prediction_model = built.model
         if built.u_ref is not None:
             cfg["u_ref"] = built.u_ref
+    if isinstance(prediction_model, CooperativeModel) and spec.mission == "touchdown":
+        # the UGV may not brake (or speed up) harder than friction carries a landed vehicle
+        held = BRAKE_SHARE * jnp.asarray(cfg["friction"], dtype) * vehicle.gravity
+        prediction_model = eqx.tree_at(lambda m: m.ugv.accel_max, prediction_model,
+                                       jnp.minimum(prediction_model.ugv.accel_max, held))
     if isinstance(prediction_model, CooperativeModel):
         weights, r, u_ref = _cooperative_weights(cfg, weights, vehicle, dtype)
     else:

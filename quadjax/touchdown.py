@@ -340,37 +340,44 @@ class MissionState(eqx.Module):
     deck_prev: jax.Array
 
 
-def mission_init(deck0, td: TouchdownParams) -> MissionState:
+def mission_init(deck0, td: TouchdownParams, hold=False) -> MissionState:
     """Approaching (a landing) or spinning up (a take-off), the deck first reported at ``deck0``
-    (3,)."""
+    (3,). ``hold``: a take-off that rests, rotors idle, until its ``go``
+    (:func:`mission_step`; a fleet's later slots)."""
     deck0 = jnp.asarray(deck0)
     zero = jnp.zeros((), deck0.dtype)
-    phase = jnp.where(td.takeoff > 0, PHASES.index("spinup"), 0).astype(jnp.int32)
+    rest = jnp.where(hold, PHASES.index("down"), PHASES.index("spinup"))
+    phase = jnp.where(td.takeoff > 0, rest, 0).astype(jnp.int32)
     return MissionState(phase, jnp.full((), jnp.nan, deck0.dtype), zero, zero, zero, deck0)
 
 
 def mission_reference(ms: MissionState, t, deck, landing_height, vehicle: QuadParams,
-                      td: TouchdownParams):
-    """The reference position (3,) at ``t``: above the deck's reported centre ``deck`` (3,) by
-    ``landing_height`` while approaching, then sinking at ``sink_rate`` to ``floor_depth`` below
-    the model's rest height (``leg_length``)."""
-    started = ms.phase > 0
-    t0 = jnp.where(started, ms.descent_start, t)
+                      td: TouchdownParams, hover=None):
+    """The reference position (3,) at ``t``: ``hover`` while approaching (default: above the
+    deck's reported centre ``deck`` (3,) by ``landing_height``; a fleet's vehicle passes its own
+    schedule's point), then sinking at ``sink_rate`` from ``landing_height`` above ``deck`` to
+    ``floor_depth`` below the model's rest height (``leg_length``). A take-off (which never
+    descends) tracks ``hover`` in every phase."""
+    up = jnp.stack([0.0, 0.0, 1.0]).astype(deck.dtype)
+    hover = deck + up * landing_height if hover is None else hover
+    descending = (ms.phase >= 1) & (ms.phase <= 3) & (td.takeoff <= 0)
+    t0 = jnp.where(descending, ms.descent_start, t)
     height = jnp.maximum(landing_height - td.sink_rate * (t - t0),
                          vehicle.leg_length - td.floor_depth)
-    return deck + jnp.stack([0.0, 0.0, 1.0]).astype(deck.dtype) * jnp.where(
-        started, height, landing_height)
+    return jnp.where(descending, deck + up * height, hover)
 
 
 def mission_step(ms: MissionState, y, t, deck, p_ref, landing_height, vehicle: QuadParams,
-                 td: TouchdownParams, ts):
+                 td: TouchdownParams, ts, go=True):
     """The phase at control instant ``t`` from the measurement ``y`` (13,), the deck's reported
     position ``deck`` (3,) (its velocity: the difference to the last report over ``ts``) and the
     reference at ``t`` of the phase so far ``p_ref``. Returns the updated
     state and the mission's say in the command, ``(on, frac, idle)``: while settling or down
     (``on``) the L1 is frozen and the command is ``(1 - frac) u + frac idle`` of the closed
     loop's ``u`` (the NMPC's, with the frozen L1's), ``frac`` ramping from 0 to 1 over
-    ``settle_time`` (1 when down)."""
+    ``settle_time`` (1 when down). ``go``: whether the vehicle's turn has come (a fleet's
+    schedule; ``True`` alone): a landing's descent starts, and a held take-off
+    (:func:`mission_init`) spins up, only then."""
     p, v = position(y), velocity(y)
     rel_v = v - (deck - ms.deck_prev) / ts
     height = p[2] - deck[2]
@@ -379,7 +386,7 @@ def mission_step(ms: MissionState, y, t, deck, p_ref, landing_height, vehicle: Q
     at_hover = jnp.abs(height - landing_height) < td.start_radius
     phase = ms.phase
     # approach -> descend (a landing's)
-    start = (phase == 0) & over_pad & still & at_hover & (td.takeoff <= 0)
+    start = (phase == 0) & over_pad & still & at_hover & (td.takeoff <= 0) & go
     # descend -> settle: the descent stalls near the deck
     stalled = (
         (height < vehicle.leg_length + td.contact_height)
@@ -395,8 +402,10 @@ def mission_step(ms: MissionState, y, t, deck, p_ref, landing_height, vehicle: Q
     # L1 then learns what the rotors really give, a weak rotor's included)
     airborne = height > vehicle.leg_length + 0.25 * td.contact_height
     spun = (phase == 4) & ((t - ms.phase_start >= td.settle_time - 0.5 * ts) | airborne)
+    # down -> spinup (a held take-off's turn)
+    launch = (phase == 3) & (td.takeoff > 0) & go
     new_phase = jnp.where(start, 1, jnp.where(settle, 2, jnp.where(falling, 1, jnp.where(
-        done, 3, jnp.where(spun, 0, phase))))).astype(jnp.int32)
+        done, 3, jnp.where(spun, 0, jnp.where(launch, 4, phase)))))).astype(jnp.int32)
     moved = new_phase != phase
     ms = MissionState(
         phase=new_phase,

@@ -129,6 +129,40 @@ def test_cooperative_bad_input():
             qj.scenario("landing_nmpc", cooperative=True, **{key: 0.1})
 
 
+def test_a_cooperative_touchdowns_ugv_brakes_within_what_friction_holds():
+    """The UGV's acceleration box of a cooperative touchdown is at most BRAKE_SHARE mu g (a
+    landed vehicle rides on friction), never wider than ``ugv_accel_max``; a take-off is not
+    cooperative (one line)."""
+    from quadjax.scenarios import BRAKE_SHARE
+
+    g = float(qj.crazyflie().gravity)
+    for mu, cap in ((0.05, 1.0), (0.5, 1.0), (0.05, 0.1)):
+        sc = qj.scenario("landing_l1_ge", cooperative=True, mission="touchdown", friction=mu,
+                         ugv_accel_max=cap)
+        lo, hi = sc.nmpc.prediction_model.ugv.input_bounds()
+        assert float(hi[0]) == pytest.approx(min(cap, BRAKE_SHARE * mu * g))
+        assert float(lo[0]) == -float(hi[0])
+    thesis = qj.scenario("landing_l1_ge", cooperative=True, friction=0.05)
+    assert float(thesis.nmpc.prediction_model.ugv.accel_max) == 1.0  # no deck contact: no limit
+    with pytest.raises(ValueError, match="takeoff.*cooperative") as e:
+        qj.scenario("landing_l1_ge", cooperative=True, mission="takeoff")
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.slow  # ~1.5 min: the joint loop with the touchdown mission, 16 s twice
+def test_a_cooperative_touchdown_rests_on_the_deck_and_its_ugv_keeps_to_friction():
+    for mu in (0.5, 0.05):
+        sc = qj.scenario("landing_l1_ge", cooperative=True, mission="touchdown", friction=mu)
+        tr = qj.simulate(sc, qj.SimConfig(steps=1600, horizon=50))
+        assert qj.STATUS.names[int(tr.status[-1])] == "landed", mu
+        assert float(tr.touch.touchdown_vertical_speed) < float(sc.crash_speed)
+        assert float(tr.touch.pad_error) < 0.02
+        a = np.abs(np.asarray(tr.u_ugv[:, 0]))
+        assert a.max() <= float(sc.nmpc.prediction_model.ugv.accel_max) + 1e-12
+        # resting on the deck the UGV carries it: the vehicle's speed is the deck's
+        np.testing.assert_allclose(np.asarray(tr.x[-1, 7]), np.asarray(tr.ugv[-1, 3]), atol=0.02)
+
+
 def test_field_and_relative_state_are_the_literal_slices_to_the_bit():
     """Written with the layout, the joint field and the relative state are what the literal
     indices computed (the code before the layout)."""

@@ -415,3 +415,76 @@ def test_start_jitter_draws_each_vehicle_and_a_sweep_pairs_them_by_sample():
     kwargs = resolve_runs(config, runs, monte_carlo_draws(config, np.float64))
     seeds = [kw["jitter_seed"] for kw in kwargs]
     assert seeds[:3] == seeds[3:] and len(set(seeds[:3])) == 3  # paired, one per sample
+
+
+def test_a_contact_fleet_flies_touchdown_missions_from_its_pads():
+    """``contact=True``: every vehicle's touchdown mission (a physical thrust box); a take-off
+    starts at rest on its own pad (the single take-off's start moved by the pad), the later
+    slots held; the turns and the neighbours' view follow the schedule and the missions."""
+    from quadjax.fleets import fleet_view, mission_states, vehicle_turns
+    from quadjax.touchdown import PHASES
+
+    land = qj.fleet("landing_l1_ge", n=4, contact=True)
+    assert land.contact and float(land.vehicles.touchdown.takeoff[0]) == 0.0
+    assert np.all(np.asarray(land.vehicles.plant.t_min) >= 0)
+    up = qj.fleet("landing_l1_ge", n=4, mission="takeoff", contact=True)
+    single = qj.scenario("landing_l1_ge", mission="takeoff")
+    pads = np.asarray(up.pads)
+    np.testing.assert_allclose(np.asarray(up.vehicles.x0[:, :3]),
+                               np.asarray(single.x0[:3]) + np.c_[pads, np.zeros(4)], atol=1e-15)
+    np.testing.assert_allclose(np.asarray(up.vehicles.landing_height), 0.2)
+    deck0 = jnp.asarray(single.env.ugv_position0)
+    ms = mission_states(up, deck0)
+    assert [PHASES[int(p)] for p in ms.phase] == ["spinup", "down", "down", "down"]
+    np.testing.assert_allclose(np.asarray(ms.deck_prev[:, :2]), np.asarray(deck0[:2]) + pads)
+    slots = np.asarray(up.slots)
+    for t in (0.0, slots[2], slots[2] + 0.01):
+        np.testing.assert_array_equal(np.asarray(vehicle_turns(up, t)), t >= slots)
+    # a landing's turn: its hold over, the reference down at landing_height above its pad
+    hold_end = slots + (float(land.hold_height) - 0.2) / float(land.transfer_speed)
+    hold_end[0] = 0.0
+    for t in (0.0, 1.0, 2.0):
+        np.testing.assert_array_equal(np.asarray(vehicle_turns(land, t)), t >= hold_end - 1e-12)
+    phase = jnp.asarray([PHASES.index(p) for p in ("approach", "settle", "down", "descend")])
+    flying, landed = fleet_view(land, None, phase)  # the controllers' own view (no plant status)
+    np.testing.assert_array_equal(np.asarray(flying), [True, True, False, True])
+    np.testing.assert_array_equal(np.asarray(landed), [False, False, True, False])
+
+
+@pytest.mark.parametrize("kw, field", [
+    (dict(contact="yes"), "contact"),
+    (dict(contact=True, vehicles=[{"mission": "touchdown"}, {}]), "vehicles[i].mission"),
+])
+def test_bad_contact_fleets_fail_naming_the_field(kw, field):
+    with pytest.raises(ValueError, match=field.replace("[", r"\[").replace("]", r"\]")):
+        qj.fleet("landing_l1_ge", n=2, **kw)
+
+
+@pytest.mark.slow  # ~3 min: the contact fleet's loop compiled, 14 s of landing and 4 s of take-off
+def test_a_contact_fleet_of_four_lands_on_and_takes_off_from_its_pads():
+    """Every vehicle ends resting on its own pad (status ``landed``: all feet on the deck, at
+    rest for 0.5 s), one at a time by its slot, with the separation held through touchdown; the
+    take-off starts at rest on the pads and reaches the stations."""
+    cfg = qj.SimConfig(steps=1400, horizon=50)
+    fl = qj.fleet("landing_l1_ge", n=4, contact=True)
+    tr = qj.simulate_fleet(fl, cfg)
+    m = qj.fleet_metrics(tr, fl)
+    landed = qj.STATUS.names.index("landed")
+    assert np.all(np.asarray(tr.status[:, -1]) == landed)
+    assert FLEET_OUTCOMES[int(m["fleet_outcome"])] == "success"
+    assert np.all(np.asarray(m["target_error_m"]) < 0.02), m["target_error_m"]
+    assert float(m["min_distance_m"]) >= float(fl.separation)
+    assert np.all(np.asarray(m["touchdown_vertical_speed_mps"]) < float(fl.vehicles.crash_speed[0]))
+    # on its own pad: the resting position relative to the deck's centre is the pad
+    deck = np.asarray(qj.environment.ugv_position(tr.t[0, -1], jax.tree.map(lambda a: a[0],
+                                                                         fl.vehicles.env)))
+    np.testing.assert_allclose(np.asarray(tr.x[:, -1, :2]) - deck[:2], np.asarray(fl.pads),
+                               atol=0.02)
+    up = qj.fleet("landing_l1_ge", n=4, mission="takeoff", contact=True)
+    tu = qj.simulate_fleet(up, qj.SimConfig(steps=400, horizon=50))
+    assert np.all(np.asarray(tu.status[:, 0]) == landed)
+    assert np.all(np.asarray(tu.status[:, -1]) == qj.STATUS.names.index("flying"))
+    lift = np.asarray(tu.touch.liftoff)
+    # each lifts off after its slot, within the spin-up
+    assert np.all((lift > np.asarray(up.slots)) & (lift < np.asarray(up.slots) + 0.2)), lift
+    assert float(qj.fleet_metrics(tu, up)["min_distance_m"]) >= float(up.separation)

@@ -5,6 +5,8 @@ a landing on the deck after."""
 
 import sys
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -82,6 +84,39 @@ def test_friction_carries_a_vehicle_resting_on_the_moving_deck():
     assert force == pytest.approx(float(sc.plant.mass) * 9.81, rel=1e-3)
 
 
+def test_a_fleets_model_is_each_vehicles_plant_on_one_deck():
+    """A fleet's MJCF: one body per vehicle with its own plant's mass, inertia and torque map
+    (a heavy vehicle beside nominal ones), the feet at its start, all on one deck; the bridge's
+    states and commands are per vehicle (a command to one vehicle moves none of the others)."""
+    fl = qj.fleet("landing_l1_ge", n=3, mission="takeoff", contact=True,
+                  vehicles=[{}, {"mass_factor": 2.0}, {}])
+    w = qm.MujocoWorld(fl.vehicles)
+    m, d = w.model, w.data
+    assert w.n == 3 and qm.vehicle_count(fl.vehicles) == 3
+    for i in range(3):
+        assert m.body_mass[w._quads[i]] == float(fl.vehicles.plant.mass[i])
+        np.testing.assert_array_equal(m.body_inertia[w._quads[i]],
+                                      np.asarray(fl.vehicles.plant.inertia[i]))
+    np.testing.assert_array_equal(w.states(), np.asarray(fl.vehicles.x0))
+    u = np.zeros((3, 4))
+    u[1] = np.linspace(0.01, 0.04, 4)
+    d.ctrl[:] = u.reshape(-1)
+    mujoco.mj_forward(m, d)
+    for i in range(3):
+        torque = d.qfrc_actuator[3 + 6 * i + 3:3 + 6 * i + 6]
+        if i != 1:
+            np.testing.assert_array_equal(torque, 0.0)
+    plant1 = jax.tree.map(lambda a: a[1], fl.vehicles.plant)
+    np.testing.assert_allclose(d.qfrc_actuator[12:15], np.asarray(qj.torque_map(plant1)) @ u[1],
+                               rtol=1e-12, atol=1e-16)
+    # resting on their pads, rotors idle: each carries its own weight on the deck
+    for _ in range(20):
+        w.step(np.zeros((3, 4)))
+    on_deck, on_ground, force = w.fleet_contacts()
+    assert on_deck.all() and not on_ground.any()
+    np.testing.assert_allclose(force, np.asarray(fl.vehicles.plant.mass) * 9.81, rtol=2e-3)
+
+
 def test_bad_input_is_one_line():
     sc = qj.scenario("landing_l1_ge")
     with pytest.raises(ValueError, match="timestep <= the control period"):
@@ -144,3 +179,23 @@ def test_fly_both_worlds_writes_the_run_and_what_differs(tmp_path):
     assert "| outcome | landed | landed |" in summary and "Differs" in summary
     runs = qj.load_trajectories(out / "trajectories.npz")
     assert set(runs) == {"quadjax", "mujoco"} and runs["mujoco"].touch is not None
+
+
+@pytest.mark.slow  # ~2.5 min: the fleet's controllers compiled, 14 s flown in both engines
+def test_a_contact_fleet_lands_in_mujoco_as_in_quadjaxs_plant():
+    """Four vehicles on one MuJoCo deck, their controllers one compiled object
+    (:class:`quadjax.fleets.FleetController`): before the first contact the flights equal quadjax's
+    fleet to 0.1 mm, and every vehicle ends resting on its pad in both engines."""
+    fl = qj.fleet("landing_l1_ge", n=4, contact=True)
+    cfg = qj.SimConfig(steps=1400, horizon=50)
+    tm = qm.fly_fleet(fl, cfg)
+    tq = qj.simulate_fleet(fl, cfg)
+    first = float(np.min(np.asarray(tq.touch.first_contact)))
+    before = np.asarray(tq.t[0]) < first - 0.1
+    err = np.abs(tm.x[:, before, :3] - np.asarray(tq.x)[:, before, :3]).max()
+    assert err < 1e-4, err
+    landed = STATUS.names.index("landed")
+    assert np.all(tm.status[:, -1] == landed) and np.all(np.asarray(tq.status[:, -1]) == landed)
+    for tr in (tm, tq):
+        m = qj.fleet_metrics(jax.tree.map(jnp.asarray, tr), fl)
+        assert int(m["fleet_outcome"]) == 0 and np.all(np.asarray(m["target_error_m"]) < 0.02)

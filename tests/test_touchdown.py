@@ -238,8 +238,8 @@ def test_mission_rules():
         qj.scenario("landing_l1_ge", mission="land")
     with pytest.raises(ValueError, match="landing scenario"):
         qj.scenario("hover", mission="touchdown")
-    with pytest.raises(ValueError, match="cooperative"):
-        qj.scenario("landing_l1_ge", mission="touchdown", cooperative=True)
+    with pytest.raises(ValueError, match="cooperative"):  # a cooperative touchdown exists
+        qj.scenario("landing_l1_ge", mission="takeoff", cooperative=True)
     sc = qj.scenario("landing_l1_ge", mission="touchdown")
     assert float(jnp.max(sc.model.t_min)) == 0.0 and float(jnp.max(sc.plant.t_min)) == 0.0
     assert float(sc.landing_height) == pytest.approx(0.2)
@@ -400,3 +400,38 @@ def test_takeoff_lifts_off_and_reaches_its_hover_in_both_engines():
             tm = qm.fly(sc, cfg)
             assert STATUS.names[int(tm.status[-1])] == "flying"
             assert np.abs(tm.x[:, :3] - np.asarray(tq.x)[:, :3]).max() < 0.005
+
+
+def test_a_takeoff_tracks_its_hover_in_every_phase_and_a_held_one_waits_for_its_turn():
+    """The spin-up's reference is the hover point (it was NaN: the solver fell back to its own
+    plan for the whole spin-up); a held take-off (a fleet's later slot) rests at idle, the L1
+    frozen, until ``go``, then spins up."""
+    sc = qj.scenario("landing_l1_ge", mission="takeoff")
+    deck = jnp.asarray(sc.env.ugv_position0)
+    h, model, prm = sc.landing_height, sc.model, sc.touchdown
+    expected = np.asarray(deck) + [0.0, 0.0, float(h)]
+    y = sc.x0.at[7:10].set(0.0)
+    for hold in (False, True):
+        ms = td.mission_init(deck, prm, hold=hold)
+        assert td.PHASES[int(ms.phase)] == ("down" if hold else "spinup")
+        np.testing.assert_array_equal(np.asarray(td.mission_reference(ms, 0.3, deck, h, model,
+                                                                      prm)), expected)
+    held = td.mission_init(deck, prm, hold=True)
+    ref = td.mission_reference(held, 0.3, deck, h, model, prm)
+    waiting, (on, frac, idle) = td.mission_step(held, y, 0.3, deck, ref, h, model, prm, 0.01,
+                                                go=False)
+    assert td.PHASES[int(waiting.phase)] == "down" and bool(on) and float(frac) == 1.0
+    going, (on, frac, _) = td.mission_step(waiting, y, 0.31, deck, ref, h, model, prm, 0.01,
+                                           go=True)
+    assert td.PHASES[int(going.phase)] == "spinup" and bool(on) and float(frac) == 1.0
+    assert float(going.phase_start) == pytest.approx(0.31)
+    # a landing's descent waits for its turn too
+    land = qj.scenario("landing_l1_ge", mission="touchdown")
+    ms = td.mission_init(deck, land.touchdown)
+    hover = jnp.concatenate([deck + jnp.asarray([0.0, 0.0, 1.0]) * land.landing_height,
+                             jnp.asarray([1.0, 0, 0, 0]), jnp.zeros(6)])
+    ref = td.mission_reference(ms, 3.0, deck, land.landing_height, land.model, land.touchdown)
+    for go, phase in ((False, "approach"), (True, "descend")):
+        nxt, _ = td.mission_step(ms, hover, 3.0, deck, ref, land.landing_height, land.model,
+                                 land.touchdown, 0.01, go=go)
+        assert td.PHASES[int(nxt.phase)] == phase
