@@ -2,7 +2,7 @@
 
     python experiments/fleet_contact.py [--out experiments/results] [--horizon 50]
 
-Four vehicles land on (14 s) and take off from (4 s) the four pads of one deck with
+Four vehicles land on (14 s) and take off from (6 s) the four pads of one deck with
 ``contact=True`` (every vehicle's touchdown mission on its own pad), in quadjax's plant
 (``simulate_fleet``) and in MuJoCo (``quadjax.worlds.mujoco.fly_fleet``: one MuJoCo model, the
 fleet's controllers one compiled object); a mixed fleet (vehicle 1 at double mass, vehicle 3 with
@@ -34,7 +34,7 @@ from quadjax.worlds import mujoco as qm  # noqa: E402
 #: label -> (mission, seconds, per-vehicle overrides)
 FLEETS = {
     "landing": ("landing", 14.0, None),
-    "takeoff": ("takeoff", 4.0, None),
+    "takeoff": ("takeoff", 6.0, None),
     "mixed landing": ("landing", 14.0, [{}, {"mass_factor": 2.0}, {}, {"rotor4": 0.5}]),
 }
 

@@ -742,47 +742,72 @@ def _fleet(args) -> int:
             raise ValueError(f"--vehicle {text!r} violates the rule: I an integer in [0, n)")
         name, value = _parse_value("--vehicle", rest)
         per[int(i)][name] = value
+    worlds = ["quadjax", "mujoco"] if args.world == "both" else [args.world]
     jax.config.update("jax_enable_x64", True)
     cache = _compile_cache(args.no_cache)
     from .plots import animate_fleet, plot_fleet
-    fl = fleet(args.scenario, args.n, mission=args.mission, scheme=args.scheme, vehicles=per,
-               **common)  # every input checked here, before anything is written or compiled
+    fl = fleet(args.scenario, args.n, mission=args.mission, scheme=args.scheme,
+               contact=args.contact, vehicles=per, **common)  # every input checked here
+    if "mujoco" in worlds:
+        from .worlds import mujoco as mj
+
+        try:
+            mj.require_mujoco()
+        except ImportError as e:
+            raise ValueError(str(e)) from None
     steps = int(round(args.duration / float(np.asarray(fl.vehicles.ts)[0])))
     config = SimConfig(steps=steps, horizon=args.horizon, progress_every=max(1, steps // 50))
     arguments = dict(scenario=args.scenario, n=args.n, mission=args.mission, scheme=args.scheme,
                      duration=args.duration, horizon=args.horizon, set=common, vehicles=per)
+    if args.contact or args.world != "quadjax":  # the keys of older runs stay as they were
+        arguments.update(contact=args.contact, world=args.world)
     rundir.prepare(args.out, "fleet", arguments, force=args.force)
     _report_setup("fleet", "float64", cache)
-    bar = tqdm(total=steps, unit="step", desc=f"fleet of {args.n} (compiling)",
-               disable=args.quiet, dynamic_ncols=True)
-
-    def progress(k):
-        bar.set_description(f"fleet of {args.n}")
-        bar.update(k - bar.n)
-
-    t0 = time.perf_counter()
-    tr = simulate_fleet(fl, config, progress=progress)
-    m = jax.device_get(fleet_metrics(tr, fl))
-    bar.update(steps - bar.n)
-    bar.close()
-    wall = time.perf_counter() - t0
-    per_vehicle = {k: np.asarray(v).tolist() for k, v in m.items() if np.ndim(v) == 1}
-    per_vehicle["outcome"] = [STATUS.names[int(c)] for c in per_vehicle["outcome"]]
-    summary = {k: np.asarray(v).item() for k, v in m.items() if np.ndim(v) == 0}
-    summary["fleet_outcome"] = FLEET_OUTCOMES[int(summary["fleet_outcome"])]
     out = pathlib.Path(args.out)
-    record = dict(arguments=arguments, fleet=summary, vehicles=per_vehicle,
-                  wall_s=wall, provenance=provenance())
+    record = dict(arguments=arguments, worlds={}, provenance=provenance())
+    texts, written, runs = [], ["fleet.json", "summary.md", "trajectories.npz"], {}
+    title = f"{args.n} x {args.scenario}, {args.mission}, {args.scheme}" + (
+        ", in contact" if args.contact else "")
+    for w in worlds:
+        where = "" if w == "quadjax" else " in MuJoCo"
+        bar = tqdm(total=steps, unit="step", desc=f"fleet of {args.n}{where} (compiling)",
+                   disable=args.quiet, dynamic_ncols=True)
+
+        def progress(k, bar=bar, where=where):
+            bar.set_description(f"fleet of {args.n}{where}")
+            bar.update(min(k + 1, steps) - bar.n)
+
+        t0 = time.perf_counter()
+        if w == "quadjax":
+            tr = jax.device_get(simulate_fleet(fl, config, progress=progress))
+        else:
+            tr = mj.fly_fleet(fl, config, progress=progress)
+        m = jax.device_get(fleet_metrics(jax.tree.map(jnp.asarray, tr), fl))
+        bar.update(steps - bar.n)
+        bar.close()
+        wall = time.perf_counter() - t0
+        per_vehicle = {k: np.asarray(v).tolist() for k, v in m.items() if np.ndim(v) == 1}
+        per_vehicle["outcome"] = [STATUS.names[int(c)] for c in per_vehicle["outcome"]]
+        summary = {k: np.asarray(v).item() for k, v in m.items() if np.ndim(v) == 0}
+        summary["fleet_outcome"] = FLEET_OUTCOMES[int(summary["fleet_outcome"])]
+        record["worlds"][w] = dict(fleet=summary, vehicles=per_vehicle, wall_s=wall)
+        if w == worlds[0]:  # the first world's run is the record's (as before --world)
+            record.update(fleet=summary, vehicles=per_vehicle, wall_s=wall)
+        runs[w] = tr
+        suffix = "" if w == worlds[0] else f"_{w}"
+        plot_fleet(tr, fl, out / f"fleet{suffix}.png", f"{title} ({w})")
+        written.append(f"fleet{suffix}.png")
+        texts.append(reports.fleet_summary(f"{title} ({w})", args.duration, args.horizon, wall,
+                                           summary, per_vehicle))
     (out / "fleet.json").write_text(json.dumps(record, indent=2, default=str) + "\n")
-    names = [f"vehicle_{i}" for i in range(args.n)]
-    save_trajectories(out / "trajectories.npz", names, tr)
-    title = f"{args.n} x {args.scenario}, {args.mission}, {args.scheme}"
-    plot_fleet(tr, fl, out / "fleet.png", title)
-    written = ["fleet.json", "summary.md", "fleet.png", "trajectories.npz"]
+    names = [f"{'' if w == 'quadjax' else w + '_'}vehicle_{i}" for w in runs
+             for i in range(args.n)]
+    both = jax.tree.map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *runs.values())
+    save_trajectories(out / "trajectories.npz", names, both)
     if not args.no_animation:
-        animate_fleet(tr, fl, out / "fleet.gif", title=title)
+        animate_fleet(runs[worlds[0]], fl, out / "fleet.gif", title=f"{title} ({worlds[0]})")
         written.append("fleet.gif")
-    text = reports.fleet_summary(title, args.duration, args.horizon, wall, summary, per_vehicle)
+    text = "\n".join(texts)
     (out / "summary.md").write_text(text)
     print(text)
     print(f"wrote {args.out}/" + ", ".join(written))
@@ -856,6 +881,11 @@ def _fly(args) -> int:
         plot_touchdown([(f"{args.scenario} ({w})", runs[w], sc) for w in names],
                        out / "touchdown.png")
         written.append("touchdown.png")
+        if not args.no_animation:
+            from .plots import animate_touchdown
+
+            animate_touchdown([(w, runs[w], sc) for w in names], out / "touchdown.gif")
+            written.append("touchdown.gif")
     text = reports.fly_summary(args.scenario, args.mission, args.duration, args.horizon,
                                args.timestep, names, metrics, wall)
     (out / "summary.md").write_text(text)
@@ -1181,6 +1211,7 @@ def _parser():
                     help="a scenario() override (repeatable; a TOML value)")
     fy.add_argument("--out", default="out/fly", help="output directory (default out/fly)")
     out_options(fy, "a rerun of the same arguments rewrites its own files")
+    fy.add_argument("--no-animation", action="store_true", help="no touchdown.gif")
     fy.add_argument("--quiet", action="store_true", help="no progress bar")
     fl = sub.add_parser(
         "fleet", help="several quadrotors land on (or take off from) the pads of one UGV deck"
@@ -1193,6 +1224,12 @@ def _parser():
     fl.add_argument("--scheme", default="priority", choices=["priority", "jacobi", "none"],
                     help="whom each vehicle yields to (default priority; none: no separation "
                     "constraints)")
+    fl.add_argument("--contact", action="store_true",
+                    help="land on the pads (feet, contact, idle rotors) or take off from rest on "
+                    "them: every vehicle's touchdown mission")
+    fl.add_argument("--world", default="quadjax", choices=list(WORLDS),
+                    help="quadjax's plant (default), MuJoCo (pip install 'quadjax[mujoco]') or "
+                    "both")
     fl.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
     fl.add_argument("--horizon", type=int, default=100, help=_help(SolverConfig, "horizon", 100))
     fl.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",

@@ -57,6 +57,7 @@ from .controller import ControllerState, control_period, controller_state
 from .dynamics import LAYOUT, position
 from .environment import ugv_position
 from .metrics import SETTLE_RADIUS_M, run_metrics
+from .params import crazyflie
 from .plant import STATUS, status_codes
 from .reference import landing_target
 from .validation import check_finite, check_real_dtype, concrete, fail, is_traced
@@ -318,6 +319,16 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
     if np.any(outside):
         fail(owner, "pads", pads[outside][0].tolist(),
              f"on the deck: |x| <= {half[0]}, |y| <= {half[1]} m (platform_half_size)")
+    if contact:  # the feet on the deck: a pad's vehicle fits inside the deck's edge
+        arm = overrides.get("arm_length", overrides.get("plant_arm_length",
+                                                           float(crazyflie().arm_length)))
+        span = float(np.max(np.asarray(arm, float))) / math.sqrt(2.0)
+        over = np.any(np.abs(pads) > half - span + 1e-12, axis=1)
+        if np.any(over):
+            fail(owner, "pads", pads[over][0].tolist(),
+                 f"|x| <= {half[0] - span:.4g}, |y| <= {half[1] - span:.4g} m with contact=True "
+                 f"(platform_half_size less the feet's half span {span:.4g} m: the vehicle stands "
+                 "on the deck)")
     sep = max(float(concrete(cfg["separation"])), float(concrete(cfg["downwash_radius"])))
     if n > 1:
         d = np.linalg.norm(pads[:, None] - pads[None], axis=-1) + np.diag(np.full(n, np.inf))

@@ -546,6 +546,83 @@ def plot_touchdown(runs, path):
     return path
 
 
+def animate_touchdown(runs, path, fps=25, every=2, before=1.5, after=1.0):
+    """An animation of touchdowns, side by side in one side view: for each ``(label, trajectory,
+    scenario)`` of ``runs`` (one run each; the engines of ``quadjax fly``) the vehicle drawn in the
+    deck's frame (its arms and feet in the body's x-z plane as its attitude turns them, x along
+    the deck's centre) over the deck's top, from ``before`` s before the first contact to
+    ``after`` s after it (the last 2.5 s without one); one frame every ``every`` control steps at
+    ``fps`` frames a second. ``path`` ends in ``.gif`` (Pillow) or ``.mp4`` (ffmpeg). Returns
+    ``path``.
+
+    Args:
+      runs: ``(label, Trajectory, Scenario)`` tuples (a touchdown or take-off scenario's).
+      path: the animation written.
+      fps: frames per second.
+      every: control steps per frame.
+      before: seconds shown before the first contact (of the earliest run).
+      after: seconds shown after it.
+
+    Returns:
+      str | pathlib.Path: the ``path`` given.
+    """
+    from matplotlib import animation
+
+    from .params import feet, rotor_positions
+    from .rotations import quat_to_rotmat
+
+    colors = plt.cm.tab10(np.arange(len(runs)) % 10)
+    tracks = []
+    for label, tr, sc in runs:
+        t, x = np.asarray(tr.t), np.asarray(tr.x)
+        deck = np.asarray(jax.vmap(ugv_position, in_axes=(0, None))(jnp.asarray(t), sc.env))
+        R = np.asarray(jax.vmap(quat_to_rotmat)(jnp.asarray(x[:, 3:7])))
+        body = np.concatenate([np.c_[np.asarray(rotor_positions(sc.plant)), np.zeros(4)],
+                               np.asarray(feet(sc.plant))])  # (8, 3): rotors, then feet
+        points = x[:, None, :3] + np.einsum("kij,pj->kpi", R, body) - deck[:, None, :]
+        first = float(np.asarray(tr.touch.first_contact)) if tr.touch is not None else np.nan
+        tracks.append((label, t, points, first))
+    firsts = [f for *_, f in tracks if np.isfinite(f)]
+    t_all = tracks[0][1]
+    t0 = min(firsts) - before if firsts else t_all[-1] - before - after
+    t1 = min(firsts) + after if firsts else t_all[-1]
+    frames = [k for k in range(0, len(t_all), every) if t0 <= t_all[k] <= t1]
+    half = float(np.asarray(runs[0][2].env.platform_half_size)[0])
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    ax.fill_between([-half, half], -0.02, 0.0, color="0.55", label="deck")
+    ax.axhline(0.0, color="0.3", lw=0.8)
+    # a close-up of the deck's centre: the vehicle spans 0.1 m; above 0.3 m it is not landing yet
+    ax.set_xlim(-0.2, 0.2)
+    ax.set_ylim(-0.02, 0.3)
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlabel("x relative to the deck's centre (m)")
+    ax.set_ylabel("height above the deck (m)")
+    arms, legs = [], []
+    for (label, *_), c in zip(tracks, colors, strict=True):
+        arms.append(ax.plot([], [], "-o", color=c, ms=3, lw=2, label=label)[0])
+        legs.append([ax.plot([], [], "-", color=c, lw=1)[0] for _ in range(4)])
+    ax.legend(fontsize=7, loc="upper right")
+    text = ax.set_title("")
+    fig.tight_layout()
+
+    def draw(k):
+        for (_, t, p, _), arm, leg in zip(tracks, arms, legs, strict=True):
+            q = p[min(k, len(t) - 1)]
+            order = np.argsort(q[:4, 0])
+            arm.set_data(q[:4][order, 0], q[:4][order, 2])
+            for i in range(4):
+                leg[i].set_data([q[i, 0], q[4 + i, 0]], [q[i, 2], q[4 + i, 2]])
+        text.set_text(f"touchdown, t = {t_all[k]:.2f} s")
+        return [*arms, *[a for row in legs for a in row], text]
+
+    anim = animation.FuncAnimation(fig, draw, frames=frames, blit=False)
+    writer = (animation.PillowWriter(fps=fps) if str(path).endswith(".gif")
+              else animation.FFMpegWriter(fps=fps))
+    anim.save(path, writer=writer, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def plot_cooperative(pairs, path):
     """Cooperative against leader-follower landings: for each ``(title, leader_follower,
     cooperative)`` of ``pairs`` (single ``Trajectory``s, numpy or JAX), the top view of the

@@ -119,6 +119,7 @@ def test_envelope_theorem_and_gradient():
     np.testing.assert_allclose(float(grad), fd, rtol=1e-3)
 
 
+@pytest.mark.slow  # ~40 s from a cold cache; tests/test_ddp_generic.py keeps a NaN lane's isolation
 def test_infeasible_lane_reported_and_isolated():
     """A lane whose terminal constraint cannot be met is ``infeasible``; the other lanes are
     their own solves."""

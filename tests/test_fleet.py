@@ -362,6 +362,8 @@ def test_joint_plan_is_no_worse_than_the_distributed_fixed_point():
         (["--n", "2", "--set", "pads=[[0, 0], [0.1, 0]]"], "pads"),
         (["--n", "2", "--duration", "nan"], "--duration"),
         (["--n", "2", "--set", "no_such_thing=1"], "no_such_thing"),
+        (["--n", "2", "--contact", "--set", "t_min=-0.1"], "t_min"),
+        (["--n", "2", "--contact", "--set", "cooperative=true"], "cooperative"),
     ],
 )
 def test_fleet_command_refuses_bad_input_in_one_line(argv, needle, tmp_path, capsys):
@@ -454,6 +456,7 @@ def test_a_contact_fleet_flies_touchdown_missions_from_its_pads():
 @pytest.mark.parametrize("kw, field", [
     (dict(contact="yes"), "contact"),
     (dict(contact=True, vehicles=[{"mission": "touchdown"}, {}]), "vehicles[i].mission"),
+    (dict(contact=True, pads=[[0.49, 0.0], [-0.25, 0.0]]), "feet's half span"),
 ])
 def test_bad_contact_fleets_fail_naming_the_field(kw, field):
     with pytest.raises(ValueError, match=field.replace("[", r"\[").replace("]", r"\]")):
@@ -488,3 +491,16 @@ def test_a_contact_fleet_of_four_lands_on_and_takes_off_from_its_pads():
     # each lifts off after its slot, within the spin-up
     assert np.all((lift > np.asarray(up.slots)) & (lift < np.asarray(up.slots) + 0.2)), lift
     assert float(qj.fleet_metrics(tu, up)["min_distance_m"]) >= float(up.separation)
+
+
+def test_fleet_command_names_the_mujoco_extra(tmp_path, capsys, monkeypatch):
+    import sys
+
+    from quadjax.cli import main
+
+    monkeypatch.setitem(sys.modules, "mujoco", None)
+    out = tmp_path / "out"
+    assert main(["fleet", "--n", "2", "--contact", "--world", "mujoco", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "quadjax[mujoco]" in err and err.count("\n") == 1
+    assert not out.exists()

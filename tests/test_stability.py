@@ -53,8 +53,10 @@ def test_hover_gain_is_the_derivative_of_the_converged_first_input():
         np.testing.assert_allclose(K[:, j], fd, rtol=1e-5, atol=1e-6 * np.abs(K).max())
 
 
-# the stock model's case is the slow tier's (~26 s); the lag-aware one stays in the default tier
-@pytest.mark.parametrize("tau", [pytest.param(0.0, marks=pytest.mark.slow), 0.05])
+# both cases in the slow tier (~26 s and ~60 s from a cold cache); the default tier keeps the
+# feedback gain against finite differences
+@pytest.mark.slow
+@pytest.mark.parametrize("tau", [0.0, 0.05])
 def test_the_real_closed_loop_follows_the_linearised_one(tau):
     """The thesis' NMPC + L1 with rotors lagging by tau: stable at 0 (rho < 1), growing at 50 ms
     (rho > 1); either way the simulated deviation is A^k of the start's to first order."""

@@ -294,6 +294,26 @@ def test_closed_loop_touches_down_rests_and_idles(standing_deck_landing):
     assert float(m["touchdown_time_s"]) == pytest.approx(float(tr.touch.first_contact[0]))
 
 
+def test_the_touchdown_animation_draws_the_feet_on_the_deck(standing_deck_landing, tmp_path):
+    """``quadjax fly``'s touchdown.gif: frames around the first contact, the vehicle drawn in the
+    deck's frame; at rest its feet's lowest point is on the deck's top (to the springs' sink)."""
+    from PIL import Image
+
+    from quadjax.plots import animate_touchdown
+
+    scs, tr = standing_deck_landing
+    runs = [(f"run {i}", jax.tree.map(lambda a, i=i: np.asarray(a)[i], tr), sc)
+            for i, sc in enumerate(scs)]
+    path = animate_touchdown(runs, tmp_path / "touchdown.gif", every=10)
+    with Image.open(path) as im:
+        assert im.n_frames >= 10
+    x = np.asarray(tr.x[0, -1])
+    R = np.asarray(quat_to_rotmat(x[3:7]))
+    lowest = x[2] + (np.asarray(qj.params.feet(scs[0].plant)) @ R.T)[:, 2].min()
+    sink = float(scs[0].plant.mass) * G / (4 * float(scs[0].env.contact_stiffness))
+    assert lowest - float(scs[0].env.ugv_position0[2]) == pytest.approx(-sink, abs=1e-6)
+
+
 @pytest.mark.slow  # ~15 s: the object's compile; tests/test_controller.py replays the landing
 def test_the_controller_object_flies_the_touchdown_of_the_simulation(standing_deck_landing):
     """The touchdown mission through ``quadjax.Controller``: a run's measurements and the deck's
