@@ -21,7 +21,14 @@ from .environment import (
     ugv_position,
     ugv_velocity_at,
 )
-from .fleets import FleetScenario, fleet, fleet_metrics, simulate_fleet, simulate_fleet_batch
+from .fleets import (
+    FleetController,
+    FleetScenario,
+    fleet,
+    fleet_metrics,
+    simulate_fleet,
+    simulate_fleet_batch,
+)
 from .integrate import rk4_step, rollout
 from .l1 import L1Params, L1State, l1_control, l1_init, l1_input, l1_params, l1_predict
 from .metrics import check_claims, run_metrics
@@ -65,6 +72,7 @@ del stack
 
 __all__ = [
     "Controller",
+    "FleetController",
     "FleetScenario",
     "fleet",
     "fleet_metrics",

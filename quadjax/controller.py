@@ -19,9 +19,12 @@ input for the instant is applied and the sample counted (``ctl.stats["held"]``).
 Variants that run through it: L1 on or off, the lag-aware NMPC and L1, the delay-aware controller
 (its command memory is the controller's), the offset-free NMPC, state constraints, the touchdown
 mission (``scenario(name, mission="touchdown")``: it descends, settles and idles its rotors on
-the deck from the measurements and the deck's reports alone). Not yet: the
-cooperative controller (it commands the UGV too), fleets, and L1 samples between control instants
-(``l1_substeps > 1``): each is refused with a line saying so.
+the deck from the measurements and the deck's reports alone), the cooperative controller
+(``scenario(name, cooperative=True)``: it is handed the UGV's state instead of the deck's
+position and commands the UGV too, ``ctl.last["ugv_command"]``). A fleet's controllers are one
+object of their own (:class:`quadjax.FleetController`). Not yet: L1 samples between control
+instants (``l1_substeps > 1``) and the cooperative controller's split iteration: each is refused
+with a line saying so.
 """
 
 from __future__ import annotations
@@ -51,6 +54,8 @@ from .closed_loop import (
     mission_command,
     touchdown_command,
 )
+from .cooperative import CooperativeModel, cooperative_control
+from .model import QuadrotorModel
 from .params import hover_thrust
 from .rotations import quat_to_rpy
 from .touchdown import PHASES
@@ -132,6 +137,8 @@ def attitude_setpoint(sc: Scenario, cs: ControllerState, y, u_mpc, u_sat):
     frame z up, body frame x forward, z up), ``[p, q, r]`` (deg/s, the body rates it reaches) and
     the collective thrust (N, the sum of the four rotor commands ``u_sat`` sent now), (7,)."""
     model = sc.nmpc.prediction_model
+    if isinstance(model, CooperativeModel):  # its quadrotor part: the stock model off the deck
+        model = QuadrotorModel()
     aug = y if model.state_dim == 13 else jnp.concatenate([y, cs.nmpc.model_states])
     nxt = model.step(aug, u_mpc, sc.model, sc.ts)
     deg = 180.0 / jnp.pi
@@ -161,6 +168,27 @@ def control_period(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck
     l1s, u_l1, u_sat = _command(sc, config, cs, y, u_mpc, override)
     return (u_sat, u_mpc, u_l1, result, _phase(ms), p_ref,
             _after(sc, config, cs, y, u_mpc, u_sat, l1s, override, nm_next, ms))
+
+
+def cooperative_period(sc: Scenario, config: SimConfig, cs: ControllerState, y, g):
+    """One control period of the cooperative controller (the joint NMPC plans the thrusts and
+    the UGV's ``[a, r]``, :func:`quadjax.cooperative.cooperative_control`) from the measurement
+    ``y`` (13,) and the UGV's reported state ``g`` (4,) ``[X, Y, psi, speed]``: as
+    :func:`control_period`, with the UGV's command ``w`` (2,) (in its box) appended; of a
+    touchdown scenario the mission runs on the deck the UGV reports."""
+    deck = jnp.stack([g[0], g[1], sc.env.ugv_position0[2]]).astype(y.dtype)
+    ms, p_mission, override = _mission(sc, cs, y, deck)
+    height = sc.landing_height if ms is None else p_mission[2] - deck[2]
+    u_all, nm_next, result = cooperative_control(
+        cs.nmpc, y, g, cs.k * sc.ts, sc.env, height, sc.nmpc, sc.model, sc.ts, config.solver,
+        sc.x0)
+    u_mpc = u_all[:4]
+    lo, hi = sc.nmpc.prediction_model.ugv.input_bounds()
+    w = jnp.clip(u_all[4:6], lo, hi)
+    l1s, u_l1, u_sat = _command(sc, config, cs, y, u_mpc, override)
+    p_ref = deck + jnp.array([0.0, 0.0, 1.0], dtype=y.dtype) * height
+    return (u_sat, u_mpc, u_l1, result, _phase(ms), p_ref,
+            _after(sc, config, cs, y, u_mpc, u_sat, l1s, override, nm_next, ms), w)
 
 
 class Pending(eqx.Module):
@@ -196,7 +224,7 @@ def _prepare(sc: Scenario, config: SimConfig, cs: ControllerState, p: Pending):
 
 def check_supported(scenario: Scenario, config: SimConfig = SimConfig()) -> None:
     """A ``TypeError`` / ``ValueError`` (one line) if :class:`Controller` cannot run ``scenario``
-    with ``config``: a cooperative scenario, a fleet, ``l1_substeps > 1``."""
+    with ``config``: a fleet, ``l1_substeps > 1``, a cooperative scenario's split iteration."""
     if not isinstance(scenario, Scenario):
         raise TypeError(f"Controller: scenario is a {type(scenario).__name__}, not a Scenario "
                         f"(quadjax.scenario(name, ...))")
@@ -205,9 +233,9 @@ def check_supported(scenario: Scenario, config: SimConfig = SimConfig()) -> None
     if np.ndim(scenario.x0) != 1:
         raise ValueError(f"Controller: scenario.x0 has shape {np.shape(scenario.x0)}: one "
                          f"vehicle's scenario (a fleet's controllers are not objects yet)")
-    if scenario.ugv0 is not None:
-        raise ValueError("Controller: a cooperative scenario (the NMPC also commands the UGV) "
-                         "is not supported yet; run it with quadjax.simulate")
+    if scenario.ugv0 is not None and config.rti_split:
+        raise ValueError("Controller: rti_split = True with a cooperative scenario: the joint "
+                         "NMPC's split iteration is not built (use rti_split = False)")
     if config.l1_substeps != 1:
         raise ValueError(f"Controller: l1_substeps = {config.l1_substeps}: the object runs the "
                          f"L1 once per control period (l1_substeps = 1); between periods it "
@@ -241,7 +269,8 @@ class Controller:
 
     Raises:
       TypeError: a scenario or config of another type.
-      ValueError: a scenario the object cannot run (cooperative, a fleet, ``l1_substeps > 1``).
+      ValueError: a scenario the object cannot run (a fleet, ``l1_substeps > 1``, a cooperative
+        one's split iteration).
     """
 
     def __init__(self, scenario: Scenario, config: SimConfig = SimConfig(),
@@ -276,6 +305,8 @@ class Controller:
                      attitude_setpoint(sc, cs, y, u_mpc, u_sat)]
             return jnp.concatenate(parts)
 
+        self.cooperative = coop = scenario.ugv0 is not None
+
         def feedback(sc, cs, y, deck):
             u_sat, u_mpc, u_l1, phase, p_ref, pending = _feedback(sc, cfg, cs, y, deck)
             return pack(sc, cs, y, u_sat, u_mpc, u_l1, jnp.zeros((), jnp.int32), phase,
@@ -290,7 +321,7 @@ class Controller:
             compiled = _COMPILED.get(key)
         except TypeError:  # an unhashable constant: compile for this object alone
             key, compiled = None, None
-        y0, d0 = jnp.asarray(scenario.x0), jnp.zeros(3, self.dtype)
+        y0, d0 = jnp.asarray(scenario.x0), jnp.zeros(4 if coop else 3, self.dtype)
         if compiled is None:
             _, unravel_state = ravel_pytree(_zeros(jax.eval_shape(
                 lambda f: _init(sc_of(f), cfg), flat_arrays)))
@@ -315,7 +346,12 @@ class Controller:
             else:
                 def step(fa, fs, y, deck):
                     sc, cs = sc_of(fa), unravel_state(fs)
-                    u_sat, u_mpc, u_l1, result, phase, p_ref, nxt = control_period(sc, cfg, cs, y, deck)
+                    if coop:  # deck: the UGV's state; its command appended to the packed parts
+                        *parts, nxt, w = cooperative_period(sc, cfg, cs, y, deck)
+                        packed = jnp.concatenate([pack(sc, cs, y, *parts), w.astype(y.dtype)])
+                        return packed, ravel_pytree(nxt)[0]
+                    u_sat, u_mpc, u_l1, result, phase, p_ref, nxt = control_period(sc, cfg, cs, y,
+                                                                                   deck)
                     return (pack(sc, cs, y, u_sat, u_mpc, u_l1, result, phase, p_ref),
                             ravel_pytree(nxt)[0])
 
@@ -382,7 +418,11 @@ class Controller:
     def _inputs(self, x, deck, what):
         y = self._measurement(x, f"{what}: x")
         d = np.asarray(deck, dtype=self.dtype)
-        if d.shape != (3,):
+        if self.cooperative and d.shape != (4,):
+            raise ValueError(f"Controller.{what}: ugv has shape {d.shape}, not (4,): the UGV's "
+                             f"state [X, Y, psi, speed] (m, m, rad, m/s) a cooperative controller "
+                             f"plans from")
+        if not self.cooperative and d.shape != (3,):
             raise ValueError(f"Controller.{what}: deck has shape {d.shape}, not (3,): the "
                              f"platform centre's world position (m)")
         return (None, d) if y is None or not np.all(np.isfinite(d)) else (y, d)
@@ -392,6 +432,8 @@ class Controller:
         u = out[0:4]
         self.last = dict(u=u, u_nmpc=out[4:8], u_l1=out[8:12], result=int(out[12]),
                          phase=PHASES[int(out[13])], p_ref=out[14:17], attitude=out[17:24])
+        if self.cooperative:
+            self.last["ugv_command"] = out[24:26]
         return out[17:24] if self.output == "attitude" else u
 
     def _account(self, t_start, t):
@@ -404,7 +446,10 @@ class Controller:
     def step(self, x, deck, t: float | None = None) -> np.ndarray:
         """The rotor thrusts (4,) (N, after saturation) for the measured state ``x`` (13,) and the
         deck's position ``deck`` (3,) at time ``t`` (s; recorded, the step index is the object's
-        own count). A non-finite ``x`` or ``deck`` is held: the plan's input for this instant is
+        own count); of a cooperative controller ``deck`` is the UGV's state (4,) ``[X, Y, psi,
+        speed]`` and its command ``[a, r]`` is ``last["ugv_command"]`` (in its box; the speed to
+        send a UGV is ``speed + a ts``, its yaw rate ``r``). A non-finite ``x`` or ``deck`` is
+        held: the plan's input for this instant is
         returned and nothing is solved. With ``config.rti_split``: :meth:`feedback`, then
         :meth:`prepare` (a robot's loop calls the two itself, sending the command between)."""
         t_start = time.perf_counter()
@@ -473,7 +518,7 @@ class Controller:
         the controller's thrust box: what a held step applies."""
         m = self.scenario.model
         nmpc = self.state.nmpc
-        u = np.asarray(nmpc.u_guess[0] if nmpc.prepared is None else nmpc.prepared.u0)
+        u = np.asarray(nmpc.u_guess[0] if nmpc.prepared is None else nmpc.prepared.u0)[:4]
         return np.clip(u, np.asarray(m.t_min), np.asarray(m.t_max))
 
     @property

@@ -829,14 +829,16 @@ def fleet_control_period(fl: FleetScenario, config: SimConfig, cs: ControllerSta
 
 
 _fleet_controller_init = eqx.filter_jit(fleet_controller_init)
-_fleet_control_period = eqx.filter_jit(fleet_control_period)
 
 
 class FleetController:
     """A fleet's controllers as one object stepped once per control period, for a world that is
-    not quadjax's plant (MuJoCo: :func:`quadjax.worlds.mujoco.fly_fleet`): every vehicle's NMPC
-    + L1 (and, of a contact fleet, its touchdown mission) in one compiled, vmapped step
-    (:func:`fleet_control_period`), the distributed MPC of :func:`simulate_fleet`.
+    not quadjax's plant (MuJoCo: :func:`quadjax.worlds.mujoco.fly_fleet`; a robot's loop): every
+    vehicle's NMPC + L1 (and, of a contact fleet, its touchdown mission) in one compiled, vmapped
+    step (:func:`fleet_control_period`), the distributed MPC of :func:`simulate_fleet`. The
+    fleet's arrays and the controllers' memory cross the compiled program's boundary as flat
+    vectors (as :class:`quadjax.Controller`'s do): no Python flatten of the fleet's modules per
+    call, nothing recompiled by a new measurement.
 
     Args:
       fl: one :class:`FleetScenario` (``quadjax.fleet(...)``).
@@ -846,7 +848,7 @@ class FleetController:
     Attributes:
       last: the last step's parts as NumPy: ``u`` (n, 4), ``u_nmpc``, ``u_l1``, ``p_ref`` (n,
         3), ``phase`` (n,) (indices into ``quadjax.touchdown.PHASES``; 0 without contact).
-      stats: ``latency_s`` (per call), ``calls``, ``compile_s``.
+      stats: ``latency_s`` (per call: measurements in, commands out), ``calls``, ``compile_s``.
 
     Raises:
       TypeError, ValueError: not a fleet, a batch of fleets, another config, ``l1_substeps > 1``.
@@ -855,48 +857,64 @@ class FleetController:
     def __init__(self, fl: FleetScenario, config: SimConfig = SimConfig()):
         import time
 
-        self.config = _resolve(fl, config, "FleetController", False)
-        if self.config.l1_substeps != 1:
-            fail("FleetController", "l1_substeps", self.config.l1_substeps,
+        from jax.flatten_util import ravel_pytree
+
+        cfg = self.config = _resolve(fl, config, "FleetController", False)
+        if cfg.l1_substeps != 1:
+            fail("FleetController", "l1_substeps", cfg.l1_substeps,
                  "1 (the object runs the L1 once per control period)")
         self.fleet = fl
         self.n = fl.size
         self.ts = float(np.asarray(fl.vehicles.ts)[0])
+        self.dtype = dtype = fl.vehicles.x0.dtype
         t0 = time.perf_counter()
+        arrays, static = eqx.partition(fl, eqx.is_array)
+        flat_arrays, unravel_arrays = ravel_pytree(arrays)
+        state0 = _fleet_controller_init(fl, cfg)
+        flat_state, unravel_state = ravel_pytree(state0)
+
+        def step(fa, fs, y, deck):
+            u, u_mpc, u_l1, _, phase, p_ref, nxt = fleet_control_period(
+                eqx.combine(unravel_arrays(fa), static), cfg, unravel_state(fs), y, deck)
+            packed = jnp.concatenate([u.ravel(), u_mpc.ravel(), u_l1.ravel(), p_ref.ravel(),
+                                      phase.astype(u.dtype)])
+            return packed, ravel_pytree(nxt)[0]
+
+        y0, d0 = jnp.asarray(fl.vehicles.x0), jnp.zeros(3, dtype)
+        self._step = (jax.jit(step, donate_argnums=1)  # the memory is replaced every period
+                      .lower(flat_arrays, flat_state, y0, d0).compile())
+        self._arrays, self._initial = flat_arrays, flat_state
+        self._unravel_state = unravel_state
         self.reset()
-        dtype = fl.vehicles.x0.dtype
-        # compiled before the first period: one call on the start, its result discarded
-        jax.block_until_ready(_fleet_control_period(
-            fl, self.config, self._state, fl.vehicles.x0, jnp.zeros(3, dtype)))
         self.stats = dict(latency_s=[], calls=0, compile_s=time.perf_counter() - t0)
-        self.last = None
 
     def reset(self) -> None:
         """Start a new run: every controller's memory from its converged solve at the start."""
-        self._state = _fleet_controller_init(self.fleet, self.config)
+        self._state = jnp.copy(self._initial)  # the step donates its memory
         self.last = None
 
     @property
     def state(self) -> ControllerState:
         """The controllers' memory (batched on the vehicle axis)."""
-        return self._state
+        return self._unravel_state(self._state)
 
     def step(self, x, deck, t: float | None = None) -> np.ndarray:
         """The rotor thrusts (n, 4) (N, after saturation) for the measurements ``x`` (n, 13) and
         the deck's reported position ``deck`` (3,) (``t``: unused, the period's index counts)."""
         import time
 
-        dtype = self.fleet.vehicles.x0.dtype
         x = np.asarray(x, float)
         if x.shape != (self.n, 13):
             fail("FleetController.step", "x", f"shape {x.shape}", f"shape ({self.n}, 13)")
         t0 = time.perf_counter()
-        u, u_mpc, u_l1, _, phase, p_ref, self._state = _fleet_control_period(
-            self.fleet, self.config, self._state, jnp.asarray(x, dtype),
-            jnp.asarray(np.asarray(deck, float), dtype))
-        u = np.asarray(u)
+        packed, self._state = self._step(self._arrays, self._state, x.astype(self.dtype),
+                                         np.asarray(deck, self.dtype))
+        packed = np.asarray(packed)
         self.stats["latency_s"].append(time.perf_counter() - t0)
         self.stats["calls"] += 1
-        self.last = dict(u=u, u_nmpc=np.asarray(u_mpc), u_l1=np.asarray(u_l1),
-                         p_ref=np.asarray(p_ref), phase=np.asarray(phase))
+        n4 = 4 * self.n
+        u, u_mpc, u_l1 = (packed[i * n4:(i + 1) * n4].reshape(self.n, 4) for i in range(3))
+        p_ref = packed[3 * n4:3 * n4 + 3 * self.n].reshape(self.n, 3)
+        phase = packed[3 * n4 + 3 * self.n:].astype(np.int32)
+        self.last = dict(u=u, u_nmpc=u_mpc, u_l1=u_l1, p_ref=p_ref, phase=phase)
         return u

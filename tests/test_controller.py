@@ -142,10 +142,34 @@ def test_bad_measurements_are_refused_or_held(controller_run):
 
 
 def test_scenarios_it_cannot_run_are_one_line():
-    with pytest.raises(ValueError, match="cooperative"):
-        qj.Controller(qj.scenario("landing_l1_ge", prediction="cooperative"), CFG)
     with pytest.raises(ValueError, match="l1_substeps"):
         qj.Controller(qj.scenario("landing_l1_ge"), qj.SimConfig(steps=10, horizon=10,
                                                                  l1_substeps=2))
     with pytest.raises(TypeError, match="not a Scenario"):
         qj.Controller("landing_l1_ge", CFG)
+
+
+def test_the_cooperative_controllers_split_iteration_is_refused_in_one_line():
+    sc = qj.scenario("landing_l1_ge", cooperative=True)
+    with pytest.raises(ValueError, match="rti_split = True with a cooperative") as e:
+        qj.Controller(sc, qj.SimConfig(steps=40, horizon=10, init_iters=5, rti_split=True))
+    assert "\n" not in str(e.value)
+
+
+@pytest.mark.slow  # ~35 s: the joint loop's simulate and the object compiled cold
+def test_the_cooperative_controller_gives_the_runs_thrusts_and_ugv_commands():
+    """The cooperative controller as an object: handed a ``simulate`` run's measurements and the
+    UGV's states, it gives that run's thrusts and the UGV's commands (the joint NMPC's, in the
+    UGV's box); a UGV state of the wrong shape is one line; the split iteration is refused."""
+    cfg = qj.SimConfig(steps=40, horizon=10, init_iters=5)
+    sc = qj.scenario("landing_l1_ge", cooperative=True)
+    tr = qj.simulate(sc, cfg)
+    ctl = qj.Controller(sc, cfg)
+    us, ws = [], []
+    for k in range(cfg.steps):
+        us.append(ctl.step(np.asarray(tr.x_measured[k]), np.asarray(tr.ugv[k]), k * 0.01))
+        ws.append(ctl.last["ugv_command"])
+    _assert_commands(np.array(us), tr, cfg.steps)
+    np.testing.assert_allclose(np.array(ws), np.asarray(tr.u_ugv), rtol=1e-12, atol=1e-15)
+    with pytest.raises(ValueError, match=r"ugv has shape \(3,\), not \(4,\)"):
+        ctl.step(np.asarray(tr.x_measured[0]), np.zeros(3))

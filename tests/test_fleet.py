@@ -504,3 +504,21 @@ def test_fleet_command_names_the_mujoco_extra(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert "quadjax[mujoco]" in err and err.count("\n") == 1
     assert not out.exists()
+
+
+def test_the_fleet_controller_gives_the_fleets_commands(crossing):
+    """``FleetController`` (the fleet's controllers as one object, for another engine) fed the
+    crossing pair's measurements gives that run's commands: the same stage functions, the plans
+    and the separation rows from the controllers' own memory (no plant status; the pair flies
+    throughout, so the plant's statuses would say the same)."""
+    fl, tr = crossing["priority"]
+    assert np.all(np.asarray(tr.status) == qj.STATUS.names.index("flying"))
+    ctl = qj.FleetController(fl, SHORT)
+    deck = np.asarray(jax.vmap(qj.environment.ugv_position, in_axes=(0, None))(
+        jnp.asarray(tr.t[0]), jax.tree.map(lambda a: a[0], fl.vehicles.env)))
+    y = np.asarray(tr.x_measured)
+    u = np.stack([ctl.step(y[:, k], deck[k]) for k in range(60)], axis=1)
+    np.testing.assert_allclose(u, np.asarray(tr.u_applied)[:, :60], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ctl.last["p_ref"], np.asarray(tr.p_ref)[:, 59], atol=1e-12)
+    with pytest.raises(ValueError, match=r"shape \(2, 13\)"):
+        ctl.step(y[0, 0], deck[0])

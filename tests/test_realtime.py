@@ -291,8 +291,9 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys, monkeypatch, dds):
         assert text in capsys.readouterr().err
     assert main(["realtime", "compare", str(tmp_path)]) == 2
     assert "no quadjax realtime run" in capsys.readouterr().err
-    assert main(["realtime", "landing_l1_ge", "--set", "cooperative=true",
+    assert main(["realtime", "landing_l1_ge", "--set", "cooperative=true", "--rti", "joint",
                  "--out", str(tmp_path / "y"), "--transport", "pipe"]) == 2
+    assert "/ugv/cmd_vel" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
 
 

@@ -125,8 +125,9 @@ def main(args, cli) -> int:
                          f"ts = {ts} s is a whole number (>= 1) of timesteps")
     steps = int(round(args.duration / ts))
     check_supported(sc, SimConfig(steps=steps, horizon=args.horizon))
-    if args.rti == "split" and sc.ugv0 is not None:
-        raise ValueError("--rti split with a cooperative scenario: not supported")
+    if sc.ugv0 is not None:  # quadjax.Controller runs it; the plant side does not yet
+        raise ValueError("cooperative=true: the real-time plant does not drive the UGV from "
+                         "/ugv/cmd_vel yet (quadjax.Controller runs the cooperative controller)")
     from .runner import RunSpec, run, timing_summary
 
     spec = RunSpec(scenario=args.scenario, mission=args.mission, overrides=overrides,

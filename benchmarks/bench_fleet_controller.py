@@ -1,0 +1,80 @@
+"""A fleet's controllers from one process, one call a period (a timing, not a test).
+
+``python benchmarks/bench_fleet_controller.py [--n 1 2 4 8] [--horizon 100] [--steps 300]``
+
+Each fleet (``quadjax.fleet("landing_l1_ge", n)``, float64) is first flown by ``simulate_fleet``;
+then ``quadjax.FleetController`` is stepped back to back over that run's measurements and the
+deck's reports, and the compute of each call (measurements in, commands out) is timed. The
+baseline, in the same process: the single vehicle's ``quadjax.Controller`` over its own run's
+measurements; the ratios are each fleet's median over the baseline's. The issue's target: a fleet
+of 8 at 100 Hz with p99 <= 5 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import quadjax as qj  # noqa: E402
+from quadjax.environment import ugv_position  # noqa: E402
+from quadjax.provenance import provenance  # noqa: E402
+
+
+def _stats(lat):
+    lat = np.asarray(lat[10:])  # the first calls warm the caches
+    return dict(median=float(np.median(lat)), p99=float(np.percentile(lat, 99)),
+                max=float(lat.max()))
+
+
+def _decks(t, env):
+    return np.asarray(jax.vmap(ugv_position, in_axes=(0, None))(jnp.asarray(t), env))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[1, 2, 4, 8])
+    ap.add_argument("--horizon", type=int, default=100)
+    ap.add_argument("--steps", type=int, default=300)
+    args = ap.parse_args(argv)
+    cfg = qj.SimConfig(steps=args.steps, horizon=args.horizon)
+    print(provenance()["cpu"], "| jax", jax.__version__, "| float64, N =", args.horizon)
+
+    sc = qj.scenario("landing_l1_ge")
+    tr = qj.simulate(sc, cfg)
+    t0 = time.perf_counter()
+    ctl = qj.Controller(sc, cfg)
+    start = time.perf_counter() - t0
+    decks = _decks(tr.t, sc.env)
+    for k in range(args.steps):
+        ctl.step(np.asarray(tr.x_measured[k]), decks[k], k * float(sc.ts))
+    base = _stats(ctl.stats["latency_s"])
+    print(f"baseline Controller (1 vehicle): start-up {start:.1f} s, compute median / p99 / max "
+          f"{base['median'] * 1e3:.3f} / {base['p99'] * 1e3:.3f} / {base['max'] * 1e3:.3f} ms")
+    print("| n | start-up (s) | compute median (ms) | p99 (ms) | max (ms) | median / baseline | "
+          "per vehicle (ms) |")
+    print("|---|---|---|---|---|---|---|")
+    for n in args.n:
+        fl = qj.fleet("landing_l1_ge", n=n)
+        tf = qj.simulate_fleet(fl, cfg)
+        t0 = time.perf_counter()
+        fc = qj.FleetController(fl, cfg)
+        start = time.perf_counter() - t0
+        decks = _decks(tf.t[0], jax.tree.map(lambda a: a[0], fl.vehicles.env))
+        y = np.asarray(tf.x_measured)
+        for k in range(args.steps):
+            fc.step(y[:, k], decks[k])
+        s = _stats(fc.stats["latency_s"])
+        print(f"| {n} | {start:.1f} | {s['median'] * 1e3:.3f} | {s['p99'] * 1e3:.3f} | "
+              f"{s['max'] * 1e3:.3f} | {s['median'] / base['median']:.2f} | "
+              f"{s['median'] * 1e3 / n:.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
