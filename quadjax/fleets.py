@@ -816,10 +816,12 @@ def fleet_control_period(fl: FleetScenario, config: SimConfig, cs: ControllerSta
     vs = fl.vehicles
     t = cs.k[0] * vs.ts[0]
     targets = vehicle_targets(fl, t)
-    flying, landed = fleet_view(fl, None, None if cs.mission is None else cs.mission.phase)
-    flying = flying & jnp.all(jnp.isfinite(y), axis=1)
-    plans, valid = neighbour_plans(y, flying, landed, cs.nmpc.plan, vs.ts, config.horizon)
-    scs = with_fleet_constraints(fl, plans, yield_to(fl, valid, flying))
+    scs = vs
+    if fl.size > 1:  # a fleet of one is the single vehicle's controller (it publishes no plan)
+        flying, landed = fleet_view(fl, None, None if cs.mission is None else cs.mission.phase)
+        flying = flying & jnp.all(jnp.isfinite(y), axis=1)
+        plans, valid = neighbour_plans(y, flying, landed, cs.nmpc.plan, vs.ts, config.horizon)
+        scs = with_fleet_constraints(fl, plans, yield_to(fl, valid, flying))
     pads = deck[None, :] + _pads3(fl)
 
     def one(sc, c, yi, pad, hover, go):

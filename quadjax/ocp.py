@@ -170,12 +170,16 @@ class SolverConfig(eqx.Module):
                                       low=1.0)
     al_penalty_max: float = option(1e9, "largest penalty", low=0.0, low_open=True)
     al_decrease: float = option(0.5, "the violation's required decrease between updates",
-                                low=0.0, high=1.0, low_open=True)
+                                low=0.0, high=1.0, low_open=True, high_open=True)
     constraint_tol: float = option(1e-6, "tolerance of the constraints' feasibility measure "
                                    "(their units)", low=0.0, low_open=True)
 
     def __check_init__(self):
         check_options(self)
+        for name in ("al_penalty", "al_rti_penalty"):  # the augmented Lagrangian's start
+            if not getattr(self, name) <= self.al_penalty_max:
+                fail("SolverConfig", name, getattr(self, name),
+                     f"{name} <= al_penalty_max = {self.al_penalty_max}")
         if self.riccati == "native" and self.linearize == "sweep":
             raise ValueError(
                 "SolverConfig.riccati = 'native' needs linearize = 'stages' or 'scan' (with "

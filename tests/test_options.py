@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 import quadjax as qj
@@ -30,11 +31,27 @@ def test_each_rule_rejects_a_value_just_outside_it_and_names_the_field(cls):
             bad += [1.5, True]
         if spec.kind in ("int", "float") and spec.low is not None:
             bad.append(spec.low if spec.low_open else spec.low - 1)
+        if spec.kind in ("int", "float") and spec.high is not None:
+            bad.append(spec.high if spec.high_open else spec.high + 1)
         if spec.kind == "float":
             bad.append(float("nan"))
         for value in bad:
             with pytest.raises((TypeError, ValueError), match=rf"\.{name} = "):
                 cls(**{name: value})
+
+
+def test_a_solver_config_that_constructs_builds_its_solvers():
+    """The solver's options are checked where they are declared (``SolverConfig``), so a config
+    that constructs never raises later from the solvers it builds (``al_decrease = 1`` and
+    ``al_penalty = 1e10`` did, inside a solve); the cross-option rule names its field."""
+    edge = dict(al_decrease=np.nextafter(1.0, 0.0), al_penalty=1e9, al_rti_penalty=1e9,
+                al_penalty_max=1e9, al_penalty_factor=1.0)
+    cfg = qj.SolverConfig(**edge)
+    cfg.solver(), cfg.al_solver(), dataclasses.replace(cfg, mode="rti").al_solver()
+    for kw, field in ((dict(al_penalty=2e9), "al_penalty"), (dict(al_rti_penalty=2e9),
+                                                            "al_rti_penalty")):
+        with pytest.raises(ValueError, match=rf"SolverConfig\.{field} = .*<= al_penalty_max"):
+            qj.SolverConfig(**kw)
 
 
 def test_the_file_parser_uses_the_same_rules_under_the_files_owner():
