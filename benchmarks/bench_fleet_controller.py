@@ -6,8 +6,9 @@ Each fleet (``quadjax.fleet("landing_l1_ge", n)``, float64) is first flown by ``
 then ``quadjax.FleetController`` is stepped back to back over that run's measurements and the
 deck's reports, and the compute of each call (measurements in, commands out) is timed. The
 baseline, in the same process: the single vehicle's ``quadjax.Controller`` over its own run's
-measurements; the ratios are each fleet's median over the baseline's. The issue's target: a fleet
-of 8 at 100 Hz with p99 <= 5 ms.
+measurements; the ratios are each fleet's median over the baseline's. Beside it, the compiled
+closed loop's cost per control step (``simulate_fleet`` again, the plant included: what the same
+work costs inside one ``lax.scan``). The target: a fleet of 8 at 100 Hz with p99 <= 5 ms.
 """
 
 from __future__ import annotations
@@ -57,11 +58,15 @@ def main(argv=None) -> int:
     print(f"baseline Controller (1 vehicle): start-up {start:.1f} s, compute median / p99 / max "
           f"{base['median'] * 1e3:.3f} / {base['p99'] * 1e3:.3f} / {base['max'] * 1e3:.3f} ms")
     print("| n | start-up (s) | compute median (ms) | p99 (ms) | max (ms) | median / baseline | "
-          "per vehicle (ms) |")
-    print("|---|---|---|---|---|---|---|")
+          "per vehicle (ms) | simulate_fleet (ms / step) |")
+    print("|---|---|---|---|---|---|---|---|")
     for n in args.n:
         fl = qj.fleet("landing_l1_ge", n=n)
         tf = qj.simulate_fleet(fl, cfg)
+        jax.block_until_ready(tf.x)
+        t0 = time.perf_counter()  # the compiled loop again: its cost a step, the plant included
+        jax.block_until_ready(qj.simulate_fleet(fl, cfg).x)
+        sim = (time.perf_counter() - t0) / args.steps
         t0 = time.perf_counter()
         fc = qj.FleetController(fl, cfg)
         start = time.perf_counter() - t0
@@ -72,7 +77,7 @@ def main(argv=None) -> int:
         s = _stats(fc.stats["latency_s"])
         print(f"| {n} | {start:.1f} | {s['median'] * 1e3:.3f} | {s['p99'] * 1e3:.3f} | "
               f"{s['max'] * 1e3:.3f} | {s['median'] / base['median']:.2f} | "
-              f"{s['median'] * 1e3 / n:.3f} |")
+              f"{s['median'] * 1e3 / n:.3f} | {sim * 1e3:.3f} |")
     return 0
 
 
