@@ -163,6 +163,8 @@ def _reproduce(args) -> int:
         weights=weights,
         devices=args.devices,
     )
+    if args.perturb != "start":  # the arguments of older runs stay as they were
+        arguments["perturb"] = args.perturb
     rundir.prepare(args.out, "reproduce", arguments, force=args.force, inputs=[args.weights])
     if args.weights:
         print(f"quadjax reproduce: weights from {args.weights}: {', '.join(weights)}")
@@ -610,6 +612,24 @@ REPRODUCE_PERTURBATIONS = dict(
     start_offset={"normal": [0.0, 0.05], "axes": "xy"},
     speed={"normal": [1.0, 0.05], "relative": True},
 )
+#: ``reproduce --perturb``: what a perturbed copy draws besides the start and the UGV speed.
+#: ``physical``: the plant the controller does not know, each factor multiplying the run's own
+#: value (so a heavy or one-rotor scenario keeps its fault): mass N(1, 5 %), inertia N(1, 10 %)
+#: (one factor for the three axes), each rotor's thrust efficiency N(1, 3 %), drag lognormal(0,
+#: 0.3), the ground effect's rho N(1, 10 %), a motor time constant U(0, 20 ms) the model does not
+#: have (docs/results.md gives the reasons; estimates, not measurements)
+PERTURBATION_PRESETS = {
+    "start": REPRODUCE_PERTURBATIONS,
+    "physical": dict(
+        REPRODUCE_PERTURBATIONS,
+        plant_mass={"normal": [1.0, 0.05], "relative": True},
+        plant_inertia={"normal": [1.0, 0.10], "relative": True},
+        **{f"rotor{i}": {"normal": [1.0, 0.03], "relative": True} for i in (1, 2, 3, 4)},
+        plant_drag={"lognormal": [0.0, 0.3], "relative": True},
+        plant_rho={"normal": [1.0, 0.10], "relative": True},
+        plant_motor_time_constant={"uniform": [0.0, 0.02]},
+    ),
+}
 
 
 def _monte_carlo_config(names, args) -> dict:
@@ -622,7 +642,7 @@ def _monte_carlo_config(names, args) -> dict:
         seed=args.seed,
         chunk=min(len(names) * args.samples, 40),
         l1_substeps=args.l1_substeps,
-        monte_carlo=REPRODUCE_PERTURBATIONS,
+        monte_carlo=PERTURBATION_PRESETS[args.perturb],
     )
     if args.weights:
         config["weights"] = args.weights
@@ -633,17 +653,20 @@ def _monte_carlo_claims(names, claims, args) -> str:
     config = _monte_carlo_config(names, args)
     out = os.path.join(args.out, "monte_carlo")
     print(
-        f"quadjax reproduce: {args.samples} perturbed copies of chapter 5 (seed {args.seed}; "
+        f"quadjax reproduce: {args.samples} perturbed copies of chapter 5 ({args.perturb} "
+        f"perturbations, seed {args.seed}; "
         f"resumable in {out})"
     )
     ds = sweeps.sweep(config, out=out, force=True, progress=not args.quiet)
     record = reports.claims_mc_record(
-        claim_probabilities(ds), claims, args.samples, args.seed, REPRODUCE_PERTURBATIONS,
-        provenance(),
+        claim_probabilities(ds), claims, args.samples, args.seed,
+        PERTURBATION_PRESETS[args.perturb], provenance(),
     )
+    record["preset"] = args.perturb
     with open(os.path.join(args.out, "claims_mc.json"), "w") as f:
         json.dump(record, f, indent=2)
-    return reports.claims_mc_table(record["claims"], args.samples, args.seed, CLAIMS)
+    return reports.claims_mc_table(record["claims"], args.samples, args.seed, CLAIMS,
+                                   args.perturb)
 
 
 def _tune(args) -> int:
@@ -1057,6 +1080,10 @@ def _parser():
         "(default 8; 0: the nominal run only)",
     )
     rep.add_argument("--seed", type=int, default=0, help="seed of the perturbations (default 0)")
+    rep.add_argument("--perturb", default="start", choices=list(PERTURBATION_PRESETS),
+                     help="what the perturbed copies draw: the start and the UGV speed ('start', "
+                     "default) or also the plant's mass, inertia, rotors, drag, rho and motor lag "
+                     "('physical')")
     rep.add_argument(
         "--faults",
         action="store_true",

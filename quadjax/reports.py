@@ -222,7 +222,7 @@ def claims_mc_record(probs, claims, samples, seed, perturbations, provenance) ->
     )
 
 
-def claims_mc_table(probs, samples, seed, claim_text) -> str:
+def claims_mc_table(probs, samples, seed, claim_text, preset="start") -> str:
     """The section of ``summary.md`` on the claims over perturbed runs (``reproduce --samples``).
 
     Args:
@@ -231,16 +231,23 @@ def claims_mc_table(probs, samples, seed, claim_text) -> str:
       samples: perturbed runs per scenario.
       seed: their seed.
       claim_text: ``{claim id: what the thesis claims}`` (``metrics.CLAIMS``).
+      preset: ``reproduce --perturb``: ``"start"`` or ``"physical"``.
 
     Returns:
       The Markdown section, starting with a blank line and ending with a newline.
     """
+    physical = ("" if preset == "start" else
+                ", and draws the plant's mass N(1, 5 %), inertia N(1, 10 %), each rotor's "
+                "efficiency N(1, 3 %), drag lognormal(0, 0.3), rho N(1, 10 %) (factors of the "
+                "run's own values) and a motor time constant U(0, 20 ms)")
     lines = [
         "",
-        f"## The claims over {samples} perturbed runs (seed {seed})",
+        f"## The claims over {samples} perturbed runs (seed {seed}"
+        + ("" if preset == "start" else f", {preset} perturbations") + ")",
         "",
         "Each sample moves every scenario's start by N(0, 5 cm) in x and y and scales its UGV speed "
-        "by N(1, 5 %), the same draw for every scenario of the sample (paired). " + DECISION_RULE,
+        f"by N(1, 5 %){physical}, the same draw for every scenario of the sample (paired). "
+        + DECISION_RULE,
         "",
         "| claim | nominal (lenient / strict) | lenient: holds in (95 % interval) | "
         "strict: holds in (95 % interval) |",

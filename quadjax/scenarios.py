@@ -197,8 +197,9 @@ OWN_SETTINGS = {
     "speed": SETTINGS["speed"],
     "mass_factor": Setting(1.0, "", "plant mass = factor x mass", (),
                            "mass_factor > 0 (plant mass = factor x mass)", _GT0),
-    "rotor4": Setting(1.0, "", "thrust efficiency of rotor 4", (),
-                      "rotor4 >= 0 (thrust efficiency of rotor 4)", _GE0),
+    **{f"rotor{i}": Setting(1.0, "", f"thrust efficiency of rotor {i}", (),
+                            f"rotor{i} >= 0 (thrust efficiency of rotor {i})", _GE0)
+       for i in (1, 2, 3, 4)},
 }
 
 #: every override's default (the choices where the thesis is silent, read from :data:`SETTINGS`)
@@ -653,7 +654,7 @@ def build_environment(spec: ScenarioSpec, vehicle: QuadParams) -> tuple[Environm
         deck_height=cfg["deck_height"],
         platform_half_size=cfg["platform_half_size"],
         ground_effect=bool(own["ge"]),
-        rotor_gain=(1.0, 1.0, 1.0, own["rotor4"]),
+        rotor_gain=tuple(own[f"rotor{i}"] for i in (1, 2, 3, 4)),
         **faults,
     )
     return env, np.array([2.0, 0.0, 5.0]), cfg["landing_height"]  # Table 5.3

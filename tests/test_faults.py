@@ -468,3 +468,37 @@ def test_float32_faults(float32):
     y = jax.jit(qj.measured_state)(qj.hover_state((0.0, 0.0, 1.0), jnp.float32), 3, env)
     assert y.dtype == jnp.float32 and np.all(np.isfinite(np.asarray(y)))
     assert qj.external_force(0.0, env).dtype == jnp.float32
+
+
+def test_the_physical_perturbations_scale_each_runs_own_plant():
+    """``reproduce --perturb physical``: each draw multiplies the run's own plant value (the heavy
+    scenario stays twice as heavy, rotor 4 of the one-rotor scenario stays at half times its
+    draw), a vector (the inertia) by one factor, each rotor by its own; the controller's model is
+    untouched (it does not know)."""
+    from quadjax import sweeps
+    from quadjax.cli import PERTURBATION_PRESETS
+    from quadjax.scenarios import scenario
+
+    config = sweeps.parse_config(dict(scenario=["heavy_l1_ge", "rotor_l1_ge"], duration=1.0,
+                                      samples=3, monte_carlo=PERTURBATION_PRESETS["physical"]))
+    runs = sweeps.run_table(config)
+    draws = sweeps.plan.monte_carlo_draws(config, np.float64)
+    kwargs = sweeps.plan.resolve_runs(config, runs, draws)
+    sweeps.plan.check_scenarios(config, runs, kwargs)
+    nominal = {name: scenario(name) for name in ("heavy_l1_ge", "rotor_l1_ge")}
+    for i, ((name, *_), kw) in enumerate(zip(runs, kwargs, strict=True)):
+        sc, base = scenario(name, **kw), nominal[name]
+        np.testing.assert_allclose(float(sc.plant.mass),
+                                   float(base.plant.mass) * draws["plant_mass"][i], rtol=1e-12)
+        np.testing.assert_allclose(np.asarray(sc.plant.inertia), np.asarray(base.plant.inertia)
+                                   * draws["plant_inertia"][i], rtol=1e-12)
+        gains = [draws[f"rotor{j}"][i] for j in (1, 2, 3, 4)]
+        np.testing.assert_allclose(np.asarray(sc.env.rotor_gain),
+                                   np.asarray(base.env.rotor_gain) * gains, rtol=1e-12)
+        assert 0.0 <= float(sc.plant.motor_time_constant) <= 0.02
+        assert float(sc.model.mass) == float(base.model.mass)  # the controller does not know
+        assert float(sc.model.motor_time_constant) == 0.0
+    assert len(set(np.round(draws["rotor1"], 12))) == 3  # fresh draws per sample
+    with pytest.raises(ValueError, match="relative factor"):
+        sweeps.parse_config(dict(scenario="landing_l1_ge", samples=2,
+                                 monte_carlo={"plant_inertia": {"normal": [1.0, 0.1]}}))

@@ -405,8 +405,10 @@ def parse_config(config) -> SweepConfig:
             raise ValueError(
                 f"sweep config: {where} is not a scenario() override; known: {', '.join(known)}"
             )
-        if key in VECTOR_NAMES - {"start_offset"}:
-            _err(where, spec, "is a vector-valued override: only start_offset can be drawn")
+        if key in VECTOR_NAMES - {"start_offset"} and not (
+                isinstance(spec, Mapping) and spec.get("relative") is True):
+            _err(where, spec, "is a vector-valued override: drawn only as a relative factor "
+                 "(relative = true: one draw scales the whole vector); start_offset is added")
         if key in grid:
             _err(where, spec, "is also a grid key: a name is either swept or drawn")
         if not isinstance(spec, Mapping):
