@@ -546,7 +546,7 @@ def plot_touchdown(runs, path):
     return path
 
 
-def animate_touchdown(runs, path, fps=25, every=2, before=1.5, after=1.0):
+def animate_touchdown(runs, path, fps=25, every=4, before=1.5, after=1.0):
     """An animation of touchdowns, side by side in one side view: for each ``(label, trajectory,
     scenario)`` of ``runs`` (one run each; the engines of ``quadjax fly``) the vehicle drawn in the
     deck's frame (its arms and feet in the body's x-z plane as its attitude turns them, x along

@@ -44,7 +44,7 @@ def test_a_solver_config_that_constructs_builds_its_solvers():
     """The solver's options are checked where they are declared (``SolverConfig``), so a config
     that constructs never raises later from the solvers it builds (``al_decrease = 1`` and
     ``al_penalty = 1e10`` did, inside a solve); the cross-option rule names its field."""
-    edge = dict(al_decrease=np.nextafter(1.0, 0.0), al_penalty=1e9, al_rti_penalty=1e9,
+    edge = dict(al_decrease=float(np.nextafter(1.0, 0.0)), al_penalty=1e9, al_rti_penalty=1e9,
                 al_penalty_max=1e9, al_penalty_factor=1.0)
     cfg = qj.SolverConfig(**edge)
     cfg.solver(), cfg.al_solver(), dataclasses.replace(cfg, mode="rti").al_solver()

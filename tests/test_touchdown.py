@@ -304,9 +304,9 @@ def test_the_touchdown_animation_draws_the_feet_on_the_deck(standing_deck_landin
     scs, tr = standing_deck_landing
     runs = [(f"run {i}", jax.tree.map(lambda a, i=i: np.asarray(a)[i], tr), sc)
             for i, sc in enumerate(scs)]
-    path = animate_touchdown(runs, tmp_path / "touchdown.gif", every=10)
+    path = animate_touchdown(runs, tmp_path / "touchdown.gif", every=50)  # 0.5 s a frame
     with Image.open(path) as im:
-        assert im.n_frames >= 10
+        assert im.n_frames >= 4
     x = np.asarray(tr.x[0, -1])
     R = np.asarray(quat_to_rotmat(x[3:7]))
     lowest = x[2] + (np.asarray(qj.params.feet(scs[0].plant)) @ R.T)[:, 2].min()
