@@ -102,6 +102,7 @@ def _same_run(a, b, where):
         assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), where
 
 
+@pytest.mark.slow  # ~30 s of single runs; test_every_chapter_5_run_equals_its_lane_in_the_batch stays
 def test_vmap_equals_single_runs(batch_run):
     """A lane of a batch is its single run, bit for bit: the kernels' arithmetic is the source's
     in both (docs/development.md, the contract), and the loop's XLA code is the same per lane."""

@@ -50,7 +50,9 @@ def _active(args, ks):
 
 
 @needs_native
-@pytest.mark.parametrize("n, m", [(13, 4), (3, 2), (5, 1)])
+# the quadrotor's shape in the default tier; the other two shapes' compiles in the slow tier
+@pytest.mark.parametrize("n, m", [(13, 4), pytest.param(3, 2, marks=pytest.mark.slow),
+                                  pytest.param(5, 1, marks=pytest.mark.slow)])
 @pytest.mark.parametrize("scale", [0.01, 1.0, 30.0])
 def test_equals_reference(n, m, scale):
     """The compiled specialisation (13, 4) and the generic sizes, with none / some / most bounds

@@ -40,7 +40,8 @@ ARGS = (qj.crazyflie(), jnp.asarray(0.01))
 def test_jacobians_equal_jacfwd_of_the_model(spin):
     xs, us = _states(jax.random.PRNGKey(0), 9, spin)
     F = nm.stage_jacobians(xs, us, ARGS)
-    fx, fu = jax.vmap(jax.jacfwd(lambda x, u: qj.rk4_step(x, u, *ARGS), argnums=(0, 1)))(xs, us)
+    fx, fu = jax.jit(jax.vmap(jax.jacfwd(lambda x, u: qj.rk4_step(x, u, *ARGS),
+                                         argnums=(0, 1))))(xs, us)
     ref = jnp.concatenate([fx, fu], axis=2)
     chex.assert_trees_all_close(F, ref, rtol=1e-12, atol=1e-12 * float(jnp.max(jnp.abs(ref))))
 

@@ -184,7 +184,7 @@ def test_fused_iteration_of_a_generated_model_equals_its_split_iteration():
     _assert_same(fused, split, rtol=1e-9, bits=False)
 
 
-@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+@pytest.mark.parametrize("dtype", [jnp.float64, pytest.param(jnp.float32, marks=pytest.mark.slow)])
 def test_fused_kernel_keeps_the_last_gains_when_the_step_is_not_finite(dtype):
     """A NaN in one stage's weights makes the sweep's gains NaN: the kernel flags the step as not
     finite and returns the gains it was given, every element (the gains are written into the

@@ -49,7 +49,9 @@ def _assert_run_equal(loaded, batch, i):
         np.testing.assert_array_equal(a, b, err_msg=f.name)  # NaN equal to NaN
 
 
-@pytest.mark.parametrize("dtype, ugv", [(jnp.float64, False), (jnp.float32, True)])
+# float32 with the UGV's fields compiles its own loop: the slow tier's
+@pytest.mark.parametrize("dtype, ugv", [(jnp.float64, False),
+                                        pytest.param(jnp.float32, True, marks=pytest.mark.slow)])
 def test_round_trip_is_bitwise(tmp_path, dtype, ugv):
     batch = _hand_built(dtype=dtype, ugv=ugv)
     path = qj.save_trajectories(tmp_path / "t.npz", ["b_run", "a_run"], batch)
