@@ -303,6 +303,7 @@ def test_cli_reproduce_smoke(tmp_path):
     assert main(["reproduce", "--out", str(out), "--scenarios", "nope"]) == 2
 
 
+@pytest.mark.slow  # ~25 s cold; the touchdown tests run plant sub-steps in the default tier
 def test_l1_and_plant_substeps_agree_with_single_rate():
     # no disturbance (ground effect off, far from the deck): the L1 estimates ~nothing, so running it
     # and the plant at twice the rate changes the trajectory only by integration error (the single

@@ -92,6 +92,7 @@ def test_lag_aware_ocp_solves_to_the_ipopt_optimum(rotor_weight):
     assert np.any(np.isclose(ip["u"], float(params.t_max), atol=1e-6))
 
 
+@pytest.mark.slow  # ~27 s cold; the lag model against its oracle and the L1 on the lag stay
 def test_lag_aware_nmpc_estimates_the_rotors_from_its_commands():
     """nmpc_step's next rotor estimate is the analytic lag of the command it returned."""
     sc = qj.scenario("landing_nmpc", motor_time_constant=TAU, lag_aware=True)

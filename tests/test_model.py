@@ -196,6 +196,7 @@ def test_model_is_a_value_of_the_closed_loop():
         dataclasses.replace(sc, plant_model=object())
 
 
+@pytest.mark.slow  # ~30 s cold; the closed loop near the deck with ground effect stays
 def test_library_ground_effect_model_is_the_plants_ground_effect_over_the_deck():
     """``GroundEffectModel`` (the NMPC that knows ground effect) against the plant's own effect
     (``apply_plant_effects``) for states above the deck, positive and reversed thrusts."""
