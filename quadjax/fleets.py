@@ -35,6 +35,7 @@ that crashes, diverges or collides is a status of that vehicle, the others fly o
 from __future__ import annotations
 
 import math
+import time
 
 import equinox as eqx
 import jax
@@ -57,7 +58,6 @@ from .controller import ControllerState, control_period, controller_state
 from .dynamics import LAYOUT, position
 from .environment import ugv_position
 from .metrics import SETTLE_RADIUS_M, run_metrics
-from .params import crazyflie
 from .plant import STATUS, status_codes
 from .reference import landing_target
 from .validation import check_finite, check_real_dtype, concrete, fail, is_traced
@@ -319,16 +319,6 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
     if np.any(outside):
         fail(owner, "pads", pads[outside][0].tolist(),
              f"on the deck: |x| <= {half[0]}, |y| <= {half[1]} m (platform_half_size)")
-    if contact:  # the feet on the deck: a pad's vehicle fits inside the deck's edge
-        arm = overrides.get("arm_length", overrides.get("plant_arm_length",
-                                                           float(crazyflie().arm_length)))
-        span = float(np.max(np.asarray(arm, float))) / math.sqrt(2.0)
-        over = np.any(np.abs(pads) > half - span + 1e-12, axis=1)
-        if np.any(over):
-            fail(owner, "pads", pads[over][0].tolist(),
-                 f"|x| <= {half[0] - span:.4g}, |y| <= {half[1] - span:.4g} m with contact=True "
-                 f"(platform_half_size less the feet's half span {span:.4g} m: the vehicle stands "
-                 "on the deck)")
     sep = max(float(concrete(cfg["separation"])), float(concrete(cfg["downwash_radius"])))
     if n > 1:
         d = np.linalg.norm(pads[:, None] - pads[None], axis=-1) + np.diag(np.full(n, np.inf))
@@ -393,6 +383,17 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
         fail(owner, "cooperative", True, "False: a fleet's vehicles follow the UGV (its loop "
              "plans no UGV input)")
     vs = stack(built) if n > 1 else jax.tree.map(lambda a: a[None], built[0])
+    if contact:  # the feet on the deck: each pad's vehicle (its own plant) inside the deck's edge
+        arm = concrete(vs.plant.arm_length)
+        if arm is not None:
+            span = np.asarray(arm, float).reshape(n) / math.sqrt(2.0)
+            over = np.any(np.abs(pads) > half[None, :] - span[:, None] + 1e-12, axis=1)
+            if np.any(over):
+                i = int(np.argmax(over))
+                fail(owner, "pads", pads[i].tolist(),
+                     f"|x| <= {half[0] - span[i]:.4g}, |y| <= {half[1] - span[i]:.4g} m with "
+                     f"contact=True (platform_half_size less vehicle {i}'s feet's half span "
+                     f"{span[i]:.4g} m: the vehicle stands on the deck)")
     dtype = vs.x0.dtype
     if cfg["stations"] is None:
         st = np.concatenate([pads / pitch * cfg["start_spacing"],
@@ -857,8 +858,6 @@ class FleetController:
     """
 
     def __init__(self, fl: FleetScenario, config: SimConfig = SimConfig()):
-        import time
-
         from jax.flatten_util import ravel_pytree
 
         cfg = self.config = _resolve(fl, config, "FleetController", False)
@@ -903,8 +902,6 @@ class FleetController:
     def step(self, x, deck, t: float | None = None) -> np.ndarray:
         """The rotor thrusts (n, 4) (N, after saturation) for the measurements ``x`` (n, 13) and
         the deck's reported position ``deck`` (3,) (``t``: unused, the period's index counts)."""
-        import time
-
         x = np.asarray(x, float)
         if x.shape != (self.n, 13):
             fail("FleetController.step", "x", f"shape {x.shape}", f"shape ({self.n}, 13)")

@@ -566,8 +566,6 @@ def animate_touchdown(runs, path, fps=25, every=4, before=1.5, after=1.0):
     Returns:
       str | pathlib.Path: the ``path`` given.
     """
-    from matplotlib import animation
-
     from .params import feet, rotor_positions
     from .rotations import quat_to_rotmat
 
@@ -615,10 +613,18 @@ def animate_touchdown(runs, path, fps=25, every=4, before=1.5, after=1.0):
         text.set_text(f"touchdown, t = {t_all[k]:.2f} s")
         return [*arms, *[a for row in legs for a in row], text]
 
+    return _save_animation(fig, draw, frames, path, fps, dpi=90)
+
+
+def _save_animation(fig, draw, frames, path, fps, dpi):
+    """Write ``draw``'s ``frames`` of ``fig`` to ``path`` (``.gif``: Pillow, else ffmpeg) and close
+    the figure; returns ``path``."""
+    from matplotlib import animation
+
     anim = animation.FuncAnimation(fig, draw, frames=frames, blit=False)
     writer = (animation.PillowWriter(fps=fps) if str(path).endswith(".gif")
               else animation.FFMpegWriter(fps=fps))
-    anim.save(path, writer=writer, dpi=90)
+    anim.save(path, writer=writer, dpi=dpi)
     plt.close(fig)
     return path
 
@@ -763,8 +769,6 @@ def animate_fleet(tr, fl, path, fps=20, every=5, title="fleet"):
     Returns:
       str | pathlib.Path: the ``path`` given.
     """
-    from matplotlib import animation
-
     x, p_ref, t, deck, half = _fleet_arrays(tr, fl)
     n = x.shape[0]
     colors = plt.cm.tab10(np.arange(n) % 10)
@@ -804,9 +808,4 @@ def animate_fleet(tr, fl, path, fps=20, every=5, title="fleet"):
         label.set_text(f"{title}, t = {t[k]:.2f} s")
         return [rect, slab, dots, sdots, label, *trails, *strails]
 
-    anim = animation.FuncAnimation(fig, draw, frames=frames, blit=False)
-    writer = (animation.PillowWriter(fps=fps) if str(path).endswith(".gif")
-              else animation.FFMpegWriter(fps=fps))
-    anim.save(path, writer=writer, dpi=80)
-    plt.close(fig)
-    return path
+    return _save_animation(fig, draw, frames, path, fps, dpi=80)

@@ -457,6 +457,7 @@ def test_a_contact_fleet_flies_touchdown_missions_from_its_pads():
     (dict(contact="yes"), "contact"),
     (dict(contact=True, vehicles=[{"mission": "touchdown"}, {}]), "vehicles[i].mission"),
     (dict(contact=True, pads=[[0.49, 0.0], [-0.25, 0.0]]), "feet's half span"),
+    (dict(contact=True, vehicles=[{}, {"arm_length": 0.4}]), "vehicle 1's feet"),
 ])
 def test_bad_contact_fleets_fail_naming_the_field(kw, field):
     with pytest.raises(ValueError, match=field.replace("[", r"\[").replace("]", r"\]")):
