@@ -630,6 +630,15 @@ PERTURBATION_PRESETS = {
         plant_motor_time_constant={"uniform": [0.0, 0.02]},
     ),
 }
+#: the physical draws and the sensing: a measurement delay of 0 or 1 control step (rounded from
+#: U(-0.5, 1.5)), each noise block's std U(0, the "noise" fault's: 2 mm, 0.5 deg, 5 mm/s,
+#: 0.05 rad/s) and its seed
+PERTURBATION_PRESETS["sensing"] = dict(
+    PERTURBATION_PRESETS["physical"],
+    measurement_delay={"uniform": [-0.5, 1.5]},
+    noise_std={"uniform": [[0.0, 0.0, 0.0, 0.0], [0.002, 0.00873, 0.005, 0.05]]},
+    noise_seed={"uniform": [0.0, 1e6]},
+)
 
 
 def _monte_carlo_config(names, args) -> dict:
@@ -1082,8 +1091,8 @@ def _parser():
     rep.add_argument("--seed", type=int, default=0, help="seed of the perturbations (default 0)")
     rep.add_argument("--perturb", default="start", choices=list(PERTURBATION_PRESETS),
                      help="what the perturbed copies draw: the start and the UGV speed ('start', "
-                     "default) or also the plant's mass, inertia, rotors, drag, rho and motor lag "
-                     "('physical')")
+                     "default), also the plant's mass, inertia, rotors, drag, rho and motor lag "
+                     "('physical'), and also a measurement delay and sensor noise ('sensing')")
     rep.add_argument(
         "--faults",
         action="store_true",

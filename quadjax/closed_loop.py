@@ -32,6 +32,7 @@ from .dynamics import quaternion
 from .environment import (
     Environment,
     apply_plant_effects,
+    arrival_delay,
     measured_state,
     ugv_position,
 )
@@ -195,10 +196,12 @@ class Scenario(eqx.Module):
     ugv0 (4,): the UGV's initial state ``[X, Y, psi, s]`` of a cooperative scenario (its NMPC
     predicts with :class:`quadjax.CooperativeModel` and commands the UGV too; ``env`` then holds
     the UGV's mission route); ``None`` (the thesis' leader-follower) otherwise.
-    delay_compensation: ``None`` (the thesis' controller) or a scalar (present: a delay-aware
-    controller, ``scenario(name, delay_aware=True)``): the NMPC receives the measurement
-    predicted over the known ``env.measurement_delay`` with the controller's model and its stored
-    commands, and the L1's predictor runs on the measurement's timeline (docs/model_notes.md).
+    assumed_delay: ``None`` (the thesis' controller) or a scalar (s, >= 0, fractional: a
+    delay-aware controller, ``scenario(name, delay_aware=True)``): the NMPC receives the
+    measurement predicted over this assumed delay with the controller's model and its stored
+    commands, and the L1's predictor runs on the assumed measurement timeline
+    (docs/model_notes.md). The plant's delay (``env.measurement_delay``, ``env.delay_jitter``) is
+    the world's: the controller never reads it.
     touchdown: ``None`` (the thesis' landing: a hover ``landing_height`` above the deck, contact
     an event) or a :class:`quadjax.touchdown.TouchdownParams` (``scenario(name,
     mission="touchdown")``: the landing ends on the deck, the plant's feet in compliant contact with
@@ -216,7 +219,7 @@ class Scenario(eqx.Module):
     crash_speed: jax.Array
     plant_model: QuadrotorModel = QuadrotorModel()
     ugv0: jax.Array | None = None
-    delay_compensation: jax.Array | None = None
+    assumed_delay: jax.Array | None = None
     touchdown: TouchdownParams | None = None
 
     def __check_init__(self):
@@ -338,42 +341,68 @@ def _substep_times(sc: Scenario, config: SimConfig):
 
 
 def _delay_line(sc: Scenario, config: SimConfig):
-    """``(ring, lag, aware)``: the measurement ring buffer's length (L1 samples, static), the
-    delay in L1 samples (traced, clamped to the buffer) and whether the controller compensates it
-    (static: the scenario's structure)."""
+    """``(ring, lag, jitter, aware)``: the measurement ring buffer's length (L1 samples, static),
+    the plant's delay and its jitter in L1 samples (traced, clamped to the buffer) and whether the
+    controller compensates a delay (static: the scenario's structure)."""
     ring = config.max_delay * config.l1_substeps
     lag = jnp.clip(sc.env.measurement_delay, 0, config.max_delay).astype(jnp.int32)
     lag = lag * config.l1_substeps
-    return ring, lag, sc.delay_compensation is not None and ring > 0
+    jitter = jnp.asarray(sc.env.delay_jitter * config.l1_substeps).astype(jnp.int32)
+    jitter = jnp.clip(jitter, 0, ring - lag)
+    return ring, lag, jitter, sc.assumed_delay is not None and ring > 0
+
+
+def assumed_lag(sc: Scenario, config: SimConfig):
+    """The delay-aware controller's assumed delay in L1 samples: ``(a, m)``, ``a`` the fraction
+    (snapped to the nearest integer within 1e-9: ``5 x 0.01 / 0.01`` is 5) and ``m = ceil(a)``,
+    both clamped to the ring buffer (``config.max_delay`` control steps)."""
+    ring = config.max_delay * config.l1_substeps
+    dt_l1, _ = _substep_times(sc, config)
+    a = sc.assumed_delay / dt_l1
+    near = jnp.round(a)
+    a = jnp.clip(jnp.where(jnp.abs(a - near) <= 1e-9 * jnp.maximum(1.0, near), near, a), 0, ring)
+    return a, jnp.ceil(a).astype(jnp.int32)
 
 
 def observe(sc: Scenario, config: SimConfig, x, buf, i):
     """The measurement path at L1 sample ``i``: ``(the state the controller sees, buffer)``.
 
     Noise at every sample (:func:`quadjax.environment.measured_state`), then a ring buffer of
-    ``config.max_delay`` control steps (of L1 samples); a slot not yet written holds ``x0``."""
-    ring, lag, aware = _delay_line(sc, config)
+    ``config.max_delay`` control steps (of L1 samples); a slot not yet written holds ``x0``. With
+    a jittered delay (``env.delay_jitter``) each sample's measurement arrives after its own delay
+    (:func:`quadjax.environment.arrival_delay`) and the controller sees the newest that has
+    arrived; without one, the measurement of ``env.measurement_delay`` steps ago."""
+    ring, lag, jitter, aware = _delay_line(sc, config)
     y = measured_state(x, i, sc.env)
     if ring == 0:
         return y, buf
     ybuf = buf[0] if aware else buf
-    seen = jnp.where(lag == 0, y, ybuf[(i - lag) % ring])
+    # ages 0 (this sample's y) to ring (the slot about to be overwritten); a sample before the
+    # start (the x0 held) has always arrived
+    ages = jnp.arange(ring + 1)
+    delays = jax.vmap(lambda r: arrival_delay(i - r, lag, jitter, sc.env))(ages)
+    arrived = (ages >= delays) | (i - ages < 0)
+    age = jnp.where(jitter > 0, jnp.argmax(arrived), lag)
+    seen = jnp.where(age == 0, y, ybuf[(i - age) % ring])
     ybuf = ybuf.at[i % ring].set(y)
     return seen, ((ybuf, *buf[1:]) if aware else ybuf)
 
 
 def over_the_delay(sc: Scenario, config: SimConfig, y, buf, i):
-    """The state at sample ``i`` predicted from the measurement ``y`` of sample ``i - lag`` by
-    the controller's 13-state model under the NMPC commands of those samples (the delay-aware
-    controller)."""
-    ring, lag, _ = _delay_line(sc, config)
+    """The state at sample ``i`` predicted from the measurement ``y``, assumed to be of time
+    ``i - a`` (:func:`assumed_lag`, fractional), by the controller's 13-state model under the NMPC
+    commands of those samples (the delay-aware controller): a first step of ``(a - m + 1) dt``
+    with the command of sample ``i - m``, then whole samples."""
+    ring = config.max_delay * config.l1_substeps
+    a, m = assumed_lag(sc, config)
     dt_l1, _ = _substep_times(sc, config)
     mbuf = buf[2]
     model = QuadrotorModel()
 
     def body(x, j):
-        xn = model.step(x, mbuf[(i - lag + j) % ring], sc.model, dt_l1)
-        return jnp.where(j < lag, xn, x), None
+        h = jnp.where(j == 0, (a - m + 1) * dt_l1, dt_l1)
+        xn = model.step(x, mbuf[(i - m + j) % ring], sc.model, h)
+        return jnp.where(j < m, xn, x), None
 
     x_hat, _ = jax.lax.scan(body, y, jnp.arange(ring))
     return x_hat
@@ -421,9 +450,10 @@ def l1_update(sc: Scenario, config: SimConfig, l1s, y, u_sat, u_mpc, buf, i):
     the command of the measurement's time, and its command memory in ``buf`` updated). Returns
     ``(l1 state, buf)``."""
     dt_l1, _ = _substep_times(sc, config)
-    ring, lag, aware = _delay_line(sc, config)
-    if aware:  # the predictor steps the measurement's time with the command of then
+    ring, _, _, aware = _delay_line(sc, config)
+    if aware:  # the predictor steps the assumed measurement time with the command of then
         ybuf, lbuf, mbuf = buf
+        lag = jnp.round(assumed_lag(sc, config)[0]).astype(jnp.int32)
         u_then = jnp.where(lag == 0, u_sat, lbuf[(i - lag) % ring])
         buf = (ybuf, lbuf.at[i % ring].set(u_sat), mbuf.at[i % ring].set(u_mpc))
         return l1_predict(l1s, y, u_then, sc.model, sc.l1, dt_l1), buf
@@ -515,7 +545,7 @@ def _controller_view(sc: Scenario, config: SimConfig, state: LoopState, k):
     delay-aware controller) and the NMPC's memory and parameters with the offset-free NMPC's force
     updated from the L1."""
     v, nm = state.vehicle, state.nmpc
-    _, _, aware = _delay_line(sc, config)
+    aware = _delay_line(sc, config)[-1]
     x_now = over_the_delay(sc, config, v.y, v.buf, k * config.l1_substeps) if aware else v.y
     if isinstance(sc.nmpc.prediction_model, DisturbedModel):
         # the L1's unmatched force, filtered, as a known force of the prediction
@@ -677,7 +707,7 @@ def loop_init(sc: Scenario, config: SimConfig, p_ref0=None) -> LoopState:
     # the L1 tracks the rotors' thrust through its model's lag (exactly the command at tau = 0)
     l10 = l1_init(sc.x0, thrust=hover_thrust(sc.model))
     flight0, rotors0 = plant_init(sc)
-    ring, _, aware = _delay_line(sc, config)
+    ring, *_, aware = _delay_line(sc, config)
     buf0 = jnp.broadcast_to(sc.x0, (max(ring, 1), sc.x0.shape[0]))
     if aware:  # before the start the vehicle hovers at rest
         hover = jnp.full((ring, 4), 1.0, dtype) * hover_thrust(sc.model)
@@ -883,7 +913,7 @@ def simulate_batch(
         )
     batch = jax.tree.leaves(scenarios)[0].shape[0]
     model, dtype = scenarios.nmpc.prediction_model, scenarios.x0.dtype
-    config = fit_delay(config, scenarios.env.measurement_delay).resolve(model, dtype, batch)
+    config = fit_delay(config, scenarios).resolve(model, dtype, batch)
     config = fit_contact(config, scenarios)
     devices = batch_devices(batch) if shard else []
     if chunk is None:
@@ -908,10 +938,13 @@ def fit_contact(config: SimConfig, scenarios: Scenario) -> SimConfig:
     return dataclasses.replace(config, plant_substeps=need)
 
 
-def fit_delay(config: SimConfig, delay) -> SimConfig:
-    """``config`` with ``max_delay`` raised to the largest concrete ``delay``; checks the delay
-    against the run (a traced one passes and is clamped in the loop)."""
-    d = concrete(delay)
+def fit_delay(config: SimConfig, scenarios: Scenario) -> SimConfig:
+    """``config`` with ``max_delay`` raised to what the concrete delays of ``scenarios`` (one or
+    a stacked batch) need: the plant's ``measurement_delay + delay_jitter`` and the delay-aware
+    controller's ``ceil(assumed_delay / ts)`` (control steps). Checks the plant's delay against
+    the run (a traced one passes and is clamped in the loop)."""
+    env = scenarios.env
+    d, jit = concrete(env.measurement_delay), concrete(env.delay_jitter)
     if d is None or d.size == 0:
         return config
     bad = ~np.isfinite(d) | (d < 0) | (d != np.round(d))
@@ -922,14 +955,22 @@ def fit_delay(config: SimConfig, delay) -> SimConfig:
             d[bad].ravel()[0].item(),
             "an integer >= 0 (control steps)",
         )
+    if jit is not None:
+        d = d + np.broadcast_to(jit, np.shape(d))
     longest = int(np.max(d))
     if longest >= config.steps:
         fail(
             "simulate()",
             "measurement_delay",
             longest,
-            f"measurement_delay < config.steps = {config.steps} (shorter than the run)",
+            f"measurement_delay + delay_jitter < config.steps = {config.steps} (shorter than "
+            "the run)",
         )
+    assumed = None if scenarios.assumed_delay is None else concrete(scenarios.assumed_delay)
+    ts = concrete(scenarios.ts)
+    if assumed is not None and ts is not None and assumed.size:
+        steps = np.ceil(np.asarray(assumed / ts) - 1e-9)
+        longest = max(longest, int(np.max(steps)))
     if longest <= config.max_delay:
         return config
     return dataclasses.replace(config, max_delay=longest)

@@ -280,7 +280,7 @@ class Controller:
             raise ValueError(f"Controller: output = {output!r}: one of {OUTPUTS}")
         self.output = output
         self.scenario = scenario
-        self.config = fit_delay(config, scenario.env.measurement_delay).resolve(
+        self.config = fit_delay(config, scenario).resolve(
             scenario.nmpc.prediction_model, scenario.x0.dtype
         )
         self.ts = float(scenario.ts)

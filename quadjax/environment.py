@@ -37,6 +37,7 @@ __all__ = [
     "apply_plant_effects",
     "external_force",
     "measured_state",
+    "arrival_delay",
 ]
 
 #: The thesis stops (3.1.9) at z / r = 0.8 (ratio ~6 for rho = 8.6), below which it diverges.
@@ -68,6 +69,7 @@ FAULT_FIELDS = (
     "noise_std",
     "noise_seed",
     "measurement_delay",
+    "delay_jitter",
     "maneuver_time",
     "brake_decel",
     "turn_rate",
@@ -102,6 +104,7 @@ _ENV_SHAPES = {
     "noise_std": (..., 4),
     "noise_seed": (...,),
     "measurement_delay": (...,),
+    "delay_jitter": (...,),
     "maneuver_time": (...,),
     "brake_decel": (...,),
     "turn_rate": (...,),
@@ -109,6 +112,8 @@ _ENV_SHAPES = {
     "contact_damping": (...,),
     "friction": (...,),
 }
+#: the delay's jitter draws from ``fold_in(key(noise_seed), _JITTER_STREAM)``, apart from the noise's
+_JITTER_STREAM = 0x6A17
 #: ``noise_seed`` becomes a ``uint32`` key seed
 _MAX_SEED = 2**32 - 1
 
@@ -136,6 +141,10 @@ class Environment(eqx.Module):
         (held as a float) seeding it (:func:`measured_state`).
       measurement_delay: an integer (held as a float) number of control steps by which the
         controller's measurement lags the plant (0 by default; ``SimConfig.max_delay``).
+      delay_jitter: an integer (held as a float) number of control steps the delay varies by:
+        each L1 sample's measurement is late by ``measurement_delay`` plus a uniform draw of
+        ``{0, ..., delay_jitter x l1_substeps}`` L1 samples, and the controller sees the newest
+        measurement that has arrived (:func:`arrival_delay`; 0 by default: a fixed delay).
       maneuver_time (s), brake_decel (m/s^2), turn_rate (rad/s): from ``maneuver_time`` on, the
         UGV's speed falls at ``brake_decel`` until it stops and its heading turns at ``turn_rate``
         (both 0 by default: constant velocity; :func:`ugv_position`).
@@ -149,8 +158,8 @@ class Environment(eqx.Module):
     height ``ugv_position0[2] >= 0``; ``ugv_velocity[2] == 0`` (the UGV drives on flat ground: the
     landed quadrotor rides the deck in the plane); ``platform_half_size >= 0``; ``0 <=
     ground_effect_gain <= 1``; every ``rotor_gain >= 0``; ``gust_duration >= 0``; every
-    ``noise_std >= 0``; ``noise_seed`` an integer in ``[0, 2^32)``; ``measurement_delay`` an
-    integer >= 0; ``maneuver_time >= 0``; ``brake_decel >= 0``; ``contact_stiffness > 0``;
+    ``noise_std >= 0``; ``noise_seed`` an integer in ``[0, 2^32)``; ``measurement_delay`` and
+    ``delay_jitter`` integers >= 0; ``maneuver_time >= 0``; ``brake_decel >= 0``; ``contact_stiffness > 0``;
     ``contact_damping >= 0``; ``friction >= 0``. Every field is a floating array
     (``TypeError`` otherwise; ``ugv`` converts Python numbers). Tracers are not checked.
 
@@ -177,6 +186,7 @@ class Environment(eqx.Module):
     contact_damping: jax.Array = eqx.field(
         converter=jnp.asarray, default=CONTACT_DEFAULTS["contact_damping"])
     friction: jax.Array = eqx.field(converter=jnp.asarray, default=CONTACT_DEFAULTS["friction"])
+    delay_jitter: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
 
     def __check_init__(self):
         owner = "Environment"
@@ -226,6 +236,11 @@ class Environment(eqx.Module):
                 "measurement_delay an integer >= 0 (control steps, held as a float)",
                 lambda a: (a >= 0) & (a == np.round(a)),
             ),
+            (
+                "delay_jitter",
+                "delay_jitter an integer >= 0 (control steps, held as a float)",
+                lambda a: (a >= 0) & (a == np.round(a)),
+            ),
             ("maneuver_time", "maneuver_time >= 0 (s)", lambda a: a >= 0),
             (
                 "brake_decel",
@@ -256,6 +271,7 @@ def ugv(
     noise_std=(0.0, 0.0, 0.0, 0.0),
     noise_seed=0,
     measurement_delay=0,
+    delay_jitter=0,
     maneuver_time=0.0,
     brake_decel=0.0,
     turn_rate=0.0,
@@ -277,9 +293,10 @@ def ugv(
 
     The faults (see :class:`Environment`): ``wind_force`` (3,) N; ``gust_force`` (3,) N,
     ``gust_start`` (s), ``gust_duration`` (s, >= 0); ``noise_std`` (4,) >= 0, ``noise_seed`` an
-    integer >= 0; ``measurement_delay`` an integer >= 0 (control steps); ``maneuver_time`` (s, >= 0),
-    ``brake_decel`` (m/s^2, >= 0), ``turn_rate`` (rad/s). All may be tracers but ``noise_seed`` and
-    ``measurement_delay`` must then hold integers (unchecked).
+    integer >= 0; ``measurement_delay`` and ``delay_jitter`` integers >= 0 (control steps);
+    ``maneuver_time`` (s, >= 0),
+    ``brake_decel`` (m/s^2, >= 0), ``turn_rate`` (rad/s). All may be tracers but ``noise_seed``,
+    ``measurement_delay`` and ``delay_jitter`` must then hold integers (unchecked).
     """
     owner = "ugv()"
     if not isinstance(params, QuadParams):
@@ -306,6 +323,7 @@ def ugv(
         ("noise_std", noise_std, (4,)),
         ("noise_seed", noise_seed, ()),
         ("measurement_delay", measurement_delay, ()),
+        ("delay_jitter", delay_jitter, ()),
         ("maneuver_time", maneuver_time, ()),
         ("brake_decel", brake_decel, ()),
         ("turn_rate", turn_rate, ()),
@@ -473,3 +491,13 @@ def measured_state(x, index, env: Environment):
         velocity=jnp.where(std[2] > 0, b["velocity"] + n[2], b["velocity"]),
         rates=jnp.where(std[3] > 0, b["rates"] + n[3], b["rates"]),
     )
+
+
+def arrival_delay(index, lag, jitter, env: Environment):
+    """The delay (L1 samples, int32) of the measurement of sample ``index``: ``lag`` plus a
+    uniform integer draw of ``{0, ..., jitter}`` from a stream of ``noise_seed``'s own
+    (independent of the noise's draws; exactly ``lag`` at ``jitter = 0``). Vmaps over indices."""
+    key = jax.random.key(env.noise_seed.astype(jnp.uint32))
+    key = jax.random.fold_in(jax.random.fold_in(key, _JITTER_STREAM), index)
+    extra = jax.random.randint(key, (), 0, jnp.maximum(jitter, 0) + 1)
+    return lag + jnp.where(jitter > 0, extra, 0)

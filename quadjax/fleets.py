@@ -716,7 +716,7 @@ def _resolve(fl: FleetScenario, config: SimConfig, where: str, batched: bool) ->
     ts = concrete(vs.ts)  # (n,) of a fleet, (B, n) of a batch
     if ts is not None and np.any(np.ptp(ts, axis=-1) != 0):
         fail(where, "ts", ts.tolist(), "one sample time for the whole fleet")
-    return fit_contact(fit_delay(config, vs.env.measurement_delay), vs)
+    return fit_contact(fit_delay(config, vs), vs)
 
 
 def simulate_fleet(fl: FleetScenario, config: SimConfig = SimConfig(), progress=None):

@@ -231,7 +231,7 @@ def claims_mc_table(probs, samples, seed, claim_text, preset="start") -> str:
       samples: perturbed runs per scenario.
       seed: their seed.
       claim_text: ``{claim id: what the thesis claims}`` (``metrics.CLAIMS``).
-      preset: ``reproduce --perturb``: ``"start"`` or ``"physical"``.
+      preset: ``reproduce --perturb``: ``"start"``, ``"physical"`` or ``"sensing"``.
 
     Returns:
       The Markdown section, starting with a blank line and ending with a newline.
@@ -240,6 +240,10 @@ def claims_mc_table(probs, samples, seed, claim_text, preset="start") -> str:
                 ", and draws the plant's mass N(1, 5 %), inertia N(1, 10 %), each rotor's "
                 "efficiency N(1, 3 %), drag lognormal(0, 0.3), rho N(1, 10 %) (factors of the "
                 "run's own values) and a motor time constant U(0, 20 ms)")
+    if preset == "sensing":
+        physical += (", and senses with a measurement delay of 0 or 1 control step (equally "
+                     "likely) and each noise block's std U(0, [2 mm, 0.5 deg, 5 mm/s, "
+                     "0.05 rad/s])")
     lines = [
         "",
         f"## The claims over {samples} perturbed runs (seed {seed}"

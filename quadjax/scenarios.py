@@ -136,6 +136,14 @@ SETTINGS = {
     "measurement_delay": Setting(0, "control steps", "measurement delay", (),
                                  "measurement_delay an integer >= 0 (control steps)",
                                  lambda a: (a >= 0) & (a == np.round(a))),
+    "delay_jitter": Setting(0, "control steps", "the measurement delay's variation: each sample "
+                            "late by measurement_delay + U{0..delay_jitter} steps", (),
+                            "delay_jitter an integer >= 0 (control steps)",
+                            lambda a: (a >= 0) & (a == np.round(a))),
+    "assumed_delay": Setting(None, "s", "the delay the delay-aware controller predicts over "
+                             "(fractional; None: measurement_delay x ts as configured)", (),
+                             "assumed_delay >= 0 (s; None: the configured delay)", _GE0,
+                             optional=True),
     "maneuver_time": Setting(0.0, "s", "the UGV brakes / turns from here on", (),
                              "maneuver_time >= 0 (s)", _GE0),
     "brake_decel": Setting(0.0, "m/s^2", "the UGV's braking", (), "brake_decel >= 0 (m/s^2)",
@@ -433,9 +441,11 @@ def scenario(
     (``Scenario.nmpc.prediction_model``; instead of ``prediction``) and of the true vehicle
     (``Scenario.plant_model``); the stock :class:`quadjax.QuadrotorModel` by default. They are
     values, not numbers: not sweep names.
-    ``delay_aware=True``: a controller that knows the measurement delay (``measurement_delay``
-    control steps): its NMPC starts from the measurement predicted over the delay with its model
-    and the commands it sent, its L1's predictor runs on the delayed timeline.
+    ``delay_aware=True``: a controller that assumes a measurement delay (``assumed_delay`` s,
+    fractional; by default the configured ``measurement_delay`` control steps): its NMPC starts
+    from the measurement predicted over that delay with its model and the commands it sent, its
+    L1's predictor runs on the assumed delayed timeline. The plant's delay (``measurement_delay``,
+    ``delay_jitter``) is the world's and may differ.
     ``mission``: ``"hover_above"`` (the thesis' reference, ``landing_height`` above the deck, and
     contact as an event) or ``"touchdown"`` (the landing ends on the deck: the plant's feet in
     compliant contact, the controller descends at ``sink_rate``, detects the touchdown from its
@@ -455,7 +465,8 @@ def scenario(
     settings (``ge``, ``l1``, ``speed``, ``mass_factor`` (plant mass = factor x the plant's
     ``mass``), ``rotor4``), the faults (``Environment``'s fields: ``wind_force`` / ``gust_force``
     (3,) N or a scalar along world x, ``gust_start``, ``gust_duration`` (s, >= 0), ``noise_std``
-    (4,) >= 0, ``noise_seed`` and ``measurement_delay`` (integers >= 0), ``maneuver_time`` (s, >=
+    (4,) >= 0, ``noise_seed``, ``measurement_delay`` and ``delay_jitter`` (integers >= 0),
+    ``assumed_delay`` (s >= 0, with ``delay_aware``), ``maneuver_time`` (s, >=
     0), ``brake_decel`` (m/s^2, >= 0), ``turn_rate`` (rad/s)), the NMPC's state constraints
     (``tilt_limit`` deg in (0, 180], ``min_altitude`` m, ``speed_limit`` m/s > 0, ``deck_margin``
     m <= ``landing_height`` with ``deck_slope`` >= 0: :mod:`quadjax.constraints`; ``None``, the
@@ -482,7 +493,7 @@ def scenario(
       predict_ground_effect: the NMPC predicts with ``GroundEffectModel`` above the deck.
       lag_aware: the NMPC predicts with ``MotorLagModel`` (rotor thrusts as states).
       cooperative: one NMPC plans the quadrotor and the UGV together (landing scenarios only).
-      delay_aware: the NMPC and the L1 know the measurement delay.
+      delay_aware: the NMPC and the L1 assume a measurement delay (``assumed_delay``).
       offset_free: the NMPC predicts the L1's unmatched force (``DisturbedModel``).
       mission: ``"hover_above"`` or ``"touchdown"`` (:data:`MISSIONS`).
       **overrides: the overrides above, by name (``override_names()``).
@@ -575,6 +586,10 @@ def scenario_spec(name: str, *, prediction: str = "stock",
     check_bool("scenario()", "delay_aware", delay_aware)
     if delay_aware and chosen == "cooperative":
         raise ValueError("scenario(): delay_aware=True is not implemented for cooperative=True")
+    if cfg["assumed_delay"] is not None and not delay_aware:
+        fail("scenario()", "assumed_delay", cfg["assumed_delay"],
+             "set only with delay_aware=True (it is the delay-aware controller's assumption; "
+             "the plant's delay is measurement_delay)")
     if chosen == "cooperative":
         check_cooperative("scenario()", own["kind"])
         for key in ("min_altitude", "speed_limit"):
@@ -746,12 +761,21 @@ def build(spec: ScenarioSpec) -> Scenario:
         crash_speed=jnp.asarray(cfg["crash_speed"], dtype),
         plant_model=QuadrotorModel() if spec.plant_model is None else spec.plant_model,
         ugv0=ugv_start(env) if isinstance(nmpc.prediction_model, CooperativeModel) else None,
-        delay_compensation=jnp.ones((), dtype) if spec.delay_aware else None,
+        assumed_delay=_assumed_delay(cfg, dtype) if spec.delay_aware else None,
         touchdown=(touchdown_params(dtype, sink_rate=cfg["sink_rate"],
                                     idle_thrust=cfg["idle_thrust"],
                                     takeoff=float(spec.mission == "takeoff"))
                    if spec.mission in ("touchdown", "takeoff") else None),
     )
+
+
+def _assumed_delay(cfg, dtype):
+    """The delay-aware controller's assumed delay (s): ``assumed_delay``, or the configured
+    ``measurement_delay x ts`` (a calibration the scenario states, fixed when it is built: a
+    Monte-Carlo draw of the plant's delay does not move it, ``quadjax.sweeps``)."""
+    if cfg["assumed_delay"] is not None:
+        return jnp.asarray(cfg["assumed_delay"], dtype)
+    return jnp.asarray(cfg["measurement_delay"], dtype) * jnp.asarray(cfg["ts"], dtype)
 
 
 #: the boolean shorthands of ``scenario()`` and the prediction each names

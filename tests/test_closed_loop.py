@@ -252,11 +252,10 @@ def test_claims_logic():
     assert check_claims(metrics)["rotor_l1_settles_sooner"]["holds"]
 
 
-def test_cli_reproduce_smoke(tmp_path):
+def _reproduce_smoke(out, *extra):
     from quadjax.cli import main
 
-    out = tmp_path / "out"
-    rc = main(
+    return main(
         [
             "reproduce",
             "--out",
@@ -268,9 +267,19 @@ def test_cli_reproduce_smoke(tmp_path):
             "--horizon",
             "10",  # the batch program of tests/test_trajectories.py's reproduce
             "--quiet",
+            *extra,
         ]
     )
-    assert rc == 0
+
+
+def test_cli_reproduce_smoke(tmp_path):
+    """The main command, its runs, sensitivity twins, claims and figures (no Monte-Carlo: its
+    sweep is one more cold compile, ``test_cli_reproduce_monte_carlo`` in the slow tier; the
+    sweep's claims are tested in tests/test_sweeps.py)."""
+    from quadjax.cli import main
+
+    out = tmp_path / "out"
+    assert _reproduce_smoke(out, "--samples", "0") == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics) == {"landing_nmpc", "landing_l1_ge", "provenance", "sensitivity"}
     # the sensitivity twins ran beside each scenario: 0.3 s from 5 m up, nothing can flip
@@ -287,6 +296,17 @@ def test_cli_reproduce_smoke(tmp_path):
     assert claims["landing_no_overshoot"]["holds"] is False  # 0.3 s: still 5 m away
     assert claims["landing_no_overshoot"]["strict"] is False
     assert claims["landing_no_overshoot"]["sensitive"] is False
+    assert not (out / "claims_mc.json").exists()
+    summary = (out / "summary.md").read_text()
+    assert summary.startswith("# quadjax reproduce") and "(not settled)" in summary
+    assert list(out.glob("*.png"))
+    assert main(["reproduce", "--out", str(out), "--scenarios", "nope"]) == 2
+
+
+@pytest.mark.slow  # the Monte-Carlo sweep's cold compile
+def test_cli_reproduce_monte_carlo(tmp_path):
+    out = tmp_path / "out"
+    assert _reproduce_smoke(out) == 0
     # by default 8 perturbed copies: 0 / 8 is a decided failure
     mc = json.loads((out / "claims_mc.json").read_text())
     p = mc["claims"]["landing_no_overshoot"]
@@ -296,11 +316,7 @@ def test_cli_reproduce_smoke(tmp_path):
         "fails",
         "fails",
     )
-    summary = (out / "summary.md").read_text()
-    assert summary.startswith("# quadjax reproduce") and "(not settled)" in summary
-    assert "**fails**: 0 / 8 (0% - 32%)" in summary
-    assert list(out.glob("*.png"))
-    assert main(["reproduce", "--out", str(out), "--scenarios", "nope"]) == 2
+    assert "**fails**: 0 / 8 (0% - 32%)" in (out / "summary.md").read_text()
 
 
 @pytest.mark.slow  # ~25 s cold; the touchdown tests run plant sub-steps in the default tier

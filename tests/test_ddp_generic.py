@@ -179,7 +179,7 @@ def condensed_box_qp(A, B, stage_w, term_w, x0, lo, hi):
     return res.x, float(np.sum((M @ res.x - b) ** 2))
 
 
-@pytest.mark.parametrize("in_sweep", [False, True])
+@pytest.mark.parametrize("in_sweep", [False, pytest.param(True, marks=pytest.mark.slow)])
 def test_box_active_lq_equals_condensed_qp(in_sweep):
     N = 8
     x0 = np.array([2.0, 0.0])

@@ -181,8 +181,12 @@ def _bits_equal(a, b):
 
 
 @needs_native
-@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
-@pytest.mark.parametrize("n", [13, 17])
+@pytest.mark.parametrize("dtype,n", [
+    (jnp.float64, 13),
+    pytest.param(jnp.float32, 13, marks=pytest.mark.slow),  # each its own cold compile
+    pytest.param(jnp.float64, 17, marks=pytest.mark.slow),
+    pytest.param(jnp.float32, 17, marks=pytest.mark.slow),
+])
 def test_lane_blocks_are_bit_identical_to_one_lane_at_a_time(dtype, n):
     """The lanes-innermost block kernel against the per-lane kernel, lane by lane and bit for bit:
     19 lanes (whole blocks and lanes left over), bounds inactive, some and most active, and a

@@ -219,6 +219,7 @@ def test_derivative_of_a_vmapped_solve_native_equals_jax(mode):
     chex.assert_trees_all_close(out["native"], out["jax"], rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.slow  # ~30 s of threaded batches; the lane blocks' bit test stays in the default tier
 def test_threaded_batches_equal_the_reference():
     """Batches big enough for the kernels to split them over threads (blocks of lanes and of
     stages) give every lane its own answer."""

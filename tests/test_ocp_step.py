@@ -81,7 +81,8 @@ def test_auto_resolves_to_the_fused_iteration_where_the_kernels_run():
         qj.SolverConfig(iteration="yes")
 
 
-@pytest.mark.parametrize("mode,iters", [("converge", 250), ("rti", 3)])
+@pytest.mark.parametrize("mode,iters", [pytest.param("converge", 250, marks=pytest.mark.slow),
+                                        ("rti", 3)])
 def test_fused_solve_equals_the_split_solve(mode, iters):
     params, x0, xref, weights = _instance()
     kw = dict(mode=mode, rti_iters=iters) if mode == "rti" else {}

@@ -231,6 +231,38 @@ def test_draw_moments_and_unpaired():
     np.testing.assert_allclose(kw[7]["speed"], 0.5 * d["speed"][7], rtol=1e-15)
 
 
+def test_sensing_draws_vectors_per_component_counts_rounded_and_keep_the_assumed_delay():
+    """A vector's absolute draw draws each component within its own bounds; a count (the delay)
+    is rounded; a drawn plant delay never reaches a delay-aware controller, which keeps the
+    delay it was configured with (the scenario's 50 ms), while the thesis' controller gets no
+    assumption at all."""
+    high = [0.002, 0.01, 0.005, 0.05]
+    config = sweeps.parse_config(dict(
+        scenario=["delay50_aware_l1_ge", "landing_l1_ge"], samples=400,
+        monte_carlo=dict(noise_std={"uniform": [[0.0] * 4, high]},
+                         measurement_delay={"uniform": [-0.5, 1.5]})))
+    d = sweeps.plan.monte_carlo_draws(config, np.float64)
+    noise = d["noise_std"]
+    assert noise.shape == (800, 4)
+    assert np.all(noise >= 0) and np.all(noise <= np.array(high))
+    np.testing.assert_allclose(noise.mean(0), np.array(high) / 2, rtol=0.15)
+    assert set(np.unique(d["measurement_delay"])) == {0.0, 1.0}
+    kw = sweeps.plan.resolve_runs(config, sweeps.run_table(config), d)
+    runs = sweeps.run_table(config)
+    for k, (name, *_) in zip(kw, runs, strict=True):
+        assert k["measurement_delay"] in (0.0, 1.0) and len(k["noise_std"]) == 4
+        if name == "delay50_aware_l1_ge":
+            assert k["assumed_delay"] == pytest.approx(0.05)
+        else:
+            assert "assumed_delay" not in k
+    sc = qj.scenario("delay50_aware_l1_ge", **kw[0])
+    assert float(sc.assumed_delay) == pytest.approx(0.05)
+    assert float(sc.env.measurement_delay) == kw[0]["measurement_delay"]
+    with pytest.raises(ValueError, match="lists of 4"):
+        sweeps.parse_config(dict(scenario="landing_nmpc", samples=4,
+                                 monte_carlo=dict(noise_std={"uniform": [[0.0] * 3, high]})))
+
+
 def test_steady_window_with_traced_ts():
     """``run_metrics`` takes the last 2 s of each lane by its own ``ts`` (analytic mean)."""
     k = 400

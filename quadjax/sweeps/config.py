@@ -51,6 +51,7 @@ __all__ = [
     "SWEEP_SIM_KEYS",
     "sweep_inputs",
     "VECTOR_NAMES",
+    "VECTOR_LENGTHS",
     "SEED_MAX",
     "run_scenario",
     "build_run",
@@ -68,6 +69,10 @@ DISTRIBUTIONS = {
 VECTOR_NAMES = {"platform_half_size", "start_offset", "q_far", "q_close", "noise_std"} | {
     f"{p}inertia" for p in ("", "model_", "plant_")
 }
+#: a vector override's length: an absolute Monte-Carlo draw of it draws each component on its own
+#: (its parameters numbers, or lists of this length)
+VECTOR_LENGTHS = {"platform_half_size": 2, "start_offset": 3, "q_far": 13, "q_close": 13,
+                  "noise_std": 4, **{f"{p}inertia": 3 for p in ("", "model_", "plant_")}}
 
 
 #: the largest seed: JAX's PRNG keys take 32 bits (a larger seed would repeat a smaller one's
@@ -109,12 +114,25 @@ _TOP_KEYS = {
     "init_iters": describe(_SCHEMA, "init_iters"),
     "weights": "path of a tuned.json (quadjax tune): its weights override every run",
     "grid": "table: override name -> value or list of values (Cartesian product)",
-    "monte_carlo": "table: override name -> {normal|uniform|lognormal = [a, b], relative, axes}",
+    "monte_carlo": "table: override name -> {normal|uniform|lognormal = [a, b], relative, axes} "
+    "(a vector override: relative = true scales it by one draw, else each component is drawn, "
+    "a and b numbers or per-component lists; integer overrides are rounded)",
     "fleet": "vehicles per run: each run is a quadjax.fleet of that many on one deck (an integer "
     ">= 1; the fleet's settings, e.g. separation or slot_gap, become grid and monte_carlo names)",
     "mission": "a fleet's mission: 'landing' (default) or 'takeoff' (with fleet only)",
     "scheme": "a fleet's coordination: 'priority' (default), 'jacobi' or 'none' (with fleet only)",
 }
+
+
+def _draw_param(p, n):
+    """A draw's parameter: a finite number, or (``n``: a vector's absolute draw) a list of ``n``
+    finite numbers, one per component; ``None`` if it is neither."""
+    def finite(c):
+        return is_number(c) and math.isfinite(c)
+
+    if n is not None and isinstance(p, (list, tuple)) and len(p) == n and all(map(finite, p)):
+        return tuple(float(c) for c in p)
+    return float(p) if finite(p) else None
 
 
 def _err(key, value, rule, kind=ValueError):
@@ -130,19 +148,20 @@ class Draw:
     """
 
     dist: str
-    a: float
-    b: float
+    a: float | tuple
+    b: float | tuple
     relative: bool = False
     axes: str = "xyz"
 
     def sample(self, key, shape, dtype):
+        a, b = (jnp.asarray(p, dtype) if isinstance(p, tuple) else p for p in (self.a, self.b))
         if self.dist == "uniform":
-            return jax.random.uniform(key, shape, dtype, self.a, self.b)
+            return jax.random.uniform(key, shape, dtype, a, b)
         z = jax.random.normal(key, shape, dtype)
-        return self.a + self.b * z if self.dist == "normal" else jnp.exp(self.a + self.b * z)
+        return a + b * z if self.dist == "normal" else jnp.exp(a + b * z)
 
     def to_dict(self):
-        out = {self.dist: [self.a, self.b]}
+        out = {self.dist: [list(p) if isinstance(p, tuple) else p for p in (self.a, self.b)]}
         if self.relative:
             out["relative"] = True
         if self.axes != "xyz":
@@ -405,10 +424,6 @@ def parse_config(config) -> SweepConfig:
             raise ValueError(
                 f"sweep config: {where} is not a scenario() override; known: {', '.join(known)}"
             )
-        if key in VECTOR_NAMES - {"start_offset"} and not (
-                isinstance(spec, Mapping) and spec.get("relative") is True):
-            _err(where, spec, "is a vector-valued override: drawn only as a relative factor "
-                 "(relative = true: one draw scales the whole vector); start_offset is added")
         if key in grid:
             _err(where, spec, "is also a grid key: a name is either swept or drawn")
         if not isinstance(spec, Mapping):
@@ -423,20 +438,28 @@ def parse_config(config) -> SweepConfig:
             )
         dist = dists[0]
         params = spec[dist]
-        if (
-            not isinstance(params, (list, tuple))
-            or len(params) != 2
-            or not all(is_number(p) and math.isfinite(p) for p in params)
-        ):
-            _err(f"{where}.{dist}", params, f"must be two finite numbers {DISTRIBUTIONS[dist]}")
-        a, b = float(params[0]), float(params[1])
-        if dist in ("normal", "lognormal") and b < 0:
-            _err(f"{where}.{dist}", params, f"violates the rule: {DISTRIBUTIONS[dist][1]} >= 0")
-        if dist == "uniform" and a > b:
-            _err(f"{where}.uniform", params, "violates the rule: low <= high")
         relative = spec.get("relative", False)
         if not isinstance(relative, bool):
             _err(f"{where}.relative", relative, "must be true or false", TypeError)
+        n = VECTOR_LENGTHS.get(key) if not relative else None
+        if (key in VECTOR_NAMES - {"start_offset"} and not relative and not (
+                isinstance(params, (list, tuple)) and all(isinstance(p, (list, tuple))
+                                                          for p in params))):
+            _err(where, spec, "is a vector-valued override: drawn as a relative factor "
+                 "(relative = true: one draw scales the whole vector) or per component, both "
+                 f"parameters lists of {n} (start_offset is added)")
+
+        parsed = ([_draw_param(p, n) for p in params] if isinstance(params, (list, tuple))
+                  and len(params) == 2 else [None])
+        if any(p is None for p in parsed):
+            _err(f"{where}.{dist}", params, f"must be two finite numbers {DISTRIBUTIONS[dist]}"
+                 + (f" (or lists of {n}: one per component)" if n else ""))
+        a, b = parsed
+        lo, hi = np.broadcast_arrays(np.asarray(a), np.asarray(b))
+        if dist in ("normal", "lognormal") and np.any(hi < 0):
+            _err(f"{where}.{dist}", params, f"violates the rule: {DISTRIBUTIONS[dist][1]} >= 0")
+        if dist == "uniform" and np.any(lo > hi):
+            _err(f"{where}.uniform", params, "violates the rule: low <= high")
         axes = spec.get("axes", "xyz")
         if key != "start_offset" and "axes" in spec:
             _err(f"{where}.axes", axes, "applies to start_offset only")

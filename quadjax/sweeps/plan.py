@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..closed_loop import SimConfig
-from ..scenarios import DEFAULTS, structure_groups
-from .config import SweepConfig, base_value, build_run, parse_config
+from ..scenarios import DEFAULTS, FAULT_SCENARIOS, SCENARIOS, structure_groups
+from .config import VECTOR_LENGTHS, SweepConfig, base_value, build_run, parse_config
 
 __all__ = [
     "run_table",
@@ -72,7 +72,7 @@ def monte_carlo_draws(config: SweepConfig, dtype) -> dict:
     out = {}
     for name, draw in config.monte_carlo:
         tag = zlib.crc32(name.encode()) & 0x7FFFFFFF
-        shape = (3,) if name == "start_offset" else ()
+        shape = () if draw.relative else (VECTOR_LENGTHS[name],) if name in VECTOR_LENGTHS else ()
 
         def one(i, draw=draw, tag=tag, shape=shape):
             key = jax.random.fold_in(jax.random.fold_in(root, i), tag)
@@ -82,6 +82,8 @@ def monte_carlo_draws(config: SweepConfig, dtype) -> dict:
         if name == "start_offset":
             mask = np.array([c in draw.axes for c in "xyz"])
             values = np.where(mask, values, 0.0)
+        if name in INTEGER_NAMES and not draw.relative:  # a count: the draw rounded
+            values = np.round(values) + 0.0  # (+ 0.0: no -0.0)
         if config.paired:  # the sample index is the last axis of the run order
             values = np.take(values, np.arange(n) % samples, axis=0)
         out[name] = values
@@ -103,13 +105,33 @@ def resolve_runs(config, runs, draws):
             elif name in relative:
                 base = np.asarray(point.get(name, base_value(name, scen)), dtype=float)
                 kw[name] = float(base) * float(v) if base.ndim == 0 else (base * float(v)).tolist()
+            elif np.ndim(v):  # a vector's absolute draw, each component its own
+                kw[name] = [float(c) for c in v]
             else:
                 kw[name] = float(v)
+        if (DELAY_NAMES & set(draws) and "assumed_delay" not in kw
+                and _delay_aware(scen, kw)):
+            # the controller keeps the delay it was configured with: a drawn plant delay is the
+            # world's, never handed to the controller
+            nominal = point.get("measurement_delay", base_value("measurement_delay", scen))
+            kw["assumed_delay"] = float(nominal) * float(point.get("ts", base_value("ts", scen)))
         if config.fleet:  # each vehicle's own start draws (start_jitter): paired as the others
             sample = i % config.samples if config.paired else i
             kw["jitter_seed"] = config.seed * _JITTER_STRIDE + sample
         out.append(kw)
     return out
+
+
+#: overrides that count (control steps, a seed): a Monte-Carlo draw of one is rounded
+INTEGER_NAMES = {"measurement_delay", "delay_jitter", "noise_seed"}
+#: the plant's delay: drawing it leaves a delay-aware controller's assumed delay at its nominal
+DELAY_NAMES = {"measurement_delay", "delay_jitter"}
+
+
+def _delay_aware(scen, kw) -> bool:
+    """Whether a run's controller is delay-aware (its scenario's entry or its prediction)."""
+    settings = (SCENARIOS.get(scen) or FAULT_SCENARIOS[scen])[1]
+    return bool(settings.get("delay_aware")) or kw.get("prediction") == "delay_aware"
 
 
 #: a fleet sweep's ``jitter_seed`` of sample ``s``: ``seed * _JITTER_STRIDE + s``

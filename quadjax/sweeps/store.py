@@ -203,9 +203,12 @@ def assemble_dataset(config, runs, plan, results, draws, device):
     for name, values in draws.items():
         if values.ndim == 1:
             data[f"mc_{name}"] = (dims, values.reshape(shape))
-        else:
+        elif name == "start_offset":
             data[f"mc_{name}"] = (dims + ["axis"], values.reshape(shape + (3,)))
             coords["axis"] = np.array(["x", "y", "z"])
+        else:  # another vector's absolute draw: its components along a dimension of its own
+            n = values.shape[-1]
+            data[f"mc_{name}"] = (dims + [f"{name}_component"], values.reshape(shape + (n,)))
     ds = xr.Dataset(data, coords=coords)
     ds["outcome"].attrs.update(
         flag_values=np.arange(len(STATUS.names), dtype=np.int64),
