@@ -27,7 +27,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .cooperative import cooperative_control, cooperative_init, deck_segment
+from .cooperative import (
+    cooperative_control,
+    cooperative_init,
+    deck_segment,
+    ugv_plant_init,
+    ugv_plant_step,
+)
 from .dynamics import quaternion
 from .environment import (
     Environment,
@@ -304,7 +310,8 @@ class VehicleState(eqx.Module):
 class LoopState(eqx.Module):
     """The closed loop's state at a control instant: the ``vehicle`` (:class:`VehicleState`),
     the controller's memory ``nmpc`` (:class:`quadjax.nmpc.NMPCState`) and, of a cooperative
-    run, the UGV's state ``ugv`` (4,) ``[X, Y, psi, s]`` (``None`` otherwise) and, of a
+    run, the UGV plant's state ``ugv`` (5,) ``[X, Y, psi, s, a]`` (its drivetrain's acceleration
+    last; :func:`quadjax.cooperative.ugv_plant_step`; ``None`` otherwise) and, of a
     touchdown run, the mission's memory ``mission`` (:class:`quadjax.touchdown.MissionState`)."""
 
     vehicle: VehicleState
@@ -640,7 +647,8 @@ def cooperative_step(sc: Scenario, config: SimConfig, state: LoopState, k):
     step (:func:`quadjax.cooperative.deck_segment`). Of a touchdown scenario the mission runs on
     the deck the UGV's state reports (its phase, the joint NMPC's reference height above the
     deck, the fade to idle). Returns ``(LoopState, StepOutput)``."""
-    v, g = state.vehicle, state.ugv
+    v, gp = state.vehicle, state.ugv
+    g = gp[:4]  # the UGV's state, as it reports it; gp[4]: its drivetrain's acceleration
     t = k * sc.ts
     ugv = sc.nmpc.prediction_model.ugv
     height, ms, override = sc.landing_height, state.mission, None
@@ -654,15 +662,16 @@ def cooperative_step(sc: Scenario, config: SimConfig, state: LoopState, k):
     u_mpc = u_all[:4]
     lo, hi = ugv.input_bounds()
     w = jnp.clip(u_all[4:6], lo, hi)
-    g_next = ugv.step(g, w, sc.ts)
-    g_next = jnp.where(jnp.all(jnp.isfinite(g_next)), g_next, g)
+    gp_next = ugv_plant_step(gp, w, sc.ts, sc.env, ugv)
+    gp_next = jnp.where(jnp.all(jnp.isfinite(gp_next)), gp_next, gp)
+    g_next = gp_next[:4]
     env_k = deck_segment(sc.env, g, g_next, t, sc.ts)
     p_ref = landing_target(t, env_k, height)
     v_next, (u_l1, u_sat, thrust) = fly_control_step(sc, config, env_k, v, u_mpc, k, override)
     out = StepOutput(v_next.x, p_ref, u_mpc, u_l1, u_sat, thrust, result,
                      status_codes(v_next.flight.status), v.y, g_next, w,
                      phase=None if ms is None else ms.phase)
-    return LoopState(v_next, nm_next, g_next, ms), out
+    return LoopState(v_next, nm_next, gp_next, ms), out
 
 
 def plant_init(sc: Scenario):
@@ -715,8 +724,8 @@ def loop_init(sc: Scenario, config: SimConfig, p_ref0=None) -> LoopState:
     y0, buf0 = observe(sc, config, sc.x0, buf0, 0)
     mission0 = (None if sc.touchdown is None
                 else mission_init(ugv_position(jnp.zeros((), dtype), sc.env), sc.touchdown))
-    return LoopState(VehicleState(sc.x0, l10, flight0, rotors0, y0, buf0), nm0, sc.ugv0,
-                     mission0)
+    ugv0 = None if sc.ugv0 is None else ugv_plant_init(sc.ugv0)
+    return LoopState(VehicleState(sc.x0, l10, flight0, rotors0, y0, buf0), nm0, ugv0, mission0)
 
 
 def trajectory(sc: Scenario, config: SimConfig, outs: StepOutput, last: LoopState,
@@ -730,7 +739,7 @@ def trajectory(sc: Scenario, config: SimConfig, outs: StepOutput, last: LoopStat
     extra = {}
     if last.ugv is not None:
         extra = dict(ugv=jnp.concatenate([sc.ugv0[None], outs.ugv]), u_ugv=outs.u_ugv)
-        env = deck_segment(sc.env, last.ugv, last.ugv, T, sc.ts)
+        env = deck_segment(sc.env, last.ugv[:4], last.ugv[:4], T, sc.ts)
     else:
         env = sc.env
     if p_ref_last is None and last.mission is not None:  # the mission's reference at the end

@@ -48,6 +48,8 @@ __all__ = [
     "relative_state",
     "mission_route",
     "ugv_start",
+    "ugv_plant_init",
+    "ugv_plant_step",
     "deck_segment",
     "cooperative_init",
     "cooperative_control",
@@ -174,6 +176,41 @@ def mission_route(t, env: Environment):
 def ugv_start(env: Environment):
     """The UGV's state (4,) at ``t = 0``: the mission's."""
     return mission_route(jnp.zeros((), env.ugv_position0.dtype), env)
+
+
+def ugv_plant_init(g0):
+    """The cooperative UGV plant's state (5,) at the start: the UGV's ``[X, Y, psi, s]`` and its
+    drivetrain's delivered acceleration ``a`` (0: at rest in its speed)."""
+    return jnp.concatenate([g0, jnp.zeros(1, g0.dtype)])
+
+
+def ugv_plant_step(gp, w, ts, env: Environment, model: UGVModel):
+    """One control period of the cooperative UGV's plant from its state ``gp`` (5,) ``[X, Y,
+    psi, s, a]`` under the (boxed) command ``w = [a_cmd, r]`` held; returns the next (5,).
+
+    Unlike the joint NMPC's unicycle (``model``), the drivetrain delivers the acceleration with
+    a first-order lag, ``a(t) = a_cmd + (a_0 - a_cmd) exp(-t / env.ugv_drive_lag)`` (closed form),
+    and the speed stops at ``env.ugv_speed_max`` (no further acceleration there, clipped at the
+    period's end). Both 0 (the default): the model's own step, to the bit."""
+    tau, vmax = env.ugv_drive_lag, env.ugv_speed_max
+    lagged = tau > 0
+    safe = jnp.where(lagged, tau, 1.0)
+    a0, a_cmd = gp[4], w[0]
+
+    def accel(t):
+        return jnp.where(lagged, a_cmd + (a0 - a_cmd) * jnp.exp(-t / safe), a_cmd)
+
+    def field(y):  # [X, Y, psi, s, t]
+        a = accel(y[4])
+        stop = (vmax > 0) & (y[3] >= vmax) & (a > 0)
+        return jnp.stack([y[3] * jnp.cos(y[2]), y[3] * jnp.sin(y[2]), w[1],
+                          jnp.where(stop, jnp.zeros_like(a), a), jnp.ones_like(a)])
+
+    y = rk4_increment(field, jnp.concatenate([gp[:4], jnp.zeros(1, gp.dtype)]), ts)
+    speed = jnp.where(vmax > 0, jnp.minimum(y[3], vmax), y[3])
+    real = jnp.concatenate([y[:3], speed[None], accel(ts)[None]])
+    ideal = jnp.concatenate([model.step(gp[:4], w, ts), a_cmd[None]])
+    return jnp.where(lagged | (vmax > 0), real, ideal)
 
 
 def deck_segment(env: Environment, g, g_next, t, ts) -> Environment:

@@ -73,6 +73,9 @@ FAULT_FIELDS = (
     "maneuver_time",
     "brake_decel",
     "turn_rate",
+    "brake_to",
+    "ugv_speed_max",
+    "ugv_drive_lag",
 )
 #: the landing gear's contact with the deck and the ground (:mod:`quadjax.touchdown`; read only
 #: by a touchdown scenario): ``ugv()`` keywords and ``scenario()`` overrides of the same names
@@ -105,6 +108,9 @@ _ENV_SHAPES = {
     "noise_seed": (...,),
     "measurement_delay": (...,),
     "delay_jitter": (...,),
+    "brake_to": (...,),
+    "ugv_speed_max": (...,),
+    "ugv_drive_lag": (...,),
     "maneuver_time": (...,),
     "brake_decel": (...,),
     "turn_rate": (...,),
@@ -147,7 +153,13 @@ class Environment(eqx.Module):
         measurement that has arrived (:func:`arrival_delay`; 0 by default: a fixed delay).
       maneuver_time (s), brake_decel (m/s^2), turn_rate (rad/s): from ``maneuver_time`` on, the
         UGV's speed falls at ``brake_decel`` until it stops and its heading turns at ``turn_rate``
-        (both 0 by default: constant velocity; :func:`ugv_position`).
+        (both 0 by default: constant velocity; :func:`ugv_position`); brake_to (m/s): the speed
+        the braking ends at, held from then on (0 by default: it stops).
+      ugv_speed_max (m/s), ugv_drive_lag (s): the cooperative UGV's plant, unlike the joint
+        NMPC's unicycle: a top speed (0 by default: none) and a drivetrain whose acceleration
+        follows the command with a first-order lag (0 by default: at once;
+        :func:`quadjax.cooperative.ugv_plant_step`). The leader-follower UGV's scripted motion
+        does not read them.
 
     The landing gear's contact (:mod:`quadjax.touchdown`; only a touchdown scenario's plant reads
     them): contact_stiffness (N/m) and contact_damping (N s/m) of each foot's spring-damper normal
@@ -187,6 +199,9 @@ class Environment(eqx.Module):
         converter=jnp.asarray, default=CONTACT_DEFAULTS["contact_damping"])
     friction: jax.Array = eqx.field(converter=jnp.asarray, default=CONTACT_DEFAULTS["friction"])
     delay_jitter: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
+    brake_to: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
+    ugv_speed_max: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
+    ugv_drive_lag: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
 
     def __check_init__(self):
         owner = "Environment"
@@ -250,6 +265,9 @@ class Environment(eqx.Module):
             ("contact_stiffness", "contact_stiffness > 0 (N/m per foot)", lambda a: a > 0),
             ("contact_damping", "contact_damping >= 0 (N s/m per foot)", lambda a: a >= 0),
             ("friction", "friction >= 0 (Coulomb coefficient)", lambda a: a >= 0),
+            ("brake_to", "brake_to >= 0 (m/s; the braking ends at this speed)", lambda a: a >= 0),
+            ("ugv_speed_max", "ugv_speed_max >= 0 (m/s; 0: no limit)", lambda a: a >= 0),
+            ("ugv_drive_lag", "ugv_drive_lag >= 0 (s; 0: no lag)", lambda a: a >= 0),
         ):
             check_range(owner, name, getattr(self, name), rule, ok)
 
@@ -275,6 +293,9 @@ def ugv(
     maneuver_time=0.0,
     brake_decel=0.0,
     turn_rate=0.0,
+    brake_to=0.0,
+    ugv_speed_max=0.0,
+    ugv_drive_lag=0.0,
     contact_stiffness=CONTACT_DEFAULTS["contact_stiffness"],
     contact_damping=CONTACT_DEFAULTS["contact_damping"],
     friction=CONTACT_DEFAULTS["friction"],
@@ -327,6 +348,9 @@ def ugv(
         ("maneuver_time", maneuver_time, ()),
         ("brake_decel", brake_decel, ()),
         ("turn_rate", turn_rate, ()),
+        ("brake_to", brake_to, ()),
+        ("ugv_speed_max", ugv_speed_max, ()),
+        ("ugv_drive_lag", ugv_drive_lag, ()),
         ("contact_stiffness", contact_stiffness, ()),
         ("contact_damping", contact_damping, ()),
         ("friction", friction, ()),
@@ -387,23 +411,32 @@ def speed_heading(v):
 def maneuver_offsets(t, env: Environment):
     """What the manoeuvre adds to the constant-velocity motion: ``(dp (3,), dv (3,))`` at ``t``.
 
-    With ``tau = max(t - maneuver_time, 0)``, speed ``s(tau) = max(s0 - a tau, 0)`` and heading
-    ``theta0 + r tau``, the displacement after ``maneuver_time`` is, in the complex plane of the
-    initial heading, ``D = s0 T f1(r T) - a T^2 f2(r T)`` with ``T = min(tau, s0 / a)`` (it stops
-    at ``s0 / a``) and :func:`_arc_integrals`; ``dp = D - s0 tau`` (rotated to the world). At
+    With ``tau = max(t - maneuver_time, 0)``, speed ``s(tau) = max(s0 - a tau, v_f)`` (``v_f =
+    min(brake_to, s0)``) and heading ``theta0 + r tau``, the displacement after
+    ``maneuver_time`` is, in the complex plane of the initial heading, ``D = s0 T f1(r T) - a T^2
+    f2(r T) + v_f (tau - T) exp(i r T) f1(r (tau - T))`` with ``T = min(tau, (s0 - v_f) / a)``
+    (the braking ends at ``(s0 - v_f) / a``) and :func:`_arc_integrals`; ``dp = D - s0 tau``
+    (rotated to the world). At
     ``a = r = 0`` both offsets are exactly 0, so the default motion is ``p0 + t v`` to the bit,
     and the derivatives in ``a`` and ``r`` there are the true ones."""
     v = env.ugv_velocity
     a, r = env.brake_decel, env.turn_rate
     s0, hx, hy = speed_heading(v)
+    floor = jnp.minimum(env.brake_to, s0)  # the braking ends at this speed (0: it stops)
     tau = jnp.maximum(t - env.maneuver_time, 0.0)
     braking = a > 0
-    stops = braking & (a * tau >= s0)
-    big_t = jnp.where(stops, s0 / jnp.where(braking, a, 1.0), tau)
+    stops = braking & (a * tau >= s0 - floor)
+    big_t = jnp.where(stops, (s0 - floor) / jnp.where(braking, a, 1.0), tau)
     (f1r, f1i), (f2r, f2i) = _arc_integrals(r * big_t)
     dr = s0 * (big_t * f1r - tau) - a * big_t**2 * f2r
     di = s0 * big_t * f1i - a * big_t**2 * f2i
-    speed = jnp.maximum(s0 - a * tau, 0.0)
+    # after the braking: on at the floor speed, turning on (an arc from the heading r T on)
+    rest = tau - big_t
+    (g1r, g1i), _ = _arc_integrals(r * rest)
+    c0, s0_ = jnp.cos(r * big_t), jnp.sin(r * big_t)
+    dr = dr + floor * rest * (c0 * g1r - s0_ * g1i)
+    di = di + floor * rest * (s0_ * g1r + c0 * g1i)
+    speed = jnp.maximum(s0 - a * tau, floor)
     c, s = jnp.cos(r * tau), jnp.sin(r * tau)
     zero = jnp.zeros_like(dr)
     dp = jnp.stack([dr * hx - di * hy, dr * hy + di * hx, zero])

@@ -149,6 +149,14 @@ SETTINGS = {
     "brake_decel": Setting(0.0, "m/s^2", "the UGV's braking", (), "brake_decel >= 0 (m/s^2)",
                            _GE0),
     "turn_rate": Setting(0.0, "rad/s", "the UGV's turn rate"),
+    "brake_to": Setting(0.0, "m/s", "the speed the UGV's braking ends at (0: it stops)", (),
+                        "brake_to >= 0 (m/s)", _GE0),
+    "ugv_speed_max": Setting(0.0, "m/s", "the cooperative UGV plant's top speed (0: none; its "
+                             "NMPC's model has none)", (), "ugv_speed_max >= 0 (m/s; 0: no limit)",
+                             _GE0),
+    "ugv_drive_lag": Setting(0.0, "s", "the cooperative UGV plant's drivetrain lag: its "
+                             "acceleration follows the command, first order (0: at once)", (),
+                             "ugv_drive_lag >= 0 (s)", _GE0),
     # state constraints of the NMPC (quadjax.constraints; docs/model_notes.md), all off (None)
     "tilt_limit": Setting(None, "deg", "the body z axis within this angle of the vertical", (),
                           "0 < tilt_limit <= 180 (deg; None: no limit)",

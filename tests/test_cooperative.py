@@ -191,3 +191,42 @@ def test_field_and_relative_state_are_the_literal_slices_to_the_bit():
     g = jax.random.normal(k3, (4,))
     np.testing.assert_array_equal(jax.jit(relative_state)(x[:13], g, 0.3),
                                   jax.jit(relative)(x[:13], g, 0.3))
+
+
+def test_the_ugv_plant_lags_and_tops_out_unlike_its_model():
+    """The cooperative UGV's plant (``ugv_plant_step``): its drivetrain's acceleration follows
+    the command with a first-order lag (the speed against the closed form of
+    ``s0 + a (t - tau (1 - exp(-t / tau)))``), its speed stops at ``ugv_speed_max``, and with
+    neither it is the joint NMPC's unicycle step to the bit."""
+    import jax
+    import numpy as np
+
+    from quadjax.cooperative import ugv_model, ugv_plant_init, ugv_plant_step
+
+    model = ugv_model()
+    params = qj.crazyflie()
+    g0 = ugv_plant_init(jnp.array([0.0, 0.0, 0.3, 0.5]))
+    w = jnp.array([0.8, 0.1])
+    ts, tau = 0.01, 0.25
+
+    def run(env, n=150):
+        def body(g, _):
+            g = ugv_plant_step(g, w, ts, env, model)
+            return g, g
+        return np.asarray(jax.lax.scan(body, g0, None, length=n)[1])
+
+    plain = run(qj.ugv(params))
+    ref = np.asarray(model.step(g0[:4], w, ts))  # (op by op: within an ulp of the compiled scan)
+    np.testing.assert_allclose(plain[0, :4], ref, rtol=1e-15, atol=0)
+    lagged = run(qj.ugv(params, ugv_drive_lag=tau))
+    t = ts * np.arange(1, 151)
+    # RK4 over a period is Simpson's rule on the closed-form acceleration (h^5 / 2880 a step)
+    np.testing.assert_allclose(lagged[:, 3], 0.5 + 0.8 * (t - tau * (1 - np.exp(-t / tau))),
+                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(lagged[:, 4], 0.8 * (1 - np.exp(-t / tau)), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(lagged[:, 2], 0.3 + 0.1 * t, atol=1e-12)  # the yaw rate at once
+    capped = run(qj.ugv(params, ugv_speed_max=1.0), n=200)
+    assert np.max(capped[:, 3]) <= 1.0 and capped[-1, 3] == 1.0
+    assert np.min(plain[:, 3]) >= 0.5 and plain[-1, 3] > 1.0  # the model's has no top speed
+    with pytest.raises(ValueError, match="ugv_drive_lag >= 0"):
+        qj.scenario("landing_l1_ge", cooperative=True, ugv_drive_lag=-0.1)

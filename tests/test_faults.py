@@ -58,6 +58,31 @@ def test_braking_distance_and_stop():
         np.testing.assert_allclose(ugv_velocity_jit(t, env), 0.0, atol=1e-15)
 
 
+def test_braking_to_a_floor_speed_then_on_at_it():
+    """``brake_to``: the braking ends at that speed, held from then on (straight: the closed form
+    ``s0 T - a T^2 / 2 + v_f (tau - T)``; turning: the velocity's integral by quadrature, an
+    independent path)."""
+    s0, a, vf, tm = 3.0, 1.0, 1.5, 0.5
+    env = qj.ugv(PARAMS, speed=s0, heading=(0.6, 0.8), maneuver_time=tm, brake_decel=a,
+                 brake_to=vf)
+    h = np.array([0.6, 0.8, 0.0])
+    big_t = (s0 - vf) / a
+    for tau in (0.5, big_t, 2.0, 7.0):
+        tb = min(tau, big_t)
+        expected = (s0 * tm + s0 * tb - a * tb**2 / 2 + vf * (tau - tb)) * h
+        np.testing.assert_allclose(ugv_position_jit(tm + tau, env), expected, atol=1e-13)
+        np.testing.assert_allclose(ugv_velocity_jit(tm + tau, env), max(s0 - a * tau, vf) * h,
+                                   atol=1e-14)
+    turning = dataclasses.replace(env, turn_rate=jnp.asarray(0.4))
+    ts = np.linspace(0.0, tm + 5.0, 20001)
+    v = np.asarray(jax.vmap(ugv_velocity_jit, (0, None))(jnp.asarray(ts), turning))
+    quad = np.trapezoid(v, ts, axis=0)
+    np.testing.assert_allclose(np.asarray(ugv_position_jit(ts[-1], turning)) - np.asarray(
+        turning.ugv_position0), quad, atol=1e-6)
+    with pytest.raises(ValueError, match="brake_to >= 0"):
+        qj.ugv(PARAMS, brake_to=-1.0)
+
+
 @pytest.mark.parametrize("r", [0.3, -0.05, 2.0])
 def test_turning_on_a_circle_of_radius_s0_over_r(r):
     s0, tm, theta0 = 0.5, 1.0, 0.4
