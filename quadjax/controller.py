@@ -61,7 +61,7 @@ from .rotations import quat_to_rpy
 from .touchdown import PHASES
 
 __all__ = ["Controller", "ControllerState", "Pending", "attitude_setpoint", "check_supported",
-           "control_period", "controller_state"]
+           "control_period", "controller_state", "with_age"]
 
 #: what :meth:`Controller.step` returns: the four rotor thrusts, or the firmware's setpoint
 OUTPUTS = ("thrusts", "attitude")
@@ -194,7 +194,8 @@ def cooperative_period(sc: Scenario, config: SimConfig, cs: ControllerState, y, 
 class Pending(eqx.Module):
     """What a split step's feedback phase leaves for its preparation phase: the NMPC's part
     (:func:`quadjax.closed_loop.control_feedback`), the measurement, the commands, the L1's state
-    after the command, the mission's state, reference and override."""
+    after the command, the mission's state, reference and override, and the measurement's age
+    (s; negative: none given)."""
 
     nmpc: tuple
     y: jax.Array
@@ -204,19 +205,33 @@ class Pending(eqx.Module):
     mission: object
     p_ref: jax.Array
     override: object
+    age: jax.Array
 
 
-def _feedback(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck):
+def with_age(sc: Scenario, age) -> Scenario:
+    """``sc`` whose delay-aware controller predicts over ``age`` (s, the measurement's age from
+    its time stamp) instead of its ``assumed_delay`` where ``age >= 0`` (a negative age: no
+    stamp, the assumption stands); ``sc`` itself for a controller that is not delay-aware."""
+    if sc.assumed_delay is None:
+        return sc
+    return eqx.tree_at(lambda s: s.assumed_delay, sc,
+                       jnp.where(age >= 0, age, sc.assumed_delay).astype(sc.assumed_delay.dtype))
+
+
+def _feedback(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck, age=-1.0):
     """The feedback phase of a split period: ``(u_sat, u_mpc, u_l1, phase, p_ref, Pending)``."""
+    age = jnp.asarray(age, y.dtype)
+    sc = with_age(sc, age)
     ms, p_ref, override = _mission(sc, cs, y, deck)
     u_mpc, nmpc_part = control_feedback(sc, config, _view(cs, y), cs.k)
     l1s, u_l1, u_sat = _command(sc, config, cs, y, u_mpc, override)
     return (u_sat, u_mpc, u_l1, _phase(ms), p_ref,
-            Pending(nmpc_part, y, u_mpc, u_sat, l1s, ms, p_ref, override))
+            Pending(nmpc_part, y, u_mpc, u_sat, l1s, ms, p_ref, override, age))
 
 
 def _prepare(sc: Scenario, config: SimConfig, cs: ControllerState, p: Pending):
     """The preparation phase of a split period: ``(result, next state)``."""
+    sc = with_age(sc, p.age)
     nm_next, result = control_prepare(sc, config, cs.nmpc, p.nmpc, p.p_ref)
     return result, _after(sc, config, cs, p.y, p.u_mpc, p.u_sat, p.l1, p.override, nm_next,
                           p.mission)
@@ -307,8 +322,8 @@ class Controller:
 
         self.cooperative = coop = scenario.ugv0 is not None
 
-        def feedback(sc, cs, y, deck):
-            u_sat, u_mpc, u_l1, phase, p_ref, pending = _feedback(sc, cfg, cs, y, deck)
+        def feedback(sc, cs, y, deck, age):
+            u_sat, u_mpc, u_l1, phase, p_ref, pending = _feedback(sc, cfg, cs, y, deck, age)
             return pack(sc, cs, y, u_sat, u_mpc, u_l1, jnp.zeros((), jnp.int32), phase,
                         p_ref), pending
 
@@ -322,6 +337,7 @@ class Controller:
         except TypeError:  # an unhashable constant: compile for this object alone
             key, compiled = None, None
         y0, d0 = jnp.asarray(scenario.x0), jnp.zeros(4 if coop else 3, self.dtype)
+        a0 = jnp.asarray(-1.0, self.dtype)  # a measurement's age (s); negative: none given
         if compiled is None:
             _, unravel_state = ravel_pytree(_zeros(jax.eval_shape(
                 lambda f: _init(sc_of(f), cfg), flat_arrays)))
@@ -333,7 +349,7 @@ class Controller:
             flat_state = init_c(flat_arrays)
             if cfg.rti_split:
                 flat_pending, unravel_pending = ravel_pytree(_zeros(jax.eval_shape(
-                    lambda fa, fs: feedback(sc_of(fa), unravel_state(fs), y0, d0)[1],
+                    lambda fa, fs: feedback(sc_of(fa), unravel_state(fs), y0, d0, a0)[1],
                     flat_arrays, flat_state)))
 
                 def prepare(fa, fs, fp):
@@ -344,8 +360,8 @@ class Controller:
                 step_c = (jax.jit(prepare, donate_argnums=1)
                           .lower(flat_arrays, flat_state, flat_pending).compile())
             else:
-                def step(fa, fs, y, deck):
-                    sc, cs = sc_of(fa), unravel_state(fs)
+                def step(fa, fs, y, deck, age):
+                    sc, cs = with_age(sc_of(fa), age), unravel_state(fs)
                     if coop:  # deck: the UGV's state; its command appended to the packed parts
                         *parts, nxt, w = cooperative_period(sc, cfg, cs, y, deck)
                         packed = jnp.concatenate([pack(sc, cs, y, *parts), w.astype(y.dtype)])
@@ -357,7 +373,7 @@ class Controller:
 
                 step_c = (
                     jax.jit(step, donate_argnums=1)  # the memory is replaced every period
-                    .lower(flat_arrays, flat_state, y0, d0)
+                    .lower(flat_arrays, flat_state, y0, d0, a0)
                     .compile()
                 )
             compiled = (init_c, step_c, unravel_state)
@@ -373,12 +389,12 @@ class Controller:
             # constants (folded by XLA: a quarter of the time of the same program taking them)
             unravel_state = self._unravel
 
-            def feedback_flat(fs, y, deck):
-                packed, pending = feedback(sc_of(flat_arrays), unravel_state(fs), y, deck)
+            def feedback_flat(fs, y, deck, age):
+                packed, pending = feedback(sc_of(flat_arrays), unravel_state(fs), y, deck, age)
                 return packed, ravel_pytree(pending)[0]
 
             self._feedback = (jax.jit(feedback_flat)
-                              .lower(self._init(flat_arrays), y0, d0).compile())
+                              .lower(self._init(flat_arrays), y0, d0, a0).compile())
         else:
             self._step = program
         self._pending = None
@@ -443,7 +459,7 @@ class Controller:
         self.stats["misses"] += dt > self.ts
         self.t = None if t is None else float(t)
 
-    def step(self, x, deck, t: float | None = None) -> np.ndarray:
+    def step(self, x, deck, t: float | None = None, age: float | None = None) -> np.ndarray:
         """The rotor thrusts (4,) (N, after saturation) for the measured state ``x`` (13,) and the
         deck's position ``deck`` (3,) at time ``t`` (s; recorded, the step index is the object's
         own count); of a cooperative controller ``deck`` is the UGV's state (4,) ``[X, Y, psi,
@@ -451,22 +467,35 @@ class Controller:
         send a UGV is ``speed + a ts``, its yaw rate ``r``). A non-finite ``x`` or ``deck`` is
         held: the plan's input for this instant is
         returned and nothing is solved. With ``config.rti_split``: :meth:`feedback`, then
-        :meth:`prepare` (a robot's loop calls the two itself, sending the command between)."""
+        :meth:`prepare` (a robot's loop calls the two itself, sending the command between).
+        ``age``: the measurement's age (s: the time the command will act minus the measurement's
+        time stamp); a delay-aware controller predicts over it instead of its ``assumed_delay``
+        for this period (within ``config.max_delay`` steps); ``None``: the assumption."""
         t_start = time.perf_counter()
         if self.split:
-            u = self.feedback(x, deck, t, _account=False)
+            u = self.feedback(x, deck, t, _account=False, age=age)
             self.prepare()
         else:
             y, d = self._inputs(x, deck, "step")
             if y is None:
                 u = self._held()
             else:
-                packed, self._state = self._step(self._arrays, self._state, y, d)
+                packed, self._state = self._step(self._arrays, self._state, y, d,
+                                                 self._age(age))
                 u = self._unpack(packed)
         self._account(t_start, t)
         return u
 
-    def feedback(self, x, deck, t: float | None = None, _account: bool = True) -> np.ndarray:
+    def _age(self, age):
+        if age is None:
+            return np.asarray(-1.0, self.dtype)
+        a = float(age)
+        if not math.isfinite(a) or a < 0:
+            raise ValueError(f"Controller: age = {age!r}: a measurement's age is >= 0 (s)")
+        return np.asarray(a, self.dtype)
+
+    def feedback(self, x, deck, t: float | None = None, _account: bool = True,
+                 age: float | None = None) -> np.ndarray:
         """The feedback phase of a split real-time iteration (``SimConfig(rti_split=True)``):
         the command for the measurement from the law the last :meth:`prepare` left (a few small
         products, no solve); send it, then call :meth:`prepare`. A preparation not yet run runs
@@ -481,7 +510,7 @@ class Controller:
         if y is None:
             u = self._held()
         else:
-            packed, self._pending = self._feedback(self._state, y, d)
+            packed, self._pending = self._feedback(self._state, y, d, self._age(age))
             u = self._unpack(packed)
         self.stats["feedback_s"].append(time.perf_counter() - t_start)
         if _account:

@@ -36,6 +36,8 @@ __all__ = [
     "ugv_velocity_at",
     "apply_plant_effects",
     "external_force",
+    "air_velocity",
+    "turbulence",
     "measured_state",
     "arrival_delay",
 ]
@@ -76,6 +78,9 @@ FAULT_FIELDS = (
     "brake_to",
     "ugv_speed_max",
     "ugv_drive_lag",
+    "wind_velocity",
+    "turbulence_std",
+    "turbulence_length",
 )
 #: the landing gear's contact with the deck and the ground (:mod:`quadjax.touchdown`; read only
 #: by a touchdown scenario): ``ugv()`` keywords and ``scenario()`` overrides of the same names
@@ -111,6 +116,9 @@ _ENV_SHAPES = {
     "brake_to": (...,),
     "ugv_speed_max": (...,),
     "ugv_drive_lag": (...,),
+    "wind_velocity": (..., 3),
+    "turbulence_std": (...,),
+    "turbulence_length": (...,),
     "maneuver_time": (...,),
     "brake_decel": (...,),
     "turn_rate": (...,),
@@ -118,6 +126,13 @@ _ENV_SHAPES = {
     "contact_damping": (...,),
     "friction": (...,),
 }
+#: m: the turbulence's length scale by default (Dryden's low-altitude scale is about the height
+#: above the ground; a landing flies at 0.3-5 m)
+TURBULENCE_LENGTH = 5.0
+#: the turbulence's sinusoids, one in each of as many log bands over four decades around its
+#: corner frequency
+_TURBULENCE_MODES = 64
+_TURBULENCE_STREAM = 0x7B0
 #: the delay's jitter draws from ``fold_in(key(noise_seed), _JITTER_STREAM)``, apart from the noise's
 _JITTER_STREAM = 0x6A17
 #: ``noise_seed`` becomes a ``uint32`` key seed
@@ -139,6 +154,11 @@ class Environment(eqx.Module):
     bit-identical):
 
       wind_force (3,): steady force on the plant (N, world frame), 0 by default.
+      wind_velocity (3,) (m/s, world frame), turbulence_std (m/s), turbulence_length (m): the air
+        the plant flies in (0, 0 and 5 m by default: still air). The plant's linear drag acts on
+        its airspeed, ``-C_d (v - w)``: the air moves it by ``C_d w`` (:func:`air_velocity`,
+        :func:`external_force`); the turbulence is a Dryden-form random field of its own seed
+        stream (``noise_seed``).
       gust_force (3,), gust_start (s), gust_duration (s): a force (N, world frame) acting on the
         plant for ``gust_start <= t < gust_start + gust_duration`` (t: the start of a plant step);
         duration 0 by default (no gust). See :func:`external_force`.
@@ -202,6 +222,9 @@ class Environment(eqx.Module):
     brake_to: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
     ugv_speed_max: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
     ugv_drive_lag: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
+    wind_velocity: jax.Array = eqx.field(converter=jnp.asarray, default=(0.0, 0.0, 0.0))
+    turbulence_std: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
+    turbulence_length: jax.Array = eqx.field(converter=jnp.asarray, default=TURBULENCE_LENGTH)
 
     def __check_init__(self):
         owner = "Environment"
@@ -268,6 +291,8 @@ class Environment(eqx.Module):
             ("brake_to", "brake_to >= 0 (m/s; the braking ends at this speed)", lambda a: a >= 0),
             ("ugv_speed_max", "ugv_speed_max >= 0 (m/s; 0: no limit)", lambda a: a >= 0),
             ("ugv_drive_lag", "ugv_drive_lag >= 0 (s; 0: no lag)", lambda a: a >= 0),
+            ("turbulence_std", "turbulence_std >= 0 (m/s)", lambda a: a >= 0),
+            ("turbulence_length", "turbulence_length > 0 (m)", lambda a: a > 0),
         ):
             check_range(owner, name, getattr(self, name), rule, ok)
 
@@ -296,6 +321,9 @@ def ugv(
     brake_to=0.0,
     ugv_speed_max=0.0,
     ugv_drive_lag=0.0,
+    wind_velocity=(0.0, 0.0, 0.0),
+    turbulence_std=0.0,
+    turbulence_length=None,
     contact_stiffness=CONTACT_DEFAULTS["contact_stiffness"],
     contact_damping=CONTACT_DEFAULTS["contact_damping"],
     friction=CONTACT_DEFAULTS["friction"],
@@ -351,6 +379,10 @@ def ugv(
         ("brake_to", brake_to, ()),
         ("ugv_speed_max", ugv_speed_max, ()),
         ("ugv_drive_lag", ugv_drive_lag, ()),
+        ("wind_velocity", wind_velocity, (3,)),
+        ("turbulence_std", turbulence_std, ()),
+        ("turbulence_length", TURBULENCE_LENGTH if turbulence_length is None
+         else turbulence_length, ()),
         ("contact_stiffness", contact_stiffness, ()),
         ("contact_damping", contact_damping, ()),
         ("friction", friction, ()),
@@ -485,13 +517,56 @@ def apply_plant_effects(thrust_sat, x, t, params: QuadParams, env: Environment):
     return jnp.where(t_rotor > 0, factor * t_rotor, t_rotor)
 
 
-def external_force(t, env: Environment):
+def turbulence(t, env: Environment):
+    """The turbulent part (3,) (m/s, world frame) of the air's velocity at time ``t`` (s).
+
+    Each axis a sum of 64 sinusoids (the spectral representation of a stationary random
+    process: amplitudes ``sqrt(2 S(w_k) dw_k)``, phases uniform and one frequency uniform in each
+    of 64 log bands, per axis, from a stream of ``noise_seed``'s own) of the Dryden form's first-order spectrum ``S(w) = sigma^2 (2 T /
+    pi) / (1 + (T w)^2)``, ``sigma = turbulence_std``, ``T = turbulence_length / V`` with ``V``
+    the mean wind's speed (at least 1 m/s: the field the mean wind carries past the vehicle;
+    Taylor's frozen turbulence), frequencies log-spaced from ``0.01 / T`` to ``100 / T`` (98.7 %
+    of the variance). Its variance is ``sigma^2`` and its autocorrelation ``exp(-|lag| / T)``
+    (to the truncation); isotropic. Stateless in ``t``: vmaps, differentiates, and a run's
+    turbulence is the same whatever its step. 0 at ``turbulence_std = 0``."""
+    std = env.turbulence_std
+    speed = jnp.maximum(jnp.sqrt(jnp.sum(env.wind_velocity**2)), 1.0)
+    tc = env.turbulence_length / speed
+    dtype = jnp.result_type(std)
+    k = jnp.arange(_TURBULENCE_MODES, dtype=dtype)
+    span = jnp.log(1e4) / _TURBULENCE_MODES
+    key = jax.random.key(env.noise_seed.astype(jnp.uint32))
+    k_phase, k_freq = jax.random.split(jax.random.fold_in(key, _TURBULENCE_STREAM))
+    phase = 2.0 * jnp.pi * jax.random.uniform(k_phase, (3, _TURBULENCE_MODES), dtype=dtype)
+    # one frequency drawn in each log band, per axis: the axes share no frequency, so their
+    # cross-correlation averages out over time (it would not with common frequencies)
+    band = k[None] + jax.random.uniform(k_freq, (3, _TURBULENCE_MODES), dtype=dtype)
+    w = (0.01 / tc) * jnp.exp(span * band)
+    spectrum = std**2 * (2.0 * tc / jnp.pi) / (1.0 + (tc * w) ** 2)
+    amp = jnp.sqrt(2.0 * spectrum * w * span)
+    return jnp.sum(amp * jnp.cos(w * t + phase), axis=-1)
+
+
+def air_velocity(t, env: Environment):
+    """The air's velocity (3,) (m/s, world frame) at time ``t``: ``wind_velocity`` plus
+    :func:`turbulence`."""
+    return env.wind_velocity + turbulence(t, env)
+
+
+def external_force(t, env: Environment, drag=None):
     """The force (3,) (N, world frame) the wind and the gust apply to the plant at time ``t`` (s).
 
-    ``wind_force``, plus ``gust_force`` while ``gust_start <= t < gust_start + gust_duration``.
-    Differentiable in the forces (not in the window's edges: a step in time)."""
+    ``wind_force``, plus ``gust_force`` while ``gust_start <= t < gust_start + gust_duration``,
+    plus, given the plant's linear ``drag`` (N s/m), the air's push ``drag x air_velocity(t)``
+    (its drag acts on the airspeed ``v - w``; selected only where the air moves, so still air is
+    the force of the first two to the bit). Differentiable in the forces and the wind (not in the
+    window's edges: a step in time)."""
     gusting = (t >= env.gust_start) & (t < env.gust_start + env.gust_duration)
-    return env.wind_force + jnp.where(gusting, env.gust_force, jnp.zeros_like(env.gust_force))
+    base = env.wind_force + jnp.where(gusting, env.gust_force, jnp.zeros_like(env.gust_force))
+    if drag is None:
+        return base
+    moving = jnp.any(env.wind_velocity != 0) | (env.turbulence_std > 0)
+    return jnp.where(moving, base + drag * air_velocity(t, env), base)
 
 
 def _rotation_quat(delta):

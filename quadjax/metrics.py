@@ -381,11 +381,13 @@ def check_claims(metrics: dict) -> dict:
     if have("rotor_nmpc_ge", "rotor_l1_ge"):
 
         def reach(m):
-            # when the platform is reached: settled near the target while flying, or a soft touchdown
-            # on the deck; a crash or a divergence never reaches it
-            if m["outcome"] == "flying":
-                return math.inf if m["settling_time_s"] is None else m["settling_time_s"]
-            return m["event_time_s"] if m["outcome"] == "landed" else math.inf
+            # when the platform is reached, the same event for both arms: from when on the run
+            # stays within SETTLE_RADIUS_M of its landing point (the thesis' landing is that point,
+            # 'slightly above the UGV platform'); a soft touchdown away from it, a crash or a
+            # divergence never reaches it
+            if m["outcome"] not in SURVIVED or m["settling_time_s"] is None:
+                return math.inf
+            return m["settling_time_s"]
 
         a, c = metrics["rotor_nmpc_ge"], metrics["rotor_l1_ge"]
         ta, tc = reach(a), reach(c)
@@ -397,8 +399,9 @@ def check_claims(metrics: dict) -> dict:
         out["rotor_l1_settles_sooner"] = dict(
             holds=bool(holds),
             evidence=(
-                f"time to reach the platform (settled within {SETTLE_RADIUS_M} m of the target, or a "
-                f"soft touchdown on the deck): NMPC {show(ta)}{event('rotor_nmpc_ge')}, NMPC + L1 "
+                f"time to reach the platform (for both arms: from when on the run stays within "
+                f"{SETTLE_RADIUS_M} m of its landing point; a touchdown farther off, a crash or a "
+                f"divergence never reaches it): NMPC {show(ta)}{event('rotor_nmpc_ge')}, NMPC + L1 "
                 f"{show(tc)}{event('rotor_l1_ge')}; holds if the L1 gets there at least 25 % sooner"
             ),
             strict=bool(holds and a["outcome"] in SURVIVED),

@@ -148,8 +148,8 @@ def plant_step(x, u, t, model: QuadrotorModel, plant: QuadParams, env: Environme
     Returns ``(x_next, thrust)``: the integrated state (contact not yet applied) and the thrust
     the rotors produced.
 
-    The wind and the gust (:func:`quadjax.environment.external_force` at the step's start ``t``,
-    held over the step) are a split step after the model's: the exact flow of ``p'' = F / m``
+    The wind, the gust and the moving air's push on the drag (:func:`quadjax.environment.
+    external_force` at the step's start ``t``, held over the step) are a split step after the model's: the exact flow of ``p'' = F / m``
     (``m = plant.mass``) over ``dt``, ``p += F dt^2 / (2 m)``, ``v += F dt / m``. The split is exact
     for the force alone and first order in its coupling with the rest of the field (drag acting on
     the velocity the force adds: an error ``O(C_d F dt^2 / m^2)`` per step). It acts only while
@@ -157,7 +157,7 @@ def plant_step(x, u, t, model: QuadrotorModel, plant: QuadParams, env: Environme
     state is the model's, to the bit (selected, not added)."""
     thrust = apply_plant_effects(u, x, t, plant, env)
     xn = model.step(x, thrust, plant, dt)
-    force = external_force(t, env)
+    force = external_force(t, env, plant.drag)
     pushed = (
         xn.at[LAYOUT.position].add(force * (dt**2 / (2.0 * plant.mass)))
         .at[LAYOUT.velocity].add(force * (dt / plant.mass))

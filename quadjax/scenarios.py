@@ -125,6 +125,12 @@ SETTINGS = {
                           [(), (3,)]),
     "gust_force": Setting((0.0, 0.0, 0.0), "N", "gust, world frame (a scalar: along x)",
                           [(), (3,)]),
+    "wind_velocity": Setting((0.0, 0.0, 0.0), "m/s", "the air's mean velocity, world frame (a "
+                             "scalar: along x); the plant's drag acts on its airspeed", [(), (3,)]),
+    "turbulence_std": Setting(0.0, "m/s", "Dryden-form turbulence of the air, per axis", (),
+                              "turbulence_std >= 0 (m/s)", _GE0),
+    "turbulence_length": Setting(5.0, "m", "the turbulence's length scale", (),
+                                 "turbulence_length > 0 (m)", _GT0),
     "gust_start": Setting(0.0, "s", "the gust's start", (), "gust_start >= 0 (s)", _GE0),
     "gust_duration": Setting(0.0, "s", "the gust's duration", (), "gust_duration >= 0 (s)",
                              _GE0),
@@ -663,7 +669,7 @@ def build_environment(spec: ScenarioSpec, vehicle: QuadParams) -> tuple[Environm
     """The plant's world (``Environment``), the scenario's start position and landing height."""
     cfg, own, dtype = spec.settings, spec.own, vehicle.mass.dtype
     faults = {k: cfg[k] for k in (*_FAULT_NAMES, *CONTACT_FIELDS)}
-    for k in ("wind_force", "gust_force"):  # a scalar force acts along world x
+    for k in ("wind_force", "gust_force", "wind_velocity"):  # a scalar acts along world x
         if np.ndim(faults[k]) == 0:
             faults[k] = jnp.asarray(faults[k], dtype) * jnp.array([1.0, 0.0, 0.0], dtype)
     if own["kind"] == "hover":

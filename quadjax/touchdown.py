@@ -271,7 +271,7 @@ def plant_step(x, thrust, t, model, plant: QuadParams, env: Environment, dt):
     def field(s, y):
         f = model.vector_field(y, thrust, plant)
         force, torque, _ = contact_wrench(y, t + s, plant, env)
-        force = force + external_force(t, env)
+        force = force + external_force(t, env, plant.drag)
         f = f.at[LAYOUT.velocity].add(force / m)
         return f.at[LAYOUT.rates].add(torque / plant.inertia)
 

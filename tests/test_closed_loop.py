@@ -245,10 +245,17 @@ def test_claims_logic():
     claims = check_claims(metrics)
     assert not claims["l1_removes_ground_effect_error"]["holds"]
     assert not claims["rotor_l1_settles_sooner"]["holds"]
-    metrics["rotor_nmpc_ge"].update(outcome="landed", event_time_s=4.0)  # soft touchdown counts
+    # both arms timed by the same event: from when on the run stays within 5 cm of its landing
+    # point; a soft touchdown there counts from when it settled, one farther off never reaches it
+    metrics["rotor_nmpc_ge"].update(outcome="landed", event_time_s=4.0, settling_time_s=4.0)
     metrics["rotor_l1_ge"]["settling_time_s"] = 3.5
     assert not check_claims(metrics)["rotor_l1_settles_sooner"]["holds"]
     metrics["rotor_l1_ge"]["settling_time_s"] = 2.9
+    assert check_claims(metrics)["rotor_l1_settles_sooner"]["holds"]
+    metrics["rotor_nmpc_ge"]["settling_time_s"] = None  # touched down 16 cm off: never reached
+    metrics["rotor_l1_ge"]["settling_time_s"] = 4.82
+    assert check_claims(metrics)["rotor_l1_settles_sooner"]["holds"]
+    metrics["rotor_nmpc_ge"].update(outcome="crashed", settling_time_s=1.0)  # a crash never does
     assert check_claims(metrics)["rotor_l1_settles_sooner"]["holds"]
 
 

@@ -22,9 +22,11 @@ NOMINAL["rotor_l1_ge"].update(settling_time_s=4.82, settled=True)  # as if the L
 
 
 def _landed(m, t=4.8):
-    """The rotor-loss run of the NMPC alone ended as a soft touchdown instead."""
+    """The rotor-loss run of the NMPC alone ended as a soft touchdown at its landing point
+    instead (settled there from the touchdown on)."""
     m = copy.deepcopy(m)
-    m["rotor_nmpc_ge"].update(outcome="landed", event_time_s=t, touchdown_speed_mps=0.2)
+    m["rotor_nmpc_ge"].update(outcome="landed", event_time_s=t, touchdown_speed_mps=0.2,
+                              settling_time_s=t)
     return m
 
 

@@ -25,11 +25,11 @@ def controller_run():
     return sc, qj.simulate(sc, CFG), qj.Controller(sc, CFG)
 
 
-def _replay(ctl, sc, tr, steps):
+def _replay(ctl, sc, tr, steps, age=None):
     us = []
     for k in range(steps):
         deck = np.asarray(ugv_position(k * sc.ts, sc.env))
-        us.append(ctl.step(np.asarray(tr.x_measured[k]), deck, k * float(sc.ts)))
+        us.append(ctl.step(np.asarray(tr.x_measured[k]), deck, k * float(sc.ts), age=age))
     return np.array(us)
 
 
@@ -66,6 +66,15 @@ def test_delay_aware_controller_keeps_its_own_command_memory():
     tr = qj.simulate(sc, cfg)
     ctl = qj.Controller(sc, cfg)
     _assert_commands(_replay(ctl, sc, tr, cfg.steps), tr, cfg.steps)
+    # told a wrong delay (10 ms), the object given each measurement's age from its stamp (30 ms)
+    # flies the commands of the run that knew it; without the ages it does not
+    wrong = qj.Controller(qj.scenario("landing_nmpc", measurement_delay=3, delay_aware=True,
+                                      assumed_delay=0.01), cfg)
+    _assert_commands(_replay(wrong, sc, tr, cfg.steps, age=0.03), tr, cfg.steps)
+    wrong.reset()
+    assert np.max(np.abs(_replay(wrong, sc, tr, cfg.steps) - np.asarray(tr.u_applied))) > 1e-6
+    with pytest.raises(ValueError, match="age"):
+        wrong.step(np.asarray(tr.x_measured[0]), np.zeros(3), 0.0, age=-0.01)
 
 
 def test_hover_at_rest_commands_the_hover_thrust():

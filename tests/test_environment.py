@@ -13,6 +13,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+import quadjax as qj
 from quadjax import (
     apply_plant_effects,
     crazyflie,
@@ -293,3 +294,51 @@ def test_measurement_noise_lands_in_its_own_block_only():
         for j, other in enumerate(blocks):
             same = np.array_equal(np.asarray(y[other]), np.asarray(x[other]))
             assert same == (i != j), (i, j)
+
+
+def test_turbulence_has_its_variance_and_first_order_correlation():
+    """The Dryden-form turbulence against its analytic spectrum: per-axis variance sigma^2 and
+    autocorrelation exp(-lag / T), T = L / V (sample statistics of a long record, several
+    seeds); zero without it; the axes uncorrelated."""
+    sigma, length, speed = 0.8, 6.0, 3.0
+    tc = length / speed
+    t = np.arange(0.0, 4000.0 * tc, 0.05 * tc)
+    lag = int(round(tc / (0.05 * tc)))
+    var, corr, crosses = [], [], []
+    for seed in range(4):
+        env = qj.ugv(qj.crazyflie(), wind_velocity=(0.0, speed, 0.0), turbulence_std=sigma,
+                     turbulence_length=length, noise_seed=seed)
+        w = np.asarray(jax.jit(jax.vmap(lambda s, env=env: qj.environment.turbulence(s, env)))(t))
+        w = w - w.mean(0)
+        var.append(w.var(0))
+        corr.append(np.mean(w[lag:] * w[:-lag], axis=0) / w.var(0))
+        crosses.append(np.mean(w[:, 0] * w[:, 1]) / np.sqrt(w[:, 0].var() * w[:, 1].var()))
+    assert np.max(np.abs(crosses)) < 0.1
+    np.testing.assert_allclose(np.mean(var), sigma**2 * 0.987, rtol=0.08)
+    np.testing.assert_allclose(np.mean(corr), np.exp(-1.0), atol=0.06)
+    still = qj.ugv(qj.crazyflie())
+    assert float(jnp.max(jnp.abs(qj.environment.turbulence(3.0, still)))) == 0.0
+    with pytest.raises(ValueError, match="turbulence_std >= 0"):
+        qj.ugv(qj.crazyflie(), turbulence_std=-0.1)
+    with pytest.raises(ValueError, match="turbulence_length > 0"):
+        qj.scenario("landing_l1_ge", turbulence_length=0.0)
+
+
+def test_the_plants_drag_acts_on_its_airspeed():
+    """A vehicle at rest in a steady wind: its drag pushes it with C_d w (one plant step from
+    hover against the closed form dv = C_d w dt / m); still air is the plant's step to the bit."""
+    from quadjax.plant import plant_step
+
+    params = qj.crazyflie(drag=0.01)
+    x = qj.hover_state((0.0, 0.0, 2.0))
+    u = jnp.full(4, 1.0) * qj.hover_thrust(params)
+    dt = 0.001
+    windy = qj.ugv(params, ground_effect=False, wind_velocity=(0.0, 3.0, 0.0))
+    still = qj.ugv(params, ground_effect=False)
+    xw, _ = plant_step(x, u, 0.0, qj.QuadrotorModel(), params, windy, dt)
+    xs, _ = plant_step(x, u, 0.0, qj.QuadrotorModel(), params, still, dt)
+    dv = np.asarray(xw[7:10] - xs[7:10])
+    np.testing.assert_allclose(dv, [0.0, 0.01 * 3.0 * dt / float(params.mass), 0.0],
+                               rtol=1e-9, atol=1e-15)
+    np.testing.assert_array_equal(np.asarray(xs), np.asarray(
+        qj.QuadrotorModel().step(x, u, params, dt)))

@@ -20,7 +20,8 @@ Needs the optional extra ``[mujoco]`` (``pip install 'quadjax[mujoco]'``: MuJoCo
   their thrust curve limits (:func:`quadjax.plant.rotor_command`), the rotor faults
   (``rotor_gain``), ground effect (3.1.9) on positive thrust at the centre of mass's height
   above the surface below it (the deck inside its footprint, the ground elsewhere), the linear
-  drag ``-C_d v`` and the wind and gust as forces at the centre of mass. Not applied: sensor
+  drag ``-C_d v`` and the wind and gust as forces at the centre of mass (the mean
+  ``wind_velocity`` as ``C_d w``; a turbulent one is refused). Not applied: sensor
   noise and measurement delay (the controller is handed MuJoCo's state).
 * Contact is MuJoCo's own (its soft constraints at their defaults, not quadjax's spring-damper):
   where the two engines agree (before contact, a test in the slow tier) and where they differ
@@ -247,7 +248,12 @@ class MujocoWorld:
         self._tau = _per(p.motor_time_constant, n)
         self._ratio = _per(p.motor_spin_down_ratio, n)
         self._half = np.asarray(self._env.platform_half_size, float)
-        self._wind = _per(env.wind_force, n, (3,))
+        if np.any(np.asarray(env.turbulence_std) > 0):
+            raise ValueError("MujocoWorld: turbulence_std > 0: the turbulence is not modelled in "
+                             "the MuJoCo world (the mean wind_velocity is); fly it in quadjax's")
+        # the mean wind on the airspeed drag: C_d w, a constant force
+        self._wind = (_per(env.wind_force, n, (3,))
+                      + self._drag[:, None] * _per(env.wind_velocity, n, (3,)))
         self._gust = (_per(env.gust_force, n, (3,)), _per(env.gust_start, n),
                       _per(env.gust_duration, n))
         body = mujoco.mjtObj.mjOBJ_BODY
