@@ -22,10 +22,12 @@ Coordination (docs/fleet.md):
   its slot ``i * slot_gap`` and then descends at ``transfer_speed`` (landing); on take-off it
   leaves its pad for its station at its slot, its reference moving at ``transfer_speed``.
 
-Plant side: the thesis' ground effect over the deck for each vehicle, and a simple downwash model
-(off by default, ``downwash_gain``): a vehicle below another within ``downwash_radius`` of its
-axis and ``downwash_length`` under it is pushed down by ``gain x weight_j x (1 - (rho / r)^2)
-(1 - dz / L)`` (world frame, held over the control step; zero outside the cylinder). Two vehicles closer than
+Plant side: the thesis' ground effect over the deck for each vehicle, and a downwash model of
+its own geometry (off by default, ``downwash_gain``; 1: the model as derived): the wake of a
+vehicle above, by momentum theory and a round turbulent jet (:func:`wake_velocity`), pushes a
+vehicle below by ``gain rho_air A u^2`` (world frame, held over the control step); the
+constraint's cylinder (``downwash_radius``, ``downwash_length``) is the controllers' rule, not
+the air's. Two vehicles closer than
 ``collision_distance`` have collided (``STATUS.collided``: both frozen where they met); a vehicle
 that crashes, diverges or collides is a status of that vehicle, the others fly on and avoid it.
 
@@ -64,6 +66,7 @@ from .validation import check_finite, check_real_dtype, concrete, fail, is_trace
 
 __all__ = [
     "FleetScenario",
+    "wake_velocity",
     "FLEET_DEFAULTS",
     "FLEET_UNITS",
     "FLEET_OUTCOMES",
@@ -105,7 +108,7 @@ FLEET_DEFAULTS = dict(
     separation_margin=0.05,  # m the NMPCs add (their neighbours' plans are one step old)
     downwash_radius=0.15,  # m: the downwash cylinder's radius
     downwash_length=1.0,  # m: how far below a vehicle its downwash reaches
-    downwash_gain=0.0,  # 0: no downwash force on the plants (the model is off)
+    downwash_gain=0.0,  # 0: no downwash force on the plants (1: the wake model as derived)
     collision_distance=0.1,  # m: centres closer than this have collided
 )
 #: the unit of each fleet setting
@@ -568,18 +571,53 @@ def with_fleet_constraints(fl: FleetScenario, plans, active):
     return eqx.tree_at(lambda s: s.nmpc.constraints, vs, vs.nmpc.constraints + extra)
 
 
+#: kg/m^3: sea-level air (the wake's momentum and its push)
+AIR_DENSITY = 1.225
+#: the half-width's growth per metre of a round turbulent jet (Pope, Turbulent Flows, 2000:
+#: 0.094-0.1): the wake's own geometry, not the constraint's
+WAKE_SPREAD = 0.1
+
+
+def _disc_area(plant):
+    """The four rotor discs' area (m^2), of the shape of ``plant.mass``."""
+    r = plant.rotor_radius
+    r = r[..., None] if jnp.ndim(r) == jnp.ndim(plant.mass) else r  # one radius for four
+    return jnp.sum(jnp.pi * jnp.broadcast_to(r, (*jnp.shape(r)[:-1], 4)) ** 2, axis=-1)
+
+
+def wake_velocity(plant, rho2, dz):
+    """The downward air speed (m/s) of a hovering vehicle's wake (``plant``: its
+    ``QuadParams``) at horizontal distance ``sqrt(rho2)`` from its axis and ``dz > 0`` below it.
+
+    Momentum theory gives the far wake ``u0 = 2 sqrt(T / (2 rho_air A))`` (``T = m g``, ``A`` the
+    four rotor discs) carrying the momentum flux ``T``; below the vehicle the wake is a round
+    turbulent jet with a Gaussian profile ``u = u_c exp(-ln 2 rho^2 / b^2)`` whose half-width
+    grows as ``b = b0 + WAKE_SPREAD dz``, ``b0 = sqrt(A ln 2 / pi)`` (so that its flux
+    ``rho_air u_c^2 pi b^2 / (2 ln 2)`` is ``T``) and ``u_c b = u0 b0`` (the flux kept at every
+    depth). 0 above the vehicle. Differentiable in the positions."""
+    area = _disc_area(plant)
+    u0 = 2.0 * jnp.sqrt(plant.mass * plant.gravity / (2.0 * AIR_DENSITY * area))
+    b0 = jnp.sqrt(area * jnp.log(2.0) / jnp.pi)
+    below = dz > 0
+    b = b0 + WAKE_SPREAD * jnp.where(below, dz, 0.0)
+    u = u0 * b0 / b * jnp.exp(-jnp.log(2.0) * rho2 / b**2)
+    return jnp.where(below, u, 0.0)
+
+
 def _downwash(fl: FleetScenario, x, status):
-    """The downwash force (n, 3) (N, world) on each vehicle from the flying vehicles above it."""
+    """The downwash force (n, 3) (N, world) on each vehicle from the flying vehicles above it:
+    ``downwash_gain x rho_air A_i u^2`` summed over their wakes (:func:`wake_velocity`: the
+    dynamic push of the wake's air on vehicle ``i``'s rotor discs ``A_i``)."""
     vs = fl.vehicles
     p = x[:, LAYOUT.position]
     d = p[None, :, :] - p[:, None, :]  # [i, j] = p_j - p_i
     rho2 = jnp.sum(d[..., 0:2] ** 2, axis=-1)
     dz = d[..., 2]
-    r, L = fl.downwash_radius, fl.downwash_length
-    weight = vs.plant.mass * vs.plant.gravity
-    shape = jnp.maximum(1.0 - rho2 / r**2, 0.0) * jnp.clip(1.0 - dz / L, 0.0, 1.0)
+    source = jax.tree.map(lambda a: a[None] if jnp.ndim(a) else a, vs.plant)  # j along axis 1
+    u = wake_velocity(source, rho2, dz)
+    area = _disc_area(vs.plant)
     above = (dz > 0) & (status == STATUS.flying)[None, :] & ~jnp.eye(fl.size, dtype=bool)
-    push = fl.downwash_gain * jnp.sum(jnp.where(above, shape * weight[None, :], 0.0), axis=1)
+    push = fl.downwash_gain * AIR_DENSITY * area * jnp.sum(jnp.where(above, u**2, 0.0), axis=1)
     push = jnp.where(jnp.isfinite(push), push, 0.0)
     return jnp.zeros_like(p).at[:, 2].set(-push)
 

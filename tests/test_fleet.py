@@ -168,16 +168,37 @@ def test_schedule_holds_then_descends_and_takeoff_ramps_to_the_station():
         vehicle_targets(up, 0.0)), atol=1e-15)  # the take-off starts on the pads
 
 
-def test_downwash_force_against_its_formula():
+def test_the_wake_keeps_its_momentum_and_pushes_where_the_rule_allows():
+    """The downwash is the air's, not the constraint's: the wake of a hovering vehicle carries
+    its weight as momentum flux at every depth (quadrature of rho u^2 over the plane against
+    m g, momentum theory), and the push on a vehicle below is gain rho A u^2 (hand formula),
+    also outside the constraint's cylinder (1.5 m below, where the rule allows a vehicle)."""
+    from quadjax.fleets import AIR_DENSITY, wake_velocity
+
+    weight = float(PARAMS.mass * PARAMS.gravity)
+    rho = np.linspace(0.0, 1.5, 30001)
+    for dz in (1e-6, 0.2, 0.7, 1.5):
+        u = np.asarray(wake_velocity(PARAMS, jnp.asarray(rho**2), jnp.asarray(dz)))
+        flux = AIR_DENSITY * np.trapezoid(u**2 * 2 * np.pi * rho, rho)
+        np.testing.assert_allclose(flux, weight, rtol=1e-6)
+    assert float(wake_velocity(PARAMS, 0.0, -0.1)) == 0.0  # nothing above the vehicle
+
     fl = qj.fleet("landing_l1_ge", n=3, downwash_gain=0.3)
-    x = jnp.stack([qj.hover_state(p) for p in ((0.0, 0.0, 1.0), (0.05, 0.0, 1.4),
+    x = jnp.stack([qj.hover_state(p) for p in ((0.0, 0.0, 1.0), (0.05, 0.0, 2.5),
                                                 (2.0, 0.0, 1.2))])
     status = jax.vmap(lambda _: qj.STATUS.flying)(jnp.arange(3))
     f = np.asarray(_downwash(fl, x, status))
-    weight = float(PARAMS.mass * PARAMS.gravity)
-    expected = 0.3 * weight * (1 - 0.05**2 / 0.15**2) * (1 - 0.4 / 1.0)
-    np.testing.assert_allclose(f[0], [0.0, 0.0, -expected], rtol=1e-13)
-    np.testing.assert_array_equal(f[1:], 0.0)  # nobody above them (within the cylinder)
+    area = 4 * np.pi * float(np.mean(PARAMS.rotor_radius)) ** 2
+    u0 = 2 * np.sqrt(weight / (2 * AIR_DENSITY * area))
+    b0 = np.sqrt(area * np.log(2) / np.pi)
+    b = b0 + 0.1 * 1.5
+    u = u0 * b0 / b * np.exp(-np.log(2) * 0.05**2 / b**2)
+    expected = 0.3 * AIR_DENSITY * area * u**2
+    assert float(fl.downwash_length) < 1.5  # below the constraint's cylinder: allowed there
+    np.testing.assert_allclose(f[0], [0.0, 0.0, -expected], rtol=1e-12)
+    assert expected > 0.02 * weight
+    np.testing.assert_array_equal(f[1], 0.0)  # nobody above it
+    assert np.max(np.abs(f[2])) < 1e-30  # 1.95 m off the wake's axis: its Gaussian tail
     off = qj.fleet("landing_l1_ge", n=3)
     np.testing.assert_array_equal(np.asarray(_downwash(off, x, status)), 0.0)
 
