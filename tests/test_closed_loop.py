@@ -112,6 +112,7 @@ def test_vmap_equals_single_runs(batch_run):
         _same_run(single, jax.tree.map(lambda a, i=i: a[i], tr), name)
 
 
+@pytest.mark.slow  # two cold compiles; a solve's lane bits stay in the default tier (test_ocp_step)
 def test_every_chapter_5_run_equals_its_lane_in_the_batch():
     """``simulate`` of each chapter-5 scenario and its lane of the batch of all ten (what
     ``reproduce`` runs) give the same trajectory, bit for bit, so a reported nominal number does

@@ -521,6 +521,7 @@ def test_sigkill_then_resume_gives_the_uninterrupted_dataset(tmp_path):
     xr.testing.assert_identical(again, fresh)
 
 
+@pytest.mark.slow  # a subprocess's cold compile; the default tier interrupts a sweep in-process
 def test_ctrl_c_keeps_the_chunk_in_flight_and_exits_130(tmp_path):
     """SIGINT to a running ``quadjax sweep``: the chunk being computed is kept (said so), the
     command ends with one line and exit status 130, no traceback; the rerun resumes to the

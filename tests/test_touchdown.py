@@ -73,6 +73,7 @@ def test_standing_vehicle_sinks_by_its_weight_over_four_springs():
     assert float(flight.touch.pad_error) < 1e-9
 
 
+@pytest.mark.slow  # its own plant program; the default tier keeps standing, riding and drops
 def test_sliding_vehicle_decelerates_at_mu_g():
     plant, env, crash = _world()
     c = _deck(env)
@@ -139,6 +140,7 @@ def test_a_drop_lands_at_the_free_fall_speed_and_a_high_drop_crashes():
         assert abs(float(flight.touch.touchdown_vertical_speed) - expected) <= G * DT
 
 
+@pytest.mark.slow  # its own plant programs; the default tier keeps the drops onto the deck
 def test_a_drop_beside_the_deck_misses_it_and_a_steep_one_tips_over():
     plant, env, crash = _world()
     c = _deck(env)
