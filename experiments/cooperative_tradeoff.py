@@ -22,7 +22,6 @@ speed and the steady altitude error. Writes ``cooperative_tradeoff.md`` / ``.jso
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 
@@ -35,6 +34,7 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from _results import write_results  # noqa: E402
 
 import quadjax as qj  # noqa: E402
 from quadjax.scenarios import stack  # noqa: E402
@@ -124,12 +124,7 @@ def main():
             f"{mm(r['route_lag_at_landing_m'])} | {r['route_lag_end_m']:.2f} | "
             f"{r['top_speed_mps']:.2f} | {r['steady_altitude_error_mm']:.3g} | {r['status']} |")
     lines += ["", f"{time.time() - t0:.0f} s on this machine, compiling included."]
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "cooperative_tradeoff.md"), "w") as f:
-        f.write("\n".join(lines) + "\n")
-    with open(os.path.join(args.out, "cooperative_tradeoff.json"), "w") as f:
-        json.dump(results, f, indent=1)
-    print("\n".join(lines))
+    write_results(args.out, "cooperative_tradeoff", lines, results)
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for arm, marker in (("leader-follower", "s"), ("leader-follower, scripted slow-down", "^"),

@@ -17,7 +17,6 @@ Writes ``delay_mismatch.json`` and ``delay_mismatch.md`` (the table; with ``--r`
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 
@@ -26,6 +25,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
+from _results import write_results  # noqa: E402
 
 import quadjax as qj  # noqa: E402
 from quadjax.scenarios import stack  # noqa: E402
@@ -96,12 +96,7 @@ def main():
             f"{1e3 * m['steady_altitude_error_m']:.3g} | {m['max_tilt_deg']:.3g} |")
     lines.append("")
     lines.append(f"{time.time() - t0:.0f} s on this machine, compiling included.")
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, f"{name}.md"), "w") as f:
-        f.write("\n".join(lines) + "\n")
-    with open(os.path.join(args.out, f"{name}.json"), "w") as f:
-        json.dump(record, f, indent=1)
-    print("\n".join(lines))
+    write_results(args.out, name, lines, record)
 
 
 if __name__ == "__main__":

@@ -15,7 +15,6 @@ Writes ``wind.md`` / ``wind.json`` into ``--out`` (default experiments/results).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 
@@ -24,6 +23,7 @@ import jax
 jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
+from _results import write_results  # noqa: E402
 
 import quadjax as qj  # noqa: E402
 from quadjax.scenarios import stack  # noqa: E402
@@ -96,12 +96,7 @@ def main():
             f"{m['max_tilt_deg']:.3g} | {'yes' if m['settled_5cm'] else '**no**'} | "
             f"{'yes' if m['within_2cm'] else '**no**'} | {m['status']} |")
     lines += ["", f"{time.time() - t0:.0f} s on this machine, compiling included."]
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "wind.md"), "w") as f:
-        f.write("\n".join(lines) + "\n")
-    with open(os.path.join(args.out, "wind.json"), "w") as f:
-        json.dump(record, f, indent=1)
-    print("\n".join(lines))
+    write_results(args.out, "wind", lines, record)
 
 
 if __name__ == "__main__":
