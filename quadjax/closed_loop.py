@@ -40,6 +40,7 @@ from .environment import (
     apply_plant_effects,
     arrival_delay,
     measured_state,
+    measured_ugv,
     ugv_position,
 )
 from .l1 import L1Params, L1State, l1_control, l1_init, l1_predict
@@ -648,7 +649,8 @@ def cooperative_step(sc: Scenario, config: SimConfig, state: LoopState, k):
     the deck the UGV's state reports (its phase, the joint NMPC's reference height above the
     deck, the fade to idle). Returns ``(LoopState, StepOutput)``."""
     v, gp = state.vehicle, state.ugv
-    g = gp[:4]  # the UGV's state, as it reports it; gp[4]: its drivetrain's acceleration
+    g_true = gp[:4]  # the UGV's state; gp[4]: its drivetrain's acceleration
+    g = measured_ugv(g_true, k, sc.env)  # what it reports to the joint NMPC
     t = k * sc.ts
     ugv = sc.nmpc.prediction_model.ugv
     height, ms, override = sc.landing_height, state.mission, None
@@ -665,7 +667,7 @@ def cooperative_step(sc: Scenario, config: SimConfig, state: LoopState, k):
     gp_next = ugv_plant_step(gp, w, sc.ts, sc.env, ugv)
     gp_next = jnp.where(jnp.all(jnp.isfinite(gp_next)), gp_next, gp)
     g_next = gp_next[:4]
-    env_k = deck_segment(sc.env, g, g_next, t, sc.ts)
+    env_k = deck_segment(sc.env, g_true, g_next, t, sc.ts)
     p_ref = landing_target(t, env_k, height)
     v_next, (u_l1, u_sat, thrust) = fly_control_step(sc, config, env_k, v, u_mpc, k, override)
     out = StepOutput(v_next.x, p_ref, u_mpc, u_l1, u_sat, thrust, result,

@@ -39,6 +39,7 @@ __all__ = [
     "air_velocity",
     "turbulence",
     "measured_state",
+    "measured_ugv",
     "arrival_delay",
 ]
 
@@ -81,6 +82,7 @@ FAULT_FIELDS = (
     "wind_velocity",
     "turbulence_std",
     "turbulence_length",
+    "ugv_noise_std",
 )
 #: the landing gear's contact with the deck and the ground (:mod:`quadjax.touchdown`; read only
 #: by a touchdown scenario): ``ugv()`` keywords and ``scenario()`` overrides of the same names
@@ -119,6 +121,7 @@ _ENV_SHAPES = {
     "wind_velocity": (..., 3),
     "turbulence_std": (...,),
     "turbulence_length": (...,),
+    "ugv_noise_std": (..., 4),
     "maneuver_time": (...,),
     "brake_decel": (...,),
     "turn_rate": (...,),
@@ -179,7 +182,9 @@ class Environment(eqx.Module):
         NMPC's unicycle: a top speed (0 by default: none) and a drivetrain whose acceleration
         follows the command with a first-order lag (0 by default: at once;
         :func:`quadjax.cooperative.ugv_plant_step`). The leader-follower UGV's scripted motion
-        does not read them.
+        does not read them. ugv_noise_std (4,): the noise (std of ``[X (m), Y (m), psi (rad),
+        s (m/s)]``) on the state the cooperative UGV reports to the joint NMPC
+        (:func:`measured_ugv`; 0 by default).
 
     The landing gear's contact (:mod:`quadjax.touchdown`; only a touchdown scenario's plant reads
     them): contact_stiffness (N/m) and contact_damping (N s/m) of each foot's spring-damper normal
@@ -225,6 +230,7 @@ class Environment(eqx.Module):
     wind_velocity: jax.Array = eqx.field(converter=jnp.asarray, default=(0.0, 0.0, 0.0))
     turbulence_std: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
     turbulence_length: jax.Array = eqx.field(converter=jnp.asarray, default=TURBULENCE_LENGTH)
+    ugv_noise_std: jax.Array = eqx.field(converter=jnp.asarray, default=(0.0, 0.0, 0.0, 0.0))
 
     def __check_init__(self):
         owner = "Environment"
@@ -293,6 +299,7 @@ class Environment(eqx.Module):
             ("ugv_drive_lag", "ugv_drive_lag >= 0 (s; 0: no lag)", lambda a: a >= 0),
             ("turbulence_std", "turbulence_std >= 0 (m/s)", lambda a: a >= 0),
             ("turbulence_length", "turbulence_length > 0 (m)", lambda a: a > 0),
+            ("ugv_noise_std", "every ugv_noise_std >= 0 ([m, m, rad, m/s])", lambda a: a >= 0),
         ):
             check_range(owner, name, getattr(self, name), rule, ok)
 
@@ -324,6 +331,7 @@ def ugv(
     wind_velocity=(0.0, 0.0, 0.0),
     turbulence_std=0.0,
     turbulence_length=None,
+    ugv_noise_std=(0.0, 0.0, 0.0, 0.0),
     contact_stiffness=CONTACT_DEFAULTS["contact_stiffness"],
     contact_damping=CONTACT_DEFAULTS["contact_damping"],
     friction=CONTACT_DEFAULTS["friction"],
@@ -383,6 +391,7 @@ def ugv(
         ("turbulence_std", turbulence_std, ()),
         ("turbulence_length", TURBULENCE_LENGTH if turbulence_length is None
          else turbulence_length, ()),
+        ("ugv_noise_std", ugv_noise_std, (4,)),
         ("contact_stiffness", contact_stiffness, ()),
         ("contact_damping", contact_damping, ()),
         ("friction", friction, ()),
@@ -577,6 +586,21 @@ def _rotation_quat(delta):
     half_sinc = jnp.where(turned, jnp.sin(angle / 2) / angle, 0.5)
     w = jnp.where(turned, jnp.cos(angle / 2), 1.0)
     return jnp.concatenate([w[None], half_sinc * delta])
+
+
+#: the UGV's report's noise draws from ``fold_in(key(noise_seed), _UGV_NOISE_STREAM)``
+_UGV_NOISE_STREAM = 0x0C0A
+
+
+def measured_ugv(g, index, env: Environment):
+    """The state (4,) ``[X, Y, psi, s]`` the cooperative UGV reports at control step ``index``:
+    its true ``g`` plus Gaussian noise of std ``env.ugv_noise_std`` from a stream of
+    ``noise_seed``'s own (independent of the quadrotor's). ``g`` itself, to the bit, without
+    noise."""
+    key = jax.random.key(env.noise_seed.astype(jnp.uint32))
+    key = jax.random.fold_in(jax.random.fold_in(key, _UGV_NOISE_STREAM), index)
+    noisy = g + env.ugv_noise_std * jax.random.normal(key, (4,), g.dtype)
+    return jnp.where(env.ugv_noise_std > 0, noisy, g)
 
 
 def measured_state(x, index, env: Environment):

@@ -131,6 +131,9 @@ SETTINGS = {
                               "turbulence_std >= 0 (m/s)", _GE0),
     "turbulence_length": Setting(5.0, "m", "the turbulence's length scale", (),
                                  "turbulence_length > 0 (m)", _GT0),
+    "ugv_noise_std": Setting((0.0, 0.0, 0.0, 0.0), "m, m, rad, m/s", "noise on the state the "
+                             "cooperative UGV reports [X, Y, psi, s]", (4,),
+                             "every ugv_noise_std >= 0 ([m, m, rad, m/s])", _GE0),
     "gust_start": Setting(0.0, "s", "the gust's start", (), "gust_start >= 0 (s)", _GE0),
     "gust_duration": Setting(0.0, "s", "the gust's duration", (), "gust_duration >= 0 (s)",
                              _GE0),

@@ -230,3 +230,24 @@ def test_the_ugv_plant_lags_and_tops_out_unlike_its_model():
     assert np.min(plain[:, 3]) >= 0.5 and plain[-1, 3] > 1.0  # the model's has no top speed
     with pytest.raises(ValueError, match="ugv_drive_lag >= 0"):
         qj.scenario("landing_l1_ge", cooperative=True, ugv_drive_lag=-0.1)
+
+
+def test_the_ugv_reports_its_state_with_its_own_noise():
+    """``measured_ugv``: the true state to the bit without noise; with it, per component the
+    std asked for (sample statistics over many control steps), independent of the quadrotor's
+    noise stream, and a negative std refused."""
+    import jax
+    import numpy as np
+
+    from quadjax.environment import measured_ugv
+
+    g = jnp.array([1.0, -2.0, 0.3, 0.5])
+    still = qj.ugv(qj.crazyflie())
+    np.testing.assert_array_equal(np.asarray(measured_ugv(g, 7, still)), np.asarray(g))
+    std = np.array([0.02, 0.01, 0.005, 0.03])
+    env = qj.ugv(qj.crazyflie(), ugv_noise_std=tuple(std), noise_seed=4)
+    ys = np.asarray(jax.vmap(lambda k: measured_ugv(g, k, env))(jnp.arange(20000)))
+    np.testing.assert_allclose(ys.std(0), std, rtol=0.03)
+    np.testing.assert_allclose(ys.mean(0), np.asarray(g), atol=4 * std.max() / np.sqrt(20000))
+    with pytest.raises(ValueError, match="ugv_noise_std"):
+        qj.scenario("landing_l1_ge", cooperative=True, ugv_noise_std=(0.0, 0.0, -1.0, 0.0))
