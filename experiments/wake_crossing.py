@@ -1,5 +1,6 @@
 """The wake model where a fleet flies: the crossing pair of tests/test_fleet.py with the plant's
-downwash on (gain 1) and off, prioritised and uncoordinated (docs/fleet.md, "Downwash").
+downwash on (gain 1) and off, prioritised and uncoordinated (docs/fleet.md, "Downwash"), and
+how many steps each vehicle's solve ended with its constraint rows unmet.
 
     python experiments/wake_crossing.py
 """
@@ -41,14 +42,17 @@ def main():
         for gain in (0.0, 1.0):
             fl = qj.fleet("landing_l1_ge", n=2, scheme=scheme, downwash_gain=gain, **CROSSING)
             tr = qj.simulate_fleet(fl, CFG)
+            m = qj.fleets.fleet_metrics(tr, fl)
             res[gain] = (np.asarray(tr.x),
-                         [qj.STATUS.names[int(s)] for s in np.asarray(tr.status)[:, -1]])
-        (xa, sa), (xb, sb) = res[0.0], res[1.0]
+                         [qj.STATUS.names[int(s)] for s in np.asarray(tr.status)[:, -1]],
+                         np.asarray(m["rows_unmet_steps"]).tolist())
+        (xa, sa, ua), (xb, sb, ub) = res[0.0], res[1.0]
         d0 = np.linalg.norm(xa[0, :, :3] - xa[1, :, :3], axis=-1)
         d1 = np.linalg.norm(xb[0, :, :3] - xb[1, :, :3], axis=-1)
         print(f"{scheme}: max |x(gain 1) - x(gain 0)| = {np.abs(xb - xa).max():.3g} m; largest "
               f"wake push (gain 1) = {push(xb).max() * 1e3:.3g} mN; least distance "
-              f"{d0.min():.3f} / {d1.min():.3f} m; final {sa} / {sb}")
+              f"{d0.min():.3f} / {d1.min():.3f} m; final {sa} / {sb}; steps with the rows "
+              f"unmet per vehicle {ua} / {ub} of {CFG.steps}")
 
 
 if __name__ == "__main__":

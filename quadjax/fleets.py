@@ -60,6 +60,7 @@ from .controller import ControllerState, control_period, controller_state
 from .dynamics import LAYOUT, position
 from .environment import ugv_position
 from .metrics import SETTLE_RADIUS_M, run_metrics
+from .mpc import RESULTS
 from .plant import STATUS, status_codes
 from .reference import landing_target
 from .validation import check_finite, check_real_dtype, concrete, fail, is_traced
@@ -787,7 +788,10 @@ def fleet_metrics(tr: Trajectory, fl: FleetScenario) -> dict:
     """Metrics of one fleet run (pure ``jax.numpy``; vmap it over a batch of fleets).
 
     Per vehicle (n,): every :func:`quadjax.run_metrics` entry, with ``target_error_m`` the final
-    distance to its pad (landing, ``landing_height`` above it) or its station (take-off).
+    distance to its pad (landing, ``landing_height`` above it) or its station (take-off), and
+    ``rows_unmet_steps`` the steps whose solve ended with its constraint rows not met
+    (``RESULTS.constraints_violated`` or ``infeasible``: the separation bound's ``eps`` was not
+    0 there, docs/fleet.md).
     Fleet: ``min_distance_m`` the least distance between two vehicles over the run;
     ``min_distance_time_s`` when; ``collisions`` the vehicles that collided; ``lost`` the
     vehicles that crashed, diverged or collided; ``all_settled_time_s`` the time from which
@@ -822,9 +826,13 @@ def fleet_metrics(tr: Trajectory, fl: FleetScenario) -> dict:
     outcome = jnp.where(
         jnp.any(lost), 3, jnp.where(too_close, 2, jnp.where(all_settled, 0, 1))
     ).astype(jnp.int32)
+    # the steps whose solve ended with its inequality rows (separation, downwash) not met
+    unmet = jnp.isin(tr.solver_result, jnp.asarray([RESULTS.constraints_violated._value,
+                                                    RESULTS.infeasible._value]))
     return dict(
         per,
         target_error_m=error,
+        rows_unmet_steps=jnp.sum(unmet, axis=-1).astype(jnp.int32),
         min_distance_m=closest[k_min],
         min_distance_time_s=tr.t[0, k_min],
         collisions=jnp.sum(collided).astype(jnp.int32),

@@ -265,6 +265,14 @@ def test_crossing_paths_keep_the_separation(crossing):
     x = np.asarray(tr.x)
     assert x[0, 0, 1] > 0.5 and x[0, -1, 1] < 0.0
     assert x[1, 0, 1] < -0.5
+    # steps with the rows unmet, per vehicle: the first in the order has no rows (it yields to
+    # nobody), the count is the solver results' (a numpy count of the two codes)
+    from quadjax.mpc import RESULTS
+
+    codes = np.asarray(tr.solver_result)
+    unmet = np.isin(codes, [RESULTS.constraints_violated._value, RESULTS.infeasible._value])
+    np.testing.assert_array_equal(np.asarray(m["rows_unmet_steps"]), unmet.sum(axis=1))
+    assert int(m["rows_unmet_steps"][0]) == 0
 
 
 def test_without_coordination_the_same_pair_collides(crossing):
