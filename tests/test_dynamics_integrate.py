@@ -328,6 +328,7 @@ def _central_difference(f, x0, rel_step=1e-5):
     return (float(f(x0 + h)) - float(f(x0 - h))) / (2 * h)
 
 
+@pytest.mark.slow  # ~13 s; the default tier keeps the L1's and the tuning's gradient checks
 def test_grad_plant_rollout_wrt_mass_and_rho():
     m0, rho0 = M, 8.6
     g_mass, g_rho = (float(g) for g in grad_final_altitude(jnp.asarray(m0), jnp.asarray(rho0)))

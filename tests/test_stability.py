@@ -79,6 +79,7 @@ def test_the_real_closed_loop_follows_the_linearised_one(tau):
     np.testing.assert_allclose(dev, lin, rtol=0, atol=2e-3 * scale)
 
 
+@pytest.mark.slow  # ~18 s of linearisations; the default tier keeps the cutoff rule's test
 def test_an_l1_that_tracks_the_known_lag_leaves_the_nmpc_spectrum_alone():
     """With the predictor driven by the lagged thrust the L1 cannot feed back through the lag:
     the loop's spectral radius is the NMPC alone's, whatever the cutoff, while the thesis' L1
