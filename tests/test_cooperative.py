@@ -216,8 +216,10 @@ def test_the_ugv_plant_lags_and_tops_out_unlike_its_model():
         return np.asarray(jax.lax.scan(body, g0, None, length=n)[1])
 
     plain = run(qj.ugv(params))
-    ref = np.asarray(model.step(g0[:4], w, ts))  # (op by op: within an ulp of the compiled scan)
-    np.testing.assert_allclose(plain[0, :4], ref, rtol=1e-15, atol=0)
+    # op by op against the compiled scan: a few ulp apart where XLA fuses multiply-adds, which
+    # depends on the CPU
+    ref = np.asarray(model.step(g0[:4], w, ts))
+    np.testing.assert_allclose(plain[0, :4], ref, rtol=1e-13, atol=0)
     lagged = run(qj.ugv(params, ugv_drive_lag=tau))
     t = ts * np.arange(1, 151)
     # RK4 over a period is Simpson's rule on the closed-form acceleration (h^5 / 2880 a step)
