@@ -545,3 +545,20 @@ def test_empty_and_unusable_out_and_a_short_position_are_one_line(tmp_path, caps
             assert cli.main([command, str(config), "--out", str(tmp_path / "o")]) == 2
             line = _error_line(capsys, command)
             assert words in line and str(config) in line
+
+
+def test_kernels_builds_what_the_solver_would_and_refuses_an_unknown_model(capsys):
+    """``quadjax kernels``: the stock kernels and the Riccati sweep ready (built here or found in
+    the cache), one line per library and a total; an unknown prediction model or a job count
+    below 1 is one line, status 2, before anything builds."""
+    from quadjax.mpc import native
+
+    assert cli.main(["kernels", "--predictions", "stock", "--jobs", "1"]) == (
+        0 if native.available() else 1)
+    err = capsys.readouterr().err
+    assert "riccati sweep, float64" in err and "stock (QuadrotorModel), float64" in err
+    assert "2 of 2 ready" in err or not native.available()
+    assert cli.main(["kernels", "--predictions", "nope"]) == 2
+    assert "nope" in _error_line(capsys, "kernels")
+    assert cli.main(["kernels", "--jobs", "0"]) == 2
+    assert "--jobs" in _error_line(capsys, "kernels")

@@ -246,13 +246,10 @@ def test_each_vehicle_starts_towards_its_own_reference(mission):
 
 @pytest.fixture(scope="module")
 def crossing():
-    """The crossing pair with the prioritised scheme and without coordination (one batch
-    program per scheme)."""
-    out = {}
-    for scheme in ("priority", "none"):
-        fl = qj.fleet("landing_l1_ge", n=2, scheme=scheme, **CROSSING)
-        out[scheme] = (fl, qj.simulate_fleet(fl, SHORT))
-    return out
+    """The crossing pair with the prioritised scheme (the uncoordinated pair, its own program,
+    is run by its test in the slow tier)."""
+    fl = qj.fleet("landing_l1_ge", n=2, scheme="priority", **CROSSING)
+    return {"priority": (fl, qj.simulate_fleet(fl, SHORT))}
 
 
 def test_crossing_paths_keep_the_separation(crossing):
@@ -275,8 +272,10 @@ def test_crossing_paths_keep_the_separation(crossing):
     assert int(m["rows_unmet_steps"][0]) == 0
 
 
-def test_without_coordination_the_same_pair_collides(crossing):
-    fl, tr = crossing["none"]
+@pytest.mark.slow  # ~30 s: the fleet loop without constraints is one more cold compile
+def test_without_coordination_the_same_pair_collides():
+    fl = qj.fleet("landing_l1_ge", n=2, scheme="none", **CROSSING)
+    tr = qj.simulate_fleet(fl, SHORT)
     m = qj.fleet_metrics(tr, fl)
     assert float(m["min_distance_m"]) < float(fl.collision_distance)
     collided = qj.STATUS.names.index("collided")

@@ -281,6 +281,44 @@ def test_a_library_compiled_with_contraction_is_refused(tmp_path):
         native.check_contract(lib, so)
 
 
+def test_a_library_another_process_is_building_is_waited_for_not_compiled_again(tmp_path,
+                                                                                monkeypatch):
+    """Two users of one library at once (test workers, sweep workers; here two threads, each with
+    its own open file, which ``flock`` keeps apart as it does processes): the second waits on
+    the first's build lock, finds its file and compiles nothing; the compiler ran once."""
+    import threading
+    import time
+
+    monkeypatch.setenv("QUADJAX_NATIVE_CACHE", str(tmp_path))
+    builds = []
+
+    def fake_build(self, path):
+        builds.append(path.name)
+        time.sleep(0.5)  # the compiler at work while the other thread arrives
+        path.write_bytes(b"not a library")
+
+    monkeypatch.setattr(native.NativeLibrary, "_build", fake_build)
+    src = tmp_path / "k.cc"
+    src.write_text("// a kernel\n")
+    libs = [native.NativeLibrary("probe", [src], {}) for _ in range(2)]  # two processes' own
+    waited = len(native._WAITED)
+    reasons = [None, None]
+
+    def use(i):
+        time.sleep(0.1 * i)
+        reasons[i] = libs[i].unavailable_reason()
+
+    threads = [threading.Thread(target=use, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert builds == [libs[0].library_path().name]
+    assert [name for name, _ in native._WAITED[waited:]] == builds
+    # both then tried to load the same (fake) file: the one error, not a second build
+    assert all(r is not None and r.startswith("OSError") for r in reasons), reasons
+
+
 def _other_build(tmp_path, solves):
     """This build's outputs of ``tests/_cross_build.py`` and those of the kernels built for the
     instruction-set baseline (x86-64: SSE2, no AVX, no FMA; aarch64: armv8-a) in a second

@@ -24,6 +24,7 @@ computes what ``ddp.riccati_sweep`` computes (to round-off) and is used by the s
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import hashlib
@@ -32,6 +33,7 @@ import platform
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import jax
@@ -156,6 +158,37 @@ def check_contract(lib, path) -> None:
         )
 
 
+@contextlib.contextmanager
+def _build_lock(path: Path):
+    """Hold ``path``'s build lock (an exclusive ``flock`` on ``path.lock``): of several processes
+    that need the same library at once (test workers, Dask workers, a CLI next to a notebook),
+    one compiles and the others wait for its file instead of compiling it again. Without
+    ``fcntl`` (Windows) no lock: each builds, and the atomic rename keeps the file whole."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(path.name + ".lock"), "a") as f:
+        t0 = time.monotonic()
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            print(f"quadjax: waiting for another process building {path.name}",
+                  file=sys.stderr, flush=True)
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+            _WAITED.append((path.name, time.monotonic() - t0))
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+#: ``(library file, seconds)`` of each wait for another process's build (for tests)
+_WAITED: list = []
+
+
 class NativeLibrary:
     """A set of C++ XLA FFI handlers built into one shared library on first use, then registered.
 
@@ -230,7 +263,9 @@ class NativeLibrary:
                     raise RuntimeError("disabled by QUADJAX_NATIVE=0")
                 path = self.library_path()
                 if not path.exists():
-                    self._build(path)
+                    with _build_lock(path):  # another process may be building it now
+                        if not path.exists():
+                            self._build(path)
                 lib = ctypes.cdll.LoadLibrary(str(path))
                 check_contract(lib, path)
                 for target, symbol in self.targets.items():
