@@ -13,7 +13,7 @@ from .dynamics import LAYOUT
 from .model import QuadrotorModel
 from .ocp import CostWeights, SolverConfig, shift_guess, solve_core, zero_multipliers
 from .params import QuadParams, hover_thrust
-from .reference import estimate_velocity, extrapolate_reference
+from .reference import estimate_velocity, extrapolate_reference, lead_reference
 from .validation import (
     check_finite,
     check_float_dtype,
@@ -61,6 +61,10 @@ class NMPCParams(eqx.Module):
     thesis' model, or a subclass); its numbers are the ``QuadParams`` passed next to it.
     constraints: a tuple of :class:`quadjax.constraints.Constraint` imposed on the predicted
     trajectory (none by default: the thesis' NMPC); their numbers are leaves (vmap, sweep).
+    reference_lead (s): the age the controller assumes its reference's report has (the UGV's
+    report reaching it late, ``Environment.ugv_delay``): the target now is the report moved on
+    by the estimated reference velocity over that age, and (4.2.14) extrapolates from there
+    (0 by default: the thesis' controller, the report taken as the present).
     """
 
     q_far: jax.Array
@@ -70,6 +74,7 @@ class NMPCParams(eqx.Module):
     terminal_scale: jax.Array
     prediction_model: QuadrotorModel = QuadrotorModel()
     constraints: tuple = ()
+    reference_lead: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
 
     def __check_init__(self):
         if not isinstance(self.prediction_model, QuadrotorModel):
@@ -89,6 +94,10 @@ class NMPCParams(eqx.Module):
             check_finite("NMPCParams", name, a)
             if name != "u_ref":
                 check_range("NMPCParams", name, a, f"{name} >= 0", lambda c: c >= 0)
+        check_float_dtype("NMPCParams", "reference_lead", self.reference_lead)
+        check_finite("NMPCParams", "reference_lead", self.reference_lead)
+        check_range("NMPCParams", "reference_lead", self.reference_lead,
+                    "reference_lead >= 0 (s)", lambda c: c >= 0)
 
 
 def nmpc_params(
@@ -101,6 +110,7 @@ def nmpc_params(
     terminal_scale=1.0,
     prediction_model: QuadrotorModel | None = None,
     constraints=(),
+    reference_lead=0.0,
 ) -> NMPCParams:
     """Table 5.2 weights with the choices the thesis leaves open (see docs/model_notes.md).
 
@@ -111,7 +121,7 @@ def nmpc_params(
     states (the rotor thrusts are then free to move, only their commands pay ``r``); pass
     ``state_dim`` weights to weigh them. ``constraints``: :class:`quadjax.constraints.Constraint`
     values (e.g. ``(qj.constraints.tilt_limit(10.0),)``), met by the solver's augmented
-    Lagrangian, one multiplier update per control step in RTI mode.
+    Lagrangian, one multiplier update per control step in RTI mode (``SolverConfig.al_rti_iters``).
 
     Args:
       vehicle: the controller's ``QuadParams`` (its hover thrust is ``u_ref = "hover"``).
@@ -122,6 +132,7 @@ def nmpc_params(
       terminal_scale: weight of the terminal node relative to a stage.
       prediction_model: the NMPC's model (default: the stock ``QuadrotorModel``).
       constraints: a tuple of ``quadjax.constraints.Constraint``.
+      reference_lead: the age (s, >= 0) the controller assumes its reference's report has.
 
     Returns:
       NMPCParams: the controller's weights and prediction model.
@@ -145,6 +156,7 @@ def nmpc_params(
         terminal_scale=to_float(own, "terminal_scale", terminal_scale, ()),
         prediction_model=prediction_model,
         constraints=check_constraints(own, constraints),
+        reference_lead=to_float(own, "reference_lead", reference_lead, ()),
     )
 
 
@@ -292,8 +304,9 @@ def nmpc_step(
     """
     N = config.horizon
     v_hat = estimate_velocity(p_ref, state.p_ref_prev, ts)
-    xref = extrapolate_reference(p_ref, v_hat, ts, N)
-    q = blend_weights(x[LAYOUT.position] - p_ref, params)
+    p_now = lead_reference(p_ref, v_hat, params.reference_lead)  # a late report led to now
+    xref = extrapolate_reference(p_now, v_hat, ts, N)
+    q = blend_weights(x[LAYOUT.position] - p_now, params)
     weights = CostWeights(q, params.r, params.terminal_scale * q, params.u_ref)
     xref = extend_reference(xref.astype(x.dtype), params)
     sol, shifted = nmpc_solve(state, _augment(x, state), xref, weights, params, vehicle, ts, config)

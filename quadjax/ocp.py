@@ -122,7 +122,8 @@ class SolverConfig(eqx.Module):
     The inequality constraints (``solve_ocp(..., constraints=...)``; none by default, and then
     none of these options is read) are met by an augmented Lagrangian around this solver
     (:class:`quadjax.mpc.AugmentedLagrangian`): al_iters multiplier updates in ``"converge"`` mode
-    (one per call in ``"rti"`` mode), the penalty starting at al_penalty and growing by
+    (al_rti_iters per call in ``"rti"`` mode, 1 by default; a call stops early once the rows are
+    met, each update one more real-time iteration), the penalty starting at al_penalty and growing by
     al_penalty_factor (to al_penalty_max) when the feasibility / complementarity measure did not
     fall below al_decrease times its last value; constraint_tol is that measure's tolerance (in
     the constraints' units). In a closed loop of real-time iterations the penalty stays at
@@ -164,6 +165,8 @@ class SolverConfig(eqx.Module):
                            low=1)
     al_penalty: float = option(10.0, "initial augmented-Lagrangian penalty", low=0.0,
                                low_open=True)
+    al_rti_iters: int = option(1, "multiplier updates per call in 'rti' mode (each one more "
+                               "real-time iteration; stops once the rows are met)", low=1)
     al_rti_penalty: float = option(1e6, "the penalty of a constrained real-time iteration",
                                    low=0.0, low_open=True)
     al_penalty_factor: float = option(10.0, "penalty growth when the violation did not fall",
@@ -268,9 +271,11 @@ class SolverConfig(eqx.Module):
         """The augmented-Lagrangian solver of constrained problems around :meth:`solver`."""
         return AugmentedLagrangian(
             inner=self.solver(),
-            outer_iters=1 if self.mode == "rti" else self.al_iters,
+            outer_iters=self.al_rti_iters if self.mode == "rti" else self.al_iters,
             penalty_init=self.al_penalty,
-            penalty_factor=self.al_penalty_factor,
+            # a real-time iteration's penalty stays where the loop put it (al_rti_penalty): its
+            # multipliers, carried from call to call, do the converging
+            penalty_factor=1.0 if self.mode == "rti" else self.al_penalty_factor,
             penalty_max=self.al_penalty_max,
             decrease=self.al_decrease,
             ctol=self.constraint_tol,

@@ -145,6 +145,32 @@ def test_infeasible_lane_reported_and_isolated():
     assert float(batch.x[1, -1, 0]) >= 1.2 - 1e-6
 
 
+def test_real_time_multiplier_updates_meet_the_rows_and_stop_once_met():
+    """``SolverConfig.al_rti_iters``: a real-time call makes that many multiplier updates (each
+    one Gauss-Newton iteration, the penalty held); from the unconstrained plan of the double
+    integrator (speed cap violated by 0.1 m/s), 30 updates leave < 1 % of one update's
+    violation; from a plan that meets the rows, the call stops after the first update."""
+    from quadjax.ocp import SolverConfig
+
+    cfg = SolverConfig(mode="rti", al_rti_iters=30, al_rti_penalty=1e4)
+    al = cfg.al_solver()
+    assert (al.outer_iters, al.penalty_factor, al.inner.max_iters) == (30, 1.0, 1)
+    assert SolverConfig().al_solver().penalty_factor == 10.0  # converge mode: the growth rule
+    assert SolverConfig(mode="rti").al_solver().outer_iters == 1  # the default: one update
+    u_free = solve(DI, BoxDDP(), jnp.zeros((N_DI, 1))).u
+
+    def rti(k, u):
+        al = AugmentedLagrangian(inner=BoxDDP(rti=True, max_iters=1), outer_iters=k,
+                                 penalty_init=1e4, penalty_factor=1.0)
+        return jax.jit(lambda u: solve_constrained(DI, _speed_cap(0.3), al, u).solution)(u)
+
+    one, many = rti(1, u_free), rti(30, u_free)
+    v1, v30 = float(one.stats.max_violation), float(many.stats.max_violation)
+    assert v1 > 0.05 and v30 < 0.01 * v1, (v1, v30)
+    met = rti(30, _solve_di(0.3).solution.u)  # the constrained optimum: rows met at once
+    assert int(met.stats.outer_iterations) == 1 and met.result == RESULTS.successful
+
+
 def test_al_options_validate():
     with pytest.raises(ValueError, match="AugmentedLagrangian.outer_iters"):
         AugmentedLagrangian(outer_iters=0)
