@@ -41,6 +41,7 @@ from .environment import (
     arrival_delay,
     measured_state,
     measured_ugv,
+    reported_time,
     ugv_position,
 )
 from .l1 import L1Params, L1State, l1_control, l1_init, l1_predict
@@ -313,12 +314,17 @@ class LoopState(eqx.Module):
     the controller's memory ``nmpc`` (:class:`quadjax.nmpc.NMPCState`) and, of a cooperative
     run, the UGV plant's state ``ugv`` (5,) ``[X, Y, psi, s, a]`` (its drivetrain's acceleration
     last; :func:`quadjax.cooperative.ugv_plant_step`; ``None`` otherwise) and, of a
-    touchdown run, the mission's memory ``mission`` (:class:`quadjax.touchdown.MissionState`)."""
+    touchdown run, the mission's memory ``mission`` (:class:`quadjax.touchdown.MissionState`)
+    and, of a cooperative run whose loop holds a delay (``SimConfig.max_delay > 0``), the UGV's
+    past states ``ugv_past`` (max_delay, 4) (newest first: row ``j`` is the state ``j + 1`` steps
+    ago, the start's before the start), from which its late report is read
+    (``Environment.ugv_delay``)."""
 
     vehicle: VehicleState
     nmpc: NMPCState
     ugv: jax.Array | None = None
     mission: MissionState | None = None
+    ugv_past: jax.Array | None = None
 
 
 class StepOutput(eqx.Module):
@@ -614,9 +620,12 @@ def loop_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref=None, 
     env = sc.env if env is None else env
     if state.mission is not None:
         return _touchdown_step(sc, config, state, k, env, p_ref, pad, go)
-    if p_ref is None:
+    p_seen = p_ref
+    if p_ref is None:  # the target above the deck; the controller's from the UGV's late report
         p_ref = landing_target(k * sc.ts, sc.env, sc.landing_height)
-    u_mpc, nm_next, result = control_step(sc, config, state, k, p_ref)
+        p_seen = landing_target(reported_time(k * sc.ts, sc.env, sc.ts), sc.env,
+                                sc.landing_height)
+    u_mpc, nm_next, result = control_step(sc, config, state, k, p_seen)
     v, (u_l1, u_sat, thrust) = fly_control_step(sc, config, env, state.vehicle, u_mpc, k)
     out = StepOutput(v.x, p_ref, u_mpc, u_l1, u_sat, thrust, result,
                      status_codes(v.flight.status), state.vehicle.y)
@@ -630,7 +639,7 @@ def _touchdown_step(sc: Scenario, config: SimConfig, state: LoopState, k, env, h
     position (its pad's, of a fleet's vehicle), the NMPC towards the mission's reference, the
     mission's own command while settling and down."""
     y = state.vehicle.y
-    deck = ugv_position(k * sc.ts, sc.env)
+    deck = ugv_position(reported_time(k * sc.ts, sc.env, sc.ts), sc.env)  # its report
     deck = deck if pad is None else deck + pad
     ms, p_ref, override = touchdown_command(sc, state.mission, y, k, deck, hover, go)
     u_mpc, nm_next, result = control_step(sc, config, state, k, p_ref)
@@ -650,7 +659,13 @@ def cooperative_step(sc: Scenario, config: SimConfig, state: LoopState, k):
     deck, the fade to idle). Returns ``(LoopState, StepOutput)``."""
     v, gp = state.vehicle, state.ugv
     g_true = gp[:4]  # the UGV's state; gp[4]: its drivetrain's acceleration
-    g = measured_ugv(g_true, k, sc.env)  # what it reports to the joint NMPC
+    past = state.ugv_past
+    g_sent = g_true
+    if past is not None:  # its report of ugv_delay steps ago (clamped to the loop's buffer)
+        d = jnp.clip(sc.env.ugv_delay, 0, past.shape[0]).astype(jnp.int32)
+        g_sent = jnp.where(d > 0, past[jnp.maximum(d - 1, 0)], g_true)
+        past = jnp.concatenate([g_true[None], past[:-1]])
+    g = measured_ugv(g_sent, k, sc.env)  # what reaches the joint NMPC
     t = k * sc.ts
     ugv = sc.nmpc.prediction_model.ugv
     height, ms, override = sc.landing_height, state.mission, None
@@ -673,7 +688,7 @@ def cooperative_step(sc: Scenario, config: SimConfig, state: LoopState, k):
     out = StepOutput(v_next.x, p_ref, u_mpc, u_l1, u_sat, thrust, result,
                      status_codes(v_next.flight.status), v.y, g_next, w,
                      phase=None if ms is None else ms.phase)
-    return LoopState(v_next, nm_next, gp_next, ms), out
+    return LoopState(v_next, nm_next, gp_next, ms, past), out
 
 
 def plant_init(sc: Scenario):
@@ -726,8 +741,13 @@ def loop_init(sc: Scenario, config: SimConfig, p_ref0=None) -> LoopState:
     y0, buf0 = observe(sc, config, sc.x0, buf0, 0)
     mission0 = (None if sc.touchdown is None
                 else mission_init(ugv_position(jnp.zeros((), dtype), sc.env), sc.touchdown))
-    ugv0 = None if sc.ugv0 is None else ugv_plant_init(sc.ugv0)
-    return LoopState(VehicleState(sc.x0, l10, flight0, rotors0, y0, buf0), nm0, ugv0, mission0)
+    ugv0 = past0 = None
+    if sc.ugv0 is not None:
+        ugv0 = ugv_plant_init(sc.ugv0)
+        if config.max_delay > 0:  # before the start the UGV stood at its start
+            past0 = jnp.broadcast_to(sc.ugv0, (config.max_delay, 4)).astype(sc.ugv0.dtype)
+    return LoopState(VehicleState(sc.x0, l10, flight0, rotors0, y0, buf0), nm0, ugv0, mission0,
+                     past0)
 
 
 def trajectory(sc: Scenario, config: SimConfig, outs: StepOutput, last: LoopState,
@@ -977,6 +997,12 @@ def fit_delay(config: SimConfig, scenarios: Scenario) -> SimConfig:
             f"measurement_delay + delay_jitter < config.steps = {config.steps} (shorter than "
             "the run)",
         )
+    ugv_d = None if scenarios.ugv0 is None else concrete(env.ugv_delay)
+    if ugv_d is not None and ugv_d.size:  # the cooperative UGV's late report
+        if int(np.max(ugv_d)) >= config.steps:
+            fail("simulate()", "ugv_delay", int(np.max(ugv_d)),
+                 f"ugv_delay < config.steps = {config.steps} (shorter than the run)")
+        longest = max(longest, int(np.max(ugv_d)))
     assumed = None if scenarios.assumed_delay is None else concrete(scenarios.assumed_delay)
     ts = concrete(scenarios.ts)
     if assumed is not None and ts is not None and assumed.size:

@@ -40,6 +40,7 @@ __all__ = [
     "turbulence",
     "measured_state",
     "measured_ugv",
+    "reported_time",
     "arrival_delay",
 ]
 
@@ -83,6 +84,7 @@ FAULT_FIELDS = (
     "turbulence_std",
     "turbulence_length",
     "ugv_noise_std",
+    "ugv_delay",
 )
 #: the landing gear's contact with the deck and the ground (:mod:`quadjax.touchdown`; read only
 #: by a touchdown scenario): ``ugv()`` keywords and ``scenario()`` overrides of the same names
@@ -122,6 +124,7 @@ _ENV_SHAPES = {
     "turbulence_std": (...,),
     "turbulence_length": (...,),
     "ugv_noise_std": (..., 4),
+    "ugv_delay": (...,),
     "maneuver_time": (...,),
     "brake_decel": (...,),
     "turn_rate": (...,),
@@ -184,7 +187,12 @@ class Environment(eqx.Module):
         :func:`quadjax.cooperative.ugv_plant_step`). The leader-follower UGV's scripted motion
         does not read them. ugv_noise_std (4,): the noise (std of ``[X (m), Y (m), psi (rad),
         s (m/s)]``) on the state the cooperative UGV reports to the joint NMPC
-        (:func:`measured_ugv`; 0 by default).
+        (:func:`measured_ugv`; 0 by default). ugv_delay: an integer (held as a float) number of
+        control steps by which the UGV's report reaches the controller late: the deck's position
+        the leader-follower controller and the touchdown mission read is the deck's of
+        ``ugv_delay`` steps ago (:func:`reported_time`), the cooperative UGV's state the joint NMPC
+        reads is its state of ``ugv_delay`` steps ago (its start before the start; 0 by default;
+        ``SimConfig.max_delay`` holds it).
 
     The landing gear's contact (:mod:`quadjax.touchdown`; only a touchdown scenario's plant reads
     them): contact_stiffness (N/m) and contact_damping (N s/m) of each foot's spring-damper normal
@@ -231,6 +239,7 @@ class Environment(eqx.Module):
     turbulence_std: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
     turbulence_length: jax.Array = eqx.field(converter=jnp.asarray, default=TURBULENCE_LENGTH)
     ugv_noise_std: jax.Array = eqx.field(converter=jnp.asarray, default=(0.0, 0.0, 0.0, 0.0))
+    ugv_delay: jax.Array = eqx.field(converter=jnp.asarray, default=0.0)
 
     def __check_init__(self):
         owner = "Environment"
@@ -300,6 +309,11 @@ class Environment(eqx.Module):
             ("turbulence_std", "turbulence_std >= 0 (m/s)", lambda a: a >= 0),
             ("turbulence_length", "turbulence_length > 0 (m)", lambda a: a > 0),
             ("ugv_noise_std", "every ugv_noise_std >= 0 ([m, m, rad, m/s])", lambda a: a >= 0),
+            (
+                "ugv_delay",
+                "ugv_delay an integer >= 0 (control steps, held as a float)",
+                lambda a: (a >= 0) & (a == np.round(a)),
+            ),
         ):
             check_range(owner, name, getattr(self, name), rule, ok)
 
@@ -332,6 +346,7 @@ def ugv(
     turbulence_std=0.0,
     turbulence_length=None,
     ugv_noise_std=(0.0, 0.0, 0.0, 0.0),
+    ugv_delay=0,
     contact_stiffness=CONTACT_DEFAULTS["contact_stiffness"],
     contact_damping=CONTACT_DEFAULTS["contact_damping"],
     friction=CONTACT_DEFAULTS["friction"],
@@ -392,6 +407,7 @@ def ugv(
         ("turbulence_length", TURBULENCE_LENGTH if turbulence_length is None
          else turbulence_length, ()),
         ("ugv_noise_std", ugv_noise_std, (4,)),
+        ("ugv_delay", ugv_delay, ()),
         ("contact_stiffness", contact_stiffness, ()),
         ("contact_damping", contact_damping, ()),
         ("friction", friction, ()),
@@ -590,6 +606,13 @@ def _rotation_quat(delta):
 
 #: the UGV's report's noise draws from ``fold_in(key(noise_seed), _UGV_NOISE_STREAM)``
 _UGV_NOISE_STREAM = 0x0C0A
+
+
+def reported_time(t, env: Environment, ts):
+    """The time (s) of the deck's state the UGV's report at time ``t`` carries: ``t - ugv_delay
+    ts``, not before 0 (before the start the report is the start's). ``t`` itself, to the bit,
+    without a delay."""
+    return jnp.where(env.ugv_delay > 0, jnp.maximum(t - env.ugv_delay * ts, 0.0), t)
 
 
 def measured_ugv(g, index, env: Environment):

@@ -386,6 +386,15 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
     if built[0].ugv0 is not None:
         fail(owner, "cooperative", True, "False: a fleet's vehicles follow the UGV (its loop "
              "plans no UGV input)")
+    # the schedule's targets are the deck's own: the UGV's late report is not modelled here
+    for field, get in (("ugv_delay", lambda b: b.env.ugv_delay),
+                       ("assumed_ugv_delay", lambda b: b.nmpc.reference_lead)):
+        vals = [concrete(get(b)) for b in built]
+        bad = [i for i, v in enumerate(vals) if v is not None and np.any(v != 0)]
+        if bad:
+            fail(owner, field if vehicles is None else f"vehicles[{bad[0]}].{field}",
+                 float(vals[bad[0]]), "0 in a fleet (the UGV's late report is modelled in the "
+                 "single vehicle's loop only)")
     vs = stack(built) if n > 1 else jax.tree.map(lambda a: a[None], built[0])
     if contact:  # the feet on the deck: each pad's vehicle (its own plant) inside the deck's edge
         arm = concrete(vs.plant.arm_length)

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 
 from .environment import Environment, ugv_position
 
-__all__ = ["landing_target", "estimate_velocity", "extrapolate_reference"]
+__all__ = ["landing_target", "estimate_velocity", "lead_reference", "extrapolate_reference"]
 
 
 def landing_target(t, env: Environment, landing_height):
@@ -20,6 +20,13 @@ def landing_target(t, env: Environment, landing_height):
 def estimate_velocity(p_ref, p_ref_prev, ts):
     """Finite-difference reference velocity ``(p_ref(k) - p_ref(k-1)) / Ts`` (4.2.13)."""
     return (p_ref - p_ref_prev) / ts
+
+
+def lead_reference(p_ref, v_ref, lead):
+    """The target now (3,) from a report ``lead`` s old (the UGV's report reaching the controller
+    late): ``p_ref + lead v_ref``, with ``v_ref`` the reference velocity estimate (4.2.13);
+    ``p_ref`` itself, to the bit, when ``lead`` is 0 (:attr:`quadjax.nmpc.NMPCParams.reference_lead`)."""
+    return jnp.where(lead != 0, p_ref + lead * v_ref, p_ref)
 
 
 def extrapolate_reference(p_ref, v_ref, ts, horizon: int, quat_ref=None):

@@ -134,6 +134,10 @@ SETTINGS = {
     "ugv_noise_std": Setting((0.0, 0.0, 0.0, 0.0), "m, m, rad, m/s", "noise on the state the "
                              "cooperative UGV reports [X, Y, psi, s]", (4,),
                              "every ugv_noise_std >= 0 ([m, m, rad, m/s])", _GE0),
+    "ugv_delay": Setting(0, "control steps", "how late the UGV's report (the deck's position, "
+                         "the cooperative UGV's state) reaches the controller", (),
+                         "ugv_delay an integer >= 0 (control steps)",
+                         lambda a: (a >= 0) & (a == np.round(a))),
     "gust_start": Setting(0.0, "s", "the gust's start", (), "gust_start >= 0 (s)", _GE0),
     "gust_duration": Setting(0.0, "s", "the gust's duration", (), "gust_duration >= 0 (s)",
                              _GE0),
@@ -153,6 +157,10 @@ SETTINGS = {
                              "(fractional; None: measurement_delay x ts as configured)", (),
                              "assumed_delay >= 0 (s; None: the configured delay)", _GE0,
                              optional=True),
+    "assumed_ugv_delay": Setting(0.0, "s", "the age the controller assumes the UGV's report "
+                                 "has: it leads the reported target by the reference velocity "
+                                 "over it (not cooperative)", (),
+                                 "assumed_ugv_delay >= 0 (s)", _GE0),
     "maneuver_time": Setting(0.0, "s", "the UGV brakes / turns from here on", (),
                              "maneuver_time >= 0 (s)", _GE0),
     "brake_decel": Setting(0.0, "m/s^2", "the UGV's braking", (), "brake_decel >= 0 (m/s^2)",
@@ -609,6 +617,11 @@ def scenario_spec(name: str, *, prediction: str = "stock",
              "the plant's delay is measurement_delay)")
     if chosen == "cooperative":
         check_cooperative("scenario()", own["kind"])
+        lead = concrete(cfg["assumed_ugv_delay"])
+        if lead is None or np.any(lead != 0):  # its UGV's report is a state, not a reference
+            fail("scenario()", "assumed_ugv_delay", cfg["assumed_ugv_delay"],
+                 "0 with cooperative=True (the joint NMPC reads the UGV's reported state "
+                 "as it is; the lead is the leader-follower controller's)")
         for key in ("min_altitude", "speed_limit"):
             if cfg.get(key) is not None:  # the joint state holds p - c and v - v_deck
                 raise ValueError(
@@ -732,6 +745,7 @@ def build_controllers(spec: ScenarioSpec, vehicle: QuadParams, landing_height,
         terminal_scale=cfg["terminal_scale"],
         prediction_model=prediction_model,
         constraints=_nmpc_constraints(cfg, landing_height, dtype),
+        reference_lead=jnp.asarray(cfg["assumed_ugv_delay"], dtype),
         **weights,
     )
     if "q_scale" in spec.overridden:

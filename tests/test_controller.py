@@ -77,6 +77,43 @@ def test_delay_aware_controller_keeps_its_own_command_memory():
         wrong.step(np.asarray(tr.x_measured[0]), np.zeros(3), 0.0, age=-0.01)
 
 
+def test_a_late_ugv_report_is_the_deck_of_d_steps_ago(controller_run):
+    """The UGV's report 3 steps late (``ugv_delay``): the loop's controller is the object fed
+    the deck of 3 steps ago (the start's before the start), leading it by the 30 ms it assumes
+    (``assumed_ugv_delay``); the trajectory's reference is the true target, and the late
+    report is not harmless. Both are values of the landing's programs (nothing compiles)."""
+    sc, tr0, _ = controller_run
+    d = 3
+    late = qj.scenario("landing_l1_ge", ugv_delay=d, assumed_ugv_delay=0.03)
+    tr = qj.simulate(late, CFG)
+    ctl = qj.Controller(late, CFG)
+    us = []
+    for k in range(CFG.steps):
+        deck = np.asarray(ugv_position(max(k - d, 0) * late.ts, late.env))
+        us.append(ctl.step(np.asarray(tr.x_measured[k]), deck, k * float(late.ts)))
+    _assert_commands(np.array(us), tr, CFG.steps)
+    np.testing.assert_array_equal(tr.p_ref, tr0.p_ref)  # the true target above the deck
+    assert np.max(np.abs(np.asarray(tr.u_applied - tr0.u_applied))) > 1e-6
+
+
+def test_leading_a_late_report_by_its_age_is_the_true_target():
+    """``lead_reference``: a report ``a`` s old of a target moving at constant velocity ``v``,
+    led by ``a`` with the velocity estimate (4.2.13) of two such reports, is the target now;
+    with ``a = 0`` it is the report, to the bit."""
+    import jax.numpy as jnp
+
+    from quadjax.reference import estimate_velocity, lead_reference
+
+    p0, v, ts, a = np.array([0.3, -1.0, 0.05]), np.array([1.5, 0.2, 0.0]), 0.01, 0.05
+    for t in (0.2, 1.0, 3.7):
+        rep, rep_prev = p0 + v * (t - a), p0 + v * (t - ts - a)
+        v_hat = estimate_velocity(jnp.asarray(rep), jnp.asarray(rep_prev), ts)
+        np.testing.assert_allclose(lead_reference(jnp.asarray(rep), v_hat, a), p0 + v * t,
+                                   rtol=0, atol=1e-12)
+        same = lead_reference(jnp.asarray(rep), v_hat, 0.0)
+        assert np.asarray(same).tobytes() == np.asarray(rep).tobytes()
+
+
 def test_hover_at_rest_commands_the_hover_thrust():
     """At rest on its reference (the deck below it by the landing height), the NMPC's command is
     the hover thrust m g / 4 per rotor, the analytic equilibrium (R on u - hover)."""
@@ -182,3 +219,12 @@ def test_the_cooperative_controller_gives_the_runs_thrusts_and_ugv_commands():
     np.testing.assert_allclose(np.array(ws), np.asarray(tr.u_ugv), rtol=1e-12, atol=1e-15)
     with pytest.raises(ValueError, match=r"ugv has shape \(3,\), not \(4,\)"):
         ctl.step(np.asarray(tr.x_measured[0]), np.zeros(3))
+    # the UGV's state reported 3 steps late (ugv_delay): the joint NMPC of the loop is the
+    # object fed the UGV's state of 3 steps ago (its start's before the start)
+    d = 3
+    late = qj.scenario("landing_l1_ge", cooperative=True, ugv_delay=d)
+    tr = qj.simulate(late, cfg)
+    ctl = qj.Controller(late, cfg)
+    us = [ctl.step(np.asarray(tr.x_measured[k]), np.asarray(tr.ugv[max(k - d, 0)]), k * 0.01)
+          for k in range(cfg.steps)]
+    _assert_commands(np.array(us), tr, cfg.steps)

@@ -342,3 +342,25 @@ def test_the_plants_drag_acts_on_its_airspeed():
                                rtol=1e-9, atol=1e-15)
     np.testing.assert_array_equal(np.asarray(xs), np.asarray(
         qj.QuadrotorModel().step(x, u, params, dt)))
+
+
+def test_the_ugv_report_is_late_by_whole_steps_and_bad_input_is_one_line():
+    """``reported_time``: ``t - ugv_delay ts``, the start's before the start, ``t`` itself to
+    the bit without a delay; a late report and its lead are refused where they are not modelled
+    (one line naming the field)."""
+    from quadjax.environment import reported_time
+
+    env = qj.ugv(qj.crazyflie(), ugv_delay=3)
+    for t, want in ((0.0, 0.0), (0.02, 0.0), (0.03, 0.0), (0.1, 0.07)):
+        np.testing.assert_allclose(float(reported_time(t, env, 0.01)), want, rtol=0, atol=1e-15)
+    t = jnp.asarray(0.123456789)
+    assert reported_time(t, qj.ugv(qj.crazyflie()), 0.01).tobytes() == np.asarray(t).tobytes()
+    for kw, field in ((dict(ugv_delay=1.5), "ugv_delay"), (dict(ugv_delay=-1), "ugv_delay"),
+                      (dict(assumed_ugv_delay=-0.01), "assumed_ugv_delay"),
+                      (dict(assumed_ugv_delay=0.02, cooperative=True), "assumed_ugv_delay")):
+        with pytest.raises(ValueError, match=field) as e:
+            qj.scenario("landing_l1_ge", **kw)
+        assert "\n" not in str(e.value)
+    for kw in (dict(ugv_delay=2), dict(vehicles=[{}, {"assumed_ugv_delay": 0.1}])):
+        with pytest.raises(ValueError, match="ugv_delay.*0 in a fleet"):
+            qj.fleet("landing_l1_ge", 2, **kw)

@@ -123,7 +123,7 @@ def resolve_runs(config, runs, draws):
 
 
 #: overrides that count (control steps, a seed): a Monte-Carlo draw of one is rounded
-INTEGER_NAMES = {"measurement_delay", "delay_jitter", "noise_seed"}
+INTEGER_NAMES = {"measurement_delay", "delay_jitter", "noise_seed", "ugv_delay"}
 #: the plant's delay: drawing it leaves a delay-aware controller's assumed delay at its nominal
 DELAY_NAMES = {"measurement_delay", "delay_jitter"}
 

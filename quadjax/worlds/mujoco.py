@@ -22,7 +22,8 @@ Needs the optional extra ``[mujoco]`` (``pip install 'quadjax[mujoco]'``: MuJoCo
   above the surface below it (the deck inside its footprint, the ground elsewhere), the linear
   drag ``-C_d v`` and the wind and gust as forces at the centre of mass (the mean
   ``wind_velocity`` as ``C_d w``; a turbulent one is refused). Not applied: sensor
-  noise and measurement delay (the controller is handed MuJoCo's state).
+  noise and measurement delay (the controller is handed MuJoCo's state), nor the UGV report's
+  noise and delay (it is handed the deck's true position).
 * Contact is MuJoCo's own (its soft constraints at their defaults, not quadjax's spring-damper):
   where the two engines agree (before contact, a test in the slow tier) and where they differ
   (after) is the point. :func:`fly` runs a scenario in lock-step and returns a
