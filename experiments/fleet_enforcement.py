@@ -6,6 +6,7 @@ solve ended with its rows unmet, the least distance, the outcome, and the comput
 (docs/fleet.md, "Enforcing the rows").
 
     python experiments/fleet_enforcement.py          # ~12 min on 2 cores (10-s runs)
+    python experiments/fleet_enforcement.py --rti-iters 3 --updates 1 4   # 3 iterations an update
 """
 
 from __future__ import annotations
@@ -51,6 +52,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--updates", type=int, nargs="+", default=[1, 2, 4, 8])
     ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--rti-iters", type=int, default=1,
+                    help="Gauss-Newton iterations per multiplier update (default 1)")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "results"))
     args = ap.parse_args(argv)
     cells, fleets = _fleets()
@@ -59,7 +62,7 @@ def main(argv=None):
     for k in args.updates:
         cfg = qj.SimConfig(steps=args.steps, horizon=40, init_iters=20,
                            solver=qj.SolverConfig(mode="rti", linearize="auto", horizon=40,
-                                                  al_rti_iters=k))
+                                                  al_rti_iters=k, rti_iters=args.rti_iters))
         tr = qj.simulate_fleet_batch(batch, cfg)  # compiles
         jax.block_until_ready(tr.x)
         t0 = time.perf_counter()
@@ -70,7 +73,7 @@ def main(argv=None):
         per_step_ms = wall / args.steps / len(fleets) * 1e3
         for c, (l1, who) in enumerate(cells):
             rows.append(dict(
-                al_rti_iters=k, l1=l1, faulty=who,
+                al_rti_iters=k, rti_iters=args.rti_iters, l1=l1, faulty=who,
                 rows_unmet_leader=int(m["rows_unmet_steps"][c, 0]),
                 rows_unmet_yielder=int(m["rows_unmet_steps"][c, 1]),
                 min_distance_m=round(float(m["min_distance_m"][c]), 4),
@@ -88,8 +91,9 @@ def main(argv=None):
                      f"{r['rows_unmet_leader']} / {r['rows_unmet_yielder']} | "
                      f"{r['min_distance_m']:.4f} | {r['lost']} | {r['outcome']} | "
                      f"{r['fleet_step_ms']} |")
-    write_results(args.out, "fleet_enforcement", lines,
-                  dict(steps=args.steps, horizon=40, updates=args.updates, rows=rows))
+    name = "fleet_enforcement" + ("" if args.rti_iters == 1 else f"_rti{args.rti_iters}")
+    write_results(args.out, name, lines, dict(steps=args.steps, horizon=40, updates=args.updates,
+                                              rti_iters=args.rti_iters, rows=rows))
 
 
 if __name__ == "__main__":

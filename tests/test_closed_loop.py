@@ -124,6 +124,7 @@ def test_every_chapter_5_run_equals_its_lane_in_the_batch():
         _same_run(qj.simulate(qj.scenario(name), CFG), jax.tree.map(lambda a, i=i: a[i], tr), name)
 
 
+@pytest.mark.slow  # ~20 s; the default tier keeps the vmapped solve's poisoned lane and the fault batch's rotor loss
 def test_poisoned_lanes_leave_every_other_lane_exactly_as_it_was(batch_run):
     """Poison set inside the stacked arrays (a NaN initial velocity in lane 0, a plant a million
     times too heavy and an NMPC model with a 1e-9 kg mass in lane 1): lane 2 returns exactly, bit
