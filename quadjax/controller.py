@@ -61,7 +61,7 @@ from .rotations import quat_to_rpy
 from .touchdown import PHASES
 
 __all__ = ["Controller", "ControllerState", "Pending", "attitude_setpoint", "check_supported",
-           "control_period", "controller_state", "with_age"]
+           "control_period", "controller_state", "with_age", "with_ages"]
 
 #: what :meth:`Controller.step` returns: the four rotor thrusts, or the firmware's setpoint
 OUTPUTS = ("thrusts", "attitude")
@@ -194,8 +194,8 @@ def cooperative_period(sc: Scenario, config: SimConfig, cs: ControllerState, y, 
 class Pending(eqx.Module):
     """What a split step's feedback phase leaves for its preparation phase: the NMPC's part
     (:func:`quadjax.closed_loop.control_feedback`), the measurement, the commands, the L1's state
-    after the command, the mission's state, reference and override, and the measurement's age
-    (s; negative: none given)."""
+    after the command, the mission's state, reference and override, and the ages (2,) of the
+    measurement and of the deck's report (s; negative: none given, :func:`with_ages`)."""
 
     nmpc: tuple
     y: jax.Array
@@ -218,10 +218,20 @@ def with_age(sc: Scenario, age) -> Scenario:
                        jnp.where(age >= 0, age, sc.assumed_delay).astype(sc.assumed_delay.dtype))
 
 
-def _feedback(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck, age=-1.0):
+def with_ages(sc: Scenario, ages) -> Scenario:
+    """``sc`` told the period's ages ``ages`` (2,) (s; negative: none given): the measurement's
+    (:func:`with_age`) and the deck report's, which a leader-follower NMPC leads the report by
+    instead of its ``assumed_ugv_delay`` (``NMPCParams.reference_lead``) where it is >= 0."""
+    sc = with_age(sc, ages[0])
+    lead = sc.nmpc.reference_lead
+    return eqx.tree_at(lambda s: s.nmpc.reference_lead, sc,
+                       jnp.where(ages[1] >= 0, ages[1], lead).astype(lead.dtype))
+
+
+def _feedback(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck, ages=(-1.0, -1.0)):
     """The feedback phase of a split period: ``(u_sat, u_mpc, u_l1, phase, p_ref, Pending)``."""
-    age = jnp.asarray(age, y.dtype)
-    sc = with_age(sc, age)
+    age = jnp.asarray(ages, y.dtype)
+    sc = with_ages(sc, age)
     ms, p_ref, override = _mission(sc, cs, y, deck)
     u_mpc, nmpc_part = control_feedback(sc, config, _view(cs, y), cs.k)
     l1s, u_l1, u_sat = _command(sc, config, cs, y, u_mpc, override)
@@ -231,7 +241,7 @@ def _feedback(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck, age
 
 def _prepare(sc: Scenario, config: SimConfig, cs: ControllerState, p: Pending):
     """The preparation phase of a split period: ``(result, next state)``."""
-    sc = with_age(sc, p.age)
+    sc = with_ages(sc, p.age)
     nm_next, result = control_prepare(sc, config, cs.nmpc, p.nmpc, p.p_ref)
     return result, _after(sc, config, cs, p.y, p.u_mpc, p.u_sat, p.l1, p.override, nm_next,
                           p.mission)
@@ -337,7 +347,8 @@ class Controller:
         except TypeError:  # an unhashable constant: compile for this object alone
             key, compiled = None, None
         y0, d0 = jnp.asarray(scenario.x0), jnp.zeros(4 if coop else 3, self.dtype)
-        a0 = jnp.asarray(-1.0, self.dtype)  # a measurement's age (s); negative: none given
+        # the measurement's and the deck report's ages (s); negative: none given
+        a0 = jnp.full(2, -1.0, self.dtype)
         if compiled is None:
             _, unravel_state = ravel_pytree(_zeros(jax.eval_shape(
                 lambda f: _init(sc_of(f), cfg), flat_arrays)))
@@ -361,7 +372,7 @@ class Controller:
                           .lower(flat_arrays, flat_state, flat_pending).compile())
             else:
                 def step(fa, fs, y, deck, age):
-                    sc, cs = with_age(sc_of(fa), age), unravel_state(fs)
+                    sc, cs = with_ages(sc_of(fa), age), unravel_state(fs)
                     if coop:  # deck: the UGV's state; its command appended to the packed parts
                         *parts, nxt, w = cooperative_period(sc, cfg, cs, y, deck)
                         packed = jnp.concatenate([pack(sc, cs, y, *parts), w.astype(y.dtype)])
@@ -459,7 +470,8 @@ class Controller:
         self.stats["misses"] += dt > self.ts
         self.t = None if t is None else float(t)
 
-    def step(self, x, deck, t: float | None = None, age: float | None = None) -> np.ndarray:
+    def step(self, x, deck, t: float | None = None, age: float | None = None,
+             deck_age: float | None = None) -> np.ndarray:
         """The rotor thrusts (4,) (N, after saturation) for the measured state ``x`` (13,) and the
         deck's position ``deck`` (3,) at time ``t`` (s; recorded, the step index is the object's
         own count); of a cooperative controller ``deck`` is the UGV's state (4,) ``[X, Y, psi,
@@ -470,10 +482,13 @@ class Controller:
         :meth:`prepare` (a robot's loop calls the two itself, sending the command between).
         ``age``: the measurement's age (s: the time the command will act minus the measurement's
         time stamp); a delay-aware controller predicts over it instead of its ``assumed_delay``
-        for this period (within ``config.max_delay`` steps); ``None``: the assumption."""
+        for this period (within ``config.max_delay`` steps); ``None``: the assumption.
+        ``deck_age``: the deck report's age (s: now minus its time stamp); the leader-follower
+        NMPC leads the report by it instead of its ``assumed_ugv_delay`` for this period;
+        ``None``: the assumption (a cooperative controller refuses it)."""
         t_start = time.perf_counter()
         if self.split:
-            u = self.feedback(x, deck, t, _account=False, age=age)
+            u = self.feedback(x, deck, t, _account=False, age=age, deck_age=deck_age)
             self.prepare()
         else:
             y, d = self._inputs(x, deck, "step")
@@ -481,21 +496,29 @@ class Controller:
                 u = self._held()
             else:
                 packed, self._state = self._step(self._arrays, self._state, y, d,
-                                                 self._age(age))
+                                                 self._ages(age, deck_age))
                 u = self._unpack(packed)
         self._account(t_start, t)
         return u
 
-    def _age(self, age):
-        if age is None:
-            return np.asarray(-1.0, self.dtype)
-        a = float(age)
-        if not math.isfinite(a) or a < 0:
-            raise ValueError(f"Controller: age = {age!r}: a measurement's age is >= 0 (s)")
-        return np.asarray(a, self.dtype)
+    def _ages(self, age, deck_age):
+        out = []
+        for name, a, what in (("age", age, "a measurement's"),
+                              ("deck_age", deck_age, "a deck report's")):
+            if a is None:
+                out.append(-1.0)
+                continue
+            if name == "deck_age" and self.cooperative:
+                raise ValueError("Controller: deck_age with a cooperative controller: the joint "
+                                 "NMPC reads the UGV's state as reported (no lead)")
+            v = float(a)
+            if not math.isfinite(v) or v < 0:
+                raise ValueError(f"Controller: {name} = {a!r}: {what} age is >= 0 (s)")
+            out.append(v)
+        return np.asarray(out, self.dtype)
 
     def feedback(self, x, deck, t: float | None = None, _account: bool = True,
-                 age: float | None = None) -> np.ndarray:
+                 age: float | None = None, deck_age: float | None = None) -> np.ndarray:
         """The feedback phase of a split real-time iteration (``SimConfig(rti_split=True)``):
         the command for the measurement from the law the last :meth:`prepare` left (a few small
         products, no solve); send it, then call :meth:`prepare`. A preparation not yet run runs
@@ -510,7 +533,8 @@ class Controller:
         if y is None:
             u = self._held()
         else:
-            packed, self._pending = self._feedback(self._state, y, d, self._age(age))
+            packed, self._pending = self._feedback(self._state, y, d,
+                                                   self._ages(age, deck_age))
             u = self._unpack(packed)
         self.stats["feedback_s"].append(time.perf_counter() - t_start)
         if _account:

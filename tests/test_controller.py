@@ -96,6 +96,26 @@ def test_a_late_ugv_report_is_the_deck_of_d_steps_ago(controller_run):
     assert np.max(np.abs(np.asarray(tr.u_applied - tr0.u_applied))) > 1e-6
 
 
+def test_a_deck_age_per_call_is_that_periods_lead(controller_run):
+    """``ctl.step(..., deck_age=a)``: the object of the thesis' controller (no lead), told each
+    deck report's age, gives the commands of the loop whose controller leads the late report
+    by ``a`` (the run of the test above); a negative age is one line."""
+    _, _, ctl = controller_run
+    d = 3
+    late = qj.scenario("landing_l1_ge", ugv_delay=d, assumed_ugv_delay=0.03)
+    tr = qj.simulate(late, CFG)
+    ctl.reset()
+    us = []
+    for k in range(CFG.steps):
+        deck = np.asarray(ugv_position(max(k - d, 0) * late.ts, late.env))
+        us.append(ctl.step(np.asarray(tr.x_measured[k]), deck, k * float(late.ts),
+                           deck_age=0.03))
+    _assert_commands(np.array(us), tr, CFG.steps)
+    with pytest.raises(ValueError, match="deck_age = -0.01") as e:
+        ctl.step(np.asarray(tr.x_measured[0]), deck, 0.0, deck_age=-0.01)
+    assert "\n" not in str(e.value)
+
+
 def test_leading_a_late_report_by_its_age_is_the_true_target():
     """``lead_reference``: a report ``a`` s old of a target moving at constant velocity ``v``,
     led by ``a`` with the velocity estimate (4.2.13) of two such reports, is the target now;
