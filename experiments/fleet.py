@@ -29,12 +29,10 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import equinox as eqx  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import quadjax as qj  # noqa: E402
-from quadjax.fleets import FLEET_OUTCOMES, fleet_metrics  # noqa: E402
+from quadjax.fleets import FLEET_OUTCOMES, fleet_metrics, without_l1  # noqa: E402
 from quadjax.metrics import wilson_interval  # noqa: E402
 from quadjax.plots import animate_fleet, plot_fleet  # noqa: E402
 from quadjax.provenance import provenance  # noqa: E402
@@ -58,8 +56,7 @@ def _fleets(n, samples, rng):
                 fl = qj.fleet("landing_l1_ge", n, start_offsets=offsets.tolist(),
                               speed=0.5 * speed, vehicles=vehicles)
                 if not l1:  # the same fleet with the L1 switched off (its gain a value)
-                    fl = eqx.tree_at(lambda f: f.vehicles.l1.gain, fl,
-                                     jnp.zeros_like(fl.vehicles.l1.gain))
+                    fl = without_l1(fl)
                 cells.append((l1, faulty))
                 fleets.append(fl)
     return cells, fleets

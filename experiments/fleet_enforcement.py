@@ -19,12 +19,10 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import equinox as eqx  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 from _results import write_results  # noqa: E402
 
 import quadjax as qj  # noqa: E402
-from quadjax.fleets import FLEET_OUTCOMES, fleet_metrics  # noqa: E402
+from quadjax.fleets import FLEET_OUTCOMES, fleet_metrics, without_l1  # noqa: E402
 from quadjax.scenarios import stack  # noqa: E402
 
 CROSSING = dict(pads=[[0.0, -0.25], [0.0, 0.25]],
@@ -41,8 +39,7 @@ def _fleets():
             vehicles = [dict(FAULT) if k == i else {} for k in range(2)]
             fl = qj.fleet("landing_l1_ge", n=2, vehicles=vehicles, **CROSSING)
             if not l1:  # the same fleet with the L1 switched off (its gain a value)
-                fl = eqx.tree_at(lambda f: f.vehicles.l1.gain, fl,
-                                 jnp.zeros_like(fl.vehicles.l1.gain))
+                fl = without_l1(fl)
             cells.append((l1, who))
             fleets.append(fl)
     return cells, fleets

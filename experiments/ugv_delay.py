@@ -28,7 +28,7 @@ from quadjax.scenarios import stack  # noqa: E402
 DELAYS = (0, 2, 5)  # control steps of 10 ms
 
 
-def _table(title, labels, tr, ts):
+def _table(labels, tr, ts):
     ms = jax.vmap(lambda t: qj.run_metrics(t, ts))(tr)
     err = np.linalg.norm(np.asarray(tr.x[:, -1, :3] - tr.p_ref[:, -1, :3]), axis=-1)
     rows = []
@@ -55,11 +55,10 @@ def main(argv=None):
                                    lead_ms=10 * d if lead else 0))
                 lanes.append(qj.scenario("landing_l1_ge", speed=speed, ugv_delay=d,
                                          assumed_ugv_delay=0.01 * d if lead else 0.0))
-    rows = _table("leader-follower", labels, qj.simulate_batch(stack(lanes), cfg), 0.01)
+    rows = _table(labels, qj.simulate_batch(stack(lanes), cfg), 0.01)
     coop = [qj.scenario("landing_l1_ge", cooperative=True, ugv_delay=d) for d in DELAYS]
-    rows += _table("cooperative", [dict(world="cooperative", speed=0.5, delay_ms=10 * d,
-                                        lead_ms=0) for d in DELAYS],
-                   qj.simulate_batch(stack(coop), cfg), 0.01)
+    rows += _table([dict(world="cooperative", speed=0.5, delay_ms=10 * d, lead_ms=0)
+                    for d in DELAYS], qj.simulate_batch(stack(coop), cfg), 0.01)
     lines = ["| UGV | speed (m/s) | report late by (ms) | controller leads it by (ms) | final "
              "error (mm) | settled | settling time (s) |", "|---|---|---|---|---|---|---|"]
     for r in rows:

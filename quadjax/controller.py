@@ -502,17 +502,15 @@ class Controller:
         return u
 
     def _ages(self, age, deck_age):
+        """The period's ``[age, deck_age]`` (s) for the compiled programs (-1: none given)."""
+        if deck_age is not None and self.cooperative:
+            raise ValueError("Controller: deck_age with a cooperative controller: the joint "
+                             "NMPC reads the UGV's state as reported (no lead)")
         out = []
         for name, a, what in (("age", age, "a measurement's"),
                               ("deck_age", deck_age, "a deck report's")):
-            if a is None:
-                out.append(-1.0)
-                continue
-            if name == "deck_age" and self.cooperative:
-                raise ValueError("Controller: deck_age with a cooperative controller: the joint "
-                                 "NMPC reads the UGV's state as reported (no lead)")
-            v = float(a)
-            if not math.isfinite(v) or v < 0:
+            v = -1.0 if a is None else float(a)
+            if a is not None and not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"Controller: {name} = {a!r}: {what} age is >= 0 (s)")
             out.append(v)
         return np.asarray(out, self.dtype)

@@ -79,6 +79,7 @@ __all__ = [
     "simulate_fleet",
     "simulate_fleet_batch",
     "fleet_metrics",
+    "without_l1",
     "pair_distances",
     "neighbour_plans",
     "yield_to",
@@ -791,6 +792,12 @@ def simulate_fleet_batch(fleets: FleetScenario, config: SimConfig = SimConfig(),
     call (e.g. :func:`fleet_metrics`). A lane's failure stays in its lane."""
     return _fleet_batch_jit(fleets, _resolve(fleets, config, "simulate_fleet_batch()", True),
                             outputs, progress)
+
+
+def without_l1(fl: FleetScenario) -> FleetScenario:
+    """``fl`` with every vehicle's L1 switched off (its gain 0: a value, so a batch of fleets
+    with and without the L1 is one compiled program)."""
+    return eqx.tree_at(lambda f: f.vehicles.l1.gain, fl, jnp.zeros_like(fl.vehicles.l1.gain))
 
 
 def fleet_metrics(tr: Trajectory, fl: FleetScenario) -> dict:

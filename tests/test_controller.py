@@ -237,6 +237,8 @@ def test_the_cooperative_controller_gives_the_runs_thrusts_and_ugv_commands():
         ws.append(ctl.last["ugv_command"])
     _assert_commands(np.array(us), tr, cfg.steps)
     np.testing.assert_allclose(np.array(ws), np.asarray(tr.u_ugv), rtol=1e-12, atol=1e-15)
+    with pytest.raises(ValueError, match="deck_age with a cooperative controller"):
+        ctl.step(np.asarray(tr.x_measured[0]), np.asarray(tr.ugv[0]), 0.0, deck_age=0.01)
     with pytest.raises(ValueError, match=r"ugv has shape \(3,\), not \(4,\)"):
         ctl.step(np.asarray(tr.x_measured[0]), np.zeros(3))
     # the UGV's state reported 3 steps late (ugv_delay): the joint NMPC of the loop is the
