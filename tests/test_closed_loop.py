@@ -359,6 +359,7 @@ def test_closed_loop_derivative_matches_finite_differences():
     np.testing.assert_allclose(float(d), float(fd), rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_near_the_deck_ground_effect_offsets_the_nmpc_and_the_l1_removes_it():
     """The chapter-5 behaviour in the default tier: 4 s from 0.2 m above the landing reference
     (the deck moving at 0.5 m/s, N = 50). Without ground effect the NMPC has no steady offset; the

@@ -145,6 +145,7 @@ def test_infeasible_lane_reported_and_isolated():
     assert float(batch.x[1, -1, 0]) >= 1.2 - 1e-6
 
 
+@pytest.mark.slow
 def test_real_time_multiplier_updates_meet_the_rows_and_stop_once_met():
     """``SolverConfig.al_rti_iters``: a real-time call makes that many multiplier updates (each
     one Gauss-Newton iteration, the penalty held); from the unconstrained plan of the double

@@ -41,6 +41,7 @@ def test_unicycle_against_closed_form():
                                atol=1e-10)
 
 
+@pytest.mark.slow
 def test_joint_model_with_a_standing_ugv_is_the_stock_model():
     model = CooperativeModel(ugv_model())
     qj.check_model(model)  # the declared ignored states against jax.jacfwd

@@ -18,6 +18,7 @@ def _x(name, **kw):
     return np.asarray(qj.simulate(qj.scenario(name, **kw), CFG).x)
 
 
+@pytest.mark.slow
 def test_prediction_over_the_delay_is_exact_for_a_perfect_model():
     reference = _x("landing_nmpc")
     aware = _x("landing_nmpc", measurement_delay=3, delay_aware=True)

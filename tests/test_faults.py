@@ -448,6 +448,7 @@ def delayed_runs():
     return simulate_batch(stack(lanes), CFG), lanes
 
 
+@pytest.mark.slow
 def test_delay_the_controller_sees_the_state_d_steps_earlier(delayed_runs):
     tr, lanes = delayed_runs
     x, seen = np.asarray(tr.x), np.asarray(tr.x_measured)

@@ -252,6 +252,7 @@ def crossing():
     return {"priority": (fl, qj.simulate_fleet(fl, SHORT))}
 
 
+@pytest.mark.slow
 def test_crossing_paths_keep_the_separation(crossing):
     fl, tr = crossing["priority"]
     m = qj.fleet_metrics(tr, fl)
@@ -535,6 +536,7 @@ def test_fleet_command_names_the_mujoco_extra(tmp_path, capsys, monkeypatch):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_the_fleet_controller_gives_the_fleets_commands(crossing):
     """``FleetController`` (the fleet's controllers as one object, for another engine) fed the
     crossing pair's measurements gives that run's commands: the same stage functions, the plans

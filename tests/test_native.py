@@ -182,8 +182,8 @@ def _bits_equal(a, b):
 
 @needs_native
 @pytest.mark.parametrize("dtype,n", [
-    (jnp.float64, 13),
-    pytest.param(jnp.float32, 13, marks=pytest.mark.slow),  # each its own cold compile
+    pytest.param(jnp.float64, 13, marks=pytest.mark.slow),  # each its own cold compile; the
+    pytest.param(jnp.float32, 13, marks=pytest.mark.slow),  # landing solves' blocks stay below
     pytest.param(jnp.float64, 17, marks=pytest.mark.slow),
     pytest.param(jnp.float32, 17, marks=pytest.mark.slow),
 ])

@@ -101,6 +101,7 @@ def test_split_loop_flies_as_the_joint_loop(loops, joint):
     np.testing.assert_array_equal(np.asarray(split.status), np.asarray(joint.status))
 
 
+@pytest.mark.slow
 def test_split_controller_object_gives_simulates_commands(loops):
     sc, _, split = loops
     ctl = qj.Controller(sc, SPLIT)

@@ -44,6 +44,11 @@ CONFIG = dict(
 )
 
 
+# the same sweep at one Ts and one horizon (one compiled program, two chunks): the run-directory
+# tests below need a finished sweep, not every axis
+SMALL = dict(CONFIG, horizon=[6], grid=dict(CONFIG["grid"], ts=[0.01]))
+
+
 @pytest.fixture(scope="module")
 def swept(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep")
@@ -51,6 +56,14 @@ def swept(tmp_path_factory):
     return ds, out
 
 
+@pytest.fixture(scope="module")
+def swept_small(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep_small")
+    ds = qj.sweep(SMALL, out=out, progress=False)
+    return ds, out
+
+
+@pytest.mark.slow
 def test_dataset_layout_and_reload(swept):
     ds, out = swept
     assert list(ds.outcome.dims) == ["ts", "rotor4", "rho", "horizon", "sample"]
@@ -78,13 +91,13 @@ def test_dataset_layout_and_reload(swept):
     xr.testing.assert_identical(qj.load_sweep(out), ds)
 
 
-def test_a_dataset_written_over_is_refused_against_its_chunks(swept, tmp_path):
+def test_a_dataset_written_over_is_refused_against_its_chunks(swept_small, tmp_path):
     """``load_sweep`` checks ``results.nc`` against the chunks it was assembled from: a dataset
     whose values a second writer replaced (the issue's 0.0 for every run) is one line naming the
     chunk and the metric, never loaded silently."""
     import shutil
 
-    _, out = swept
+    _, out = swept_small
     copy = tmp_path / "copy"
     shutil.copytree(out, copy)
     ds = qj.load_sweep(copy)
@@ -131,6 +144,7 @@ def test_grid_points_equal_single_runs(swept):
     assert np.all(ds.outcome.sel(rotor4=1.0) == STATUS.names.index("flying"))
 
 
+@pytest.mark.slow
 def test_draws_paired_and_reproducible(swept):
     ds, _ = swept
     config = sweeps.parse_config(CONFIG)
@@ -185,6 +199,7 @@ def _digest(a):
     return hashlib.sha256(f"{a.dtype.str}{a.shape}".encode() + a.tobytes()).hexdigest()[:16]
 
 
+@pytest.mark.slow
 def test_dataset_is_the_one_of_the_single_module_to_the_bit(swept):
     """The package computes, chunks, stores and reloads the same bits as the module it replaced.
     The metrics are compared where they were recorded (the same jax and CPU); the draws, the
@@ -412,9 +427,9 @@ def test_a_failed_chunk_stops_the_local_sweep(monkeypatch):
     assert [e[1] for e in events if e[0] == "run"] == [0, 1]  # nothing started after it
 
 
-def test_directory_of_another_sweep_is_refused(swept, tmp_path):
-    _, out = swept
-    other = dict(CONFIG, seed=4)
+def test_directory_of_another_sweep_is_refused(swept_small, tmp_path):
+    _, out = swept_small
+    other = dict(SMALL, seed=4)
     with pytest.raises(ValueError, match="different config.*seed.*force"):
         qj.sweep(other, out=out, progress=False)
     (tmp_path / "notes.txt").write_text("mine")
@@ -426,12 +441,12 @@ def test_directory_of_another_sweep_is_refused(swept, tmp_path):
         qj.load_sweep(tmp_path / "x")
 
 
-def test_a_damaged_chunk_is_set_aside_and_computed_again(swept, tmp_path, capsys):
+def test_a_damaged_chunk_is_set_aside_and_computed_again(swept_small, tmp_path, capsys):
     """A truncated chunk and one overwritten with garbage: the rerun names each, moves it to
     ``*.corrupt``, computes its runs again and ends with the uninterrupted run's dataset."""
     import shutil
 
-    ds, out = swept
+    ds, out = swept_small
     copy = tmp_path / "sweep"
     shutil.copytree(out, copy)
     (copy / "results.nc").unlink()
@@ -439,18 +454,18 @@ def test_a_damaged_chunk_is_set_aside_and_computed_again(swept, tmp_path, capsys
     first.write_bytes(first.read_bytes()[:200])
     second.write_bytes(b"not a chunk at all")
     capsys.readouterr()
-    xr.testing.assert_identical(qj.sweep(CONFIG, out=copy, progress=False), ds)
+    xr.testing.assert_identical(qj.sweep(SMALL, out=copy, progress=False), ds)
     err = capsys.readouterr().err
     for chunk in (first, second):
         assert f"{chunk} does not load" in err
         assert chunk.with_name(chunk.name + ".corrupt").is_file() and chunk.is_file()
 
 
-def test_a_chunk_missing_a_metric_is_run_again(swept, tmp_path):
+def test_a_chunk_missing_a_metric_is_run_again(swept_small, tmp_path):
     """A chunk written before a metric existed is recomputed on resume, not mixed in."""
     import shutil
 
-    ds, out = swept
+    ds, out = swept_small
     copy = tmp_path / "sweep"
     shutil.copytree(out, copy)
     (copy / "results.nc").unlink()
@@ -458,7 +473,7 @@ def test_a_chunk_missing_a_metric_is_run_again(swept, tmp_path):
     with np.load(chunk) as f:
         old = {k: f[k] for k in f.files if k != "diverging"}
     np.savez(chunk, **old)
-    xr.testing.assert_identical(qj.sweep(CONFIG, out=copy, progress=False), ds)
+    xr.testing.assert_identical(qj.sweep(SMALL, out=copy, progress=False), ds)
     with np.load(chunk) as f:
         assert "diverging" in f.files
 
@@ -593,6 +608,7 @@ def test_scenario_vehicle_overrides():
     )
 
 
+@pytest.mark.slow
 def test_a_plant_unlike_the_model_changes_the_flight():
     """The plant's own parameters reach the simulation (not only its mass)."""
     cfg = TINY  # a point of the module's sweep (ts = 0.02, horizon 6): its single-run program

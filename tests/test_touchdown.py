@@ -296,6 +296,7 @@ def test_closed_loop_touches_down_rests_and_idles(standing_deck_landing):
     assert float(m["touchdown_time_s"]) == pytest.approx(float(tr.touch.first_contact[0]))
 
 
+@pytest.mark.slow
 def test_the_touchdown_animation_draws_the_feet_on_the_deck(standing_deck_landing, tmp_path):
     """``quadjax fly``'s touchdown.gif: frames around the first contact, the vehicle drawn in the
     deck's frame; at rest its feet's lowest point is on the deck's top (to the springs' sink)."""
