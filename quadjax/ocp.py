@@ -35,8 +35,9 @@ from .mpc import (
     solve_constrained,
 )
 from .mpc.constrained import constraint_values as constrained_values
+from .mpc.ddp import NATIVE_RICCATI_RULE
 from .options import check as check_options
-from .options import option
+from .options import option, option_like
 from .params import QuadParams, hover_thrust
 from .rotations import identity_deviation
 from .validation import check_float_dtype, check_shape, concrete, fail
@@ -136,23 +137,23 @@ class SolverConfig(eqx.Module):
     """
 
     horizon: int = option(100, "NMPC horizon N (shooting intervals)", low=1)
-    max_iters: int = option(250, "Gauss-Newton iteration budget in 'converge' mode", low=1)
+    max_iters: int = option_like(BoxDDP, "max_iters", 250,
+                                 "Gauss-Newton iteration budget in 'converge' mode")
     mode: str = option("converge", "'converge' (iterate to rtol) or 'rti' (rti_iters iterations)",
                        choices=("converge", "rti"))
-    rti_iters: int = option(1, "Gauss-Newton iterations per call in 'rti' mode", low=1)
-    rtol: float = option(1e-10, "relative predicted-decrease tolerance of 'converge' mode",
-                         low=0.0, low_open=True)
-    boxqp_iters: int = option(6, "projected-Newton iterations per stage QP", low=1)
-    mu_init: float = option(1e-6, "initial Levenberg-Marquardt regularisation of the sweep", low=0.0)
+    rti_iters: int = option_like(BoxDDP, "max_iters", 1,
+                                 "Gauss-Newton iterations per call in 'rti' mode")
+    rtol: float = option_like(BoxDDP, "rtol", doc="relative predicted-decrease tolerance of "
+                              "'converge' mode")
+    boxqp_iters: int = option_like(BoxDDP, "boxqp_iters")
+    mu_init: float = option_like(BoxDDP, "mu_init")
     linearize: str = option("stages", "where the Jacobians are taken: 'stages', 'sweep', 'scan' "
                             "or 'auto' (decided by resolve, from the batch size in a batch)",
                             choices=("stages", "sweep", "scan", "auto"))
-    batch_branches: bool = option(True, "under vmap, run a branch's expensive path only when "
-                                  "some lane needs it")
+    batch_branches: bool = option_like(BoxDDP, "batch_branches")
     riccati: str = option("auto", "the backward sweep: 'native' (C++ kernel), 'jax' or 'auto'",
                           choices=("auto", "native", "jax"))
-    riccati_blocks: bool = option(False, "under vmap, the native sweep takes blocks of 8 (float64) / "
-                                  "16 (float32) lanes, lanes innermost; bit-identical per lane")
+    riccati_blocks: bool = option_like(BoxDDP, "riccati_blocks")
     structured_cost: bool = option(True, "the stage cost's Gauss-Newton terms from the residual's "
                                    "structure")
     integrator: str = option("auto", "the RK4 rollouts and Jacobians: 'native', 'jax' or 'auto'",
@@ -161,21 +162,18 @@ class SolverConfig(eqx.Module):
                             "the stock model with native kernels, no constraints), as its parts "
                             "('split') or 'auto' (fused when it can be)",
                             choices=("auto", "fused", "split"))
-    al_iters: int = option(30, "multiplier updates of a constrained solve in 'converge' mode",
-                           low=1)
-    al_penalty: float = option(10.0, "initial augmented-Lagrangian penalty", low=0.0,
-                               low_open=True)
-    al_rti_iters: int = option(1, "multiplier updates per call in 'rti' mode (each one more "
-                               "real-time iteration; stops once the rows are met)", low=1)
-    al_rti_penalty: float = option(1e6, "the penalty of a constrained real-time iteration",
-                                   low=0.0, low_open=True)
-    al_penalty_factor: float = option(10.0, "penalty growth when the violation did not fall",
-                                      low=1.0)
-    al_penalty_max: float = option(1e9, "largest penalty", low=0.0, low_open=True)
-    al_decrease: float = option(0.5, "the violation's required decrease between updates",
-                                low=0.0, high=1.0, low_open=True, high_open=True)
-    constraint_tol: float = option(1e-6, "tolerance of the constraints' feasibility measure "
-                                   "(their units)", low=0.0, low_open=True)
+    al_iters: int = option_like(AugmentedLagrangian, "outer_iters", doc="multiplier updates of a "
+                                "constrained solve in 'converge' mode")
+    al_penalty: float = option_like(AugmentedLagrangian, "penalty_init")
+    al_rti_iters: int = option_like(AugmentedLagrangian, "outer_iters", 1, "multiplier updates "
+                                    "per call in 'rti' mode (each one more real-time iteration; "
+                                    "stops once the rows are met)")
+    al_rti_penalty: float = option_like(AugmentedLagrangian, "penalty_init", 1e6,
+                                        "the penalty of a constrained real-time iteration")
+    al_penalty_factor: float = option_like(AugmentedLagrangian, "penalty_factor")
+    al_penalty_max: float = option_like(AugmentedLagrangian, "penalty_max")
+    al_decrease: float = option_like(AugmentedLagrangian, "decrease")
+    constraint_tol: float = option_like(AugmentedLagrangian, "ctol")
 
     def __check_init__(self):
         check_options(self)
@@ -184,10 +182,7 @@ class SolverConfig(eqx.Module):
                 fail("SolverConfig", name, getattr(self, name),
                      f"{name} <= al_penalty_max = {self.al_penalty_max}")
         if self.riccati == "native" and self.linearize == "sweep":
-            raise ValueError(
-                "SolverConfig.riccati = 'native' needs linearize = 'stages' or 'scan' (with "
-                "'sweep' the Jacobians are taken inside the jax.numpy sweep)"
-            )
+            fail("SolverConfig", "riccati", self.riccati, NATIVE_RICCATI_RULE)
 
     def resolve(self, model: QuadrotorModel | None = None, dtype=None,
                 batch: int | None = None) -> SolverConfig:

@@ -32,17 +32,18 @@ import numpy as np
 
 from .validation import fail
 
-__all__ = ["Option", "option", "options", "check", "check_value", "is_int", "is_number", "to_dict", "parse", "describe",
+__all__ = ["Option", "option", "option_like", "options", "check", "check_value", "is_int", "is_number", "to_dict", "parse", "describe",
            "table"]
 
-_KINDS = ("int", "float", "bool", "str")
+_KINDS = ("int", "float", "bool", "str", "floats")
 
 
 @dataclasses.dataclass(frozen=True)
 class Option:
     """One option's declaration.
 
-    kind: ``"int"``, ``"float"``, ``"bool"`` or ``"str"``. default: its value when not given.
+    kind: ``"int"``, ``"float"``, ``"bool"``, ``"str"`` or ``"floats"`` (a non-empty tuple of
+    numbers, each within the bounds). default: its value when not given.
     doc: one line for users (what it is, its unit). choices: the allowed values (a ``str`` option
     is usually one of a few names). low / high: bounds of a number, inclusive unless
     ``low_open`` / ``high_open``. name: set from the field by :func:`options`.
@@ -69,7 +70,7 @@ class Option:
         if self.choices is not None:
             return "one of " + ", ".join(repr(c) for c in self.choices)
         text = {"int": "an integer", "float": "a finite number", "bool": "true or false",
-                "str": "a name"}[self.kind]
+                "str": "a name", "floats": "a non-empty tuple of numbers"}[self.kind]
         bounds = []
         if self.low is not None:
             bounds.append(f"{'>' if self.low_open else '>='} {_num(self.low)}")
@@ -90,11 +91,25 @@ def option(default, doc: str, *, kind: str | None = None, choices=None, low=None
     """
     if kind is None:
         kind = ("bool" if isinstance(default, bool) else "int" if isinstance(default, int)
-                else "float" if isinstance(default, float) else "str")
+                else "float" if isinstance(default, float) else "floats"
+                if isinstance(default, tuple) else "str")
     spec = Option(kind=kind, default=default, doc=doc,
                   choices=None if choices is None else tuple(choices), low=low, high=high,
                   low_open=low_open, high_open=high_open, unit=unit)
     return eqx.field(static=static, default=default, metadata={"option": spec})
+
+
+_SAME = object()
+
+
+def option_like(schema, name: str, default=_SAME, doc: str | None = None, *, static: bool = True):
+    """A field declared as ``schema``'s option ``name``: its kind, rule and unit (and its default
+    and doc unless given). A config that composes another's options (``SolverConfig`` those of
+    :class:`~quadjax.mpc.BoxDDP`) states each rule once, where the option is used."""
+    spec = options(schema)[name]
+    spec = dataclasses.replace(spec, name="", default=spec.default if default is _SAME else default,
+                               doc=spec.doc if doc is None else doc)
+    return eqx.field(static=static, default=spec.default, metadata={"option": spec})
 
 
 def options(cls) -> dict:
@@ -124,6 +139,12 @@ def check_value(owner: str, name: str, value, spec: Option) -> None:
         if not isinstance(value, (bool, np.bool_)):
             fail(owner, name, value, spec.rule, TypeError)
         return
+    if kind == "floats":
+        if not (isinstance(value, tuple) and all(is_number(v) for v in value)):
+            fail(owner, name, value, spec.rule, TypeError)
+        if not value or not all(math.isfinite(v) and _within(v, spec) for v in value):
+            fail(owner, name, value, spec.rule)
+        return
     if kind == "str":
         if not isinstance(value, str):
             fail(owner, name, value, spec.rule, TypeError if spec.choices is None else ValueError)
@@ -136,10 +157,14 @@ def check_value(owner: str, name: str, value, spec: Option) -> None:
             fail(owner, name, value, spec.rule)
     if spec.choices is not None and value not in spec.choices:
         fail(owner, name, value, spec.rule)
+    if not _within(value, spec):
+        fail(owner, name, value, spec.rule)
+
+
+def _within(value, spec: Option) -> bool:
     if spec.low is not None and not (value > spec.low if spec.low_open else value >= spec.low):
-        fail(owner, name, value, spec.rule)
-    if spec.high is not None and not (value < spec.high if spec.high_open else value <= spec.high):
-        fail(owner, name, value, spec.rule)
+        return False
+    return spec.high is None or (value < spec.high if spec.high_open else value <= spec.high)
 
 
 def check(obj) -> None:
@@ -170,6 +195,8 @@ def parse(schema, table: Mapping, owner: str, only=None) -> dict:
         spec = specs[name]
         if spec.kind == "float" and is_int(value):
             value = float(value)
+        if spec.kind == "floats" and isinstance(value, list):
+            value = tuple(float(v) if is_int(v) else v for v in value)
         check_value(where, name, value, spec)
         out[name] = value
     return out

@@ -8,21 +8,31 @@ import pytest
 import quadjax as qj
 from quadjax import options as opt
 
+CONFIGS = (qj.SolverConfig, qj.SimConfig, qj.mpc.BoxDDP, qj.mpc.AugmentedLagrangian)
+#: the configs each of these composes (a field holding a config, not an option)
+COMPOSED = {"solver", "inner"}
+
 
 def test_every_static_field_of_the_configs_is_declared():
-    for cls in (qj.SolverConfig, qj.SimConfig):
+    for cls in CONFIGS:
         declared = set(opt.options(cls))
-        fields = {f.name for f in dataclasses.fields(cls)} - {"solver"}
+        fields = {f.name for f in dataclasses.fields(cls)} - COMPOSED
         assert declared == fields, cls.__name__
         for name, spec in opt.options(cls).items():
             assert spec.doc and spec.name == name
             assert getattr(cls(), name) == spec.default  # the declared default is the field's
 
 
-@pytest.mark.parametrize("cls", [qj.SolverConfig, qj.SimConfig])
+@pytest.mark.parametrize("cls", CONFIGS, ids=lambda c: c.__name__)
 def test_each_rule_rejects_a_value_just_outside_it_and_names_the_field(cls):
     for name, spec in opt.options(cls).items():
         bad = []
+        if spec.kind == "floats":
+            bad += [(), [1.0], ("1",), (float("nan"),)]
+            if spec.low is not None:
+                bad.append((1.0, spec.low if spec.low_open else spec.low - 1))
+            if spec.high is not None:
+                bad.append((spec.high if spec.high_open else spec.high + 1,))
         if spec.choices is not None:
             bad.append("no-such-choice")
         if spec.kind == "bool":
@@ -52,6 +62,48 @@ def test_a_solver_config_that_constructs_builds_its_solvers():
                                                             "al_rti_penalty")):
         with pytest.raises(ValueError, match=rf"SolverConfig\.{field} = .*<= al_penalty_max"):
             qj.SolverConfig(**kw)
+
+
+def test_the_nmpcs_solver_options_are_the_solvers_declarations():
+    """``SolverConfig`` composes the generic solvers' options (``option_like``): the same kind,
+    rule and unit, so a value the solver would refuse the config refuses first, in the same
+    words; only the defaults and docs that are the NMPC's own differ."""
+    shared = {"max_iters": (qj.mpc.BoxDDP, "max_iters"), "rti_iters": (qj.mpc.BoxDDP, "max_iters"),
+              "rtol": (qj.mpc.BoxDDP, "rtol"), "boxqp_iters": (qj.mpc.BoxDDP, "boxqp_iters"),
+              "mu_init": (qj.mpc.BoxDDP, "mu_init"),
+              "batch_branches": (qj.mpc.BoxDDP, "batch_branches"),
+              "riccati_blocks": (qj.mpc.BoxDDP, "riccati_blocks"),
+              "al_iters": (qj.mpc.AugmentedLagrangian, "outer_iters"),
+              "al_rti_iters": (qj.mpc.AugmentedLagrangian, "outer_iters"),
+              "al_penalty": (qj.mpc.AugmentedLagrangian, "penalty_init"),
+              "al_rti_penalty": (qj.mpc.AugmentedLagrangian, "penalty_init"),
+              "al_penalty_factor": (qj.mpc.AugmentedLagrangian, "penalty_factor"),
+              "al_penalty_max": (qj.mpc.AugmentedLagrangian, "penalty_max"),
+              "al_decrease": (qj.mpc.AugmentedLagrangian, "decrease"),
+              "constraint_tol": (qj.mpc.AugmentedLagrangian, "ctol")}
+    ours = opt.options(qj.SolverConfig)
+    for name, (cls, theirs) in shared.items():
+        a, b = ours[name], opt.options(cls)[theirs]
+        assert (a.kind, a.rule, a.unit) == (b.kind, b.rule, b.unit), name
+    assert ours["max_iters"].default == 250 and opt.options(qj.mpc.BoxDDP)["max_iters"].default == 50
+    for kw, (cls, theirs, value) in {"al_decrease": (qj.mpc.AugmentedLagrangian, "decrease", 1.0),
+                                     "boxqp_iters": (qj.mpc.BoxDDP, "boxqp_iters", 0)}.items():
+        with pytest.raises(ValueError) as mine:
+            qj.SolverConfig(**{kw: value})
+        with pytest.raises(ValueError) as solvers:
+            cls(**{theirs: value})
+        assert str(mine.value).split("violates")[1] == str(solvers.value).split("violates")[1]
+
+
+def test_the_solvers_rules_between_options():
+    with pytest.raises(ValueError, match=r"BoxDDP\.mu_max = 1e-10 violates the rule: mu_max >= "):
+        qj.mpc.BoxDDP(mu_max=1e-10)
+    with pytest.raises(ValueError, match=r"BoxDDP\.riccati = 'native' .*'stages' or 'scan'"):
+        qj.mpc.BoxDDP(riccati="native", linearize="sweep")
+    with pytest.raises(ValueError, match=r"AugmentedLagrangian\.penalty_init = .*<= penalty_max"):
+        qj.mpc.AugmentedLagrangian(penalty_init=2e9)
+    # a line search read from a file: a TOML list is the tuple
+    assert opt.parse(qj.mpc.BoxDDP, {"steps": [1, 0.5]}, "x") == {"steps": (1.0, 0.5)}
 
 
 def test_the_file_parser_uses_the_same_rules_under_the_files_owner():

@@ -42,6 +42,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ..options import check as check_options
+from ..options import option
+from ..validation import fail
 from .ddp import RESULTS, BoxDDP, BoxOCP, DDPSolution, DDPStats, cost_terms, solve
 from .lanes import branch
 
@@ -77,29 +80,22 @@ class AugmentedLagrangian(eqx.Module):
     """
 
     inner: BoxDDP = BoxDDP()
-    outer_iters: int = eqx.field(static=True, default=30)
-    penalty_init: float = eqx.field(static=True, default=10.0)
-    penalty_factor: float = eqx.field(static=True, default=10.0)
-    penalty_max: float = eqx.field(static=True, default=1e9)
-    decrease: float = eqx.field(static=True, default=0.5)
-    ctol: float = eqx.field(static=True, default=1e-6)
+    outer_iters: int = option(30, "multiplier updates (the outer scan's length)", low=1)
+    penalty_init: float = option(10.0, "initial augmented-Lagrangian penalty", low=0.0,
+                                 low_open=True)
+    penalty_factor: float = option(10.0, "penalty growth when the violation did not fall",
+                                   low=1.0)
+    penalty_max: float = option(1e9, "largest penalty", low=0.0, low_open=True)
+    decrease: float = option(0.5, "the violation's required decrease between updates", low=0.0,
+                             high=1.0, low_open=True, high_open=True)
+    ctol: float = option(1e-6, "tolerance of the constraints' feasibility measure (their units)",
+                         low=0.0, low_open=True)
 
     def __check_init__(self):
-        def bad(field, rule):
-            raise ValueError(
-                f"AugmentedLagrangian.{field} = {getattr(self, field)!r} violates the rule: {rule}"
-            )
-
-        if not isinstance(self.outer_iters, int) or self.outer_iters < 1:
-            bad("outer_iters", "integer >= 1")
-        if not 0 < self.penalty_init <= self.penalty_max:
-            bad("penalty_init", "0 < penalty_init <= penalty_max")
-        if not self.penalty_factor >= 1:
-            bad("penalty_factor", "penalty_factor >= 1")
-        if not 0 < self.decrease < 1:
-            bad("decrease", "0 < decrease < 1")
-        if not self.ctol > 0:
-            bad("ctol", "ctol > 0")
+        check_options(self)
+        if not self.penalty_init <= self.penalty_max:  # the rule between options
+            fail("AugmentedLagrangian", "penalty_init", self.penalty_init,
+                 f"penalty_init <= penalty_max = {self.penalty_max}")
 
 
 class ALSolution(eqx.Module):

@@ -38,6 +38,9 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ..options import check as check_options
+from ..options import option
+from ..validation import fail
 from . import native
 from .lanes import branch
 from .riccati import SUM_FEEDBACK, backward_sweep, mm, riccati_sweep
@@ -76,6 +79,9 @@ class RESULTS(eqx.Enumeration):
 #: faster under ``vmap`` over tens of instances or more); ``"scan"`` all stages before the sweep but
 #: one stage per step of a ``lax.scan`` (for the native sweep in batches). The same numbers.
 LINEARIZE = ("stages", "sweep", "scan")
+#: the rule between the sweep and the linearisation, for every config that holds both
+NATIVE_RICCATI_RULE = ("'native' needs linearize = 'stages' or 'scan' (with 'sweep' the "
+                       "Jacobians are taken inside the jax.numpy sweep)")
 
 
 class BoxDDP(eqx.Module):
@@ -100,46 +106,37 @@ class BoxDDP(eqx.Module):
     ``postprocess(problem, state, history) -> DDPSolution``. :func:`solve` runs them.
     """
 
-    max_iters: int = eqx.field(static=True, default=50)
-    rtol: float = eqx.field(static=True, default=1e-10)
-    atol: float = eqx.field(static=True, default=1e-14)
-    boxqp_iters: int = eqx.field(static=True, default=6)
-    mu_init: float = eqx.field(static=True, default=1e-6)
-    mu_min: float = eqx.field(static=True, default=1e-9)
-    mu_max: float = eqx.field(static=True, default=1e6)
-    mu_factor: float = eqx.field(static=True, default=10.0)
-    steps: tuple = eqx.field(static=True, default=(1.0, 0.5, 0.25, 0.1, 0.03, 0.01))
-    armijo: float = eqx.field(static=True, default=1e-4)
-    rti: bool = eqx.field(static=True, default=False)
-    linearize: str = eqx.field(static=True, default="stages")
-    batch_branches: bool = eqx.field(static=True, default=True)
-    riccati: str = eqx.field(static=True, default="jax")
-    riccati_blocks: bool = eqx.field(static=True, default=False)
+    max_iters: int = option(50, "iteration budget (the scan's length)", low=1)
+    rtol: float = option(1e-10, "relative predicted-decrease tolerance", low=0.0, low_open=True)
+    atol: float = option(1e-14, "absolute predicted-decrease tolerance", low=0.0)
+    boxqp_iters: int = option(6, "projected-Newton iterations per stage QP", low=1)
+    mu_init: float = option(1e-6, "initial Levenberg-Marquardt regularisation of the sweep",
+                            low=0.0)
+    mu_min: float = option(1e-9, "smallest regularisation", low=0.0)
+    mu_max: float = option(1e6, "largest regularisation", low=0.0)
+    mu_factor: float = option(10.0, "regularisation growth after a failed sweep", low=1.0,
+                              low_open=True)
+    steps: tuple = option((1.0, 0.5, 0.25, 0.1, 0.03, 0.01), "line-search step sizes, the full "
+                          "step first", low=0.0, high=1.0, low_open=True)
+    armijo: float = option(1e-4, "sufficient-decrease fraction of the line search", low=0.0,
+                           high=1.0, low_open=True, high_open=True)
+    rti: bool = option(False, "real-time-iteration semantics (the budget is the point)")
+    linearize: str = option("stages", "where the Jacobians are taken", choices=LINEARIZE)
+    batch_branches: bool = option(True, "under vmap, run a branch's expensive path only when "
+                                  "some lane needs it")
+    riccati: str = option("jax", "the backward sweep: 'jax' or 'native' (the C++ kernel)",
+                          choices=("jax", "native"))
+    riccati_blocks: bool = option(False, "under vmap, the native sweep takes blocks of 8 "
+                                  "(float64) / 16 (float32) lanes, lanes innermost; "
+                                  "bit-identical per lane")
 
     def __check_init__(self):
-        def bad(field, rule):
-            raise ValueError(f"BoxDDP.{field} = {getattr(self, field)!r} violates the rule: {rule}")
-
-        if self.linearize not in LINEARIZE:
-            bad("linearize", f"one of {LINEARIZE}")
-        if self.riccati not in ("jax", "native"):
-            bad("riccati", "'jax' or 'native'")
+        check_options(self)
+        # the rules between options
         if self.riccati == "native" and self.linearize == "sweep":
-            bad("riccati", "'native' needs linearize = 'stages' or 'scan'")
-        if not isinstance(self.riccati_blocks, bool):
-            bad("riccati_blocks", "True or False")
-        if not isinstance(self.max_iters, int) or self.max_iters < 1:
-            bad("max_iters", "integer >= 1")
-        if not isinstance(self.boxqp_iters, int) or self.boxqp_iters < 1:
-            bad("boxqp_iters", "integer >= 1")
-        if not (self.rtol > 0 and self.atol >= 0):
-            bad("rtol", "rtol > 0 and atol >= 0")
-        if not (0 <= self.mu_min <= self.mu_max and self.mu_factor > 1 and self.mu_init >= 0):
-            bad("mu_init", "0 <= mu_min <= mu_max, mu_init >= 0, mu_factor > 1")
-        if not (len(self.steps) >= 1 and all(0 < a <= 1 for a in self.steps)):
-            bad("steps", "a non-empty tuple of step sizes in (0, 1]")
-        if not 0 < self.armijo < 1:
-            bad("armijo", "0 < armijo < 1")
+            fail("BoxDDP", "riccati", self.riccati, NATIVE_RICCATI_RULE)
+        if not self.mu_min <= self.mu_max:
+            fail("BoxDDP", "mu_max", self.mu_max, f"mu_max >= mu_min = {self.mu_min}")
 
     # -- the contract ----------------------------------------------------------------------------
 
