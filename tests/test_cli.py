@@ -501,11 +501,11 @@ def test_the_documented_override_names_call():
 def test_cache_directory_rules(tmp_path):
     home_cache = str(tmp_path / "xdg" / "quadjax" / "jax-cli")
     env = {"XDG_CACHE_HOME": str(tmp_path / "xdg")}
-    assert cli._cache_dir(False, env, None) == home_cache
-    assert cli._cache_dir(True, env, None) is None
-    assert cli._cache_dir(False, dict(env, QUADJAX_JAX_CACHE="0"), "/mine") is None
-    assert cli._cache_dir(False, dict(env, QUADJAX_JAX_CACHE="/x"), "/mine") == "/x"
-    assert cli._cache_dir(False, env, "/mine") == "/mine"  # JAX_COMPILATION_CACHE_DIR wins
+    assert cli.common.cache_dir(False, env, None) == home_cache
+    assert cli.common.cache_dir(True, env, None) is None
+    assert cli.common.cache_dir(False, dict(env, QUADJAX_JAX_CACHE="0"), "/mine") is None
+    assert cli.common.cache_dir(False, dict(env, QUADJAX_JAX_CACHE="/x"), "/mine") == "/x"
+    assert cli.common.cache_dir(False, env, "/mine") == "/mine"  # JAX_COMPILATION_CACHE_DIR wins
 
 
 def test_list_options_prints_each_declared_option_once_with_its_rule(capsys):

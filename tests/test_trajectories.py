@@ -154,7 +154,8 @@ def test_faults_and_cooperative_write_their_trajectories(tmp_path, monkeypatch):
     from quadjax.cli import main
 
     computed = []
-    simulate_batch, simulate_groups = quadjax.closed_loop.simulate_batch, cli._simulate_groups
+    simulate_batch = quadjax.closed_loop.simulate_batch
+    simulate_groups = cli.common.simulate_groups
     inside_groups = []
 
     def recording(*args, **kwargs):
@@ -173,7 +174,7 @@ def test_faults_and_cooperative_write_their_trajectories(tmp_path, monkeypatch):
         return out
 
     monkeypatch.setattr(quadjax.closed_loop, "simulate_batch", recording)
-    monkeypatch.setattr(cli, "_simulate_groups", recording_groups)
+    monkeypatch.setattr(cli.common, "simulate_groups", recording_groups)
     out = tmp_path / "out"
     argv = [
         "reproduce",

@@ -8,7 +8,7 @@ clock, exchanging ROS 2 messages.
   ROS 2's names, a pipe between processes, queues in one process);
 * :mod:`quadjax.realtime.runner`: the plant's and the controller's loops, the run, its replay and
   its timing;
-* :mod:`quadjax.realtime.report` and :mod:`quadjax.realtime.cli`: ``quadjax realtime``.
+* :mod:`quadjax.realtime.report` and :mod:`quadjax.cli.realtime`: ``quadjax realtime``.
 """
 
 __all__ = ["messages", "transport", "runner", "report", "cli"]
