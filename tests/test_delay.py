@@ -91,6 +91,7 @@ def test_assumed_delay_is_the_controllers_and_fractional():
     np.testing.assert_allclose(got, np.asarray(x), rtol=0, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_a_jittered_delay_delivers_the_newest_arrived_measurement():
     """Each sample's measurement is late by ``measurement_delay`` plus its own draw; the
     controller sees the newest that has arrived (a loop over the draws in numpy, not the

@@ -241,6 +241,7 @@ def test_speed_limit_that_just_lifts_is_accepted():
     qj.crazyflie(rotor_speed_min=-INF, rotor_speed_max=INF, rotor_speed_step=0.0)
 
 
+@pytest.mark.slow
 def test_lagging_rotors_reach_the_closed_loop():
     cfg = TINY
     instant = qj.simulate(qj.scenario("landing_nmpc"), cfg)

@@ -232,6 +232,7 @@ def test_lockstep_run_is_simulate(simulated):
     assert not p["missed"].any() and not c["skipped"].any() and (p["switch"] == 0).all()
 
 
+@pytest.mark.slow
 def test_realtime_run_replays_to_round_off():
     spec = RunSpec(**{**SPEC.__dict__, "clock": "realtime"})
     out = run(spec, "local")
