@@ -199,3 +199,60 @@ def test_the_spec_is_checked_before_any_array_and_builds_the_scenario():
     assert float(env.ugv_velocity[0]) == 1.5 and start.tolist() == [2.0, 0.0, 5.0] and height == 0.05
     with pytest.raises(ValueError, match="q_scale"):
         sc_mod.scenario_spec("fast_l1_ge", q_scale=-1.0)
+
+
+# -------------------------------------------------------------------------------------------------
+# every config of the package
+#: static fields not declared with option() yet, by config: the sweep config is still checked by
+#: hand, the tuner's runs and parameters are tables (a test fails when an entry is no longer needed)
+UNDECLARED = {
+    "quadjax.sweeps.config.SweepConfig": "all",
+    "quadjax.tuning.TuneConfig": {"parameters", "train", "heldout"},
+}
+
+
+def _package_configs():
+    """``{dotted name: class}`` of every config of the package: a class named ``*Config`` or one
+    with an ``option()`` field (the solvers are their configs, as optimistix' are)."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    found = {}
+    for info in pkgutil.walk_packages(qj.__path__, "quadjax."):
+        if info.name.endswith("__main__"):
+            continue
+        try:
+            module = importlib.import_module(info.name)
+        except ImportError:  # an optional extra (mujoco, cyclonedds) that is not installed
+            continue
+        for name, cls in vars(module).items():
+            if not (inspect.isclass(cls) and cls.__module__ == module.__name__
+                    and dataclasses.is_dataclass(cls)):
+                continue
+            if name.endswith("Config") or opt.options(cls):
+                found[f"{cls.__module__}.{name}"] = cls
+    return found
+
+
+def test_every_config_of_the_package_declares_its_static_fields():
+    import equinox as eqx
+
+    configs = _package_configs()
+    assert {"quadjax.ocp.SolverConfig", "quadjax.closed_loop.SimConfig", "quadjax.mpc.ddp.BoxDDP",
+            "quadjax.mpc.constrained.AugmentedLagrangian"} <= set(configs)
+    undeclared = {}
+    for where, cls in configs.items():
+        module_like = issubclass(cls, eqx.Module)
+        for f in dataclasses.fields(cls):
+            if module_like and not f.metadata.get("static"):
+                continue  # an array or a pytree: a traced value, not an option
+            if "option" in f.metadata:
+                continue
+            default = f.default if f.default is not dataclasses.MISSING else None
+            if default is not None and type(default) in configs.values():
+                continue  # a composed config (SimConfig.solver)
+            undeclared.setdefault(where, set()).add(f.name)
+    expected = {k: ({f.name for f in dataclasses.fields(configs[k])} if v == "all" else v)
+                for k, v in UNDECLARED.items()}
+    assert undeclared == expected

@@ -211,6 +211,69 @@ def test_timing_summary_reads_known_latencies():
     assert s["longest_stall"] == pytest.approx(4e-3)
 
 
+class _Recorder:
+    """A stand-in for :class:`quadjax.Controller` that records what the loop hands it."""
+
+    split = False
+
+    def __init__(self, cooperative=False):
+        self.cooperative, self.calls, self.last, self.stats = cooperative, [], None, {"held": 0}
+
+    def step(self, x, deck, t, **kw):
+        self.calls.append((t, np.array(deck), kw))
+        return np.full(4, 0.07)
+
+    def prepare(self):
+        pass
+
+
+def _lockstep_feed(ctl, steps, ts, delay):
+    """The controller's loop against a plant's side that sends each period the deck report of
+    ``delay`` periods before (stamped then, not before 0) and the state, and waits for the
+    command."""
+    import threading
+
+    from quadjax.realtime.runner import controller_loop
+
+    spec = tr.bus("local")
+    plant, end = tr.connect(spec, "plant"), tr.connect(spec, "controller")
+    out = {}
+    loop = threading.Thread(target=lambda: out.update(
+        controller_loop(ctl, end, steps, ts, threading.Event(), "lockstep")))
+    loop.start()
+    for k in range(steps):
+        j = max(k - delay, 0)
+        plant.publish("/ugv/odom", m.deck_odometry(np.array([0.1 * j, 0.0, 0.3]), 0.0,
+                                                   np.zeros(3), 0.0, j * ts))
+        plant.publish("/cf1/odom", m.odometry_from_state(_state(), k * ts))
+        while not any(topic == "/cf1/rotor_thrust" for topic, _, _ in plant.receive(5.0)):
+            pass
+    loop.join(10.0)
+    return out
+
+
+@pytest.mark.parametrize("delay", [0, 3])
+def test_the_deck_reports_age_is_read_off_the_two_stamps(delay):
+    """Each state is answered with the newest deck report stamped at or before it, and the
+    report's age (the state's stamp minus the report's) goes to the controller as ``deck_age``:
+    (k - j) ts for a report of period j, exactly 0 without a delay."""
+    ts, steps = 0.01, 7
+    ctl = _Recorder()
+    log = _lockstep_feed(ctl, steps, ts, delay)
+    assert len(ctl.calls) == steps and not log["skipped"].any()
+    for k, (t, deck, kw) in enumerate(ctl.calls):
+        j = max(k - delay, 0)
+        assert t == pytest.approx(k * ts, abs=1e-12) and deck[0] == pytest.approx(0.1 * j)
+        assert kw["deck_age"] == pytest.approx((k - j) * ts, abs=1e-12)
+        if delay == 0:
+            assert kw["deck_age"] == 0.0
+        assert log["deck_step"][k] == j and log["deck_age"][k] == kw["deck_age"]
+    # the cooperative controller reads the UGV's own state: no deck age
+    coop = _Recorder(cooperative=True)
+    _lockstep_feed(coop, 2, ts, delay)
+    assert [kw for _, _, kw in coop.calls] == [{}, {}]
+
+
 # --- the loops ------------------------------------------------------------------------------
 
 
@@ -244,6 +307,24 @@ def test_realtime_run_replays_to_round_off():
     np.testing.assert_allclose(rep["xs"], p["xs"], rtol=0, atol=1e-12)
     s = timing_summary(p, c, 0.01)
     assert s["steps"] == 60 and s["compute"]["n"] + s["skipped"] == 60
+
+
+@pytest.mark.slow
+def test_a_late_deck_report_is_stamped_late_and_led_by_its_age():
+    """``ugv_delay = 3``: the plant stamps each deck report when the deck was there, the
+    controller leads it by its age from the stamps (min(k, 3) ts), and the run's replay with
+    those ages is the run; the vehicle flies as the run without the delay does to 2 mm (the lead
+    is the deck's motion over the age; for the first three periods the reports stand still at the
+    start's and the reference velocity estimated from them lags: 1.1 mm here)."""
+    spec = RunSpec(**{**SPEC.__dict__, "overrides": {"ugv_delay": 3}})
+    out = run(spec, "local")
+    p, c = out["plant"], out["controller"]
+    np.testing.assert_allclose(c["deck_age"], np.minimum(np.arange(60), 3) * 0.01, atol=1e-12)
+    np.testing.assert_array_equal(c["deck_step"], np.maximum(np.arange(60) - 3, 0))
+    rep = replay(spec, p, c)
+    np.testing.assert_allclose(rep["xs"], p["xs"], rtol=0, atol=1e-12)
+    base = run(SPEC, "local")["plant"]
+    np.testing.assert_allclose(p["xs"][:, :3], base["xs"][:, :3], rtol=0, atol=2e-3)
 
 
 @pytest.mark.slow

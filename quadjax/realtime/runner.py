@@ -105,6 +105,11 @@ class RunSpec:
                              rti_split=self.rti_split)
 
 
+def report_delay(scenario) -> int:
+    """The periods by which the scenario's UGV report lags (``Environment.ugv_delay``)."""
+    return int(round(float(np.asarray(scenario.env.ugv_delay))))
+
+
 def _sleep_until(t: float) -> None:
     left = t - time.perf_counter()
     if left > 1e-3:
@@ -124,6 +129,7 @@ class _MujocoPlant:
         from ..worlds.mujoco import MujocoWorld, Record
 
         self.world = MujocoWorld(sc, timestep)
+        self.scenario = sc
         self.world.reserve(steps + 1)
         self.substeps = self.world.substeps
         self.ts = float(sc.ts)
@@ -201,6 +207,7 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
                missed=np.zeros(steps, bool), late=np.zeros(steps, bool),
                previous=np.full(steps, -1, np.int32), applied=np.full(steps, -1, np.int32))
     n = world.substeps
+    delay = report_delay(world.scenario)
 
     u_now, now = np.asarray(initial_command, float), -1  # the command in force, its step
     changes = []  # (period, physics step, command's step): the command in force changed
@@ -210,10 +217,12 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
         if realtime:
             _sleep_until(tick)
         log["tick"][k] = tick
-        p, psi, v, r = world.deck(k)
-        stamp = k * ts
-        end.publish("/ugv/odom", msg.deck_odometry(p, psi, v, r, stamp))
-        end.publish("/cf1/odom", msg.odometry_from_state(world.measurement(), stamp))
+        # the UGV's report of this period: the deck as it was ugv_delay periods ago (not before
+        # the start), stamped with that time, as a robot's header stamp would be
+        j = max(k - delay, 0)
+        p, psi, v, r = world.deck(j)
+        end.publish("/ugv/odom", msg.deck_odometry(p, psi, v, r, j * ts))
+        end.publish("/cf1/odom", msg.odometry_from_state(world.measurement(), k * ts))
         log["state_sent"][k] = time.perf_counter()
         if not realtime:
             command = None
@@ -315,32 +324,38 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
                u_nmpc=np.full((steps, 4), np.nan), u_l1=np.full((steps, 4), np.nan),
                p_ref=np.full((steps, 3), np.nan), phase=np.zeros(steps, np.int32),
                result=np.zeros(steps, np.int32), deck_step=np.full(steps, -1, np.int32),
-               u=np.full((steps, 4), np.nan))
-    decks: dict = {}
+               deck_age=nan.copy(), u=np.full((steps, 4), np.nan))
+    decks: dict = {}  # the deck reports by their stamp's step: (stamp, position)
+    reports = 0  # deck reports received (the plant sends one a period, before the state)
     pending = None  # the newest state not yet answered: (k, x, t, t_received)
     answered = 0
+    ages = not getattr(ctl, "cooperative", False)  # the UGV's own state has no deck age
     while answered < steps and not stop.is_set():
         for topic, data, t_in in end.receive(0.05):
             if topic == "/ugv/odom":
                 m = msg.decode_odometry(data)
-                decks[round(m["t"] / ts)] = m["position"]
+                decks[round(m["t"] / ts)] = (m["t"], m["position"])
+                reports += 1
             elif topic == "/cf1/odom":
                 if pending is not None and 0 <= pending[0] < steps:
                     log["skipped"][pending[0]] = True  # superseded before it was computed
                 x, t = msg.state_from_odometry(data)
                 pending = (round(t / ts), x, t, t_in)
-        if pending is None or (clock == "lockstep" and pending[0] not in decks):
-            continue
+        if pending is None or (clock == "lockstep" and reports <= pending[0]):
+            continue  # lock-step: the period's deck report first
         k, x, t, t_in = pending
         pending = None
-        # the newest deck report at or before the state's stamp (the UGV's own may lag)
+        # the newest deck report stamped at or before the state (the UGV's own may lag); its
+        # age, from the two stamps, leads the reference by the deck's motion since
         known = [j for j in decks if j <= k]
         deck_step = max(known) if known else -1
-        deck = decks[deck_step] if known else np.full(3, np.nan)
-        for j in [j for j in decks if j < k - 1]:
+        deck_t, deck = decks[deck_step] if known else (math.nan, np.full(3, np.nan))
+        deck_age = t - deck_t if known and ages else None
+        for j in [j for j in decks if j < deck_step]:
             del decks[j]
         c0 = time.perf_counter()
-        u = ctl.feedback(x, deck, t) if ctl.split else ctl.step(x, deck, t)
+        kw = {} if deck_age is None else dict(deck_age=deck_age)
+        u = ctl.feedback(x, deck, t, **kw) if ctl.split else ctl.step(x, deck, t, **kw)
         c1 = time.perf_counter()
         end.publish("/cf1/rotor_thrust", msg.encode_command(t, u))
         c2 = time.perf_counter()
@@ -351,6 +366,7 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
             log["compute_end"][k], log["command_sent"][k] = c1, c2
             log["prepare_end"][k] = c3
             log["deck_step"][k], log["u"][k] = deck_step, u
+            log["deck_age"][k] = math.nan if deck_age is None else deck_age
             last = ctl.last or {}
             log["u_nmpc"][k] = last.get("u_nmpc", u)
             log["u_l1"][k] = last.get("u_l1", np.zeros(4))
@@ -591,7 +607,9 @@ def replay(spec: RunSpec, plant: dict, controller: dict, ctl=None) -> dict:
         if answered[k]:
             j = int(controller["deck_step"][k])
             deck = world.deck(j)[0] if j >= 0 else np.full(3, np.nan)
-            commands[k] = ctl.step(world.measurement(), deck, k * ts)
+            age = controller.get("deck_age", np.full(steps, np.nan))[k]
+            kw = dict(deck_age=float(age)) if np.isfinite(age) else {}
+            commands[k] = ctl.step(world.measurement(), deck, k * ts, **kw)
         if spec.clock == "lockstep":
             world.step(commands[k], commands[int(plant["previous"][k])], 0)
             continue
