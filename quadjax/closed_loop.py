@@ -83,6 +83,7 @@ __all__ = [
     "STATUS",
     "LoopState",
     "VehicleState",
+    "DelayLine",
     "StepOutput",
     "saturate",
     "observe",
@@ -149,9 +150,19 @@ class SimConfig(eqx.Module):
                              "measurement and a preparation phase after the command")
     solver: SolverConfig = eqx.field(static=True, default=LOOP_SOLVER)
 
-    def __init__(self, steps=1000, l1_substeps=1, plant_substeps=1, init_iters=40,
-                 progress_every=0, max_delay=0, rti_split=False, solver=LOOP_SOLVER,
-                 **shorthands):
+    def __init__(self, *args, solver=LOOP_SOLVER, **kwargs):
+        # the loop's options by position or name, their defaults from the declarations; the rest
+        # are the solver's shorthands
+        declared = options(SimConfig)
+        if len(args) > len(declared):
+            raise TypeError(f"SimConfig() takes at most {len(declared)} options by position "
+                            f"({list(declared)}), {len(args)} given")
+        given = dict(zip(declared, args, strict=False))
+        twice = sorted(set(given) & set(kwargs))
+        if twice:
+            raise TypeError(f"SimConfig() got {twice[0]!r} by position and by name")
+        shorthands = {k: v for k, v in kwargs.items() if k not in declared}
+        given.update((k, v) for k, v in kwargs.items() if k in declared)
         unknown = sorted(set(shorthands) - set(SOLVER_SHORTHANDS))
         if unknown:
             raise TypeError(
@@ -162,13 +173,8 @@ class SimConfig(eqx.Module):
             fail("SimConfig", "solver", solver, "a quadjax.SolverConfig", TypeError)
         if shorthands:
             solver = dataclasses.replace(solver, **shorthands)
-        self.steps = steps
-        self.l1_substeps = l1_substeps
-        self.plant_substeps = plant_substeps
-        self.init_iters = init_iters
-        self.progress_every = progress_every
-        self.max_delay = max_delay
-        self.rti_split = rti_split
+        for name, spec in declared.items():
+            setattr(self, name, given.get(name, spec.default))
         self.solver = solver
 
     def __check_init__(self):
@@ -294,19 +300,31 @@ def saturate(u, vehicle: QuadParams, plant: QuadParams):
     return u_sat, jnp.clip(u_sat, plant.t_min, plant.t_max)
 
 
+class DelayLine(eqx.Module):
+    """The measurement path's memory, ring buffers of L1 samples (``config.max_delay`` control
+    steps; one slot without a delay): ``measured`` (ring, 13), the measurements on their way (a
+    slot not yet written holds ``x0``), and, of a delay-aware controller, its memory of the
+    commands of the last samples, ``applied`` (ring, 4) the saturated ones its L1 predictor steps
+    with and ``commands`` (ring, 4) the NMPC's it predicts over the delay with (before the start:
+    the hover thrust); ``None`` otherwise."""
+
+    measured: jax.Array
+    applied: jax.Array | None = None
+    commands: jax.Array | None = None
+
+
 class VehicleState(eqx.Module):
     """What the L1 and plant substeps carry between control instants: the plant's state ``x``,
     the L1's :class:`quadjax.l1.L1State`, the :class:`quadjax.plant.Flight` record, the rotors'
     thrusts (4,), the measurement ``y`` the controller sees next and ``buf``, the measurement
-    path's memory (the ring buffer of delayed measurements; with a delay-aware controller also
-    the commands of the last samples; a placeholder without a delay)."""
+    path's memory (:class:`DelayLine`)."""
 
     x: jax.Array
     l1: L1State
     flight: Flight
     rotors: jax.Array
     y: jax.Array
-    buf: jax.Array | tuple
+    buf: DelayLine
 
 
 class LoopState(eqx.Module):
@@ -390,7 +408,7 @@ def observe(sc: Scenario, config: SimConfig, x, buf, i):
     y = measured_state(x, i, sc.env)
     if ring == 0:
         return y, buf
-    ybuf = buf[0] if aware else buf
+    ybuf = buf.measured
     # ages 0 (this sample's y) to ring (the slot about to be overwritten); a sample before the
     # start (the x0 held) has always arrived
     ages = jnp.arange(ring + 1)
@@ -399,7 +417,7 @@ def observe(sc: Scenario, config: SimConfig, x, buf, i):
     age = jnp.where(jitter > 0, jnp.argmax(arrived), lag)
     seen = jnp.where(age == 0, y, ybuf[(i - age) % ring])
     ybuf = ybuf.at[i % ring].set(y)
-    return seen, ((ybuf, *buf[1:]) if aware else ybuf)
+    return seen, DelayLine(ybuf, buf.applied, buf.commands)
 
 
 def over_the_delay(sc: Scenario, config: SimConfig, y, buf, i):
@@ -410,7 +428,7 @@ def over_the_delay(sc: Scenario, config: SimConfig, y, buf, i):
     ring = config.max_delay * config.l1_substeps
     a, m = assumed_lag(sc, config)
     dt_l1, _ = _substep_times(sc, config)
-    mbuf = buf[2]
+    mbuf = buf.commands
     model = QuadrotorModel()
 
     def body(x, j):
@@ -466,10 +484,10 @@ def l1_update(sc: Scenario, config: SimConfig, l1s, y, u_sat, u_mpc, buf, i):
     dt_l1, _ = _substep_times(sc, config)
     ring, _, _, aware = _delay_line(sc, config)
     if aware:  # the predictor steps the assumed measurement time with the command of then
-        ybuf, lbuf, mbuf = buf
         lag = jnp.round(assumed_lag(sc, config)[0]).astype(jnp.int32)
-        u_then = jnp.where(lag == 0, u_sat, lbuf[(i - lag) % ring])
-        buf = (ybuf, lbuf.at[i % ring].set(u_sat), mbuf.at[i % ring].set(u_mpc))
+        u_then = jnp.where(lag == 0, u_sat, buf.applied[(i - lag) % ring])
+        buf = DelayLine(buf.measured, buf.applied.at[i % ring].set(u_sat),
+                        buf.commands.at[i % ring].set(u_mpc))
         return l1_predict(l1s, y, u_then, sc.model, sc.l1, dt_l1), buf
     return l1_predict(l1s, y, u_sat, sc.model, sc.l1, dt_l1), buf
 
@@ -734,10 +752,10 @@ def loop_init(sc: Scenario, config: SimConfig, p_ref0=None) -> LoopState:
     l10 = l1_init(sc.x0, thrust=hover_thrust(sc.model))
     flight0, rotors0 = plant_init(sc)
     ring, *_, aware = _delay_line(sc, config)
-    buf0 = jnp.broadcast_to(sc.x0, (max(ring, 1), sc.x0.shape[0]))
+    buf0 = DelayLine(jnp.broadcast_to(sc.x0, (max(ring, 1), sc.x0.shape[0])))
     if aware:  # before the start the vehicle hovers at rest
         hover = jnp.full((ring, 4), 1.0, dtype) * hover_thrust(sc.model)
-        buf0 = (buf0, hover, hover)
+        buf0 = DelayLine(buf0.measured, hover, hover)
     y0, buf0 = observe(sc, config, sc.x0, buf0, 0)
     mission0 = (None if sc.touchdown is None
                 else mission_init(ugv_position(jnp.zeros((), dtype), sc.env), sc.touchdown))

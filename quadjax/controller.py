@@ -72,10 +72,10 @@ _COMPILED: dict = {}
 
 class ControllerState(eqx.Module):
     """What the controller carries between periods: the NMPC's memory, the L1's state, the
-    delay-aware controller's command memory (the loop's ``VehicleState.buf``; its measurement
-    slots are the world's and unused here), the control step's index ``k`` and, of a touchdown
-    scenario, the mission's memory (:class:`quadjax.touchdown.MissionState`; ``None``
-    otherwise)."""
+    delay-aware controller's command memory (the loop's :class:`quadjax.closed_loop.DelayLine`;
+    its measurement slots are the world's and unused here), the control step's index ``k`` and,
+    of a touchdown scenario, the mission's memory (:class:`quadjax.touchdown.MissionState`;
+    ``None`` otherwise)."""
 
     nmpc: object
     l1: object

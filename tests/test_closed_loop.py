@@ -168,6 +168,7 @@ def test_poisoned_lane_of_a_vmapped_solve():
         np.testing.assert_array_equal(np.asarray(a_bad[2]), np.asarray(a[2]))
 
 
+@pytest.mark.slow
 def test_contact_is_detected_not_integrated_through():
     # start 2 cm above the deck, falling at 1 m/s, under the UGV: touches within a few steps at
     # about 1 m/s (> crash speed 0.5) -> crashed, frozen on the deck, never below it

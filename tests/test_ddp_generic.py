@@ -296,6 +296,7 @@ def pend_cost_numpy(x0, us):
     return J + wN[0] * (x[0] - np.pi) ** 2 + wN[1] * x[1] ** 2
 
 
+@pytest.mark.slow
 def test_one_iteration_reports_max_steps_reached():
     x0 = jnp.array([0.3, 0.0])
     sol = solve_pend(x0, BoxDDP(max_iters=1))

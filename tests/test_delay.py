@@ -63,7 +63,7 @@ def test_assumed_delay_is_the_controllers_and_fractional():
     the true delay explicitly it is the default controller to the bit; assuming one step less it
     is no longer exact (the plant's delay is never read); a fractional delay is a partial first
     step of the model under the command of its sample (an independent composition of steps)."""
-    from quadjax.closed_loop import fit_delay, over_the_delay
+    from quadjax.closed_loop import DelayLine, fit_delay, over_the_delay
 
     told = _x("landing_nmpc", measurement_delay=3, delay_aware=True, assumed_delay=0.03)
     np.testing.assert_array_equal(told, _x("landing_nmpc", measurement_delay=3, delay_aware=True))
@@ -82,7 +82,7 @@ def test_assumed_delay_is_the_controllers_and_fractional():
         mbuf[s % 3] = u[s - 6]
     y = np.asarray(qj.hover_state((0.1, 0.0, 1.0))).copy()
     y[7:10] = (0.3, -0.2, 0.1)
-    buf = (np.zeros((3, 13)), np.zeros((3, 4)), mbuf)
+    buf = DelayLine(np.zeros((3, 13)), np.zeros((3, 4)), mbuf)
     got = np.asarray(jax.jit(lambda y, b: over_the_delay(sc, config, y, b, i))(y, buf))
     model, dt = qj.QuadrotorModel(), 0.01
     x = model.step(y, u[0], sc.model, 0.5 * dt)  # from 9 - 2.5 = 6.5 to 7 under sample 6's

@@ -110,6 +110,7 @@ def test_fused_batch_equals_the_split_batch_lane_by_lane():
     _assert_same(fused, split, rtol=1e-9)
 
 
+@pytest.mark.slow
 def test_fused_iteration_reports_a_failed_line_search_as_the_split_one():
     """A start the Gauss-Newton model cannot improve at the largest regularisation (mu_init at
     its cap): the same result code, the iterate kept."""
@@ -159,6 +160,7 @@ def test_constrained_solves_do_not_take_the_fused_iteration():
     chex.assert_trees_all_equal(out["fused"].u, out["split"].u)
 
 
+@pytest.mark.slow
 def test_fused_iteration_of_a_generated_model_equals_its_split_iteration():
     """MotorLagModel (17 states, generated kernels): lagging thrusts away from their commands,
     tilted spinning starts, a binding thrust box; every lane as in the split iteration."""

@@ -256,3 +256,17 @@ def test_every_config_of_the_package_declares_its_static_fields():
     expected = {k: ({f.name for f in dataclasses.fields(configs[k])} if v == "all" else v)
                 for k, v in UNDECLARED.items()}
     assert undeclared == expected
+
+
+def test_the_loop_config_takes_its_declared_defaults_by_name_or_position():
+    """``SimConfig`` restates none of its defaults: an option not given is its declaration's."""
+    declared = opt.options(qj.SimConfig)
+    c = qj.SimConfig(30, 2)
+    assert (c.steps, c.l1_substeps) == (30, 2)
+    assert all(getattr(c, n) == s.default for n, s in declared.items() if n not in ("steps",
+                                                                                    "l1_substeps"))
+    assert qj.SimConfig(steps=30, horizon=7).horizon == 7  # a solver shorthand
+    with pytest.raises(TypeError, match="at most 7 options by position"):
+        qj.SimConfig(*range(1, 9))
+    with pytest.raises(TypeError, match="'steps' by position and by name"):
+        qj.SimConfig(5, steps=6)
