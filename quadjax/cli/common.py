@@ -18,12 +18,7 @@ from ..mpc import native
 from ..native_model import LIBRARY
 from ..ocp import SolverConfig
 from ..options import options as options_schema
-from ..scenarios import (
-    DEFAULTS,
-    SCENARIOS,
-    stack,
-    structure_groups,
-)
+from ..scenarios import DEFAULTS, SCENARIOS, stack, structure_groups
 
 #: the example configs shipped with the package (``quadjax list examples``)
 EXAMPLES = pathlib.Path(__file__).parent.with_name("examples")
@@ -226,3 +221,12 @@ def out_options(p, what):
         "~/.cache/quadjax/jax-cli; QUADJAX_JAX_CACHE=0 also turns it off)",
     )
 
+
+
+def dask_options(p, cluster: str, workers: str) -> None:
+    """``--cluster ADDRESS`` / ``--workers N`` (exclusive; :func:`check_dask_options` checks them),
+    ``cluster`` and ``workers`` what each does for the command."""
+    on = p.add_mutually_exclusive_group()
+    on.add_argument("--cluster", metavar="ADDRESS", default=None,
+                    help=cluster + " (pip install 'quadjax[cluster]')")
+    on.add_argument("--workers", type=int, default=None, metavar="N", help=workers)

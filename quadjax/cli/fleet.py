@@ -13,12 +13,7 @@ from tqdm import tqdm
 
 from .. import reports, rundir
 from ..closed_loop import STATUS, SimConfig
-from ..fleets import (
-    FLEET_OUTCOMES,
-    fleet,
-    fleet_metrics,
-    simulate_fleet,
-)
+from ..fleets import FLEET_OUTCOMES, fleet, fleet_metrics, simulate_fleet
 from ..ocp import SolverConfig
 from ..provenance import provenance
 from ..trajectories import save_trajectories

@@ -13,15 +13,10 @@ from tqdm import tqdm
 
 from .. import closed_loop, reports, rundir
 from ..closed_loop import SimConfig
-from ..metrics import (
-    to_records,
-)
+from ..metrics import to_records
 from ..ocp import SolverConfig
 from ..provenance import provenance
-from ..scenarios import (
-    DEFAULTS,
-    scenario,
-)
+from ..scenarios import DEFAULTS, scenario
 from ..trajectories import save_trajectories
 from . import common
 

@@ -3,27 +3,13 @@
 from __future__ import annotations
 
 from ..closed_loop import SimConfig
-from ..fleets import (
-    FLEET_DEFAULTS,
-    FLEET_UNITS,
-)
-from ..metrics import (
-    METRIC_NAMES,
-    TOUCHDOWN_METRICS,
-)
+from ..fleets import FLEET_DEFAULTS, FLEET_UNITS
+from ..metrics import METRIC_NAMES, TOUCHDOWN_METRICS
 from ..ocp import SolverConfig
 from ..options import options as options_schema
 from ..options import table as options_table
-from ..scenarios import (
-    FAULT_SCENARIOS,
-    SCENARIOS,
-    override_table,
-)
-from ..sweeps import (
-    FLEET_NAMES,
-    PREDICTIONS,
-    SWEEP_SIM_KEYS,
-)
+from ..scenarios import FAULT_SCENARIOS, SCENARIOS, override_table
+from ..sweeps import FLEET_NAMES, PREDICTIONS, SWEEP_SIM_KEYS
 from ..tuning import TuneConfig
 from . import common
 

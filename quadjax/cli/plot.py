@@ -5,9 +5,7 @@ from __future__ import annotations
 import os
 
 from .. import rundir
-from ..sweeps import (
-    load_sweep,
-)
+from ..sweeps import load_sweep
 
 
 def run(args) -> int:

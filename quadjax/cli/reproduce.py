@@ -25,16 +25,8 @@ from ..metrics import (
 from ..ocp import SolverConfig
 from ..parallel import batch_devices, host_device_flag
 from ..provenance import provenance
-from ..scenarios import (
-    DEFAULTS,
-    FAULT_SCENARIOS,
-    SCENARIOS,
-    scenarios,
-)
-from ..sweeps import (
-    SEED_MAX,
-    parse_config,
-)
+from ..scenarios import DEFAULTS, FAULT_SCENARIOS, SCENARIOS, scenarios
+from ..sweeps import SEED_MAX, parse_config
 from ..trajectories import save_trajectories
 from ..tuning import load_weights
 from . import common

@@ -12,17 +12,9 @@ import jax
 import numpy as np
 
 from .. import closed_loop, reports
-from ..metrics import (
-    to_records,
-)
+from ..metrics import to_records
 from ..provenance import provenance
-from ..scenarios import (
-    DEFAULTS,
-    FAULT_SCENARIOS,
-    SCENARIOS,
-    scenario,
-    stack,
-)
+from ..scenarios import DEFAULTS, FAULT_SCENARIOS, SCENARIOS, scenario, stack
 from ..trajectories import save_trajectories
 from . import common
 

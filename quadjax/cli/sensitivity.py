@@ -10,9 +10,7 @@ import jax
 from .. import reports, tuning
 from ..closed_loop import SimConfig
 from ..ocp import SolverConfig
-from ..scenarios import (
-    DEFAULTS,
-)
+from ..scenarios import DEFAULTS
 from . import common
 
 

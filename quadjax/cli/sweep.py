@@ -10,13 +10,7 @@ import jax
 from .. import reports, rundir, sweeps
 from ..closed_loop import STATUS
 from ..parallel import host_device_flag
-from ..sweeps import (
-    check_size,
-    estimate_memory,
-    estimate_seconds,
-    parse_config,
-    sweep_inputs,
-)
+from ..sweeps import check_size, estimate_memory, estimate_seconds, parse_config, sweep_inputs
 from . import common
 
 
@@ -96,21 +90,10 @@ def add_parser(sub) -> None:
         default=1,
         help="CPU devices to shard each chunk over (default 1; 0: one per core)",
     )
-    on = sw.add_mutually_exclusive_group()
-    on.add_argument(
-        "--cluster",
-        metavar="ADDRESS",
-        default=None,
-        help="run the chunks as tasks on the Dask scheduler at ADDRESS (tcp://host:8786; SLURM "
-        "and cloud clusters: docs/sweeps.md); this process writes the chunks and results.nc, so a "
-        "run resumes locally and the reverse (pip install 'quadjax[cluster]')",
-    )
-    on.add_argument(
-        "--workers",
-        type=int,
-        default=None,
-        metavar="N",
-        help="start a local Dask cluster of N worker processes (one thread each) and run the "
-        "chunks on it",
-    )
+    common.dask_options(
+        sw, "run the chunks as tasks on the Dask scheduler at ADDRESS (tcp://host:8786; SLURM and "
+        "cloud clusters: docs/sweeps.md); this process writes the chunks and results.nc, so a run "
+        "resumes locally and the reverse",
+        "start a local Dask cluster of N worker processes (one thread each) and run the chunks on "
+        "it")
 

@@ -58,16 +58,8 @@ def add_parser(sub) -> None:
     tu.add_argument("--out", required=True, help="directory for tuned.json, history.json, ...")
     common.out_options(tu, "a rerun of the same config rewrites its own files")
     tu.add_argument("--quiet", action="store_true", help="no progress bar")
-    on = tu.add_mutually_exclusive_group()
-    on.add_argument(
-        "--cluster",
-        metavar="ADDRESS",
-        default=None,
-        help="each iteration's gradient of each training run is a task on the Dask scheduler at "
-        "ADDRESS; the optimiser and the files stay here (pip install 'quadjax[cluster]')",
-    )
-    on.add_argument(
-        "--workers", type=int, default=None, metavar="N",
-        help="start a local Dask cluster of N worker processes and compute the gradients on it",
-    )
+    common.dask_options(
+        tu, "each iteration's gradient of each training run is a task on the Dask scheduler at "
+        "ADDRESS; the optimiser and the files stay here",
+        "start a local Dask cluster of N worker processes and compute the gradients on it")
 
