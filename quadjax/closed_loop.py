@@ -57,7 +57,7 @@ from .nmpc import (
 )
 from .ocp import SolverConfig
 from .options import check as check_options
-from .options import option, options
+from .options import config_field, option, options
 from .parallel import batch_devices, shard_batch, vmap_chunked, vmap_sharded
 from .params import QuadParams, hover_thrust
 from .plant import STATUS, Flight, contact, motor_step, plant_step, rotor_command, status_codes
@@ -148,7 +148,7 @@ class SimConfig(eqx.Module):
                             low=0)
     rti_split: bool = option(False, "the real-time iteration split into a feedback phase at the "
                              "measurement and a preparation phase after the command")
-    solver: SolverConfig = eqx.field(static=True, default=LOOP_SOLVER)
+    solver: SolverConfig = config_field(LOOP_SOLVER, "the NMPC's solver (quadjax.SolverConfig)")
 
     def __init__(self, *args, solver=LOOP_SOLVER, **kwargs):
         # the loop's options by position or name, their defaults from the declarations; the rest

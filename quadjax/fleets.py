@@ -61,13 +61,15 @@ from .dynamics import LAYOUT, position
 from .environment import ugv_position
 from .metrics import SETTLE_RADIUS_M, run_metrics
 from .mpc import RESULTS
+from .options import Option
 from .plant import STATUS, status_codes
 from .reference import landing_target
-from .validation import check_finite, check_real_dtype, concrete, fail, is_traced
+from .validation import check_finite, check_range, check_real_dtype, concrete, fail, is_traced
 
 __all__ = [
     "FleetScenario",
     "wake_velocity",
+    "FLEET_SETTINGS",
     "FLEET_DEFAULTS",
     "FLEET_UNITS",
     "FLEET_OUTCOMES",
@@ -93,34 +95,57 @@ __all__ = [
     "FleetController",
 ]
 
-#: the fleet's settings (``fleet()`` overrides; the others go to every vehicle's ``scenario()``)
-FLEET_DEFAULTS = dict(
-    pads=None,  # (n, 2) m from the deck centre in the deck plane; None: pad_layout(n, deck)
-    stations=None,  # (n, 3) m from the deck centre's start, world-fixed (take-off targets)
-    start_offsets=None,  # (n, 3) m added to the scenario's start; None: the pads' pattern
-    start_spacing=0.5,  # m between neighbouring starts (landing) and stations (take-off)
-    start_jitter=0.0,  # m: each vehicle's start moved by its own N(0, start_jitter) in x and y
-    jitter_seed=0,  # the seed of those draws (a sweep sets it from its seed and the sample)
-    station_height=1.5,  # m above the deck of the default stations
-    slot_gap=0.5,  # s between consecutive vehicles' slots in the landing order
-    order=None,  # (n,) the landing order (a permutation); None: 0, 1, ..., n - 1
-    hold_height=0.5,  # m above the deck where a landing vehicle waits for its slot
-    transfer_speed=0.5,  # m/s of the reference on its ramp (descent, or pad to station)
-    separation=0.2,  # m: the minimum distance between two vehicles
-    separation_margin=0.05,  # m the NMPCs add (their neighbours' plans are one step old)
-    downwash_radius=0.15,  # m: the downwash cylinder's radius
-    downwash_length=1.0,  # m: how far below a vehicle its downwash reaches
-    downwash_gain=0.0,  # 0: no downwash force on the plants (1: the wake model as derived)
-    collision_distance=0.1,  # m: centres closer than this have collided
-)
-#: the unit of each fleet setting
-FLEET_UNITS = dict(
-    pads="m (n, 2)", stations="m (n, 3)", start_offsets="m (n, 3)", start_spacing="m",
-    start_jitter="m", jitter_seed="",
-    station_height="m", slot_gap="s", order="", hold_height="m", transfer_speed="m/s",
-    separation="m", separation_margin="m", downwash_radius="m", downwash_length="m",
-    downwash_gain="", collision_distance="m",
-)
+_GT0 = lambda a: a > 0  # noqa: E731
+_GE0 = lambda a: a >= 0  # noqa: E731
+
+
+def _setting(default, unit, doc, rule=None, ok=None, optional=False, kind="array", shape=()):
+    return Option(kind=kind, default=default, doc=doc, unit=unit, text=rule, ok=ok,
+                  optional=optional, low=0 if kind == "int" else None, shape=shape)
+
+
+#: the fleet's settings (``fleet()`` overrides; the others go to every vehicle's ``scenario()``),
+#: each declared once (:class:`quadjax.options.Option`: default, unit, rule, doc)
+FLEET_SETTINGS = {
+    "pads": _setting(None, "m (n, 2)", "each pad from the deck centre in the deck plane (None: "
+                     "pad_layout(n, deck))", optional=True, shape=None),
+    "stations": _setting(None, "m (n, 3)", "take-off targets from the deck centre's start, "
+                         "world-fixed (None: above the pads' pattern)", optional=True, shape=None),
+    "start_offsets": _setting(None, "m (n, 3)", "added to the scenario's start (None: the pads' "
+                              "pattern)", optional=True, shape=None),
+    "start_spacing": _setting(0.5, "m", "between neighbouring starts (landing) and stations "
+                              "(take-off)", "start_spacing > 0 (m)", _GT0),
+    "start_jitter": _setting(0.0, "m", "each vehicle's start moved by its own N(0, start_jitter) "
+                             "in x and y", "start_jitter >= 0", _GE0),
+    "jitter_seed": _setting(0, "", "the seed of those draws (a sweep sets it from its seed and "
+                            "the sample)", kind="int"),
+    "station_height": _setting(1.5, "m", "above the deck, of the default stations",
+                               "station_height > 0 (m)", _GT0),
+    "slot_gap": _setting(0.5, "s", "between consecutive vehicles' slots in the landing order",
+                         "slot_gap >= 0", _GE0),
+    "order": _setting(None, "", "the landing order, a permutation (None: 0, 1, ..., n - 1)",
+                      optional=True, shape=None),
+    "hold_height": _setting(0.5, "m", "above the deck, where a landing vehicle waits for its "
+                            "slot", "hold_height > 0 (m)", _GT0),
+    "transfer_speed": _setting(0.5, "m/s", "of the reference on its ramp (descent, or pad to "
+                               "station)", "transfer_speed > 0 (m/s)", _GT0),
+    "separation": _setting(0.2, "m", "the minimum distance between two vehicles",
+                           "separation > 0 (m)", _GT0),
+    "separation_margin": _setting(0.05, "m", "what the NMPCs add (their neighbours' plans are "
+                                  "one step old)", "separation_margin >= 0 (m)", _GE0),
+    "downwash_radius": _setting(0.15, "m", "the downwash cylinder's radius",
+                                "downwash_radius > 0 (m)", _GT0),
+    "downwash_length": _setting(1.0, "m", "how far below a vehicle its downwash reaches",
+                                "downwash_length > 0 (m)", _GT0),
+    "downwash_gain": _setting(0.0, "", "the downwash force on the plants (0: none; 1: the wake "
+                              "model as derived)", "downwash_gain >= 0", _GE0),
+    "collision_distance": _setting(0.1, "m", "centres closer than this have collided",
+                                   "collision_distance > 0 (m)", _GT0),
+}
+#: each fleet setting's default (:data:`FLEET_SETTINGS`)
+FLEET_DEFAULTS = {name: st.default for name, st in FLEET_SETTINGS.items()}
+#: the unit of each fleet setting (:data:`FLEET_SETTINGS`)
+FLEET_UNITS = {name: st.unit for name, st in FLEET_SETTINGS.items()}
 #: ``mission``: land on the pads, or take off from them to the stations
 MISSIONS = ("landing", "takeoff")
 #: ``scheme``: whom a vehicle yields to
@@ -191,15 +216,6 @@ def pad_layout(n: int, half_size=(0.5, 0.5)):
 def _check_n(owner, n):
     if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, np.integer)) or n < 1:
         fail(owner, "n", n, "an integer >= 1 (vehicles)")
-
-
-def _check_positive(owner, name, v):
-    check_real_dtype(owner, name, v)
-    check_finite(owner, name, v)
-    c = concrete(v)
-    if c is not None and not np.all(c > 0):
-        fail(owner, name, c.tolist(), f"{name} > 0 (m)" if name != "transfer_speed"
-             else "transfer_speed > 0 (m/s)")
 
 
 def _check_array(owner, name, v, shape, what, scalar=False):
@@ -286,25 +302,15 @@ def fleet(name: str = "landing_l1_ge", n: int = 4, *, mission: str = "landing",
         raise ValueError(f"fleet(): unknown landing scenario {name!r}; known: {', '.join(known)}")
     settings = {k: overrides.pop(k) for k in list(overrides) if k in FLEET_DEFAULTS}
     cfg = {**FLEET_DEFAULTS, **settings}
-    for k in ("start_spacing", "station_height", "hold_height", "transfer_speed", "separation",
-              "separation_margin", "downwash_radius", "downwash_length", "collision_distance"):
-        if k == "separation_margin":
-            check_real_dtype(owner, k, cfg[k])
-            check_finite(owner, k, cfg[k])
-            m = concrete(cfg[k])
-            if m is not None and not m >= 0:
-                fail(owner, k, m.tolist(), "separation_margin >= 0 (m)")
+    for k, st in FLEET_SETTINGS.items():  # the scalars, by their declarations
+        if st.ok is None:
             continue
-        _check_positive(owner, k, cfg[k])
-    seed = cfg["jitter_seed"]
-    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        fail(owner, "jitter_seed", seed, "an integer >= 0")
-    for k in ("slot_gap", "downwash_gain", "start_jitter"):
         check_real_dtype(owner, k, cfg[k])
         check_finite(owner, k, cfg[k])
-        c = concrete(cfg[k])
-        if c is not None and not c >= 0:
-            fail(owner, k, c.tolist(), f"{k} >= 0")
+        check_range(owner, k, cfg[k], st.rule, st.ok)
+    seed = cfg["jitter_seed"]
+    if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        fail(owner, "jitter_seed", seed, FLEET_SETTINGS["jitter_seed"].rule)
     half = _check_array(owner, "platform_half_size",
                         overrides.get("platform_half_size", DEFAULTS["platform_half_size"]), (2,),
                         "m, the deck's half sizes", scalar=True)

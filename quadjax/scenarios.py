@@ -27,6 +27,7 @@ from .environment import CONTACT_DEFAULTS, CONTACT_FIELDS, FAULT_FIELDS, Environ
 from .l1 import MAX_A_TS, L1Params, l1_params
 from .model import QuadrotorModel
 from .nmpc import NMPCParams, nmpc_params
+from .options import Option
 from .params import QuadParams, crazyflie, hover_thrust
 from .predictions import PREDICTIONS, PredictionRequest, prediction_names
 from .touchdown import TOUCHDOWN_DEFAULTS, touchdown_params
@@ -65,23 +66,18 @@ __all__ = [
 ]
 
 
-@dataclasses.dataclass(frozen=True)
-class Setting:
-    """One scenario override, declared once: its default, unit, shape, rule and doc.
+def Setting(default, unit: str, doc: str, shape=(), rule: str | None = None, ok=None,  # noqa: N802
+            optional: bool = False) -> Option:
+    """One scenario override, declared once: an :class:`quadjax.options.Option` of kind
+    ``"array"`` (a traced parameter) with its default, unit, shape, rule and doc.
 
     shape: the shape it must have (a list: one of several); rule / ok: the rule's text and its
     predicate on the numpy value (``None``: any finite value); optional: ``None`` is allowed (off).
     ``DEFAULTS``, ``OVERRIDE_UNITS`` and the checks of ``scenario()`` are read from
     :data:`SETTINGS`.
     """
-
-    default: object
-    unit: str
-    doc: str
-    shape: object = ()
-    rule: str | None = None
-    ok: object = None
-    optional: bool = False
+    return Option(kind="array", default=default, doc=doc, unit=unit, shape=shape, text=rule,
+                  ok=ok, optional=optional)
 
 
 _GE0 = lambda a: a >= 0  # noqa: E731
@@ -375,7 +371,7 @@ FAULT_SCENARIOS = {
 #: override -> (shape, rule text, predicate) of the numeric settings ``scenario()`` checks itself
 #: (each also finite and real); vehicle fields are checked by ``crazyflie`` / ``QuadParams``
 _RULES = {
-    name: (st.shape, st.rule, st.ok)
+    name: (st.shape, st.text, st.ok)
     for name, st in {**SETTINGS, **OWN_SETTINGS}.items()
     if name not in ("u_ref", "ge", "l1")  # a name or thrusts; switches: checked below
 }

@@ -37,9 +37,18 @@ from tqdm.auto import tqdm
 from . import reports, rundir
 from .closed_loop import SimConfig, simulate, simulate_core
 from .metrics import METRIC_NAMES, run_metrics
-from .ocp import SolverConfig
 from .options import check as check_options
-from .options import describe, option, options, parse
+from .options import (
+    config_field,
+    configs,
+    describe,
+    differences,
+    nest_aliases,
+    option,
+    options,
+    parse,
+    parse_tree,
+)
 from .params import hover_thrust
 from .provenance import provenance
 from .scenarios import DEFAULTS, SCENARIOS, SETTINGS, override_names, scenario, stack
@@ -74,49 +83,107 @@ def _err(key, value, rule, kind=ValueError):
     raise kind(f"tune config: {key} = {value!r} {rule}")
 
 
+#: the loop of a tuning run (its steps set by duration / ts): N = 50, 20 iterations of the first
+#: solve, the stage-wise linearisation the gradient runs through
+TUNE_SIM = SimConfig(init_iters=20, horizon=50, linearize="stages")
+#: the options of the loop and its solver a tune config cannot set, and why
+_FIXED = {
+    "steps": "is set by the tune config: duration / ts",
+    "progress_every": "is set by quadjax tune (its progress bar counts iterations)",
+    "max_delay": "is set by the runs (their longest delay)",
+    "solver.linearize": "is 'stages' in tuning: the gradient runs through the stage-wise "
+    "linearisation",
+}
+#: the flat keys of a tune config that set options of its ``[sim]`` table (documented aliases; the
+#: canonical form, which the run directory's fingerprint hashes, keeps them flat)
+SIM_ALIASES = {"horizon": "solver.horizon", "init_iters": "init_iters"}
+
+
 @dataclasses.dataclass(frozen=True)
 class TuneConfig:
-    """A validated tune config (:func:`parse_tune_config`); its scalar keys are declared once
-    (:mod:`quadjax.options`), the parser, the reference of the keys and the errors read them."""
+    """A validated tune config (:func:`parse_tune_config`); its keys are declared once
+    (:mod:`quadjax.options`), the parser, the reference of the keys and the errors read them.
+    ``sim``: the closed loop of every run (a ``[sim]`` table and its ``[sim.solver]``, or the
+    flat aliases ``horizon`` and ``init_iters``)."""
 
-    parameters: tuple = ("q_far", "q_close")
+    parameters: tuple = option(("q_far", "q_close"), "the tuned parameters, log-parameterised",
+                               kind="names", choices=tuple(TUNABLE))
     objective: str = option("tracking", "the objective", choices=OBJECTIVES)
     effort_weight: float = option(0.1, "weight of the thrust-effort term", low=0.0)
     optimizer: str = option("adam", "an optax optimiser by name (e.g. 'adam', 'sgd', 'lion')")
     learning_rate: float = option(0.1, "step size on the log-parameters", low=0.0, low_open=True)
     iterations: int = option(20, "optimiser steps", low=1)
-    horizon: int = option(50, options(SolverConfig)["horizon"].doc, low=1)
     duration: float = option(6.0, "seconds simulated per run", low=0.0, low_open=True)
     ts: float = option(DEFAULTS["ts"], SETTINGS["ts"].doc, unit="s", low=0.0, low_open=True)
-    init_iters: int = option(20, options(SimConfig)["init_iters"].doc, low=1)
     gradient: str = option("forward", "forward- or reverse-mode gradient of the closed loop",
                            choices=("forward", "reverse"))
-    train: tuple = ()  # ((scenario, {overrides}), ...)
-    heldout: tuple = ()
+    train: tuple = option((), "table: scenario = name, then overrides; a list value makes one "
+                          "run per value (a vector override's: a list of lists); required",
+                          kind="table")
+    heldout: tuple = option((), "same form as train; never seen by the optimiser", kind="table")
+    sim: SimConfig = config_field(TUNE_SIM, "the closed loop of every run: a [sim] table and its "
+                                  "[sim.solver] (the steps are duration / ts)")
 
     def __post_init__(self):
-        # the declared options' rules, for a TuneConfig built by hand (parse_tune_config, which
-        # builds one from a dict or a TOML file, also checks the parameters and the runs)
+        # the declared options' rules and the rules between them, for a TuneConfig built by hand
+        # too (parse_tune_config, which builds one from a dict or a TOML file, also checks the
+        # runs)
         check_options(self)
+        if not isinstance(self.sim, SimConfig):
+            raise TypeError(f"TuneConfig.sim = {self.sim!r} must be a quadjax.SimConfig")
+        for name, why in _FIXED.items():
+            solver = name.startswith("solver.")
+            obj, base = (self.sim.solver, TUNE_SIM.solver) if solver else (self.sim, TUNE_SIM)
+            field = name.split(".")[-1]
+            if getattr(obj, field) != getattr(base, field):
+                raise ValueError(f"tune config: sim.{name} = {getattr(obj, field)!r} {why}")
+        if round(self.duration / self.ts) < 1:
+            _err("duration", self.duration, f"is shorter than one sample ts = {self.ts}")
+
+    horizon = property(lambda self: self.sim.horizon, doc="``sim.solver.horizon``")
+    init_iters = property(lambda self: self.sim.init_iters, doc="``sim.init_iters``")
 
     @property
     def steps(self) -> int:
         return int(round(self.duration / self.ts))
 
+    def sim_config(self) -> SimConfig:
+        """The loop of every run: ``sim`` with the steps of ``duration / ts``."""
+        return dataclasses.replace(self.sim, steps=self.steps)
+
     def to_dict(self):
-        d = dataclasses.asdict(self)
+        """The config in its canonical form (what ``tuned.json`` records and the run directory's
+        fingerprint hashes): the aliases flat, the loop's other options under ``sim`` only where
+        they differ from a tuning's default."""
+        d = {name: getattr(self, name) for name in options(self)}
         d["train"] = [dict(scenario=s, **kw) for s, kw in self.train]
         d["heldout"] = [dict(scenario=s, **kw) for s, kw in self.heldout]
         d["parameters"] = list(self.parameters)
+        d.update({name: getattr(self, name) for name in SIM_ALIASES})
+        sim = differences(self.sim, TUNE_SIM, skip=SIM_ALIASES.values())
+        if sim:
+            d["sim"] = sim
         return d
 
 
+def _alias_doc(name):
+    """The help line of a flat alias: the option's declaration, the tuning's default."""
+    *path, leaf = SIM_ALIASES[name].split(".")
+    owner = TUNE_SIM.solver if path else TUNE_SIM
+    spec = dataclasses.replace(options(owner)[leaf], default=getattr(owner, leaf))
+    return f"{describe({name: spec}, name)}; an alias of sim.{SIM_ALIASES[name]}"
+
+
+#: the keys of a tune config file and what each means (read from the declarations)
 _TOP = {
-    "parameters": "list of names of TUNABLE (default ['q_far', 'q_close'])",
-    **{name: describe(TuneConfig, name) for name in options(TuneConfig)},
-    "train": "table: scenario = name, then overrides; a list value makes one run per value (a "
-    "vector override's: a list of lists)",
-    "heldout": "same form as train; never seen by the optimiser",
+    **{name: describe(TuneConfig, name) for name in ("parameters", "objective", "effort_weight",
+                                                     "optimizer", "learning_rate", "iterations")},
+    "horizon": _alias_doc("horizon"),
+    **{name: describe(TuneConfig, name) for name in ("duration", "ts")},
+    "init_iters": _alias_doc("init_iters"),
+    "gradient": describe(TuneConfig, "gradient"),
+    **{name: options(TuneConfig)[name].doc for name in ("train", "heldout")},
+    "sim": configs(TuneConfig)["sim"],
 }
 
 
@@ -205,18 +272,13 @@ def parse_tune_config(config) -> TuneConfig:
     if isinstance(config, TuneConfig):
         return config
     cfg = load_table(config, "tune config", _TOP)
-    params = cfg.get("parameters", ["q_far", "q_close"])
-    if not isinstance(params, list) or not params:
-        _err("parameters", params, "must be a non-empty list of names", TypeError)
-    for p in params:
-        if p not in TUNABLE:
-            _err("parameters", p, f"is not tunable; known: {', '.join(TUNABLE)}")
-    if len(set(params)) != len(params):
-        _err("parameters", params, "names a parameter twice")
-    scalars = {name: spec.default for name, spec in options(TuneConfig).items()}
-    scalars.update(parse(TuneConfig, cfg, "tune config"))
-    if round(scalars["duration"] / scalars["ts"]) < 1:
-        _err("duration", scalars["duration"], f"is shorter than one sample ts = {scalars['ts']}")
+    scalars = {name: spec.default for name, spec in options(TuneConfig).items()
+               if spec.kind != "table"}
+    scalars.update(parse(TuneConfig, cfg, "tune config", only=list(scalars)))
+    params = scalars["parameters"]
+    table = nest_aliases(cfg, cfg.get("sim", {}), SIM_ALIASES, "tune config", "sim")
+    sim = parse_tree(TUNE_SIM, table, "tune config", "sim.",
+                     {f"sim.{k}": v for k, v in _FIXED.items()})
     if not _is_optimizer(scalars["optimizer"], scalars["learning_rate"]):
         _err("optimizer", scalars["optimizer"],
              "is not an optax optimiser (e.g. 'adam', 'sgd', 'adamw', 'lion')")
@@ -239,7 +301,7 @@ def parse_tune_config(config) -> TuneConfig:
             "about generalisation",
             stacklevel=2,
         )
-    return TuneConfig(parameters=tuple(params), train=train, heldout=heldout, **scalars)
+    return TuneConfig(train=train, heldout=heldout, sim=sim, **scalars)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -286,9 +348,8 @@ def _batch(config, runs):
 
 def _objective_fn(config, batch):
     """``theta -> (J, per-run J)``; ``batch``'s tuned fields are the base values."""
-    sim = SimConfig(
-        steps=config.steps, horizon=config.horizon, init_iters=config.init_iters, linearize="stages"
-    ).resolve(batch.nmpc.prediction_model, batch.x0.dtype)  # kernel choices before tracing
+    sim = config.sim_config().resolve(batch.nmpc.prediction_model, batch.x0.dtype)  # kernel
+    # choices before tracing
     base = {n: _get(batch, TUNABLE[n][0]) for n in config.parameters}
 
     def objective(theta):

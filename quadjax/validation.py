@@ -88,6 +88,8 @@ def _show(value) -> str:
 
 
 def _where(owner: str, field: str) -> str:
+    if not owner:  # a command-line flag: "--horizon"
+        return field
     if owner.endswith(":"):  # a config file's table: "sweep config: horizon"
         return f"{owner} {field}"
     return f"{owner}: {field}" if owner.endswith("()") else f"{owner}.{field}"

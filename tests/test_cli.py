@@ -486,11 +486,13 @@ def test_list_prints_every_override_with_default_and_unit(capsys):
     for name in [*qj.SCENARIOS, *qj.FAULT_SCENARIOS, "lag_aware", "steady_altitude_error_m"]:
         assert name in out
     rows = {line.split()[0]: line for line in out.splitlines() if line.startswith("  ")}
-    for name, _, unit in override_table():
+    for name, default, unit in override_table():
         assert name in rows
-        assert rows[name].rstrip().endswith(unit)
-    assert "0.027" in rows["plant_mass"] and rows["plant_mass"].endswith("kg")
-    assert rows["l1_cutoff"].split()[1:] == ["15", "rad/s"]
+        if default is None:
+            assert rows[name].split()[1] == "None"
+        assert f" {unit or '-'} " in rows[name]
+    assert rows["plant_mass"].split()[1:3] == ["0.027", "kg"]
+    assert rows["l1_cutoff"].split()[1:4] == ["15", "rad/s", "l1_cutoff"]  # then its rule
 
 
 def test_the_documented_override_names_call():
@@ -514,7 +516,8 @@ def test_list_options_prints_each_declared_option_once_with_its_rule(capsys):
     assert cli.main(["list", "options"]) == 0
     rows = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()
             if line.startswith("  ")}
-    for prefix, cls in (("sim", qj.SimConfig), ("solver", qj.SolverConfig)):
+    for prefix, cls in (("sim", qj.SimConfig), ("sim.solver", qj.SolverConfig),
+                        ("sweep", qj.SweepConfig), ("tune", qj.tuning.TuneConfig)):
         for name, spec in opt.options(cls).items():
             assert spec.rule in rows[f"{prefix}.{name}"] and spec.doc in rows[f"{prefix}.{name}"]
 

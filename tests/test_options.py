@@ -1,6 +1,7 @@
 """The option schema: one declaration gives the checks, the plain data, the file parser and the help."""
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -205,10 +206,7 @@ def test_the_spec_is_checked_before_any_array_and_builds_the_scenario():
 # every config of the package
 #: static fields not declared with option() yet, by config: the sweep config is still checked by
 #: hand, the tuner's runs and parameters are tables (a test fails when an entry is no longer needed)
-UNDECLARED = {
-    "quadjax.sweeps.config.SweepConfig": "all",
-    "quadjax.tuning.TuneConfig": {"parameters", "train", "heldout"},
-}
+UNDECLARED = {}
 
 
 def _package_configs():
@@ -249,9 +247,10 @@ def test_every_config_of_the_package_declares_its_static_fields():
                 continue  # an array or a pytree: a traced value, not an option
             if "option" in f.metadata:
                 continue
-            default = f.default if f.default is not dataclasses.MISSING else None
-            if default is not None and type(default) in configs.values():
-                continue  # a composed config (SimConfig.solver)
+            if "config" in f.metadata:  # a composed config (SimConfig.solver, SweepConfig.sim)
+                default = f.default
+                assert type(default) in configs.values(), (where, f.name)
+                continue
             undeclared.setdefault(where, set()).add(f.name)
     expected = {k: ({f.name for f in dataclasses.fields(configs[k])} if v == "all" else v)
                 for k, v in UNDECLARED.items()}
@@ -270,3 +269,39 @@ def test_the_loop_config_takes_its_declared_defaults_by_name_or_position():
         qj.SimConfig(*range(1, 9))
     with pytest.raises(TypeError, match="'steps' by position and by name"):
         qj.SimConfig(5, steps=6)
+
+
+def test_an_array_option_checks_shape_finiteness_rule_and_off():
+    """The kind of ``scenario()``'s overrides and the fleet's settings (``"array"``)."""
+    spec = opt.Option("array", (0.0, 0.0), "half sizes", unit="m", shape=[(), (2,)],
+                      text="every half size >= 0 (m)", ok=lambda a: a >= 0, name="half")
+    for good in (0.5, (0.5, 0.2), np.array([1.0, 2.0])):
+        opt.check_value("f()", "half", good, spec)
+    with pytest.raises(ValueError, match=r"f\(\): half = \[-1.0, 0.0\] violates the rule: every "
+                       r"half size >= 0 \(m\)"):
+        opt.check_value("f()", "half", (-1.0, 0.0), spec)
+    with pytest.raises(ValueError, match=r"violates the rule: shape \(\) or \(2,\)"):
+        opt.check_value("f()", "half", (1.0, 2.0, 3.0), spec)
+    with pytest.raises(ValueError, match="finite"):
+        opt.check_value("f()", "half", float("nan"), spec)
+    with pytest.raises(TypeError, match="a real number"):
+        opt.check_value("f()", "half", "wide", spec)
+    with pytest.raises(TypeError):
+        opt.check_value("f()", "half", None, spec)
+    off = opt.Option("array", None, "a limit", optional=True, name="limit")
+    opt.check_value("f()", "limit", None, off)
+    assert off.rule == "a finite number, or None (off)"
+
+
+def test_every_override_and_fleet_setting_is_an_option_with_its_rule():
+    from quadjax import fleets
+    from quadjax.scenarios import DEFAULTS, OWN_SETTINGS, SETTINGS
+
+    declared = {**SETTINGS, **OWN_SETTINGS, **fleets.FLEET_SETTINGS}
+    assert all(isinstance(s, opt.Option) for s in declared.values())
+    assert DEFAULTS == {n: s.default for n, s in SETTINGS.items()}
+    assert fleets.FLEET_DEFAULTS == {n: s.default for n, s in fleets.FLEET_SETTINGS.items()}
+    # a fleet setting's rule is its message (one declaration, read by fleet())
+    rule = fleets.FLEET_SETTINGS["separation"].rule
+    with pytest.raises(ValueError, match=re.escape(f"separation = -0.2 violates the rule: {rule}")):
+        qj.fleet("landing_l1_ge", 2, separation=-0.2)

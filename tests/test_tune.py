@@ -186,8 +186,11 @@ def test_an_interrupted_tuning_resumes_from_its_last_iteration(tuned, tmp_path, 
 @pytest.mark.parametrize(
     "changes, error, match",
     [
-        (dict(parameters=["q_middle"]), ValueError, "q_middle.*known: q_far"),
-        (dict(parameters=[]), TypeError, "non-empty"),
+        (dict(parameters=["q_middle"]), ValueError, "q_middle.*one of 'q_far'"),
+        (dict(parameters=[]), ValueError, "non-empty"),
+        (dict(sim=dict(solver=dict(linearize="sweep"))), ValueError, "linearize.*'stages'"),
+        (dict(sim=dict(steps=10)), ValueError, "sim.steps = 10 is set by.*duration / ts"),
+        (dict(horizon=8, sim=dict(solver=dict(horizon=9))), ValueError, "horizon = 8.*give it once"),
         (dict(learning_rate=0.0), ValueError, "learning_rate = 0.0.*> 0"),
         (dict(iterations=0), ValueError, "iterations = 0"),
         (dict(optimizer="newton"), ValueError, "optimizer = 'newton'"),

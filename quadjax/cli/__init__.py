@@ -79,6 +79,7 @@ def main(argv=None) -> int:
     before = rundir.held()
     try:
         try:
+            common.check_args(args)  # every declared flag by its rule, before anything starts
             return COMMANDS[args.command].run(args)
         finally:
             rundir.release_all(keep=before)  # what the command wrote is recorded in run.json

@@ -3,6 +3,8 @@ line, Dask."""
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import math
 import os
 import pathlib
@@ -17,8 +19,10 @@ from .. import closed_loop
 from ..mpc import native
 from ..native_model import LIBRARY
 from ..ocp import SolverConfig
+from ..options import Option, check_value, describe
 from ..options import options as options_schema
 from ..scenarios import DEFAULTS, SCENARIOS, stack, structure_groups
+from ..sweeps.config import SEED_MAX
 
 #: the example configs shipped with the package (``quadjax list examples``)
 EXAMPLES = pathlib.Path(__file__).parent.with_name("examples")
@@ -37,19 +41,64 @@ def scenario_names(text):
         raise ValueError(f"--scenarios = {text!r} violates the rule: each scenario once")
     return names
 
-def check_int(option, value, lo, hi=None):
-    if not isinstance(value, int) or value < lo or (hi is not None and value > hi):
-        rule = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
-        raise ValueError(f"{option} = {value!r} violates the rule: an integer {rule}")
+#: the commands' own options, declared once (:mod:`quadjax.options`); a command's flag reads its
+#: kind, rule and doc from here or from the config it sets (:func:`declared`)
+CLI_OPTIONS = {name: dataclasses.replace(spec, name=name) for name, spec in dict(
+    duration=Option("float", 10.0, "seconds simulated", low=0.0, low_open=True, unit="s"),
+    samples=Option("int", 0, "perturbed runs per scenario (0: the nominal runs only)", low=0),
+    seed=Option("int", 0, "seed of the perturbations", low=0, high=SEED_MAX),
+    devices=Option("int", 1, "devices the runs are split over (0: every local device)", low=0),
+    workers=Option("int", 1, "Dask worker processes on this machine", low=1),
+    jobs=Option("int", os.cpu_count() or 1, "builds at once", low=1),
+    n=Option("int", 4, "vehicles", low=1),
+).items()}
 
-def option_help(schema, name, default):
-    """A flag's help from the option's declaration (quadjax.options), with the command's default."""
-    spec = options_schema(schema)[name]
-    return f"{spec.doc} ({spec.rule}; default {default})"
+_SAME = object()
+
+
+def declared(parser, schema, name, default=_SAME, *, doc=None, flag=None, **extra):
+    """Add the flag ``--name`` of the option ``name`` of ``schema`` (a config class or a
+    ``{name: Option}`` dict such as :data:`CLI_OPTIONS`): its type, choices and help from the
+    declaration, with this command's ``default`` and ``doc`` where they differ. :func:`check_args`
+    checks its value by the same rule before the command runs (``--horizon = 0 violates the
+    rule: an integer >= 1``)."""
+    specs = options_schema(schema) if not isinstance(schema, dict) else schema
+    spec = specs[name]
+    if default is not _SAME:
+        spec = dataclasses.replace(spec, default=default)
+    if doc is not None:
+        spec = dataclasses.replace(spec, doc=doc)
+    flag = flag or "--" + name.replace("_", "-")
+    kw = dict(default=spec.default, help=describe({name: spec}, name).replace("%", "%%"))
+    if spec.kind == "bool":
+        kw["action"] = argparse.BooleanOptionalAction
+    else:
+        kw["type"] = {"int": int, "float": float, "str": str}[spec.kind]
+        if spec.choices is not None:
+            kw["choices"] = list(spec.choices)
+    kw.update(extra)
+    action = parser.add_argument(flag, **kw)
+    table = parser.get_default("_declared")
+    if table is None:
+        table = {}
+        parser.set_defaults(_declared=table)
+    table[action.dest] = (flag, spec)
+    return action
+
+
+def check_args(args) -> None:
+    """Check every declared flag's value by its rule (:func:`declared`); a flag left at ``None``
+    (not given, where the command has no default) is not checked."""
+    for dest, (flag, spec) in (getattr(args, "_declared", None) or {}).items():
+        value = getattr(args, dest)
+        if value is not None:
+            check_value("", flag, value, spec)
+
 
 def check_duration(option, value, ts=DEFAULTS["ts"]):
+    """The rule between a duration (its own rule checked by its declaration) and the step."""
     if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{option} = {value!r} violates the rule: finite and > 0 (seconds)")
+        raise ValueError(f"{option} = {value!r} violates the rule: {CLI_OPTIONS['duration'].rule}")
     if round(value / ts) < 1:
         raise ValueError(
             f"{option} = {value!r} violates the rule: at least one control step (ts = {ts} s)"
@@ -79,7 +128,6 @@ def check_dask_options(args) -> bool:
         return False
     option = "--workers" if args.workers is not None else "--cluster"
     if args.workers is not None:
-        check_int("--workers", args.workers, 1)
         cores = os.cpu_count() or 1
         if args.workers > cores:
             raise ValueError(
@@ -229,4 +277,4 @@ def dask_options(p, cluster: str, workers: str) -> None:
     on = p.add_mutually_exclusive_group()
     on.add_argument("--cluster", metavar="ADDRESS", default=None,
                     help=cluster + " (pip install 'quadjax[cluster]')")
-    on.add_argument("--workers", type=int, default=None, metavar="N", help=workers)
+    declared(on, CLI_OPTIONS, "workers", None, doc=workers, metavar="N")

@@ -22,8 +22,6 @@ from . import common
 
 def run(args) -> int:
     common.check_duration("--duration", args.duration)
-    common.check_int("--horizon", args.horizon, 1)
-    common.check_int("--n", args.n, 1)
     rundir.check_not_file(args.out)  # before JAX starts
     shared = dict(common.parse_value("--set", t) for t in args.set)
     per = [{} for _ in range(args.n)]
@@ -113,7 +111,7 @@ def add_parser(sub) -> None:
     )
     fl.add_argument("scenario", nargs="?", default="landing_l1_ge",
                     help="every vehicle's landing scenario (default landing_l1_ge)")
-    fl.add_argument("--n", type=int, default=4, help="vehicles (default 4)")
+    common.declared(fl, common.CLI_OPTIONS, "n")
     fl.add_argument("--mission", default="landing", choices=["landing", "takeoff"],
                     help="land on the pads or take off to the stations (default landing)")
     fl.add_argument("--scheme", default="priority", choices=["priority", "jacobi", "none"],
@@ -125,9 +123,8 @@ def add_parser(sub) -> None:
     fl.add_argument("--world", default="quadjax", choices=list(common.WORLDS),
                     help="quadjax's plant (default), MuJoCo (pip install 'quadjax[mujoco]') or "
                     "both")
-    fl.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
-    fl.add_argument("--horizon", type=int, default=100,
-                    help=common.option_help(SolverConfig, "horizon", 100))
+    common.declared(fl, common.CLI_OPTIONS, "duration")
+    common.declared(fl, SolverConfig, "horizon")
     fl.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a fleet setting (separation, slot_gap, pads, downwash_gain, ...) or a "
                     "scenario() override of every vehicle; repeatable")

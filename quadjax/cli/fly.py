@@ -24,7 +24,6 @@ from . import common
 def run(args) -> int:
     """One scenario in quadjax's plant, in MuJoCo, or both, side by side."""
     common.check_duration("--duration", args.duration)
-    common.check_int("--horizon", args.horizon, 1)
     if not (math.isfinite(args.timestep) and 0 < args.timestep <= DEFAULTS["ts"]):
         raise ValueError(f"--timestep = {args.timestep} violates the rule: 0 < timestep <= the "
                          f"control period ({DEFAULTS['ts']} s)")
@@ -109,9 +108,8 @@ def add_parser(sub) -> None:
     fy.add_argument("--world", default="both", choices=list(common.WORLDS),
                     help="quadjax's plant, MuJoCo (pip install 'quadjax[mujoco]') or both "
                     "(default)")
-    fy.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
-    fy.add_argument("--horizon", type=int, default=100,
-                    help=common.option_help(SolverConfig, "horizon", 100))
+    common.declared(fy, common.CLI_OPTIONS, "duration")
+    common.declared(fy, SolverConfig, "horizon")
     fy.add_argument("--timestep", type=float, default=0.001,
                     help="the physics step of both worlds (s, default 0.001)")
     fy.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",

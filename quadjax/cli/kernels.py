@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 
@@ -30,7 +29,6 @@ def run(args) -> int:
     bad = [p for p in args.predictions if p not in PREDICTIONS]
     if bad:
         raise ValueError(f"--predictions {bad[0]!r}: one of {', '.join(PREDICTIONS)}")
-    common.check_int("--jobs", args.jobs, 1)
     t0 = time.perf_counter()
     jax.config.update("jax_enable_x64", True)
     kw = dict(lag_aware=dict(lag_aware=True), ground_effect=dict(predict_ground_effect=True),
@@ -69,6 +67,6 @@ def add_parser(sub) -> None:
                     f"{' '.join(KERNEL_PREDICTIONS)}; `quadjax list predictions`)")
     ke.add_argument("--dtypes", nargs="+", default=["float64"], choices=["float64", "float32"],
                     help="precisions (default: float64)")
-    ke.add_argument("--jobs", type=int, default=os.cpu_count() or 1,
-                    help="compilers at once (default: the CPU count)")
+    common.declared(ke, common.CLI_OPTIONS, "jobs", doc="compilers at once (default: the CPU "
+                    "count)")
 

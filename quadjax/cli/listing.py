@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 from ..closed_loop import SimConfig
-from ..fleets import FLEET_DEFAULTS, FLEET_UNITS
+from ..fleets import FLEET_SETTINGS
 from ..metrics import METRIC_NAMES, TOUCHDOWN_METRICS
 from ..ocp import SolverConfig
 from ..options import options as options_schema
-from ..options import table as options_table
-from ..scenarios import FAULT_SCENARIOS, SCENARIOS, override_table
-from ..sweeps import FLEET_NAMES, PREDICTIONS, SWEEP_SIM_KEYS
+from ..scenarios import (
+    FAULT_SCENARIOS,
+    OWN_SETTINGS,
+    SCENARIOS,
+    SETTINGS,
+    override_names,
+    override_table,
+)
+from ..sweeps import FLEET_NAMES, PREDICTIONS, SweepConfig
+from ..sweeps.config import SIM_ALIASES
+from ..tuning import SIM_ALIASES as TUNE_ALIASES
 from ..tuning import TuneConfig
 from . import common
 
@@ -21,6 +29,11 @@ def run(args) -> int:
         if isinstance(v, (list, tuple)):
             return "(" + ", ".join(fmt(x) for x in v) + ")"
         return str(v)
+
+    def rows(specs, prefix=""):
+        """One kind of table for every declaration: name, default, unit, rule; doc."""
+        return [f"  {prefix + n:<28} {fmt(st.default)!s:<10} {st.unit or '-':<8} {st.rule}; "
+                f"{st.doc}" for n, st in specs.items()]
 
     what = args.what
     lines = []
@@ -38,10 +51,14 @@ def run(args) -> int:
                   "  takeoff          from rest on the deck, rotors idle, to landing_height above it"]
     if what in ("all", "overrides"):
         lines += [
-            "overrides (scenario() keywords, sweep grid / monte_carlo keys): name, default, unit;"
+            "overrides (scenario() keywords, sweep grid / monte_carlo keys): name, default, unit, "
+            "rule; doc;"
             " a QuadParams field bare sets model and plant, model_<field> / plant_<field> one:"
         ]
-        lines += [f"  {n:<28} {fmt(v):<24} {u}".rstrip() for n, v, u in override_table()]
+        declared = {**SETTINGS, **OWN_SETTINGS}
+        lines += rows({n: declared[n] for n in override_names() if n in declared})
+        lines += [f"  {n:<28} {fmt(v)!s:<10} {u or '-':<8} a vehicle field (QuadParams)"
+                  for n, v, u in override_table() if n not in declared]
     if what in ("all", "metrics"):
         lines += ["metrics (run_metrics; sweep data variables):"]
         lines += [f"  {n}" for n in METRIC_NAMES]
@@ -49,9 +66,8 @@ def run(args) -> int:
     if what in ("all", "fleet"):
         lines += ["fleet settings (quadjax.fleet() keywords, `quadjax fleet --set`; "
                   f"{', '.join(FLEET_NAMES)} are also grid / monte_carlo keys of a sweep with "
-                  "`fleet = n`): name, default, unit:"]
-        lines += [f"  {n:<28} {fmt(v):<24} {FLEET_UNITS[n]}".rstrip()
-                  for n, v in FLEET_DEFAULTS.items()]
+                  "`fleet = n`): name, default, unit, rule; doc:"]
+        lines += rows(FLEET_SETTINGS)
     if what in ("all", "predictions"):
         lines += ["prediction models (scenario(name, prediction=...), a sweep's `prediction`):"]
         lines += [
@@ -64,17 +80,17 @@ def run(args) -> int:
         lines += [f"  {p.stem:<16} {p}" for p in sorted(common.EXAMPLES.glob("*.toml"))]
     if what in ("all", "options"):
         for cls, prefix, where in (
-            (SimConfig, "sim", "SimConfig: the closed loop (a sweep config takes "
-             f"{', '.join(k for k in SWEEP_SIM_KEYS if k in options_schema(SimConfig))} "
-             "as keys)"),
-            (SolverConfig, "solver", "SolverConfig: the NMPC's solver (SimConfig(solver=...); a "
-             f"sweep config takes "
-             f"{', '.join(k for k in SWEEP_SIM_KEYS if k in options_schema(SolverConfig))})"),
-            (TuneConfig, "tune", "a tune config (`quadjax tune`)"),
+            (SweepConfig, "sweep", "a sweep config (`quadjax sweep`; its tables: docs/sweeps.md)"),
+            (TuneConfig, "tune", "a tune config (`quadjax tune`; aliases: " + ", ".join(
+                f"{k} = sim.{v}" for k, v in TUNE_ALIASES.items()) + ")"),
+            (SimConfig, "sim", "SimConfig: the closed loop (a sweep's or a tune config's [sim] "
+             "table; a sweep's aliases: " + ", ".join(f"{k} = sim.{v}" for k, v in SIM_ALIASES.items())
+             + ")"),
+            (SolverConfig, "sim.solver", "SolverConfig: the NMPC's solver (SimConfig(solver="
+             "...); a config's [sim.solver] table)"),
         ):
-            lines += [f"options of {where}: name, default, rule, doc:"]
-            lines += [f"  {prefix + '.' + n:<24} {fmt(d)!s:<10} {rule}; {doc}"
-                      for n, _, d, rule, doc in options_table(cls)]
+            lines += [f"options of {where}: name, default, unit, rule; doc:"]
+            lines += rows(options_schema(cls), prefix + ".")
     print("\n".join(lines))
     return 0
 

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from ..ocp import SolverConfig
 from . import common
 
 __all__ = ["add_parser", "run"]
@@ -37,7 +38,7 @@ def add_parser(sub) -> None:
                     choices=["touchdown", "takeoff", "hover_above"],
                     help="land on the deck (default), take off from it, or the thesis' hover "
                     "above it")
-    rt.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
+    common.declared(rt, common.CLI_OPTIONS, "duration")
     rt.add_argument("--rate", type=float, default=None,
                     help="the control rate (Hz; default the scenario's, 1 / ts = 100)")
     rt.add_argument("--domain", type=int, default=None,
@@ -48,7 +49,7 @@ def add_parser(sub) -> None:
     rt.add_argument("--clock", default="realtime", choices=["realtime", "lockstep"],
                     help="the plant paced by the wall clock (default) or waiting for each "
                     "command (simulated time, as fast as both go)")
-    rt.add_argument("--horizon", type=int, default=100, help="the NMPC's horizon (default 100)")
+    common.declared(rt, SolverConfig, "horizon")
     rt.add_argument("--rti", default="split", choices=["split", "joint"],
                     help="the real-time iteration split into a feedback phase (the command) and a "
                     "preparation phase after it (default), or solved whole from each measurement "
@@ -91,7 +92,6 @@ def run(args) -> int:
     if args.dir is not None:
         raise ValueError(f"unexpected argument {args.dir!r} (a run directory goes with "
                          f"'quadjax realtime compare DIR')")
-    common.check_int("--horizon", args.horizon, 1)
     if args.rate is not None and not (math.isfinite(args.rate) and 1.0 <= args.rate <= 1000.0):
         raise ValueError(f"--rate = {args.rate} violates the rule: 1 <= rate <= 1000 (Hz)")
     domain = _domain(args) if args.transport == "dds" else 0

@@ -26,7 +26,7 @@ from ..ocp import SolverConfig
 from ..parallel import batch_devices, host_device_flag
 from ..provenance import provenance
 from ..scenarios import DEFAULTS, FAULT_SCENARIOS, SCENARIOS, scenarios
-from ..sweeps import SEED_MAX, parse_config
+from ..sweeps import parse_config
 from ..trajectories import save_trajectories
 from ..tuning import load_weights
 from . import common
@@ -109,16 +109,11 @@ def _monte_carlo_claims(names, claims, args) -> str:
 def run(args) -> int:
     names = list(common.scenario_names(args.scenarios))
     common.check_duration("--duration", args.duration)
-    common.check_int("--horizon", args.horizon, 1)
-    common.check_int("--l1-substeps", args.l1_substeps, 1)
-    common.check_int("--samples", args.samples, 0)
     if args.samples == 1:
         raise ValueError(
             "--samples = 1: one perturbed copy gives no probability; give 0 (the nominal run "
             "only) or at least 2"
         )
-    common.check_int("--seed", args.seed, 0, SEED_MAX)
-    common.check_int("--devices", args.devices, 0)
     rundir.check_not_file(args.out)  # before JAX starts
     if args.devices != 1:
         # before any JAX backend starts: one host device per core, the batch sharded over them
@@ -254,22 +249,15 @@ def add_parser(sub) -> None:
     )
     common.out_options(rep, "a rerun of the same arguments rewrites its own files")
     rep.add_argument("--scenarios", default="", help="comma-separated subset (default: all)")
-    rep.add_argument("--duration", type=float, default=10.0, help="seconds per run (default 10)")
-    rep.add_argument("--horizon", type=int, default=100,
-                     help=common.option_help(SolverConfig, "horizon", 100))
-    rep.add_argument(
-        "--l1-substeps", type=int, default=1, help=common.option_help(SimConfig, "l1_substeps", 1)
-    )
+    common.declared(rep, common.CLI_OPTIONS, "duration", doc="seconds per run")
+    common.declared(rep, SolverConfig, "horizon")
+    common.declared(rep, SimConfig, "l1_substeps")
     rep.add_argument("--float32", action="store_true", help="run in float32 (default float64)")
     rep.add_argument("--quiet", action="store_true", help="no progress bar")
-    rep.add_argument(
-        "--samples",
-        type=int,
-        default=8,
-        help="also run K perturbed copies of every scenario and report how often each claim holds "
-        "(default 8; 0: the nominal run only)",
-    )
-    rep.add_argument("--seed", type=int, default=0, help="seed of the perturbations (default 0)")
+    common.declared(rep, common.CLI_OPTIONS, "samples", 8, doc="also run K perturbed copies of "
+                    "every scenario and report how often each claim holds (0: the nominal run "
+                    "only)")
+    common.declared(rep, common.CLI_OPTIONS, "seed")
     rep.add_argument("--perturb", default="start", choices=list(PERTURBATION_PRESETS),
                      help="what the perturbed copies draw: the start and the UGV speed ('start', "
                      "default), also the plant's mass, inertia, rotors, drag, rho and motor lag "
@@ -299,13 +287,9 @@ def add_parser(sub) -> None:
         default=None,
         help="a tuned.json of `quadjax tune` (or its directory): its weights replace Table 5.2's",
     )
-    rep.add_argument(
-        "--devices",
-        type=int,
-        default=1,
-        help="CPU devices to shard the scenarios over (default 1: one device, results independent "
-        "of the machine's core count; 0: one per core, which changes the last bits and is no "
-        "faster where the native kernels already use every core; ignored if XLA_FLAGS already "
-        "sets a host device count)",
-    )
+    common.declared(rep, common.CLI_OPTIONS, "devices", doc="CPU devices to shard the scenarios "
+                    "over (1: one device, results independent of the machine's core count; 0: "
+                    "one per core, which changes the last bits and is no faster where the native "
+                    "kernels already use every core; ignored if XLA_FLAGS already sets a host "
+                    "device count)")
 

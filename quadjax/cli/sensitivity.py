@@ -16,7 +16,6 @@ from . import common
 
 def run(args) -> int:
     common.check_duration("--duration", args.duration)
-    common.check_int("--horizon", args.horizon, 1)
     jax.config.update("jax_enable_x64", True)
     cache = common.compile_cache(args.no_cache)
     cfg = SimConfig(steps=int(round(args.duration / DEFAULTS["ts"])), horizon=args.horizon,
@@ -59,8 +58,8 @@ def add_parser(sub) -> None:
         + ", ".join(tuning.SENSITIVITY_METRICS)
         + ")",
     )
-    se.add_argument("--duration", type=float, default=6.0, help="seconds (default 6)")
-    se.add_argument("--horizon", type=int, default=50, help=common.option_help(SolverConfig, "horizon", 50))
+    common.declared(se, common.CLI_OPTIONS, "duration", 6.0)
+    common.declared(se, SolverConfig, "horizon", 50)
     se.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a scenario() override held fixed (repeatable; a TOML value: "
                     "--set 'start_offset=[-2, 0, -4.7]')")

@@ -26,7 +26,6 @@ def run(args) -> int:
                          f"file") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"CONFIG: {args.config!r} is not valid TOML: {e}") from None
-    common.check_int("--devices", args.devices, 0)
     on_dask = common.check_dask_options(args)
     if args.devices != 1:
         host_device_flag(args.devices or None)
@@ -84,12 +83,8 @@ def add_parser(sub) -> None:
         help=f"run more than {10_000_000:,} runs or past the memory estimate",
     )
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
-    sw.add_argument(
-        "--devices",
-        type=int,
-        default=1,
-        help="CPU devices to shard each chunk over (default 1; 0: one per core)",
-    )
+    common.declared(sw, common.CLI_OPTIONS, "devices", doc="CPU devices to shard each chunk "
+                    "over (0: one per core)")
     common.dask_options(
         sw, "run the chunks as tasks on the Dask scheduler at ADDRESS (tcp://host:8786; SLURM and "
         "cloud clusters: docs/sweeps.md); this process writes the chunks and results.nc, so a run "

@@ -23,9 +23,21 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..closed_loop import SimConfig
-from ..fleets import MISSIONS, SCHEMES, fleet
+from ..fleets import FLEET_SETTINGS, MISSIONS, SCHEMES, fleet
 from ..ocp import SolverConfig
-from ..options import Option, describe, is_int, is_number, options, parse
+from ..options import (
+    check_value,
+    config_field,
+    configs,
+    describe,
+    differences,
+    is_number,
+    nest_aliases,
+    option,
+    options,
+    parse,
+    parse_tree,
+)
 from ..params import crazyflie
 from ..predictions import PREDICTIONS as registered_predictions
 from ..scenarios import (
@@ -37,7 +49,7 @@ from ..scenarios import (
     override_names,
     scenario,
 )
-from .weights import load_weights
+from .weights import check_weights, load_weights
 
 __all__ = [
     "DISTRIBUTIONS",
@@ -79,49 +91,30 @@ VECTOR_LENGTHS = {"platform_half_size": 2, "start_offset": 3, "q_far": 13, "q_cl
 #: draws in float32 and overflow in float64)
 SEED_MAX = 2**32 - 1
 
-#: the sweep's own scalar keys, declared once (quadjax.options); the loop's and the solver's keys
-#: are those of SimConfig and SolverConfig, so their rules and docs are read from there
-_OWN_SCHEMA = {
-    "samples": Option("int", 1, "Monte-Carlo draws per grid point (dimension 'sample'; 1: none)",
-                      low=1, name="samples"),
-    "seed": Option("int", 0, "seed of the Monte-Carlo draws", low=0, high=SEED_MAX, name="seed"),
-    "chunk": Option("int", 16, "runs per compiled call and per written chunk", low=1,
-                    name="chunk"),
+#: the loop's default in a sweep (the steps and the horizon are set per group)
+SWEEP_SIM = SimConfig()
+#: the options of the loop and its solver a sweep sets itself, and why (a ``[sim]`` or
+#: ``[sim.solver]`` table cannot set them)
+_FIXED = {
+    "steps": "is set by the sweep: duration / ts",
+    "progress_every": "is set by the sweep (its progress bar counts chunks)",
+    "max_delay": "is set by the sweep (the longest delay of its runs)",
+    "solver.horizon": "is the sweep's own key: horizon = n or a list (a dimension)",
 }
-_SIM_SCHEMA = {name: spec for name, spec in options(SimConfig).items()
-               if name in ("l1_substeps", "plant_substeps", "init_iters")}
-_SIM_SCHEMA["rti_iters"] = options(SolverConfig)["rti_iters"]
+#: the flat keys older configs use for options of ``[sim]`` / ``[sim.solver]`` (documented
+#: aliases; the canonical form, which the fingerprint hashes, keeps them flat)
+SIM_ALIASES = {"l1_substeps": "l1_substeps", "plant_substeps": "plant_substeps",
+               "rti_iters": "solver.rti_iters", "init_iters": "init_iters"}
 #: the SimConfig / SolverConfig options a sweep config takes as keys of its own
-SWEEP_SIM_KEYS = tuple(_SIM_SCHEMA)
-#: every scalar key read through the schema, in the order of the manifest
-_SCHEMA = {**_OWN_SCHEMA, **_SIM_SCHEMA}
+SWEEP_SIM_KEYS = tuple(SIM_ALIASES)
 
-_TOP_KEYS = {
-    "scenario": "a name of quadjax.SCENARIOS or FAULT_SCENARIOS, or a list of them (then a "
-    "dimension 'scenario')",
-    "duration": "seconds simulated by every lane, whatever its ts (default 10.0)",
-    "horizon": "NMPC horizon N: an int or a list of ints (dimension 'horizon'; default 100)",
-    "prediction": "the NMPC's model: 'stock' (default), 'lag_aware' (quadjax.MotorLagModel) or "
-    "'ground_effect' (quadjax.GroundEffectModel above the deck), or a list (dimension 'prediction')",
-    "samples": describe(_SCHEMA, "samples"),
-    "seed": describe(_SCHEMA, "seed"),
-    "chunk": describe(_SCHEMA, "chunk"),
-    "paired": "true (default): the same draws at every grid point; false: fresh draws per run",
-    "dtype": "'float64' or 'float32' (default: JAX's current default float type)",
-    "l1_substeps": describe(_SCHEMA, "l1_substeps"),
-    "plant_substeps": describe(_SCHEMA, "plant_substeps"),
-    "rti_iters": describe(_SCHEMA, "rti_iters"),
-    "init_iters": describe(_SCHEMA, "init_iters"),
-    "weights": "path of a tuned.json (quadjax tune): its weights override every run",
-    "grid": "table: override name -> value or list of values (Cartesian product)",
-    "monte_carlo": "table: override name -> {normal|uniform|lognormal = [a, b], relative, axes} "
-    "(a vector override: relative = true scales it by one draw, else each component is drawn, "
-    "a and b numbers or per-component lists; integer overrides are rounded)",
-    "fleet": "vehicles per run: each run is a quadjax.fleet of that many on one deck (an integer "
-    ">= 1; the fleet's settings, e.g. separation or slot_gap, become grid and monte_carlo names)",
-    "mission": "a fleet's mission: 'landing' (default) or 'takeoff' (with fleet only)",
-    "scheme": "a fleet's coordination: 'priority' (default), 'jacobi' or 'none' (with fleet only)",
-}
+
+def _alias_spec(name):
+    path = SIM_ALIASES[name].split(".")
+    return options(SolverConfig if path[0] == "solver" else SimConfig)[path[-1]]
+
+
+_ALIASES_SCHEMA = {name: dataclasses.replace(_alias_spec(name), name=name) for name in SIM_ALIASES}
 
 
 def _draw_param(p, n):
@@ -171,55 +164,94 @@ class Draw:
 
 @dataclasses.dataclass(frozen=True)
 class SweepConfig:
-    """A validated sweep config (``parse_config`` builds it from a dict or a TOML file)."""
+    """A validated sweep config (``parse_config`` builds it from a dict or a TOML file).
 
-    scenario: tuple
-    duration: float = 10.0
-    horizon: tuple = (100,)
-    samples: int = 1
-    seed: int = 0
-    chunk: int = 16
-    paired: bool = True
-    dtype: str = "float64"
-    l1_substeps: int = 1
-    plant_substeps: int = 1
-    rti_iters: int = 1
-    init_iters: int = 40
-    weights: tuple = ()  # ((name, value), ...) from a tuned.json, applied to every run
-    grid: tuple = ()  # ((name, (values...)), ...) in the config's order
-    monte_carlo: tuple = ()  # ((name, Draw), ...)
-    scenario_is_dim: bool = False
-    prediction: tuple = ("stock",)
-    prediction_is_dim: bool = False
-    fleet: int = 0  # vehicles per run (0: single-vehicle runs)
-    mission: str = "landing"
-    scheme: str = "priority"
+    Every field is declared once (:mod:`quadjax.options`): the parser, the reference of the keys
+    (:data:`KEYS`) and the errors read the declarations. ``sim``: the closed loop's
+    :class:`quadjax.SimConfig` (its steps and horizon set per group); a config file sets it in a
+    ``[sim]`` table and its solver in ``[sim.solver]``, or by the flat aliases of
+    :data:`SIM_ALIASES`.
+    """
+
+    scenario: tuple = option((), "a name of quadjax.SCENARIOS or FAULT_SCENARIOS, or a list of "
+                             "them (then a dimension 'scenario'); required", kind="names")
+    duration: float = option(10.0, "seconds simulated by every lane, whatever its ts", low=0.0,
+                             low_open=True, unit="s")
+    horizon: tuple = option((100,), "NMPC horizon N: one, or a list (dimension 'horizon')",
+                            kind="ints", low=1)
+    samples: int = option(1, "Monte-Carlo draws per grid point (dimension 'sample'; 1: none)",
+                          low=1)
+    seed: int = option(0, "seed of the Monte-Carlo draws", low=0, high=SEED_MAX)
+    chunk: int = option(16, "runs per compiled call and per written chunk", low=1)
+    paired: bool = option(True, "the same draws at every grid point (false: fresh draws per run)")
+    dtype: str = option("float64", "the float type (a config file's default: JAX's current one)",
+                        choices=("float64", "float32"))
+    weights: tuple = option((), "path of a tuned.json (quadjax tune), or a table of its names and "
+                            "values: its weights override every run", kind="table")
+    grid: tuple = option((), "table: override name -> value or list of values (Cartesian "
+                         "product)", kind="table")
+    monte_carlo: tuple = option((), "table: override name -> {normal|uniform|lognormal = [a, b], "
+                                "relative, axes} (a vector override: relative = true scales it "
+                                "by one draw, else each component is drawn, a and b numbers or "
+                                "per-component lists; integer overrides are rounded)",
+                                kind="table")
+    scenario_is_dim: bool = option(False, "the scenario is a dimension (a list was given)")
+    prediction: tuple = option(("stock",), "the NMPC's model: 'stock', 'lag_aware' "
+                               "(quadjax.MotorLagModel), 'ground_effect' (quadjax."
+                               "GroundEffectModel above the deck) or 'delay_aware', or a list "
+                               "(dimension 'prediction')", kind="names")
+    prediction_is_dim: bool = option(False, "the prediction is a dimension (a list was given)")
+    fleet: int = option(0, "vehicles per run: each run is a quadjax.fleet of that many on one "
+                        "deck (0: single-vehicle runs; the fleet's settings, e.g. separation or "
+                        "slot_gap, become grid and monte_carlo names)", low=0)
+    mission: str = option("landing", "a fleet's mission (with fleet only)", choices=MISSIONS)
+    scheme: str = option("priority", "a fleet's coordination (with fleet only)", choices=SCHEMES)
+    sim: SimConfig = config_field(SWEEP_SIM, "the closed loop and its solver: a [sim] table and "
+                                  "its [sim.solver] (the steps and the horizon are the sweep's)")
 
     def __post_init__(self):
-        # the types and ranges of the fields, for a SweepConfig built by hand (parse_config, which
-        # builds one from a dict or a TOML file, checks everything else)
-        where = "SweepConfig (build one with quadjax.sweeps.parse_config(dict or TOML path))"
-        if not isinstance(self.scenario, tuple) or not self.scenario or not all(
-            isinstance(n, str) for n in self.scenario
-        ):
-            raise TypeError(f"{where}: scenario = {self.scenario!r} must be a non-empty tuple of "
-                            "scenario names")
-        if not (isinstance(self.duration, (int, float)) and math.isfinite(self.duration)
-                and self.duration > 0):
-            raise ValueError(f"{where}: duration = {self.duration!r} must be a number > 0 (s)")
-        for name in ("samples", "chunk", "l1_substeps", "plant_substeps", "rti_iters"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"{where}: {name} = {v!r} must be an integer >= 1")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or not (
-            0 <= self.seed <= SEED_MAX
-        ):
-            raise ValueError(f"{where}: seed = {self.seed!r} must be an integer in [0, {SEED_MAX}]")
-        if not isinstance(self.horizon, tuple) or not self.horizon:
-            raise TypeError(f"{where}: horizon = {self.horizon!r} must be a non-empty tuple of ints")
+        # the declared options' rules and the rules between them, for a SweepConfig built by hand
+        # too (parse_config builds one from a dict or a TOML file and also checks the names,
+        # the grid and the draws)
+        for name, spec in options(self).items():
+            check_value("sweep config:", name, getattr(self, name), spec)
+        if not self.scenario:
+            raise ValueError("sweep config: 'scenario' is required (" + KEYS["scenario"] + ")")
+        if not isinstance(self.sim, SimConfig):
+            raise TypeError(f"sweep config: sim = {self.sim!r} must be a quadjax.SimConfig")
+        for name, why in _FIXED.items():
+            solver = name.startswith("solver.")
+            obj, base = (self.sim.solver, SWEEP_SIM.solver) if solver else (self.sim, SWEEP_SIM)
+            field = name.split(".")[-1]
+            if getattr(obj, field) != getattr(base, field):
+                raise ValueError(f"sweep config: sim.{name} = {getattr(obj, field)!r} {why}")
+        if not self.fleet and (self.mission, self.scheme) != ("landing", "priority"):
+            key = "mission" if self.mission != "landing" else "scheme"
+            raise ValueError(f"sweep config: {key} = {getattr(self, key)!r} applies to fleets "
+                             "only (set fleet = n)")
+        if self.fleet and "hover" in self.scenario:
+            raise ValueError("sweep config: scenario = 'hover' is not a landing scenario (a fleet "
+                             "lands or takes off)")
+        ts_swept = dict(self.grid).get("ts")
+        if ts_swept is None and round(self.duration / DEFAULTS["ts"]) < 1:
+            raise ValueError(f"sweep config: duration = {self.duration!r} is shorter than one "
+                             f"control step (ts = {DEFAULTS['ts']} s)")
+        for x in ts_swept or ():
+            if is_number(x) and x > 0 and round(self.duration / x) < 1:
+                raise ValueError(f"sweep config: grid.ts = {x!r} is longer than the duration "
+                                 f"{self.duration} s")
+
+    # the flat aliases, read from the loop's config
+    l1_substeps = property(lambda self: self.sim.l1_substeps, doc="``sim.l1_substeps``")
+    plant_substeps = property(lambda self: self.sim.plant_substeps, doc="``sim.plant_substeps``")
+    init_iters = property(lambda self: self.sim.init_iters, doc="``sim.init_iters``")
+    rti_iters = property(lambda self: self.sim.solver.rti_iters, doc="``sim.solver.rti_iters``")
 
     def to_dict(self) -> dict:
-        """The config as plain data (what the manifest stores and the fingerprint hashes)."""
+        """The config in its canonical form, as plain data (what the manifest stores and the
+        fingerprint hashes): the aliases of ``[sim]`` flat, the loop's other options under
+        ``sim`` only where they differ from a sweep's default, so a config resumes the directory
+        of the same config written either way."""
         out = dict(
             scenario=list(self.scenario) if self.scenario_is_dim else self.scenario[0],
             duration=self.duration,
@@ -229,10 +261,7 @@ class SweepConfig:
             chunk=self.chunk,
             paired=self.paired,
             dtype=self.dtype,
-            l1_substeps=self.l1_substeps,
-            plant_substeps=self.plant_substeps,
-            rti_iters=self.rti_iters,
-            init_iters=self.init_iters,
+            **{name: getattr(self, name) for name in SIM_ALIASES},
             weights={k: v for k, v in self.weights},
             grid={k: list(v) for k, v in self.grid},
             monte_carlo={k: d.to_dict() for k, d in self.monte_carlo},
@@ -243,6 +272,9 @@ class SweepConfig:
             )
         if self.fleet:
             out.update(fleet=self.fleet, mission=self.mission, scheme=self.scheme)
+        sim = differences(self.sim, SWEEP_SIM, skip=SIM_ALIASES.values())  # the aliases: above
+        if sim:
+            out["sim"] = sim
         return out
 
     def fingerprint(self) -> str:
@@ -269,13 +301,17 @@ class SweepConfig:
         return int(np.prod(self.shape))
 
 
-def _int_key(cfg, key, default, lo):
-    v = cfg.get(key, default)
-    if not is_int(v):
-        _err(key, v, "must be an integer", TypeError)
-    if v < lo:
-        _err(key, v, f"violates the rule: >= {lo}")
-    return int(v)
+#: the keys of a sweep config file and what each means (read from the declarations), in order
+KEYS = {
+    **{name: describe(SweepConfig, name) for name in ("scenario", "duration", "horizon",
+                                                       "prediction", "samples", "seed", "chunk",
+                                                       "paired", "dtype")},
+    **{name: f"{describe(_ALIASES_SCHEMA, name)}; an alias of sim.{path}"
+       for name, path in SIM_ALIASES.items()},
+    **{name: options(SweepConfig)[name].doc for name in ("weights", "grid", "monte_carlo")},
+    **{name: describe(SweepConfig, name) for name in ("fleet", "mission", "scheme")},
+    "sim": configs(SweepConfig)["sim"],
+}
 
 
 def _as_list(key, v):
@@ -333,56 +369,26 @@ def parse_config(config) -> SweepConfig:
     """
     if isinstance(config, SweepConfig):
         return config
-    cfg = load_table(config, "sweep config", _TOP_KEYS)
+    cfg = load_table(config, "sweep config", KEYS)
     if "scenario" not in cfg:
-        raise ValueError(f"sweep config: 'scenario' is required ({_TOP_KEYS['scenario']})")
-    names = _as_list("scenario", cfg["scenario"])
+        raise ValueError(f"sweep config: 'scenario' is required ({KEYS['scenario']})")
+    if cfg.get("dtype") is None:
+        cfg["dtype"] = "float64" if jax.config.jax_enable_x64 else "float32"
+    own = ("scenario", "duration", "horizon", "prediction", "samples", "seed", "chunk", "paired",
+           "dtype", "fleet", "mission", "scheme")
+    top = parse(SweepConfig, cfg, "sweep config", only=own)
+    names = top["scenario"]
     for n in names:
         if n not in SCENARIOS and n not in FAULT_SCENARIOS:
             known = ", ".join([*SCENARIOS, *FAULT_SCENARIOS])
             _err("scenario", n, f"is not a scenario; known: {known}")
-    if len(set(names)) != len(names):
-        _err("scenario", names, "names a scenario twice")
-    duration = cfg.get("duration", 10.0)
-    if not is_number(duration):
-        _err("duration", duration, "must be a number of seconds", TypeError)
-    if not (math.isfinite(duration) and duration > 0):
-        _err("duration", duration, "violates the rule: finite and > 0")
-    horizons = _as_list("horizon", cfg.get("horizon", 100))
-    for n in horizons:
-        if not is_int(n):
-            _err("horizon", n, "must be an integer (or a list of them)", TypeError)
-        if n < 1:
-            _err("horizon", n, "violates the rule: >= 1")
-    if len(set(horizons)) != len(horizons):
-        _err("horizon", horizons, "repeats a value")
-    predictions = _as_list("prediction", cfg.get("prediction", "stock"))
-    for v in predictions:
+    for v in top.get("prediction", ()):
         if v not in PREDICTIONS:
             _err("prediction", v, f"is not one of {list(PREDICTIONS)}")
-    if len(set(predictions)) != len(predictions):
-        _err("prediction", predictions, "repeats a value")
-    dtype = cfg.get("dtype")
-    if dtype is None:
-        dtype = "float64" if jax.config.jax_enable_x64 else "float32"
-    if dtype not in ("float64", "float32"):
-        _err("dtype", dtype, "must be 'float64' or 'float32'")
-    paired = cfg.get("paired", True)
-    if not isinstance(paired, bool):
-        _err("paired", paired, "must be true or false", TypeError)
-
-    fleet_n = _int_key(cfg, "fleet", 0, 1) if "fleet" in cfg else 0
-    mission = cfg.get("mission", "landing")
-    scheme = cfg.get("scheme", "priority")
-    if not fleet_n and ("mission" in cfg or "scheme" in cfg):
-        _err("mission" if "mission" in cfg else "scheme", cfg.get("mission", scheme),
-             "applies to fleets only (set fleet = n)")
-    if mission not in MISSIONS:
-        _err("mission", mission, f"is not one of {list(MISSIONS)}")
-    if scheme not in SCHEMES:
-        _err("scheme", scheme, f"is not one of {list(SCHEMES)}")
-    if fleet_n and "hover" in names:
-        _err("scenario", "hover", "is not a landing scenario (a fleet lands or takes off)")
+    sim = _parse_sim(cfg)
+    fleet_n = top.get("fleet", 0)
+    mission = top.get("mission", SweepConfig.mission)
+    scheme = top.get("scheme", SweepConfig.scheme)
 
     grid = cfg.get("grid", {})
     if not isinstance(grid, Mapping):
@@ -408,11 +414,7 @@ def parse_config(config) -> SweepConfig:
             for x in values:
                 if not is_number(x) or not x > 0:
                     _err("grid.ts", x, "violates the rule: a number > 0")
-                if round(duration / x) < 1:
-                    _err("grid.ts", x, f"is longer than the duration {duration} s")
         grid_items.append((key, tuple(values)))
-    if "ts" not in grid and round(duration / DEFAULTS["ts"]) < 1:
-        _err("duration", duration, f"is shorter than one control step (ts = {DEFAULTS['ts']} s)")
 
     mc = cfg.get("monte_carlo", {})
     if not isinstance(mc, Mapping):
@@ -478,12 +480,16 @@ def parse_config(config) -> SweepConfig:
 
     weights = ()
     if "weights" in cfg:
-        if not isinstance(cfg["weights"], (str, os.PathLike)):
-            _err("weights", cfg["weights"], "must be the path of a tuned.json", TypeError)
-        try:
-            loaded = load_weights(cfg["weights"])
-        except ValueError as e:
-            raise ValueError(f"sweep config: weights: {e}") from None
+        if isinstance(cfg["weights"], Mapping):  # a table: the canonical form of sweep.json
+            loaded = check_weights(cfg["weights"], "sweep config: weights")
+        elif isinstance(cfg["weights"], (str, os.PathLike)):
+            try:
+                loaded = load_weights(cfg["weights"])
+            except ValueError as e:
+                raise ValueError(f"sweep config: weights: {e}") from None
+        else:
+            _err("weights", cfg["weights"], "must be the path of a tuned.json (or a table of "
+                 "name = value)", TypeError)
         for k in loaded:
             if k in grid or k in mc:
                 _err("weights", cfg["weights"], f"sets {k!r}, which is also swept or drawn")
@@ -496,31 +502,29 @@ def parse_config(config) -> SweepConfig:
                 raise type(e)(
                     f"sweep config: grid.{key} = {v!r} gives an invalid scenario: {e}"
                 ) from None
-    scalars = {name: spec.default for name, spec in _SCHEMA.items()}
-    scalars.update(parse(_SCHEMA, cfg, "sweep config"))
-    if scalars["samples"] == 1 and mc_items:
+    if top.get("samples", SweepConfig.samples) == 1 and mc_items:
         warnings.warn(
             "sweep config: samples = 1 runs the nominal point only; monte_carlo is ignored",
             stacklevel=2,
         )
         mc_items = []
     return SweepConfig(
-        scenario=tuple(names),
-        duration=float(duration),
-        horizon=tuple(int(n) for n in horizons),
-        paired=paired,
-        dtype=dtype,
-        **{name: int(v) for name, v in scalars.items()},
+        **top,
         weights=weights,
         grid=tuple(grid_items),
         monte_carlo=tuple(mc_items),
         scenario_is_dim=isinstance(cfg["scenario"], (list, tuple)),
-        prediction=tuple(predictions),
         prediction_is_dim=isinstance(cfg.get("prediction"), (list, tuple)),
-        fleet=fleet_n,
-        mission=mission,
-        scheme=scheme,
+        sim=sim,
     )
+
+
+def _parse_sim(cfg) -> SimConfig:
+    """The sweep's loop: the ``[sim]`` table (its ``[sim.solver]`` nested) and the flat aliases
+    (one option given both ways is refused)."""
+    table = nest_aliases(cfg, cfg.get("sim", {}), SIM_ALIASES, "sweep config", "sim")
+    fixed = {f"sim.{k}": v for k, v in _FIXED.items()}
+    return parse_tree(SWEEP_SIM, table, "sweep config", "sim.", fixed)
 
 
 def sweep_inputs(config) -> list:
@@ -530,7 +534,7 @@ def sweep_inputs(config) -> list:
         return []
     paths = [config] if isinstance(config, (str, os.PathLike)) else []
     try:
-        table = load_table(config, "sweep config", _TOP_KEYS)
+        table = load_table(config, "sweep config", KEYS)
     except (OSError, ValueError, TypeError):
         return paths
     weights = table.get("weights")
@@ -587,12 +591,8 @@ def run_scenario(name, kw):
     return scenario(name, **PREDICTIONS[kw.pop("prediction", "stock")], **kw)
 
 
-#: the fleet settings a fleet sweep may sweep or draw (the scalars of ``fleets.FLEET_DEFAULTS``)
-FLEET_NAMES = [
-    "start_spacing", "start_jitter", "station_height", "slot_gap", "hold_height",
-    "transfer_speed", "separation", "separation_margin", "downwash_radius", "downwash_length",
-    "downwash_gain", "collision_distance",
-]
+#: the fleet settings a fleet sweep may sweep or draw (the scalars of ``fleets.FLEET_SETTINGS``)
+FLEET_NAMES = [name for name, st in FLEET_SETTINGS.items() if st.ok is not None]
 
 
 def build_run(fleet_n, mission, scheme, name, kw):

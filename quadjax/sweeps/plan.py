@@ -3,6 +3,7 @@ and the size, memory and time estimates that refuse a sweep too large before it 
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import zlib
 
@@ -10,7 +11,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..closed_loop import SimConfig
 from ..scenarios import DEFAULTS, FAULT_SCENARIOS, SCENARIOS, structure_groups
 from .config import VECTOR_LENGTHS, SweepConfig, base_value, build_run, parse_config
 
@@ -201,17 +201,11 @@ def group_runs(runs, chunk, structures=None):
 
 
 def sim_config(config, key):
-    """The ``SimConfig`` of a group ``(horizon, steps, prediction, structure)`` (validated on
-    construction)."""
+    """The ``SimConfig`` of a group ``(horizon, steps, prediction, structure)``: the sweep's
+    ``sim`` with the group's steps and horizon (validated on construction)."""
     horizon, steps = key[:2]
-    return SimConfig(
-        steps=steps,
-        horizon=horizon,
-        l1_substeps=config.l1_substeps,
-        plant_substeps=config.plant_substeps,
-        rti_iters=config.rti_iters,
-        init_iters=config.init_iters,
-    )
+    solver = dataclasses.replace(config.sim.solver, horizon=horizon)
+    return dataclasses.replace(config.sim, steps=steps, solver=solver)
 
 
 # memory model of one compiled chunk (bytes per lane); see docs/performance.md

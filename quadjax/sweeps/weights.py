@@ -9,7 +9,7 @@ import pathlib
 
 import numpy as np
 
-__all__ = ["TUNABLE", "load_weights"]
+__all__ = ["TUNABLE", "load_weights", "check_weights"]
 
 #: name -> (path in the Scenario, what it is); every one is also a scenario() override
 TUNABLE = {
@@ -36,20 +36,25 @@ def load_weights(path) -> dict:
     weights = data.get("weights", data) if isinstance(data, dict) else None
     if not isinstance(weights, dict) or not weights:
         raise ValueError(f"weights: {str(path)!r} holds no weights table")
+    return check_weights(weights, f"weights: {str(path)!r}")
+
+
+def check_weights(weights, where: str = "weights") -> dict:
+    """A weights table (name -> value) checked as :func:`load_weights` checks a file's: known
+    names, finite numbers >= 0, the right lengths; values as plain floats and lists."""
     sizes = dict(q_far=(13,), q_close=(13,), r=((), (4,)), l1_cutoff=((),), l1_a=((),))
     out = {}
     for k, v in weights.items():
         if k not in TUNABLE:
-            raise ValueError(
-                f"weights: {str(path)!r}: {k!r} is not a tunable; known: {list(TUNABLE)}"
-            )
-        a = np.asarray(v, dtype=float)
+            raise ValueError(f"{where}: {k!r} is not a tunable; known: {list(TUNABLE)}")
+        try:
+            a = np.asarray(v, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: {k} = {v!r} is not a number or a list of numbers") from None
         allowed = sizes[k] if isinstance(sizes[k][0], tuple) else (sizes[k],)
         if a.shape not in allowed:
-            raise ValueError(
-                f"weights: {str(path)!r}: {k} has shape {a.shape}, expected one of {allowed}"
-            )
+            raise ValueError(f"{where}: {k} has shape {a.shape}, expected one of {allowed}")
         if not np.all(np.isfinite(a)) or np.any(a < 0):
-            raise ValueError(f"weights: {str(path)!r}: {k} = {a.tolist()} must be finite and >= 0")
+            raise ValueError(f"{where}: {k} = {a.tolist()} must be finite and >= 0")
         out[k] = a.tolist() if a.ndim else float(a)
     return out
