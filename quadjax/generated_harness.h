@@ -1,8 +1,8 @@
 // The XLA FFI handlers of a generated model kernel (quadjax/generated_model.py).
 //
 // Not a standalone header: quadjax.generated_model pastes it into each generated source behind
-// quadjax/mpc/ffi_parallel.h, the model's generated code, quadjax/mpc/riccati.h and
-// quadjax/ocp_step.h (their local includes dropped). The generated code defines in an anonymous
+// quadjax/mpc/ffi_parallel.h, the model's generated code, quadjax/mpc/riccati.h,
+// quadjax/ocp_step.h and quadjax/model_handlers.h (their local includes dropped). The generated code defines in an anonymous
 // namespace:
 //
 //   using T = double;  (or float: one library per dtype)
@@ -13,9 +13,10 @@
 //   void jacobian_v(const V* X, const V* U, const V* P, V* F);  (kW stages in SIMD lanes)
 //
 // p is the model's packed runtime inputs (its array fields, the QuadParams leaves, ts; kParams
-// values per lane). The handlers are the stock quadrotor.cc's and ocp_step.cc's for any size: the
-// step Jacobians of every stage of every lane, the DDP forward pass (feedback policy, box
-// clipping, step), and the fused Gauss-Newton iteration of the OCP (ocp_step.h).
+// values per lane). The handlers are the templates the stock quadrotor.cc and ocp_step.cc use,
+// for any size: the step Jacobians of every stage of every lane and the DDP forward pass
+// (feedback policy, box clipping, step) of model_handlers.h, and the fused Gauss-Newton iteration
+// of the OCP (ocp_step.h).
 // Every leading axis of the operands is a batch axis (vmap_method="broadcast_all").
 
 namespace {
@@ -76,61 +77,24 @@ void rollout_lane(int64_t b, int64_t N, const T* xb, const T* ub, const T* ks, c
   }
 }
 
-ffi::Error check(const ffi::AnyBuffer& b, int64_t count, const char* what) {
-  if (static_cast<int64_t>(b.element_count()) != count)
-    return ffi::Error::InvalidArgument(std::string("generated kernel: bad size of ") + what);
-  if (b.element_type() != kType)
-    return ffi::Error::InvalidArgument(std::string("generated kernel: dtype of ") + what);
-  return ffi::Error::Success();
-}
-
-const T* in(const ffi::AnyBuffer& b) { return static_cast<const T*>(b.untyped_data()); }
-
-// The batch size (product of the leading axes) and N of an operand (..., N, last).
-bool batch_and_steps(const ffi::AnyBuffer& b, int64_t last, int64_t* B, int64_t* N) {
-  const auto d = b.dimensions();
-  const int r = static_cast<int>(d.size());
-  if (r < 2 || d[r - 1] != last) return false;
-  *B = 1;
-  for (int i = 0; i < r - 2; ++i) *B *= d[i];
-  *N = d[r - 2];
-  return true;
-}
-
-ffi::Error JacobiansImpl(ffi::AnyBuffer xs, ffi::AnyBuffer us, ffi::AnyBuffer prm,
-                         ffi::Result<ffi::AnyBuffer> F, ffi::ThreadPool pool) {
-  int64_t B, N;
-  if (!batch_and_steps(xs, kStates, &B, &N))
-    return ffi::Error::InvalidArgument("generated jacobians: xs must be (..., N, n)");
-  for (auto e : {check(xs, B * N * kStates, "xs"), check(us, B * N * kInputs, "us"),
-                 check(prm, B * kParams, "params")})
-    if (!e.success()) return e;
-  all_jacobians(pool, B, N, in(xs), in(us), in(prm), static_cast<T*>(F->untyped_data()));
-  return ffi::Error::Success();
-}
-
-ffi::Error RolloutImpl(ffi::AnyBuffer xb, ffi::AnyBuffer ub, ffi::AnyBuffer ks, ffi::AnyBuffer Ks,
-                       ffi::AnyBuffer lo, ffi::AnyBuffer hi, ffi::AnyBuffer alpha,
-                       ffi::AnyBuffer prm, ffi::Result<ffi::AnyBuffer> xs,
-                       ffi::Result<ffi::AnyBuffer> us, ffi::ThreadPool pool) {
-  int64_t B, N;
-  if (!batch_and_steps(ub, kInputs, &B, &N))
-    return ffi::Error::InvalidArgument("generated rollout: us must be (..., N, m)");
-  for (auto e : {check(xb, B * (N + 1) * kStates, "xs"), check(ub, B * N * kInputs, "us"),
-                 check(ks, B * N * kInputs, "ks"), check(Ks, B * N * kInputs * kStates, "Ks"),
-                 check(lo, B * N * kInputs, "lower"), check(hi, B * N * kInputs, "upper"),
-                 check(alpha, B, "alpha"), check(prm, B * kParams, "params")})
-    if (!e.success()) return e;
-  const T *xb_ = in(xb), *ub_ = in(ub), *ks_ = in(ks), *Ks_ = in(Ks), *lo_ = in(lo),
-          *hi_ = in(hi), *al_ = in(alpha), *p_ = in(prm);
-  T* xs_ = static_cast<T*>(xs->untyped_data());
-  T* us_ = static_cast<T*>(us->untyped_data());
-  quadjax::parallel_for(pool, B, 4, [=](int64_t start, int64_t stop) {
-    for (int64_t b = start; b < stop; ++b)
-      rollout_lane(b, N, xb_, ub_, ks_, Ks_, lo_, hi_, al_, p_, xs_, us_);
-  });
-  return ffi::Error::Success();
-}
+// The model's kernels (model_handlers.h): the Jacobians and the forward pass above.
+struct GeneratedKernels {
+  using T = ::T;
+  static constexpr int64_t kX = kStates, kU = kInputs, kP = kParams;
+  static constexpr const char* kName = "generated";
+  static void jacobians(ffi::ThreadPool& pool, int64_t B, int64_t N, const T* xs, const T* us,
+                        const T* prm, T* F) {
+    all_jacobians(pool, B, N, xs, us, prm, F);
+  }
+  static void rollout(ffi::ThreadPool& pool, int64_t B, int64_t N, const T* xb, const T* ub,
+                      const T* ks, const T* Ks, const T* lo, const T* hi, const T* alpha,
+                      const T* prm, T* xs, T* us) {
+    quadjax::parallel_for(pool, B, 4, [=](int64_t start, int64_t stop) {
+      for (int64_t b = start; b < stop; ++b)
+        rollout_lane(b, N, xb, ub, ks, Ks, lo, hi, alpha, prm, xs, us);
+    });
+  }
+};
 
 // The model's lane of the fused iteration (ocp_step.h): the Jacobians kW stages at a time where
 // they vectorise, then one by one, and the forward pass above.
@@ -154,30 +118,18 @@ struct GeneratedLane {
 
 using GeneratedLane64 = std::conditional_t<std::is_same_v<T, double>, GeneratedLane, void>;
 using GeneratedLane32 = std::conditional_t<std::is_same_v<T, float>, GeneratedLane, void>;
+using GeneratedKernels64 = std::conditional_t<std::is_same_v<T, double>, GeneratedKernels, void>;
+using GeneratedKernels32 = std::conditional_t<std::is_same_v<T, float>, GeneratedKernels, void>;
 
 }  // namespace
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxGeneratedOcpStep,
                               (ocp::handler<GeneratedLane64, GeneratedLane32>), ocp::binding());
 
-XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxGeneratedJacobians, JacobiansImpl,
-                              ffi::Ffi::Bind()
-                                  .Arg<ffi::AnyBuffer>()  // xs (N, n)
-                                  .Arg<ffi::AnyBuffer>()  // us (N, m)
-                                  .Arg<ffi::AnyBuffer>()  // packed inputs (kParams,)
-                                  .Ret<ffi::AnyBuffer>()  // F (N, n, n + m)
-                                  .Ctx<ffi::ThreadPool>());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxGeneratedJacobians,
+                              (model_ffi::jacobians<GeneratedKernels64, GeneratedKernels32>),
+                              model_ffi::jacobians_binding());
 
-XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxGeneratedRollout, RolloutImpl,
-                              ffi::Ffi::Bind()
-                                  .Arg<ffi::AnyBuffer>()  // xs (N + 1, n), the reference path
-                                  .Arg<ffi::AnyBuffer>()  // us (N, m)
-                                  .Arg<ffi::AnyBuffer>()  // ks (N, m)
-                                  .Arg<ffi::AnyBuffer>()  // Ks (N, m, n)
-                                  .Arg<ffi::AnyBuffer>()  // lower (N, m)
-                                  .Arg<ffi::AnyBuffer>()  // upper (N, m)
-                                  .Arg<ffi::AnyBuffer>()  // alpha ()
-                                  .Arg<ffi::AnyBuffer>()  // packed inputs (kParams,)
-                                  .Ret<ffi::AnyBuffer>()  // xs (N + 1, n)
-                                  .Ret<ffi::AnyBuffer>()  // us (N, m)
-                                  .Ctx<ffi::ThreadPool>());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(QuadjaxGeneratedRollout,
+                              (model_ffi::rollout<GeneratedKernels64, GeneratedKernels32>),
+                              model_ffi::rollout_binding());

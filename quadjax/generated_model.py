@@ -42,9 +42,10 @@ from .validation import default_float
 __all__ = ["kernels_for", "unavailable_reason", "generate_source", "probe_model", "ocp_step"]
 
 HARNESS = Path(__file__).with_name("generated_harness.h")
-#: the fused iteration's templates, pasted in front of the harness (``ocp_step.h`` includes
-#: ``riccati.h``, which includes ``ffi_parallel.h``)
-FUSED_HEADERS = (native.RICCATI_HEADER, Path(__file__).with_name("ocp_step.h"))
+#: the fused iteration's and the stand-alone handlers' templates, pasted in front of the harness
+#: (``ocp_step.h`` includes ``riccati.h``, which includes ``ffi_parallel.h``)
+FUSED_HEADERS = (native.RICCATI_HEADER, Path(__file__).with_name("ocp_step.h"),
+                 Path(__file__).with_name("model_handlers.h"))
 #: bytes of one SIMD vector of the Jacobian kernel (``kW`` stages at once)
 VECTOR_BYTES = 64
 

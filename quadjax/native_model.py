@@ -57,6 +57,7 @@ LIBRARY = native.NativeLibrary(
         native.RICCATI_HEADER,
         Path(__file__).with_name("quadrotor.h"),
         Path(__file__).with_name("ocp_step.h"),
+        Path(__file__).with_name("model_handlers.h"),
     ],
 )
 

@@ -184,6 +184,29 @@ def test_bad_input():
         )
 
 
+def test_the_handlers_check_their_operands_past_the_wrappers():
+    """The handlers' own checks (one template for the stock and the generated kernels,
+    ``model_handlers.h``): an operand of the wrong size or dtype called straight through the FFI is
+    an error naming the kernel and the operand, not a read past a buffer."""
+    xs, us = _states(jax.random.PRNGKey(0), 4)
+    prm = nm.pack_params(qj.crazyflie(), 0.01, jnp.float64)
+    out = jax.ShapeDtypeStruct((4, 13, 17), jnp.float64)
+    call = jax.ffi.ffi_call("quadjax_rk4_jacobians", out, vmap_method="broadcast_all")
+    np.testing.assert_array_equal(call(xs, us, prm), nm.stage_jacobians(xs, us, ARGS))
+    with pytest.raises(Exception, match="quadrotor jacobians: bad size of params"):
+        jax.block_until_ready(call(xs, us, prm[:18]))
+    with pytest.raises(Exception, match="quadrotor jacobians: dtype of us"):
+        jax.block_until_ready(call(xs, us.astype(jnp.float32), prm))
+    with pytest.raises(Exception, match=r"quadrotor jacobians: xs must be \(\.\.\., N, 13\)"):
+        jax.block_until_ready(call(xs[:, :12], us, prm))
+    z = jnp.zeros((4, 4))
+    outs = (jax.ShapeDtypeStruct((5, 13), jnp.float64), jax.ShapeDtypeStruct((4, 4), jnp.float64))
+    roll = jax.ffi.ffi_call("quadjax_policy_rollout", outs, vmap_method="broadcast_all")
+    with pytest.raises(Exception, match="quadrotor rollout: bad size of Ks"):
+        jax.block_until_ready(roll(jnp.concatenate([xs, xs[:1]]), us, z, jnp.zeros((4, 4, 12)),
+                                   z, z + 1, jnp.zeros(()), prm))
+
+
 def _vmapped_cost(config):
     params = qj.crazyflie()
     xref = jnp.tile(qj.hover_state((0.0, 0.0, 0.3)), (11, 1))

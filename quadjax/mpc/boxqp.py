@@ -11,10 +11,13 @@ import jax.numpy as jnp
 
 from .lanes import branch
 
-__all__ = ["box_qp", "masked_hessian"]
+__all__ = ["box_qp", "masked_hessian", "ARMIJO", "LINE_STEPS"]
 
-_ARMIJO = 0.1
-_STEPS = tuple(0.5**i for i in range(31)) + (0.0,)  # 1 ... 2^-30, then 0 (always passes)
+#: the projected-Newton line search's sufficient decrease (the native kernels are compiled with it:
+#: ``native.build_flags``)
+ARMIJO = 0.1
+#: its steps: 1, 1/2, ..., 2^-30, then 0 (always passes); the kernels take their count
+LINE_STEPS = tuple(0.5**i for i in range(31)) + (0.0,)
 
 
 def masked_hessian(H, free):
@@ -56,7 +59,7 @@ def box_qp(H, g, lo, hi, x0, iters: int = 8, batch_branches: bool = True):
     (``batch_branches=True``, ``lanes.lane_cond``); with ``False`` all iterations always run.
     """
     x = jnp.clip(x0, lo, hi)
-    steps = jnp.asarray(_STEPS, dtype=H.dtype)
+    steps = jnp.asarray(LINE_STEPS, dtype=H.dtype)
     cond = branch(batch_branches)
 
     def clamped_set(x):
@@ -72,7 +75,7 @@ def box_qp(H, g, lo, hi, x0, iters: int = 8, batch_branches: bool = True):
         cand = jnp.clip(x[None, :] + steps[:, None] * dx[None, :], lo[None, :], hi[None, :])
         f0 = _value(H, g, x)
         vals = _value(H, g, cand)
-        ok = vals - f0 <= _ARMIJO * _dot(cand - x[None, :], grad)
+        ok = vals - f0 <= ARMIJO * _dot(cand - x[None, :], grad)
         idx = jnp.argmax(ok)  # the last candidate (step 0) always passes
         xn = cand[idx]
         clamped_next, _ = clamped_set(xn)

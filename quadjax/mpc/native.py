@@ -46,6 +46,7 @@ __all__ = [
     "NativeLibrary",
     "FP_CONTRACT_FLAGS",
     "build_flags",
+    "constants",
     "compiler_version",
     "contract_witness",
     "check_contract",
@@ -108,13 +109,27 @@ def _is_gcc(compiler: str) -> bool:
     return "clang" not in text and ("gcc" in text or "g++" in text or "free software" in text)
 
 
+def constants() -> tuple[str, ...]:
+    """The constants the kernels share with the JAX reference, as ``-D`` definitions, each
+    written once on the Python side: the box QP's sufficient decrease and its count of line-search
+    steps (``boxqp.ARMIJO``, ``boxqp.LINE_STEPS``, which must be 1, 1/2, ..., then 0, the
+    sequence ``riccati.h`` walks)."""
+    from . import boxqp
+
+    steps = boxqp.LINE_STEPS
+    if steps != tuple(0.5**i for i in range(len(steps) - 1)) + (0.0,):
+        raise ValueError("boxqp.LINE_STEPS must be 1, 1/2, ..., 2^-k, then 0 (the kernels' "
+                         "sequence)")
+    return (f"-DQUADJAX_BOXQP_ARMIJO={boxqp.ARMIJO!r}", f"-DQUADJAX_BOXQP_STEPS={len(steps)}")
+
+
 def _flags() -> tuple[str, ...]:
-    """The compiler's flags: ``_FLAGS``, and ``_GCC_FLAGS`` where ``$CXX`` is GCC;
-    ``$QUADJAX_NATIVE_MARCH`` replaces ``native`` in ``-march=native`` (a portable build, or the
-    tests' second build of the same kernels: under the contract the bits are the same)."""
+    """The compiler's flags: ``_FLAGS``, :func:`constants`, and ``_GCC_FLAGS`` where ``$CXX`` is
+    GCC; ``$QUADJAX_NATIVE_MARCH`` replaces ``native`` in ``-march=native`` (a portable build, or
+    the tests' second build of the same kernels: under the contract the bits are the same)."""
     march = os.environ.get("QUADJAX_NATIVE_MARCH")
     flags = tuple(f"-march={march}" if march and f == "-march=native" else f for f in _FLAGS)
-    return flags + (_GCC_FLAGS if _is_gcc(_compiler()) else ())
+    return flags + constants() + (_GCC_FLAGS if _is_gcc(_compiler()) else ())
 
 
 def build_flags() -> tuple[str, ...]:

@@ -18,8 +18,13 @@ namespace ffi = xla::ffi;
 
 namespace {
 
-constexpr double kArmijo = 0.1;  // boxqp._ARMIJO
-constexpr int kSteps = 32;       // boxqp._STEPS: 1, 1/2, ..., 2^-30, then 0
+// The box QP's line search, written once in quadjax/mpc/boxqp.py and passed by the build
+// (quadjax.mpc.native.build_flags: -DQUADJAX_BOXQP_ARMIJO=..., -DQUADJAX_BOXQP_STEPS=...).
+#if !defined(QUADJAX_BOXQP_ARMIJO) || !defined(QUADJAX_BOXQP_STEPS)
+#error "compile with quadjax.mpc.native.build_flags(): the box QP's constants come from boxqp.py"
+#endif
+constexpr double kArmijo = QUADJAX_BOXQP_ARMIJO;  // boxqp.ARMIJO
+constexpr int kSteps = QUADJAX_BOXQP_STEPS;       // len(boxqp.LINE_STEPS): 1, 1/2, ..., then 0
 
 // Cholesky factor L (lower, row-major m x m) of SPD H; NaN on a non-positive pivot (as jnp.sqrt).
 template <typename T>
