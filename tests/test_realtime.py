@@ -212,7 +212,8 @@ def test_timing_summary_reads_known_latencies():
 
 
 class _Recorder:
-    """A stand-in for :class:`quadjax.Controller` that records what the loop hands it."""
+    """A stand-in for :class:`quadjax.Controller` that records what the loop hands it; a
+    cooperative one commands the UGV ``[a, r] = [0.5, -0.1]``."""
 
     split = False
 
@@ -221,16 +222,18 @@ class _Recorder:
 
     def step(self, x, deck, t, **kw):
         self.calls.append((t, np.array(deck), kw))
+        if self.cooperative:
+            self.last = {"ugv_command": np.array([0.5, -0.1])}
         return np.full(4, 0.07)
 
     def prepare(self):
         pass
 
 
-def _lockstep_feed(ctl, steps, ts, delay):
+def _lockstep_feed(ctl, steps, ts, delay, received=None):
     """The controller's loop against a plant's side that sends each period the deck report of
     ``delay`` periods before (stamped then, not before 0) and the state, and waits for the
-    command."""
+    command; ``received``: a list the plant's side appends each message's topic and bytes to."""
     import threading
 
     from quadjax.realtime.runner import controller_loop
@@ -246,8 +249,12 @@ def _lockstep_feed(ctl, steps, ts, delay):
         plant.publish("/ugv/odom", m.deck_odometry(np.array([0.1 * j, 0.0, 0.3]), 0.0,
                                                    np.zeros(3), 0.0, j * ts))
         plant.publish("/cf1/odom", m.odometry_from_state(_state(), k * ts))
-        while not any(topic == "/cf1/rotor_thrust" for topic, _, _ in plant.receive(5.0)):
-            pass
+        done = False
+        while not done:
+            for topic, data, _ in plant.receive(5.0):
+                if received is not None:
+                    received.append((topic, data))
+                done = done or topic == "/cf1/rotor_thrust"
     loop.join(10.0)
     return out
 
@@ -274,6 +281,31 @@ def test_the_deck_reports_age_is_read_off_the_two_stamps(delay):
     assert [kw for _, _, kw in coop.calls] == [{}, {}]
 
 
+def test_the_cooperative_controller_reads_the_ugvs_state_and_sends_its_velocity():
+    """A cooperative controller gets the UGV's ``[X, Y, psi, s]`` decoded from ``/ugv/odom`` and
+    answers each state with the UGV's ``Twist`` first (``s + a ts`` forward, ``r`` about z), then
+    the thrusts: a lock-step plant waits for both."""
+    ts = 0.01
+    coop, received = _Recorder(cooperative=True), []
+    _lockstep_feed(coop, 3, ts, 0, received)
+    # the feed's deck: at (0.1 j, 0, 0.3), heading 0, at rest
+    for k, (_, g, _) in enumerate(coop.calls):
+        np.testing.assert_allclose(g, [0.1 * k, 0.0, 0.0, 0.0], atol=1e-15)
+    topics = [t for t, _ in received]
+    assert topics == ["/ugv/cmd_vel", "/cf1/rotor_thrust"] * 3
+    tw = m.decode_twist(received[0][1])
+    np.testing.assert_array_equal(tw["linear"], [0.5 * ts, 0.0, 0.0])
+    np.testing.assert_array_equal(tw["angular"], [0.0, 0.0, -0.1])
+
+
+@pytest.mark.parametrize("psi", [0.0, 0.4, -2.9, math.pi - 1e-9])
+def test_a_ugv_state_round_trips_through_its_odometry(psi):
+    g = np.array([1.5, -0.25, psi, 0.8])
+    c, s_ = math.cos(psi), math.sin(psi)
+    data = m.deck_odometry([g[0], g[1], 0.25], psi, [g[3] * c, g[3] * s_, 0.0], 0.3, 0.02)
+    np.testing.assert_allclose(m.ugv_state(m.decode_odometry(data)), g, rtol=0, atol=1e-15)
+
+
 # --- the loops ------------------------------------------------------------------------------
 
 
@@ -293,6 +325,27 @@ def test_lockstep_run_is_simulate(simulated):
     np.testing.assert_allclose(c["u"], np.asarray(sim.u_applied), rtol=1e-12, atol=1e-15)
     np.testing.assert_array_equal(p["status"], np.asarray(sim.status))
     assert not p["missed"].any() and not c["skipped"].any() and (p["switch"] == 0).all()
+
+
+@pytest.mark.slow
+def test_a_cooperative_lockstep_run_is_simulate():
+    """The UGV driven over ``/ugv/cmd_vel`` by the joint NMPC's velocity, its servo turning it
+    back into the acceleration: ``simulate``'s cooperative loop to round-off (the velocity's
+    ``(s + a ts - s) / ts``)."""
+    spec = RunSpec("landing_l1_ge", overrides=dict(cooperative=True), steps=60, horizon=20,
+                   clock="lockstep", rti_split=False)
+    sc, config = spec.build()
+    sim = qj.simulate(sc, config)
+    out = run(spec, "local")
+    p, c = out["plant"], out["controller"]
+    np.testing.assert_allclose(p["xs"], np.asarray(sim.x), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(p["ugv"][:, :4], np.asarray(sim.ugv), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(p["ugv_command"], np.asarray(sim.u_ugv), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c["u"], np.asarray(sim.u_applied), rtol=0, atol=1e-13)
+    np.testing.assert_array_equal(p["status"], np.asarray(sim.status))
+    assert (p["twists"] == np.arange(60) + 1).all()
+    rep = replay(spec, p, c)
+    np.testing.assert_allclose(rep["xs"], p["xs"], rtol=0, atol=1e-13)
 
 
 @pytest.mark.slow
@@ -373,9 +426,12 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys, monkeypatch, dds):
         assert text in capsys.readouterr().err
     assert main(["realtime", "compare", str(tmp_path)]) == 2
     assert "no quadjax realtime run" in capsys.readouterr().err
-    assert main(["realtime", "landing_l1_ge", "--set", "cooperative=true", "--rti", "joint",
-                 "--out", str(tmp_path / "y"), "--transport", "pipe"]) == 2
-    assert "/ugv/cmd_vel" in capsys.readouterr().err
+    # a cooperative scenario: its joint NMPC has no split, the MuJoCo world drives no UGV
+    for extra, text in ((["--rti", "split"], "--rti split with a cooperative scenario"),
+                        (["--plant", "mujoco"], "--plant mujoco with a cooperative scenario")):
+        assert main(["realtime", "landing_l1_ge", "--set", "cooperative=true", "--out",
+                     str(tmp_path / "y"), "--transport", "pipe", *extra]) == 2
+        assert text in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
 
 

@@ -97,6 +97,12 @@ def main(argv=None) -> int:
         message = " ".join(str(e).split())
         print(f"quadjax {args.command}: error: {message}", file=sys.stderr)
         return 2
+    except RuntimeError as e:  # a run that failed (a side of a real-time run, a kernel's build)
+        if os.environ.get("QUADJAX_TRACEBACK") == "1":
+            raise
+        message = " ".join(str(e).split())
+        print(f"quadjax {args.command}: error: {message}", file=sys.stderr)
+        return 1
     except OSError as e:  # the machine's: a full disk, a file that vanished (what was written stays)
         if os.environ.get("QUADJAX_TRACEBACK") == "1":
             raise

@@ -50,10 +50,11 @@ def add_parser(sub) -> None:
                     help="the plant paced by the wall clock (default) or waiting for each "
                     "command (simulated time, as fast as both go)")
     common.declared(rt, SolverConfig, "horizon")
-    rt.add_argument("--rti", default="split", choices=["split", "joint"],
+    rt.add_argument("--rti", default=None, choices=["split", "joint"],
                     help="the real-time iteration split into a feedback phase (the command) and a "
-                    "preparation phase after it (default), or solved whole from each measurement "
-                    "(the thesis' loop)")
+                    "preparation phase after it (the default), or solved whole from each "
+                    "measurement (the thesis' loop; the default of a cooperative scenario, whose "
+                    "joint NMPC has no split)")
     rt.add_argument("--timestep", type=float, default=0.001,
                     help="the plant's physics step (s, default 0.001): a command takes over from "
                     "the first step after it arrived")
@@ -125,10 +126,17 @@ def run(args) -> int:
         raise ValueError(f"--timestep = {args.timestep} violates the rule: the control period "
                          f"ts = {ts} s is a whole number (>= 1) of timesteps")
     steps = int(round(args.duration / ts))
-    check_supported(sc, SimConfig(steps=steps, horizon=args.horizon))
-    if sc.ugv0 is not None:  # quadjax.Controller runs it; the plant side does not yet
-        raise ValueError("cooperative=true: the real-time plant does not drive the UGV from "
-                         "/ugv/cmd_vel yet (quadjax.Controller runs the cooperative controller)")
+    coop = sc.ugv0 is not None
+    if args.rti is None:
+        args.rti = "joint" if coop else "split"
+    if coop and args.rti == "split":
+        raise ValueError("--rti split with a cooperative scenario: the joint NMPC's split "
+                         "iteration is not built (leave --rti out, or --rti joint)")
+    if coop and args.plant == "mujoco":
+        raise ValueError("--plant mujoco with a cooperative scenario: the MuJoCo world does not "
+                         "drive the UGV from /ugv/cmd_vel (--plant quadjax does)")
+    check_supported(sc, SimConfig(steps=steps, horizon=args.horizon,
+                                  rti_split=args.rti == "split"))
     from ..realtime.runner import RunSpec, timing_summary
     from ..realtime.runner import run as run_loop
 
@@ -150,7 +158,8 @@ def run(args) -> int:
             raise ValueError(str(e)) from None
     rundir.prepare(args.out, "realtime", arguments, force=args.force)
     common.report_setup("realtime", "float64", cache)
-    where = (f"DDS domain {domain} (topics /cf1/odom, /ugv/odom, /cf1/rotor_thrust)"
+    topics = "/cf1/odom, /ugv/odom, /cf1/rotor_thrust" + (", /ugv/cmd_vel" if coop else "")
+    where = (f"DDS domain {domain} (topics {topics})"
              if args.transport == "dds" else "a pipe")
     _say(args, f"starting the plant ({args.plant}) and the controller in two processes over "
          f"{where}; compiling")

@@ -254,3 +254,22 @@ def deck_odometry(position, heading: float, velocity, yaw_rate: float, t: float)
     return encode_odometry(t, "odom", "ugv/base_link", position,
                            [0.0, 0.0, math.sin(heading / 2), math.cos(heading / 2)], v_body,
                            [0.0, 0.0, yaw_rate])
+
+
+def ugv_state(odometry: dict) -> np.ndarray:
+    """A cooperative UGV's state (4,) ``[X, Y, psi, s]`` from its decoded ``/ugv/odom``
+    (:func:`decode_odometry` of :func:`deck_odometry`): the position's x and y, the heading from
+    the yaw quaternion, the speed as the body frame's forward velocity."""
+    qx, qy, qz, qw = (float(c) for c in odometry["orientation_xyzw"])
+    psi = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    p = odometry["position"]
+    return np.array([p[0], p[1], psi, odometry["linear"][0]])
+
+
+def ugv_velocity(g, command, ts: float) -> tuple[list, list]:
+    """The ``Twist`` (linear, angular) of a cooperative UGV's command ``[a, r]`` (m/s^2, rad/s)
+    from its reported state ``g`` ``[X, Y, psi, s]``: the speed to reach by the period's end,
+    ``s + a ts``, forward, and the yaw rate about z (a UGV's velocity servo turns it back into
+    the acceleration over the period: :meth:`quadjax.worlds.native.PlantWorld.command_ugv`)."""
+    a, r = command
+    return [float(g[3]) + float(a) * ts, 0.0, 0.0], [0.0, 0.0, float(r)]

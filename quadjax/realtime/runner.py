@@ -183,6 +183,9 @@ def make_world(spec: RunSpec, sc, config):
     """The plant's world of ``spec`` (``"quadjax"``: :class:`quadjax.worlds.native.PlantWorld`;
     ``"mujoco"``: MuJoCo)."""
     if spec.plant == "mujoco":
+        if sc.ugv0 is not None:
+            raise ValueError("the MuJoCo world does not drive a cooperative UGV (plant "
+                             "'quadjax' does)")
         return _MujocoPlant(sc, spec.steps, spec.timestep)
     from ..worlds.native import PlantWorld
 
@@ -208,6 +211,24 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
                previous=np.full(steps, -1, np.int32), applied=np.full(steps, -1, np.int32))
     n = world.substeps
     delay = report_delay(world.scenario)
+    coop = getattr(world, "cooperative", False)
+    if coop:
+        log.update(ugv_setpoint=np.full((steps, 2), np.nan), twists=np.zeros(steps, np.int32))
+    twists = 0  # UGV commands received (a cooperative UGV's, on /ugv/cmd_vel)
+
+    def ugv_command(topic, data) -> bool:
+        """A cooperative UGV's velocity command: held from the next period on (the newest)."""
+        nonlocal twists
+        if topic != "/ugv/cmd_vel" or not coop:
+            return False
+        tw = msg.decode_twist(data)
+        world.command_ugv(float(tw["linear"][0]), float(tw["angular"][2]))
+        twists += 1
+        return True
+
+    def before_step(k):
+        if coop:
+            log["ugv_setpoint"][k], log["twists"][k] = world.setpoint, twists
 
     u_now, now = np.asarray(initial_command, float), -1  # the command in force, its step
     changes = []  # (period, physics step, command's step): the command in force changed
@@ -220,7 +241,7 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
         # the UGV's report of this period: the deck as it was ugv_delay periods ago (not before
         # the start), stamped with that time, as a robot's header stamp would be
         j = max(k - delay, 0)
-        p, psi, v, r = world.deck(j)
+        p, psi, v, r = world.deck(j)  # of a cooperative UGV: its own report
         end.publish("/ugv/odom", msg.deck_odometry(p, psi, v, r, j * ts))
         end.publish("/cf1/odom", msg.odometry_from_state(world.measurement(), k * ts))
         log["state_sent"][k] = time.perf_counter()
@@ -233,12 +254,22 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
                     raise TimeoutError(f"the controller did not answer the state of step {k} "
                                        f"within {answer_timeout} s")
                 for topic, data, t_in in end.receive(left):
+                    if ugv_command(topic, data):
+                        continue
                     if topic == "/cf1/rotor_thrust":
                         c = msg.decode_command(data)
                         if round(c["t"] / ts) == k:
                             command = (c["thrust"], t_in)
+                if coop and twists <= k:  # lock-step: the period's UGV command as well
+                    while twists <= k and deadline > time.perf_counter():
+                        for topic, data, _ in end.receive(deadline - time.perf_counter()):
+                            ugv_command(topic, data)
+                    if twists <= k:
+                        raise TimeoutError(f"the controller sent no UGV command for step {k} "
+                                           f"within {answer_timeout} s")
             log["previous"][k] = now
             log["command_received"][k] = command[1]
+            before_step(k)
             world.step(command[0], u_now, 0)
             u_now, now = command[0], k
         elif not getattr(world, "paced", False):
@@ -253,7 +284,7 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
                 if left <= 0:
                     break
                 for topic, data, t_in in end.receive(left):
-                    if topic != "/cf1/rotor_thrust":
+                    if ugv_command(topic, data) or topic != "/cf1/rotor_thrust":
                         continue
                     c = msg.decode_command(data)
                     i = round(c["t"] / ts)
@@ -263,6 +294,7 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
                         log["late"][i] = True
                         u_now, now = c["thrust"], i
                         log["previous"][k] = now
+            before_step(k)
             if command is None:
                 log["missed"][k] = True
                 log["switch"][k] = n
@@ -303,6 +335,8 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
         log["period_end"][k] = time.perf_counter()
         if world.status[-1] == _DIVERGED:  # the world's numbers are gone
             break
+    if coop:
+        log.update(ugv=np.array(world.ugv), ugv_command=np.array(world.ugv_commands))
     log.update(substeps=n, xs=np.array(world.xs), status=np.array(world.status, np.int32),
                thrust=np.array(world.thrust), changes=np.array(changes, np.int32).reshape(-1, 3),
                **world.outcome())
@@ -324,17 +358,19 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
                u_nmpc=np.full((steps, 4), np.nan), u_l1=np.full((steps, 4), np.nan),
                p_ref=np.full((steps, 3), np.nan), phase=np.zeros(steps, np.int32),
                result=np.zeros(steps, np.int32), deck_step=np.full(steps, -1, np.int32),
-               deck_age=nan.copy(), u=np.full((steps, 4), np.nan))
+               deck_age=nan.copy(), u=np.full((steps, 4), np.nan),
+               u_ugv=np.full((steps, 2), np.nan))
     decks: dict = {}  # the deck reports by their stamp's step: (stamp, position)
     reports = 0  # deck reports received (the plant sends one a period, before the state)
     pending = None  # the newest state not yet answered: (k, x, t, t_received)
     answered = 0
-    ages = not getattr(ctl, "cooperative", False)  # the UGV's own state has no deck age
+    coop = getattr(ctl, "cooperative", False)
+    ages = not coop  # the UGV's own state has no deck age
     while answered < steps and not stop.is_set():
         for topic, data, t_in in end.receive(0.05):
             if topic == "/ugv/odom":
                 m = msg.decode_odometry(data)
-                decks[round(m["t"] / ts)] = (m["t"], m["position"])
+                decks[round(m["t"] / ts)] = (m["t"], msg.ugv_state(m) if coop else m["position"])
                 reports += 1
             elif topic == "/cf1/odom":
                 if pending is not None and 0 <= pending[0] < steps:
@@ -349,7 +385,8 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
         # age, from the two stamps, leads the reference by the deck's motion since
         known = [j for j in decks if j <= k]
         deck_step = max(known) if known else -1
-        deck_t, deck = decks[deck_step] if known else (math.nan, np.full(3, np.nan))
+        deck_t, deck = decks[deck_step] if known else (math.nan, np.full(4 if coop else 3,
+                                                                             np.nan))
         deck_age = t - deck_t if known and ages else None
         for j in [j for j in decks if j < deck_step]:
             del decks[j]
@@ -357,6 +394,10 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
         kw = {} if deck_age is None else dict(deck_age=deck_age)
         u = ctl.feedback(x, deck, t, **kw) if ctl.split else ctl.step(x, deck, t, **kw)
         c1 = time.perf_counter()
+        if coop:  # the UGV's command first: a lock-step plant waits for both
+            a, r = (ctl.last or {}).get("ugv_command", (0.0, 0.0))
+            w = (float(a), float(r))
+            end.publish("/ugv/cmd_vel", msg.encode_twist(*msg.ugv_velocity(deck, w, ts)))
         end.publish("/cf1/rotor_thrust", msg.encode_command(t, u))
         c2 = time.perf_counter()
         ctl.prepare()  # the next feedback law, while the plant flies the command (split only)
@@ -366,6 +407,8 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
             log["compute_end"][k], log["command_sent"][k] = c1, c2
             log["prepare_end"][k] = c3
             log["deck_step"][k], log["u"][k] = deck_step, u
+            if coop:
+                log["u_ugv"][k] = w
             log["deck_age"][k] = math.nan if deck_age is None else deck_age
             last = ctl.last or {}
             log["u_nmpc"][k] = last.get("u_nmpc", u)
@@ -436,8 +479,8 @@ def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results, parent=None):
             if spec.clock == "realtime":
                 from ..environment import ugv_position
 
-                warning = _startup_rate_check(ctl, np.asarray(sc.x0),
-                                              np.asarray(ugv_position(0.0, sc.env)), ts)
+                deck0 = sc.ugv0 if ctl.cooperative else ugv_position(0.0, sc.env)
+                warning = _startup_rate_check(ctl, np.asarray(sc.x0), np.asarray(deck0), ts)
             end.wait_matched(30.0)
             results.put(("ready", role, dict(startup_s=time.perf_counter() - t0,
                                              warning=warning)))
@@ -603,10 +646,16 @@ def replay(spec: RunSpec, plant: dict, controller: dict, ctl=None) -> dict:
     changes: dict = {}
     for k, j, i in np.asarray(plant.get("changes", np.zeros((0, 3), np.int32))):
         changes.setdefault(int(k), []).append((int(j), int(i)))
+    coop = getattr(world, "cooperative", False)
     for k in range(ran):
+        if coop:  # the UGV's setpoint the run's plant held this period (its log)
+            world.command_ugv(*(float(v) for v in plant["ugv_setpoint"][k]))
         if answered[k]:
             j = int(controller["deck_step"][k])
-            deck = world.deck(j)[0] if j >= 0 else np.full(3, np.nan)
+            if coop:
+                deck = world.ugv_report(j) if j >= 0 else np.full(4, np.nan)
+            else:
+                deck = world.deck(j)[0] if j >= 0 else np.full(3, np.nan)
             age = controller.get("deck_age", np.full(steps, np.nan))[k]
             kw = dict(deck_age=float(age)) if np.isfinite(age) else {}
             commands[k] = ctl.step(world.measurement(), deck, k * ts, **kw)
@@ -627,8 +676,9 @@ def replay(spec: RunSpec, plant: dict, controller: dict, ctl=None) -> dict:
     for k, v in commands.items():
         if 0 <= k < steps:
             u[k] = v
+    extra = dict(ugv=np.array(world.ugv)) if coop else {}
     return dict(xs=np.array(world.xs), status=np.array(world.status, np.int32),
-                thrust=np.array(world.thrust), u=u, **world.outcome())
+                thrust=np.array(world.thrust), u=u, **extra, **world.outcome())
 
 
 def trajectory(sc, steps: int, plant: dict, controller: dict):
@@ -652,6 +702,14 @@ def trajectory(sc, steps: int, plant: dict, controller: dict):
     p_ref = np.asarray(controller["p_ref"])
     p_ref = np.concatenate([p_ref, p_ref[-1:]])
     touch = plant.get("touch")
+    extra = {}
+    if "ugv" in plant:  # a cooperative UGV: its states and the commands it applied
+        ugv = np.asarray(plant["ugv"])[:, :4]
+        u_ugv = np.asarray(plant["ugv_command"]).reshape(-1, 2)
+        if ran < steps:
+            ugv = np.concatenate([ugv, np.repeat(ugv[-1:], steps - ran, 0)])
+            u_ugv = np.concatenate([u_ugv, np.zeros((steps - ran, 2))])
+        extra = dict(ugv=ugv, u_ugv=u_ugv)
     return Trajectory(
         t=np.arange(steps + 1) * ts, x=xs, p_ref=p_ref, u_nmpc=np.asarray(controller["u_nmpc"]),
         u_l1=np.asarray(controller["u_l1"]), u_applied=u_applied, thrust=thrust,
@@ -659,4 +717,5 @@ def trajectory(sc, steps: int, plant: dict, controller: dict):
         touchdown_speed=np.asarray(plant["touchdown_speed"]),
         event_time=np.asarray(plant["event_time"]), touch=touch,
         phase=np.asarray(controller["phase"], np.int32) if sc.touchdown is not None else None,
+        **extra,
     )

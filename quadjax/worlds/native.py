@@ -9,9 +9,20 @@ whole period from its instant, the command gives ``simulate``'s plant to the bit
 
 What it leaves to the loop around it: the measurement delay (``env.measurement_delay``): in a
 real-time loop the delay is the transport's and the computation's, measured, not simulated.
+
+Of a cooperative scenario (``scenario(name, cooperative=True)``) the world drives the UGV too: it
+holds the UGV's velocity setpoint (what a ``geometry_msgs/msg/Twist`` on ``/ugv/cmd_vel`` says:
+the speed and the yaw rate, :meth:`PlantWorld.command_ugv`) as a UGV's velocity servo would, one
+period's response: each period the acceleration ``(speed setpoint - speed) / ts`` within the UGV's
+box, integrated by the cooperative UGV's plant (:func:`quadjax.cooperative.ugv_plant_step`: its
+drivetrain lag and top speed), the deck moving over the period's chord
+(:func:`quadjax.cooperative.deck_segment`) as in :func:`quadjax.simulate`. Its deck report is the
+UGV's state with the UGV's sensor noise (:func:`quadjax.environment.measured_ugv`).
 """
 
 from __future__ import annotations
+
+import math
 
 import equinox as eqx
 import jax
@@ -20,7 +31,8 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from ..closed_loop import Scenario, SimConfig, fit_contact, plant_init, plant_substep
-from ..environment import measured_state, ugv_position
+from ..cooperative import deck_segment, ugv_plant_init, ugv_plant_step
+from ..environment import measured_state, measured_ugv, ugv_position
 from ..plant import STATUS, status_codes
 from ..touchdown import deck_frame
 
@@ -30,11 +42,12 @@ __all__ = ["PlantWorld"]
 _COMPILED: dict = {}
 
 
-def _period(sc: Scenario, substeps: int, x, flight, rotors, u_prev, u_new, switch, k):
-    """Control period ``k``: ``substeps`` plant steps, the first ``switch`` under ``u_prev``, the
-    rest under ``u_new`` (both within the plant's thrust box), then the measurement of step
-    ``k + 1``. Returns ``(x, flight, rotors, packed)``, ``packed`` the state (13,), measurement
-    (13,), last thrust (4,) and status code (1,) in one array."""
+def _period(sc: Scenario, env, substeps: int, x, flight, rotors, u_prev, u_new, switch, k):
+    """Control period ``k`` in the world ``env`` (the scenario's, or of a cooperative UGV the
+    period's chord): ``substeps`` plant steps, the first ``switch`` under ``u_prev``, the rest
+    under ``u_new`` (both within the plant's thrust box), then the measurement of step ``k + 1``.
+    Returns ``(x, flight, rotors, packed)``, ``packed`` the state (13,), measurement (13,), last
+    thrust (4,) and status code (1,) in one array."""
     dtype = x.dtype
     dt = sc.ts / substeps
     flight = eqx.tree_at(lambda f: f.t, flight, k * sc.ts)
@@ -42,28 +55,43 @@ def _period(sc: Scenario, substeps: int, x, flight, rotors, u_prev, u_new, switc
     def body(carry, j):
         x, flight, rotors, _ = carry
         u = jnp.clip(jnp.where(j < switch, u_prev, u_new), sc.plant.t_min, sc.plant.t_max)
-        return plant_substep(sc, sc.env, x, flight, rotors, u, dt), None
+        return plant_substep(sc, env, x, flight, rotors, u, dt), None
 
     (x, flight, rotors, thrust), _ = jax.lax.scan(
         body, (x, flight, rotors, jnp.zeros(4, dtype)), jnp.arange(substeps))
     # what the loop reads each period, one array (one transfer): state, measurement, thrust, status
-    packed = jnp.concatenate([x, measured_state(x, k + 1, sc.env), thrust,
+    packed = jnp.concatenate([x, measured_state(x, k + 1, env), thrust,
                               status_codes(flight.status).astype(dtype)[None]])
     return x, flight, rotors, packed
 
 
-def _substep(sc: Scenario, substeps: int, x, flight, rotors, u, j, k):
+def _substep(sc: Scenario, env, substeps: int, x, flight, rotors, u, j, k):
     """Plant step ``j`` of control period ``k`` under ``u`` (within the plant's thrust box): one
     step of :func:`_period`'s scan. Returns ``(x, flight, rotors, thrust)``."""
     flight = eqx.tree_at(lambda f: f.t, flight, jnp.where(j == 0, k * sc.ts, flight.t))
     u = jnp.clip(u, sc.plant.t_min, sc.plant.t_max)
-    return plant_substep(sc, sc.env, x, flight, rotors, u, sc.ts / substeps)
+    return plant_substep(sc, env, x, flight, rotors, u, sc.ts / substeps)
 
 
-def _finish(sc: Scenario, x, flight, thrust, k):
+def _finish(env, x, flight, thrust, k):
     """The end of period ``k``: :func:`_period`'s ``packed``."""
-    return jnp.concatenate([x, measured_state(x, k + 1, sc.env), thrust,
+    return jnp.concatenate([x, measured_state(x, k + 1, env), thrust,
                             status_codes(flight.status).astype(x.dtype)[None]])
+
+
+def _ugv_period(sc: Scenario, gp, setpoint, k):
+    """A cooperative UGV's period ``k`` under its velocity setpoint ``[speed, yaw rate]``: the
+    servo's acceleration ``(speed - s) / ts`` and the yaw rate, boxed as the joint NMPC's command
+    is (:meth:`quadjax.cooperative.UGVModel.input_bounds`), integrated from ``gp`` (5,) (a
+    non-finite result keeps ``gp``, as :func:`quadjax.closed_loop.cooperative_step`). Returns
+    ``(gp_next, w, env of the period's chord, the report of step k + 1)``."""
+    ugv = sc.nmpc.prediction_model.ugv
+    lo, hi = ugv.input_bounds()
+    w = jnp.clip(jnp.stack([(setpoint[0] - gp[3]) / sc.ts, setpoint[1]]).astype(gp.dtype), lo, hi)
+    gp_next = ugv_plant_step(gp, w, sc.ts, sc.env, ugv)
+    gp_next = jnp.where(jnp.all(jnp.isfinite(gp_next)), gp_next, gp)
+    env = deck_segment(sc.env, gp[:4], gp_next[:4], k * sc.ts, sc.ts)
+    return gp_next, w, env, measured_ugv(gp_next[:4], k + 1, sc.env)
 
 
 def _deck(sc: Scenario, t):
@@ -86,6 +114,9 @@ class PlantWorld:
     Attributes:
       substeps: plant steps a control period.
       k: control periods since the reset.
+      cooperative: the world drives a cooperative UGV (:meth:`command_ugv`); then ``ugv`` is the
+        UGV plant's states (``[X, Y, psi, s, a]``, one a period and the start) and
+        ``ugv_commands`` the boxed ``[a, r]`` each period applied.
     """
 
     def __init__(self, scenario: Scenario, config: SimConfig = SimConfig()):
@@ -99,6 +130,8 @@ class PlantWorld:
         arrays, static = eqx.partition(scenario, eqx.is_array)
         self._arrays = arrays
         n = self.substeps
+        self.cooperative = scenario.ugv0 is not None
+        env_arrays, env_static = eqx.partition(scenario.env, eqx.is_array)
 
         key = (jax.tree.structure(scenario),
                tuple((a.shape, str(a.dtype)) for a in jax.tree.leaves(arrays)), n,
@@ -108,8 +141,11 @@ class PlantWorld:
         except TypeError:  # an unhashable constant: compile for this object alone
             key, programs = None, None
         if programs is None:
-            def period(arrays, *args):
-                return _period(eqx.combine(arrays, static), n, *args)
+            _, unravel_env = ravel_pytree(env_arrays)
+
+            def period(arrays, fe, *args):  # fe: the period's world, a flat vector
+                return _period(eqx.combine(arrays, static),
+                               eqx.combine(unravel_env(fe), env_static), n, *args)
 
             def start(arrays):
                 sc = eqx.combine(arrays, static)
@@ -120,6 +156,10 @@ class PlantWorld:
             def deck(arrays, t):
                 return _deck(eqx.combine(arrays, static), t)
 
+            def ugv(arrays, gp, setpoint, k):
+                gp, w, env, report = _ugv_period(eqx.combine(arrays, static), gp, setpoint, k)
+                return gp, w, ravel_pytree(eqx.filter(env, eqx.is_array))[0], report
+
             # the sub-step programs take the scenario and the plant's state as flat vectors (a
             # real-time plant calls them every millisecond: a pytree's flatten costs 0.1 ms)
             flat0, unravel_arrays = ravel_pytree(arrays)
@@ -127,31 +167,36 @@ class PlantWorld:
             _, unravel_state = ravel_pytree((scenario.x0, flight0, rotors0,
                                              jnp.zeros(4, scenario.x0.dtype)))
 
-            def one(fa, fs, u, j, k):
+            def one(fa, fe, fs, u, j, k):
                 sc = eqx.combine(unravel_arrays(fa), static)
+                env = eqx.combine(unravel_env(fe), env_static)
                 x, flight, rotors, _ = unravel_state(fs)
-                return ravel_pytree(_substep(sc, n, x, flight, rotors, u, j, k))[0]
+                return ravel_pytree(_substep(sc, env, n, x, flight, rotors, u, j, k))[0]
 
-            def finish(fa, fs, k):
-                sc = eqx.combine(unravel_arrays(fa), static)
+            def finish(fe, fs, k):
+                env = eqx.combine(unravel_env(fe), env_static)
                 x, flight, _, thrust = unravel_state(fs)
-                return _finish(sc, x, flight, thrust, k)
+                return _finish(env, x, flight, thrust, k)
 
             programs = (jax.jit(period), jax.jit(start), jax.jit(deck), jax.jit(one),
-                        jax.jit(finish), unravel_state)
+                        jax.jit(finish), unravel_state, jax.jit(ugv))
             if key is not None:
                 _COMPILED[key] = programs
         (self._period, self._start, self._deck, self._one, self._finish,
-         self._unravel_state) = programs
+         self._unravel_state, self._ugv) = programs
         self._flat_arrays = ravel_pytree(arrays)[0]
+        self._flat_env0 = ravel_pytree(env_arrays)[0]
         self._decks = None
         self.reset()
         # compiled now, not in the first period
-        self._period(arrays, self._x, self._flight, self._rotors, self._rotors, self._rotors,
-                     np.int32(0), np.int32(0))
+        self._period(arrays, self._flat_env0, self._x, self._flight, self._rotors, self._rotors,
+                     self._rotors, np.int32(0), np.int32(0))
         fs = ravel_pytree((self._x, self._flight, self._rotors, self._rotors))[0]
-        fs = self._one(self._flat_arrays, fs, self._rotors, np.int32(0), np.int32(0))
-        self._finish(self._flat_arrays, fs, np.int32(0))
+        fs = self._one(self._flat_arrays, self._flat_env0, fs, self._rotors, np.int32(0),
+                       np.int32(0))
+        self._finish(self._flat_env0, fs, np.int32(0))
+        if self.cooperative:
+            self._ugv(arrays, self._gp, self._setpoint, np.int32(0))
         self.deck(0)
 
     def reset(self) -> None:
@@ -164,6 +209,15 @@ class PlantWorld:
         self.xs = [np.asarray(self._x)]
         self.status = [int(status)]
         self.thrust = []
+        if self.cooperative:
+            g0 = jnp.asarray(self.scenario.ugv0)
+            self._gp = ugv_plant_init(g0)
+            # the setpoint before the first command: the UGV cruising at its start's speed
+            self._setpoint = np.array([float(g0[3]), 0.0], np.dtype(g0.dtype))
+            self.ugv = [np.asarray(self._gp)]
+            self.ugv_commands = []
+            self._reports = [np.asarray(jax.jit(measured_ugv)(g0, 0, self.scenario.env))]
+        self._flat_env = self._flat_env0
 
     def state(self) -> np.ndarray:
         """The true state (13,)."""
@@ -173,16 +227,56 @@ class PlantWorld:
         """What the vehicle's sensors report now (13,): the state with the scenario's noise."""
         return self._y
 
+    def command_ugv(self, speed: float, yaw_rate: float) -> None:
+        """A cooperative UGV's velocity setpoint (a ``Twist`` on ``/ugv/cmd_vel``: ``linear.x``
+        m/s and ``angular.z`` rad/s), held from the next period on until the next one."""
+        if not self.cooperative:
+            raise ValueError("PlantWorld.command_ugv: the scenario has no cooperative UGV "
+                             "(scenario(name, cooperative=True))")
+        self._setpoint = np.array([speed, yaw_rate], np.dtype(self._x.dtype))
+
+    def _drive(self) -> None:
+        """The period's UGV (cooperative): its step under the setpoint in force, the period's
+        world (the deck's chord) and the report of the next step."""
+        if not self.cooperative:
+            return
+        self._gp, w, self._flat_env, report = self._ugv(
+            self._arrays, self._gp, self._setpoint, np.int32(self.k))
+        self.ugv.append(np.asarray(self._gp))
+        self.ugv_commands.append(np.asarray(w))
+        self._reports.append(np.asarray(report))
+
+    def ugv_report(self, k: int) -> np.ndarray:
+        """A cooperative UGV's report of step ``k`` (4,) ``[X, Y, psi, s]``: its state then with
+        its sensor noise (what its ``/ugv/odom`` carries)."""
+        return self._reports[k]
+
+    @property
+    def setpoint(self) -> np.ndarray:
+        """A cooperative UGV's velocity setpoint in force ``[speed, yaw rate]``."""
+        return self._setpoint
+
     def reserve(self, periods: int) -> None:
         """Compute the deck at the control instants ``0 ... periods`` now, in one call (a
-        real-time plant reads it every period)."""
+        real-time plant reads it every period; a cooperative UGV's deck is its own record)."""
+        if self.cooperative:
+            return
         t = jnp.arange(periods + 1, dtype=self._x.dtype) * self.ts
         p, psi, v, r = jax.vmap(self._deck, in_axes=(None, 0))(self._arrays, t)
         self._decks = (np.asarray(p), np.asarray(psi), np.asarray(v), np.asarray(r))
 
     def deck(self, k: int):
         """The deck at control step ``k``: ``(position (3,), heading, velocity (3,), yaw rate)``,
-        NumPy (the position as the UGV reports it: the platform centre at its top surface)."""
+        NumPy (the position as the UGV reports it: the platform centre at its top surface). Of a
+        cooperative UGV: its report of step ``k`` (``k`` at most the periods run), the state
+        ``[X, Y, psi, s]`` with its sensor noise, its yaw rate the command in force then."""
+        if self.cooperative:
+            g = self._reports[k]
+            r = float(self.ugv_commands[k - 1][1]) if k > 0 else 0.0
+            z = float(np.asarray(self.scenario.env.ugv_position0)[2])
+            c, s_ = math.cos(float(g[2])), math.sin(float(g[2]))
+            return (np.array([g[0], g[1], z]), float(g[2]),
+                    np.array([g[3] * c, g[3] * s_, 0.0]), r)
         if self._decks is not None and k < len(self._decks[0]):
             p, psi, v, r = (a[k] for a in self._decks)
             return p, float(psi), v, float(r)
@@ -195,8 +289,9 @@ class PlantWorld:
         dtype = np.dtype(self._x.dtype)
         u = np.asarray(u, dtype)
         prev = u if previous is None else np.asarray(previous, dtype)
+        self._drive()
         self._x, self._flight, self._rotors, packed = self._period(
-            self._arrays, self._x, self._flight, self._rotors, prev, u,
+            self._arrays, self._flat_env, self._x, self._flight, self._rotors, prev, u,
             np.int32(min(max(int(switch), 0), self.substeps)), np.int32(self.k))
         self.k += 1
         return self._record(packed)
@@ -209,16 +304,17 @@ class PlantWorld:
             raise ValueError(f"PlantWorld.substep: the period's {self.substeps} steps are done; "
                              f"call finish()")
         if self._j == 0:
+            self._drive()
             self._flat = ravel_pytree((self._x, self._flight, self._rotors,
                                        jnp.zeros(4, self._x.dtype)))[0]
-        self._flat = self._one(self._flat_arrays, self._flat,
+        self._flat = self._one(self._flat_arrays, self._flat_env, self._flat,
                                np.asarray(u, np.dtype(self._x.dtype)), np.int32(self._j),
                                np.int32(self.k))
         self._j += 1
 
     def finish(self) -> np.ndarray:
         """End the control period after its :meth:`substep` calls; returns the state."""
-        packed = np.asarray(self._finish(self._flat_arrays, self._flat, np.int32(self.k)))
+        packed = np.asarray(self._finish(self._flat_env, self._flat, np.int32(self.k)))
         self._x, self._flight, self._rotors, _ = self._unravel_state(self._flat)
         self._j = 0
         self.k += 1
