@@ -74,7 +74,15 @@ from .touchdown import (
     touch_init,
 )
 from .touchdown import plant_step as contact_plant_step
-from .validation import check_finite, check_float_dtype, check_range, check_shape, concrete, fail
+from .validation import (
+    TS_RULE,
+    check_finite,
+    check_float_dtype,
+    check_range,
+    check_shape,
+    concrete,
+    fail,
+)
 
 __all__ = [
     "Scenario",
@@ -249,7 +257,7 @@ class Scenario(eqx.Module):
         check_shape("Scenario", "x0", self.x0, (..., n), "(the plant model's state)")
         for name, rule, ok in (
             ("x0", None, None),
-            ("ts", "ts > 0 (s)", lambda a: a > 0),
+            ("ts", TS_RULE, lambda a: a > 0),
             ("crash_speed", "crash_speed > 0 (m/s)", lambda a: a > 0),
             ("landing_height", "landing_height >= 0 (m above the deck)", lambda a: a >= 0),
         ):

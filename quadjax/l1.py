@@ -33,6 +33,7 @@ from .dynamics import LAYOUT, check_input, check_state, motor_step
 from .params import QuadParams, torque_map
 from .rotations import quat_to_rotmat
 from .validation import (
+    TS_RULE,
     check_finite,
     check_float_dtype,
     check_range,
@@ -222,7 +223,7 @@ def _check_ts(ts, l1p: L1Params, owner: str):
     check_real_dtype(owner, "ts", ts)
     check_shape(owner, "ts", ts, (), "(a scalar sample time in s; batch with jax.vmap)")
     check_finite(owner, "ts", ts)
-    check_range(owner, "ts", ts, "ts > 0 (s)", lambda v: v > 0)
+    check_range(owner, "ts", ts, TS_RULE, lambda v: v > 0)
     t, a = concrete(ts), concrete(l1p.a)
     if t is not None and a is not None and np.shape(a) == () and not a * t < MAX_A_TS:
         raise ValueError(

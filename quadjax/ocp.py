@@ -40,7 +40,7 @@ from .options import check as check_options
 from .options import option, option_like
 from .params import QuadParams, hover_thrust
 from .rotations import identity_deviation
-from .validation import check_float_dtype, check_shape, concrete, fail
+from .validation import TS_RULE, check_float_dtype, check_shape, concrete, fail
 
 __all__ = [
     "CostWeights",
@@ -425,7 +425,7 @@ def _validate(x0, xref, weights, ts, config, u_init, model):
         if not np.all(np.isfinite(c)):
             fail(own, field, a, "finite (no NaN or inf)")
         if field == "ts" and not np.all(c > 0):
-            fail(own, field, a, "ts > 0 (s)")
+            fail(own, field, a, TS_RULE)
         if nonneg and not np.all(c >= 0):
             fail(own, field, a, f"{field.split('.')[-1]} >= 0")
     if u_init is not None:

@@ -32,6 +32,7 @@ from .params import QuadParams, crazyflie, hover_thrust
 from .predictions import PREDICTIONS, PredictionRequest, prediction_names
 from .touchdown import TOUCHDOWN_DEFAULTS, touchdown_params
 from .validation import (
+    TS_RULE,
     check_bool,
     check_finite,
     check_range,
@@ -88,7 +89,7 @@ _WEIGHTS = "every weight >= 0 ([p(3), q(4), v(3), omega(3)])"
 #: its reason in docs/model_notes.md), the faults beyond the thesis, the constraints and the
 #: cooperative UGV
 SETTINGS = {
-    "ts": Setting(0.01, "s", "control sample time (Table 5.2)", (), "ts > 0 (s)", _GT0),
+    "ts": Setting(0.01, "s", "control sample time (Table 5.2)", (), TS_RULE, _GT0),
     "speed": Setting(0.5, "m/s", "UGV speed (section 5.2)", (), "speed >= 0 (m/s)", _GE0),
     "deck_height": Setting(0.25, "m", "UGV deck above the ground; not given in the thesis", (),
                            "deck_height >= 0 (m)", _GE0),

@@ -56,6 +56,7 @@ from .sweeps.config import VECTOR_NAMES, base_value, load_table
 from .sweeps.run import CHUNK_RETRIES, compile_cache_options
 from .sweeps.store import UNREADABLE, atomic_save, set_aside
 from .sweeps.weights import TUNABLE, load_weights
+from .validation import check_steps
 
 # optax and matplotlib (through quadjax.plots) are imported where a tuning runs, not at module
 # level: ``import quadjax`` imports this module, and after it ``import optax`` takes 8 % and
@@ -137,8 +138,7 @@ class TuneConfig:
             field = name.split(".")[-1]
             if getattr(obj, field) != getattr(base, field):
                 raise ValueError(f"tune config: sim.{name} = {getattr(obj, field)!r} {why}")
-        if round(self.duration / self.ts) < 1:
-            _err("duration", self.duration, f"is shorter than one sample ts = {self.ts}")
+        check_steps("tune config:", "duration", self.duration, self.ts)
 
     horizon = property(lambda self: self.sim.horizon, doc="``sim.solver.horizon``")
     init_iters = property(lambda self: self.sim.init_iters, doc="``sim.init_iters``")

@@ -32,6 +32,8 @@ import jax.numpy as jnp
 import numpy as np
 
 __all__ = [
+    "TS_RULE",
+    "check_steps",
     "concrete",
     "is_traced",
     "fail",
@@ -57,6 +59,20 @@ def is_traced(x) -> bool:
     if isinstance(x, (tuple, list)):
         return any(is_traced(v) for v in x)
     return False
+
+
+#: the control sample time's rule, as every entry point (a scenario, a solve, the L1) states it
+TS_RULE = "ts > 0 (s)"
+
+
+def check_steps(where: str, name: str, duration, ts) -> None:
+    """``ValueError`` unless ``duration`` (s) holds at least one control step of ``ts`` (s): the
+    rule between a run's duration and its step, stated once (a sweep, a tuning, the commands).
+    ``where``: the message's start (``"sweep config:"``, ``""`` for a flag)."""
+    if round(duration / ts) < 1:
+        head = f"{where} {name}" if where else name
+        raise ValueError(f"{head} = {duration!r} violates the rule: at least one control step "
+                         f"(ts = {ts} s)")
 
 
 def concrete(x) -> np.ndarray | None:

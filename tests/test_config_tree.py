@@ -119,7 +119,8 @@ def test_a_toml_file_takes_the_nested_tables(tmp_path):
     (dict(sim=3), TypeError, "sim = 3 must be a table"),
     (dict(sim=dict(solver=[1])), TypeError, r"sim\.solver = \[1\] must be a table"),
     (dict(horizon=[3, 3]), ValueError, r"horizon = \[3, 3\] repeats a value"),
-    (dict(duration=0.001), ValueError, "duration = 0.001 is shorter than one control step"),
+    (dict(duration=0.001), ValueError, "duration = 0.001 violates the rule: at least one control "
+     "step"),
 ], ids=lambda v: str(v)[:40] if isinstance(v, dict) else "")
 def test_a_bad_nested_option_is_named_with_its_rule(changes, error, match):
     with pytest.raises(error, match=match):

@@ -23,6 +23,7 @@ from ..options import Option, check_value, describe
 from ..options import options as options_schema
 from ..scenarios import DEFAULTS, SCENARIOS, stack, structure_groups
 from ..sweeps.config import SEED_MAX
+from ..validation import check_steps
 
 #: the example configs shipped with the package (``quadjax list examples``)
 EXAMPLES = pathlib.Path(__file__).parent.with_name("examples")
@@ -99,10 +100,7 @@ def check_duration(option, value, ts=DEFAULTS["ts"]):
     """The rule between a duration (its own rule checked by its declaration) and the step."""
     if not (math.isfinite(value) and value > 0):
         raise ValueError(f"{option} = {value!r} violates the rule: {CLI_OPTIONS['duration'].rule}")
-    if round(value / ts) < 1:
-        raise ValueError(
-            f"{option} = {value!r} violates the rule: at least one control step (ts = {ts} s)"
-        )
+    check_steps("", option, value, ts)
 
 def structure_groups_of(items):
     """``[(indices, stacked scenarios)]``, one per pytree structure (a delay-aware controller's

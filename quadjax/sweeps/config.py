@@ -49,6 +49,7 @@ from ..scenarios import (
     override_names,
     scenario,
 )
+from ..validation import check_steps
 from .weights import check_weights, load_weights
 
 __all__ = [
@@ -233,13 +234,11 @@ class SweepConfig:
             raise ValueError("sweep config: scenario = 'hover' is not a landing scenario (a fleet "
                              "lands or takes off)")
         ts_swept = dict(self.grid).get("ts")
-        if ts_swept is None and round(self.duration / DEFAULTS["ts"]) < 1:
-            raise ValueError(f"sweep config: duration = {self.duration!r} is shorter than one "
-                             f"control step (ts = {DEFAULTS['ts']} s)")
+        if ts_swept is None:
+            check_steps("sweep config:", "duration", self.duration, DEFAULTS["ts"])
         for x in ts_swept or ():
-            if is_number(x) and x > 0 and round(self.duration / x) < 1:
-                raise ValueError(f"sweep config: grid.ts = {x!r} is longer than the duration "
-                                 f"{self.duration} s")
+            if is_number(x) and x > 0:
+                check_steps("sweep config:", f"duration (at grid.ts = {x!r})", self.duration, x)
 
     # the flat aliases, read from the loop's config
     l1_substeps = property(lambda self: self.sim.l1_substeps, doc="``sim.l1_substeps``")
