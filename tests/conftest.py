@@ -75,8 +75,13 @@ def _release_compiled_programs():
 # tier is one table; a test that uses one of HEAVY_FIXTURES (a module-scoped compiled run) is heavy
 # too. A listed name that no longer exists fails the collection.
 HEAVY = {
-    "test_cli.py": {"test_reproduce_into_a_tune_directory_is_refused_then_forced"},
+    "test_cli.py": {
+        "test_reproduce_into_a_tune_directory_is_refused_then_forced",
+        "test_sweep_past_the_run_limit_is_refused_at_once",
+        "test_a_second_writer_is_refused_and_changes_nothing",
+    },
     "test_closed_loop.py": {
+        "test_settling_time_on_synthetic_trajectory",
         "test_cli_reproduce_smoke",
         "test_every_chapter_5_run_equals_its_lane_in_the_batch",
         "test_l1_and_plant_substeps_agree_with_single_rate",
@@ -85,7 +90,10 @@ HEAVY = {
         "test_soft_touchdown_is_a_landing_and_rides_the_deck",
         "test_poisoned_lane_of_a_vmapped_solve",
     },
-    "test_ocp_step.py": {"test_fused_float32_agrees_with_the_split_float32"},
+    "test_ocp_step.py": {
+        "test_fused_float32_agrees_with_the_split_float32",
+        "test_auto_resolves_to_the_fused_iteration_where_the_kernels_run",
+    },
     "test_controller.py": {"test_delay_aware_controller_keeps_its_own_command_memory"},
     "test_constraints.py": {
         "test_closed_loop_holds_a_tilt_limit_the_thesis_nmpc_exceeds",
@@ -107,6 +115,7 @@ HEAVY = {
         "test_reverse_gradient_through_vmapped_solves_equals_per_lane_gradients",
     },
     "test_delay.py": {
+        "test_assumed_delay_is_the_controllers_and_fractional",
         "test_offset_free_nmpc_removes_the_crosswind_offset",
         "test_prediction_over_the_delay_is_exact_for_a_perfect_model",
     },
@@ -117,6 +126,7 @@ HEAVY = {
         "test_gust_moves_the_vehicle_and_the_l1_pushes_back",
     },
     "test_lag.py": {
+        "test_l1_tracking_the_lagged_thrust_estimates_nothing_on_a_perfect_lagging_plant",
         "test_lag_aware_nmpc_estimates_the_rotors_from_its_commands",
         "test_lag_aware_ocp_float32_smoke",
         "test_lag_aware_ocp_solves_to_the_ipopt_optimum",
@@ -147,6 +157,7 @@ HEAVY = {
     },
     "test_notebook.py": {"test_notebook_runs"},
     "test_ocp.py": {
+        "test_hover_is_optimal_with_zero_cost",
         "test_a_short_budget_is_reported_as_such",
         "test_default_budget_reaches_ipopt_on_spinning_starts",
         "test_forward_mode_derivative_equals_finite_differences",
@@ -169,6 +180,7 @@ HEAVY = {
         "test_a_plant_unlike_the_model_changes_the_flight",
     },
     "test_fleet.py": {
+        "test_schedule_holds_then_descends_and_takeoff_ramps_to_the_station",
         "test_fleet_of_one_is_the_single_vehicle_loop_to_the_bit",
         "test_crossing_paths_keep_the_separation",
         "test_without_coordination_the_same_pair_collides",
@@ -186,13 +198,16 @@ HEAVY = {
         "test_disagreeing_generated_kernels_are_refused",
         "test_lag_aware_landing_equals_the_jax_path",
     },
+    "test_tune.py": {"test_interrupted_and_damaged_tunings_resume_to_the_uninterrupted_weights"},
+    "test_environment.py": {"test_turbulence_has_its_variance_and_first_order_correlation"},
+    "test_metrics.py": {"test_settled_needs_the_whole_steady_window_inside_5_cm"},
     "test_trajectories.py": {
         "test_reproduce_writes_what_it_plotted_and_the_figures_redraw",
         "test_round_trip_is_bitwise",
     },
 }
 #: module-scoped fixtures that compile a closed loop, a sweep, a tuning run or an N = 30 solve
-HEAVY_FIXTURES = {"batch_run", "controller_run", "noisy_runs", "delayed_runs", "swept", "tuned", "far_solution",
+HEAVY_FIXTURES = {"swept_small", "batch_run", "controller_run", "noisy_runs", "delayed_runs", "swept", "tuned", "far_solution",
                   "crossing", "local", "client", "standing_deck_landing"}
 
 
