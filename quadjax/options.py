@@ -33,7 +33,8 @@ import numpy as np
 from .validation import fail
 
 __all__ = ["Option", "option", "option_like", "config_field", "options", "configs", "check",
-           "check_value", "is_int", "is_number", "to_dict", "parse", "parse_tree", "nest_aliases",
+           "check_value", "check_fixed", "is_int", "is_number", "to_dict", "parse", "parse_tree",
+           "nest_aliases",
            "differences",
            "describe", "table"]
 
@@ -341,6 +342,18 @@ def nest_aliases(flat: Mapping, table, aliases: Mapping, owner: str, name: str) 
                              "it once")
         target[leaf] = flat[key]
     return out
+
+
+def check_fixed(where: str, name: str, obj, base, fixed: Mapping) -> None:
+    """``ValueError`` if a composed config ``obj`` (the ``name`` field of its owner) sets an option
+    its owner sets itself: ``fixed`` maps a dotted name (``"solver.horizon"``) to why; the option
+    must keep ``base``'s value (``sweep config: sim.steps = 3 is set by the sweep: ...``)."""
+    for path, why in fixed.items():
+        mine, theirs = obj, base
+        for part in path.split("."):
+            mine, theirs = getattr(mine, part), getattr(theirs, part)
+        if mine != theirs:
+            raise ValueError(f"{where} {name}.{path} = {mine!r} {why}")
 
 
 def differences(obj, base, skip=()) -> dict:

@@ -39,6 +39,7 @@ from .closed_loop import SimConfig, simulate, simulate_core
 from .metrics import METRIC_NAMES, run_metrics
 from .options import check as check_options
 from .options import (
+    check_fixed,
     config_field,
     configs,
     describe,
@@ -132,12 +133,7 @@ class TuneConfig:
         check_options(self)
         if not isinstance(self.sim, SimConfig):
             raise TypeError(f"TuneConfig.sim = {self.sim!r} must be a quadjax.SimConfig")
-        for name, why in _FIXED.items():
-            solver = name.startswith("solver.")
-            obj, base = (self.sim.solver, TUNE_SIM.solver) if solver else (self.sim, TUNE_SIM)
-            field = name.split(".")[-1]
-            if getattr(obj, field) != getattr(base, field):
-                raise ValueError(f"tune config: sim.{name} = {getattr(obj, field)!r} {why}")
+        check_fixed("tune config:", "sim", self.sim, TUNE_SIM, _FIXED)
         check_steps("tune config:", "duration", self.duration, self.ts)
 
     horizon = property(lambda self: self.sim.horizon, doc="``sim.solver.horizon``")

@@ -26,6 +26,7 @@ from ..closed_loop import SimConfig
 from ..fleets import FLEET_SETTINGS, MISSIONS, SCHEMES, fleet
 from ..ocp import SolverConfig
 from ..options import (
+    check_fixed,
     check_value,
     config_field,
     configs,
@@ -220,12 +221,7 @@ class SweepConfig:
             raise ValueError("sweep config: 'scenario' is required (" + KEYS["scenario"] + ")")
         if not isinstance(self.sim, SimConfig):
             raise TypeError(f"sweep config: sim = {self.sim!r} must be a quadjax.SimConfig")
-        for name, why in _FIXED.items():
-            solver = name.startswith("solver.")
-            obj, base = (self.sim.solver, SWEEP_SIM.solver) if solver else (self.sim, SWEEP_SIM)
-            field = name.split(".")[-1]
-            if getattr(obj, field) != getattr(base, field):
-                raise ValueError(f"sweep config: sim.{name} = {getattr(obj, field)!r} {why}")
+        check_fixed("sweep config:", "sim", self.sim, SWEEP_SIM, _FIXED)
         if not self.fleet and (self.mission, self.scheme) != ("landing", "priority"):
             key = "mission" if self.mission != "landing" else "scheme"
             raise ValueError(f"sweep config: {key} = {getattr(self, key)!r} applies to fleets "
