@@ -474,3 +474,19 @@ def test_plant_status_code_of_divergence_is_the_runners():
 
     assert STATUS.names.index("diverged") == runner._DIVERGED
     assert os.path.basename(runner.__file__) == "runner.py"
+
+
+def test_the_timing_table_names_a_whole_step_as_such():
+    """A joint (unsplit) controller's row is its whole step and there is no preparation row; a
+    split one's rows are its two phases."""
+    from quadjax.realtime.report import timing_markdown
+
+    stat = dict(median=1e-3, p99=2e-3, max=3e-3, n=5)
+    summary = dict(steps=5, missed=0, late=0, skipped=0, held=0, overruns=0, longest_stall=0.0,
+                   **{k: stat for k in ("compute", "prepare", "state_transport",
+                                        "command_transport", "end_to_end")})
+    split = timing_markdown(summary, "# run", 0.01)
+    joint = timing_markdown(summary, "# run", 0.01, split=False)
+    assert "feedback phase" in split and "preparation phase" in split
+    assert "the whole step" in joint and "preparation phase" not in joint
+    assert "| 1.000 | 2.000 | 3.000 | 5 |" in joint

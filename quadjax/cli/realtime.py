@@ -226,7 +226,7 @@ def _write_run(out, args, spec, sc, run_out, summary, arguments, wall) -> str:
               f"transport {args.transport}, N = {args.horizon}, physics step "
               f"{args.timestep * 1e3:g} ms, float64; start-up {run_out['startup_s']:.1f} s, "
               f"wall {wall:.1f} s.")
-    text = timing_markdown(summary, header, ts)
+    text = timing_markdown(summary, header, ts, split=spec.rti_split)
     keys = ("outcome", "landing_time_s", "touchdown_vertical_speed_mps", "pad_error_m",
             "steady_altitude_error_m", "max_tilt_deg")
     text += "\n| metric | value |\n|---|---|\n" + "".join(

@@ -24,12 +24,16 @@ def _ms(v) -> str:
     return "-" if v is None or not math.isfinite(v) else f"{v * 1e3:.3f}"
 
 
-def timing_markdown(summary: dict, header: str, ts: float) -> str:
+def timing_markdown(summary: dict, header: str, ts: float, split: bool = True) -> str:
     """``timing.md``: latencies (ms: median, p99, max) and the counts of
-    :func:`quadjax.realtime.runner.timing_summary`."""
+    :func:`quadjax.realtime.runner.timing_summary`; ``split``: the controller's real-time
+    iteration was split (else its step is solved whole and has no preparation phase)."""
     n = summary["steps"]
     lines = [header, "", "| latency | median ms | p99 ms | max ms | samples |", "|---|---|---|---|---|"]
-    for key, text in _ROWS:
+    rows = _ROWS if split else [
+        ("compute", "controller: measurement in, command out (the whole step, solved from the "
+         "measurement)"), *_ROWS[2:]]
+    for key, text in rows:
         s = summary[key]
         lines.append(f"| {text} | {_ms(s['median'])} | {_ms(s['p99'])} | {_ms(s['max'])} | "
                      f"{s['n']} |")
