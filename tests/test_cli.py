@@ -519,6 +519,9 @@ def test_list_options_prints_each_declared_option_once_with_its_rule(capsys):
     for prefix, cls in (("sim", qj.SimConfig), ("sim.solver", qj.SolverConfig),
                         ("sweep", qj.SweepConfig), ("tune", qj.tuning.TuneConfig)):
         for name, spec in opt.options(cls).items():
+            if cls is qj.SweepConfig and name not in sweeps.config.KEYS:
+                assert f"{prefix}.{name}" not in rows  # set from the file's form, not a key
+                continue
             assert spec.rule in rows[f"{prefix}.{name}"] and spec.doc in rows[f"{prefix}.{name}"]
 
 

@@ -16,6 +16,7 @@ from ..scenarios import (
     override_table,
 )
 from ..sweeps import FLEET_NAMES, PREDICTIONS, SweepConfig
+from ..sweeps.config import KEYS as SWEEP_KEYS
 from ..sweeps.config import SIM_ALIASES
 from ..tuning import SIM_ALIASES as TUNE_ALIASES
 from ..tuning import TuneConfig
@@ -90,7 +91,10 @@ def run(args) -> int:
              "...); a config's [sim.solver] table)"),
         ):
             lines += [f"options of {where}: name, default, unit, rule; doc:"]
-            lines += rows(options_schema(cls), prefix + ".")
+            specs = options_schema(cls)
+            if cls is SweepConfig:  # the keys of a config file (not the fields it sets itself)
+                specs = {n: st for n, st in specs.items() if n in SWEEP_KEYS}
+            lines += rows(specs, prefix + ".")
     print("\n".join(lines))
     return 0
 
