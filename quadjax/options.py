@@ -34,9 +34,7 @@ from .validation import fail
 
 __all__ = ["Option", "option", "option_like", "config_field", "options", "configs", "check",
            "check_value", "check_fixed", "is_int", "is_number", "to_dict", "parse", "parse_tree",
-           "nest_aliases",
-           "differences",
-           "describe", "table"]
+           "nest_aliases", "differences", "describe", "alias_help", "table"]
 
 _KINDS = ("int", "float", "bool", "str", "floats", "ints", "names", "table", "array")
 #: a tuple kind and the kind of each of its values
@@ -285,32 +283,30 @@ def parse(schema, table: Mapping, owner: str, only=None, prefix: str = "") -> di
     return out
 
 
-def parse_tree(base, table: Mapping, owner: str, prefix: str = "", fixed: Mapping = {}):
+def parse_tree(base, table: Mapping, owner: str, prefix: str = "", hidden=()):
     """``base`` (a config instance) with the options of a config-file ``table`` set and its nested
     tables parsed into the composed configs, recursively (``[sim]`` then ``[sim.solver]``).
 
-    ``fixed``: ``{dotted name: why}`` of keys the caller sets itself (refused with the reason, e.g.
-    ``{"steps": "is set by duration / ts"}``). An unknown key is named with the known ones; a bad
-    value with its rule; a rule between options (the config's own check) under the table's name.
+    An unknown key is named with the known ones; a bad value with its rule; a rule between
+    options (the config's own check) under the table's name. ``hidden``: the dotted names the
+    owning config sets itself, left out of the known ones (refusing them is the owner's check,
+    :func:`check_fixed` from its ``__post_init__``).
     """
     where = owner if owner.endswith(("()", ":")) else f"{owner}:"
     if not isinstance(table, Mapping):
         raise TypeError(f"{where} {prefix.rstrip('.') or 'table'} = {table!r} must be a table of "
                         "option = value")
     specs, subs = options(base), configs(base)
-    for key, value in table.items():
-        dotted = prefix + key
-        if dotted in fixed:
-            raise ValueError(f"{where} {dotted} = {value!r} {fixed[dotted]}")
+    for key in table:
         if key not in specs and key not in subs:
-            known = [prefix + k for k in (*specs, *subs) if prefix + k not in fixed]
-            raise ValueError(f"{where} {dotted} is not an option of {type(base).__name__}; "
+            known = [prefix + k for k in (*specs, *subs) if prefix + k not in hidden]
+            raise ValueError(f"{where} {prefix}{key} is not an option of {type(base).__name__}; "
                              f"known: {', '.join(known)}")
     kw = parse(specs, table, where, prefix=prefix)
     for name in subs:
         if name in table:
             kw[name] = parse_tree(getattr(base, name), table[name], where, f"{prefix}{name}.",
-                                  fixed)
+                                  hidden)
     if not kw:
         return base
     try:
@@ -369,6 +365,18 @@ def differences(obj, base, skip=()) -> dict:
         if sub:
             out[name] = sub
     return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
+
+
+def alias_help(base, name: str, path: str, prefix: str) -> str:
+    """The help line of a flat key ``name`` that sets the option at the dotted ``path`` of the
+    composed config ``base`` (``"solver.rti_iters"`` of a sweep's ``SimConfig``): that option's
+    doc and rule, ``base``'s value as its default, and where it lives (``prefix.path``)."""
+    *parents, leaf = path.split(".")
+    owner = base
+    for p in parents:
+        owner = getattr(owner, p)
+    spec = dataclasses.replace(options(owner)[leaf], default=getattr(owner, leaf))
+    return f"{describe({name: spec}, name)}; an alias of {prefix}.{path}"
 
 
 def describe(schema, name: str) -> str:

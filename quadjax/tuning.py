@@ -37,8 +37,8 @@ from tqdm.auto import tqdm
 from . import reports, rundir
 from .closed_loop import SimConfig, simulate, simulate_core
 from .metrics import METRIC_NAMES, run_metrics
-from .options import check as check_options
 from .options import (
+    alias_help,
     check_fixed,
     config_field,
     configs,
@@ -50,6 +50,7 @@ from .options import (
     parse,
     parse_tree,
 )
+from .options import check as check_options
 from .params import hover_thrust
 from .provenance import provenance
 from .scenarios import DEFAULTS, SCENARIOS, SETTINGS, override_names, scenario, stack
@@ -162,21 +163,13 @@ class TuneConfig:
         return d
 
 
-def _alias_doc(name):
-    """The help line of a flat alias: the option's declaration, the tuning's default."""
-    *path, leaf = SIM_ALIASES[name].split(".")
-    owner = TUNE_SIM.solver if path else TUNE_SIM
-    spec = dataclasses.replace(options(owner)[leaf], default=getattr(owner, leaf))
-    return f"{describe({name: spec}, name)}; an alias of sim.{SIM_ALIASES[name]}"
-
-
 #: the keys of a tune config file and what each means (read from the declarations)
 _TOP = {
     **{name: describe(TuneConfig, name) for name in ("parameters", "objective", "effort_weight",
                                                      "optimizer", "learning_rate", "iterations")},
-    "horizon": _alias_doc("horizon"),
+    "horizon": alias_help(TUNE_SIM, "horizon", SIM_ALIASES["horizon"], "sim"),
     **{name: describe(TuneConfig, name) for name in ("duration", "ts")},
-    "init_iters": _alias_doc("init_iters"),
+    "init_iters": alias_help(TUNE_SIM, "init_iters", SIM_ALIASES["init_iters"], "sim"),
     "gradient": describe(TuneConfig, "gradient"),
     **{name: options(TuneConfig)[name].doc for name in ("train", "heldout")},
     "sim": configs(TuneConfig)["sim"],
@@ -273,8 +266,7 @@ def parse_tune_config(config) -> TuneConfig:
     scalars.update(parse(TuneConfig, cfg, "tune config", only=list(scalars)))
     params = scalars["parameters"]
     table = nest_aliases(cfg, cfg.get("sim", {}), SIM_ALIASES, "tune config", "sim")
-    sim = parse_tree(TUNE_SIM, table, "tune config", "sim.",
-                     {f"sim.{k}": v for k, v in _FIXED.items()})
+    sim = parse_tree(TUNE_SIM, table, "tune config", "sim.", [f"sim.{k}" for k in _FIXED])
     if not _is_optimizer(scalars["optimizer"], scalars["learning_rate"]):
         _err("optimizer", scalars["optimizer"],
              "is not an optax optimiser (e.g. 'adam', 'sgd', 'adamw', 'lion')")

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import os
 import pathlib
 import socket
@@ -21,9 +20,8 @@ from ..native_model import LIBRARY
 from ..ocp import SolverConfig
 from ..options import Option, check_value, describe
 from ..options import options as options_schema
-from ..scenarios import DEFAULTS, SCENARIOS, stack, structure_groups
+from ..scenarios import SCENARIOS, stack, structure_groups
 from ..sweeps.config import SEED_MAX
-from ..validation import check_steps
 
 #: the example configs shipped with the package (``quadjax list examples``)
 EXAMPLES = pathlib.Path(__file__).parent.with_name("examples")
@@ -95,12 +93,6 @@ def check_args(args) -> None:
         if value is not None:
             check_value("", flag, value, spec)
 
-
-def check_duration(option, value, ts=DEFAULTS["ts"]):
-    """The rule between a duration (its own rule checked by its declaration) and the step."""
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{option} = {value!r} violates the rule: {CLI_OPTIONS['duration'].rule}")
-    check_steps("", option, value, ts)
 
 def structure_groups_of(items):
     """``[(indices, stacked scenarios)]``, one per pytree structure (a delay-aware controller's

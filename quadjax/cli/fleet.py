@@ -16,12 +16,14 @@ from ..closed_loop import STATUS, SimConfig
 from ..fleets import FLEET_OUTCOMES, fleet, fleet_metrics, simulate_fleet
 from ..ocp import SolverConfig
 from ..provenance import provenance
+from ..scenarios import DEFAULTS
 from ..trajectories import save_trajectories
+from ..validation import check_steps
 from . import common
 
 
 def run(args) -> int:
-    common.check_duration("--duration", args.duration)
+    check_steps("", "--duration", args.duration, DEFAULTS["ts"])
     rundir.check_not_file(args.out)  # before JAX starts
     shared = dict(common.parse_value("--set", t) for t in args.set)
     per = [{} for _ in range(args.n)]

@@ -18,12 +18,13 @@ from ..ocp import SolverConfig
 from ..provenance import provenance
 from ..scenarios import DEFAULTS, scenario
 from ..trajectories import save_trajectories
+from ..validation import check_steps
 from . import common
 
 
 def run(args) -> int:
     """One scenario in quadjax's plant, in MuJoCo, or both, side by side."""
-    common.check_duration("--duration", args.duration)
+    check_steps("", "--duration", args.duration, DEFAULTS["ts"])
     if not (math.isfinite(args.timestep) and 0 < args.timestep <= DEFAULTS["ts"]):
         raise ValueError(f"--timestep = {args.timestep} violates the rule: 0 < timestep <= the "
                          f"control period ({DEFAULTS['ts']} s)")

@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from ..ocp import SolverConfig
+from ..validation import check_steps
 from . import common
 
 __all__ = ["add_parser", "run"]
@@ -119,7 +120,7 @@ def run(args) -> int:
 
     sc = scenario(args.scenario, mission=args.mission, **overrides)  # every input checked here
     ts = float(np.asarray(sc.ts))
-    common.check_duration("--duration", args.duration, ts)
+    check_steps("", "--duration", args.duration, ts)
     substeps = round(ts / args.timestep)
     if not (math.isfinite(args.timestep) and args.timestep > 0 and substeps >= 1
             and abs(substeps * args.timestep - ts) <= 1e-9 * ts):

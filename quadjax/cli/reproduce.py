@@ -29,6 +29,7 @@ from ..scenarios import DEFAULTS, FAULT_SCENARIOS, SCENARIOS, scenarios
 from ..sweeps import parse_config
 from ..trajectories import save_trajectories
 from ..tuning import load_weights
+from ..validation import check_steps
 from . import common
 from . import reproduce_extras as extras
 
@@ -108,7 +109,7 @@ def _monte_carlo_claims(names, claims, args) -> str:
 
 def run(args) -> int:
     names = list(common.scenario_names(args.scenarios))
-    common.check_duration("--duration", args.duration)
+    check_steps("", "--duration", args.duration, DEFAULTS["ts"])
     if args.samples == 1:
         raise ValueError(
             "--samples = 1: one perturbed copy gives no probability; give 0 (the nominal run "

@@ -11,11 +11,12 @@ from .. import reports, tuning
 from ..closed_loop import SimConfig
 from ..ocp import SolverConfig
 from ..scenarios import DEFAULTS
+from ..validation import check_steps
 from . import common
 
 
 def run(args) -> int:
-    common.check_duration("--duration", args.duration)
+    check_steps("", "--duration", args.duration, DEFAULTS["ts"])
     jax.config.update("jax_enable_x64", True)
     cache = common.compile_cache(args.no_cache)
     cfg = SimConfig(steps=int(round(args.duration / DEFAULTS["ts"])), horizon=args.horizon,

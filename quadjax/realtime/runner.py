@@ -248,10 +248,12 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
         if not realtime:
             command = None
             deadline = time.perf_counter() + answer_timeout
-            while command is None:
+            # the period's command, and of a cooperative UGV its velocity command as well
+            while command is None or (coop and twists <= k):
                 left = deadline - time.perf_counter()
                 if left <= 0:
-                    raise TimeoutError(f"the controller did not answer the state of step {k} "
+                    what = "command" if command is None else "UGV command"
+                    raise TimeoutError(f"the controller sent no {what} for the state of step {k} "
                                        f"within {answer_timeout} s")
                 for topic, data, t_in in end.receive(left):
                     if ugv_command(topic, data):
@@ -260,13 +262,6 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
                         c = msg.decode_command(data)
                         if round(c["t"] / ts) == k:
                             command = (c["thrust"], t_in)
-                if coop and twists <= k:  # lock-step: the period's UGV command as well
-                    while twists <= k and deadline > time.perf_counter():
-                        for topic, data, _ in end.receive(deadline - time.perf_counter()):
-                            ugv_command(topic, data)
-                    if twists <= k:
-                        raise TimeoutError(f"the controller sent no UGV command for step {k} "
-                                           f"within {answer_timeout} s")
             log["previous"][k] = now
             log["command_received"][k] = command[1]
             before_step(k)

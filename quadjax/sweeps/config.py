@@ -24,8 +24,8 @@ import numpy as np
 
 from ..closed_loop import SimConfig
 from ..fleets import FLEET_SETTINGS, MISSIONS, SCHEMES, fleet
-from ..ocp import SolverConfig
 from ..options import (
+    alias_help,
     check_fixed,
     check_value,
     config_field,
@@ -109,14 +109,6 @@ SIM_ALIASES = {"l1_substeps": "l1_substeps", "plant_substeps": "plant_substeps",
                "rti_iters": "solver.rti_iters", "init_iters": "init_iters"}
 #: the SimConfig / SolverConfig options a sweep config takes as keys of its own
 SWEEP_SIM_KEYS = tuple(SIM_ALIASES)
-
-
-def _alias_spec(name):
-    path = SIM_ALIASES[name].split(".")
-    return options(SolverConfig if path[0] == "solver" else SimConfig)[path[-1]]
-
-
-_ALIASES_SCHEMA = {name: dataclasses.replace(_alias_spec(name), name=name) for name in SIM_ALIASES}
 
 
 def _draw_param(p, n):
@@ -301,8 +293,7 @@ KEYS = {
     **{name: describe(SweepConfig, name) for name in ("scenario", "duration", "horizon",
                                                        "prediction", "samples", "seed", "chunk",
                                                        "paired", "dtype")},
-    **{name: f"{describe(_ALIASES_SCHEMA, name)}; an alias of sim.{path}"
-       for name, path in SIM_ALIASES.items()},
+    **{name: alias_help(SWEEP_SIM, name, path, "sim") for name, path in SIM_ALIASES.items()},
     **{name: options(SweepConfig)[name].doc for name in ("weights", "grid", "monte_carlo")},
     **{name: describe(SweepConfig, name) for name in ("fleet", "mission", "scheme")},
     "sim": configs(SweepConfig)["sim"],
@@ -518,8 +509,7 @@ def _parse_sim(cfg) -> SimConfig:
     """The sweep's loop: the ``[sim]`` table (its ``[sim.solver]`` nested) and the flat aliases
     (one option given both ways is refused)."""
     table = nest_aliases(cfg, cfg.get("sim", {}), SIM_ALIASES, "sweep config", "sim")
-    fixed = {f"sim.{k}": v for k, v in _FIXED.items()}
-    return parse_tree(SWEEP_SIM, table, "sweep config", "sim.", fixed)
+    return parse_tree(SWEEP_SIM, table, "sweep config", "sim.", [f"sim.{k}" for k in _FIXED])
 
 
 def sweep_inputs(config) -> list:

@@ -186,6 +186,8 @@ class PlantWorld:
          self._unravel_state, self._ugv) = programs
         self._flat_arrays = ravel_pytree(arrays)[0]
         self._flat_env0 = ravel_pytree(env_arrays)[0]
+        if self.cooperative:  # the UGV's report at the start, the same every reset
+            self._report0 = np.asarray(measured_ugv(jnp.asarray(scenario.ugv0), 0, scenario.env))
         self._decks = None
         self.reset()
         # compiled now, not in the first period
@@ -216,7 +218,7 @@ class PlantWorld:
             self._setpoint = np.array([float(g0[3]), 0.0], np.dtype(g0.dtype))
             self.ugv = [np.asarray(self._gp)]
             self.ugv_commands = []
-            self._reports = [np.asarray(jax.jit(measured_ugv)(g0, 0, self.scenario.env))]
+            self._reports = [self._report0]
         self._flat_env = self._flat_env0
 
     def state(self) -> np.ndarray:
