@@ -27,14 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .cooperative import (
-    cooperative_control,
-    cooperative_init,
-    deck_segment,
-    ugv_plant_init,
-    ugv_plant_step,
-)
-from .dynamics import quaternion
+from .cooperative import deck_segment, ugv_plant_init, ugv_plant_step
 from .environment import (
     Environment,
     apply_plant_effects,
@@ -44,17 +37,17 @@ from .environment import (
     reported_time,
     ugv_position,
 )
-from .l1 import L1Params, L1State, l1_control, l1_init, l1_predict
-from .model import DisturbedModel, QuadrotorModel
-from .nmpc import (
-    NMPCParams,
-    NMPCState,
-    nmpc_control,
-    nmpc_control_feedback,
-    nmpc_control_prepare,
-    nmpc_init,
-    nmpc_prepare_at,
+from .l1 import L1Params, L1State, l1_control, l1_init
+from .loop_controllers import (
+    ControllerState,
+    DelayLine,
+    assumed_lag,
+    loop_controller,
+    over_the_delay,
+    substep_times,
 )
+from .model import QuadrotorModel
+from .nmpc import NMPCParams, NMPCState
 from .ocp import SolverConfig
 from .options import check as check_options
 from .options import config_field, option, options
@@ -62,7 +55,6 @@ from .parallel import batch_devices, shard_batch, vmap_chunked, vmap_sharded
 from .params import QuadParams, hover_thrust
 from .plant import STATUS, Flight, contact, motor_step, plant_step, rotor_command, status_codes
 from .reference import landing_target
-from .rotations import quat_to_rotmat
 from .touchdown import (
     CONTACT_STEP,
     MissionState,
@@ -92,10 +84,13 @@ __all__ = [
     "LoopState",
     "VehicleState",
     "DelayLine",
+    "ControllerState",
+    "loop_controller_state",
     "StepOutput",
     "saturate",
     "observe",
     "over_the_delay",
+    "assumed_lag",
     "plant_substep",
     "mission_command",
     "freeze_l1",
@@ -308,19 +303,6 @@ def saturate(u, vehicle: QuadParams, plant: QuadParams):
     return u_sat, jnp.clip(u_sat, plant.t_min, plant.t_max)
 
 
-class DelayLine(eqx.Module):
-    """The measurement path's memory, ring buffers of L1 samples (``config.max_delay`` control
-    steps; one slot without a delay): ``measured`` (ring, 13), the measurements on their way (a
-    slot not yet written holds ``x0``), and, of a delay-aware controller, its memory of the
-    commands of the last samples, ``applied`` (ring, 4) the saturated ones its L1 predictor steps
-    with and ``commands`` (ring, 4) the NMPC's it predicts over the delay with (before the start:
-    the hover thrust); ``None`` otherwise."""
-
-    measured: jax.Array
-    applied: jax.Array | None = None
-    commands: jax.Array | None = None
-
-
 class VehicleState(eqx.Module):
     """What the L1 and plant substeps carry between control instants: the plant's state ``x``,
     the L1's :class:`quadjax.l1.L1State`, the :class:`quadjax.plant.Flight` record, the rotors'
@@ -374,34 +356,18 @@ class StepOutput(eqx.Module):
     phase: jax.Array | None = None
 
 
-def _substep_times(sc: Scenario, config: SimConfig):
-    """``(dt_l1, dt)``: the L1's sample time and the plant's step (s)."""
-    dt_l1 = sc.ts / config.l1_substeps
-    return dt_l1, dt_l1 / config.plant_substeps
+_substep_times = substep_times
 
 
 def _delay_line(sc: Scenario, config: SimConfig):
-    """``(ring, lag, jitter, aware)``: the measurement ring buffer's length (L1 samples, static),
-    the plant's delay and its jitter in L1 samples (traced, clamped to the buffer) and whether the
-    controller compensates a delay (static: the scenario's structure)."""
+    """``(ring, lag, jitter)``: the measurement ring buffer's length (L1 samples, static) and
+    the plant's delay and its jitter in L1 samples (traced, clamped to the buffer)."""
     ring = config.max_delay * config.l1_substeps
     lag = jnp.clip(sc.env.measurement_delay, 0, config.max_delay).astype(jnp.int32)
     lag = lag * config.l1_substeps
     jitter = jnp.asarray(sc.env.delay_jitter * config.l1_substeps).astype(jnp.int32)
     jitter = jnp.clip(jitter, 0, ring - lag)
-    return ring, lag, jitter, sc.assumed_delay is not None and ring > 0
-
-
-def assumed_lag(sc: Scenario, config: SimConfig):
-    """The delay-aware controller's assumed delay in L1 samples: ``(a, m)``, ``a`` the fraction
-    (snapped to the nearest integer within 1e-9: ``5 x 0.01 / 0.01`` is 5) and ``m = ceil(a)``,
-    both clamped to the ring buffer (``config.max_delay`` control steps)."""
-    ring = config.max_delay * config.l1_substeps
-    dt_l1, _ = _substep_times(sc, config)
-    a = sc.assumed_delay / dt_l1
-    near = jnp.round(a)
-    a = jnp.clip(jnp.where(jnp.abs(a - near) <= 1e-9 * jnp.maximum(1.0, near), near, a), 0, ring)
-    return a, jnp.ceil(a).astype(jnp.int32)
+    return ring, lag, jitter
 
 
 def observe(sc: Scenario, config: SimConfig, x, buf, i):
@@ -412,7 +378,7 @@ def observe(sc: Scenario, config: SimConfig, x, buf, i):
     a jittered delay (``env.delay_jitter``) each sample's measurement arrives after its own delay
     (:func:`quadjax.environment.arrival_delay`) and the controller sees the newest that has
     arrived; without one, the measurement of ``env.measurement_delay`` steps ago."""
-    ring, lag, jitter, aware = _delay_line(sc, config)
+    ring, lag, jitter = _delay_line(sc, config)
     y = measured_state(x, i, sc.env)
     if ring == 0:
         return y, buf
@@ -426,36 +392,6 @@ def observe(sc: Scenario, config: SimConfig, x, buf, i):
     seen = jnp.where(age == 0, y, ybuf[(i - age) % ring])
     ybuf = ybuf.at[i % ring].set(y)
     return seen, DelayLine(ybuf, buf.applied, buf.commands)
-
-
-def over_the_delay(sc: Scenario, config: SimConfig, y, buf, i):
-    """The state at sample ``i`` predicted from the measurement ``y``, assumed to be of time
-    ``i - a`` (:func:`assumed_lag`, fractional), by the controller's 13-state model under the NMPC
-    commands of those samples (the delay-aware controller): a first step of ``(a - m + 1) dt``
-    with the command of sample ``i - m``, then whole samples."""
-    ring = config.max_delay * config.l1_substeps
-    a, m = assumed_lag(sc, config)
-    dt_l1, _ = _substep_times(sc, config)
-    mbuf = buf.commands
-    model = QuadrotorModel()
-
-    def body(x, j):
-        h = jnp.where(j == 0, (a - m + 1) * dt_l1, dt_l1)
-        xn = model.step(x, mbuf[(i - m + j) % ring], sc.model, h)
-        return jnp.where(j < m, xn, x), None
-
-    x_hat, _ = jax.lax.scan(body, y, jnp.arange(ring))
-    return x_hat
-
-
-def _unmatched_force(sc: Scenario, previous, l1s, y):
-    """``R(q) [sigma_um, 0]`` (world frame, N) through a first-order low-pass at the L1's cutoff,
-    one update per control step (the offset-free NMPC's force)."""
-    dtype = y.dtype
-    decay = jnp.exp(-sc.l1.cutoff * sc.ts)
-    raw = quat_to_rotmat(quaternion(y)) @ jnp.concatenate([l1s.sigma_um, jnp.zeros(1, dtype)])
-    new = decay * previous + (1.0 - decay) * raw
-    return jnp.where(jnp.all(jnp.isfinite(new)), new, previous)
 
 
 def plant_substep(sc: Scenario, env: Environment, x, flight: Flight, rotors, u_rotor, dt):
@@ -487,17 +423,9 @@ def l1_command(sc: Scenario, config: SimConfig, l1, y, u_mpc):
 def l1_update(sc: Scenario, config: SimConfig, l1s, y, u_sat, u_mpc, buf, i):
     """The controller's part of an L1 sample ``i`` after the command went out: the L1's predictor
     (:func:`quadjax.l1.l1_predict`) stepped with the sent command (a delay-aware controller: with
-    the command of the measurement's time, and its command memory in ``buf`` updated). Returns
-    ``(l1 state, buf)``."""
-    dt_l1, _ = _substep_times(sc, config)
-    ring, _, _, aware = _delay_line(sc, config)
-    if aware:  # the predictor steps the assumed measurement time with the command of then
-        lag = jnp.round(assumed_lag(sc, config)[0]).astype(jnp.int32)
-        u_then = jnp.where(lag == 0, u_sat, buf.applied[(i - lag) % ring])
-        buf = DelayLine(buf.measured, buf.applied.at[i % ring].set(u_sat),
-                        buf.commands.at[i % ring].set(u_mpc))
-        return l1_predict(l1s, y, u_then, sc.model, sc.l1, dt_l1), buf
-    return l1_predict(l1s, y, u_sat, sc.model, sc.l1, dt_l1), buf
+    the command of the measurement's time, and its command memory in ``buf`` updated;
+    :meth:`quadjax.loop_controllers.LeaderFollower.update`). Returns ``(l1 state, buf)``."""
+    return loop_controller(sc, config).update(sc, config, l1s, y, u_sat, u_mpc, buf, i)
 
 
 def mission_command(sc: Scenario, l1_prev: L1State, u_mpc, u_l1, u_sat, u_rotor, override):
@@ -580,59 +508,20 @@ def fly_control_step(sc: Scenario, config: SimConfig, env: Environment, v: Vehic
     return v, (u_l1s[-1], u_sats[-1], thrusts[-1])
 
 
-def _controller_view(sc: Scenario, config: SimConfig, state: LoopState, k):
-    """``(x_now, NMPCState, NMPCParams)``: the measurement (predicted over the delay by a
-    delay-aware controller) and the NMPC's memory and parameters with the offset-free NMPC's force
-    updated from the L1."""
-    v, nm = state.vehicle, state.nmpc
-    aware = _delay_line(sc, config)[-1]
-    x_now = over_the_delay(sc, config, v.y, v.buf, k * config.l1_substeps) if aware else v.y
-    if isinstance(sc.nmpc.prediction_model, DisturbedModel):
-        # the L1's unmatched force, filtered, as a known force of the prediction
-        nm = eqx.tree_at(lambda s: s.disturbance, nm, _unmatched_force(sc, nm.disturbance, v.l1,
-                                                                         v.y))
-    return x_now, nm, _prediction_params(sc, nm)
-
-
-def _prediction_params(sc: Scenario, nm: NMPCState):
-    """The NMPC's parameters, the offset-free NMPC's known force from its memory."""
-    if isinstance(sc.nmpc.prediction_model, DisturbedModel):
-        return eqx.tree_at(lambda p: p.prediction_model.force, sc.nmpc, nm.disturbance)
-    return sc.nmpc
-
-
-def control_feedback(sc: Scenario, config: SimConfig, state: LoopState, k):
-    """The feedback phase of a split control step ``k`` (``config.rti_split``): the command from
-    the law prepared at the previous step (:func:`quadjax.nmpc.nmpc_control_feedback`). Returns
-    ``(u_mpc (4,), pending)``, ``pending`` what :func:`control_prepare` needs besides the
-    controller's memory (``(x_meas, u, ok, disturbance)``, small: a robot's loop carries it
-    between the two phases)."""
-    x_now, nm, _ = _controller_view(sc, config, state, k)
-    u, ok, x_meas = nmpc_control_feedback(nm, x_now, sc.model, x_fallback=sc.x0)
-    return u, (x_meas, u, ok, nm.disturbance)
-
-
-def control_prepare(sc: Scenario, config: SimConfig, nm: NMPCState, pending, p_ref):
-    """The preparation phase of a split control step after its command went out: the next
-    feedback law (:func:`quadjax.nmpc.nmpc_control_prepare`) from the memory ``nm`` of the step
-    towards its ``p_ref`` (3,) extrapolated one step. Returns ``(NMPCState, result)``."""
-    x_meas, u, ok, disturbance = pending
-    nm = eqx.tree_at(lambda s: s.disturbance, nm, disturbance, is_leaf=lambda a: a is None)
-    return nmpc_control_prepare(nm, x_meas, u, ok, p_ref, _prediction_params(sc, nm), sc.model,
-                                sc.ts, config.solver)
+def loop_controller_state(state: LoopState, k) -> ControllerState:
+    """The controller's part of the loop's state at control step ``k``
+    (:class:`quadjax.loop_controllers.ControllerState`)."""
+    v = state.vehicle
+    return ControllerState(state.nmpc, v.l1, v.buf, k, state.mission)
 
 
 def control_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref):
-    """The NMPC's control step ``k`` towards ``p_ref`` (3,): the measurement (predicted over the
-    delay by a delay-aware controller; the offset-free NMPC's force updated from the L1), then
-    :func:`quadjax.nmpc.nmpc_control` (with ``config.rti_split``: :func:`control_feedback`, then
-    :func:`control_prepare`). Returns ``(u_mpc (4,), NMPCState, result)``."""
-    if config.rti_split:
-        u, pending = control_feedback(sc, config, state, k)
-        nm_next, result = control_prepare(sc, config, state.nmpc, pending, p_ref)
-        return u, nm_next, result
-    x_now, nm, nmpc = _controller_view(sc, config, state, k)
-    return nmpc_control(nm, x_now, p_ref, nmpc, sc.model, sc.ts, config.solver, x_fallback=sc.x0)
+    """The NMPC's control step ``k`` towards ``p_ref`` (3,): the scenario's controller object
+    (:func:`quadjax.loop_controllers.loop_controller`) stepped from the measurement (predicted
+    over the delay by a delay-aware controller; the offset-free NMPC's force updated from the
+    L1). Returns ``(u_mpc (4,), NMPCState, result)``."""
+    law = loop_controller(sc, config)
+    return law.step(sc, config, loop_controller_state(state, k), state.vehicle.y, p_ref)
 
 
 def loop_step(sc: Scenario, config: SimConfig, state: LoopState, k, p_ref=None, env=None,
@@ -699,12 +588,8 @@ def cooperative_step(sc: Scenario, config: SimConfig, state: LoopState, k):
         deck = jnp.stack([g[0], g[1], sc.env.ugv_position0[2]]).astype(v.y.dtype)
         ms, p_mission, override = touchdown_command(sc, ms, v.y, k, deck)
         height = p_mission[2] - deck[2]
-    u_all, nm_next, result = cooperative_control(
-        state.nmpc, v.y, g, t, sc.env, height, sc.nmpc, sc.model, sc.ts, config.solver, sc.x0
-    )
-    u_mpc = u_all[:4]
-    lo, hi = ugv.input_bounds()
-    w = jnp.clip(u_all[4:6], lo, hi)
+    cs = loop_controller_state(state, k)
+    u_mpc, w, nm_next, result = loop_controller(sc, config).step(sc, config, cs, v.y, g, height)
     gp_next = ugv_plant_step(gp, w, sc.ts, sc.env, ugv)
     gp_next = jnp.where(jnp.all(jnp.isfinite(gp_next)), gp_next, gp)
     g_next = gp_next[:4]
@@ -743,27 +628,16 @@ def loop_init(sc: Scenario, config: SimConfig, p_ref0=None) -> LoopState:
     (default: the landing target above the deck's centre; a fleet's vehicle passes its own) and
     the first measurement."""
     dtype = sc.x0.dtype
-    solver_cfg = config.solver
-    if sc.ugv0 is not None:
-        nm0 = cooperative_init(sc.x0, sc.ugv0, sc.env, sc.landing_height, sc.nmpc, sc.model,
-                               sc.ts, solver_cfg, config.init_iters)
-    else:
-        if p_ref0 is None:
-            p_ref0 = landing_target(jnp.zeros((), dtype), sc.env, sc.landing_height)
-        nm0 = nmpc_init(sc.x0, p_ref0, sc.nmpc, sc.model, sc.ts, solver_cfg, config.init_iters)
-        if config.rti_split:  # the first feedback law: an iteration from the start
-            nm0, _ = nmpc_prepare_at(nm0, sc.x0, p_ref0, sc.nmpc, sc.model, sc.ts, solver_cfg)
-    if isinstance(sc.nmpc.prediction_model, DisturbedModel):
-        nm0 = eqx.tree_at(lambda s: s.disturbance, nm0, jnp.zeros(3, dtype),
-                          is_leaf=lambda a: a is None)
+    law = loop_controller(sc, config)
+    if p_ref0 is None and sc.ugv0 is None:
+        p_ref0 = landing_target(jnp.zeros((), dtype), sc.env, sc.landing_height)
+    nm0 = law.init(sc, config, p_ref0)
     # the L1 tracks the rotors' thrust through its model's lag (exactly the command at tau = 0)
     l10 = l1_init(sc.x0, thrust=hover_thrust(sc.model))
     flight0, rotors0 = plant_init(sc)
-    ring, *_, aware = _delay_line(sc, config)
-    buf0 = DelayLine(jnp.broadcast_to(sc.x0, (max(ring, 1), sc.x0.shape[0])))
-    if aware:  # before the start the vehicle hovers at rest
-        hover = jnp.full((ring, 4), 1.0, dtype) * hover_thrust(sc.model)
-        buf0 = DelayLine(buf0.measured, hover, hover)
+    ring = config.max_delay * config.l1_substeps
+    buf0 = law.measurement.memory(
+        sc, config, DelayLine(jnp.broadcast_to(sc.x0, (max(ring, 1), sc.x0.shape[0]))))
     y0, buf0 = observe(sc, config, sc.x0, buf0, 0)
     mission0 = (None if sc.touchdown is None
                 else mission_init(ugv_position(jnp.zeros((), dtype), sc.env), sc.touchdown))

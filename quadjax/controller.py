@@ -7,8 +7,9 @@ velocity, body rates), the deck's position (3,) as the UGV reports it (the platf
 top surface, :func:`quadjax.environment.ugv_position`) and the time (s), and returns the four rotor
 thrusts (N, NumPy, after the controller's saturation): the NMPC's real-time iteration plus the L1's
 input, exactly as :func:`quadjax.simulate` computes them (the same stage functions of
-:mod:`quadjax.closed_loop`: :func:`~quadjax.closed_loop.control_step`,
-:func:`~quadjax.closed_loop.l1_command`, :func:`~quadjax.closed_loop.l1_update`).
+:mod:`quadjax.closed_loop` and the scenario's controller object of
+:mod:`quadjax.loop_controllers`: its ``step``, ``feedback`` / ``prepare`` and ``update``, and
+:func:`~quadjax.closed_loop.l1_command`).
 
 What the object never does: read the plant. The scenario's plant, world and start are the
 simulation's; the controller reads its own model (``scenario.model``, ``scenario.nmpc``,
@@ -42,19 +43,16 @@ from .closed_loop import (
     LoopState,
     Scenario,
     SimConfig,
-    VehicleState,
-    control_feedback,
-    control_prepare,
-    control_step,
     fit_delay,
     freeze_l1,
     l1_command,
-    l1_update,
+    loop_controller_state,
     loop_init,
     mission_command,
     touchdown_command,
 )
-from .cooperative import CooperativeModel, cooperative_control
+from .cooperative import CooperativeModel
+from .loop_controllers import ControllerState, loop_controller
 from .model import QuadrotorModel
 from .params import hover_thrust
 from .rotations import quat_to_rpy
@@ -70,27 +68,11 @@ OUTPUTS = ("thrusts", "attitude")
 _COMPILED: dict = {}
 
 
-class ControllerState(eqx.Module):
-    """What the controller carries between periods: the NMPC's memory, the L1's state, the
-    delay-aware controller's command memory (the loop's :class:`quadjax.closed_loop.DelayLine`;
-    its measurement slots are the world's and unused here), the control step's index ``k`` and,
-    of a touchdown scenario, the mission's memory (:class:`quadjax.touchdown.MissionState`;
-    ``None`` otherwise)."""
-
-    nmpc: object
-    l1: object
-    buf: object
-    k: jax.Array
-    mission: object = None
-
-
 def controller_state(s: LoopState) -> ControllerState:
     """The controller's part of the loop's state ``s`` (:func:`quadjax.closed_loop.loop_init`):
     what a :class:`Controller` (or a fleet's, :class:`quadjax.fleets.FleetController`) carries
-    between periods."""
-    v = s.vehicle
-    k = jnp.zeros(jnp.shape(v.x)[:-1], jnp.int32)
-    return ControllerState(s.nmpc, v.l1, v.buf, k, s.mission)
+    between periods (:class:`quadjax.loop_controllers.ControllerState`)."""
+    return loop_controller_state(s, jnp.zeros(jnp.shape(s.vehicle.x)[:-1], jnp.int32))
 
 
 def _init(sc: Scenario, config: SimConfig) -> ControllerState:
@@ -110,12 +92,6 @@ def _mission(sc: Scenario, cs: ControllerState, y, deck, hover=None, go=True):
     return touchdown_command(sc, ms, y, k, deck, hover, go)
 
 
-def _view(cs: ControllerState, y):
-    # the loop's own state at the control instant, less the plant (the controller never reads it)
-    return LoopState(VehicleState(x=y, l1=cs.l1, flight=None, rotors=None, y=y, buf=cs.buf),
-                     cs.nmpc)
-
-
 def _command(sc, config, cs, y, u_mpc, override):
     """The L1's input added and the mission's say: ``(l1 state, u_l1, u_sat)``."""
     l1s, u_l1, u_sat, _ = l1_command(sc, config, cs.l1, y, u_mpc)
@@ -125,7 +101,8 @@ def _command(sc, config, cs, y, u_mpc, override):
 
 def _after(sc, config, cs, y, u_mpc, u_sat, l1s, override, nm_next, ms):
     """The controller's memory after the command went out: the L1's predictor stepped with it."""
-    l1s, buf = l1_update(sc, config, l1s, y, u_sat, u_mpc, cs.buf, cs.k * config.l1_substeps)
+    l1s, buf = loop_controller(sc, config).update(sc, config, l1s, y, u_sat, u_mpc, cs.buf,
+                                                  cs.k * config.l1_substeps)
     l1s = freeze_l1(l1s, cs.l1, override)
     return ControllerState(nm_next, l1s, buf, cs.k + 1, ms)
 
@@ -164,7 +141,7 @@ def control_period(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck
     schedule and whether its turn has come, ``deck`` then its pad's position
     (:func:`quadjax.closed_loop.touchdown_command`)."""
     ms, p_ref, override = _mission(sc, cs, y, deck, hover, go)
-    u_mpc, nm_next, result = control_step(sc, config, _view(cs, y), cs.k, p_ref)
+    u_mpc, nm_next, result = loop_controller(sc, config).step(sc, config, cs, y, p_ref)
     l1s, u_l1, u_sat = _command(sc, config, cs, y, u_mpc, override)
     return (u_sat, u_mpc, u_l1, result, _phase(ms), p_ref,
             _after(sc, config, cs, y, u_mpc, u_sat, l1s, override, nm_next, ms))
@@ -179,12 +156,7 @@ def cooperative_period(sc: Scenario, config: SimConfig, cs: ControllerState, y, 
     deck = jnp.stack([g[0], g[1], sc.env.ugv_position0[2]]).astype(y.dtype)
     ms, p_mission, override = _mission(sc, cs, y, deck)
     height = sc.landing_height if ms is None else p_mission[2] - deck[2]
-    u_all, nm_next, result = cooperative_control(
-        cs.nmpc, y, g, cs.k * sc.ts, sc.env, height, sc.nmpc, sc.model, sc.ts, config.solver,
-        sc.x0)
-    u_mpc = u_all[:4]
-    lo, hi = sc.nmpc.prediction_model.ugv.input_bounds()
-    w = jnp.clip(u_all[4:6], lo, hi)
+    u_mpc, w, nm_next, result = loop_controller(sc, config).step(sc, config, cs, y, g, height)
     l1s, u_l1, u_sat = _command(sc, config, cs, y, u_mpc, override)
     p_ref = deck + jnp.array([0.0, 0.0, 1.0], dtype=y.dtype) * height
     return (u_sat, u_mpc, u_l1, result, _phase(ms), p_ref,
@@ -193,7 +165,7 @@ def cooperative_period(sc: Scenario, config: SimConfig, cs: ControllerState, y, 
 
 class Pending(eqx.Module):
     """What a split step's feedback phase leaves for its preparation phase: the NMPC's part
-    (:func:`quadjax.closed_loop.control_feedback`), the measurement, the commands, the L1's state
+    (:meth:`quadjax.loop_controllers.LeaderFollower.feedback`), the measurement, the commands, the L1's state
     after the command, the mission's state, reference and override, and the ages (2,) of the
     measurement and of the deck's report (s; negative: none given, :func:`with_ages`)."""
 
@@ -233,7 +205,7 @@ def _feedback(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck, age
     age = jnp.asarray(ages, y.dtype)
     sc = with_ages(sc, age)
     ms, p_ref, override = _mission(sc, cs, y, deck)
-    u_mpc, nmpc_part = control_feedback(sc, config, _view(cs, y), cs.k)
+    u_mpc, nmpc_part = loop_controller(sc, config).feedback(sc, config, cs, y)
     l1s, u_l1, u_sat = _command(sc, config, cs, y, u_mpc, override)
     return (u_sat, u_mpc, u_l1, _phase(ms), p_ref,
             Pending(nmpc_part, y, u_mpc, u_sat, l1s, ms, p_ref, override, age))
@@ -242,7 +214,7 @@ def _feedback(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck, age
 def _prepare(sc: Scenario, config: SimConfig, cs: ControllerState, p: Pending):
     """The preparation phase of a split period: ``(result, next state)``."""
     sc = with_ages(sc, p.age)
-    nm_next, result = control_prepare(sc, config, cs.nmpc, p.nmpc, p.p_ref)
+    nm_next, result = loop_controller(sc, config).prepare(sc, config, cs.nmpc, p.nmpc, p.p_ref)
     return result, _after(sc, config, cs, p.y, p.u_mpc, p.u_sat, p.l1, p.override, nm_next,
                           p.mission)
 
@@ -284,6 +256,9 @@ class Controller:
 
     Attributes:
       ts: the control period (s).
+      law: the scenario's controller variant (:func:`quadjax.loop_controllers.loop_controller`:
+        e.g. ``LeaderFollower(DelayAware(), OffsetFree())``), whose methods the compiled
+        programs run, the same :func:`quadjax.simulate` runs.
       stats: per-call latencies (``"latency_s"``, a list: measurement in to command out),
         ``"feedback_s"`` / ``"prepare_s"`` (a split controller's phases), ``"calls"``,
         ``"misses"`` (calls whose compute took longer than ``ts``), ``"held"`` (measurements
@@ -310,6 +285,7 @@ class Controller:
         )
         self.ts = float(scenario.ts)
         self.dtype = scenario.x0.dtype
+        self.law = loop_controller(scenario, self.config)
         t0 = time.perf_counter()
         # the scenario's arrays are arguments of the compiled programs (so reset(x0) and a new
         # measurement never recompile), its structure and the config their constants. The

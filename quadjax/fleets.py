@@ -56,9 +56,10 @@ from .closed_loop import (
     trajectory,
 )
 from .constraints import DownwashCylinder, Separation
-from .controller import ControllerState, control_period, controller_state
+from .controller import control_period, controller_state
 from .dynamics import LAYOUT, position
 from .environment import ugv_position
+from .loop_controllers import ControllerState
 from .metrics import SETTLE_RADIUS_M, run_metrics
 from .mpc import RESULTS
 from .options import Option
