@@ -792,9 +792,6 @@ def _check_arguments(where, scenario, config):
             f"{where}: config is a {type(config).__name__}, not a SimConfig "
             f"(quadjax.SimConfig(steps=..., horizon=...))"
         )
-    if config.rti_split and scenario.ugv0 is not None:
-        raise ValueError(f"{where}: rti_split = True with a cooperative scenario: the joint "
-                         f"NMPC of the quadrotor and the UGV has no split iteration yet")
 
 
 def simulate_batch(

@@ -23,9 +23,10 @@ mission (``scenario(name, mission="touchdown")``: it descends, settles and idles
 the deck from the measurements and the deck's reports alone), the cooperative controller
 (``scenario(name, cooperative=True)``: it is handed the UGV's state instead of the deck's
 position and commands the UGV too, ``ctl.last["ugv_command"]``). A fleet's controllers are one
-object of their own (:class:`quadjax.FleetController`). Not yet: L1 samples between control
-instants (``l1_substeps > 1``) and the cooperative controller's split iteration: each is refused
-with a line saying so.
+object of their own (:class:`quadjax.FleetController`). Each, the cooperative one included,
+runs whole or split (``SimConfig(rti_split=True)``: :meth:`Controller.feedback`, then
+:meth:`Controller.prepare`). Not yet: L1 samples between control instants (``l1_substeps >
+1``): refused with a line saying so.
 """
 
 from __future__ import annotations
@@ -211,6 +212,22 @@ def _feedback(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck, age
             Pending(nmpc_part, y, u_mpc, u_sat, l1s, ms, p_ref, override, age))
 
 
+def _cooperative_feedback(sc: Scenario, config: SimConfig, cs: ControllerState, y, g,
+                          ages=(-1.0, -1.0)):
+    """The feedback phase of a cooperative controller's split period, from the UGV's reported
+    state ``g`` (4,): ``((u_sat, u_mpc, u_l1, phase, p_ref, Pending), w)``."""
+    age = jnp.asarray(ages, y.dtype)
+    sc = with_ages(sc, age)
+    deck = jnp.stack([g[0], g[1], sc.env.ugv_position0[2]]).astype(y.dtype)
+    ms, p_mission, override = _mission(sc, cs, y, deck)
+    height = sc.landing_height if ms is None else p_mission[2] - deck[2]
+    u_mpc, w, nmpc_part = loop_controller(sc, config).feedback(sc, config, cs, y, g, height)
+    l1s, u_l1, u_sat = _command(sc, config, cs, y, u_mpc, override)
+    p_ref = deck + jnp.array([0.0, 0.0, 1.0], dtype=y.dtype) * height
+    return (u_sat, u_mpc, u_l1, _phase(ms), p_ref,
+            Pending(nmpc_part, y, u_mpc, u_sat, l1s, ms, p_ref, override, age)), w
+
+
 def _prepare(sc: Scenario, config: SimConfig, cs: ControllerState, p: Pending):
     """The preparation phase of a split period: ``(result, next state)``."""
     sc = with_ages(sc, p.age)
@@ -221,7 +238,7 @@ def _prepare(sc: Scenario, config: SimConfig, cs: ControllerState, p: Pending):
 
 def check_supported(scenario: Scenario, config: SimConfig = SimConfig()) -> None:
     """A ``TypeError`` / ``ValueError`` (one line) if :class:`Controller` cannot run ``scenario``
-    with ``config``: a fleet, ``l1_substeps > 1``, a cooperative scenario's split iteration."""
+    with ``config``: a fleet, ``l1_substeps > 1``."""
     if not isinstance(scenario, Scenario):
         raise TypeError(f"Controller: scenario is a {type(scenario).__name__}, not a Scenario "
                         f"(quadjax.scenario(name, ...))")
@@ -230,9 +247,6 @@ def check_supported(scenario: Scenario, config: SimConfig = SimConfig()) -> None
     if np.ndim(scenario.x0) != 1:
         raise ValueError(f"Controller: scenario.x0 has shape {np.shape(scenario.x0)}: one "
                          f"vehicle's scenario (a fleet's controllers are not objects yet)")
-    if scenario.ugv0 is not None and config.rti_split:
-        raise ValueError("Controller: rti_split = True with a cooperative scenario: the joint "
-                         "NMPC's split iteration is not built (use rti_split = False)")
     if config.l1_substeps != 1:
         raise ValueError(f"Controller: l1_substeps = {config.l1_substeps}: the object runs the "
                          f"L1 once per control period (l1_substeps = 1); between periods it "
@@ -269,8 +283,7 @@ class Controller:
 
     Raises:
       TypeError: a scenario or config of another type.
-      ValueError: a scenario the object cannot run (a fleet, ``l1_substeps > 1``, a cooperative
-        one's split iteration).
+      ValueError: a scenario the object cannot run (a fleet, ``l1_substeps > 1``).
     """
 
     def __init__(self, scenario: Scenario, config: SimConfig = SimConfig(),
@@ -309,9 +322,13 @@ class Controller:
         self.cooperative = coop = scenario.ugv0 is not None
 
         def feedback(sc, cs, y, deck, age):
-            u_sat, u_mpc, u_l1, phase, p_ref, pending = _feedback(sc, cfg, cs, y, deck, age)
-            return pack(sc, cs, y, u_sat, u_mpc, u_l1, jnp.zeros((), jnp.int32), phase,
-                        p_ref), pending
+            if coop:  # deck: the UGV's state; its command appended to the packed parts
+                (u_sat, u_mpc, u_l1, phase, p_ref, pending), w = _cooperative_feedback(
+                    sc, cfg, cs, y, deck, age)
+            else:
+                u_sat, u_mpc, u_l1, phase, p_ref, pending = _feedback(sc, cfg, cs, y, deck, age)
+            packed = pack(sc, cs, y, u_sat, u_mpc, u_l1, jnp.zeros((), jnp.int32), phase, p_ref)
+            return (jnp.concatenate([packed, w.astype(y.dtype)]) if coop else packed), pending
 
         # a scenario of the same structure and shapes reuses the programs (another vehicle of a
         # Monte-Carlo set, another world for the same controller): they take the arrays

@@ -36,7 +36,7 @@ from .dynamics import LAYOUT, STATE_DIM, StateLayout, dynamics, position
 from .environment import Environment, speed_heading, ugv_position, ugv_velocity_at
 from .integrate import rk4_increment
 from .model import QuadrotorModel
-from .nmpc import NMPCParams, NMPCState, blend_weights, nmpc_solve
+from .nmpc import NMPCParams, NMPCState, Prepared, blend_weights, nmpc_solve
 from .ocp import CostWeights, SolverConfig, shift_guess, zero_multipliers
 from .params import QuadParams, hover_thrust
 from .validation import concrete, fail, to_float
@@ -53,6 +53,9 @@ __all__ = [
     "deck_segment",
     "cooperative_init",
     "cooperative_control",
+    "cooperative_feedback",
+    "cooperative_prepare",
+    "cooperative_prepare_at",
 ]
 
 
@@ -304,3 +307,47 @@ def cooperative_control(state: NMPCState, x, g, t, env: Environment, landing_hei
     u = jnp.where(ok, u, jnp.zeros_like(u))
     nxt = jax.tree.map(lambda new, old: jnp.where(ok, new, old), nxt, state)
     return u, nxt, jnp.asarray(sol.result._value, jnp.int32)
+
+
+def cooperative_prepare_at(state: NMPCState, x_rel, t, env: Environment, landing_height,
+                           params: NMPCParams, vehicle: QuadParams, ts, config: SolverConfig):
+    """The joint real-time iteration from the (predicted) cooperative state ``x_rel`` (17,) at
+    time ``t`` as the next feedback law (:class:`quadjax.nmpc.Prepared`: ``u = clip(u0 + K
+    (x_rel - x0))`` over the six inputs): the split iteration's preparation, and its first law
+    (from the start, after :func:`cooperative_init`). Returns ``(next NMPCState, result)``."""
+    xref, target = _reference(t, env, landing_height, ts, config.horizon, x_rel.dtype)
+    sol, shifted = _solve_joint(state, x_rel, xref, target, params, vehicle, ts, config)
+    nxt = NMPCState(u_guess=shift_guess(sol.u), p_ref_prev=state.p_ref_prev,
+                    model_states=state.model_states, prepared=Prepared(sol.u[0], x_rel, sol.K[0]),
+                    **shifted)
+    return nxt, jnp.asarray(sol.result._value, jnp.int32)
+
+
+def cooperative_feedback(state: NMPCState, x, g, env: Environment, params: NMPCParams,
+                         vehicle: QuadParams, x_fallback):
+    """The feedback phase of the joint NMPC's split iteration: the command ``[thrusts, a, r]``
+    (6,) of the prepared law for the measured quadrotor ``x`` (13,) and UGV ``g`` (4,), within
+    the joint box (:meth:`CooperativeModel.input_bounds`; zero where it is not finite, ``ok``
+    false). Returns ``(u (6,), ok, x_rel)``, ``x_rel`` the cooperative state of the measurement
+    (a non-finite ``x`` replaced by ``x_fallback``). A few small products: no model, no solve."""
+    x_meas = jnp.where(jnp.all(jnp.isfinite(x)), x, x_fallback)
+    x_rel = relative_state(x_meas, g, env.ugv_position0[2])
+    p = state.prepared
+    lo, hi = params.prediction_model.input_bounds(vehicle)
+    u = jnp.clip(p.u0 + p.K @ (x_rel - p.x0), lo, hi)
+    ok = jnp.all(jnp.isfinite(u))
+    return jnp.where(ok, u, jnp.zeros_like(u)), ok, x_rel
+
+
+def cooperative_prepare(state: NMPCState, x_rel, u, ok, t, env: Environment, landing_height,
+                        params: NMPCParams, vehicle: QuadParams, ts, config: SolverConfig):
+    """The preparation phase after the joint command ``u`` (6,) for the cooperative state
+    ``x_rel`` (17,) at time ``t`` went out: the next instant's state predicted by the joint
+    model under ``u``, and the real-time iteration solved from it towards the reference of ``t +
+    ts`` (:func:`cooperative_prepare_at`). The controller keeps its memory where the command or
+    the new law is not finite. Returns ``(next NMPCState, result)``."""
+    x_next = params.prediction_model.step(x_rel, u, vehicle, ts)
+    nxt, result = cooperative_prepare_at(state, x_next, t + ts, env, landing_height, params,
+                                         vehicle, ts, config)
+    ok = ok & jnp.all(jnp.isfinite(nxt.prepared.u0))
+    return jax.tree.map(lambda new, old: jnp.where(ok, new, old), nxt, state), result

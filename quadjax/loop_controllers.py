@@ -22,7 +22,7 @@ the measurement ``y`` (13,):
 * ``init``: the NMPC's memory at ``t = 0`` from a converged solve;
 * ``step``: one control step's NMPC command (a whole real-time iteration);
 * ``feedback`` and ``prepare``: the same step split as acados' ``rti_phase`` (the command from
-  the law prepared at the previous step, then the next law; :class:`LeaderFollower` only);
+  the law prepared at the previous step, then the next law);
 * ``update``: the L1 predictor's step after the command went out, and the command memory.
 """
 
@@ -32,7 +32,14 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .cooperative import cooperative_control, cooperative_init
+from .cooperative import (
+    cooperative_control,
+    cooperative_feedback,
+    cooperative_init,
+    cooperative_prepare,
+    cooperative_prepare_at,
+    relative_state,
+)
 from .dynamics import quaternion
 from .l1 import L1State, l1_predict
 from .model import DisturbedModel, QuadrotorModel
@@ -277,32 +284,51 @@ class LeaderFollower(eqx.Module):
 class Cooperative(LeaderFollower):
     """The cooperative loop (``scenario(..., cooperative=True)``): one NMPC plans the quadrotor
     relative to the deck and the UGV's ``[a, r]`` from the UGV's reported state
-    (:func:`quadjax.cooperative.cooperative_control`); its :meth:`step` takes that state and the
-    reference height above the deck instead of a reference position. No split iteration."""
+    (:func:`quadjax.cooperative.cooperative_control`); its :meth:`step` and :meth:`feedback`
+    take that state and the reference height above the deck instead of a reference position.
+    Split (``config.rti_split``): the command from the joint law prepared at the previous step
+    (:func:`quadjax.cooperative.cooperative_feedback`), then the next law from the joint state
+    predicted one period on (:func:`quadjax.cooperative.cooperative_prepare`)."""
 
     def init(self, sc, config, p_ref0=None) -> NMPCState:
-        """The joint NMPC's memory from a converged solve at ``sc.x0`` and ``sc.ugv0``."""
+        """The joint NMPC's memory from a converged solve at ``sc.x0`` and ``sc.ugv0``; of a
+        split iteration, the first feedback law too."""
         nm0 = cooperative_init(sc.x0, sc.ugv0, sc.env, sc.landing_height, sc.nmpc, sc.model,
                                sc.ts, config.solver, config.init_iters)
+        if config.rti_split:  # the first feedback law: an iteration from the start
+            x_rel0 = relative_state(sc.x0, sc.ugv0, sc.env.ugv_position0[2])
+            nm0, _ = cooperative_prepare_at(nm0, x_rel0, jnp.zeros((), sc.x0.dtype), sc.env,
+                                            sc.landing_height, sc.nmpc, sc.model, sc.ts,
+                                            config.solver)
         return self.prediction.init(sc, nm0)
 
     def step(self, sc, config, cs: ControllerState, y, g, height):
         """The joint command from the measurement ``y`` and the UGV's reported state ``g`` (4,)
         ``[X, Y, psi, s]`` towards ``height`` above the deck. Returns ``(u_mpc (4,), w (2,) the
         UGV's command in its box, NMPCState, result)``."""
+        if config.rti_split:
+            u_mpc, w, pending = self.feedback(sc, config, cs, y, g, height)
+            nm_next, result = self.prepare(sc, config, cs.nmpc, pending)
+            return u_mpc, w, nm_next, result
         u_all, nm_next, result = cooperative_control(
             cs.nmpc, y, g, cs.k * sc.ts, sc.env, height, sc.nmpc, sc.model, sc.ts,
             config.solver, sc.x0)
         lo, hi = sc.nmpc.prediction_model.ugv.input_bounds()
         return u_all[:4], jnp.clip(u_all[4:6], lo, hi), nm_next, result
 
-    def feedback(self, sc, config, cs, y):
-        raise NotImplementedError("the joint NMPC of the quadrotor and the UGV has no split "
-                                  "iteration yet (rti_split = False)")
+    def feedback(self, sc, config, cs: ControllerState, y, g, height):
+        """The feedback phase of a split step: ``(u_mpc (4,), w (2,), pending)``, ``pending``
+        what :meth:`prepare` needs besides the memory (the joint state, the command, whether it
+        is finite, the time and the height)."""
+        u, ok, x_rel = cooperative_feedback(cs.nmpc, y, g, sc.env, sc.nmpc, sc.model, sc.x0)
+        return u[:4], u[4:6], (x_rel, u, ok, cs.k * sc.ts, height)
 
-    def prepare(self, sc, config, nm, pending, p_ref):
-        raise NotImplementedError("the joint NMPC of the quadrotor and the UGV has no split "
-                                  "iteration yet (rti_split = False)")
+    def prepare(self, sc, config, nm: NMPCState, pending, p_ref=None):
+        """The preparation phase after the command went out: the next joint law. Returns
+        ``(NMPCState, result)``."""
+        x_rel, u, ok, t, height = pending
+        return cooperative_prepare(nm, x_rel, u, ok, t, sc.env, height, sc.nmpc, sc.model,
+                                   sc.ts, config.solver)
 
 
 def loop_controller(sc, config) -> LeaderFollower:

@@ -102,6 +102,11 @@ HEAVY = {
         "test_infeasible_lane_reported_and_isolated",
         "test_tilt_and_altitude_against_ipopt",
     },
+    "test_cooperative_split.py": {
+        "test_feedback_is_the_prepared_affine_law_in_the_joint_box",
+        "test_feedback_gain_is_the_joint_solves_derivative",
+        "test_preparation_solves_from_the_predicted_joint_state",
+    },
     "test_cooperative.py": {
         "test_cooperative_loop_deck_is_the_ugv_and_a_stuck_ugv_is_the_leader",
         "test_joint_model_with_a_standing_ugv_is_the_stock_model",

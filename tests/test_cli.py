@@ -568,3 +568,13 @@ def test_kernels_builds_what_the_solver_would_and_refuses_an_unknown_model(capsy
     assert "nope" in _error_line(capsys, "kernels")
     assert cli.main(["kernels", "--jobs", "0"]) == 2
     assert "--jobs" in _error_line(capsys, "kernels")
+
+
+def test_a_set_naming_a_flag_is_one_line_naming_the_flag():
+    from quadjax.cli.common import scenario_overrides
+
+    assert scenario_overrides(["speed=0.5", "cooperative=true"]) == dict(speed=0.5,
+                                                                          cooperative=True)
+    with pytest.raises(ValueError, match=r"--set mission=touchdown: mission is a flag of its "
+                                         r"own \(--mission touchdown\)"):
+        scenario_overrides(["mission=touchdown"])

@@ -215,18 +215,12 @@ def test_scenarios_it_cannot_run_are_one_line():
         qj.Controller("landing_l1_ge", CFG)
 
 
-def test_the_cooperative_controllers_split_iteration_is_refused_in_one_line():
-    sc = qj.scenario("landing_l1_ge", cooperative=True)
-    with pytest.raises(ValueError, match="rti_split = True with a cooperative") as e:
-        qj.Controller(sc, qj.SimConfig(steps=40, horizon=10, init_iters=5, rti_split=True))
-    assert "\n" not in str(e.value)
-
-
 @pytest.mark.slow  # ~35 s: the joint loop's simulate and the object compiled cold
 def test_the_cooperative_controller_gives_the_runs_thrusts_and_ugv_commands():
     """The cooperative controller as an object: handed a ``simulate`` run's measurements and the
     UGV's states, it gives that run's thrusts and the UGV's commands (the joint NMPC's, in the
-    UGV's box); a UGV state of the wrong shape is one line; the split iteration is refused."""
+    UGV's box); a UGV state of the wrong shape is one line (the split iteration:
+    tests/test_cooperative_split.py)."""
     cfg = qj.SimConfig(steps=40, horizon=10, init_iters=5)
     sc = qj.scenario("landing_l1_ge", cooperative=True)
     tr = qj.simulate(sc, cfg)

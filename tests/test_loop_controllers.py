@@ -16,7 +16,6 @@ import pytest
 import quadjax as qj
 from quadjax.l1 import l1_init, l1_predict
 from quadjax.loop_controllers import (
-    ControllerState,
     Cooperative,
     DelayAware,
     DelayLine,
@@ -97,11 +96,3 @@ def test_delay_aware_l1_steps_with_the_command_of_the_measurements_time():
     want = l1_predict(l1s, x, u_sat, sc.model, sc.l1, sc.ts)
     np.testing.assert_array_equal(np.asarray(got.z_hat), np.asarray(want.z_hat))
     assert same is buf
-
-
-def test_the_cooperative_loop_has_no_split():
-    sc = qj.scenario("landing_nmpc", cooperative=True)
-    law = loop_controller(sc, qj.SimConfig())
-    cs = ControllerState(None, None, None, jnp.zeros((), jnp.int32))
-    with pytest.raises(NotImplementedError, match="split"):
-        law.feedback(sc, qj.SimConfig(), cs, sc.x0)

@@ -119,14 +119,11 @@ def test_split_controller_object_gives_simulates_commands(loops):
                                rtol=1e-12, atol=1e-15)
 
 
-def test_split_needs_a_split_controller_and_no_ugv():
+def test_split_needs_a_split_controller():
     sc = qj.scenario("landing_l1_ge")
     ctl = qj.Controller(sc, LOOP)
     with pytest.raises(ValueError, match="rti_split"):
         ctl.feedback(np.asarray(sc.x0), np.zeros(3))
-    coop = qj.scenario("landing_l1_ge", cooperative=True)
-    with pytest.raises(ValueError, match="rti_split"):
-        qj.simulate(coop, SPLIT)
 
 
 def test_attitude_output_is_the_plan_one_step_ahead():

@@ -193,6 +193,17 @@ def parse_value(option, text):
         parsed = value
     return name.strip(), parsed
 
+def scenario_overrides(items, flags=("mission",)):
+    """The ``--set NAME=VALUE`` items as ``scenario()`` keywords; a name that is a flag of its
+    own (``--mission``) is one line naming the flag."""
+    out = dict(parse_value("--set", t) for t in items)
+    for name in flags:
+        if name in out:
+            raise ValueError(f"--set {name}={out[name]}: {name} is a flag of its own "
+                             f"(--{name.replace('_', '-')} {out[name]})")
+    return out
+
+
 #: the worlds of ``quadjax fly --world``
 WORLDS = ("quadjax", "mujoco", "both")
 

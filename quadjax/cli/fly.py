@@ -32,7 +32,7 @@ def run(args) -> int:
     worlds = ["quadjax", "mujoco"] if args.world == "both" else [args.world]
     jax.config.update("jax_enable_x64", True)
     cache = common.compile_cache(args.no_cache)
-    overrides = dict(common.parse_value("--set", t) for t in args.set)
+    overrides = common.scenario_overrides(args.set)
     sc = scenario(args.scenario, mission=args.mission, **overrides)  # every input checked here
     ts = float(np.asarray(sc.ts))
     substeps = round(ts / args.timestep)
