@@ -102,6 +102,7 @@ HEAVY = {
         "test_infeasible_lane_reported_and_isolated",
         "test_tilt_and_altitude_against_ipopt",
     },
+    "test_mujoco_world.py": {"test_a_cooperative_ugvs_deck_in_mujoco_is_where_its_twists_drive_it"},
     "test_cooperative_split.py": {
         "test_feedback_is_the_prepared_affine_law_in_the_joint_box",
         "test_feedback_gain_is_the_joint_solves_derivative",

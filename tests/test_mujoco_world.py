@@ -199,3 +199,35 @@ def test_a_contact_fleet_lands_in_mujoco_as_in_quadjaxs_plant():
     for tr in (tm, tq):
         m = qj.fleet_metrics(jax.tree.map(jnp.asarray, tr), fl)
         assert int(m["fleet_outcome"]) == 0 and np.all(np.asarray(m["target_error_m"]) < 0.02)
+
+
+def test_a_cooperative_ugvs_deck_in_mujoco_is_where_its_twists_drive_it():
+    """A cooperative UGV in MuJoCo's world: its deck body moves as the UGV's velocity servo
+    and plant drive it from the ``/ugv/cmd_vel`` setpoint, not along the scenario's path. With
+    no drivetrain lag the servo's boxed acceleration and the yaw rate integrate in closed form:
+    the speed rises at ``accel_max`` to the setpoint, the heading turns at the yaw rate."""
+    from quadjax.realtime.runner import RunSpec, make_world
+
+    spec = RunSpec("landing_l1_ge", overrides=dict(cooperative=True), steps=20, plant="mujoco")
+    sc, config = spec.build()
+    w = make_world(spec, sc, config)
+    g0 = np.asarray(sc.ugv0)
+    accel = float(sc.nmpc.prediction_model.ugv.accel_max)
+    yaw_rate, ts = 0.2, float(sc.ts)
+    w.command_ugv(g0[3] + 10.0, yaw_rate)  # more than a period can reach: the box holds
+    hover = np.full(4, float(qj.hover_thrust(sc.plant)))
+    for k in range(20):
+        w.step(hover)
+        t = (k + 1) * ts
+        g = w.ugv[-1]
+        assert g[3] == pytest.approx(g0[3] + accel * t, abs=1e-12)
+        assert g[2] == pytest.approx(g0[2] + yaw_rate * t, abs=1e-12)
+        # MuJoCo's deck body (slide x, slide y, hinge) is at the UGV's position, heading along
+        # the period's chord (as quadjax's plant's deck: quadjax.cooperative.deck_segment)
+        chord = g[:2] - w.ugv[-2][:2]
+        np.testing.assert_allclose(w.world.data.qpos[0:2], g[:2], rtol=0, atol=1e-12)
+        assert w.world.data.qpos[2] == pytest.approx(np.arctan2(chord[1], chord[0]), abs=1e-12)
+        np.testing.assert_allclose(w.deck(k + 1)[0][:2], g[:2], rtol=0, atol=1e-15)
+    scripted = np.asarray(qj.environment.ugv_position(20 * ts, sc.env))
+    assert abs(float(w.ugv[-1][0]) - scripted[0]) > 0.01  # off the scenario's path
+    np.testing.assert_allclose(np.asarray(w.ugv_commands)[:, 0], accel, atol=1e-12)

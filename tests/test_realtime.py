@@ -328,12 +328,13 @@ def test_lockstep_run_is_simulate(simulated):
 
 
 @pytest.mark.slow
-def test_a_cooperative_lockstep_run_is_simulate():
+@pytest.mark.parametrize("split", [False, True])
+def test_a_cooperative_lockstep_run_is_simulate(split):
     """The UGV driven over ``/ugv/cmd_vel`` by the joint NMPC's velocity, its servo turning it
     back into the acceleration: ``simulate``'s cooperative loop to round-off (the velocity's
-    ``(s + a ts - s) / ts``)."""
+    ``(s + a ts - s) / ts``), the joint NMPC solved whole or split."""
     spec = RunSpec("landing_l1_ge", overrides=dict(cooperative=True), steps=60, horizon=20,
-                   clock="lockstep", rti_split=False)
+                   clock="lockstep", rti_split=split)
     sc, config = spec.build()
     sim = qj.simulate(sc, config)
     out = run(spec, "local")
@@ -346,6 +347,23 @@ def test_a_cooperative_lockstep_run_is_simulate():
     assert (p["twists"] == np.arange(60) + 1).all()
     rep = replay(spec, p, c)
     np.testing.assert_allclose(rep["xs"], p["xs"], rtol=0, atol=1e-13)
+
+
+@pytest.mark.slow
+def test_a_cooperative_lockstep_run_in_mujoco_flies_as_in_quadjaxs_plant():
+    """The cooperative UGV driven in MuJoCo's world (its deck following each period's chord):
+    before contact the two engines fly the same flight and drive the UGV along the same path,
+    which the joint NMPC moves off the scenario's script."""
+    pytest.importorskip("mujoco")
+    kw = dict(overrides=dict(cooperative=True), steps=60, horizon=20, clock="lockstep")
+    quad = run(RunSpec("landing_l1_ge", **kw), "local")["plant"]
+    mj = run(RunSpec("landing_l1_ge", plant="mujoco", **kw), "local")["plant"]
+    np.testing.assert_allclose(mj["xs"][:, :3], quad["xs"][:, :3], rtol=0, atol=1e-4)
+    np.testing.assert_allclose(mj["ugv"][:, :4], quad["ugv"][:, :4], rtol=0, atol=1e-4)
+    sc, _ = RunSpec("landing_l1_ge", **kw).build()
+    scripted = np.asarray(qj.environment.ugv_position(0.6, sc.env))
+    assert abs(mj["ugv"][-1, 0] - scripted[0]) > 1e-3
+    assert (mj["twists"] == np.arange(60) + 1).all()
 
 
 @pytest.mark.slow
@@ -426,9 +444,8 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys, monkeypatch, dds):
         assert text in capsys.readouterr().err
     assert main(["realtime", "compare", str(tmp_path)]) == 2
     assert "no quadjax realtime run" in capsys.readouterr().err
-    # a cooperative scenario: its joint NMPC has no split, the MuJoCo world drives no UGV
-    for extra, text in ((["--rti", "split"], "--rti split with a cooperative scenario"),
-                        (["--plant", "mujoco"], "--plant mujoco with a cooperative scenario")):
+    # the mission is its own flag
+    for extra, text in ((["--set", "mission=touchdown"], "mission is a flag of its own"),):
         assert main(["realtime", "landing_l1_ge", "--set", "cooperative=true", "--out",
                      str(tmp_path / "y"), "--transport", "pipe", *extra]) == 2
         assert text in capsys.readouterr().err

@@ -51,11 +51,10 @@ def add_parser(sub) -> None:
                     help="the plant paced by the wall clock (default) or waiting for each "
                     "command (simulated time, as fast as both go)")
     common.declared(rt, SolverConfig, "horizon")
-    rt.add_argument("--rti", default=None, choices=["split", "joint"],
+    rt.add_argument("--rti", default="split", choices=["split", "joint"],
                     help="the real-time iteration split into a feedback phase (the command) and a "
                     "preparation phase after it (the default), or solved whole from each "
-                    "measurement (the thesis' loop; the default of a cooperative scenario, whose "
-                    "joint NMPC has no split)")
+                    "measurement (the thesis' loop)")
     rt.add_argument("--timestep", type=float, default=0.001,
                     help="the plant's physics step (s, default 0.001): a command takes over from "
                     "the first step after it arrived")
@@ -111,7 +110,7 @@ def run(args) -> int:
 
     jax.config.update("jax_enable_x64", True)
     cache = common.compile_cache(args.no_cache)
-    overrides = dict(common.parse_value("--set", t) for t in args.set)
+    overrides = common.scenario_overrides(args.set)
     if args.rate is not None:
         overrides["ts"] = 1.0 / args.rate
     from ..closed_loop import SimConfig
@@ -128,14 +127,6 @@ def run(args) -> int:
                          f"ts = {ts} s is a whole number (>= 1) of timesteps")
     steps = int(round(args.duration / ts))
     coop = sc.ugv0 is not None
-    if args.rti is None:
-        args.rti = "joint" if coop else "split"
-    if coop and args.rti == "split":
-        raise ValueError("--rti split with a cooperative scenario: the joint NMPC's split "
-                         "iteration is not built (leave --rti out, or --rti joint)")
-    if coop and args.plant == "mujoco":
-        raise ValueError("--plant mujoco with a cooperative scenario: the MuJoCo world does not "
-                         "drive the UGV from /ugv/cmd_vel (--plant quadjax does)")
     check_supported(sc, SimConfig(steps=steps, horizon=args.horizon,
                                   rti_split=args.rti == "split"))
     from ..realtime.runner import RunSpec, timing_summary

@@ -121,7 +121,10 @@ def _sleep_until(t: float) -> None:
 class _MujocoPlant:
     """A :class:`quadjax.worlds.mujoco.MujocoWorld` with the run's record, as the plant loop
     reads a world; ``paced``: stepped one physics step at a time as the clock goes (a MuJoCo step
-    and its Python bridge cost about 0.15 ms, a whole period after the command up to 5 ms)."""
+    and its Python bridge cost about 0.15 ms, a whole period after the command up to 5 ms). Of a
+    cooperative scenario it drives the UGV from its ``Twist`` setpoints
+    (:class:`quadjax.worlds.native.DrivenUGV`, the servo and plant of quadjax's world), MuJoCo's
+    deck following each period's chord (:meth:`MujocoWorld.follow`)."""
 
     paced = True
 
@@ -135,25 +138,66 @@ class _MujocoPlant:
         self.ts = float(sc.ts)
         self._record = Record(self.world, steps)
         self.thrust = []
+        self.cooperative = sc.ugv0 is not None
+        self._ugv = None
+        if self.cooperative:
+            from ..worlds.native import DrivenUGV
+
+            self._ugv = DrivenUGV(sc)
+            self.world.compile_follow(self._ugv.drive(0))  # before the clock starts
+            self._ugv.reset()
+        self._k, self._sub = 0, 0  # the period, its physics steps done
 
     def measurement(self):
         return self.world.state()
 
     def deck(self, k):
+        if self.cooperative:  # the UGV's own report, with its sensor noise
+            return self._ugv.deck(k)
         r = self._record
         return r.deck_reported[k], float(r.psi[k]), r.v[k], float(r.r[k])
 
+    def command_ugv(self, speed, yaw_rate):
+        self._ugv.command(speed, yaw_rate)
+
+    @property
+    def setpoint(self):
+        return self._ugv.setpoint
+
+    @property
+    def ugv(self):
+        return self._ugv.ugv
+
+    @property
+    def ugv_commands(self):
+        return self._ugv.ugv_commands
+
+    def ugv_report(self, k):
+        return self._ugv.report(k)
+
+    def _drive(self):
+        """The period's start: a cooperative UGV stepped under its setpoint, the deck set on
+        the period's chord."""
+        if self.cooperative:
+            self._record.moved(self._k + 1, self.world.follow(self._ugv.drive(self._k)))
+        self._k += 1
+
     def step(self, u, previous=None, switch=0):
+        self._drive()
         self.world.step(u, previous, switch)
         self.thrust.append(np.asarray(u, float))
         return self._record.after(len(self._record.xs) - 1)
 
     def substep(self, u):
+        if self._sub == 0:
+            self._drive()
+        self._sub += 1
         self.world.substep(u)
         self._last = u
 
     def finish(self):
         self.world.finish()
+        self._sub = 0
         self.thrust.append(np.asarray(self._last, float))
         return self._record.after(len(self._record.xs) - 1)
 
@@ -183,9 +227,6 @@ def make_world(spec: RunSpec, sc, config):
     """The plant's world of ``spec`` (``"quadjax"``: :class:`quadjax.worlds.native.PlantWorld`;
     ``"mujoco"``: MuJoCo)."""
     if spec.plant == "mujoco":
-        if sc.ugv0 is not None:
-            raise ValueError("the MuJoCo world does not drive a cooperative UGV (plant "
-                             "'quadjax' does)")
         return _MujocoPlant(sc, spec.steps, spec.timestep)
     from ..worlds.native import PlantWorld
 
@@ -305,11 +346,12 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
             log["previous"][k] = now
             log["missed"][k] = True
             log["switch"][k] = n
+            before_step(k)
             for j in range(n):
                 t_j = tick + j * ts / n
                 while True:
                     for topic, data, t_in in end.receive(max(0.0, t_j - time.perf_counter())):
-                        if topic != "/cf1/rotor_thrust":
+                        if ugv_command(topic, data) or topic != "/cf1/rotor_thrust":
                             continue
                         c = msg.decode_command(data)
                         i = round(c["t"] / ts)

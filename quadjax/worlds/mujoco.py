@@ -12,7 +12,8 @@ Needs the optional extra ``[mujoco]`` (``pip install 'quadjax[mujoco]'``: MuJoCo
   :data:`FOOT_RADIUS` whose lowest points are the plant's :func:`quadjax.params.feet`; the deck a
   box of ``platform_half_size`` and the deck's height on a dynamic body (two slide joints and a
   hinge) that the bridge drives along the UGV's path, position and velocity, every physics step
-  (a mocap body has no velocity: friction could not carry a landed vehicle); a ground plane;
+  (a mocap body has no velocity: friction could not carry a landed vehicle; a cooperative UGV's
+  path is the chords its velocity setpoints drive, :meth:`MujocoWorld.follow`); a ground plane;
   the scenario's ``friction`` on every geom (MuJoCo combines a pair by the maximum). RK4 at
   ``timestep`` (1 ms by default; at most the control period).
 * :class:`MujocoWorld`: the bridge applies what MuJoCo does not model, from the scenario's numbers
@@ -241,6 +242,7 @@ class MujocoWorld:
         self.data = mujoco.MjData(self.model)
         p, env = scenario.plant, scenario.env
         self._env = env if n == 1 else jax.tree.map(lambda a: a[0], env)  # the deck's path
+        self._env0, self._block = self._env, 8192
         self._mass, self._drag = _per(p.mass, n), _per(p.drag, n)
         self._g = _per(p.gravity, n)
         self._r, self._rho = _per(p.rotor_radius, n), _per(p.rho, n)
@@ -302,6 +304,8 @@ class MujocoWorld:
             self._rotors = np.where(_per(td.takeoff, self.n)[:, None] > 0,
                                     np.repeat(idle, 4, axis=1), self._rotors)
         self._path = (-1, None)
+        self._env = self._env0  # a cooperative run's chords start again from the scenario's
+        self._block = 8192
         self._set_deck(*self._deck_at(0))
         self._mj.mj_forward(self.model, self.data)
 
@@ -310,12 +314,30 @@ class MujocoWorld:
         calls it before its clock starts: the blocks computed on the way stall a period)."""
         self._deck_at(self._k, n=periods * self.substeps + 1)
 
-    def _deck_at(self, j, n: int = 8192):
+    def follow(self, env):
+        """The deck moves as ``env``'s UGV from the current physics step on (a cooperative UGV's
+        period: its chord, :func:`quadjax.cooperative.deck_segment`, from
+        :class:`quadjax.worlds.native.DrivenUGV`); the path is computed a period at a time.
+        Returns the deck's ``(centre, psi, velocity, yaw rate)`` at the period's end."""
+        self._env = env
+        self._path = (-1, None)
+        self._block = self.substeps + 1
+        self._set_deck(*self._deck_at(self._k))  # its velocity from this step on
+        return tuple(a[-1] for a in self._path[1])
+
+    def compile_follow(self, env) -> None:
+        """Compile what :meth:`follow` runs for a world like ``env`` now (a real-time plant
+        calls it before its clock starts: a compile stalls a period)."""
+        times = self._t0 + self.timestep * np.arange(self.substeps + 1)
+        jax.block_until_ready(_deck_path(jnp.asarray(times), env))
+
+    def _deck_at(self, j, n: int | None = None):
         """The deck's ``(centre, psi, velocity, yaw rate)`` ``j`` timesteps after the reset's
         time (computed by :func:`quadjax.touchdown.deck_frame` a block at a time)."""
+        n = self._block if n is None else n
         start, block = self._path
         if block is None or not start <= j < start + len(block[0]) or (
-                n != 8192 and start + len(block[0]) < j + n):
+                n != self._block and start + len(block[0]) < j + n):
             times = self._t0 + self.timestep * np.arange(j, j + n)
             block = tuple(np.asarray(a) for a in _deck_path(jnp.asarray(times), self._env))
             self._path = (start := j, block)
@@ -539,7 +561,8 @@ class Record:
         sc, n = world.scenario, world.n
         self.world, ts = world, _num(sc.ts)
         times = jnp.arange(K + 1) * ts
-        self.c, self.psi, self.v, self.r = (np.asarray(a) for a in _deck_path(times, world._env))
+        # copies: a cooperative UGV's deck is written as it moves (moved)
+        self.c, self.psi, self.v, self.r = (np.array(a) for a in _deck_path(times, world._env))
         self.deck_reported = np.asarray(jax.vmap(ugv_position, in_axes=(0, None))(times,
                                                                                world._env))
         td = sc.touchdown
@@ -552,6 +575,12 @@ class Record:
                                             for i in range(n)]
         self._foot = np.stack([np.asarray(feet(p), float) for p in plants])
         self._ts = ts
+
+    def moved(self, k: int, frame) -> None:
+        """The deck at control step ``k`` is ``frame`` ``(centre, psi, velocity, yaw rate)``
+        (a cooperative UGV's period ending there: what :meth:`MujocoWorld.follow` returns):
+        what the outcome's rules read."""
+        self.c[k], self.psi[k], self.v[k], self.r[k] = frame
 
     def _codes(self):
         codes = [o.status for o in self.outcomes]

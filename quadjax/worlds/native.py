@@ -36,7 +36,7 @@ from ..environment import measured_state, measured_ugv, ugv_position
 from ..plant import STATUS, status_codes
 from ..touchdown import deck_frame
 
-__all__ = ["PlantWorld"]
+__all__ = ["PlantWorld", "DrivenUGV", "ugv_period", "report_deck"]
 
 #: the compiled (period, start, deck) programs by scenario structure, shapes and substeps
 _COMPILED: dict = {}
@@ -79,7 +79,7 @@ def _finish(env, x, flight, thrust, k):
                             status_codes(flight.status).astype(x.dtype)[None]])
 
 
-def _ugv_period(sc: Scenario, gp, setpoint, k):
+def ugv_period(sc: Scenario, gp, setpoint, k):
     """A cooperative UGV's period ``k`` under its velocity setpoint ``[speed, yaw rate]``: the
     servo's acceleration ``(speed - s) / ts`` and the yaw rate, boxed as the joint NMPC's command
     is (:meth:`quadjax.cooperative.UGVModel.input_bounds`), integrated from ``gp`` (5,) (a
@@ -92,6 +92,73 @@ def _ugv_period(sc: Scenario, gp, setpoint, k):
     gp_next = jnp.where(jnp.all(jnp.isfinite(gp_next)), gp_next, gp)
     env = deck_segment(sc.env, gp[:4], gp_next[:4], k * sc.ts, sc.ts)
     return gp_next, w, env, measured_ugv(gp_next[:4], k + 1, sc.env)
+
+
+def report_deck(sc: Scenario, g, w_prev=None):
+    """A cooperative UGV's report ``g`` (4,) ``[X, Y, psi, s]`` as a deck's ``(position (3,),
+    heading, velocity (3,), yaw rate)`` (NumPy; the position the platform centre at its top
+    surface), its yaw rate the command in force ``w_prev`` (2,) (``None`` before the first: 0)."""
+    r = float(w_prev[1]) if w_prev is not None else 0.0
+    z = float(np.asarray(sc.env.ugv_position0)[2])
+    c, s_ = math.cos(float(g[2])), math.sin(float(g[2]))
+    return (np.array([g[0], g[1], z]), float(g[2]), np.array([g[3] * c, g[3] * s_, 0.0]), r)
+
+
+class DrivenUGV:
+    """A cooperative UGV driven by velocity setpoints period by period, for a world that is not
+    quadjax's plant (:class:`quadjax.worlds.mujoco.MujocoWorld`, which moves its deck along the
+    period's chord): the same servo and plant as :class:`PlantWorld`'s (:func:`ugv_period`).
+
+    Attributes:
+      ugv: the UGV plant's states so far ((5,) each: ``[X, Y, psi, s, a]``).
+      ugv_commands: the boxed ``[a, r]`` of each period driven.
+      setpoint: the velocity setpoint in force ``[speed, yaw rate]``.
+    """
+
+    def __init__(self, scenario: Scenario):
+        if scenario.ugv0 is None:
+            raise ValueError("DrivenUGV: the scenario has no cooperative UGV "
+                             "(scenario(name, cooperative=True))")
+        self.scenario = scenario
+        # the scenario's numbers are the program's constants: a call passes three small arrays
+        # (a real-time plant calls it every period; a scenario's flatten costs 0.3 ms)
+        self._period = jax.jit(lambda gp, sp, k: ugv_period(scenario, gp, sp, k))
+        self._report0 = np.asarray(measured_ugv(jnp.asarray(scenario.ugv0), 0, scenario.env))
+        self.reset()
+        self._period(self._gp, self.setpoint, np.int32(0))  # compiled now
+
+    def reset(self) -> None:
+        """The UGV at the scenario's start, cruising at its speed until the first command."""
+        g0 = jnp.asarray(self.scenario.ugv0)
+        self._gp = ugv_plant_init(g0)
+        self.setpoint = np.array([float(g0[3]), 0.0], np.dtype(g0.dtype))
+        self.ugv = [np.asarray(self._gp)]
+        self.ugv_commands = []
+        self._reports = [self._report0]
+
+    def command(self, speed: float, yaw_rate: float) -> None:
+        """The velocity setpoint from the next period on (a ``Twist``'s ``linear.x``,
+        ``angular.z``)."""
+        self.setpoint = np.array([float(speed), float(yaw_rate)], self.setpoint.dtype)
+
+    def drive(self, k: int):
+        """Period ``k``: the UGV stepped under the setpoint in force; returns the period's world
+        (:class:`quadjax.Environment` whose deck moves along the period's chord,
+        :func:`quadjax.cooperative.deck_segment`)."""
+        self._gp, w, env, report = self._period(self._gp, self.setpoint, np.int32(k))
+        self.ugv.append(np.asarray(self._gp))
+        self.ugv_commands.append(np.asarray(w))
+        self._reports.append(np.asarray(report))
+        return env
+
+    def report(self, k: int) -> np.ndarray:
+        """The UGV's report of step ``k`` (4,): its state with its sensor noise."""
+        return self._reports[k]
+
+    def deck(self, k: int):
+        """The deck as the report of step ``k`` says (:func:`report_deck`)."""
+        return report_deck(self.scenario, self._reports[k],
+                           self.ugv_commands[k - 1] if k > 0 else None)
 
 
 def _deck(sc: Scenario, t):
@@ -157,7 +224,7 @@ class PlantWorld:
                 return _deck(eqx.combine(arrays, static), t)
 
             def ugv(arrays, gp, setpoint, k):
-                gp, w, env, report = _ugv_period(eqx.combine(arrays, static), gp, setpoint, k)
+                gp, w, env, report = ugv_period(eqx.combine(arrays, static), gp, setpoint, k)
                 return gp, w, ravel_pytree(eqx.filter(env, eqx.is_array))[0], report
 
             # the sub-step programs take the scenario and the plant's state as flat vectors (a
@@ -273,12 +340,8 @@ class PlantWorld:
         cooperative UGV: its report of step ``k`` (``k`` at most the periods run), the state
         ``[X, Y, psi, s]`` with its sensor noise, its yaw rate the command in force then."""
         if self.cooperative:
-            g = self._reports[k]
-            r = float(self.ugv_commands[k - 1][1]) if k > 0 else 0.0
-            z = float(np.asarray(self.scenario.env.ugv_position0)[2])
-            c, s_ = math.cos(float(g[2])), math.sin(float(g[2]))
-            return (np.array([g[0], g[1], z]), float(g[2]),
-                    np.array([g[3] * c, g[3] * s_, 0.0]), r)
+            return report_deck(self.scenario, self._reports[k],
+                               self.ugv_commands[k - 1] if k > 0 else None)
         if self._decks is not None and k < len(self._decks[0]):
             p, psi, v, r = (a[k] for a in self._decks)
             return p, float(psi), v, float(r)
