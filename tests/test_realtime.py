@@ -328,6 +328,34 @@ def test_lockstep_run_is_simulate(simulated):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("name", ["delay_l1_ge", "delay_aware_l1_ge"])
+def test_a_late_measurement_lockstep_run_is_simulate(name):
+    """The scenario's measurement delay in the real-time plant: the state of two periods ago
+    sent, stamped with its own time (the start's before the start), the command mapped back to
+    the period it answers: ``simulate``'s delayed loop to round-off, the thesis' controller's
+    and the delay-aware one's."""
+    spec = RunSpec(name, steps=60, horizon=20, clock="lockstep")
+    sc, config = spec.build()
+    assert float(sc.env.measurement_delay) == 2
+    sim = qj.simulate(sc, config)
+    out = run(spec, "local")
+    p, c = out["plant"], out["controller"]
+    np.testing.assert_allclose(p["xs"], np.asarray(sim.x), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c["u"], np.asarray(sim.u_applied), rtol=1e-12, atol=1e-15)
+    assert not p["missed"].any() and not c["skipped"].any()
+    rep = replay(spec, p, c)
+    np.testing.assert_allclose(rep["xs"], p["xs"], rtol=0, atol=1e-12)
+
+
+def test_a_jittered_measurement_delay_is_refused_in_one_line():
+    from quadjax.realtime.runner import measurement_delay
+
+    assert measurement_delay(qj.scenario("delay_l1_ge")) == 2
+    with pytest.raises(ValueError, match="delay_jitter = 1.0: the real-time plant"):
+        measurement_delay(qj.scenario("delay_l1_ge", delay_jitter=1.0))
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("split", [False, True])
 def test_a_cooperative_lockstep_run_is_simulate(split):
     """The UGV driven over ``/ugv/cmd_vel`` by the joint NMPC's velocity, its servo turning it

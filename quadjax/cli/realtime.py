@@ -127,9 +127,11 @@ def run(args) -> int:
                          f"ts = {ts} s is a whole number (>= 1) of timesteps")
     steps = int(round(args.duration / ts))
     coop = sc.ugv0 is not None
+    from ..realtime.runner import RunSpec, measurement_delay, timing_summary
+
+    measurement_delay(sc)  # a jittered delay is refused before anything starts
     check_supported(sc, SimConfig(steps=steps, horizon=args.horizon,
                                   rti_split=args.rti == "split"))
-    from ..realtime.runner import RunSpec, timing_summary
     from ..realtime.runner import run as run_loop
 
     spec = RunSpec(scenario=args.scenario, mission=args.mission, overrides=overrides,

@@ -110,6 +110,55 @@ def report_delay(scenario) -> int:
     return int(round(float(np.asarray(scenario.env.ugv_delay))))
 
 
+def measurement_delay(scenario) -> int:
+    """The periods by which the vehicle's measurement reaches the controller late
+    (``Environment.measurement_delay``, as :func:`quadjax.simulate` delays it); a jittered
+    delay (``delay_jitter > 0``) is a ``ValueError``: the real-time plant's jitter is the
+    transport's own."""
+    env = scenario.env
+    if float(np.max(np.asarray(env.delay_jitter))) > 0:
+        raise ValueError(f"delay_jitter = {float(np.max(np.asarray(env.delay_jitter)))}: the "
+                         f"real-time plant delays its measurement by a fixed measurement_delay "
+                         f"(its jitter is the transport's own, measured)")
+    return int(round(float(np.asarray(env.measurement_delay))))
+
+
+class _MeasurementLine:
+    """A fixed measurement delay (:func:`measurement_delay`): fed period ``k``'s measurement, it
+    gives the one sent, of ``delay`` periods ago (the start's state before it, as simulate's
+    delay line holds it), and its stamp (s): the measurement's time, and in the first ``delay +
+    1`` periods, whose states are all of time 0, 0 s plus the period's index in nanoseconds, so
+    that the plant tells their answers apart (:class:`_PeriodOfStamp`)."""
+
+    def __init__(self, scenario, ts: float):
+        self.delay = measurement_delay(scenario)
+        self.ts = ts
+        self._x0 = np.asarray(scenario.x0, float)
+        self._ys = []
+
+    def __call__(self, y, k: int):
+        self._ys.append(np.asarray(y))
+        i = k - self.delay
+        if self.delay == 0:
+            return self._ys[k], k * self.ts
+        return (self._ys[i] if i >= 0 else self._x0), (i * self.ts if i > 0 else k * 1e-9)
+
+
+class _PeriodOfStamp:
+    """The plant's period a command answers, from the stamp it carries (the answered state's,
+    :class:`_MeasurementLine`): ``round(t / ts) + delay``, the first ``delay + 1`` periods' by
+    their nanoseconds."""
+
+    def __init__(self, ts: float, delay: int):
+        self.ts, self.delay = ts, delay
+
+    def __call__(self, t: float) -> int:
+        s = round(t / self.ts)
+        if self.delay == 0 or s > 0:
+            return s + self.delay
+        return min(max(round(t * 1e9), 0), self.delay)
+
+
 def _sleep_until(t: float) -> None:
     left = t - time.perf_counter()
     if left > 1e-3:
@@ -252,6 +301,9 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
                previous=np.full(steps, -1, np.int32), applied=np.full(steps, -1, np.int32))
     n = world.substeps
     delay = report_delay(world.scenario)
+    # the measurement of measurement_delay periods ago is the one sent, stamped with its time
+    line = _MeasurementLine(world.scenario, ts)
+    period_of = _PeriodOfStamp(ts, line.delay)
     coop = getattr(world, "cooperative", False)
     if coop:
         log.update(ugv_setpoint=np.full((steps, 2), np.nan), twists=np.zeros(steps, np.int32))
@@ -284,7 +336,8 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
         j = max(k - delay, 0)
         p, psi, v, r = world.deck(j)  # of a cooperative UGV: its own report
         end.publish("/ugv/odom", msg.deck_odometry(p, psi, v, r, j * ts))
-        end.publish("/cf1/odom", msg.odometry_from_state(world.measurement(), k * ts))
+        y, stamp = line(world.measurement(), k)
+        end.publish("/cf1/odom", msg.odometry_from_state(y, stamp))
         log["state_sent"][k] = time.perf_counter()
         if not realtime:
             command = None
@@ -301,7 +354,7 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
                         continue
                     if topic == "/cf1/rotor_thrust":
                         c = msg.decode_command(data)
-                        if round(c["t"] / ts) == k:
+                        if period_of(c["t"]) == k:
                             command = (c["thrust"], t_in)
             log["previous"][k] = now
             log["command_received"][k] = command[1]
@@ -323,7 +376,7 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
                     if ugv_command(topic, data) or topic != "/cf1/rotor_thrust":
                         continue
                     c = msg.decode_command(data)
-                    i = round(c["t"] / ts)
+                    i = period_of(c["t"])
                     if i == k:
                         command = (c["thrust"], t_in)
                     elif now < i < k:  # a late answer: in force from the period's start
@@ -354,7 +407,7 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
                         if ugv_command(topic, data) or topic != "/cf1/rotor_thrust":
                             continue
                         c = msg.decode_command(data)
-                        i = round(c["t"] / ts)
+                        i = period_of(c["t"])
                         if i == k and now < k:
                             log["command_received"][k], log["switch"][k] = t_in, j
                             log["missed"][k] = False
@@ -399,6 +452,7 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
                u_ugv=np.full((steps, 2), np.nan))
     decks: dict = {}  # the deck reports by their stamp's step: (stamp, position)
     reports = 0  # deck reports received (the plant sends one a period, before the state)
+    states = 0  # states received
     pending = None  # the newest state not yet answered: (k, x, t, t_received)
     answered = 0
     coop = getattr(ctl, "cooperative", False)
@@ -413,18 +467,22 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
                 if pending is not None and 0 <= pending[0] < steps:
                     log["skipped"][pending[0]] = True  # superseded before it was computed
                 x, t = msg.state_from_odometry(data)
-                pending = (round(t / ts), x, t, t_in)
+                # its period: the plant sends one state a period (its stamp, the measurement's
+                # time, is a late measurement's earlier)
+                pending = (states, x, t, t_in)
+                states += 1
         if pending is None or (clock == "lockstep" and reports <= pending[0]):
             continue  # lock-step: the period's deck report first
         k, x, t, t_in = pending
         pending = None
-        # the newest deck report stamped at or before the state (the UGV's own may lag); its
-        # age, from the two stamps, leads the reference by the deck's motion since
+        # the newest deck report stamped at or before the period (the UGV's own may lag); its
+        # age, from the period's time and its stamp, leads the reference by the deck's motion
         known = [j for j in decks if j <= k]
         deck_step = max(known) if known else -1
         deck_t, deck = decks[deck_step] if known else (math.nan, np.full(4 if coop else 3,
                                                                              np.nan))
-        deck_age = t - deck_t if known and ages else None
+        now = t if round(t / ts) == k else k * ts  # the period's time (an undelayed stamp)
+        deck_age = max(now - deck_t, 0.0) if known and ages else None  # no -1e-18
         for j in [j for j in decks if j < deck_step]:
             del decks[j]
         c0 = time.perf_counter()
@@ -684,7 +742,9 @@ def replay(spec: RunSpec, plant: dict, controller: dict, ctl=None) -> dict:
     for k, j, i in np.asarray(plant.get("changes", np.zeros((0, 3), np.int32))):
         changes.setdefault(int(k), []).append((int(j), int(i)))
     coop = getattr(world, "cooperative", False)
+    line = _MeasurementLine(sc, ts)
     for k in range(ran):
+        y, _ = line(world.measurement(), k)
         if coop:  # the UGV's setpoint the run's plant held this period (its log)
             world.command_ugv(*(float(v) for v in plant["ugv_setpoint"][k]))
         if answered[k]:
@@ -695,7 +755,7 @@ def replay(spec: RunSpec, plant: dict, controller: dict, ctl=None) -> dict:
                 deck = world.deck(j)[0] if j >= 0 else np.full(3, np.nan)
             age = controller.get("deck_age", np.full(steps, np.nan))[k]
             kw = dict(deck_age=float(age)) if np.isfinite(age) else {}
-            commands[k] = ctl.step(world.measurement(), deck, k * ts, **kw)
+            commands[k] = ctl.step(y, deck, k * ts, **kw)
         if spec.clock == "lockstep":
             world.step(commands[k], commands[int(plant["previous"][k])], 0)
             continue

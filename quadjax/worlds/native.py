@@ -7,8 +7,9 @@ with NumPy in and out: the plant of a real-time loop (:mod:`quadjax.realtime`), 
 controller is another process and its command arrives part way through a period. Held for a
 whole period from its instant, the command gives ``simulate``'s plant to the bit.
 
-What it leaves to the loop around it: the measurement delay (``env.measurement_delay``): in a
-real-time loop the delay is the transport's and the computation's, measured, not simulated.
+What it leaves to the loop around it: the measurement delay (``env.measurement_delay``), which
+the real-time plant (:func:`quadjax.realtime.runner.plant_loop`) applies to what it sends; the
+transport's and the computation's delays come on top, measured, not simulated.
 
 Of a cooperative scenario (``scenario(name, cooperative=True)``) the world drives the UGV too: it
 holds the UGV's velocity setpoint (what a ``geometry_msgs/msg/Twist`` on ``/ugv/cmd_vel`` says:
