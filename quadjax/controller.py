@@ -406,7 +406,10 @@ class Controller:
         self._state = jnp.copy(self._initial)  # the step donates its memory
         self.stats = dict(latency_s=[], feedback_s=[], prepare_s=[], calls=0, misses=0, held=0,
                           compile_s=time.perf_counter() - t0)
-        self.last = None
+        # what a call checks, read once (a scenario's attribute costs microseconds per call)
+        self._n = int(scenario.plant_model.state_dim)
+        self._no_ages = np.full(2, -1.0, self.dtype)
+        self._out = self._last = None
         self.t = None
 
     def reset(self, x0=None, t0: float = 0.0) -> None:
@@ -422,18 +425,18 @@ class Controller:
                                  jnp.asarray(x0))
             self._state = self._init(ravel_pytree(arrays)[0])
         self.stats.update(latency_s=[], feedback_s=[], prepare_s=[], calls=0, misses=0, held=0)
-        self.last = None
+        self._out = self._last = None
         self._pending = None
         self.t = float(t0)
 
     def _measurement(self, x, what):
         a = np.asarray(x, dtype=self.dtype)
-        n = self.scenario.plant_model.state_dim
+        n = self._n
         if a.shape != (n,):
             raise ValueError(f"Controller.{what} has shape {a.shape}, not ({n},): the measured "
                              f"state [position (3), quaternion w-x-y-z (4), velocity (3), body rates "
                              f"(3)]")
-        return a if np.all(np.isfinite(a)) else None
+        return a if np.isfinite(a).all() else None
 
     def _inputs(self, x, deck, what):
         y = self._measurement(x, f"{what}: x")
@@ -445,16 +448,25 @@ class Controller:
         if not self.cooperative and d.shape != (3,):
             raise ValueError(f"Controller.{what}: deck has shape {d.shape}, not (3,): the "
                              f"platform centre's world position (m)")
-        return (None, d) if y is None or not np.all(np.isfinite(d)) else (y, d)
+        return (None, d) if y is None or not np.isfinite(d).all() else (y, d)
 
     def _unpack(self, packed):
-        out = np.asarray(packed)
-        u = out[0:4]
-        self.last = dict(u=u, u_nmpc=out[4:8], u_l1=out[8:12], result=int(out[12]),
-                         phase=PHASES[int(out[13])], p_ref=out[14:17], attitude=out[17:24])
-        if self.cooperative:
-            self.last["ugv_command"] = out[24:26]
-        return out[17:24] if self.output == "attitude" else u
+        out = self._out = np.asarray(packed)
+        self._last = None  # built when read (the call's latency does not pay for it)
+        return out[17:24] if self.output == "attitude" else out[0:4]
+
+    @property
+    def last(self) -> dict | None:
+        """The last step's parts as NumPy (see the class's attributes); ``None`` before the
+        first step."""
+        if self._last is None and self._out is not None:
+            out = self._out
+            self._last = dict(u=out[0:4], u_nmpc=out[4:8], u_l1=out[8:12], result=int(out[12]),
+                              phase=PHASES[int(out[13])], p_ref=out[14:17],
+                              attitude=out[17:24])
+            if self.cooperative:
+                self._last["ugv_command"] = out[24:26]
+        return self._last
 
     def _account(self, t_start, t):
         dt = time.perf_counter() - t_start
@@ -496,6 +508,8 @@ class Controller:
 
     def _ages(self, age, deck_age):
         """The period's ``[age, deck_age]`` (s) for the compiled programs (-1: none given)."""
+        if age is None and deck_age is None:
+            return self._no_ages
         if deck_age is not None and self.cooperative:
             raise ValueError("Controller: deck_age with a cooperative controller: the joint "
                              "NMPC reads the UGV's state as reported (no lead)")
@@ -542,8 +556,11 @@ class Controller:
         t_start = time.perf_counter()
         result, self._state = self._prepare(self._arrays, self._state, self._pending)
         self._pending = None
-        if self.last is not None:
-            self.last["result"] = int(result)
+        if self._out is not None:  # the preparation's solve is the step's result
+            self._out = self._out.copy()
+            self._out[12] = int(result)
+            if self._last is not None:
+                self._last["result"] = int(result)
         self.stats["prepare_s"].append(time.perf_counter() - t_start)
 
     def _held(self) -> np.ndarray:
