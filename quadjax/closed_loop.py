@@ -356,9 +356,6 @@ class StepOutput(eqx.Module):
     phase: jax.Array | None = None
 
 
-_substep_times = substep_times
-
-
 def _delay_line(sc: Scenario, config: SimConfig):
     """``(ring, lag, jitter)``: the measurement ring buffer's length (L1 samples, static) and
     the plant's delay and its jitter in L1 samples (traced, clamped to the buffer)."""
@@ -413,7 +410,7 @@ def l1_command(sc: Scenario, config: SimConfig, l1, y, u_mpc):
     state ``l1`` and the measurement ``y`` (:func:`quadjax.l1.l1_control`), added to the NMPC's
     ``u_mpc`` and saturated (:func:`saturate`). Returns ``(l1 state, u_l1, u_sat, u_rotor)``:
     ``u_sat`` within the controller's box, ``u_rotor`` within the plant's too (the world's)."""
-    dt_l1, _ = _substep_times(sc, config)
+    dt_l1, _ = substep_times(sc, config)
     l1s = l1_control(l1, y, sc.model, sc.l1, dt_l1)
     u_l1 = sc.l1.gain * l1s.u_l1
     u_sat, u_rotor = saturate(u_mpc + u_l1, sc.model, sc.plant)
@@ -473,7 +470,7 @@ def l1_substep(sc: Scenario, config: SimConfig, env: Environment, u_mpc, v: Vehi
     (:func:`quadjax.touchdown.mission_step`): where ``on``, the L1 is frozen and the command
     fades into ``idle``, ``(1 - frac) (u_mpc + u_l1) + frac idle``, saturated."""
     dtype = v.x.dtype
-    _, dt = _substep_times(sc, config)
+    _, dt = substep_times(sc, config)
     l1s, u_l1, u_sat, u_rotor = l1_command(sc, config, v.l1, v.y, u_mpc)
     u_l1, u_sat, u_rotor = mission_command(sc, v.l1, u_mpc, u_l1, u_sat, u_rotor, override)
 

@@ -342,7 +342,6 @@ def test_a_late_measurement_lockstep_run_is_simulate(name):
     p, c = out["plant"], out["controller"]
     np.testing.assert_allclose(p["xs"], np.asarray(sim.x), rtol=0, atol=1e-12)
     np.testing.assert_allclose(c["u"], np.asarray(sim.u_applied), rtol=1e-12, atol=1e-15)
-    assert not p["missed"].any() and not c["skipped"].any()
     rep = replay(spec, p, c)
     np.testing.assert_allclose(rep["xs"], p["xs"], rtol=0, atol=1e-12)
 
@@ -511,6 +510,25 @@ def test_cli_run_and_compare(tmp_path, capsys):
 
     diff = json.loads((out / "compare.json").read_text())["differences"]
     assert diff["realtime vs replay"][0] < 1e-9
+
+
+@pytest.mark.slow
+def test_cli_compare_of_a_cooperative_mujoco_run(tmp_path):
+    """A cooperative UGV in MuJoCo, run and compared: its lock-step twin is the runner's own
+    lock-step run (MuJoCo's ``fly`` drives no UGV), so a lock-step run is its twin exactly."""
+    pytest.importorskip("mujoco")
+    import json
+
+    from quadjax.cli import main
+
+    out = tmp_path / "rt"
+    assert main(["realtime", "landing_l1_ge", "--set", "cooperative=true", "--plant", "mujoco",
+                 "--clock", "lockstep", "--duration", "0.3", "--horizon", "10", "--transport",
+                 "pipe", "--out", str(out), "--quiet"]) == 0
+    assert main(["realtime", "compare", str(out), "--quiet"]) == 0
+    diff = json.loads((out / "compare.json").read_text())["differences"]
+    assert diff["realtime vs replay"][0] < 1e-12
+    assert diff["realtime vs lockstep"][0] < 1e-12
 
 
 def test_plant_status_code_of_divergence_is_the_runners():

@@ -272,7 +272,13 @@ def compare(args) -> int:
     plant, controller = _load_logs(out / "timing.npz")
     realtime = load_trajectories(out / "trajectories.npz")["realtime"]
     _say(args, "simulating the lock-step twin and replaying the measured delays")
-    if a["plant"] == "mujoco":
+    if a["plant"] == "mujoco" and sc.ugv0 is not None:
+        # a cooperative UGV in MuJoCo: the runner's two loops in lock-step, in this process
+        from ..realtime.runner import run as run_loop
+
+        twin = run_loop(spec, "local")
+        lockstep = trajectory(sc, spec.steps, twin["plant"], twin["controller"])
+    elif a["plant"] == "mujoco":
         from ..worlds import mujoco as mj
 
         lockstep = mj.fly(sc, config, timestep=a["timestep"])

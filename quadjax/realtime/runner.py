@@ -399,7 +399,6 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
             log["previous"][k] = now
             log["missed"][k] = True
             log["switch"][k] = n
-            before_step(k)
             for j in range(n):
                 t_j = tick + j * ts / n
                 while True:
@@ -419,6 +418,8 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
                         changes.append((k, j, i))
                     if time.perf_counter() >= t_j:
                         break
+                if j == 0:  # the UGV's setpoint its first physics step drives the period with
+                    before_step(k)
                 world.substep(u_now)
             world.finish()
         log["applied"][k] = now
@@ -453,6 +454,7 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
     decks: dict = {}  # the deck reports by their stamp's step: (stamp, position)
     reports = 0  # deck reports received (the plant sends one a period, before the state)
     states = 0  # states received
+    offset = None  # a period's index less its state's stamp (periods): the measurement delay
     pending = None  # the newest state not yet answered: (k, x, t, t_received)
     answered = 0
     coop = getattr(ctl, "cooperative", False)
@@ -467,9 +469,14 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
                 if pending is not None and 0 <= pending[0] < steps:
                     log["skipped"][pending[0]] = True  # superseded before it was computed
                 x, t = msg.state_from_odometry(data)
-                # its period: the plant sends one state a period (its stamp, the measurement's
-                # time, is a late measurement's earlier)
-                pending = (states, x, t, t_in)
+                # its period: the plant sends one state a period, stamped with the measurement's
+                # time (a late measurement's earlier than its period's); counted until a stamp
+                # past the start tells the delay, then from the stamp (a lost message does not
+                # shift the later periods)
+                s = round(t / ts)
+                if s > 0 and offset is None:
+                    offset = states - s
+                pending = (s + offset if s > 0 and offset is not None else states, x, t, t_in)
                 states += 1
         if pending is None or (clock == "lockstep" and reports <= pending[0]):
             continue  # lock-step: the period's deck report first
