@@ -346,6 +346,30 @@ def test_a_late_measurement_lockstep_run_is_simulate(name):
     np.testing.assert_allclose(rep["xs"], p["xs"], rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow
+def test_a_delay_aware_controller_assuming_wrong_predicts_over_the_stamps_age():
+    """A delay-aware controller that assumes 10 ms of a 20 ms delay, in the real-time plant: from
+    the first measurement stamped past the start it is told each state's age by its stamp and
+    predicts over it, so it flies the controller that assumed 20 ms (its first periods, of the
+    start's state, under its own assumption)."""
+    kw = dict(steps=60, horizon=20, clock="lockstep")
+    spec = RunSpec("delay_aware_l1_ge", overrides=dict(assumed_delay=0.01), **kw)
+    sc, config = spec.build()
+    out = run(spec, "local")
+    p, c = out["plant"], out["controller"]
+    np.testing.assert_allclose(c["age"][3:], 0.02, rtol=0, atol=1e-12)
+    assert np.isnan(c["age"][:3]).all()
+    wrong = qj.simulate(sc, config)
+    right = qj.simulate(qj.scenario("delay_aware_l1_ge", assumed_delay=0.02), config)
+    np.testing.assert_allclose(c["u"][:3], np.asarray(wrong.u_applied)[:3], rtol=1e-12,
+                               atol=1e-15)
+    to_right = np.abs(p["xs"] - np.asarray(right.x))[:, :3].max()
+    to_wrong = np.abs(p["xs"] - np.asarray(wrong.x))[:, :3].max()
+    assert to_wrong > 0 and to_right < 0.2 * to_wrong, (to_right, to_wrong)
+    rep = replay(spec, p, c)  # the replay tells the controller the same ages
+    np.testing.assert_allclose(rep["xs"], p["xs"], rtol=0, atol=1e-12)
+
+
 def test_a_jittered_measurement_delay_is_refused_in_one_line():
     from quadjax.realtime.runner import measurement_delay
 

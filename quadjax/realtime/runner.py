@@ -449,7 +449,7 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
                u_nmpc=np.full((steps, 4), np.nan), u_l1=np.full((steps, 4), np.nan),
                p_ref=np.full((steps, 3), np.nan), phase=np.zeros(steps, np.int32),
                result=np.zeros(steps, np.int32), deck_step=np.full(steps, -1, np.int32),
-               deck_age=nan.copy(), u=np.full((steps, 4), np.nan),
+               deck_age=nan.copy(), age=nan.copy(), u=np.full((steps, 4), np.nan),
                u_ugv=np.full((steps, 2), np.nan))
     decks: dict = {}  # the deck reports by their stamp's step: (stamp, position)
     reports = 0  # deck reports received (the plant sends one a period, before the state)
@@ -490,10 +490,15 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
                                                                              np.nan))
         now = t if round(t / ts) == k else k * ts  # the period's time (an undelayed stamp)
         deck_age = max(now - deck_t, 0.0) if known and ages else None  # no -1e-18
+        # a measurement stamped before its period (past the start's): its age, from the stamp,
+        # which a delay-aware controller predicts over instead of its assumption
+        age = max(now - t, 0.0) if 0 < round(t / ts) != k else None
         for j in [j for j in decks if j < deck_step]:
             del decks[j]
         c0 = time.perf_counter()
         kw = {} if deck_age is None else dict(deck_age=deck_age)
+        if age is not None:
+            kw["age"] = age
         u = ctl.feedback(x, deck, t, **kw) if ctl.split else ctl.step(x, deck, t, **kw)
         c1 = time.perf_counter()
         if coop:  # the UGV's command first: a lock-step plant waits for both
@@ -512,6 +517,7 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
             if coop:
                 log["u_ugv"][k] = w
             log["deck_age"][k] = math.nan if deck_age is None else deck_age
+            log["age"][k] = math.nan if age is None else age
             last = ctl.last or {}
             log["u_nmpc"][k] = last.get("u_nmpc", u)
             log["u_l1"][k] = last.get("u_l1", np.zeros(4))
@@ -760,8 +766,11 @@ def replay(spec: RunSpec, plant: dict, controller: dict, ctl=None) -> dict:
                 deck = world.ugv_report(j) if j >= 0 else np.full(4, np.nan)
             else:
                 deck = world.deck(j)[0] if j >= 0 else np.full(3, np.nan)
-            age = controller.get("deck_age", np.full(steps, np.nan))[k]
-            kw = dict(deck_age=float(age)) if np.isfinite(age) else {}
+            kw = {}
+            for name in ("deck_age", "age"):  # what the run's controller was told
+                a = controller.get(name, np.full(steps, np.nan))[k]
+                if np.isfinite(a):
+                    kw[name] = float(a)
             commands[k] = ctl.step(y, deck, k * ts, **kw)
         if spec.clock == "lockstep":
             world.step(commands[k], commands[int(plant["previous"][k])], 0)
