@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..worlds.ugv import UGVDriving
 from . import messages as msg
 from .transport import bus, connect
 
@@ -167,7 +168,7 @@ def _sleep_until(t: float) -> None:
         pass
 
 
-class _MujocoPlant:
+class _MujocoPlant(UGVDriving):
     """A :class:`quadjax.worlds.mujoco.MujocoWorld` with the run's record, as the plant loop
     reads a world; ``paced``: stepped one physics step at a time as the clock goes (a MuJoCo step
     and its Python bridge cost about 0.15 ms, a whole period after the command up to 5 ms). Of a
@@ -188,13 +189,12 @@ class _MujocoPlant:
         self._record = Record(self.world, steps)
         self.thrust = []
         self.cooperative = sc.ugv0 is not None
-        self._ugv = None
         if self.cooperative:
             from ..worlds.native import DrivenUGV
 
-            self._ugv = DrivenUGV(sc)
-            self.world.compile_follow(self._ugv.drive(0))  # before the clock starts
-            self._ugv.reset()
+            self._driven = DrivenUGV(sc)
+            self.world.compile_follow(self._driven.drive(0))  # before the clock starts
+            self._driven.reset()
         self._k, self._sub = 0, 0  # the period, its physics steps done
 
     def measurement(self):
@@ -202,33 +202,15 @@ class _MujocoPlant:
 
     def deck(self, k):
         if self.cooperative:  # the UGV's own report, with its sensor noise
-            return self._ugv.deck(k)
+            return self._driven.deck(k)
         r = self._record
         return r.deck_reported[k], float(r.psi[k]), r.v[k], float(r.r[k])
-
-    def command_ugv(self, speed, yaw_rate):
-        self._ugv.command(speed, yaw_rate)
-
-    @property
-    def setpoint(self):
-        return self._ugv.setpoint
-
-    @property
-    def ugv(self):
-        return self._ugv.ugv
-
-    @property
-    def ugv_commands(self):
-        return self._ugv.ugv_commands
-
-    def ugv_report(self, k):
-        return self._ugv.report(k)
 
     def _drive(self):
         """The period's start: a cooperative UGV stepped under its setpoint, the deck set on
         the period's chord."""
         if self.cooperative:
-            self._record.moved(self._k + 1, self.world.follow(self._ugv.drive(self._k)))
+            self._record.moved(self._k + 1, self.world.follow(self._driven.drive(self._k)))
         self._k += 1
 
     def step(self, u, previous=None, switch=0):

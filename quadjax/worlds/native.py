@@ -24,6 +24,7 @@ UGV's state with the UGV's sensor noise (:func:`quadjax.environment.measured_ugv
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import equinox as eqx
 import jax
@@ -36,6 +37,7 @@ from ..cooperative import deck_segment, ugv_plant_init, ugv_plant_step
 from ..environment import measured_state, measured_ugv, ugv_position
 from ..plant import STATUS, status_codes
 from ..touchdown import deck_frame
+from .ugv import UGVDriving
 
 __all__ = ["PlantWorld", "DrivenUGV", "ugv_period", "report_deck"]
 
@@ -106,9 +108,16 @@ def report_deck(sc: Scenario, g, w_prev=None):
 
 
 class DrivenUGV:
-    """A cooperative UGV driven by velocity setpoints period by period, for a world that is not
-    quadjax's plant (:class:`quadjax.worlds.mujoco.MujocoWorld`, which moves its deck along the
-    period's chord): the same servo and plant as :class:`PlantWorld`'s (:func:`ugv_period`).
+    """A cooperative UGV driven by velocity setpoints period by period: the servo and plant of
+    :func:`ugv_period`, the record of its states, commands and reports. :class:`PlantWorld`
+    drives its UGV with one, and so does the MuJoCo world (which moves its deck along the
+    period's chord, :meth:`quadjax.worlds.mujoco.MujocoWorld.follow`).
+
+    Args:
+      scenario: a cooperative scenario.
+      period: the compiled period ``(gp, setpoint, k) -> (gp, w, world, report)`` (default:
+        :func:`ugv_period` with the scenario's numbers as its constants; ``world`` is what
+        :meth:`drive` returns: :class:`PlantWorld`'s own program gives it as a flat vector).
 
     Attributes:
       ugv: the UGV plant's states so far ((5,) each: ``[X, Y, psi, s, a]``).
@@ -116,14 +125,14 @@ class DrivenUGV:
       setpoint: the velocity setpoint in force ``[speed, yaw rate]``.
     """
 
-    def __init__(self, scenario: Scenario):
+    def __init__(self, scenario: Scenario, period=None):
         if scenario.ugv0 is None:
             raise ValueError("DrivenUGV: the scenario has no cooperative UGV "
                              "(scenario(name, cooperative=True))")
         self.scenario = scenario
         # the scenario's numbers are the program's constants: a call passes three small arrays
         # (a real-time plant calls it every period; a scenario's flatten costs 0.3 ms)
-        self._period = jax.jit(lambda gp, sp, k: ugv_period(scenario, gp, sp, k))
+        self._period = period or jax.jit(lambda gp, sp, k: ugv_period(scenario, gp, sp, k))
         self._report0 = np.asarray(measured_ugv(jnp.asarray(scenario.ugv0), 0, scenario.env))
         self.reset()
         self._period(self._gp, self.setpoint, np.int32(0))  # compiled now
@@ -140,12 +149,12 @@ class DrivenUGV:
     def command(self, speed: float, yaw_rate: float) -> None:
         """The velocity setpoint from the next period on (a ``Twist``'s ``linear.x``,
         ``angular.z``)."""
-        self.setpoint = np.array([float(speed), float(yaw_rate)], self.setpoint.dtype)
+        self.setpoint = np.array([speed, yaw_rate], self.setpoint.dtype)
 
     def drive(self, k: int):
         """Period ``k``: the UGV stepped under the setpoint in force; returns the period's world
         (:class:`quadjax.Environment` whose deck moves along the period's chord,
-        :func:`quadjax.cooperative.deck_segment`)."""
+        :func:`quadjax.cooperative.deck_segment`; as ``period`` gives it)."""
         self._gp, w, env, report = self._period(self._gp, self.setpoint, np.int32(k))
         self.ugv.append(np.asarray(self._gp))
         self.ugv_commands.append(np.asarray(w))
@@ -169,7 +178,7 @@ def _deck(sc: Scenario, t):
     return ugv_position(t, sc.env), psi, v, r
 
 
-class PlantWorld:
+class PlantWorld(UGVDriving):
     """The scenario's world in quadjax's plant, stepped one control period at a time.
 
     Args:
@@ -254,8 +263,8 @@ class PlantWorld:
          self._unravel_state, self._ugv) = programs
         self._flat_arrays = ravel_pytree(arrays)[0]
         self._flat_env0 = ravel_pytree(env_arrays)[0]
-        if self.cooperative:  # the UGV's report at the start, the same every reset
-            self._report0 = np.asarray(measured_ugv(jnp.asarray(scenario.ugv0), 0, scenario.env))
+        if self.cooperative:  # its programs compiled now, not in the first period
+            self._driven = DrivenUGV(scenario, partial(self._ugv, arrays))
         self._decks = None
         self.reset()
         # compiled now, not in the first period
@@ -265,8 +274,6 @@ class PlantWorld:
         fs = self._one(self._flat_arrays, self._flat_env0, fs, self._rotors, np.int32(0),
                        np.int32(0))
         self._finish(self._flat_env0, fs, np.int32(0))
-        if self.cooperative:
-            self._ugv(arrays, self._gp, self._setpoint, np.int32(0))
         self.deck(0)
 
     def reset(self) -> None:
@@ -279,14 +286,8 @@ class PlantWorld:
         self.xs = [np.asarray(self._x)]
         self.status = [int(status)]
         self.thrust = []
-        if self.cooperative:
-            g0 = jnp.asarray(self.scenario.ugv0)
-            self._gp = ugv_plant_init(g0)
-            # the setpoint before the first command: the UGV cruising at its start's speed
-            self._setpoint = np.array([float(g0[3]), 0.0], np.dtype(g0.dtype))
-            self.ugv = [np.asarray(self._gp)]
-            self.ugv_commands = []
-            self._reports = [self._report0]
+        if self.cooperative:  # cruising at its start's speed until the first command
+            self._driven.reset()
         self._flat_env = self._flat_env0
 
     def state(self) -> np.ndarray:
@@ -297,34 +298,11 @@ class PlantWorld:
         """What the vehicle's sensors report now (13,): the state with the scenario's noise."""
         return self._y
 
-    def command_ugv(self, speed: float, yaw_rate: float) -> None:
-        """A cooperative UGV's velocity setpoint (a ``Twist`` on ``/ugv/cmd_vel``: ``linear.x``
-        m/s and ``angular.z`` rad/s), held from the next period on until the next one."""
-        if not self.cooperative:
-            raise ValueError("PlantWorld.command_ugv: the scenario has no cooperative UGV "
-                             "(scenario(name, cooperative=True))")
-        self._setpoint = np.array([speed, yaw_rate], np.dtype(self._x.dtype))
-
     def _drive(self) -> None:
         """The period's UGV (cooperative): its step under the setpoint in force, the period's
-        world (the deck's chord) and the report of the next step."""
-        if not self.cooperative:
-            return
-        self._gp, w, self._flat_env, report = self._ugv(
-            self._arrays, self._gp, self._setpoint, np.int32(self.k))
-        self.ugv.append(np.asarray(self._gp))
-        self.ugv_commands.append(np.asarray(w))
-        self._reports.append(np.asarray(report))
-
-    def ugv_report(self, k: int) -> np.ndarray:
-        """A cooperative UGV's report of step ``k`` (4,) ``[X, Y, psi, s]``: its state then with
-        its sensor noise (what its ``/ugv/odom`` carries)."""
-        return self._reports[k]
-
-    @property
-    def setpoint(self) -> np.ndarray:
-        """A cooperative UGV's velocity setpoint in force ``[speed, yaw rate]``."""
-        return self._setpoint
+        world (the deck's chord, a flat vector) and the report of the next step."""
+        if self.cooperative:
+            self._flat_env = self._driven.drive(self.k)
 
     def reserve(self, periods: int) -> None:
         """Compute the deck at the control instants ``0 ... periods`` now, in one call (a
@@ -341,8 +319,7 @@ class PlantWorld:
         cooperative UGV: its report of step ``k`` (``k`` at most the periods run), the state
         ``[X, Y, psi, s]`` with its sensor noise, its yaw rate the command in force then."""
         if self.cooperative:
-            return report_deck(self.scenario, self._reports[k],
-                               self.ugv_commands[k - 1] if k > 0 else None)
+            return self._driven.deck(k)
         if self._decks is not None and k < len(self._decks[0]):
             p, psi, v, r = (a[k] for a in self._decks)
             return p, float(psi), v, float(r)
