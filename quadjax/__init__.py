@@ -24,6 +24,7 @@ from .environment import (
 from .fleets import (
     FleetController,
     FleetScenario,
+    VehicleController,
     fleet,
     fleet_metrics,
     simulate_fleet,
@@ -74,6 +75,7 @@ __all__ = [
     "Controller",
     "FleetController",
     "FleetScenario",
+    "VehicleController",
     "fleet",
     "fleet_metrics",
     "simulate_fleet",

@@ -94,6 +94,9 @@ __all__ = [
     "fleet_controller_init",
     "fleet_control_period",
     "FleetController",
+    "VehicleController",
+    "vehicle_publish",
+    "vehicle_control_period",
 ]
 
 _GT0 = lambda a: a > 0  # noqa: E731
@@ -903,6 +906,57 @@ def fleet_control_period(fl: FleetScenario, config: SimConfig, cs: ControllerSta
 _fleet_controller_init = eqx.filter_jit(fleet_controller_init)
 
 
+def _lane(tree, i: int):
+    """Vehicle ``i``'s lane of a tree batched on the vehicle axis."""
+    return jax.tree.map(lambda a: a[i], tree)
+
+
+def _resting(fl: FleetScenario, cs: ControllerState):
+    """Whether the vehicle of the memory ``cs`` (one lane) rests on its pad (a contact fleet's
+    mission in phase ``down``)."""
+    from .touchdown import PHASES
+
+    if not fl.contact:
+        return jnp.zeros((), bool)
+    return cs.mission.phase == PHASES.index("down")
+
+
+def vehicle_publish(fl: FleetScenario, config: SimConfig, i: int, cs: ControllerState, y):
+    """What vehicle ``i`` publishes to its neighbours at its period, from its own memory ``cs``
+    (one lane) and measurement ``y`` (13,): ``(plan (N + 1, 3), resting)``, the positions its
+    neighbours keep away from (its NMPC's shifted plan while it flies; resting on its pad,
+    where the deck carries it; NaN, which its neighbours ignore, when its measurement or plan
+    is not finite) from the period's time on, and whether it rests on its pad (then every
+    neighbour keeps away from it, whatever the order). The row of :func:`neighbour_plans` that
+    :func:`fleet_control_period` computes for it."""
+    resting = _resting(fl, cs)
+    flying = ~resting & jnp.all(jnp.isfinite(y))
+    plans, valid = neighbour_plans(y[None], flying[None], resting[None], cs.nmpc.plan[None],
+                                   fl.vehicles.ts[i][None], config.horizon)
+    return jnp.where(valid[0], plans[0], jnp.nan), resting
+
+
+def vehicle_control_period(fl: FleetScenario, config: SimConfig, i: int, cs: ControllerState,
+                           y, deck, plans, resting):
+    """Vehicle ``i``'s control period alone (the distributed MPC distributed: each vehicle's
+    controller in its own process) from its memory ``cs`` (one lane), its measurement ``y``
+    (13,), the deck's report ``deck`` (3,) and what every vehicle published
+    (:func:`vehicle_publish`): ``plans`` (n, N + 1, 3) (NaN: none usable; row ``i`` is not
+    read) and ``resting`` (n,). Fed its neighbours' publications of the same period it is
+    :func:`fleet_control_period`'s lane ``i`` (the tests); returns the same tuple, of one
+    vehicle."""
+    vs = fl.vehicles
+    t = cs.k * vs.ts[i]
+    scs = vs
+    if fl.size > 1:
+        valid = jnp.all(jnp.isfinite(plans), axis=(1, 2))
+        plans = jnp.where(valid[:, None, None], plans, _FAR)
+        scs = with_fleet_constraints(fl, plans, yield_to(fl, valid, ~resting))
+    pad = deck + _pads3(fl)[i]
+    return control_period(_lane(scs, i), config, cs, y, pad, vehicle_targets(fl, t)[i],
+                          vehicle_turns(fl, t)[i])
+
+
 class FleetController:
     """A fleet's controllers as one object stepped once per control period, for a world that is
     not quadjax's plant (MuJoCo: :func:`quadjax.worlds.mujoco.fly_fleet`; a robot's loop): every
@@ -986,3 +1040,108 @@ class FleetController:
         phase = packed[3 * n4 + 3 * self.n:].astype(np.int32)
         self.last = dict(u=u, u_nmpc=u_mpc, u_l1=u_l1, p_ref=p_ref, phase=phase)
         return u
+
+
+class VehicleController:
+    """One vehicle's controller of a fleet, alone: the distributed MPC with each vehicle's
+    controller in its own process (``quadjax realtime --fleet``), exchanging what each publishes
+    (its plan on ``/cf{i}/plan``). Each period: :meth:`publish` from the vehicle's measurement
+    (what its neighbours keep away from), then :meth:`step` with every vehicle's publication of
+    the period (:func:`vehicle_control_period`). Fed its neighbours' publications of the same
+    period, ``n`` of them are :class:`FleetController` (to round-off: one lane of a ``vmap``
+    against the lane alone).
+
+    Args:
+      fl: the fleet (every process builds the same one: the pads, the order, the schedule).
+      i: the vehicle (0 ... n - 1).
+      config: as :class:`FleetController`'s.
+
+    Attributes:
+      last, stats: as :class:`FleetController`'s, of the one vehicle (``u`` (4,), ...).
+    """
+
+    def __init__(self, fl: FleetScenario, i: int, config: SimConfig = SimConfig()):
+        from jax.flatten_util import ravel_pytree
+
+        cfg = self.config = _resolve(fl, config, "VehicleController", False)
+        if cfg.l1_substeps != 1:
+            fail("VehicleController", "l1_substeps", cfg.l1_substeps,
+                 "1 (the object runs the L1 once per control period)")
+        if not (isinstance(i, int | np.integer) and 0 <= int(i) < fl.size):
+            fail("VehicleController", "i", i, f"a vehicle of the fleet, 0 ... {fl.size - 1}")
+        i = int(i)
+        self.fleet, self.i, self.n = fl, i, fl.size
+        self.horizon = N = cfg.horizon
+        self.ts = float(np.asarray(fl.vehicles.ts)[i])
+        self.dtype = dtype = fl.vehicles.x0.dtype
+        t0 = time.perf_counter()
+        arrays, static = eqx.partition(fl, eqx.is_array)
+        flat_arrays, unravel_arrays = ravel_pytree(arrays)
+        state0 = _lane(_fleet_controller_init(fl, cfg), i)
+        flat_state, unravel_state = ravel_pytree(state0)
+
+        def publish(fa, fs, y):
+            plan, resting = vehicle_publish(eqx.combine(unravel_arrays(fa), static), cfg, i,
+                                            unravel_state(fs), y)
+            return jnp.concatenate([plan.ravel(), resting.astype(plan.dtype)[None]])
+
+        def step(fa, fs, y, deck, plans, resting):
+            u, u_mpc, u_l1, result, phase, p_ref, nxt = vehicle_control_period(
+                eqx.combine(unravel_arrays(fa), static), cfg, i, unravel_state(fs), y, deck,
+                plans, resting)
+            packed = jnp.concatenate([u, u_mpc, u_l1, p_ref, phase.astype(u.dtype)[None],
+                                      result.astype(u.dtype)[None]])
+            return packed, ravel_pytree(nxt)[0]
+
+        y0, d0 = jnp.asarray(fl.vehicles.x0[i]), jnp.zeros(3, dtype)
+        plans0 = jnp.zeros((self.n, N + 1, 3), dtype)
+        self._publish = jax.jit(publish).lower(flat_arrays, flat_state, y0).compile()
+        self._step = (jax.jit(step, donate_argnums=1)
+                      .lower(flat_arrays, flat_state, y0, d0, plans0,
+                             jnp.zeros(self.n, bool)).compile())
+        self._arrays, self._initial = flat_arrays, flat_state
+        self._unravel_state = unravel_state
+        self.reset()
+        self.stats = dict(latency_s=[], calls=0, compile_s=time.perf_counter() - t0)
+
+    def reset(self) -> None:
+        """Start a new run: the vehicle's memory from its converged solve at the start."""
+        self._state = jnp.copy(self._initial)
+        self.last = None
+
+    @property
+    def state(self) -> ControllerState:
+        """The vehicle's controller memory (one lane)."""
+        return self._unravel_state(self._state)
+
+    def _measurement(self, x):
+        x = np.asarray(x, float)
+        if x.shape != (13,):
+            fail("VehicleController", "x", f"shape {x.shape}", "shape (13,)")
+        return x.astype(self.dtype)
+
+    def publish(self, x) -> tuple[np.ndarray, bool]:
+        """``(plan (N + 1, 3), resting)``: what this vehicle publishes for the period of its
+        measurement ``x`` (13,) (:func:`vehicle_publish`), before its :meth:`step`."""
+        out = np.asarray(self._publish(self._arrays, self._state, self._measurement(x)))
+        return out[:-1].reshape(self.horizon + 1, 3), bool(out[-1])
+
+    def step(self, x, deck, plans, resting) -> np.ndarray:
+        """The rotor thrusts (4,) (N, after saturation) for the measurement ``x`` (13,), the
+        deck's reported position ``deck`` (3,) and every vehicle's publication of the period:
+        ``plans`` (n, N + 1, 3), ``resting`` (n,) (row ``i``, this vehicle's own, not read)."""
+        x = self._measurement(x)
+        plans = np.asarray(plans, self.dtype)
+        if plans.shape != (self.n, self.horizon + 1, 3):
+            fail("VehicleController.step", "plans", f"shape {plans.shape}",
+                 f"shape ({self.n}, {self.horizon + 1}, 3)")
+        t0 = time.perf_counter()
+        packed, self._state = self._step(self._arrays, self._state, x,
+                                         np.asarray(deck, self.dtype), plans,
+                                         np.asarray(resting, bool).reshape(self.n))
+        packed = np.asarray(packed)
+        self.stats["latency_s"].append(time.perf_counter() - t0)
+        self.stats["calls"] += 1
+        self.last = dict(u=packed[0:4], u_nmpc=packed[4:8], u_l1=packed[8:12],
+                         p_ref=packed[12:15], phase=int(packed[15]), result=int(packed[16]))
+        return packed[0:4]

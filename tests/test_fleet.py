@@ -553,3 +553,42 @@ def test_the_fleet_controller_gives_the_fleets_commands(crossing):
     np.testing.assert_allclose(ctl.last["p_ref"], np.asarray(tr.p_ref)[:, 59], atol=1e-12)
     with pytest.raises(ValueError, match=r"shape \(2, 13\)"):
         ctl.step(y[0, 0], deck[0])
+
+
+@pytest.mark.slow
+def test_vehicle_controllers_exchanging_plans_give_the_fleets_commands(crossing):
+    """The distributed MPC distributed: one ``VehicleController`` per vehicle, each publishing
+    its plan and then solving with its neighbour's publication of the period, gives the crossing
+    pair's commands (to round-off: a lane alone against the lane of a ``vmap``). The exchange is
+    what keeps them apart: the yielding vehicle deaf to its neighbour's plan (NaN: nothing
+    usable) departs from the run once the separation binds, the leader does not."""
+    fl, tr = crossing["priority"]
+    vcs = [qj.VehicleController(fl, i, SHORT) for i in range(fl.size)]
+    deck = np.asarray(jax.vmap(qj.environment.ugv_position, in_axes=(0, None))(
+        jnp.asarray(tr.t[0]), jax.tree.map(lambda a: a[0], fl.vehicles.env)))
+    y = np.asarray(tr.x_measured)
+    steps = y.shape[1]
+
+    def run(deaf):
+        for v in vcs:
+            v.reset()
+        u = np.zeros((fl.size, steps, 4))
+        for k in range(steps):
+            pubs = [v.publish(y[i, k]) for i, v in enumerate(vcs)]
+            plans = np.stack([p for p, _ in pubs])
+            resting = np.array([r for _, r in pubs])
+            if deaf:
+                plans[:] = np.nan
+            for i, v in enumerate(vcs):
+                u[i, k] = v.step(y[i, k], deck[k], plans, resting)
+        return u
+
+    u_run = np.asarray(tr.u_applied)
+    np.testing.assert_allclose(run(False), u_run, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(vcs[1].last["p_ref"], np.asarray(tr.p_ref)[1, steps - 1], atol=1e-12)
+    gap = np.abs(run(True) - u_run).max(axis=(1, 2))
+    assert gap[0] < 1e-12 and gap[1] > 1e-2, gap
+    with pytest.raises(ValueError, match=r"plans.*shape \(2, 41, 3\)"):
+        vcs[0].step(y[0, 0], deck[0], np.zeros((1, 41, 3)), [False, False])
+    with pytest.raises(ValueError, match="a vehicle of the fleet, 0 ... 1"):
+        qj.VehicleController(fl, 2, SHORT)
