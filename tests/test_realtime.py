@@ -137,10 +137,41 @@ def test_command_deck_and_twist_bytes_are_ros2s(typestore):
     np.testing.assert_array_equal(m.decode_twist(raw)["linear"], [1, 2, 3])
 
 
+def _plan(n=41, seed=3):
+    return np.random.default_rng(seed).normal(size=(n, 3))
+
+
+@pytest.mark.parametrize("resting", [False, True])
+def test_plan_bytes_are_ros2s(typestore, resting):
+    """A fleet's plan on ``/cf{i}/plan``: rosbags reads the Path, its poses stamped on the
+    period grid, and writes the same bytes; what rosbags wrote decodes here."""
+    plan = _plan()
+    b = m.encode_plan(1.23, plan, 0.01, resting)
+    msg = typestore.deserialize_cdr(b, m.PATH)
+    assert typestore.serialize_cdr(msg, m.PATH) == b
+    assert msg.header.frame_id == "odom" and len(msg.poses) == 41
+    last = msg.poses[-1]
+    assert (last.header.stamp.sec, last.header.stamp.nanosec) == (1, 630_000_000)
+    assert last.pose.position.z == plan[-1, 2] and last.pose.orientation.w == 1.0
+    assert last.header.frame_id == (m.RESTING_FRAME if resting else "odom")
+    d = m.decode_plan(b)
+    np.testing.assert_array_equal(d["plan"], plan)
+    np.testing.assert_allclose(d["stamps"], 1.23 + 0.01 * np.arange(41), atol=1e-9)
+    assert d["resting"] is resting and d["t"] == pytest.approx(1.23)
+    Path, Header = typestore.types[m.PATH], typestore.types["std_msgs/msg/Header"]
+    Time = typestore.types["builtin_interfaces/msg/Time"]
+    empty = typestore.serialize_cdr(Path(Header(Time(2, 0), "odom"), []), m.PATH)
+    assert empty == m.encode_plan(2.0, np.full((41, 3), np.nan), 0.01)  # no usable plan
+    assert m.decode_plan(empty)["plan"].shape == (0, 3)
+    with pytest.raises(ValueError, match=r"shape \(N \+ 1, 3\)"):
+        m.encode_plan(0.0, np.zeros(3), 0.01)
+
+
 def test_cyclone_dds_serializes_the_messages_to_the_same_bytes():
     pytest.importorskip("cyclonedds")
     types = tr._dds_types()
     for ros, b in ((m.ODOMETRY, m.odometry_from_state(_state(), 4.56)),
+                   (m.PATH, m.encode_plan(4.56, _plan(5), 0.01, True)),
                    (m.JOINT_STATE, m.encode_command(4.56, [0.1, 0.2, 0.3, 0.4])),
                    (m.TWIST, m.encode_twist([1, 2, 3], [4, 5, 6]))):
         assert types[ros].deserialize(b).serialize() == b

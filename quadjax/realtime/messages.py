@@ -20,6 +20,14 @@ ours):
   ``rotor1`` ... ``rotor4`` (the order of :func:`quadjax.dynamics.torque_map`) with their
   thrusts (N) in ``effort``, ``header.stamp`` the stamp of the measurement the command answers.
 - ``geometry_msgs/msg/Twist`` (the UGV's velocity command on ``/ugv/cmd_vel``).
+- ``nav_msgs/msg/Path`` (a fleet's vehicle's plan on ``/cf{i}/plan``, what its neighbours keep
+  away from: :func:`quadjax.fleets.vehicle_publish`): ``header`` the period's stamp in frame
+  ``"odom"``, one ``geometry_msgs/msg/PoseStamped`` a node ``j = 0 ... N``, stamped
+  ``t + j ts``, its position the node's, its orientation the identity (the plan of positions
+  only). The poses' own ``frame_id`` is ``"odom"`` as well, except a vehicle resting on its pad
+  (its neighbours keep away from it whatever their order): ``"odom/resting"``
+  (:data:`RESTING_FRAME`; a display of the path reads the path's frame only). A vehicle with no
+  usable plan (its measurement or its plan not finite) publishes a path of no poses.
 
 Stamps are the simulated time of the plant (``use_sim_time``): ``stamp = k ts`` at control step
 ``k``, so a command is matched to its measurement exactly.
@@ -35,13 +43,17 @@ import numpy as np
 __all__ = [
     "ODOMETRY", "JOINT_STATE", "TWIST", "TYPES", "dds_type_name", "encode_odometry",
     "decode_odometry", "encode_command", "decode_command", "encode_twist", "decode_twist",
-    "odometry_from_state", "state_from_odometry", "ROTORS",
+    "odometry_from_state", "state_from_odometry", "ROTORS", "PATH", "RESTING_FRAME",
+    "encode_plan", "decode_plan",
 ]
 
 ODOMETRY = "nav_msgs/msg/Odometry"
 JOINT_STATE = "sensor_msgs/msg/JointState"
 TWIST = "geometry_msgs/msg/Twist"
-TYPES = (ODOMETRY, JOINT_STATE, TWIST)
+PATH = "nav_msgs/msg/Path"
+TYPES = (ODOMETRY, JOINT_STATE, TWIST, PATH)
+#: the poses' frame of a plan whose vehicle rests on its pad (positions in ``"odom"`` still)
+RESTING_FRAME = "odom/resting"
 #: the command's joint names, the rotors in quadjax's order
 ROTORS = ("rotor1", "rotor2", "rotor3", "rotor4")
 _HEADER = b"\x00\x01\x00\x00"  # CDR_LE, no options
@@ -212,6 +224,40 @@ def decode_twist(data: bytes) -> dict:
     """``linear`` and ``angular`` (3,) of a ``geometry_msgs/msg/Twist``."""
     v = np.array(_Reader(data).f64s(6))
     return dict(linear=v[:3], angular=v[3:])
+
+
+def encode_plan(t: float, plan, ts: float, resting: bool = False) -> bytes:
+    """``nav_msgs/msg/Path``: a fleet's vehicle's plan ``plan`` (N + 1, 3) (world positions, m;
+    node ``j`` at ``t + j ts``) published at its period's time ``t``; ``resting``: the vehicle
+    rests on its pad. A plan with a non-finite entry is no plan: a path of no poses."""
+    plan = np.asarray(plan, float)
+    if plan.ndim != 2 or plan.shape[1] != 3:
+        raise ValueError(f"a plan has shape (N + 1, 3), not {plan.shape}")
+    if not np.all(np.isfinite(plan)):
+        plan = plan[:0]
+    frame = RESTING_FRAME if resting else "odom"
+    k0 = round(t / ts)  # the nodes' stamps on the period grid, exactly
+    w = _Writer()
+    w.stamp(t, "odom")
+    w.u32(len(plan))
+    for j, p in enumerate(plan):
+        w.stamp((k0 + j) * ts, frame)
+        w.f64s([*map(float, p), 0.0, 0.0, 0.0, 1.0])
+    return w.bytes()
+
+
+def decode_plan(data: bytes) -> dict:
+    """``t`` (the period's stamp), ``plan`` (m, 3) (m = 0: no usable plan), ``stamps`` (m,)
+    and ``resting`` of a plan (:func:`encode_plan`)."""
+    r = _Reader(data)
+    t, _ = r.stamp()
+    n = r.u32()
+    plan, stamps, frames = np.zeros((n, 3)), np.zeros(n), set()
+    for j in range(n):
+        stamps[j], frame = r.stamp()
+        frames.add(frame)
+        plan[j] = r.f64s(7)[:3]
+    return dict(t=t, plan=plan, stamps=stamps, resting=RESTING_FRAME in frames)
 
 
 def _rotation(q_wxyz):

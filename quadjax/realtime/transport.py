@@ -19,7 +19,7 @@ import queue
 import time
 from dataclasses import dataclass
 
-from .messages import JOINT_STATE, ODOMETRY, TWIST, dds_type_name
+from .messages import JOINT_STATE, ODOMETRY, PATH, TWIST, dds_type_name
 
 __all__ = ["TOPICS", "PLANT_TOPICS", "CONTROLLER_TOPICS", "DOMAIN_MAX", "bus", "connect",
            "require_cyclonedds", "check_domain"]
@@ -147,7 +147,9 @@ def _dds_types():
     JointState = struct(JOINT_STATE, dict(header=Header, name=sequence[str],
                                           position=sequence[float64],
                                           velocity=sequence[float64], effort=sequence[float64]))
-    return {ODOMETRY: Odometry, JOINT_STATE: JointState, TWIST: Twist}
+    PoseStamped = struct("geometry_msgs/msg/PoseStamped", dict(header=Header, pose=Pose))
+    Path = struct(PATH, dict(header=Header, poses=sequence[PoseStamped]))
+    return {ODOMETRY: Odometry, JOINT_STATE: JointState, TWIST: Twist, PATH: Path}
 
 
 class _DdsEnd:
