@@ -95,6 +95,7 @@ __all__ = [
     "fleet_control_period",
     "FleetController",
     "VehicleController",
+    "fleet_config",
     "vehicle_publish",
     "vehicle_control_period",
 ]
@@ -776,6 +777,12 @@ def _resolve(fl: FleetScenario, config: SimConfig, where: str, batched: bool) ->
     if ts is not None and np.any(np.ptp(ts, axis=-1) != 0):
         fail(where, "ts", ts.tolist(), "one sample time for the whole fleet")
     return fit_contact(fit_delay(config, vs), vs)
+
+
+def fleet_config(fl: FleetScenario, config: SimConfig, where: str = "fleet_config") -> SimConfig:
+    """The ``config`` a fleet's loop runs with (resolved for the vehicles' model and dtype, its
+    delay line and contact step fitted), as :func:`simulate_fleet` resolves it."""
+    return _resolve(fl, config, where, False)
 
 
 def simulate_fleet(fl: FleetScenario, config: SimConfig = SimConfig(), progress=None):

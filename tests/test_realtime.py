@@ -163,6 +163,13 @@ def test_plan_bytes_are_ros2s(typestore, resting):
     empty = typestore.serialize_cdr(Path(Header(Time(2, 0), "odom"), []), m.PATH)
     assert empty == m.encode_plan(2.0, np.full((41, 3), np.nan), 0.01)  # no usable plan
     assert m.decode_plan(empty)["plan"].shape == (0, 3)
+    # poses of different frames (another publisher's): read pose by pose
+    PoseStamped, Pose = typestore.types["geometry_msgs/msg/PoseStamped"], msg.poses[0].pose
+    mixed = typestore.serialize_cdr(Path(Header(Time(2, 0), "odom"), [
+        PoseStamped(Header(Time(2, 0), "odom"), Pose),
+        PoseStamped(Header(Time(2, 10_000_000), m.RESTING_FRAME), Pose)]), m.PATH)
+    d = m.decode_plan(mixed)
+    assert d["resting"] and d["plan"].shape == (2, 3) and d["stamps"][1] == 2.01
     with pytest.raises(ValueError, match=r"shape \(N \+ 1, 3\)"):
         m.encode_plan(0.0, np.zeros(3), 0.01)
 
@@ -201,6 +208,23 @@ def test_local_transport_delivers_in_order_and_only_the_peers_topics():
     assert ctl.receive(0.01) == [] and plant.receive(0.01) == []
     with pytest.raises(ValueError, match="not one this side publishes"):
         ctl.publish("/cf1/odom", b"c")
+
+
+def test_a_fleets_plans_reach_the_neighbours_alone():
+    """Of a fleet of three: vehicle 2's plan reaches vehicles 1 and 3, not the plant or itself;
+    its command the plant alone; the plant's state of vehicle 3 vehicle 3 alone."""
+    layout = tr.fleet_layout(3)
+    spec = tr.bus("local", layout=layout)
+    ends = {r: tr.connect(spec, r) for r in ("plant", "cf1", "cf2", "cf3")}
+    ends["cf2"].publish("/cf2/plan", b"p")
+    ends["cf2"].publish("/cf2/rotor_thrust", b"u")
+    ends["plant"].publish("/cf3/odom", b"x")
+    got = {r: [(t, d) for t, d, _ in e.receive(0.01)] for r, e in ends.items()}
+    assert got == {"plant": [("/cf2/rotor_thrust", b"u")], "cf1": [("/cf2/plan", b"p")],
+                   "cf2": [], "cf3": [("/cf2/plan", b"p"), ("/cf3/odom", b"x")]}
+    with pytest.raises(ValueError, match="not one this side publishes"):
+        ends["cf1"].publish("/cf2/plan", b"q")
+    assert layout.topics["/cf3/plan"] == m.PATH
 
 
 def test_dds_transport_in_one_process(monkeypatch):
@@ -401,12 +425,26 @@ def test_a_delay_aware_controller_assuming_wrong_predicts_over_the_stamps_age():
     np.testing.assert_allclose(rep["xs"], p["xs"], rtol=0, atol=1e-12)
 
 
-def test_a_jittered_measurement_delay_is_refused_in_one_line():
-    from quadjax.realtime.runner import measurement_delay
-
-    assert measurement_delay(qj.scenario("delay_l1_ge")) == 2
-    with pytest.raises(ValueError, match="delay_jitter = 1.0: the real-time plant"):
-        measurement_delay(qj.scenario("delay_l1_ge", delay_jitter=1.0))
+@pytest.mark.slow
+def test_a_jittered_measurement_delay_lockstep_run_is_simulate():
+    """A measurement late by 2 + U{0, 1, 2} periods, each its own draw (simulate's stream): the
+    real-time plant sends the newest arrived, stamped with its time; the controller tells its
+    period by counting and its age by the stamp; the run is ``simulate``'s jittered loop to
+    round-off, and its replay the run. The ages do vary (the test can fail)."""
+    spec = RunSpec("delay_l1_ge", overrides=dict(delay_jitter=2), steps=60, horizon=20,
+                   clock="lockstep")
+    sc, config = spec.build()
+    sim = qj.simulate(sc, config)
+    out = run(spec, "local")
+    p, c = out["plant"], out["controller"]
+    np.testing.assert_allclose(p["xs"], np.asarray(sim.x), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(c["u"], np.asarray(sim.u_applied), rtol=1e-12, atol=1e-15)
+    ages = np.round(c["age"][10:] / 0.01)
+    assert set(ages[np.isfinite(ages)]) >= {2.0, 3.0}, ages
+    fixed = qj.simulate(qj.scenario("delay_l1_ge"), config)
+    assert np.abs(p["xs"] - np.asarray(fixed.x)).max() > 1e-6  # the jitter acted
+    rep = replay(spec, p, c)
+    np.testing.assert_allclose(rep["xs"], p["xs"], rtol=0, atol=1e-12)
 
 
 @pytest.mark.slow

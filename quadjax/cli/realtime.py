@@ -58,8 +58,15 @@ def add_parser(sub) -> None:
     rt.add_argument("--timestep", type=float, default=0.001,
                     help="the plant's physics step (s, default 0.001): a command takes over from "
                     "the first step after it arrived")
+    rt.add_argument("--fleet", type=int, default=None, metavar="N",
+                    help="a fleet of N vehicles on one deck (quadjax.fleet), each vehicle's "
+                    "controller in a process of its own exchanging its plan on /cf{i}/plan "
+                    "(quadjax's plant; no RTI split)")
+    rt.add_argument("--scheme", default="priority", choices=["priority", "jacobi", "none"],
+                    help="with --fleet: whom each vehicle yields to (default priority)")
     rt.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                    help="a scenario() override (repeatable; a TOML value)")
+                    help="a scenario() override (repeatable; a TOML value); with --fleet also "
+                    "a fleet setting (separation, pads, ...)")
     rt.add_argument("--out", default="out/realtime", help="output directory (default "
                     "out/realtime)")
     common.out_options(rt, "a rerun of the same arguments replaces its own files")
@@ -113,6 +120,10 @@ def run(args) -> int:
     overrides = common.scenario_overrides(args.set)
     if args.rate is not None:
         overrides["ts"] = 1.0 / args.rate
+    if args.fleet is not None:
+        from . import realtime_fleet
+
+        return realtime_fleet.run(args, overrides, domain, cache)
     from ..closed_loop import SimConfig
     from ..controller import check_supported
     from ..scenarios import scenario
@@ -127,9 +138,8 @@ def run(args) -> int:
                          f"ts = {ts} s is a whole number (>= 1) of timesteps")
     steps = int(round(args.duration / ts))
     coop = sc.ugv0 is not None
-    from ..realtime.runner import RunSpec, measurement_delay, timing_summary
+    from ..realtime.runner import RunSpec, timing_summary
 
-    measurement_delay(sc)  # a jittered delay is refused before anything starts
     check_supported(sc, SimConfig(steps=steps, horizon=args.horizon,
                                   rti_split=args.rti == "split"))
     from ..realtime.runner import run as run_loop
@@ -261,6 +271,10 @@ def compare(args) -> int:
     a = run["arguments"]
     jax.config.update("jax_enable_x64", True)
     cache = common.compile_cache(args.no_cache)
+    if a.get("fleet"):
+        from . import realtime_fleet
+
+        return realtime_fleet.compare(args, run)
     from ..closed_loop import simulate
 
     ts = 1.0 / a["rate"]

@@ -226,32 +226,57 @@ def decode_twist(data: bytes) -> dict:
     return dict(linear=v[:3], angular=v[3:])
 
 
+def _pose_records(frame_len: int) -> np.dtype:
+    """The CDR layout of one ``PoseStamped`` whose frame id has ``frame_len`` bytes (NUL
+    included), starting 8-aligned: stamp, frame id, then the pose's seven doubles 8-aligned."""
+    off = 12 + frame_len
+    off += -off % 8
+    return np.dtype({"names": ["sec", "nanosec", "len", "frame", "pose"],
+                     "formats": ["<i4", "<u4", "<u4", f"S{frame_len}", ("<f8", 7)],
+                     "offsets": [0, 4, 8, 12, off], "itemsize": off + 56})
+
+
 def encode_plan(t: float, plan, ts: float, resting: bool = False) -> bytes:
     """``nav_msgs/msg/Path``: a fleet's vehicle's plan ``plan`` (N + 1, 3) (world positions, m;
     node ``j`` at ``t + j ts``) published at its period's time ``t``; ``resting``: the vehicle
-    rests on its pad. A plan with a non-finite entry is no plan: a path of no poses."""
+    rests on its pad. A plan with a non-finite entry is no plan: a path of no poses. The poses
+    are written as one NumPy record array (0.03 ms for N = 100 against 0.4 ms pose by pose)."""
     plan = np.asarray(plan, float)
     if plan.ndim != 2 or plan.shape[1] != 3:
         raise ValueError(f"a plan has shape (N + 1, 3), not {plan.shape}")
     if not np.all(np.isfinite(plan)):
         plan = plan[:0]
-    frame = RESTING_FRAME if resting else "odom"
-    k0 = round(t / ts)  # the nodes' stamps on the period grid, exactly
+    frame = (RESTING_FRAME if resting else "odom").encode() + b"\x00"
     w = _Writer()
     w.stamp(t, "odom")
     w.u32(len(plan))
-    for j, p in enumerate(plan):
-        w.stamp((k0 + j) * ts, frame)
-        w.f64s([*map(float, p), 0.0, 0.0, 0.0, 1.0])
-    return w.bytes()
+    assert len(w.buf) % 8 == 0  # the poses start 8-aligned ("odom": 24 bytes)
+    rec = np.zeros(len(plan), _pose_records(len(frame)))
+    k0 = round(t / ts)  # the nodes' stamps on the period grid, exactly
+    ns = np.round((k0 + np.arange(len(plan))) * ts * 1e9).astype(np.int64)
+    rec["sec"], rec["nanosec"] = ns // 1_000_000_000, ns % 1_000_000_000
+    rec["len"], rec["frame"] = len(frame), frame
+    rec["pose"][:, :3], rec["pose"][:, 6] = plan, 1.0
+    return w.bytes() + rec.tobytes()
 
 
 def decode_plan(data: bytes) -> dict:
     """``t`` (the period's stamp), ``plan`` (m, 3) (m = 0: no usable plan), ``stamps`` (m,)
-    and ``resting`` of a plan (:func:`encode_plan`)."""
+    and ``resting`` (a pose in frame :data:`RESTING_FRAME`) of a ``nav_msgs/msg/Path``
+    (:func:`encode_plan`'s, or any other's: poses of different frame ids pose by pose)."""
     r = _Reader(data)
     t, _ = r.stamp()
     n = r.u32()
+    body = r.data[r.pos:]
+    if n and r.pos % 8 == 0 and len(body) >= 12:
+        frame_len = int(np.frombuffer(body[8:12], "<u4")[0])
+        dtype = _pose_records(frame_len)
+        if len(body) == n * dtype.itemsize:
+            rec = np.frombuffer(body, dtype)
+            if np.all(rec["len"] == frame_len) and np.all(rec["frame"] == rec["frame"][0]):
+                return dict(t=t, plan=rec["pose"][:, :3].copy(),
+                            stamps=rec["sec"] + rec["nanosec"] * 1e-9,
+                            resting=bytes(rec["frame"][0]) == RESTING_FRAME.encode())
     plan, stamps, frames = np.zeros((n, 3)), np.zeros(n), set()
     for j in range(n):
         stamps[j], frame = r.stamp()

@@ -44,11 +44,10 @@ import numpy as np
 
 from ..worlds.ugv import UGVDriving
 from . import messages as msg
-from .transport import bus, connect
+from .transport import SINGLE, bus, connect
 
-__all__ = ["RunSpec", "TIMES", "plant_loop", "controller_loop", "run", "replay", "trajectory",
-           "timing_summary",
-           "MARGIN_S"]
+__all__ = ["RunSpec", "TIMES", "plant_loop", "controller_loop", "run", "launch", "replay",
+           "trajectory", "timing_summary", "MARGIN_S"]
 
 #: the part of a period quadjax's plant keeps for its own integration (s): a command later than
 #: ``ts - MARGIN_S`` after its tick is missed for the period
@@ -113,54 +112,74 @@ def report_delay(scenario) -> int:
 
 def measurement_delay(scenario) -> int:
     """The periods by which the vehicle's measurement reaches the controller late
-    (``Environment.measurement_delay``, as :func:`quadjax.simulate` delays it); a jittered
-    delay (``delay_jitter > 0``) is a ``ValueError``: the real-time plant's jitter is the
-    transport's own."""
-    env = scenario.env
-    if float(np.max(np.asarray(env.delay_jitter))) > 0:
-        raise ValueError(f"delay_jitter = {float(np.max(np.asarray(env.delay_jitter)))}: the "
-                         f"real-time plant delays its measurement by a fixed measurement_delay "
-                         f"(its jitter is the transport's own, measured)")
-    return int(round(float(np.asarray(env.measurement_delay))))
+    (``Environment.measurement_delay``, as :func:`quadjax.simulate` delays it); with a jittered
+    delay (``delay_jitter``) the least of them."""
+    return int(round(float(np.asarray(scenario.env.measurement_delay))))
+
+
+def delay_jitter(scenario) -> int:
+    """The periods by which the measurement's delay varies (``Environment.delay_jitter``)."""
+    return int(round(float(np.max(np.asarray(scenario.env.delay_jitter)))))
 
 
 class _MeasurementLine:
-    """A fixed measurement delay (:func:`measurement_delay`): fed period ``k``'s measurement, it
-    gives the one sent, of ``delay`` periods ago (the start's state before it, as simulate's
-    delay line holds it), and its stamp (s): the measurement's time, and in the first ``delay +
-    1`` periods, whose states are all of time 0, 0 s plus the period's index in nanoseconds, so
-    that the plant tells their answers apart (:class:`_PeriodOfStamp`)."""
+    """The measurement delay of :func:`quadjax.simulate` (``measurement_delay``,
+    ``delay_jitter``): fed period ``k``'s measurement, it gives the one sent, the newest that
+    has arrived (a fixed delay: of ``delay`` periods ago; jittered: each measurement late by
+    its own draw, :func:`quadjax.environment.arrival_delay`; the start's state before the
+    first), and its stamp (s): the measurement's time, and while the start's state is sent, 0 s
+    plus the period's index in nanoseconds, so that the plant tells their answers apart
+    (:class:`_PeriodOfStamp`)."""
 
     def __init__(self, scenario, ts: float):
         self.delay = measurement_delay(scenario)
+        self.jitter = delay_jitter(scenario)
         self.ts = ts
         self._x0 = np.asarray(scenario.x0, float)
         self._ys = []
+        self._arrival = None
+        if self.jitter:
+            import jax
+
+            from ..environment import arrival_delay
+
+            env = scenario.env
+            late = jax.jit(jax.vmap(lambda i: arrival_delay(i, self.delay, self.jitter, env)))
+            self._arrival = lambda i: np.asarray(late(np.asarray(i, np.int32)))
+            self._arrival(np.arange(self.delay + self.jitter + 1))  # compiled now
+
+    def age(self, k: int) -> int:
+        """The age (periods) of the newest measurement arrived at period ``k``."""
+        if not self.jitter:
+            return self.delay
+        ages = np.arange(self.delay + self.jitter + 1)
+        arrived = (ages >= self._arrival(k - ages)) | (k - ages < 0)
+        return int(np.argmax(arrived))
 
     def __call__(self, y, k: int):
         self._ys.append(np.asarray(y))
-        i = k - self.delay
-        if self.delay == 0:
+        i = k - self.age(k)
+        if i == k:
             return self._ys[k], k * self.ts
         return (self._ys[i] if i >= 0 else self._x0), (i * self.ts if i > 0 else k * 1e-9)
 
 
 class _PeriodOfStamp:
     """The plant's period a command answers, from the stamp it carries (the answered state's,
-    :class:`_MeasurementLine`): ``round(t / ts) + delay``, the first ``delay + 1`` periods' by
-    their nanoseconds."""
+    :class:`_MeasurementLine`): the latest period whose state carried that stamp (a jittered
+    delay may send one measurement in two periods: its second answer answers the second)."""
 
-    def __init__(self, ts: float, delay: int):
-        self.ts, self.delay = ts, delay
+    def __init__(self):
+        self._period: dict = {}
+
+    def sent(self, stamp: float, k: int) -> None:
+        self._period[round(stamp * 1e9)] = k
 
     def __call__(self, t: float) -> int:
-        s = round(t / self.ts)
-        if self.delay == 0 or s > 0:
-            return s + self.delay
-        return min(max(round(t * 1e9), 0), self.delay)
+        return self._period.get(round(t * 1e9), -1)
 
 
-def _sleep_until(t: float) -> None:
+def sleep_until(t: float) -> None:
     left = t - time.perf_counter()
     if left > 1e-3:
         time.sleep(left - 5e-4)
@@ -246,7 +265,7 @@ class _MujocoPlant(UGVDriving):
                     touch=self._record.touch())
 
 
-def _native_outcome(world):
+def native_outcome(world):
     import jax
 
     f = world.flight
@@ -263,7 +282,7 @@ def make_world(spec: RunSpec, sc, config):
 
     w = PlantWorld(sc, config)
     w.reserve(spec.steps)
-    w.outcome = lambda: _native_outcome(w)
+    w.outcome = lambda: native_outcome(w)
     return w
 
 
@@ -285,7 +304,7 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
     delay = report_delay(world.scenario)
     # the measurement of measurement_delay periods ago is the one sent, stamped with its time
     line = _MeasurementLine(world.scenario, ts)
-    period_of = _PeriodOfStamp(ts, line.delay)
+    period_of = _PeriodOfStamp()
     coop = getattr(world, "cooperative", False)
     if coop:
         log.update(ugv_setpoint=np.full((steps, 2), np.nan), twists=np.zeros(steps, np.int32))
@@ -311,7 +330,7 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
     for k in range(steps):
         tick = start + k * ts if realtime else time.perf_counter()
         if realtime:
-            _sleep_until(tick)
+            sleep_until(tick)
         log["tick"][k] = tick
         # the UGV's report of this period: the deck as it was ugv_delay periods ago (not before
         # the start), stamped with that time, as a robot's header stamp would be
@@ -319,6 +338,7 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
         p, psi, v, r = world.deck(j)  # of a cooperative UGV: its own report
         end.publish("/ugv/odom", msg.deck_odometry(p, psi, v, r, j * ts))
         y, stamp = line(world.measurement(), k)
+        period_of.sent(stamp, k)
         end.publish("/cf1/odom", msg.odometry_from_state(y, stamp))
         log["state_sent"][k] = time.perf_counter()
         if not realtime:
@@ -416,13 +436,16 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
     return log
 
 
-def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
+def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str,
+                    counted: bool = False) -> dict:
     """Answer the plant's states with ``ctl``'s commands until ``stop`` is set (or ``steps`` were
     answered): with a split controller its feedback phase, the command sent, then its preparation
     phase. Returns the log: :data:`TIMES`' controller entries and ``prepare_end`` (arrays
     (steps,)), ``skipped``
     (states superseded before they were computed), ``u_nmpc`` / ``u_l1`` / ``p_ref``
-    / ``phase`` / ``result`` of each answered step and the controller's ``held`` count."""
+    / ``phase`` / ``result`` of each answered step and the controller's ``held`` count.
+    ``counted``: a state's period is the count of states before it (a jittered delay, whose
+    stamps do not tell the period; the transports lose no message), else its stamp's."""
     from ..touchdown import PHASES
 
     nan = np.full(steps, np.nan)
@@ -456,7 +479,7 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str) -> dict:
                 # past the start tells the delay, then from the stamp (a lost message does not
                 # shift the later periods)
                 s = round(t / ts)
-                if s > 0 and offset is None:
+                if s > 0 and offset is None and not counted:
                     offset = states - s
                 pending = (s + offset if s > 0 and offset is not None else states, x, t, t_in)
                 states += 1
@@ -530,7 +553,7 @@ def _startup_rate_check(ctl, x0, deck0, ts) -> str | None:
 
 
 @contextlib.contextmanager
-def _no_gc():
+def no_gc():
     """Python's cyclic garbage collector off while a loop runs against the clock (a collection
     stalls a process for milliseconds), one collection after."""
     gc.collect()
@@ -544,7 +567,7 @@ def _no_gc():
         gc.collect()
 
 
-def _orphan_watch(parent: int) -> None:
+def orphan_watch(parent: int) -> None:
     """End this process when the one that started it is gone (killed: no ``stop`` will come)."""
     while os.getppid() == parent:
         time.sleep(0.5)
@@ -555,7 +578,7 @@ def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results, parent=None):
     """One process' (or thread's) side of the run; everything it reports goes to ``results``.
     ``parent``: the starting process' id (a process side ends itself when it is gone)."""
     if parent is not None:
-        threading.Thread(target=_orphan_watch, args=(parent,), daemon=True).start()
+        threading.Thread(target=orphan_watch, args=(parent,), daemon=True).start()
     try:
         sc, config = spec.build()
         end = connect(bus_spec, role)
@@ -575,8 +598,9 @@ def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results, parent=None):
             results.put(("ready", role, dict(startup_s=time.perf_counter() - t0,
                                              warning=warning)))
             ready.set()
-            with _no_gc():
-                log = controller_loop(ctl, end, spec.steps, ts, stop, spec.clock)
+            with no_gc():
+                log = controller_loop(ctl, end, spec.steps, ts, stop, spec.clock,
+                                      counted=delay_jitter(sc) > 0)
             log["latency_s"] = np.asarray(ctl.stats["latency_s"])
         else:
             world = make_world(spec, sc, config)
@@ -588,7 +612,7 @@ def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results, parent=None):
             ready.set()
             go.wait()
             start = time.perf_counter() + 0.05
-            with _no_gc():
+            with no_gc():
                 log = plant_loop(world, end, spec.steps, ts, spec.clock, start,
                                  np.asarray(rotors0), spec.answer_timeout)
         end.close()
@@ -598,38 +622,38 @@ def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results, parent=None):
         ready.set()
 
 
-def run(spec: RunSpec, transport: str = "pipe", domain: int = 0, progress=None,
-        timeout: float | None = None) -> dict:
-    """Run ``spec`` with the plant and the controller in two processes (``transport`` ``"pipe"``
-    or ``"dds"``) or two threads of this one (``"local"``). Returns ``dict(plant=log,
-    controller=log, startup=..., warning=...)``; a side's failure is a ``RuntimeError`` with its
-    message."""
+def launch(side, roles, spec, transport: str, domain: int, layout, progress, timeout: float):
+    """Run ``side(role, spec, bus_spec, ready, go, stop, results[, parent])`` for each of
+    ``roles`` (the first the plant) in processes of their own (``transport`` ``"pipe"`` or
+    ``"dds"``) or threads of this one (``"local"``): every side ready, then go; the plant's log,
+    then stop. Returns what the sides reported, by ``(kind, role)``; a side's failure is a
+    ``RuntimeError`` with its message."""
     if transport == "local":
         import queue
 
         results = queue.Queue()
-        ready = [threading.Event(), threading.Event()]
+        ready = [threading.Event() for _ in roles]
         go, stop = threading.Event(), threading.Event()
-        bus_spec = bus("local")
-        sides = [threading.Thread(target=_side, args=(role, spec, bus_spec, r, go, stop,
-                                                      results), daemon=True)
-                 for role, r in zip(("plant", "controller"), ready, strict=True)]
+        bus_spec = bus("local", layout=layout)
+        sides = [threading.Thread(target=side, args=(role, spec, bus_spec, r, go, stop,
+                                                     results), daemon=True)
+                 for role, r in zip(roles, ready, strict=True)]
     else:
         import multiprocessing as mp
 
         ctx = mp.get_context("spawn")  # JAX's threads do not survive a fork
         results = ctx.Queue()
-        ready = [ctx.Event(), ctx.Event()]
+        ready = [ctx.Event() for _ in roles]
         go, stop = ctx.Event(), ctx.Event()
-        bus_spec = bus(transport, domain, ctx)
-        sides = [ctx.Process(target=_side, args=(role, spec, bus_spec, r, go, stop, results,
-                                                 os.getpid()),
+        bus_spec = bus(transport, domain, ctx, layout=layout)
+        sides = [ctx.Process(target=side, args=(role, spec, bus_spec, r, go, stop, results,
+                                                os.getpid()),
                              daemon=True, name=f"quadjax-{role}")
-                 for role, r in zip(("plant", "controller"), ready, strict=True)]
+                 for role, r in zip(roles, ready, strict=True)]
     for s in sides:
         s.start()
     got: dict = {}
-    limit = time.monotonic() + (timeout or 600.0 + 3 * spec.steps * 0.01)
+    limit = time.monotonic() + timeout
 
     def collect(until):
         while not until():
@@ -656,11 +680,11 @@ def run(spec: RunSpec, transport: str = "pipe", domain: int = 0, progress=None,
                 progress(item[0], item[1])
 
     try:
-        collect(lambda: ("ready", "plant") in got and ("ready", "controller") in got)
+        collect(lambda: all(("ready", r) in got for r in roles))
         go.set()
-        collect(lambda: ("log", "plant") in got)
+        collect(lambda: ("log", roles[0]) in got)
         stop.set()
-        collect(lambda: ("log", "controller") in got)
+        collect(lambda: all(("log", r) in got for r in roles))
     finally:
         stop.set()
         go.set()
@@ -668,6 +692,17 @@ def run(spec: RunSpec, transport: str = "pipe", domain: int = 0, progress=None,
             s.join(timeout=10)
             if transport != "local" and s.is_alive():
                 s.terminate()
+    return got
+
+
+def run(spec: RunSpec, transport: str = "pipe", domain: int = 0, progress=None,
+        timeout: float | None = None) -> dict:
+    """Run ``spec`` with the plant and the controller in two processes (``transport`` ``"pipe"``
+    or ``"dds"``) or two threads of this one (``"local"``). Returns ``dict(plant=log,
+    controller=log, startup=..., warning=...)``; a side's failure is a ``RuntimeError`` with its
+    message."""
+    got = launch(_side, ("plant", "controller"), spec, transport, domain, SINGLE, progress,
+                 timeout or 600.0 + 3 * spec.steps * 0.01)
     info = got[("ready", "controller")]
     return dict(plant=got[("log", "plant")], controller=got[("log", "controller")],
                 startup_s=info["startup_s"], warning=info["warning"])

@@ -10,7 +10,10 @@ Every transport carries the same bytes, the ROS 2 CDR of :mod:`quadjax.realtime.
   keep last 10 (ROS 2's default profile).
 
 A transport is named by a picklable *spec* (:func:`bus`) and opened in the process that uses it
-(:func:`connect`): DDS entities cannot cross a process boundary.
+(:func:`connect`): DDS entities cannot cross a process boundary. Who publishes and who reads
+which topic is a :class:`Layout`: :data:`SINGLE` (the plant and one vehicle's controller) or
+:func:`fleet_layout` (the plant and one controller a vehicle, ``cf1`` ... ``cfn``, each
+publishing its plan on ``/cf{i}/plan`` and reading its neighbours').
 """
 
 from __future__ import annotations
@@ -21,8 +24,8 @@ from dataclasses import dataclass
 
 from .messages import JOINT_STATE, ODOMETRY, PATH, TWIST, dds_type_name
 
-__all__ = ["TOPICS", "PLANT_TOPICS", "CONTROLLER_TOPICS", "DOMAIN_MAX", "bus", "connect",
-           "require_cyclonedds", "check_domain"]
+__all__ = ["TOPICS", "PLANT_TOPICS", "CONTROLLER_TOPICS", "DOMAIN_MAX", "Layout", "SINGLE",
+           "fleet_layout", "bus", "connect", "require_cyclonedds", "check_domain"]
 
 #: topic -> ROS 2 message type
 TOPICS = {
@@ -34,6 +37,44 @@ TOPICS = {
 #: what each side publishes
 PLANT_TOPICS = ("/cf1/odom", "/ugv/odom")
 CONTROLLER_TOPICS = ("/cf1/rotor_thrust", "/ugv/cmd_vel")
+
+
+@dataclass(frozen=True)
+class Layout:
+    """The topics of a run and its roles: ``topics`` (topic -> ROS 2 type), ``publishes`` and
+    ``reads`` (role -> its topics)."""
+
+    topics: dict
+    publishes: dict
+    reads: dict
+
+    def readers(self, topic: str) -> tuple:
+        return tuple(r for r, own in self.reads.items() if topic in own)
+
+
+#: the plant and one vehicle's controller
+SINGLE = Layout(TOPICS, {"plant": PLANT_TOPICS, "controller": CONTROLLER_TOPICS},
+                {"plant": CONTROLLER_TOPICS, "controller": PLANT_TOPICS})
+
+
+def fleet_layout(n: int) -> Layout:
+    """A fleet of ``n``: the plant publishes every ``/cf{i}/odom`` and ``/ugv/odom`` and reads
+    every ``/cf{i}/rotor_thrust``; vehicle ``i``'s controller (role ``cf{i}``, ``i = 1 ... n``)
+    reads its own state, the deck and its neighbours' ``/cf{j}/plan`` and publishes its plan
+    and command."""
+    cf = [f"cf{i}" for i in range(1, n + 1)]
+    topics = {"/ugv/odom": ODOMETRY}
+    for v in cf:
+        topics.update({f"/{v}/odom": ODOMETRY, f"/{v}/rotor_thrust": JOINT_STATE,
+                       f"/{v}/plan": PATH})
+    publishes = {"plant": ("/ugv/odom", *(f"/{v}/odom" for v in cf))}
+    reads = {"plant": tuple(f"/{v}/rotor_thrust" for v in cf)}
+    for v in cf:
+        publishes[v] = (f"/{v}/plan", f"/{v}/rotor_thrust")
+        reads[v] = (f"/{v}/odom", "/ugv/odom", *(f"/{w}/plan" for w in cf if w != v))
+    return Layout(topics, publishes, reads)
+
+
 #: DDS' domain ids a participant can join (0 ... 232 with the standard port mapping)
 DOMAIN_MAX = 232
 
@@ -61,44 +102,48 @@ def require_cyclonedds():
 @dataclass
 class _QueueSpec:
     inboxes: dict  # role -> queue
+    layout: Layout
 
 
-def bus(kind: str, domain: int = 0, context=None):
-    """The picklable spec of a transport between the roles ``"plant"`` and ``"controller"``:
-    ``kind`` ``"local"`` / ``"pipe"`` (``context``: the ``multiprocessing`` context whose queues
-    cross its processes) / ``"dds"`` (``domain``: the DDS domain id)."""
+def bus(kind: str, domain: int = 0, context=None, layout: Layout = SINGLE):
+    """The picklable spec of a transport between the roles of ``layout`` (:data:`SINGLE`:
+    ``"plant"`` and ``"controller"``): ``kind`` ``"local"`` / ``"pipe"`` (``context``: the
+    ``multiprocessing`` context whose queues cross its processes) / ``"dds"`` (``domain``: the
+    DDS domain id)."""
     if kind == "local":
-        return _QueueSpec({r: queue.Queue() for r in ("plant", "controller")})
+        return _QueueSpec({r: queue.Queue() for r in layout.publishes}, layout)
     if kind == "pipe":
-        return _QueueSpec({r: context.Queue() for r in ("plant", "controller")})
+        return _QueueSpec({r: context.Queue() for r in layout.publishes}, layout)
     if kind == "dds":
         require_cyclonedds()
-        return ("dds", check_domain(domain))
+        return ("dds", check_domain(domain), layout)
     raise ValueError(f"transport {kind!r}: one of 'local', 'pipe', 'dds'")
 
 
 def connect(spec, role: str):
-    """Open ``role``'s end (``"plant"`` or ``"controller"``) of the transport ``spec``: an object
-    with ``publish(topic, data)``, ``receive(timeout) -> [(topic, data, t_received)]`` (``t``
-    from ``time.perf_counter``, every message waiting, oldest first; empty after ``timeout`` s)
-    and ``close()``."""
-    if role not in ("plant", "controller"):
-        raise ValueError(f"role {role!r}: 'plant' or 'controller'")
+    """Open ``role``'s end (of :data:`SINGLE`: ``"plant"`` or ``"controller"``) of the
+    transport ``spec``: an object with ``publish(topic, data)``, ``receive(timeout) -> [(topic,
+    data, t_received)]`` (``t`` from ``time.perf_counter``, every message waiting, oldest first;
+    empty after ``timeout`` s) and ``close()``."""
+    layout = spec.layout if isinstance(spec, _QueueSpec) else spec[2]
+    if role not in layout.publishes:
+        raise ValueError(f"role {role!r}: one of {', '.join(map(repr, layout.publishes))}")
     if isinstance(spec, _QueueSpec):
         return _QueueEnd(spec, role)
-    return _DdsEnd(spec[1], role)
+    return _DdsEnd(spec[1], role, layout)
 
 
 class _QueueEnd:
     def __init__(self, spec: _QueueSpec, role: str):
         self._inbox = spec.inboxes[role]
-        self._peer = spec.inboxes["controller" if role == "plant" else "plant"]
-        self._own = PLANT_TOPICS if role == "plant" else CONTROLLER_TOPICS
+        self._own = spec.layout.publishes[role]
+        self._to = {t: [spec.inboxes[r] for r in spec.layout.readers(t)] for t in self._own}
 
     def publish(self, topic: str, data: bytes) -> None:
         if topic not in self._own:
             raise ValueError(f"topic {topic!r} is not one this side publishes: {self._own}")
-        self._peer.put((topic, data))
+        for inbox in self._to[topic]:
+            inbox.put((topic, data))
 
     def receive(self, timeout: float | None):
         out = []
@@ -153,7 +198,7 @@ def _dds_types():
 
 
 class _DdsEnd:
-    def __init__(self, domain: int, role: str):
+    def __init__(self, domain: int, role: str, layout: Layout = SINGLE):
         require_cyclonedds()
         from cyclonedds.core import ReadCondition, SampleState, WaitSet
         from cyclonedds.domain import DomainParticipant
@@ -169,11 +214,10 @@ class _DdsEnd:
                   Policy.History.KeepLast(10), Policy.Durability.Volatile,
                   Policy.DataRepresentation(use_cdrv0_representation=True))
         self._dp = DomainParticipant(domain)
-        own = PLANT_TOPICS if role == "plant" else CONTROLLER_TOPICS
-        other = CONTROLLER_TOPICS if role == "plant" else PLANT_TOPICS
-        topic = {name: Topic(self._dp, "rt" + name, types[TOPICS[name]], qos=qos)
-                 for name in TOPICS}
-        self._types = {name: types[TOPICS[name]] for name in TOPICS}
+        own, other = layout.publishes[role], layout.reads[role]
+        topic = {name: Topic(self._dp, "rt" + name, types[layout.topics[name]], qos=qos)
+                 for name in (*own, *other)}
+        self._types = {name: types[layout.topics[name]] for name in own}
         self._writers = {name: DataWriter(self._dp, topic[name], qos=qos) for name in own}
         self._readers = {name: DataReader(self._dp, topic[name], qos=qos) for name in other}
         self._ws = WaitSet(self._dp)

@@ -1,0 +1,397 @@
+"""A fleet as processes: the plant and one controller a vehicle, exchanging plans over ROS 2's
+topics (the distributed MPC distributed).
+
+The plant's loop (:func:`fleet_plant_loop`) owns one :class:`quadjax.worlds.native.PlantWorld` a
+vehicle (quadjax's plant; the vehicles meet only through their controllers' separation
+constraints: a fleet whose ``downwash_gain`` is not 0 is refused, and vehicles that come closer
+than ``collision_distance`` are *counted*, not frozen as :func:`quadjax.simulate_fleet` freezes
+them). Each period it publishes the deck (``/ugv/odom``) and every vehicle's state
+(``/cf{i}/odom``) and integrates the period, each vehicle's command (``/cf{i}/rotor_thrust``)
+taking over from the physics step after it arrived, as :func:`quadjax.realtime.runner.plant_loop`
+does for one.
+
+Vehicle ``i``'s controller (:func:`vehicle_loop`, role ``cf{i}``, a
+:class:`quadjax.fleets.VehicleController`) answers its state: it publishes its plan
+(``/cf{i}/plan``, ``nav_msgs/msg/Path``: :func:`quadjax.realtime.messages.encode_plan`) first,
+then solves with its neighbours' plans of the period and publishes its command. In lock-step it
+waits for every neighbour's plan of the period: the run is :func:`quadjax.simulate_fleet`'s, to
+round-off (the tests). In real time it waits up to ``plan_wait`` s for them, then takes each
+neighbour's newest plan, shifted to the period by its stamp (its first nodes dropped, its last
+repeated, as a warm start is shifted); a plan older than the horizon is none.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import messages as msg
+from .runner import (
+    MARGIN_S,
+    launch,
+    native_outcome,
+    no_gc,
+    orphan_watch,
+    sleep_until,
+    timing_summary,
+)
+from .transport import connect, fleet_layout
+
+__all__ = ["FleetRunSpec", "fleet_plant_loop", "vehicle_loop", "run_fleet", "shift_plan",
+           "fleet_timing"]
+
+
+@dataclass(frozen=True)
+class FleetRunSpec:
+    """What every process of a fleet's run builds its side from (picklable).
+
+    Attributes:
+      scenario, n, fleet: ``quadjax.fleet(scenario, n=n, **fleet)``.
+      steps, horizon, timestep, clock, cache, answer_timeout: as
+        :class:`quadjax.realtime.runner.RunSpec`'s.
+      plan_wait: in real time, how long a vehicle's controller waits for its neighbours' plans
+        of the period before it solves with the newest it has (s).
+    """
+
+    scenario: str = "landing_l1_ge"
+    n: int = 2
+    fleet: dict = field(default_factory=dict)
+    steps: int = 1000
+    horizon: int = 100
+    timestep: float = 1e-3
+    clock: str = "realtime"
+    cache: str | None = None
+    answer_timeout: float = 60.0
+    plan_wait: float = 2e-3
+
+    def build(self):
+        """``(fleet, SimConfig)`` of the run (float64); a fleet the runner cannot run is a
+        ``ValueError``."""
+        import jax
+
+        jax.config.update("jax_enable_x64", True)
+        if self.cache:
+            jax.config.update("jax_compilation_cache_dir", self.cache)
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+        from ..closed_loop import SimConfig
+        from ..fleets import fleet
+
+        fl = fleet(self.scenario, n=self.n, **self.fleet)
+        check_fleet(fl)
+        ts = float(np.asarray(fl.vehicles.ts)[0])
+        substeps = max(1, round(ts / self.timestep))
+        return fl, SimConfig(steps=self.steps, horizon=self.horizon, plant_substeps=substeps)
+
+
+def check_fleet(fl) -> None:
+    """A ``ValueError`` (one line) for what a fleet's real-time run does not model."""
+    gain = float(np.asarray(fl.downwash_gain))
+    if gain > 0:
+        raise ValueError(f"downwash_gain = {gain}: the real-time fleet's plants are one world a "
+                         f"vehicle (no downwash between them); run the fleet with "
+                         f"quadjax fleet for its downwash")
+    env = fl.vehicles.env
+    for name in ("measurement_delay", "ugv_delay", "delay_jitter"):
+        v = float(np.max(np.asarray(getattr(env, name))))
+        if v > 0:
+            raise ValueError(f"{name} = {v}: the real-time fleet runs without a simulated "
+                             f"delay (its delays are the transport's and the computation's, "
+                             f"measured)")
+
+
+def _lane(tree, i):
+    import jax
+
+    return jax.tree.map(lambda a: a[i], tree)
+
+
+def shift_plan(plan, m: int, horizon: int):
+    """A plan (N + 1, 3) published ``m`` periods ago, as of now: its first ``m`` nodes dropped
+    and its last repeated (``m > N`` or no plan: NaN, none)."""
+    plan = np.asarray(plan, float)
+    if plan.shape != (horizon + 1, 3) or m > horizon or m < 0:
+        return np.full((horizon + 1, 3), np.nan)
+    if m == 0:
+        return plan
+    return np.concatenate([plan[m:], np.repeat(plan[-1:], m, 0)])
+
+
+def fleet_plant_loop(worlds, end, steps: int, ts: float, clock: str, start: float,
+                     initial_commands, collision_distance: float,
+                     answer_timeout: float = 60.0) -> dict:
+    """Run ``steps`` control periods of the vehicles' ``worlds`` over the transport end ``end``
+    (``start``: the first tick, ``time.perf_counter``). Returns ``vehicles``, one log a vehicle
+    with :func:`quadjax.realtime.runner.plant_loop`'s entries, and ``min_distance`` (steps + 1,)
+    (the closest pair's distance at each period's end, m) and ``collisions`` (periods that ended
+    with a pair closer than ``collision_distance``)."""
+    n = len(worlds)
+    nan = np.full((n, steps), np.nan)
+    log = dict(tick=np.full(steps, np.nan), state_sent=nan.copy(), command_received=nan.copy(),
+               period_end=np.full(steps, np.nan), switch=np.zeros((n, steps), np.int32),
+               missed=np.zeros((n, steps), bool), late=np.zeros((n, steps), bool),
+               previous=np.full((n, steps), -1, np.int32),
+               applied=np.full((n, steps), -1, np.int32))
+    sub = worlds[0].substeps
+    topic_of = {f"/cf{i + 1}/rotor_thrust": i for i in range(n)}
+    u_now = [np.asarray(u, float) for u in initial_commands]
+    now = np.full(n, -1)
+    alive = np.ones(n, bool)
+    realtime = clock == "realtime"
+    positions = [np.array([w.state()[:3] for w in worlds])]
+    for k in range(steps):
+        tick = start + k * ts if realtime else time.perf_counter()
+        if realtime:
+            sleep_until(tick)
+        log["tick"][k] = tick
+        p, psi, v, r = worlds[0].deck(k)  # one deck: every vehicle's world has the same UGV
+        end.publish("/ugv/odom", msg.deck_odometry(p, psi, v, r, k * ts))
+        for i, w in enumerate(worlds):
+            y = w.measurement() if alive[i] else np.full(13, np.nan)
+            end.publish(f"/cf{i + 1}/odom", msg.odometry_from_state(y, k * ts))
+            log["state_sent"][i, k] = time.perf_counter()
+        log["previous"][:, k] = now
+        command: list = [None] * n
+        deadline = (time.perf_counter() + answer_timeout) if not realtime else tick + ts - MARGIN_S
+        while any(command[i] is None for i in range(n) if alive[i]):
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                if not realtime:
+                    missing = [f"cf{i + 1}" for i in range(n) if alive[i] and command[i] is None]
+                    raise TimeoutError(f"{', '.join(missing)} sent no command for the state of "
+                                       f"step {k} within {answer_timeout} s")
+                break
+            for topic, data, t_in in end.receive(left):
+                i = topic_of.get(topic)
+                if i is None:
+                    continue
+                c = msg.decode_command(data)
+                j = round(c["t"] / ts)
+                if j == k:
+                    command[i] = (c["thrust"], t_in)
+                elif now[i] < j < k:  # a late answer: in force from the period's start
+                    log["late"][i, j] = True
+                    u_now[i], now[i] = c["thrust"], j
+                    log["previous"][i, k] = j
+        for i, w in enumerate(worlds):
+            if not alive[i]:
+                continue
+            if command[i] is None:
+                log["missed"][i, k] = True
+                log["switch"][i, k] = sub
+                w.step(u_now[i], u_now[i], 0)
+            else:
+                switch = 0 if not realtime else min(
+                    sub, max(0, math.ceil((command[i][1] - tick) / ts * sub - 1e-9)))
+                log["command_received"][i, k], log["switch"][i, k] = command[i][1], switch
+                w.step(command[i][0], u_now[i], switch)
+                u_now[i], now[i] = command[i][0], k
+            log["applied"][i, k] = now[i]
+            if w.status[-1] == 3:  # diverged (the runner's code): its world stops, alone
+                alive[i] = False
+        positions.append(np.array([w.state()[:3] for w in worlds]))
+        log["period_end"][k] = time.perf_counter()
+    d = np.linalg.norm(np.stack(positions)[:, :, None] - np.stack(positions)[:, None], axis=-1)
+    d[:, np.arange(n), np.arange(n)] = np.inf
+    closest = d.min(axis=(1, 2))
+    vehicles = []
+    for i, w in enumerate(worlds):
+        one = {key: (a[i] if key not in ("tick", "period_end") else a) for key, a in log.items()}
+        one.update(substeps=sub, xs=np.array(w.xs), status=np.array(w.status, np.int32),
+                   thrust=np.array(w.thrust), changes=np.zeros((0, 3), np.int32), **w.outcome())
+        vehicles.append(one)
+    return dict(vehicles=vehicles, min_distance=closest,
+                collisions=int(np.sum(closest[1:] < collision_distance)))
+
+
+def vehicle_loop(vc, end, steps: int, ts: float, stop, clock: str, plan_wait: float,
+                 answer_timeout: float = 60.0) -> dict:
+    """Vehicle ``vc.i``'s controller (a :class:`quadjax.fleets.VehicleController`) over the
+    transport end ``end`` until ``stop`` is set (or ``steps`` were answered): each state
+    answered by its plan, then (with its neighbours' plans) its command. Returns the log of
+    :func:`quadjax.realtime.runner.controller_loop`'s entries and ``plan_age`` (steps, n) (the
+    periods each neighbour's plan was shifted by; -1 none, the vehicle's own 0), ``publish``
+    (s, the plan's computation) and ``plans_in`` (when the neighbours' plans were in: the
+    wait for them is ``plans_in - compute_start - publish``). In lock-step it waits up to ``answer_timeout`` s
+    for its neighbours' plans."""
+    n, N, me = vc.n, vc.horizon, vc.i
+    nan = np.full(steps, np.nan)
+    log = dict(state_received=nan.copy(), compute_start=nan.copy(), compute_end=nan.copy(),
+               command_sent=nan.copy(), publish=nan.copy(), plans_in=nan.copy(),
+               skipped=np.zeros(steps, bool),
+               u_nmpc=np.full((steps, 4), np.nan), u_l1=np.full((steps, 4), np.nan),
+               p_ref=np.full((steps, 3), np.nan), phase=np.zeros(steps, np.int32),
+               result=np.zeros(steps, np.int32), deck_step=np.full(steps, -1, np.int32),
+               u=np.full((steps, 4), np.nan), plan_age=np.full((steps, n), -1, np.int32))
+    own = f"/cf{me + 1}"
+    plan_of = {f"/cf{j + 1}/plan": j for j in range(n) if j != me}
+    decks: dict = {}  # the deck reports by their stamp's step
+    plans: dict = {}  # neighbour -> (period, plan, resting), its newest
+    pending = None
+    answered, held = 0, 0
+    u_last = None
+
+    def take(messages):
+        nonlocal pending
+        for topic, data, t_in in messages:
+            if topic == "/ugv/odom":
+                m = msg.decode_odometry(data)
+                decks[round(m["t"] / ts)] = m["position"]
+            elif topic == f"{own}/odom":
+                if pending is not None and 0 <= pending[0] < steps:
+                    log["skipped"][pending[0]] = True
+                x, t = msg.state_from_odometry(data)
+                pending = (round(t / ts), x, t, t_in)
+            elif topic in plan_of:
+                p = msg.decode_plan(data)
+                j, s = plan_of[topic], round(p["t"] / ts)
+                if j not in plans or s >= plans[j][0]:
+                    plans[j] = (s, p["plan"], p["resting"])
+
+    def complete(k):
+        return all(j in plans and plans[j][0] >= k for j in plan_of.values())
+
+    while answered < steps and not stop.is_set():
+        take(end.receive(0.05))
+        if pending is None or (clock == "lockstep" and max(decks, default=-1) < pending[0]):
+            continue
+        k, x, t, t_in = pending
+        pending = None
+        c0 = time.perf_counter()
+        if x.shape != (13,) or not np.all(np.isfinite(x)):  # held: the last command again
+            held += 1
+            u = u_last if u_last is not None else np.zeros(4)
+            end.publish(f"{own}/rotor_thrust", msg.encode_command(t, u, f"cf{me + 1}/base_link"))
+            answered += 1
+            continue
+        plan, resting = vc.publish(x)
+        end.publish(f"{own}/plan", msg.encode_plan(t, plan, ts, resting))
+        c_pub = time.perf_counter()
+        # the neighbours' plans of the period: every one in lock-step, in real time what came
+        # within plan_wait
+        limit = c_pub + (answer_timeout if clock == "lockstep" else plan_wait)
+        while not complete(k) and time.perf_counter() < limit and not stop.is_set():
+            take(end.receive(max(0.0, min(0.05, limit - time.perf_counter()))))
+        if clock == "lockstep" and not complete(k):
+            if stop.is_set():
+                break
+            raise TimeoutError(f"cf{me + 1}: no plan of every neighbour for step {k}")
+        c_in = time.perf_counter()
+        rows = np.full((n, N + 1, 3), np.nan)
+        rest = np.zeros(n, bool)
+        rows[me], rest[me] = plan, resting
+        for j, (s, p, r) in plans.items():
+            m = k - s
+            rows[j] = shift_plan(p, m, N)
+            if np.all(np.isfinite(rows[j])):
+                log["plan_age"][min(k, steps - 1), j] = m
+                rest[j] = r
+        log["plan_age"][min(k, steps - 1), me] = 0
+        known = [j for j in decks if j <= k]
+        deck_step = max(known) if known else -1
+        deck = decks[deck_step] if known else np.full(3, np.nan)
+        for j in [j for j in decks if j < deck_step]:
+            del decks[j]
+        u = vc.step(x, deck, rows, rest)
+        c1 = time.perf_counter()
+        end.publish(f"{own}/rotor_thrust", msg.encode_command(t, u, f"cf{me + 1}/base_link"))
+        c2 = time.perf_counter()
+        u_last = u
+        if 0 <= k < steps:
+            log["state_received"][k], log["compute_start"][k] = t_in, c0
+            log["compute_end"][k], log["command_sent"][k] = c1, c2
+            log["publish"][k], log["plans_in"][k] = c_pub - c0, c_in
+            log["deck_step"][k], log["u"][k] = deck_step, u
+            last = vc.last
+            log["u_nmpc"][k], log["u_l1"][k], log["p_ref"][k] = (last["u_nmpc"], last["u_l1"],
+                                                                  last["p_ref"])
+            log["phase"][k], log["result"][k] = last["phase"], last["result"]
+        answered += 1
+    log["held"] = held
+    log["latency_s"] = np.asarray(vc.stats["latency_s"])
+    return log
+
+
+def _fleet_side(role, spec: FleetRunSpec, bus_spec, ready, go, stop, results, parent=None):
+    """One process' (or thread's) side of a fleet's run: ``"plant"`` or ``"cf{i}"``."""
+    if parent is not None:
+        threading.Thread(target=orphan_watch, args=(parent,), daemon=True).start()
+    try:
+        fl, config = spec.build()
+        end = connect(bus_spec, role)
+        ts = float(np.asarray(fl.vehicles.ts)[0])
+        if role != "plant":
+            from ..fleets import VehicleController
+
+            t0 = time.perf_counter()
+            vc = VehicleController(fl, int(role[2:]) - 1, config)
+            x0 = np.asarray(fl.vehicles.x0)[vc.i]
+            for _ in range(5):  # the first calls' allocations before the clock starts
+                plan, resting = vc.publish(x0)
+                msg.encode_plan(0.0, plan, ts, resting)
+                vc.step(x0, np.zeros(3), np.full((vc.n, vc.horizon + 1, 3), np.nan),
+                        np.zeros(vc.n, bool))
+            vc.reset()
+            vc.stats["latency_s"].clear()
+            vc.stats["calls"] = 0
+            end.wait_matched(30.0)
+            results.put(("ready", role, dict(startup_s=time.perf_counter() - t0)))
+            ready.set()
+            with no_gc():
+                log = vehicle_loop(vc, end, spec.steps, ts, stop, spec.clock, spec.plan_wait,
+                                   spec.answer_timeout)
+        else:
+            from ..closed_loop import plant_init
+            from ..fleets import fleet_config
+            from ..worlds.native import PlantWorld
+
+            cfg = fleet_config(fl, config, "the real-time fleet")
+            lanes = [_lane(fl.vehicles, i) for i in range(fl.size)]
+            worlds = []
+            for sc in lanes:
+                w = PlantWorld(sc, cfg)
+                w.reserve(spec.steps)
+                w.outcome = (lambda w=w: native_outcome(w))
+                worlds.append(w)
+            rotors0 = [np.asarray(plant_init(sc)[1]) for sc in lanes]
+            end.wait_matched(30.0)
+            results.put(("ready", role, {}))
+            ready.set()
+            go.wait()
+            start = time.perf_counter() + 0.05
+            with no_gc():
+                log = fleet_plant_loop(worlds, end, spec.steps, ts, spec.clock, start, rotors0,
+                                       float(np.asarray(fl.collision_distance)),
+                                       spec.answer_timeout)
+        end.close()
+        results.put(("log", role, log))
+    except BaseException as e:  # reported to the parent as one line
+        results.put(("error", role, f"{type(e).__name__}: {e}", traceback.format_exc()))
+        ready.set()
+
+
+def run_fleet(spec: FleetRunSpec, transport: str = "pipe", domain: int = 0, progress=None,
+              timeout: float | None = None) -> dict:
+    """Run ``spec`` with the plant and each vehicle's controller in processes of their own
+    (``transport`` ``"pipe"`` or ``"dds"``; ``"local"``: threads of this one). Returns
+    ``dict(plant=log, vehicles=[log, ...], startup_s=[...])``; a side's failure is a
+    ``RuntimeError`` with its message."""
+    layout = fleet_layout(spec.n)
+    roles = tuple(layout.publishes)
+    got = launch(_fleet_side, roles, spec, transport, domain, layout, progress,
+                 timeout or 600.0 + 3 * spec.steps * 0.01 * (1 + spec.n))
+    cf = roles[1:]
+    return dict(plant=got[("log", "plant")], vehicles=[got[("log", r)] for r in cf],
+                startup_s=[got[("ready", r)]["startup_s"] for r in cf])
+
+
+def fleet_timing(out: dict, ts: float) -> list[dict]:
+    """Each vehicle's :func:`quadjax.realtime.runner.timing_summary` of a fleet's run."""
+    return [timing_summary(p, c, ts)
+            for p, c in zip(out["plant"]["vehicles"], out["vehicles"], strict=True)]
+
+
