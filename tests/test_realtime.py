@@ -440,7 +440,7 @@ def test_a_jittered_measurement_delay_lockstep_run_is_simulate():
     np.testing.assert_allclose(p["xs"], np.asarray(sim.x), rtol=0, atol=1e-12)
     np.testing.assert_allclose(c["u"], np.asarray(sim.u_applied), rtol=1e-12, atol=1e-15)
     ages = np.round(c["age"][10:] / 0.01)
-    assert set(ages[np.isfinite(ages)]) >= {2.0, 3.0}, ages
+    assert set(ages[np.isfinite(ages)]) == {2.0, 3.0, 4.0}, ages
     fixed = qj.simulate(qj.scenario("delay_l1_ge"), config)
     assert np.abs(p["xs"] - np.asarray(fixed.x)).max() > 1e-6  # the jitter acted
     rep = replay(spec, p, c)

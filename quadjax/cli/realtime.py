@@ -62,7 +62,7 @@ def add_parser(sub) -> None:
                     help="a fleet of N vehicles on one deck (quadjax.fleet), each vehicle's "
                     "controller in a process of its own exchanging its plan on /cf{i}/plan "
                     "(quadjax's plant; no RTI split)")
-    rt.add_argument("--scheme", default="priority", choices=["priority", "jacobi", "none"],
+    rt.add_argument("--scheme", default=None, choices=["priority", "jacobi", "none"],
                     help="with --fleet: whom each vehicle yields to (default priority)")
     rt.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                     help="a scenario() override (repeatable; a TOML value); with --fleet also "
@@ -103,6 +103,11 @@ def run(args) -> int:
     if args.rate is not None and not (math.isfinite(args.rate) and 1.0 <= args.rate <= 1000.0):
         raise ValueError(f"--rate = {args.rate} violates the rule: 1 <= rate <= 1000 (Hz)")
     domain = _domain(args) if args.transport == "dds" else 0
+    if args.scheme is not None and args.fleet is None:
+        raise ValueError("--scheme goes with --fleet N (whom each vehicle of a fleet yields to)")
+    if args.fleet is not None and args.plant != "quadjax":
+        raise ValueError(f"--plant {args.plant} with --fleet: a fleet runs as processes in "
+                         f"quadjax's plant only (its MuJoCo world: quadjax fleet --world mujoco)")
     if args.plant == "mujoco":
         from ..worlds import mujoco as mj
 

@@ -65,11 +65,9 @@ def run(args, overrides: dict, domain: int, cache) -> int:
     from ..validation import check_steps
     from . import common
 
-    if args.plant != "quadjax":
-        raise ValueError(f"--plant {args.plant} with --fleet: a fleet runs as processes in "
-                         f"quadjax's plant only (its MuJoCo world: quadjax fleet --world mujoco)")
-    if isinstance(args.fleet, bool) or not 2 <= args.fleet <= 16:
+    if not 2 <= args.fleet <= 16:
         raise ValueError(f"--fleet = {args.fleet} violates the rule: 2 <= fleet <= 16 vehicles")
+    args.scheme = args.scheme or "priority"
     kw = fleet_kwargs(args.mission, args.scheme, overrides)
     spec = FleetRunSpec(scenario=args.scenario, n=args.fleet, fleet=kw, steps=1,
                         horizon=args.horizon, timestep=args.timestep, clock=args.clock,

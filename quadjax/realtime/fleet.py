@@ -43,7 +43,15 @@ from .runner import (
 from .transport import connect, fleet_layout
 
 __all__ = ["FleetRunSpec", "fleet_plant_loop", "vehicle_loop", "run_fleet", "shift_plan",
-           "fleet_timing"]
+           "fleet_timing", "WORLD_PERIOD_S"]
+
+#: the plans kept of each neighbour (their newest periods): a controller behind its neighbours
+#: still finds the plan of its own period
+_KEEP = 4
+#: what the plant keeps of a period for each vehicle's world beyond the first (s; one
+#: ``PlantWorld`` period costs 0.66 ms median here): the commands' deadline is
+#: ``ts - MARGIN_S - (n - 1) WORLD_PERIOD_S`` after the tick
+WORLD_PERIOD_S = 1e-3
 
 
 @dataclass(frozen=True)
@@ -92,9 +100,8 @@ def check_fleet(fl) -> None:
     """A ``ValueError`` (one line) for what a fleet's real-time run does not model."""
     gain = float(np.asarray(fl.downwash_gain))
     if gain > 0:
-        raise ValueError(f"downwash_gain = {gain}: the real-time fleet's plants are one world a "
-                         f"vehicle (no downwash between them); run the fleet with "
-                         f"quadjax fleet for its downwash")
+        raise ValueError(f"downwash_gain = {gain}: the real-time fleet has no downwash between "
+                         f"its vehicles (one world each); fly it with 'quadjax fleet'")
     env = fl.vehicles.env
     for name in ("measurement_delay", "ugv_delay", "delay_jitter"):
         v = float(np.max(np.asarray(getattr(env, name))))
@@ -127,8 +134,11 @@ def fleet_plant_loop(worlds, end, steps: int, ts: float, clock: str, start: floa
     """Run ``steps`` control periods of the vehicles' ``worlds`` over the transport end ``end``
     (``start``: the first tick, ``time.perf_counter``). Returns ``vehicles``, one log a vehicle
     with :func:`quadjax.realtime.runner.plant_loop`'s entries, and ``min_distance`` (steps + 1,)
-    (the closest pair's distance at each period's end, m) and ``collisions`` (periods that ended
-    with a pair closer than ``collision_distance``)."""
+    (the closest pair's distance at each period's end, m; a diverged vehicle where it was last
+    finite) and ``collisions`` (periods that ended with a pair closer than
+    ``collision_distance``). A diverged vehicle's world stops, alone: its state goes out as NaN
+    (its controller holds) and the others fly on. A command is missed when it is not there
+    ``MARGIN_S + (n - 1) WORLD_PERIOD_S`` before the next tick (the worlds' periods after it)."""
     n = len(worlds)
     nan = np.full((n, steps), np.nan)
     log = dict(tick=np.full(steps, np.nan), state_sent=nan.copy(), command_received=nan.copy(),
@@ -142,7 +152,8 @@ def fleet_plant_loop(worlds, end, steps: int, ts: float, clock: str, start: floa
     now = np.full(n, -1)
     alive = np.ones(n, bool)
     realtime = clock == "realtime"
-    positions = [np.array([w.state()[:3] for w in worlds])]
+    where = np.array([w.state()[:3] for w in worlds], float)
+    positions = [where.copy()]
     for k in range(steps):
         tick = start + k * ts if realtime else time.perf_counter()
         if realtime:
@@ -156,7 +167,8 @@ def fleet_plant_loop(worlds, end, steps: int, ts: float, clock: str, start: floa
             log["state_sent"][i, k] = time.perf_counter()
         log["previous"][:, k] = now
         command: list = [None] * n
-        deadline = (time.perf_counter() + answer_timeout) if not realtime else tick + ts - MARGIN_S
+        deadline = (time.perf_counter() + answer_timeout if not realtime
+                    else tick + ts - MARGIN_S - (n - 1) * WORLD_PERIOD_S)
         while any(command[i] is None for i in range(n) if alive[i]):
             left = deadline - time.perf_counter()
             if left <= 0:
@@ -193,7 +205,11 @@ def fleet_plant_loop(worlds, end, steps: int, ts: float, clock: str, start: floa
             log["applied"][i, k] = now[i]
             if w.status[-1] == 3:  # diverged (the runner's code): its world stops, alone
                 alive[i] = False
-        positions.append(np.array([w.state()[:3] for w in worlds]))
+        for i, w in enumerate(worlds):  # a wreck (NaN) stays where it was last seen
+            p_i = w.state()[:3]
+            if np.all(np.isfinite(p_i)):
+                where[i] = p_i
+        positions.append(where.copy())
         log["period_end"][k] = time.perf_counter()
     d = np.linalg.norm(np.stack(positions)[:, :, None] - np.stack(positions)[:, None], axis=-1)
     d[:, np.arange(n), np.arange(n)] = np.inf
@@ -230,7 +246,7 @@ def vehicle_loop(vc, end, steps: int, ts: float, stop, clock: str, plan_wait: fl
     own = f"/cf{me + 1}"
     plan_of = {f"/cf{j + 1}/plan": j for j in range(n) if j != me}
     decks: dict = {}  # the deck reports by their stamp's step
-    plans: dict = {}  # neighbour -> (period, plan, resting), its newest
+    plans: dict = {}  # neighbour -> {period: (plan, resting)}, its newest few
     pending = None
     answered, held = 0, 0
     u_last = None
@@ -249,11 +265,13 @@ def vehicle_loop(vc, end, steps: int, ts: float, stop, clock: str, plan_wait: fl
             elif topic in plan_of:
                 p = msg.decode_plan(data)
                 j, s = plan_of[topic], round(p["t"] / ts)
-                if j not in plans or s >= plans[j][0]:
-                    plans[j] = (s, p["plan"], p["resting"])
+                got = plans.setdefault(j, {})
+                got[s] = (p["plan"], p["resting"])
+                for old in sorted(got)[:-_KEEP]:  # a lagging reader may still need the older
+                    del got[old]
 
     def complete(k):
-        return all(j in plans and plans[j][0] >= k for j in plan_of.values())
+        return all(k in plans.get(j, ()) for j in plan_of.values())
 
     while answered < steps and not stop.is_set():
         take(end.receive(0.05))
@@ -265,6 +283,8 @@ def vehicle_loop(vc, end, steps: int, ts: float, stop, clock: str, plan_wait: fl
         if x.shape != (13,) or not np.all(np.isfinite(x)):  # held: the last command again
             held += 1
             u = u_last if u_last is not None else np.zeros(4)
+            # no usable plan (a path of no poses): the neighbours do not wait for one
+            end.publish(f"{own}/plan", msg.encode_plan(t, np.full((N + 1, 3), np.nan), ts))
             end.publish(f"{own}/rotor_thrust", msg.encode_command(t, u, f"cf{me + 1}/base_link"))
             answered += 1
             continue
@@ -279,16 +299,22 @@ def vehicle_loop(vc, end, steps: int, ts: float, stop, clock: str, plan_wait: fl
         if clock == "lockstep" and not complete(k):
             if stop.is_set():
                 break
-            raise TimeoutError(f"cf{me + 1}: no plan of every neighbour for step {k}")
+            missing = [f"cf{j + 1}" for j in plan_of.values() if k not in plans.get(j, ())]
+            raise TimeoutError(f"cf{me + 1}: no plan from {', '.join(missing)} for step {k} "
+                               f"within {answer_timeout} s")
         c_in = time.perf_counter()
         rows = np.full((n, N + 1, 3), np.nan)
         rest = np.zeros(n, bool)
         rows[me], rest[me] = plan, resting
-        for j, (s, p, r) in plans.items():
-            m = k - s
-            rows[j] = shift_plan(p, m, N)
+        for j, got in plans.items():
+            usable = [p for p in got if p <= k]  # its newest of the period or before
+            if not usable:
+                continue
+            s_j = max(usable)
+            p, r = got[s_j]
+            rows[j] = shift_plan(p, k - s_j, N)
             if np.all(np.isfinite(rows[j])):
-                log["plan_age"][min(k, steps - 1), j] = m
+                log["plan_age"][min(k, steps - 1), j] = k - s_j
                 rest[j] = r
         log["plan_age"][min(k, steps - 1), me] = 0
         known = [j for j in decks if j <= k]

@@ -250,7 +250,7 @@ def encode_plan(t: float, plan, ts: float, resting: bool = False) -> bytes:
     w = _Writer()
     w.stamp(t, "odom")
     w.u32(len(plan))
-    assert len(w.buf) % 8 == 0  # the poses start 8-aligned ("odom": 24 bytes)
+    # the poses start 8-aligned: the header in frame "odom" and the count are 24 bytes
     rec = np.zeros(len(plan), _pose_records(len(frame)))
     k0 = round(t / ts)  # the nodes' stamps on the period grid, exactly
     ns = np.round((k0 + np.arange(len(plan))) * ts * 1e9).astype(np.int64)
@@ -270,8 +270,9 @@ def decode_plan(data: bytes) -> dict:
     body = r.data[r.pos:]
     if n and r.pos % 8 == 0 and len(body) >= 12:
         frame_len = int(np.frombuffer(body[8:12], "<u4")[0])
-        dtype = _pose_records(frame_len)
-        if len(body) == n * dtype.itemsize:
+        dtype = _pose_records(max(frame_len, 1))
+        if frame_len >= 1 and len(body) == n * dtype.itemsize \
+                and body[12 + frame_len - 1] == 0:
             rec = np.frombuffer(body, dtype)
             if np.all(rec["len"] == frame_len) and np.all(rec["frame"] == rec["frame"][0]):
                 return dict(t=t, plan=rec["pose"][:, :3].copy(),

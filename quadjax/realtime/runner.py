@@ -144,16 +144,26 @@ class _MeasurementLine:
             from ..environment import arrival_delay
 
             env = scenario.env
-            late = jax.jit(jax.vmap(lambda i: arrival_delay(i, self.delay, self.jitter, env)))
-            self._arrival = lambda i: np.asarray(late(np.asarray(i, np.int32)))
-            self._arrival(np.arange(self.delay + self.jitter + 1))  # compiled now
+            self._late = jax.jit(jax.vmap(lambda i: arrival_delay(i, self.delay, self.jitter,
+                                                                  env)))
+            self._arrival = np.zeros(0, np.int32)
+            self._more(1024)  # the draws of the first periods now, not in the loop
+
+    def _more(self, n: int) -> None:
+        """The arrival delays of the measurements 0 ... n - 1 (drawn in blocks)."""
+        m = len(self._arrival)
+        if n > m:
+            self._arrival = np.concatenate([self._arrival, np.asarray(
+                self._late(np.arange(m, max(n, 2 * m), dtype=np.int32)))])
 
     def age(self, k: int) -> int:
         """The age (periods) of the newest measurement arrived at period ``k``."""
         if not self.jitter:
             return self.delay
+        self._more(k + 1)
         ages = np.arange(self.delay + self.jitter + 1)
-        arrived = (ages >= self._arrival(k - ages)) | (k - ages < 0)
+        i = k - ages
+        arrived = (i < 0) | (ages >= self._arrival[np.maximum(i, 0)])
         return int(np.argmax(arrived))
 
     def __call__(self, y, k: int):
@@ -166,8 +176,10 @@ class _MeasurementLine:
 
 class _PeriodOfStamp:
     """The plant's period a command answers, from the stamp it carries (the answered state's,
-    :class:`_MeasurementLine`): the latest period whose state carried that stamp (a jittered
-    delay may send one measurement in two periods: its second answer answers the second)."""
+    :class:`_MeasurementLine`): the latest period whose state carried that stamp. A jittered
+    delay may send one measurement in two periods; an answer to the first that arrives after
+    the second went out then counts as the second's (the accounting of late and missed
+    commands can be off by that one; the command applied is the newest either way)."""
 
     def __init__(self):
         self._period: dict = {}
