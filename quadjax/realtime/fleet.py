@@ -388,8 +388,8 @@ def _fleet_side(role, spec: FleetRunSpec, bus_spec, ready, go, stop, results, pa
             results.put(("ready", role, {}))
             ready.set()
             go.wait()
-            start = time.perf_counter() + 0.05
-            with no_gc():
+            with no_gc():  # its collection first, then the clock's start
+                start = time.perf_counter() + 0.05
                 log = fleet_plant_loop(worlds, end, spec.steps, ts, spec.clock, start, rotors0,
                                        float(np.asarray(fl.collision_distance)),
                                        spec.answer_timeout)

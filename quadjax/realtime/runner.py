@@ -623,8 +623,8 @@ def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results, parent=None):
             results.put(("ready", role, {}))
             ready.set()
             go.wait()
-            start = time.perf_counter() + 0.05
-            with no_gc():
+            with no_gc():  # its collection first, then the clock's start
+                start = time.perf_counter() + 0.05
                 log = plant_loop(world, end, spec.steps, ts, spec.clock, start,
                                  np.asarray(rotors0), spec.answer_timeout)
         end.close()
