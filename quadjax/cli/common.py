@@ -279,3 +279,34 @@ def dask_options(p, cluster: str, workers: str) -> None:
     on.add_argument("--cluster", metavar="ADDRESS", default=None,
                     help=cluster + " (pip install 'quadjax[cluster]')")
     declared(on, CLI_OPTIONS, "workers", None, doc=workers, metavar="N")
+
+
+def timed_run(say, runner, spec, transport: str, domain: int):
+    """``(result, wall s)`` of a real-time run ``runner(spec, transport, domain, progress)``,
+    each side's readiness said (``say``) as it comes."""
+    import time
+
+    def progress(what, role):
+        if what == "ready":
+            say(f"{role} ready")
+
+    t0 = time.perf_counter()
+    out = runner(spec, transport, domain, progress=progress)
+    return out, time.perf_counter() - t0
+
+
+def start_realtime_run(args, arguments: dict, cache) -> None:
+    """The last checks of a real-time run, then its directory: Cyclone DDS for
+    ``--transport dds`` (the extras last: every argument's own error comes first), the run
+    directory prepared (``arguments`` its record), the setup line."""
+    from .. import rundir
+
+    if args.transport == "dds":
+        from ..realtime import transport
+
+        try:
+            transport.require_cyclonedds()
+        except ImportError as e:
+            raise ValueError(str(e)) from None
+    rundir.prepare(args.out, "realtime", arguments, force=args.force)
+    report_setup("realtime", "float64", cache)

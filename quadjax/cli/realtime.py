@@ -9,7 +9,6 @@ import math
 import os
 import pathlib
 import sys
-import time
 
 import numpy as np
 
@@ -158,28 +157,15 @@ def run(args) -> int:
                      timestep=args.timestep, clock=args.clock, rti=args.rti,
                      transport=args.transport,
                      domain=domain, set=overrides)
-    if args.transport == "dds":  # the extras last: every argument's own error comes first
-        from ..realtime import transport
-
-        try:
-            transport.require_cyclonedds()
-        except ImportError as e:
-            raise ValueError(str(e)) from None
-    rundir.prepare(args.out, "realtime", arguments, force=args.force)
-    common.report_setup("realtime", "float64", cache)
+    common.start_realtime_run(args, arguments, cache)
     topics = "/cf1/odom, /ugv/odom, /cf1/rotor_thrust" + (", /ugv/cmd_vel" if coop else "")
     where = (f"DDS domain {domain} (topics {topics})"
              if args.transport == "dds" else "a pipe")
     _say(args, f"starting the plant ({args.plant}) and the controller in two processes over "
          f"{where}; compiling")
 
-    def progress(what, role):
-        if what == "ready":
-            _say(args, f"{role} ready")
-
-    t0 = time.perf_counter()
-    out = run_loop(spec, args.transport, domain, progress=progress)
-    wall = time.perf_counter() - t0
+    out, wall = common.timed_run(lambda text: _say(args, text), run_loop, spec,
+                                 args.transport, domain)
     if out["warning"]:
         print(f"quadjax realtime: {out['warning']}", file=sys.stderr)
     summary = timing_summary(out["plant"], out["controller"], ts)

@@ -8,7 +8,6 @@ import dataclasses
 import json
 import pathlib
 import sys
-import time
 
 import numpy as np
 
@@ -59,7 +58,7 @@ def _metrics(tr, fl):
 
 def run(args, overrides: dict, domain: int, cache) -> int:
     """The fleet's run of ``quadjax realtime`` (``args.fleet`` vehicles)."""
-    from .. import reports, rundir
+    from .. import reports
     from ..realtime.fleet import FleetRunSpec, fleet_timing, run_fleet
     from ..realtime.report import plot_latency, timing_markdown
     from ..validation import check_steps
@@ -86,27 +85,14 @@ def run(args, overrides: dict, domain: int, cache) -> int:
                      mission=args.mission, plant=args.plant, duration=args.duration,
                      rate=1.0 / ts, horizon=args.horizon, timestep=args.timestep,
                      clock=args.clock, transport=args.transport, domain=domain, set=overrides)
-    if args.transport == "dds":
-        from ..realtime import transport
-
-        try:
-            transport.require_cyclonedds()
-        except ImportError as e:
-            raise ValueError(str(e)) from None
-    rundir.prepare(args.out, "realtime", arguments, force=args.force)
-    common.report_setup("realtime", "float64", cache)
+    common.start_realtime_run(args, arguments, cache)
     where = (f"DDS domain {domain} (topics /cf{{1..{args.fleet}}}/odom, /rotor_thrust, /plan "
              f"and /ugv/odom)" if args.transport == "dds" else "pipes")
     _say(args, f"starting the plant and {args.fleet} vehicles' controllers in "
          f"{args.fleet + 1} processes over {where}; compiling")
 
-    def progress(what, role):
-        if what == "ready":
-            _say(args, f"{role} ready")
-
-    t0 = time.perf_counter()
-    out = run_fleet(spec, args.transport, domain, progress=progress)
-    wall = time.perf_counter() - t0
+    out, wall = common.timed_run(lambda text: _say(args, text), run_fleet, spec,
+                                 args.transport, domain)
     o = pathlib.Path(args.out)
     tr = _trajectories(fl, steps, out)
     summary, per = _metrics(tr, fl)

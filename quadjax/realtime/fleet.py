@@ -33,6 +33,7 @@ import numpy as np
 from . import messages as msg
 from .runner import (
     MARGIN_S,
+    announce_ready,
     launch,
     native_outcome,
     no_gc,
@@ -364,9 +365,7 @@ def _fleet_side(role, spec: FleetRunSpec, bus_spec, ready, go, stop, results, pa
             vc.reset()
             vc.stats["latency_s"].clear()
             vc.stats["calls"] = 0
-            end.wait_matched(30.0)
-            results.put(("ready", role, dict(startup_s=time.perf_counter() - t0)))
-            ready.set()
+            announce_ready(end, results, role, ready, dict(startup_s=time.perf_counter() - t0))
             with no_gc():
                 log = vehicle_loop(vc, end, spec.steps, ts, stop, spec.clock, spec.plan_wait,
                                    spec.answer_timeout)
@@ -384,9 +383,7 @@ def _fleet_side(role, spec: FleetRunSpec, bus_spec, ready, go, stop, results, pa
                 w.outcome = (lambda w=w: native_outcome(w))
                 worlds.append(w)
             rotors0 = [np.asarray(plant_init(sc)[1]) for sc in lanes]
-            end.wait_matched(30.0)
-            results.put(("ready", role, {}))
-            ready.set()
+            announce_ready(end, results, role, ready)
             go.wait()
             with no_gc():  # its collection first, then the clock's start
                 start = time.perf_counter() + 0.05

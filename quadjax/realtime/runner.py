@@ -47,7 +47,7 @@ from . import messages as msg
 from .transport import SINGLE, bus, connect
 
 __all__ = ["RunSpec", "TIMES", "plant_loop", "controller_loop", "run", "launch", "replay",
-           "trajectory", "timing_summary", "MARGIN_S"]
+           "trajectory", "timing_summary", "MARGIN_S", "announce_ready"]
 
 #: the part of a period quadjax's plant keeps for its own integration (s): a command later than
 #: ``ts - MARGIN_S`` after its tick is missed for the period
@@ -579,6 +579,14 @@ def no_gc():
         gc.collect()
 
 
+def announce_ready(end, results, role, ready, info=None) -> None:
+    """A side's start-up done: its transport matched its peers (DDS' discovery), ``info``
+    reported to the parent, ``ready`` set."""
+    end.wait_matched(30.0)
+    results.put(("ready", role, info or {}))
+    ready.set()
+
+
 def orphan_watch(parent: int) -> None:
     """End this process when the one that started it is gone (killed: no ``stop`` will come)."""
     while os.getppid() == parent:
@@ -606,10 +614,8 @@ def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results, parent=None):
 
                 deck0 = sc.ugv0 if ctl.cooperative else ugv_position(0.0, sc.env)
                 warning = _startup_rate_check(ctl, np.asarray(sc.x0), np.asarray(deck0), ts)
-            end.wait_matched(30.0)
-            results.put(("ready", role, dict(startup_s=time.perf_counter() - t0,
-                                             warning=warning)))
-            ready.set()
+            announce_ready(end, results, role, ready,
+                           dict(startup_s=time.perf_counter() - t0, warning=warning))
             with no_gc():
                 log = controller_loop(ctl, end, spec.steps, ts, stop, spec.clock,
                                       counted=delay_jitter(sc) > 0)
@@ -619,9 +625,7 @@ def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results, parent=None):
             from ..closed_loop import plant_init
 
             _, rotors0 = plant_init(sc)
-            end.wait_matched(30.0)
-            results.put(("ready", role, {}))
-            ready.set()
+            announce_ready(end, results, role, ready)
             go.wait()
             with no_gc():  # its collection first, then the clock's start
                 start = time.perf_counter() + 0.05
