@@ -245,3 +245,24 @@ def test_a_diverged_vehicle_stops_alone_and_the_others_fly_on():
     np.testing.assert_allclose(log["min_distance"][-1], 1.5)  # 0 and 2; the wreck far behind
     assert log["collisions"] == 0
     assert list(log["vehicles"][1]["applied"]) == [0, 1, -1, -1, -1]  # no world after it
+
+
+@pytest.mark.slow
+def test_a_real_time_fleet_run_replays_to_round_off():
+    """The crossing pair on the wall clock, three threads of one process (their commands late,
+    missed, skipped as it comes), replayed without a clock from the logs: the same states to
+    round-off. The accounting of which command, plan and deck report each step used is whole;
+    the run departs from the lock-step one (the clock acted)."""
+    from quadjax.realtime.fleet import replay_fleet
+
+    spec = dataclasses.replace(SPEC, steps=200, clock="realtime")
+    out = run_fleet(spec, "local")
+    rep = replay_fleet(spec, out)
+    for i in range(2):
+        np.testing.assert_allclose(rep[i]["xs"], out["plant"]["vehicles"][i]["xs"], rtol=0,
+                                   atol=1e-10)
+    lock = run_fleet(dataclasses.replace(spec, clock="lockstep"), "local")
+    gap = max(np.abs(out["plant"]["vehicles"][i]["xs"] - lock["plant"]["vehicles"][i]["xs"]).max()
+              for i in range(2))
+    late = sum(int(v["missed"].sum()) for v in out["plant"]["vehicles"])
+    assert gap > 1e-9 or late == 0, (gap, late)

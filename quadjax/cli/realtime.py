@@ -265,7 +265,7 @@ def compare(args) -> int:
     if a.get("fleet"):
         from . import realtime_fleet
 
-        return realtime_fleet.compare(args, run)
+        return realtime_fleet.compare(args, run, cache)
     from ..closed_loop import simulate
 
     ts = 1.0 / a["rate"]

@@ -140,9 +140,24 @@ def run(args, overrides: dict, domain: int, cache) -> int:
     return 0
 
 
-def compare(args, run: dict) -> int:
-    """A fleet's run beside :func:`quadjax.simulate_fleet` of the same fleet (no delay):
-    ``compare.md`` / ``compare.json`` (no replay of a fleet's measured delays)."""
+def _load_fleet_logs(path, n: int) -> dict:
+    """A fleet run's logs (``timing.npz``) as :func:`quadjax.realtime.fleet.run_fleet` returned
+    them."""
+    try:
+        with np.load(path) as z:
+            arrays = {key: z[key] for key in z.files}
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path} is not a real-time fleet run's timing file: {e}") from None
+    side = lambda i, name: {k.split("/", 2)[2]: v for k, v in arrays.items()  # noqa: E731
+                            if k.startswith(f"cf{i + 1}/{name}/")}
+    return dict(plant=dict(vehicles=[side(i, "plant") for i in range(n)]),
+                vehicles=[side(i, "controller") for i in range(n)])
+
+
+def compare(args, run: dict, cache=None) -> int:
+    """A fleet's run beside :func:`quadjax.simulate_fleet` of the same fleet (no delay) and
+    beside its replay (:func:`quadjax.realtime.fleet.replay_fleet`): ``compare.md`` /
+    ``compare.json``."""
     import jax
 
     from ..closed_loop import SimConfig
@@ -163,6 +178,16 @@ def compare(args, run: dict) -> int:
     s_rt, p_rt = _metrics(rt, fl)
     s_sim, p_sim = _metrics(sim, fl)
     gap = np.nanmax(np.abs(np.asarray(rt.x)[..., :3] - np.asarray(sim.x)[..., :3]), axis=(1, 2))
+    _say(args, "replaying the run's measured delays")
+    from ..realtime.fleet import FleetRunSpec, replay_fleet
+
+    spec = FleetRunSpec(scenario=a["scenario"], n=a["fleet"],
+                        fleet=fleet_kwargs(a["mission"], a["scheme"], a["set"]), steps=steps,
+                        horizon=a["horizon"], timestep=a["timestep"], clock=a["clock"],
+                        cache=cache)
+    rep = replay_fleet(spec, _load_fleet_logs(out / "timing.npz", a["fleet"]))
+    replay_gap = [float(np.nanmax(np.abs(r["xs"][:, :3] - np.asarray(rt.x)[i, :len(r["xs"]), :3])))
+                  for i, r in enumerate(rep)]
     lines = [f"# quadjax realtime compare: {a['fleet']} x {a['scenario']}, mission "
              f"{a['mission']}, scheme {a['scheme']}", "",
              f"realtime: the run of {out} (clock {a['clock']}, transport {a['transport']}); "
@@ -172,15 +197,20 @@ def compare(args, run: dict) -> int:
 
     lines += [f"| {k} | {cell(s_rt[k])} | {cell(s_sim[k])} |" for k in s_rt]
     lines += ["", "| vehicle | outcome (rt / sim) | target error m (rt / sim) | largest position "
-              "gap m |", "|---|---|---|---|"]
+              "gap to sim m | to the replay m |", "|---|---|---|---|---|"]
     for i in range(a["fleet"]):
         lines.append(f"| cf{i + 1} | {p_rt['outcome'][i]} / {p_sim['outcome'][i]} | "
                      f"{p_rt['target_error_m'][i]:.4f} / {p_sim['target_error_m'][i]:.4f} | "
-                     f"{gap[i]:.4f} |")
+                     f"{gap[i]:.4f} | {replay_gap[i]:.1e} |")
+    lines += ["", "replay: the run again without a clock, each command from the physics step it "
+              "took over at, each step with the deck report and the neighbours' plans it used "
+              "(quadjax.realtime.fleet.replay_fleet): the accounting of what arrived when is "
+              "whole when the gap is round-off."]
     text = "\n".join(lines) + "\n"
     (out / "compare.md").write_text(text)
     (out / "compare.json").write_text(json.dumps(
         dict(realtime=dict(fleet=s_rt, vehicles=p_rt), simulated=dict(fleet=s_sim,
-             vehicles=p_sim), position_gap_m=gap.tolist()), indent=2, default=str) + "\n")
+             vehicles=p_sim), position_gap_m=gap.tolist(), replay_gap_m=replay_gap), indent=2,
+        default=str) + "\n")
     print(text)
     return 0

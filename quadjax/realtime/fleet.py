@@ -43,8 +43,8 @@ from .runner import (
 )
 from .transport import connect, fleet_layout
 
-__all__ = ["FleetRunSpec", "fleet_plant_loop", "vehicle_loop", "run_fleet", "shift_plan",
-           "fleet_timing", "WORLD_PERIOD_S"]
+__all__ = ["FleetRunSpec", "fleet_plant_loop", "vehicle_loop", "run_fleet", "replay_fleet",
+           "fleet_worlds", "shift_plan", "fleet_timing", "WORLD_PERIOD_S"]
 
 #: the plans kept of each neighbour (their newest periods): a controller behind its neighbours
 #: still finds the plan of its own period
@@ -343,6 +343,87 @@ def vehicle_loop(vc, end, steps: int, ts: float, stop, clock: str, plan_wait: fl
     return log
 
 
+def fleet_worlds(fl, config, steps: int):
+    """``(worlds, initial commands)``: one :class:`quadjax.worlds.native.PlantWorld` a vehicle of
+    the fleet ``fl`` (its lane of the vehicles), room for ``steps`` periods reserved."""
+    from ..closed_loop import plant_init
+    from ..fleets import fleet_config
+    from ..worlds.native import PlantWorld
+
+    cfg = fleet_config(fl, config, "the real-time fleet")
+    lanes = [_lane(fl.vehicles, i) for i in range(fl.size)]
+    worlds = []
+    for sc in lanes:
+        w = PlantWorld(sc, cfg)
+        w.reserve(steps)
+        w.outcome = (lambda w=w: native_outcome(w))
+        worlds.append(w)
+    return worlds, [np.asarray(plant_init(sc)[1], float) for sc in lanes]
+
+
+def replay_fleet(spec: FleetRunSpec, out: dict, controllers=None) -> list[dict]:
+    """A fleet's run (:func:`run_fleet`'s ``out``) again, in this process and without a clock,
+    with what its logs measured: each vehicle's command from the physics step it took over at
+    (a missed one leaves its period to the command in force), a skipped state never computed, a
+    held one answered with the last command, each step with the deck report it used and each
+    neighbour's plan of the period it used, shifted as it was. Deterministic; a run's replay
+    gives its states to round-off (the test of the fleet's accounting). ``controllers``: the
+    vehicles' :class:`quadjax.fleets.VehicleController` (``None``: built). Returns each
+    vehicle's ``dict(xs, status, thrust, u)``."""
+    from ..fleets import VehicleController
+
+    fl, config = spec.build()
+    n, N = fl.size, config.horizon
+    vcs = controllers or [VehicleController(fl, i, config) for i in range(n)]
+    for v in vcs:
+        v.reset()
+    worlds, rotors0 = fleet_worlds(fl, config, spec.steps)
+    plant, logs = out["plant"]["vehicles"], out["vehicles"]
+    ran = int(np.isfinite(out["plant"]["vehicles"][0]["tick"]).sum())
+    commands = [{-1: u0} for u0 in rotors0]
+    published: list[dict] = [{} for _ in range(n)]  # period -> (plan, resting)
+    last = [np.zeros(4)] * n  # the command a held step sends again (none yet: zeros)
+    alive = np.ones(n, bool)
+    for k in range(ran):
+        ys = [w.measurement() if alive[i] else np.full(13, np.nan) for i, w in enumerate(worlds)]
+        answered = [bool(np.isfinite(c["compute_start"][k])) for c in logs]
+        for i in range(n):
+            if answered[i]:
+                published[i][k] = vcs[i].publish(ys[i])
+            else:  # skipped (never referenced) or held: the last command again, no plan
+                commands[i][k] = last[i]
+        for i in range(n):
+            if not answered[i]:
+                continue
+            rows, rest = np.full((n, N + 1, 3), np.nan), np.zeros(n, bool)
+            rows[i], rest[i] = published[i][k]
+            for j in range(n):
+                age = int(logs[i]["plan_age"][k, j])
+                if j != i and age >= 0:
+                    p, r = published[j][k - age]
+                    rows[j], rest[j] = shift_plan(p, age, N), r
+            j = int(logs[i]["deck_step"][k])
+            deck = worlds[0].deck(j)[0] if j >= 0 else np.full(3, np.nan)
+            commands[i][k] = last[i] = vcs[i].step(ys[i], deck, rows, rest)
+        for i, w in enumerate(worlds):
+            if not alive[i]:
+                continue
+            prev, now = int(plant[i]["previous"][k]), int(plant[i]["applied"][k])
+            w.step(commands[i][now], commands[i][prev],
+                   int(plant[i]["switch"][k]) if now == k else 0)
+            if w.status[-1] == 3:
+                alive[i] = False
+    result = []
+    for i, w in enumerate(worlds):
+        u = np.full((spec.steps, 4), np.nan)
+        for k, v in commands[i].items():
+            if 0 <= k < spec.steps:
+                u[k] = v
+        result.append(dict(xs=np.array(w.xs), status=np.array(w.status, np.int32),
+                           thrust=np.array(w.thrust), u=u))
+    return result
+
+
 def _fleet_side(role, spec: FleetRunSpec, bus_spec, ready, go, stop, results, parent=None):
     """One process' (or thread's) side of a fleet's run: ``"plant"`` or ``"cf{i}"``."""
     if parent is not None:
@@ -370,19 +451,7 @@ def _fleet_side(role, spec: FleetRunSpec, bus_spec, ready, go, stop, results, pa
                 log = vehicle_loop(vc, end, spec.steps, ts, stop, spec.clock, spec.plan_wait,
                                    spec.answer_timeout)
         else:
-            from ..closed_loop import plant_init
-            from ..fleets import fleet_config
-            from ..worlds.native import PlantWorld
-
-            cfg = fleet_config(fl, config, "the real-time fleet")
-            lanes = [_lane(fl.vehicles, i) for i in range(fl.size)]
-            worlds = []
-            for sc in lanes:
-                w = PlantWorld(sc, cfg)
-                w.reserve(spec.steps)
-                w.outcome = (lambda w=w: native_outcome(w))
-                worlds.append(w)
-            rotors0 = [np.asarray(plant_init(sc)[1]) for sc in lanes]
+            worlds, rotors0 = fleet_worlds(fl, config, spec.steps)
             announce_ready(end, results, role, ready)
             go.wait()
             with no_gc():  # its collection first, then the clock's start
