@@ -2,17 +2,19 @@
 exchanging plans on ``/cf{i}/plan`` (a timing, not a test).
 
 ``python benchmarks/bench_realtime_fleet.py [--n 2 4 8] [--horizon 100] [--duration 10]
-[--transport pipe]``
+[--transport pipe] [--rti split|joint]``
 
 For each fleet (``quadjax.fleet("landing_l1_ge", n, contact=True)``, the touchdown mission,
 float64): ``quadjax.realtime.fleet.run_fleet`` at 100 Hz in ``n + 1`` processes (the plant and
 one controller a vehicle), and the per-vehicle compute (state in, command out: the plan
-published, the neighbours' plans waited for, the solve), the solve alone
-(``VehicleController.step``), missed commands and the fleet's outcome. The baseline, in this
-process: the same fleet's controllers from one process (``quadjax.FleetController``, one batched
-call a period) stepped back to back over a ``simulate_fleet`` run's measurements; the ratio is
-the processes' per-vehicle compute median over the baseline's whole-fleet median (what a
-period costs each way). The issue's target: a fleet of 8 at 100 Hz, p99 compute <= 5 ms.
+published, then, split (the default), the feedback phase; solved whole, the neighbours' plans
+waited for and the solve), the solve alone (split: ``VehicleController.prepare``; whole:
+``VehicleController.step``), missed commands and the fleet's outcome. The baseline, in this
+process: the same fleet's controllers from one process (``quadjax.FleetController``, split or
+whole as the processes, one batched call a period: split, its feedback phase) stepped back to
+back over a ``simulate_fleet`` run's measurements; the ratio is the processes' per-vehicle
+compute median over the baseline's whole-fleet median (what a period costs each way). The
+issue's target: a fleet of 8 at 100 Hz, p99 compute <= 5 ms.
 """
 
 from __future__ import annotations
@@ -39,7 +41,11 @@ def _baseline(fl, cfg, steps):
     decks = np.asarray(jax.vmap(ugv_position, in_axes=(0, None))(jnp.asarray(tf.t[0]), env))
     y = np.asarray(tf.x_measured)
     for k in range(steps):
-        fc.step(y[:, k], decks[k])
+        if fc.split:
+            fc.feedback(y[:, k], decks[k])
+            fc.prepare()
+        else:
+            fc.step(y[:, k], decks[k])
     return np.median(np.asarray(fc.stats["latency_s"][10:]))
 
 
@@ -49,26 +55,31 @@ def main(argv=None) -> int:
     ap.add_argument("--horizon", type=int, default=100)
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--transport", default="pipe", choices=["pipe", "dds"])
+    ap.add_argument("--rti", default="split", choices=["split", "joint"],
+                    help="each controller's real-time iteration split (its command before the "
+                    "plans, its preparation with them) or solved whole")
     args = ap.parse_args(argv)
     steps = int(round(args.duration / 0.01))
     print(provenance()["cpu"], f"| {jax.device_count()} device(s) | jax", jax.__version__,
           f"| float64, N = {args.horizon}, {args.duration} s at 100 Hz, transport "
-          f"{args.transport}")
+          f"{args.transport}, rti {args.rti}")
     print("| n | processes | start-up (s) | compute median / p99 (ms) | solve median / p99 (ms) | "
           "plan wait median (ms) | missed (%) | outcome | closest pair (m) | one process: "
           "FleetController median (ms) | ratio |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for n in args.n:
         spec = FleetRunSpec("landing_l1_ge", n, dict(mission="landing", contact=True),
-                            steps=steps, horizon=args.horizon, clock="realtime")
+                            steps=steps, horizon=args.horizon, clock="realtime",
+                            rti_split=args.rti == "split")
         fl, cfg = spec.build()
         out = run_fleet(spec, args.transport)  # first: this process idle while it runs
-        base = _baseline(fl, qj.SimConfig(steps=300, horizon=args.horizon), 300)
+        base = _baseline(fl, qj.SimConfig(steps=300, horizon=args.horizon,
+                                          rti_split=args.rti == "split"), 300)
         timing = fleet_timing(out, 0.01)
         c = np.concatenate([v["compute_end"] - v["compute_start"] for v in out["vehicles"]])
-        solve = np.concatenate([v["latency_s"][10:] for v in out["vehicles"]])
-        wait = np.concatenate([v["plans_in"] - v["compute_start"] - v["publish"]
-                               for v in out["vehicles"]])
+        solve = np.concatenate([v["prepare_s" if spec.rti_split else "latency_s"][10:]
+                                for v in out["vehicles"]])
+        wait = np.concatenate([v["plan_wait"] for v in out["vehicles"]])
         missed = sum(t["missed"] for t in timing) / (n * steps) * 100
         summary, _ = _metrics(_trajectories(fl, steps, out), fl)
         med = np.nanmedian(c)

@@ -60,7 +60,8 @@ from .rotations import quat_to_rpy
 from .touchdown import PHASES
 
 __all__ = ["Controller", "ControllerState", "Pending", "attitude_setpoint", "check_supported",
-           "control_period", "controller_state", "with_age", "with_ages"]
+           "control_period", "controller_state", "feedback_period", "prepare_period",
+           "with_age", "with_ages", "zeros_of"]
 
 #: what :meth:`Controller.step` returns: the four rotor thrusts, or the firmware's setpoint
 OUTPUTS = ("thrusts", "attitude")
@@ -124,7 +125,7 @@ def attitude_setpoint(sc: Scenario, cs: ControllerState, y, u_mpc, u_sat):
                             jnp.sum(u_sat)[None]]).astype(y.dtype)
 
 
-def _zeros(shapes):
+def zeros_of(shapes):
     """Arrays of zeros of a pytree of ``jax.ShapeDtypeStruct`` (to build ``ravel_pytree``'s
     unravel function of a structure without computing it)."""
     return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
@@ -201,11 +202,15 @@ def with_ages(sc: Scenario, ages) -> Scenario:
                        jnp.where(ages[1] >= 0, ages[1], lead).astype(lead.dtype))
 
 
-def _feedback(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck, ages=(-1.0, -1.0)):
-    """The feedback phase of a split period: ``(u_sat, u_mpc, u_l1, phase, p_ref, Pending)``."""
+def feedback_period(sc: Scenario, config: SimConfig, cs: ControllerState, y, deck,
+                    ages=(-1.0, -1.0), hover=None, go=True):
+    """The feedback phase of a split period (``config.rti_split``) from the memory ``cs``, the
+    measurement ``y`` and the deck's report ``deck``: the command from the law the last
+    preparation left, ``(u_sat, u_mpc, u_l1, phase, p_ref, Pending)``; ``ages`` (2,) as
+    :func:`with_ages`'; ``hover``, ``go``: a fleet's vehicle's, as :func:`control_period`'s."""
     age = jnp.asarray(ages, y.dtype)
     sc = with_ages(sc, age)
-    ms, p_ref, override = _mission(sc, cs, y, deck)
+    ms, p_ref, override = _mission(sc, cs, y, deck, hover, go)
     u_mpc, nmpc_part = loop_controller(sc, config).feedback(sc, config, cs, y)
     l1s, u_l1, u_sat = _command(sc, config, cs, y, u_mpc, override)
     return (u_sat, u_mpc, u_l1, _phase(ms), p_ref,
@@ -228,8 +233,10 @@ def _cooperative_feedback(sc: Scenario, config: SimConfig, cs: ControllerState, 
             Pending(nmpc_part, y, u_mpc, u_sat, l1s, ms, p_ref, override, age)), w
 
 
-def _prepare(sc: Scenario, config: SimConfig, cs: ControllerState, p: Pending):
-    """The preparation phase of a split period: ``(result, next state)``."""
+def prepare_period(sc: Scenario, config: SimConfig, cs: ControllerState, p: Pending):
+    """The preparation phase of a split period, after the command of :func:`feedback_period`
+    went out, from the memory ``cs`` of before the period and what the feedback left ``p``:
+    ``(result, next state)``. The two are :func:`control_period` (split) to round-off."""
     sc = with_ages(sc, p.age)
     nm_next, result = loop_controller(sc, config).prepare(sc, config, cs.nmpc, p.nmpc, p.p_ref)
     return result, _after(sc, config, cs, p.y, p.u_mpc, p.u_sat, p.l1, p.override, nm_next,
@@ -326,7 +333,8 @@ class Controller:
                 (u_sat, u_mpc, u_l1, phase, p_ref, pending), w = _cooperative_feedback(
                     sc, cfg, cs, y, deck, age)
             else:
-                u_sat, u_mpc, u_l1, phase, p_ref, pending = _feedback(sc, cfg, cs, y, deck, age)
+                u_sat, u_mpc, u_l1, phase, p_ref, pending = feedback_period(sc, cfg, cs, y, deck,
+                                                                            age)
             packed = pack(sc, cs, y, u_sat, u_mpc, u_l1, jnp.zeros((), jnp.int32), phase, p_ref)
             return (jnp.concatenate([packed, w.astype(y.dtype)]) if coop else packed), pending
 
@@ -343,7 +351,7 @@ class Controller:
         # the measurement's and the deck report's ages (s); negative: none given
         a0 = jnp.full(2, -1.0, self.dtype)
         if compiled is None:
-            _, unravel_state = ravel_pytree(_zeros(jax.eval_shape(
+            _, unravel_state = ravel_pytree(zeros_of(jax.eval_shape(
                 lambda f: _init(sc_of(f), cfg), flat_arrays)))
 
             def init(fa):
@@ -352,12 +360,12 @@ class Controller:
             init_c = jax.jit(init).lower(flat_arrays).compile()
             flat_state = init_c(flat_arrays)
             if cfg.rti_split:
-                flat_pending, unravel_pending = ravel_pytree(_zeros(jax.eval_shape(
+                flat_pending, unravel_pending = ravel_pytree(zeros_of(jax.eval_shape(
                     lambda fa, fs: feedback(sc_of(fa), unravel_state(fs), y0, d0, a0)[1],
                     flat_arrays, flat_state)))
 
                 def prepare(fa, fs, fp):
-                    result, nxt = _prepare(sc_of(fa), cfg, unravel_state(fs),
+                    result, nxt = prepare_period(sc_of(fa), cfg, unravel_state(fs),
                                            unravel_pending(fp))
                     return result, ravel_pytree(nxt)[0]
 

@@ -56,7 +56,13 @@ from .closed_loop import (
     trajectory,
 )
 from .constraints import DownwashCylinder, Separation
-from .controller import control_period, controller_state
+from .controller import (
+    control_period,
+    controller_state,
+    feedback_period,
+    prepare_period,
+    zeros_of,
+)
 from .dynamics import LAYOUT, position
 from .environment import ugv_position
 from .loop_controllers import ControllerState
@@ -93,11 +99,15 @@ __all__ = [
     "final_references",
     "fleet_controller_init",
     "fleet_control_period",
+    "fleet_feedback",
+    "fleet_prepare",
     "FleetController",
     "VehicleController",
     "fleet_config",
     "vehicle_publish",
     "vehicle_control_period",
+    "vehicle_feedback",
+    "vehicle_prepare",
 ]
 
 _GT0 = lambda a: a > 0  # noqa: E731
@@ -895,19 +905,55 @@ def fleet_control_period(fl: FleetScenario, config: SimConfig, cs: ControllerSta
     next memory)``; the controllers read nothing but ``y`` and ``deck`` (no plant status)."""
     vs = fl.vehicles
     t = cs.k[0] * vs.ts[0]
-    targets = vehicle_targets(fl, t)
-    scs = vs
-    if fl.size > 1:  # a fleet of one is the single vehicle's controller (it publishes no plan)
-        flying, landed = fleet_view(fl, None, None if cs.mission is None else cs.mission.phase)
-        flying = flying & jnp.all(jnp.isfinite(y), axis=1)
-        plans, valid = neighbour_plans(y, flying, landed, cs.nmpc.plan, vs.ts, config.horizon)
-        scs = with_fleet_constraints(fl, plans, yield_to(fl, valid, flying))
-    pads = deck[None, :] + _pads3(fl)
 
     def one(sc, c, yi, pad, hover, go):
         return control_period(sc, config, c, yi, pad, hover, go)
 
-    return jax.vmap(one)(scs, cs, y, pads, targets, vehicle_turns(fl, t))
+    return jax.vmap(one)(_constrained(fl, config, cs, y), cs, y, deck[None, :] + _pads3(fl),
+                         vehicle_targets(fl, t), vehicle_turns(fl, t))
+
+
+def _constrained(fl: FleetScenario, config: SimConfig, cs: ControllerState, y):
+    """The vehicles with the fleet's constraints of the period whose memory is ``cs`` and
+    measurements ``y`` (n, 13): the plans the vehicles publish (:func:`neighbour_plans`) from
+    the memory's plans and phases. A fleet of one is the single vehicle's controller (it
+    publishes no plan)."""
+    vs = fl.vehicles
+    if fl.size == 1:
+        return vs
+    flying, landed = fleet_view(fl, None, None if cs.mission is None else cs.mission.phase)
+    flying = flying & jnp.all(jnp.isfinite(y), axis=1)
+    plans, valid = neighbour_plans(y, flying, landed, cs.nmpc.plan, vs.ts, config.horizon)
+    return with_fleet_constraints(fl, plans, yield_to(fl, valid, flying))
+
+
+def fleet_feedback(fl: FleetScenario, config: SimConfig, cs: ControllerState, y, deck):
+    """The feedback phase of a split fleet period (``config.rti_split``): every vehicle's
+    command from the feedback law its last preparation left (:func:`fleet_prepare`), its
+    mission and its L1, from the measurements ``y`` (n, 13) and the deck's report ``deck``
+    (3,). The law reads no constraint, so the neighbours' plans are not needed before the
+    command goes out. Returns ``(u_sat (n, 4), u_mpc, u_l1, phase, p_ref (n, 3), pending)``,
+    ``pending`` (:class:`quadjax.controller.Pending`, batched) what :func:`fleet_prepare`
+    takes. Followed by :func:`fleet_prepare` it is :func:`fleet_control_period` (split) to
+    round-off."""
+    vs = fl.vehicles
+    t = cs.k[0] * vs.ts[0]
+
+    def one(sc, c, yi, pad, hover, go):
+        return feedback_period(sc, config, c, yi, pad, hover=hover, go=go)
+
+    return jax.vmap(one)(vs, cs, y, deck[None, :] + _pads3(fl), vehicle_targets(fl, t),
+                         vehicle_turns(fl, t))
+
+
+def fleet_prepare(fl: FleetScenario, config: SimConfig, cs: ControllerState, pending):
+    """The preparation phase of a split fleet period, after the commands of
+    :func:`fleet_feedback` went out: each vehicle's next feedback law solved with the
+    separation from the plans its neighbours published at the period (from the memory ``cs``
+    of before the period and the measurements the feedback took), its L1 stepped with its
+    command. Returns ``(result (n,), next memory)``."""
+    scs = _constrained(fl, config, cs, pending.y)
+    return jax.vmap(lambda sc, c, p: prepare_period(sc, config, c, p))(scs, cs, pending)
 
 
 _fleet_controller_init = eqx.filter_jit(fleet_controller_init)
@@ -952,16 +998,42 @@ def vehicle_control_period(fl: FleetScenario, config: SimConfig, i: int, cs: Con
     read) and ``resting`` (n,). Fed its neighbours' publications of the same period it is
     :func:`fleet_control_period`'s lane ``i`` (the tests); returns the same tuple, of one
     vehicle."""
+    t = cs.k * fl.vehicles.ts[i]
+    pad = deck + _pads3(fl)[i]
+    return control_period(_published(fl, i, plans, resting), config, cs, y, pad,
+                          vehicle_targets(fl, t)[i], vehicle_turns(fl, t)[i])
+
+
+def _published(fl: FleetScenario, i: int, plans, resting):
+    """Vehicle ``i`` with the fleet's constraints from every vehicle's publication of the
+    period (``plans`` (n, N + 1, 3), NaN: none usable; ``resting`` (n,))."""
     vs = fl.vehicles
-    t = cs.k * vs.ts[i]
-    scs = vs
     if fl.size > 1:
         valid = jnp.all(jnp.isfinite(plans), axis=(1, 2))
         plans = jnp.where(valid[:, None, None], plans, _FAR)
-        scs = with_fleet_constraints(fl, plans, yield_to(fl, valid, ~resting))
-    pad = deck + _pads3(fl)[i]
-    return control_period(_lane(scs, i), config, cs, y, pad, vehicle_targets(fl, t)[i],
-                          vehicle_turns(fl, t)[i])
+        vs = with_fleet_constraints(fl, plans, yield_to(fl, valid, ~resting))
+    return _lane(vs, i)
+
+
+def vehicle_feedback(fl: FleetScenario, config: SimConfig, i: int, cs: ControllerState, y,
+                     deck):
+    """The feedback phase of vehicle ``i``'s split period (``config.rti_split``) from its
+    memory ``cs`` (one lane), its measurement ``y`` (13,) and the deck's report ``deck`` (3,):
+    the command needs no neighbour's plan (they are read by :func:`vehicle_prepare`). Returns
+    :func:`fleet_feedback`'s tuple, of one vehicle."""
+    t = cs.k * fl.vehicles.ts[i]
+    return feedback_period(_lane(fl.vehicles, i), config, cs, y, deck + _pads3(fl)[i],
+                     hover=vehicle_targets(fl, t)[i], go=vehicle_turns(fl, t)[i])
+
+
+def vehicle_prepare(fl: FleetScenario, config: SimConfig, i: int, cs: ControllerState, pending,
+                    plans, resting):
+    """The preparation phase of vehicle ``i``'s split period, after its command went out: its
+    next feedback law solved with the separation from every vehicle's publication of the
+    period (``plans``, ``resting``, as :func:`vehicle_control_period`'s). Returns ``(result,
+    next memory)``; fed its neighbours' publications of the period, the lane ``i`` of
+    :func:`fleet_prepare`."""
+    return prepare_period(_published(fl, i, plans, resting), config, cs, pending)
 
 
 class FleetController:
@@ -975,13 +1047,17 @@ class FleetController:
 
     Args:
       fl: one :class:`FleetScenario` (``quadjax.fleet(...)``).
-      config: the :class:`quadjax.SimConfig` whose solver options, ``horizon`` and
-        ``init_iters`` apply (``l1_substeps`` 1: the L1 runs once a period).
+      config: the :class:`quadjax.SimConfig` whose solver options, ``horizon``,
+        ``init_iters`` and ``rti_split`` apply (``l1_substeps`` 1: the L1 runs once a period).
+        Split, a period is :meth:`feedback` (the commands: each vehicle's feedback law, no
+        solve) then :meth:`prepare` (the solves, with the neighbours' plans), as
+        :func:`simulate_fleet` runs it with ``rti_split``.
 
     Attributes:
       last: the last step's parts as NumPy: ``u`` (n, 4), ``u_nmpc``, ``u_l1``, ``p_ref`` (n,
         3), ``phase`` (n,) (indices into ``quadjax.touchdown.PHASES``; 0 without contact).
-      stats: ``latency_s`` (per call: measurements in, commands out), ``calls``, ``compile_s``.
+      stats: ``latency_s`` (per call: measurements in, commands out), ``feedback_s`` /
+        ``prepare_s`` (a split controller's phases), ``calls``, ``compile_s``.
 
     Raises:
       TypeError, ValueError: not a fleet, a batch of fleets, another config, ``l1_substeps > 1``.
@@ -1004,24 +1080,54 @@ class FleetController:
         state0 = _fleet_controller_init(fl, cfg)
         flat_state, unravel_state = ravel_pytree(state0)
 
+        def fl_of(fa):
+            return eqx.combine(unravel_arrays(fa), static)
+
+        def pack(u, u_mpc, u_l1, phase, p_ref):
+            return jnp.concatenate([u.ravel(), u_mpc.ravel(), u_l1.ravel(), p_ref.ravel(),
+                                    phase.astype(u.dtype)])
+
         def step(fa, fs, y, deck):
             u, u_mpc, u_l1, _, phase, p_ref, nxt = fleet_control_period(
-                eqx.combine(unravel_arrays(fa), static), cfg, unravel_state(fs), y, deck)
-            packed = jnp.concatenate([u.ravel(), u_mpc.ravel(), u_l1.ravel(), p_ref.ravel(),
-                                      phase.astype(u.dtype)])
-            return packed, ravel_pytree(nxt)[0]
+                fl_of(fa), cfg, unravel_state(fs), y, deck)
+            return pack(u, u_mpc, u_l1, phase, p_ref), ravel_pytree(nxt)[0]
+
+        def feedback(fa, fs, y, deck):
+            *parts, pending = fleet_feedback(fl_of(fa), cfg, unravel_state(fs), y, deck)
+            return pack(*parts), pending
 
         y0, d0 = jnp.asarray(fl.vehicles.x0), jnp.zeros(3, dtype)
-        self._step = (jax.jit(step, donate_argnums=1)  # the memory is replaced every period
-                      .lower(flat_arrays, flat_state, y0, d0).compile())
+        self.split = cfg.rti_split
+        self._step = self._feedback = self._prepare = self._pending = None
+        if self.split:
+            flat_pending, unravel_pending = ravel_pytree(zeros_of(jax.eval_shape(
+                lambda fa, fs: feedback(fa, fs, y0, d0)[1], flat_arrays, flat_state)))
+
+            def prepare(fa, fs, fp):
+                result, nxt = fleet_prepare(fl_of(fa), cfg, unravel_state(fs),
+                                            unravel_pending(fp))
+                return result, ravel_pytree(nxt)[0]
+
+            def feedback_flat(fs, y, deck):  # the fleet's numbers its constants (as Controller's)
+                packed, pending = feedback(flat_arrays, fs, y, deck)
+                return packed, ravel_pytree(pending)[0]
+
+            self._feedback = jax.jit(feedback_flat).lower(flat_state, y0, d0).compile()
+            self._prepare = (jax.jit(prepare, donate_argnums=1)
+                             .lower(flat_arrays, flat_state, flat_pending).compile())
+        else:
+            self._step = (jax.jit(step, donate_argnums=1)  # the memory is replaced every period
+                          .lower(flat_arrays, flat_state, y0, d0).compile())
         self._arrays, self._initial = flat_arrays, flat_state
         self._unravel_state = unravel_state
         self.reset()
-        self.stats = dict(latency_s=[], calls=0, compile_s=time.perf_counter() - t0)
+        self.stats = dict(latency_s=[], feedback_s=[], prepare_s=[], calls=0,
+                          compile_s=time.perf_counter() - t0)
 
     def reset(self) -> None:
         """Start a new run: every controller's memory from its converged solve at the start."""
         self._state = jnp.copy(self._initial)  # the step donates its memory
+        self._pending = None
         self.last = None
 
     @property
@@ -1029,18 +1135,68 @@ class FleetController:
         """The controllers' memory (batched on the vehicle axis)."""
         return self._unravel_state(self._state)
 
-    def step(self, x, deck, t: float | None = None) -> np.ndarray:
-        """The rotor thrusts (n, 4) (N, after saturation) for the measurements ``x`` (n, 13) and
-        the deck's reported position ``deck`` (3,) (``t``: unused, the period's index counts)."""
+    def _inputs(self, x, deck, what):
         x = np.asarray(x, float)
         if x.shape != (self.n, 13):
-            fail("FleetController.step", "x", f"shape {x.shape}", f"shape ({self.n}, 13)")
+            fail(f"FleetController.{what}", "x", f"shape {x.shape}", f"shape ({self.n}, 13)")
+        d = np.asarray(deck, self.dtype)
+        if d.shape != (3,):
+            fail(f"FleetController.{what}", "deck", f"shape {d.shape}",
+                 "shape (3,): the platform centre's world position (m)")
+        return x.astype(self.dtype), d
+
+    def step(self, x, deck, t: float | None = None) -> np.ndarray:
+        """The rotor thrusts (n, 4) (N, after saturation) for the measurements ``x`` (n, 13) and
+        the deck's reported position ``deck`` (3,) (``t``: unused, the period's index counts).
+        Split (``config.rti_split``): :meth:`feedback`, then :meth:`prepare` (a robot's loop
+        calls the two itself, sending the commands between)."""
         t0 = time.perf_counter()
-        packed, self._state = self._step(self._arrays, self._state, x.astype(self.dtype),
-                                         np.asarray(deck, self.dtype))
-        packed = np.asarray(packed)
+        if self.split:
+            u = self.feedback(x, deck, _account=False)
+            self.prepare()
+        else:
+            x, d = self._inputs(x, deck, "step")
+            packed, self._state = self._step(self._arrays, self._state, x, d)
+            u = self._unpack(packed)
         self.stats["latency_s"].append(time.perf_counter() - t0)
         self.stats["calls"] += 1
+        return u
+
+    def feedback(self, x, deck, t: float | None = None, _account: bool = True) -> np.ndarray:
+        """The feedback phase of a split fleet period (``SimConfig(rti_split=True)``): every
+        vehicle's command (n, 4) from the law its last :meth:`prepare` left
+        (:func:`fleet_feedback`: no solve, no neighbour's plan); send them, then call
+        :meth:`prepare`. A preparation not yet run runs first. Arguments as :meth:`step`."""
+        if not self.split:
+            raise ValueError("FleetController.feedback: this controller solves each period "
+                             "whole (build it with SimConfig(rti_split=True) to split it)")
+        if self._pending is not None:
+            self.prepare()
+        t0 = time.perf_counter()
+        x, d = self._inputs(x, deck, "feedback")
+        packed, self._pending = self._feedback(self._state, x, d)
+        u = self._unpack(packed)
+        dt = time.perf_counter() - t0
+        self.stats["feedback_s"].append(dt)
+        if _account:
+            self.stats["latency_s"].append(dt)
+            self.stats["calls"] += 1
+        return u
+
+    def prepare(self) -> None:
+        """The preparation phase of a split fleet period, after the commands of
+        :meth:`feedback` went out: each vehicle's next law solved with the separation from the
+        plans of the period (:func:`fleet_prepare`). Nothing to do without a pending feedback."""
+        if self._pending is None:
+            return
+        t0 = time.perf_counter()
+        _, self._state = self._prepare(self._arrays, self._state, self._pending)
+        self._state.block_until_ready()  # done here, not in the next feedback's wait
+        self._pending = None
+        self.stats["prepare_s"].append(time.perf_counter() - t0)
+
+    def _unpack(self, packed):
+        packed = np.asarray(packed)
         n4 = 4 * self.n
         u, u_mpc, u_l1 = (packed[i * n4:(i + 1) * n4].reshape(self.n, 4) for i in range(3))
         p_ref = packed[3 * n4:3 * n4 + 3 * self.n].reshape(self.n, 3)
@@ -1092,28 +1248,59 @@ class VehicleController:
                                             unravel_state(fs), y)
             return jnp.concatenate([plan.ravel(), resting.astype(plan.dtype)[None]])
 
+        def fl_of(fa):
+            return eqx.combine(unravel_arrays(fa), static)
+
+        def pack(u, u_mpc, u_l1, result, phase, p_ref):
+            return jnp.concatenate([u, u_mpc, u_l1, p_ref, phase.astype(u.dtype)[None],
+                                    result.astype(u.dtype)[None]])
+
         def step(fa, fs, y, deck, plans, resting):
-            u, u_mpc, u_l1, result, phase, p_ref, nxt = vehicle_control_period(
-                eqx.combine(unravel_arrays(fa), static), cfg, i, unravel_state(fs), y, deck,
-                plans, resting)
-            packed = jnp.concatenate([u, u_mpc, u_l1, p_ref, phase.astype(u.dtype)[None],
-                                      result.astype(u.dtype)[None]])
-            return packed, ravel_pytree(nxt)[0]
+            *parts, nxt = vehicle_control_period(fl_of(fa), cfg, i, unravel_state(fs), y, deck,
+                                                 plans, resting)
+            return pack(*parts), ravel_pytree(nxt)[0]
 
         y0, d0 = jnp.asarray(fl.vehicles.x0[i]), jnp.zeros(3, dtype)
         plans0 = jnp.zeros((self.n, N + 1, 3), dtype)
+        rest0 = jnp.zeros(self.n, bool)
         self._publish = jax.jit(publish).lower(flat_arrays, flat_state, y0).compile()
-        self._step = (jax.jit(step, donate_argnums=1)
-                      .lower(flat_arrays, flat_state, y0, d0, plans0,
-                             jnp.zeros(self.n, bool)).compile())
+        self.split = cfg.rti_split
+        self._step = self._feedback = self._prepare = self._pending = None
+        if self.split:
+            def feedback(fa, fs, y, deck):
+                u, u_mpc, u_l1, phase, p_ref, pending = vehicle_feedback(
+                    fl_of(fa), cfg, i, unravel_state(fs), y, deck)
+                return pack(u, u_mpc, u_l1, jnp.zeros((), jnp.int32), phase, p_ref), pending
+
+            flat_pending, unravel_pending = ravel_pytree(zeros_of(jax.eval_shape(
+                lambda fa, fs: feedback(fa, fs, y0, d0)[1], flat_arrays, flat_state)))
+
+            def feedback_flat(fs, y, deck):  # the fleet's numbers its constants
+                packed, pending = feedback(flat_arrays, fs, y, deck)
+                return packed, ravel_pytree(pending)[0]
+
+            def prepare(fa, fs, fp, plans, resting):
+                result, nxt = vehicle_prepare(fl_of(fa), cfg, i, unravel_state(fs),
+                                              unravel_pending(fp), plans, resting)
+                return result, ravel_pytree(nxt)[0]
+
+            self._feedback = jax.jit(feedback_flat).lower(flat_state, y0, d0).compile()
+            self._prepare = (jax.jit(prepare, donate_argnums=1)
+                             .lower(flat_arrays, flat_state, flat_pending, plans0, rest0)
+                             .compile())
+        else:
+            self._step = (jax.jit(step, donate_argnums=1)
+                          .lower(flat_arrays, flat_state, y0, d0, plans0, rest0).compile())
         self._arrays, self._initial = flat_arrays, flat_state
         self._unravel_state = unravel_state
         self.reset()
-        self.stats = dict(latency_s=[], calls=0, compile_s=time.perf_counter() - t0)
+        self.stats = dict(latency_s=[], feedback_s=[], prepare_s=[], calls=0,
+                          compile_s=time.perf_counter() - t0)
 
     def reset(self) -> None:
         """Start a new run: the vehicle's memory from its converged solve at the start."""
         self._state = jnp.copy(self._initial)
+        self._pending = None
         self.last = None
 
     @property
@@ -1133,22 +1320,74 @@ class VehicleController:
         out = np.asarray(self._publish(self._arrays, self._state, self._measurement(x)))
         return out[:-1].reshape(self.horizon + 1, 3), bool(out[-1])
 
+    def _publications(self, plans, resting, what):
+        plans = np.asarray(plans, self.dtype)
+        if plans.shape != (self.n, self.horizon + 1, 3):
+            fail(f"VehicleController.{what}", "plans", f"shape {plans.shape}",
+                 f"shape ({self.n}, {self.horizon + 1}, 3)")
+        return plans, np.asarray(resting, bool).reshape(self.n)
+
     def step(self, x, deck, plans, resting) -> np.ndarray:
         """The rotor thrusts (4,) (N, after saturation) for the measurement ``x`` (13,), the
         deck's reported position ``deck`` (3,) and every vehicle's publication of the period:
-        ``plans`` (n, N + 1, 3), ``resting`` (n,) (row ``i``, this vehicle's own, not read)."""
+        ``plans`` (n, N + 1, 3), ``resting`` (n,) (row ``i``, this vehicle's own, not read).
+        Split (``config.rti_split``): :meth:`feedback`, then :meth:`prepare`."""
+        if self.split:
+            t0 = time.perf_counter()
+            u = self.feedback(x, deck, _account=False)
+            self.prepare(plans, resting)
+            self.stats["latency_s"].append(time.perf_counter() - t0)
+            self.stats["calls"] += 1
+            return u
         x = self._measurement(x)
-        plans = np.asarray(plans, self.dtype)
-        if plans.shape != (self.n, self.horizon + 1, 3):
-            fail("VehicleController.step", "plans", f"shape {plans.shape}",
-                 f"shape ({self.n}, {self.horizon + 1}, 3)")
+        plans, resting = self._publications(plans, resting, "step")
         t0 = time.perf_counter()
         packed, self._state = self._step(self._arrays, self._state, x,
-                                         np.asarray(deck, self.dtype), plans,
-                                         np.asarray(resting, bool).reshape(self.n))
-        packed = np.asarray(packed)
+                                         np.asarray(deck, self.dtype), plans, resting)
+        u = self._unpack(packed)  # the program's end: the latency is the solve's
         self.stats["latency_s"].append(time.perf_counter() - t0)
         self.stats["calls"] += 1
+        return u
+
+    def feedback(self, x, deck, _account: bool = True) -> np.ndarray:
+        """The feedback phase of a split period (``SimConfig(rti_split=True)``): the rotor
+        thrusts (4,) from the law the last :meth:`prepare` left (:func:`vehicle_feedback`: no
+        solve, no neighbour's plan needed); send them, then :meth:`prepare` with the period's
+        publications. A preparation not yet run is an error (it needs the plans)."""
+        if not self.split:
+            raise ValueError("VehicleController.feedback: this controller solves each period "
+                             "whole (build it with SimConfig(rti_split=True) to split it)")
+        if self._pending is not None:
+            raise ValueError("VehicleController.feedback: the last period's prepare(plans, "
+                             "resting) has not run")
+        x = self._measurement(x)
+        t0 = time.perf_counter()
+        packed, self._pending = self._feedback(self._state, x, np.asarray(deck, self.dtype))
+        u = self._unpack(packed)
+        dt = time.perf_counter() - t0
+        self.stats["feedback_s"].append(dt)
+        if _account:
+            self.stats["latency_s"].append(dt)
+            self.stats["calls"] += 1
+        return u
+
+    def prepare(self, plans, resting) -> None:
+        """The preparation phase of a split period, after the command of :meth:`feedback`
+        went out: the next law solved with every vehicle's publication of the period
+        (``plans``, ``resting`` as :meth:`step`'s; :func:`vehicle_prepare`)."""
+        if self._pending is None:
+            raise ValueError("VehicleController.prepare: no feedback of the period to prepare "
+                             "after")
+        plans, resting = self._publications(plans, resting, "prepare")
+        t0 = time.perf_counter()
+        result, self._state = self._prepare(self._arrays, self._state, self._pending, plans,
+                                            resting)
+        self._pending = None
+        self.last["result"] = int(result)
+        self.stats["prepare_s"].append(time.perf_counter() - t0)
+
+    def _unpack(self, packed):
+        packed = np.asarray(packed)
         self.last = dict(u=packed[0:4], u_nmpc=packed[4:8], u_l1=packed[8:12],
                          p_ref=packed[12:15], phase=int(packed[15]), result=int(packed[16]))
         return packed[0:4]

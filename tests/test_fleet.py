@@ -8,6 +8,8 @@ the same fleet without coordination (which comes closer than the separation: the
 the same fleets without it.
 """
 
+import dataclasses
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -592,3 +594,54 @@ def test_vehicle_controllers_exchanging_plans_give_the_fleets_commands(crossing)
         vcs[0].step(y[0, 0], deck[0], np.zeros((1, 41, 3)), [False, False])
     with pytest.raises(ValueError, match="a vehicle of the fleet, 0 ... 1"):
         qj.VehicleController(fl, 2, SHORT)
+
+
+@pytest.mark.slow  # ~50 s: the split fleet loop and three split controllers compiled
+def test_split_fleet_controllers_give_the_split_fleets_commands():
+    """The real-time iteration split for a fleet (``SimConfig(rti_split=True)``): the
+    ``FleetController``'s feedback phase (the commands from each vehicle's law, no solve, no
+    plan) then its preparation (the solves with the separation) give ``simulate_fleet``'s split
+    run of the crossing pair; ``VehicleController``s sending each command before reading their
+    neighbours' plans give it too (to round-off), and deaf to the plans in their preparation
+    the yielding one departs: the plans reach the solve through the preparation alone."""
+    cfg = dataclasses.replace(SHORT, rti_split=True)
+    fl = qj.fleet("landing_l1_ge", n=2, scheme="priority", **CROSSING)
+    tr = qj.simulate_fleet(fl, cfg)
+    assert float(qj.fleet_metrics(tr, fl)["min_distance_m"]) >= float(fl.separation)
+    deck = np.asarray(jax.vmap(qj.environment.ugv_position, in_axes=(0, None))(
+        jnp.asarray(tr.t[0]), jax.tree.map(lambda a: a[0], fl.vehicles.env)))
+    y, u_run = np.asarray(tr.x_measured), np.asarray(tr.u_applied)
+    steps = y.shape[1]
+
+    ctl = qj.FleetController(fl, cfg)
+    u = np.zeros((fl.size, steps, 4))
+    for k in range(steps):
+        u[:, k] = ctl.feedback(y[:, k], deck[k])
+        ctl.prepare()
+    np.testing.assert_allclose(u, u_run, rtol=0, atol=1e-12)
+    assert len(ctl.stats["feedback_s"]) == len(ctl.stats["prepare_s"]) == steps
+
+    vcs = [qj.VehicleController(fl, i, cfg) for i in range(fl.size)]
+
+    def run(deaf):
+        for v in vcs:
+            v.reset()
+        for k in range(steps):
+            pubs = [v.publish(y[i, k]) for i, v in enumerate(vcs)]
+            for i, v in enumerate(vcs):  # every command out before any plan is read
+                u[i, k] = v.feedback(y[i, k], deck[k])
+            plans = np.stack([p for p, _ in pubs])
+            if deaf:
+                plans[:] = np.nan
+            for v in vcs:
+                v.prepare(plans, [r for _, r in pubs])
+        return u.copy()
+
+    np.testing.assert_allclose(run(False), u_run, rtol=0, atol=1e-12)
+    gap = np.abs(run(True) - u_run).max(axis=(1, 2))
+    assert gap[0] < 1e-12 and gap[1] > 1e-2, gap
+    with pytest.raises(ValueError, match="has not run"):
+        vcs[0].feedback(y[0, 0], deck[0])
+        vcs[0].feedback(y[0, 0], deck[0])
+    with pytest.raises(ValueError, match=r"deck.*shape \(3,\)"):
+        ctl.feedback(y[:, 0], deck[0][:2])

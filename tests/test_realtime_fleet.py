@@ -8,6 +8,7 @@ run's separation must come from the exchange).
 
 import dataclasses
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -92,6 +93,20 @@ def test_a_lockstep_fleet_exchanging_plans_is_simulate_fleet(simulated):
 
 
 @pytest.mark.slow
+def test_a_split_lockstep_fleet_is_simulate_fleet_split():
+    """Split controllers in lock-step (each command out before its neighbours' plans are
+    read, the plans into the preparation): ``simulate_fleet``'s split run of the pair."""
+    spec = dataclasses.replace(SPEC, rti_split=True)
+    fl, config = spec.build()
+    sim = qj.simulate_fleet(fl, config)
+    out = run_fleet(spec, "local")
+    for i in range(2):
+        np.testing.assert_allclose(out["plant"]["vehicles"][i]["xs"], np.asarray(sim.x[i]),
+                                   rtol=0, atol=1e-11)
+    assert np.all(np.isfinite(out["vehicles"][0]["prepare_end"]))
+
+
+@pytest.mark.slow
 def test_a_fleet_in_processes_over_dds_in_lockstep(simulated, monkeypatch):
     """The same over DDS (Cyclone, loopback) in three processes: ROS 2's topics and bytes."""
     pytest.importorskip("cyclonedds")
@@ -120,10 +135,10 @@ class _FakeVehicle:
     """A ``VehicleController``'s interface: publishes a plan of its own number, records what
     it was given."""
 
-    def __init__(self, i, n=3, horizon=4):
-        self.i, self.n, self.horizon = i, n, horizon
-        self.given = []
-        self.stats = dict(latency_s=[])
+    def __init__(self, i, n=3, horizon=4, split=False):
+        self.i, self.n, self.horizon, self.split = i, n, horizon, split
+        self.given, self.fed = [], []
+        self.stats = dict(latency_s=[], prepare_s=[])
         self.last = dict(u_nmpc=np.zeros(4), u_l1=np.zeros(4), p_ref=np.zeros(3), phase=0,
                          result=0)
 
@@ -133,6 +148,13 @@ class _FakeVehicle:
     def step(self, x, deck, plans, resting):
         self.given.append((plans.copy(), resting.copy()))
         return np.full(4, 0.1)
+
+    def feedback(self, x, deck):  # split: the command, no plan
+        self.fed.append(time.perf_counter())
+        return np.full(4, 0.2)
+
+    def prepare(self, plans, resting):
+        self.given.append((plans.copy(), resting.copy()))
 
 
 def _plan(j, k, n_nodes=5):
@@ -176,6 +198,37 @@ def test_a_controller_takes_each_neighbours_newest_plan_of_its_period_shifted():
     commands = [m.decode_command(d) for _, d, _ in plant.receive(0.1)]
     np.testing.assert_allclose([c["t"] for c in commands], [0.03, 0.04], atol=1e-12)
     np.testing.assert_array_equal(commands[1]["thrust"], 0.1)
+
+
+def test_a_split_controller_sends_its_command_before_its_neighbours_plans_come():
+    """Split (``rti_split``): vehicle 1 of two answers its state with its command from the
+    prepared law at once (before its own plan goes out), before its neighbour's plan of the
+    period has come (it comes 0.15 s
+    later, within ``plan_wait``); the plan then goes into its preparation, and the log's wait
+    for it is the wait after the command."""
+    spec = tr.bus("local", layout=tr.fleet_layout(2))
+    plant, me, other = (tr.connect(spec, r) for r in ("plant", "cf2", "cf1"))
+    vc = _FakeVehicle(1, n=2, split=True)
+    plant.publish("/ugv/odom", m.deck_odometry([1.0, 0.0, 0.1], 0.0, [0.5, 0, 0], 0.0, 0.0))
+    plant.publish("/cf2/odom", m.odometry_from_state(np.asarray(qj.hover_state((0, 0, 1.0))),
+                                                     0.0))
+    sent = []
+    threading.Timer(0.15, lambda: (sent.append(time.perf_counter()),
+                                   other.publish("/cf1/plan", _plan(0, 0)))).start()
+    stop = threading.Event()
+    threading.Timer(0.8, stop.set).start()
+    log = vehicle_loop(vc, me, 1, 0.01, stop, "realtime", plan_wait=0.5)
+    commands = [(m.decode_command(d), t_in) for t, d, t_in in plant.receive(0.1)
+                if t == "/cf2/rotor_thrust"]
+    own = [t_in for t, _, t_in in other.receive(0.1) if t == "/cf2/plan"]
+    assert len(commands) == 1 and len(vc.fed) == 1 and len(own) == 1
+    assert commands[0][1] <= own[0]  # the command out before its own plan
+    np.testing.assert_array_equal(commands[0][0]["thrust"], 0.2)
+    assert vc.fed[0] < sent[0] and log["command_sent"][0] < sent[0]
+    plans, _ = vc.given[0]
+    np.testing.assert_array_equal(plans[0], np.arange(15.0).reshape(5, 3))
+    assert log["plan_age"][0, 0] == 0
+    assert 0.1 < log["plan_wait"][0] < 0.5 and log["prepare_end"][0] >= log["plans_in"][0]
 
 
 class _FakeWorld:

@@ -70,7 +70,7 @@ def run(args, overrides: dict, domain: int, cache) -> int:
     kw = fleet_kwargs(args.mission, args.scheme, overrides)
     spec = FleetRunSpec(scenario=args.scenario, n=args.fleet, fleet=kw, steps=1,
                         horizon=args.horizon, timestep=args.timestep, clock=args.clock,
-                        cache=cache)
+                        cache=cache, rti_split=args.rti == "split")
     fl, _ = spec.build()  # every input checked here
     ts = float(np.asarray(fl.vehicles.ts)[0])
     check_steps("", "--duration", args.duration, ts)
@@ -84,7 +84,8 @@ def run(args, overrides: dict, domain: int, cache) -> int:
     arguments = dict(scenario=args.scenario, fleet=args.fleet, scheme=args.scheme,
                      mission=args.mission, plant=args.plant, duration=args.duration,
                      rate=1.0 / ts, horizon=args.horizon, timestep=args.timestep,
-                     clock=args.clock, transport=args.transport, domain=domain, set=overrides)
+                     clock=args.clock, rti=args.rti, transport=args.transport, domain=domain,
+                     set=overrides)
     common.start_realtime_run(args, arguments, cache)
     where = (f"DDS domain {domain} (topics /cf{{1..{args.fleet}}}/odom, /rotor_thrust, /plan "
              f"and /ugv/odom)" if args.transport == "dds" else "pipes")
@@ -116,14 +117,14 @@ def run(args, overrides: dict, domain: int, cache) -> int:
                                                        "run (start-up included)")
     plan_age = np.stack([c["plan_age"] for c in out["vehicles"]])
     for i, (s, c) in enumerate(zip(timing, out["vehicles"], strict=True)):
-        wait = c["plans_in"] - c["compute_start"] - c["publish"]
+        wait = c["plan_wait"]
         others = np.delete(plan_age[i], i, axis=1)[np.isfinite(c["compute_start"])]
         header = (f"## cf{i + 1}\n\nStart-up {out['startup_s'][i]:.1f} s. The neighbours' plans "
                   f"of the period waited for: median {np.nanmedian(wait) * 1e3:.3f} ms; of the "
                   f"steps answered, a neighbour's plan used as of its period "
                   f"{np.mean(others == 0) * 100:.1f} %, a period or more old "
                   f"{np.mean(others > 0) * 100:.1f} %, none {np.mean(others < 0) * 100:.1f} %.")
-        text += "\n" + timing_markdown(s, header, ts, split=False)
+        text += "\n" + timing_markdown(s, header, ts, split=spec.rti_split)
     text += (f"\nClosest pair over the run: {np.min(out['plant']['min_distance']):.3f} m; "
              f"periods ending with a pair closer than the collision distance: "
              f"{out['plant']['collisions']}.\n")
@@ -168,7 +169,8 @@ def compare(args, run: dict, cache=None) -> int:
     out = pathlib.Path(args.dir)
     fl = fleet(a["scenario"], n=a["fleet"], **fleet_kwargs(a["mission"], a["scheme"], a["set"]))
     steps = int(round(a["duration"] * a["rate"]))
-    config = SimConfig(steps=steps, horizon=a["horizon"],
+    split = a.get("rti", "joint") == "split"  # a run before --rti reached fleets: whole
+    config = SimConfig(steps=steps, horizon=a["horizon"], rti_split=split,
                        plant_substeps=max(1, round(1.0 / a["rate"] / a["timestep"])))
     _say(args, "simulating the fleet without delay")
     sim = jax.device_get(simulate_fleet(fl, config))
@@ -184,7 +186,7 @@ def compare(args, run: dict, cache=None) -> int:
     spec = FleetRunSpec(scenario=a["scenario"], n=a["fleet"],
                         fleet=fleet_kwargs(a["mission"], a["scheme"], a["set"]), steps=steps,
                         horizon=a["horizon"], timestep=a["timestep"], clock=a["clock"],
-                        cache=cache)
+                        cache=cache, rti_split=split)
     rep = replay_fleet(spec, _load_fleet_logs(out / "timing.npz", a["fleet"]))
     replay_gap = [float(np.nanmax(np.abs(r["xs"][:, :3] - np.asarray(rt.x)[i, :len(r["xs"]), :3])))
                   for i, r in enumerate(rep)]

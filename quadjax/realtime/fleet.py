@@ -13,11 +13,13 @@ does for one.
 Vehicle ``i``'s controller (:func:`vehicle_loop`, role ``cf{i}``, a
 :class:`quadjax.fleets.VehicleController`) answers its state: it publishes its plan
 (``/cf{i}/plan``, ``nav_msgs/msg/Path``: :func:`quadjax.realtime.messages.encode_plan`) first,
-then solves with its neighbours' plans of the period and publishes its command. In lock-step it
-waits for every neighbour's plan of the period: the run is :func:`quadjax.simulate_fleet`'s, to
-round-off (the tests). In real time it waits up to ``plan_wait`` s for them, then takes each
-neighbour's newest plan, shifted to the period by its stamp (its first nodes dropped, its last
-repeated, as a warm start is shifted); a plan older than the horizon is none.
+then solves with its neighbours' plans of the period and publishes its command (split, its
+command goes out from its prepared law first, and the plans go into its preparation of the next
+law). In lock-step it waits for every neighbour's plan of the period: the run is
+:func:`quadjax.simulate_fleet`'s, to round-off (the tests). In real time it waits up to
+``plan_wait`` s for them, then takes each neighbour's newest plan, shifted to the period by its
+stamp (its first nodes dropped, its last repeated, as a warm start is shifted); a plan older
+than the horizon is none.
 """
 
 from __future__ import annotations
@@ -65,6 +67,8 @@ class FleetRunSpec:
         :class:`quadjax.realtime.runner.RunSpec`'s.
       plan_wait: in real time, how long a vehicle's controller waits for its neighbours' plans
         of the period before it solves with the newest it has (s).
+      rti_split: each controller's real-time iteration split (``SimConfig.rti_split``): its
+        command from its prepared law at once, its next law prepared with the plans after.
     """
 
     scenario: str = "landing_l1_ge"
@@ -77,6 +81,7 @@ class FleetRunSpec:
     cache: str | None = None
     answer_timeout: float = 60.0
     plan_wait: float = 2e-3
+    rti_split: bool = False
 
     def build(self):
         """``(fleet, SimConfig)`` of the run (float64); a fleet the runner cannot run is a
@@ -94,7 +99,8 @@ class FleetRunSpec:
         check_fleet(fl)
         ts = float(np.asarray(fl.vehicles.ts)[0])
         substeps = max(1, round(ts / self.timestep))
-        return fl, SimConfig(steps=self.steps, horizon=self.horizon, plant_substeps=substeps)
+        return fl, SimConfig(steps=self.steps, horizon=self.horizon, plant_substeps=substeps,
+                             rti_split=self.rti_split)
 
 
 def check_fleet(fl) -> None:
@@ -229,16 +235,20 @@ def vehicle_loop(vc, end, steps: int, ts: float, stop, clock: str, plan_wait: fl
                  answer_timeout: float = 60.0) -> dict:
     """Vehicle ``vc.i``'s controller (a :class:`quadjax.fleets.VehicleController`) over the
     transport end ``end`` until ``stop`` is set (or ``steps`` were answered): each state
-    answered by its plan, then (with its neighbours' plans) its command. Returns the log of
-    :func:`quadjax.realtime.runner.controller_loop`'s entries and ``plan_age`` (steps, n) (the
-    periods each neighbour's plan was shifted by; -1 none, the vehicle's own 0), ``publish``
-    (s, the plan's computation) and ``plans_in`` (when the neighbours' plans were in: the
-    wait for them is ``plans_in - compute_start - publish``). In lock-step it waits up to ``answer_timeout`` s
+    answered by its plan, then (with its neighbours' plans) its command; a split controller
+    (``config.rti_split``) sends its command from its prepared law first, then publishes its
+    plan, waits for its neighbours' and prepares the next law with them. Returns the log of
+    :func:`quadjax.realtime.runner.controller_loop`'s entries (``prepare_end`` of a split
+    controller: its wait for the plans is part of its preparation) and ``plan_age`` (steps, n)
+    (the periods each neighbour's plan was shifted by; -1 none, the vehicle's own 0),
+    ``publish`` (s, the plan's computation), ``plans_in`` (when the neighbours' plans were in)
+    and ``plan_wait`` (s, the wait for them). In lock-step it waits up to ``answer_timeout`` s
     for its neighbours' plans."""
     n, N, me = vc.n, vc.horizon, vc.i
     nan = np.full(steps, np.nan)
     log = dict(state_received=nan.copy(), compute_start=nan.copy(), compute_end=nan.copy(),
                command_sent=nan.copy(), publish=nan.copy(), plans_in=nan.copy(),
+               plan_wait=nan.copy(), prepare_end=nan.copy(),
                skipped=np.zeros(steps, bool),
                u_nmpc=np.full((steps, 4), np.nan), u_l1=np.full((steps, 4), np.nan),
                p_ref=np.full((steps, 3), np.nan), phase=np.zeros(steps, np.int32),
@@ -289,12 +299,25 @@ def vehicle_loop(vc, end, steps: int, ts: float, stop, clock: str, plan_wait: fl
             end.publish(f"{own}/rotor_thrust", msg.encode_command(t, u, f"cf{me + 1}/base_link"))
             answered += 1
             continue
+        known = [j for j in decks if j <= k]
+        deck_step = max(known) if known else -1
+        deck = decks[deck_step] if known else np.full(3, np.nan)
+        for j in [j for j in decks if j < deck_step]:
+            del decks[j]
+        if vc.split:  # the command from the prepared law first: it needs no plan, not even
+            # its own (the neighbours read the plans in their preparations)
+            u = vc.feedback(x, deck)
+            c1 = time.perf_counter()
+            end.publish(f"{own}/rotor_thrust", msg.encode_command(t, u, f"cf{me + 1}/base_link"))
+            c2 = time.perf_counter()
+        c_pub0 = time.perf_counter()
         plan, resting = vc.publish(x)
         end.publish(f"{own}/plan", msg.encode_plan(t, plan, ts, resting))
         c_pub = time.perf_counter()
         # the neighbours' plans of the period: every one in lock-step, in real time what came
         # within plan_wait
-        limit = c_pub + (answer_timeout if clock == "lockstep" else plan_wait)
+        c_wait = time.perf_counter()
+        limit = c_wait + (answer_timeout if clock == "lockstep" else plan_wait)
         while not complete(k) and time.perf_counter() < limit and not stop.is_set():
             take(end.receive(max(0.0, min(0.05, limit - time.perf_counter()))))
         if clock == "lockstep" and not complete(k):
@@ -318,20 +341,22 @@ def vehicle_loop(vc, end, steps: int, ts: float, stop, clock: str, plan_wait: fl
                 log["plan_age"][min(k, steps - 1), j] = k - s_j
                 rest[j] = r
         log["plan_age"][min(k, steps - 1), me] = 0
-        known = [j for j in decks if j <= k]
-        deck_step = max(known) if known else -1
-        deck = decks[deck_step] if known else np.full(3, np.nan)
-        for j in [j for j in decks if j < deck_step]:
-            del decks[j]
-        u = vc.step(x, deck, rows, rest)
-        c1 = time.perf_counter()
-        end.publish(f"{own}/rotor_thrust", msg.encode_command(t, u, f"cf{me + 1}/base_link"))
-        c2 = time.perf_counter()
+        if vc.split:  # the next law, with the plans, while the plant flies the command
+            vc.prepare(rows, rest)
+            c3 = time.perf_counter()
+        else:
+            u = vc.step(x, deck, rows, rest)
+            c1 = time.perf_counter()
+            end.publish(f"{own}/rotor_thrust", msg.encode_command(t, u, f"cf{me + 1}/base_link"))
+            c2 = time.perf_counter()
         u_last = u
         if 0 <= k < steps:
             log["state_received"][k], log["compute_start"][k] = t_in, c0
             log["compute_end"][k], log["command_sent"][k] = c1, c2
-            log["publish"][k], log["plans_in"][k] = c_pub - c0, c_in
+            log["publish"][k], log["plans_in"][k] = c_pub - c_pub0, c_in
+            log["plan_wait"][k] = c_in - c_wait
+            if vc.split:
+                log["prepare_end"][k] = c3
             log["deck_step"][k], log["u"][k] = deck_step, u
             last = vc.last
             log["u_nmpc"][k], log["u_l1"][k], log["p_ref"][k] = (last["u_nmpc"], last["u_l1"],
@@ -340,6 +365,7 @@ def vehicle_loop(vc, end, steps: int, ts: float, stop, clock: str, plan_wait: fl
         answered += 1
     log["held"] = held
     log["latency_s"] = np.asarray(vc.stats["latency_s"])
+    log["prepare_s"] = np.asarray(vc.stats["prepare_s"])
     return log
 
 
@@ -444,7 +470,8 @@ def _fleet_side(role, spec: FleetRunSpec, bus_spec, ready, go, stop, results, pa
                 vc.step(x0, np.zeros(3), np.full((vc.n, vc.horizon + 1, 3), np.nan),
                         np.zeros(vc.n, bool))
             vc.reset()
-            vc.stats["latency_s"].clear()
+            for key in ("latency_s", "feedback_s", "prepare_s"):
+                vc.stats[key].clear()
             vc.stats["calls"] = 0
             announce_ready(end, results, role, ready, dict(startup_s=time.perf_counter() - t0))
             with no_gc():
