@@ -1,6 +1,7 @@
 """``quadjax.Controller`` stepped as a robot's loop would (a timing, not a test).
 
-``python benchmarks/bench_controller.py [--steps 2000] [--horizon 100] [--paced] [--split]``
+``python benchmarks/bench_controller.py [--steps 2000] [--horizon 100] [--paced] [--split]
+[--sync-dispatch]``
 
 Builds the controller of ``landing_l1_ge`` (float64, N = 100, one RTI a step: the closed loop's
 solver), replays the measurements of a ``simulate`` run of the same scenario into it, and prints:
@@ -12,7 +13,10 @@ solver), replays the measurements of a ``simulate`` run of the same scenario int
 * ``--paced``: the same with each call started on a 100 Hz wall clock (``time.sleep`` to the next
   tick), as a real loop runs it; the baseline is the unpaced run in the same process;
 * ``--split``: the split real-time iteration's feedback phase (measurement in, command out) and
-  its preparation phase (after the command), each timed.
+  its preparation phase (after the command), each timed;
+* ``--sync-dispatch``: JAX's CPU programs run on the calling thread
+  (``jax_cpu_enable_async_dispatch`` off, as ``quadjax realtime``'s controller sets it), not
+  handed to a worker thread (compare two runs, with and without).
 
 The baseline for the ratio is the hand-built step of the issue this object replaced: the
 unbatched ``simulate`` of the same scenario, per control step (its wall time / steps), run in the
@@ -42,7 +46,11 @@ def main(argv=None) -> int:
     ap.add_argument("--split", action="store_true",
                     help="also the split real-time iteration (SimConfig(rti_split=True)): its "
                     "feedback and preparation phases")
+    ap.add_argument("--sync-dispatch", action="store_true",
+                    help="JAX's CPU programs on the calling thread (no async dispatch)")
     args = ap.parse_args(argv)
+    if args.sync_dispatch:
+        jax.config.update("jax_cpu_enable_async_dispatch", False)
     steps = args.steps
     cfg = qj.SimConfig(steps=min(steps, 1000), horizon=args.horizon)
     sc = qj.scenario("landing_l1_ge")
@@ -90,7 +98,8 @@ def main(argv=None) -> int:
                          dict(median=float(np.median(prep)), p99=float(np.percentile(prep, 99)),
                               max=float(prep.max())), int((prep > sctl.ts).sum())))
     cpu = provenance()["cpu"]
-    print(f"quadjax.Controller, landing_l1_ge, N = {args.horizon}, float64, {steps} steps, {cpu}")
+    print(f"quadjax.Controller, landing_l1_ge, N = {args.horizon}, float64, {steps} steps, {cpu}, "
+          f"dispatch {'sync' if args.sync_dispatch else 'async'}")
     print(f"start-up (compile + initial solve): {startup:.2f} s; simulate per control step "
           f"(the whole loop, baseline): {per_step_sim * 1e3:.3f} ms")
     if args.split:

@@ -1,6 +1,7 @@
 """The plant and the controller in two processes at 100 Hz on a wall clock (a timing, not a test).
 
-``python benchmarks/bench_realtime.py [--duration 60] [--transport dds pipe] [--plant quadjax]``
+``python benchmarks/bench_realtime.py [--duration 60] [--transport dds pipe] [--plant quadjax]
+[--dispatch sync async]``
 
 Each run is ``quadjax.realtime.runner.run`` of ``landing_l1_ge`` (mission touchdown, float64,
 N = 100, 1 ms physics steps): the plant in one process publishing ``/cf1/odom`` and ``/ugv/odom``
@@ -8,7 +9,8 @@ each tick, the controller in another answering on ``/cf1/rotor_thrust``. It prin
 and plant: the controller's compute (measurement in, command out), the state's and the command's
 transport, the end-to-end latency (state sent to command received; median, p99, max), the missed
 commands, the plant's overruns and the longest stall, and the landing's outcome beside its
-lock-step twin (``quadjax.simulate``). The baseline, run in this process first: the same
+lock-step twin (``quadjax.simulate``). ``--dispatch``: the controller process' JAX dispatch
+(``RunSpec.dispatch``; default ``sync``, the runner's). The baseline, run in this process first: the same
 controller stepped back to back (``quadjax.Controller``, the measurements of a ``simulate`` run),
 its median the denominator of the ratios.
 """
@@ -41,6 +43,7 @@ def main(argv=None) -> int:
     ap.add_argument("--plant", nargs="+", default=["quadjax"])
     ap.add_argument("--scenario", default="landing_l1_ge")
     ap.add_argument("--mission", default="touchdown")
+    ap.add_argument("--dispatch", nargs="+", default=["sync"], choices=["sync", "async"])
     args = ap.parse_args(argv)
     steps = int(round(args.duration / 0.01))
     spec0 = RunSpec(args.scenario, mission=args.mission, steps=steps, horizon=100)
@@ -69,19 +72,19 @@ def main(argv=None) -> int:
           "transport | end to end | missed | overruns | longest stall ms | start-up s | "
           "outcome | touchdown time s | end-to-end / baseline |")
     print("|---" * 13 + "|")
-    for plant in args.plant:
-        for transport in args.transport:
-            spec = RunSpec(**{**spec0.__dict__, "plant": plant})
-            out = run(spec, transport)
-            s = timing_summary(out["plant"], out["controller"], 0.01)
-            tr = trajectory(sc, steps, out["plant"], out["controller"])
-            m = to_records(["rt"], jax.tree.map(lambda a: np.asarray(a)[None], tr), 0.01)["rt"]
-            landing = m["touchdown_time_s"]
-            print(f"| {plant} | {transport} | {_ms(s['compute'])} | {_ms(s['state_transport'])} | "
-                  f"{_ms(s['command_transport'])} | {_ms(s['end_to_end'])} | "
-                  f"{s['missed']} / {s['steps']} | {s['overruns']} | "
-                  f"{s['longest_stall'] * 1e3:.2f} | {out['startup_s']:.1f} | {m['outcome']} | "
-                  f"{landing} | {s['end_to_end']['median'] / base:.2f} |", flush=True)
+    runs = [(p, t, d) for p in args.plant for t in args.transport for d in args.dispatch]
+    for plant, transport, dispatch in runs:
+        spec = RunSpec(**{**spec0.__dict__, "plant": plant, "dispatch": dispatch})
+        out = run(spec, transport)
+        s = timing_summary(out["plant"], out["controller"], 0.01)
+        tr = trajectory(sc, steps, out["plant"], out["controller"])
+        m = to_records(["rt"], jax.tree.map(lambda a: np.asarray(a)[None], tr), 0.01)["rt"]
+        landing = m["touchdown_time_s"]
+        print(f"| {plant} | {transport}, {dispatch} | {_ms(s['compute'])} | "
+              f"{_ms(s['state_transport'])} | {_ms(s['command_transport'])} | {_ms(s['end_to_end'])} | "
+              f"{s['missed']} / {s['steps']} | {s['overruns']} | "
+              f"{s['longest_stall'] * 1e3:.2f} | {out['startup_s']:.1f} | {m['outcome']} | "
+              f"{landing} | {s['end_to_end']['median'] / base:.2f} |", flush=True)
     return 0
 
 

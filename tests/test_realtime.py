@@ -7,6 +7,7 @@ hand, ``quadjax.simulate`` of the same scenario (a lock-step run is its loop, to
 run's own replay (its measured delays, without a clock), synthetic logs whose latencies are known.
 """
 
+import dataclasses
 import math
 import os
 import struct
@@ -196,6 +197,8 @@ def test_domain_and_transport_checks():
         tr.bus("udp")
     with pytest.raises(ValueError, match="role"):
         tr.connect(tr.bus("local"), "ugv")
+    with pytest.raises(ValueError, match="'sync' or 'async'"):
+        RunSpec("landing_l1_ge", dispatch="threaded")
 
 
 def test_local_transport_delivers_in_order_and_only_the_peers_topics():
@@ -530,7 +533,7 @@ def test_two_processes_over_dds_in_lockstep(simulated, monkeypatch):
     pytest.importorskip("cyclonedds")
     monkeypatch.setenv("CYCLONEDDS_URI", LOOPBACK)
     _, _, sim = simulated
-    out = run(SPEC, "dds", domain=42)
+    out = run(dataclasses.replace(SPEC, dispatch="async"), "dds", domain=42)  # JAX's default
     np.testing.assert_allclose(out["plant"]["xs"], np.asarray(sim.x), rtol=0, atol=1e-12)
 
 

@@ -63,8 +63,8 @@ class FleetRunSpec:
 
     Attributes:
       scenario, n, fleet: ``quadjax.fleet(scenario, n=n, **fleet)``.
-      steps, horizon, timestep, clock, cache, answer_timeout: as
-        :class:`quadjax.realtime.runner.RunSpec`'s.
+      steps, horizon, timestep, clock, cache, answer_timeout, dispatch: as
+        :class:`quadjax.realtime.runner.RunSpec`'s (``dispatch``: each vehicle's process').
       plan_wait: in real time, how long a vehicle's controller waits for its neighbours' plans
         of the period before it solves with the newest it has (s).
       rti_split: each controller's real-time iteration split (``SimConfig.rti_split``): its
@@ -82,6 +82,11 @@ class FleetRunSpec:
     answer_timeout: float = 60.0
     plan_wait: float = 2e-3
     rti_split: bool = False
+    dispatch: str = "sync"
+
+    def __post_init__(self):
+        if self.dispatch not in ("sync", "async"):
+            raise ValueError(f"FleetRunSpec.dispatch: 'sync' or 'async', not {self.dispatch!r}")
 
     def build(self):
         """``(fleet, SimConfig)`` of the run (float64); a fleet the runner cannot run is a
@@ -461,6 +466,10 @@ def _fleet_side(role, spec: FleetRunSpec, bus_spec, ready, go, stop, results, pa
         if role != "plant":
             from ..fleets import VehicleController
 
+            if parent is not None:  # its own process: JAX's dispatch is its own
+                import jax
+
+                jax.config.update("jax_cpu_enable_async_dispatch", spec.dispatch == "async")
             t0 = time.perf_counter()
             vc = VehicleController(fl, int(role[2:]) - 1, config)
             x0 = np.asarray(fl.vehicles.x0)[vc.i]

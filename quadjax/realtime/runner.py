@@ -74,6 +74,10 @@ class RunSpec:
         command from the prepared feedback law, the next law prepared after it is sent.
       cache: JAX's compilation cache directory (``None``: none).
       answer_timeout: how long a lock-step plant waits for a command (s).
+      dispatch: ``"sync"``: the controller's process runs JAX's CPU programs on its own thread
+        (``jax_cpu_enable_async_dispatch`` off: no hand-over to a worker thread and back in
+        each call); ``"async"``: JAX's default. A side run as a thread (transport ``"local"``)
+        keeps the parent's setting.
     """
 
     scenario: str
@@ -87,6 +91,11 @@ class RunSpec:
     rti_split: bool = True
     cache: str | None = None
     answer_timeout: float = 60.0
+    dispatch: str = "sync"
+
+    def __post_init__(self):
+        if self.dispatch not in ("sync", "async"):
+            raise ValueError(f"RunSpec.dispatch: 'sync' or 'async', not {self.dispatch!r}")
 
     def build(self):
         """``(scenario, SimConfig)`` of the run (float64)."""
@@ -606,6 +615,10 @@ def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results, parent=None):
         if role == "controller":
             from ..controller import Controller
 
+            if parent is not None:  # its own process: JAX's dispatch is its own
+                import jax
+
+                jax.config.update("jax_cpu_enable_async_dispatch", spec.dispatch == "async")
             t0 = time.perf_counter()
             ctl = Controller(sc, config)
             warning = None
