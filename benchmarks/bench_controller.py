@@ -1,7 +1,7 @@
 """``quadjax.Controller`` stepped as a robot's loop would (a timing, not a test).
 
 ``python benchmarks/bench_controller.py [--steps 2000] [--horizon 100] [--paced] [--split]
-[--sync-dispatch]``
+[--sync-dispatch] [--rehearse-ms 0.3]``
 
 Builds the controller of ``landing_l1_ge`` (float64, N = 100, one RTI a step: the closed loop's
 solver), replays the measurements of a ``simulate`` run of the same scenario into it, and prints:
@@ -16,7 +16,9 @@ solver), replays the measurements of a ``simulate`` run of the same scenario int
   its preparation phase (after the command), each timed;
 * ``--sync-dispatch``: JAX's CPU programs run on the calling thread
   (``jax_cpu_enable_async_dispatch`` off, as ``quadjax realtime``'s controller sets it), not
-  handed to a worker thread (compare two runs, with and without).
+  handed to a worker thread (compare two runs, with and without);
+* ``--rehearse-ms L``: paced and split, ``Controller.rehearse()`` ``L`` ms before each tick
+  (the feedback program run on the last inputs, its result discarded); a third split row.
 
 The baseline for the ratio is the hand-built step of the issue this object replaced: the
 unbatched ``simulate`` of the same scenario, per control step (its wall time / steps), run in the
@@ -46,6 +48,8 @@ def main(argv=None) -> int:
     ap.add_argument("--split", action="store_true",
                     help="also the split real-time iteration (SimConfig(rti_split=True)): its "
                     "feedback and preparation phases")
+    ap.add_argument("--rehearse-ms", type=float, default=0.0,
+                    help="paced split runs: also one rehearsing this long before each tick")
     ap.add_argument("--sync-dispatch", action="store_true",
                     help="JAX's CPU programs on the calling thread (no async dispatch)")
     args = ap.parse_args(argv)
@@ -65,12 +69,15 @@ def main(argv=None) -> int:
     xs = np.asarray(tr.x_measured)
     decks = np.asarray(jax.vmap(lambda t: ugv_position(t, sc.env))(np.arange(cfg.steps) * 0.01))
 
-    def run(ctl, paced, xs=xs):
+    def run(ctl, paced, xs=xs, lead=0.0):
         ctl.reset()
         tick = time.perf_counter()
         for k in range(steps):
             if paced:
                 tick += ctl.ts
+                if lead:
+                    time.sleep(max(0.0, tick - lead - time.perf_counter()))
+                    ctl.rehearse()
                 time.sleep(max(0.0, tick - time.perf_counter()))
             j = k % cfg.steps
             if ctl.split:  # the command, then the preparation (as a robot's loop, after sending)
@@ -89,10 +96,15 @@ def main(argv=None) -> int:
         sctl = qj.Controller(sc, split_cfg)
         split_startup = time.perf_counter() - t0
         sxs = np.asarray(qj.simulate(sc, split_cfg).x_measured)
-        for paced in (False, True) if args.paced else (False,):
-            lat, misses = run(sctl, paced, sxs)
+        modes = [(False, 0.0)] + ([(True, 0.0)] if args.paced else [])
+        if args.paced and args.rehearse_ms:
+            modes.append((True, args.rehearse_ms * 1e-3))
+        for paced, lead in modes:
+            lat, misses = run(sctl, paced, sxs, lead)
             prep = np.asarray(sctl.stats["prepare_s"])
             label = "paced 100 Hz" if paced else "unpaced"
+            if lead:
+                label += f", rehearsed {args.rehearse_ms:g} ms before"
             rows.append((f"split: feedback phase, {label}", lat, misses))
             rows.append((f"split: preparation phase, {label}",
                          dict(median=float(np.median(prep)), p99=float(np.percentile(prep, 99)),

@@ -1,7 +1,7 @@
 """The plant and the controller in two processes at 100 Hz on a wall clock (a timing, not a test).
 
 ``python benchmarks/bench_realtime.py [--duration 60] [--transport dds pipe] [--plant quadjax]
-[--dispatch sync async]``
+[--dispatch sync async] [--rehearse-ms 0 0.5]``
 
 Each run is ``quadjax.realtime.runner.run`` of ``landing_l1_ge`` (mission touchdown, float64,
 N = 100, 1 ms physics steps): the plant in one process publishing ``/cf1/odom`` and ``/ugv/odom``
@@ -10,7 +10,9 @@ and plant: the controller's compute (measurement in, command out), the state's a
 transport, the end-to-end latency (state sent to command received; median, p99, max), the missed
 commands, the plant's overruns and the longest stall, and the landing's outcome beside its
 lock-step twin (``quadjax.simulate``). ``--dispatch``: the controller process' JAX dispatch
-(``RunSpec.dispatch``; default ``sync``, the runner's). The baseline, run in this process first: the same
+(``RunSpec.dispatch``; default ``sync``, the runner's); ``--rehearse-ms``: how long before each
+state is due the controller rehearses its feedback phase (``RunSpec.rehearse_lead``, ms; 0:
+never). The baseline, run in this process first: the same
 controller stepped back to back (``quadjax.Controller``, the measurements of a ``simulate`` run),
 its median the denominator of the ratios.
 """
@@ -44,6 +46,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default="landing_l1_ge")
     ap.add_argument("--mission", default="touchdown")
     ap.add_argument("--dispatch", nargs="+", default=["sync"], choices=["sync", "async"])
+    ap.add_argument("--rehearse-ms", nargs="+", type=float, default=[0.0])
     args = ap.parse_args(argv)
     steps = int(round(args.duration / 0.01))
     spec0 = RunSpec(args.scenario, mission=args.mission, steps=steps, horizon=100)
@@ -72,15 +75,17 @@ def main(argv=None) -> int:
           "transport | end to end | missed | overruns | longest stall ms | start-up s | "
           "outcome | touchdown time s | end-to-end / baseline |")
     print("|---" * 13 + "|")
-    runs = [(p, t, d) for p in args.plant for t in args.transport for d in args.dispatch]
-    for plant, transport, dispatch in runs:
-        spec = RunSpec(**{**spec0.__dict__, "plant": plant, "dispatch": dispatch})
+    runs = [(p, t, d, r) for p in args.plant for t in args.transport for d in args.dispatch
+            for r in args.rehearse_ms]
+    for plant, transport, dispatch, lead in runs:
+        spec = RunSpec(**{**spec0.__dict__, "plant": plant, "dispatch": dispatch,
+                          "rehearse_lead": lead * 1e-3})
         out = run(spec, transport)
         s = timing_summary(out["plant"], out["controller"], 0.01)
         tr = trajectory(sc, steps, out["plant"], out["controller"])
         m = to_records(["rt"], jax.tree.map(lambda a: np.asarray(a)[None], tr), 0.01)["rt"]
         landing = m["touchdown_time_s"]
-        print(f"| {plant} | {transport}, {dispatch} | {_ms(s['compute'])} | "
+        print(f"| {plant} | {transport}, {dispatch}, rehearse {lead:g} ms | {_ms(s['compute'])} | "
               f"{_ms(s['state_transport'])} | {_ms(s['command_transport'])} | {_ms(s['end_to_end'])} | "
               f"{s['missed']} / {s['steps']} | {s['overruns']} | "
               f"{s['longest_stall'] * 1e3:.2f} | {out['startup_s']:.1f} | {m['outcome']} | "

@@ -270,7 +270,8 @@ class Controller:
       config: the :class:`quadjax.SimConfig` whose solver options, ``init_iters``,
         ``max_delay`` and ``rti_split`` apply (``steps`` is not used: the object runs until you
         stop calling it). With ``rti_split=True`` a period is :meth:`feedback` (the command) then
-        :meth:`prepare` (the next law, after the command is sent).
+        :meth:`prepare` (the next law, after the command is sent); a loop that sleeps until the
+        next measurement calls :meth:`rehearse` just before it is due.
       output: what :meth:`step` returns: ``"thrusts"`` (default, the four rotor thrusts, N) or
         ``"attitude"`` (the firmware's setpoint, :func:`attitude_setpoint`: roll, pitch, yaw
         (deg), body rates (deg/s), collective thrust (N)).
@@ -410,6 +411,7 @@ class Controller:
         else:
             self._step = program
         self._pending = None
+        self._rehearsal = None  # the last feedback's inputs, for rehearse()
         self._initial = self._init(flat_arrays)
         self._state = jnp.copy(self._initial)  # the step donates its memory
         self.stats = dict(latency_s=[], feedback_s=[], prepare_s=[], calls=0, misses=0, held=0,
@@ -434,7 +436,7 @@ class Controller:
             self._state = self._init(ravel_pytree(arrays)[0])
         self.stats.update(latency_s=[], feedback_s=[], prepare_s=[], calls=0, misses=0, held=0)
         self._out = self._last = None
-        self._pending = None
+        self._pending = self._rehearsal = None
         self.t = float(t0)
 
     def _measurement(self, x, what):
@@ -546,13 +548,34 @@ class Controller:
         if y is None:
             u = self._held()
         else:
-            packed, self._pending = self._feedback(self._state, y, d,
-                                                   self._ages(age, deck_age))
+            ages = self._ages(age, deck_age)
+            packed, self._pending = self._feedback(self._state, y, d, ages)
             u = self._unpack(packed)
+            self._rehearsal = (y, d, ages)
         self.stats["feedback_s"].append(time.perf_counter() - t_start)
         if _account:
             self._account(t_start, t)
         return u
+
+    def rehearse(self) -> None:
+        """The feedback phase run once more on the last measurement, its result discarded: the
+        controller's memory, plan, ``last`` and statistics are untouched, so the next
+        :meth:`feedback` gives the command it would have given. A loop that sleeps between
+        periods calls it just before the next measurement is due: a compiled program called
+        after milliseconds idle costs several times what it costs back to back (JAX's runtime
+        and the caches gone cold; docs/realtime.md, "Rehearsal"), and the rehearsal pays that
+        instead of the command. A pending preparation runs first (as :meth:`feedback`'s).
+        Nothing to rehearse before the first feedback or without ``rti_split``."""
+        if not self.split:
+            return
+        if self._pending is not None:
+            self.prepare()
+        if self._rehearsal is None:
+            return
+        y, d, ages = self._rehearsal
+        y, d = self._inputs(y, d, "rehearse")
+        if y is not None:
+            np.asarray(self._feedback(self._state, y, d, ages)[0])
 
     def prepare(self) -> None:
         """The preparation phase of a split real-time iteration, after the command of

@@ -199,6 +199,9 @@ def test_domain_and_transport_checks():
         tr.connect(tr.bus("local"), "ugv")
     with pytest.raises(ValueError, match="'sync' or 'async'"):
         RunSpec("landing_l1_ge", dispatch="threaded")
+    for bad in (-1e-3, 1.5, math.nan):
+        with pytest.raises(ValueError, match="rehearse_lead"):
+            RunSpec("landing_l1_ge", rehearse_lead=bad)
 
 
 def test_local_transport_delivers_in_order_and_only_the_peers_topics():
@@ -491,10 +494,14 @@ def test_a_cooperative_lockstep_run_in_mujoco_flies_as_in_quadjaxs_plant():
 
 @pytest.mark.slow
 def test_realtime_run_replays_to_round_off():
-    spec = RunSpec(**{**SPEC.__dict__, "clock": "realtime"})
+    spec = RunSpec(**{**SPEC.__dict__, "clock": "realtime", "rehearse_lead": 5e-4})
     out = run(spec, "local")
     p, c = out["plant"], out["controller"]
     assert np.isfinite(p["tick"]).all()
+    # the controller rehearsed before the states it expected, never after one came
+    r = c["rehearsal_end"]
+    assert np.isfinite(r[1:]).sum() >= 10, r
+    assert (r[np.isfinite(r)] <= c["state_received"][np.isfinite(r)]).all()
     # on a wall clock the commands arrive part way through their periods
     assert (p["switch"][~p["missed"]] >= 1).all()
     rep = replay(spec, p, c)

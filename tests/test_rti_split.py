@@ -147,3 +147,30 @@ def test_attitude_output_is_the_plan_one_step_ahead():
     assert sp[6] == pytest.approx(u.sum(), rel=1e-12)
     with pytest.raises(ValueError, match="output"):
         qj.Controller(sc, SPLIT, output="pwm")
+
+
+def test_a_rehearsal_changes_nothing(loops):
+    """``rehearse`` runs the feedback program on the last inputs and discards the result: a
+    controller rehearsed twice before each measurement gives the commands, the plan and the
+    parts of one never rehearsed, bit for bit, and its statistics count no rehearsal."""
+    sc, _, split = loops
+    plain, rehearsed = qj.Controller(sc, SPLIT), qj.Controller(sc, SPLIT)
+    rehearsed.rehearse()  # nothing to rehearse yet
+    for k in range(20):
+        deck = np.asarray(ugv_position(k * sc.ts, sc.env))
+        x = np.asarray(split.x_measured[k])
+        u = plain.feedback(x, deck, k * float(sc.ts))
+        plain.prepare()
+        v = rehearsed.feedback(x, deck, k * float(sc.ts))
+        if k % 2:  # a preparation left to the rehearsal
+            rehearsed.rehearse()
+        else:
+            rehearsed.prepare()
+        rehearsed.rehearse()
+        np.testing.assert_array_equal(v, u)
+        np.testing.assert_array_equal(rehearsed.plan, plain.plan)
+        for key in ("u_nmpc", "u_l1", "p_ref"):
+            np.testing.assert_array_equal(rehearsed.last[key], plain.last[key])
+    for key in ("feedback_s", "prepare_s", "latency_s"):
+        assert len(rehearsed.stats[key]) == len(plain.stats[key]) == 20
+    qj.Controller(sc, LOOP).rehearse()  # solved whole: nothing to rehearse

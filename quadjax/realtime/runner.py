@@ -30,6 +30,7 @@ Every step's times are logged (:data:`TIMES`) on the clock both processes share,
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import gc
 import math
@@ -78,6 +79,8 @@ class RunSpec:
         (``jax_cpu_enable_async_dispatch`` off: no hand-over to a worker thread and back in
         each call); ``"async"``: JAX's default. A side run as a thread (transport ``"local"``)
         keeps the parent's setting.
+      rehearse_lead: on the real-time clock, how long before the next state is due a split
+        controller rehearses its feedback phase (``Controller.rehearse``; s; 0: never).
     """
 
     scenario: str
@@ -92,10 +95,13 @@ class RunSpec:
     cache: str | None = None
     answer_timeout: float = 60.0
     dispatch: str = "sync"
+    rehearse_lead: float = 0.0
 
     def __post_init__(self):
         if self.dispatch not in ("sync", "async"):
             raise ValueError(f"RunSpec.dispatch: 'sync' or 'async', not {self.dispatch!r}")
+        if not 0 <= self.rehearse_lead < 1:
+            raise ValueError(f"RunSpec.rehearse_lead = {self.rehearse_lead!r}: 0 <= lead < 1 s")
 
     def build(self):
         """``(scenario, SimConfig)`` of the run (float64)."""
@@ -457,8 +463,13 @@ def plant_loop(world, end, steps: int, ts: float, clock: str, start: float,
     return log
 
 
+#: how late a timed wait on a transport wakes, at most (s; a pipe's and DDS' waits round to the
+#: millisecond): the controller's loop polls the last of it before a rehearsal
+WAKE_S = 1.2e-3
+
+
 def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str,
-                    counted: bool = False) -> dict:
+                    counted: bool = False, lead: float = 0.0) -> dict:
     """Answer the plant's states with ``ctl``'s commands until ``stop`` is set (or ``steps`` were
     answered): with a split controller its feedback phase, the command sent, then its preparation
     phase. Returns the log: :data:`TIMES`' controller entries and ``prepare_end`` (arrays
@@ -466,7 +477,10 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str,
     (states superseded before they were computed), ``u_nmpc`` / ``u_l1`` / ``p_ref``
     / ``phase`` / ``result`` of each answered step and the controller's ``held`` count.
     ``counted``: a state's period is the count of states before it (a jittered delay, whose
-    stamps do not tell the period; the transports lose no message), else its stamp's."""
+    stamps do not tell the period; the transports lose no message), else its stamp's.
+    ``lead`` (s, > 0; a split controller on the real-time clock): ``ctl.rehearse()`` runs
+    ``lead`` before the next state is due (the last one's arrival plus ``ts``) if it has not
+    come; ``rehearsal_end`` (steps,) logs when the one before each period's state ended."""
     from ..touchdown import PHASES
 
     nan = np.full(steps, np.nan)
@@ -476,7 +490,7 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str,
                p_ref=np.full((steps, 3), np.nan), phase=np.zeros(steps, np.int32),
                result=np.zeros(steps, np.int32), deck_step=np.full(steps, -1, np.int32),
                deck_age=nan.copy(), age=nan.copy(), u=np.full((steps, 4), np.nan),
-               u_ugv=np.full((steps, 2), np.nan))
+               u_ugv=np.full((steps, 2), np.nan), rehearsal_end=nan.copy())
     decks: dict = {}  # the deck reports by their stamp's step: (stamp, position)
     reports = 0  # deck reports received (the plant sends one a period, before the state)
     states = 0  # states received
@@ -485,8 +499,15 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str,
     answered = 0
     coop = getattr(ctl, "cooperative", False)
     ages = not coop  # the UGV's own state has no deck age
+    rehearse = lead > 0 and clock == "realtime" and getattr(ctl, "split", False)
+    due = None  # when to rehearse (perf_counter s), once a state was answered
+    # the states' arrivals less their periods' ticks, the last 16: the earliest tells the next
+    arrivals: collections.deque = collections.deque(maxlen=16)
+    rehearsed = math.nan  # when the last rehearsal ended
     while answered < steps and not stop.is_set():
-        for topic, data, t_in in end.receive(0.05):
+        # a timed wait wakes up to a millisecond late: the last one to the rehearsal polled
+        wait = 0.05 if due is None else min(0.05, max(0.0, due - WAKE_S - time.perf_counter()))
+        for topic, data, t_in in end.receive(wait):
             if topic == "/ugv/odom":
                 m = msg.decode_odometry(data)
                 decks[round(m["t"] / ts)] = (m["t"], msg.ugv_state(m) if coop else m["position"])
@@ -504,6 +525,10 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str,
                     offset = states - s
                 pending = (s + offset if s > 0 and offset is not None else states, x, t, t_in)
                 states += 1
+        if pending is None and due is not None and time.perf_counter() >= due:
+            ctl.rehearse()  # the feedback program warm when the state comes
+            due, rehearsed = None, time.perf_counter()
+            continue
         if pending is None or (clock == "lockstep" and reports <= pending[0]):
             continue  # lock-step: the period's deck report first
         k, x, t, t_in = pending
@@ -535,10 +560,13 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str,
         c2 = time.perf_counter()
         ctl.prepare()  # the next feedback law, while the plant flies the command (split only)
         c3 = time.perf_counter()
+        if rehearse:
+            arrivals.append(t_in - k * ts)
+            due = min(arrivals) + (k + 1) * ts - lead
         if 0 <= k < steps:
             log["state_received"][k], log["compute_start"][k] = t_in, c0
             log["compute_end"][k], log["command_sent"][k] = c1, c2
-            log["prepare_end"][k] = c3
+            log["prepare_end"][k], log["rehearsal_end"][k] = c3, rehearsed
             log["deck_step"][k], log["u"][k] = deck_step, u
             if coop:
                 log["u_ugv"][k] = w
@@ -631,7 +659,7 @@ def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results, parent=None):
                            dict(startup_s=time.perf_counter() - t0, warning=warning))
             with no_gc():
                 log = controller_loop(ctl, end, spec.steps, ts, stop, spec.clock,
-                                      counted=delay_jitter(sc) > 0)
+                                      counted=delay_jitter(sc) > 0, lead=spec.rehearse_lead)
             log["latency_s"] = np.asarray(ctl.stats["latency_s"])
         else:
             world = make_world(spec, sc, config)
