@@ -479,8 +479,9 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str,
     ``counted``: a state's period is the count of states before it (a jittered delay, whose
     stamps do not tell the period; the transports lose no message), else its stamp's.
     ``lead`` (s, > 0; a split controller on the real-time clock): ``ctl.rehearse()`` runs
-    ``lead`` before the next state is due (the last one's arrival plus ``ts``) if it has not
-    come; ``rehearsal_end`` (steps,) logs when the one before each period's state ended."""
+    ``lead`` before the next state is due (its tick plus the least of the last 16 states'
+    arrivals after their ticks) if it has not come; ``rehearsal_end`` (steps,) logs when the
+    last rehearsal before each period's state ended."""
     from ..touchdown import PHASES
 
     nan = np.full(steps, np.nan)
