@@ -83,6 +83,34 @@ def test_state_round_trips_through_odometry():
     np.testing.assert_allclose(y[7:], x[7:], rtol=0, atol=1e-15)
 
 
+@pytest.mark.parametrize("frames", [("odom", "cf1/base_link"), ("w", "cf12/base_link_x")])
+def test_a_loops_lean_odometry_reader_reads_what_the_full_decoder_does(frames):
+    rng = np.random.default_rng(3)
+    pose, twist = rng.normal(size=7), rng.normal(size=6)
+    data = m.encode_odometry(3.5, *frames, pose[:3], pose[3:], twist[:3], twist[3:],
+                             rng.normal(size=36), rng.normal(size=36))
+    full = m.decode_odometry(data)
+    t, p, w = m.odometry_pose_twist(data)
+    assert t == full["t"]
+    np.testing.assert_array_equal(p, [*full["position"], *full["orientation_xyzw"]])
+    np.testing.assert_array_equal(w, [*full["linear"], *full["angular"]])
+    for cut in (100, len(data) - 8):  # in the pose; in the twist's covariance
+        with pytest.raises(ValueError, match="truncated"):
+            m.odometry_pose_twist(data[:cut])
+    # the state's velocity: the body's rotated by the normalised quaternion, q v q*
+    x, _ = m.state_from_odometry(data)
+    q = np.array([pose[6], *pose[3:6]]) / np.linalg.norm(pose[3:])
+
+    def mul(a, b):
+        return np.array([a[0] * b[0] - a[1:] @ b[1:],
+                         *(a[0] * b[1:] + b[0] * a[1:] + np.cross(a[1:], b[1:]))])
+
+    world = mul(mul(q, np.array([0.0, *twist[:3]])), q * [1, -1, -1, -1])[1:]
+    np.testing.assert_allclose(x[7:10], world, rtol=0, atol=1e-14)
+    bad = m.encode_odometry(0.0, *frames, pose[:3], [0, 0, 0, 0], twist[:3], twist[3:])
+    assert np.isnan(m.state_from_odometry(bad)[0][7:10]).all()
+
+
 def test_stamps_split_into_seconds_and_nanoseconds():
     d = m.decode_odometry(m.odometry_from_state(_state(), 12.34))
     assert d["t"] == pytest.approx(12.34, abs=1e-9)

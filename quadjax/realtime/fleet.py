@@ -271,8 +271,8 @@ def vehicle_loop(vc, end, steps: int, ts: float, stop, clock: str, plan_wait: fl
         nonlocal pending
         for topic, data, t_in in messages:
             if topic == "/ugv/odom":
-                m = msg.decode_odometry(data)
-                decks[round(m["t"] / ts)] = m["position"]
+                t_d, pose, _ = msg.odometry_pose_twist(data)
+                decks[round(t_d / ts)] = np.array(pose[:3])
             elif topic == f"{own}/odom":
                 if pending is not None and 0 <= pending[0] < steps:
                     log["skipped"][pending[0]] = True

@@ -44,7 +44,7 @@ __all__ = [
     "ODOMETRY", "JOINT_STATE", "TWIST", "TYPES", "dds_type_name", "encode_odometry",
     "decode_odometry", "encode_command", "decode_command", "encode_twist", "decode_twist",
     "odometry_from_state", "state_from_odometry", "ROTORS", "PATH", "RESTING_FRAME",
-    "encode_plan", "decode_plan",
+    "encode_plan", "decode_plan", "odometry_pose_twist",
 ]
 
 ODOMETRY = "nav_msgs/msg/Odometry"
@@ -286,6 +286,25 @@ def decode_plan(data: bytes) -> dict:
     return dict(t=t, plan=plan, stamps=stamps, resting=RESTING_FRAME in frames)
 
 
+def odometry_pose_twist(data: bytes) -> tuple[float, tuple, tuple]:
+    """``(t, pose, twist)`` of an ``Odometry``: its stamp (s), its pose (7,) (position, then the
+    orientation x-y-z-w) and its twist (6,) (linear, then angular) as tuples of floats: what a
+    control loop reads of each message, without :func:`decode_odometry`'s arrays and frame names
+    (the same checks: header, strings, length)."""
+    r = _Reader(data)
+    t, _ = r.stamp()
+    n = r.u32()
+    if n == 0 or r.pos + n > len(r.data):
+        raise ValueError("bad CDR string")
+    r.pos += n
+    pose = r.f64s(7)
+    r.pos += 8 * 36  # the pose's covariance (8-aligned after the pose)
+    twist = r.f64s(6)
+    if r.pos + 8 * 36 > len(r.data):
+        raise ValueError("truncated CDR message")
+    return t, pose, twist
+
+
 def _rotation(q_wxyz):
     w, x, y, z = q_wxyz / np.linalg.norm(q_wxyz)
     return np.array([
@@ -309,11 +328,16 @@ def odometry_from_state(x, t: float, frame_id: str = "odom",
 def state_from_odometry(data: bytes) -> tuple[np.ndarray, float]:
     """``(x (13,), t)``: quadjax's state from an ``Odometry`` (:func:`odometry_from_state`'s
     inverse; the quaternion as sent, the velocity rotated back to the world frame)."""
-    m = decode_odometry(data)
-    qx, qy, qz, qw = m["orientation_xyzw"]
-    q = np.array([qw, qx, qy, qz])
-    v = _rotation(q) @ m["linear"] if np.all(np.isfinite(q)) and np.any(q) else m["linear"] * math.nan
-    return np.concatenate([m["position"], q, v, m["angular"]]), m["t"]
+    t, (px, py, pz, qx, qy, qz, qw), (vx, vy, vz, wx, wy, wz) = odometry_pose_twist(data)
+    n2 = qw * qw + qx * qx + qy * qy + qz * qz
+    if math.isfinite(n2) and n2 > 0:  # the body-frame velocity rotated by the unit quaternion
+        w, x, y, z = (c / math.sqrt(n2) for c in (qw, qx, qy, qz))
+        v = ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
+             2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
+             2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
+    else:
+        v = (math.nan,) * 3
+    return np.array([px, py, pz, qw, qx, qy, qz, *v, wx, wy, wz]), t
 
 
 def deck_odometry(position, heading: float, velocity, yaw_rate: float, t: float) -> bytes:

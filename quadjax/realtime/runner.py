@@ -510,8 +510,13 @@ def controller_loop(ctl, end, steps: int, ts: float, stop, clock: str,
         wait = 0.05 if due is None else min(0.05, max(0.0, due - WAKE_S - time.perf_counter()))
         for topic, data, t_in in end.receive(wait):
             if topic == "/ugv/odom":
-                m = msg.decode_odometry(data)
-                decks[round(m["t"] / ts)] = (m["t"], msg.ugv_state(m) if coop else m["position"])
+                if coop:
+                    m = msg.decode_odometry(data)
+                    t_d, deck = m["t"], msg.ugv_state(m)
+                else:
+                    t_d, pose, _ = msg.odometry_pose_twist(data)
+                    deck = np.array(pose[:3])
+                decks[round(t_d / ts)] = (t_d, deck)
                 reports += 1
             elif topic == "/cf1/odom":
                 if pending is not None and 0 <= pending[0] < steps:
