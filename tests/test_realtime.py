@@ -298,6 +298,10 @@ def test_timing_summary_reads_known_latencies():
     assert s["end_to_end"]["n"] == 4 and s["end_to_end"]["median"] == pytest.approx(2e-3)
     assert (s["missed"], s["late"], s["overruns"], s["held"]) == (1, 1, 1, 1)
     assert s["longest_stall"] == pytest.approx(4e-3)
+    assert s["rehearsals"] == 0
+    # two rehearsals: one before the states of steps 1 and 2 (the second came without one)
+    ctl["rehearsal_end"] = np.array([np.nan, 0.0095, 0.0095, 0.0295, np.nan])
+    assert timing_summary(plant, ctl, ts)["rehearsals"] == 2
 
 
 class _Recorder:
@@ -596,6 +600,8 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys, monkeypatch, dds):
         (["--rate", "0"], "--rate"),
         (["--timestep", "0.003"], "whole number"),
         (["--duration", "0"], "--duration"),
+        (["--rehearse", "-1"], "--rehearse"),
+        (["--rehearse", "0.5", "--rti", "joint"], "--rehearse goes with"),
     ]
     for extra, text in cases:
         assert main(["realtime", "landing_l1_ge", "--out", str(tmp_path / "x"), *extra]) == 2

@@ -54,6 +54,10 @@ def add_parser(sub) -> None:
                     help="the real-time iteration split into a feedback phase (the command) and a "
                     "preparation phase after it (the default), or solved whole from each "
                     "measurement (the thesis' loop)")
+    rt.add_argument("--rehearse", type=float, default=0.0, metavar="MS",
+                    help="with the split iteration on the wall clock: rehearse the feedback "
+                    "phase this long before each state is due (ms; default 0: never; "
+                    "docs/realtime.md, 'Rehearsal')")
     rt.add_argument("--timestep", type=float, default=0.001,
                     help="the plant's physics step (s, default 0.001): a command takes over from "
                     "the first step after it arrived")
@@ -104,6 +108,12 @@ def run(args) -> int:
     domain = _domain(args) if args.transport == "dds" else 0
     if args.scheme is not None and args.fleet is None:
         raise ValueError("--scheme goes with --fleet N (whom each vehicle of a fleet yields to)")
+    if args.rehearse:
+        if not (math.isfinite(args.rehearse) and 0 < args.rehearse < 10):
+            raise ValueError(f"--rehearse = {args.rehearse} violates the rule: 0 <= ms < 10")
+        if args.fleet is not None or args.rti != "split" or args.clock != "realtime":
+            raise ValueError("--rehearse goes with one vehicle's split iteration on the wall "
+                             "clock (not with --fleet, --rti joint or --clock lockstep)")
     if args.fleet is not None and args.plant != "quadjax":
         raise ValueError(f"--plant {args.plant} with --fleet: a fleet runs as processes in "
                          f"quadjax's plant only (its MuJoCo world: quadjax fleet --world mujoco)")
@@ -151,10 +161,11 @@ def run(args) -> int:
     spec = RunSpec(scenario=args.scenario, mission=args.mission, overrides=overrides,
                    steps=steps, horizon=args.horizon, plant=args.plant,
                    timestep=args.timestep, clock=args.clock, rti_split=args.rti == "split",
-                   cache=cache)
+                   cache=cache, rehearse_lead=args.rehearse * 1e-3)
     arguments = dict(scenario=args.scenario, mission=args.mission, plant=args.plant,
                      duration=args.duration, rate=1.0 / ts, horizon=args.horizon,
                      timestep=args.timestep, clock=args.clock, rti=args.rti,
+                     rehearse_ms=args.rehearse,
                      transport=args.transport,
                      domain=domain, set=overrides)
     common.start_realtime_run(args, arguments, cache)

@@ -47,7 +47,9 @@ def timing_markdown(summary: dict, header: str, ts: float, split: bool = True) -
         f"Measurements held (NaN or wrong): {summary['held']}. Periods whose state went out more "
         f"than a physics step late (the plant behind its clock): {pct(summary['overruns'])}; the "
         f"latest a state went out after its tick: "
-        f"{_ms(summary['longest_stall'])} ms.",
+        f"{_ms(summary['longest_stall'])} ms."
+        + (f" The feedback phase rehearsed before a state: {summary['rehearsals']} times."
+           if summary.get("rehearsals") else ""),
     ]
     return "\n".join(lines) + "\n"
 

@@ -786,8 +786,9 @@ def timing_summary(plant: dict, controller: dict, ts: float) -> dict:
     controller's preparation phase, after the command was sent), ``state_transport`` / ``command_transport`` (sent to received), ``end_to_end`` (state
     sent to command received), ``missed`` / ``late`` commands, ``skipped`` states, plant
     ``overruns`` (periods whose state went out more than one physics step after its tick: the
-    plant behind its clock) and the ``longest_stall`` (the latest a state went out after its
-    tick, s)."""
+    plant behind its clock), the ``longest_stall`` (the latest a state went out after its
+    tick, s) and the controller's ``rehearsals`` (``Controller.rehearse`` calls before a
+    state)."""
     p, c = plant, controller
     ran = np.isfinite(p["tick"])
     compute = c["compute_end"] - c["compute_start"]
@@ -808,6 +809,8 @@ def timing_summary(plant: dict, controller: dict, ts: float) -> dict:
         held=int(c.get("held", 0)),
         overruns=int(overrun[ran].sum()),
         longest_stall=float(np.nanmax(p["state_sent"] - p["tick"])) if ran.any() else math.nan,
+        rehearsals=int(np.unique(r[np.isfinite(r)]).size) if (r := c.get("rehearsal_end"))
+        is not None else 0,
     )
 
 
