@@ -3,6 +3,9 @@
 ``python benchmarks/bench_realtime.py [--duration 60] [--transport dds pipe] [--plant quadjax]
 [--dispatch sync async] [--rehearse-ms 0 0.5]``
 
+``--transport dds-classes``: DDS with each message converted to and from Cyclone DDS' Python
+classes (as before the raw CDR path; ``quadjax.realtime.transport.connect(raw=False)``).
+
 Each run is ``quadjax.realtime.runner.run`` of ``landing_l1_ge`` (mission touchdown, float64,
 N = 100, 1 ms physics steps): the plant in one process publishing ``/cf1/odom`` and ``/ugv/odom``
 each tick, the controller in another answering on ``/cf1/rotor_thrust``. It prints, per transport
@@ -80,7 +83,8 @@ def main(argv=None) -> int:
     for plant, transport, dispatch, lead in runs:
         spec = RunSpec(**{**spec0.__dict__, "plant": plant, "dispatch": dispatch,
                           "rehearse_lead": lead * 1e-3})
-        out = run(spec, transport)
+        # "dds-classes": DDS through Cyclone's Python classes (the bytes converted both ways)
+        out = run(spec, transport.split("-")[0], raw=False if transport == "dds-classes" else None)
         s = timing_summary(out["plant"], out["controller"], 0.01)
         tr = trajectory(sc, steps, out["plant"], out["controller"])
         m = to_records(["rt"], jax.tree.map(lambda a: np.asarray(a)[None], tr), 0.01)["rt"]

@@ -261,17 +261,24 @@ def test_a_fleets_plans_reach_the_neighbours_alone():
     assert layout.topics["/cf3/plan"] == m.PATH
 
 
-def test_dds_transport_in_one_process(monkeypatch):
+@pytest.mark.parametrize("raw", [(True, True), (True, False), (False, True)],
+                         ids=["raw", "raw-to-classes", "classes-to-raw"])
+def test_dds_transport_in_one_process(monkeypatch, raw):
+    """The bytes written and taken raw and through Cyclone DDS' Python classes are each
+    other's (a raw end talks to one of the binding's classes, as to a ROS 2 node)."""
     pytest.importorskip("cyclonedds")
     monkeypatch.setenv("CYCLONEDDS_URI", LOOPBACK)
     spec = tr.bus("dds", 41)
-    plant, ctl = tr.connect(spec, "plant"), tr.connect(spec, "controller")
+    plant, ctl = tr.connect(spec, "plant", raw[0]), tr.connect(spec, "controller", raw[1])
     plant.wait_matched(10.0)
     ctl.wait_matched(10.0)
     b = m.odometry_from_state(_state(), 0.5)
     plant.publish("/cf1/odom", b)
     got = ctl.receive(2.0)
     assert [(t, d) for t, d, _ in got] == [("/cf1/odom", b)]
+    c = m.encode_command(0.25, [0.1, 0.2, 0.3, 0.4], frame_id="cf1/base_linkx")
+    ctl.publish("/cf1/rotor_thrust", c)
+    assert [(t, d) for t, d, _ in plant.receive(2.0)] == [("/cf1/rotor_thrust", c)]
     plant.close()
     ctl.close()
 

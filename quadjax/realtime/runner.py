@@ -685,12 +685,13 @@ def _side(role, spec: RunSpec, bus_spec, ready, go, stop, results, parent=None):
         ready.set()
 
 
-def launch(side, roles, spec, transport: str, domain: int, layout, progress, timeout: float):
+def launch(side, roles, spec, transport: str, domain: int, layout, progress, timeout: float,
+           raw: bool | None = None):
     """Run ``side(role, spec, bus_spec, ready, go, stop, results[, parent])`` for each of
     ``roles`` (the first the plant) in processes of their own (``transport`` ``"pipe"`` or
     ``"dds"``) or threads of this one (``"local"``): every side ready, then go; the plant's log,
     then stop. Returns what the sides reported, by ``(kind, role)``; a side's failure is a
-    ``RuntimeError`` with its message."""
+    ``RuntimeError`` with its message. ``raw``: DDS' (:func:`quadjax.realtime.transport.bus`)."""
     if transport == "local":
         import queue
 
@@ -708,7 +709,7 @@ def launch(side, roles, spec, transport: str, domain: int, layout, progress, tim
         results = ctx.Queue()
         ready = [ctx.Event() for _ in roles]
         go, stop = ctx.Event(), ctx.Event()
-        bus_spec = bus(transport, domain, ctx, layout=layout)
+        bus_spec = bus(transport, domain, ctx, layout=layout, raw=raw)
         sides = [ctx.Process(target=side, args=(role, spec, bus_spec, r, go, stop, results,
                                                 os.getpid()),
                              daemon=True, name=f"quadjax-{role}")
@@ -759,13 +760,14 @@ def launch(side, roles, spec, transport: str, domain: int, layout, progress, tim
 
 
 def run(spec: RunSpec, transport: str = "pipe", domain: int = 0, progress=None,
-        timeout: float | None = None) -> dict:
+        timeout: float | None = None, raw: bool | None = None) -> dict:
     """Run ``spec`` with the plant and the controller in two processes (``transport`` ``"pipe"``
     or ``"dds"``) or two threads of this one (``"local"``). Returns ``dict(plant=log,
     controller=log, startup=..., warning=...)``; a side's failure is a ``RuntimeError`` with its
-    message."""
+    message. ``raw``: DDS' CDR bytes as they are (``None``: where the binding allows it) or
+    through its Python classes (``False``; :func:`quadjax.realtime.transport.connect`)."""
     got = launch(_side, ("plant", "controller"), spec, transport, domain, SINGLE, progress,
-                 timeout or 600.0 + 3 * spec.steps * 0.01)
+                 timeout or 600.0 + 3 * spec.steps * 0.01, raw)
     info = got[("ready", "controller")]
     return dict(plant=got[("log", "plant")], controller=got[("log", "controller")],
                 startup_s=info["startup_s"], warning=info["warning"])

@@ -105,32 +105,36 @@ class _QueueSpec:
     layout: Layout
 
 
-def bus(kind: str, domain: int = 0, context=None, layout: Layout = SINGLE):
+def bus(kind: str, domain: int = 0, context=None, layout: Layout = SINGLE,
+        raw: bool | None = None):
     """The picklable spec of a transport between the roles of ``layout`` (:data:`SINGLE`:
     ``"plant"`` and ``"controller"``): ``kind`` ``"local"`` / ``"pipe"`` (``context``: the
     ``multiprocessing`` context whose queues cross its processes) / ``"dds"`` (``domain``: the
-    DDS domain id)."""
+    DDS domain id; ``raw``: :func:`connect`'s, for every end)."""
     if kind == "local":
         return _QueueSpec({r: queue.Queue() for r in layout.publishes}, layout)
     if kind == "pipe":
         return _QueueSpec({r: context.Queue() for r in layout.publishes}, layout)
     if kind == "dds":
         require_cyclonedds()
-        return ("dds", check_domain(domain), layout)
+        return ("dds", check_domain(domain), layout, raw)
     raise ValueError(f"transport {kind!r}: one of 'local', 'pipe', 'dds'")
 
 
-def connect(spec, role: str):
+def connect(spec, role: str, raw: bool | None = None):
     """Open ``role``'s end (of :data:`SINGLE`: ``"plant"`` or ``"controller"``) of the
     transport ``spec``: an object with ``publish(topic, data)``, ``receive(timeout) -> [(topic,
     data, t_received)]`` (``t`` from ``time.perf_counter``, every message waiting, oldest first;
-    empty after ``timeout`` s) and ``close()``."""
+    empty after ``timeout`` s) and ``close()``. ``raw`` (DDS): the CDR bytes written and taken
+    as they are (``None``: the spec's, whose ``None`` is where Cyclone DDS' binding allows it;
+    ``False``: through its Python classes, 0.06 ms a message each way); the wire's bytes are the
+    same either way."""
     layout = spec.layout if isinstance(spec, _QueueSpec) else spec[2]
     if role not in layout.publishes:
         raise ValueError(f"role {role!r}: one of {', '.join(map(repr, layout.publishes))}")
     if isinstance(spec, _QueueSpec):
         return _QueueEnd(spec, role)
-    return _DdsEnd(spec[1], role, layout)
+    return _DdsEnd(spec[1], role, layout, spec[3] if raw is None else raw)
 
 
 class _QueueEnd:
@@ -197,8 +201,25 @@ def _dds_types():
     return {ODOMETRY: Odometry, JOINT_STATE: JointState, TWIST: Twist, PATH: Path}
 
 
+def _raw_dds():
+    """Cyclone DDS' Python binding's own calls that write and take a sample's CDR bytes (its
+    ``DataWriter.write`` and ``DataReader.take`` wrap them in a conversion to and from its
+    Python classes: 0.06 ms each way for an ``Odometry``); ``None`` where this binding has none
+    (then the public calls carry the same bytes)."""
+    try:
+        from cyclonedds._clayer import ddspy_take, ddspy_write
+    except ImportError:
+        return None
+    return ddspy_write, ddspy_take
+
+
 class _DdsEnd:
-    def __init__(self, domain: int, role: str, layout: Layout = SINGLE):
+    """One side's DDS participant. ``raw``: its CDR bytes written and taken as they are
+    (:func:`_raw_dds`; ``None``: where the binding has the calls); ``False``: through the
+    binding's Python classes. Both put the same bytes on the wire (the binding's own write pads
+    them to four bytes, as this does)."""
+
+    def __init__(self, domain: int, role: str, layout: Layout = SINGLE, raw: bool | None = None):
         require_cyclonedds()
         from cyclonedds.core import ReadCondition, SampleState, WaitSet
         from cyclonedds.domain import DomainParticipant
@@ -223,12 +244,26 @@ class _DdsEnd:
         self._ws = WaitSet(self._dp)
         for r in self._readers.values():
             self._ws.attach(ReadCondition(r, SampleState.NotRead))
+        calls = _raw_dds() if raw is not False else None
+        if raw and calls is None:
+            raise ValueError("this Cyclone DDS binding has no raw write and take")
+        self._raw = calls
+        if calls is not None:
+            from cyclonedds.core import DDSException, InstanceState, ViewState
+
+            self._error = DDSException
+            self._mask = SampleState.Any | ViewState.Any | InstanceState.Any
 
     def publish(self, topic: str, data: bytes) -> None:
         if topic not in self._writers:
             raise ValueError(f"topic {topic!r} is not one this side publishes: "
                              f"{tuple(self._writers)}")
-        self._writers[topic].write(self._types[topic].deserialize(data))
+        if self._raw is None:
+            self._writers[topic].write(self._types[topic].deserialize(data))
+            return
+        ret = self._raw[0](self._writers[topic]._ref, data.ljust(-(-len(data) // 4) * 4, b"\0"))
+        if ret < 0:
+            raise self._error(ret, f"writing {topic}")
 
     def receive(self, timeout: float | None):
         if timeout is None or timeout > 0:
@@ -236,9 +271,16 @@ class _DdsEnd:
             self._ws.wait(wait)
         out = []
         for name, r in self._readers.items():
-            for s in r.take(N=64):
-                if hasattr(s, "serialize"):  # not an instance-state notice (a peer that left)
-                    out.append((name, s.serialize(), time.perf_counter()))
+            if self._raw is None:
+                for s in r.take(N=64):
+                    if hasattr(s, "serialize"):  # not an instance-state notice (a peer left)
+                        out.append((name, s.serialize(), time.perf_counter()))
+                continue
+            got = self._raw[1](r._ref, self._mask, 64)
+            if isinstance(got, int):
+                raise self._error(got, f"taking {name}")
+            now = time.perf_counter()
+            out += [(name, bytes(data), now) for data, info in got if info.valid_data]
         return out
 
     def wait_matched(self, timeout: float) -> None:
