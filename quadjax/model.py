@@ -34,8 +34,13 @@ differentiated like any parameter.
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import json
+import os
 import warnings
 from collections.abc import Callable
+from pathlib import Path
 from typing import ClassVar
 
 import equinox as eqx
@@ -89,6 +94,10 @@ class ModelKernels(eqx.Module):
     #: one whole Gauss-Newton iteration of the quadrotor OCP as one kernel
     #: (:func:`quadjax.native_model.ocp_step`, :func:`quadjax.generated_model.ocp_step`), or ``None``
     ocp_step: Callable | None = eqx.field(static=True, default=None)
+    #: ``identity() -> Path``: the file of exactly these compiled kernels (its name a hash of
+    #: their sources, compiler, flags, jax and CPU): :func:`native_kernels` keeps its verdict
+    #: beside it for the next process; ``None``: checked in every process
+    identity: Callable | None = eqx.field(static=True, default=None)
 
 
 class QuadrotorModel(eqx.Module):
@@ -285,13 +294,59 @@ def _kernel_check_stages(model: QuadrotorModel, params: QuadParams, dtype, N=4, 
 _KERNEL_CHECKS: dict = {}
 
 
+@functools.cache
+def _source_hash() -> str:
+    """A hash of quadjax's Python sources and jax's version: the JAX references a kernel
+    verdict was reached against."""
+    h = hashlib.sha256(f"{jax.__version__} {np.__version__}".encode())
+    root = Path(__file__).parent
+    for path in sorted(root.rglob("*.py")):
+        h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
+
+
+def _kept_verdict(kernels: ModelKernels, key: str):
+    """``(file, verdict)``: the verdict kept beside the kernels' file for ``key`` (``...`` where
+    none is kept or it cannot be read)."""
+    try:
+        path = Path(f"{kernels.identity()}.checks.json")
+    except (OSError, ValueError):
+        return None, ...
+    try:
+        v = json.loads(path.read_text()).get(key, ...)
+    except (OSError, ValueError, AttributeError):
+        return path, ...
+    return path, (v if v is None or isinstance(v, str) else ...)
+
+
+def _keep_verdict(path, key: str, verdict) -> None:
+    """Add ``key``'s verdict to the file beside the kernels (a whole new file, renamed over the
+    old: a process reading it meanwhile sees one or the other); a file that cannot be written
+    keeps nothing."""
+    try:
+        try:
+            kept = json.loads(path.read_text())
+        except (OSError, ValueError):
+            kept = {}
+        kept[key] = verdict
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(kept, indent=1, sort_keys=True))
+        os.replace(tmp, path)
+    except OSError:
+        pass
+
+
 def native_kernels(model: QuadrotorModel, dtype=None) -> ModelKernels | None:
     """The model's kernels if it has them, they run here and they agree with its JAX step.
 
     Call outside ``jit`` (it may build the kernels and it runs a check): once per model class, its
     compiled step Jacobians and rollout are compared with the JAX references on random stages
     (relative tolerance 1e-9 in float64, 1e-4 in float32); kernels that disagree are refused with
-    a ``RuntimeWarning`` naming the model, and the JAX path is used.
+    a ``RuntimeWarning`` naming the model, and the JAX path is used. Kernels with an
+    ``identity`` (the stock library's file) keep the verdict beside it, keyed by the model class,
+    the dtype and a hash of quadjax's sources and jax's version, so the next process reads it
+    instead of checking again (3.4 s of a process's start on a 2-core CPU);
+    ``QUADJAX_KERNEL_CHECK=always`` checks in every process.
     """
     kernels = model.kernels()
     if kernels is None:
@@ -305,8 +360,18 @@ def native_kernels(model: QuadrotorModel, dtype=None) -> ModelKernels | None:
                 return None
             _KERNEL_CHECKS[key] = f"no generated kernels ({reason})"
         else:
-            with jax.ensure_compile_time_eval():  # concrete even when first reached in a trace
-                _KERNEL_CHECKS[key] = _kernels_disagree(model, kernels, dtype)
+            # a verdict kept beside these exact kernels, for this model class, dtype and source
+            disk = f"{type(model).__module__}.{type(model).__qualname__} {dtype.name} " \
+                   f"{_source_hash()}"
+            path, verdict = (_kept_verdict(kernels, disk) if kernels.identity is not None
+                             and os.environ.get("QUADJAX_KERNEL_CHECK") != "always"
+                             else (None, ...))
+            if verdict is ...:
+                with jax.ensure_compile_time_eval():  # concrete even when reached in a trace
+                    verdict = _kernels_disagree(model, kernels, dtype)
+                if path is not None:
+                    _keep_verdict(path, disk, verdict)
+            _KERNEL_CHECKS[key] = verdict
         if _KERNEL_CHECKS[key] is not None:
             warnings.warn(
                 f"{type(model).__name__}: {_KERNEL_CHECKS[key]}; using the JAX path",

@@ -234,6 +234,7 @@ def _kernels():
         policy_rollout=policy_rollout,
         unavailable_reason=LIBRARY.unavailable_reason,
         ocp_step=ocp_step,
+        identity=LIBRARY.library_path,
     )
 
 

@@ -8,6 +8,7 @@ structure, and the stock model's own numbers for the dispatch tests.
 from __future__ import annotations
 
 import dataclasses
+import json
 import warnings
 
 import jax
@@ -181,6 +182,52 @@ def test_disagreeing_kernels_are_refused_with_a_warning(monkeypatch):
     assert any("Tampered" in m and "disagree" in m for m in messages), messages
     assert any("Broken" in m and "failed" in m and "bad operands" in m for m in messages), messages
     assert quadjax.model.native_kernels(qj.QuadrotorModel()) is not None
+
+
+def test_a_kernel_verdict_is_kept_beside_the_kernels(monkeypatch, tmp_path):
+    """The check's verdict on kernels with an ``identity`` is kept beside their file: the next
+    process (here: the in-memory verdicts cleared and the check made to fail if it runs) reads
+    it, a refusal as well as an acceptance; another source hash, or
+    ``QUADJAX_KERNEL_CHECK=always``, checks again."""
+    stock = qj.QuadrotorModel().kernels()
+    if stock.unavailable_reason() is not None:
+        pytest.skip("native kernels unavailable")
+    lib = tmp_path / "kernels.so"
+
+    def kept(name, stage_jacobians):
+        class Kept(qj.QuadrotorModel):
+            def kernels(self):
+                return qj.ModelKernels(stage_jacobians=stage_jacobians,
+                                       policy_rollout=stock.policy_rollout,
+                                       unavailable_reason=stock.unavailable_reason,
+                                       identity=lambda: lib)
+
+        Kept.__name__ = Kept.__qualname__ = name
+        return Kept
+
+    Good = kept("Good", stock.stage_jacobians)
+    Bad = kept("Bad", lambda xs, us, args: 1.01 * stock.stage_jacobians(xs, us, args))
+    monkeypatch.setattr(quadjax.model, "_KERNEL_CHECKS", {})
+    with pytest.warns(RuntimeWarning, match="Bad: its native kernels disagree"):
+        assert quadjax.model.native_kernels(Bad()) is None
+    assert quadjax.model.native_kernels(Good()) is not None
+    stored = json.loads((tmp_path / "kernels.so.checks.json").read_text())
+    assert sorted(v is None for v in stored.values()) == [False, True]
+
+    def must_not_run(*args):
+        raise AssertionError("checked again")
+
+    monkeypatch.setattr(quadjax.model, "_KERNEL_CHECKS", {})  # the next process
+    monkeypatch.setattr(quadjax.model, "_kernels_disagree", must_not_run)
+    with pytest.warns(RuntimeWarning, match="Bad: its native kernels disagree"):
+        assert quadjax.model.native_kernels(Bad()) is None
+    assert quadjax.model.native_kernels(Good()) is not None
+    for change in (lambda: monkeypatch.setattr(quadjax.model, "_source_hash", lambda: "edited"),
+                   lambda: monkeypatch.setenv("QUADJAX_KERNEL_CHECK", "always")):
+        change()
+        monkeypatch.setattr(quadjax.model, "_KERNEL_CHECKS", {})
+        with pytest.raises(AssertionError, match="checked again"):
+            quadjax.model.native_kernels(Good())
 
 
 @pytest.mark.slow  # ~17 s: two closed loops; the ground-effect model against the plant stays
