@@ -573,7 +573,7 @@ class Controller:
         if self._rehearsal is None:
             return
         y, d, ages = self._rehearsal
-        y, d = self._inputs(y, d, "rehearse")
+        y, d = self._inputs(y, d, "rehearse")  # the checks as well: the feedback's whole path
         if y is not None:
             np.asarray(self._feedback(self._state, y, d, ages)[0])
 

@@ -1176,11 +1176,7 @@ class FleetController:
         x, d = self._inputs(x, deck, "feedback")
         packed, self._pending = self._feedback(self._state, x, d)
         u = self._unpack(packed)
-        dt = time.perf_counter() - t0
-        self.stats["feedback_s"].append(dt)
-        if _account:
-            self.stats["latency_s"].append(dt)
-            self.stats["calls"] += 1
+        _count_feedback(self.stats, time.perf_counter() - t0, _account)
         return u
 
     def prepare(self) -> None:
@@ -1203,6 +1199,15 @@ class FleetController:
         phase = packed[3 * n4 + 3 * self.n:].astype(np.int32)
         self.last = dict(u=u, u_nmpc=u_mpc, u_l1=u_l1, p_ref=p_ref, phase=phase)
         return u
+
+
+def _count_feedback(stats: dict, dt: float, account: bool) -> None:
+    """A feedback phase's time in ``stats``; ``account``: also a call's latency (a split step
+    counts its feedback and preparation as one call)."""
+    stats["feedback_s"].append(dt)
+    if account:
+        stats["latency_s"].append(dt)
+        stats["calls"] += 1
 
 
 class VehicleController:
@@ -1364,11 +1369,7 @@ class VehicleController:
         t0 = time.perf_counter()
         packed, self._pending = self._feedback(self._state, x, np.asarray(deck, self.dtype))
         u = self._unpack(packed)
-        dt = time.perf_counter() - t0
-        self.stats["feedback_s"].append(dt)
-        if _account:
-            self.stats["latency_s"].append(dt)
-            self.stats["calls"] += 1
+        _count_feedback(self.stats, time.perf_counter() - t0, _account)
         return u
 
     def prepare(self, plans, resting) -> None:

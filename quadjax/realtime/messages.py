@@ -305,13 +305,18 @@ def odometry_pose_twist(data: bytes) -> tuple[float, tuple, tuple]:
     return t, pose, twist
 
 
-def _rotation(q_wxyz):
-    w, x, y, z = q_wxyz / np.linalg.norm(q_wxyz)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+def _rotation(w, x, y, z):
+    """The rotation matrix of the quaternion w-x-y-z normalised, as three rows of floats (a
+    message's few products cost less in Python than through NumPy); ``None`` for a zero or
+    non-finite quaternion."""
+    n2 = w * w + x * x + y * y + z * z
+    if not (math.isfinite(n2) and n2 > 0):
+        return None
+    s = 1.0 / math.sqrt(n2)
+    w, x, y, z = w * s, x * s, y * s, z * s
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
 
 
 def odometry_from_state(x, t: float, frame_id: str = "odom",
@@ -320,7 +325,9 @@ def odometry_from_state(x, t: float, frame_id: str = "odom",
     velocity, body rates) at stamp ``t``."""
     x = np.asarray(x, float)
     q = x[3:7]
-    v_body = _rotation(q).T @ x[7:10]
+    R, v = _rotation(*q.tolist()), x[7:10].tolist()
+    v_body = ((math.nan,) * 3 if R is None  # the body frame: R^T v
+              else [R[0][j] * v[0] + R[1][j] * v[1] + R[2][j] * v[2] for j in range(3)])
     return encode_odometry(t, frame_id, child_frame_id, x[:3], [q[1], q[2], q[3], q[0]], v_body,
                            x[10:13])
 
@@ -329,14 +336,9 @@ def state_from_odometry(data: bytes) -> tuple[np.ndarray, float]:
     """``(x (13,), t)``: quadjax's state from an ``Odometry`` (:func:`odometry_from_state`'s
     inverse; the quaternion as sent, the velocity rotated back to the world frame)."""
     t, (px, py, pz, qx, qy, qz, qw), (vx, vy, vz, wx, wy, wz) = odometry_pose_twist(data)
-    n2 = qw * qw + qx * qx + qy * qy + qz * qz
-    if math.isfinite(n2) and n2 > 0:  # the body-frame velocity rotated by the unit quaternion
-        w, x, y, z = (c / math.sqrt(n2) for c in (qw, qx, qy, qz))
-        v = ((1 - 2 * (y * y + z * z)) * vx + 2 * (x * y - w * z) * vy + 2 * (x * z + w * y) * vz,
-             2 * (x * y + w * z) * vx + (1 - 2 * (x * x + z * z)) * vy + 2 * (y * z - w * x) * vz,
-             2 * (x * z - w * y) * vx + 2 * (y * z + w * x) * vy + (1 - 2 * (x * x + y * y)) * vz)
-    else:
-        v = (math.nan,) * 3
+    R = _rotation(qw, qx, qy, qz)
+    v = ((math.nan,) * 3 if R is None
+         else [r[0] * vx + r[1] * vy + r[2] * vz for r in R])
     return np.array([px, py, pz, qw, qx, qy, qz, *v, wx, wy, wz]), t
 
 

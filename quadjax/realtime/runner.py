@@ -798,6 +798,7 @@ def timing_summary(plant: dict, controller: dict, ts: float) -> dict:
     step = ts / int(p.get("substeps", 1))
     prepare = c["prepare_end"] - c["command_sent"] if "prepare_end" in c else compute * np.nan
     overrun = late_out > step
+    rehearsed = c.get("rehearsal_end", np.full(0, np.nan))
     return dict(
         steps=int(ran.sum()),
         compute=_stats(compute),
@@ -811,8 +812,7 @@ def timing_summary(plant: dict, controller: dict, ts: float) -> dict:
         held=int(c.get("held", 0)),
         overruns=int(overrun[ran].sum()),
         longest_stall=float(np.nanmax(p["state_sent"] - p["tick"])) if ran.any() else math.nan,
-        rehearsals=int(np.unique(r[np.isfinite(r)]).size) if (r := c.get("rehearsal_end"))
-        is not None else 0,
+        rehearsals=int(np.unique(rehearsed[np.isfinite(rehearsed)]).size),
     )
 
 
